@@ -1,0 +1,225 @@
+"""Exact forward kinematics and positional Jacobian of a serial arm parsed from its URDF.
+
+The chain is read once with yourdfpy; evaluation is our own vectorised numpy code, so a whole
+trajectory (T x 7 configurations) is one call inside the optimiser's inner loop.
+"""
+
+from pathlib import Path
+
+import numpy as np
+
+from coadapt_ros.resources import share_path
+
+BAXTER_LEFT_JOINTS = ('left_s0', 'left_s1', 'left_e0', 'left_e1',
+                      'left_w0', 'left_w1', 'left_w2')
+
+
+def _rotation_about(axis, angles):
+    """Rotation matrices about a unit ``axis`` (3,) by ``angles`` (...,) -> (..., 3, 3)."""
+    x, y, z = axis
+    c, s = np.cos(angles), np.sin(angles)
+    v = 1.0 - c
+    rot = np.empty(np.shape(angles) + (3, 3))
+    rot[..., 0, 0] = c + x * x * v
+    rot[..., 0, 1] = x * y * v - z * s
+    rot[..., 0, 2] = x * z * v + y * s
+    rot[..., 1, 0] = y * x * v + z * s
+    rot[..., 1, 1] = c + y * y * v
+    rot[..., 1, 2] = y * z * v - x * s
+    rot[..., 2, 0] = z * x * v - y * s
+    rot[..., 2, 1] = z * y * v + x * s
+    rot[..., 2, 2] = c + z * z * v
+    return rot
+
+
+class ArmKinematics:
+    """Forward kinematics of a serial chain of revolute joints.
+
+    Parameters
+    ----------
+    joint_origins : array_like, shape (n, 4, 4)
+        Transform from each joint's parent link frame to the joint frame (at zero angle).
+    joint_axes : array_like, shape (n, 3)
+        Rotation axis of each joint in its own frame (unit vectors).
+    base_to_first : array_like, shape (4, 4)
+        Fixed transform from the base frame to the first joint's parent link.
+    last_to_tool : array_like, shape (4, 4)
+        Fixed transform from the last joint's child link to the tool frame.
+    joint_names, lower, upper, velocity_limits : sequences of length n
+        Names and limits (rad, rad/s) of the joints, in chain order.
+    """
+
+    def __init__(self, joint_origins, joint_axes, base_to_first, last_to_tool,
+                 joint_names, lower, upper, velocity_limits):
+        self._origins = np.array(joint_origins, dtype=float)
+        axes = np.array(joint_axes, dtype=float)
+        self._axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
+        self._base = np.array(base_to_first, dtype=float)
+        self._tool = np.array(last_to_tool, dtype=float)
+        self.joint_names = tuple(joint_names)
+        self.lower = np.array(lower, dtype=float)
+        self.upper = np.array(upper, dtype=float)
+        self.velocity_limits = np.array(velocity_limits, dtype=float)
+        self.n_joints = len(self.joint_names)
+        # All-z axes (Baxter) allow a cheaper rotation; the general path stays correct.
+        self._z_axes = bool(np.allclose(self._axes, [0.0, 0.0, 1.0]))
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_urdf(cls, urdf_path, base_link, tool_link, tool_offset=(0.0, 0.0, 0.0)):
+        """Build the chain from ``base_link`` to ``tool_link`` of a URDF file.
+
+        The tool point is the ``tool_link`` frame shifted by ``tool_offset`` (m) in that frame.
+        """
+        import yourdfpy  # parsed once; kept out of module import for fast `import` of the core
+
+        path = Path(urdf_path)
+        if not path.is_file():
+            raise ValueError(f'URDF file not found: {path}')
+        robot = yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False)
+        by_child = {j.child: j for j in robot.robot.joints}
+        chain = []
+        link = tool_link
+        while link != base_link:
+            if link not in by_child:
+                raise ValueError(f'no kinematic chain from {base_link!r} to {tool_link!r}')
+            joint = by_child[link]
+            chain.append(joint)
+            link = joint.parent
+        chain.reverse()
+
+        fixed = np.eye(4)
+        base_to_first = None
+        origins, axes, names, lower, upper, vel = [], [], [], [], [], []
+        for joint in chain:
+            origin = np.eye(4) if joint.origin is None else np.asarray(joint.origin, float)
+            if joint.type == 'fixed':
+                fixed = fixed @ origin
+                continue
+            if joint.type not in ('revolute', 'continuous'):
+                raise ValueError(f'joint {joint.name!r}: unsupported type {joint.type!r}')
+            if base_to_first is None:
+                base_to_first, origin = fixed, origin
+            else:
+                origin = fixed @ origin
+            fixed = np.eye(4)
+            origins.append(origin)
+            axes.append(np.asarray(joint.axis if joint.axis is not None else [1, 0, 0], float))
+            names.append(joint.name)
+            limit = joint.limit
+            continuous = joint.type == 'continuous' or limit is None
+            lower.append(-np.inf if continuous else float(limit.lower))
+            upper.append(np.inf if continuous else float(limit.upper))
+            vel.append(np.inf if limit is None or limit.velocity is None
+                       else float(limit.velocity))
+        if base_to_first is None:
+            raise ValueError(f'no movable joint between {base_link!r} and {tool_link!r}')
+        offset = np.asarray(tool_offset, dtype=float)
+        if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+            raise ValueError(f'tool_offset must be 3 finite numbers, got {tool_offset!r}')
+        tool = fixed.copy()
+        tool[:3, 3] = fixed[:3, 3] + fixed[:3, :3] @ offset
+        return cls(origins, axes, base_to_first, tool, names, lower, upper, vel)
+
+    @classmethod
+    def baxter_left(cls, tool_offset=(0.0, 0.0, 0.0), urdf_path=None):
+        """Baxter's left arm from ``urdf/baxter_left_arm.urdf``, tool at left_gripper."""
+        path = urdf_path or share_path('urdf', 'baxter_left_arm.urdf')
+        kin = cls.from_urdf(path, 'base', 'left_gripper', tool_offset)
+        if kin.joint_names != BAXTER_LEFT_JOINTS:
+            raise ValueError(f'unexpected joints in {path}: {kin.joint_names}')
+        return kin
+
+    # ------------------------------------------------------------------ evaluation
+    def _check(self, q):
+        q = np.asarray(q, dtype=float)
+        if q.ndim == 0 or q.shape[-1] != self.n_joints:
+            raise ValueError(f'joint configuration must have last dimension {self.n_joints}, '
+                             f'got shape {q.shape}')
+        if not np.all(np.isfinite(q)):
+            raise ValueError('joint configuration contains NaN or inf')
+        return q
+
+    def _joint_rotation(self, i, angles):
+        if self._z_axes:
+            c, s = np.cos(angles), np.sin(angles)
+            rot = np.zeros(np.shape(angles) + (3, 3))
+            rot[..., 0, 0] = c
+            rot[..., 0, 1] = -s
+            rot[..., 1, 0] = s
+            rot[..., 1, 1] = c
+            rot[..., 2, 2] = 1.0
+            return rot
+        return _rotation_about(self._axes[i], angles)
+
+    def _frames(self, q):
+        """Joint frames and the tool frame for configurations ``q`` (..., n).
+
+        Returns
+        -------
+        rot : ndarray, shape (..., n + 1, 3, 3)
+            Orientation of each joint frame (after its rotation) and, last, of the tool frame.
+        pos : ndarray, shape (..., n + 1, 3)
+            Origin of each joint frame and, last, of the tool point, in the base frame.
+        """
+        batch = q.shape[:-1]
+        rot = np.empty(batch + (self.n_joints + 1, 3, 3))
+        pos = np.empty(batch + (self.n_joints + 1, 3))
+        r_cur = np.broadcast_to(self._base[:3, :3], batch + (3, 3))
+        p_cur = np.broadcast_to(self._base[:3, 3], batch + (3,))
+        for i in range(self.n_joints):
+            origin = self._origins[i]
+            p_cur = p_cur + r_cur @ origin[:3, 3]
+            r_cur = (r_cur @ origin[:3, :3]) @ self._joint_rotation(i, q[..., i])
+            rot[..., i, :, :] = r_cur
+            pos[..., i, :] = p_cur
+        pos[..., -1, :] = p_cur + r_cur @ self._tool[:3, 3]
+        rot[..., -1, :, :] = r_cur @ self._tool[:3, :3]
+        return rot, pos
+
+    def pose(self, q):
+        """Tool frame in the base frame.
+
+        Parameters
+        ----------
+        q : array_like, shape (..., n)
+
+        Returns
+        -------
+        ndarray, shape (..., 4, 4)
+        """
+        q = self._check(q)
+        rot, pos = self._frames(q)
+        out = np.zeros(q.shape[:-1] + (4, 4))
+        out[..., :3, :3] = rot[..., -1, :, :]
+        out[..., :3, 3] = pos[..., -1, :]
+        out[..., 3, 3] = 1.0
+        return out
+
+    def fk(self, q):
+        """Tool point in the base frame: (..., n) -> (..., 3)."""
+        q = self._check(q)
+        return self._frames(q)[1][..., -1, :]
+
+    def jacobian(self, q):
+        """Positional Jacobian d fk / d q: (..., n) -> (..., 3, n)."""
+        q = self._check(q)
+        return self.fk_and_jacobian(q)[1]
+
+    def fk_and_jacobian(self, q):
+        """Tool point (..., 3) and positional Jacobian (..., 3, n) from one pass of the chain."""
+        q = self._check(q)
+        rot, pos = self._frames(q)
+        axes_world = np.einsum('...jab,jb->...ja', rot[..., :-1, :, :], self._axes)
+        lever = pos[..., -1:, :] - pos[..., :-1, :]
+        jac = np.cross(axes_world, lever)  # (..., n, 3)
+        return pos[..., -1, :], np.swapaxes(jac, -1, -2)
+
+    def within_limits(self, q, tol=0.0):
+        """Whether every configuration in ``q`` (..., n) lies inside the position limits."""
+        q = self._check(q)
+        return np.all((q >= self.lower - tol) & (q <= self.upper + tol), axis=-1)
+
+    def clip(self, q):
+        """Clip configurations into the joint limits (returns a new array)."""
+        return np.clip(self._check(q), self.lower, self.upper)

@@ -1,0 +1,43 @@
+"""Install coadapt_ros with colcon (ament_python) or pip."""
+
+from glob import glob
+import os
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'coadapt_ros'
+
+
+def tree(folder):
+    """List (install dir, files) pairs that install ``folder`` under share/coadapt_ros."""
+    pairs = []
+    for root, _, files in os.walk(folder):
+        paths = [os.path.join(root, f) for f in sorted(files)]
+        if paths:
+            pairs.append((os.path.join('share', PACKAGE, root), paths))
+    return pairs
+
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE + '/urdf', glob('urdf/*.urdf')),
+    ] + tree('data'),
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='coadapt_ros maintainers',
+    maintainer_email='maintainers@coadapt-ros.invalid',
+    description='Co-active learning to adapt humanoid movement for manipulation (ROS 2).',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'coadapt-demo = coadapt_ros.demo:main',
+        ],
+    },
+)
