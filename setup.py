@@ -38,6 +38,14 @@ setup(
     entry_points={
         'console_scripts': [
             'coadapt-demo = coadapt_ros.demo:main',
+            'coadapt-generate-demos = coadapt_ros.demo_generator:main',
+            'coadapt-experiments = coadapt_ros.experiments:main',
+            'sim_node = coadapt_ros.nodes.sim_node:main',
+            'imitation_node = coadapt_ros.nodes.imitation_node:main',
+            'adaptation_node = coadapt_ros.nodes.adaptation_node:main',
+            'feedback_node = coadapt_ros.nodes.feedback_node:main',
+            'learning_node = coadapt_ros.nodes.learning_node:main',
+            'bag_recorder = coadapt_ros.nodes.bag_recorder:main',
         ],
     },
 )

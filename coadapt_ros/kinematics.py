@@ -215,6 +215,74 @@ class ArmKinematics:
         jac = np.cross(axes_world, lever)  # (..., n, 3)
         return pos[..., -1, :], np.swapaxes(jac, -1, -2)
 
+    def inverse(self, target, q_init, tool_axis=None, axis_weight=0.3, q_rest=None,
+                rest_gain=0.05, tol=1e-5, max_iter=200):
+        """Solve position inverse kinematics by damped least squares inside the limits.
+
+        Parameters
+        ----------
+        target : array_like, shape (3,)
+            Desired tool point in the base frame (m).
+        q_init : array_like, shape (n,)
+            Initial guess (not modified).
+        tool_axis : array_like, shape (3,), optional
+            If given, the tool frame's z axis is also pulled towards this base-frame direction
+            (e.g. ``(0, 0, -1)`` for a gripper pointing down), weighted by ``axis_weight``.
+        q_rest : array_like, shape (n,), optional
+            Posture the null space is pulled towards with ``rest_gain``; default ``q_init``.
+        tol : float
+            Position tolerance (m).
+        max_iter : int
+            Iteration limit.
+
+        Returns
+        -------
+        q : ndarray, shape (n,)
+            Solution, always inside the joint limits.
+        converged : bool
+            Whether the position error fell below ``tol``. If the position cannot be reached
+            with the requested ``tool_axis``, the position wins and the axis is approximate.
+        """
+        target = np.asarray(target, dtype=float)
+        if target.shape != (3,) or not np.all(np.isfinite(target)):
+            raise ValueError(f'IK target must be 3 finite numbers, got {target!r}')
+        q = self.clip(np.array(q_init, dtype=float).reshape(self.n_joints))
+        rest = q.copy() if q_rest is None else self.clip(np.asarray(q_rest, dtype=float))
+        axis = None if tool_axis is None else np.asarray(tool_axis, float)
+        if axis is not None:
+            axis = axis / np.linalg.norm(axis)
+        damping = 1e-3
+        for _ in range(max_iter):
+            rot, pos = self._frames(q)
+            err = target - pos[-1]
+            if np.linalg.norm(err) < tol and (axis is None or axis_weight == 0.0 or
+                                              np.dot(rot[-1][:, 2], axis) > 0.999):
+                return q, True
+            axes_world = np.einsum('jab,jb->ja', rot[:-1], self._axes)
+            jac = np.cross(axes_world, pos[-1] - pos[:-1]).T
+            jmat, evec = jac, err
+            if axis is not None and axis_weight > 0.0:
+                # d z_tool / d q_j = a_j x z_tool; move z_tool towards axis on the sphere
+                z_tool = rot[-1][:, 2]
+                jmat = np.vstack([jac, axis_weight * np.cross(axes_world, z_tool).T])
+                evec = np.concatenate(
+                    [err, axis_weight * (axis - np.dot(z_tool, axis) * z_tool)])
+            jjt = jmat @ jmat.T + damping * np.eye(jmat.shape[0])
+            pinv = jmat.T @ np.linalg.solve(jjt, np.eye(jmat.shape[0]))
+            null = np.eye(self.n_joints) - pinv @ jmat
+            # the posture pull is switched off near the target so it cannot stall convergence
+            gain = rest_gain if np.linalg.norm(err) > 1e-3 else 0.0
+            step = pinv @ evec + null @ (gain * (rest - q))
+            norm = np.linalg.norm(step)
+            if norm > 0.3:
+                step *= 0.3 / norm
+            q = self.clip(q + step)
+        if axis is not None and axis_weight > 0.0:
+            # orientation is the soft part: out of reach with it, reach the position exactly
+            return self.inverse(target, q, None, 0.0, rest, 0.0, tol, max_iter)
+        _, pos = self._frames(q)
+        return q, bool(np.linalg.norm(target - pos[-1]) < tol)
+
     def within_limits(self, q, tol=0.0):
         """Whether every configuration in ``q`` (..., n) lies inside the position limits."""
         q = self._check(q)

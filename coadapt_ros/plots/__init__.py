@@ -1,0 +1,1 @@
+"""Matplotlib figures (Agg backend, PNG), one module per pipeline stage."""
