@@ -74,8 +74,6 @@ def geometry(shape, size):
 
 
 def link(name, color='grey'):
-    if name not in LINK_GEOMETRY:
-        return f'  <link name="{name}"/>\n'
     shape, size, xyz, rpy, mass = LINK_GEOMETRY[name]
     ixx, iyy, izz = inertia(shape, size, mass)
     geo = geometry(shape, size)
@@ -100,7 +98,9 @@ def arm_urdf():
            '<robot name="baxter_left_arm">\n',
            '  <material name="grey"><color rgba="0.55 0.55 0.58 1"/></material>\n',
            '  <material name="red"><color rgba="0.72 0.12 0.10 1"/></material>\n',
-           '  <link name="base"/>\n']
+           '  <link name="base">\n    <inertial>\n      <mass value="0"/>\n'
+           '      <inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/>\n'
+           '    </inertial>\n  </link>\n']
     for name in ['torso', 'left_arm_mount']:
         out.append(link(name))
     for _, _, child, *_ in ARM_JOINTS:

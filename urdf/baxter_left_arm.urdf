@@ -4,7 +4,12 @@
 <robot name="baxter_left_arm">
   <material name="grey"><color rgba="0.55 0.55 0.58 1"/></material>
   <material name="red"><color rgba="0.72 0.12 0.10 1"/></material>
-  <link name="base"/>
+  <link name="base">
+    <inertial>
+      <mass value="0"/>
+      <inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/>
+    </inertial>
+  </link>
   <link name="torso">
     <visual>
       <origin xyz="-0.06 0 -0.30" rpy="0 0 0"/>

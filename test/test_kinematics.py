@@ -1,0 +1,196 @@
+"""Kinematics: URDF vs Baxter's DH table, PyBullet, finite differences, IK, shapes and errors."""
+
+from pathlib import Path
+import subprocess
+import sys
+
+from coadapt_ros.kinematics import ArmKinematics, BAXTER_LEFT_JOINTS
+from coadapt_ros.resources import share_path
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# Standard DH rows (a, alpha, d, theta offset) of Baxter's left arm from the s0 frame to
+# left_hand. The published d7 = 0.2295 is rounded: the URDF's 0.11355 + 0.115975 = 0.229525.
+DH = [(0.069, -np.pi / 2, 0.27035, 0.0),
+      (0.0, np.pi / 2, 0.0, np.pi / 2),
+      (0.069, -np.pi / 2, 0.36442, 0.0),
+      (0.0, np.pi / 2, 0.0, 0.0),
+      (0.010, -np.pi / 2, 0.37429, 0.0),
+      (0.0, np.pi / 2, 0.0, 0.0),
+      (0.0, 0.0, 0.229525, 0.0)]
+
+
+def dh_transform(a, alpha, d, theta):
+    ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+    return np.array([[ct, -st * ca, st * sa, a * ct],
+                     [st, ct * ca, -ct * sa, a * st],
+                     [0.0, sa, ca, d],
+                     [0.0, 0.0, 0.0, 1.0]])
+
+
+def dh_left_hand(q):
+    """Left_hand position from the DH table, s0's frame placed as Baxter's URDF places it."""
+    yaw = 0.7854
+    rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    base = np.eye(4)
+    base[:3, :3] = rz
+    base[:3, 3] = np.array([0.024645, 0.219645, 0.118588]) + rz @ [0.055695, 0.0, 0.011038]
+    t = base
+    for (a, alpha, d, offset), qi in zip(DH, q):
+        t = t @ dh_transform(a, alpha, d, qi + offset)
+    return t[:3, 3]
+
+
+@pytest.fixture(scope='module')
+def hand_kin():
+    return ArmKinematics.from_urdf(share_path('urdf', 'baxter_left_arm.urdf'),
+                                   'base', 'left_hand')
+
+
+def random_configs(kin, n, seed=0):
+    return np.random.default_rng(seed).uniform(kin.lower, kin.upper, (n, kin.n_joints))
+
+
+def test_s0_frame_matches_published_value():
+    expected = np.array([0.0640, 0.2590, 0.1296])
+    yaw = 0.7854
+    rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    s0 = np.array([0.024645, 0.219645, 0.118588]) + rz @ [0.055695, 0.0, 0.011038]
+    assert np.allclose(s0, expected, atol=1e-4)
+
+
+def test_urdf_agrees_with_dh_table(hand_kin):
+    q = random_configs(hand_kin, 200, seed=1)
+    dh = np.array([dh_left_hand(qi) for qi in q])
+    assert np.abs(hand_kin.fk(q) - dh).max() < 1e-6
+
+
+def test_joint_names_and_limits_from_urdf(kin):
+    assert kin.joint_names == BAXTER_LEFT_JOINTS
+    assert np.allclose(kin.lower, [-1.70168, -2.147, -3.05418, -0.05, -3.059, -1.5708, -3.059])
+    assert np.allclose(kin.upper, [1.70168, 1.047, 3.05418, 2.618, 3.059, 2.094, 3.059])
+    assert np.allclose(kin.velocity_limits, [1.5, 1.5, 1.5, 1.5, 4.0, 4.0, 4.0])
+
+
+def test_fk_matches_pybullet(kin):
+    import pybullet as pb
+
+    client = pb.connect(pb.DIRECT)
+    try:
+        robot = pb.loadURDF(str(share_path('urdf', 'baxter_left_arm.urdf')),
+                            useFixedBase=True, physicsClientId=client)
+        infos = [pb.getJointInfo(robot, i, physicsClientId=client)
+                 for i in range(pb.getNumJoints(robot, physicsClientId=client))]
+        joint_index = {info[1].decode(): info[0] for info in infos}
+        link_index = {info[12].decode(): info[0] for info in infos}
+        for q in random_configs(kin, 25, seed=2):
+            for name, value in zip(kin.joint_names, q):
+                pb.resetJointState(robot, joint_index[name], value, physicsClientId=client)
+            state = pb.getLinkState(robot, link_index['left_gripper'],
+                                    computeForwardKinematics=True, physicsClientId=client)
+            assert np.abs(np.array(state[4]) - kin.fk(q)).max() < 1e-6
+            rot = np.array(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+            assert np.abs(rot - kin.pose(q)[:3, :3]).max() < 1e-6
+    finally:
+        pb.disconnect(client)
+
+
+def test_jacobian_matches_finite_differences(kin):
+    q = random_configs(kin, 20, seed=3)
+    eps = 1e-6
+    numeric = np.stack([(kin.fk(q + eps * e) - kin.fk(q - eps * e)) / (2 * eps)
+                        for e in np.eye(7)], axis=-1)
+    assert np.abs(kin.jacobian(q) - numeric).max() < 1e-7
+
+
+def test_fk_and_jacobian_agree_with_separate_calls(kin):
+    q = random_configs(kin, 5, seed=4)
+    pos, jac = kin.fk_and_jacobian(q)
+    assert np.allclose(pos, kin.fk(q)) and np.allclose(jac, kin.jacobian(q))
+
+
+def test_batch_shapes(kin):
+    assert kin.fk(np.zeros(7)).shape == (3,)
+    assert kin.fk(np.zeros((4, 5, 7))).shape == (4, 5, 3)
+    assert kin.pose(np.zeros((200, 7))).shape == (200, 4, 4)
+    assert kin.jacobian(np.zeros((2, 7))).shape == (2, 3, 7)
+    single = kin.fk(np.full(7, 0.3))
+    assert np.allclose(kin.fk(np.full((3, 7), 0.3)), single)
+
+
+def test_tool_offset_moves_along_gripper_axis():
+    plain = ArmKinematics.baxter_left()
+    tool = ArmKinematics.baxter_left(tool_offset=(0.0, 0.0, 0.1))
+    q = random_configs(plain, 10, seed=5)
+    z_axis = plain.pose(q)[:, :3, 2]
+    assert np.allclose(tool.fk(q) - plain.fk(q), 0.1 * z_axis)
+
+
+@pytest.mark.parametrize('bad, message', [
+    (np.zeros(6), 'last dimension 7'),
+    (np.zeros((3, 8)), 'last dimension 7'),
+    (np.array([0, 0, np.nan, 0, 0, 0, 0]), 'NaN or inf'),
+    (np.array([0, 0, 0, np.inf, 0, 0, 0]), 'NaN or inf'),
+    (np.float64(1.0), 'last dimension 7'),
+])
+def test_bad_configurations_raise(kin, bad, message):
+    for method in (kin.fk, kin.pose, kin.jacobian):
+        with pytest.raises(ValueError, match=message):
+            method(bad)
+
+
+def test_bad_tool_offset_and_urdf(tmp_path):
+    with pytest.raises(ValueError, match='tool_offset'):
+        ArmKinematics.baxter_left(tool_offset=(0.0, 0.1))
+    with pytest.raises(ValueError, match='not found'):
+        ArmKinematics.baxter_left(urdf_path=tmp_path / 'missing.urdf')
+    with pytest.raises(ValueError, match='no kinematic chain'):
+        ArmKinematics.from_urdf(share_path('urdf', 'baxter_left_arm.urdf'), 'base', 'nowhere')
+
+
+def test_input_not_modified(kin):
+    q = random_configs(kin, 3, seed=6)
+    before = q.copy()
+    kin.fk(q), kin.jacobian(q), kin.inverse(kin.fk(q[0]), q[1])
+    assert np.array_equal(q, before)
+
+
+def test_inverse_reaches_table_top_targets_pointing_down(kin):
+    q_init = np.array([0.0, -0.6, -0.3, 1.6, 0.2, 0.6, 0.0])
+    rng = np.random.default_rng(7)
+    for target in rng.uniform([0.6, 0.0, -0.08], [0.85, 0.6, 0.15], (15, 3)):
+        q, converged = kin.inverse(target, q_init, tool_axis=(0, 0, -1))
+        assert converged
+        assert np.linalg.norm(kin.fk(q) - target) < 1e-5
+        assert kin.within_limits(q)
+        assert kin.pose(q)[2, 2] < -0.95  # the gripper points down
+
+
+def test_inverse_reports_unreachable_target(kin):
+    q, converged = kin.inverse((3.0, 0.0, 0.0), np.zeros(7))
+    assert not converged
+    assert kin.within_limits(q)
+
+
+def test_urdf_generator_reproduces_committed_files(tmp_path):
+    """The committed URDFs are exactly what tools/make_urdf.py writes (no hand edits)."""
+    before = {p.name: p.read_text() for p in (ROOT / 'urdf').glob('*.urdf')}
+    subprocess.run([sys.executable, str(ROOT / 'tools' / 'make_urdf.py')], check=True)
+    after = {p.name: p.read_text() for p in (ROOT / 'urdf').glob('*.urdf')}
+    assert before == after
+
+
+def test_table_urdf_surface_height():
+    import pybullet as pb
+
+    client = pb.connect(pb.DIRECT)
+    try:
+        table = pb.loadURDF(str(share_path('urdf', 'table.urdf')), useFixedBase=True,
+                            physicsClientId=client)
+        lo, hi = pb.getAABB(table, -1, physicsClientId=client)
+        assert hi[2] == pytest.approx(-0.1, abs=2e-3)
+        assert lo[1] <= -0.8 + 1e-3 and hi[1] >= 0.8 - 1e-3
+    finally:
+        pb.disconnect(client)
