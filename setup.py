@@ -34,7 +34,6 @@ setup(
     maintainer_email='maintainers@coadapt-ros.invalid',
     description='Co-active learning to adapt humanoid movement for manipulation (ROS 2).',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'coadapt-demo = coadapt_ros.demo:main',

@@ -47,3 +47,25 @@ def test_colcon_style_install_layout(tmp_path):
     assert (share / 'coadapt_ros' / 'package.xml').is_file()
     assert (share / 'coadapt_ros' / 'urdf' / 'baxter_left_arm.urdf').is_file()
     assert list((share / 'coadapt_ros' / 'config').glob('*.yaml'))
+
+
+@pytest.mark.slow
+def test_colcon_build(tmp_path):
+    """`colcon build` of a copy of the package gives what `ros2 run coadapt_ros <node>` needs."""
+    import shutil
+
+    colcon = Path(sys.executable).parent / 'colcon'
+    if not colcon.exists():
+        pytest.fail('colcon is not installed in the venv (requirements.txt lists it)')
+    src = tmp_path / 'ws' / 'src' / 'coadapt_ros'
+    ignore = shutil.ignore_patterns('.venv', '.git', 'out', 'build', 'install', 'log',
+                                    '__pycache__', '*.egg-info')
+    shutil.copytree(ROOT, src, ignore=ignore)
+    result = subprocess.run([str(colcon), 'build', '--packages-select', 'coadapt_ros'],
+                            cwd=tmp_path / 'ws', capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    install = tmp_path / 'ws' / 'install' / 'coadapt_ros'
+    for node in NODES:
+        assert (install / 'lib' / 'coadapt_ros' / node).is_file(), node
+    assert (install / 'share' / 'coadapt_ros' / 'package.xml').is_file()
+    assert (install / 'share' / 'coadapt_ros' / 'urdf' / 'table.urdf').is_file()
