@@ -1,0 +1,297 @@
+"""Launch-free helpers for ROS 2 tests: in-process executors and node subprocesses.
+
+In-process (see rclpy's own tests)::
+
+    def test_x(ros):                      # fixture from this module, needs ros_domain_id
+        node = ros.node('probe')          # a plain rclpy Node on the private context
+        got = ros.collect(node, String, 'chatter', LATCHED)
+        ros.add(SimNode(context=ros.context))
+        assert ros.spin_until(lambda: got.messages, timeout=5.0)
+
+Subprocesses (the console-script entry points of the venv)::
+
+    with NodeProcess('sim_node', params={'gui': False}) as sim:
+        ...                               # stopped with SIGINT on exit, log in sim.log()
+
+Every wait takes a timeout; nothing here blocks forever. The tests importing this module must
+request the ``ros_domain_id`` fixture (conftest) so DDS stays on loopback and on a private domain.
+"""
+
+import os
+from pathlib import Path
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.node import Node
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+# --------------------------------------------------------------------------------------------
+# In-process
+# --------------------------------------------------------------------------------------------
+
+class Collected:
+    """Messages received by a subscription, appended from the executor thread."""
+
+    def __init__(self):
+        self.messages = []
+        self.stamps = []
+        self._lock = threading.Lock()
+
+    def __call__(self, msg):
+        """Store one message with its arrival time (time.monotonic)."""
+        with self._lock:
+            self.messages.append(msg)
+            self.stamps.append(time.monotonic())
+
+    def __len__(self):
+        """Return the number of messages received so far."""
+        return len(self.messages)
+
+    @property
+    def last(self):
+        """Return the latest message (None before the first)."""
+        return self.messages[-1] if self.messages else None
+
+
+class RosHarness:
+    """A private rclpy context with one executor that spins nodes under the test's control.
+
+    Parameters
+    ----------
+    multithreaded : bool
+        Use a MultiThreadedExecutor instead of a SingleThreadedExecutor.
+    args : list of str, optional
+        Arguments for ``rclpy.init`` (e.g. ``['--ros-args', '-p', 'x:=1']``).
+    """
+
+    def __init__(self, multithreaded=False, args=None):
+        self.context = Context()
+        rclpy.init(context=self.context, args=args)
+        if multithreaded:
+            self.executor = MultiThreadedExecutor(context=self.context)
+        else:
+            self.executor = SingleThreadedExecutor(context=self.context)
+        self._nodes = []
+
+    def add(self, node):
+        """Add a node (built with ``context=harness.context``) to the executor; return it."""
+        self.executor.add_node(node)
+        self._nodes.append(node)
+        return node
+
+    def node(self, name, **kwargs):
+        """Create, add and return a plain Node on the private context."""
+        return self.add(Node(name, context=self.context, **kwargs))
+
+    def collect(self, node, msg_type, topic, qos, raw=False):
+        """Subscribe ``node`` to ``topic``; return the :class:`Collected` it fills."""
+        collected = Collected()
+        collected.subscription = node.create_subscription(msg_type, topic, collected, qos,
+                                                          raw=raw)
+        return collected
+
+    def spin_for(self, seconds):
+        """Spin the executor for ``seconds``."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=min(0.05, max(deadline - time.monotonic(), 0)))
+
+    def spin_until(self, predicate, timeout=5.0):
+        """Spin until ``predicate()`` is true; return whether it became true in time."""
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return bool(predicate())
+            self.executor.spin_once(timeout_sec=min(0.05, remaining))
+        return True
+
+    def spin_until_future(self, future, timeout=5.0):
+        """Spin until ``future`` is done; return its result (raise TimeoutError otherwise)."""
+        self.executor.spin_until_future_complete(future, timeout_sec=timeout)
+        if not future.done():
+            raise TimeoutError(f'future not done after {timeout} s')
+        return future.result()
+
+    def call(self, client, request, timeout=5.0):
+        """Call a service once it is available; return the response."""
+        if not self.spin_until(client.service_is_ready, timeout):
+            raise TimeoutError(f'service {client.srv_name} not available after {timeout} s')
+        return self.spin_until_future(client.call_async(request), timeout)
+
+    def wait_for_subscribers(self, publisher, count=1, timeout=5.0):
+        """Spin until ``publisher`` has ``count`` matched subscriptions; return success."""
+        return self.spin_until(lambda: publisher.get_subscription_count() >= count, timeout)
+
+    def wait_for_publishers(self, subscription_node, topic, count=1, timeout=5.0):
+        """Spin until ``topic`` has ``count`` publishers (as seen by the node); return success."""
+        return self.spin_until(
+            lambda: subscription_node.count_publishers(topic) >= count, timeout)
+
+    def close(self):
+        """Destroy every node, shut the executor and the context down."""
+        self.executor.shutdown(timeout_sec=2.0)
+        for node in reversed(self._nodes):
+            node.destroy_node()
+        self._nodes.clear()
+        rclpy.try_shutdown(context=self.context)
+
+    def __enter__(self):
+        """Return the harness."""
+        return self
+
+    def __exit__(self, *exc):
+        """Close the harness."""
+        self.close()
+
+
+@pytest.fixture
+def ros(ros_domain_id):
+    """Give the test a :class:`RosHarness` on its own ROS domain; closed afterwards."""
+    harness = RosHarness()
+    yield harness
+    harness.close()
+
+
+# --------------------------------------------------------------------------------------------
+# Subprocesses
+# --------------------------------------------------------------------------------------------
+
+def executable(name):
+    """Return the path of a console-script entry point of this venv (or on PATH)."""
+    for folder in (Path(sys.prefix) / 'bin', Path(sys.executable).parent):
+        candidate = folder / name
+        if candidate.is_file() and os.access(candidate, os.X_OK):
+            return str(candidate)
+    found = shutil.which(name)
+    if found is None:
+        raise FileNotFoundError(f'entry point {name!r} not found in {sys.prefix}/bin or PATH '
+                                '(pip install -e . creates it)')
+    return found
+
+
+def _param_text(value):
+    """Return a ``-p name:=value`` value as the YAML rcl parses (strings quoted if needed)."""
+    text = yaml.safe_dump(value, default_flow_style=True, width=10_000).strip()
+    return text[:-4].strip() if text.endswith('\n...') or text.endswith(' ...') else text
+
+
+def ros_args(params_file=None, params=None, remaps=None, node_name=None, log_level=None):
+    """Return the ``--ros-args`` argument list for a node process."""
+    args = ['--ros-args']
+    if params_file is not None:
+        args += ['--params-file', str(params_file)]
+    for name, value in (params or {}).items():
+        args += ['-p', f'{name}:={_param_text(value)}']
+    for old, new in (remaps or {}).items():
+        args += ['-r', f'{old}:={new}']
+    if node_name is not None:
+        args += ['-r', f'__node:={node_name}']
+    if log_level is not None:
+        args += ['--log-level', log_level]
+    return args
+
+
+class NodeProcess:
+    """A node entry point run as a subprocess, stopped with SIGINT, its output captured.
+
+    Parameters
+    ----------
+    name : str
+        Entry point (e.g. ``'sim_node'``) or a path to an executable.
+    params_file : path, optional
+        Passed as ``--params-file``.
+    params : dict, optional
+        ``-p name:=value`` overrides.
+    remaps : dict, optional
+        ``-r old:=new`` remappings.
+    extra_args : list of str, optional
+        Arguments placed before ``--ros-args``.
+    env : dict, optional
+        Extra environment variables (ROS_DOMAIN_ID etc. are inherited from the test).
+    """
+
+    def __init__(self, name, params_file=None, params=None, remaps=None, extra_args=(),
+                 env=None, node_name=None):
+        path = name if os.sep in str(name) else executable(name)
+        self.name = Path(path).name
+        self.argv = [path, *extra_args, *ros_args(params_file, params, remaps, node_name)]
+        self.env = {**os.environ, 'PYTHONUNBUFFERED': '1', **(env or {})}
+        self._log_file = tempfile.NamedTemporaryFile(prefix=f'{self.name}_', suffix='.log',
+                                                     delete=False)
+        self.process = None
+
+    def start(self):
+        """Start the process; return self."""
+        self.process = subprocess.Popen(self.argv, stdout=self._log_file,
+                                        stderr=subprocess.STDOUT, env=self.env,
+                                        stdin=subprocess.DEVNULL)
+        return self
+
+    @property
+    def alive(self):
+        """Return whether the process is running."""
+        return self.process is not None and self.process.poll() is None
+
+    def wait_for_log(self, text, timeout=10.0):
+        """Wait until ``text`` appears in the output; return whether it did."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if text in self.log():
+                return True
+            if not self.alive:
+                return text in self.log()
+            time.sleep(0.05)
+        return False
+
+    def wait(self, timeout=10.0):
+        """Wait for the process to exit; return its status (None on timeout)."""
+        try:
+            return self.process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def stop(self, sig=signal.SIGINT, timeout=10.0):
+        """Send ``sig``, wait up to ``timeout`` s, then kill; return the exit status."""
+        if self.process is None:
+            return None
+        if self.process.poll() is None:
+            self.process.send_signal(sig)
+            if self.wait(timeout) is None:
+                self.process.kill()
+                self.process.wait(timeout=5.0)
+        return self.process.returncode
+
+    def log(self):
+        """Return everything the process has written to stdout and stderr so far."""
+        self._log_file.flush()
+        return Path(self._log_file.name).read_text(errors='replace')
+
+    def close(self):
+        """Stop the process if needed and delete its log file."""
+        self.stop()
+        self._log_file.close()
+        Path(self._log_file.name).unlink(missing_ok=True)
+
+    def __enter__(self):
+        """Start the process and return self."""
+        return self.start()
+
+    def __exit__(self, exc_type, *exc):
+        """Stop the process; print its log when the test failed, to explain why."""
+        self.stop()
+        if exc_type is not None:
+            sys.stderr.write(f'--- log of {self.name} ---\n{self.log()}\n')
+        self.close()
