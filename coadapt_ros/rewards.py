@@ -1,0 +1,505 @@
+"""The paper's reward ``f = w_D^T phi_D + w_C phi_C + w_E^T phi_E`` (Section IV-B), linear in w.
+
+Features of a joint trajectory ``y`` (T, 7) given the imitation mean ``y_D`` (T, 7), its
+variance ``var_D`` (T, 7) (the diagonal of Sigma_D(t)), a :class:`~coadapt_ros.scene.Scene` and
+the arm's forward kinematics ``E(.)`` (tool point in the base frame, m). Sums run over every
+sample t = 0 .. T-1 (the paper's t = 0 .. T), the smoothness sum over t = 1 .. T-1.
+
+* Imitation, per joint i: ``phi_D,i = -sum_t (y_i(t) - y_D,i(t))^2 exp(-sigma_i^2(t))``.
+* Smoothness: ``phi_C = -sum_t ||y(t) - y(t-1)||^2``.
+* Per obstacle k (centre O_k, radius d_k), with ``r_k(t) = E(y(t)) - O_k``::
+
+      phi_O,k = -sum_t [-||r_k||, (E(y_D(t)) - E(y(t)))^T] exp(-||r_k||^2 / d_k)
+
+  exactly as the paper writes it: d_k (not d_k^2) divides the squared distance in the
+  exponent, so with metres the feature acts over roughly sqrt(d_k) around the obstacle. The
+  leading minus is the paper's ``f_E = -(w_O^T phi_O + ...)`` moved into the feature, so that
+  ``f = w . phi`` with every weight entering positively. Hence with weight
+  ``[w_dist, w_dev]``: ``w_dist > 0`` rewards distance ``||r|| exp(-||r||^2/d_k)`` near the
+  obstacle, and ``w_dev`` rewards the deviation vector ``E(y) - E(y_D)`` (imitation to
+  adapted, the paper's Fig. 4) pointing along ``w_dev``: ``w_dev = (0, 0, +c)`` prefers to pass
+  above, a horizontal ``w_dev`` to pass around. Features of obstacles of the same kind are
+  summed, so one 4-weight block per kind serves any number of them.
+* Borders: ``phi_B = -sum_t sum_i exp(-||E(y(t)) - B_i||^2 / d_min)`` (keep away from the table
+  edges B_1, B_2 for ``w_B > 0``).
+* Surface: ``phi_S = -sum_t h(t)^2`` with ``h(t) = E_z(y(t)) - surface_height`` the tool height
+  above the table plane. The paper writes ``||E(y) - S||^2`` with the point S = (0, 0, -0.1),
+  which would also pull the tool towards the base's axis; its stated intent, "keep a fragile
+  object closer to the table top", is the height, which is what is implemented.
+
+``features`` returns phi as a :class:`RewardWeights` (same fields as the weights), so
+``reward = weights.dot(features(...))`` and a co-active update is ``w + alpha (phi(y_bar) -
+phi(y))`` field by field, or on ``vector(kinds)`` arrays.
+"""
+
+from dataclasses import dataclass, field
+import math
+from types import MappingProxyType
+
+import numpy as np
+
+N_JOINTS = 7
+#: Per obstacle kind: [distance, deviation x, deviation y, deviation z].
+OBSTACLE_FEATURES = 4
+#: Box C of the paper's feasible weights.
+W_MIN, W_MAX = 1.0, 100.0
+W_E_MIN, W_E_MAX = 0.0, 100.0
+W_DEV_MIN = -100.0
+#: The paper's initial weights.
+W_D_INITIAL, W_C_INITIAL = 30.0, 10.0
+
+
+def _weight_vector(value, length, what):
+    try:
+        vec = np.array(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f'{what} must be {length} numbers, got {value!r}') from exc
+    if vec.shape != (length,):
+        raise ValueError(f'{what} must have {length} entries, got {vec.size}')
+    if not np.all(np.isfinite(vec)):
+        raise ValueError(f'{what} contains NaN or inf: {vec.tolist()}')
+    vec.setflags(write=False)
+    return vec
+
+
+def _weight_float(value, what):
+    if isinstance(value, bool):
+        raise ValueError(f'{what} must be a number, got {value!r}')
+    try:
+        number = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f'{what} must be a number, got {value!r}') from exc
+    if not math.isfinite(number):
+        raise ValueError(f'{what} must be finite, got {number}')
+    return number
+
+
+def _check_kinds(kinds):
+    kinds = tuple(kinds)
+    for kind in kinds:
+        if not isinstance(kind, str) or not kind:
+            raise ValueError(f'obstacle kinds must be non-empty strings, got {kind!r}')
+    if len(set(kinds)) != len(kinds):
+        raise ValueError(f'obstacle kinds must be unique, got {kinds}')
+    return kinds
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Reward weights w (or, from :func:`features`, a feature vector phi of the same layout).
+
+    Parameters
+    ----------
+    w_D : array_like, shape (7,)
+        Imitation weight per joint.
+    w_C : float
+        Smoothness weight.
+    obstacle : mapping of str to array_like, shape (4,)
+        Per obstacle kind: [distance, deviation x, deviation y, deviation z]. Kinds absent from
+        the mapping count as zeros (the paper's initial w_E = 0).
+    w_B : float
+        Table border weight.
+    w_S : float
+        Table surface (tool height) weight.
+
+    Notes
+    -----
+    The constructor checks shapes and finiteness only; :meth:`project` clips into the paper's
+    box C, :meth:`lower_bounds`/:meth:`upper_bounds` give it. Instances are immutable (arrays
+    read-only, ``obstacle`` a read-only mapping).
+    """
+
+    w_D: np.ndarray
+    w_C: float
+    obstacle: MappingProxyType = field(default_factory=dict)
+    w_B: float = 0.0
+    w_S: float = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, 'w_D', _weight_vector(self.w_D, N_JOINTS, 'w_D'))
+        object.__setattr__(self, 'w_C', _weight_float(self.w_C, 'w_C'))
+        if not hasattr(self.obstacle, 'items'):
+            raise ValueError(f'obstacle weights must be a mapping kind -> 4 numbers, '
+                             f'got {type(self.obstacle).__name__}')
+        blocks = {}
+        for kind in sorted(self.obstacle):
+            _check_kinds([kind])
+            blocks[kind] = _weight_vector(self.obstacle[kind], OBSTACLE_FEATURES,
+                                          f'obstacle weights of {kind!r}')
+        object.__setattr__(self, 'obstacle', MappingProxyType(blocks))
+        object.__setattr__(self, 'w_B', _weight_float(self.w_B, 'w_B'))
+        object.__setattr__(self, 'w_S', _weight_float(self.w_S, 'w_S'))
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def initial(cls, kinds=()):
+        """Return the paper's initial weights: w_D = 30 . 1, w_C = 10, w_E = 0."""
+        zeros = {kind: np.zeros(OBSTACLE_FEATURES) for kind in _check_kinds(kinds)}
+        return cls(w_D=np.full(N_JOINTS, W_D_INITIAL), w_C=W_C_INITIAL, obstacle=zeros)
+
+    @classmethod
+    def zeros(cls, kinds=()):
+        """Return all-zero weights (a zero feature vector) with blocks for ``kinds``."""
+        blocks = {kind: np.zeros(OBSTACLE_FEATURES) for kind in _check_kinds(kinds)}
+        return cls(w_D=np.zeros(N_JOINTS), w_C=0.0, obstacle=blocks)
+
+    def for_kinds(self, kinds):
+        """Return weights with a block for each of ``kinds``; missing ones are zeros.
+
+        Blocks of other kinds are kept, so learned preferences survive scenes without them.
+        """
+        blocks = dict(self.obstacle)
+        for kind in _check_kinds(kinds):
+            blocks.setdefault(kind, np.zeros(OBSTACLE_FEATURES))
+        return RewardWeights(self.w_D, self.w_C, blocks, self.w_B, self.w_S)
+
+    def obstacle_block(self, kind):
+        """Return the (4,) block of ``kind`` (zeros if absent) as a new array."""
+        block = self.obstacle.get(kind)
+        return np.zeros(OBSTACLE_FEATURES) if block is None else np.array(block)
+
+    # ------------------------------------------------------------------ flat vector
+    @staticmethod
+    def size(kinds):
+        """Return the length of ``vector(kinds)``: 7 + 1 + 4 len(kinds) + 2."""
+        return N_JOINTS + 1 + OBSTACLE_FEATURES * len(tuple(kinds)) + 2
+
+    def vector(self, kinds):
+        """Return the flat array [w_D (7), w_C, 4 per kind in the given order, w_B, w_S]."""
+        kinds = _check_kinds(kinds)
+        parts = [self.w_D, [self.w_C]]
+        parts += [self.obstacle_block(kind) for kind in kinds]
+        parts.append([self.w_B, self.w_S])
+        return np.concatenate(parts).astype(float)
+
+    @classmethod
+    def from_vector(cls, vec, kinds):
+        """Inverse of :meth:`vector` for the same ``kinds`` order."""
+        kinds = _check_kinds(kinds)
+        vec = _weight_vector(vec, cls.size(kinds), 'weight vector')
+        start = N_JOINTS + 1
+        blocks = {kind: vec[start + OBSTACLE_FEATURES * i:start + OBSTACLE_FEATURES * (i + 1)]
+                  for i, kind in enumerate(kinds)}
+        return cls(w_D=vec[:N_JOINTS], w_C=vec[N_JOINTS], obstacle=blocks,
+                   w_B=vec[-2], w_S=vec[-1])
+
+    @staticmethod
+    def lower_bounds(kinds):
+        """Return the lower corner of box C in the layout of ``vector(kinds)``."""
+        block = [W_E_MIN, W_DEV_MIN, W_DEV_MIN, W_DEV_MIN]
+        return np.concatenate([np.full(N_JOINTS + 1, W_MIN), np.tile(block, len(tuple(kinds))),
+                               [W_E_MIN, W_E_MIN]])
+
+    @staticmethod
+    def upper_bounds(kinds):
+        """Return the upper corner of box C in the layout of ``vector(kinds)``."""
+        return np.full(RewardWeights.size(kinds), W_MAX)
+
+    def project(self):
+        """Return these weights clipped into box C (for every kind they hold)."""
+        kinds = tuple(self.obstacle)
+        clipped = np.clip(self.vector(kinds), self.lower_bounds(kinds), self.upper_bounds(kinds))
+        return RewardWeights.from_vector(clipped, kinds)
+
+    def in_box(self):
+        """Return whether these weights lie inside box C."""
+        kinds = tuple(self.obstacle)
+        vec = self.vector(kinds)
+        return bool(np.all(vec >= self.lower_bounds(kinds)) and
+                    np.all(vec <= self.upper_bounds(kinds)))
+
+    # ------------------------------------------------------------------ arithmetic
+    def dot(self, other):
+        """Return the inner product with ``other`` (weights . features); missing kinds are 0."""
+        total = float(self.w_D @ other.w_D) + self.w_C * other.w_C
+        total += self.w_B * other.w_B + self.w_S * other.w_S
+        for kind, block in self.obstacle.items():
+            if kind in other.obstacle:
+                total += float(block @ other.obstacle[kind])
+        return total
+
+    def combine(self, other, scale=1.0):
+        """Return ``self + scale * other`` over the union of both kinds."""
+        kinds = tuple(sorted(set(self.obstacle) | set(other.obstacle)))
+        vec = self.vector(kinds) + scale * other.vector(kinds)
+        return RewardWeights.from_vector(vec, kinds)
+
+    def __eq__(self, other):
+        if not isinstance(other, RewardWeights):
+            return NotImplemented
+        kinds = tuple(sorted(set(self.obstacle) | set(other.obstacle)))
+        return (set(self.obstacle) == set(other.obstacle)
+                and np.array_equal(self.vector(kinds), other.vector(kinds)))
+
+    __hash__ = None
+
+    def __copy__(self):
+        return self  # immutable
+
+    def __deepcopy__(self, memo):
+        return self  # immutable (the read-only mapping itself cannot be deep-copied)
+
+    # ------------------------------------------------------------------ serialisation
+    def to_dict(self):
+        """Return plain floats and lists for YAML/JSON."""
+        return {'w_D': [float(v) for v in self.w_D], 'w_C': float(self.w_C),
+                'obstacle': {kind: [float(v) for v in block]
+                             for kind, block in self.obstacle.items()},
+                'w_B': float(self.w_B), 'w_S': float(self.w_S)}
+
+    @classmethod
+    def from_dict(cls, data):
+        """Build weights from :meth:`to_dict` output (validated)."""
+        if not isinstance(data, dict):
+            raise ValueError(f'reward weights must be a mapping, got {type(data).__name__}')
+        missing = [key for key in ('w_D', 'w_C') if key not in data]
+        if missing:
+            raise ValueError(f'reward weights are missing key(s) {missing}')
+        unknown = sorted(set(data) - {'w_D', 'w_C', 'obstacle', 'w_B', 'w_S'})
+        if unknown:
+            raise ValueError(f'reward weights have unknown key(s) {unknown}')
+        obstacle = data.get('obstacle') or {}
+        if not isinstance(obstacle, dict):
+            raise ValueError('reward weights: obstacle must be a mapping kind -> 4 numbers')
+        return cls(w_D=data['w_D'], w_C=data['w_C'], obstacle=obstacle,
+                   w_B=data.get('w_B', 0.0), w_S=data.get('w_S', 0.0))
+
+
+# ---------------------------------------------------------------------- input checks
+def check_trajectory(value, what, length=None):
+    """Return ``value`` as a new float array (T, 7), or raise ValueError naming ``what``."""
+    arr = np.array(value, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] != N_JOINTS:
+        raise ValueError(f'{what} must have shape (T, {N_JOINTS}), got {arr.shape}')
+    if arr.shape[0] < 2:
+        raise ValueError(f'{what} needs at least 2 samples, got {arr.shape[0]}')
+    if length is not None and arr.shape[0] != length:
+        raise ValueError(f'{what} has {arr.shape[0]} samples, expected {length}')
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f'{what} contains NaN or inf')
+    return arr
+
+
+def check_inputs(y, y_D, var_D):
+    """Validate y, y_D (T, 7) and var_D (T, 7, >= 0); return new float arrays."""
+    y = check_trajectory(y, 'y')
+    y_D = check_trajectory(y_D, 'y_D', y.shape[0])
+    var_D = check_trajectory(var_D, 'var_D', y.shape[0])
+    if np.any(var_D < 0.0):
+        raise ValueError('var_D must be non-negative')
+    return y, y_D, var_D
+
+
+# ---------------------------------------------------------------------- per-step pieces
+def imitation_scale(var_D):
+    """Return ``exp(-sigma^2)`` (T, 7) for variances ``var_D`` (T, 7)."""
+    return np.exp(-np.asarray(var_D, dtype=float))
+
+
+def obstacle_step_features(tool, tool_D, center, radius):
+    """Per-step features of one obstacle, before the sum over t.
+
+    Parameters
+    ----------
+    tool, tool_D : ndarray, shape (T, 3)
+        Tool points E(y(t)) and E(y_D(t)).
+    center : ndarray, shape (3,)
+    radius : float
+
+    Returns
+    -------
+    ndarray, shape (T, 4)
+        ``[||r||, (E - E_D)^T] exp(-||r||^2 / d_k)``, i.e. minus the paper's bracket (the
+        minus of ``f_E`` moved in), so that summing over t gives phi_O,k.
+    """
+    r = tool - center
+    dist2 = np.einsum('ti,ti->t', r, r)
+    decay = np.exp(-dist2 / radius)
+    out = np.empty((tool.shape[0], OBSTACLE_FEATURES))
+    out[:, 0] = np.sqrt(dist2) * decay
+    out[:, 1:] = (tool - tool_D) * decay[:, None]
+    return out
+
+
+def border_step_features(tool, table):
+    """Return ``-sum_i exp(-||E - B_i||^2 / d_min)`` per step, shape (T,)."""
+    diff = tool[:, None, :] - table.border_points[None, :, :]
+    return -np.exp(-np.einsum('tbi,tbi->tb', diff, diff) / table.d_min).sum(axis=1)
+
+
+def surface_step_features(tool, table):
+    """Return ``-h(t)^2`` per step, h the tool height above the table plane, shape (T,)."""
+    return -(tool[:, 2] - table.surface_height) ** 2
+
+
+def features(y, y_D, var_D, scene, kin):
+    """Return the feature vector phi(y) in the layout of :class:`RewardWeights`.
+
+    Parameters
+    ----------
+    y : array_like, shape (T, 7)
+        Trajectory to score (joint angles, rad).
+    y_D : array_like, shape (T, 7)
+        Imitation mean.
+    var_D : array_like, shape (T, 7)
+        Imitation variance sigma_i^2(t) (>= 0).
+    scene : Scene
+    kin : ArmKinematics
+        Provides ``fk`` (tool point E).
+
+    Returns
+    -------
+    RewardWeights
+        phi with an obstacle block for every kind of the scene (sum over its obstacles).
+    """
+    y, y_D, var_D = check_inputs(y, y_D, var_D)
+    tool = kin.fk(np.concatenate([y, y_D]))
+    tool, tool_D = tool[:y.shape[0]], tool[y.shape[0]:]
+    return _features_from_tool(y, y_D, var_D, tool, tool_D, scene)
+
+
+def _features_from_tool(y, y_D, var_D, tool, tool_D, scene):
+    phi_D = -np.sum((y - y_D) ** 2 * imitation_scale(var_D), axis=0)
+    phi_C = -float(np.sum(np.diff(y, axis=0) ** 2))
+    blocks = {kind: np.zeros(OBSTACLE_FEATURES) for kind in scene.obstacle_kinds()}
+    for obstacle in scene.obstacles:
+        blocks[obstacle.kind] = blocks[obstacle.kind] + obstacle_step_features(
+            tool, tool_D, obstacle.center, obstacle.radius).sum(axis=0)
+    phi_B = float(border_step_features(tool, scene.table).sum())
+    phi_S = float(surface_step_features(tool, scene.table).sum())
+    return RewardWeights(w_D=phi_D, w_C=phi_C, obstacle=blocks, w_B=phi_B, w_S=phi_S)
+
+
+def reward(y, y_D, var_D, scene, weights, kin):
+    """Return ``f(y) = weights . features(y, ...)`` (float; larger is better)."""
+    return weights.dot(features(y, y_D, var_D, scene, kin))
+
+
+# ---------------------------------------------------------------------- optimiser pieces
+@dataclass(frozen=True)
+class ResponseModel:
+    """The task-space response reward terms of one scene and weights, ready for optimisation.
+
+    The per-step cost ``c_t(E) = -(sum_k w_O,k . phi_O,k,t + w_B phi_B,t + w_S phi_S,t)`` (the
+    negative response reward at one sample, to be minimised) as a function of the tool point
+    E (3,), given the imitation tool point E_D(t). Built by :func:`response_model`.
+    """
+
+    centers: np.ndarray        # (K, 3) obstacles with a non-zero weight block
+    radii: np.ndarray          # (K,)
+    w_dist: np.ndarray         # (K,)
+    w_dev: np.ndarray          # (K, 3)
+    borders: np.ndarray        # (2, 3)
+    d_min: float
+    w_B: float
+    surface_height: float
+    w_S: float
+
+    @property
+    def active(self):
+        """Return whether any response term has a non-zero weight."""
+        return bool(self.centers.shape[0] or self.w_B != 0.0 or self.w_S != 0.0)
+
+    def cost(self, tool, tool_D):
+        """Return c_t for tool points (T, 3) given E_D (T, 3): shape (T,)."""
+        return self.evaluate(tool, tool_D, derivatives=False)[0]
+
+    def evaluate(self, tool, tool_D, derivatives=True):
+        """Return c_t (T,) and, if ``derivatives``, its gradient (T, 3) and Hessian (T, 3, 3)."""
+        n = tool.shape[0]
+        cost = np.zeros(n)
+        grad = np.zeros((n, 3)) if derivatives else None
+        hess = np.zeros((n, 3, 3)) if derivatives else None
+        eye = np.eye(3)
+        for k in range(self.centers.shape[0]):
+            self._add_obstacle(k, tool, tool_D, cost, grad, hess, eye)
+        if self.w_B != 0.0:
+            for border in self.borders:
+                self._add_gaussian(self.w_B, tool - border, self.d_min, cost, grad, hess, eye)
+        if self.w_S != 0.0:
+            height = tool[:, 2] - self.surface_height
+            cost += self.w_S * height ** 2
+            if derivatives:
+                grad[:, 2] += 2.0 * self.w_S * height
+                hess[:, 2, 2] += 2.0 * self.w_S
+        return cost, grad, hess
+
+    def _add_gaussian(self, weight, r, scale, cost, grad, hess, eye):
+        """Add ``weight exp(-||r||^2 / scale)`` and its derivatives in place."""
+        gauss = np.exp(-np.einsum('ti,ti->t', r, r) / scale)
+        cost += weight * gauss
+        if grad is not None:
+            grad += weight * (-2.0 / scale) * gauss[:, None] * r
+            outer = np.einsum('ti,tj->tij', r, r)
+            hess += weight * gauss[:, None, None] * (4.0 / scale ** 2 * outer - 2.0 / scale * eye)
+
+    def _add_obstacle(self, k, tool, tool_D, cost, grad, hess, eye):
+        """Add ``-(w_dist ||r|| + w_dev . (E - E_D)) exp(-||r||^2 / d)`` and derivatives."""
+        r = tool - self.centers[k]
+        scale = self.radii[k]
+        dist = np.sqrt(np.einsum('ti,ti->t', r, r))
+        gauss = np.exp(-dist ** 2 / scale)
+        amp = self.w_dist[k] * dist + (tool - tool_D) @ self.w_dev[k]
+        cost -= amp * gauss
+        if grad is None:
+            return
+        safe = np.maximum(dist, 1e-9)[:, None]
+        unit = r / safe
+        d_amp = self.w_dist[k] * unit + self.w_dev[k]
+        d_gauss = (-2.0 / scale) * gauss[:, None] * r
+        grad -= d_amp * gauss[:, None] + amp[:, None] * d_gauss
+        outer_r = np.einsum('ti,tj->tij', r, r)
+        h_gauss = gauss[:, None, None] * (4.0 / scale ** 2 * outer_r - 2.0 / scale * eye)
+        h_amp = self.w_dist[k] * (eye - np.einsum('ti,tj->tij', unit, unit)) / safe[:, :, None]
+        cross = np.einsum('ti,tj->tij', d_amp, d_gauss)
+        hess -= (amp[:, None, None] * h_gauss + cross + np.swapaxes(cross, 1, 2)
+                 + gauss[:, None, None] * h_amp)
+
+
+def response_model(scene, weights):
+    """Return the :class:`ResponseModel` of ``scene`` under ``weights``.
+
+    Obstacles whose kind has an all-zero weight block are left out (they cost nothing).
+    """
+    keep = [o for o in scene.obstacles if np.any(weights.obstacle_block(o.kind) != 0.0)]
+    blocks = np.array([weights.obstacle_block(o.kind) for o in keep]).reshape(-1, 4)
+    return ResponseModel(
+        centers=np.array([o.center for o in keep], dtype=float).reshape(-1, 3),
+        radii=np.array([o.radius for o in keep], dtype=float),
+        w_dist=blocks[:, 0].copy(), w_dev=blocks[:, 1:].copy(),
+        borders=scene.table.border_points, d_min=scene.table.d_min, w_B=float(weights.w_B),
+        surface_height=scene.table.surface_height, w_S=float(weights.w_S))
+
+
+def reward_and_gradient(y, y_D, var_D, scene, weights, kin):
+    """Return f(y) and its exact gradient df/dy, shape (T, 7) (E_D held fixed).
+
+    Parameters
+    ----------
+    y, y_D, var_D : array_like, shape (T, 7)
+    scene : Scene
+    weights : RewardWeights
+    kin : ArmKinematics
+
+    Returns
+    -------
+    value : float
+    grad : ndarray, shape (T, 7)
+    """
+    y, y_D, var_D = check_inputs(y, y_D, var_D)
+    w_D = weights.w_D * imitation_scale(var_D)
+    dev = y - y_D
+    value = -float(np.sum(w_D * dev ** 2))
+    grad = -2.0 * w_D * dev
+    step = np.diff(y, axis=0)
+    value -= weights.w_C * float(np.sum(step ** 2))
+    grad[1:] -= 2.0 * weights.w_C * step
+    grad[:-1] += 2.0 * weights.w_C * step
+    model = response_model(scene, weights)
+    if model.active:
+        tool, jac = kin.fk_and_jacobian(y)
+        tool_D = kin.fk(y_D)
+        cost, grad_e, _ = model.evaluate(tool, tool_D)
+        value -= float(cost.sum())
+        grad -= np.einsum('ti,tij->tj', grad_e, jac)
+    return value, grad

@@ -1,0 +1,15 @@
+# The paper's second scenario: the left arm carries a knife across the table; a duck toy stands
+# on the demonstrated path. Base frame, metres; joint angles in rad in the order left_s0, s1,
+# e0, e1, w0, w1, w2.
+description: Knife carried past a duck toy
+scene:
+  manipulated: knife
+  table: {surface_height: -0.1, borders: [[0.0, 0.8, 0.0], [0.0, -0.8, 0.0]], d_min: 0.1}
+  obstacles:
+    - {kind: duck, center: [0.7, 0.32, -0.04], radius: 0.11}
+task:
+  # tool at (0.70, 0.60, -0.07), 3 cm above the table
+  start: [-0.2644, -0.2667, -0.0566, 0.955, 0.0706, 0.8841, 0.0]
+  # tool at (0.70, 0.05, -0.07)
+  goal: [-0.9805, -0.3756, -0.1992, 1.2456, 0.2805, 0.7274, 0.0]
+  duration: 10.0

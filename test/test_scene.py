@@ -1,0 +1,107 @@
+"""Scenes: validation, YAML round trips and the two shipped scenarios."""
+
+import numpy as np
+import pytest
+import yaml
+
+from coadapt_ros.scene import load_scenario, Obstacle, Scene, scenario_path, Table
+
+SHIPPED = ('leaking_bottle_bowl', 'knife_duck')
+
+
+def test_obstacle_is_validated_and_immutable():
+    center = np.array([0.7, 0.3, -0.05])
+    obstacle = Obstacle(center, 0.1, 'bowl')
+    center[0] = 5.0
+    assert obstacle.center[0] == 0.7  # copied, not aliased
+    with pytest.raises(ValueError):
+        obstacle.center[0] = 1.0  # read-only
+    for bad_radius in (0.0, -0.1, 1.5, float('nan')):
+        with pytest.raises(ValueError, match='radius'):
+            Obstacle(center, bad_radius, 'bowl')
+    with pytest.raises(ValueError, match='NaN'):
+        Obstacle([0.7, np.nan, 0.0], 0.1, 'bowl')
+    with pytest.raises(ValueError, match='shape'):
+        Obstacle([0.7, 0.3], 0.1, 'bowl')
+    with pytest.raises(ValueError, match='kind'):
+        Obstacle(center, 0.1, '')
+
+
+def test_table_defaults_are_the_papers():
+    table = Table()
+    assert table.surface_height == -0.1
+    np.testing.assert_array_equal(table.border_points, [[0, 0.8, 0], [0, -0.8, 0]])
+    assert table.d_min == 0.1
+    with pytest.raises(ValueError, match='d_min'):
+        Table(d_min=0.0)
+    with pytest.raises(ValueError, match='borders'):
+        Table(borders=((0, 0.8, 0),))
+
+
+def test_scene_kinds_copy_and_round_trip():
+    scene = Scene(obstacles=(Obstacle([0.7, 0.3, 0.0], 0.1, 'duck'),
+                             Obstacle([0.8, 0.2, 0.0], 0.12, 'bowl'),
+                             Obstacle([0.6, 0.1, 0.0], 0.1, 'bowl')), manipulated='knife')
+    assert scene.obstacle_kinds() == ('bowl', 'duck')
+    assert Scene.from_dict(scene.to_dict()) == scene
+    assert Scene.from_dict(yaml.safe_load(yaml.safe_dump(scene.to_dict()))) == scene
+    empty = scene.with_obstacles(())
+    assert empty.obstacles == () and empty.manipulated == 'knife'
+    assert len(scene.obstacles) == 3  # the original is unchanged
+    centers, radii = scene.obstacle_arrays()
+    assert centers.shape == (3, 3) and radii.tolist() == [0.1, 0.12, 0.1]
+    with pytest.raises(ValueError, match='Obstacle'):
+        Scene(obstacles=({'kind': 'bowl'},))
+
+
+def test_from_yaml_reports_bad_files(tmp_path):
+    path = tmp_path / 'scene.yaml'
+    path.write_text('manipulated: knife\n')
+    with pytest.raises(ValueError, match='missing'):
+        Scene.from_yaml(path)
+    path.write_text('manipulated: knife\nobstacles:\n  - {kind: bowl, center: [0, 0, 0], '
+                    'radius: 2.0}\n')
+    with pytest.raises(ValueError, match='obstacle 0.*radius'):
+        Scene.from_yaml(path)
+    path.write_text('manipulated: knife\nobstacles:\n  - {kind: bowl, center: [0, .nan, 0], '
+                    'radius: 0.1}\n')
+    with pytest.raises(ValueError, match='NaN'):
+        Scene.from_yaml(path)
+    path.write_text('manipulated: knife\nobstacles: []\ncolour: red\n')
+    with pytest.raises(ValueError, match='unknown'):
+        Scene.from_yaml(path)
+    path.write_text('manipulated: [unclosed\n')
+    with pytest.raises(ValueError, match='YAML'):
+        Scene.from_yaml(path)
+    with pytest.raises(ValueError, match='not found'):
+        Scene.from_yaml(tmp_path / 'absent.yaml')
+    path.write_text('manipulated: knife\nobstacles:\n  - {kind: duck, center: [0.7, 0.3, 0], '
+                    'radius: 0.1}\n')
+    assert Scene.from_yaml(path).obstacle_kinds() == ('duck',)
+
+
+@pytest.mark.parametrize('name', SHIPPED)
+def test_shipped_scenarios_load_and_are_table_top_transfers(name, kin):
+    scene, start, goal = load_scenario(name)
+    assert scene.obstacles and start.shape == (7,) and goal.shape == (7,)
+    assert kin.within_limits(start) and kin.within_limits(goal)
+    tool_start, tool_goal = kin.fk(start), kin.fk(goal)
+    assert 0.6 <= tool_start[0] <= 0.9 and 0.4 <= tool_start[1] <= 0.65
+    assert abs(tool_goal[1]) < 0.1
+    for tool in (tool_start, tool_goal):
+        assert -0.1 < tool[2] < -0.05  # just above the table
+        for obstacle in scene.obstacles:
+            assert np.linalg.norm(tool - obstacle.center) > obstacle.radius
+    assert Scene.from_yaml(scenario_path(name)) == scene
+    assert load_scenario(scenario_path(name))[0] == scene
+
+
+def test_scenario_errors_name_the_problem(tmp_path):
+    path = tmp_path / 'bad.yaml'
+    path.write_text('scene: {manipulated: knife, obstacles: []}\ntask: {start: [0, 0, 0]}\n')
+    with pytest.raises(ValueError, match='goal'):
+        load_scenario(path)
+    path.write_text('scene: {manipulated: knife, obstacles: []}\n'
+                    'task: {start: [0, 0, 0], goal: [0, 0, 0, 0, 0, 0, 0]}\n')
+    with pytest.raises(ValueError, match='start'):
+        load_scenario(path)
