@@ -1,0 +1,208 @@
+"""Feedback node: checks a user's corrected trajectory and hands it on at the model's length.
+
+Topics and services (relative names)
+------------------------------------
+- in ``feedback/trajectory`` (trajectory_msgs/JointTrajectory, reliable): a correction of any
+  length and timing; the 7 joints in any order. Times must increase strictly, or all be zero
+  (then the points count as evenly spaced over ``duration``).
+- in ``joint_states`` (sensor_msgs/JointState): recorded between ``feedback/start`` and
+  ``feedback/stop`` (std_srvs/Trigger), the kinesthetic way of giving feedback; the rest at both
+  ends is trimmed.
+- out ``feedback/accepted`` (JointTrajectory, reliable, volatile so a restarted learner never
+  learns the same correction twice): ``n_steps`` points evenly spaced in time.
+- out ``feedback/status`` (std_msgs/String JSON): ``accepted``, ``rejected``, ``recording``.
+"""
+
+import sys
+import threading
+
+import numpy as np
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from coadapt_ros.demonstrations import trim_rest
+from coadapt_ros.kinematics import ArmKinematics
+from coadapt_ros.nodes import conversions, qos
+from coadapt_ros.nodes.contract_node import ContractNode
+
+
+def resample_in_time(times, positions, n_steps):
+    """Interpolate a trajectory linearly at ``n_steps`` evenly spaced times.
+
+    Parameters
+    ----------
+    times : ndarray, shape (N,)
+        Strictly increasing sample times (s), N >= 2.
+    positions : ndarray, shape (N, J)
+        Joint positions at those times.
+    n_steps : int
+        Number of output points, >= 2.
+
+    Returns
+    -------
+    new_times : ndarray, shape (n_steps,)
+        From ``times[0]`` to ``times[-1]``.
+    new_positions : ndarray, shape (n_steps, J)
+    """
+    new_times = np.linspace(times[0], times[-1], n_steps)
+    columns = [np.interp(new_times, times, positions[:, j]) for j in range(positions.shape[1])]
+    return new_times, np.stack(columns, axis=1)
+
+
+def check_limits(kin, positions, tolerance):
+    """Raise ValueError naming the first point and joints outside ``kin``'s limits.
+
+    Parameters
+    ----------
+    kin : ArmKinematics
+    positions : ndarray, shape (N, 7)
+    tolerance : float
+        Allowed excess (rad) over each limit.
+    """
+    outside = (positions < kin.lower - tolerance) | (positions > kin.upper + tolerance)
+    if np.any(outside):
+        point = int(np.argmax(outside.any(axis=1)))
+        joints = [kin.joint_names[j] for j in np.flatnonzero(outside[point])]
+        raise ValueError(f'point {point} is outside the joint limits at {", ".join(joints)}')
+
+
+class FeedbackNode(ContractNode):
+    """Validate, trim and resample user feedback; publish it on ``feedback/accepted``."""
+
+    def __init__(self, **kwargs):
+        super().__init__('feedback_node', **kwargs)
+        self._declare_parameters()
+        self._kin = ArmKinematics.baxter_left()
+        self._lock = threading.Lock()
+        self._recording = None   # list of (time, positions) while capturing, else None
+        self._accepted_pub = self.publisher(JointTrajectory, 'feedback/accepted')
+        self._status_pub = self.publisher(String, 'feedback/status')
+        self.subscription(JointTrajectory, 'feedback/trajectory', self._on_trajectory)
+        self.subscription(JointState, 'joint_states', self._on_joint_state)
+        self.create_service(Trigger, 'feedback/start', self._on_start)
+        self.create_service(Trigger, 'feedback/stop', self._on_stop)
+
+    def _declare_parameters(self):
+        declare = qos.declare
+        declare(self, 'n_steps', 200,
+                'points T of an accepted feedback trajectory (the ProMP length)',
+                value_range=(2, 10000))
+        declare(self, 'duration', 10.0, 'duration (s) given to feedback whose times are all zero',
+                value_range=(0.01, 3600.0))
+        declare(self, 'limit_tolerance', 1e-3, 'allowed excess over the joint limits (rad)',
+                value_range=(0.0, 0.5))
+        declare(self, 'rest_speed', 0.02,
+                'joint speed (rad/s) under which the ends of a capture count as rest and are '
+                'trimmed', value_range=(0.0, 10.0))
+        declare(self, 'max_capture_samples', 60000,
+                'most joint_states samples one capture keeps (10 min at 100 Hz)',
+                value_range=(10, 10_000_000))
+
+    # ------------------------------------------------------------------ feedback trajectory
+    def _on_trajectory(self, msg):
+        try:
+            times, positions = self._parse(msg)
+            self._accept(times, positions, 'feedback/trajectory')
+        except ValueError as error:
+            self._reject(f'feedback/trajectory: {error}')
+
+    def _parse(self, msg):
+        names = self._kin.joint_names
+        times, positions = conversions.trajectory_from_msg(msg, names, min_points=2,
+                                                           increasing_time=False)
+        if np.all(times == 0.0):  # untimed: evenly spaced over the nominal duration
+            times = np.linspace(0.0, self.get_parameter('duration').value, len(times))
+        else:
+            conversions.trajectory_from_msg(msg, names, increasing_time=True)  # explains why
+        return times, positions
+
+    def _accept(self, times, positions, source):
+        check_limits(self._kin, positions, self.get_parameter('limit_tolerance').value)
+        times, positions = resample_in_time(times, positions,
+                                            self.get_parameter('n_steps').value)
+        positions = self._kin.clip(positions)  # within tolerance: snap onto the limits
+        self._accepted_pub.publish(conversions.trajectory_msg(
+            positions, self._kin.joint_names, times=times - times[0], frame_id='base',
+            stamp=self.get_clock().now().to_msg()))
+        report = dict(status='accepted', source=source, points=int(positions.shape[0]),
+                      duration=float(times[-1] - times[0]))
+        self._status_pub.publish(conversions.json_msg(report))
+        self.get_logger().info(f'accepted feedback from {source}')
+        return report
+
+    # ------------------------------------------------------------------ kinesthetic capture
+    def _on_joint_state(self, msg):
+        with self._lock:
+            if self._recording is None:
+                return
+            if len(self._recording) >= self.get_parameter('max_capture_samples').value:
+                return
+        try:
+            q = conversions.joint_state_positions(msg, self._kin.joint_names)
+        except ValueError as error:
+            self._reject(f'joint_states: {error}')
+            return
+        stamp = conversions.duration_to_seconds(msg.header.stamp)
+        if stamp == 0.0:  # unstamped: the time it arrived
+            stamp = self.get_clock().now().nanoseconds * 1e-9
+        with self._lock:
+            if self._recording is not None:
+                self._recording.append((stamp, q))
+
+    def _on_start(self, request, response):
+        with self._lock:
+            restarted = self._recording is not None
+            self._recording = []
+        response.success = True
+        response.message = 'recording joint_states' + (' (restarted)' if restarted else '')
+        self._status_pub.publish(conversions.status_msg('recording'))
+        return response
+
+    def _on_stop(self, request, response):
+        with self._lock:
+            samples, self._recording = self._recording, None
+        try:
+            if samples is None:
+                raise ValueError('not recording: call feedback/start first')
+            report = self._accept(*self._captured(samples), 'kinesthetic capture')
+            response.success, response.message = True, conversions.to_json(report)
+        except ValueError as error:
+            response.success = False
+            response.message = conversions.to_json(self._reject(f'capture: {error}'))
+        return response
+
+    def _captured(self, samples):
+        """Return times and positions of a capture with the rest at both ends trimmed."""
+        if len(samples) < 2:
+            raise ValueError(f'only {len(samples)} joint_states samples were recorded')
+        times = np.array([s[0] for s in samples])
+        positions = np.array([s[1] for s in samples])
+        order = np.argsort(times, kind='stable')
+        times, positions = times[order], positions[order]
+        keep = np.concatenate([[True], np.diff(times) > 0.0])  # drop repeated stamps
+        times, positions = times[keep], positions[keep]
+        if len(times) < 2:
+            raise ValueError('the recorded joint_states all have the same stamp')
+        times, positions = trim_rest(times, positions,
+                                     speed_threshold=self.get_parameter('rest_speed').value)
+        if len(times) < 2:
+            raise ValueError('the arm did not move during the capture')
+        return times, positions
+
+    # ------------------------------------------------------------------ output
+    def _reject(self, reason):
+        report = dict(status='rejected', reason=reason)
+        self._status_pub.publish(conversions.json_msg(report))
+        self.get_logger().warning(reason)
+        return report
+
+
+def main(args=None):
+    """Run the feedback node until Ctrl-C; return the exit status."""
+    return qos.run_node(FeedbackNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

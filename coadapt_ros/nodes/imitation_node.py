@@ -1,0 +1,195 @@
+"""Imitation node: a ProMP learned from demonstrations, conditioned on each task request.
+
+Topics (relative names)
+-----------------------
+- in ``task/request`` (trajectory_msgs/JointTrajectory, reliable): the 7 joint names and exactly
+  two points, start and goal.
+- in ``scene/obstacles`` (visualization_msgs/MarkerArray, latched): only used to refuse a start
+  or goal whose tool point lies inside an obstacle.
+- out ``imitation/trajectory`` (JointTrajectory, latched): the conditioned mean, ``n_steps``
+  points over ``duration`` seconds.
+- out ``imitation/std`` (JointTrajectory, latched): same names, times and header stamp; the
+  per-joint standard deviation sigma_j(t) in ``positions``.
+- out ``imitation/status`` (std_msgs/String JSON, latched): ``ok``, ``rejected`` or ``error``
+  with a reason.
+"""
+
+import sys
+
+import numpy as np
+from rcl_interfaces.msg import SetParametersResult
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from coadapt_ros.demonstrations import default_demonstrations_dir, load_demonstrations
+from coadapt_ros.kinematics import ArmKinematics
+from coadapt_ros.nodes import conversions, qos
+from coadapt_ros.nodes.contract_node import ContractNode
+from coadapt_ros.promp import ProMP
+from coadapt_ros.scene import Table
+
+SHIPPED = 'shipped'
+
+
+def expand_sources(entries):
+    """Return the demonstration paths named by a ``demonstrations`` parameter value.
+
+    Parameters
+    ----------
+    entries : sequence of str
+        Paths of rosbag2 folders, Baxter CSV files or folders of them; the word ``shipped``
+        stands for the demonstrations that ship with the package; empty strings are ignored.
+
+    Returns
+    -------
+    list of str
+        The paths, ``shipped`` expanded; the shipped set when nothing else is named.
+    """
+    paths = [str(e).strip() for e in entries if str(e).strip()]
+    if not paths:
+        paths = [SHIPPED]
+    return [str(default_demonstrations_dir()) if p == SHIPPED else p for p in paths]
+
+
+def check_endpoints(kin, table, obstacles, start, goal):
+    """Raise ValueError when a start or goal configuration is unusable.
+
+    Parameters
+    ----------
+    kin : ArmKinematics
+        The arm.
+    table : Table
+        Its ``surface_height`` (m) bounds the tool point from below.
+    obstacles : sequence of Obstacle
+        Spheres the tool point must not be inside.
+    start, goal : ndarray, shape (7,)
+        Joint states (rad) in the arm's joint order.
+    """
+    for name, q in (('start', start), ('goal', goal)):
+        if not kin.within_limits(q):
+            outside = [kin.joint_names[j] for j in range(kin.n_joints)
+                       if not kin.lower[j] <= q[j] <= kin.upper[j]]
+            raise ValueError(f'{name} is outside the joint limits at {", ".join(outside)}')
+        tool = kin.fk(q)
+        if tool[2] < table.surface_height:
+            raise ValueError(f'{name} puts the tool {table.surface_height - tool[2]:.3f} m '
+                             f'below the table surface (z = {table.surface_height:.3f} m)')
+        for obstacle in obstacles:
+            depth = obstacle.radius - float(np.linalg.norm(tool - obstacle.center))
+            if depth > 0.0:
+                raise ValueError(f'{name} puts the tool inside the {obstacle.kind} obstacle at '
+                                 f'{np.round(obstacle.center, 3).tolist()} ({depth:.3f} m deep)')
+
+
+class ImitationNode(ContractNode):
+    """Learn a ProMP at start and publish its conditioned mean and std for each request."""
+
+    def __init__(self, **kwargs):
+        super().__init__('imitation_node', **kwargs)
+        self._declare_parameters()
+        self._kin = ArmKinematics.baxter_left(tool_offset=tuple(self._tool_offset))
+        self._table = Table()
+        self._tracker = conversions.ObstacleTracker()
+        self._status_pub = self.publisher(String, 'imitation/status')
+        self._trajectory_pub = self.publisher(JointTrajectory, 'imitation/trajectory')
+        self._std_pub = self.publisher(JointTrajectory, 'imitation/std')
+        self._model, self._model_error = self._learn()
+        self.subscription(MarkerArray, 'scene/obstacles', self._on_obstacles)
+        self.subscription(JointTrajectory, 'task/request', self._on_request)
+
+    # ------------------------------------------------------------------ setup
+    def _declare_parameters(self):
+        declare = qos.declare
+        self._sources = declare(
+            self, 'demonstrations', [SHIPPED],
+            'rosbag2 folders of joint_states, Baxter joint-recorder CSV files, or folders of '
+            f'them; "{SHIPPED}" stands for the demonstrations installed with the package',
+            read_only=True)
+        self._n_basis = declare(self, 'n_basis', 10, 'Gaussian basis functions per joint',
+                                value_range=(2, 100), read_only=True)
+        self._n_steps = declare(self, 'n_steps', 200, 'points T of the published trajectories',
+                                value_range=(2, 10000), read_only=True)
+        self._duration = declare(self, 'duration', 10.0,
+                                 'time_from_start of the last published point (s)',
+                                 value_range=(0.01, 3600.0))
+        self._noise = declare(self, 'condition_noise', 1e-6,
+                              'observation noise variance of start and goal (rad^2)',
+                              value_range=(1e-12, 1.0))
+        self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
+                                    'tool point in the left_gripper frame (m), 3 numbers',
+                                    read_only=True)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def _on_set_parameters(self, params):
+        for param in params:
+            if param.name == 'duration':
+                self._duration = float(param.value)
+            elif param.name == 'condition_noise':
+                self._noise = float(param.value)
+        return SetParametersResult(successful=True)
+
+    def _learn(self):
+        """Fit the ProMP; on failure keep running and refuse requests with the reason."""
+        try:
+            paths = expand_sources(self._sources)
+            demos = load_demonstrations(paths)
+            model = ProMP(n_basis=self._n_basis, n_steps=self._n_steps).fit(demos)
+        except (ValueError, OSError) as error:
+            reason = f'cannot learn from the demonstrations: {error}'
+            self._report('error', reason)
+            return None, reason
+        self._report('ready', None, demonstrations=len(demos), sources=paths)
+        return model, None
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_obstacles(self, msg):
+        try:
+            self._tracker.apply(msg)
+        except ValueError as error:
+            self._report('rejected', f'scene/obstacles: {error}')
+
+    def _on_request(self, msg):
+        if self._model is None:
+            self._report('error', self._model_error)
+            return
+        try:
+            start, goal = self._parse_request(msg)
+            conditioned = self._model.condition(start, goal, noise=self._noise)
+            mean = conditioned.mean()
+            std = np.sqrt(np.clip(conditioned.variance(), 0.0, None))
+        except ValueError as error:
+            self._report('rejected', f'task/request: {error}')
+            return
+        times = np.linspace(0.0, self._duration, mean.shape[0])
+        stamp = self.get_clock().now().to_msg()
+        names = self._kin.joint_names
+        self._trajectory_pub.publish(conversions.trajectory_msg(
+            mean, names, times=times, frame_id='base', stamp=stamp))
+        self._std_pub.publish(conversions.std_msg(
+            std, names, times=times, frame_id='base', stamp=stamp))
+        self._report('ok', None, stamp=conversions.duration_to_seconds(stamp),
+                     max_std=float(std.max()))
+
+    def _parse_request(self, msg):
+        start, goal = conversions.start_goal_from_msg(msg, self._kin.joint_names)
+        check_endpoints(self._kin, self._table, self._tracker.obstacles, start, goal)
+        return start, goal
+
+    # ------------------------------------------------------------------ output
+    def _report(self, status, reason, **extra):
+        report = dict(status=status, reason=reason, **extra)
+        self._status_pub.publish(conversions.json_msg(report))
+        if status in ('rejected', 'error'):
+            self.get_logger().warning(reason)
+        else:
+            self.get_logger().info(f'{status}: {conversions.to_json(extra)}')
+
+
+def main(args=None):
+    """Run the imitation node until Ctrl-C; return the exit status."""
+    return qos.run_node(ImitationNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

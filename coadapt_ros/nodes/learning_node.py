@@ -1,0 +1,213 @@
+"""Learning node: co-active weight updates from accepted feedback, persisted and republished.
+
+Topics and services (relative names)
+------------------------------------
+- in ``feedback/accepted`` (JointTrajectory): a correction of the latest adapted trajectory.
+- in ``adaptation/trajectory`` (JointTrajectory, latched): what the feedback corrects; its
+  header stamp names the imitation it was adapted from.
+- in ``imitation/trajectory`` + ``imitation/std`` (latched), ``scene/obstacles`` (latched),
+  ``task/context`` (latched): the rest of what the update needs. The scene and context are
+  the ones current when the adapted trajectory arrived.
+- out ``reward/weights`` (std_msgs/String JSON of the whole weight table, latched),
+  ``learning/error`` (std_msgs/Float64), ``learning/status`` (std_msgs/String JSON).
+- service ``learning/reset`` (std_srvs/Trigger): back to the initial weights.
+
+The weights live in ``weights_file`` (default ``$ROS_HOME/coadapt_ros/weights.yaml``, ROS_HOME
+defaulting to ``~/.ros``), written atomically by the core's WeightStore; on start the node
+reloads and republishes them. A broken file is reported and left untouched: the node then
+refuses feedback until the file is fixed or ``learning/reset`` replaces it.
+"""
+
+import functools
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+from std_msgs.msg import Float64, String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from coadapt_ros.kinematics import ArmKinematics
+from coadapt_ros.learning import CoactiveLearner, WeightStore
+from coadapt_ros.nodes import conversions, qos
+from coadapt_ros.nodes.contract_node import ContractNode
+from coadapt_ros.scene import Scene, Table
+
+#: How many imitation stamps are remembered for pairing with an adapted trajectory.
+IMITATIONS_KEPT = 8
+
+
+def default_weights_file():
+    """Return ``$ROS_HOME/coadapt_ros/weights.yaml`` (ROS_HOME defaults to ``~/.ros``)."""
+    ros_home = os.environ.get('ROS_HOME') or os.path.join('~', '.ros')
+    return Path(ros_home).expanduser() / 'coadapt_ros' / 'weights.yaml'
+
+
+def _stamp_key(header):
+    return (header.stamp.sec, header.stamp.nanosec)
+
+
+class LearningNode(ContractNode):
+    """Pair feedback with what it corrects, update the weights, persist and publish them."""
+
+    def __init__(self, **kwargs):
+        super().__init__('learning_node', **kwargs)
+        self._declare_parameters()
+        self._kin = ArmKinematics.baxter_left(tool_offset=tuple(self._tool_offset))
+        self._table = Table()
+        self._tracker = conversions.ObstacleTracker()
+        self._context = ''
+        self._imitations = {}    # stamp -> {'trajectory': msg, 'std': msg}
+        self._adapted = None     # dict(msg=..., scene=...) of the latest adapted trajectory
+        self._weights_pub = self.publisher(String, 'reward/weights')
+        self._error_pub = self.publisher(Float64, 'learning/error')
+        self._status_pub = self.publisher(String, 'learning/status')
+        self._path = Path(self._weights_file).expanduser() if self._weights_file else \
+            default_weights_file()
+        self._store, self._learner, self._broken = self._open_store()
+        self.subscription(MarkerArray, 'scene/obstacles', self._on_obstacles)
+        self.subscription(String, 'task/context', self._on_context)
+        for part in ('trajectory', 'std'):
+            self.subscription(JointTrajectory, f'imitation/{part}',
+                              functools.partial(self._on_imitation, part))
+        self.subscription(JointTrajectory, 'adaptation/trajectory', self._on_adapted)
+        self.subscription(JointTrajectory, 'feedback/accepted', self._on_feedback)
+        self.create_service(Trigger, 'learning/reset', self._on_reset)
+
+    def _declare_parameters(self):
+        declare = qos.declare
+        self._weights_file = declare(
+            self, 'weights_file', '',
+            'YAML file of the learned weights; empty: $ROS_HOME/coadapt_ros/weights.yaml '
+            '(ROS_HOME defaults to ~/.ros)', read_only=True)
+        declare(self, 'context', 'leaking_bottle',
+                'manipulated object kind used until task/context says otherwise')
+        self._rule = declare(self, 'rule', 'paper',
+                             'learning rule: "paper" (Algorithm 1) or "normalized" '
+                             '(per-feature normalised step)', read_only=True,
+                             constraints='one of: paper, normalized')
+        self._tolerance = declare(self, 'endpoint_tolerance', 0.05,
+                                  'largest start/goal difference (rad) between a feedback and '
+                                  'the adapted trajectory it corrects',
+                                  value_range=(0.0, 3.2), read_only=True)
+        self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
+                                    'tool point in the left_gripper frame (m), 3 numbers',
+                                    read_only=True)
+
+    def _open_store(self):
+        """Load the weight store; a broken file is reported and never overwritten."""
+        try:
+            store = WeightStore(self._path)
+        except (ValueError, OSError) as error:
+            reason = (f'weights file {self._path} is unusable ({error}); it is left as it '
+                      'is: fix it or call learning/reset to replace it')
+            self._report('error', reason)
+            return None, None, reason
+        self._publish_weights(store)
+        self._report('ready', None, weights_file=str(self._path))
+        return store, CoactiveLearner(store, self._rule, self._tolerance), None
+
+    # ------------------------------------------------------------------ inputs
+    def _on_obstacles(self, msg):
+        try:
+            self._tracker.apply(msg)
+        except ValueError as error:
+            self._report('rejected', f'scene/obstacles: {error}')
+
+    def _on_context(self, msg):
+        self._context = msg.data.strip()
+
+    def _on_imitation(self, part, msg):
+        self._imitations.setdefault(_stamp_key(msg.header), {})[part] = msg
+        for old in list(self._imitations)[:-IMITATIONS_KEPT]:
+            del self._imitations[old]
+
+    def _on_adapted(self, msg):
+        context = self._context or self.get_parameter('context').value
+        scene = Scene(obstacles=self._tracker.obstacles, table=self._table,
+                      manipulated=context)
+        self._adapted = dict(msg=msg, scene=scene)
+
+    # ------------------------------------------------------------------ feedback
+    def _on_feedback(self, msg):
+        try:
+            inputs = self._pair(msg)
+            _, report = self._learner.update(**inputs, kin=self._kin)
+        except ValueError as error:
+            self._report('rejected', f'feedback/accepted: {error}')
+            return
+        self._publish_weights(self._store)
+        self._error_pub.publish(Float64(data=report.error))
+        self._report('updated', None, error=report.error, context=report.manipulated,
+                     kinds=list(report.obstacle_kinds), alpha=report.alpha,
+                     iteration=report.iteration, clipped=report.clipped)
+
+    def _pair(self, msg):
+        """Return the learner's inputs for a feedback message, or raise ValueError why not."""
+        if self._broken:
+            raise ValueError(self._broken)
+        if self._adapted is None:
+            raise ValueError('nothing to correct: no adaptation/trajectory has been received')
+        names = self._kin.joint_names
+        adapted_msg, scene = self._adapted['msg'], self._adapted['scene']
+        imitation = self._imitations.get(_stamp_key(adapted_msg.header), {})
+        if len(imitation) < 2:
+            raise ValueError('the imitation (trajectory and std) the adapted trajectory was '
+                             'computed from has not been received')
+        _, feedback = conversions.trajectory_from_msg(msg, names, min_points=2)
+        _, adapted = conversions.trajectory_from_msg(adapted_msg, names, min_points=2)
+        _, y_d = conversions.trajectory_from_msg(imitation['trajectory'], names, min_points=2)
+        _, std = conversions.trajectory_from_msg(imitation['std'], names, min_points=2)
+        return dict(adapted=adapted, feedback=feedback, y_D=y_d, var_D=np.square(std),
+                    scene=scene)
+
+    def _on_reset(self, request, response):
+        try:
+            if self._store is None:  # broken file: an explicit reset moves it aside
+                kept = self._set_aside_broken_file()
+                self._store = WeightStore(self._path)
+                self._learner = CoactiveLearner(self._store, self._rule, self._tolerance)
+                self._broken = None
+                self.get_logger().warning(f'the broken weights file was kept as {kept}')
+            self._store.reset()
+        except (ValueError, OSError) as error:
+            response.success = False
+            response.message = f'reset failed: {error}'
+            self._report('error', response.message)
+            return response
+        self._publish_weights(self._store)
+        response.success, response.message = True, f'weights reset; saved to {self._path}'
+        self._report('reset', None, weights_file=str(self._path))
+        return response
+
+    def _set_aside_broken_file(self):
+        """Rename the broken weights file to ``<name>.broken-<n>``; return the new path."""
+        for n in range(1, 10000):
+            kept = self._path.with_name(f'{self._path.name}.broken-{n}')
+            if not kept.exists():
+                os.replace(self._path, kept)
+                return kept
+        raise OSError(f'too many broken copies of {self._path}')
+
+    # ------------------------------------------------------------------ output
+    def _publish_weights(self, store):
+        self._weights_pub.publish(conversions.json_msg(store.table()))
+
+    def _report(self, status, reason, **extra):
+        self._status_pub.publish(conversions.json_msg(dict(status=status, reason=reason,
+                                                           **extra)))
+        if reason:
+            self.get_logger().warning(reason)
+        else:
+            self.get_logger().info(f'{status} {conversions.to_json(extra)}')
+
+
+def main(args=None):
+    """Run the learning node until Ctrl-C; return the exit status."""
+    return qos.run_node(LearningNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
