@@ -1,0 +1,773 @@
+"""Co-active rewards learning (paper Section IV-C, Algorithm 1) and the weight store.
+
+After the robot ran an adapted trajectory ``y`` the user may give a better, possibly still
+sub-optimal, trajectory ``ybar``. Algorithm 1 then moves the reward weights towards the
+features of the feedback::
+
+    w <- Proj_C( w + alpha_i * (phi(ybar) - phi(y)) ),      alpha_i = 1 / sqrt(i)
+
+split into the ``w_D``, ``w_C`` and ``w_E`` parts as the paper writes it. ``phi`` is exactly
+:func:`coadapt_ros.rewards.features`, the function the adaptation maximises (``f = w . phi``),
+so learner and optimiser can never disagree on what a weight means. The projection onto the
+box ``C`` is a clip (the Euclidean projection onto a box), done by ``RewardWeights.project``.
+
+Iteration counting. The paper writes ``for i = 0 to T_l`` and ``alpha = 1/sqrt(i)``, which
+divides by zero at the first feedback. Here feedback iterations are counted from 1: the first
+feedback for a key uses ``alpha = 1``, the second ``1/sqrt(2)``, ...
+
+Per-object preferences. Preferences belong to the object being manipulated (a leaking bottle
+goes around bowls, a knife above a duck toy), so weights are stored per key: the obstacle
+weights ``w_O`` per (manipulated kind, obstacle kind) and the rest (``w_D``, ``w_C``, ``w_B``,
+``w_S``) per manipulated kind. Each key has its own iteration count and hence its own
+``alpha`` schedule; a key that was never updated uses the paper's initial weights.
+
+The optional ``rule='normalized'`` (off by default; ``'paper'`` reproduces the paper) is for
+features of very different scales, where one paper step can slam weights to the box::
+
+    dw_j = alpha * eta * (u_j - l_j) * (phi_j(ybar) - phi_j(y))
+                                     / (|phi_j(ybar)| + |phi_j(y)| + eps)
+
+The fraction is in [-1, 1], so one step moves weight ``j`` by at most ``alpha * eta`` of its box
+width ``u_j - l_j``, whatever the feature's units. It is a positive diagonal rescaling of the
+paper's step, so each weight still moves in the sign of its feature difference and
+``dw . (phi(ybar) - phi(y)) >= 0``: before the projection, the updated weights rank the feedback
+higher than the robot's trajectory by at least as much as before.
+"""
+
+import dataclasses
+import datetime
+import json
+import math
+import os
+from pathlib import Path
+import tempfile
+
+import numpy as np
+import yaml
+
+from coadapt_ros import rewards
+
+LEARNING_RULES = ('paper', 'normalized')
+STORE_FORMAT = 'coadapt_ros/reward_weights'
+STORE_VERSION = 1
+_BASE_FIELDS = ('w_D', 'w_C', 'w_B', 'w_S')
+_BOX_TOLERANCE = 1e-9
+
+
+# --------------------------------------------------------------------------- arithmetic
+def learning_rate(iteration):
+    """Return the paper's learning rate ``alpha_i = 1 / sqrt(i)``, iterations counted from 1.
+
+    Parameters
+    ----------
+    iteration : int
+        Feedback iteration of one key, 1 for its first feedback (the paper's ``i = 0`` would
+        divide by zero).
+
+    Returns
+    -------
+    float
+        The learning rate.
+    """
+    if isinstance(iteration, bool) or int(iteration) != iteration or iteration < 1:
+        raise ValueError(f'feedback iterations are counted from 1, got {iteration!r}')
+    return 1.0 / math.sqrt(int(iteration))
+
+
+def learning_error(feedback, adapted):
+    """Return the paper's learning error ``e = (1/T) sum_t ||ybar(t) - y(t)||^2``.
+
+    Parameters
+    ----------
+    feedback : array_like, shape (T, d)
+        The user's trajectory ``ybar`` (already resampled to the adapted trajectory's T).
+    adapted : array_like, shape (T, d)
+        The robot's adapted trajectory ``y``.
+
+    Returns
+    -------
+    float
+        Mean over the T time steps of the squared joint-space distance (rad^2).
+    """
+    ybar = _trajectory(feedback, 'feedback')
+    y = _trajectory(adapted, 'adapted trajectory')
+    if ybar.shape != y.shape:
+        raise ValueError(f'feedback has shape {ybar.shape} but the adapted trajectory has '
+                         f'{y.shape}; resample the feedback first (resample_trajectory)')
+    return float(np.mean(np.sum((ybar - y) ** 2, axis=1)))
+
+
+def resample_trajectory(trajectory, n_steps, times=None):
+    """Resample a trajectory of any length or timing to ``n_steps`` evenly spaced phases.
+
+    Parameters
+    ----------
+    trajectory : array_like, shape (N, d)
+        Samples, N >= 2.
+    n_steps : int
+        Number of output samples T >= 2.
+    times : array_like, shape (N,), optional
+        Strictly increasing sample times (any unit and origin); evenly spaced if omitted.
+        The movement is mapped onto the phase [0, 1] so that its duration does not matter.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_steps, d)
+        Piecewise-linear interpolation at phases ``linspace(0, 1, n_steps)``.
+    """
+    samples = _trajectory(trajectory, 'feedback')
+    if isinstance(n_steps, bool) or int(n_steps) != n_steps or n_steps < 2:
+        raise ValueError(f'n_steps must be an integer >= 2, got {n_steps!r}')
+    phase = _phase(times, len(samples))
+    target = np.linspace(0.0, 1.0, int(n_steps))
+    return np.stack([np.interp(target, phase, samples[:, j])
+                     for j in range(samples.shape[1])], axis=1)
+
+
+def check_endpoints(feedback, adapted, tolerance=0.05):
+    """Reject feedback that does not start at the adapted start or end at its goal.
+
+    Parameters
+    ----------
+    feedback : array_like, shape (N, d)
+        The user's trajectory (any length).
+    adapted : array_like, shape (T, d)
+        The robot's adapted trajectory.
+    tolerance : float
+        Largest joint difference (rad, max over joints) accepted at either end.
+
+    Raises
+    ------
+    ValueError
+        If the joint counts differ or an end is further than ``tolerance`` away.
+    """
+    ybar = _trajectory(feedback, 'feedback')
+    y = _trajectory(adapted, 'adapted trajectory')
+    if ybar.shape[1] != y.shape[1]:
+        raise ValueError(f'feedback has {ybar.shape[1]} joints, the adapted trajectory '
+                         f'{y.shape[1]}')
+    if not np.isfinite(tolerance) or tolerance < 0:
+        raise ValueError(f'endpoint tolerance must be a finite number >= 0, got {tolerance!r}')
+    for name, index in (('start', 0), ('goal', -1)):
+        gap = np.abs(ybar[index] - y[index])
+        if gap.max() > tolerance:
+            joint = int(np.argmax(gap))
+            raise ValueError(
+                f'feedback rejected: it does not {"start at" if index == 0 else "end at"} the '
+                f'adapted trajectory\'s {name} (joint {joint} differs by {gap[joint]:.4f} rad, '
+                f'tolerance {tolerance:g} rad); record the feedback from the robot\'s '
+                f'{name} configuration')
+
+
+def prepare_feedback(feedback, adapted, times=None, tolerance=0.05):
+    """Validate a feedback trajectory against the adapted one and resample it to its T.
+
+    Parameters
+    ----------
+    feedback : array_like, shape (N, d)
+        The user's trajectory, any length and timing.
+    adapted : array_like, shape (T, d)
+        The robot's adapted trajectory.
+    times : array_like, shape (N,), optional
+        Sample times of the feedback (see :func:`resample_trajectory`).
+    tolerance : float
+        Endpoint tolerance (rad), see :func:`check_endpoints`.
+
+    Returns
+    -------
+    numpy.ndarray, shape (T, d)
+        The feedback on the adapted trajectory's time grid.
+    """
+    check_endpoints(feedback, adapted, tolerance)
+    return resample_trajectory(feedback, len(adapted), times)
+
+
+def coactive_step(weights, phi_feedback, phi_adapted, base_alpha, obstacle_alpha,
+                  rule='paper', eta=0.25, eps=1e-9):
+    """Return the weights after one Algorithm 1 step, before the projection onto C.
+
+    Parameters
+    ----------
+    weights : RewardWeights
+        Current weights ``w``.
+    phi_feedback, phi_adapted : RewardWeights
+        Features ``phi(ybar)`` and ``phi(y)`` (same obstacle kinds as ``weights``).
+    base_alpha : float
+        Learning rate of ``w_D``, ``w_C``, ``w_B`` and ``w_S`` (the manipulated object's key).
+    obstacle_alpha : dict
+        Obstacle kind -> learning rate of that kind's ``w_O``.
+    rule : {'paper', 'normalized'}
+        The paper's step, or the per-feature normalised step of the module docstring.
+    eta : float
+        Largest step of the normalised rule, as a fraction of each weight's box width.
+    eps : float
+        Keeps the normalised rule finite when a feature is zero on both trajectories.
+
+    Returns
+    -------
+    RewardWeights
+        ``w + alpha * step`` per part (not yet projected; may lie outside C).
+    """
+    if rule not in LEARNING_RULES:
+        raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
+    kinds = _kinds_of(weights)
+    if _kinds_of(phi_feedback) != kinds or _kinds_of(phi_adapted) != kinds:
+        raise ValueError(f'features and weights name different obstacle kinds: weights '
+                         f'{kinds}, features {_kinds_of(phi_feedback)} and '
+                         f'{_kinds_of(phi_adapted)}')
+    if set(obstacle_alpha) != set(kinds):
+        raise ValueError(f'need one learning rate per obstacle kind {kinds}, got '
+                         f'{sorted(obstacle_alpha)}')
+    w = weights.vector(kinds)
+    good = phi_feedback.vector(kinds)
+    bad = phi_adapted.vector(kinds)
+    alpha = _alpha_vector(weights, kinds, base_alpha, obstacle_alpha)
+    step = good - bad
+    if rule == 'normalized':
+        width = weights.upper_bounds(kinds) - weights.lower_bounds(kinds)
+        step = eta * width * step / (np.abs(good) + np.abs(bad) + eps)
+    return type(weights).from_vector(w + alpha * step, kinds)
+
+
+def _alpha_vector(weights, kinds, base_alpha, obstacle_alpha):
+    """Return the per-component learning rate laid out like ``weights.vector(kinds)``."""
+    marker = _layout(weights, kinds)
+    alpha = np.full(marker.shape, float(base_alpha))
+    for index, kind in enumerate(kinds):
+        alpha[marker == index + 1] = float(obstacle_alpha[kind])
+    return alpha
+
+
+def _layout(weights, kinds):
+    """Return, per component of ``vector(kinds)``, 0 (base weight) or 1 + obstacle index."""
+    zero = weights.from_vector(np.zeros_like(weights.vector(kinds)), kinds)
+    marks = {kind: np.full(4, index + 1.0) for index, kind in enumerate(kinds)}
+    tagged = dataclasses.replace(zero, obstacle=marks)
+    return np.rint(tagged.vector(kinds)).astype(int)
+
+
+def _kinds_of(weights):
+    """Return the sorted obstacle kinds a RewardWeights holds."""
+    return tuple(sorted(weights.obstacle))
+
+
+def _trajectory(values, name):
+    """Return ``values`` as a finite float (N, d) array with N >= 2, or raise ValueError."""
+    try:
+        array = np.array(values, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f'{name} is not a numeric array: {error}') from None
+    if array.ndim != 2 or array.shape[0] < 2 or array.shape[1] < 1:
+        raise ValueError(f'{name} must have shape (N >= 2, d), got {array.shape}')
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f'{name} contains NaN or infinite values')
+    return array
+
+
+def _phase(times, n_samples):
+    """Return sample phases in [0, 1] from optional sample times."""
+    if times is None:
+        return np.linspace(0.0, 1.0, n_samples)
+    stamps = np.array(times, dtype=float).reshape(-1)
+    if stamps.shape != (n_samples,):
+        raise ValueError(f'feedback has {n_samples} samples but {stamps.size} times')
+    if not np.all(np.isfinite(stamps)) or np.any(np.diff(stamps) <= 0):
+        raise ValueError('feedback times must be finite and strictly increasing')
+    return (stamps - stamps[0]) / (stamps[-1] - stamps[0])
+
+
+# --------------------------------------------------------------------------- the learner
+@dataclasses.dataclass(frozen=True)
+class UpdateReport:
+    """What one co-active update did (JSON-able through :meth:`to_dict`).
+
+    Attributes
+    ----------
+    manipulated : str
+        Kind of the manipulated object (key of the base weights).
+    obstacle_kinds : tuple of str
+        Obstacle kinds of the scene (keys of the obstacle weights that were updated).
+    iteration : dict
+        Key -> feedback iteration used (``'base'`` and each obstacle kind), counted from 1.
+    alpha : dict
+        Key -> learning rate ``1/sqrt(iteration)``.
+    feature_difference : RewardWeights
+        ``phi(ybar) - phi(y)`` in the weights' layout.
+    error : float
+        Learning error ``(1/T) sum ||ybar - y||^2`` of this feedback (rad^2).
+    old_weights, new_weights : RewardWeights
+        Weights before and after (projected onto C).
+    clipped : int
+        Number of weight components the projection onto C changed.
+    rule : str
+        Learning rule used.
+    """
+
+    manipulated: str
+    obstacle_kinds: tuple
+    iteration: dict
+    alpha: dict
+    feature_difference: object
+    error: float
+    old_weights: object
+    new_weights: object
+    clipped: int
+    rule: str
+
+    def to_dict(self):
+        """Return the report as plain JSON-able types."""
+        return {
+            'manipulated': self.manipulated,
+            'obstacle_kinds': list(self.obstacle_kinds),
+            'iteration': dict(self.iteration),
+            'alpha': dict(self.alpha),
+            'feature_difference': self.feature_difference.to_dict(),
+            'error': self.error,
+            'old_weights': self.old_weights.to_dict(),
+            'new_weights': self.new_weights.to_dict(),
+            'clipped': self.clipped,
+            'rule': self.rule,
+        }
+
+
+class CoactiveLearner:
+    """Algorithm 1 of the paper on top of a :class:`WeightStore`.
+
+    Parameters
+    ----------
+    store : WeightStore
+        Where the weights, their iteration counts and the history live.
+    rule : {'paper', 'normalized'}
+        ``'paper'`` (default) is the paper's update; ``'normalized'`` the per-feature
+        normalised step of the module docstring.
+    endpoint_tolerance : float
+        Feedback whose first or last configuration is further than this (rad, max over joints)
+        from the adapted trajectory's is rejected.
+    eta : float
+        Largest step of the normalised rule as a fraction of the box width (in (0, 1]).
+    """
+
+    def __init__(self, store, rule='paper', endpoint_tolerance=0.05, eta=0.25):
+        if rule not in LEARNING_RULES:
+            raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
+        if not np.isfinite(endpoint_tolerance) or endpoint_tolerance < 0:
+            raise ValueError(f'endpoint_tolerance must be >= 0, got {endpoint_tolerance!r}')
+        if not 0.0 < eta <= 1.0:
+            raise ValueError(f'eta must be in (0, 1], got {eta!r}')
+        self.store = store
+        self.rule = rule
+        self.endpoint_tolerance = float(endpoint_tolerance)
+        self.eta = float(eta)
+
+    def weights_for(self, scene):
+        """Return the current weights for ``scene`` (its manipulated and obstacle kinds)."""
+        return self.store.weights_for(scene.manipulated, scene.obstacle_kinds())
+
+    def learning_error(self, feedback, adapted):
+        """Return :func:`learning_error` of ``feedback`` against ``adapted``."""
+        return learning_error(feedback, adapted)
+
+    def update(self, adapted, feedback, y_D, var_D, scene, kin, feedback_times=None):
+        """Update the scene's weights from one feedback trajectory and persist them.
+
+        Parameters
+        ----------
+        adapted : array_like, shape (T, 7)
+            Trajectory ``y`` the robot ran (adapted under the current weights).
+        feedback : array_like, shape (N, 7)
+            The user's better trajectory ``ybar``, any length or timing; resampled to T.
+        y_D, var_D : array_like, shape (T, 7)
+            Imitation mean and variance the adaptation used.
+        scene : Scene
+            Obstacles, table and manipulated object of this context ``x_c``.
+        kin : ArmKinematics
+            Kinematics used by the features.
+        feedback_times : array_like, shape (N,), optional
+            Sample times of ``feedback``.
+
+        Returns
+        -------
+        new_weights : RewardWeights
+            The projected weights, also saved in the store.
+        report : UpdateReport
+            Feature difference, learning rates, the learning error and the clipping count.
+        """
+        y = _trajectory(adapted, 'adapted trajectory')
+        ybar = prepare_feedback(feedback, y, feedback_times, self.endpoint_tolerance)
+        kinds = tuple(sorted(scene.obstacle_kinds()))
+        old = self.store.weights_for(scene.manipulated, kinds)
+        iteration = {'base': self.store.iterations(scene.manipulated) + 1}
+        for kind in kinds:
+            iteration[kind] = self.store.iterations(scene.manipulated, kind) + 1
+        alpha = {key: learning_rate(i) for key, i in iteration.items()}
+        phi_good = rewards.features(ybar, y_D, var_D, scene, kin)
+        phi_bad = rewards.features(y, y_D, var_D, scene, kin)
+        raw = coactive_step(old, phi_good, phi_bad, alpha['base'],
+                            {kind: alpha[kind] for kind in kinds}, self.rule, self.eta)
+        new = raw.project()
+        clipped = int(np.count_nonzero(raw.vector(kinds) != new.vector(kinds)))
+        difference = type(old).from_vector(phi_good.vector(kinds) - phi_bad.vector(kinds),
+                                           kinds)
+        report = UpdateReport(scene.manipulated, kinds, iteration, alpha, difference,
+                              learning_error(ybar, y), old, new, clipped, self.rule)
+        self.store.record_update(scene.manipulated, new, report.to_dict())
+        return new, report
+
+
+# --------------------------------------------------------------------------- the store
+class WeightStore:
+    """Reward weights per object, kept in a human-readable YAML file with a history.
+
+    Parameters
+    ----------
+    path : str or Path
+        The YAML file. Loaded and validated if it exists (a broken file raises ValueError and
+        is left untouched); created on the first update otherwise.
+    history_path : str or Path, optional
+        JSON-lines file that gets one line per update, reset and rollback (time, key, old and
+        new weights, error, alpha, and the whole state after it, for rollback). Defaults to
+        ``path`` with the suffix ``.history.jsonl``.
+    initial : RewardWeights, optional
+        Weights of keys never updated; ``RewardWeights.initial()`` (the paper's) by default.
+
+    Notes
+    -----
+    Every write goes to a temporary file in the same directory, is fsynced and renamed over
+    the file (``os.replace``), then the directory is fsynced; the previous version is kept as
+    ``<path>.bak``. The file ends with ``complete: true`` so that a file truncated at a line
+    boundary is detected.
+    """
+
+    def __init__(self, path, history_path=None, initial=None):
+        self.path = Path(path)
+        self.history_path = (Path(history_path) if history_path is not None
+                             else self.path.with_suffix('.history.jsonl'))
+        self.backup_path = self.path.with_name(self.path.name + '.bak')
+        self.initial = initial if initial is not None else rewards.RewardWeights.initial()
+        self._objects = {}
+        if self.path.exists():
+            self._objects = _parse_store(self.path.read_bytes(), str(self.path), self.initial)
+
+    # ---- reading
+    def iterations(self, manipulated, obstacle_kind=None):
+        """Return how many feedbacks a key has had (0 if never updated).
+
+        Parameters
+        ----------
+        manipulated : str
+            Manipulated object kind (the base weights' key).
+        obstacle_kind : str, optional
+            With it, the (manipulated, obstacle kind) key of the obstacle weights.
+        """
+        entry = self._objects.get(_name(manipulated, 'manipulated kind'))
+        if entry is None:
+            return 0
+        if obstacle_kind is None:
+            return entry['iterations']
+        obstacle = entry['obstacles'].get(_name(obstacle_kind, 'obstacle kind'))
+        return 0 if obstacle is None else obstacle['iterations']
+
+    def weights_for(self, manipulated, obstacle_kinds):
+        """Return the RewardWeights to adapt with for one context.
+
+        Parameters
+        ----------
+        manipulated : str
+            Manipulated object kind.
+        obstacle_kinds : iterable of str
+            Obstacle kinds in the scene.
+
+        Returns
+        -------
+        RewardWeights
+            Learned weights of the keys that have some, the initial weights otherwise.
+        """
+        kinds = tuple(sorted({_name(k, 'obstacle kind') for k in obstacle_kinds}))
+        base = self.initial.for_kinds(kinds)
+        entry = self._objects.get(_name(manipulated, 'manipulated kind'))
+        if entry is None:
+            return base
+        fields = {name: entry[name] for name in _BASE_FIELDS}
+        obstacle = {kind: (np.array(entry['obstacles'][kind]['weights'])
+                           if kind in entry['obstacles'] else base.obstacle[kind])
+                    for kind in kinds}
+        return dataclasses.replace(base, obstacle=obstacle, **fields)
+
+    def table(self):
+        """Return the whole store as a JSON-able dict (the ``reward/weights`` topic's body)."""
+        return {
+            'format': STORE_FORMAT,
+            'version': STORE_VERSION,
+            'initial': self.initial.to_dict(),
+            'objects': _plain(self._objects),
+        }
+
+    def history(self):
+        """Return the history entries (list of dicts), oldest first.
+
+        Raises
+        ------
+        ValueError
+            If a line of the history file is not a JSON object (naming the line).
+        """
+        if not self.history_path.exists():
+            return []
+        entries = []
+        for number, line in enumerate(self.history_path.read_text().splitlines(), start=1):
+            if not line.strip():
+                continue
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError as error:
+                raise ValueError(f'{self.history_path}:{number}: not a JSON line ({error})'
+                                 ) from None
+            if not isinstance(entry, dict) or 'state' not in entry:
+                raise ValueError(f'{self.history_path}:{number}: not a history entry')
+            entries.append(entry)
+        return entries
+
+    # ---- writing
+    def record_update(self, manipulated, new_weights, report):
+        """Store the projected weights of one update and count it for each of its keys.
+
+        Parameters
+        ----------
+        manipulated : str
+            Manipulated object kind.
+        new_weights : RewardWeights
+            Weights after the update; its obstacle kinds are the keys counted.
+        report : dict
+            JSON-able details appended to the history (error, alpha, feature difference...).
+        """
+        name = _name(manipulated, 'manipulated kind')
+        kinds = _kinds_of(new_weights)
+        _check_in_box(new_weights, kinds, f'update of {name!r}')
+        old = self.weights_for(name, kinds)
+        objects = _copy(self._objects)
+        entry = objects.setdefault(name, {'iterations': 0, 'obstacles': {}})
+        entry['iterations'] += 1
+        for field in _BASE_FIELDS:
+            entry[field] = _plain(getattr(new_weights, field))
+        for kind in kinds:
+            obstacle = entry['obstacles'].setdefault(kind, {'iterations': 0})
+            obstacle['iterations'] += 1
+            obstacle['weights'] = _plain(new_weights.obstacle[kind])
+        self._commit(objects, {'event': 'update', 'key': {'manipulated': name,
+                                                          'obstacles': list(kinds)},
+                               'old_weights': old.to_dict(), 'new_weights':
+                               new_weights.to_dict(),
+                               'error': report.get('error'), 'alpha': report.get('alpha'),
+                               'report': report})
+
+    def reset(self):
+        """Forget every learned weight and count (the previous file stays in the backup)."""
+        self._commit({}, {'event': 'reset'})
+
+    def rollback(self, index):
+        """Restore the state recorded right after history entry ``index``.
+
+        Parameters
+        ----------
+        index : int
+            Position in :meth:`history` (negative counts from the end, like a list).
+
+        Returns
+        -------
+        dict
+            The restored table (see :meth:`table`).
+        """
+        entries = self.history()
+        if not -len(entries) <= index < len(entries):
+            raise ValueError(f'no history entry {index}: the history has {len(entries)}')
+        target = entries[index]
+        state = target['state']
+        objects = _validate_objects(state, f'history entry {index}', self.initial)
+        self._commit(objects, {'event': 'rollback', 'to_entry': index % len(entries),
+                               'to_time': target.get('time')})
+        return self.table()
+
+    def _commit(self, objects, event):
+        """Write ``objects`` atomically, keep the old file, then append ``event`` to history."""
+        text = _render(objects)
+        _parse_store(text.encode(), 'the new state', self.initial)  # never write a bad file
+        if self.path.exists():
+            _atomic_write(self.backup_path, self.path.read_bytes())
+        _atomic_write(self.path, text.encode())
+        self._objects = objects
+        event = dict(event, time=_now(), state=_plain(objects))
+        _append_line(self.history_path, json.dumps(event, sort_keys=True))
+
+
+def _render(objects):
+    """Return the YAML text of a store state."""
+    header = ('# Reward weights learned by coadapt_ros (co-active learning, one entry per\n'
+              '# manipulated object; obstacle weights per obstacle kind: [distance, dev_x,\n'
+              '# dev_y, dev_z]). Written atomically; hand edits must stay inside the box C\n'
+              '# and keep the final "complete: true" line.\n')
+    body = {'format': STORE_FORMAT, 'version': STORE_VERSION, 'updated': _now(),
+            'objects': _plain(objects), 'complete': True}
+    return header + yaml.safe_dump(body, sort_keys=False, default_flow_style=None, width=99)
+
+
+def _parse_store(data, where, initial):
+    """Parse and validate store bytes; return the objects mapping or raise ValueError."""
+    try:
+        document = yaml.safe_load(data.decode('utf-8'))
+    except (UnicodeDecodeError, yaml.YAMLError) as error:
+        raise ValueError(f'{where}: not a readable YAML weight store ({error}); fix it, '
+                         f'restore the backup or pass another path (it was not modified)'
+                         ) from None
+    if not isinstance(document, dict) or document.get('format') != STORE_FORMAT:
+        raise ValueError(f'{where}: not a coadapt_ros weight store (no "format: '
+                         f'{STORE_FORMAT}"); it was not modified')
+    if document.get('version') != STORE_VERSION:
+        raise ValueError(f'{where}: unsupported store version {document.get("version")!r}')
+    if document.get('complete') is not True:
+        raise ValueError(f'{where}: the file is truncated (no final "complete: true"); '
+                         f'restore {Path(where).name}.bak or fix it (it was not modified)')
+    return _validate_objects(document.get('objects'), where, initial)
+
+
+def _validate_objects(objects, where, initial):
+    """Check the objects mapping of a store (shapes, finiteness, the box); return a copy."""
+    if objects is None:
+        return {}
+    if not isinstance(objects, dict):
+        raise ValueError(f'{where}: "objects" must be a mapping, got {type(objects).__name__}')
+    checked = {}
+    for name, entry in objects.items():
+        label = f'{where}: object {name!r}'
+        if not isinstance(entry, dict):
+            raise ValueError(f'{label} must be a mapping')
+        missing = [k for k in ('iterations', 'obstacles') + _BASE_FIELDS if k not in entry]
+        if missing:
+            raise ValueError(f'{label} lacks {missing}')
+        obstacles = entry['obstacles'] or {}
+        if not isinstance(obstacles, dict):
+            raise ValueError(f'{label}: "obstacles" must be a mapping')
+        clean = {'iterations': _count(entry['iterations'], label), 'obstacles': {}}
+        template = initial.for_kinds(tuple(sorted(obstacles)))
+        for field in _BASE_FIELDS:
+            clean[field] = _numbers(entry[field], np.shape(getattr(template, field)),
+                                    f'{label} {field}')
+        for kind, obstacle in obstacles.items():
+            olabel = f'{label} obstacle {kind!r}'
+            if not isinstance(obstacle, dict) or 'weights' not in obstacle:
+                raise ValueError(f'{olabel} needs "iterations" and "weights"')
+            clean['obstacles'][str(kind)] = {
+                'iterations': _count(obstacle.get('iterations'), olabel),
+                'weights': _numbers(obstacle['weights'], (4,), f'{olabel} weights')}
+        weights = dataclasses.replace(
+            template, obstacle={k: np.array(v['weights']) for k, v in clean['obstacles'].items()},
+            **{f: clean[f] for f in _BASE_FIELDS})
+        _check_in_box(weights, tuple(sorted(obstacles)), label)
+        checked[str(name)] = clean
+    return checked
+
+
+def _check_in_box(weights, kinds, label):
+    """Raise ValueError if ``weights`` lie outside the box C (naming the components)."""
+    vector = weights.vector(kinds)
+    low, high = weights.lower_bounds(kinds), weights.upper_bounds(kinds)
+    outside = np.flatnonzero((vector < low - _BOX_TOLERANCE) | (vector > high + _BOX_TOLERANCE))
+    if outside.size:
+        details = ', '.join(f'component {i} = {vector[i]:g} not in [{low[i]:g}, {high[i]:g}]'
+                            for i in outside[:5])
+        raise ValueError(f'{label}: weights outside the box C ({details})')
+
+
+def _numbers(values, shape, label):
+    """Return finite float numbers of the given shape as plain Python (float or list)."""
+    try:
+        array = np.array(values, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f'{label} must be numbers, got {values!r}') from None
+    if array.shape != tuple(shape):
+        raise ValueError(f'{label} must have shape {tuple(shape)}, got {array.shape}')
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f'{label} contains NaN or infinite values')
+    return array.tolist()
+
+
+def _count(value, label):
+    """Return a non-negative integer iteration count or raise ValueError."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f'{label}: "iterations" must be an integer >= 0, got {value!r}')
+    return value
+
+
+def _name(value, what):
+    """Return a non-empty string key."""
+    if not isinstance(value, str) or not value:
+        raise ValueError(f'{what} must be a non-empty string, got {value!r}')
+    return value
+
+
+def _plain(value):
+    """Return ``value`` with numpy arrays and scalars turned into plain Python types."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _copy(objects):
+    """Return a deep copy of a plain store state."""
+    return json.loads(json.dumps(_plain(objects)))
+
+
+def _now():
+    """Return the current UTC time as an ISO 8601 string."""
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='milliseconds')
+
+
+def _atomic_write(path, data):
+    """Write bytes to ``path`` atomically: temp file in the same dir, fsync, rename, fsync dir."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f'.{path.name}.', suffix='.tmp')
+    try:
+        with os.fdopen(handle, 'wb') as stream:
+            stream.write(data)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temp, path)
+    except BaseException:
+        if os.path.exists(temp):
+            os.unlink(temp)
+        raise
+    _fsync_dir(path.parent)
+
+
+def _append_line(path, line):
+    """Append one line durably; a torn last line (crash mid-append) stays a line of its own."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, 'ab+') as stream:
+        stream.seek(0, os.SEEK_END)
+        prefix = b''
+        if stream.tell() > 0:
+            stream.seek(-1, os.SEEK_END)
+            if stream.read(1) != b'\n':
+                prefix = b'\n'
+        stream.write(prefix + line.encode() + b'\n')
+        stream.flush()
+        os.fsync(stream.fileno())
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(folder):
+    """Fsync a directory so that a rename in it survives a power cut (POSIX)."""
+    try:
+        descriptor = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return  # platforms without directory descriptors
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)

@@ -1,0 +1,318 @@
+"""Tests of coadapt_ros.learning: Algorithm 1's arithmetic, the learner and the weight store."""
+
+import dataclasses
+import json
+import os
+import re
+
+import numpy as np
+import pytest
+import yaml
+
+from coadapt_ros import learning, rewards
+from coadapt_ros.learning import CoactiveLearner, WeightStore
+from coadapt_ros.scene import load_scenario
+
+T = 40
+
+
+@pytest.fixture(scope='module')
+def task(kin):
+    """Return a bottle scene with a straight joint-space imitation and two bumped variants."""
+    scene, start, goal = load_scenario('leaking_bottle_bowl')
+    phase = np.linspace(0.0, 1.0, T)[:, None]
+    y_D = start + phase * (goal - start)
+    var_D = np.full((T, 7), 0.01)
+    bump = np.sin(np.pi * phase)
+    adapted = y_D + bump * np.array([0.0, -0.15, 0.0, 0.1, 0.0, 0.0, 0.0])
+    feedback = y_D + bump * np.array([0.12, 0.0, 0.0, 0.0, 0.0, 0.05, 0.0])
+    return scene, y_D, var_D, adapted, feedback
+
+
+def _weights(kinds=('bowl',), w_D=30.0, block=(0.0, 0.0, 0.0, 0.0)):
+    """Return simple weights with the same block for every kind."""
+    return rewards.RewardWeights(w_D=np.full(7, w_D), w_C=10.0,
+                                 obstacle={k: np.array(block) for k in kinds}, w_B=2.0, w_S=3.0)
+
+
+# --------------------------------------------------------------------------- arithmetic
+def test_learning_rate_counts_from_one():
+    assert learning.learning_rate(1) == 1.0
+    assert learning.learning_rate(4) == pytest.approx(0.5)
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match='counted from 1'):
+            learning.learning_rate(bad)
+
+
+def test_learning_error_is_mean_squared_joint_distance():
+    y = np.zeros((4, 2))
+    ybar = np.array([[0, 0], [1, 0], [1, 1], [0, 2]], dtype=float)
+    assert learning.learning_error(ybar, y) == pytest.approx((0 + 1 + 2 + 4) / 4)
+    with pytest.raises(ValueError, match='resample'):
+        learning.learning_error(np.zeros((5, 2)), y)
+
+
+def test_resample_maps_any_timing_onto_the_phase():
+    line = np.linspace(0.0, 1.0, 7)[:, None] * np.array([[1.0, -2.0]])
+    out = learning.resample_trajectory(line, 11)
+    assert out.shape == (11, 2)
+    np.testing.assert_allclose(out[:, 0], np.linspace(0, 1, 11))
+    times = np.array([0.0, 0.1, 0.2, 5.0])  # uneven, seconds, not starting at 0 phase 0.5
+    values = np.array([[0.0], [1.0], [2.0], [3.0]])
+    out = learning.resample_trajectory(values, 3, times + 100.0)
+    np.testing.assert_allclose(out[:, 0], [0.0, np.interp(2.5, times, values[:, 0]), 3.0])
+    with pytest.raises(ValueError, match='strictly increasing'):
+        learning.resample_trajectory(values, 3, [0, 1, 1, 2])
+    with pytest.raises(ValueError, match='n_steps'):
+        learning.resample_trajectory(values, 1)
+    with pytest.raises(ValueError, match='NaN'):
+        learning.resample_trajectory([[0.0], [np.nan]], 3)
+
+
+def test_feedback_away_from_start_or_goal_is_rejected():
+    adapted = np.zeros((10, 7))
+    good = np.zeros((25, 7))
+    learning.check_endpoints(good, adapted)
+    late = good.copy()
+    late[0, 3] = 0.2
+    with pytest.raises(ValueError, match='start.*joint 3'):
+        learning.check_endpoints(late, adapted)
+    short = good.copy()
+    short[-1, 1] = -0.1
+    with pytest.raises(ValueError, match='goal'):
+        learning.check_endpoints(short, adapted)
+    learning.check_endpoints(short, adapted, tolerance=0.2)  # the tolerance is configurable
+    with pytest.raises(ValueError, match='joints'):
+        learning.check_endpoints(np.zeros((5, 6)), adapted)
+
+
+def test_paper_step_adds_alpha_times_feature_difference_per_part():
+    w = _weights(('bowl', 'duck'))
+    good = _weights(('bowl', 'duck'), w_D=-1.0, block=(1.0, 2.0, 3.0, 4.0))
+    bad = _weights(('bowl', 'duck'), w_D=-3.0, block=(0.0, 0.0, 1.0, 0.0))
+    step = learning.coactive_step(w, good, bad, 0.5, {'bowl': 1.0, 'duck': 0.25})
+    np.testing.assert_allclose(step.w_D, 30.0 + 0.5 * 2.0)
+    assert step.w_C == pytest.approx(10.0)  # equal features: no change
+    np.testing.assert_allclose(step.obstacle['bowl'], [1.0, 2.0, 2.0, 4.0])
+    np.testing.assert_allclose(step.obstacle['duck'], 0.25 * np.array([1.0, 2.0, 2.0, 4.0]))
+    with pytest.raises(ValueError, match='one learning rate per obstacle kind'):
+        learning.coactive_step(w, good, bad, 0.5, {'bowl': 1.0})
+    with pytest.raises(ValueError, match='unknown learning rule'):
+        learning.coactive_step(w, good, bad, 0.5, {'bowl': 1.0, 'duck': 1.0}, rule='adam')
+
+
+def test_normalized_step_is_bounded_and_still_ranks_the_feedback_higher():
+    rng = np.random.default_rng(3)
+    kinds = ('bowl',)
+    w = _weights(kinds)
+    lows, highs = w.lower_bounds(kinds), w.upper_bounds(kinds)
+    for _ in range(20):
+        scale = 10.0 ** rng.uniform(-4, 4, size=rewards.RewardWeights.size(kinds))
+        good = rewards.RewardWeights.from_vector(rng.normal(size=scale.size) * scale, kinds)
+        bad = rewards.RewardWeights.from_vector(rng.normal(size=scale.size) * scale, kinds)
+        new = learning.coactive_step(w, good, bad, 0.7, {'bowl': 0.7}, rule='normalized',
+                                     eta=0.2)
+        change = new.vector(kinds) - w.vector(kinds)
+        assert np.all(np.abs(change) <= 0.7 * 0.2 * (highs - lows) + 1e-12)
+        difference = good.vector(kinds) - bad.vector(kinds)
+        assert change @ difference >= 0.0
+        assert np.all(np.sign(change) == np.sign(difference))
+
+
+# --------------------------------------------------------------------------- the learner
+def test_update_uses_the_rewards_features_and_per_key_alphas(tmp_path, kin, task):
+    scene, y_D, var_D, adapted, feedback = task
+    store = WeightStore(tmp_path / 'weights.yaml')
+    learner = CoactiveLearner(store)
+    w0 = learner.weights_for(scene)
+    assert w0 == rewards.RewardWeights.initial(('bowl',))
+    new, report = learner.update(adapted, feedback, y_D, var_D, scene, kin)
+    diff = (rewards.features(feedback, y_D, var_D, scene, kin).vector(('bowl',))
+            - rewards.features(adapted, y_D, var_D, scene, kin).vector(('bowl',)))
+    expected = rewards.RewardWeights.from_vector(w0.vector(('bowl',)) + diff, ('bowl',))
+    assert new == expected.project()
+    np.testing.assert_allclose(report.feature_difference.vector(('bowl',)), diff)
+    assert report.alpha == {'base': 1.0, 'bowl': 1.0}
+    assert report.error == pytest.approx(learning.learning_error(feedback, adapted))
+    assert learner.weights_for(scene) == new
+
+    _, second = learner.update(adapted, feedback, y_D, var_D, scene, kin)
+    assert second.alpha == {'base': pytest.approx(2 ** -0.5), 'bowl': pytest.approx(2 ** -0.5)}
+    # A new obstacle kind with the same object: its own schedule starts at 1.
+    both = scene.with_obstacles(scene.obstacles + (dataclasses.replace(
+        scene.obstacles[0], kind='cup', center=scene.obstacles[0].center + 0.05),))
+    _, third = learner.update(adapted, feedback, y_D, var_D, both, kin)
+    assert third.alpha['cup'] == 1.0 and third.alpha['bowl'] == pytest.approx(3 ** -0.5)
+    # Another manipulated object has keys of its own.
+    knife = dataclasses.replace(scene, manipulated='knife')
+    assert CoactiveLearner(store).weights_for(knife) == rewards.RewardWeights.initial(('bowl',))
+    _, fourth = learner.update(adapted, feedback, y_D, var_D, knife, kin)
+    assert fourth.alpha == {'base': 1.0, 'bowl': 1.0}
+    assert store.iterations('leaking_bottle') == 3 and store.iterations('knife') == 1
+    assert store.iterations('leaking_bottle', 'cup') == 1
+
+
+def test_weights_never_leave_the_box(tmp_path, kin, task):
+    scene, y_D, var_D, adapted, _ = task
+    rng = np.random.default_rng(0)
+    for rule in learning.LEARNING_RULES:
+        learner = CoactiveLearner(WeightStore(tmp_path / f'{rule}.yaml'), rule=rule)
+        for _ in range(6):
+            wild = adapted + np.sin(np.linspace(0, np.pi, T))[:, None] * rng.normal(0, 1.5, 7)
+            new, report = learner.update(adapted, wild, y_D, var_D, scene, kin)
+            assert new.in_box()
+            big = learning.coactive_step(report.old_weights, report.feature_difference,
+                                         rewards.RewardWeights.zeros(('bowl',)), 1e6,
+                                         {'bowl': 1e6})
+            assert big.project().in_box()
+
+
+def test_rejected_feedback_changes_nothing(tmp_path, kin, task):
+    scene, y_D, var_D, adapted, feedback = task
+    store = WeightStore(tmp_path / 'weights.yaml')
+    learner = CoactiveLearner(store, endpoint_tolerance=0.01)
+    shifted = feedback + 0.05
+    with pytest.raises(ValueError, match='feedback rejected'):
+        learner.update(adapted, shifted, y_D, var_D, scene, kin)
+    assert not store.path.exists() and store.history() == []
+    # A longer, unevenly timed recording of the same movement is accepted and resampled.
+    times = np.sort(np.r_[0.0, np.random.default_rng(1).uniform(0, 9, 300), 9.0])
+    dense = np.stack([np.interp(times / 9.0, np.linspace(0, 1, T), feedback[:, j])
+                      for j in range(7)], axis=1)
+    _, report = learner.update(adapted, dense, y_D, var_D, scene, kin, feedback_times=times)
+    assert report.error == pytest.approx(learning.learning_error(feedback, adapted), rel=1e-2)
+
+
+def test_normalized_rule_moves_the_small_deviation_features(tmp_path, kin, task):
+    scene, y_D, var_D, adapted, feedback = task
+    paper = CoactiveLearner(WeightStore(tmp_path / 'p.yaml'))
+    normed = CoactiveLearner(WeightStore(tmp_path / 'n.yaml'), rule='normalized', eta=0.25)
+    w_p, _ = paper.update(adapted, feedback, y_D, var_D, scene, kin)
+    w_n, report = normed.update(adapted, feedback, y_D, var_D, scene, kin)
+    assert report.rule == 'normalized'
+    dev_p = np.abs(w_p.obstacle['bowl'][1:]).max()
+    dev_n = np.abs(w_n.obstacle['bowl'][1:]).max()
+    assert dev_n > 10 * dev_p
+    assert dev_n <= 0.25 * 200 + 1e-9
+
+
+# --------------------------------------------------------------------------- the store
+def _learned_store(tmp_path, kin, task, updates=1):
+    scene, y_D, var_D, adapted, feedback = task
+    store = WeightStore(tmp_path / 'weights.yaml')
+    learner = CoactiveLearner(store)
+    results = [learner.update(adapted, feedback, y_D, var_D, scene, kin)[0]
+               for _ in range(updates)]
+    return store, scene, results
+
+
+def test_store_round_trips_a_readable_file_and_keeps_a_backup(tmp_path, kin, task):
+    store, scene, (first, second) = _learned_store(tmp_path, kin, task, updates=2)
+    text = store.path.read_text()
+    assert text.rstrip().endswith('complete: true')
+    document = yaml.safe_load(text)
+    assert document['objects']['leaking_bottle']['iterations'] == 2
+    assert len(document['objects']['leaking_bottle']['w_D']) == 7
+    again = WeightStore(store.path)
+    assert again.weights_for('leaking_bottle', ('bowl',)) == second
+    assert again.iterations('leaking_bottle', 'bowl') == 2
+    backup = WeightStore(tmp_path / 'copy.yaml')
+    backup.path.write_bytes(store.backup_path.read_bytes())
+    assert WeightStore(backup.path).weights_for('leaking_bottle', ('bowl',)) == first
+    json.dumps(store.table())  # JSON-able for the reward/weights topic
+    assert store.table()['objects']['leaking_bottle']['obstacles']['bowl']['iterations'] == 2
+    assert not [p for p in os.listdir(tmp_path) if p.endswith('.tmp')]
+
+
+def test_history_records_every_update(tmp_path, kin, task):
+    store, scene, (first, second) = _learned_store(tmp_path, kin, task, updates=2)
+    entries = store.history()
+    assert [e['event'] for e in entries] == ['update', 'update']
+    last = entries[-1]
+    assert last['key'] == {'manipulated': 'leaking_bottle', 'obstacles': ['bowl']}
+    assert rewards.RewardWeights.from_dict(last['old_weights']) == first
+    assert rewards.RewardWeights.from_dict(last['new_weights']) == second
+    assert last['alpha']['base'] == pytest.approx(2 ** -0.5) and last['error'] > 0
+    assert 'time' in last
+
+
+def test_rollback_and_reset(tmp_path, kin, task):
+    store, scene, (first, second, third) = _learned_store(tmp_path, kin, task, updates=3)
+    store.rollback(0)
+    assert store.weights_for('leaking_bottle', ('bowl',)) == first
+    assert store.iterations('leaking_bottle') == 1
+    assert WeightStore(store.path).weights_for('leaking_bottle', ('bowl',)) == first
+    store.rollback(2)  # the entries stay: one can roll forward again
+    assert store.weights_for('leaking_bottle', ('bowl',)) == third
+    store.reset()
+    assert store.weights_for('leaking_bottle', ('bowl',)) == rewards.RewardWeights.initial(
+        ('bowl',))
+    assert [e['event'] for e in store.history()][-3:] == ['rollback', 'rollback', 'reset']
+    with pytest.raises(ValueError, match='no history entry'):
+        store.rollback(99)
+
+
+@pytest.mark.parametrize('breakage, message', [
+    (lambda text: text[:len(text) // 2], 'truncated|YAML|lacks|shape'),
+    (lambda text: text.rsplit('complete', 1)[0], 'truncated'),
+    (lambda text: 'objects: [unclosed\n', 'YAML'),
+    (lambda text: re.sub(r'w_C: .*', 'w_C: [1, 2]', text), 'w_C must have shape'),
+    (lambda text: text.replace('iterations: 1', 'iterations: -1', 1), 'iterations'),
+    (lambda text: 'just a string\n', 'not a coadapt_ros weight store'),
+])
+def test_a_broken_file_raises_and_is_never_overwritten(tmp_path, kin, task, breakage, message):
+    store, scene, _ = _learned_store(tmp_path, kin, task)
+    broken = breakage(store.path.read_text())
+    store.path.write_text(broken)
+    with pytest.raises(ValueError, match=message):
+        WeightStore(store.path)
+    assert store.path.read_text() == broken
+
+
+def test_out_of_box_or_wrong_length_weights_are_rejected(tmp_path, kin, task):
+    store, scene, _ = _learned_store(tmp_path, kin, task)
+    document = yaml.safe_load(store.path.read_text())
+    entry = document['objects']['leaking_bottle']
+    entry['obstacles']['bowl']['weights'] = [0.0, 0.0, 250.0, 0.0]
+    store.path.write_text(yaml.safe_dump(document, sort_keys=False))
+    with pytest.raises(ValueError, match='outside the box'):
+        WeightStore(store.path)
+    entry['obstacles']['bowl']['weights'] = [0.0, 0.0, 0.0]
+    store.path.write_text(yaml.safe_dump(document, sort_keys=False))
+    with pytest.raises(ValueError, match=r'shape \(4,\)'):
+        WeightStore(store.path)
+    entry['obstacles']['bowl']['weights'] = [0.0, 0.0, 0.0, 0.0]
+    entry['w_D'] = [30.0] * 6
+    store.path.write_text(yaml.safe_dump(document, sort_keys=False))
+    with pytest.raises(ValueError, match='w_D'):
+        WeightStore(store.path)
+
+
+def test_a_failed_write_leaves_the_old_file_intact(tmp_path, kin, task, monkeypatch):
+    store, scene, (first,) = _learned_store(tmp_path, kin, task)
+    before = store.path.read_bytes()
+    real_replace = os.replace
+
+    def failing_replace(source, target):
+        if os.fspath(target) == os.fspath(store.path):
+            raise OSError('disk full')
+        real_replace(source, target)
+
+    monkeypatch.setattr(learning.os, 'replace', failing_replace)
+    with pytest.raises(OSError, match='disk full'):
+        store.reset()
+    assert store.path.read_bytes() == before
+    assert not [p for p in os.listdir(tmp_path) if p.endswith('.tmp')]
+    monkeypatch.undo()
+    assert WeightStore(store.path).weights_for('leaking_bottle', ('bowl',)) == first
+
+
+def test_a_torn_history_line_is_reported(tmp_path, kin, task):
+    store, scene, _ = _learned_store(tmp_path, kin, task, updates=2)
+    text = store.history_path.read_text()
+    store.history_path.write_text(text[:-20])  # crash in the middle of the last append
+    with pytest.raises(ValueError, match=':2: not a JSON line'):
+        store.history()
+    store.reset()  # a new entry goes on a line of its own after the torn one
+    lines = store.history_path.read_text().splitlines()
+    assert json.loads(lines[-1])['event'] == 'reset'
