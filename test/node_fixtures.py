@@ -9,10 +9,12 @@ import threading
 import time
 
 import numpy as np
+import yaml
 
 from coadapt_ros.demonstrations import write_baxter_csv
 from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
 from coadapt_ros.nodes import conversions
+from coadapt_ros.resources import share_path
 from coadapt_ros.scene import load_scenario, Obstacle
 
 JOINTS = BAXTER_LEFT_JOINTS
@@ -114,3 +116,23 @@ def publish_at_rate(publisher, messages, rate=1000.0):
         if delay > 0:
             time.sleep(delay)
     return len(messages) / max(time.monotonic() - began, 1e-9)
+
+
+#: Parameters every rclpy node declares by itself.
+_BUILTIN_PARAMETERS = ('use_sim_time', 'start_type_description_service')
+
+
+def declared_parameters(node):
+    """Return a node's own parameters as plain Python values (arrays as lists)."""
+    values = {}
+    for name in node._parameters:
+        if name in _BUILTIN_PARAMETERS:
+            continue
+        value = node.get_parameter(name).value
+        values[name] = value if isinstance(value, (str, bool, int, float)) else list(value)
+    return values
+
+
+def config_parameters(filename):
+    """Return the ``/**: ros__parameters`` mapping of a shipped config file."""
+    return yaml.safe_load(share_path('config', filename).read_text())['/**']['ros__parameters']

@@ -1,0 +1,9 @@
+# feedback_node: validates feedback/trajectory and kinesthetic captures, resamples them to T.
+# Load with: feedback_node --ros-args --params-file config/feedback_node.yaml
+/**:
+  ros__parameters:
+    n_steps: 200              # points T of feedback/accepted (the ProMP's length)
+    duration: 10.0            # duration (s) given to feedback whose times are all zero
+    limit_tolerance: 0.001    # allowed excess over the joint limits (rad)
+    rest_speed: 0.02          # joint speed (rad/s) below which capture ends count as rest
+    max_capture_samples: 60000  # most joint_states samples one capture keeps

@@ -1,0 +1,9 @@
+# learning_node: co-active weight updates from feedback/accepted, persisted and republished.
+# Load with: learning_node --ros-args --params-file config/learning_node.yaml
+/**:
+  ros__parameters:
+    weights_file: ""          # empty: $ROS_HOME/coadapt_ros/weights.yaml (ROS_HOME: ~/.ros)
+    context: leaking_bottle   # manipulated object kind until task/context says otherwise
+    rule: paper               # "paper" (Algorithm 1) or "normalized"
+    endpoint_tolerance: 0.05  # largest start/goal gap (rad) of a feedback to what it corrects
+    tool_offset: [0.0, 0.0, 0.0]  # tool point in the left_gripper frame (m)
