@@ -1,0 +1,250 @@
+"""feedback_node: validation and resampling of feedback trajectories, kinesthetic capture."""
+
+import time
+
+from builtin_interfaces.msg import Time
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from coadapt_ros.nodes import conversions, qos
+from coadapt_ros.nodes.feedback_node import FeedbackNode, resample_in_time
+from coadapt_ros.resources import share_path
+from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
+                           positions_of, publish_at_rate, scenario, statuses, synthetic_demo)
+from ros_utils import NodeProcess, RosHarness
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture
+def ros(ros_domain_id):
+    """Give the test a private rclpy context and executor on its own domain."""
+    with RosHarness() as harness:
+        yield harness
+
+
+class Client:
+    """The user's side: publishes feedback and joint states, calls the capture services."""
+
+    def __init__(self, ros):
+        self.ros = ros
+        self.node = ros.node('user')
+        self.status = ros.collect(self.node, String, 'feedback/status', qos.STATUS)
+        self.accepted = ros.collect(self.node, JointTrajectory, 'feedback/accepted',
+                                    qos.TRAJECTORY)
+        self.feedback = self.node.create_publisher(JointTrajectory, 'feedback/trajectory',
+                                                   qos.TRAJECTORY)
+        self.joint_states = self.node.create_publisher(JointState, 'joint_states',
+                                                       qos.JOINT_STATES)
+        self.start = self.node.create_client(Trigger, 'feedback/start')
+        self.stop = self.node.create_client(Trigger, 'feedback/stop')
+
+    def send(self, msg, timeout=5.0):
+        """Publish a feedback trajectory; return the next status (a dict)."""
+        assert self.ros.wait_for_subscribers(self.feedback)
+        count = len(self.status)
+        self.feedback.publish(msg)
+        assert self.ros.spin_until(lambda: len(self.status) > count, timeout)
+        return statuses(self.status)[count]
+
+
+def make_node(ros, **params):
+    overrides = [Parameter(k, value=v) for k, v in params.items()]
+    return ros.add(FeedbackNode(context=ros.context, parameter_overrides=overrides))
+
+
+def correction(n_points=57, duration=6.0, seed=0):
+    """Return times (N,), positions (N, 7) of a smooth correction with uneven timing."""
+    _, start, goal = scenario()
+    rng = np.random.default_rng(seed)
+    times = np.sort(rng.uniform(0.0, duration, n_points))
+    times[0], times[-1] = 0.0, duration
+    s = times / duration
+    positions = start + (goal - start) * s[:, None]
+    positions[:, 1] -= 0.2 * np.sin(np.pi * s)
+    return times, positions
+
+
+def test_feedback_of_any_length_and_timing_is_resampled_to_T(ros):
+    make_node(ros)
+    client = Client(ros)
+    times, positions = correction()
+    reply = client.send(conversions.trajectory_msg(positions, JOINTS, times=times))
+    assert reply['status'] == 'accepted', reply
+    assert client.ros.spin_until(lambda: len(client.accepted))
+    out_times, out = positions_of(client.accepted.last)
+    assert out.shape == (200, 7)
+    np.testing.assert_allclose(out_times, np.linspace(0.0, 6.0, 200), atol=1e-8)
+    np.testing.assert_allclose(out[[0, -1]], positions[[0, -1]], atol=1e-9)
+    expected = np.stack([np.interp(out_times, times, positions[:, j]) for j in range(7)], 1)
+    np.testing.assert_allclose(out, expected, atol=1e-9)
+
+
+def test_untimed_feedback_is_spread_over_the_duration_parameter(ros):
+    make_node(ros, duration=4.0)
+    client = Client(ros)
+    _, positions = correction(n_points=20)
+    msg = conversions.trajectory_msg(positions, JOINTS, duration=1.0)
+    for point in msg.points:
+        point.time_from_start = conversions.seconds_to_duration(0.0)
+    assert client.send(msg)['status'] == 'accepted'
+    assert client.ros.spin_until(lambda: len(client.accepted))
+    out_times, out = positions_of(client.accepted.last)
+    assert out_times[-1] == pytest.approx(4.0)
+
+
+def _bad_feedback(kin):
+    """Yield (label, message, expected words in the reason)."""
+    times, positions = correction(n_points=10)
+
+    def edited(edit):
+        msg = conversions.trajectory_msg(positions, JOINTS, times=times)
+        edit(msg)
+        return msg
+
+    def set_value(index, joint, value):
+        return lambda m: m.points[index].positions.__setitem__(joint, value)
+
+    def set_time(index, seconds):
+        return lambda m: setattr(m.points[index], 'time_from_start',
+                                 conversions.seconds_to_duration(seconds))
+
+    yield 'nan', edited(set_value(3, 2, float('nan'))), 'nan'
+    yield 'inf', edited(set_value(5, 0, -float('inf'))), 'infinite'
+
+    def six_joints(msg):
+        msg.joint_names = list(JOINTS[:6])
+        for p in msg.points:
+            p.positions = list(p.positions[:6])
+    yield 'six joints', edited(six_joints), 'lacks'
+
+    def unknown(msg):
+        msg.joint_names.append('head_pan')
+        for p in msg.points:
+            p.positions = list(p.positions) + [0.0]
+    yield 'unknown name', edited(unknown), 'unknown'
+
+    def duplicated(msg):
+        msg.joint_names[0] = msg.joint_names[1]
+    yield 'duplicated name', edited(duplicated), 'duplicated'
+    yield 'repeated time', edited(set_time(4, times[3])), 'not strictly increasing'
+    yield 'decreasing time', edited(set_time(6, 0.1)), 'not strictly increasing'
+    yield 'one point', edited(lambda m: m.points.__delitem__(slice(1, None))), 'at least 2'
+    yield 'empty', JointTrajectory(joint_names=list(JOINTS)), 'no points'
+    yield 'out of limits', edited(set_value(7, 3, kin.lower[3] - 0.3)), 'limits at left_e1'
+
+
+def test_bad_feedback_is_rejected_with_the_reason_and_nothing_is_accepted(ros, kin):
+    make_node(ros)
+    client = Client(ros)
+    for label, msg, words in _bad_feedback(kin):
+        reply = client.send(msg)
+        assert reply['status'] == 'rejected', (label, reply)
+        assert words in reply['reason'].lower(), (label, reply['reason'])
+    ros.spin_for(0.1)
+    assert len(client.accepted) == 0
+    times, positions = correction()
+    assert client.send(conversions.trajectory_msg(positions, JOINTS, times=times))[
+        'status'] == 'accepted'
+
+
+def _joint_states(times, positions):
+    """Return JointState messages (stamped) that also carry the right arm and a gripper."""
+    extra = ['right_s0', 'left_gripper']
+    msgs = []
+    for t, q in zip(times, positions):
+        msg = conversions.joint_state_msg(list(q) + [0.3, 100.0], list(JOINTS) + extra)
+        msg.header.stamp = Time(sec=1000 + int(t), nanosec=int(round((t % 1.0) * 1e9)))
+        msgs.append(msg)
+    return msgs
+
+
+def test_kinesthetic_capture_trims_the_rest_and_publishes_the_movement(ros):
+    make_node(ros)
+    client = Client(ros)
+    _, start, goal = scenario()
+    times, positions = synthetic_demo(start, goal, np.random.default_rng(1), rate=100.0,
+                                      duration=2.0, rest=0.5)
+    assert ros.call(client.start, Trigger.Request()).success
+    with BackgroundSpin(ros):
+        publish_at_rate(client.joint_states, _joint_states(times, positions), rate=400.0)
+        time.sleep(0.3)
+        future = client.stop.call_async(Trigger.Request())
+        deadline = time.monotonic() + 5.0
+        while not future.done() and time.monotonic() < deadline:
+            time.sleep(0.01)
+    reply = future.result()
+    assert reply.success, reply.message
+    assert ros.spin_until(lambda: len(client.accepted))
+    out_times, out = positions_of(client.accepted.last)
+    assert out.shape == (200, 7)
+    # the rest (0.5 s at each end) is trimmed: about 2 s of movement remain
+    assert 1.6 < out_times[-1] < 2.4
+    np.testing.assert_allclose(out[0], start, atol=0.02)
+    np.testing.assert_allclose(out[-1], goal, atol=0.02)
+
+
+def test_capture_services_refuse_what_makes_no_sense(ros):
+    make_node(ros)
+    client = Client(ros)
+    reply = ros.call(client.stop, Trigger.Request())
+    assert not reply.success and 'not recording' in reply.message
+    assert ros.call(client.start, Trigger.Request()).success
+    reply = ros.call(client.stop, Trigger.Request())
+    assert not reply.success and 'only 0' in reply.message
+    # a capture of an arm at rest has nothing left after trimming
+    assert ros.call(client.start, Trigger.Request()).success
+    _, start, _ = scenario()
+    with BackgroundSpin(ros):
+        publish_at_rate(client.joint_states,
+                        _joint_states(np.arange(50) / 100.0, np.repeat(start[None], 50, 0)),
+                        rate=400.0)
+    ros.spin_for(0.2)
+    reply = ros.call(client.stop, Trigger.Request())
+    assert not reply.success and 'rad/s' in reply.message
+    assert len(client.accepted) == 0
+
+
+def test_a_1khz_flood_of_feedback_is_survived(ros, kin):
+    make_node(ros)
+    client = Client(ros)
+    times, positions = correction(n_points=30)
+    good = conversions.trajectory_msg(positions, JOINTS, times=times)
+    bad = [msg for _, msg, _ in _bad_feedback(kin)]
+    flood = [good if i % 50 == 0 else bad[i % len(bad)] for i in range(1000)]
+    assert ros.wait_for_subscribers(client.feedback)
+    with BackgroundSpin(ros):
+        publish_at_rate(client.feedback, flood, rate=1000.0)
+    ros.spin_for(0.5)
+    assert len(client.accepted) >= 1
+    assert client.send(good)['status'] == 'accepted'
+
+
+def test_resample_in_time_keeps_the_ends():
+    times = np.array([0.0, 0.1, 1.0])
+    positions = np.arange(6.0).reshape(3, 2)
+    new_times, new = resample_in_time(times, positions, 5)
+    np.testing.assert_allclose(new_times, np.linspace(0.0, 1.0, 5))
+    np.testing.assert_allclose(new[[0, -1]], positions[[0, -1]])
+
+
+def test_config_file_holds_every_parameter_with_its_default(ros):
+    node = make_node(ros)
+    assert config_parameters('feedback_node.yaml') == declared_parameters(node)
+
+
+def test_entry_point_accepts_feedback_and_stops_on_sigint(ros):
+    with NodeProcess('feedback_node',
+                     params_file=share_path('config', 'feedback_node.yaml')) as proc:
+        client = Client(ros)
+        times, positions = correction()
+        assert ros.wait_for_subscribers(client.feedback, timeout=30.0), proc.log()
+        reply = client.send(conversions.trajectory_msg(positions, JOINTS, times=times), 10.0)
+        assert reply['status'] == 'accepted'
+        assert ros.spin_until(lambda: len(client.accepted), 5.0)
+        assert proc.stop() == 0
