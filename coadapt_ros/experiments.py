@@ -1,0 +1,479 @@
+"""The paper's rewards-learning experiments (Section V-B), reproduced with a simulated user.
+
+Run ``coadapt-experiments --output out/experiments`` (``--quick`` for a short smoke run). It
+writes PNG plots, ``summary.md`` (the table below) and ``results.json``.
+
+1. Learning curve under a fixed feedback (the paper's Fig. 5b): in the leaking-bottle scenario
+   the user gives one feedback ``ybar`` for the adaptation under the initial weights; the robot
+   then adapts and updates against that same ``ybar`` ten times, recording
+   ``e(i) = (1/T) sum ||ybar - y^(i)||^2``.
+2. Leaking bottle: the imitation collides with the bowl, the initial weights clear it by going
+   above; the user (go around bowls) gives up to ``--feedbacks`` feedbacks on training
+   situations; the learned weights are tested on held-out situations.
+3. Knife: the same with a duck toy and a user who wants the knife above it.
+
+Held-out situations (``--situations``, seeded) move the start, the goal and the obstacle. For
+each, before and after learning: the share of adaptations that are verified collision-free
+(exact forward kinematics) *and* follow the user's manner (decided geometrically, see
+:func:`coadapt_ros.simulated_user.follows_manner`); the regret ``f*(y*) - f*(y)`` under the true
+weights, summed over situations and normalised by the initial regret; and ``cos(w, w*)``. Both
+learning rules run on the same situations and feedback protocol: ``paper`` (Algorithm 1) and
+``normalized`` (per-feature normalisation, :mod:`coadapt_ros.learning`).
+"""
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from coadapt_ros import learning, rewards, simulated_user
+from coadapt_ros.learning import CoactiveLearner, WeightStore
+
+#: Scenario file and user context of each experiment.
+EXPERIMENTS = {
+    'leaking_bottle': {'scenario': 'leaking_bottle_bowl', 'title': 'Leaking bottle, bowl'},
+    'knife': {'scenario': 'knife_duck', 'title': 'Knife, duck toy'},
+}
+#: How far (m) held-out starts, goals and obstacles move from the scenario's.
+SPREAD = {'start': 0.05, 'goal': 0.05, 'obstacle': 0.03}
+
+
+@dataclasses.dataclass(frozen=True)
+class Situation:
+    """One context x_c: scene, start and goal, and the imitation conditioned on them."""
+
+    scene: object
+    start: np.ndarray
+    goal: np.ndarray
+    y_D: np.ndarray
+    var_D: np.ndarray
+
+
+class Pipeline:
+    """Imitation and adaptation shared by all experiments.
+
+    Parameters
+    ----------
+    kin : ArmKinematics
+        The arm.
+    imitation : callable
+        ``imitation(start, goal) -> (y_D, var_D)``, both (T, 7).
+    adapter : callable
+        ``adapter(y_D, var_D, scene, weights, kin) -> (T, 7)`` adapted trajectory.
+    """
+
+    def __init__(self, kin, imitation, adapter):
+        self.kin = kin
+        self.imitation = imitation
+        self.adapter = adapter
+        self.adapt_calls = 0
+        self.adapt_seconds = 0.0
+
+    def situation(self, scene, start, goal):
+        """Return the :class:`Situation` of a scene and task."""
+        y_D, var_D = self.imitation(start, goal)
+        return Situation(scene, np.array(start), np.array(goal), np.asarray(y_D),
+                         np.asarray(var_D))
+
+    def adapt(self, situation, weights):
+        """Return the adapted trajectory (T, 7) of ``situation`` under ``weights``."""
+        began = time.perf_counter()
+        trajectory = self.adapter(situation.y_D, situation.var_D, situation.scene, weights,
+                                  self.kin)
+        self.adapt_seconds += time.perf_counter() - began
+        self.adapt_calls += 1
+        return np.asarray(trajectory, dtype=float)
+
+
+def promp_imitation(n_steps=200):
+    """Return ``imitation(start, goal)`` from a ProMP fitted to the shipped demonstrations."""
+    from coadapt_ros import demonstrations
+    from coadapt_ros.promp import ProMP
+
+    demos = demonstrations.load_demonstrations([demonstrations.default_demonstrations_dir()])
+    model = ProMP(n_steps=n_steps).fit(demos)
+
+    def imitation(start, goal):
+        conditioned = model.condition(start, goal)
+        return conditioned.mean(), conditioned.variance()
+    return imitation
+
+
+# --------------------------------------------------------------------------- situations
+def held_out_situations(pipeline, scene, start, goal, count, rng):
+    """Return ``count`` situations with the start, goal and obstacles moved at random.
+
+    Starts and goals move horizontally by up to ``SPREAD`` (IK from the scenario's, tool
+    pointing down); obstacles move horizontally around the point of the new imitation's tool
+    path nearest to the scenario's obstacle, so that the imitation still meets them.
+    """
+    kin = pipeline.kin
+    found = []
+    attempts = 0
+    while len(found) < count:
+        attempts += 1
+        if attempts > 20 * count + 20:
+            raise RuntimeError(f'could only make {len(found)} of {count} held-out situations')
+        new_start = _moved_configuration(kin, start, SPREAD['start'], rng)
+        new_goal = _moved_configuration(kin, goal, SPREAD['goal'], rng)
+        if new_start is None or new_goal is None:
+            continue
+        y_D, _ = pipeline.imitation(new_start, new_goal)
+        tool_D = kin.fk(np.asarray(y_D))
+        obstacles = []
+        for obstacle in scene.obstacles:
+            nearest = tool_D[np.argmin(np.linalg.norm(tool_D[:, :2] - obstacle.center[:2],
+                                                      axis=1))]
+            shift = rng.uniform(-SPREAD['obstacle'], SPREAD['obstacle'], size=2)
+            center = np.array([nearest[0] + shift[0], nearest[1] + shift[1],
+                               obstacle.center[2]])
+            obstacles.append(dataclasses.replace(obstacle, center=center))
+        moved = scene.with_obstacles(obstacles)
+        ends = kin.fk(np.array([new_start, new_goal]))
+        if simulated_user.clearance(ends, moved) < 0.03:
+            continue  # an obstacle on the start or goal makes no task
+        found.append(pipeline.situation(moved, new_start, new_goal))
+    return found
+
+
+def _moved_configuration(kin, configuration, spread, rng):
+    """Return a configuration whose tool point is moved horizontally, or None if IK fails."""
+    target = kin.fk(configuration) + np.r_[rng.uniform(-spread, spread, size=2), 0.0]
+    solution, converged = kin.inverse(target, configuration, tool_axis=(0.0, 0.0, -1.0))
+    if not converged or not kin.within_limits(solution):
+        return None
+    return solution
+
+
+# --------------------------------------------------------------------------- metrics
+def cosine(a, b):
+    """Return the cosine of two vectors (0 if one is zero)."""
+    norm = np.linalg.norm(a) * np.linalg.norm(b)
+    return float(a @ b / norm) if norm > 0 else 0.0
+
+
+def weight_cosines(weights, truth, kinds):
+    """Return cos(w, w*) over all weights and over the obstacle blocks only."""
+    w, w_star = weights.vector(kinds), truth.vector(kinds)
+    start = rewards.N_JOINTS + 1
+    stop = start + rewards.OBSTACLE_FEATURES * len(kinds)
+    return {'all': cosine(w, w_star), 'obstacle': cosine(w[start:stop], w_star[start:stop])}
+
+
+def evaluate(pipeline, user, situations, weights_of, reference):
+    """Score adaptations under learned weights on held-out situations.
+
+    Parameters
+    ----------
+    pipeline : Pipeline
+    user : SimulatedUser
+    situations : list of Situation
+    weights_of : callable
+        Scene -> RewardWeights to adapt with.
+    reference : list of dict
+        Per situation ``{'optimal': y*, 'f_star': f*(y*)}`` (computed once).
+
+    Returns
+    -------
+    dict
+        ``success`` (share collision-free and in the user's manner), ``collision_free``,
+        ``manner`` shares, ``regret`` (summed), per-situation ``details``, and the paths.
+    """
+    details, paths = [], []
+    for situation, ref in zip(situations, reference):
+        y = pipeline.adapt(situation, weights_of(situation.scene))
+        free = simulated_user.is_collision_free(y, situation.scene, pipeline.kin)
+        manner = user.follows_manner(y, situation.scene, pipeline.kin)
+        f_y = user.true_reward(y, situation.y_D, situation.var_D, situation.scene, pipeline.kin)
+        details.append({'collision_free': free, 'manner': manner,
+                        'regret': ref['f_star'] - f_y})
+        paths.append(y)
+    count = max(len(details), 1)
+    return {
+        'success': sum(d['collision_free'] and d['manner'] for d in details) / count,
+        'collision_free': sum(d['collision_free'] for d in details) / count,
+        'manner': sum(d['manner'] for d in details) / count,
+        'regret': float(sum(d['regret'] for d in details)),
+        'details': details,
+        'trajectories': paths,
+    }
+
+
+# --------------------------------------------------------------------------- experiments
+def learning_curve(pipeline, user, situation, rule, iterations, folder):
+    """Return e(0..iterations) under one fixed feedback (the paper's Fig. 5b)."""
+    store = WeightStore(Path(folder) / f'curve_{rule}.yaml')
+    learner = CoactiveLearner(store, rule=rule)
+    y = pipeline.adapt(situation, learner.weights_for(situation.scene))
+    answer = user.feedback(y, situation.y_D, situation.var_D, situation.scene, pipeline.kin)
+    if answer.trajectory is None:
+        raise RuntimeError('the user is satisfied with the initial adaptation: no curve')
+    fixed = answer.trajectory
+    errors = []
+    for i in range(iterations + 1):
+        errors.append(learning.learning_error(fixed, y))
+        if i == iterations:
+            break
+        learner.update(y, fixed, situation.y_D, situation.var_D, situation.scene, pipeline.kin)
+        y = pipeline.adapt(situation, learner.weights_for(situation.scene))
+    return {'errors': errors, 'ratio': errors[-1] / errors[0] if errors[0] > 0 else 0.0,
+            'feedback': fixed}
+
+
+def train(pipeline, user, situations, rule, folder, name):
+    """Give one feedback per training situation (skipped where the user is satisfied).
+
+    Returns
+    -------
+    learner : CoactiveLearner
+    log : list of dict
+        Per training situation: whether feedback was given, its error, alpha, clipping.
+    first : dict
+        Trajectories of the first training situation (for the figures).
+    """
+    store = WeightStore(Path(folder) / f'{name}_{rule}.yaml')
+    learner = CoactiveLearner(store, rule=rule)
+    log, first = [], {}
+    for index, situation in enumerate(situations):
+        y = pipeline.adapt(situation, learner.weights_for(situation.scene))
+        answer = user.feedback(y, situation.y_D, situation.var_D, situation.scene,
+                               pipeline.kin)
+        if index == 0:
+            first = {'adapted': y, 'feedback': answer.trajectory}
+        if answer.trajectory is None:
+            log.append({'feedback': False, 'regret': answer.optimal_gain})
+            continue
+        _, report = learner.update(y, answer.trajectory, situation.y_D, situation.var_D,
+                                   situation.scene, pipeline.kin)
+        log.append({'feedback': True, 'regret': answer.optimal_gain, 'error': report.error,
+                    'alpha': report.alpha, 'clipped': report.clipped,
+                    'blend': answer.blend, 'informativeness': answer.informativeness})
+    return learner, log, first
+
+
+def run_context(name, pipeline, user, args, rng, folder, progress):
+    """Run experiment 2 or 3 for one context, for both learning rules."""
+    from coadapt_ros.scene import load_scenario
+
+    scene, start, goal = load_scenario(EXPERIMENTS[name]['scenario'])
+    base = pipeline.situation(scene, start, goal)
+    training = [base] + held_out_situations(pipeline, scene, start, goal,
+                                            max(args.feedbacks - 1, 0), rng)
+    training = training[:args.feedbacks]
+    held_out = held_out_situations(pipeline, scene, start, goal, args.situations, rng)
+    progress(f'{name}: {len(held_out)} held-out situations; computing y* and the baseline')
+    truth_of = user.true_weights
+    reference = []
+    for situation in held_out:
+        optimal = user.optimal(situation.y_D, situation.var_D, situation.scene, pipeline.kin)
+        reference.append({'optimal': optimal, 'f_star': user.true_reward(
+            optimal, situation.y_D, situation.var_D, situation.scene, pipeline.kin)})
+    initial = rewards.RewardWeights.initial()
+    before = evaluate(pipeline, user, held_out, lambda s: initial.for_kinds(s.obstacle_kinds()),
+                      reference)
+    imitation_hits = sum(simulated_user.clearance(pipeline.kin.fk(s.y_D), s.scene) < 0
+                         for s in held_out) / max(len(held_out), 1)
+    kinds = scene.obstacle_kinds()
+    result = {'before': _public(before), 'imitation_collides': imitation_hits,
+              'cos_before': weight_cosines(initial.for_kinds(kinds), truth_of(scene), kinds),
+              'rules': {}}
+    trajectories = {'base': base, 'before_base': None}
+    for rule in learning.LEARNING_RULES:
+        progress(f'{name}: training with the {rule} rule ({len(training)} feedbacks)')
+        learner, log, first = train(pipeline, user, training, rule, folder, name)
+        after = evaluate(pipeline, user, held_out, learner.weights_for, reference)
+        learned = learner.weights_for(scene)
+        result['rules'][rule] = {
+            'after': _public(after), 'training': log,
+            'feedbacks': sum(entry['feedback'] for entry in log),
+            'normalized_regret': (after['regret'] / before['regret']
+                                  if before['regret'] > 0 else float('nan')),
+            'cos_after': weight_cosines(learned, truth_of(scene), kinds),
+            'weights': learned.to_dict()}
+        trajectories[rule] = {'first': first, 'after_held_out': after['trajectories'][0],
+                              'learned_base': pipeline.adapt(base, learned)}
+        progress(f'{name} [{rule}]: success {before["success"]:.0%} -> {after["success"]:.0%}'
+                 f', regret ratio {result["rules"][rule]["normalized_regret"]:.2f}')
+    trajectories['before_held_out'] = before['trajectories'][0]
+    trajectories['optimal_held_out'] = reference[0]['optimal'] if reference else None
+    trajectories['held_out'] = held_out[0] if held_out else None
+    return result, trajectories
+
+
+def _public(evaluation):
+    """Drop the trajectories from an evaluation (they do not go into the JSON)."""
+    return {k: v for k, v in evaluation.items() if k != 'trajectories'}
+
+
+# --------------------------------------------------------------------------- outputs
+def write_figures(pipeline, name, trajectories, folder, rule):
+    """Write the 3D tool paths and joint trajectories of one context."""
+    from coadapt_ros.plots import learning as plots
+
+    kin = pipeline.kin
+    base = trajectories['base']
+    first = trajectories[rule]['first']
+    paths = {'imitation': kin.fk(base.y_D),
+             'adapted (initial weights)': kin.fk(first['adapted'])}
+    if first.get('feedback') is not None:
+        paths['feedback'] = kin.fk(first['feedback'])
+    paths['adapted (learned weights)'] = kin.fk(trajectories[rule]['learned_base'])
+    written = [plots.plot_tool_paths(paths, base.scene, Path(folder) / f'{name}_paths.png',
+                                     f'{EXPERIMENTS[name]["title"]}: training situation '
+                                     f'({rule} rule)')]
+    held = trajectories['held_out']
+    if held is not None:
+        written.append(plots.plot_tool_paths(
+            {'imitation': kin.fk(held.y_D),
+             'adapted (initial weights)': kin.fk(trajectories['before_held_out']),
+             'adapted (learned weights)': kin.fk(trajectories[rule]['after_held_out']),
+             'optimal (true weights)': kin.fk(trajectories['optimal_held_out'])},
+            held.scene, Path(folder) / f'{name}_held_out_paths.png',
+            f'{EXPERIMENTS[name]["title"]}: a held-out situation ({rule} rule)'))
+    joint_sets = {'adapted (initial weights)': first['adapted'],
+                  'adapted (learned weights)': trajectories[rule]['learned_base']}
+    if first.get('feedback') is not None:
+        joint_sets['feedback'] = first['feedback']
+    written.append(plots.plot_joint_trajectories(
+        base.y_D, base.var_D, joint_sets, Path(folder) / f'{name}_joints.png',
+        kin.joint_names, f'{EXPERIMENTS[name]["title"]}: joints with the ProMP +-2 sigma band'))
+    return written
+
+
+def summary_markdown(results, command):
+    """Return the summary table of all experiments as markdown."""
+    lines = ['# Rewards learning experiments', '', f'Command: `{command}`', '']
+    curve = results['learning_curve']
+    lines += ['## Learning curve under a fixed feedback (leaking bottle, Fig. 5b)', '',
+              '| rule | e(0) | e(1) | e(3) | e(10) | e(10)/e(0) |', '|---|---|---|---|---|---|']
+    for rule, data in curve.items():
+        e = data['errors']
+        lines.append(f'| {rule} | {e[0]:.4f} | {e[1]:.4f} | {e[min(3, len(e) - 1)]:.4f} | '
+                     f'{e[-1]:.4f} | {data["ratio"]:.3f} |')
+    lines += ['', '## Held-out situations', '',
+              'success = verified collision-free and in the user\'s manner; regret normalised '
+              'by the initial weights\' regret; cos over all weights / obstacle weights only.',
+              '',
+              '| context | rule | feedbacks | imitation collides | success before | '
+              'success after | collision-free after | regret after/before | cos before | '
+              'cos after |', '|---|---|---|---|---|---|---|---|---|---|']
+    for name, data in results['contexts'].items():
+        for rule, rule_data in data['rules'].items():
+            lines.append(
+                f'| {name} | {rule} | {rule_data["feedbacks"]} | '
+                f'{data["imitation_collides"]:.0%} | {data["before"]["success"]:.0%} | '
+                f'{rule_data["after"]["success"]:.0%} | '
+                f'{rule_data["after"]["collision_free"]:.0%} | '
+                f'{rule_data["normalized_regret"]:.3f} | '
+                f'{data["cos_before"]["all"]:.2f} / {data["cos_before"]["obstacle"]:.2f} | '
+                f'{rule_data["cos_after"]["all"]:.2f} / '
+                f'{rule_data["cos_after"]["obstacle"]:.2f} |')
+    lines += ['', f'{results["situations"]} held-out situations per context, seed '
+              f'{results["seed"]}; {results["adapt_calls"]} adaptations in '
+              f'{results["seconds"]:.0f} s.', '']
+    return '\n'.join(lines)
+
+
+def _jsonable(value):
+    """Return ``value`` with numpy types made JSON-able (arrays dropped to lists)."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.bool_, np.integer, np.floating)):
+        return value.item()
+    return value
+
+
+def run(args, pipeline=None, progress=print):
+    """Run all experiments with parsed ``args``; return the results dict."""
+    from coadapt_ros.kinematics import ArmKinematics
+
+    began = time.perf_counter()
+    output = Path(args.output)
+    output.mkdir(parents=True, exist_ok=True)
+    if pipeline is None:
+        pipeline = Pipeline(ArmKinematics.baxter_left(), promp_imitation(),
+                            simulated_user.default_adapter)
+    user = simulated_user.SimulatedUser(alpha=args.alpha, noise=args.noise, seed=args.seed,
+                                        adapter=pipeline.adapter)
+    rng = np.random.default_rng(args.seed)
+    results = {'seed': args.seed, 'situations': args.situations, 'contexts': {},
+               'learning_curve': {}}
+    with tempfile.TemporaryDirectory(prefix='coadapt_experiments_') as folder:
+        from coadapt_ros.scene import load_scenario
+        scene, start, goal = load_scenario(EXPERIMENTS['leaking_bottle']['scenario'])
+        base = pipeline.situation(scene, start, goal)
+        curves = {}
+        for rule in learning.LEARNING_RULES:
+            progress(f'learning curve ({rule} rule, {args.iterations} iterations)')
+            curve = learning_curve(pipeline, user, base, rule, args.iterations, folder)
+            curves[rule] = curve['errors']
+            results['learning_curve'][rule] = {'errors': curve['errors'],
+                                               'ratio': curve['ratio']}
+            progress(f'  e(0) = {curve["errors"][0]:.4f}, e({args.iterations}) = '
+                     f'{curve["errors"][-1]:.4f}, ratio {curve["ratio"]:.3f}')
+        from coadapt_ros.plots import learning as plots
+        plots.plot_learning_curve(curves, output / 'learning_curve.png')
+        for name in EXPERIMENTS:
+            result, trajectories = run_context(name, pipeline, user, args, rng, folder,
+                                               progress)
+            results['contexts'][name] = result
+            write_figures(pipeline, name, trajectories, output, args.figure_rule)
+    results['adapt_calls'] = pipeline.adapt_calls
+    results['seconds'] = time.perf_counter() - began
+    command = 'coadapt-experiments ' + ' '.join(args.argv)
+    (output / 'summary.md').write_text(summary_markdown(results, command.strip()))
+    (output / 'results.json').write_text(json.dumps(_jsonable(results), indent=1))
+    progress(f'wrote {output}/summary.md, results.json and the PNG plots')
+    return results
+
+
+def parse_args(argv=None):
+    """Parse the command line of ``coadapt-experiments``."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--output', default='out/experiments', help='folder for the results')
+    parser.add_argument('--situations', type=int, default=20,
+                        help='held-out situations per experiment')
+    parser.add_argument('--feedbacks', type=int, default=3,
+                        help='feedback iterations (training situations) per experiment')
+    parser.add_argument('--iterations', type=int, default=10,
+                        help='iterations of the fixed-feedback learning curve')
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--alpha', type=float, default=0.5,
+                        help='informativeness of the simulated user')
+    parser.add_argument('--noise', type=float, default=0.0,
+                        help='amplitude (rad) of the simulated user\'s feedback noise')
+    parser.add_argument('--figure-rule', default='paper', choices=learning.LEARNING_RULES,
+                        help='learning rule whose trajectories the figures show')
+    parser.add_argument('--quick', action='store_true',
+                        help='smoke run: 3 situations, 3 curve iterations')
+    raw = sys.argv[1:] if argv is None else list(argv)
+    args = parser.parse_args(raw)
+    if args.quick:
+        args.situations = min(args.situations, 3)
+        args.iterations = min(args.iterations, 3)
+    if args.situations < 1 or args.feedbacks < 1 or args.iterations < 1:
+        parser.error('--situations, --feedbacks and --iterations must be >= 1')
+    args.argv = raw
+    return args
+
+
+def main(argv=None):
+    """Entry point of ``coadapt-experiments``."""
+    args = parse_args(argv)
+    started = time.perf_counter()
+    run(args, progress=lambda line: print(f'[{time.perf_counter() - started:6.1f} s] {line}',
+                                          flush=True))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

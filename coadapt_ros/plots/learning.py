@@ -1,0 +1,164 @@
+"""Figures of the rewards-learning stage: learning curve, 3D tool paths, joint trajectories.
+
+All functions draw with matplotlib's Agg backend into a PNG file and return its path.
+"""
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402  (the backend is chosen first)
+import numpy as np  # noqa: E402
+
+#: Line styles of the usual trajectories, so every figure reads the same way.
+STYLES = {
+    'imitation': {'color': 'tab:gray', 'linestyle': '--'},
+    'adapted (initial weights)': {'color': 'tab:red'},
+    'feedback': {'color': 'tab:green', 'linestyle': ':', 'linewidth': 2.5},
+    'adapted (learned weights)': {'color': 'tab:blue'},
+    'optimal (true weights)': {'color': 'tab:purple', 'linestyle': '-.'},
+}
+
+
+def _save(fig, path):
+    """Save ``fig`` as PNG at ``path`` (folders created) and close it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_learning_curve(curves, path, title='Learning curve under a fixed feedback'):
+    """Plot the learning error e(i) against the feedback iteration.
+
+    Parameters
+    ----------
+    curves : dict
+        Label -> sequence of errors ``e(0), e(1), ...`` (rad^2).
+    path : str or Path
+        PNG file to write.
+    title : str
+        Figure title.
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for label, errors in curves.items():
+        errors = np.asarray(errors, dtype=float)
+        ax.plot(np.arange(len(errors)), errors, marker='o', label=label)
+    ax.set_xlabel('iteration i')
+    ax.set_ylabel('e(i) = mean ||ybar(t) - y(t)||^2 (rad^2)')
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _sphere(ax, center, radius, color):
+    """Draw a translucent sphere."""
+    u, v = np.mgrid[0:2 * np.pi:24j, 0:np.pi:12j]
+    ax.plot_surface(center[0] + radius * np.cos(u) * np.sin(v),
+                    center[1] + radius * np.sin(u) * np.sin(v),
+                    center[2] + radius * np.cos(v), color=color, alpha=0.25, linewidth=0)
+
+
+def plot_tool_paths(paths, scene, path, title='Tool paths'):
+    """Plot 3D tool paths with the obstacle spheres and the table plane.
+
+    Parameters
+    ----------
+    paths : dict
+        Label -> tool points, shape (T, 3) (m); labels of :data:`STYLES` get its styles.
+    scene : Scene
+        Obstacles (spheres of radius ``d_k``) and table (its surface plane).
+    path : str or Path
+        PNG file to write.
+    title : str
+        Figure title.
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
+    fig = plt.figure(figsize=(7.0, 5.5))
+    ax = fig.add_subplot(projection='3d')
+    points = [np.asarray(p, dtype=float) for p in paths.values()]
+    for label, tool in zip(paths, points):
+        ax.plot(tool[:, 0], tool[:, 1], tool[:, 2], label=label, **STYLES.get(label, {}))
+    for obstacle in scene.obstacles:
+        _sphere(ax, obstacle.center, obstacle.radius, 'tab:orange')
+        ax.text(*obstacle.center, obstacle.kind)
+    every = np.vstack(points + [o.center for o in scene.obstacles])
+    low, high = every.min(axis=0) - 0.1, every.max(axis=0) + 0.1
+    xx, yy = np.meshgrid([low[0], high[0]], [low[1], high[1]])
+    ax.plot_surface(xx, yy, np.full_like(xx, scene.table.surface_height), color='tan',
+                    alpha=0.3)
+    span = (high - low).max() / 2
+    middle = (high + low) / 2
+    ax.set_xlim(middle[0] - span, middle[0] + span)
+    ax.set_ylim(middle[1] - span, middle[1] + span)
+    ax.set_zlim(scene.table.surface_height - 0.02,
+                scene.table.surface_height - 0.02 + 2 * span)
+    ax.set_xlabel('x (m)')
+    ax.set_ylabel('y (m)')
+    ax.set_zlabel('z (m)')
+    ax.set_title(title)
+    ax.legend(loc='upper left', fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_joint_trajectories(y_D, var_D, trajectories, path, joint_names=None,
+                            title='Joint trajectories'):
+    """Plot each joint over time with the ProMP mean and its +-2 sigma band.
+
+    Parameters
+    ----------
+    y_D, var_D : array_like, shape (T, d)
+        Imitation mean and variance.
+    trajectories : dict
+        Label -> joint trajectory, shape (T, d).
+    path : str or Path
+        PNG file to write.
+    joint_names : sequence of str, optional
+        Subplot titles.
+    title : str
+        Figure title.
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
+    mean = np.asarray(y_D, dtype=float)
+    sigma = np.sqrt(np.clip(np.asarray(var_D, dtype=float), 0.0, None))
+    steps, joints = mean.shape
+    names = joint_names or [f'joint {j}' for j in range(joints)]
+    cols = 4
+    rows = int(np.ceil(joints / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), squeeze=False)
+    time = np.arange(steps)
+    for j, ax in enumerate(axes.ravel()):
+        if j >= joints:
+            ax.axis('off')
+            continue
+        ax.fill_between(time, mean[:, j] - 2 * sigma[:, j], mean[:, j] + 2 * sigma[:, j],
+                        color='tab:gray', alpha=0.25, label='ProMP +-2 sigma')
+        ax.plot(time, mean[:, j], label='imitation', **STYLES['imitation'])
+        for label, trajectory in trajectories.items():
+            ax.plot(time, np.asarray(trajectory)[:, j], label=label, **STYLES.get(label, {}))
+        ax.set_title(names[j], fontsize=9)
+        ax.set_xlabel('t', fontsize=8)
+        ax.set_ylabel('rad', fontsize=8)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc='lower right', fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -1,0 +1,373 @@
+"""A simulated user for co-active learning: hidden true weights and alpha-informative feedback.
+
+No human is at hand in tests, experiments or the demo, so this module plays the user of the
+standard co-active learning protocol (Shivaswamy and Joachims): it holds hidden true weights
+``w*`` per manipulated object (its context), and, given the trajectory ``y`` the robot ran,
+returns an improvement ``ybar`` that is *alpha-informative*::
+
+    f*(ybar) - f*(y) >= alpha * (f*(y*) - f*(y)),     f*(y) = w* . phi(y)
+
+where ``y*`` is the adaptation under ``w*`` (the best trajectory the user can think of) and
+``phi`` is :func:`coadapt_ros.rewards.features`. ``ybar`` is ``y`` blended towards ``y*`` in
+joint space, ``ybar = y + beta (y* - y)``, optionally plus smooth noise that vanishes at both
+ends (a person never repeats a movement exactly); the smallest ``beta`` of a grid that is both
+alpha-informative and verified collision-free (exact forward kinematics against every obstacle
+sphere) is used.
+
+The two contexts of the paper's experiments (Section V) are built in:
+
+* ``leaking_bottle``: go *around* bowls (a sideways deviation preference; never over a bowl);
+* ``knife``: go *above* the duck toy (an upward deviation preference).
+
+The geometric tests of a manner, :func:`goes_around` and :func:`goes_above`, decide from the
+tool path alone whether a trajectory followed the user's preference.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from coadapt_ros import rewards
+
+#: Manner names a context can prefer.
+MANNERS = ('around', 'above')
+#: Tool-point penetration (m) still counted as collision-free (solver tolerance).
+COLLISION_TOLERANCE = 1e-3
+
+
+# --------------------------------------------------------------------------- geometry
+def horizontal_distance(tool_path, obstacle):
+    """Return the horizontal distance (m) of each tool point to an obstacle's vertical axis.
+
+    Parameters
+    ----------
+    tool_path : array_like, shape (T, 3)
+        Tool points in the base frame (m).
+    obstacle : Obstacle
+        The sphere.
+
+    Returns
+    -------
+    numpy.ndarray, shape (T,)
+    """
+    path = _points(tool_path)
+    return np.linalg.norm(path[:, :2] - obstacle.center[:2], axis=1)
+
+
+def goes_around(tool_path, obstacle):
+    """Return whether the path never passes over the obstacle's horizontal footprint disc.
+
+    The footprint is the disc of radius ``d_k`` (the safety radius) around the centre's
+    vertical axis; "around" means every tool point stays outside it, at any height.
+    """
+    return bool(np.all(horizontal_distance(tool_path, obstacle) >= obstacle.radius))
+
+
+def goes_above(tool_path, obstacle, inner=0.5):
+    """Return whether the path passes over the obstacle's top.
+
+    The path must come within ``inner * d_k`` of the centre's vertical axis (it crosses the
+    top, not just the footprint's rim), and every tool point inside the footprint disc must be
+    higher than the centre (so, being collision-free, it is over the sphere, not under it).
+    """
+    path = _points(tool_path)
+    horizontal = horizontal_distance(path, obstacle)
+    inside = horizontal < obstacle.radius
+    if not np.any(horizontal <= inner * obstacle.radius):
+        return False
+    return bool(np.all(path[inside, 2] > obstacle.center[2]))
+
+
+def follows_manner(tool_path, scene, manner, kinds=None):
+    """Return whether the tool path follows ``manner`` for every obstacle of ``kinds``.
+
+    Parameters
+    ----------
+    tool_path : array_like, shape (T, 3)
+        Tool points (m).
+    scene : Scene
+        The obstacles.
+    manner : {'around', 'above'}
+        The preferred way of avoiding them.
+    kinds : iterable of str, optional
+        Obstacle kinds the preference is about; all kinds if omitted.
+    """
+    if manner not in MANNERS:
+        raise ValueError(f'unknown manner {manner!r}; choose one of {MANNERS}')
+    test = goes_around if manner == 'around' else goes_above
+    chosen = [o for o in scene.obstacles if kinds is None or o.kind in set(kinds)]
+    return all(test(tool_path, obstacle) for obstacle in chosen)
+
+
+def clearance(tool_path, scene):
+    """Return the smallest distance (m) of the path to any obstacle surface (inf if none)."""
+    path = _points(tool_path)
+    gaps = [np.min(np.linalg.norm(path - o.center, axis=1)) - o.radius for o in scene.obstacles]
+    return float(min(gaps)) if gaps else float('inf')
+
+
+def is_collision_free(trajectory, scene, kin, tolerance=COLLISION_TOLERANCE):
+    """Return whether a joint trajectory keeps its tool point outside every obstacle sphere.
+
+    Checked with exact forward kinematics at every time step; ``tolerance`` (m) of penetration
+    is accepted (the solver's accuracy). Joint limits are checked too.
+    """
+    joints = np.asarray(trajectory, dtype=float)
+    if not np.all(kin.within_limits(joints, tol=1e-6)):
+        return False
+    return clearance(kin.fk(joints), scene) >= -tolerance
+
+
+def _points(tool_path):
+    """Return a tool path as a float (T, 3) array or raise ValueError."""
+    path = np.asarray(tool_path, dtype=float)
+    if path.ndim != 2 or path.shape[1] != 3:
+        raise ValueError(f'tool path must have shape (T, 3), got {path.shape}')
+    return path
+
+
+# --------------------------------------------------------------------------- contexts
+@dataclasses.dataclass(frozen=True)
+class UserContext:
+    """What a simulated user wants when one kind of object is being manipulated.
+
+    Attributes
+    ----------
+    manipulated : str
+        Manipulated object kind (the context key).
+    weights : RewardWeights
+        Hidden true weights ``w*`` (obstacle weights for the kinds it cares about).
+    manner : str
+        ``'around'`` or ``'above'``: how it wants obstacles of ``obstacle_kinds`` avoided.
+    obstacle_kinds : tuple of str
+        Obstacle kinds the manner is about.
+    description : str
+        One line for people.
+    """
+
+    manipulated: str
+    weights: object
+    manner: str
+    obstacle_kinds: tuple
+    description: str = ''
+
+    def __post_init__(self):
+        """Check the manner and that the true weights cover the named obstacle kinds."""
+        if self.manner not in MANNERS:
+            raise ValueError(f'unknown manner {self.manner!r}; choose one of {MANNERS}')
+        missing = [k for k in self.obstacle_kinds if k not in self.weights.obstacle]
+        if missing:
+            raise ValueError(f'true weights lack obstacle weights for {missing}')
+        object.__setattr__(self, 'obstacle_kinds', tuple(self.obstacle_kinds))
+
+
+def paper_contexts(deviation=40.0, distance=0.0):
+    """Return the paper's two user contexts, keyed by manipulated object kind.
+
+    Parameters
+    ----------
+    deviation : float
+        Length of the true deviation weight vector (in the box's units, at most 100).
+    distance : float
+        True weight of the obstacle distance feature (>= 0).
+
+    Returns
+    -------
+    dict
+        ``{'leaking_bottle': UserContext (around bowls), 'knife': UserContext (above duck)}``.
+
+    Notes
+    -----
+    With :func:`coadapt_ros.rewards.features` a deviation weight ``w_dev`` rewards the tool
+    moving from the imitation along ``w_dev`` near the obstacle. The bottle user wants the tool
+    to move sideways *and* down near a bowl, ``w_dev ~ (-1, 0, -1)``: down makes the path over
+    the bowl (which must rise) expensive, sideways (towards the robot, where the arm has room
+    on the paper's table-top transfers) makes the path around it pay. The knife user wants it
+    to move up near the duck, ``w_dev ~ (0, 0, 1)``.
+    """
+    base = rewards.RewardWeights.initial()
+    around = deviation * np.array([-1.0, 0.0, -1.0]) / np.sqrt(2.0)
+    bowl = np.concatenate([[distance], around])
+    duck = np.array([distance, 0.0, 0.0, deviation])
+    bottle = dataclasses.replace(base, obstacle={'bowl': bowl})
+    knife = dataclasses.replace(base, obstacle={'duck': duck})
+    return {
+        'leaking_bottle': UserContext('leaking_bottle', bottle.project(), 'around', ('bowl',),
+                                      'leaking bottle: go around bowls, never over them'),
+        'knife': UserContext('knife', knife.project(), 'above', ('duck',),
+                             'knife: go above the duck toy'),
+    }
+
+
+# --------------------------------------------------------------------------- the user
+@dataclasses.dataclass(frozen=True)
+class UserFeedback:
+    """One answer of the simulated user.
+
+    Attributes
+    ----------
+    trajectory : numpy.ndarray, shape (T, 7) or None
+        The feedback ``ybar``; None when the user is satisfied (``y`` is as good as ``y*``).
+    optimal : numpy.ndarray, shape (T, 7)
+        ``y*``, the adaptation under the true weights.
+    blend : float
+        ``beta`` used (0 when satisfied).
+    gain : float
+        ``f*(ybar) - f*(y)``.
+    optimal_gain : float
+        ``f*(y*) - f*(y)`` (the regret of ``y``).
+    noisy : bool
+        Whether the returned ``ybar`` carries noise.
+    """
+
+    trajectory: object
+    optimal: object
+    blend: float
+    gain: float
+    optimal_gain: float
+    noisy: bool
+
+    @property
+    def informativeness(self):
+        """Return ``gain / optimal_gain`` (the achieved alpha; 1 when satisfied)."""
+        return 1.0 if self.optimal_gain <= 0 else self.gain / self.optimal_gain
+
+
+class SimulatedUser:
+    """A user with hidden true weights per context who answers with alpha-informative feedback.
+
+    Parameters
+    ----------
+    contexts : dict, optional
+        Manipulated kind -> :class:`UserContext`; :func:`paper_contexts` by default.
+    alpha : float
+        Required informativeness in (0, 1].
+    noise : float
+        Amplitude (rad) of the smooth feedback noise; 0 for none.
+    adapter : callable, optional
+        ``adapter(y_D, var_D, scene, weights, kin) -> (T, 7) trajectory`` computing ``y*``;
+        :func:`coadapt_ros.adaptation.adapt` by default.
+    blends : sequence of float
+        Blend factors tried, smallest first; 1 (``ybar = y*``) is always tried last.
+    seed : int, optional
+        Seed of the noise.
+    satisfied_below : float
+        The user gives no feedback when ``f*(y*) - f*(y)`` is at most this.
+    """
+
+    def __init__(self, contexts=None, alpha=0.5, noise=0.0, adapter=None,
+                 blends=(0.5, 0.6, 0.7, 0.8, 0.9), seed=None, satisfied_below=1e-6):
+        if not 0.0 < alpha <= 1.0:
+            raise ValueError(f'alpha must be in (0, 1], got {alpha!r}')
+        if not np.isfinite(noise) or noise < 0:
+            raise ValueError(f'noise must be a finite number >= 0, got {noise!r}')
+        self.contexts = dict(contexts) if contexts is not None else paper_contexts()
+        self.alpha = float(alpha)
+        self.noise = float(noise)
+        self.adapter = adapter if adapter is not None else default_adapter
+        self.blends = tuple(sorted(float(b) for b in blends if 0.0 < b < 1.0)) + (1.0,)
+        self.satisfied_below = float(satisfied_below)
+        self._rng = np.random.default_rng(seed)
+
+    def context(self, scene):
+        """Return the :class:`UserContext` of ``scene``'s manipulated object."""
+        try:
+            return self.contexts[scene.manipulated]
+        except KeyError:
+            raise ValueError(f'the simulated user has no preference for manipulating '
+                             f'{scene.manipulated!r}; known: {sorted(self.contexts)}') from None
+
+    def true_weights(self, scene):
+        """Return ``w*`` for ``scene`` (obstacle kinds the user does not care about get 0)."""
+        truth = self.context(scene).weights
+        kinds = scene.obstacle_kinds()
+        base = truth.for_kinds(kinds)
+        obstacle = {k: truth.obstacle[k] if k in truth.obstacle else base.obstacle[k]
+                    for k in kinds}
+        return dataclasses.replace(base, obstacle=obstacle)
+
+    def true_reward(self, trajectory, y_D, var_D, scene, kin):
+        """Return ``f*(y) = w* . phi(y)``."""
+        weights = self.true_weights(scene)
+        return float(weights.dot(rewards.features(trajectory, y_D, var_D, scene, kin)))
+
+    def optimal(self, y_D, var_D, scene, kin):
+        """Return ``y*``, the adaptation under the true weights, shape (T, 7)."""
+        return np.asarray(self.adapter(y_D, var_D, scene, self.true_weights(scene), kin),
+                          dtype=float)
+
+    def follows_manner(self, trajectory, scene, kin):
+        """Return whether a joint trajectory avoids the scene's obstacles the user's way."""
+        context = self.context(scene)
+        return follows_manner(kin.fk(np.asarray(trajectory, dtype=float)), scene,
+                              context.manner, context.obstacle_kinds)
+
+    def feedback(self, adapted, y_D, var_D, scene, kin, optimal=None):
+        """Return an alpha-informative, collision-free improvement of ``adapted``.
+
+        Parameters
+        ----------
+        adapted : array_like, shape (T, 7)
+            The trajectory ``y`` the robot ran.
+        y_D, var_D : array_like, shape (T, 7)
+            Imitation mean and variance of the context.
+        scene : Scene
+            The context.
+        kin : ArmKinematics
+            Kinematics of the arm.
+        optimal : array_like, shape (T, 7), optional
+            ``y*`` if already computed (else :meth:`optimal` is called).
+
+        Returns
+        -------
+        UserFeedback
+            ``trajectory`` is None when the user is satisfied.
+
+        Raises
+        ------
+        ValueError
+            If even ``y*`` is not a collision-free improvement (the user has nothing to show).
+        """
+        y = np.array(adapted, dtype=float)
+        y_star = (self.optimal(y_D, var_D, scene, kin) if optimal is None
+                  else np.array(optimal, dtype=float))
+        if y_star.shape != y.shape:
+            raise ValueError(f'y* has shape {y_star.shape}, the adapted trajectory {y.shape}')
+        score = self._scorer(y_D, var_D, scene, kin)
+        f_y = score(y)
+        regret = score(y_star) - f_y
+        if regret <= self.satisfied_below:
+            return UserFeedback(None, y_star, 0.0, 0.0, float(regret), False)
+        noise = self._noise(y.shape) if self.noise > 0 else None
+        for with_noise in ((True, False) if noise is not None else (False,)):
+            for beta in self.blends:
+                candidate = y + beta * (y_star - y)
+                if with_noise:
+                    candidate = candidate + noise
+                gain = score(candidate) - f_y
+                if (gain >= self.alpha * regret
+                        and is_collision_free(candidate, scene, kin)):
+                    return UserFeedback(candidate, y_star, beta, float(gain), float(regret),
+                                        with_noise)
+        raise ValueError('the simulated user found no collision-free alpha-informative '
+                         'feedback: y* itself collides or scores no better than y')
+
+    def _scorer(self, y_D, var_D, scene, kin):
+        """Return ``f*`` as a function of a trajectory."""
+        weights = self.true_weights(scene)
+        return lambda y: float(weights.dot(rewards.features(y, y_D, var_D, scene, kin)))
+
+    def _noise(self, shape):
+        """Return smooth noise (T, d) that is zero at both ends: a few random sine bumps."""
+        steps = np.linspace(0.0, 1.0, shape[0])[:, None]
+        noise = np.zeros(shape)
+        for harmonic in (1, 2, 3):
+            amplitude = self._rng.normal(0.0, self.noise / harmonic, size=shape[1])
+            noise += amplitude * np.sin(np.pi * harmonic * steps)
+        return noise
+
+
+def default_adapter(y_D, var_D, scene, weights, kin):
+    """Adapt with :func:`coadapt_ros.adaptation.adapt` and return its trajectory (T, 7)."""
+    from coadapt_ros import adaptation  # imported late: the optimiser is only needed here
+    return adaptation.adapt(y_D, var_D, scene, weights, kin).trajectory

@@ -1,0 +1,134 @@
+"""Tests of coadapt_ros.simulated_user: manners, collisions and alpha-informative feedback."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from coadapt_ros import rewards, simulated_user
+from coadapt_ros.scene import load_scenario, Obstacle, Scene
+from coadapt_ros.simulated_user import SimulatedUser
+
+T = 40
+
+
+@pytest.fixture(scope='module')
+def knife_task(kin):
+    """Return the knife scene, a straight imitation through the duck and a lifted y*."""
+    scene, start, goal = load_scenario('knife_duck')
+    phase = np.linspace(0.0, 1.0, T)[:, None]
+    y_D = start + phase * (goal - start)
+    var_D = np.full((T, 7), 0.01)
+    lifted = y_D + np.sin(np.pi * phase) * np.array([0.0, -0.7, 0.0, 0.6, 0.0, 0.0, 0.0])
+    return scene, y_D, var_D, lifted
+
+
+def _keen_user(**kwargs):
+    """Return a user who cares little for imitation and much for passing above the duck."""
+    truth = rewards.RewardWeights(w_D=np.ones(7), w_C=1.0, obstacle={'duck': [0, 0, 0, 100.0]})
+    context = simulated_user.UserContext('knife', truth, 'above', ('duck',))
+    return SimulatedUser(contexts={'knife': context}, **kwargs)
+
+
+def _fixed_adapter(trajectory):
+    """Return an adapter that always answers ``trajectory`` (y* known in advance)."""
+    return lambda y_D, var_D, scene, weights, kin: np.array(trajectory)
+
+
+# --------------------------------------------------------------------------- geometry
+def test_manners_are_decided_from_the_tool_path():
+    bowl = Obstacle(center=[0.5, 0.0, 0.0], radius=0.1, kind='bowl')
+    xs = np.linspace(0.2, 0.8, 61)
+    beside = np.stack([xs, np.full_like(xs, 0.15), np.zeros_like(xs)], axis=1)
+    over = np.stack([xs, np.zeros_like(xs), 0.1 + 0.2 * np.exp(-((xs - 0.5) / 0.1) ** 2)], 1)
+    rim = np.stack([xs, np.full_like(xs, 0.08), np.full_like(xs, 0.3)], axis=1)
+    under = over * np.array([1.0, 1.0, -1.0])
+    assert simulated_user.goes_around(beside, bowl)
+    assert not simulated_user.goes_above(beside, bowl)
+    assert simulated_user.goes_above(over, bowl) and not simulated_user.goes_around(over, bowl)
+    assert not simulated_user.goes_around(rim, bowl)  # over the footprint, at any height
+    assert not simulated_user.goes_above(rim, bowl)   # only grazes the rim of the top
+    assert not simulated_user.goes_above(under, bowl)
+    scene = Scene(obstacles=(bowl, dataclasses.replace(bowl, kind='cup', center=[0.5, 0.4, 0])))
+    assert simulated_user.follows_manner(over, scene, 'above', kinds=('bowl',))
+    assert not simulated_user.follows_manner(over, scene, 'above')
+    with pytest.raises(ValueError, match='unknown manner'):
+        simulated_user.follows_manner(over, scene, 'through')
+    with pytest.raises(ValueError, match=r'\(T, 3\)'):
+        simulated_user.goes_around(np.zeros((5, 2)), bowl)
+
+
+def test_collision_check_uses_exact_kinematics(kin, knife_task):
+    scene, y_D, _, lifted = knife_task
+    assert simulated_user.clearance(kin.fk(y_D), scene) < 0
+    assert not simulated_user.is_collision_free(y_D, scene, kin)
+    assert simulated_user.is_collision_free(lifted, scene, kin)
+    beyond = lifted.copy()
+    beyond[5, 3] = kin.upper[3] + 0.1
+    assert not simulated_user.is_collision_free(beyond, scene, kin)
+
+
+# --------------------------------------------------------------------------- contexts
+def test_paper_contexts_prefer_around_bowls_and_above_the_duck():
+    contexts = simulated_user.paper_contexts()
+    bottle, knife = contexts['leaking_bottle'], contexts['knife']
+    assert bottle.manner == 'around' and knife.manner == 'above'
+    assert bottle.weights.in_box() and knife.weights.in_box()
+    assert bottle.weights.obstacle['bowl'][3] < 0  # moving up near a bowl costs
+    assert np.hypot(*bottle.weights.obstacle['bowl'][1:3]) > 0  # moving sideways pays
+    assert knife.weights.obstacle['duck'][3] > 0  # moving up near the duck pays
+    with pytest.raises(ValueError, match='lack obstacle weights'):
+        simulated_user.UserContext('knife', knife.weights, 'above', ('bowl',))
+
+
+def test_true_weights_follow_the_scene(knife_task):
+    scene = knife_task[0]
+    user = SimulatedUser()
+    truth = user.true_weights(scene)
+    assert truth == user.contexts['knife'].weights
+    with_bowl = scene.with_obstacles(scene.obstacles + (
+        Obstacle(center=[0.5, 0.5, 0.0], radius=0.1, kind='bowl'),))
+    assert np.all(user.true_weights(with_bowl).obstacle['bowl'] == 0)
+    with pytest.raises(ValueError, match='no preference'):
+        user.true_weights(dataclasses.replace(scene, manipulated='sponge'))
+
+
+# --------------------------------------------------------------------------- feedback
+@pytest.mark.parametrize('alpha, noise', [(0.3, 0.0), (0.8, 0.0), (0.5, 0.05)])
+def test_feedback_is_alpha_informative_and_collision_free(kin, knife_task, alpha, noise):
+    scene, y_D, var_D, lifted = knife_task
+    user = _keen_user(alpha=alpha, noise=noise, adapter=_fixed_adapter(lifted), seed=4)
+    answer = user.feedback(y_D, y_D, var_D, scene, kin)
+    assert answer.trajectory is not None
+    f = user._scorer(y_D, var_D, scene, kin)
+    assert f(lifted) > f(y_D)
+    assert f(answer.trajectory) - f(y_D) >= alpha * (f(lifted) - f(y_D)) - 1e-9
+    assert answer.gain == pytest.approx(f(answer.trajectory) - f(y_D))
+    assert answer.informativeness >= alpha
+    assert simulated_user.is_collision_free(answer.trajectory, scene, kin)
+    np.testing.assert_allclose(answer.trajectory[[0, -1]], y_D[[0, -1]], atol=1e-12)
+    assert answer.blend <= 1.0
+    if noise:
+        assert answer.noisy or answer.blend == 1.0
+
+
+def test_a_user_needs_a_better_collision_free_trajectory(kin, knife_task):
+    scene, y_D, var_D, lifted = knife_task
+    satisfied = _keen_user(adapter=_fixed_adapter(lifted)).feedback(
+        lifted, y_D, var_D, scene, kin)
+    assert satisfied.trajectory is None and satisfied.informativeness == 1.0
+    through = _keen_user(adapter=_fixed_adapter(y_D))
+    worse = y_D + 0.01 * np.sin(np.linspace(0, np.pi, T))[:, None]
+    with pytest.raises(ValueError, match='no collision-free alpha-informative'):
+        through.feedback(worse, y_D, var_D, scene, kin)
+    with pytest.raises(ValueError, match='alpha'):
+        SimulatedUser(alpha=0.0)
+
+
+def test_true_reward_is_the_rewards_dot_product(kin, knife_task):
+    scene, y_D, var_D, lifted = knife_task
+    user = SimulatedUser(adapter=_fixed_adapter(lifted))
+    expected = rewards.reward(lifted, y_D, var_D, scene, user.true_weights(scene), kin)
+    assert user.true_reward(lifted, y_D, var_D, scene, kin) == pytest.approx(expected)
+    assert user.follows_manner(lifted, scene, kin)
+    assert not user.follows_manner(y_D, scene, kin)
