@@ -1,0 +1,281 @@
+"""learning_node: pairing feedback with what it corrects, persistence, reset, crash recovery."""
+
+import json
+import signal
+import time
+
+from builtin_interfaces.msg import Time
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64, String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from coadapt_ros.learning import learning_error, WeightStore
+from coadapt_ros.nodes import conversions, qos
+from coadapt_ros.nodes.learning_node import default_weights_file, LearningNode
+from coadapt_ros.resources import share_path
+from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
+                           obstacles_msg, publish_at_rate, scenario, statuses)
+from ros_utils import NodeProcess, RosHarness
+
+pytestmark = pytest.mark.ros
+
+STAMP = Time(sec=1234, nanosec=5678)
+
+
+@pytest.fixture
+def ros(ros_domain_id):
+    """Give the test a private rclpy context and executor on its own domain."""
+    with RosHarness() as harness:
+        yield harness
+
+
+def trajectories():
+    """Return y_D, std, adapted and feedback (200, 7): same start and goal, different bumps."""
+    _, start, goal = scenario()
+    s = np.linspace(0.0, 1.0, 200)[:, None]
+    bump = np.sin(np.pi * s)
+    y_d = start + (goal - start) * s
+    std = np.full_like(y_d, 0.02)
+    adapted = y_d + bump * np.array([0.0, -0.2, 0.0, 0.3, 0.0, 0.0, 0.0])
+    feedback = y_d + bump * np.array([0.15, -0.1, 0.0, 0.2, 0.0, 0.0, 0.0])
+    return y_d, std, adapted, feedback
+
+
+class Client:
+    """Stands in for the other nodes: publishes their outputs, collects the learner's."""
+
+    def __init__(self, ros):
+        self.ros = ros
+        node = self.node = ros.node('others')
+        self.weights = ros.collect(node, String, 'reward/weights', qos.LATCHED)
+        self.error = ros.collect(node, Float64, 'learning/error', qos.STATUS)
+        self.status = ros.collect(node, String, 'learning/status', qos.STATUS)
+        self.pubs = {topic: node.create_publisher(kind, topic, qos.topic_qos(topic))
+                     for topic, kind in (('imitation/trajectory', JointTrajectory),
+                                         ('imitation/std', JointTrajectory),
+                                         ('adaptation/trajectory', JointTrajectory),
+                                         ('feedback/accepted', JointTrajectory),
+                                         ('scene/obstacles', MarkerArray),
+                                         ('task/context', String))}
+        self.reset = node.create_client(Trigger, 'learning/reset')
+
+    def publish_situation(self, stamp=STAMP, adapted=True):
+        """Publish context, scene, imitation and (optionally) the adapted trajectory."""
+        y_d, std, y, _ = trajectories()
+        scene, _, _ = scenario()
+        self.pubs['task/context'].publish(String(data='leaking_bottle'))
+        self.pubs['scene/obstacles'].publish(obstacles_msg(scene.obstacles))
+        times = np.linspace(0.0, 10.0, 200)
+        self.pubs['imitation/trajectory'].publish(
+            conversions.trajectory_msg(y_d, JOINTS, times=times, stamp=stamp))
+        self.pubs['imitation/std'].publish(
+            conversions.std_msg(std, JOINTS, times=times, stamp=stamp))
+        if adapted:
+            self.ros.spin_for(0.1)  # the adapted trajectory comes after its scene
+            self.pubs['adaptation/trajectory'].publish(
+                conversions.trajectory_msg(y, JOINTS, times=times, stamp=stamp))
+        self.ros.spin_for(0.2)
+
+    def send_feedback(self, positions, timeout=5.0):
+        """Publish a feedback/accepted trajectory; return the next learning/status (dict)."""
+        pub = self.pubs['feedback/accepted']
+        assert self.ros.wait_for_subscribers(pub, timeout=timeout)
+        count = len(self.status)
+        pub.publish(conversions.trajectory_msg(positions, JOINTS, duration=10.0))
+        assert self.ros.spin_until(lambda: self.answers(count), timeout)
+        return self.answers(count)[0]
+
+    def answers(self, count):
+        """Return the statuses after the first ``count`` that answer a feedback."""
+        return [s for s in statuses(self.status)[count:] if s['status'] != 'ready']
+
+    def latest_weights(self):
+        """Return the latest reward/weights table."""
+        return json.loads(self.weights.last.data)
+
+
+def make_node(ros, path, **params):
+    overrides = [Parameter('weights_file', value=str(path))]
+    overrides += [Parameter(k, value=v) for k, v in params.items()]
+    return ros.add(LearningNode(context=ros.context, parameter_overrides=overrides))
+
+
+def test_feedback_updates_persists_and_publishes_the_weights(ros, tmp_path):
+    path = tmp_path / 'w.yaml'
+    client = Client(ros)
+    make_node(ros, path)
+    assert ros.spin_until(lambda: len(client.weights))
+    assert client.latest_weights()['objects'] == {}  # nothing learned yet
+    client.publish_situation()
+    _, _, adapted, feedback = trajectories()
+    reply = client.send_feedback(feedback)
+    assert reply['status'] == 'updated', reply
+    assert ros.spin_until(lambda: len(client.error) and len(client.weights) >= 2)
+    assert client.error.last.data == pytest.approx(learning_error(feedback, adapted))
+    table = client.latest_weights()
+    entry = table['objects']['leaking_bottle']
+    assert entry['iterations'] == 1 and entry['obstacles']['bowl']['iterations'] == 1
+    assert table == WeightStore(path).table()  # what is published is what is on disk
+
+
+def test_feedback_with_nothing_to_correct_is_rejected_and_changes_nothing(ros, tmp_path):
+    path = tmp_path / 'w.yaml'
+    client = Client(ros)
+    make_node(ros, path)
+    _, _, _, feedback = trajectories()
+    reply = client.send_feedback(feedback)
+    assert reply['status'] == 'rejected' and 'nothing to correct' in reply['reason']
+    # an adapted trajectory whose imitation was never seen cannot be learned from either
+    client.publish_situation()
+    other = Time(sec=99)
+    y_d, _, y, _ = trajectories()
+    client.pubs['adaptation/trajectory'].publish(
+        conversions.trajectory_msg(y, JOINTS, duration=10.0, stamp=other))
+    ros.spin_for(0.2)
+    reply = client.send_feedback(feedback)
+    assert reply['status'] == 'rejected' and 'imitation' in reply['reason']
+    assert not path.exists()
+
+
+def test_mismatched_and_malformed_feedback_is_rejected(ros, tmp_path):
+    path = tmp_path / 'w.yaml'
+    client = Client(ros)
+    make_node(ros, path)
+    client.publish_situation()
+    _, _, _, feedback = trajectories()
+    shifted = feedback.copy()
+    shifted[0] += 0.3
+    reply = client.send_feedback(shifted)
+    assert reply['status'] == 'rejected' and 'does not start at' in reply['reason']
+    wrong_goal = feedback.copy()
+    wrong_goal[-1, 2] += 0.3
+    reply = client.send_feedback(wrong_goal)
+    assert reply['status'] == 'rejected' and 'does not end at' in reply['reason']
+    msg = conversions.trajectory_msg(feedback, JOINTS, duration=10.0)
+    msg.points[10].positions[1] = float('nan')
+    count = len(client.status)
+    client.pubs['feedback/accepted'].publish(msg)
+    assert ros.spin_until(lambda: client.answers(count))
+    assert client.answers(count)[0]['status'] == 'rejected'
+    assert not path.exists()
+    assert client.send_feedback(feedback)['status'] == 'updated'  # still working
+
+
+def test_reset_returns_to_the_initial_weights(ros, tmp_path):
+    path = tmp_path / 'w.yaml'
+    client = Client(ros)
+    make_node(ros, path)
+    client.publish_situation()
+    assert client.send_feedback(trajectories()[3])['status'] == 'updated'
+    assert ros.call(client.reset, Trigger.Request()).success
+    assert ros.spin_until(lambda: client.latest_weights()['objects'] == {})
+    assert WeightStore(path).table()['objects'] == {}
+
+
+def test_restart_reloads_and_republishes_the_weights(ros, tmp_path):
+    path = tmp_path / 'w.yaml'
+    client = Client(ros)
+    first = make_node(ros, path)
+    client.publish_situation()
+    assert client.send_feedback(trajectories()[3])['status'] == 'updated'
+    learned = WeightStore(path).table()
+    ros.executor.remove_node(first)
+    first.destroy_node()
+    late = Client(ros)  # a subscriber that joins after the restart still gets them
+    make_node(ros, path)
+    assert ros.spin_until(lambda: len(late.weights))
+    assert late.latest_weights() == learned
+
+
+def test_a_broken_weights_file_is_reported_and_never_overwritten(ros, tmp_path):
+    path = tmp_path / 'w.yaml'
+    path.write_text('format: coadapt_ros/reward_weights\nversion: 1\nobjects: {oops\n')
+    original = path.read_bytes()
+    client = Client(ros)
+    make_node(ros, path)
+    client.publish_situation()
+    reply = client.send_feedback(trajectories()[3])
+    assert reply['status'] == 'rejected' and str(path) in reply['reason']
+    assert 'learning/reset' in reply['reason']
+    assert len(client.weights) == 0  # no weights claimed from a file that cannot be read
+    assert path.read_bytes() == original
+    # an explicit reset keeps the broken file aside and starts afresh
+    assert ros.call(client.reset, Trigger.Request()).success
+    assert (tmp_path / 'w.yaml.broken-1').read_bytes() == original
+    assert ros.spin_until(lambda: len(client.weights))
+    assert client.send_feedback(trajectories()[3])['status'] == 'updated'
+
+
+def test_a_1khz_flood_of_feedback_is_survived(ros, tmp_path):
+    path = tmp_path / 'w.yaml'
+    client = Client(ros)
+    make_node(ros, path)
+    client.publish_situation()
+    feedback = trajectories()[3]
+    good = conversions.trajectory_msg(feedback, JOINTS, duration=10.0)
+    bad = conversions.trajectory_msg(feedback, JOINTS, duration=10.0)
+    bad.points[3].positions[0] = float('inf')
+    flood = [good if i % 100 == 0 else bad for i in range(1000)]
+    pub = client.pubs['feedback/accepted']
+    assert ros.wait_for_subscribers(pub)
+    with BackgroundSpin(ros):
+        publish_at_rate(pub, flood, rate=1000.0)
+        time.sleep(0.5)
+    ros.spin_for(0.2)
+    assert WeightStore(path).table() == client.latest_weights()
+    assert client.send_feedback(feedback)['status'] == 'updated'
+
+
+def test_default_weights_file_is_under_ros_home(monkeypatch, tmp_path):
+    monkeypatch.setenv('ROS_HOME', str(tmp_path))
+    assert default_weights_file() == tmp_path / 'coadapt_ros' / 'weights.yaml'
+    monkeypatch.delenv('ROS_HOME')
+    assert str(default_weights_file()).endswith('.ros/coadapt_ros/weights.yaml')
+
+
+def test_config_file_holds_every_parameter_with_its_default(ros, tmp_path, monkeypatch):
+    monkeypatch.setenv('ROS_HOME', str(tmp_path))
+    node = ros.add(LearningNode(context=ros.context))
+    assert config_parameters('learning_node.yaml') == declared_parameters(node)
+
+
+def _first_update(ros, proc, pub, msg, timeout=20.0):
+    """Publish ``msg`` until the node logs an update; return whether it did."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        pub.publish(msg)
+        ros.spin_for(0.2)
+        if 'updated' in proc.log():
+            return True
+    return False
+
+
+def test_kill_9_while_writing_then_restart_reloads_the_last_complete_weights(ros, tmp_path):
+    path = tmp_path / 'w.yaml'
+    config = share_path('config', 'learning_node.yaml')
+    client = Client(ros)
+    _, _, _, feedback = trajectories()
+    good = conversions.trajectory_msg(feedback, JOINTS, duration=10.0)
+    for _ in range(2):
+        with NodeProcess('learning_node', params_file=config,
+                         params={'weights_file': str(path)}) as proc:
+            pub = client.pubs['feedback/accepted']
+            assert ros.wait_for_subscribers(pub, timeout=30.0), proc.log()
+            client.publish_situation()
+            assert _first_update(ros, proc, pub, good), proc.log()
+            with BackgroundSpin(ros):  # keep it busy writing, then kill it mid-stream
+                publish_at_rate(pub, [good] * 150, rate=300.0)
+                proc.process.send_signal(signal.SIGKILL)
+                proc.process.wait(timeout=5.0)
+    before = len(client.weights)
+    with NodeProcess('learning_node', params_file=config,
+                     params={'weights_file': str(path)}) as proc:
+        assert ros.spin_until(lambda: len(client.weights) > before, 30.0), proc.log()
+        table = client.latest_weights()
+        assert table == WeightStore(path).table()  # the file loads: it is complete
+        assert table['objects']['leaking_bottle']['iterations'] >= 2
+        assert proc.stop() == 0
