@@ -299,10 +299,12 @@ def load_joint_state_bag(path, joint_names=BAXTER_LEFT_JOINTS, topic=None):
                 stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
                 stamps.append(stamp if stamp > 0 else bag_time)
                 rows.append([msg.position[index[name]] for name in names])
+    except ValueError:
+        raise
     except AnyReaderError as err:
         raise ValueError(f'{path}: cannot read the bag: {err}') from None
-    except (OSError, KeyError, AssertionError) as err:
-        raise ValueError(f'{path}: malformed bag: {err!r}') from None
+    except Exception as err:  # noqa: B902 - storage back ends (apsw, zstd, ...) raise their own
+        raise ValueError(f'{path}: malformed bag: {type(err).__name__}: {err}') from None
     if len(rows) < 2:
         raise ValueError(f'{path}: fewer than 2 JointState messages contain all of {names}')
     stamps = np.array(stamps, dtype=np.int64)

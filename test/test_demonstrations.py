@@ -1,0 +1,305 @@
+"""Tests of the demonstration loaders (Baxter CSV, rosbag2), rest trimming and the bag writer."""
+
+import csv
+
+import numpy as np
+import pytest
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import get_typestore, Stores
+
+from coadapt_ros.demonstrations import BAXTER_CSV_COLUMNS, BAXTER_LEFT_JOINTS, \
+    default_demonstrations_dir, load_baxter_csv, load_demonstrations, load_joint_state_bag, \
+    resample_evenly, trim_rest, write_baxter_csv, write_joint_state_bag
+
+TS = get_typestore(Stores.ROS2_JAZZY)
+RATE = 100.0
+
+
+def recording(rest_start=0.6, moving=3.0, rest_end=0.8, seed=0, joints=7):
+    """Return (times, positions, onset, offset) of a movement with rest at both ends."""
+    rng = np.random.default_rng(seed)
+    times = np.arange(int((rest_start + moving + rest_end) * RATE)) / RATE
+    u = np.clip((times - rest_start) / moving, 0.0, 1.0)
+    blend = u ** 3 * (10 - 15 * u + 6 * u ** 2)
+    start, goal = rng.uniform(-1, 1, joints), rng.uniform(-1, 1, joints)
+    positions = start + np.outer(blend, goal - start)
+    positions += rng.normal(0.0, 5e-5, positions.shape)
+    return times, positions, rest_start, rest_start + moving
+
+
+def write_messages(path, messages, storage=StoragePlugin.SQLITE3, topic='/joint_states',
+                   msgtype='sensor_msgs/msg/JointState'):
+    """Write (stamp_ns, names, positions) JointStates (or raw messages) to a bag."""
+    with Writer(path, version=9, storage_plugin=storage) as writer:
+        conn = writer.add_connection(topic, msgtype, typestore=TS)
+        for stamp, names, positions in messages:
+            if msgtype != 'sensor_msgs/msg/JointState':
+                msg = TS.types[msgtype](data=str(positions))
+            else:
+                msg = TS.types['sensor_msgs/msg/JointState'](
+                    header=TS.types['std_msgs/msg/Header'](
+                        stamp=TS.types['builtin_interfaces/msg/Time'](
+                            sec=stamp // 10**9, nanosec=stamp % 10**9), frame_id=''),
+                    name=list(names), position=np.array(positions, float),
+                    velocity=np.zeros(0), effort=np.zeros(0))
+            writer.write(conn, stamp, TS.serialize_cdr(msg, msgtype))
+
+
+# ---------------------------------------------------------------------- Baxter CSV
+def test_csv_columns_are_picked_by_name_and_extras_ignored(tmp_path):
+    times, positions, _, _ = recording()
+    header = ['left_w2', 'time', 'right_s0', 'left_e1', 'left_s0', 'left_s1', 'left_e0',
+              'left_w0', 'left_gripper', 'left_w1', 'endpoint_x', 'endpoint_qw']
+    path = tmp_path / 'recording.csv'
+    with open(path, 'w', newline='') as handle:
+        writer = csv.writer(handle)
+        writer.writerow(header)
+        for t, q in zip(times, positions):
+            row = {name: q[i] for i, name in enumerate(BAXTER_LEFT_JOINTS)}
+            row.update(time=t + 12.0, right_s0=9.0, left_gripper=100.0, endpoint_x=0.7,
+                       endpoint_qw=1.0)
+            writer.writerow([f'{row[h]:.8f}' for h in header])
+    got_times, got = load_baxter_csv(path)
+    np.testing.assert_allclose(got_times, times, atol=1e-8)  # relative to the first sample
+    np.testing.assert_allclose(got, positions, atol=1e-8)
+    _, right = load_baxter_csv(path, joint_names=('right_s0', 'left_w2'))
+    np.testing.assert_allclose(right[:, 0], 9.0)
+    np.testing.assert_allclose(right[:, 1], positions[:, 6], atol=1e-8)
+
+
+def test_csv_writer_round_trip_uses_the_recorder_layout(tmp_path):
+    times, positions, _, _ = recording()
+    path = tmp_path / 'demo.csv'
+    write_baxter_csv(path, times, positions)
+    with open(path) as handle:
+        assert tuple(next(csv.reader(handle))) == BAXTER_CSV_COLUMNS
+    got_times, got = load_baxter_csv(path)
+    np.testing.assert_allclose(got_times, times, atol=1e-6)
+    np.testing.assert_allclose(got, positions, atol=1e-6)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['demo.csv']
+
+
+@pytest.mark.parametrize('text, message', [
+    ('', 'empty file'),
+    ('time,left_s0\n0,1\n1,2\n', 'missing columns'),
+    ('time,' + ','.join(BAXTER_LEFT_JOINTS) + '\n' + '0' + ',0' * 7 + '\n', 'at least 2'),
+    ('time,' + ','.join(BAXTER_LEFT_JOINTS) + '\n0' + ',0' * 7 + '\n1' + ',x' * 7 + '\n',
+     'non-numeric'),
+    ('time,' + ','.join(BAXTER_LEFT_JOINTS) + '\n0' + ',0' * 7 + '\n1,0,0\n', 'fields'),
+    ('time,' + ','.join(BAXTER_LEFT_JOINTS) + '\n1' + ',0' * 7 + '\n1' + ',0' * 7 + '\n',
+     'increasing'),
+    ('time,' + ','.join(BAXTER_LEFT_JOINTS) + '\n0' + ',0' * 7 + '\n1' + ',nan' * 7 + '\n',
+     'NaN'),
+])
+def test_malformed_csv_is_rejected_with_a_clear_error(tmp_path, text, message):
+    path = tmp_path / 'bad.csv'
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message):
+        load_baxter_csv(path)
+
+
+def test_missing_csv_is_rejected(tmp_path):
+    with pytest.raises(ValueError, match='not found'):
+        load_baxter_csv(tmp_path / 'nope.csv')
+
+
+# ---------------------------------------------------------------------- rosbag2
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_bag_writer_and_reader_round_trip(tmp_path, storage):
+    times, positions, _, _ = recording()
+    bag = tmp_path / 'demo'
+    write_joint_state_bag(bag, times, positions, storage=storage)
+    suffix = '.mcap' if storage == 'mcap' else '.db3'
+    assert (bag / 'metadata.yaml').is_file() and (bag / f'demo{suffix}').is_file()
+    got_times, got = load_joint_state_bag(bag)
+    np.testing.assert_allclose(got_times, times, atol=1e-9)
+    np.testing.assert_array_equal(got, positions)
+    # the single storage file can be read too
+    np.testing.assert_array_equal(load_joint_state_bag(bag / f'demo{suffix}')[1], positions)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['demo']  # no temp folder left
+    with pytest.raises(ValueError, match='exists'):
+        write_joint_state_bag(bag, times, positions, storage=storage)
+
+
+def test_bag_joints_are_matched_by_name(tmp_path):
+    times, positions, _, _ = recording(joints=9)
+    names = ('head_pan', 'left_w2', 'left_e1', 'left_s0', 'right_s0', 'left_s1', 'left_e0',
+             'left_w0', 'left_w1')
+    write_joint_state_bag(tmp_path / 'bag', times, positions, names)
+    _, got = load_joint_state_bag(tmp_path / 'bag')
+    expected = positions[:, [names.index(n) for n in BAXTER_LEFT_JOINTS]]
+    np.testing.assert_array_equal(got, expected)
+
+
+def test_bag_messages_without_the_joints_are_skipped_and_stamps_sorted(tmp_path):
+    base = 1_700_000_000 * 10**9
+    arm = [(base + k * 10**7, BAXTER_LEFT_JOINTS, np.full(7, 0.1 * k)) for k in range(5)]
+    gripper = [(base + k * 10**7 + 5, ('left_gripper',), [0.5]) for k in range(5)]
+    messages = [m for pair in zip(arm, gripper) for m in pair]
+    messages[2], messages[4] = messages[4], messages[2]   # out of order in the bag
+    write_messages(tmp_path / 'bag', messages)
+    times, got = load_joint_state_bag(tmp_path / 'bag')
+    np.testing.assert_allclose(times, np.arange(5) * 0.01, atol=1e-12)
+    np.testing.assert_allclose(got[:, 0], 0.1 * np.arange(5))
+
+
+def test_bag_topic_choice(tmp_path):
+    base = 1_700_000_000 * 10**9
+    msgs = [(base + k * 10**7, BAXTER_LEFT_JOINTS, np.full(7, k)) for k in range(3)]
+    write_messages(tmp_path / 'a', msgs, topic='/robot/joint_states')
+    assert load_joint_state_bag(tmp_path / 'a')[1].shape == (3, 7)
+    with pytest.raises(ValueError, match="topic '/other'"):
+        load_joint_state_bag(tmp_path / 'a', topic='/other')
+
+
+def test_malformed_bags_are_rejected_with_a_clear_error(tmp_path):
+    with pytest.raises(ValueError, match='not found'):
+        load_joint_state_bag(tmp_path / 'missing')
+    (tmp_path / 'plain').mkdir()
+    with pytest.raises(ValueError, match='not a rosbag2'):
+        load_joint_state_bag(tmp_path / 'plain')
+    broken = tmp_path / 'broken'
+    broken.mkdir()
+    (broken / 'metadata.yaml').write_text('this: [is not rosbag2 metadata\n')
+    with pytest.raises(ValueError, match='broken'):
+        load_joint_state_bag(broken)
+    base = 1_700_000_000 * 10**9
+    write_messages(tmp_path / 'strings', [(base, (), 'hello'), (base + 1, (), 'x')],
+                   msgtype='std_msgs/msg/String')
+    with pytest.raises(ValueError, match='no sensor_msgs/msg/JointState'):
+        load_joint_state_bag(tmp_path / 'strings')
+    write_messages(tmp_path / 'other_joints', [(base + k, ('head_pan',), [0.0])
+                                               for k in range(3)])
+    with pytest.raises(ValueError, match='fewer than 2'):
+        load_joint_state_bag(tmp_path / 'other_joints')
+    times, positions, _, _ = recording()
+    write_joint_state_bag(tmp_path / 'cut', times, positions)
+    data = (tmp_path / 'cut' / 'cut.mcap').read_bytes()
+    (tmp_path / 'cut' / 'cut.mcap').write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match='cut'):
+        load_joint_state_bag(tmp_path / 'cut')
+    write_joint_state_bag(tmp_path / 'db', times, positions, storage='sqlite3')
+    data = bytearray((tmp_path / 'db' / 'db.db3').read_bytes())
+    middle = len(data) // 2
+    data[middle:middle + 64] = b'\x07' * 64  # a damaged page of the sqlite3 database
+    (tmp_path / 'db' / 'db.db3').write_bytes(bytes(data))
+    with pytest.raises(ValueError, match='db'):
+        load_joint_state_bag(tmp_path / 'db')
+
+
+def test_bag_writer_rejects_bad_input(tmp_path):
+    times, positions, _, _ = recording()
+    with pytest.raises(ValueError, match='storage'):
+        write_joint_state_bag(tmp_path / 'a', times, positions, storage='rosbag1')
+    with pytest.raises(ValueError, match='columns'):
+        write_joint_state_bag(tmp_path / 'b', times, positions[:, :6])
+    with pytest.raises(ValueError, match='increasing'):
+        write_joint_state_bag(tmp_path / 'c', times[::-1], positions)
+    assert list(tmp_path.iterdir()) == []
+
+
+# ---------------------------------------------------------------------- trimming
+def test_trim_rest_cuts_the_stationary_ends():
+    times, positions, onset, offset = recording()
+    before = positions.copy()
+    trimmed_t, trimmed = trim_rest(times, positions)
+    np.testing.assert_array_equal(positions, before)  # input untouched
+    # the minimum-jerk onset is slow: the cut lies a little inside the movement
+    assert onset < trimmed_t[0] < onset + 0.4
+    assert offset - 0.4 < trimmed_t[-1] < offset
+    assert trimmed.shape == (trimmed_t.shape[0], 7)
+    loose_t, _ = trim_rest(times, positions, speed_threshold=0.001, smoothing=0.2)
+    assert loose_t[0] < trimmed_t[0] and loose_t[-1] > trimmed_t[-1]
+
+
+def test_trim_rest_ignores_a_short_twitch_thanks_to_smoothing():
+    times, positions, onset, _ = recording()
+    positions = positions.copy()
+    positions[20] += 0.002  # one glitched sample while at rest
+    assert trim_rest(times, positions, smoothing=0.0)[0][0] < onset
+    assert trim_rest(times, positions, smoothing=0.2)[0][0] > onset
+
+
+@pytest.mark.parametrize('kwargs, message', [
+    (dict(speed_threshold=-1.0), 'speed_threshold'),
+    (dict(smoothing=np.nan), 'smoothing'),
+])
+def test_trim_rest_rejects_bad_settings(kwargs, message):
+    times, positions, _, _ = recording()
+    with pytest.raises(ValueError, match=message):
+        trim_rest(times, positions, **kwargs)
+
+
+def test_trim_rest_rejects_a_recording_that_never_moves():
+    times = np.arange(100) / RATE
+    with pytest.raises(ValueError, match='never moves'):
+        trim_rest(times, np.zeros((100, 7)))
+    with pytest.raises(ValueError, match='do not match'):
+        trim_rest(times, np.zeros((99, 7)))
+
+
+def test_resample_evenly():
+    times = np.array([0.0, 0.1, 0.3, 0.4])
+    positions = np.column_stack([times, 2 * times])
+    np.testing.assert_allclose(resample_evenly(times, positions)[:, 1],
+                               2 * np.linspace(0, 0.4, 4))
+
+
+# ---------------------------------------------------------------------- whole data sets
+def test_load_demonstrations_from_mixed_folders(tmp_path):
+    (tmp_path / 'set' / 'nested').mkdir(parents=True)
+    sources = []
+    for i, kind in enumerate(['mcap', 'sqlite3', 'csv']):
+        times, positions, onset, offset = recording(seed=i)
+        sources.append(positions)
+        if kind == 'csv':
+            write_baxter_csv(tmp_path / 'set' / 'nested' / 'c.csv', times, positions)
+        else:
+            write_joint_state_bag(tmp_path / 'set' / f'{kind}_bag', times, positions,
+                                  storage=kind)
+    (tmp_path / 'set' / 'notes.txt').write_text('ignored')
+    demos = load_demonstrations(tmp_path / 'set')
+    assert len(demos) == 3
+    for demo in demos:
+        assert demo.shape[1] == 7
+        assert 250 < demo.shape[0] < 300  # trimmed to a little less than the 3 s moving
+    # sorted by path: mcap_bag, nested/c.csv, sqlite3_bag
+    starts = [s[int(0.6 * RATE)] for s in (sources[0], sources[2], sources[1])]
+    for demo, start in zip(demos, starts):
+        np.testing.assert_allclose(demo[0], start, atol=0.02)
+    single = load_demonstrations(str(tmp_path / 'set' / 'nested' / 'c.csv'))
+    np.testing.assert_array_equal(single[0], demos[1])
+    both = load_demonstrations([tmp_path / 'set' / 'mcap_bag', tmp_path / 'set' / 'nested'])
+    assert len(both) == 2
+
+
+def test_load_demonstrations_errors_name_the_problem(tmp_path):
+    with pytest.raises(ValueError, match='not found'):
+        load_demonstrations(tmp_path / 'missing')
+    (tmp_path / 'empty').mkdir()
+    with pytest.raises(ValueError, match='no demonstrations'):
+        load_demonstrations(tmp_path / 'empty')
+    (tmp_path / 'x.txt').write_text('hi')
+    with pytest.raises(ValueError, match='not a .csv'):
+        load_demonstrations(tmp_path / 'x.txt')
+    still = tmp_path / 'still'
+    still.mkdir()
+    write_baxter_csv(still / 'still.csv', np.arange(50) / RATE, np.zeros((50, 7)))
+    with pytest.raises(ValueError, match='still.csv.*never moves'):
+        load_demonstrations(still)
+
+
+def test_shipped_demonstrations_load():
+    folder = default_demonstrations_dir()
+    bags = sorted(p for p in folder.iterdir() if (p / 'metadata.yaml').is_file())
+    assert 20 <= len(bags) <= 50
+    demos = load_demonstrations()
+    assert len(demos) == len(bags)
+    for demo in demos:
+        assert demo.ndim == 2 and demo.shape[1] == 7 and demo.shape[0] > 300
+    # recorded joint names are exactly the left arm's
+    from rosbags.highlevel import AnyReader
+    with AnyReader([bags[0]], default_typestore=TS) as reader:
+        conn, _, raw = next(iter(reader.messages()))
+        assert conn.topic == '/joint_states'
+        assert tuple(reader.deserialize(raw, conn.msgtype).name) == BAXTER_LEFT_JOINTS
