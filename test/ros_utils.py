@@ -2,7 +2,9 @@
 
 In-process (see rclpy's own tests)::
 
-    def test_x(ros):                      # fixture from this module, needs ros_domain_id
+    from ros_utils import ros_fixture     # noqa: F401 - provides the fixture ``ros``
+
+    def test_x(ros):                      # needs conftest's ros_domain_id
         node = ros.node('probe')          # a plain rclpy Node on the private context
         got = ros.collect(node, String, 'chatter', LATCHED)
         ros.add(SimNode(context=ros.context))
@@ -157,9 +159,12 @@ class RosHarness:
         self.close()
 
 
-@pytest.fixture
-def ros(ros_domain_id):
-    """Give the test a :class:`RosHarness` on its own ROS domain; closed afterwards."""
+@pytest.fixture(name='ros')
+def ros_fixture(ros_domain_id):
+    """Give the test a :class:`RosHarness` (fixture ``ros``) on its own ROS domain.
+
+    Import ``ros_fixture`` into the test module (``# noqa: F401``) and request ``ros``.
+    """
     harness = RosHarness()
     yield harness
     harness.close()

@@ -1,0 +1,315 @@
+"""PyBullet stand-in for Baxter's left arm: position control, contacts, TinyRenderer snapshots.
+
+No rclpy here: :class:`ArmSimulator` is driven by ``sim_node`` (and usable from scripts).
+
+Obstacle spheres are the paper's safety zones ``{O_k, d_k}``, not solid objects: they have a
+collision shape for distance queries but never push the arm; a link inside one is reported as a
+contact. The table is solid: the arm is stopped by it and the touch is reported.
+"""
+
+import math
+import struct
+import zlib
+
+import numpy as np
+import pybullet
+from scipy.interpolate import CubicHermiteSpline
+
+#: Colour of obstacle spheres (translucent red) and of the executed tool trail.
+OBSTACLE_RGBA = (0.85, 0.15, 0.1, 0.45)
+TRAIL_RGBA = (0.1, 0.3, 0.9, 1.0)
+
+
+def write_png(path, rgb):
+    """Write an (H, W, 3) or (H, W, 4) uint8 image as a PNG file (no imaging library needed).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+    rgb : ndarray, shape (H, W, 3) or (H, W, 4), dtype uint8
+    """
+    image = np.ascontiguousarray(rgb, dtype=np.uint8)
+    if image.ndim != 3 or image.shape[2] not in (3, 4):
+        raise ValueError(f'image must have shape (H, W, 3|4), got {image.shape}')
+    height, width, channels = image.shape
+    rows = np.hstack([np.zeros((height, 1), dtype=np.uint8), image.reshape(height, -1)])
+    color_type = 2 if channels == 3 else 6
+
+    def chunk(kind, data):
+        body = kind + data
+        return struct.pack('>I', len(data)) + body + struct.pack('>I', zlib.crc32(body))
+
+    header = struct.pack('>IIBBBBB', width, height, 8, color_type, 0, 0, 0)
+    png = (b'\x89PNG\r\n\x1a\n' + chunk(b'IHDR', header)
+           + chunk(b'IDAT', zlib.compress(rows.tobytes(), 6)) + chunk(b'IEND', b''))
+    with open(path, 'wb') as stream:
+        stream.write(png)
+
+
+class TrajectoryPlan:
+    """Joint targets over time from trajectory points: cubic Hermite or piecewise linear.
+
+    Parameters
+    ----------
+    times : ndarray, shape (T,)
+        Strictly increasing, seconds from the start of execution.
+    positions : ndarray, shape (T, J)
+    velocities : ndarray, shape (T, J), optional
+        When given, the targets follow a cubic Hermite spline through positions and
+        velocities; otherwise positions are interpolated linearly.
+    """
+
+    def __init__(self, times, positions, velocities=None):
+        self.times = np.array(times, dtype=float)
+        self.positions = np.array(positions, dtype=float)
+        self.duration = float(self.times[-1])
+        self._spline = None
+        if velocities is not None and len(self.times) > 1:
+            self._spline = CubicHermiteSpline(self.times, self.positions, velocities, axis=0)
+
+    def sample(self, t):
+        """Return target positions and velocities (J,) at time ``t`` (held after the end)."""
+        if len(self.times) == 1 or t >= self.duration:
+            return self.positions[-1].copy(), np.zeros(self.positions.shape[1])
+        t = max(t, self.times[0])
+        if self._spline is not None:
+            return self._spline(t), self._spline(t, 1)
+        index = int(np.clip(np.searchsorted(self.times, t, side='right') - 1, 0,
+                            len(self.times) - 2))
+        t0, t1 = self.times[index], self.times[index + 1]
+        slope = (self.positions[index + 1] - self.positions[index]) / (t1 - t0)
+        return self.positions[index] + slope * (t - t0), slope
+
+
+class ArmSimulator:
+    """The arm and the table in a PyBullet world, stepped by the caller.
+
+    Parameters
+    ----------
+    arm_urdf, table_urdf : str
+        URDF files (the arm with joints named like Baxter's, the table in the base frame).
+    joint_names : sequence of str
+        Revolute joints to control, in order.
+    gui : bool
+        Open a PyBullet window instead of the headless DIRECT mode.
+    time_step : float
+        Physics step (s).
+    position_gain, velocity_gain : float
+        PyBullet position-control gains.
+    force_scale : float
+        Motor force limit as a multiple of the URDF effort limits.
+    """
+
+    def __init__(self, arm_urdf, table_urdf, joint_names, *, gui=False, time_step=1.0 / 400,
+                 position_gain=0.3, velocity_gain=1.0, force_scale=1.0):
+        self.client = pybullet.connect(pybullet.GUI if gui else pybullet.DIRECT)
+        if self.client < 0:
+            raise OSError('cannot connect to PyBullet (GUI needs a display)')
+        self._p = _Bound(self.client)
+        self._p.setGravity(0.0, 0.0, -9.81)
+        self._p.setTimeStep(time_step)
+        self.time_step = time_step
+        self.arm = self._p.loadURDF(str(arm_urdf), useFixedBase=True,
+                                    flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
+        self.table = self._p.loadURDF(str(table_urdf), useFixedBase=True)
+        self._read_joints(list(joint_names))
+        self.forces = self.effort_limits * force_scale
+        self.position_gain = position_gain
+        self.velocity_gain = velocity_gain
+        self._obstacles = {}
+        self._obstacle_bodies = {}
+        self._trail_bodies = []
+        self.reset_joints(np.zeros(len(self.joint_names)))
+
+    def _read_joints(self, joint_names):
+        """Find the controlled joints and all links by name; read limits from the URDF."""
+        by_name, self.link_names = {}, {-1: 'base'}
+        for index in range(self._p.getNumJoints(self.arm)):
+            info = self._p.getJointInfo(self.arm, index)
+            by_name[info[1].decode()] = info
+            self.link_names[index] = info[12].decode()
+        missing = [name for name in joint_names if name not in by_name]
+        if missing:
+            raise ValueError(f'the arm URDF lacks joints {missing}')
+        infos = [by_name[name] for name in joint_names]
+        self.joint_names = joint_names
+        self.joint_indices = [info[0] for info in infos]
+        self.lower = np.array([info[8] for info in infos])
+        self.upper = np.array([info[9] for info in infos])
+        self.effort_limits = np.array([info[10] for info in infos])
+        self.velocity_limits = np.array([info[11] for info in infos])
+        self.tool_link = max(self.link_names)  # the last link: the gripper
+
+    # ---------------------------------------------------------------- state and control
+
+    def positions(self):
+        """Return the joint positions (J,)."""
+        states = self._p.getJointStates(self.arm, self.joint_indices)
+        return np.array([state[0] for state in states])
+
+    def velocities(self):
+        """Return the joint velocities (J,)."""
+        states = self._p.getJointStates(self.arm, self.joint_indices)
+        return np.array([state[1] for state in states])
+
+    def efforts(self):
+        """Return the applied motor torques (J,)."""
+        states = self._p.getJointStates(self.arm, self.joint_indices)
+        return np.array([state[3] for state in states])
+
+    def reset_joints(self, positions):
+        """Put the arm at ``positions`` (J,) at rest and hold it there."""
+        positions = np.asarray(positions, dtype=float)
+        for index, value in zip(self.joint_indices, positions):
+            self._p.resetJointState(self.arm, index, float(value), 0.0)
+        self.command(positions, np.zeros_like(positions))
+
+    def command(self, positions, velocities):
+        """Set position-control targets (J,) and target velocities (J,)."""
+        count = len(self.joint_indices)
+        self._p.setJointMotorControlArray(
+            self.arm, self.joint_indices, pybullet.POSITION_CONTROL,
+            targetPositions=[float(v) for v in positions],
+            targetVelocities=[float(v) for v in velocities],
+            forces=self.forces.tolist(), positionGains=[self.position_gain] * count,
+            velocityGains=[self.velocity_gain] * count)
+
+    def step(self, count=1):
+        """Advance the physics ``count`` steps."""
+        for _ in range(count):
+            self._p.stepSimulation()
+
+    def tool_position(self):
+        """Return the position (3,) of the last link (the gripper) in the base frame."""
+        return np.array(self._p.getLinkState(self.arm, self.tool_link,
+                                             computeForwardKinematics=True)[4])
+
+    # ---------------------------------------------------------------- obstacles and contacts
+
+    def set_obstacles(self, obstacles):
+        """Replace the obstacle spheres; ``obstacles`` maps a key to an Obstacle."""
+        for body in self._obstacle_bodies.values():
+            self._p.removeBody(body)
+        self._obstacles = dict(obstacles)
+        self._obstacle_bodies = {key: self._add_sphere(obstacle)
+                                 for key, obstacle in self._obstacles.items()}
+
+    def _add_sphere(self, obstacle):
+        """Create a sphere body that reports distances but never pushes the arm."""
+        radius = float(obstacle.radius)
+        shape = self._p.createCollisionShape(pybullet.GEOM_SPHERE, radius=radius)
+        visual = self._p.createVisualShape(pybullet.GEOM_SPHERE, radius=radius,
+                                           rgbaColor=OBSTACLE_RGBA)
+        body = self._p.createMultiBody(0.0, shape, visual,
+                                       basePosition=[float(c) for c in obstacle.center])
+        for link in self.link_names:
+            self._p.setCollisionFilterPair(self.arm, body, link, -1, 0)
+        self._p.setCollisionFilterPair(self.table, body, -1, -1, 0)
+        return body
+
+    def contacts(self, margin=0.0, table_margin=0.002):
+        """Return the arm's current contacts with obstacles and the table.
+
+        Parameters
+        ----------
+        margin : float
+            Report obstacle pairs closer than this (m); 0: touching or penetrating pairs.
+        table_margin : float
+            The same for the solid table, where the solver keeps a resting link about a
+            millimetre off the surface.
+
+        Returns
+        -------
+        list of dict
+            ``{'object': 'table' | 'obstacle', 'key': (ns, id) or None, 'kind': str,
+            'link': str, 'distance': float}`` with the smallest distance per (object, link).
+        """
+        found = {}
+        targets = [('table', None, 'table', self.table, table_margin)]
+        targets += [('obstacle', key, self._obstacles[key].kind, body, margin)
+                    for key, body in self._obstacle_bodies.items()]
+        for obj, key, kind, body, limit in targets:
+            for point in self._p.getClosestPoints(self.arm, body, limit):
+                distance = point[8]
+                if distance > limit:
+                    continue
+                link = self.link_names.get(point[3], str(point[3]))
+                pair = (obj, key, link)
+                if pair not in found or distance < found[pair]['distance']:
+                    found[pair] = {'object': obj, 'key': key, 'kind': kind, 'link': link,
+                                   'distance': float(distance)}
+        return list(found.values())
+
+    def tool_clearances(self):
+        """Return, per obstacle key, the tool point's distance to the sphere surface (m)."""
+        tool = self.tool_position()
+        return {key: float(np.linalg.norm(tool - obstacle.center) - obstacle.radius)
+                for key, obstacle in self._obstacles.items()}
+
+    # ---------------------------------------------------------------- trail and rendering
+
+    def show_trail(self, points, radius=0.008):
+        """Replace the tool trail by small visual-only spheres at ``points`` (N, 3)."""
+        self.clear_trail()
+        points = np.asarray(points, dtype=float).reshape(-1, 3)
+        if len(points) == 0:
+            return
+        visual = self._p.createVisualShape(pybullet.GEOM_SPHERE, radius=radius,
+                                           rgbaColor=TRAIL_RGBA)
+        for point in points:  # one body each: batchPositions is not rendered by TinyRenderer
+            self._trail_bodies.append(self._p.createMultiBody(
+                0.0, -1, visual, basePosition=point.tolist()))
+
+    def clear_trail(self):
+        """Remove the tool trail."""
+        for body in self._trail_bodies:
+            self._p.removeBody(body)
+        self._trail_bodies = []
+
+    def render(self, width=640, height=480, target=(0.6, 0.3, -0.1), distance=2.0, yaw=50.0,
+               pitch=-30.0, fov=60.0):
+        """Render the scene with the TinyRenderer (works headless); return (H, W, 3) uint8."""
+        view = self._p.computeViewMatrixFromYawPitchRoll(list(target), distance, yaw, pitch,
+                                                         0.0, 2)
+        projection = self._p.computeProjectionMatrixFOV(fov, width / height, 0.05, 20.0)
+        _, _, rgba, _, _ = self._p.getCameraImage(width, height, view, projection,
+                                                  renderer=pybullet.ER_TINY_RENDERER)
+        image = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)
+        return image[:, :, :3].copy()
+
+    def close(self):
+        """Disconnect from PyBullet (safe to call twice)."""
+        if self.client is not None and self._p.isConnected():
+            self._p.disconnect()
+        self.client = None
+
+
+class _Bound:
+    """Call pybullet functions with ``physicsClientId`` bound (several worlds per process)."""
+
+    def __init__(self, client):
+        self._client = client
+
+    def __getattr__(self, name):
+        """Return ``pybullet.<name>`` with this client's id filled in."""
+        function = getattr(pybullet, name)
+
+        def bound(*args, **kwargs):
+            return function(*args, physicsClientId=self._client, **kwargs)
+        return bound
+
+
+def approach_time(current, target, velocity_limits, speed_fraction=0.3, minimum=0.5):
+    """Return a duration (s) to move from ``current`` to ``target`` at a fraction of the limits.
+
+    Parameters
+    ----------
+    current, target, velocity_limits : ndarray, shape (J,)
+    speed_fraction : float
+        Fraction of the velocity limits used (linear interpolation peaks at that speed).
+    minimum : float
+        Shortest duration returned (s).
+    """
+    needed = np.max(np.abs(np.asarray(target) - np.asarray(current))
+                    / (np.asarray(velocity_limits) * speed_fraction))
+    return max(float(needed), minimum) if math.isfinite(needed) else minimum

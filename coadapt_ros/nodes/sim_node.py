@@ -1,0 +1,466 @@
+"""sim_node: a PyBullet stand-in for Baxter's left arm.
+
+Topics (relative names, remappable):
+
+- publishes ``joint_states`` (sensor_msgs/JointState, left_s0..left_w2, ``publish_rate`` Hz),
+  ``sim/contacts`` (std_msgs/String JSON: a contact begins or ends during an execution),
+  ``sim/execution`` (std_msgs/String JSON: the report of each trajectory: ``status`` one of
+  succeeded, collided, goal_not_reached, preempted, rejected; ``success``, contacts, errors,
+  tool clearances), ``sim/status`` (std_msgs/String JSON: rejected obstacles or joint resets)
+  and, with ``publish_clock``, ``/clock`` (simulated time; run the other nodes with
+  ``use_sim_time`` to follow it);
+- subscribes ``arm/joint_trajectory`` (trajectory_msgs/JointTrajectory, joints by name,
+  ``time_from_start`` honoured, executed on receipt; a new one preempts the current),
+  ``scene/obstacles`` (visualization_msgs/MarkerArray, latched) and ``sim/set_joints``
+  (sensor_msgs/JointState: teleport the arm there at rest, aborting any execution);
+- services ``sim/snapshot`` (std_srvs/Trigger: render a PNG with the TinyRenderer into
+  ``snapshot_dir``, the answer's message is its path) and ``sim/reset`` (std_srvs/Trigger: arm
+  back to ``start_positions``).
+
+A trajectory whose first point has ``time_from_start`` > 0 starts from the current state (as
+joint_trajectory_controller does). If its first point is at 0 s but away from the current
+state, ``start_mode`` decides: ``move`` (default) first moves there at a fraction of the
+velocity limits, ``teleport`` puts the arm there, ``reject`` refuses the trajectory.
+"""
+
+from datetime import datetime, timezone
+import os
+from pathlib import Path
+
+from builtin_interfaces.msg import Time
+from coadapt_ros.nodes import conversions as cv
+from coadapt_ros.nodes.pybullet_sim import approach_time, ArmSimulator, TrajectoryPlan
+from coadapt_ros.nodes.pybullet_sim import write_png
+from coadapt_ros.nodes.qos import CLOCK, declare, JOINT_STATES, LATCHED, run_node, STATUS
+from coadapt_ros.nodes.qos import TRAJECTORY
+from coadapt_ros.resources import share_path
+import numpy as np
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+JOINT_NAMES = ['left_s0', 'left_s1', 'left_e0', 'left_e1', 'left_w0', 'left_w1', 'left_w2']
+#: A neutral pose above the table, inside every joint range.
+DEFAULT_START = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]
+START_MODES = ('move', 'teleport', 'reject')
+
+
+def default_snapshot_dir():
+    """Return ``$ROS_HOME/coadapt_ros/snapshots`` (``~/.ros`` when ROS_HOME is unset)."""
+    ros_home = os.environ.get('ROS_HOME') or os.path.join(os.path.expanduser('~'), '.ros')
+    return os.path.join(ros_home, 'coadapt_ros', 'snapshots')
+
+
+class Execution:
+    """Book-keeping of one trajectory being executed (times in simulated seconds)."""
+
+    def __init__(self, number, plan, goal, started, approach):
+        self.number = number
+        self.plan = plan
+        self.goal = goal
+        self.started = started
+        self.approach = approach
+        self.active_contacts = {}
+        self.contacts = {}
+        self.max_tracking_error = 0.0
+        self.tool_path = []
+        self.min_clearance = {}
+
+    def record_clearances(self, clearances):
+        """Keep the smallest tool clearance seen per obstacle key."""
+        for key, value in clearances.items():
+            self.min_clearance[key] = min(value, self.min_clearance.get(key, np.inf))
+
+
+class SimNode(Node):
+    """Simulate the left arm: publish joint states, execute trajectories, report contacts.
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to ``rclpy.node.Node`` (e.g. ``context``, ``parameter_overrides``).
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__('sim_node', **kwargs)
+        self._declare_parameters()
+        self.sim = ArmSimulator(self.arm_urdf, self.table_urdf, JOINT_NAMES, gui=self.gui,
+                                time_step=self.dt / self.substeps,
+                                position_gain=self.position_gain)
+        self.sim.reset_joints(self.start_positions)
+        self.tracker = cv.ObstacleTracker(self.obstacle_frames, self.max_obstacle_radius)
+        self.sim_time = 0.0
+        self.execution = None
+        self.executions = 0
+        self.snapshots = 0
+        self._make_interfaces()
+        self.get_logger().info(
+            f'sim_node ready: {"GUI" if self.gui else "DIRECT"}, {self.rate:g} Hz, '
+            f'real-time factor {self.real_time_factor:g}')
+
+    # ---------------------------------------------------------------- set-up
+
+    def _declare_parameters(self):
+        """Declare every parameter (defaults as in config/sim_node.yaml)."""
+        self.gui = declare(self, 'gui', False, 'Open a PyBullet window (default headless).',
+                           read_only=True)
+        self.rate = declare(self, 'publish_rate', 100.0, 'joint_states rate and control '
+                            'rate (Hz, wall clock).', value_range=(1.0, 1000.0), read_only=True)
+        self.real_time_factor = declare(
+            self, 'real_time_factor', 1.0, 'Simulated seconds per wall-clock second.',
+            value_range=(0.01, 100.0), read_only=True)
+        physics_rate = declare(self, 'physics_rate', 400.0, 'Physics steps per simulated '
+                               'second (rounded so a control period holds whole steps).',
+                               value_range=(50.0, 10000.0), read_only=True)
+        self.position_gain = declare(self, 'position_gain', 0.3, 'PyBullet position-control '
+                                     'gain.', value_range=(0.001, 10.0), read_only=True)
+        self.arm_urdf = declare(self, 'arm_urdf', '', 'Arm URDF (empty: the package\'s '
+                                'urdf/baxter_left_arm.urdf).', read_only=True) or str(
+            share_path('urdf', 'baxter_left_arm.urdf'))
+        self.table_urdf = declare(self, 'table_urdf', '', 'Table URDF (empty: the '
+                                  'package\'s urdf/table.urdf).', read_only=True) or str(
+            share_path('urdf', 'table.urdf'))
+        start = declare(self, 'start_positions', list(DEFAULT_START), 'Initial joint '
+                        'positions left_s0..left_w2 (rad), also used by sim/reset.')
+        self.start_positions = self._checked_start(start)
+        self.start_mode = declare(self, 'start_mode', 'move', 'When a trajectory starts at '
+                                  '0 s away from the arm: move, teleport or reject.',
+                                  constraints='one of ' + ', '.join(START_MODES))
+        if self.start_mode not in START_MODES:
+            raise ValueError(f'start_mode must be one of {START_MODES}, got '
+                             f'{self.start_mode!r}')
+        self.start_tolerance = declare(self, 'start_tolerance', 0.01, 'Largest joint '
+                                       'difference (rad) treated as already at the start.',
+                                       value_range=(0.0, 1.0))
+        self.approach_speed = declare(self, 'approach_speed', 0.3, 'Fraction of the velocity '
+                                      'limits used by a start_mode=move approach.',
+                                      value_range=(0.01, 1.0))
+        self.goal_tolerance = declare(self, 'goal_tolerance', 0.02, 'Largest final joint '
+                                      'error (rad) of a successful execution.',
+                                      value_range=(0.0, 1.0))
+        self.settle_time = declare(self, 'settle_time', 0.3, 'Simulated time (s) held at the '
+                                   'final point before the report.', value_range=(0.0, 10.0))
+        self.contact_margin = declare(self, 'contact_margin', 0.0, 'Report arm links closer '
+                                      'than this (m) to an obstacle sphere.',
+                                      value_range=(0.0, 0.5))
+        self.table_margin = declare(self, 'table_contact_margin', 0.002, 'Report arm links '
+                                    'closer than this (m) to the (solid) table.',
+                                    value_range=(0.0, 0.5))
+        self.limit_tolerance = declare(self, 'limit_tolerance', 0.001, 'Tolerance (rad) on '
+                                       'the joint limits of trajectory points.',
+                                       value_range=(0.0, 0.1))
+        self.obstacle_frames = declare(self, 'obstacle_frames', ['base', ''], 'Accepted '
+                                       'header.frame_id of obstacle markers.',
+                                       read_only=True)
+        self.max_obstacle_radius = declare(self, 'max_obstacle_radius', cv.MAX_OBSTACLE_RADIUS,
+                                           'Largest obstacle radius accepted (m).',
+                                           value_range=(0.001, cv.MAX_OBSTACLE_RADIUS),
+                                           read_only=True)
+        self.trail_points = declare(self, 'trail_points', 40, 'Tool-path spheres shown after '
+                                    'an execution (0: none).', value_range=(0, 500))
+        self.publish_clock = declare(self, 'publish_clock', False, 'Publish the simulated '
+                                     'time on /clock.', read_only=True)
+        self.snapshot_dir = declare(self, 'snapshot_dir', '', 'Folder for sim/snapshot PNGs '
+                                    '(empty: $ROS_HOME/coadapt_ros/snapshots).') or (
+            default_snapshot_dir())
+        self.snapshot_size = declare(self, 'snapshot_size', [640, 480], 'Snapshot width and '
+                                     'height (pixels, 16..4096).')
+        if len(self.snapshot_size) != 2 or not all(16 <= v <= 4096 for v in self.snapshot_size):
+            raise ValueError(f'snapshot_size must be [width, height] in 16..4096, got '
+                             f'{self.snapshot_size}')
+        self.camera = {
+            'target': declare(self, 'camera_target', [0.65, 0.3, -0.1], 'Point the snapshot '
+                              'camera looks at (m, base frame).'),
+            'distance': declare(self, 'camera_distance', 1.9, 'Camera distance (m).',
+                                value_range=(0.1, 20.0)),
+            'yaw': declare(self, 'camera_yaw', 60.0, 'Camera yaw (deg).',
+                           value_range=(-360.0, 360.0)),
+            'pitch': declare(self, 'camera_pitch', -35.0, 'Camera pitch (deg).',
+                             value_range=(-89.0, 89.0)),
+        }
+        self.dt = self.real_time_factor / self.rate
+        self.substeps = max(1, int(round(self.dt * physics_rate)))
+
+    def _checked_start(self, start):
+        """Return ``start_positions`` as an array (7,), or raise ValueError."""
+        start = np.array(start, dtype=float)
+        if start.shape != (len(JOINT_NAMES),) or not np.all(np.isfinite(start)):
+            raise ValueError(f'start_positions needs {len(JOINT_NAMES)} finite values, got '
+                             f'{start.tolist()}')
+        return start
+
+    def _make_interfaces(self):
+        """Create publishers, subscriptions, services and the control timer."""
+        self.joint_pub = self.create_publisher(JointState, 'joint_states', JOINT_STATES)
+        self.contacts_pub = self.create_publisher(String, 'sim/contacts', STATUS)
+        self.execution_pub = self.create_publisher(String, 'sim/execution', STATUS)
+        self.status_pub = self.create_publisher(String, 'sim/status', STATUS)
+        self.clock_pub = (self.create_publisher(Clock, '/clock', CLOCK)
+                          if self.publish_clock else None)
+        self.create_subscription(JointTrajectory, 'arm/joint_trajectory', self._on_trajectory,
+                                 TRAJECTORY)
+        self.create_subscription(MarkerArray, 'scene/obstacles', self._on_obstacles, LATCHED)
+        self.create_subscription(JointState, 'sim/set_joints', self._on_set_joints, TRAJECTORY)
+        self.create_service(Trigger, 'sim/snapshot', self._on_snapshot)
+        self.create_service(Trigger, 'sim/reset', self._on_reset)
+        self.timer = self.create_timer(1.0 / self.rate, self._tick)
+
+    # ---------------------------------------------------------------- reporting
+
+    def _reject(self, publisher, what, reason, **fields):
+        """Log a rejected input (throttled) and report it on ``publisher``."""
+        self.get_logger().warning(f'rejected {what}: {reason}', throttle_duration_sec=1.0)
+        publisher.publish(cv.status_msg('rejected', input=what, reason=reason,
+                                        success=False, **fields))
+
+    # ---------------------------------------------------------------- inputs
+
+    def _on_obstacles(self, msg):
+        """Apply a MarkerArray to the obstacle set and rebuild the spheres if it changed."""
+        before = self.tracker.keys, self.tracker.obstacles
+        try:
+            self.tracker.apply(msg)
+        except ValueError as exc:
+            self._reject(self.status_pub, 'scene/obstacles', str(exc))
+            return
+        if (self.tracker.keys, self.tracker.obstacles) == before:
+            return
+        self.sim.set_obstacles(dict(zip(self.tracker.keys, self.tracker.obstacles)))
+        self.status_pub.publish(cv.status_msg(
+            'obstacles', success=True, obstacles=[
+                {'ns': key[0], 'id': key[1], **obstacle.to_dict()}
+                for key, obstacle in zip(self.tracker.keys, self.tracker.obstacles)]))
+
+    def _on_set_joints(self, msg):
+        """Teleport the arm to a JointState (by name), at rest."""
+        try:
+            positions = self._within_limits(cv.joint_state_positions(msg, JOINT_NAMES)[None])
+        except ValueError as exc:
+            self._reject(self.status_pub, 'sim/set_joints', str(exc))
+            return
+        self._abort('sim/set_joints')
+        self.sim.reset_joints(positions[0])
+        self.status_pub.publish(cv.status_msg('joints_set', success=True,
+                                              positions=positions[0]))
+
+    def _on_reset(self, request, response):
+        """Put the arm back at ``start_positions``."""
+        self._abort('sim/reset')
+        self.sim.reset_joints(self.start_positions)
+        self.sim.clear_trail()
+        response.success, response.message = True, 'arm reset to start_positions'
+        return response
+
+    def _within_limits(self, positions):
+        """Return ``positions`` (T, 7) or raise ValueError naming a point outside the limits."""
+        low = self.sim.lower - self.limit_tolerance
+        high = self.sim.upper + self.limit_tolerance
+        outside = (positions < low) | (positions > high)
+        if np.any(outside):
+            point, joint = np.argwhere(outside)[0]
+            raise ValueError(f'point {point}: {JOINT_NAMES[joint]} = '
+                             f'{positions[point, joint]:.4f} rad is outside '
+                             f'[{self.sim.lower[joint]:.4f}, {self.sim.upper[joint]:.4f}]')
+        return positions
+
+    def _on_trajectory(self, msg):
+        """Validate a JointTrajectory and start executing it (preempting any current one)."""
+        try:
+            times, positions = cv.trajectory_from_msg(msg, JOINT_NAMES)
+            positions = self._within_limits(positions)
+            velocities = self._velocities(msg)
+            plan, approach = self._plan(times, positions, velocities)
+        except ValueError as exc:
+            self._reject(self.execution_pub, 'arm/joint_trajectory', str(exc),
+                         execution=self.executions + 1)
+            self.executions += 1
+            return
+        self._abort('a new trajectory')
+        self.executions += 1
+        self.execution = Execution(self.executions, plan, positions[-1], self.sim_time,
+                                   approach)
+        self.sim.clear_trail()
+        self.get_logger().info(f'executing trajectory {self.executions}: {len(times)} points, '
+                               f'{plan.duration:.2f} s (approach {approach:.2f} s)')
+
+    def _velocities(self, msg):
+        """Return the points' velocities (T, 7) ordered by name if every point has them."""
+        if not msg.points or any(len(p.velocities) == 0 for p in msg.points):
+            return None
+        shadow = JointTrajectory(joint_names=msg.joint_names)
+        for point in msg.points:
+            shadow.points.append(type(point)(positions=point.velocities,
+                                             time_from_start=point.time_from_start))
+        return cv.trajectory_from_msg(shadow, JOINT_NAMES)[1]
+
+    def _plan(self, times, positions, velocities):
+        """Return the TrajectoryPlan from the current state and the approach duration."""
+        current = self.sim.positions()
+        approach = 0.0
+        if times[0] == 0.0 and np.max(np.abs(positions[0] - current)) > self.start_tolerance:
+            if self.start_mode == 'reject':
+                raise ValueError('the first point (at 0 s) is '
+                                 f'{np.max(np.abs(positions[0] - current)):.3f} rad away '
+                                 'from the arm; publish sim/set_joints first or give it a '
+                                 'time > 0')
+            if self.start_mode == 'teleport':
+                self.sim.reset_joints(positions[0])
+                current = positions[0]
+            else:
+                approach = approach_time(current, positions[0], self.sim.velocity_limits,
+                                         self.approach_speed)
+        if times[0] > 0.0 or approach > 0.0:
+            times = np.concatenate([[0.0], times + approach])
+            positions = np.vstack([current, positions])
+            if velocities is not None:
+                velocities = np.vstack([np.zeros(len(JOINT_NAMES)), velocities])
+        return TrajectoryPlan(times, positions, velocities), approach
+
+    # ---------------------------------------------------------------- control loop
+
+    def _tick(self):
+        """Advance the simulation one control period and publish the joint states."""
+        execution = self.execution
+        if execution is not None:
+            elapsed = self.sim_time + self.dt - execution.started
+            target, target_velocity = execution.plan.sample(elapsed)
+            self.sim.command(target, target_velocity)
+        self.sim.step(self.substeps)
+        self.sim_time += self.dt
+        if self.clock_pub is not None:
+            self.clock_pub.publish(Clock(clock=self._sim_stamp()))
+        stamp = self.get_clock().now().to_msg()
+        self.joint_pub.publish(cv.joint_state_msg(self.sim.positions(), JOINT_NAMES,
+                                                  velocities=self.sim.velocities(),
+                                                  stamp=stamp))
+        if execution is not None:
+            self._monitor(execution, target)
+
+    def _sim_stamp(self):
+        """Return the simulated time as a builtin_interfaces/Time."""
+        duration = cv.seconds_to_duration(self.sim_time)
+        return Time(sec=duration.sec, nanosec=duration.nanosec)
+
+    def _monitor(self, execution, target):
+        """Track errors and contacts of the running execution; finish it when it is done."""
+        elapsed = self.sim_time - execution.started
+        error = float(np.max(np.abs(self.sim.positions() - target)))
+        execution.max_tracking_error = max(execution.max_tracking_error, error)
+        execution.tool_path.append(self.sim.tool_position())
+        execution.record_clearances(self.sim.tool_clearances())
+        self._update_contacts(execution, elapsed)
+        if elapsed >= execution.plan.duration + self.settle_time:
+            self._finish(execution)
+
+    def _update_contacts(self, execution, elapsed):
+        """Publish contact begin/end events and keep the per-pair summary."""
+        now = {}
+        for contact in self.sim.contacts(self.contact_margin, self.table_margin):
+            pair = (contact['object'], contact['key'], contact['link'])
+            now[pair] = contact
+            summary = execution.contacts.get(pair)
+            if summary is None:
+                summary = execution.contacts[pair] = {
+                    **self._contact_fields(contact), 'first_time': elapsed,
+                    'min_distance': contact['distance']}
+            summary['last_time'] = elapsed
+            summary['min_distance'] = min(summary['min_distance'], contact['distance'])
+            if pair not in execution.active_contacts:
+                self.contacts_pub.publish(cv.status_msg(
+                    'contact', event='begin', execution=execution.number, time=elapsed,
+                    **self._contact_fields(contact), distance=contact['distance']))
+        for pair, contact in execution.active_contacts.items():
+            if pair not in now:
+                self.contacts_pub.publish(cv.status_msg(
+                    'contact', event='end', execution=execution.number, time=elapsed,
+                    **self._contact_fields(contact)))
+        execution.active_contacts = now
+
+    @staticmethod
+    def _contact_fields(contact):
+        """Return the JSON fields naming a contact's object and link."""
+        key = contact['key']
+        return {'object': contact['object'], 'kind': contact['kind'], 'link': contact['link'],
+                'ns': key[0] if key else None, 'id': key[1] if key else None}
+
+    def _report(self, execution, status, reason=''):
+        """Return the execution report as a dict."""
+        final_error = float(np.max(np.abs(self.sim.positions() - execution.goal)))
+        contacts = sorted(execution.contacts.values(), key=lambda c: c['first_time'])
+        return {
+            'status': status, 'execution': execution.number, 'reason': reason,
+            'success': status == 'succeeded', 'collided': bool(contacts),
+            'contacts': contacts, 'final_error': final_error,
+            'max_tracking_error': execution.max_tracking_error,
+            'duration': execution.plan.duration, 'approach_time': execution.approach,
+            'sim_time': self.sim_time, 'tool_final': self.sim.tool_position(),
+            'min_tool_clearance': [
+                {'ns': key[0], 'id': key[1], 'clearance': value}
+                for key, value in sorted(execution.min_clearance.items())],
+        }
+
+    def _finish(self, execution):
+        """Publish the report of a completed execution and show its tool trail."""
+        final_error = float(np.max(np.abs(self.sim.positions() - execution.goal)))
+        if execution.contacts:
+            status, reason = 'collided', f'{len(execution.contacts)} contact pair(s)'
+        elif final_error > self.goal_tolerance:
+            status, reason = 'goal_not_reached', (f'final error {final_error:.4f} rad > '
+                                                  f'{self.goal_tolerance} rad')
+        else:
+            status, reason = 'succeeded', ''
+        self.execution_pub.publish(cv.json_msg(self._report(execution, status, reason)))
+        self.get_logger().info(f'trajectory {execution.number}: {status} {reason}')
+        if self.trail_points > 0 and execution.tool_path:
+            path = np.array(execution.tool_path)
+            pick = np.linspace(0, len(path) - 1, min(self.trail_points, len(path)))
+            self.sim.show_trail(path[np.round(pick).astype(int)])
+        self.execution = None
+
+    def _abort(self, why):
+        """Report the running execution (if any) as preempted and hold the arm where it is."""
+        execution = self.execution
+        if execution is None:
+            return
+        self.execution = None
+        self.sim.command(self.sim.positions(), np.zeros(len(JOINT_NAMES)))
+        self.execution_pub.publish(cv.json_msg(
+            self._report(execution, 'preempted', f'preempted by {why}')))
+
+    # ---------------------------------------------------------------- snapshots
+
+    def _on_snapshot(self, request, response):
+        """Render the scene into a PNG file; answer its path."""
+        try:
+            folder = Path(self.snapshot_dir).expanduser()
+            folder.mkdir(parents=True, exist_ok=True)
+            self.snapshots += 1
+            stamp = datetime.now(timezone.utc).strftime('%Y%m%d-%H%M%S')
+            path = folder / f'sim_{stamp}_{os.getpid()}_{self.snapshots:03d}.png'
+            width, height = (int(v) for v in self.snapshot_size)
+            image = self.sim.render(width, height, **self.camera)
+            write_png(path, image)
+        except (OSError, ValueError) as exc:
+            response.success, response.message = False, f'snapshot failed: {exc}'
+            self.get_logger().error(response.message)
+            return response
+        response.success, response.message = True, str(path)
+        return response
+
+    def destroy_node(self):
+        """Report an unfinished execution, disconnect PyBullet and destroy the node."""
+        try:
+            self._abort('shutdown')
+        except Exception:  # noqa: B902 - the context may already be shut down
+            pass
+        self.sim.close()
+        return super().destroy_node()
+
+
+def main(args=None):
+    """Run sim_node (``sim_node --ros-args --params-file config/sim_node.yaml``)."""
+    return run_node(SimNode, args)

@@ -1,0 +1,30 @@
+# sim_node: PyBullet stand-in for Baxter's left arm. Every parameter with its default.
+# sim_node --ros-args --params-file config/sim_node.yaml
+/**:
+  ros__parameters:
+    gui: false                      # open a PyBullet window (default headless DIRECT)
+    publish_rate: 100.0             # joint_states and control rate (Hz, wall clock)
+    real_time_factor: 1.0           # simulated seconds per wall-clock second
+    physics_rate: 400.0             # physics steps per simulated second
+    position_gain: 0.3              # PyBullet position-control gain
+    arm_urdf: ''                    # empty: the package's urdf/baxter_left_arm.urdf
+    table_urdf: ''                  # empty: the package's urdf/table.urdf
+    start_positions: [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]   # left_s0..left_w2 (rad)
+    start_mode: move                # first point at 0 s away from the arm: move|teleport|reject
+    start_tolerance: 0.01           # rad treated as already at the first point
+    approach_speed: 0.3             # fraction of the velocity limits for start_mode=move
+    goal_tolerance: 0.02            # largest final joint error of a success (rad)
+    settle_time: 0.3                # simulated s held at the final point before the report
+    contact_margin: 0.0             # report links closer than this to obstacle spheres (m)
+    table_contact_margin: 0.002     # the same for the solid table (resting links stay ~1 mm off)
+    limit_tolerance: 0.001          # tolerance on the joint limits of trajectory points (rad)
+    obstacle_frames: [base, '']     # accepted header.frame_id of obstacle markers
+    max_obstacle_radius: 1.0        # largest obstacle radius accepted (m)
+    trail_points: 40                # tool-path spheres shown after an execution (0: none)
+    publish_clock: false            # publish the simulated time on /clock
+    snapshot_dir: ''                # empty: $ROS_HOME/coadapt_ros/snapshots (~/.ros/...)
+    snapshot_size: [640, 480]       # snapshot width, height (pixels)
+    camera_target: [0.65, 0.3, -0.1]
+    camera_distance: 1.9
+    camera_yaw: 60.0
+    camera_pitch: -35.0

@@ -1,0 +1,287 @@
+"""Tests of sim_node: joint states, execution, contacts, snapshots, bad input (launch-free)."""
+
+import json
+import math
+from pathlib import Path
+import time
+
+from coadapt_ros.nodes import conversions as cv
+from coadapt_ros.nodes.pybullet_sim import TrajectoryPlan, write_png
+from coadapt_ros.nodes.qos import JOINT_STATES, LATCHED, STATUS, TRAJECTORY
+from coadapt_ros.nodes.sim_node import DEFAULT_START, JOINT_NAMES, SimNode
+from coadapt_ros.scene import Obstacle
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from ros_utils import NodeProcess, REPO, ros_fixture, RosHarness  # noqa: F401
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import Marker, MarkerArray
+
+pytestmark = pytest.mark.ros
+
+GOAL = np.array([0.4, -0.35, 0.1, 1.0, 0.2, 1.0, 0.3])
+
+
+class Rig:
+    """A sim_node in-process plus a probe node that talks to it."""
+
+    def __init__(self, harness, tmp_path, **params):
+        overrides = {'real_time_factor': 5.0, 'snapshot_dir': str(tmp_path), **params}
+        self.ros = harness
+        self.sim = harness.add(SimNode(context=harness.context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in overrides.items()]))
+        self.probe = harness.node('probe')
+        self.states = harness.collect(self.probe, JointState, 'joint_states', JOINT_STATES)
+        self.reports = harness.collect(self.probe, String, 'sim/execution', STATUS)
+        self.contacts = harness.collect(self.probe, String, 'sim/contacts', STATUS)
+        self.status = harness.collect(self.probe, String, 'sim/status', STATUS)
+        self.trajectory_pub = self.probe.create_publisher(JointTrajectory,
+                                                          'arm/joint_trajectory', TRAJECTORY)
+        self.obstacle_pub = self.probe.create_publisher(MarkerArray, 'scene/obstacles',
+                                                        LATCHED)
+        self.set_joints_pub = self.probe.create_publisher(JointState, 'sim/set_joints',
+                                                          TRAJECTORY)
+        assert harness.wait_for_subscribers(self.trajectory_pub)
+        assert harness.wait_for_subscribers(self.obstacle_pub)
+        assert harness.spin_until(lambda: len(self.states) > 0, 5.0)
+
+    def execute(self, msg, timeout=15.0):
+        """Publish a trajectory; return the JSON report of its execution."""
+        count = len(self.reports)
+        self.trajectory_pub.publish(msg)
+        assert self.ros.spin_until(lambda: len(self.reports) > count, timeout), 'no report'
+        return json.loads(self.reports.messages[count].data)
+
+    def positions(self):
+        """Return the latest published joint positions."""
+        return cv.joint_state_positions(self.states.last, JOINT_NAMES)
+
+
+@pytest.fixture
+def rig(ros, tmp_path):
+    return Rig(ros, tmp_path)
+
+
+def _move(goal, duration=1.0, start=None, points=11):
+    start = np.array(DEFAULT_START) if start is None else start
+    s = np.linspace(0.0, 1.0, points)[:, None]
+    rows = start + (np.asarray(goal) - start) * (3 * s ** 2 - 2 * s ** 3)
+    return cv.trajectory_msg(rows, JOINT_NAMES, duration)
+
+
+def test_joint_states_at_the_publish_rate(rig):
+    assert rig.ros.spin_until(lambda: len(rig.states) >= 40, timeout=5.0)
+    msg = rig.states.last
+    assert list(msg.name) == JOINT_NAMES
+    np.testing.assert_allclose(msg.position, DEFAULT_START, atol=0.01)
+    stamps = np.array([cv.duration_to_seconds(m.header.stamp) for m in rig.states.messages])
+    # Stamps come from the 100 Hz timer; the median spacing is robust against load spikes.
+    assert np.median(np.diff(stamps)) == pytest.approx(0.01, rel=0.3)
+
+
+def test_trajectory_reaches_its_final_point(rig):
+    report = rig.execute(_move(GOAL, duration=2.0))
+    assert report['status'] == 'succeeded', report
+    assert report['success'] and not report['collided']
+    assert report['final_error'] < 0.02
+    rig.ros.spin_for(0.1)
+    np.testing.assert_allclose(rig.positions(), GOAL, atol=0.02)
+
+
+def test_joints_matched_by_name_and_time_honoured(rig):
+    order = [3, 1, 0, 6, 5, 4, 2]
+    msg = _move(GOAL, duration=3.0)
+    msg.joint_names = [JOINT_NAMES[i] for i in order]
+    for point in msg.points:
+        point.positions = [point.positions[i] for i in order]
+    start = rig.sim.sim_time
+    report = rig.execute(msg)
+    assert report['status'] == 'succeeded'
+    assert report['duration'] == pytest.approx(3.0)
+    assert rig.sim.sim_time - start >= 3.0  # simulated time: not finished before 3 s
+    np.testing.assert_allclose(rig.positions(), GOAL, atol=0.02)
+
+
+def test_first_point_later_than_zero_starts_from_current_state(rig):
+    msg = cv.trajectory_msg(GOAL[None], JOINT_NAMES, times=[1.5])
+    report = rig.execute(msg)
+    assert report['status'] == 'succeeded'
+    assert report['max_tracking_error'] < 0.05  # interpolated, no jump
+
+
+def test_start_far_away_is_approached_first(rig):
+    far = GOAL.copy()
+    report = rig.execute(_move(DEFAULT_START, start=far, duration=1.0))
+    assert report['status'] == 'succeeded'
+    assert report['approach_time'] > 0.5
+
+
+def test_start_mode_reject(ros, tmp_path):
+    rig = Rig(ros, tmp_path, start_mode='reject')
+    report = rig.execute(_move(DEFAULT_START, start=GOAL))
+    assert report['status'] == 'rejected' and 'sim/set_joints' in report['reason']
+
+
+def test_collision_with_an_obstacle_marker_is_reported(rig):
+    tool = rig.sim.sim.tool_position()
+    marker_array = cv.obstacle_markers([Obstacle(center=tool, radius=0.08, kind='bowl')])
+    rig.obstacle_pub.publish(marker_array)
+    assert rig.ros.spin_until(lambda: len(rig.status) > 0, 5.0)
+    assert json.loads(rig.status.last.data)['status'] == 'obstacles'
+    report = rig.execute(_move(GOAL, duration=1.0))
+    assert report['status'] == 'collided' and report['collided'] and not report['success']
+    kinds = {c['kind'] for c in report['contacts']}
+    assert 'bowl' in kinds
+    assert rig.ros.spin_until(lambda: len(rig.contacts) > 0, 2.0)
+    event = json.loads(rig.contacts.messages[0].data)
+    assert event['event'] == 'begin' and event['object'] == 'obstacle'
+    assert event['ns'] == 'bowl' and event['id'] == 0
+    assert report['min_tool_clearance'][0]['clearance'] < 0.0
+
+
+def test_obstacle_away_from_the_arm_is_no_contact(rig):
+    rig.obstacle_pub.publish(cv.obstacle_markers(
+        [Obstacle(center=[0.9, -0.5, -0.05], radius=0.05, kind='cup')]))
+    rig.ros.spin_until(lambda: len(rig.status) > 0, 5.0)
+    report = rig.execute(_move(GOAL, duration=1.0))
+    assert report['status'] == 'succeeded', report['contacts']
+    assert report['min_tool_clearance'][0]['clearance'] > 0.0
+
+
+def test_deleted_obstacle_no_longer_collides(rig):
+    tool = rig.sim.sim.tool_position()
+    rig.obstacle_pub.publish(cv.obstacle_markers([Obstacle(center=tool, radius=0.08,
+                                                           kind='bowl')]))
+    rig.ros.spin_until(lambda: len(rig.status) > 0, 5.0)
+    rig.obstacle_pub.publish(MarkerArray(markers=[Marker(action=Marker.DELETEALL)]))
+    assert rig.ros.spin_until(lambda: len(rig.status) > 1, 5.0)
+    assert json.loads(rig.status.last.data)['obstacles'] == []
+    assert rig.execute(_move(GOAL, duration=1.0))['status'] == 'succeeded'
+
+
+def test_contact_with_the_table_is_reported(rig, kin):
+    # A tool target 5 cm below the table top, above the table: the table stops the arm.
+    q_down, _ = kin.inverse(np.array([0.75, 0.35, -0.15]), np.array(DEFAULT_START))
+    q_down = kin.clip(q_down)
+    report = rig.execute(_move(q_down, duration=1.5))
+    assert report['collided'], report
+    assert any(c['object'] == 'table' for c in report['contacts'])
+
+
+def test_bad_inputs_are_rejected_and_the_node_keeps_running(rig):
+    bad = _move(GOAL)
+    bad.points[3].positions[2] = math.nan
+    report = rig.execute(bad)
+    assert report['status'] == 'rejected' and 'NaN' in report['reason']
+    beyond = _move(np.array(GOAL) + np.array([0, 0, 0, 5.0, 0, 0, 0]))
+    report = rig.execute(beyond)
+    assert report['status'] == 'rejected' and 'outside' in report['reason']
+    cube = Marker(type=Marker.CUBE, ns='box', action=Marker.ADD)
+    cube.scale.x = 0.1
+    rig.obstacle_pub.publish(MarkerArray(markers=[cube]))
+    assert rig.ros.spin_until(lambda: len(rig.status) > 0, 5.0)
+    status = json.loads(rig.status.last.data)
+    assert status['status'] == 'rejected' and 'SPHERE' in status['reason']
+    rig.set_joints_pub.publish(JointState(name=JOINT_NAMES[:3], position=[0.0] * 3))
+    assert rig.ros.spin_until(lambda: len(rig.status) > 1, 5.0)
+    assert 'lacks joints' in json.loads(rig.status.last.data)['reason']
+    assert rig.execute(_move(GOAL))['status'] == 'succeeded'
+
+
+def test_set_joints_teleports_and_reset_returns(rig):
+    rig.set_joints_pub.publish(cv.joint_state_msg(GOAL, JOINT_NAMES))
+    assert rig.ros.spin_until(lambda: np.allclose(rig.positions(), GOAL, atol=1e-3), 5.0)
+    client = rig.probe.create_client(Trigger, 'sim/reset')
+    assert rig.ros.call(client, Trigger.Request()).success
+    assert rig.ros.spin_until(
+        lambda: np.allclose(rig.positions(), DEFAULT_START, atol=1e-3), 5.0)
+
+
+def test_new_trajectory_preempts_the_running_one(rig):
+    count = len(rig.reports)
+    rig.trajectory_pub.publish(_move(GOAL, duration=5.0))
+    rig.ros.spin_for(0.3)
+    rig.trajectory_pub.publish(_move(DEFAULT_START, start=rig.positions(), duration=0.5))
+    assert rig.ros.spin_until(lambda: len(rig.reports) >= count + 2, 10.0)
+    first, second = (json.loads(m.data) for m in rig.reports.messages[count:count + 2])
+    assert first['status'] == 'preempted' and 'new trajectory' in first['reason']
+    assert second['status'] == 'succeeded'
+
+
+def test_snapshot_writes_a_png(rig, tmp_path):
+    rig.obstacle_pub.publish(cv.obstacle_markers(
+        [Obstacle(center=[0.7, 0.3, -0.05], radius=0.1, kind='bowl')]))
+    rig.ros.spin_until(lambda: len(rig.status) > 0, 5.0)
+    client = rig.probe.create_client(Trigger, 'sim/snapshot')
+    response = rig.ros.call(client, Trigger.Request(), timeout=10.0)
+    assert response.success, response.message
+    path = Path(response.message)
+    assert path.parent == tmp_path and path.suffix == '.png'
+    data = path.read_bytes()
+    assert data[:8] == b'\x89PNG\r\n\x1a\n'
+    width, height = int.from_bytes(data[16:20], 'big'), int.from_bytes(data[20:24], 'big')
+    assert (width, height) == (640, 480)
+    image = rig.sim.sim.render(64, 48)
+    assert image.std() > 5.0  # something was rendered, not a blank frame
+
+
+def test_write_png_rejects_bad_shapes(tmp_path):
+    with pytest.raises(ValueError, match='shape'):
+        write_png(tmp_path / 'x.png', np.zeros((4, 4)))
+
+
+def test_plan_interpolation():
+    plan = TrajectoryPlan([0.0, 1.0, 3.0], np.array([[0.0], [1.0], [3.0]]))
+    q, qd = plan.sample(2.0)
+    assert q[0] == pytest.approx(2.0) and qd[0] == pytest.approx(1.0)
+    q, qd = plan.sample(10.0)
+    assert q[0] == pytest.approx(3.0) and qd[0] == 0.0
+    spline = TrajectoryPlan([0.0, 1.0], np.array([[0.0], [1.0]]), np.array([[0.0], [0.0]]))
+    assert spline.sample(0.5)[0][0] == pytest.approx(0.5)
+    assert spline.sample(0.5)[1][0] == pytest.approx(1.5)
+
+
+def test_bad_parameter_stops_the_node_with_a_clear_message(ros_domain_id):
+    with NodeProcess('sim_node', params={'start_mode': 'fly'}) as node:
+        assert node.wait(timeout=20.0) == 2
+        assert 'start_mode must be one of' in node.log()
+
+
+def test_subprocess_survives_a_flood_of_bad_messages(ros_domain_id):
+    """Issue 7: 1 kHz of bad markers and trajectories, then a valid trajectory still runs."""
+    params_file = REPO / 'config' / 'sim_node.yaml'
+    with NodeProcess('sim_node', params_file=params_file,
+                     params={'real_time_factor': 5.0}) as node, RosHarness() as harness:
+        probe = harness.node('flooder')
+        reports = harness.collect(probe, String, 'sim/execution', STATUS)
+        states = harness.collect(probe, JointState, 'joint_states', JOINT_STATES)
+        trajectories = probe.create_publisher(JointTrajectory, 'arm/joint_trajectory',
+                                              TRAJECTORY)
+        obstacles = probe.create_publisher(MarkerArray, 'scene/obstacles', LATCHED)
+        assert harness.wait_for_subscribers(trajectories, timeout=20.0), node.log()
+        assert harness.wait_for_subscribers(obstacles, timeout=5.0)
+        bad_marker = MarkerArray(markers=[Marker(type=Marker.ARROW, ns='x')])
+        bad_trajectory = _move(GOAL)
+        bad_trajectory.points[1].time_from_start = bad_trajectory.points[0].time_from_start
+        deadline = time.monotonic() + 1.0
+        sent = 0
+        while time.monotonic() < deadline:
+            obstacles.publish(bad_marker)
+            trajectories.publish(bad_trajectory)
+            sent += 1
+            harness.executor.spin_once(timeout_sec=0.001)
+        assert sent > 100
+        assert node.alive, node.log()
+        count_before = len(states)
+        assert harness.spin_until(lambda: len(states) > count_before + 20, 10.0)
+        assert harness.spin_until(lambda: len(reports) > 0, 10.0)
+        assert json.loads(reports.messages[0].data)['status'] == 'rejected'
+        done = len(reports)
+        trajectories.publish(_move(GOAL))
+        assert harness.spin_until(
+            lambda: any(json.loads(m.data)['status'] == 'succeeded'
+                        for m in reports.messages[done:]), 15.0)
+        assert node.stop() == 0, node.log()
