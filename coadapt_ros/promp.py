@@ -344,14 +344,23 @@ class ProMP:
             Time step indices in [0, n_steps - 1].
         values : ndarray, shape (len(steps), n_joints)
             Observed joint values.
-        noise : ndarray, shape (n_joints,)
-            Observation noise variance per joint (rad^2).
+        noise : float or array_like, shape (n_joints,)
+            Observation noise variance (rad^2), for all joints or per joint.
 
         Returns
         -------
         ProMP
             A new, conditioned primitive; ``self`` is unchanged.
         """
+        self._require_fitted('condition_on')
+        steps = [int(k) for k in np.atleast_1d(steps)]
+        if not steps or min(steps) < 0 or max(steps) >= self.n_steps:
+            raise ValueError(f'steps must be indices in [0, {self.n_steps - 1}], got {steps}')
+        values = np.asarray(values, dtype=float)
+        if values.shape != (len(steps), self.n_joints) or not np.all(np.isfinite(values)):
+            raise ValueError(f'values must be finite with shape ({len(steps)}, '
+                             f'{self.n_joints}), got shape {values.shape}')
+        noise = self._noise_vector(noise)
         obs = self._observation_matrix(steps)                   # (m, D)
         cov_w = self.weight_covariance
         cross = cov_w @ obs.T                                   # (D, m)
@@ -362,7 +371,7 @@ class ProMP:
         except LinAlgError:
             raise ValueError('conditioning failed: innovation covariance is not positive '
                              'definite (increase noise)') from None
-        residual = np.asarray(values, float).ravel() - obs @ self.mean_weights
+        residual = values.ravel() - obs @ self.mean_weights
         out = self._empty_like()
         out.mean_weights = self.mean_weights + cross @ cho_solve(factor, residual)
         posterior = cov_w - cross @ cho_solve(factor, cross.T)

@@ -247,6 +247,17 @@ def test_condition_rejects_bad_targets(fitted, start, goal, noise, message):
         fitted.condition(start, goal, noise=noise)
 
 
+def test_condition_on_via_points(fitted):
+    via = np.full((1, D), 0.5)
+    cond = fitted.condition_on([100], via, 1e-6)
+    np.testing.assert_allclose(cond.mean()[100], via[0], atol=3e-3)
+    assert np.all(cond.variance()[100] <= 1e-6 * (1 + 1e-9))
+    with pytest.raises(ValueError, match='steps must be'):
+        fitted.condition_on([200], via, 1e-6)
+    with pytest.raises(ValueError, match='values must be'):
+        fitted.condition_on([0, 10], via, 1e-6)
+
+
 def test_methods_before_fit_raise():
     promp = ProMP()
     for call in (promp.mean, promp.variance, lambda: promp.sample(2),
