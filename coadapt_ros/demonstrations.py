@@ -398,7 +398,7 @@ def _recordings_under(path):
         for child in sorted(path.iterdir()):
             if child.name.startswith('.'):
                 continue
-            if child.is_dir() or child.suffix.lower() == '.csv':
+            if child.is_dir() or child.suffix.lower() in ('.csv', '.mcap', '.db3'):
                 yield from _recordings_under(child)
     else:
         raise ValueError(f'demonstration path not found: {path}')

@@ -522,6 +522,8 @@ class ProMP:
         """
         self._require_fitted('save')
         path = Path(path)
+        if not path.parent.is_dir():
+            raise ValueError(f'cannot save the ProMP: folder {path.parent} does not exist')
         arrays = dict(
             format_version=np.array(FORMAT_VERSION), n_basis=np.array(self.n_basis),
             n_steps=np.array(self.n_steps), n_joints=np.array(self.n_joints),

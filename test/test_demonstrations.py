@@ -271,6 +271,10 @@ def test_load_demonstrations_from_mixed_folders(tmp_path):
     np.testing.assert_array_equal(single[0], demos[1])
     both = load_demonstrations([tmp_path / 'set' / 'mcap_bag', tmp_path / 'set' / 'nested'])
     assert len(both) == 2
+    # a bare storage file (no metadata.yaml next to it) is found in a folder too
+    (tmp_path / 'bare').mkdir()
+    (tmp_path / 'set' / 'mcap_bag' / 'mcap_bag.mcap').rename(tmp_path / 'bare' / 'x.mcap')
+    np.testing.assert_array_equal(load_demonstrations(tmp_path / 'bare')[0], demos[0])
 
 
 def test_load_demonstrations_errors_name_the_problem(tmp_path):

@@ -195,6 +195,8 @@ def test_save_and_load_round_trip(fitted, tmp_path):
     np.testing.assert_array_equal(loaded.variance(), cond.variance())
     assert loaded.shrinkage_used == cond.shrinkage_used
     assert [p.name for p in tmp_path.iterdir()] == ['model.npz']  # no temp file left
+    with pytest.raises(ValueError, match='does not exist'):
+        cond.save(tmp_path / 'missing' / 'model.npz')
 
 
 def test_load_rejects_bad_files(tmp_path):
