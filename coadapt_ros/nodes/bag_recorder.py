@@ -1,0 +1,289 @@
+"""bag_recorder: record topics into a rosbag2 (MCAP or sqlite3) with the ``rosbags`` library.
+
+rosbag2 itself cannot be installed here; this node writes the same format, which ``ros2 bag
+info``/``ros2 bag play`` and the ``rosbags`` and ``mcap`` readers accept:
+
+- subscribes with ``raw=True`` and writes the serialized CDR bytes untouched, stamped with the
+  receive time (the node clock, so simulated time under ``use_sim_time``);
+- message types come from the topic contract (:data:`coadapt_ros.nodes.qos.TOPICS`) or, for
+  other topics, from the ROS graph once a publisher appears; definitions come from the rosbags
+  typestore ``ROS2_JAZZY``;
+- the QoS offered by the publishers is stored per topic (``offered_qos_profiles``), so latched
+  topics re-latch on playback; latched publishers are read with a transient_local subscription
+  so their stored sample is recorded too (rosbag2's adaptive QoS);
+- the bag is closed (metadata.yaml written) when the node is destroyed: on SIGINT and SIGTERM.
+  A SIGKILL loses the bag (rosbags writes the index and metadata only on close).
+"""
+
+from datetime import datetime, timezone
+from pathlib import Path
+
+from coadapt_ros.nodes.qos import declare, message_class, run_node, TOPICS
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
+                                QosReliability, QosTime)
+from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+from rosbags.typesys import get_typestore, Stores
+
+STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+IF_EXISTS = ('error', 'suffix')
+#: Topics never recorded by ``all_topics`` (ROS infrastructure), as ``ros2 bag record -a``.
+INFRASTRUCTURE = ('/rosout', '/parameter_events')
+#: rosbag2's encoding of an infinite duration in offered_qos_profiles.
+_INFINITE = QosTime(2147483647, 4294967295)
+_INFINITE_NS = 2**63 - 1
+
+
+def default_bag_name(now=None):
+    """Return ``rosbag2_YYYY_MM_DD-HH_MM_SS`` (UTC), the name ``ros2 bag record`` would use."""
+    now = now or datetime.now(timezone.utc)
+    return now.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
+
+
+def bag_path(output, if_exists='error', now=None):
+    """Return the folder to write the bag to, refusing or suffixing an existing one.
+
+    Parameters
+    ----------
+    output : str
+        Wanted folder ('' for :func:`default_bag_name` in the current directory).
+    if_exists : {'error', 'suffix'}
+        What to do if it exists: raise FileExistsError, or append a UTC timestamp (and a
+        counter if that exists too).
+    """
+    if if_exists not in IF_EXISTS:
+        raise ValueError(f'if_exists must be one of {IF_EXISTS}, got {if_exists!r}')
+    path = Path(output or default_bag_name(now)).expanduser()
+    if not path.exists():
+        return path
+    if if_exists == 'error':
+        raise FileExistsError(f'{path} exists already; a bag is never overwritten: choose '
+                              'another output or set if_exists:=suffix')
+    stamp = (now or datetime.now(timezone.utc)).strftime('%Y%m%d-%H%M%S')
+    candidate = path.with_name(f'{path.name}_{stamp}')
+    counter = 1
+    while candidate.exists():
+        candidate = path.with_name(f'{path.name}_{stamp}_{counter}')
+        counter += 1
+    return candidate
+
+
+def _qos_time(duration):
+    """Return an rclpy Duration as a rosbags QosTime (rosbag2's encoding of infinity)."""
+    nanoseconds = duration.nanoseconds
+    if nanoseconds >= _INFINITE_NS or nanoseconds < 0:
+        return _INFINITE
+    return QosTime(nanoseconds // 1_000_000_000, nanoseconds % 1_000_000_000)
+
+
+def rosbags_qos(profile):
+    """Return the rosbags ``Qos`` of an rclpy QoSProfile (for ``offered_qos_profiles``)."""
+    return Qos(
+        history=QosHistory(int(profile.history)), depth=int(profile.depth),
+        reliability=QosReliability(int(profile.reliability)),
+        durability=QosDurability(int(profile.durability)),
+        deadline=_qos_time(profile.deadline), lifespan=_qos_time(profile.lifespan),
+        liveliness=QosLiveliness(int(profile.liveliness)),
+        liveliness_lease_duration=_qos_time(profile.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
+
+
+def subscription_qos(offered, fallback=None, depth=100):
+    """Return a subscription QoS that matches every offered profile (rosbag2's adaptive QoS).
+
+    Reliable only if every publisher is reliable (a reliable reader cannot match a
+    best-effort writer); transient_local only if every publisher is, so latched samples are
+    received. Without publishers the ``fallback`` (the contract QoS) decides.
+    """
+    profiles = list(offered) or ([fallback] if fallback is not None else [])
+    reliable = bool(profiles) and all(
+        p.reliability == ReliabilityPolicy.RELIABLE for p in profiles)
+    latched = bool(profiles) and all(
+        p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in profiles)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=(ReliabilityPolicy.RELIABLE if reliable
+                                   else ReliabilityPolicy.BEST_EFFORT),
+                      durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
+                                  else DurabilityPolicy.VOLATILE))
+
+
+class BagRecorder(Node):
+    """Record topics into a rosbag2 until the node is destroyed.
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to ``rclpy.node.Node`` (e.g. ``context``, ``parameter_overrides``).
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__('bag_recorder', **kwargs)
+        self._declare_parameters()
+        self.typestore = get_typestore(Stores.ROS2_JAZZY)
+        self.writer = Writer(self.path, version=9, storage_plugin=STORAGES[self.storage])
+        self.writer.open()
+        self.connections = {}
+        self.counts = {}
+        self.subscriptions_by_topic = {}
+        self._waiting = {}  # resolved topic -> contract QoS (or None) until its type is known
+        self._failed = set()
+        for topic in self.topics:
+            self._request(topic)
+        self.create_timer(self.discovery_period, self._discover)
+        self._discover()
+        self.get_logger().info(f'recording {len(self.topics)} topic(s)'
+                               f'{" and all others" if self.all_topics else ""} to '
+                               f'{self.path} ({self.storage})')
+
+    def _declare_parameters(self):
+        """Declare every parameter (defaults as in config/bag_recorder.yaml)."""
+        output = declare(self, 'output', '', 'Bag folder to create (empty: '
+                         'rosbag2_YYYY_MM_DD-HH_MM_SS in the current directory).',
+                         read_only=True)
+        self.storage = declare(self, 'storage', 'mcap', 'Storage plugin: mcap or sqlite3.',
+                               read_only=True, constraints='mcap or sqlite3')
+        if self.storage not in STORAGES:
+            raise ValueError(f'storage must be one of {sorted(STORAGES)}, got '
+                             f'{self.storage!r}')
+        if_exists = declare(self, 'if_exists', 'error', 'If the bag folder exists: error '
+                            '(refuse) or suffix (append a timestamp).', read_only=True,
+                            constraints='error or suffix')
+        self.topics = declare(self, 'topics', sorted(TOPICS), 'Topics to record (relative '
+                              'names resolve in the node namespace).', read_only=True)
+        self.all_topics = declare(self, 'all_topics', False, 'Also record every other topic '
+                                  'that appears (except /rosout and /parameter_events).',
+                                  read_only=True)
+        self.discovery_period = declare(self, 'discovery_period', 0.5, 'Seconds between '
+                                        'looks for the types of not yet seen topics.',
+                                        value_range=(0.05, 10.0), read_only=True)
+        self.depth = declare(self, 'queue_depth', 100, 'Subscription queue depth.',
+                             value_range=(1, 10000), read_only=True)
+        self.path = bag_path(output, if_exists)
+
+    # ---------------------------------------------------------------- subscriptions
+
+    def _request(self, topic):
+        """Subscribe to ``topic`` now if its type is known, or when a publisher shows it."""
+        resolved = self.resolve_topic_name(topic)
+        contract = TOPICS.get(topic.lstrip('/'))
+        if contract is not None:
+            self._subscribe(resolved, contract[0], contract[1])
+        else:
+            self._waiting[resolved] = None
+
+    def _discover(self):
+        """Look up the types of waiting topics (and, with all_topics, new ones)."""
+        graph = dict(self.get_topic_names_and_types())
+        if self.all_topics:
+            for name in graph:
+                if (name not in self.subscriptions_by_topic and name not in INFRASTRUCTURE
+                        and name not in self._failed):
+                    self._waiting.setdefault(name, None)
+        for name in list(self.subscriptions_by_topic):
+            self._adapt(name)
+        for name in list(self._waiting):
+            types = graph.get(name)
+            if not types:
+                continue
+            del self._waiting[name]
+            if len(types) > 1:
+                self._fail(name, f'it has several types {types}')
+                continue
+            self._subscribe(name, types[0], None)
+
+    def _fail(self, topic, reason):
+        """Log once that ``topic`` cannot be recorded."""
+        self._failed.add(topic)
+        self.get_logger().error(f'not recording {topic}: {reason}')
+
+    def _subscribe(self, topic, type_name, contract_qos):
+        """Create the raw subscription of ``topic`` with a QoS matching its publishers."""
+        if type_name not in self.typestore.fielddefs:
+            self._fail(topic, f'type {type_name} is not in the ROS2_JAZZY typestore')
+            return
+        try:
+            msg_type = message_class(type_name)
+        except ValueError as exc:
+            self._fail(topic, str(exc))
+            return
+        offered = [info.qos_profile for info in self.get_publishers_info_by_topic(topic)]
+        qos = subscription_qos(offered, contract_qos, self.depth)
+        subscription = self.create_subscription(
+            msg_type, topic, lambda data, t=topic, n=type_name, c=contract_qos:
+            self._record(t, n, c, data), qos, raw=True)
+        self.subscriptions_by_topic[topic] = (subscription, msg_type, type_name, contract_qos,
+                                              qos)
+
+    def _adapt(self, topic):
+        """Re-subscribe with a weaker QoS if a publisher appeared that the current one misses.
+
+        A reliable reader does not match a best-effort writer, and a transient_local reader
+        does not match a volatile writer: downgrade then, as rosbag2 does.
+        """
+        subscription, msg_type, type_name, contract_qos, qos = self.subscriptions_by_topic[topic]
+        offered = [info.qos_profile for info in self.get_publishers_info_by_topic(topic)]
+        if not offered:
+            return
+        wanted = subscription_qos(offered, None, self.depth)
+        weaker_reliability = (qos.reliability == ReliabilityPolicy.RELIABLE
+                              and wanted.reliability != ReliabilityPolicy.RELIABLE)
+        weaker_durability = (qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                             and wanted.durability != DurabilityPolicy.TRANSIENT_LOCAL)
+        if not (weaker_reliability or weaker_durability):
+            return
+        self.destroy_subscription(subscription)
+        self.get_logger().info(f'{topic}: a publisher offers a weaker QoS; re-subscribing '
+                               f'({wanted.reliability.name}, {wanted.durability.name})')
+        new = self.create_subscription(
+            msg_type, topic, lambda data, t=topic, n=type_name, c=contract_qos:
+            self._record(t, n, c, data), wanted, raw=True)
+        self.subscriptions_by_topic[topic] = (new, msg_type, type_name, contract_qos, wanted)
+
+    # ---------------------------------------------------------------- writing
+
+    def _connection(self, topic, type_name, contract_qos):
+        """Return the bag connection of ``topic``, created with the offered QoS on first use."""
+        connection = self.connections.get(topic)
+        if connection is None:
+            offered = [info.qos_profile for info in self.get_publishers_info_by_topic(topic)]
+            if not offered and contract_qos is not None:
+                offered = [contract_qos]
+            connection = self.writer.add_connection(
+                topic, type_name, typestore=self.typestore,
+                offered_qos_profiles=[rosbags_qos(profile) for profile in offered])
+            self.connections[topic] = connection
+            self.counts[topic] = 0
+        return connection
+
+    def _record(self, topic, type_name, contract_qos, data):
+        """Write one serialized message, stamped with the receive time."""
+        if self.writer is None:
+            return
+        stamp = self.get_clock().now().nanoseconds
+        self.writer.write(self._connection(topic, type_name, contract_qos), stamp, data)
+        self.counts[topic] += 1
+
+    def close(self):
+        """Close the bag (writes metadata.yaml); safe to call twice."""
+        writer, self.writer = self.writer, None
+        if writer is None:
+            return
+        try:
+            writer.close()
+        except WriterError as exc:
+            self.get_logger().error(f'closing {self.path} failed: {exc}')
+            return
+        total = sum(self.counts.values())
+        self.get_logger().info(f'closed {self.path}: {total} message(s) on '
+                               f'{len(self.counts)} topic(s)')
+
+    def destroy_node(self):
+        """Close the bag, then destroy the node."""
+        self.close()
+        return super().destroy_node()
+
+
+def main(args=None):
+    """Run bag_recorder (``bag_recorder --ros-args -p output:=my_bag``)."""
+    return run_node(BagRecorder, args)

@@ -1,0 +1,211 @@
+"""Tests of bag_recorder: a subprocess records, is stopped by a signal, the bag is read back."""
+
+from datetime import datetime, timezone
+import signal
+
+from coadapt_ros.nodes import conversions as cv
+from coadapt_ros.nodes.bag_recorder import bag_path, rosbags_qos, subscription_qos
+from coadapt_ros.nodes.qos import JOINT_STATES, LATCHED, STATUS, TRAJECTORY
+from coadapt_ros.scene import Obstacle
+from mcap.reader import make_reader
+import numpy as np
+import pytest
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
+from ros_utils import NodeProcess, REPO, RosHarness
+from rosbags.interfaces import QosDurability, QosReliability
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import get_typestore, Stores
+from std_msgs.msg import Float64, String
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
+import yaml
+
+pytestmark = pytest.mark.ros
+
+NAMES = ['left_s0', 'left_s1', 'left_e0', 'left_e1', 'left_w0', 'left_w1', 'left_w2']
+PARAMS_FILE = REPO / 'config' / 'bag_recorder.yaml'
+
+
+def _recorder(output, **params):
+    return NodeProcess('bag_recorder', params_file=PARAMS_FILE,
+                       params={'output': str(output), **params})
+
+
+def _publish_session(harness, recorder):
+    """Publish a little of everything; return {topic: [messages in order]}."""
+    node = harness.node('publisher')
+    obstacles = node.create_publisher(MarkerArray, 'scene/obstacles', LATCHED)
+    # Latched before the recorder subscribes: it must still be recorded (transient_local).
+    obstacle_msg = cv.obstacle_markers([Obstacle(center=[0.7, 0.3, -0.05], radius=0.1,
+                                                 kind='bowl')])
+    obstacles.publish(obstacle_msg)
+    recorder.start()
+    context = node.create_publisher(String, 'task/context', LATCHED)
+    feedback = node.create_publisher(JointTrajectory, 'feedback/trajectory', TRAJECTORY)
+    states = node.create_publisher(type(cv.joint_state_msg(np.zeros(7), NAMES)), 'joint_states',
+                                   JOINT_STATES)
+    error = node.create_publisher(Float64, 'learning/error', STATUS)
+    extra = node.create_publisher(String, 'extra/chatter', STATUS)  # type found via the graph
+    for publisher in (obstacles, context, feedback, states, error, extra):
+        assert harness.wait_for_subscribers(publisher, timeout=20.0), recorder.log()
+    sent = {'/scene/obstacles': [obstacle_msg]}
+
+    def send(publisher, topic, msg):
+        publisher.publish(msg)
+        sent.setdefault(topic, []).append(msg)
+
+    send(context, '/task/context', String(data='leaking_bottle'))
+    for index in range(5):
+        rows = np.linspace(0.0, 0.1 * (index + 1), 20)[:, None] * np.ones((1, 7))
+        send(feedback, '/feedback/trajectory', cv.trajectory_msg(rows, NAMES, 4.0))
+    for index in range(50):
+        send(states, '/joint_states', cv.joint_state_msg(np.full(7, index * 0.01), NAMES))
+    send(error, '/learning/error', Float64(data=0.25))
+    send(extra, '/extra/chatter', String(data='hello'))
+    harness.spin_for(1.0)  # let reliable delivery finish before the stop signal
+    return sent
+
+
+def _read_rosbags(path):
+    """Return {topic: [raw bytes]} and the connections, read with the rosbags reader."""
+    got = {}
+    with Reader(path) as reader:
+        for connection, _, raw in reader.messages():
+            got.setdefault(connection.topic, []).append(bytes(raw))
+        connections = {c.topic: c for c in reader.connections}
+    return got, connections
+
+
+def _same(raw_messages, messages):
+    """Return whether serialized ``raw_messages`` decode to ``messages``, in order.
+
+    Bytes are not compared (CDR alignment padding is not guaranteed to be zeroed); the
+    originals go through serialization too, so float32 fields are rounded alike.
+    """
+    def wire(msg):
+        return deserialize_message(serialize_message(msg), type(msg))
+    return len(raw_messages) == len(messages) and all(
+        deserialize_message(raw, type(msg)) == wire(msg)
+        for raw, msg in zip(raw_messages, messages))
+
+
+def _check_bag(path, sent):
+    assert (path / 'metadata.yaml').is_file()
+    got, connections = _read_rosbags(path)
+    for topic, messages in sent.items():
+        assert _same(got.get(topic, []), messages), f'{topic}: {len(got.get(topic, []))} ' \
+            f'recorded, {len(messages)} sent'
+    latched = connections['/scene/obstacles'].ext.offered_qos_profiles[0]
+    assert latched.durability == QosDurability.TRANSIENT_LOCAL
+    assert latched.reliability == QosReliability.RELIABLE
+    volatile = connections['/feedback/trajectory'].ext.offered_qos_profiles[0]
+    assert volatile.durability == QosDurability.VOLATILE
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    trajectory = typestore.deserialize_cdr(got['/feedback/trajectory'][-1],
+                                           'trajectory_msgs/msg/JointTrajectory')
+    assert list(trajectory.joint_names) == NAMES and len(trajectory.points) == 20
+    metadata = yaml.safe_load((path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert metadata['message_count'] == sum(len(m) for m in sent.values())
+    return got
+
+
+def test_mcap_bag_after_sigterm_is_intact(ros_domain_id, tmp_path):
+    output = tmp_path / 'bag'
+    with RosHarness() as harness:
+        recorder = _recorder(output, topics=[
+            'scene/obstacles', 'task/context', 'feedback/trajectory', 'joint_states',
+            'learning/error', 'extra/chatter'])
+        try:
+            sent = _publish_session(harness, recorder)
+            assert recorder.stop(signal.SIGTERM, timeout=15.0) == 0, recorder.log()
+            assert 'closed' in recorder.log()
+        finally:
+            recorder.close()
+    _check_bag(output, sent)
+    (mcap_file,) = output.glob('*.mcap')
+    from_mcap = {}
+    with open(mcap_file, 'rb') as stream:
+        for schema, channel, message in make_reader(stream).iter_messages():
+            assert channel.message_encoding == 'cdr' and schema.encoding == 'ros2msg'
+            from_mcap.setdefault(channel.topic, []).append(bytes(message.data))
+    for topic, messages in sent.items():
+        assert _same(from_mcap[topic], messages), topic
+
+
+def test_sqlite3_bag_after_sigint(ros_domain_id, tmp_path):
+    output = tmp_path / 'bag_db'
+    with RosHarness() as harness:
+        recorder = _recorder(output, storage='sqlite3')  # default: every contract topic
+        try:
+            node = harness.node('publisher')
+            context = node.create_publisher(String, 'task/context', LATCHED)
+            recorder.start()
+            assert harness.wait_for_subscribers(context, timeout=20.0), recorder.log()
+            messages = [String(data=f'kind_{i}') for i in range(3)]
+            for msg in messages:
+                context.publish(msg)
+            harness.spin_for(0.5)
+            assert recorder.stop(signal.SIGINT, timeout=15.0) == 0, recorder.log()
+        finally:
+            recorder.close()
+    assert list(output.glob('*.db3'))
+    got, connections = _read_rosbags(output)
+    assert _same(got['/task/context'], messages)
+    offered = connections['/task/context'].ext.offered_qos_profiles[0]
+    assert offered.durability == QosDurability.TRANSIENT_LOCAL
+
+
+def test_existing_bag_is_not_overwritten(ros_domain_id, tmp_path):
+    output = tmp_path / 'taken'
+    output.mkdir()
+    (output / 'keep.txt').write_text('precious')
+    with _recorder(output) as recorder:
+        assert recorder.wait(timeout=20.0) == 2
+        assert 'exists already' in recorder.log() and 'if_exists:=suffix' in recorder.log()
+    assert (output / 'keep.txt').read_text() == 'precious'
+    assert list(tmp_path.iterdir()) == [output]
+
+
+def test_existing_bag_gets_a_suffix_when_asked(ros_domain_id, tmp_path):
+    output = tmp_path / 'taken'
+    output.mkdir()
+    with _recorder(output, if_exists='suffix') as recorder:
+        assert recorder.wait_for_log('recording', timeout=20.0), recorder.log()
+        assert recorder.stop(signal.SIGTERM) == 0
+    (suffixed,) = [p for p in tmp_path.iterdir() if p != output]
+    assert suffixed.name.startswith('taken_') and (suffixed / 'metadata.yaml').is_file()
+
+
+def test_bad_storage_is_refused(ros_domain_id, tmp_path):
+    with _recorder(tmp_path / 'x', storage='zip') as recorder:
+        assert recorder.wait(timeout=20.0) == 2
+        assert 'storage must be one of' in recorder.log()
+
+
+def test_bag_path_rules(tmp_path):
+    now = datetime(2026, 1, 2, 3, 4, 5, tzinfo=timezone.utc)
+    assert bag_path(str(tmp_path / 'new')) == tmp_path / 'new'
+    assert bag_path('', now=now).name == 'rosbag2_2026_01_02-03_04_05'
+    (tmp_path / 'old').mkdir()
+    with pytest.raises(FileExistsError, match='never overwritten'):
+        bag_path(str(tmp_path / 'old'))
+    first = bag_path(str(tmp_path / 'old'), 'suffix', now=now)
+    assert first.name == 'old_20260102-030405'
+    first.mkdir()
+    assert bag_path(str(tmp_path / 'old'), 'suffix', now=now).name == 'old_20260102-030405_1'
+    with pytest.raises(ValueError, match='if_exists'):
+        bag_path(str(tmp_path / 'x'), 'overwrite')
+
+
+def test_qos_conversion_and_adaptive_subscription():
+    qos = rosbags_qos(LATCHED)
+    assert qos.depth == 1 and qos.durability == QosDurability.TRANSIENT_LOCAL
+    assert qos.reliability == QosReliability.RELIABLE
+    best_effort = QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
+    mixed = subscription_qos([LATCHED, best_effort])
+    assert mixed.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert mixed.durability == DurabilityPolicy.VOLATILE
+    latched = subscription_qos([LATCHED])
+    assert latched.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert subscription_qos([], TRAJECTORY).reliability == ReliabilityPolicy.RELIABLE
