@@ -55,7 +55,7 @@ class Situation:
 
 
 class Pipeline:
-    """Imitation and adaptation shared by all experiments.
+    """Imitation and adaptation shared by all experiments (counts calls, time and statuses).
 
     Parameters
     ----------
@@ -63,16 +63,18 @@ class Pipeline:
         The arm.
     imitation : callable
         ``imitation(start, goal) -> (y_D, var_D)``, both (T, 7).
-    adapter : callable
-        ``adapter(y_D, var_D, scene, weights, kin) -> (T, 7)`` adapted trajectory.
+    adapter : callable, optional
+        ``adapter(y_D, var_D, scene, weights, kin)`` returning an AdaptationResult (or just the
+        (T, 7) trajectory); :func:`coadapt_ros.adaptation.adapt` by default.
     """
 
-    def __init__(self, kin, imitation, adapter):
+    def __init__(self, kin, imitation, adapter=None):
         self.kin = kin
         self.imitation = imitation
         self.adapter = adapter
         self.adapt_calls = 0
         self.adapt_seconds = 0.0
+        self.statuses = {}
 
     def situation(self, scene, start, goal):
         """Return the :class:`Situation` of a scene and task."""
@@ -80,14 +82,29 @@ class Pipeline:
         return Situation(scene, np.array(start), np.array(goal), np.asarray(y_D),
                          np.asarray(var_D))
 
-    def adapt(self, situation, weights):
-        """Return the adapted trajectory (T, 7) of ``situation`` under ``weights``."""
+    def solve(self, y_D, var_D, scene, weights, kin):
+        """Return the adapted trajectory (T, 7); the simulated user's adapter too."""
         began = time.perf_counter()
-        trajectory = self.adapter(situation.y_D, situation.var_D, situation.scene, weights,
-                                  self.kin)
+        if self.adapter is None:
+            from coadapt_ros import adaptation
+            result = adaptation.adapt(y_D, var_D, scene, weights, kin)
+        else:
+            result = self.adapter(y_D, var_D, scene, weights, kin)
         self.adapt_seconds += time.perf_counter() - began
         self.adapt_calls += 1
-        return np.asarray(trajectory, dtype=float)
+        status = getattr(result, 'status', 'trajectory')
+        self.statuses[status] = self.statuses.get(status, 0) + 1
+        return np.array(getattr(result, 'trajectory', result), dtype=float)
+
+    def adapt(self, situation, weights):
+        """Return the adapted trajectory (T, 7) of ``situation`` under ``weights``."""
+        return self.solve(situation.y_D, situation.var_D, situation.scene, weights, self.kin)
+
+    def verified(self, trajectory, situation):
+        """Return whether a trajectory passes the adaptation's exact-FK verification."""
+        from coadapt_ros import adaptation
+        return bool(adaptation.verify(trajectory, situation.y_D, situation.scene,
+                                      self.kin).ok)
 
 
 def promp_imitation(n_steps=200):
@@ -187,10 +204,16 @@ def evaluate(pipeline, user, situations, weights_of, reference):
     details, paths = [], []
     for situation, ref in zip(situations, reference):
         y = pipeline.adapt(situation, weights_of(situation.scene))
-        free = simulated_user.is_collision_free(y, situation.scene, pipeline.kin)
+        free = pipeline.verified(y, situation)
         manner = user.follows_manner(y, situation.scene, pipeline.kin)
         f_y = user.true_reward(y, situation.y_D, situation.var_D, situation.scene, pipeline.kin)
+        tool = pipeline.kin.fk(y)
+        kinds = user.context(situation.scene).obstacle_kinds
         details.append({'collision_free': free, 'manner': manner,
+                        'around': simulated_user.follows_manner(tool, situation.scene,
+                                                                'around', kinds),
+                        'above': simulated_user.follows_manner(tool, situation.scene,
+                                                               'above', kinds),
                         'regret': ref['f_star'] - f_y})
         paths.append(y)
     count = max(len(details), 1)
@@ -198,6 +221,8 @@ def evaluate(pipeline, user, situations, weights_of, reference):
         'success': sum(d['collision_free'] and d['manner'] for d in details) / count,
         'collision_free': sum(d['collision_free'] for d in details) / count,
         'manner': sum(d['manner'] for d in details) / count,
+        'around': sum(d['around'] for d in details) / count,
+        'above': sum(d['above'] for d in details) / count,
         'regret': float(sum(d['regret'] for d in details)),
         'details': details,
         'trajectories': paths,
@@ -359,23 +384,28 @@ def summary_markdown(results, command):
               'success = verified collision-free and in the user\'s manner; regret normalised '
               'by the initial weights\' regret; cos over all weights / obstacle weights only.',
               '',
-              '| context | rule | feedbacks | imitation collides | success before | '
-              'success after | collision-free after | regret after/before | cos before | '
-              'cos after |', '|---|---|---|---|---|---|---|---|---|---|']
+              '| context | rule | feedbacks | imitation collides | around / above before | '
+              'around / above after | success before | success after | collision-free after | '
+              'regret after/before | cos before | cos after |',
+              '|---|---|---|---|---|---|---|---|---|---|---|---|']
     for name, data in results['contexts'].items():
         for rule, rule_data in data['rules'].items():
             lines.append(
                 f'| {name} | {rule} | {rule_data["feedbacks"]} | '
-                f'{data["imitation_collides"]:.0%} | {data["before"]["success"]:.0%} | '
+                f'{data["imitation_collides"]:.0%} | '
+                f'{data["before"]["around"]:.0%} / {data["before"]["above"]:.0%} | '
+                f'{rule_data["after"]["around"]:.0%} / {rule_data["after"]["above"]:.0%} | '
+                f'{data["before"]["success"]:.0%} | '
                 f'{rule_data["after"]["success"]:.0%} | '
                 f'{rule_data["after"]["collision_free"]:.0%} | '
                 f'{rule_data["normalized_regret"]:.3f} | '
                 f'{data["cos_before"]["all"]:.2f} / {data["cos_before"]["obstacle"]:.2f} | '
                 f'{rule_data["cos_after"]["all"]:.2f} / '
                 f'{rule_data["cos_after"]["obstacle"]:.2f} |')
+    statuses = ', '.join(f'{k} {v}' for k, v in sorted(results['adapt_statuses'].items()))
     lines += ['', f'{results["situations"]} held-out situations per context, seed '
-              f'{results["seed"]}; {results["adapt_calls"]} adaptations in '
-              f'{results["seconds"]:.0f} s.', '']
+              f'{results["seed"]}; {results["adapt_calls"]} adaptations ({statuses}) in '
+              f'{results["adapt_seconds"]:.0f} s of {results["seconds"]:.0f} s.', '']
     return '\n'.join(lines)
 
 
@@ -400,10 +430,9 @@ def run(args, pipeline=None, progress=print):
     output = Path(args.output)
     output.mkdir(parents=True, exist_ok=True)
     if pipeline is None:
-        pipeline = Pipeline(ArmKinematics.baxter_left(), promp_imitation(),
-                            simulated_user.default_adapter)
+        pipeline = Pipeline(ArmKinematics.baxter_left(), promp_imitation())
     user = simulated_user.SimulatedUser(alpha=args.alpha, noise=args.noise, seed=args.seed,
-                                        adapter=pipeline.adapter)
+                                        adapter=pipeline.solve)
     rng = np.random.default_rng(args.seed)
     results = {'seed': args.seed, 'situations': args.situations, 'contexts': {},
                'learning_curve': {}}
@@ -428,6 +457,8 @@ def run(args, pipeline=None, progress=print):
             results['contexts'][name] = result
             write_figures(pipeline, name, trajectories, output, args.figure_rule)
     results['adapt_calls'] = pipeline.adapt_calls
+    results['adapt_seconds'] = pipeline.adapt_seconds
+    results['adapt_statuses'] = dict(pipeline.statuses)
     results['seconds'] = time.perf_counter() - began
     command = 'coadapt-experiments ' + ' '.join(args.argv)
     (output / 'summary.md').write_text(summary_markdown(results, command.strip()))

@@ -63,12 +63,15 @@ def goes_around(tool_path, obstacle):
     return bool(np.all(horizontal_distance(tool_path, obstacle) >= obstacle.radius))
 
 
-def goes_above(tool_path, obstacle, inner=0.5):
+def goes_above(tool_path, obstacle, inner=1.0):
     """Return whether the path passes over the obstacle's top.
 
-    The path must come within ``inner * d_k`` of the centre's vertical axis (it crosses the
-    top, not just the footprint's rim), and every tool point inside the footprint disc must be
-    higher than the centre (so, being collision-free, it is over the sphere, not under it).
+    The path must come within ``inner * d_k`` of the centre's vertical axis (by default: enter
+    the footprint disc at all; a smaller ``inner`` demands crossing nearer the top's middle),
+    and every tool point inside the footprint disc must be higher than the centre (so, being
+    collision-free, it is over the sphere, never beside or under it). Being over the footprint
+    this way is the complement of :func:`goes_around` for collision-free paths that do not dip
+    below the centre next to the obstacle.
     """
     path = _points(tool_path)
     horizontal = horizontal_distance(path, obstacle)
@@ -110,12 +113,15 @@ def is_collision_free(trajectory, scene, kin, tolerance=COLLISION_TOLERANCE):
     """Return whether a joint trajectory keeps its tool point outside every obstacle sphere.
 
     Checked with exact forward kinematics at every time step; ``tolerance`` (m) of penetration
-    is accepted (the solver's accuracy). Joint limits are checked too.
+    is accepted (the solver's accuracy). Joint limits and the table plane are checked too.
     """
     joints = np.asarray(trajectory, dtype=float)
     if not np.all(kin.within_limits(joints, tol=1e-6)):
         return False
-    return clearance(kin.fk(joints), scene) >= -tolerance
+    tool = kin.fk(joints)
+    if np.min(tool[:, 2]) < scene.table.surface_height - tolerance:
+        return False
+    return clearance(tool, scene) >= -tolerance
 
 
 def _points(tool_path):
@@ -161,15 +167,19 @@ class UserContext:
         object.__setattr__(self, 'obstacle_kinds', tuple(self.obstacle_kinds))
 
 
-def paper_contexts(deviation=40.0, distance=0.0):
+#: True deviation weights [distance, dev_x, dev_y, dev_z] of the paper's two users.
+AROUND_BOWL = (0.0, -40.0, 0.0, -20.0)
+ABOVE_DUCK = (0.0, 0.0, 0.0, 40.0)
+
+
+def paper_contexts(scale=1.0):
     """Return the paper's two user contexts, keyed by manipulated object kind.
 
     Parameters
     ----------
-    deviation : float
-        Length of the true deviation weight vector (in the box's units, at most 100).
-    distance : float
-        True weight of the obstacle distance feature (>= 0).
+    scale : float
+        Factor on the true obstacle weights :data:`AROUND_BOWL` and :data:`ABOVE_DUCK`
+        (clipped into the box C).
 
     Returns
     -------
@@ -179,18 +189,16 @@ def paper_contexts(deviation=40.0, distance=0.0):
     Notes
     -----
     With :func:`coadapt_ros.rewards.features` a deviation weight ``w_dev`` rewards the tool
-    moving from the imitation along ``w_dev`` near the obstacle. The bottle user wants the tool
-    to move sideways *and* down near a bowl, ``w_dev ~ (-1, 0, -1)``: down makes the path over
-    the bowl (which must rise) expensive, sideways (towards the robot, where the arm has room
-    on the paper's table-top transfers) makes the path around it pay. The knife user wants it
-    to move up near the duck, ``w_dev ~ (0, 0, 1)``.
+    moving away from the imitation along ``w_dev`` near the obstacle. The bottle user wants the
+    tool to move sideways towards the robot (-x; the transfers run along y, and the arm has
+    room on that side) and down near a bowl: down makes rising over the bowl cost, sideways
+    makes passing beside it pay. The knife user wants it to move up near the duck. The other
+    weights are the paper's initial ones (w_D = 30, w_C = 10, w_B = w_S = 0), so the users
+    differ from the robot's initial belief only in the response to the obstacle.
     """
     base = rewards.RewardWeights.initial()
-    around = deviation * np.array([-1.0, 0.0, -1.0]) / np.sqrt(2.0)
-    bowl = np.concatenate([[distance], around])
-    duck = np.array([distance, 0.0, 0.0, deviation])
-    bottle = dataclasses.replace(base, obstacle={'bowl': bowl})
-    knife = dataclasses.replace(base, obstacle={'duck': duck})
+    bottle = dataclasses.replace(base, obstacle={'bowl': scale * np.array(AROUND_BOWL)})
+    knife = dataclasses.replace(base, obstacle={'duck': scale * np.array(ABOVE_DUCK)})
     return {
         'leaking_bottle': UserContext('leaking_bottle', bottle.project(), 'around', ('bowl',),
                                       'leaking bottle: go around bowls, never over them'),

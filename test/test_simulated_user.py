@@ -47,7 +47,8 @@ def test_manners_are_decided_from_the_tool_path():
     assert not simulated_user.goes_above(beside, bowl)
     assert simulated_user.goes_above(over, bowl) and not simulated_user.goes_around(over, bowl)
     assert not simulated_user.goes_around(rim, bowl)  # over the footprint, at any height
-    assert not simulated_user.goes_above(rim, bowl)   # only grazes the rim of the top
+    assert simulated_user.goes_above(rim, bowl)  # over the rim of the top...
+    assert not simulated_user.goes_above(rim, bowl, inner=0.5)  # ...but not over its middle
     assert not simulated_user.goes_above(under, bowl)
     scene = Scene(obstacles=(bowl, dataclasses.replace(bowl, kind='cup', center=[0.5, 0.4, 0])))
     assert simulated_user.follows_manner(over, scene, 'above', kinds=('bowl',))

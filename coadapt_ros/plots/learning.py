@@ -9,6 +9,7 @@ import matplotlib
 
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402  (the backend is chosen first)
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 import numpy as np  # noqa: E402
 
 #: Line styles of the usual trajectories, so every figure reads the same way.
@@ -100,12 +101,13 @@ def plot_tool_paths(paths, scene, path, title='Tool paths'):
     xx, yy = np.meshgrid([low[0], high[0]], [low[1], high[1]])
     ax.plot_surface(xx, yy, np.full_like(xx, scene.table.surface_height), color='tan',
                     alpha=0.3)
-    span = (high - low).max() / 2
-    middle = (high + low) / 2
-    ax.set_xlim(middle[0] - span, middle[0] + span)
-    ax.set_ylim(middle[1] - span, middle[1] + span)
-    ax.set_zlim(scene.table.surface_height - 0.02,
-                scene.table.surface_height - 0.02 + 2 * span)
+    low[2] = min(low[2], scene.table.surface_height - 0.02)
+    ax.set_xlim(low[0], high[0])
+    ax.set_ylim(low[1], high[1])
+    ax.set_zlim(low[2], high[2])
+    ax.set_box_aspect(high - low)  # metres look like metres on every axis
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.set_major_locator(MaxNLocator(4))
     ax.set_xlabel('x (m)')
     ax.set_ylabel('y (m)')
     ax.set_zlabel('z (m)')
