@@ -30,7 +30,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from coadapt_ros.adaptation import AdaptationConfig, adapt
+from coadapt_ros.adaptation import AdaptationConfig, adapt, verify
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.learning import STORE_FORMAT
 from coadapt_ros.nodes import conversions, qos
@@ -183,6 +183,10 @@ class AdaptationNode(ContractNode):
         declare(self, 'time_limit', 2.0,
                 'wall-clock budget of one adaptation (s); over it the result is a failure and '
                 'nothing is published', value_range=(1e-4, 600.0))
+        declare(self, 'horizon', 11, 'MPC prediction horizon T_p (samples)',
+                value_range=(1, 1000))
+        declare(self, 'mode', 'mpc', 'adaptation mode: "mpc" (receding horizon) or "whole" '
+                '(one SQP over the whole trajectory)', constraints='one of: mpc, whole')
         declare(self, 'execute', False, 'also send verified results to arm/joint_trajectory')
         declare(self, 'fallback_to_imitation', False,
                 'when adaptation fails, publish the imitation instead, but only if it verifies '
@@ -275,38 +279,70 @@ class AdaptationNode(ContractNode):
 
     # ------------------------------------------------------------------ work (worker thread)
     def _run(self, inputs):
-        budget = self.get_parameter('time_limit').value
-        config = AdaptationConfig(time_limit=budget)
-        began = time.perf_counter()
-        result = adapt(inputs['y_d'], inputs['var_d'], inputs['scene'], inputs['weights'],
-                       self._kin, config)
-        elapsed = time.perf_counter() - began
-        report = dict(status=str(result.status), success=bool(result.success),
-                      reason=result.reason, timings=result.timings,
-                      clearances=result.clearances,
-                      context=inputs['context'], n_obstacles=len(inputs['scene'].obstacles),
-                      imitation_stamp=conversions.duration_to_seconds(inputs['header'].stamp),
-                      wall_time=elapsed, published=False)
-        trajectory = result.trajectory if result.success else None
-        if result.success and elapsed > budget:  # the budget is the node's promise too
-            report.update(status='time_limit', success=False,
-                          reason=f'took {elapsed:.3f} s, over time_limit {budget:.3f} s')
+        """Adapt, verify, publish what verified and the status; return the status dict."""
+        try:
+            report, trajectory = self._adapt(inputs)
+        except Exception as error:  # noqa: B902 - any failure must end in a status, not silence
+            report = dict(status='error', success=False,
+                          reason=f'{type(error).__name__}: {error}')
             trajectory = None
-        if trajectory is None and self.get_parameter('fallback_to_imitation').value:
-            trajectory = self._fallback(inputs, report)
+        report.update(context=inputs['context'], n_obstacles=len(inputs['scene'].obstacles),
+                      imitation_stamp=conversions.duration_to_seconds(inputs['header'].stamp),
+                      published=trajectory is not None, fallback=report.get('fallback', False))
         if trajectory is not None:
             self._publish(trajectory, inputs)
-            report['published'] = True
         self._status_pub.publish(conversions.json_msg(report))
         log = self.get_logger().info if report['success'] else self.get_logger().warning
         log(f"adaptation {report['status']}: {report['reason'] or 'verified'}")
         return report
 
-    def _fallback(self, inputs, report):
-        """Return the imitation when it verifies collision-free, else None."""
-        from coadapt_ros.adaptation import verify
-        check = verify(inputs['y_d'], inputs['y_d'], inputs['scene'], self._kin)
+    def _config(self, inputs):
+        duration = float(inputs['times'][-1] - inputs['times'][0])
+        return AdaptationConfig(time_limit=self.get_parameter('time_limit').value,
+                                horizon=self.get_parameter('horizon').value,
+                                mode=self.get_parameter('mode').value,
+                                velocity_limits=duration > 0.0,
+                                duration=duration if duration > 0.0 else 1.0)
+
+    def _adapt(self, inputs):
+        """Return the status dict and the trajectory to publish (None: publish nothing)."""
+        config = self._config(inputs)
+        began = time.perf_counter()
+        result = adapt(inputs['y_d'], inputs['var_d'], inputs['scene'], inputs['weights'],
+                       self._kin, config)
+        elapsed = time.perf_counter() - began
+        kinds = [o.kind for o in inputs['scene'].obstacles]
+        report = dict(
+            status=str(result.status), success=bool(result.success), reason=result.reason,
+            reward=result.reward,
+            timings=dict(total=result.total_time, wall=elapsed,
+                         mean_step=result.mean_step_time,
+                         max_step=float(np.max(result.step_times, initial=0.0)),
+                         windows=int(result.step_times.size), qp_solves=result.qp_solves),
+            clearances=dict(obstacles=[dict(index=int(k), kind=kinds[int(k)], clearance=v)
+                                       for k, v in sorted(result.min_clearance.items())],
+                            table=result.table_clearance),
+            terminal_error=result.terminal_error)
+        if not result.success:
+            return report, self._fallback(inputs, report, config)
+        if elapsed > config.time_limit:  # the budget is the node's promise, whatever the core
+            report.update(status='time_limit', success=False,
+                          reason=f'took {elapsed:.3f} s, over time_limit {config.time_limit} s')
+            return report, self._fallback(inputs, report, config)
+        check = verify(result.trajectory, inputs['y_d'], inputs['scene'], self._kin, config)
+        if not check.ok:  # belt and braces: never publish what does not verify here
+            report.update(status='unverified', success=False, reason=check.reason)
+            return report, self._fallback(inputs, report, config)
+        return report, result.trajectory
+
+    def _fallback(self, inputs, report, config):
+        """Return the imitation if the fallback is enabled and it verifies, else None."""
+        if not self.get_parameter('fallback_to_imitation').value:
+            return None
+        check = verify(inputs['y_d'], inputs['y_d'], inputs['scene'], self._kin, config)
         report['fallback'] = bool(check.ok)
+        if not check.ok:
+            report['fallback_reason'] = f'the imitation does not verify either: {check.reason}'
         return inputs['y_d'] if check.ok else None
 
     def _publish(self, trajectory, inputs):
