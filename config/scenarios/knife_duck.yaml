@@ -6,7 +6,7 @@ scene:
   manipulated: knife
   table: {surface_height: -0.1, borders: [[0.0, 0.8, 0.0], [0.0, -0.8, 0.0]], d_min: 0.1}
   obstacles:
-    - {kind: duck, center: [0.7, 0.32, -0.04], radius: 0.11}
+    - {kind: duck, center: [0.72, 0.33, -0.01], radius: 0.11}
 task:
   # tool at (0.70, 0.60, -0.07), 3 cm above the table
   start: [-0.2644, -0.2667, -0.0566, 0.955, 0.0706, 0.8841, 0.0]

@@ -1,0 +1,1168 @@
+"""Movement adaptation (paper Section IV-B): MPC maximising the reward as sequential QPs (OSQP).
+
+Problem. Given the imitation mean ``y_D`` (T, 7) and variance ``var_D`` (T, 7), a scene and
+reward weights, find ``y`` (T, 7) with ``y(0) = y_D(0)`` maximising ``f(y) = w . phi(y)``
+(:mod:`coadapt_ros.rewards`) subject to joint limits, ``||E(y(t)) - O_k|| >= d_k`` for every
+obstacle, the tool above the table plane, ``y(T-1) = y_D(T-1)`` and (optionally) joint velocity
+limits for a trajectory of ``duration`` seconds.
+
+Dynamics and the state. The paper's ``z(t+1) = A z(t) + B a(t), y = C z`` with ``A = 0.9 I,
+B = C = I`` (from Ghalamzan et al. 2015). Here the state is the deviation from the imitation,
+``y(t) = y_D(t) + C z(t)``: ``z = 0`` is the imitation itself, and with no action the deviation
+decays by A each step (A = 0.9 I is stable, so an adaptation relaxes back onto the
+demonstrated movement). The actions are unbounded and the paper's reward does not price them,
+so with B of full row rank and C invertible every output sequence is reachable and the optimum
+over actions equals the optimum over outputs; the optimiser therefore works on ``y`` directly
+(states eliminated, "condensed" form) and recovers ``a(t) = B^+ (z(t+1) - A z(t))`` for the
+result. A enters through the zero-action rollout that seeds each new sample entering the MPC
+window, ``z(t+1) = A z(t)``.
+
+MPC (``mode='mpc'``). At sample i (y(0..i) fixed) the window ``i+1 .. i+L``, ``L = min(T_p,
+T-1-i)``, is optimised; the first ``step`` samples are kept. Once the window reaches T-1 it
+carries the terminal constraint and is kept whole: by the principle of optimality the shrinking
+windows that would follow re-solve tails of the same problem and return the same samples.
+``mode='whole'`` solves the single window 1 .. T-1 (one SQP over the whole trajectory).
+
+SQP per window (TrajOpt-style). The iterate Y is linearised: obstacle constraints as
+``n^T J dY + s >= d_k + margin - ||E - O_k||`` (n the unit vector from the centre; the same
+feasible set as the paper's ``||E - O_k||^2 >= d_k^2``, better scaled, and conservative in task
+space since the distance is convex in E), the table as ``J_z dY + s >= h_min - E_z``, slacks
+``s >= 0`` priced by an exact l1 penalty mu (raised tenfold while violations remain), terminal
+``|Y(T-1) + dY - y_D(T-1)| <= e`` priced by ``terminal_penalty`` (never falsely infeasible).
+The imitation and smoothness terms are exact quadratics; the response terms get a convex
+Gauss-Newton model ``J^T [H_E]_+ J`` (task-space Hessian with negative eigenvalues clipped) plus
+their exact gradient. A box trust region bounds dY; a step is accepted if the exact l1 merit
+improves by at least ``accept_ratio`` of the predicted improvement. Joint limits and velocity
+limits are linear and hard. Each window length has one OSQP solver whose sparsity pattern is
+fixed at setup; later solves only ``update(q, l, u, Px, Ax)`` and warm-start.
+
+The result is verified with exact FK (:func:`verify`) before success is reported.
+"""
+
+from dataclasses import dataclass, field
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import osqp
+from scipy.linalg import solveh_banded
+import scipy.sparse as sp
+
+from coadapt_ros.rewards import (check_trajectory, imitation_scale, reward, response_model,
+                                 RewardWeights)
+from coadapt_ros.scene import Scene
+
+STATUSES = ('converged', 'iteration_limit', 'infeasible', 'time_limit', 'invalid_input')
+_SOLVED = osqp.SolverStatus.OSQP_SOLVED
+
+
+def _identity():
+    return np.eye(7)
+
+
+def _a_default():
+    return 0.9 * np.eye(7)
+
+
+@dataclass(frozen=True)
+class AdaptationConfig:
+    """Settings of :func:`adapt` (defaults: the paper's MPC, tolerances for exact results).
+
+    Parameters
+    ----------
+    A, B, C : ndarray
+        System matrices, shapes (n, n), (n, m), (7, n); C must be square and invertible and B of
+        full row rank (see the module notes). Default ``0.9 I, I, I``.
+    horizon : int
+        Prediction horizon T_p (samples), default 11.
+    step : int
+        Samples kept per MPC solve (1 = classic receding horizon; the authors applied T_p).
+    mode : {'mpc', 'whole'}
+        Receding-horizon windows, or one SQP over the whole trajectory.
+    solver : {'osqp', 'slsqp'}
+        Sequential QPs with OSQP, or the reference: ``scipy.optimize.minimize(method='SLSQP')``
+        on each window's nonlinear problem (the analogue of the paper's fmincon).
+    max_sqp_iterations : int
+        SQP iterations per window (accepted or rejected steps, penalty raises included).
+    trust_region, trust_region_min, trust_region_max : float
+        Initial, smallest and largest box trust-region radius (rad).
+    accept_ratio : float
+        Minimum actual / predicted merit improvement to accept a step.
+    penalty, penalty_max : float
+        Initial and largest l1 penalty mu on constraint violation (reward units per m).
+    terminal_penalty : float
+        l1 penalty on the terminal error (reward units per rad).
+    obstacle_margin, table_margin : float
+        Extra clearance (m) the optimiser aims for beyond d_k and above the table.
+    velocity_limits : bool
+        Enforce ``|y(t+1) - y(t)| <= velocity_scale * v_max * duration / (T - 1)``.
+    duration : float
+        Trajectory duration (s) for the velocity limits.
+    velocity_scale : float
+        Fraction of the arm's velocity limits to use (0, 1].
+    time_limit : float
+        Wall-clock budget (s) of one :func:`adapt` call; past it the status is 'time_limit'.
+    f_tol, step_tol, constraint_tol, kkt_tol : float
+        Window convergence: either the predicted merit improvement is below
+        ``f_tol * max(1, |merit|)`` or the step is below ``step_tol`` (rad); or, after an
+        accepted step strictly inside the trust region, the model predicted the merit change
+        to ``f_tol``, the violation is below ``constraint_tol`` (m) and the Lagrangian gradient
+        at the new iterate (QP multipliers) is below ``kkt_tol`` times the initial gradient
+        scale (this saves the confirming QP where the model is exact).
+    eps_abs, eps_rel, eps_fallback, osqp_max_iter, osqp_scaling, polish
+        OSQP settings. ADMM runs to ``eps_abs/eps_rel`` only to find the active set; the
+        polished solution (an exact solve of the reduced KKT system) is what is used. If
+        polishing does not succeed the QP is solved again to ``eps_fallback``, so no loose
+        ADMM iterate reaches the SQP. Ruiz scaling is off (``osqp_scaling=0``): these small
+        windows are well scaled already and scaling made ADMM need ten times the iterations.
+        Every step still passes the exact merit test, and the result exact verification.
+    clearance_tol, terminal_tol, limit_tol : float
+        Verification tolerances: clearance >= d_k - clearance_tol (m), tool height >= table -
+        clearance_tol, terminal error <= terminal_tol (rad), limits within limit_tol (rad).
+    """
+
+    A: np.ndarray = field(default_factory=_a_default)
+    B: np.ndarray = field(default_factory=_identity)
+    C: np.ndarray = field(default_factory=_identity)
+    horizon: int = 11
+    step: int = 1
+    mode: str = 'mpc'
+    solver: str = 'osqp'
+    max_sqp_iterations: int = 30
+    trust_region: float = 0.2
+    trust_region_min: float = 1e-6
+    trust_region_max: float = 1.0
+    accept_ratio: float = 0.25
+    penalty: float = 1e3
+    penalty_max: float = 1e6
+    terminal_penalty: float = 1e4
+    obstacle_margin: float = 1e-4
+    table_margin: float = 1e-4
+    velocity_limits: bool = True
+    duration: float = 10.0
+    velocity_scale: float = 1.0
+    time_limit: float = 10.0
+    f_tol: float = 1e-7
+    kkt_tol: float = 1e-5
+    step_tol: float = 1e-7
+    constraint_tol: float = 1e-6
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
+    eps_fallback: float = 1e-7
+    osqp_max_iter: int = 20000
+    osqp_scaling: int = 0
+    polish: bool = True
+    clearance_tol: float = 1e-3
+    terminal_tol: float = 1e-4
+    limit_tol: float = 1e-9
+
+    def __post_init__(self):
+        for name in ('A', 'B', 'C'):
+            value = np.array(getattr(self, name), dtype=float)
+            if value.ndim != 2 or not np.all(np.isfinite(value)):
+                raise ValueError(f'{name} must be a finite 2-D matrix, got shape {value.shape}')
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        n = self.A.shape[0]
+        if self.A.shape != (n, n) or self.C.shape != (7, n) or self.B.shape[0] != n:
+            raise ValueError(f'A (n, n), B (n, m), C (7, n) expected, got {self.A.shape}, '
+                             f'{self.B.shape}, {self.C.shape}')
+        if n != 7 or np.linalg.matrix_rank(self.C) < 7:
+            raise ValueError('C must be an invertible 7 x 7 matrix: y = y_D + C z maps the '
+                             'state one-to-one onto joint positions')
+        if np.linalg.matrix_rank(self.B) < n:
+            raise ValueError('B must have full row rank so that every output sequence is '
+                             'reachable (the optimiser works on y directly)')
+        for name in ('horizon', 'step', 'max_sqp_iterations', 'osqp_max_iter'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f'{name} must be a positive integer, got {value!r}')
+        if self.step > self.horizon:
+            raise ValueError(f'step ({self.step}) cannot exceed the horizon ({self.horizon})')
+        if self.mode not in ('mpc', 'whole'):
+            raise ValueError(f"mode must be 'mpc' or 'whole', got {self.mode!r}")
+        if self.solver not in ('osqp', 'slsqp'):
+            raise ValueError(f"solver must be 'osqp' or 'slsqp', got {self.solver!r}")
+        positive = ('trust_region', 'trust_region_min', 'trust_region_max', 'penalty',
+                    'penalty_max', 'terminal_penalty', 'duration', 'time_limit', 'f_tol',
+                    'step_tol', 'constraint_tol', 'kkt_tol', 'eps_abs', 'eps_rel', 'eps_fallback',
+                    'clearance_tol',
+                    'terminal_tol', 'velocity_scale')
+        for name in positive:
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f'{name} must be a positive finite number, got {value!r}')
+        for name in ('obstacle_margin', 'table_margin', 'limit_tol'):
+            if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0:
+                raise ValueError(f'{name} must be >= 0, got {getattr(self, name)!r}')
+        if not 0 < self.accept_ratio < 1:
+            raise ValueError(f'accept_ratio must be in (0, 1), got {self.accept_ratio}')
+        if self.velocity_scale > 1:
+            raise ValueError(f'velocity_scale must be in (0, 1], got {self.velocity_scale}')
+
+
+@dataclass(frozen=True)
+class Verification:
+    """Exact-FK check of a trajectory (see :func:`verify`)."""
+
+    ok: bool
+    reason: str
+    min_clearance: np.ndarray   # (K,) min_t ||E(y(t)) - O_k|| - d_k (m)
+    clearance: np.ndarray       # (T, K) ||E(y(t)) - O_k|| - d_k (m)
+    table_clearance: float      # min_t tool height above the table (m)
+    terminal_error: float       # max |y(T-1) - y_D(T-1)| (rad)
+    limit_violation: float      # largest excursion beyond the joint limits (rad)
+    velocity_violation: float   # largest excess over the velocity limit per sample (rad)
+
+
+@dataclass(frozen=True)
+class AdaptationResult:
+    """Output of :func:`adapt`.
+
+    Attributes
+    ----------
+    trajectory : ndarray, shape (T, 7)
+        Adapted joint trajectory (always filled; only trustworthy when ``success``).
+    reward : float
+        ``f(trajectory)`` under the given weights.
+    status : str
+        One of 'converged', 'iteration_limit' (some window stopped at its iteration limit),
+        'infeasible' (no verified feasible trajectory found), 'time_limit', 'invalid_input'
+        (e.g. start or goal inside an obstacle or below the table).
+    success : bool
+        True only if the trajectory passed :func:`verify` and status is 'converged' or
+        'iteration_limit'.
+    reason : str
+        Human-readable explanation (empty on a clean success).
+    step_times : ndarray, shape (W,)
+        Wall-clock seconds of each window solve.
+    total_time : float
+        Wall-clock seconds of the whole call.
+    sqp_iterations : ndarray, shape (W,)
+        SQP iterations per window.
+    qp_solves : int
+        Number of QPs solved (OSQP) or SLSQP iterations (reference solver).
+    qp_iterations : int
+        Total ADMM iterations over all OSQP solves (0 for SLSQP).
+    min_clearance : dict of int to float
+        Per obstacle index: ``min_t ||E(y(t)) - O_k|| - d_k`` (m, >= -1 mm when verified).
+    table_clearance : float
+        Lowest tool height above the table plane (m).
+    terminal_error : float
+        ``max |y(T-1) - y_D(T-1)|`` (rad).
+    states, actions : ndarray, shapes (T, n), (T-1, m)
+        ``z(t) = C^-1 (y(t) - y_D(t))`` and ``a(t) = B^+ (z(t+1) - A z(t))``.
+    tool_path : ndarray, shape (T, 3)
+        Tool points of the trajectory.
+    """
+
+    trajectory: np.ndarray
+    reward: float
+    status: str
+    success: bool
+    reason: str
+    step_times: np.ndarray
+    total_time: float
+    sqp_iterations: np.ndarray
+    qp_solves: int
+    qp_iterations: int
+    min_clearance: dict
+    table_clearance: float
+    terminal_error: float
+    states: np.ndarray
+    actions: np.ndarray
+    tool_path: np.ndarray
+    mode: str = 'mpc'
+    solver: str = 'osqp'
+
+    @property
+    def mean_step_time(self):
+        """Return the mean wall-clock seconds per window solve."""
+        return float(np.mean(self.step_times)) if self.step_times.size else 0.0
+
+
+# ---------------------------------------------------------------------- problem data
+class _Problem:
+    """Everything fixed during one adapt() call, shared by the window solvers."""
+
+    def __init__(self, y_D, var_D, scene, weights, kin, config):
+        self.y_D = y_D
+        self.T = y_D.shape[0]
+        self.kin = kin
+        self.config = config
+        self.scene = scene
+        self.weights = weights
+        self.tool_D = kin.fk(y_D)
+        self.w_diag = weights.w_D * imitation_scale(var_D)       # (T, 7)
+        self.w_C = float(weights.w_C)
+        self.model = response_model(scene, weights)
+        self.centers, self.radii = scene.obstacle_arrays()
+        self.K = self.centers.shape[0]
+        self.clear_min = self.radii + config.obstacle_margin     # (K,)
+        self.height_min = scene.table.surface_height + config.table_margin
+        self.lower, self.upper = kin.lower, kin.upper
+        dt = config.duration / (self.T - 1)
+        self.max_step = (config.velocity_scale * kin.velocity_limits * dt
+                         if config.velocity_limits else None)
+        # zero-action rollout of the deviation state: y' - y_D' = C A C^-1 (y - y_D)
+        self.rollout = config.C @ config.A @ np.linalg.inv(config.C)
+
+    def guess_next(self, y_prev, t):
+        """Return the zero-action rollout sample at time t from y_prev = y(t-1), kept feasible."""
+        guess = self.y_D[t] + self.rollout @ (y_prev - self.y_D[t - 1])
+        if self.max_step is not None:
+            guess = np.clip(guess, y_prev - self.max_step, y_prev + self.max_step)
+        return np.clip(guess, self.lower, self.upper)
+
+    # ------------------------------------------------------------------ window objective
+    def cost(self, times, Y, y_fixed, tool):
+        """Return the minimised window cost F (negative window reward), a float."""
+        dev = Y - self.y_D[times]
+        value = float(np.sum(self.w_diag[times] * dev ** 2))
+        steps = np.diff(np.vstack([y_fixed[None], Y]), axis=0)
+        value += self.w_C * float(np.sum(steps ** 2))
+        if self.model.active:
+            value += float(self.model.cost(tool, self.tool_D[times]).sum())
+        return value
+
+    def gradient(self, times, Y, y_fixed, tool, jac, with_hessian=False):
+        """Return dF/dY (L, 7) and, if asked, the task-space Hessians of the response terms."""
+        grad = 2.0 * self.w_diag[times] * (Y - self.y_D[times])
+        steps = np.diff(np.vstack([y_fixed[None], Y]), axis=0)
+        grad += 2.0 * self.w_C * steps
+        grad[:-1] -= 2.0 * self.w_C * steps[1:]
+        hess = None
+        if self.model.active:
+            _, g_e, hess = self.model.evaluate(tool, self.tool_D[times])
+            grad += np.einsum('ta,tai->ti', g_e, jac)
+        return grad, hess, steps
+
+    def violation(self, tool):
+        """Return obstacle (K, L) and table (L,) violations (m, >= 0) of tool points (L, 3)."""
+        dist = np.linalg.norm(tool[None, :, :] - self.centers[:, None, :], axis=2)
+        obstacle = np.maximum(0.0, self.clear_min[:, None] - dist)
+        table = np.maximum(0.0, self.height_min - tool[:, 2])
+        return obstacle, table
+
+    def merit(self, times, Y, y_fixed, tool, mu, terminal):
+        """Return (l1 merit, cost F, total violation in m) of a window iterate."""
+        cost = self.cost(times, Y, y_fixed, tool)
+        obstacle, table = self.violation(tool)
+        violation = float(obstacle.sum() + table.sum())
+        merit = cost + mu * violation
+        if terminal:
+            merit += self.config.terminal_penalty * float(
+                np.abs(Y[-1] - self.y_D[self.T - 1]).sum())
+        return merit, cost, violation
+
+
+# ---------------------------------------------------------------------- QP structure
+class _WindowQP:
+    """One OSQP solver for windows of L samples; the sparsity pattern is fixed at setup.
+
+    Variables ``x = [dY (7L), s_obs (K L), s_tab (L), e (7, terminal windows only)]``.
+    Rows: trust-region/limit box on dY (7L), velocity differences (7L, optional), linearised
+    obstacles (K L), linearised table (L), slacks >= 0 (K L + L), terminal (14, optional).
+    """
+
+    def __init__(self, problem, L, terminal):
+        self.L, self.terminal = L, terminal
+        self.problem = problem
+        config = problem.config
+        K = problem.K
+        self.n_y = 7 * L
+        self.n_s = K * L + L
+        self.n = self.n_y + self.n_s + (7 if terminal else 0)
+        self.dense_blocks = problem.model.active
+        self._build_P()
+        self._build_A(K, config.velocity_limits)
+        P = sp.csc_matrix((self._p_dummy, self._p_indices, self._p_indptr),
+                          shape=(self.n, self.n))
+        A = sp.csc_matrix((np.ones(self._a_perm.size), self._a_indices, self._a_indptr),
+                          shape=(self.m, self.n))
+        self.solver = osqp.OSQP()
+        self.solver.setup(P, np.zeros(self.n), A, np.full(self.m, -np.inf),
+                          np.full(self.m, np.inf), verbose=False, eps_abs=config.eps_abs,
+                          eps_rel=config.eps_rel, max_iter=config.osqp_max_iter,
+                          polishing=config.polish, polish_refine_iter=5, warm_starting=True,
+                          adaptive_rho=True, adaptive_rho_interval=25, check_termination=10,
+                          scaling=config.osqp_scaling)
+        self.q = np.zeros(self.n)
+        self.l_vec = np.full(self.m, -np.inf)
+        self.u_vec = np.full(self.m, np.inf)
+        self.q[self.n_y:self.n_y + self.n_s] = config.penalty
+        if terminal:
+            self.q[self.n_y + self.n_s:] = config.terminal_penalty
+        self.l_vec[self.row_slack:self.row_slack + self.n_s] = 0.0
+        self.penalty_used = config.penalty
+        self._banded_indices()
+
+    def cold_start(self):
+        """Return a primal/dual warm start for a window without a previous solution."""
+        y = np.zeros(self.m)
+        y[self.row_slack:self.row_slack + self.n_s] = -self.penalty_used
+        return np.zeros(self.n), y
+
+    def time_blocks(self):
+        """Return (first row, rows, rows per sample) of the row blocks indexed by sample."""
+        L, K = self.L, self.problem.K
+        blocks = [(0, 7 * L, 7)]
+        if self.problem.max_step is not None:
+            blocks.append((self.row_velocity, 7 * L, 7))
+        blocks += [(self.row_obstacle + k * L, L, 1) for k in range(K)]
+        blocks.append((self.row_table, L, 1))
+        blocks += [(self.row_slack + k * L, L, 1) for k in range(K + 1)]
+        return blocks
+
+    # ---------------------------------------------------------------- patterns
+    @staticmethod
+    def _pattern(rows, cols, sources, shape):
+        """Return CSC (indptr, indices, perm) with data = values[perm] for the triplets."""
+        coo = sp.coo_matrix((np.asarray(sources, float) + 1.0, (rows, cols)), shape=shape)
+        csc = coo.tocsc()
+        csc.sort_indices()
+        return csc.indptr.copy(), csc.indices.copy(), np.rint(csc.data).astype(int) - 1
+
+    def _build_P(self):
+        L = self.L
+        rows, cols, src = [], [], []
+        for j in range(L):
+            for a in range(7):
+                for b in range(a, 7):
+                    if a == b or self.dense_blocks:
+                        rows.append(7 * j + a)
+                        cols.append(7 * j + b)
+                        src.append(49 * j + 7 * a + b)
+        for j in range(1, L):
+            for a in range(7):
+                rows.append(7 * (j - 1) + a)
+                cols.append(7 * j + a)
+                src.append(49 * L)
+        self._p_indptr, self._p_indices, self._p_perm = self._pattern(
+            rows, cols, src, (self.n, self.n))
+        # a diagonally dominant stand-in so that setup sees a PSD matrix with this pattern
+        diag = self._p_indices == np.repeat(np.arange(self.n), np.diff(self._p_indptr))
+        self._p_dummy = np.where(diag, 1.0, 1e-3)
+        self._p_values = np.zeros(49 * L + 1)
+
+    def _build_A(self, K, velocity):
+        L, n_y = self.L, self.n_y
+        rows, cols, src = [], [], []
+        one, minus_one, first_obs = 0, 1, 2
+        first_tab = first_obs + 7 * K * L
+        row = 0
+        for i in range(n_y):                               # box on dY
+            rows.append(row + i)
+            cols.append(i)
+            src.append(one)
+        row += n_y
+        self.row_velocity = row
+        if velocity:
+            for j in range(L):
+                for a in range(7):
+                    rows.append(row + 7 * j + a)
+                    cols.append(7 * j + a)
+                    src.append(one)
+                    if j > 0:
+                        rows.append(row + 7 * j + a)
+                        cols.append(7 * (j - 1) + a)
+                        src.append(minus_one)
+            row += n_y
+        self.row_obstacle = row
+        for k in range(K):
+            for j in range(L):
+                for a in range(7):
+                    rows.append(row + k * L + j)
+                    cols.append(7 * j + a)
+                    src.append(first_obs + 7 * (k * L + j) + a)
+                rows.append(row + k * L + j)
+                cols.append(n_y + k * L + j)
+                src.append(one)
+        row += K * L
+        self.row_table = row
+        for j in range(L):
+            for a in range(7):
+                rows.append(row + j)
+                cols.append(7 * j + a)
+                src.append(first_tab + 7 * j + a)
+            rows.append(row + j)
+            cols.append(n_y + K * L + j)
+            src.append(one)
+        row += L
+        self.row_slack = row
+        for i in range(self.n_s):
+            rows.append(row + i)
+            cols.append(n_y + i)
+            src.append(one)
+        row += self.n_s
+        self.row_terminal = row
+        if self.terminal:
+            e_col = n_y + self.n_s
+            for a in range(7):
+                for r, sign in ((row + a, minus_one), (row + 7 + a, one)):
+                    rows.append(r)
+                    cols.append(7 * (L - 1) + a)
+                    src.append(one)
+                    rows.append(r)
+                    cols.append(e_col + a)
+                    src.append(sign)
+            row += 14
+        self.m = row
+        self._a_indptr, self._a_indices, self._a_perm = self._pattern(
+            rows, cols, src, (self.m, self.n))
+        self._a_values = np.empty(first_tab + 7 * L)
+        self._a_values[0], self._a_values[1] = 1.0, -1.0
+        self._first_obs, self._first_tab = first_obs, first_tab
+
+    # ---------------------------------------------------------------- one QP
+    def _banded_indices(self):
+        """Index arrays mapping the Hessian blocks into LAPACK upper band storage (u = 7)."""
+        a_idx, b_idx = np.triu_indices(7)
+        j = np.arange(self.L)[:, None]
+        self._band_rows = np.broadcast_to(7 + a_idx - b_idx, (self.L, a_idx.size))
+        self._band_cols = 7 * j + b_idx
+        self._band_a, self._band_b = a_idx, b_idx
+        self._band = np.zeros((8, self.n_y))
+
+    def assemble(self, lin, radius, mu, y_fixed, times):
+        """Fill the QP data (objective model, linearised constraints) at ``lin``."""
+        p = self.problem
+        L, K, n_y = self.L, p.K, self.n_y
+        Y = lin.Y
+        blocks = self._p_values[:49 * L].reshape(L, 7, 7)
+        blocks[:] = 0.0
+        smooth_diag = np.full(L, 4.0 * p.w_C)
+        smooth_diag[-1] = 2.0 * p.w_C
+        idx = np.arange(7)
+        blocks[:, idx, idx] = 2.0 * p.w_diag[times] + smooth_diag[:, None]
+        grad, h_e = _derivatives(p, lin, times, y_fixed)
+        if h_e is not None:  # Gauss-Newton: J^T [H_E]_+ J, task-space curvature made convex
+            vals, vecs = np.linalg.eigh(h_e)
+            h_psd = np.einsum('tij,tj,tkj->tik', vecs, np.maximum(vals, 0.0), vecs)
+            blocks += np.einsum('tai,tab,tbj->tij', lin.jac, h_psd, lin.jac)
+        self._p_values[-1] = -2.0 * p.w_C
+        self._grad = grad
+        self.q[:n_y] = grad.ravel()
+        self.q[n_y:n_y + self.n_s] = mu
+        self.penalty_used = mu
+        self.l_vec[:n_y] = np.maximum(p.lower - Y, -radius).ravel()
+        self.u_vec[:n_y] = np.minimum(p.upper - Y, radius).ravel()
+        if p.max_step is not None:
+            steps = np.diff(np.vstack([y_fixed[None], Y]), axis=0)
+            r = self.row_velocity
+            self.l_vec[r:r + n_y] = (-p.max_step - steps).ravel()
+            self.u_vec[r:r + n_y] = (p.max_step - steps).ravel()
+        if K:
+            diff = lin.tool[None, :, :] - p.centers[:, None, :]           # (K, L, 3)
+            dist = np.linalg.norm(diff, axis=2)
+            normal = diff / np.maximum(dist, 1e-9)[:, :, None]
+            normal[dist < 1e-9] = (0.0, 0.0, 1.0)
+            self._a_values[self._first_obs:self._first_tab] = np.einsum(
+                'kta,tai->kti', normal, lin.jac).ravel()
+            r = self.row_obstacle
+            self.l_vec[r:r + K * L] = (p.clear_min[:, None] - dist).ravel()
+        self._a_values[self._first_tab:] = lin.jac[:, 2, :].ravel()
+        r = self.row_table
+        self.l_vec[r:r + L] = p.height_min - lin.tool[:, 2]
+        if self.terminal:
+            target = p.y_D[p.T - 1] - Y[-1]
+            r = self.row_terminal
+            self.u_vec[r:r + 7] = target
+            self.l_vec[r + 7:r + 14] = target
+        if np.any(self.l_vec > self.u_vec):
+            raise RuntimeError('QP bounds inconsistent (l > u); the iterate left the limits')
+
+    def unconstrained(self):
+        """Return the model's unconstrained minimiser if it satisfies every QP row, else None.
+
+        The model is convex, so a minimiser that violates no row (with zero slacks) is the
+        QP's solution; windows away from obstacles and limits are solved this way with one
+        banded Cholesky solve instead of an OSQP call. Terminal windows always use OSQP.
+        """
+        if self.terminal:
+            return None
+        L, n_y, K = self.L, self.n_y, self.problem.K
+        blocks = self._p_values[:49 * L].reshape(L, 7, 7)
+        band = self._band
+        band[:] = 0.0
+        band[self._band_rows, self._band_cols] = blocks[:, self._band_a, self._band_b]
+        band[0, 7:] = self._p_values[-1]
+        try:
+            dy = solveh_banded(band, -self._grad.ravel(), check_finite=False)
+        except np.linalg.LinAlgError:
+            return None
+        lo, hi = self.l_vec, self.u_vec
+        if np.any(dy < lo[:n_y]) or np.any(dy > hi[:n_y]):
+            return None
+        if self.problem.max_step is not None:
+            r = self.row_velocity
+            rate = dy.copy()
+            rate[7:] -= dy[:-7]
+            if np.any(rate < lo[r:r + n_y]) or np.any(rate > hi[r:r + n_y]):
+                return None
+        rows = self._a_values[self._first_obs:].reshape(K * L + L, 7)
+        lin_rows = np.einsum('ri,ri->r', rows, np.tile(dy.reshape(L, 7), (K + 1, 1)))
+        if np.any(lin_rows < lo[self.row_obstacle:self.row_slack]):
+            return None
+        return dy
+
+    def solve(self, lin, radius, mu, y_fixed, times, warm):
+        """Solve the QP at ``lin``; return (dY (L, 7) or None, model value, info, solution).
+
+        ``info`` has ``iter`` and ``status``; ``solution`` is (x, duals) in OSQP's layout.
+        """
+        self.assemble(lin, radius, mu, y_fixed, times)
+        n_y = self.n_y
+        dy = self.unconstrained()
+        if dy is not None:
+            x, duals = self.cold_start()
+            x[:n_y] = dy
+            return (dy.reshape(self.L, 7), 0.5 * float(self._grad.ravel() @ dy),
+                    _UNCONSTRAINED, (x, duals))
+        self.solver.update(q=self.q, l=self.l_vec, u=self.u_vec,
+                           Px=self._p_values[self._p_perm], Ax=self._a_values[self._a_perm])
+        if warm is not None:
+            self.solver.warm_start(x=warm[0], y=warm[1])
+        result = self.solver.solve(raise_error=False)
+        info = result.info
+        if self.problem.config.polish and info.status_polish != 1:
+            result = self._solve_tight()
+            info = result.info
+        if info.status_val != _SOLVED:
+            return None, None, info, None
+        x = result.x
+        return x[:n_y].reshape(self.L, 7), float(info.obj_val), info, (x.copy(), result.y.copy())
+
+    def _solve_tight(self):
+        """Re-solve the current QP to ``eps_fallback`` (polishing failed or was skipped)."""
+        config = self.problem.config
+        self.solver.update_settings(eps_abs=config.eps_fallback, eps_rel=config.eps_fallback)
+        try:
+            return self.solver.solve(raise_error=False)
+        finally:
+            self.solver.update_settings(eps_abs=config.eps_abs, eps_rel=config.eps_rel)
+
+    def stationarity(self, candidate, duals, times, y_fixed):
+        """Return max |grad_Y Lagrangian| at ``candidate`` with the QP's multipliers.
+
+        The QP is stationary for its model; re-evaluating the true gradient and the nonlinear
+        constraint gradients at the new iterate with the same multipliers measures how far
+        the new iterate is from a KKT point of the true window problem.
+        """
+        p = self.problem
+        L, K, n_y = self.L, p.K, self.n_y
+        grad = _derivatives(p, candidate, times, y_fixed)[0] + duals[:n_y].reshape(L, 7)
+        if p.max_step is not None:
+            r = self.row_velocity
+            vel = duals[r:r + n_y].reshape(L, 7)
+            grad += vel
+            grad[:-1] -= vel[1:]
+        if K:
+            diff = candidate.tool[None, :, :] - p.centers[:, None, :]
+            dist = np.maximum(np.linalg.norm(diff, axis=2), 1e-9)
+            rows = np.einsum('kta,tai->kti', diff / dist[:, :, None], candidate.jac)
+            r = self.row_obstacle
+            grad += np.einsum('kt,kti->ti', duals[r:r + K * L].reshape(K, L), rows)
+        r = self.row_table
+        grad += duals[r:r + L, None] * candidate.jac[:, 2, :]
+        if self.terminal:
+            r = self.row_terminal
+            grad[-1] += duals[r:r + 7] + duals[r + 7:r + 14]
+        return float(np.max(np.abs(grad)))
+
+
+@dataclass
+class _Linearisation:
+    """A window iterate with its tool points and Jacobians, plus the rollout sample after it."""
+
+    Y: np.ndarray
+    tool: np.ndarray
+    jac: np.ndarray
+    next_y: np.ndarray = None
+    next_tool: np.ndarray = None
+    next_jac: np.ndarray = None
+    derivatives: tuple = None   # cached (dF/dY, task-space Hessians) of this iterate
+
+
+def _derivatives(problem, lin, times, y_fixed):
+    """Return (dF/dY (L, 7), response Hessians (L, 3, 3) or None) of ``lin``, cached."""
+    if lin.derivatives is None:
+        grad, hess, _ = problem.gradient(times, lin.Y, y_fixed, lin.tool, lin.jac, True)
+        lin.derivatives = (grad, hess)
+    return lin.derivatives
+
+
+_UNCONSTRAINED = SimpleNamespace(iter=0, status='unconstrained minimiser', status_val=None)
+
+
+def _linearise(problem, Y, next_time):
+    """FK and Jacobians of Y (L, 7) and of the rollout sample at ``next_time`` in one call."""
+    if next_time is None:
+        tool, jac = problem.kin.fk_and_jacobian(Y)
+        return _Linearisation(Y, tool, jac)
+    nxt = problem.guess_next(Y[-1], next_time)
+    tool, jac = problem.kin.fk_and_jacobian(np.vstack([Y, nxt[None]]))
+    return _Linearisation(Y, tool[:-1], jac[:-1], nxt, tool[-1], jac[-1])
+
+
+@dataclass
+class _WindowOutcome:
+    lin: _Linearisation
+    status: str            # 'converged' | 'iteration_limit' | 'infeasible' | 'time_limit'
+    reason: str
+    iterations: int
+    qp_solves: int
+    qp_iterations: int
+    warm: tuple
+
+
+def _sqp_window(problem, qp, times, y_fixed, lin, next_time, deadline, warm):
+    """Run the trust-region SQP on one window starting from ``lin``."""
+    config = problem.config
+    mu = config.penalty
+    radius = config.trust_region
+    terminal = qp.terminal
+    merit, cost, violation = problem.merit(times, lin.Y, y_fixed, lin.tool, mu, terminal)
+    gradient_scale = float(np.max(np.abs(_derivatives(problem, lin, times, y_fixed)[0])))
+    solves = admm = 0
+    for iteration in range(1, config.max_sqp_iterations + 1):
+        if time.perf_counter() > deadline:
+            return _WindowOutcome(lin, 'time_limit', 'time limit reached', iteration - 1,
+                                  solves, admm, warm)
+        step, qp_value, info, solution = qp.solve(lin, radius, mu, y_fixed, times, warm)
+        solves += 1
+        admm += int(info.iter)
+        if step is None:
+            radius *= 0.25
+            warm = None
+            if radius < config.trust_region_min:
+                return _WindowOutcome(lin, 'infeasible', f'QP solver status {info.status!r}',
+                                      iteration, solves, admm, warm)
+            continue
+        warm = (np.zeros_like(solution[0]), solution[1])  # dY = 0: the iterate moved there
+        predicted = merit - (cost + qp_value)
+        tol = config.f_tol * max(1.0, abs(merit))
+        if predicted <= tol or np.max(np.abs(step)) <= config.step_tol:
+            if violation <= config.constraint_tol or mu >= config.penalty_max:
+                return _finish(problem, lin, violation, iteration, solves, admm, warm)
+            mu = min(10.0 * mu, config.penalty_max)
+            merit, cost, violation = problem.merit(times, lin.Y, y_fixed, lin.tool, mu,
+                                                   terminal)
+            continue
+        candidate = _linearise(problem, lin.Y + step, next_time)
+        new_merit, new_cost, new_violation = problem.merit(times, candidate.Y, y_fixed,
+                                                           candidate.tool, mu, terminal)
+        actual = merit - new_merit
+        ratio = actual / predicted
+        if ratio >= config.accept_ratio:
+            binding = np.max(np.abs(step)) >= 0.99 * radius
+            if ratio > 0.75 and binding:
+                radius = min(2.0 * radius, config.trust_region_max)
+            lin, merit, cost, violation = candidate, new_merit, new_cost, new_violation
+            if (not binding and abs(actual - predicted) <= tol
+                    and violation <= config.constraint_tol
+                    and qp.stationarity(candidate, solution[1], times, y_fixed)
+                    <= config.kkt_tol * max(1.0, gradient_scale)):
+                return _finish(problem, lin, violation, iteration, solves, admm, warm)
+        else:
+            radius *= 0.25
+            if radius < config.trust_region_min:
+                if violation <= config.constraint_tol:
+                    return _finish(problem, lin, violation, iteration, solves, admm, warm)
+                return _WindowOutcome(lin, 'infeasible', 'trust region collapsed with the '
+                                      'constraints still violated', iteration, solves, admm,
+                                      warm)
+    status = 'iteration_limit'
+    reason = f'SQP iteration limit ({config.max_sqp_iterations}) reached'
+    return _WindowOutcome(lin, status, reason, config.max_sqp_iterations, solves, admm, warm)
+
+
+def _finish(problem, lin, violation, iterations, solves, admm, warm):
+    if violation > problem.config.constraint_tol:
+        return _WindowOutcome(lin, 'infeasible', f'constraints violated by {violation:.3g} m '
+                              'at the largest penalty', iterations, solves, admm, warm)
+    return _WindowOutcome(lin, 'converged', '', iterations, solves, admm, warm)
+
+
+def _shift_warm(qp_from, qp_to, warm, shift):
+    """Shift an OSQP primal/dual solution by ``shift`` samples into ``qp_to``'s layout.
+
+    Without a usable previous solution the duals start at their value for inactive
+    constraints: ``-mu`` on the slack rows (the slack cost), zero elsewhere.
+    """
+    if warm is None or qp_from.L != qp_to.L or qp_from.terminal != qp_to.terminal:
+        return qp_to.cold_start()
+    x, y = warm
+    y_new = np.zeros_like(y)
+    y_new[qp_to.row_slack:qp_to.row_slack + qp_to.n_s] = -qp_to.penalty_used
+    for start, length, width in qp_to.time_blocks():
+        cut = shift * width
+        y_new[start:start + length - cut] = y[start + cut:start + length]
+    if qp_to.terminal:
+        r = qp_to.row_terminal
+        y_new[r:] = y[r:]
+    return np.zeros_like(x), y_new  # dY = 0: the shifted iterate is the previous solution
+
+
+# ---------------------------------------------------------------------- verification
+def verify(trajectory, y_D, scene, kin, config=None):
+    """Check a trajectory with exact FK against every constraint of the adaptation problem.
+
+    Parameters
+    ----------
+    trajectory, y_D : array_like, shape (T, 7)
+    scene : Scene
+    kin : ArmKinematics
+    config : AdaptationConfig, optional
+        Tolerances, velocity limits and duration.
+
+    Returns
+    -------
+    Verification
+    """
+    config = config or AdaptationConfig()
+    y = check_trajectory(trajectory, 'trajectory')
+    y_D = check_trajectory(y_D, 'y_D', y.shape[0])
+    tool = kin.fk(y)
+    centers, radii = scene.obstacle_arrays()
+    clearance = (np.linalg.norm(tool[:, None, :] - centers[None], axis=2) - radii[None])
+    min_clearance = clearance.min(axis=0) if clearance.size else np.zeros(0)
+    table = float(np.min(tool[:, 2] - scene.table.surface_height))
+    terminal = float(np.max(np.abs(y[-1] - y_D[-1])))
+    limit = float(max(np.max(kin.lower - y), np.max(y - kin.upper), 0.0))
+    velocity = 0.0
+    if config.velocity_limits:
+        dt = config.duration / (y.shape[0] - 1)
+        allowed = config.velocity_scale * kin.velocity_limits * dt
+        velocity = float(max(np.max(np.abs(np.diff(y, axis=0)) - allowed), 0.0))
+    problems = []
+    if np.any(np.abs(y[0] - y_D[0]) > 1e-12):
+        problems.append('the trajectory does not start at y_D(0)')
+    for k in np.flatnonzero(min_clearance < -config.clearance_tol):
+        t = int(np.argmin(clearance[:, k]))
+        problems.append(f'obstacle {k} ({scene.obstacles[k].kind}) penetrated by '
+                        f'{-min_clearance[k] * 1e3:.1f} mm at sample {t}')
+    if table < -config.clearance_tol:
+        problems.append(f'tool {-table * 1e3:.1f} mm below the table surface')
+    if terminal > config.terminal_tol:
+        problems.append(f'final sample {terminal:.2e} rad from the goal y_D(T)')
+    if limit > config.limit_tol:
+        problems.append(f'joint limits exceeded by {limit:.2e} rad')
+    if velocity > 1e-9:
+        problems.append(f'velocity limits exceeded by {velocity:.2e} rad per sample')
+    return Verification(not problems, '; '.join(problems), min_clearance, clearance, table,
+                        terminal, limit, velocity)
+
+
+def _endpoint_problems(y_D, scene, kin, config):
+    """Return reasons why no feasible trajectory can exist (start or goal infeasible)."""
+    problems = []
+    points = {'start y_D(0)': y_D[0], 'goal y_D(T)': y_D[-1]}
+    for name, q in points.items():
+        if not kin.within_limits(q, tol=config.limit_tol):
+            problems.append(f'{name} is outside the joint limits')
+        tool = kin.fk(q)
+        for k, obstacle in enumerate(scene.obstacles):
+            gap = np.linalg.norm(tool - obstacle.center) - obstacle.radius
+            if gap < -config.clearance_tol:
+                problems.append(f'{name} puts the tool {-gap * 1e3:.1f} mm inside obstacle {k} '
+                                f'({obstacle.kind}, d_k = {obstacle.radius:.3f} m)')
+        height = tool[2] - scene.table.surface_height
+        if height < -config.clearance_tol:
+            problems.append(f'{name} puts the tool {-height * 1e3:.1f} mm below the table')
+    return problems
+
+
+# ---------------------------------------------------------------------- public entry point
+def _check_adapt_inputs(y_D, var_D, scene, weights, kin, config):
+    y_D = check_trajectory(y_D, 'y_D')
+    var_D = check_trajectory(var_D, 'var_D', y_D.shape[0])
+    if np.any(var_D < 0):
+        raise ValueError('var_D must be non-negative')
+    if not isinstance(scene, Scene):
+        raise ValueError(f'scene must be a Scene, got {type(scene).__name__}')
+    if not isinstance(weights, RewardWeights):
+        raise ValueError(f'weights must be RewardWeights, got {type(weights).__name__}')
+    if kin.n_joints != 7:
+        raise ValueError(f'the kinematics must have 7 joints, got {kin.n_joints}')
+    config = config or AdaptationConfig()
+    if not isinstance(config, AdaptationConfig):
+        raise ValueError(f'config must be an AdaptationConfig, got {type(config).__name__}')
+    return y_D, var_D, config
+
+
+def adapt(y_D, var_D, scene, weights, kin, config=None):
+    """Adapt the imitation trajectory to the scene by maximising the reward under constraints.
+
+    Parameters
+    ----------
+    y_D : array_like, shape (T, 7)
+        Imitation mean (rad); ``y(0) = y_D(0)`` and ``y(T-1) = y_D(T-1)`` are kept.
+    var_D : array_like, shape (T, 7)
+        Imitation variance sigma^2 (>= 0).
+    scene : Scene
+    weights : RewardWeights
+        Obstacle kinds absent from it count as zero weights.
+    kin : ArmKinematics
+    config : AdaptationConfig, optional
+
+    Returns
+    -------
+    AdaptationResult
+        Deterministic for equal inputs (unless the time limit interrupts).
+    """
+    started = time.perf_counter()
+    y_D, var_D, config = _check_adapt_inputs(y_D, var_D, scene, weights, kin, config)
+    problems = _endpoint_problems(y_D, scene, kin, config)
+    if problems:
+        return _result(y_D, y_D, var_D, scene, weights, kin, config, 'invalid_input',
+                       '; '.join(problems) + ': no feasible trajectory exists', [], [], 0, 0,
+                       started)
+    problem = _Problem(y_D, var_D, scene, weights, kin, config)
+    if config.solver == 'slsqp':
+        y, status, reason, times, iters, solves = run_slsqp(problem, started)
+        return _result(y, y_D, var_D, scene, weights, kin, config, status, reason, times,
+                       iters, solves, 0, started)
+    y, status, reason, times, iters, solves, admm = _run_osqp(problem, started)
+    return _result(y, y_D, var_D, scene, weights, kin, config, status, reason, times, iters,
+                   solves, admm, started)
+
+
+def initial_guess(problem):
+    """Return the starting trajectory (T, 7): y_D inside the limits, velocity-feasible."""
+    y = problem.kin.clip(problem.y_D)
+    if problem.max_step is not None:
+        for t in range(1, problem.T):
+            y[t] = np.clip(y[t], y[t - 1] - problem.max_step, y[t - 1] + problem.max_step)
+    return y
+
+
+def windows(problem):
+    """Yield (start i, length L, samples kept) of the windows in order."""
+    config = problem.config
+    last = problem.T - 1
+    if config.mode == 'whole':
+        yield 0, last, last
+        return
+    i = 0
+    while i < last:
+        L = min(config.horizon, last - i)
+        keep = L if i + L == last else config.step
+        yield i, L, keep
+        i += keep
+
+
+def _run_osqp(problem, started):
+    config = problem.config
+    deadline = started + config.time_limit
+    y = initial_guess(problem)
+    solvers = {}
+    step_times, iterations = [], []
+    solves = admm = 0
+    status, reason = 'converged', ''
+    lin, prev_qp, warm, shift = None, None, None, 0
+    for i, L, keep in windows(problem):
+        tic = time.perf_counter()
+        terminal = i + L == problem.T - 1
+        key = (L, terminal)
+        if key not in solvers:
+            solvers[key] = _WindowQP(problem, L, terminal)
+        qp = solvers[key]
+        times = np.arange(i + 1, i + L + 1)
+        next_time = None if terminal else i + L + 1
+        lin = _next_linearisation(problem, y, lin, times, next_time)
+        warm = qp.cold_start() if prev_qp is None else _shift_warm(prev_qp, qp, warm, shift)
+        try:
+            outcome = _sqp_window(problem, qp, times, y[i], lin, next_time, deadline, warm)
+        except RuntimeError as exc:
+            outcome = _WindowOutcome(lin, 'infeasible', str(exc), 0, 0, 0, None)
+        lin, warm, prev_qp, shift = outcome.lin, outcome.warm, qp, keep
+        y[times] = lin.Y
+        step_times.append(time.perf_counter() - tic)
+        iterations.append(outcome.iterations)
+        solves += outcome.qp_solves
+        admm += outcome.qp_iterations
+        if outcome.status != 'converged':
+            if outcome.status == 'iteration_limit':
+                status, reason = 'iteration_limit', f'window at sample {i}: {outcome.reason}'
+            else:
+                status = outcome.status
+                reason = f'window at sample {i}: {outcome.reason}'
+                _fill_tail(problem, y, i + L)
+                break
+        lin = _shift_linearisation(lin, keep, next_time)
+        if lin is None and next_time is not None:
+            for t in range(i + L + 1, min(i + L + 1 + keep, problem.T)):
+                y[t] = problem.guess_next(y[t - 1], t)  # seed the samples entering the window
+    return y, status, reason, step_times, iterations, solves, admm
+
+
+def _next_linearisation(problem, y, lin, times, next_time):
+    """Return the iterate of the window ``times``: the shifted previous one, else fresh FK."""
+    if lin is not None and lin.Y.shape[0] == times.size:
+        return lin
+    return _linearise(problem, y[times], next_time)
+
+
+def _shift_linearisation(lin, keep, next_time):
+    """Drop the ``keep`` committed samples and append the rollout sample (when step is 1)."""
+    if next_time is None or keep != 1 or lin.next_y is None:
+        return None
+    return _Linearisation(np.vstack([lin.Y[1:], lin.next_y[None]]),
+                          np.vstack([lin.tool[1:], lin.next_tool[None]]),
+                          np.concatenate([lin.jac[1:], lin.next_jac[None]]))
+
+
+def _fill_tail(problem, y, start):
+    """Fill samples after ``start`` with the imitation (the run stopped early)."""
+    y[start + 1:] = problem.y_D[start + 1:]
+
+
+def _result(y, y_D, var_D, scene, weights, kin, config, status, reason, step_times,
+            iterations, solves, admm, started):
+    y = np.array(y, dtype=float)
+    check = verify(y, y_D, scene, kin, config)
+    success = status in ('converged', 'iteration_limit') and check.ok
+    if status in ('converged', 'iteration_limit') and not check.ok:
+        status = 'infeasible' if status == 'converged' else status
+        reason = (reason + '; ' if reason else '') + 'verification failed: ' + check.reason
+    elif not check.ok and status != 'invalid_input':
+        reason = (reason + '; ' if reason else '') + 'unverified: ' + check.reason
+    value = reward(y, y_D, var_D, scene, weights, kin)
+    states = np.linalg.solve(config.C, (y - y_D).T).T
+    actions = (np.linalg.pinv(config.B) @ (states[1:] - states[:-1] @ config.A.T).T).T
+    return AdaptationResult(
+        trajectory=y, reward=value, status=status, success=bool(success), reason=reason,
+        step_times=np.array(step_times, dtype=float),
+        total_time=time.perf_counter() - started,
+        sqp_iterations=np.array(iterations, dtype=int), qp_solves=int(solves),
+        qp_iterations=int(admm),
+        min_clearance={k: float(c) for k, c in enumerate(check.min_clearance)},
+        table_clearance=check.table_clearance, terminal_error=check.terminal_error,
+        states=states, actions=actions, tool_path=kin.fk(y), mode=config.mode,
+        solver=config.solver)
+
+
+# ---------------------------------------------------------------------- SLSQP reference
+class _WindowNLP:
+    """The nonlinear window problem for ``scipy.optimize.minimize(method='SLSQP')``."""
+
+    def __init__(self, problem, times, y_fixed, terminal):
+        self.problem, self.times, self.y_fixed = problem, times, y_fixed
+        self.terminal = terminal
+        self.L = times.size
+        self._key, self._fk = None, None
+
+    def _kinematics(self, x):
+        key = x.tobytes()
+        if key != self._key:
+            self._key = key
+            self._fk = self.problem.kin.fk_and_jacobian(x.reshape(self.L, 7))
+        return self._fk
+
+    def objective(self, x):
+        """Return the window cost F (to minimise) and its gradient, shape (7L,)."""
+        p, times = self.problem, self.times
+        Y = x.reshape(self.L, 7)
+        tool, jac = self._kinematics(x)
+        value = p.cost(times, Y, self.y_fixed, tool)
+        grad = p.gradient(times, Y, self.y_fixed, tool, jac)[0]
+        return value, grad.ravel()
+
+    def constraints(self):
+        """Return the SLSQP constraint dictionaries (inequalities >= 0, terminal equality)."""
+        p, L = self.problem, self.L
+        cons = [{'type': 'ineq', 'fun': self._clearance, 'jac': self._clearance_jac}]
+        if p.max_step is not None:
+            diff = sp.eye(7 * L, format='csr') - sp.eye(7 * L, k=-7, format='csr')
+            diff = diff.toarray()
+            offset = np.zeros(7 * L)
+            offset[:7] = self.y_fixed
+            bound = np.tile(p.max_step, L)
+            cons.append({'type': 'ineq', 'fun': lambda x: bound - (diff @ x - offset),
+                         'jac': lambda x: -diff})
+            cons.append({'type': 'ineq', 'fun': lambda x: bound + (diff @ x - offset),
+                         'jac': lambda x: diff})
+        if self.terminal:
+            select = np.zeros((7, 7 * L))
+            select[:, 7 * (L - 1):] = np.eye(7)
+            goal = p.y_D[p.T - 1]
+            cons.append({'type': 'eq', 'fun': lambda x: x[7 * (L - 1):] - goal,
+                         'jac': lambda x: select})
+        return cons
+
+    def _clearance(self, x):
+        p = self.problem
+        tool, _ = self._kinematics(x)
+        dist = np.linalg.norm(tool[None] - p.centers[:, None], axis=2)
+        return np.concatenate([(dist - p.clear_min[:, None]).ravel(),
+                               tool[:, 2] - p.height_min])
+
+    def _clearance_jac(self, x):
+        p, L = self.problem, self.L
+        tool, jac = self._kinematics(x)
+        diff = tool[None] - p.centers[:, None]
+        dist = np.maximum(np.linalg.norm(diff, axis=2), 1e-9)
+        grad_obs = np.einsum('kta,tai->kti', diff / dist[:, :, None], jac)
+        out = np.zeros((p.K * L + L, 7 * L))
+        rows = np.arange(L)
+        for k in range(p.K):
+            for a in range(7):
+                out[k * L + rows, 7 * rows + a] = grad_obs[k, :, a]
+        for a in range(7):
+            out[p.K * L + rows, 7 * rows + a] = jac[:, 2, a]
+        return out
+
+
+def _slsqp_window(problem, times, y_fixed, Y0, terminal):
+    from scipy.optimize import minimize
+
+    nlp = _WindowNLP(problem, times, y_fixed, terminal)
+    bounds = list(zip(np.tile(problem.lower, times.size), np.tile(problem.upper, times.size)))
+    result = minimize(nlp.objective, Y0.ravel(), jac=True, method='SLSQP', bounds=bounds,
+                      constraints=nlp.constraints(),
+                      options={'maxiter': problem.config.max_sqp_iterations * 10,
+                               'ftol': 1e-10})
+    Y = np.clip(result.x.reshape(times.size, 7), problem.lower, problem.upper)
+    return Y, result
+
+
+def run_slsqp(problem, started):
+    """Solve the same windows as the OSQP path with SLSQP on the nonlinear problem.
+
+    Returns
+    -------
+    tuple
+        (trajectory (T, 7), status, reason, step times, iterations per window, total
+        iterations).
+    """
+    config = problem.config
+    deadline = started + config.time_limit
+    y = initial_guess(problem)
+    step_times, iterations = [], []
+    status, reason = 'converged', ''
+    previous = None
+    for i, L, keep in windows(problem):
+        if time.perf_counter() > deadline:
+            status, reason = 'time_limit', f'time limit reached at sample {i}'
+            _fill_tail(problem, y, i)
+            break
+        tic = time.perf_counter()
+        times = np.arange(i + 1, i + L + 1)
+        if previous is not None:  # same warm start as the OSQP path: shift, then roll out
+            overlap = previous[keep:]
+            y[times[:overlap.shape[0]]] = overlap
+            for t in times[overlap.shape[0]:]:
+                y[t] = problem.guess_next(y[t - 1], t)
+        Y, result = _slsqp_window(problem, times, y[i], y[times], i + L == problem.T - 1)
+        y[times] = Y
+        previous = Y
+        step_times.append(time.perf_counter() - tic)
+        iterations.append(int(result.nit))
+        if not result.success:
+            if result.status == 9:  # iteration limit
+                status = 'iteration_limit'
+            # other SLSQP exits (e.g. line-search trouble at a converged point) are judged by
+            # the final verification instead of stopping the run
+            reason = reason or f'window at sample {i}: SLSQP {result.message}'
+    return y, status, reason, step_times, iterations, int(sum(iterations))
