@@ -2,6 +2,7 @@
 
 from datetime import datetime, timezone
 import signal
+import time
 
 from coadapt_ros.nodes import conversions as cv
 from coadapt_ros.nodes.bag_recorder import bag_path, rosbags_qos, subscription_qos
@@ -16,6 +17,7 @@ from ros_utils import NodeProcess, REPO, RosHarness
 from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_typestore, Stores
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
@@ -43,8 +45,7 @@ def _publish_session(harness, recorder):
     recorder.start()
     context = node.create_publisher(String, 'task/context', LATCHED)
     feedback = node.create_publisher(JointTrajectory, 'feedback/trajectory', TRAJECTORY)
-    states = node.create_publisher(type(cv.joint_state_msg(np.zeros(7), NAMES)), 'joint_states',
-                                   JOINT_STATES)
+    states = node.create_publisher(JointState, 'joint_states', JOINT_STATES)
     error = node.create_publisher(Float64, 'learning/error', STATUS)
     extra = node.create_publisher(String, 'extra/chatter', STATUS)  # type found via the graph
     for publisher in (obstacles, context, feedback, states, error, extra):
@@ -209,3 +210,38 @@ def test_qos_conversion_and_adaptive_subscription():
     latched = subscription_qos([LATCHED])
     assert latched.durability == DurabilityPolicy.TRANSIENT_LOCAL
     assert subscription_qos([], TRAJECTORY).reliability == ReliabilityPolicy.RELIABLE
+
+
+def test_best_effort_publisher_and_a_1khz_flood(ros_domain_id, tmp_path):
+    """Issue 7: the recorder adapts to a best-effort publisher and keeps up with 1 kHz."""
+    output = tmp_path / 'flood'
+    with RosHarness() as harness:
+        recorder = _recorder(output, topics=['joint_states', 'task/request'])
+        try:
+            recorder.start()
+            node = harness.node('flooder')
+            best_effort = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+            states = node.create_publisher(JointState, 'joint_states', best_effort)
+            deep = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
+            requests = node.create_publisher(JointTrajectory, 'task/request', deep)
+            # A reliable reader cannot match a best-effort writer: matching proves adaptation.
+            assert harness.wait_for_subscribers(states, timeout=20.0), recorder.log()
+            assert harness.wait_for_subscribers(requests, timeout=5.0), recorder.log()
+            request = cv.task_request_msg(np.zeros(7), np.full(7, 0.1), NAMES)
+            sent, deadline = 0, time.monotonic() + 1.0
+            while time.monotonic() < deadline:
+                requests.publish(request)
+                states.publish(cv.joint_state_msg(np.full(7, sent * 1e-3), NAMES))
+                sent += 1
+                time.sleep(0.001)
+            harness.spin_for(1.0)
+            assert recorder.alive, recorder.log()
+            assert recorder.stop(signal.SIGTERM, timeout=15.0) == 0, recorder.log()
+        finally:
+            recorder.close()
+    got, connections = _read_rosbags(output)
+    assert sent > 300
+    assert len(got['/task/request']) >= 0.95 * sent  # reliable; the reader queue holds 100
+    assert len(got['/joint_states']) > 0
+    offered = connections['/joint_states'].ext.offered_qos_profiles[0]
+    assert offered.reliability == QosReliability.BEST_EFFORT

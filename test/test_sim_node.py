@@ -7,12 +7,13 @@ import time
 
 from coadapt_ros.nodes import conversions as cv
 from coadapt_ros.nodes.pybullet_sim import TrajectoryPlan, write_png
-from coadapt_ros.nodes.qos import JOINT_STATES, LATCHED, STATUS, TRAJECTORY
+from coadapt_ros.nodes.qos import CLOCK, JOINT_STATES, LATCHED, STATUS, TRAJECTORY
 from coadapt_ros.nodes.sim_node import DEFAULT_START, JOINT_NAMES, SimNode
 from coadapt_ros.scene import Obstacle
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
 from ros_utils import NodeProcess, REPO, ros_fixture, RosHarness  # noqa: F401
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -285,3 +286,14 @@ def test_subprocess_survives_a_flood_of_bad_messages(ros_domain_id):
             lambda: any(json.loads(m.data)['status'] == 'succeeded'
                         for m in reports.messages[done:]), 15.0)
         assert node.stop() == 0, node.log()
+
+
+def test_clock_is_published_and_drives_sim_time(ros, tmp_path):
+    rig = Rig(ros, tmp_path, publish_clock=True, use_sim_time=True)
+    clock = ros.collect(rig.probe, Clock, '/clock', CLOCK)
+    assert ros.spin_until(lambda: len(clock) >= 10 and len(rig.states) >= 10, 5.0)
+    times = np.array([cv.duration_to_seconds(m.clock) for m in clock.messages])
+    np.testing.assert_allclose(np.diff(times), 0.05, atol=1e-9)  # rtf 5 / 100 Hz
+    stamp = cv.duration_to_seconds(rig.states.last.header.stamp)
+    assert stamp <= times[-1] + 1e-9 and stamp < 1e6  # simulated, not wall-clock, stamps
+    assert rig.execute(_move(GOAL))['status'] == 'succeeded'

@@ -28,6 +28,7 @@ import os
 from pathlib import Path
 
 from builtin_interfaces.msg import Time
+from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
 from coadapt_ros.nodes import conversions as cv
 from coadapt_ros.nodes.pybullet_sim import approach_time, ArmSimulator, TrajectoryPlan
 from coadapt_ros.nodes.pybullet_sim import write_png
@@ -35,6 +36,7 @@ from coadapt_ros.nodes.qos import CLOCK, declare, JOINT_STATES, LATCHED, run_nod
 from coadapt_ros.nodes.qos import TRAJECTORY
 from coadapt_ros.resources import share_path
 import numpy as np
+from rclpy.clock import Clock as SteadyClock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -43,7 +45,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-JOINT_NAMES = ['left_s0', 'left_s1', 'left_e0', 'left_e1', 'left_w0', 'left_w1', 'left_w2']
+JOINT_NAMES = list(BAXTER_LEFT_JOINTS)
 #: A neutral pose above the table, inside every joint range.
 DEFAULT_START = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]
 START_MODES = ('move', 'teleport', 'reject')
@@ -207,7 +209,10 @@ class SimNode(Node):
         self.create_subscription(JointState, 'sim/set_joints', self._on_set_joints, TRAJECTORY)
         self.create_service(Trigger, 'sim/snapshot', self._on_snapshot)
         self.create_service(Trigger, 'sim/reset', self._on_reset)
-        self.timer = self.create_timer(1.0 / self.rate, self._tick)
+        # A steady clock: under use_sim_time the ROS clock only moves when /clock does, and
+        # this timer is what drives /clock.
+        self.timer = self.create_timer(1.0 / self.rate, self._tick,
+                                       clock=SteadyClock(clock_type=ClockType.STEADY_TIME))
 
     # ---------------------------------------------------------------- reporting
 
