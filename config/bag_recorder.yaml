@@ -25,6 +25,7 @@
       - scene/obstacles
       - sim/contacts
       - sim/execution
+      - sim/set_joints
       - sim/status
       - task/context
       - task/request

@@ -5,15 +5,17 @@ import signal
 import time
 
 from coadapt_ros.nodes import conversions as cv
-from coadapt_ros.nodes.bag_recorder import bag_path, rosbags_qos, subscription_qos
-from coadapt_ros.nodes.qos import JOINT_STATES, LATCHED, STATUS, TRAJECTORY
+from coadapt_ros.nodes.bag_recorder import BagRecorder, bag_path, rosbags_qos
+from coadapt_ros.nodes.bag_recorder import subscription_qos
+from coadapt_ros.nodes.qos import JOINT_STATES, LATCHED, STATUS, TOPICS, TRAJECTORY
 from coadapt_ros.scene import Obstacle
 from mcap.reader import make_reader
 import numpy as np
 import pytest
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
-from ros_utils import NodeProcess, REPO, RosHarness
+from ros_utils import NodeProcess, REPO, ros_fixture, RosHarness  # noqa: F401
 from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_typestore, Stores
@@ -27,6 +29,7 @@ pytestmark = pytest.mark.ros
 
 NAMES = ['left_s0', 'left_s1', 'left_e0', 'left_e1', 'left_w0', 'left_w1', 'left_w2']
 PARAMS_FILE = REPO / 'config' / 'bag_recorder.yaml'
+BUILT_IN = ('use_sim_time', 'start_type_description_service')  # declared by every Node
 
 
 def _recorder(output, **params):
@@ -245,3 +248,17 @@ def test_best_effort_publisher_and_a_1khz_flood(ros_domain_id, tmp_path):
     assert len(got['/joint_states']) > 0
     offered = connections['/joint_states'].ext.offered_qos_profiles[0]
     assert offered.reliability == QosReliability.BEST_EFFORT
+
+
+def test_config_file_lists_every_parameter_with_its_default(ros, tmp_path):
+    values = yaml.safe_load(PARAMS_FILE.read_text())['/**']['ros__parameters']
+    node = ros.add(BagRecorder(context=ros.context, parameter_overrides=[
+        Parameter('output', value=str(tmp_path / 'bag'))]))
+    declared = {n: node.get_parameter(n).value for n in node._parameters if n not in BUILT_IN}
+    assert set(values) == set(declared)
+    for name, value in values.items():
+        got = declared[name]
+        expected = str(tmp_path / 'bag') if name == 'output' else value
+        assert (list(got) if isinstance(got, (list, tuple)) else got) == expected, name
+        assert node.describe_parameter(name).description, name
+    assert values['topics'] == sorted(TOPICS)

@@ -20,9 +20,11 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
+import yaml
 
 pytestmark = pytest.mark.ros
 
+BUILT_IN = ('use_sim_time', 'start_type_description_service')  # declared by every Node
 GOAL = np.array([0.4, -0.35, 0.1, 1.0, 0.2, 1.0, 0.3])
 
 
@@ -293,7 +295,26 @@ def test_clock_is_published_and_drives_sim_time(ros, tmp_path):
     clock = ros.collect(rig.probe, Clock, '/clock', CLOCK)
     assert ros.spin_until(lambda: len(clock) >= 10 and len(rig.states) >= 10, 5.0)
     times = np.array([cv.duration_to_seconds(m.clock) for m in clock.messages])
-    np.testing.assert_allclose(np.diff(times), 0.05, atol=1e-9)  # rtf 5 / 100 Hz
+    steps = np.diff(times) / 0.05  # rtf 5 / 100 Hz; best-effort /clock may drop a sample
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)
+    assert np.all(steps > 0.5)
     stamp = cv.duration_to_seconds(rig.states.last.header.stamp)
     assert stamp <= times[-1] + 1e-9 and stamp < 1e6  # simulated, not wall-clock, stamps
     assert rig.execute(_move(GOAL))['status'] == 'succeeded'
+
+
+def _declared(node):
+    names = [n for n in node._parameters if n not in BUILT_IN]
+    return {name: node.get_parameter(name).value for name in names}
+
+
+def test_config_file_lists_every_parameter_with_its_default(ros, tmp_path):
+    config = yaml.safe_load((REPO / 'config' / 'sim_node.yaml').read_text())
+    values = config['/**']['ros__parameters']
+    node = ros.add(SimNode(context=ros.context))
+    declared = _declared(node)
+    assert set(values) == set(declared)
+    for name, value in values.items():
+        got = declared[name]
+        assert (list(got) if isinstance(got, (list, tuple)) else got) == value, name
+        assert node.describe_parameter(name).description, name

@@ -132,6 +132,9 @@ class BagRecorder(Node):
             self._request(topic)
         self.create_timer(self.discovery_period, self._discover)
         self._discover()
+        if self._waiting:
+            self.get_logger().info(f'waiting for a publisher to learn the type of: '
+                                   f'{sorted(self._waiting)}')
         self.get_logger().info(f'recording {len(self.topics)} topic(s)'
                                f'{" and all others" if self.all_topics else ""} to '
                                f'{self.path} ({self.storage})')
@@ -166,6 +169,8 @@ class BagRecorder(Node):
     def _request(self, topic):
         """Subscribe to ``topic`` now if its type is known, or when a publisher shows it."""
         resolved = self.resolve_topic_name(topic)
+        if resolved in self.subscriptions_by_topic or resolved in self._waiting:
+            return  # listed twice (e.g. 'x' and '/x')
         contract = TOPICS.get(topic.lstrip('/'))
         if contract is not None:
             self._subscribe(resolved, contract[0], contract[1])

@@ -61,6 +61,7 @@ TOPICS = {
     'sim/contacts': (_STRING, STATUS),
     'sim/execution': (_STRING, STATUS),
     'sim/status': (_STRING, STATUS),
+    'sim/set_joints': ('sensor_msgs/msg/JointState', TRAJECTORY),
 }
 
 
