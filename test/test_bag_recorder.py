@@ -262,3 +262,27 @@ def test_config_file_lists_every_parameter_with_its_default(ros, tmp_path):
         assert (list(got) if isinstance(got, (list, tuple)) else got) == expected, name
         assert node.describe_parameter(name).description, name
     assert values['topics'] == sorted(TOPICS)
+
+
+def test_recorded_sim_run_loads_as_a_demonstration(ros_domain_id, tmp_path):
+    """A bag of sim_node's joint_states is a demonstration the imitation node can learn from."""
+    from coadapt_ros.demonstrations import load_joint_state_bag
+    output = tmp_path / 'demo_bag'
+    goal = np.array([0.4, -0.35, 0.1, 1.0, 0.2, 1.0, 0.3])
+    with RosHarness() as harness, NodeProcess('sim_node', params={
+            'real_time_factor': 2.0}) as sim, _recorder(output, topics=['joint_states']) as rec:
+        probe = harness.node('user')
+        reports = harness.collect(probe, String, 'sim/execution', STATUS)
+        trajectories = probe.create_publisher(JointTrajectory, 'arm/joint_trajectory',
+                                              TRAJECTORY)
+        assert harness.wait_for_subscribers(trajectories, timeout=20.0), sim.log()
+        assert rec.wait_for_log('recording', timeout=20.0), rec.log()
+        harness.spin_for(0.5)  # rest at the start, as a kinesthetic recording has
+        trajectories.publish(cv.trajectory_msg(goal[None], NAMES, times=[2.0]))
+        assert harness.spin_until(lambda: len(reports) > 0, 20.0), sim.log()
+        harness.spin_for(0.5)
+        assert rec.stop(signal.SIGTERM, timeout=15.0) == 0, rec.log()
+    times, positions = load_joint_state_bag(output)
+    assert times[-1] > 1.0
+    np.testing.assert_allclose(positions[-1], goal, atol=0.02)
+    assert np.ptp(positions[:, 0]) > 0.3  # the movement itself was recorded
