@@ -7,6 +7,7 @@ the weights are learned, persisted and used; then nodes are killed and restarted
 
 import json
 import signal
+import sys
 import time
 
 import numpy as np
@@ -183,6 +184,10 @@ def test_as_separate_processes_with_kills_restarts_and_a_flood(ros_domain_id, tm
                 time.sleep(0.5)
             assert all(p.alive for p in procs.values()), {n: p.log() for n, p in procs.items()}
             assert user.request(start, goal)['success']
+        except BaseException:
+            for proc in [*killed, *procs.values()]:
+                sys.stderr.write(f'--- log of {proc.name} ---\n{proc.log()}\n')
+            raise
         finally:
             codes = {name: proc.stop() for name, proc in procs.items()}
             for proc in [*procs.values(), *killed]:
