@@ -133,17 +133,17 @@ class AdaptationConfig:
     trust_region_min: float = 1e-6
     trust_region_max: float = 1.0
     accept_ratio: float = 0.25
-    penalty: float = 1e3
+    penalty: float = 1e2
     penalty_max: float = 1e6
-    terminal_penalty: float = 1e4
+    terminal_penalty: float = 1e3
     obstacle_margin: float = 1e-4
     table_margin: float = 1e-4
     velocity_limits: bool = True
     duration: float = 10.0
     velocity_scale: float = 1.0
     time_limit: float = 10.0
-    f_tol: float = 1e-7
-    kkt_tol: float = 1e-5
+    f_tol: float = 1e-5
+    kkt_tol: float = 1e-3
     step_tol: float = 1e-7
     constraint_tol: float = 1e-6
     eps_abs: float = 1e-4
@@ -373,7 +373,8 @@ class _WindowQP:
         self.n_y = 7 * L
         self.n_s = K * L + L
         self.n = self.n_y + self.n_s + (7 if terminal else 0)
-        self.dense_blocks = problem.model.active
+        # dense 7x7 blocks carry the response model and the obstacle curvature terms
+        self.dense_blocks = problem.model.active or problem.K > 0
         self._build_P()
         self._build_A(K, config.velocity_limits)
         P = sp.csc_matrix((self._p_dummy, self._p_indices, self._p_indptr),
@@ -398,9 +399,17 @@ class _WindowQP:
         self._banded_indices()
 
     def cold_start(self):
-        """Return a primal/dual warm start for a window without a previous solution."""
+        """Return a primal/dual warm start for a window without a previous solution.
+
+        The duals are those of the optimum with every slack and terminal error at zero:
+        ``-mu`` on the slack rows and ``+-terminal_penalty / 2`` on the terminal pair.
+        """
         y = np.zeros(self.m)
         y[self.row_slack:self.row_slack + self.n_s] = -self.penalty_used
+        if self.terminal:
+            half = 0.5 * self.problem.config.terminal_penalty
+            y[self.row_terminal:self.row_terminal + 7] = half
+            y[self.row_terminal + 7:self.row_terminal + 14] = -half
         return np.zeros(self.n), y
 
     def time_blocks(self):
@@ -524,8 +533,12 @@ class _WindowQP:
         self._band_a, self._band_b = a_idx, b_idx
         self._band = np.zeros((8, self.n_y))
 
-    def assemble(self, lin, radius, mu, y_fixed, times):
-        """Fill the QP data (objective model, linearised constraints) at ``lin``."""
+    def assemble(self, lin, radius, mu, y_fixed, times, duals=None):
+        """Fill the QP data (objective model, linearised constraints) at ``lin``.
+
+        ``duals`` (OSQP layout, e.g. the previous QP's) add the obstacle constraints'
+        curvature to the model, see :meth:`_obstacle_curvature`.
+        """
         p = self.problem
         L, K, n_y = self.L, p.K, self.n_y
         Y = lin.Y
@@ -557,10 +570,13 @@ class _WindowQP:
             dist = np.linalg.norm(diff, axis=2)
             normal = diff / np.maximum(dist, 1e-9)[:, :, None]
             normal[dist < 1e-9] = (0.0, 0.0, 1.0)
-            self._a_values[self._first_obs:self._first_tab] = np.einsum(
-                'kta,tai->kti', normal, lin.jac).ravel()
+            rows = np.einsum('kta,tai->kti', normal, lin.jac)
+            self._a_values[self._first_obs:self._first_tab] = rows.ravel()
             r = self.row_obstacle
             self.l_vec[r:r + K * L] = (p.clear_min[:, None] - dist).ravel()
+            if duals is not None:
+                blocks += self._obstacle_curvature(lin, rows, dist, duals[r:r + K * L],
+                                                   times)
         self._a_values[self._first_tab:] = lin.jac[:, 2, :].ravel()
         r = self.row_table
         self.l_vec[r:r + L] = p.height_min - lin.tool[:, 2]
@@ -571,6 +587,28 @@ class _WindowQP:
             self.l_vec[r + 7:r + 14] = target
         if np.any(self.l_vec > self.u_vec):
             raise RuntimeError('QP bounds inconsistent (l > u); the iterate left the limits')
+
+    def _obstacle_curvature(self, lin, rows, dist, obstacle_duals, times):
+        """Return the Lagrangian curvature of the active obstacle constraints, (L, 7, 7).
+
+        With OSQP's sign convention an active lower bound has a dual y <= 0, and the
+        Lagrangian ``F + sum y c`` gains ``y J^T (I - n n^T) J / ||r||`` per obstacle (the
+        sphere's curvature; FK curvature is left out, Gauss-Newton style). Without this term
+        SQP creeps along the sphere with linear convergence. The term is negative
+        semidefinite, so it is scaled to at most half the smallest imitation curvature of the
+        sample, which keeps the model convex.
+        """
+        L = self.L
+        weight = np.minimum(obstacle_duals.reshape(-1, L), 0.0) / np.maximum(dist, 1e-9)
+        if not np.any(weight):
+            return 0.0
+        jtj = np.einsum('tai,taj->tij', lin.jac, lin.jac)
+        curv = (np.einsum('kt,tij->tij', weight, jtj)
+                - np.einsum('kt,kti,ktj->tij', weight, rows, rows))
+        norm = np.abs(np.einsum('kt->t', weight)) * np.einsum('tii->t', jtj)  # >= ||curv||_2
+        floor = 0.5 * 2.0 * self.problem.w_diag[times].min(axis=1)
+        scale = np.minimum(1.0, floor / np.maximum(norm, 1e-300))
+        return curv * scale[:, None, None]
 
     def unconstrained(self):
         """Return the model's unconstrained minimiser if it satisfies every QP row, else None.
@@ -611,7 +649,7 @@ class _WindowQP:
 
         ``info`` has ``iter`` and ``status``; ``solution`` is (x, duals) in OSQP's layout.
         """
-        self.assemble(lin, radius, mu, y_fixed, times)
+        self.assemble(lin, radius, mu, y_fixed, times, None if warm is None else warm[1])
         n_y = self.n_y
         dy = self.unconstrained()
         if dy is not None:

@@ -1,0 +1,217 @@
+"""Movement adaptation: collisions cleared, constraints verified, preferences obeyed."""
+
+import numpy as np
+import pytest
+
+from coadapt_ros.adaptation import adapt, AdaptationConfig, verify
+from coadapt_ros.rewards import reward, RewardWeights
+from coadapt_ros.scene import load_scenario, Obstacle
+
+SAMPLES = 120
+
+
+def lifted_transfer(kin, start, goal, samples=SAMPLES, lift=0.12):
+    """Imitation stand-in: IK along a lifted table-top path from start to goal (T, 7)."""
+    tool_start, tool_goal = kin.fk(start), kin.fk(goal)
+    tau = np.linspace(0.0, 1.0, samples)
+    phase = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
+    path = tool_start + (tool_goal - tool_start) * phase[:, None]
+    path[:, 2] += lift * np.sin(np.pi * phase)
+    q = np.array(start, dtype=float)
+    out = [q]
+    for point in path[1:-1]:
+        q, _ = kin.inverse(point, q, tool_axis=(0, 0, -1))
+        out.append(q)
+    out.append(np.array(goal, dtype=float))
+    y_D = np.array(out)
+    var_D = 0.02 + 0.3 * np.sin(np.pi * tau)[:, None] ** 2 * np.ones(7)
+    return y_D, var_D
+
+
+@pytest.fixture(scope='module')
+def bowl_task(kin):
+    scene, start, goal = load_scenario('leaking_bottle_bowl')
+    y_D, var_D = lifted_transfer(kin, start, goal)
+    return scene, y_D, var_D
+
+
+def _weights(block=(0.0, 0.0, 0.0, 0.0), kind='bowl'):
+    base = RewardWeights.initial()
+    return RewardWeights(base.w_D, base.w_C, {kind: block})
+
+
+def _passing(result, obstacle):
+    """Return the tool point, relative to the centre, where the path passes the obstacle.
+
+    The transfer runs along -y, so the path passes the obstacle where its y crosses the
+    centre's y.
+    """
+    rel = result.tool_path - obstacle.center
+    crossing = np.flatnonzero((rel[:-1, 1] > 0) & (rel[1:, 1] <= 0))
+    assert crossing.size == 1
+    return rel[crossing[0]]
+
+
+def test_imitation_collides_and_adaptation_clears_the_bowl(bowl_task, kin):
+    scene, y_D, var_D = bowl_task
+    assert not verify(y_D, y_D, scene, kin).ok  # the imitation goes through the bowl
+    result = adapt(y_D, var_D, scene, _weights(), kin)
+    assert result.success and result.status == 'converged', result.reason
+    y = result.trajectory
+    assert y.shape == y_D.shape
+    clearance = np.linalg.norm(kin.fk(y) - scene.obstacles[0].center, axis=1)
+    assert clearance.min() >= scene.obstacles[0].radius - 1e-3
+    assert result.min_clearance[0] >= -1e-3
+    assert np.all(kin.within_limits(y))
+    np.testing.assert_array_equal(y[0], y_D[0])
+    assert np.max(np.abs(y[-1] - y_D[-1])) <= 1e-4
+    assert result.table_clearance >= -1e-3
+    steps = np.abs(np.diff(y, axis=0))
+    assert np.all(steps <= kin.velocity_limits * 10.0 / (SAMPLES - 1) + 1e-9)
+    assert verify(y, y_D, scene, kin).ok
+    assert result.reward == pytest.approx(reward(y, y_D, var_D, scene, _weights(), kin))
+    assert result.step_times.size == result.sqp_iterations.size > 0
+    assert result.qp_solves >= result.step_times.size
+
+
+def test_whole_trajectory_mode_and_slsqp_reference_agree(kin):
+    scene, start, goal = load_scenario('knife_duck')
+    y_D, var_D = lifted_transfer(kin, start, goal, samples=40)
+    weights = _weights(kind='duck')
+    results = {}
+    # the authors' MPC (the whole window applied, step = T_p) keeps SLSQP to four windows
+    for name, config in {'mpc': AdaptationConfig(step=11),
+                         'whole': AdaptationConfig(mode='whole'),
+                         'slsqp': AdaptationConfig(step=11, solver='slsqp')}.items():
+        results[name] = adapt(y_D, var_D, scene, weights, kin, config)
+        assert results[name].success, (name, results[name].reason)
+        assert results[name].solver == config.solver
+    reference = results['slsqp'].reward
+    for name in ('mpc', 'whole'):
+        assert results[name].reward >= reference - 0.01 * abs(reference)
+
+
+def test_upward_preference_passes_above_sideways_goes_around(bowl_task, kin):
+    scene, y_D, var_D = bowl_task
+    bowl = scene.obstacles[0]
+    above = adapt(y_D, var_D, scene, _weights((0.0, 0.0, 0.0, 100.0)), kin)
+    around = adapt(y_D, var_D, scene, _weights((0.0, -100.0, 0.0, 0.0)), kin)
+    assert above.success and around.success, (above.reason, around.reason)
+    rel_above, rel_around = _passing(above, bowl), _passing(around, bowl)
+    # above: over the sphere's top, more up than sideways
+    assert rel_above[2] > bowl.radius and rel_above[2] > 2.0 * abs(rel_above[0])
+    # around: beside the sphere on the -x side the weight asked for, below its top
+    assert rel_around[0] < -bowl.radius and abs(rel_around[0]) > 2.0 * abs(rel_around[2])
+
+
+def test_several_obstacles_are_all_cleared(bowl_task, kin):
+    scene, y_D, var_D = bowl_task
+    path = kin.fk(y_D)
+    obstacles = (Obstacle(path[40] + [0.0, 0.0, -0.03], 0.08, 'cup'),
+                 Obstacle(path[60] + [0.02, 0.0, -0.04], 0.1, 'bowl'),
+                 Obstacle(path[85] + [-0.02, 0.0, -0.02], 0.07, 'cup'))
+    crowded = scene.with_obstacles(obstacles)
+    assert len(verify(y_D, y_D, crowded, kin).reason.split(';')) == 3
+    result = adapt(y_D, var_D, crowded, RewardWeights.initial(('bowl', 'cup')), kin)
+    assert result.success, result.reason
+    assert set(result.min_clearance) == {0, 1, 2}
+    assert min(result.min_clearance.values()) >= -1e-3
+
+
+def test_goal_inside_an_obstacle_fails_clearly(bowl_task, kin):
+    scene, y_D, var_D = bowl_task
+    trapped = scene.with_obstacles((Obstacle(kin.fk(y_D[-1]), 0.05, 'bowl'),))
+    result = adapt(y_D, var_D, trapped, _weights(), kin)
+    assert not result.success
+    assert result.status == 'invalid_input'
+    assert 'goal' in result.reason and 'inside obstacle 0' in result.reason
+    below = scene.with_obstacles(()).__class__(table=type(scene.table)(surface_height=0.5))
+    result = adapt(y_D, var_D, below, _weights(), kin)
+    assert result.status == 'invalid_input' and 'below the table' in result.reason
+
+
+def test_same_input_gives_the_same_output(bowl_task, kin):
+    scene, y_D, var_D = bowl_task
+    weights = _weights((5.0, 0.0, 20.0, 10.0))
+    first = adapt(y_D, var_D, scene, weights, kin)
+    second = adapt(y_D, var_D, scene, weights, kin)
+    np.testing.assert_array_equal(first.trajectory, second.trajectory)
+    assert first.reward == second.reward and first.qp_iterations == second.qp_iterations
+
+
+def test_without_obstacles_the_optimum_is_the_smoothed_imitation(bowl_task, kin):
+    scene, y_D, var_D = bowl_task
+    free = scene.with_obstacles(())
+    weights = RewardWeights.initial()
+    whole = adapt(y_D, var_D, free, weights, kin, AdaptationConfig(mode='whole'))
+    assert whole.success, whole.reason
+    # no constraint is active: per joint, min sum w (y - y_D)^2 + w_C sum (y_t - y_t-1)^2
+    # with both ends fixed is one tridiagonal linear solve
+    inner = np.arange(1, SAMPLES - 1)
+    w = weights.w_D * np.exp(-var_D)
+    expected = y_D.copy()
+    for joint in range(7):
+        lap = (np.diag(w[inner, joint] + 2 * weights.w_C)
+               - weights.w_C * (np.eye(inner.size, k=1) + np.eye(inner.size, k=-1)))
+        rhs = w[inner, joint] * y_D[inner, joint]
+        rhs[0] += weights.w_C * y_D[0, joint]
+        rhs[-1] += weights.w_C * y_D[-1, joint]
+        expected[inner, joint] = np.linalg.solve(lap, rhs)
+    np.testing.assert_allclose(whole.trajectory, expected, atol=1e-6)
+    mpc = adapt(y_D, var_D, free, weights, kin)
+    assert mpc.success
+    assert mpc.reward >= reward(y_D, y_D, var_D, free, weights, kin)
+    np.testing.assert_allclose(mpc.trajectory, expected, atol=1e-3)
+
+
+def test_states_and_actions_follow_the_dynamics(bowl_task, kin):
+    scene, y_D, var_D = bowl_task
+    config = AdaptationConfig(step=4, A=0.8 * np.eye(7), B=2.0 * np.eye(7))
+    result = adapt(y_D, var_D, scene, _weights(), kin, config)
+    assert result.success, result.reason
+    z, a = result.states, result.actions
+    np.testing.assert_allclose(result.trajectory, y_D + z, atol=1e-12)  # C = I
+    np.testing.assert_allclose(z[1:], z[:-1] @ config.A.T + a @ config.B.T, atol=1e-12)
+
+
+def test_time_limit_is_reported(bowl_task, kin):
+    scene, y_D, var_D = bowl_task
+    result = adapt(y_D, var_D, scene, _weights(), kin, AdaptationConfig(time_limit=1e-4))
+    assert result.status == 'time_limit' and not result.success
+    assert result.trajectory.shape == y_D.shape
+
+
+def test_verify_names_each_violation(bowl_task, kin):
+    scene, y_D, var_D = bowl_task
+    bad = y_D.copy()
+    bad[-1] += 0.01
+    bad[50, 0] = kin.upper[0] + 0.1
+    check = verify(bad, y_D, scene, kin)
+    assert not check.ok
+    for words in ('penetrated', 'goal', 'joint limits', 'velocity'):
+        assert words in check.reason
+    assert check.clearance.shape == (SAMPLES, 1)
+
+
+def test_bad_inputs_raise(bowl_task, kin):
+    scene, y_D, var_D = bowl_task
+    weights = _weights()
+    with pytest.raises(ValueError, match='var_D'):
+        adapt(y_D, var_D[:-1], scene, weights, kin)
+    nan = y_D.copy()
+    nan[3, 3] = np.nan
+    with pytest.raises(ValueError, match='NaN'):
+        adapt(nan, var_D, scene, weights, kin)
+    with pytest.raises(ValueError, match='shape'):
+        adapt(y_D[:, :6], var_D, scene, weights, kin)
+    with pytest.raises(ValueError, match='weights'):
+        adapt(y_D, var_D, scene, {'w_D': 1}, kin)
+    with pytest.raises(ValueError, match='mode'):
+        AdaptationConfig(mode='fast')
+    with pytest.raises(ValueError, match='step'):
+        AdaptationConfig(step=20)
+    with pytest.raises(ValueError, match='C must be'):
+        AdaptationConfig(C=np.zeros((7, 7)))
+    original = y_D.copy()
+    adapt(y_D, var_D, scene, weights, kin, AdaptationConfig(mode='whole'))
+    np.testing.assert_array_equal(y_D, original)  # inputs are not modified
