@@ -1,0 +1,170 @@
+"""Benchmark: consecutive adaptation requests through adaptation_node, throughput and memory.
+
+The node runs as its own process (the console-script entry point); this script plays the
+imitation node: it publishes the leaking-bottle scene once, then ``--count`` imitation pairs
+(ProMP means learned from the shipped demonstrations, conditioned on jittered starts and
+goals), each after the previous one's ``adaptation/status``, and reads the node's resident
+memory from /proc before and after.
+
+Run: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=58 .venv/bin/python
+bench/bench_adaptation_node.py [--count 500] [--steps 200] [--no-obstacles]``.
+Prints a markdown table.
+"""
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+from builtin_interfaces.msg import Time
+import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from coadapt_ros.demonstrations import load_demonstrations
+from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
+from coadapt_ros.nodes import conversions, qos
+from coadapt_ros.promp import ProMP
+from coadapt_ros.scene import load_scenario
+
+WARM_UP = 10
+
+
+def rss_mib(pid):
+    """Return the resident set size (MiB) of process ``pid``."""
+    with open(f'/proc/{pid}/status') as handle:
+        for line in handle:
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1]) / 1024.0
+    raise RuntimeError(f'no VmRSS for process {pid}')
+
+
+def imitations(count, steps, seed=0):
+    """Yield (y_D, std) of ``count`` conditioned ProMPs with jittered start and goal."""
+    model = ProMP(n_steps=steps).fit(load_demonstrations())
+    _, start, goal = load_scenario('leaking_bottle_bowl')
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        conditioned = model.condition(start + rng.normal(0.0, 0.02, 7),
+                                      goal + rng.normal(0.0, 0.02, 7))
+        yield conditioned.mean(), np.sqrt(np.clip(conditioned.variance(), 0.0, None))
+
+
+def start_node():
+    """Start adaptation_node as a subprocess; return the Popen."""
+    command = shutil.which('adaptation_node', path=os.path.dirname(sys.executable))
+    if command is None:
+        raise SystemExit('adaptation_node entry point not found: pip install -e . first')
+    return subprocess.Popen([command, '--ros-args', '-p', 'time_limit:=60.0',
+                             '--log-level', 'warn'], stdin=subprocess.DEVNULL)
+
+
+class Imitator:
+    """Publishes imitation pairs and waits for each adaptation/status."""
+
+    def __init__(self, context):
+        self.node = rclpy.create_node('bench_imitator', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.statuses = []
+        self.node.create_subscription(String, 'adaptation/status',
+                                      lambda m: self.statuses.append(json.loads(m.data)),
+                                      qos.topic_qos('adaptation/status'))
+        self.pubs = {topic: self.node.create_publisher(kind, topic, qos.topic_qos(topic))
+                     for topic, kind in (('imitation/trajectory', JointTrajectory),
+                                         ('imitation/std', JointTrajectory),
+                                         ('scene/obstacles', MarkerArray))}
+
+    def spin_until(self, predicate, timeout):
+        deadline = time.monotonic() + timeout
+        while not predicate() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+        return predicate()
+
+    def wait_for_node(self, timeout=60.0):
+        if not self.spin_until(lambda: all(p.get_subscription_count() for p in
+                                           self.pubs.values()), timeout):
+            raise SystemExit('adaptation_node did not come up')
+
+    def adapt(self, index, y_d, std, duration=10.0):
+        """Publish one imitation pair; return its status and the round-trip time (s)."""
+        times = np.linspace(0.0, duration, len(y_d))
+        stamp = Time(sec=1 + index)
+        count = len(self.statuses)
+        began = time.perf_counter()
+        self.pubs['imitation/trajectory'].publish(conversions.trajectory_msg(
+            y_d, BAXTER_LEFT_JOINTS, times=times, stamp=stamp))
+        self.pubs['imitation/std'].publish(conversions.std_msg(
+            std, BAXTER_LEFT_JOINTS, times=times, stamp=stamp))
+        if not self.spin_until(lambda: len(self.statuses) > count, 120.0):
+            return {'success': False, 'reason': 'no status within 120 s'}, 120.0
+        return self.statuses[count], time.perf_counter() - began
+
+
+def run(count, steps, obstacles):
+    """Run the benchmark; return the table rows."""
+    context = Context()
+    rclpy.init(context=context)
+    node_process = start_node()
+    try:
+        imitator = Imitator(context)
+        imitator.wait_for_node()
+        scene, _, _ = load_scenario('leaking_bottle_bowl')
+        imitator.pubs['scene/obstacles'].publish(
+            conversions.obstacle_markers(scene.obstacles if obstacles else []))
+        imitator.spin_until(lambda: False, 0.5)
+        latencies, solve_times, failures = [], [], []
+        rss_before = None
+        began = None
+        for index, (y_d, std) in enumerate(imitations(count + WARM_UP, steps)):
+            if index == WARM_UP:
+                rss_before, began = rss_mib(node_process.pid), time.perf_counter()
+            status, latency = imitator.adapt(index, y_d, std)
+            if index >= WARM_UP:
+                latencies.append(latency)
+                solve_times.append(status.get('timings', {}).get('total', float('nan')))
+                if not (status.get('success') and status.get('published')):
+                    failures.append(status.get('reason'))
+        elapsed = time.perf_counter() - began
+        rss_after = rss_mib(node_process.pid)
+    finally:
+        node_process.send_signal(signal.SIGINT)
+        node_process.wait(timeout=20.0)
+        rclpy.try_shutdown(context=context)
+    return [('requests (after %d warm-up)' % WARM_UP, f'{count}'),
+            ('trajectory length T', f'{steps}'),
+            ('obstacles', '1 bowl' if obstacles else 'none'),
+            ('failures', f'{len(failures)}' + (f' (first: {failures[0]})' if failures else '')),
+            ('throughput (requests/s)', f'{count / elapsed:.2f}'),
+            ('round trip median / p95 (s)',
+             f'{np.median(latencies):.3f} / {np.percentile(latencies, 95):.3f}'),
+            ('adapt() median (s)', f'{np.nanmedian(solve_times):.3f}'),
+            ('node RSS before / after (MiB)', f'{rss_before:.1f} / {rss_after:.1f}'),
+            ('node RSS growth (MiB)', f'{rss_after - rss_before:+.1f}')]
+
+
+def main():
+    """Parse the options, run, print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--count', type=int, default=500)
+    parser.add_argument('--steps', type=int, default=200)
+    parser.add_argument('--no-obstacles', action='store_true')
+    options = parser.parse_args()
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+    rows = run(options.count, options.steps, not options.no_obstacles)
+    print('| adaptation_node benchmark | value |\n|---|---|')
+    for name, value in rows:
+        print(f'| {name} | {value} |')
+
+
+if __name__ == '__main__':
+    main()
