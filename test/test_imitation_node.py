@@ -82,6 +82,23 @@ def test_request_gives_conditioned_mean_and_std(ros, demos):
     assert std[[0, -1]].max() < std[100].max()  # conditioning shrinks the ends
 
 
+def test_duration_can_change_at_run_time_and_stamps_stay_unique(ros, demos):
+    node = make_node(ros, demos)
+    client = Client(ros)
+    _, start, goal = scenario()
+    assert client.send(request(start, goal))['status'] == 'ok'
+    node.set_parameters([Parameter('duration', value=4.0)])
+    assert client.send(request(start, goal))['status'] == 'ok'
+    assert ros.spin_until(lambda: len(client.trajectory) == 2)
+    first, second = client.trajectory.messages
+    assert positions_of(second)[0][-1] == pytest.approx(4.0)
+    assert positions_of(first)[0][-1] == pytest.approx(10.0)
+    assert (second.header.stamp.sec, second.header.stamp.nanosec) > \
+        (first.header.stamp.sec, first.header.stamp.nanosec)
+    refused = node.set_parameters([Parameter('duration', value=-1.0)])[0]
+    assert not refused.successful  # the descriptor's range
+
+
 def test_joint_order_of_the_request_does_not_matter(ros, demos):
     make_node(ros, demos)
     client = Client(ros)

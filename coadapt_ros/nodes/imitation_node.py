@@ -7,17 +7,21 @@ Topics (relative names)
 - in ``scene/obstacles`` (visualization_msgs/MarkerArray, latched): only used to refuse a start
   or goal whose tool point lies inside an obstacle.
 - out ``imitation/trajectory`` (JointTrajectory, latched): the conditioned mean, ``n_steps``
-  points over ``duration`` seconds.
+  points over ``duration`` seconds. Its header stamp is unique per request (strictly
+  increasing), so subscribers pair it with its std and later with its adaptation.
 - out ``imitation/std`` (JointTrajectory, latched): same names, times and header stamp; the
   per-joint standard deviation sigma_j(t) in ``positions``.
-- out ``imitation/status`` (std_msgs/String JSON, latched): ``ok``, ``rejected`` or ``error``
-  with a reason.
+- out ``imitation/status`` (std_msgs/String JSON): ``ready`` or ``error`` after learning,
+  then ``ok``, ``rejected`` or ``error`` (no model) for each request, with a reason.
+
+If the demonstrations cannot be loaded the node keeps running, says why on the status topic
+and answers every request with that error.
 """
 
 import sys
 
+from builtin_interfaces.msg import Time
 import numpy as np
-from rcl_interfaces.msg import SetParametersResult
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
@@ -91,6 +95,7 @@ class ImitationNode(ContractNode):
         self._kin = ArmKinematics.baxter_left(tool_offset=tuple(self._tool_offset))
         self._table = Table()
         self._tracker = conversions.ObstacleTracker()
+        self._last_stamp_ns = -1
         self._status_pub = self.publisher(String, 'imitation/status')
         self._trajectory_pub = self.publisher(JointTrajectory, 'imitation/trajectory')
         self._std_pub = self.publisher(JointTrajectory, 'imitation/std')
@@ -119,15 +124,15 @@ class ImitationNode(ContractNode):
         self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
                                     'tool point in the left_gripper frame (m), 3 numbers',
                                     read_only=True)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._on_parameters_set)
 
-    def _on_set_parameters(self, params):
+    def _on_parameters_set(self, params):
+        """Take new values of the parameters that may change at run time."""
         for param in params:
             if param.name == 'duration':
                 self._duration = float(param.value)
             elif param.name == 'condition_noise':
                 self._noise = float(param.value)
-        return SetParametersResult(successful=True)
 
     def _learn(self):
         """Fit the ProMP; on failure keep running and refuse requests with the reason."""
@@ -162,7 +167,7 @@ class ImitationNode(ContractNode):
             self._report('rejected', f'task/request: {error}')
             return
         times = np.linspace(0.0, self._duration, mean.shape[0])
-        stamp = self.get_clock().now().to_msg()
+        stamp = self._unique_stamp()
         names = self._kin.joint_names
         self._trajectory_pub.publish(conversions.trajectory_msg(
             mean, names, times=times, frame_id='base', stamp=stamp))
@@ -170,6 +175,12 @@ class ImitationNode(ContractNode):
             std, names, times=times, frame_id='base', stamp=stamp))
         self._report('ok', None, stamp=conversions.duration_to_seconds(stamp),
                      max_std=float(std.max()))
+
+    def _unique_stamp(self):
+        """Return now as a header stamp, strictly later than the previous one."""
+        now = self.get_clock().now().nanoseconds
+        self._last_stamp_ns = max(now, self._last_stamp_ns + 1)
+        return Time(sec=self._last_stamp_ns // 10**9, nanosec=self._last_stamp_ns % 10**9)
 
     def _parse_request(self, msg):
         start, goal = conversions.start_goal_from_msg(msg, self._kin.joint_names)
