@@ -1,13 +1,41 @@
-"""`make demo`: the project's main job, end to end.
+"""`make demo`: the project's main job, end to end: the whole co-active loop over ROS 2.
 
-Stage 0 (always): load the arm and show the forward kinematics of a sample trajectory.
+Stage 0: load the arm and show the forward kinematics of a sample trajectory; stage 1: the
+imitation figures (ProMP, tool paths). Then every node runs as its own process
+(:mod:`coadapt_ros.nodes.demo_loop`) and a scripted user, the simulated user of
+:mod:`coadapt_ros.simulated_user`, goes through the paper's scenarios: it publishes the scene,
+the context and a request; the adapted trajectory (initial weights) runs in sim_node and so does
+the imitation; the user gives feedback (feedback_node -> learning_node), the weights update and
+persist (``weights.yaml`` in the output folder, fresh each run); the re-adapted trajectory runs;
+a new situation (other start, goal and obstacle position) shows the learned manner. bag_recorder
+records it all into ``<output>/bag``. The demo ends with PNG plots, simulator snapshots, the bag's
+message counts and ``summary.md``.
 """
 
 import argparse
+import os
 from pathlib import Path
+import shutil
+import signal
 import sys
+import time
 
 import numpy as np
+
+#: The scenarios of the loop: scenario file and how the new situation moves start, goal and
+#: obstacle (horizontal shifts in m; the obstacle is put on the new imitation's path first).
+SCENARIOS = {
+    'leaking_bottle': {'file': 'leaking_bottle_bowl', 'title': 'Leaking bottle past a bowl',
+                       'start_shift': (0.03, 0.04), 'goal_shift': (-0.03, 0.03),
+                       'obstacle_shift': (0.02, -0.02)},
+    'knife': {'file': 'knife_duck', 'title': 'Knife past a duck toy',
+              'start_shift': (-0.03, 0.03), 'goal_shift': (0.03, -0.02),
+              'obstacle_shift': (-0.02, 0.02)},
+}
+#: What the demo owns in its output folder (removed at start, so each run starts afresh).
+OWNED = ('bag', 'snapshots', 'logs', 'params', 'weights.yaml', 'weights.yaml.bak',
+         'weights.history.jsonl', 'summary.md')
+DURATION = 10.0
 
 
 def sample_transfer(kin, n_steps=200):
@@ -60,14 +88,411 @@ def showcase_kinematics(output):
     return path
 
 
-def main(argv=None):
-    """Run the demo; ``--output DIR`` receives every PNG and table."""
+class Progress:
+    """Print one line per step with the time since the demo began."""
+
+    def __init__(self):
+        self.began = time.monotonic()
+
+    @property
+    def elapsed(self):
+        """Return the seconds since the demo began."""
+        return time.monotonic() - self.began
+
+    def __call__(self, line):
+        """Print ``line`` with the elapsed time."""
+        print(f'[demo {self.elapsed:6.1f} s] {line}', flush=True)
+
+
+def prepare_output(output):
+    """Create ``output`` and remove what an earlier demo run left there (see OWNED)."""
+    output = Path(output)
+    output.mkdir(parents=True, exist_ok=True)
+    for name in OWNED:
+        path = output / name
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        elif path.exists() or path.is_symlink():
+            path.unlink()
+    return output
+
+
+# ---------------------------------------------------------------------- situations
+def local_imitation():
+    """Return ``imitation(start, goal) -> (y_D, var_D)`` fitted like imitation_node's.
+
+    The demo needs it only to place the obstacle of a new situation on the imitation's path
+    before asking the nodes; the nodes' imitation is what the loop uses.
+    """
+    from coadapt_ros.demonstrations import default_demonstrations_dir, load_demonstrations
+    from coadapt_ros.promp import ProMP
+
+    model = ProMP(n_basis=10, n_steps=200).fit(
+        load_demonstrations([default_demonstrations_dir()]))
+
+    def imitation(start, goal):
+        conditioned = model.condition(start, goal, noise=1e-6)
+        return conditioned.mean(), conditioned.variance()
+    return imitation
+
+
+def moved_configuration(kin, configuration, shift):
+    """Return a configuration whose tool point moved horizontally by ``shift`` (2,) m.
+
+    Raises
+    ------
+    ValueError
+        If the inverse kinematics does not converge inside the joint limits.
+    """
+    target = kin.fk(np.asarray(configuration, dtype=float)) + np.r_[np.asarray(shift), 0.0]
+    solution, converged = kin.inverse(target, configuration, tool_axis=(0.0, 0.0, -1.0))
+    if not converged or not kin.within_limits(solution):
+        raise ValueError(f'no configuration puts the tool at {np.round(target, 3).tolist()}')
+    return solution
+
+
+def new_situation(kin, imitation, scene, start, goal, start_shift, goal_shift, obstacle_shift):
+    """Return (scene, start, goal) of a new situation: ends moved, obstacles on the new path.
+
+    Each obstacle moves to the point of the new imitation's tool path nearest (horizontally)
+    to where it was, plus ``obstacle_shift``, at its old height: the imitation meets it again.
+    """
+    import dataclasses
+
+    from coadapt_ros.simulated_user import clearance
+
+    new_start = moved_configuration(kin, start, start_shift)
+    new_goal = moved_configuration(kin, goal, goal_shift)
+    tool = kin.fk(imitation(new_start, new_goal)[0])
+    obstacles = []
+    for obstacle in scene.obstacles:
+        nearest = tool[np.argmin(np.linalg.norm(tool[:, :2] - obstacle.center[:2], axis=1))]
+        center = np.r_[nearest[:2] + np.asarray(obstacle_shift), obstacle.center[2]]
+        obstacles.append(dataclasses.replace(obstacle, center=center))
+    moved = scene.with_obstacles(obstacles)
+    if clearance(kin.fk(np.array([new_start, new_goal])), moved) < 0.03:
+        raise ValueError('the new situation puts an obstacle on its start or goal')
+    return moved, new_start, new_goal
+
+
+def scenario_specs(names, kin, imitation):
+    """Return the loop's scenario dicts: name, title, training and new (scene, start, goal)."""
+    from coadapt_ros.scene import load_scenario
+
+    specs = []
+    for name in names:
+        entry = SCENARIOS[name]
+        scene, start, goal = load_scenario(entry['file'])
+        specs.append({'name': name, 'title': entry['title'], 'training': (scene, start, goal),
+                      'new': new_situation(kin, imitation, scene, start, goal,
+                                           entry['start_shift'], entry['goal_shift'],
+                                           entry['obstacle_shift'])})
+    return specs
+
+
+def initial_contrast(run, kin):
+    """Add the new situation adapted with the initial weights, in-process (for contrast)."""
+    from coadapt_ros.adaptation import AdaptationConfig, adapt
+    from coadapt_ros.rewards import RewardWeights
+
+    situation = run.situations['new']
+    scene = situation['scene']
+    weights = RewardWeights.initial(scene.obstacle_kinds())
+    result = adapt(situation['y_D'], situation['var_D'], scene, weights, kin,
+                   AdaptationConfig(duration=DURATION, time_limit=60.0))
+    label = 'adapted (initial weights)'
+    situation['trajectories'][label] = result.trajectory
+    kind = run.user.context(scene).obstacle_kinds[0]
+    clearances = list(result.min_clearance.values())
+    run.stage(label + ', in-process', 'new', result.trajectory, scene,
+              status=result.status, solve_time=result.total_time,
+              clearance=min(clearances) if clearances else None, sim='not run',
+              weights=np.asarray(weights.obstacle[kind]))
+
+
+# ---------------------------------------------------------------------- outputs
+def scenario_figures(run, kin, output):
+    """Write the tool-path, joint and snapshot figures of one scenario; return the paths."""
+    from coadapt_ros.plots import learning as plots
+
+    written = []
+    title = SCENARIOS[run.name]['title']
+    for situation, caption in (('training', 'training situation (with feedback)'),
+                               ('new', 'new situation')):
+        data = run.situations[situation]
+        trajectories = data['trajectories']
+        order = ['imitation', 'adapted (initial weights)', 'feedback 1',
+                 'adapted (learned weights)']
+        learned = [k for k in trajectories if k.startswith('adapted after feedback')]
+        if learned:
+            trajectories = {**trajectories, 'adapted (learned weights)': trajectories[learned[-1]]}
+        paths = {('feedback' if k == 'feedback 1' else k): kin.fk(trajectories[k])
+                 for k in order if k in trajectories}
+        written.append(plots.plot_tool_paths(paths, data['scene'],
+                                             output / f'{run.name}_{situation}_paths.png',
+                                             f'{title}: {caption}'))
+        joints = {('feedback' if k == 'feedback 1' else k): trajectories[k]
+                  for k in order[1:] if k in trajectories}
+        written.append(plots.plot_joint_trajectories(
+            data['y_D'], data['var_D'], joints, output / f'{run.name}_{situation}_joints.png',
+            kin.joint_names, f'{title}, {caption}: joints with the ProMP \u00b12\u03c3 band'))
+    snapshots = [(row['stage'] + ('' if row['situation'] == 'training' else ', new situation'),
+                  row['snapshot']) for row in run.stages if row.get('snapshot')]
+    if snapshots:
+        written.append(snapshot_montage(snapshots, output / f'{run.name}_snapshots.png',
+                                        f'{title}: sim_node snapshots (blue: executed tool '
+                                        'path)'))
+    return written
+
+
+def snapshot_montage(snapshots, path, title):
+    """Put the simulator snapshots side by side with captions; return the PNG path."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.image as mpimg
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(snapshots), figsize=(4.6 * len(snapshots), 3.9),
+                             squeeze=False)
+    for ax, (caption, image) in zip(axes[0], snapshots):
+        ax.imshow(mpimg.imread(str(image)))
+        ax.set_title(caption, fontsize=10)
+        ax.axis('off')
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)
+
+
+def learning_error_figure(runs, output):
+    """Plot learning_node's error e(i) per feedback of every scenario; return the path."""
+    from coadapt_ros.plots import learning as plots
+
+    curves = {}
+    for run in runs:
+        errors = [row['error'] for row in run.stages if row.get('error') is not None]
+        if errors:
+            curves[SCENARIOS[run.name]['title']] = errors
+    if not curves:
+        return None
+    path = plots.plot_learning_curve(curves, output / 'learning_error.png',
+                                     'learning_node: error of each feedback')
+    return path
+
+
+def _number(value, digits):
+    """Format a number for the table ('-' when missing)."""
+    return '-' if value is None else f'{value:.{digits}f}'
+
+
+def summary_markdown(rows, notes):
+    """Return the summary table (markdown) of every stage, with ``notes`` lines below."""
+    lines = ['# make demo: the co-active loop', '',
+             '| scenario | situation | stage | adaptation | solve time (s) | min clearance (m) | '
+             'manner (wanted) | sim execution | learning error | obstacle weights '
+             '[d, dx, dy, dz] |', '|---|---|---|---|---|---|---|---|---|---|']
+    for row in rows:
+        weights = row.get('weights')
+        if weights is not None:
+            weights = '[' + ', '.join(f'{w:g}' for w in np.round(weights, 2)) + ']'
+        clearance = row.get('clearance')
+        if clearance is None:
+            clearance = row.get('tool_clearance')
+        mark = 'yes' if row['follows'] else 'no'
+        lines.append(
+            f'| {row["scenario"]} | {row["situation"]} | {row["stage"]} | '
+            f'{row.get("status") or "-"} | {_number(row.get("solve_time"), 2)} | '
+            f'{_number(clearance, 4)} | {row["manner"]} ({row["wanted"]}: {mark}) | '
+            f'{row.get("sim", "-")} | {_number(row.get("error"), 5)} | {weights or "-"} |')
+    return '\n'.join(lines + [''] + list(notes) + [''])
+
+
+def bag_message_counts(path):
+    """Read the whole bag with the rosbags reader (every message deserialised).
+
+    Returns
+    -------
+    dict
+        Topic -> number of messages.
+
+    Raises
+    ------
+    ValueError
+        If the bag cannot be read or a message does not deserialise.
+    """
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import get_typestore, Stores
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    counts = {}
+    try:
+        with Reader(path) as reader:
+            for connection, _, raw in reader.messages():
+                typestore.deserialize_cdr(raw, connection.msgtype)
+                counts[connection.topic] = counts.get(connection.topic, 0) + 1
+            expected = {c.topic: c.msgcount for c in reader.connections}
+    except Exception as error:  # noqa: B902 - any reader failure means an unreadable bag
+        raise ValueError(f'the bag {path} is not readable: {type(error).__name__}: {error}'
+                         ) from None
+    for topic, count in expected.items():
+        if counts.get(topic, 0) != count:
+            raise ValueError(f'{path}: {topic} holds {counts.get(topic, 0)} messages, its '
+                             f'metadata says {count}')
+    return dict(sorted(counts.items()))
+
+
+def check_weights_file(path, table):
+    """Return the persisted weight table, or raise ValueError if it differs from ``table``."""
+    from coadapt_ros.learning import WeightStore
+
+    stored = WeightStore(path).table()
+    if table and stored.get('objects') != table.get('objects'):
+        raise ValueError(f'{path} does not hold the weights learning_node last published')
+    return stored
+
+
+# ---------------------------------------------------------------------- the loop
+def parse_args(argv=None):
+    """Parse the command line of ``coadapt-demo``."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--output', default='out/demo', help='folder for plots and tables')
+    parser.add_argument('--quick', action='store_true',
+                        help='short run: the leaking bottle only, one feedback, no imitation '
+                        'figures')
+    parser.add_argument('--scenarios', nargs='+', choices=sorted(SCENARIOS),
+                        help='scenarios to run (default: all; --quick: leaking_bottle)')
+    parser.add_argument('--feedbacks', type=int, default=None,
+                        help='feedbacks per scenario (default 2; --quick: 1)')
+    parser.add_argument('--real-time-factor', type=float, default=5.0,
+                        help="sim_node's simulated seconds per wall-clock second")
+    parser.add_argument('--kinematics-only', action='store_true',
+                        help='stage 0 only (no ROS)')
     args = parser.parse_args(argv)
-    output = Path(args.output)
-    output.mkdir(parents=True, exist_ok=True)
-    print(f'[demo] kinematics showcase -> {showcase_kinematics(output)}')
+    if args.scenarios is None:
+        args.scenarios = ['leaking_bottle'] if args.quick else list(SCENARIOS)
+    if args.feedbacks is None:
+        args.feedbacks = 1 if args.quick else 2
+    if args.feedbacks < 1:
+        parser.error('--feedbacks must be >= 1')
+    return args
+
+
+def _terminate(signum, frame):
+    """Turn SIGTERM into KeyboardInterrupt, so the nodes are stopped on the way out."""
+    raise KeyboardInterrupt(f'signal {signum}')
+
+
+def run_loop(args, output, progress):
+    """Run stages 0-1 and the loop; return (runs, node exit statuses, last weight table)."""
+    from coadapt_ros.kinematics import ArmKinematics
+    from coadapt_ros.nodes import demo_loop
+    from coadapt_ros.simulated_user import SimulatedUser
+
+    env = demo_loop.ros_environment()
+    os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
+    env['ROS_LOG_DIR'] = str((output / 'logs' / 'ros').resolve())
+    params = demo_loop.node_params(output, args.real_time_factor)
+    runs = []
+    with demo_loop.Loop(output, params, env) as loop:
+        progress(f'started {", ".join(demo_loop.NODE_ORDER)} (ROS_DOMAIN_ID '
+                 f'{env["ROS_DOMAIN_ID"]}, LOCALHOST discovery; logs in {output}/logs)')
+        progress(f'stage 0: kinematics showcase -> {showcase_kinematics(output)}')
+        if not args.quick:
+            from coadapt_ros.plots.imitation import imitation_figures
+            figures = imitation_figures(output)
+            progress(f'stage 1: imitation figures -> {figures["promp"]}, '
+                     f'{figures["tool_paths"]} (held-out RMSE {figures["rmse"]:.4f} rad)')
+        kin = ArmKinematics.baxter_left()
+        specs = scenario_specs(args.scenarios, kin, local_imitation())
+        progress('new situations placed; waiting for the nodes')
+        loop.connect(progress)
+        user = SimulatedUser(seed=0)
+        table = loop.initial_weights()
+        for spec in specs:
+            progress(f'scenario {spec["name"]}: {spec["title"]}')
+            run = loop.scenario(spec, user, kin, DURATION, progress)
+            run.run(args.feedbacks, table)
+            table = demo_loop._json(loop.client.inbox['reward/weights'].last)
+            runs.append(run)
+        statuses = loop.close()
+    progress('nodes stopped (SIGINT): ' + ', '.join(f'{k} {v}' for k, v in statuses.items()))
+    for run in runs:
+        initial_contrast(run, kin)
+    return runs, statuses, table
+
+
+def main(argv=None):
+    """Run the demo; ``--output DIR`` receives every PNG and table; return the exit status."""
+    args = parse_args(argv)
+    progress = Progress()
+    output = prepare_output(args.output)
+    if args.kinematics_only:
+        progress(f'stage 0: kinematics showcase -> {showcase_kinematics(output)}')
+        return 0
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        from coadapt_ros.nodes.demo_loop import DemoError
+        try:
+            runs, statuses, table = run_loop(args, output, progress)
+        except DemoError as error:
+            print(f'[demo] FAILED: {error}', file=sys.stderr, flush=True)
+            return 1
+    except KeyboardInterrupt:
+        print('[demo] interrupted; the nodes were stopped', file=sys.stderr, flush=True)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    return finish(args, output, runs, statuses, table, progress)
+
+
+def finish(args, output, runs, statuses, table, progress):
+    """Check the bag and the weights file, write the figures and the summary; return status."""
+    from coadapt_ros.kinematics import ArmKinematics
+
+    kin = ArmKinematics.baxter_left()
+    failures = [f'{name} exited with status {status}' for name, status in statuses.items()
+                if status not in (0, None)]
+    try:
+        counts = bag_message_counts(output / 'bag')
+        stored = check_weights_file(output / 'weights.yaml', table)
+    except ValueError as error:
+        print(f'[demo] FAILED: {error}', file=sys.stderr, flush=True)
+        return 1
+    progress(f'bag {output / "bag"} read back with rosbags: {sum(counts.values())} messages')
+    for topic, count in counts.items():
+        print(f'    {topic:28s} {count:6d}')
+    for run in runs:
+        for path in scenario_figures(run, kin, output):
+            progress(f'figure {path}')
+    error_png = learning_error_figure(runs, output)
+    if error_png is not None:
+        progress(f'figure {error_png}')
+    rows = [row for run in runs for row in run.stages]
+    learned = [row for row in rows if row['stage'] == 'adapted (learned weights)']
+    feedbacks = sum(1 for row in rows if row.get('error') is not None)
+    notes = [f'Command: `coadapt-demo --output {args.output}'
+             f'{" --quick" if args.quick else ""}`; {feedbacks} feedback(s); wall time '
+             f'{progress.elapsed:.0f} s.',
+             f'Weights persisted in `{output / "weights.yaml"}` (objects: '
+             f'{", ".join(sorted(stored["objects"])) or "none"}); bag `{output / "bag"}` with '
+             f'{sum(counts.values())} messages on {len(counts)} topics.',
+             'manner: decided geometrically (simulated_user.goes_around / goes_above) for the '
+             "user's obstacle kind; min clearance: tool point to the obstacle sphere (adaptation"
+             "_node's report, or the tool path's for rows without one).",
+             'Node exit statuses: ' + ', '.join(f'{k} {v}' for k, v in statuses.items()) + '.']
+    text = summary_markdown(rows, notes)
+    (output / 'summary.md').write_text(text)
+    print(text, flush=True)
+    for row in learned:
+        if not row['follows']:
+            print(f'[demo] WARNING: {row["scenario"]}: in the new situation the learned '
+                  f'adaptation goes {row["manner"]}, the user wants {row["wanted"]}',
+                  file=sys.stderr, flush=True)
+    if failures:
+        print('[demo] FAILED: ' + '; '.join(failures), file=sys.stderr, flush=True)
+        return 1
+    progress(f'done: {output / "summary.md"}')
     return 0
 
 
