@@ -30,7 +30,7 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from coadapt_ros.demonstrations import load_demonstrations
-from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
+from coadapt_ros.kinematics import ArmKinematics, BAXTER_LEFT_JOINTS
 from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.promp import ProMP
 from coadapt_ros.scene import load_scenario
@@ -47,14 +47,22 @@ def rss_mib(pid):
     raise RuntimeError(f'no VmRSS for process {pid}')
 
 
+def jittered(q, kin, rng, lowest=-0.09):
+    """Return ``q`` plus small joint noise with the tool still above ``lowest`` (m)."""
+    while True:
+        candidate = q + rng.normal(0.0, 0.02, 7)
+        if kin.fk(candidate)[2] >= lowest and kin.within_limits(candidate):
+            return candidate
+
+
 def imitations(count, steps, seed=0):
     """Yield (y_D, std) of ``count`` conditioned ProMPs with jittered start and goal."""
     model = ProMP(n_steps=steps).fit(load_demonstrations())
     _, start, goal = load_scenario('leaking_bottle_bowl')
+    kin = ArmKinematics.baxter_left()
     rng = np.random.default_rng(seed)
     for _ in range(count):
-        conditioned = model.condition(start + rng.normal(0.0, 0.02, 7),
-                                      goal + rng.normal(0.0, 0.02, 7))
+        conditioned = model.condition(jittered(start, kin, rng), jittered(goal, kin, rng))
         yield conditioned.mean(), np.sqrt(np.clip(conditioned.variance(), 0.0, None))
 
 
@@ -143,6 +151,8 @@ def run(count, steps, obstacles):
             ('trajectory length T', f'{steps}'),
             ('obstacles', '1 bowl' if obstacles else 'none'),
             ('failures', f'{len(failures)}' + (f' (first: {failures[0]})' if failures else '')),
+            ('failure kinds', ', '.join(sorted({str(f).split(':')[0] for f in failures}))
+             or '-'),
             ('throughput (requests/s)', f'{count / elapsed:.2f}'),
             ('round trip median / p95 (s)',
              f'{np.median(latencies):.3f} / {np.percentile(latencies, 95):.3f}'),
@@ -160,6 +170,7 @@ def main():
     options = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # stop the node on SIGTERM too
     rows = run(options.count, options.steps, not options.no_obstacles)
     print('| adaptation_node benchmark | value |\n|---|---|')
     for name, value in rows:

@@ -24,6 +24,7 @@ import threading
 import time
 
 import numpy as np
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -92,6 +93,10 @@ def check_weight_table(table):
     for manipulated, entry in (table.get('objects') or {}).items():
         kinds = tuple(sorted((entry.get('obstacles') or {}) if isinstance(entry, dict) else ()))
         weights_from_table(table, manipulated, kinds)
+
+
+#: Adaptation modes of :class:`coadapt_ros.adaptation.AdaptationConfig`.
+MODES = ('mpc', 'whole')
 
 
 class _Job:
@@ -185,8 +190,12 @@ class AdaptationNode(ContractNode):
                 'nothing is published', value_range=(1e-4, 600.0))
         declare(self, 'horizon', 11, 'MPC prediction horizon T_p (samples)',
                 value_range=(1, 1000))
-        declare(self, 'mode', 'mpc', 'adaptation mode: "mpc" (receding horizon) or "whole" '
-                '(one SQP over the whole trajectory)', constraints='one of: mpc, whole')
+        mode = declare(self, 'mode', 'mpc', 'adaptation mode: "mpc" (receding horizon) or '
+                       '"whole" (one SQP over the whole trajectory)',
+                       constraints='one of: ' + ', '.join(MODES))
+        if mode not in MODES:
+            raise ValueError(f'parameter mode must be one of {MODES}, got {mode!r}')
+        self.add_on_set_parameters_callback(self._check_new_parameters)
         declare(self, 'execute', False, 'also send verified results to arm/joint_trajectory')
         declare(self, 'fallback_to_imitation', False,
                 'when adaptation fails, publish the imitation instead, but only if it verifies '
@@ -199,6 +208,14 @@ class AdaptationNode(ContractNode):
         self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
                                     'tool point in the left_gripper frame (m), 3 numbers',
                                     read_only=True)
+
+    @staticmethod
+    def _check_new_parameters(params):
+        for param in params:
+            if param.name == 'mode' and param.value not in MODES:
+                return SetParametersResult(successful=False,
+                                           reason=f'mode must be one of {MODES}')
+        return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ inputs
     def _on_obstacles(self, msg):
