@@ -1,5 +1,6 @@
 """feedback_node: validation and resampling of feedback trajectories, kinesthetic capture."""
 
+import json
 import time
 
 from builtin_interfaces.msg import Time
@@ -171,8 +172,14 @@ def test_kinesthetic_capture_trims_the_rest_and_publishes_the_movement(ros):
     times, positions = synthetic_demo(start, goal, np.random.default_rng(1), rate=100.0,
                                       duration=2.0, rest=0.5)
     assert ros.call(client.start, Trigger.Request()).success
+    messages = _joint_states(times, positions)
+    broken = _joint_states(times[100:101], positions[100:101])[0]
+    broken.position[2] = float('nan')
+    gripper_only = conversions.joint_state_msg([0.02], ['left_gripper'])
     with BackgroundSpin(ros):
-        publish_at_rate(client.joint_states, _joint_states(times, positions), rate=400.0)
+        for chunk in (messages[:100], [broken, gripper_only], messages[100:]):
+            publish_at_rate(client.joint_states, chunk, rate=200.0)
+            time.sleep(0.1)  # let the node drain its queue (depth 10) on a loaded machine
         time.sleep(0.3)
         future = client.stop.call_async(Trigger.Request())
         deadline = time.monotonic() + 5.0
@@ -180,6 +187,7 @@ def test_kinesthetic_capture_trims_the_rest_and_publishes_the_movement(ros):
             time.sleep(0.01)
     reply = future.result()
     assert reply.success, reply.message
+    assert json.loads(reply.message)['invalid_ignored'] == 1  # the NaN one; not the gripper's
     assert ros.spin_until(lambda: len(client.accepted))
     out_times, out = positions_of(client.accepted.last)
     assert out.shape == (200, 7)

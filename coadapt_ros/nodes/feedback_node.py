@@ -68,6 +68,34 @@ def check_limits(kin, positions, tolerance):
         raise ValueError(f'point {point} is outside the joint limits at {", ".join(joints)}')
 
 
+class _Capture:
+    """joint_states samples recorded between feedback/start and feedback/stop (bounded)."""
+
+    def __init__(self, max_samples):
+        self.samples = []        # (time, positions (7,))
+        self.max_samples = int(max_samples)
+        self.invalid = 0
+        self.dropped = 0
+
+    def add(self, stamp, q):
+        """Keep one sample; return False (and count it) once the capture is full."""
+        if len(self.samples) >= self.max_samples:
+            self.dropped += 1
+            return self.dropped > 1  # False only the first time: one report
+        self.samples.append((stamp, q))
+        return True
+
+    def add_invalid(self):
+        """Count an unusable message; return True for the first one."""
+        self.invalid += 1
+        return self.invalid == 1
+
+    def notes(self):
+        """Return what was ignored, for the stop service's answer."""
+        return dict(samples=len(self.samples), invalid_ignored=self.invalid,
+                    dropped_when_full=self.dropped)
+
+
 class FeedbackNode(ContractNode):
     """Validate, trim and resample user feedback; publish it on ``feedback/accepted``."""
 
@@ -76,7 +104,7 @@ class FeedbackNode(ContractNode):
         self._declare_parameters()
         self._kin = ArmKinematics.baxter_left()
         self._lock = threading.Lock()
-        self._recording = None   # list of (time, positions) while capturing, else None
+        self._capture = None     # the _Capture between feedback/start and feedback/stop
         self._accepted_pub = self.publisher(JointTrajectory, 'feedback/accepted')
         self._status_pub = self.publisher(String, 'feedback/status')
         self.subscription(JointTrajectory, 'feedback/trajectory', self._on_trajectory)
@@ -134,27 +162,28 @@ class FeedbackNode(ContractNode):
 
     # ------------------------------------------------------------------ kinesthetic capture
     def _on_joint_state(self, msg):
-        with self._lock:
-            if self._recording is None:
-                return
-            if len(self._recording) >= self.get_parameter('max_capture_samples').value:
-                return
+        capture = self._capture
+        if capture is None:
+            return
+        if not all(name in msg.name for name in self._kin.joint_names):
+            return  # e.g. separate gripper or head states on the same topic: not ours
         try:
             q = conversions.joint_state_positions(msg, self._kin.joint_names)
         except ValueError as error:
-            self._reject(f'joint_states: {error}')
+            if capture.add_invalid():  # say it once per capture, not at 100 Hz
+                self._reject(f'joint_states: {error} (ignored while capturing)')
             return
         stamp = conversions.duration_to_seconds(msg.header.stamp)
         if stamp == 0.0:  # unstamped: the time it arrived
             stamp = self.get_clock().now().nanoseconds * 1e-9
-        with self._lock:
-            if self._recording is not None:
-                self._recording.append((stamp, q))
+        if not capture.add(stamp, q):
+            self._reject('capture is full (max_capture_samples); later joint_states are '
+                         'dropped until feedback/stop')
 
     def _on_start(self, request, response):
         with self._lock:
-            restarted = self._recording is not None
-            self._recording = []
+            restarted = self._capture is not None
+            self._capture = _Capture(self.get_parameter('max_capture_samples').value)
         response.success = True
         response.message = 'recording joint_states' + (' (restarted)' if restarted else '')
         self._status_pub.publish(conversions.status_msg('recording'))
@@ -162,11 +191,12 @@ class FeedbackNode(ContractNode):
 
     def _on_stop(self, request, response):
         with self._lock:
-            samples, self._recording = self._recording, None
+            capture, self._capture = self._capture, None
         try:
-            if samples is None:
+            if capture is None:
                 raise ValueError('not recording: call feedback/start first')
-            report = self._accept(*self._captured(samples), 'kinesthetic capture')
+            report = self._accept(*self._captured(capture.samples), 'kinesthetic capture')
+            report.update(capture.notes())
             response.success, response.message = True, conversions.to_json(report)
         except ValueError as error:
             response.success = False
