@@ -75,6 +75,7 @@ class Pipeline:
         self.adapt_calls = 0
         self.adapt_seconds = 0.0
         self.statuses = {}
+        self.last_status = None
 
     def situation(self, scene, start, goal):
         """Return the :class:`Situation` of a scene and task."""
@@ -94,6 +95,7 @@ class Pipeline:
         self.adapt_calls += 1
         status = getattr(result, 'status', 'trajectory')
         self.statuses[status] = self.statuses.get(status, 0) + 1
+        self.last_status = status
         return np.array(getattr(result, 'trajectory', result), dtype=float)
 
     def adapt(self, situation, weights):
@@ -232,22 +234,35 @@ def evaluate(pipeline, user, situations, weights_of, reference):
 # --------------------------------------------------------------------------- experiments
 def learning_curve(pipeline, user, situation, rule, iterations, folder):
     """Return e(0..iterations) under one fixed feedback (the paper's Fig. 5b)."""
-    store = WeightStore(Path(folder) / f'curve_{rule}.yaml')
+    store = WeightStore(Path(folder) / f'curve_{rule}_T{len(situation.y_D)}.yaml')
     learner = CoactiveLearner(store, rule=rule)
     y = pipeline.adapt(situation, learner.weights_for(situation.scene))
     answer = user.feedback(y, situation.y_D, situation.var_D, situation.scene, pipeline.kin)
     if answer.trajectory is None:
         raise RuntimeError('the user is satisfied with the initial adaptation: no curve')
     fixed = answer.trajectory
-    errors = []
+    errors, clipped, largest, stopped = [], [], [], None
     for i in range(iterations + 1):
         errors.append(learning.learning_error(fixed, y))
         if i == iterations:
             break
-        learner.update(y, fixed, situation.y_D, situation.var_D, situation.scene, pipeline.kin)
+        try:
+            _, report = learner.update(y, fixed, situation.y_D, situation.var_D,
+                                       situation.scene, pipeline.kin)
+        except ValueError as error:  # the adaptation failed (e.g. missed the goal)
+            stopped = {'iteration': i, 'reason': str(error),
+                       'adaptation_status': pipeline.last_status}
+            break
+        kinds = report.obstacle_kinds
+        width = (report.new_weights.upper_bounds(kinds)
+                 - report.new_weights.lower_bounds(kinds))
+        change = report.new_weights.vector(kinds) - report.old_weights.vector(kinds)
+        clipped.append(report.clipped)
+        largest.append(float(np.max(np.abs(change) / width)))
         y = pipeline.adapt(situation, learner.weights_for(situation.scene))
     return {'errors': errors, 'ratio': errors[-1] / errors[0] if errors[0] > 0 else 0.0,
-            'feedback': fixed}
+            'feedback': fixed, 'clipped': clipped, 'largest_step': largest,
+            'stopped': stopped}
 
 
 def train(pipeline, user, situations, rule, folder, name):
@@ -266,15 +281,21 @@ def train(pipeline, user, situations, rule, folder, name):
     log, first = [], {}
     for index, situation in enumerate(situations):
         y = pipeline.adapt(situation, learner.weights_for(situation.scene))
-        answer = user.feedback(y, situation.y_D, situation.var_D, situation.scene,
-                               pipeline.kin)
-        if index == 0:
-            first = {'adapted': y, 'feedback': answer.trajectory}
-        if answer.trajectory is None:
-            log.append({'feedback': False, 'regret': answer.optimal_gain})
+        status = pipeline.last_status
+        try:
+            answer = user.feedback(y, situation.y_D, situation.var_D, situation.scene,
+                                   pipeline.kin)
+            if index == 0:
+                first = {'adapted': y, 'feedback': answer.trajectory}
+            if answer.trajectory is None:
+                log.append({'feedback': False, 'regret': answer.optimal_gain})
+                continue
+            _, report = learner.update(y, answer.trajectory, situation.y_D, situation.var_D,
+                                       situation.scene, pipeline.kin)
+        except ValueError as error:  # no feedback possible, or the adaptation missed the goal
+            first = first or {'adapted': y, 'feedback': None}
+            log.append({'feedback': False, 'failed': str(error), 'adaptation_status': status})
             continue
-        _, report = learner.update(y, answer.trajectory, situation.y_D, situation.var_D,
-                                   situation.scene, pipeline.kin)
         log.append({'feedback': True, 'regret': answer.optimal_gain, 'error': report.error,
                     'alpha': report.alpha, 'clipped': report.clipped,
                     'blend': answer.blend, 'informativeness': answer.informativeness})
@@ -375,11 +396,19 @@ def summary_markdown(results, command):
     lines = ['# Rewards learning experiments', '', f'Command: `{command}`', '']
     curve = results['learning_curve']
     lines += ['## Learning curve under a fixed feedback (leaking bottle, Fig. 5b)', '',
-              '| rule | e(0) | e(1) | e(3) | e(10) | e(10)/e(0) |', '|---|---|---|---|---|---|']
-    for rule, data in curve.items():
-        e = data['errors']
-        lines.append(f'| {rule} | {e[0]:.4f} | {e[1]:.4f} | {e[min(3, len(e) - 1)]:.4f} | '
-                     f'{e[-1]:.4f} | {data["ratio"]:.3f} |')
+              "largest step: the largest weight change of one update, as a share of that "
+              "weight's box width; clipped: components the projection onto C changed.", '',
+              '| rule | T | e(0) | e(1) | e(3) | e(last) | e(last)/e(0) | largest step | '
+              'clipped (first update) |', '|---|---|---|---|---|---|---|---|---|']
+    for data in curve.values():
+        e = data['errors'] + [float('nan')] * 2
+        steps = data['largest_step'] or [float('nan')]
+        stopped = (f' (stopped at i = {data["stopped"]["iteration"]}: the adaptation '
+                   f'{data["stopped"]["adaptation_status"]})' if data['stopped'] else '')
+        lines.append(f'| {data["rule"]} | {data["T"]} | {e[0]:.4f} | {e[1]:.4f} | '
+                     f'{e[min(3, len(data["errors"]) - 1)]:.4f} | '
+                     f'{data["errors"][-1]:.4f}{stopped} | {data["ratio"]:.3f} | '
+                     f'{max(steps):.0%} | {(data["clipped"] or ["-"])[0]} |')
     lines += ['', '## Held-out situations', '',
               'success = verified collision-free and in the user\'s manner; regret normalised '
               'by the initial weights\' regret; cos over all weights / obstacle weights only.',
@@ -422,8 +451,14 @@ def _jsonable(value):
     return value
 
 
-def run(args, pipeline=None, progress=print):
-    """Run all experiments with parsed ``args``; return the results dict."""
+def run(args, pipeline=None, progress=print, stress=None):
+    """Run all experiments with parsed ``args``; return the results dict.
+
+    ``pipeline`` defaults to the ProMP on the shipped demonstrations and the MPC adaptation;
+    ``stress`` (the same at ``args.stress_steps`` samples, built by default when that is > 0)
+    repeats the learning curve at a higher sampling rate, where the features, sums over the
+    samples, are larger and the paper's step is worse conditioned.
+    """
     from coadapt_ros.kinematics import ArmKinematics
 
     began = time.perf_counter()
@@ -431,6 +466,8 @@ def run(args, pipeline=None, progress=print):
     output.mkdir(parents=True, exist_ok=True)
     if pipeline is None:
         pipeline = Pipeline(ArmKinematics.baxter_left(), promp_imitation())
+        if args.stress_steps:
+            stress = Pipeline(pipeline.kin, promp_imitation(args.stress_steps))
     user = simulated_user.SimulatedUser(alpha=args.alpha, noise=args.noise, seed=args.seed,
                                         adapter=pipeline.solve)
     rng = np.random.default_rng(args.seed)
@@ -439,16 +476,26 @@ def run(args, pipeline=None, progress=print):
     with tempfile.TemporaryDirectory(prefix='coadapt_experiments_') as folder:
         from coadapt_ros.scene import load_scenario
         scene, start, goal = load_scenario(EXPERIMENTS['leaking_bottle']['scenario'])
-        base = pipeline.situation(scene, start, goal)
         curves = {}
-        for rule in learning.LEARNING_RULES:
-            progress(f'learning curve ({rule} rule, {args.iterations} iterations)')
-            curve = learning_curve(pipeline, user, base, rule, args.iterations, folder)
-            curves[rule] = curve['errors']
-            results['learning_curve'][rule] = {'errors': curve['errors'],
-                                               'ratio': curve['ratio']}
-            progress(f'  e(0) = {curve["errors"][0]:.4f}, e({args.iterations}) = '
-                     f'{curve["errors"][-1]:.4f}, ratio {curve["ratio"]:.3f}')
+        for pipe in [pipeline] + ([stress] if stress else []):
+            situation = pipe.situation(scene, start, goal)
+            steps = len(situation.y_D)
+            for rule in learning.LEARNING_RULES:
+                progress(f'learning curve ({rule} rule, T = {steps}, {args.iterations} '
+                         'iterations)')
+                curve = learning_curve(pipe, user, situation, rule, args.iterations, folder)
+                key = f'{rule}, T = {steps}'
+                curves[key] = curve['errors']
+                results['learning_curve'][key] = {
+                    'rule': rule, 'T': steps, 'errors': curve['errors'],
+                    'ratio': curve['ratio'], 'clipped': curve['clipped'],
+                    'largest_step': curve['largest_step'], 'stopped': curve['stopped']}
+                if curve['stopped']:
+                    progress(f'  stopped at iteration {curve["stopped"]["iteration"]}: '
+                             f'{curve["stopped"]["reason"]}')
+                progress(f'  e(0) = {curve["errors"][0]:.4f}, e({args.iterations}) = '
+                         f'{curve["errors"][-1]:.4f}, ratio {curve["ratio"]:.3f}, largest '
+                         f'step {max(curve["largest_step"]):.0%} of the box')
         from coadapt_ros.plots import learning as plots
         plots.plot_learning_curve(curves, output / 'learning_curve.png')
         for name in EXPERIMENTS:
@@ -456,9 +503,13 @@ def run(args, pipeline=None, progress=print):
                                                progress)
             results['contexts'][name] = result
             write_figures(pipeline, name, trajectories, output, args.figure_rule)
-    results['adapt_calls'] = pipeline.adapt_calls
-    results['adapt_seconds'] = pipeline.adapt_seconds
-    results['adapt_statuses'] = dict(pipeline.statuses)
+    pipes = [pipeline] + ([stress] if stress else [])
+    results['adapt_calls'] = sum(p.adapt_calls for p in pipes)
+    results['adapt_seconds'] = sum(p.adapt_seconds for p in pipes)
+    results['adapt_statuses'] = {}
+    for pipe in pipes:
+        for status, count in pipe.statuses.items():
+            results['adapt_statuses'][status] = results['adapt_statuses'].get(status, 0) + count
     results['seconds'] = time.perf_counter() - began
     command = 'coadapt-experiments ' + ' '.join(args.argv)
     (output / 'summary.md').write_text(summary_markdown(results, command.strip()))
@@ -482,6 +533,9 @@ def parse_args(argv=None):
                         help='informativeness of the simulated user')
     parser.add_argument('--noise', type=float, default=0.0,
                         help='amplitude (rad) of the simulated user\'s feedback noise')
+    parser.add_argument('--stress-steps', type=int, default=600,
+                        help='samples T of the extra learning curve at a higher sampling rate '
+                             '(0: skip it)')
     parser.add_argument('--figure-rule', default='paper', choices=learning.LEARNING_RULES,
                         help='learning rule whose trajectories the figures show')
     parser.add_argument('--quick', action='store_true',

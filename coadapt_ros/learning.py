@@ -22,16 +22,19 @@ weights ``w_O`` per (manipulated kind, obstacle kind) and the rest (``w_D``, ``w
 ``alpha`` schedule; a key that was never updated uses the paper's initial weights.
 
 The optional ``rule='normalized'`` (off by default; ``'paper'`` reproduces the paper) is for
-features of very different scales, where one paper step can slam weights to the box::
+features of very different scales. The features are sums over the T samples of terms in rad^2,
+m and m^2, so the size of one paper step depends on the units and on the sampling rate (the
+same movement recorded at 5x the rate gives 5x the step), and one step can slam weights to the
+box. The normalised rule measures each feature difference in units of its own largest allowed
+step ``s_j = eta * (u_j - l_j)`` (a fraction of weight j's box width) and saturates it softly::
 
-    dw_j = alpha * eta * (u_j - l_j) * (phi_j(ybar) - phi_j(y))
-                                     / (|phi_j(ybar)| + |phi_j(y)| + eps)
+    dw_j = alpha * s_j * tanh((phi_j(ybar) - phi_j(y)) / s_j)
 
-The fraction is in [-1, 1], so one step moves weight ``j`` by at most ``alpha * eta`` of its box
-width ``u_j - l_j``, whatever the feature's units. It is a positive diagonal rescaling of the
-paper's step, so each weight still moves in the sign of its feature difference and
+For differences small against ``s_j`` this is the paper's step (tanh x ~ x); large ones are
+capped at ``alpha * s_j``, so no single feedback moves a weight by more than ``eta`` of its box
+whatever the feature's scale. Each weight still moves in the sign of its feature difference, so
 ``dw . (phi(ybar) - phi(y)) >= 0``: before the projection, the updated weights rank the feedback
-higher than the robot's trajectory by at least as much as before.
+higher than the robot's trajectory by at least as much as before (the co-active direction).
 """
 
 import dataclasses
@@ -183,7 +186,7 @@ def prepare_feedback(feedback, adapted, times=None, tolerance=0.05):
 
 
 def coactive_step(weights, phi_feedback, phi_adapted, base_alpha, obstacle_alpha,
-                  rule='paper', eta=0.25, eps=1e-9):
+                  rule='paper', eta=0.25):
     """Return the weights after one Algorithm 1 step, before the projection onto C.
 
     Parameters
@@ -200,8 +203,6 @@ def coactive_step(weights, phi_feedback, phi_adapted, base_alpha, obstacle_alpha
         The paper's step, or the per-feature normalised step of the module docstring.
     eta : float
         Largest step of the normalised rule, as a fraction of each weight's box width.
-    eps : float
-        Keeps the normalised rule finite when a feature is zero on both trajectories.
 
     Returns
     -------
@@ -225,7 +226,8 @@ def coactive_step(weights, phi_feedback, phi_adapted, base_alpha, obstacle_alpha
     step = good - bad
     if rule == 'normalized':
         width = weights.upper_bounds(kinds) - weights.lower_bounds(kinds)
-        step = eta * width * step / (np.abs(good) + np.abs(bad) + eps)
+        scale = eta * width
+        step = scale * np.tanh(step / scale)
     return type(weights).from_vector(w + alpha * step, kinds)
 
 

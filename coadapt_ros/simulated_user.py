@@ -10,9 +10,9 @@ returns an improvement ``ybar`` that is *alpha-informative*::
 where ``y*`` is the adaptation under ``w*`` (the best trajectory the user can think of) and
 ``phi`` is :func:`coadapt_ros.rewards.features`. ``ybar`` is ``y`` blended towards ``y*`` in
 joint space, ``ybar = y + beta (y* - y)``, optionally plus smooth noise that vanishes at both
-ends (a person never repeats a movement exactly); the smallest ``beta`` of a grid that is both
-alpha-informative and verified collision-free (exact forward kinematics against every obstacle
-sphere) is used.
+ends (a person never repeats a movement exactly); the smallest ``beta`` of a grid that is
+alpha-informative, verified collision-free (exact forward kinematics against every obstacle
+sphere and the table) and, when ``y*`` follows the user's manner, follows it too, is used.
 
 The two contexts of the paper's experiments (Section V) are built in:
 
@@ -168,8 +168,8 @@ class UserContext:
 
 
 #: True deviation weights [distance, dev_x, dev_y, dev_z] of the paper's two users.
-AROUND_BOWL = (0.0, -40.0, 0.0, -20.0)
-ABOVE_DUCK = (0.0, 0.0, 0.0, 40.0)
+AROUND_BOWL = (0.0, -60.0, 0.0, -10.0)
+ABOVE_DUCK = (0.0, -20.0, 0.0, 60.0)
 
 
 def paper_contexts(scale=1.0):
@@ -191,10 +191,14 @@ def paper_contexts(scale=1.0):
     With :func:`coadapt_ros.rewards.features` a deviation weight ``w_dev`` rewards the tool
     moving away from the imitation along ``w_dev`` near the obstacle. The bottle user wants the
     tool to move sideways towards the robot (-x; the transfers run along y, and the arm has
-    room on that side) and down near a bowl: down makes rising over the bowl cost, sideways
-    makes passing beside it pay. The knife user wants it to move up near the duck. The other
-    weights are the paper's initial ones (w_D = 30, w_C = 10, w_B = w_S = 0), so the users
-    differ from the robot's initial belief only in the response to the obstacle.
+    room on that side) and a little down near a bowl: sideways makes passing beside it pay,
+    down makes rising over it cost. The knife user wants it to move up near the duck, and a
+    little towards the robot, which keeps the lift above the duck when the duck stands on the
+    robot's side of the path (up alone then lets the adaptation swing around it). The values
+    were chosen so that the adaptation under them, ``y*``, follows the manner in every one of a
+    grid of obstacle positions (+-5 cm, +-3 cm) of the shipped scenarios. The other weights are
+    the paper's initial ones (w_D = 30, w_C = 10, w_B = w_S = 0), so the users differ from the
+    robot's initial belief only in the response to the obstacle.
     """
     base = rewards.RewardWeights.initial()
     bottle = dataclasses.replace(base, obstacle={'bowl': scale * np.array(AROUND_BOWL)})
@@ -261,10 +265,14 @@ class SimulatedUser:
         Seed of the noise.
     satisfied_below : float
         The user gives no feedback when ``f*(y*) - f*(y)`` is at most this.
+    show_manner : bool
+        Only give feedback that itself follows the user's manner (when ``y*`` does): a person
+        who wants the bottle around the bowl does not demonstrate a path over it.
     """
 
     def __init__(self, contexts=None, alpha=0.5, noise=0.0, adapter=None,
-                 blends=(0.5, 0.6, 0.7, 0.8, 0.9), seed=None, satisfied_below=1e-6):
+                 blends=(0.5, 0.6, 0.7, 0.8, 0.9), seed=None, satisfied_below=1e-6,
+                 show_manner=True):
         if not 0.0 < alpha <= 1.0:
             raise ValueError(f'alpha must be in (0, 1], got {alpha!r}')
         if not np.isfinite(noise) or noise < 0:
@@ -275,6 +283,7 @@ class SimulatedUser:
         self.adapter = adapter if adapter is not None else default_adapter
         self.blends = tuple(sorted(float(b) for b in blends if 0.0 < b < 1.0)) + (1.0,)
         self.satisfied_below = float(satisfied_below)
+        self.show_manner = bool(show_manner)
         self._rng = np.random.default_rng(seed)
 
     def context(self, scene):
@@ -347,6 +356,7 @@ class SimulatedUser:
         if regret <= self.satisfied_below:
             return UserFeedback(None, y_star, 0.0, 0.0, float(regret), False)
         noise = self._noise(y.shape) if self.noise > 0 else None
+        manner = self.show_manner and self.follows_manner(y_star, scene, kin)
         for with_noise in ((True, False) if noise is not None else (False,)):
             for beta in self.blends:
                 candidate = y + beta * (y_star - y)
@@ -354,7 +364,8 @@ class SimulatedUser:
                     candidate = candidate + noise
                 gain = score(candidate) - f_y
                 if (gain >= self.alpha * regret
-                        and is_collision_free(candidate, scene, kin)):
+                        and is_collision_free(candidate, scene, kin)
+                        and (not manner or self.follows_manner(candidate, scene, kin))):
                     return UserFeedback(candidate, y_star, beta, float(gain), float(regret),
                                         with_noise)
         raise ValueError('the simulated user found no collision-free alpha-informative '

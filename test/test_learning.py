@@ -105,7 +105,7 @@ def test_normalized_step_is_bounded_and_still_ranks_the_feedback_higher():
     rng = np.random.default_rng(3)
     kinds = ('bowl',)
     w = _weights(kinds)
-    lows, highs = w.lower_bounds(kinds), w.upper_bounds(kinds)
+    width = w.upper_bounds(kinds) - w.lower_bounds(kinds)
     for _ in range(20):
         scale = 10.0 ** rng.uniform(-4, 4, size=rewards.RewardWeights.size(kinds))
         good = rewards.RewardWeights.from_vector(rng.normal(size=scale.size) * scale, kinds)
@@ -113,10 +113,27 @@ def test_normalized_step_is_bounded_and_still_ranks_the_feedback_higher():
         new = learning.coactive_step(w, good, bad, 0.7, {'bowl': 0.7}, rule='normalized',
                                      eta=0.2)
         change = new.vector(kinds) - w.vector(kinds)
-        assert np.all(np.abs(change) <= 0.7 * 0.2 * (highs - lows) + 1e-12)
+        assert np.all(np.abs(change) <= 0.7 * 0.2 * width + 1e-12)
         difference = good.vector(kinds) - bad.vector(kinds)
         assert change @ difference >= 0.0
         assert np.all(np.sign(change) == np.sign(difference))
+
+
+def test_normalized_step_equals_the_paper_step_for_small_differences():
+    kinds = ('bowl',)
+    w = _weights(kinds)
+    tiny = rewards.RewardWeights.from_vector(np.linspace(-0.01, 0.01, 14), kinds)
+    zero = rewards.RewardWeights.zeros(kinds)
+    paper = learning.coactive_step(w, tiny, zero, 0.5, {'bowl': 0.5})
+    normed = learning.coactive_step(w, tiny, zero, 0.5, {'bowl': 0.5}, rule='normalized')
+    np.testing.assert_allclose(normed.vector(kinds), paper.vector(kinds), atol=1e-8)
+    # Five times the sampling rate: the paper's step grows five-fold, the normalised one
+    # stays within a quarter of the box.
+    big = rewards.RewardWeights.from_vector(np.full(14, 400.0), kinds)
+    slammed = learning.coactive_step(w, big, zero, 1.0, {'bowl': 1.0}).project()
+    capped = learning.coactive_step(w, big, zero, 1.0, {'bowl': 1.0}, rule='normalized')
+    assert np.all(slammed.vector(kinds) == w.upper_bounds(kinds))
+    assert np.all(capped.vector(kinds) < w.upper_bounds(kinds))
 
 
 # --------------------------------------------------------------------------- the learner
@@ -183,17 +200,17 @@ def test_rejected_feedback_changes_nothing(tmp_path, kin, task):
     assert report.error == pytest.approx(learning.learning_error(feedback, adapted), rel=1e-2)
 
 
-def test_normalized_rule_moves_the_small_deviation_features(tmp_path, kin, task):
+def test_normalized_rule_through_the_learner(tmp_path, kin, task):
     scene, y_D, var_D, adapted, feedback = task
-    paper = CoactiveLearner(WeightStore(tmp_path / 'p.yaml'))
-    normed = CoactiveLearner(WeightStore(tmp_path / 'n.yaml'), rule='normalized', eta=0.25)
-    w_p, _ = paper.update(adapted, feedback, y_D, var_D, scene, kin)
+    normed = CoactiveLearner(WeightStore(tmp_path / 'n.yaml'), rule='normalized', eta=0.01)
     w_n, report = normed.update(adapted, feedback, y_D, var_D, scene, kin)
     assert report.rule == 'normalized'
-    dev_p = np.abs(w_p.obstacle['bowl'][1:]).max()
-    dev_n = np.abs(w_n.obstacle['bowl'][1:]).max()
-    assert dev_n > 10 * dev_p
-    assert dev_n <= 0.25 * 200 + 1e-9
+    change = w_n.vector(('bowl',)) - report.old_weights.vector(('bowl',))
+    width = w_n.upper_bounds(('bowl',)) - w_n.lower_bounds(('bowl',))
+    assert np.all(np.abs(change) <= 0.01 * width + 1e-12)
+    assert change @ report.feature_difference.vector(('bowl',)) > 0
+    with pytest.raises(ValueError, match='eta'):
+        CoactiveLearner(normed.store, rule='normalized', eta=0.0)
 
 
 # --------------------------------------------------------------------------- the store

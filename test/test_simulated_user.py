@@ -133,3 +133,34 @@ def test_true_reward_is_the_rewards_dot_product(kin, knife_task):
     assert user.true_reward(lifted, y_D, var_D, scene, kin) == pytest.approx(expected)
     assert user.follows_manner(lifted, scene, kin)
     assert not user.follows_manner(y_D, scene, kin)
+
+
+# --------------------------------------------------------------------------- integration
+def test_a_few_feedbacks_teach_the_bottle_to_go_around_the_bowl(tmp_path, kin):
+    """Imitation (ProMP), adaptation (MPC), simulated user and learner in one short loop."""
+    from coadapt_ros.experiments import Pipeline, promp_imitation
+    from coadapt_ros.learning import CoactiveLearner, WeightStore
+
+    scene, start, goal = load_scenario('leaking_bottle_bowl')
+    pipeline = Pipeline(kin, promp_imitation())
+    situation = pipeline.situation(scene, start, goal)
+    y_D, var_D = situation.y_D, situation.var_D
+    user = SimulatedUser(adapter=pipeline.solve)
+    learner = CoactiveLearner(WeightStore(tmp_path / 'weights.yaml'))
+    y = first = pipeline.adapt(situation, learner.weights_for(scene))
+    assert simulated_user.clearance(kin.fk(y_D), scene) < 0  # the imitation collides
+    assert pipeline.verified(y, situation)
+    assert simulated_user.follows_manner(kin.fk(y), scene, 'above')  # initial: over the bowl
+    for feedbacks in range(1, 4):
+        answer = user.feedback(y, y_D, var_D, scene, kin)
+        assert answer.trajectory is not None and answer.informativeness >= user.alpha
+        assert user.follows_manner(answer.trajectory, scene, kin)  # feedback shows the manner
+        learned, report = learner.update(y, answer.trajectory, y_D, var_D, scene, kin)
+        assert learned.in_box() and report.alpha['bowl'] == pytest.approx(feedbacks ** -0.5)
+        y = pipeline.adapt(situation, learned)
+        assert pipeline.verified(y, situation)
+        if user.follows_manner(y, scene, kin):
+            break
+    assert user.follows_manner(y, scene, kin), 'still not around the bowl after 3 feedbacks'
+    assert (user.true_reward(y, y_D, var_D, scene, kin)
+            > user.true_reward(first, y_D, var_D, scene, kin))
