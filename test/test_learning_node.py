@@ -254,6 +254,13 @@ def _first_update(ros, proc, pub, msg, timeout=20.0):
     return False
 
 
+def test_a_bad_rule_stops_the_entry_point_with_a_clear_error(ros_domain_id, tmp_path):
+    with NodeProcess('learning_node', params={'weights_file': str(tmp_path / 'w.yaml'),
+                                              'rule': 'bogus'}) as proc:
+        assert proc.wait(timeout=30.0) == 2
+        assert 'cannot start' in proc.log() and 'bogus' in proc.log()
+
+
 def test_kill_9_while_writing_then_restart_reloads_the_last_complete_weights(ros, tmp_path):
     path = tmp_path / 'w.yaml'
     config = share_path('config', 'learning_node.yaml')

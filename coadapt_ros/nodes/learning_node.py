@@ -30,7 +30,7 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from coadapt_ros.kinematics import ArmKinematics
-from coadapt_ros.learning import CoactiveLearner, WeightStore
+from coadapt_ros.learning import CoactiveLearner, LEARNING_RULES, WeightStore
 from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.scene import Scene, Table
@@ -87,7 +87,10 @@ class LearningNode(ContractNode):
         self._rule = declare(self, 'rule', 'paper',
                              'learning rule: "paper" (Algorithm 1) or "normalized" '
                              '(per-feature normalised step)', read_only=True,
-                             constraints='one of: paper, normalized')
+                             constraints='one of: ' + ', '.join(LEARNING_RULES))
+        if self._rule not in LEARNING_RULES:
+            raise ValueError(f'parameter rule must be one of {LEARNING_RULES}, '
+                             f'got {self._rule!r}')
         self._tolerance = declare(self, 'endpoint_tolerance', 0.05,
                                   'largest start/goal difference (rad) between a feedback and '
                                   'the adapted trajectory it corrects',
@@ -137,6 +140,9 @@ class LearningNode(ContractNode):
             _, report = self._learner.update(**inputs, kin=self._kin)
         except ValueError as error:
             self._report('rejected', f'feedback/accepted: {error}')
+            return
+        except OSError as error:  # the store keeps its old state when a write fails
+            self._report('error', f'cannot save the weights to {self._path}: {error}')
             return
         self._publish_weights(self._store)
         self._error_pub.publish(Float64(data=report.error))
