@@ -228,9 +228,9 @@ def scenario_figures(run, kin, output):
             trajectories = {**trajectories, 'adapted (learned weights)': trajectories[learned[-1]]}
         paths = {('feedback' if k == 'feedback 1' else k): kin.fk(trajectories[k])
                  for k in order if k in trajectories}
-        written.append(plots.plot_tool_paths(paths, data['scene'],
-                                             output / f'{run.name}_{situation}_paths.png',
-                                             f'{title}: {caption}'))
+        written.append(tool_path_figure(paths, data['scene'],
+                                        output / f'{run.name}_{situation}_paths.png',
+                                        f'{title}: {caption}'))
         joints = {('feedback' if k == 'feedback 1' else k): trajectories[k]
                   for k in order[1:] if k in trajectories}
         written.append(plots.plot_joint_trajectories(
@@ -243,6 +243,78 @@ def scenario_figures(run, kin, output):
                                         f'{title}: sim_node snapshots (blue: executed tool '
                                         'path)'))
     return written
+
+
+def tool_path_figure(paths, scene, path, title):
+    """Plot tool paths in 3D, from above (x-y) and from the side (y-z), with the obstacles.
+
+    The top view decides "around" (the path never enters an obstacle's footprint disc) and the
+    side view "above" at a glance; the spheres are the safety zones of radius d_k.
+
+    Parameters
+    ----------
+    paths : dict
+        Label -> tool points (T, 3) (m).
+    scene : Scene
+    path : str or Path
+        PNG to write.
+    title : str
+
+    Returns
+    -------
+    Path
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+    from matplotlib.ticker import MaxNLocator
+
+    from coadapt_ros.plots.learning import STYLES
+
+    fig = plt.figure(figsize=(15.0, 4.8))
+    ax3 = fig.add_subplot(1, 3, 1, projection='3d')
+    top = fig.add_subplot(1, 3, 2)
+    side = fig.add_subplot(1, 3, 3)
+    for label, tool in paths.items():
+        style = STYLES.get(label, {})
+        ax3.plot(*np.asarray(tool).T, label=label, **style)
+        top.plot(tool[:, 1], tool[:, 0], label=label, **style)
+        side.plot(tool[:, 1], tool[:, 2], label=label, **style)
+    u, v = np.mgrid[0:2 * np.pi:24j, 0:np.pi:12j]
+    for obstacle in scene.obstacles:
+        c, r = obstacle.center, obstacle.radius
+        ax3.plot_surface(c[0] + r * np.cos(u) * np.sin(v), c[1] + r * np.sin(u) * np.sin(v),
+                         c[2] + r * np.cos(v), color='tab:orange', alpha=0.25, linewidth=0)
+        top.add_patch(Circle((c[1], c[0]), r, color='tab:orange', alpha=0.3))
+        side.add_patch(Circle((c[1], c[2]), r, color='tab:orange', alpha=0.3))
+        for ax, xy in ((top, (c[1], c[0])), (side, (c[1], c[2]))):
+            ax.annotate(obstacle.kind, xy, ha='center', va='center', fontsize=9)
+    every = np.vstack(list(paths.values()) + [o.center for o in scene.obstacles])
+    low, high = every.min(axis=0) - 0.08, every.max(axis=0) + 0.08
+    xx, yy = np.meshgrid([low[0], high[0]], [low[1], high[1]])
+    table = scene.table.surface_height
+    ax3.plot_surface(xx, yy, np.full_like(xx, table), color='tan', alpha=0.3)
+    low[2] = min(low[2], table - 0.02)
+    ax3.set_box_aspect(high - low)
+    ax3.set(xlim=(low[0], high[0]), ylim=(low[1], high[1]), zlim=(low[2], high[2]),
+            xlabel='x (m)', ylabel='y (m)', zlabel='z (m)', title='3D')
+    ax3.view_init(elev=28, azim=-120)
+    for axis in (ax3.xaxis, ax3.yaxis, ax3.zaxis):
+        axis.set_major_locator(MaxNLocator(4))
+    side.axhline(table, color='saddlebrown', linewidth=2, label='table')
+    top.set(xlabel='y (m)', ylabel='x (m)', title='from above: "around" stays off the discs')
+    side.set(xlabel='y (m)', ylabel='z (m)', title='from the side: "above" passes over')
+    for ax in (top, side):
+        ax.set_aspect('equal', adjustable='datalim')
+        ax.grid(alpha=0.3)
+        ax.invert_xaxis()  # y grows to the robot's left: look from the robot's side
+    side.legend(fontsize=8, loc='upper right')
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)
 
 
 def snapshot_montage(snapshots, path, title):
@@ -363,7 +435,7 @@ def parse_args(argv=None):
     parser.add_argument('--scenarios', nargs='+', choices=sorted(SCENARIOS),
                         help='scenarios to run (default: all; --quick: leaking_bottle)')
     parser.add_argument('--feedbacks', type=int, default=None,
-                        help='feedbacks per scenario (default 2; --quick: 1)')
+                        help='feedbacks per scenario (default 3; --quick: 1)')
     parser.add_argument('--real-time-factor', type=float, default=5.0,
                         help="sim_node's simulated seconds per wall-clock second")
     parser.add_argument('--kinematics-only', action='store_true',
@@ -372,7 +444,7 @@ def parse_args(argv=None):
     if args.scenarios is None:
         args.scenarios = ['leaking_bottle'] if args.quick else list(SCENARIOS)
     if args.feedbacks is None:
-        args.feedbacks = 1 if args.quick else 2
+        args.feedbacks = 1 if args.quick else 3
     if args.feedbacks < 1:
         parser.error('--feedbacks must be >= 1')
     return args

@@ -33,6 +33,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
@@ -42,6 +43,7 @@ import yaml
 from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
 from coadapt_ros.nodes import conversions
 from coadapt_ros.nodes.qos import topic_qos
+from coadapt_ros.simulated_user import clearance, COLLISION_TOLERANCE, follows_manner
 
 #: ROS_DOMAIN_ID of the demo when the environment names none (the Makefile's default too).
 DEFAULT_DOMAIN_ID = 37
@@ -306,7 +308,9 @@ class LoopClient:
         self.group = group
         self.execution_timeout = execution_timeout
         self.context = Context()
-        rclpy.init(context=self.context, args=[])
+        # No rclpy signal handlers: Ctrl-C stays a KeyboardInterrupt that stops the nodes.
+        rclpy.init(context=self.context, args=[],
+                   signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node('demo_user', context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -580,12 +584,22 @@ def _clearance(report):
 
 
 def _sim_result(execution):
-    """Return a short text for a sim/execution report: status and contacts."""
-    contacts = execution.get('contacts') or []
-    if not contacts:
-        return execution['status']
-    touched = sorted({c.get('ns') or c.get('kind') or c.get('object') for c in contacts})
-    return f'{execution["status"]} ({len(contacts)} contact(s): {", ".join(map(str, touched))})'
+    """Return a short text for a sim/execution report: status, contacts, tool clearance."""
+    parts = []
+    touched = {}
+    for contact in execution.get('contacts') or []:
+        what = 'table' if contact.get('kind') == 'table' else f'{contact.get("ns")} zone'
+        touched.setdefault(what, set()).add(str(contact.get('link')))
+    if touched:
+        parts.append('; '.join(f'{what}: {", ".join(sorted(links))}'
+                               for what, links in sorted(touched.items())))
+    clearances = [c['clearance'] for c in execution.get('min_tool_clearance') or []
+                  if c.get('clearance') is not None]
+    if clearances:
+        parts.append(f'tool clearance {min(clearances):+.4f} m')
+    if execution.get('final_error') is not None:
+        parts.append(f'final error {execution["final_error"]:.3f} rad')
+    return f'{execution["status"]} ({"; ".join(parts)})' if parts else execution['status']
 
 
 def _check_adapted(report, trajectory, stage):
@@ -630,13 +644,15 @@ class ScenarioRun:
         """Record one row of the summary; return it."""
         context = self.user.context(scene)
         tool = self.kin.fk(trajectory)
-        from coadapt_ros.simulated_user import clearance, follows_manner
         manners = [m for m in ('around', 'above')
                    if follows_manner(tool, scene, m, context.obstacle_kinds)]
+        gap = clearance(tool, scene)
+        manner = manners[0] if manners else 'neither'
+        if gap < -COLLISION_TOLERANCE:  # through the safety zone: not a way of avoiding it
+            manner, manners = 'through the zone', []
         row = {'scenario': self.name, 'stage': label, 'situation': situation,
-               'manner': manners[0] if manners else 'neither', 'wanted': context.manner,
-               'follows': context.manner in manners,
-               'tool_clearance': clearance(tool, scene), **fields}
+               'manner': manner, 'wanted': context.manner, 'follows': context.manner in manners,
+               'tool_clearance': gap, **fields}
         self.stages.append(row)
         return row
 
@@ -692,10 +708,9 @@ class ScenarioRun:
         mark = self.client.execute(imitation['msg'])
         execution = self.client.wait_execution(mark, self.duration)
         self.progress(f'imitation forwarded to sim_node: {_sim_result(execution)}')
-        row = self._row('imitation', 'training', imitation['y_D'], None, execution,
-                        snapshot=self._snapshot('imitation'))
+        self._row('imitation', 'training', imitation['y_D'], None, execution,
+                  snapshot=self._snapshot('imitation'))
         self.stages.insert(0, self.stages.pop())  # the imitation row reads best first
-        row['status'] = 'n/a'
         for iteration in range(1, feedbacks + 1):
             adapted, weights_table = self._feedback_round(iteration, adapted, imitation, scene)
             if adapted is None:
@@ -754,7 +769,10 @@ def node_params(output, real_time_factor=5.0, time_limit=30.0):
     return {
         'bag_recorder': {'output': str(output / 'bag'), 'storage': 'mcap'},
         'sim_node': {'real_time_factor': float(real_time_factor), 'start_mode': 'teleport',
-                     'snapshot_dir': str(output / 'snapshots' / 'raw')},
+                     'snapshot_dir': str(output / 'snapshots' / 'raw'),
+                     # from high above the table: "around" and "over" read at a glance
+                     'snapshot_size': [560, 420], 'camera_target': [0.74, 0.27, -0.1],
+                     'camera_distance': 0.95, 'camera_yaw': 90.0, 'camera_pitch': -70.0},
         'imitation_node': {'demonstrations': ['shipped'], 'duration': 10.0, 'n_steps': 200},
         'adaptation_node': {'execute': True, 'time_limit': float(time_limit),
                             'service_timeout': 4.0 * float(time_limit)},

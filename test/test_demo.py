@@ -1,0 +1,170 @@
+"""`make demo`'s co-active loop end to end (quick form), its shutdown and its pure helpers."""
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import time
+
+import numpy as np
+import yaml
+
+from coadapt_ros import demo
+from coadapt_ros.nodes import demo_loop
+from coadapt_ros.scene import load_scenario
+from coadapt_ros.simulated_user import clearance
+
+
+def demo_command(output, *extra):
+    """Return the argv of a quick demo run into ``output``."""
+    return [demo_loop.executable('coadapt-demo'), '--output', str(output), '--quick', *extra]
+
+
+def processes_mentioning(text):
+    """Return the pids of processes whose command line contains ``text``."""
+    found = []
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / 'cmdline').read_bytes().replace(b'\0', b' ').decode(
+                errors='replace')
+        except OSError:
+            continue
+        if text in cmdline:
+            found.append(int(entry.name))
+    return found
+
+
+def wait_until_gone(text, timeout=10.0):
+    """Return the pids still mentioning ``text`` after waiting up to ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while processes_mentioning(text) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return processes_mentioning(text)
+
+
+def summary_rows(path):
+    """Return the summary table rows as lists of cells."""
+    rows = []
+    for line in Path(path).read_text().splitlines():
+        if line.startswith('| ') and not line.startswith('| scenario'):
+            rows.append([cell.strip() for cell in line.strip('|').split('|')])
+    return rows
+
+
+def test_quick_demo_runs_the_whole_loop(tmp_path, ros_domain_id):
+    output = tmp_path / 'demo'
+    params = str(output / 'params')
+    result = subprocess.run(demo_command(output), capture_output=True, text=True,
+                            timeout=240, stdin=subprocess.DEVNULL)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert f'ROS_DOMAIN_ID {ros_domain_id}' in result.stdout
+    rows = {(row[0], row[1], row[2]): row for row in summary_rows(output / 'summary.md')}
+    learned = rows[('leaking_bottle', 'new', 'adapted (learned weights)')]
+    assert learned[3] == 'converged'
+    assert learned[6] == 'around (around: yes)'
+    initial = rows[('leaking_bottle', 'training', 'adapted (initial weights)')]
+    assert initial[6].startswith('above')  # the paper's initial weights go over the bowl
+    assert float(rows[('leaking_bottle', 'training', 'feedback 1')][8]) > 0.0
+    counts = demo.bag_message_counts(output / 'bag')
+    for topic, least in (('/task/request', 2), ('/feedback/trajectory', 1),
+                         ('/feedback/accepted', 1), ('/reward/weights', 2),
+                         ('/sim/execution', 4), ('/adaptation/trajectory', 3),
+                         ('/joint_states', 100)):
+        assert counts.get(topic, 0) >= least, (topic, counts)
+    store = yaml.safe_load((output / 'weights.yaml').read_text())
+    assert 'leaking_bottle' in str(store)
+    for name in ('imitation', 'adapted_initial', 'learned'):
+        assert (output / 'snapshots' / f'leaking_bottle_{name}.png').stat().st_size > 1000
+    for name in ('leaking_bottle_training_paths', 'leaking_bottle_new_joints',
+                 'learning_error', 'leaking_bottle_snapshots'):
+        assert (output / f'{name}.png').stat().st_size > 1000
+    assert wait_until_gone(params) == []
+
+
+def test_interrupted_demo_stops_every_node(tmp_path, ros_domain_id):
+    output = tmp_path / 'demo'
+    params = str(output / 'params')
+    process = subprocess.Popen(demo_command(output), stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True, stdin=subprocess.DEVNULL)
+    try:
+        lines = []
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline:
+            line = process.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            if 'scenario leaking_bottle' in line:
+                break
+        assert len(processes_mentioning(params)) == len(demo_loop.NODE_ORDER), ''.join(lines)
+        process.send_signal(signal.SIGINT)
+        rest, _ = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert process.returncode == 130, ''.join(lines) + rest
+    assert wait_until_gone(params) == []
+    assert (output / 'bag' / 'metadata.yaml').exists()  # the recorder closed its bag
+
+
+def test_ros_environment_is_loopback_with_a_domain():
+    env = demo_loop.ros_environment({'ROS_DOMAIN_ID': '', 'PATH': '/bin'}, default_domain=42)
+    assert env['ROS_DOMAIN_ID'] == '42'
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    assert env['PATH'] == '/bin'
+    assert demo_loop.ros_environment({'ROS_DOMAIN_ID': '7'})['ROS_DOMAIN_ID'] == '7'
+    try:
+        demo_loop.ros_environment({'ROS_DOMAIN_ID': 'seven'})
+    except ValueError as error:
+        assert 'ROS_DOMAIN_ID' in str(error)
+    else:
+        raise AssertionError('a bad ROS_DOMAIN_ID was accepted')
+
+
+def test_node_parameters_keep_the_demo_inside_its_folder(tmp_path):
+    params = demo_loop.node_params(tmp_path)
+    assert params['adaptation_node']['execute'] is True
+    assert Path(params['learning_node']['weights_file']).parent == tmp_path.resolve()
+    assert Path(params['bag_recorder']['output']).parent == tmp_path.resolve()
+    path = demo_loop.write_params_file(tmp_path / 'sim.yaml', params['sim_node'])
+    loaded = yaml.safe_load(path.read_text())
+    assert loaded['/**']['ros__parameters']['start_mode'] == 'teleport'
+
+
+def test_prepare_output_removes_only_what_the_demo_owns(tmp_path):
+    (tmp_path / 'bag').mkdir()
+    (tmp_path / 'bag' / 'metadata.yaml').write_text('x')
+    (tmp_path / 'weights.yaml').write_text('x')
+    (tmp_path / 'notes.txt').write_text('keep me')
+    demo.prepare_output(tmp_path)
+    assert not (tmp_path / 'bag').exists() and not (tmp_path / 'weights.yaml').exists()
+    assert (tmp_path / 'notes.txt').read_text() == 'keep me'
+
+
+def test_new_situation_moves_the_ends_and_keeps_the_obstacle_on_the_path(kin):
+    scene, start, goal = load_scenario('leaking_bottle_bowl')
+    imitation = demo.local_imitation()
+    moved, new_start, new_goal = demo.new_situation(kin, imitation, scene, start, goal,
+                                                    (0.03, 0.04), (-0.03, 0.03), (0.02, -0.02))
+    shift = kin.fk(np.array([new_start, new_goal])) - kin.fk(np.array([start, goal]))
+    assert np.allclose(shift[:, :2], [[0.03, 0.04], [-0.03, 0.03]], atol=2e-3)
+    assert not np.allclose(moved.obstacles[0].center, scene.obstacles[0].center)
+    assert clearance(kin.fk(imitation(new_start, new_goal)[0]), moved) < 0.0  # it collides
+
+
+def test_summary_has_one_row_per_stage_and_marks_the_manner():
+    rows = [{'scenario': 's', 'situation': 'new', 'stage': 'adapted', 'status': 'converged',
+             'solve_time': 0.5, 'clearance': 0.01, 'manner': 'around', 'wanted': 'around',
+             'follows': True, 'sim': 'succeeded', 'error': None, 'weights': [0, -20, 1, -14]},
+            {'scenario': 's', 'situation': 'training', 'stage': 'imitation', 'status': None,
+             'tool_clearance': -0.03, 'manner': 'through the zone', 'wanted': 'around',
+             'follows': False, 'sim': 'collided'}]
+    text = demo.summary_markdown(rows, ['a note'])
+    lines = [line for line in text.splitlines() if line.startswith('| s |')]
+    assert len(lines) == 2
+    assert 'around (around: yes)' in lines[0] and '[0, -20, 1, -14]' in lines[0]
+    assert '-0.0300' in lines[1] and '(around: no)' in lines[1]
+    assert text.rstrip().endswith('a note')
