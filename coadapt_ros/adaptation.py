@@ -45,7 +45,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import osqp
-from scipy.linalg import solveh_banded
+from scipy.linalg.lapack import dpbsv
 import scipy.sparse as sp
 
 from coadapt_ros.rewards import (check_trajectory, imitation_scale, reward, response_model,
@@ -142,19 +142,19 @@ class AdaptationConfig:
     duration: float = 10.0
     velocity_scale: float = 1.0
     time_limit: float = 10.0
-    f_tol: float = 1e-5
-    kkt_tol: float = 1e-3
+    f_tol: float = 1e-4
+    kkt_tol: float = 1e-2
     step_tol: float = 1e-7
     constraint_tol: float = 1e-6
-    eps_abs: float = 1e-4
-    eps_rel: float = 1e-4
+    eps_abs: float = 1e-3
+    eps_rel: float = 1e-3
     eps_fallback: float = 1e-7
     osqp_max_iter: int = 20000
     osqp_scaling: int = 0
     polish: bool = True
     clearance_tol: float = 1e-3
     terminal_tol: float = 1e-4
-    limit_tol: float = 1e-9
+    limit_tol: float = 1e-5
 
     def __post_init__(self):
         for name in ('A', 'B', 'C'):
@@ -287,6 +287,8 @@ class _Problem:
 
     def __init__(self, y_D, var_D, scene, weights, kin, config):
         self.y_D = y_D
+        # the terminal target inside the limits (a ProMP end may overshoot them by ~1e-7)
+        self.goal = kin.clip(y_D[-1])
         self.T = y_D.shape[0]
         self.kin = kin
         self.config = config
@@ -344,15 +346,33 @@ class _Problem:
         table = np.maximum(0.0, self.height_min - tool[:, 2])
         return obstacle, table
 
-    def merit(self, times, Y, y_fixed, tool, mu, terminal):
-        """Return (l1 merit, cost F, total violation in m) of a window iterate."""
-        cost = self.cost(times, Y, y_fixed, tool)
+    def evaluate(self, times, Y, y_fixed, tool, jac):
+        """Return cost F, dF/dY (L, 7), response Hessians (L, 3, 3) or None, violation (m).
+
+        One pass over the response terms gives their value, gradient and Hessian.
+        """
+        dev = Y - self.y_D[times]
+        w_dev = self.w_diag[times] * dev
+        cost = float(np.sum(w_dev * dev))
+        grad = 2.0 * w_dev
+        steps = np.diff(np.vstack([y_fixed[None], Y]), axis=0)
+        cost += self.w_C * float(np.sum(steps * steps))
+        grad += 2.0 * self.w_C * steps
+        grad[:-1] -= 2.0 * self.w_C * steps[1:]
+        hess = None
+        if self.model.active:
+            c_e, g_e, hess = self.model.evaluate(tool, self.tool_D[times])
+            cost += float(c_e.sum())
+            grad += np.einsum('ta,tai->ti', g_e, jac)
         obstacle, table = self.violation(tool)
-        violation = float(obstacle.sum() + table.sum())
+        return cost, grad, hess, float(obstacle.sum() + table.sum())
+
+    def merit(self, times, lin, y_fixed, mu, terminal):
+        """Return (l1 merit, cost F, total violation in m) of a window iterate ``lin``."""
+        cost, _, _, violation = _evaluation(self, lin, times, y_fixed)
         merit = cost + mu * violation
         if terminal:
-            merit += self.config.terminal_penalty * float(
-                np.abs(Y[-1] - self.y_D[self.T - 1]).sum())
+            merit += self.config.terminal_penalty * float(np.abs(lin.Y[-1] - self.goal).sum())
         return merit, cost, violation
 
 
@@ -581,7 +601,7 @@ class _WindowQP:
         r = self.row_table
         self.l_vec[r:r + L] = p.height_min - lin.tool[:, 2]
         if self.terminal:
-            target = p.y_D[p.T - 1] - Y[-1]
+            target = p.goal - Y[-1]
             r = self.row_terminal
             self.u_vec[r:r + 7] = target
             self.l_vec[r + 7:r + 14] = target
@@ -625,9 +645,8 @@ class _WindowQP:
         band[:] = 0.0
         band[self._band_rows, self._band_cols] = blocks[:, self._band_a, self._band_b]
         band[0, 7:] = self._p_values[-1]
-        try:
-            dy = solveh_banded(band, -self._grad.ravel(), check_finite=False)
-        except np.linalg.LinAlgError:
+        _, dy, info = dpbsv(band, -self._grad.ravel())  # banded Cholesky (LAPACK, u = 7)
+        if info != 0:
             return None
         lo, hi = self.l_vec, self.u_vec
         if np.any(dy < lo[:n_y]) or np.any(dy > hi[:n_y]):
@@ -719,15 +738,19 @@ class _Linearisation:
     next_y: np.ndarray = None
     next_tool: np.ndarray = None
     next_jac: np.ndarray = None
-    derivatives: tuple = None   # cached (dF/dY, task-space Hessians) of this iterate
+    evaluation: tuple = None   # cached (F, dF/dY, task-space Hessians, violation)
+
+
+def _evaluation(problem, lin, times, y_fixed):
+    """Return (F, dF/dY (L, 7), response Hessians or None, violation) of ``lin``, cached."""
+    if lin.evaluation is None:
+        lin.evaluation = problem.evaluate(times, lin.Y, y_fixed, lin.tool, lin.jac)
+    return lin.evaluation
 
 
 def _derivatives(problem, lin, times, y_fixed):
     """Return (dF/dY (L, 7), response Hessians (L, 3, 3) or None) of ``lin``, cached."""
-    if lin.derivatives is None:
-        grad, hess, _ = problem.gradient(times, lin.Y, y_fixed, lin.tool, lin.jac, True)
-        lin.derivatives = (grad, hess)
-    return lin.derivatives
+    return _evaluation(problem, lin, times, y_fixed)[1:3]
 
 
 _UNCONSTRAINED = SimpleNamespace(iter=0, status='unconstrained minimiser', status_val=None)
@@ -760,7 +783,7 @@ def _sqp_window(problem, qp, times, y_fixed, lin, next_time, deadline, warm):
     mu = config.penalty
     radius = config.trust_region
     terminal = qp.terminal
-    merit, cost, violation = problem.merit(times, lin.Y, y_fixed, lin.tool, mu, terminal)
+    merit, cost, violation = problem.merit(times, lin, y_fixed, mu, terminal)
     gradient_scale = float(np.max(np.abs(_derivatives(problem, lin, times, y_fixed)[0])))
     solves = admm = 0
     for iteration in range(1, config.max_sqp_iterations + 1):
@@ -784,12 +807,11 @@ def _sqp_window(problem, qp, times, y_fixed, lin, next_time, deadline, warm):
             if violation <= config.constraint_tol or mu >= config.penalty_max:
                 return _finish(problem, lin, violation, iteration, solves, admm, warm)
             mu = min(10.0 * mu, config.penalty_max)
-            merit, cost, violation = problem.merit(times, lin.Y, y_fixed, lin.tool, mu,
-                                                   terminal)
+            merit, cost, violation = problem.merit(times, lin, y_fixed, mu, terminal)
             continue
         candidate = _linearise(problem, lin.Y + step, next_time)
-        new_merit, new_cost, new_violation = problem.merit(times, candidate.Y, y_fixed,
-                                                           candidate.tool, mu, terminal)
+        new_merit, new_cost, new_violation = problem.merit(times, candidate, y_fixed, mu,
+                                                           terminal)
         actual = merit - new_merit
         ratio = actual / predicted
         if ratio >= config.accept_ratio:
@@ -969,6 +991,7 @@ def adapt(y_D, var_D, scene, weights, kin, config=None):
 def initial_guess(problem):
     """Return the starting trajectory (T, 7): y_D inside the limits, velocity-feasible."""
     y = problem.kin.clip(problem.y_D)
+    y[0] = problem.y_D[0]  # fixed, even if a rounding puts it a hair outside the limits
     if problem.max_step is not None:
         for t in range(1, problem.T):
             y[t] = np.clip(y[t], y[t - 1] - problem.max_step, y[t - 1] + problem.max_step)
@@ -985,6 +1008,10 @@ def windows(problem):
     i = 0
     while i < last:
         L = min(config.horizon, last - i)
+        if last - (i + config.step) < config.horizon:
+            # the next window would be a short terminal one: reach the goal from here, so
+            # the terminal constraint is always seen at least T_p samples ahead
+            L = last - i
         keep = L if i + L == last else config.step
         yield i, L, keep
         i += keep
@@ -1124,7 +1151,7 @@ class _WindowNLP:
         if self.terminal:
             select = np.zeros((7, 7 * L))
             select[:, 7 * (L - 1):] = np.eye(7)
-            goal = p.y_D[p.T - 1]
+            goal = p.goal
             cons.append({'type': 'eq', 'fun': lambda x: x[7 * (L - 1):] - goal,
                          'jac': lambda x: select})
         return cons

@@ -1,0 +1,165 @@
+"""Benchmark: movement adaptation with OSQP (MPC, whole trajectory) against the SLSQP reference.
+
+Run: ``.venv/bin/python bench/bench_adaptation.py [--scenes 50] [--slsqp-scenes 6]``.
+
+Scenes: the two shipped scenarios plus ``--scenes`` seeded random ones. Every imitation is the
+ProMP learned from ``data/demonstrations`` conditioned on the scene's start and goal (200
+samples, 10 s). Random scenes draw a table-top transfer (start x in [0.6, 0.9], y in [0.4,
+0.65]; goal y in [-0.05, 0.1]; tool 2 cm above the table), one to three obstacles on the
+imitation path (so it collides) and, for half of them, random response weights inside box C
+(the other half keep the paper's initial weights). SLSQP, far slower, runs on the first
+``--slsqp-scenes`` scenes only; speed and objective ratios are paired on that subset.
+Prints markdown tables.
+"""
+
+import argparse
+import time
+
+import numpy as np
+
+from coadapt_ros.adaptation import adapt, AdaptationConfig
+from coadapt_ros.demonstrations import load_demonstrations
+from coadapt_ros.kinematics import ArmKinematics
+from coadapt_ros.promp import ProMP
+from coadapt_ros.rewards import RewardWeights
+from coadapt_ros.scene import load_scenario, Obstacle, Scene
+
+SOLVERS = {
+    'OSQP-MPC (step 1)': AdaptationConfig(),
+    'OSQP-MPC (step = T_p)': AdaptationConfig(step=11),
+    'OSQP whole trajectory': AdaptationConfig(mode='whole'),
+    'SLSQP-MPC (step 1, reference)': AdaptationConfig(solver='slsqp', time_limit=600.0),
+}
+REFERENCE = 'SLSQP-MPC (step 1, reference)'
+KINDS = ('bowl', 'cup', 'duck')
+
+
+def random_task(kin, promp, rng):
+    """Return (name, scene, y_D, var_D, weights) of one random collision scene, or None."""
+    start_xyz = [rng.uniform(0.6, 0.9), rng.uniform(0.4, 0.65), -0.08]
+    goal_xyz = [rng.uniform(0.6, 0.9), rng.uniform(-0.05, 0.1), -0.08]
+    rest = np.array([-0.6, -0.3, -0.1, 0.9, 0.1, 0.95, 0.0])
+    start, ok_start = kin.inverse(np.array(start_xyz), rest, tool_axis=(0, 0, -1))
+    goal, ok_goal = kin.inverse(np.array(goal_xyz), start, tool_axis=(0, 0, -1))
+    if not (ok_start and ok_goal):
+        return None
+    margin = 0.05  # IK solutions pressed against a joint limit make poor tasks
+    if not np.all(kin.within_limits(np.array([start, goal]) + margin)
+                  & kin.within_limits(np.array([start, goal]) - margin)):
+        return None
+    conditioned = promp.condition(start, goal)
+    y_D, var_D = conditioned.mean(), conditioned.variance()
+    path = kin.fk(y_D)
+    obstacles = []
+    for _ in range(rng.integers(1, 4)):
+        t = int(rng.uniform(0.3, 0.7) * len(path))
+        radius = rng.uniform(0.06, 0.13)
+        offset = rng.normal(0.0, 0.4 * radius, 3)
+        center = path[t] + offset
+        center[2] = max(center[2], -0.1)
+        ends = np.linalg.norm(path[[0, -1]] - center, axis=1)
+        if np.all(ends > radius + 0.02):
+            obstacles.append(Obstacle(center, radius, KINDS[rng.integers(len(KINDS))]))
+    if not obstacles:
+        return None
+    scene = Scene(obstacles=tuple(obstacles), manipulated='leaking_bottle')
+    weights = RewardWeights.initial(scene.obstacle_kinds())
+    if rng.random() < 0.5:
+        blocks = {kind: np.concatenate([[rng.uniform(0, 20)], rng.uniform(-50, 50, 3)])
+                  for kind in scene.obstacle_kinds()}
+        weights = RewardWeights(weights.w_D, weights.w_C, blocks, rng.uniform(0, 10),
+                                rng.uniform(0, 10))
+    return 'random', scene, y_D, var_D, weights
+
+
+def tasks(kin, promp, count, seed=7):
+    """Yield (name, scene, y_D, var_D, weights): the shipped scenarios, then random ones."""
+    for name in ('leaking_bottle_bowl', 'knife_duck'):
+        scene, start, goal = load_scenario(name)
+        conditioned = promp.condition(start, goal)
+        yield (name, scene, conditioned.mean(), conditioned.variance(),
+               RewardWeights.initial(scene.obstacle_kinds()))
+    rng = np.random.default_rng(seed)
+    made = 0
+    while made < count:
+        task = random_task(kin, promp, rng)
+        if task is not None:
+            made += 1
+            yield (f'random {made}',) + task[1:]
+
+
+def percentile(values, q):
+    return float(np.percentile(values, q)) if len(values) else float('nan')
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--scenes', type=int, default=50, help='random scenes (seeded)')
+    parser.add_argument('--slsqp-scenes', type=int, default=6,
+                        help='scenes (from the first) that the slow SLSQP reference solves')
+    args = parser.parse_args()
+    kin = ArmKinematics.baxter_left()
+    promp = ProMP().fit(load_demonstrations())
+    all_tasks = list(tasks(kin, promp, args.scenes))
+    for name, config in SOLVERS.items():  # warm-up: imports, first OSQP setups
+        if name != REFERENCE:
+            adapt(*all_tasks[0][2:4], all_tasks[0][1], all_tasks[0][4], kin, config)
+    records = {name: [] for name in SOLVERS}
+    for index, (label, scene, y_D, var_D, weights) in enumerate(all_tasks):
+        for name, config in SOLVERS.items():
+            if name == REFERENCE and index >= args.slsqp_scenes:
+                continue
+            result = adapt(y_D, var_D, scene, weights, kin, config)
+            records[name].append(dict(task=index, label=label, time=result.total_time,
+                                      step=result.mean_step_time, reward=result.reward,
+                                      success=result.success, status=result.status,
+                                      windows=result.step_times.size,
+                                      qps=result.qp_solves))
+    feasible = {r['task'] for rows in records.values() for r in rows if r['success']}
+    print(f'{len(all_tasks)} scenes (2 shipped + {args.scenes} random, seed 7), T = 200; '
+          f'{len(feasible)} with a verified solution from some solver; SLSQP on the first '
+          f'{min(args.slsqp_scenes, len(all_tasks))}. {time.strftime("%Y-%m-%d %H:%M UTC")}, '
+          'shared 2-core machine (other jobs running).')
+    print()
+    print('| solver | scenes | median total (ms) | p95 total (ms) | median per window (ms) '
+          '| windows | median objective f | verified success (feasible scenes) |')
+    print('|---|---|---|---|---|---|---|---|')
+    for name, rows in records.items():
+        if not rows:
+            continue
+        times = [r['time'] * 1e3 for r in rows]
+        steps = [r['step'] * 1e3 for r in rows]
+        ok = [r for r in rows if r['task'] in feasible]
+        rate = sum(r['success'] for r in ok) / max(len(ok), 1)
+        print(f'| {name} | {len(rows)} | {np.median(times):.1f} | {percentile(times, 95):.1f} '
+              f'| {np.median(steps):.2f} | {int(np.median([r["windows"] for r in rows]))} '
+              f'| {np.median([r["reward"] for r in rows]):.4g} '
+              f'| {100 * rate:.0f}% ({sum(r["success"] for r in ok)}/{len(ok)}) |')
+    print()
+    reference = {r['task']: r for r in records[REFERENCE]}
+    if not reference:
+        return
+    print(f'Paired with the reference on its {len(reference)} scenes (objective f is maximised; '
+          'gap > 0: better than SLSQP):')
+    print()
+    print('| solver | median speed-up vs SLSQP | min speed-up | median objective gap (%) '
+          '| worst objective gap (%) |')
+    print('|---|---|---|---|---|')
+    for name, rows in records.items():
+        if name == REFERENCE:
+            continue
+        pairs = [(r, reference[r['task']]) for r in rows if r['task'] in reference]
+        speed = [ref['time'] / r['time'] for r, ref in pairs]
+        gap = [100 * (r['reward'] - ref['reward']) / max(abs(ref['reward']), 1e-9)
+               for r, ref in pairs]
+        print(f'| {name} | {np.median(speed):.0f}x | {np.min(speed):.0f}x '
+              f'| {np.median(gap):+.3f} | {np.min(gap):+.3f} |')
+    failures = [(name, r) for name, rows in records.items() for r in rows if not r['success']]
+    if failures:
+        print()
+        print('Unverified results: ' + '; '.join(
+            f'{name} on {r["label"]}: {r["status"]}' for name, r in failures))
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,146 @@
+"""Figures of the movement-adaptation stage: 3D tool paths around the obstacles, clearances.
+
+All functions draw with matplotlib's Agg backend into a PNG file and return its path.
+"""
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402  (the backend is chosen first)
+import numpy as np  # noqa: E402
+
+#: Line styles of the usual trajectories, so every figure reads the same way.
+STYLES = {
+    'imitation': {'color': 'tab:gray', 'linestyle': '--'},
+    'adapted': {'color': 'tab:red', 'linewidth': 2.0},
+}
+_CYCLE = ('tab:blue', 'tab:green', 'tab:purple', 'tab:orange', 'tab:brown')
+
+
+def _save(fig, path):
+    """Save ``fig`` as PNG at ``path`` (folders created), close it and return the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _style(label, index):
+    return STYLES.get(label, {'color': _CYCLE[index % len(_CYCLE)], 'linewidth': 1.8})
+
+
+def _tool_paths(kin, trajectories):
+    """Return label -> tool points (T, 3) for label -> joint trajectories (T, 7)."""
+    paths = {}
+    for label, trajectory in trajectories.items():
+        trajectory = np.asarray(trajectory, dtype=float)
+        if trajectory.ndim != 2 or trajectory.shape[1] != kin.n_joints:
+            raise ValueError(f'trajectory {label!r} must have shape (T, {kin.n_joints}), '
+                             f'got {trajectory.shape}')
+        paths[label] = kin.fk(trajectory)
+    if not paths:
+        raise ValueError('no trajectories to plot')
+    return paths
+
+
+def _draw_sphere(ax, center, radius, color):
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 12))
+    ax.plot_surface(center[0] + radius * np.cos(u) * np.sin(v),
+                    center[1] + radius * np.sin(u) * np.sin(v),
+                    center[2] + radius * np.cos(v), color=color, alpha=0.25, linewidth=0)
+
+
+def _draw_table(ax, scene, points):
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    pad = 0.1
+    xs = np.array([lo[0] - pad, hi[0] + pad])
+    ys = np.array([lo[1] - pad, hi[1] + pad])
+    grid_x, grid_y = np.meshgrid(xs, ys)
+    ax.plot_surface(grid_x, grid_y, np.full_like(grid_x, scene.table.surface_height),
+                    color='tan', alpha=0.3, linewidth=0)
+
+
+def _set_equal(ax, points):
+    center = 0.5 * (points.min(axis=0) + points.max(axis=0))
+    half = 0.5 * np.max(points.max(axis=0) - points.min(axis=0)) + 0.02
+    ax.set_xlim(center[0] - half, center[0] + half)
+    ax.set_ylim(center[1] - half, center[1] + half)
+    ax.set_zlim(center[2] - half, center[2] + half)
+
+
+def draw_tool_paths(ax, kin, scene, trajectories):
+    """Draw tool paths, obstacle spheres and the table into a 3D axes ``ax``."""
+    paths = _tool_paths(kin, trajectories)
+    points = [np.vstack(list(paths.values()))]
+    for k, obstacle in enumerate(scene.obstacles):
+        _draw_sphere(ax, obstacle.center, obstacle.radius, _CYCLE[k % len(_CYCLE)])
+        ax.text(*(obstacle.center + [0, 0, obstacle.radius + 0.01]),
+                f'{obstacle.kind} {k}', fontsize=8)
+        points.append(obstacle.center + np.array([[-1, -1, -1], [1, 1, 1]]) * obstacle.radius)
+    points = np.vstack(points)
+    _draw_table(ax, scene, points)
+    for index, (label, path) in enumerate(paths.items()):
+        ax.plot(path[:, 0], path[:, 1], path[:, 2], label=label, **_style(label, index))
+    first = next(iter(paths.values()))
+    ax.scatter(*first[0], color='black', marker='o', s=25, label='start')
+    ax.scatter(*first[-1], color='black', marker='x', s=35, label='goal')
+    ax.set_xlabel('x (m)')
+    ax.set_ylabel('y (m)')
+    ax.set_zlabel('z (m)')
+    _set_equal(ax, points)
+    ax.legend(loc='upper left', fontsize=8)
+
+
+def draw_clearance(ax, kin, scene, trajectories, duration=None):
+    """Draw each trajectory's distance to every obstacle minus d_k, and the table height."""
+    paths = _tool_paths(kin, trajectories)
+    for index, (label, path) in enumerate(paths.items()):
+        time = np.linspace(0.0, duration, len(path)) if duration else np.arange(len(path))
+        color = _style(label, index)['color']
+        style = _style(label, index).get('linestyle', '-')
+        for k, obstacle in enumerate(scene.obstacles):
+            gap = np.linalg.norm(path - obstacle.center, axis=1) - obstacle.radius
+            ax.plot(time, gap, color=color, linestyle=style,
+                    label=f'{label}: {obstacle.kind} {k}')
+        ax.plot(time, path[:, 2] - scene.table.surface_height, color=color, linestyle=':',
+                linewidth=1.0, label=f'{label}: above table')
+    ax.axhline(0.0, color='black', linewidth=0.8)
+    ax.set_xlabel('time (s)' if duration else 'sample')
+    ax.set_ylabel('clearance (m)')
+    ax.legend(fontsize=7, ncol=2)
+
+
+def plot_adaptation(kin, scene, trajectories, path, duration=None,
+                    title='Movement adaptation'):
+    """Plot the 3D tool paths with the obstacles and table, and the clearance over time.
+
+    Parameters
+    ----------
+    kin : ArmKinematics
+    scene : Scene
+    trajectories : dict
+        Label -> joint trajectory (T, 7), e.g. ``{'imitation': y_D, 'adapted': y}``.
+    path : str or Path
+        PNG file to write.
+    duration : float, optional
+        Trajectory duration (s) for the time axis; default the sample index.
+    title : str
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
+    fig = plt.figure(figsize=(12.0, 5.0))
+    ax3d = fig.add_subplot(1, 2, 1, projection='3d')
+    draw_tool_paths(ax3d, kin, scene, trajectories)
+    ax3d.set_title('tool paths')
+    ax = fig.add_subplot(1, 2, 2)
+    draw_clearance(ax, kin, scene, trajectories, duration)
+    ax.set_title('clearance: distance to the centre minus $d_k$; height above the table')
+    fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)
