@@ -338,18 +338,31 @@ def snapshot_montage(snapshots, path, title):
 
 
 def learning_error_figure(runs, output):
-    """Plot learning_node's error e(i) per feedback of every scenario; return the path."""
-    from coadapt_ros.plots import learning as plots
+    """Plot learning_node's error e(i) of each feedback per scenario; return the PNG path."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
-    curves = {}
-    for run in runs:
-        errors = [row['error'] for row in run.stages if row.get('error') is not None]
-        if errors:
-            curves[SCENARIOS[run.name]['title']] = errors
+    curves = {SCENARIOS[run.name]['title']: [row['error'] for row in run.stages
+                                             if row.get('error') is not None] for run in runs}
+    curves = {title: errors for title, errors in curves.items() if errors}
     if not curves:
         return None
-    path = plots.plot_learning_curve(curves, output / 'learning_error.png',
-                                     'learning_node: error of each feedback')
+    fig, ax = plt.subplots(figsize=(6.0, 3.8))
+    for title, errors in curves.items():
+        ax.plot(np.arange(1, len(errors) + 1), errors, marker='o', label=title)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel('feedback i (each on the re-adapted trajectory)')
+    ax.set_ylabel('e(i) = mean ||ybar(t) - y(t)||$^2$ (rad$^2$)')
+    ax.set_ylim(bottom=0.0)
+    ax.set_title('learning_node: learning error of each feedback')
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path = Path(output) / 'learning_error.png'
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
     return path
 
 
