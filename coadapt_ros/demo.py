@@ -451,9 +451,15 @@ def parse_args(argv=None):
                         help='feedbacks per scenario (default 3; --quick: 1)')
     parser.add_argument('--real-time-factor', type=float, default=5.0,
                         help="sim_node's simulated seconds per wall-clock second")
+    parser.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
+                        help='override a node parameter (YAML value), e.g. sim_node.gui=true')
     parser.add_argument('--kinematics-only', action='store_true',
                         help='stage 0 only (no ROS)')
     args = parser.parse_args(argv)
+    try:
+        args.overrides = parse_overrides(args.set)
+    except ValueError as error:
+        parser.error(str(error))
     if args.scenarios is None:
         args.scenarios = ['leaking_bottle'] if args.quick else list(SCENARIOS)
     if args.feedbacks is None:
@@ -461,6 +467,28 @@ def parse_args(argv=None):
     if args.feedbacks < 1:
         parser.error('--feedbacks must be >= 1')
     return args
+
+
+def parse_overrides(items):
+    """Return {node: {param: value}} from ``NODE.PARAM=VALUE`` strings (values as YAML)."""
+    import yaml
+
+    from coadapt_ros.nodes.demo_loop import NODE_ORDER
+
+    overrides = {}
+    for item in items:
+        name, equals, text = item.partition('=')
+        node, dot, param = name.partition('.')
+        if not equals or not dot or not param:
+            raise ValueError(f'--set {item!r}: expected NODE.PARAM=VALUE')
+        if node not in NODE_ORDER:
+            raise ValueError(f'--set {item!r}: unknown node {node!r}; one of {NODE_ORDER}')
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError as error:
+            raise ValueError(f'--set {item!r}: the value is not YAML ({error})') from None
+        overrides.setdefault(node, {})[param] = value
+    return overrides
 
 
 def _terminate(signum, frame):
@@ -478,6 +506,8 @@ def run_loop(args, output, progress):
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
     env['ROS_LOG_DIR'] = str((output / 'logs' / 'ros').resolve())
     params = demo_loop.node_params(output, args.real_time_factor)
+    for node, values in args.overrides.items():
+        params[node].update(values)
     runs = []
     with demo_loop.Loop(output, params, env) as loop:
         progress(f'started {", ".join(demo_loop.NODE_ORDER)} (ROS_DOMAIN_ID '

@@ -168,3 +168,26 @@ def test_summary_has_one_row_per_stage_and_marks_the_manner():
     assert 'around (around: yes)' in lines[0] and '[0, -20, 1, -14]' in lines[0]
     assert '-0.0300' in lines[1] and '(around: no)' in lines[1]
     assert text.rstrip().endswith('a note')
+
+
+def test_a_node_that_cannot_start_fails_the_demo_clearly(tmp_path, ros_domain_id):
+    output = tmp_path / 'demo'
+    result = subprocess.run(demo_command(output, '--set', 'sim_node.start_mode=bogus'),
+                            capture_output=True, text=True, timeout=120,
+                            stdin=subprocess.DEVNULL)
+    assert result.returncode == 1, result.stdout[-2000:] + result.stderr[-2000:]
+    assert 'FAILED: sim_node exited with status 2' in result.stderr
+    assert 'start_mode' in result.stderr  # the node's own reason, from its log
+    assert wait_until_gone(str(output / 'params')) == []
+
+
+def test_overrides_are_parsed_as_yaml_and_checked():
+    assert demo.parse_overrides(['sim_node.gui=true', 'adaptation_node.horizon=7']) == {
+        'sim_node': {'gui': True}, 'adaptation_node': {'horizon': 7}}
+    for bad in ('sim_node.gui', 'nobody.x=1', 'sim_node=1'):
+        try:
+            demo.parse_overrides([bad])
+        except ValueError as error:
+            assert '--set' in str(error)
+        else:
+            raise AssertionError(f'{bad!r} was accepted')
