@@ -109,8 +109,10 @@ def main():
         for name, config in SOLVERS.items():
             if name == REFERENCE and index >= args.slsqp_scenes:
                 continue
+            cpu = time.process_time()
             result = adapt(y_D, var_D, scene, weights, kin, config)
-            records[name].append(dict(task=index, label=label, time=result.total_time,
+            cpu = time.process_time() - cpu
+            records[name].append(dict(task=index, label=label, time=result.total_time, cpu=cpu,
                                       step=result.mean_step_time, reward=result.reward,
                                       success=result.success, status=result.status,
                                       windows=result.step_times.size,
@@ -119,11 +121,13 @@ def main():
     print(f'{len(all_tasks)} scenes (2 shipped + {args.scenes} random, seed 7), T = 200; '
           f'{len(feasible)} with a verified solution from some solver; SLSQP on the first '
           f'{min(args.slsqp_scenes, len(all_tasks))}. {time.strftime("%Y-%m-%d %H:%M UTC")}, '
-          'shared 2-core machine (other jobs running).')
+          'shared 2-core machine (other jobs running: wall times include waiting for a core, '
+          'CPU time is this process only).')
     print()
-    print('| solver | scenes | median total (ms) | p95 total (ms) | median per window (ms) '
-          '| windows | median objective f | verified success (feasible scenes) |')
-    print('|---|---|---|---|---|---|---|---|')
+    print('| solver | scenes | median total (ms) | p95 total (ms) | median CPU (ms) '
+          '| median per window (ms) | windows | median objective f '
+          '| verified success (feasible scenes) |')
+    print('|---|---|---|---|---|---|---|---|---|')
     for name, rows in records.items():
         if not rows:
             continue
@@ -131,8 +135,9 @@ def main():
         steps = [r['step'] * 1e3 for r in rows]
         ok = [r for r in rows if r['task'] in feasible]
         rate = sum(r['success'] for r in ok) / max(len(ok), 1)
+        cpu = [r['cpu'] * 1e3 for r in rows]
         print(f'| {name} | {len(rows)} | {np.median(times):.1f} | {percentile(times, 95):.1f} '
-              f'| {np.median(steps):.2f} | {int(np.median([r["windows"] for r in rows]))} '
+              f'| {np.median(cpu):.1f} | {np.median(steps):.2f} | {int(np.median([r["windows"] for r in rows]))} '
               f'| {np.median([r["reward"] for r in rows]):.4g} '
               f'| {100 * rate:.0f}% ({sum(r["success"] for r in ok)}/{len(ok)}) |')
     print()

@@ -17,11 +17,15 @@ over actions equals the optimum over outputs; the optimiser therefore works on `
 result. A enters through the zero-action rollout that seeds each new sample entering the MPC
 window, ``z(t+1) = A z(t)``.
 
-MPC (``mode='mpc'``). At sample i (y(0..i) fixed) the window ``i+1 .. i+L``, ``L = min(T_p,
-T-1-i)``, is optimised; the first ``step`` samples are kept. Once the window reaches T-1 it
-carries the terminal constraint and is kept whole: by the principle of optimality the shrinking
-windows that would follow re-solve tails of the same problem and return the same samples.
-``mode='whole'`` solves the single window 1 .. T-1 (one SQP over the whole trajectory).
+MPC (``mode='mpc'``). At sample i (y(0..i) fixed) the window ``i+1 .. i+L``, ``L = T_p``, is
+optimised and its first ``step`` samples are kept; the next window starts from the shifted
+solution (the zero-action rollout seeds the new samples) and the shifted OSQP duals. When fewer
+than T_p samples would remain after the kept ones, the window is stretched to T-1 and carries
+the terminal constraint; it is then kept whole, because the shrinking windows that would follow
+re-solve tails of the same problem and, by the principle of optimality, return the same
+samples. So the terminal constraint is always seen at least T_p samples ahead and the window
+never shrinks below T_p. ``mode='whole'`` solves the single window 1 .. T-1 (one SQP over the
+whole trajectory, same constraints and model).
 
 SQP per window (TrajOpt-style). The iterate Y is linearised: obstacle constraints as
 ``n^T J dY + s >= d_k + margin - ||E - O_k||`` (n the unit vector from the centre; the same
@@ -29,12 +33,16 @@ feasible set as the paper's ``||E - O_k||^2 >= d_k^2``, better scaled, and conse
 space since the distance is convex in E), the table as ``J_z dY + s >= h_min - E_z``, slacks
 ``s >= 0`` priced by an exact l1 penalty mu (raised tenfold while violations remain), terminal
 ``|Y(T-1) + dY - y_D(T-1)| <= e`` priced by ``terminal_penalty`` (never falsely infeasible).
-The imitation and smoothness terms are exact quadratics; the response terms get a convex
-Gauss-Newton model ``J^T [H_E]_+ J`` (task-space Hessian with negative eigenvalues clipped) plus
-their exact gradient. A box trust region bounds dY; a step is accepted if the exact l1 merit
-improves by at least ``accept_ratio`` of the predicted improvement. Joint limits and velocity
-limits are linear and hard. Each window length has one OSQP solver whose sparsity pattern is
-fixed at setup; later solves only ``update(q, l, u, Px, Ax)`` and warm-start.
+All are re-linearised at every SQP iterate. The imitation and smoothness terms are exact
+quadratics; the response terms get a convex Gauss-Newton model ``J^T [H_E]_+ J`` (task-space
+Hessian with negative eigenvalues clipped) plus their exact gradient; the active obstacle
+constraints add their (sphere) curvature weighted by the previous multipliers, kept convex. A
+box trust region bounds dY; a step is accepted if the exact l1 merit improves by at least
+``accept_ratio`` of the predicted improvement. Joint limits and velocity limits are linear and
+hard. Each window length has one OSQP solver whose sparsity pattern is fixed at setup; later
+solves only ``update(q, l, u, Px, Ax)`` and warm-start; every status is checked. A window QP
+whose unconstrained minimiser (one banded Cholesky solve) already satisfies every row is
+solved exactly that way; that is the QP's solution since the model is convex.
 
 The result is verified with exact FK (:func:`verify`) before success is reported.
 """

@@ -72,6 +72,19 @@ def test_imitation_collides_and_adaptation_clears_the_bowl(bowl_task, kin):
     assert result.reward == pytest.approx(reward(y, y_D, var_D, scene, _weights(), kin))
     assert result.step_times.size == result.sqp_iterations.size > 0
     assert result.qp_solves >= result.step_times.size
+    assert result.qp_iterations > 0  # windows at the bowl went through OSQP
+
+
+def test_adaptation_figure_is_written(bowl_task, kin, tmp_path):
+    from coadapt_ros.plots.adaptation import plot_adaptation
+
+    scene, y_D, var_D = bowl_task
+    result = adapt(y_D, var_D, scene, _weights(), kin, AdaptationConfig(mode='whole'))
+    path = plot_adaptation(kin, scene, {'imitation': y_D, 'adapted': result.trajectory},
+                           tmp_path / 'adaptation.png', duration=10.0)
+    assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    with pytest.raises(ValueError, match='shape'):
+        plot_adaptation(kin, scene, {'bad': y_D[:, :3]}, tmp_path / 'bad.png')
 
 
 def test_whole_trajectory_mode_and_slsqp_reference_agree(kin):
