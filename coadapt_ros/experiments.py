@@ -493,7 +493,7 @@ def run(args, pipeline=None, progress=print, stress=None):
                 if curve['stopped']:
                     progress(f'  stopped at iteration {curve["stopped"]["iteration"]}: '
                              f'{curve["stopped"]["reason"]}')
-                progress(f'  e(0) = {curve["errors"][0]:.4f}, e({args.iterations}) = '
+                progress(f'  e(0) = {curve["errors"][0]:.4f}, e({len(curve["errors"]) - 1}) = '
                          f'{curve["errors"][-1]:.4f}, ratio {curve["ratio"]:.3f}, largest '
                          f'step {max(curve["largest_step"]):.0%} of the box')
         from coadapt_ros.plots import learning as plots

@@ -290,9 +290,10 @@ class UpdateReport:
     obstacle_kinds : tuple of str
         Obstacle kinds of the scene (keys of the obstacle weights that were updated).
     iteration : dict
-        Key -> feedback iteration used (``'base'`` and each obstacle kind), counted from 1.
+        Feedback iteration used per key, counted from 1: ``{'base': i, 'obstacles': {kind:
+        i}}`` (``'base'``: w_D, w_C, w_B, w_S of the manipulated object).
     alpha : dict
-        Key -> learning rate ``1/sqrt(iteration)``.
+        Learning rate ``1/sqrt(iteration)`` per key, laid out like ``iteration``.
     feature_difference : RewardWeights
         ``phi(ybar) - phi(y)`` in the weights' layout.
     error : float
@@ -321,8 +322,8 @@ class UpdateReport:
         return {
             'manipulated': self.manipulated,
             'obstacle_kinds': list(self.obstacle_kinds),
-            'iteration': dict(self.iteration),
-            'alpha': dict(self.alpha),
+            'iteration': _plain(self.iteration),
+            'alpha': _plain(self.alpha),
             'feature_difference': self.feature_difference.to_dict(),
             'error': self.error,
             'old_weights': self.old_weights.to_dict(),
@@ -398,14 +399,16 @@ class CoactiveLearner:
         ybar = prepare_feedback(feedback, y, feedback_times, self.endpoint_tolerance)
         kinds = tuple(sorted(scene.obstacle_kinds()))
         old = self.store.weights_for(scene.manipulated, kinds)
-        iteration = {'base': self.store.iterations(scene.manipulated) + 1}
-        for kind in kinds:
-            iteration[kind] = self.store.iterations(scene.manipulated, kind) + 1
-        alpha = {key: learning_rate(i) for key, i in iteration.items()}
+        iteration = {'base': self.store.iterations(scene.manipulated) + 1,
+                     'obstacles': {kind: self.store.iterations(scene.manipulated, kind) + 1
+                                   for kind in kinds}}
+        alpha = {'base': learning_rate(iteration['base']),
+                 'obstacles': {kind: learning_rate(i)
+                               for kind, i in iteration['obstacles'].items()}}
         phi_good = rewards.features(ybar, y_D, var_D, scene, kin)
         phi_bad = rewards.features(y, y_D, var_D, scene, kin)
-        raw = coactive_step(old, phi_good, phi_bad, alpha['base'],
-                            {kind: alpha[kind] for kind in kinds}, self.rule, self.eta)
+        raw = coactive_step(old, phi_good, phi_bad, alpha['base'], alpha['obstacles'],
+                            self.rule, self.eta)
         new = raw.project()
         clipped = int(np.count_nonzero(raw.vector(kinds) != new.vector(kinds)))
         difference = type(old).from_vector(phi_good.vector(kinds) - phi_bad.vector(kinds),

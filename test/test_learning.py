@@ -149,22 +149,25 @@ def test_update_uses_the_rewards_features_and_per_key_alphas(tmp_path, kin, task
     expected = rewards.RewardWeights.from_vector(w0.vector(('bowl',)) + diff, ('bowl',))
     assert new == expected.project()
     np.testing.assert_allclose(report.feature_difference.vector(('bowl',)), diff)
-    assert report.alpha == {'base': 1.0, 'bowl': 1.0}
+    assert report.alpha == {'base': 1.0, 'obstacles': {'bowl': 1.0}}
     assert report.error == pytest.approx(learning.learning_error(feedback, adapted))
     assert learner.weights_for(scene) == new
 
     _, second = learner.update(adapted, feedback, y_D, var_D, scene, kin)
-    assert second.alpha == {'base': pytest.approx(2 ** -0.5), 'bowl': pytest.approx(2 ** -0.5)}
+    assert second.alpha == {'base': pytest.approx(2 ** -0.5),
+                            'obstacles': {'bowl': pytest.approx(2 ** -0.5)}}
+    assert second.iteration == {'base': 2, 'obstacles': {'bowl': 2}}
     # A new obstacle kind with the same object: its own schedule starts at 1.
     both = scene.with_obstacles(scene.obstacles + (dataclasses.replace(
         scene.obstacles[0], kind='cup', center=scene.obstacles[0].center + 0.05),))
     _, third = learner.update(adapted, feedback, y_D, var_D, both, kin)
-    assert third.alpha['cup'] == 1.0 and third.alpha['bowl'] == pytest.approx(3 ** -0.5)
+    assert third.alpha['obstacles']['cup'] == 1.0
+    assert third.alpha['obstacles']['bowl'] == pytest.approx(3 ** -0.5)
     # Another manipulated object has keys of its own.
     knife = dataclasses.replace(scene, manipulated='knife')
     assert CoactiveLearner(store).weights_for(knife) == rewards.RewardWeights.initial(('bowl',))
     _, fourth = learner.update(adapted, feedback, y_D, var_D, knife, kin)
-    assert fourth.alpha == {'base': 1.0, 'bowl': 1.0}
+    assert fourth.alpha == {'base': 1.0, 'obstacles': {'bowl': 1.0}}
     assert store.iterations('leaking_bottle') == 3 and store.iterations('knife') == 1
     assert store.iterations('leaking_bottle', 'cup') == 1
 

@@ -1,0 +1,68 @@
+"""Tests of the experiment command's helpers (the full run is a command, not a test)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from coadapt_ros import experiments, rewards
+from coadapt_ros.scene import load_scenario
+
+
+def test_quick_caps_the_run_and_bad_counts_are_refused():
+    args = experiments.parse_args(['--quick', '--output', 'x', '--seed', '3'])
+    assert args.situations == 3 and args.iterations == 3 and args.seed == 3
+    assert experiments.parse_args([]).situations == 20
+    with pytest.raises(SystemExit):
+        experiments.parse_args(['--situations', '0'])
+
+
+def test_cosines_of_weights():
+    kinds = ('bowl',)
+    truth = rewards.RewardWeights.initial(kinds).for_kinds(kinds)
+    truth = rewards.RewardWeights(truth.w_D, truth.w_C, {'bowl': [0, -60, 0, -10]})
+    same = experiments.weight_cosines(truth, truth, kinds)
+    assert same['all'] == pytest.approx(1.0) and same['obstacle'] == pytest.approx(1.0)
+    initial = experiments.weight_cosines(rewards.RewardWeights.initial(kinds), truth, kinds)
+    assert initial['obstacle'] == 0.0 and 0.0 < initial['all'] < 1.0
+
+
+def test_held_out_situations_move_start_goal_and_obstacle(kin):
+    scene, start, goal = load_scenario('leaking_bottle_bowl')
+    phase = np.linspace(0.0, 1.0, 30)[:, None]
+
+    def imitation(s, g):
+        return s + phase * (g - s), np.full((30, 7), 0.01)
+
+    pipeline = experiments.Pipeline(kin, imitation, adapter=lambda *a: a[0])
+    found = experiments.held_out_situations(pipeline, scene, start, goal, 4,
+                                            np.random.default_rng(0))
+    assert len(found) == 4
+    for situation in found:
+        assert not np.allclose(situation.start, start)
+        assert np.linalg.norm(kin.fk(situation.start) - kin.fk(start)) <= 0.05 * np.sqrt(2) + 1e-3
+        moved = situation.scene.obstacles[0].center
+        assert moved[2] == scene.obstacles[0].center[2]
+        nearest = np.min(np.linalg.norm(kin.fk(situation.y_D)[:, :2] - moved[:2], axis=1))
+        assert nearest <= 0.03 * np.sqrt(2) + 1e-9
+    assert pipeline.adapt(found[0], None) is not None and pipeline.adapt_calls == 1
+
+
+def test_summary_table_lists_every_context_and_rule():
+    rule = {'after': {'success': 1.0, 'collision_free': 1.0, 'around': 1.0, 'above': 0.0},
+            'feedbacks': 3, 'normalized_regret': 0.05,
+            'cos_after': {'all': 0.9, 'obstacle': 0.95}}
+    context = {'imitation_collides': 1.0, 'rules': {'paper': rule, 'normalized': rule},
+               'before': {'success': 0.0, 'around': 0.0, 'above': 1.0},
+               'cos_before': {'all': 0.8, 'obstacle': 0.0}}
+    curve = {'rule': 'paper', 'T': 200, 'errors': [1.0, 0.5, 0.2, 0.1], 'ratio': 0.1,
+             'largest_step': [0.1, 0.05, 0.02], 'clipped': [2, 1, 1], 'stopped': None}
+    results = {'learning_curve': {'paper, T = 200': curve},
+               'contexts': {'leaking_bottle': context, 'knife': context}, 'situations': 20,
+               'seed': 0, 'adapt_calls': 5, 'adapt_statuses': {'converged': 5},
+               'adapt_seconds': 1.0, 'seconds': 2.0}
+    text = experiments.summary_markdown(results, 'coadapt-experiments --seed 0')
+    assert '`coadapt-experiments --seed 0`' in text
+    assert text.count('| leaking_bottle |') == 2 and text.count('| knife |') == 2
+    assert '| paper | 200 | 1.0000 |' in text and '0.100' in text
+    json.dumps(experiments._jsonable({'a': np.arange(3), 'b': np.float64(1.5)}))
