@@ -156,7 +156,8 @@ def test_a_few_feedbacks_teach_the_bottle_to_go_around_the_bowl(tmp_path, kin):
         assert answer.trajectory is not None and answer.informativeness >= user.alpha
         assert user.follows_manner(answer.trajectory, scene, kin)  # feedback shows the manner
         learned, report = learner.update(y, answer.trajectory, y_D, var_D, scene, kin)
-        assert learned.in_box() and report.alpha['obstacles']['bowl'] == pytest.approx(feedbacks ** -0.5)
+        assert learned.in_box()
+        assert report.alpha['obstacles']['bowl'] == pytest.approx(feedbacks ** -0.5)
         y = pipeline.adapt(situation, learned)
         assert pipeline.verified(y, situation)
         if user.follows_manner(y, scene, kin):
