@@ -243,7 +243,8 @@ def _alpha_vector(weights, kinds, base_alpha, obstacle_alpha):
 def _layout(weights, kinds):
     """Return, per component of ``vector(kinds)``, 0 (base weight) or 1 + obstacle index."""
     zero = weights.from_vector(np.zeros_like(weights.vector(kinds)), kinds)
-    marks = {kind: np.full(4, index + 1.0) for index, kind in enumerate(kinds)}
+    marks = {kind: np.full(rewards.OBSTACLE_FEATURES, index + 1.0)
+             for index, kind in enumerate(kinds)}
     tagged = dataclasses.replace(zero, obstacle=marks)
     return np.rint(tagged.vector(kinds)).astype(int)
 
@@ -488,15 +489,13 @@ class WeightStore:
             Learned weights of the keys that have some, the initial weights otherwise.
         """
         kinds = tuple(sorted({_name(k, 'obstacle kind') for k in obstacle_kinds}))
-        base = self.initial.for_kinds(kinds)
-        entry = self._objects.get(_name(manipulated, 'manipulated kind'))
-        if entry is None:
-            return base
-        fields = {name: entry[name] for name in _BASE_FIELDS}
-        obstacle = {kind: (np.array(entry['obstacles'][kind]['weights'])
-                           if kind in entry['obstacles'] else base.obstacle[kind])
-                    for kind in kinds}
-        return dataclasses.replace(base, obstacle=obstacle, **fields)
+        initial = self.initial.for_kinds(kinds)
+        entry = self._objects.get(_name(manipulated, 'manipulated kind'), {})
+        learned = entry.get('obstacles', {})
+        obstacle = {kind: (np.array(learned[kind]['weights']) if kind in learned
+                           else initial.obstacle[kind]) for kind in kinds}
+        fields = {name: entry[name] for name in _BASE_FIELDS if name in entry}
+        return dataclasses.replace(initial, obstacle=obstacle, **fields)
 
     def table(self):
         """Return the whole store as a JSON-able dict (the ``reward/weights`` topic's body)."""

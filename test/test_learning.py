@@ -336,3 +336,14 @@ def test_a_torn_history_line_is_reported(tmp_path, kin, task):
     store.reset()  # a new entry goes on a line of its own after the torn one
     lines = store.history_path.read_text().splitlines()
     assert json.loads(lines[-1])['event'] == 'reset'
+
+
+def test_weights_for_names_exactly_the_scene_kinds(tmp_path, kin, task):
+    scene, y_D, var_D, adapted, feedback = task
+    initial = rewards.RewardWeights(np.full(7, 20.0), 5.0, {'cup': [1, 2, 3, 4]})
+    store = WeightStore(tmp_path / 'w.yaml', initial=initial)
+    assert set(store.weights_for('knife', ('bowl',)).obstacle) == {'bowl'}
+    assert store.weights_for('knife', ('cup',)).obstacle['cup'].tolist() == [1, 2, 3, 4]
+    learned, _ = CoactiveLearner(store).update(adapted, feedback, y_D, var_D, scene, kin)
+    assert learned.w_C != 5.0 and set(learned.obstacle) == {'bowl'}
+    assert store.weights_for('knife', ('bowl',)).w_C == 5.0  # another object: initial
