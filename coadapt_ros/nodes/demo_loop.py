@@ -370,13 +370,12 @@ class LoopClient:
     def wait_ready(self, timeout=90.0, progress=print):
         """Wait until every node is up and reads what the user will publish."""
         pending = dict(READY_ENDPOINTS)
-        began = time.monotonic()
 
         def ready():
             for name, (kind, topic) in list(pending.items()):
                 try:
                     if self._has_endpoint(name, kind, topic):
-                        progress(f'{name} is up ({time.monotonic() - began:.1f} s)')
+                        progress(f'{name} is up ({kind} {topic} seen)')
                         del pending[name]
                 except Exception:  # noqa: B902 - node not in the graph yet
                     pass
