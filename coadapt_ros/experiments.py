@@ -298,7 +298,8 @@ def train(pipeline, user, situations, rule, folder, name):
             continue
         log.append({'feedback': True, 'regret': answer.optimal_gain, 'error': report.error,
                     'alpha': report.alpha, 'clipped': report.clipped,
-                    'blend': answer.blend, 'informativeness': answer.informativeness})
+                    'blend': answer.blend, 'informativeness': answer.informativeness,
+                    'noise_scale': answer.noise_scale})
     return learner, log, first
 
 

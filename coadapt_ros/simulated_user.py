@@ -228,8 +228,9 @@ class UserFeedback:
         ``f*(ybar) - f*(y)``.
     optimal_gain : float
         ``f*(y*) - f*(y)`` (the regret of ``y``).
-    noisy : bool
-        Whether the returned ``ybar`` carries noise.
+    noise_scale : float
+        Share of the user's noise amplitude in ``ybar`` (1, halved while the noisy feedback
+        collided, left the manner or was not informative, 0 for none).
     """
 
     trajectory: object
@@ -237,7 +238,12 @@ class UserFeedback:
     blend: float
     gain: float
     optimal_gain: float
-    noisy: bool
+    noise_scale: float
+
+    @property
+    def noisy(self):
+        """Return whether ``ybar`` carries noise."""
+        return self.noise_scale > 0
 
     @property
     def informativeness(self):
@@ -354,20 +360,21 @@ class SimulatedUser:
         f_y = score(y)
         regret = score(y_star) - f_y
         if regret <= self.satisfied_below:
-            return UserFeedback(None, y_star, 0.0, 0.0, float(regret), False)
-        noise = self._noise(y.shape) if self.noise > 0 else None
+            return UserFeedback(None, y_star, 0.0, 0.0, float(regret), 0.0)
+        noise = self._noise(y.shape)
+        # y* touches the obstacles' safety spheres, so the full noise often collides there:
+        # halve it a few times before giving up on noise.
+        scales = (1.0, 0.5, 0.25, 0.125, 0.0) if self.noise > 0 else (0.0,)
         manner = self.show_manner and self.follows_manner(y_star, scene, kin)
-        for with_noise in ((True, False) if noise is not None else (False,)):
+        for scale in scales:
             for beta in self.blends:
-                candidate = y + beta * (y_star - y)
-                if with_noise:
-                    candidate = candidate + noise
+                candidate = y + beta * (y_star - y) + scale * noise
                 gain = score(candidate) - f_y
                 if (gain >= self.alpha * regret
                         and is_collision_free(candidate, scene, kin)
                         and (not manner or self.follows_manner(candidate, scene, kin))):
                     return UserFeedback(candidate, y_star, beta, float(gain), float(regret),
-                                        with_noise)
+                                        scale)
         raise ValueError('the simulated user found no collision-free alpha-informative '
                          'feedback: y* itself collides or scores no better than y')
 
