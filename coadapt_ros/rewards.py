@@ -426,34 +426,39 @@ class ResponseModel:
 
     def _add_gaussian(self, weight, r, scale, cost, grad, hess, eye):
         """Add ``weight exp(-||r||^2 / scale)`` and its derivatives in place."""
-        gauss = np.exp(-np.einsum('ti,ti->t', r, r) / scale)
-        cost += weight * gauss
+        gauss = weight * np.exp(-(r * r).sum(axis=1) / scale)
+        cost += gauss
         if grad is not None:
-            grad += weight * (-2.0 / scale) * gauss[:, None] * r
-            outer = np.einsum('ti,tj->tij', r, r)
-            hess += weight * gauss[:, None, None] * (4.0 / scale ** 2 * outer - 2.0 / scale * eye)
+            grad -= (2.0 / scale) * gauss[:, None] * r
+            hess += (4.0 / scale ** 2) * gauss[:, None, None] * (r[:, :, None] * r[:, None, :])
+            hess -= (2.0 / scale) * gauss[:, None, None] * eye
 
     def _add_obstacle(self, k, tool, tool_D, cost, grad, hess, eye):
-        """Add ``-(w_dist ||r|| + w_dev . (E - E_D)) exp(-||r||^2 / d)`` and derivatives."""
+        """Add ``-(w_dist ||r|| + w_dev . (E - E_D)) exp(-||r||^2 / d)`` and derivatives.
+
+        With ``g = exp(-||r||^2 / d)``, ``a = w_dist ||r|| + w_dev . (E - E_D)`` and
+        ``c = -2 g / d`` (so grad g = c r) the Hessian of ``a g`` is
+        ``alpha r r^T + beta I + c (grad a r^T + r grad a^T)`` with
+        ``alpha = 4 a g / d^2 - g w_dist / ||r||^3`` and ``beta = -2 a g / d + g w_dist / ||r||``.
+        """
         r = tool - self.centers[k]
-        scale = self.radii[k]
-        dist = np.sqrt(np.einsum('ti,ti->t', r, r))
-        gauss = np.exp(-dist ** 2 / scale)
-        amp = self.w_dist[k] * dist + (tool - tool_D) @ self.w_dev[k]
+        scale, w_dist = self.radii[k], self.w_dist[k]
+        dist2 = (r * r).sum(axis=1)
+        gauss = np.exp(-dist2 / scale)
+        dist = np.sqrt(dist2)
+        amp = w_dist * dist + (tool - tool_D) @ self.w_dev[k]
         cost -= amp * gauss
         if grad is None:
             return
-        safe = np.maximum(dist, 1e-9)[:, None]
-        unit = r / safe
-        d_amp = self.w_dist[k] * unit + self.w_dev[k]
-        d_gauss = (-2.0 / scale) * gauss[:, None] * r
-        grad -= d_amp * gauss[:, None] + amp[:, None] * d_gauss
-        outer_r = np.einsum('ti,tj->tij', r, r)
-        h_gauss = gauss[:, None, None] * (4.0 / scale ** 2 * outer_r - 2.0 / scale * eye)
-        h_amp = self.w_dist[k] * (eye - np.einsum('ti,tj->tij', unit, unit)) / safe[:, :, None]
-        cross = np.einsum('ti,tj->tij', d_amp, d_gauss)
-        hess -= (amp[:, None, None] * h_gauss + cross + np.swapaxes(cross, 1, 2)
-                 + gauss[:, None, None] * h_amp)
+        safe = np.maximum(dist, 1e-9)
+        d_amp = (w_dist / safe)[:, None] * r + self.w_dev[k]
+        c = (-2.0 / scale) * gauss
+        grad -= gauss[:, None] * d_amp + (amp * c)[:, None] * r
+        alpha = 4.0 * amp * gauss / scale ** 2 - gauss * w_dist / safe ** 3
+        beta = -2.0 * amp * gauss / scale + gauss * w_dist / safe
+        cross = c[:, None, None] * (d_amp[:, :, None] * r[:, None, :])
+        hess -= (alpha[:, None, None] * (r[:, :, None] * r[:, None, :])
+                 + beta[:, None, None] * eye + cross + np.swapaxes(cross, 1, 2))
 
 
 def response_model(scene, weights):
