@@ -95,7 +95,8 @@ def test_whole_trajectory_mode_and_slsqp_reference_agree(kin):
     # the authors' MPC (the whole window applied, step = T_p) keeps SLSQP to four windows
     for name, config in {'mpc': AdaptationConfig(step=11),
                          'whole': AdaptationConfig(mode='whole'),
-                         'slsqp': AdaptationConfig(step=11, solver='slsqp')}.items():
+                         'slsqp': AdaptationConfig(step=11, solver='slsqp',
+                                                   time_limit=600.0)}.items():
         results[name] = adapt(y_D, var_D, scene, weights, kin, config)
         assert results[name].success, (name, results[name].reason)
         assert results[name].solver == config.solver
