@@ -25,9 +25,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
-        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
         ('share/' + PACKAGE + '/urdf', glob('urdf/*.urdf')),
-    ] + tree('data'),
+    ] + tree('config') + tree('data'),
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='coadapt_ros maintainers',

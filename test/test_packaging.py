@@ -47,6 +47,8 @@ def test_colcon_style_install_layout(tmp_path):
     assert (share / 'coadapt_ros' / 'package.xml').is_file()
     assert (share / 'coadapt_ros' / 'urdf' / 'baxter_left_arm.urdf').is_file()
     assert list((share / 'coadapt_ros' / 'config').glob('*.yaml'))
+    assert (share / 'coadapt_ros' / 'config' / 'scenarios' / 'knife_duck.yaml').is_file()
+    assert len(list((share / 'coadapt_ros' / 'data' / 'demonstrations').iterdir())) >= 20
 
 
 @pytest.mark.slow
