@@ -41,7 +41,10 @@ LINK_GEOMETRY = {
     'left_lower_forearm': ('cylinder', '0.045 0.12', '0.058 0 0', f'0 {HALF_PI} 0', 1.4),
     'left_wrist': ('cylinder', '0.04 0.11', '0 0 0.055', '0 0 0', 0.4),
     'left_hand': ('cylinder', '0.04 0.025', '0 0 0.0125', '0 0 0', 0.2),
-    'left_gripper': ('box', '0.02 0.09 0.04', '0 0 0.02', '0 0 0', 0.1),
+    # The gripper base ends at the left_gripper frame, the default tool point: nothing protrudes
+    # past the point the planner keeps clear of obstacles and the table (fingers belong to
+    # the user's tool, modelled by ArmKinematics' tool_offset).
+    'left_gripper': ('box', '0.02 0.09 0.02', '0 0 -0.01', '0 0 0', 0.1),
 }
 
 FIXED_JOINTS = [

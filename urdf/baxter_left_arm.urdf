@@ -172,18 +172,18 @@
   </link>
   <link name="left_gripper">
     <visual>
-      <origin xyz="0 0 0.02" rpy="0 0 0"/>
-      <geometry><box size="0.02 0.09 0.04"/></geometry>
+      <origin xyz="0 0 -0.01" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.09 0.02"/></geometry>
       <material name="grey"/>
     </visual>
     <collision>
-      <origin xyz="0 0 0.02" rpy="0 0 0"/>
-      <geometry><box size="0.02 0.09 0.04"/></geometry>
+      <origin xyz="0 0 -0.01" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.09 0.02"/></geometry>
     </collision>
     <inertial>
-      <origin xyz="0 0 0.02" rpy="0 0 0"/>
+      <origin xyz="0 0 -0.01" rpy="0 0 0"/>
       <mass value="0.1"/>
-      <inertia ixx="8.08333e-05" ixy="0" ixz="0" iyy="1.66667e-05" iyz="0" izz="7.08333e-05"/>
+      <inertia ixx="7.08333e-05" ixy="0" ixz="0" iyy="6.66667e-06" iyz="0" izz="7.08333e-05"/>
     </inertial>
   </link>
   <joint name="torso_t0" type="fixed">
