@@ -35,7 +35,7 @@ from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.promp import ProMP
 from coadapt_ros.scene import load_scenario
 
-WARM_UP = 10
+WARM_UP = 50  # the first adaptations grow allocator arenas and caches: not a leak
 
 
 def rss_mib(pid):
@@ -136,6 +136,9 @@ def run(count, steps, obstacles):
             if index == WARM_UP:
                 rss_before, began = rss_mib(node_process.pid), time.perf_counter()
             status, latency = imitator.adapt(index, y_d, std)
+            if index >= WARM_UP and (index - WARM_UP + 1) % 100 == 0:
+                print(f'{index - WARM_UP + 1} requests: node RSS '
+                      f'{rss_mib(node_process.pid) - rss_before:+.1f} MiB', flush=True)
             if index >= WARM_UP:
                 latencies.append(latency)
                 solve_times.append(status.get('timings', {}).get('total', float('nan')))
