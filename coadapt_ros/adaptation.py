@@ -623,8 +623,9 @@ class _WindowQP:
         Lagrangian ``F + sum y c`` gains ``y J^T (I - n n^T) J / ||r||`` per obstacle (the
         sphere's curvature; FK curvature is left out, Gauss-Newton style). Without this term
         SQP creeps along the sphere with linear convergence. The term is negative
-        semidefinite, so it is scaled to at most half the smallest imitation curvature of the
-        sample, which keeps the model convex.
+        semidefinite, so its norm is capped at 90 % of the sample's smallest imitation
+        curvature ``2 w_D exp(-sigma^2)``, which keeps every diagonal block, and so the model,
+        positive definite.
         """
         L = self.L
         weight = np.minimum(obstacle_duals.reshape(-1, L), 0.0) / np.maximum(dist, 1e-9)
@@ -634,7 +635,7 @@ class _WindowQP:
         curv = (np.einsum('kt,tij->tij', weight, jtj)
                 - np.einsum('kt,kti,ktj->tij', weight, rows, rows))
         norm = np.abs(np.einsum('kt->t', weight)) * np.einsum('tii->t', jtj)  # >= ||curv||_2
-        floor = 0.5 * 2.0 * self.problem.w_diag[times].min(axis=1)
+        floor = 0.9 * 2.0 * self.problem.w_diag[times].min(axis=1)
         scale = np.minimum(1.0, floor / np.maximum(norm, 1e-300))
         return curv * scale[:, None, None]
 
