@@ -335,7 +335,7 @@ class _Problem:
             value += float(self.model.cost(tool, self.tool_D[times]).sum())
         return value
 
-    def gradient(self, times, Y, y_fixed, tool, jac, with_hessian=False):
+    def gradient(self, times, Y, y_fixed, tool, jac):
         """Return dF/dY (L, 7) and, if asked, the task-space Hessians of the response terms."""
         grad = 2.0 * self.w_diag[times] * (Y - self.y_D[times])
         steps = np.diff(np.vstack([y_fixed[None], Y]), axis=0)
@@ -989,7 +989,7 @@ def adapt(y_D, var_D, scene, weights, kin, config=None):
                        started)
     problem = _Problem(y_D, var_D, scene, weights, kin, config)
     if config.solver == 'slsqp':
-        y, status, reason, times, iters, solves = run_slsqp(problem, started)
+        y, status, reason, times, iters, solves = _run_slsqp(problem, started)
         return _result(y, y_D, var_D, scene, weights, kin, config, status, reason, times,
                        iters, solves, 0, started)
     y, status, reason, times, iters, solves, admm = _run_osqp(problem, started)
@@ -997,7 +997,7 @@ def adapt(y_D, var_D, scene, weights, kin, config=None):
                    solves, admm, started)
 
 
-def initial_guess(problem):
+def _initial_guess(problem):
     """Return the starting trajectory (T, 7): y_D inside the limits, velocity-feasible."""
     y = problem.kin.clip(problem.y_D)
     y[0] = problem.y_D[0]  # fixed, even if a rounding puts it a hair outside the limits
@@ -1007,7 +1007,7 @@ def initial_guess(problem):
     return y
 
 
-def windows(problem):
+def _windows(problem):
     """Yield (start i, length L, samples kept) of the windows in order."""
     config = problem.config
     last = problem.T - 1
@@ -1029,13 +1029,13 @@ def windows(problem):
 def _run_osqp(problem, started):
     config = problem.config
     deadline = started + config.time_limit
-    y = initial_guess(problem)
+    y = _initial_guess(problem)
     solvers = {}
     step_times, iterations = [], []
     solves = admm = 0
     status, reason = 'converged', ''
     lin, prev_qp, warm, shift = None, None, None, 0
-    for i, L, keep in windows(problem):
+    for i, L, keep in _windows(problem):
         tic = time.perf_counter()
         terminal = i + L == problem.T - 1
         key = (L, terminal)
@@ -1201,7 +1201,7 @@ def _slsqp_window(problem, times, y_fixed, Y0, terminal):
     return Y, result
 
 
-def run_slsqp(problem, started):
+def _run_slsqp(problem, started):
     """Solve the same windows as the OSQP path with SLSQP on the nonlinear problem.
 
     Returns
@@ -1212,11 +1212,11 @@ def run_slsqp(problem, started):
     """
     config = problem.config
     deadline = started + config.time_limit
-    y = initial_guess(problem)
+    y = _initial_guess(problem)
     step_times, iterations = [], []
     status, reason = 'converged', ''
     previous = None
-    for i, L, keep in windows(problem):
+    for i, L, keep in _windows(problem):
         if time.perf_counter() > deadline:
             status, reason = 'time_limit', f'time limit reached at sample {i}'
             _fill_tail(problem, y, i)
