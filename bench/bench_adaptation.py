@@ -136,8 +136,9 @@ def main():
         ok = [r for r in rows if r['task'] in feasible]
         rate = sum(r['success'] for r in ok) / max(len(ok), 1)
         cpu = [r['cpu'] * 1e3 for r in rows]
+        windows = int(np.median([r['windows'] for r in rows]))
         print(f'| {name} | {len(rows)} | {np.median(times):.1f} | {percentile(times, 95):.1f} '
-              f'| {np.median(cpu):.1f} | {np.median(steps):.2f} | {int(np.median([r["windows"] for r in rows]))} '
+              f'| {np.median(cpu):.1f} | {np.median(steps):.2f} | {windows} '
               f'| {np.median([r["reward"] for r in rows]):.4g} '
               f'| {100 * rate:.0f}% ({sum(r["success"] for r in ok)}/{len(ok)}) |')
     print()
