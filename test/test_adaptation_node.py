@@ -86,6 +86,11 @@ class Client:
         mean_msg, std_msg = self.imitation_msgs(y_d, std, times)
         return self.send_msgs(mean_msg, std_msg, timeout)
 
+    def status_after(self, count, timeout=30.0):
+        """Return the first adaptation/status after the first ``count`` (dict)."""
+        assert self.ros.spin_until(lambda: len(self.status) > count, timeout)
+        return statuses(self.status)[count]
+
     def send_msgs(self, mean_msg, std_msg, timeout=30.0):
         self.ready()
         count = len(self.status)
@@ -178,11 +183,30 @@ def test_fallback_publishes_the_imitation_only_if_it_verifies(ros):
     client.scene(scene.obstacles)
     reply = client.send(*imitation())
     assert not reply['success'] and not reply['published'] and not reply['fallback']
-    client.scene([])  # nothing in the way: the imitation itself is safe
-    reply = client.send(*imitation())
+    count = len(client.status)
+    client.scene([])  # nothing in the way now: the re-run's imitation itself is safe
+    reply = client.status_after(count)
+    assert reply['trigger'] == 'scene'
     assert not reply['success'] and reply['published'] and reply['fallback']
     assert ros.spin_until(lambda: len(client.trajectory))
     np.testing.assert_allclose(positions_of(client.trajectory.last)[1], imitation()[0])
+
+
+def test_a_scene_change_re_adapts_the_latest_imitation_without_moving_the_arm(ros, kin):
+    make_node(ros, execute=True)
+    client = Client(ros)
+    y_d, std, times = imitation()
+    first = client.send(y_d, std, times)  # no obstacles known yet
+    assert first['success'] and first['n_obstacles'] == 0 and first['trigger'] == 'imitation'
+    count = len(client.status)
+    scene, _, _ = scenario()
+    client.scene(scene.obstacles)  # e.g. the latched scene arriving late
+    again = client.status_after(count)
+    assert again['trigger'] == 'scene' and again['success'] and again['n_obstacles'] == 1
+    assert ros.spin_until(lambda: len(client.trajectory) == 2)
+    assert verify(positions_of(client.trajectory.last)[1], y_d, scene, kin).ok
+    ros.spin_for(0.2)
+    assert len(client.arm) == 1  # only the request's result was executed
 
 
 def test_start_inside_an_obstacle_fails_with_the_reason(ros, kin):
@@ -316,6 +340,7 @@ def test_config_file_holds_every_parameter_with_its_default(ros_domain_id):
 def test_entry_point_adapts_and_stops_on_sigint(ros):
     with NodeProcess('adaptation_node', params_file=share_path('config', 'adaptation_node.yaml'),
                      params={'time_limit': 60.0}) as proc:
+        assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         client = Client(ros)
         client.ready()
         assert client.send(*imitation(), timeout=60.0)['success']

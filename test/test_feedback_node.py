@@ -249,6 +249,7 @@ def test_config_file_holds_every_parameter_with_its_default(ros):
 def test_entry_point_accepts_feedback_and_stops_on_sigint(ros):
     with NodeProcess('feedback_node',
                      params_file=share_path('config', 'feedback_node.yaml')) as proc:
+        assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         client = Client(ros)
         times, positions = correction()
         assert ros.wait_for_subscribers(client.feedback, timeout=30.0), proc.log()

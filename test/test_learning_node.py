@@ -270,6 +270,7 @@ def test_kill_9_while_writing_then_restart_reloads_the_last_complete_weights(ros
     for _ in range(2):
         with NodeProcess('learning_node', params_file=config,
                          params={'weights_file': str(path)}) as proc:
+            assert proc.wait_for_log('ready', timeout=30.0), proc.log()
             pub = client.pubs['feedback/accepted']
             assert ros.wait_for_subscribers(pub, timeout=30.0), proc.log()
             client.publish_situation()

@@ -154,6 +154,8 @@ def test_as_separate_processes_with_kills_restarts_and_a_flood(ros_domain_id, tm
         try:
             for proc in procs.values():
                 proc.start()
+            for proc in procs.values():
+                assert proc.wait_for_log('ready', timeout=60.0), proc.log()
             user = User(ros)
             start, goal = run_the_loop(user, weights_file)
             learned = user.latest_weights()
@@ -170,6 +172,8 @@ def test_as_separate_processes_with_kills_restarts_and_a_flood(ros_domain_id, tm
                           if k in ('learning_node', 'adaptation_node')})
             procs['learning_node'].start()
             procs['adaptation_node'].start()
+            for name in ('learning_node', 'adaptation_node'):
+                assert procs[name].wait_for_log('ready', timeout=60.0), procs[name].log()
             assert ros.spin_until(lambda: len(user.weights) > weights_before, 60.0)
             assert user.latest_weights() == learned
             again = user.adaptation_after(status_before)

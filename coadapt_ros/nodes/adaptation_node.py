@@ -15,7 +15,10 @@ Topics and services (relative names)
 
 Threading: the optimisation runs on a worker thread of its own, never on the executor thread,
 so topics and the service stay responsive while it works. The worker takes the latest job only
-(a flood of requests never queues up work); the service waits for its own job's result.
+(a flood of requests never queues up work); the service waits for its own job's result, so
+run the node on a multi-threaded executor (main() does) for other callbacks to go on meanwhile.
+A change of the obstacle set re-adapts the latest imitation, since what was published was
+verified against the old scene.
 """
 
 import functools
@@ -102,8 +105,9 @@ MODES = ('mpc', 'whole')
 class _Job:
     """One adaptation request: an immutable snapshot of the inputs plus its result slot."""
 
-    def __init__(self, inputs):
+    def __init__(self, inputs, trigger):
         self.inputs = inputs
+        self.trigger = trigger  # 'imitation', 'service' or 'scene'
         self.done = threading.Event()
         self.report = None
 
@@ -143,7 +147,7 @@ class _Worker:
                     return
                 job, self._job = self._job, None
             try:
-                job.report = self._run(job.inputs)
+                job.report = self._run(job.inputs, job.trigger)
             except Exception as error:  # noqa: B902 - a bug must not kill the worker thread
                 job.report = dict(status='error', success=False,
                                   reason=f'{type(error).__name__}: {error}')
@@ -176,6 +180,7 @@ class AdaptationNode(ContractNode):
         self.create_service(Trigger, 'adaptation/adapt', self._on_adapt,
                             callback_group=MutuallyExclusiveCallbackGroup())
         self._worker = _Worker(self._run)
+        self.get_logger().info('ready: waiting for imitation/trajectory and imitation/std')
 
     def destroy_node(self):
         """Stop the worker thread, then destroy the node."""
@@ -221,9 +226,15 @@ class AdaptationNode(ContractNode):
     def _on_obstacles(self, msg):
         try:
             with self._lock:
-                self._tracker.apply(msg)
+                before = self._tracker.obstacles
+                after = self._tracker.apply(msg)
         except ValueError as error:
             self._reject(f'scene/obstacles: {error}')
+            return
+        if after != before and self._latest is not None:
+            # the published adaptation was verified against the old scene: redo it (latched
+            # inputs arrive in any order, so the scene may come after the imitation)
+            self._resubmit('scene')
 
     def _on_context(self, msg):
         self._context = msg.data.strip()
@@ -253,7 +264,17 @@ class AdaptationNode(ContractNode):
             self._reject(f'imitation: {error}')
             return
         self._latest = pair
-        self._worker.submit(_Job(inputs))
+        self._worker.submit(_Job(inputs, 'imitation'))
+
+    def _resubmit(self, trigger):
+        """Adapt the latest imitation again on the current inputs; return the job or None."""
+        try:
+            job = _Job(self._inputs(self._latest['trajectory'], self._latest['std']), trigger)
+        except ValueError as error:
+            self._reject(f'imitation: {error}')
+            return None
+        self._worker.submit(job)
+        return job
 
     def _inputs(self, trajectory_msg, std_msg):
         """Snapshot everything one adaptation needs (raises ValueError on bad input)."""
@@ -280,13 +301,12 @@ class AdaptationNode(ContractNode):
             response.message = conversions.to_json(dict(
                 status='rejected', success=False, reason='no imitation trajectory yet'))
             return response
-        try:
-            job = _Job(self._inputs(self._latest['trajectory'], self._latest['std']))
-        except ValueError as error:
+        job = self._resubmit('service')
+        if job is None:
             response.success = False
-            response.message = conversions.to_json(self._reject(f'imitation: {error}'))
+            response.message = conversions.to_json(dict(
+                status='rejected', success=False, reason='the latest imitation is unusable'))
             return response
-        self._worker.submit(job)
         if not job.done.wait(self.get_parameter('service_timeout').value):
             job.report = dict(status='timeout', success=False,
                               reason='no result within service_timeout')
@@ -295,19 +315,24 @@ class AdaptationNode(ContractNode):
         return response
 
     # ------------------------------------------------------------------ work (worker thread)
-    def _run(self, inputs):
-        """Adapt, verify, publish what verified and the status; return the status dict."""
+    def _run(self, inputs, trigger):
+        """Adapt, verify, publish what verified and the status; return the status dict.
+
+        Results of a re-run after a scene change are not sent to the arm even with
+        ``execute``: only a new request (imitation) or the service moves the robot.
+        """
         try:
             report, trajectory = self._adapt(inputs)
         except Exception as error:  # noqa: B902 - any failure must end in a status, not silence
             report = dict(status='error', success=False,
                           reason=f'{type(error).__name__}: {error}')
             trajectory = None
-        report.update(context=inputs['context'], n_obstacles=len(inputs['scene'].obstacles),
+        report.update(trigger=trigger, context=inputs['context'],
+                      n_obstacles=len(inputs['scene'].obstacles),
                       imitation_stamp=conversions.duration_to_seconds(inputs['header'].stamp),
                       published=trajectory is not None, fallback=report.get('fallback', False))
         if trajectory is not None:
-            self._publish(trajectory, inputs)
+            self._publish(trajectory, inputs, to_arm=trigger != 'scene')
         self._status_pub.publish(conversions.json_msg(report))
         log = self.get_logger().info if report['success'] else self.get_logger().warning
         log(f"adaptation {report['status']}: {report['reason'] or 'verified'}")
@@ -362,12 +387,12 @@ class AdaptationNode(ContractNode):
             report['fallback_reason'] = f'the imitation does not verify either: {check.reason}'
         return inputs['y_d'] if check.ok else None
 
-    def _publish(self, trajectory, inputs):
+    def _publish(self, trajectory, inputs, to_arm):
         names, times = self._kin.joint_names, inputs['times']
         self._trajectory_pub.publish(conversions.trajectory_msg(
             trajectory, names, times=times, frame_id=inputs['header'].frame_id,
             stamp=inputs['header'].stamp))
-        if self.get_parameter('execute').value:
+        if to_arm and self.get_parameter('execute').value:
             command = conversions.trajectory_msg(trajectory, names, times=times,
                                                  frame_id=inputs['header'].frame_id)
             self._arm_pub.publish(command)  # zero stamp: start now, not at the imitation's

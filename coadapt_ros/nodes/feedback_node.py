@@ -111,6 +111,7 @@ class FeedbackNode(ContractNode):
         self.subscription(JointState, 'joint_states', self._on_joint_state)
         self.create_service(Trigger, 'feedback/start', self._on_start)
         self.create_service(Trigger, 'feedback/stop', self._on_stop)
+        self.get_logger().info('ready: waiting for feedback/trajectory or feedback/start')
 
     def _declare_parameters(self):
         declare = qos.declare
