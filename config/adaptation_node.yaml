@@ -2,7 +2,7 @@
 # Load with: adaptation_node --ros-args --params-file config/adaptation_node.yaml
 /**:
   ros__parameters:
-    time_limit: 2.0           # wall-clock budget of one adaptation (s); over it: failure
+    time_limit: 5.0           # wall-clock budget of one adaptation (s); over it: failure
     horizon: 11               # MPC prediction horizon T_p (samples)
     mode: mpc                 # "mpc" (receding horizon) or "whole" (one SQP over all T)
     execute: false            # also send verified results to arm/joint_trajectory

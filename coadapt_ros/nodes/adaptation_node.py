@@ -190,7 +190,7 @@ class AdaptationNode(ContractNode):
     # ------------------------------------------------------------------ setup
     def _declare_parameters(self):
         declare = qos.declare
-        declare(self, 'time_limit', 2.0,
+        declare(self, 'time_limit', 5.0,
                 'wall-clock budget of one adaptation (s); over it the result is a failure and '
                 'nothing is published', value_range=(1e-4, 600.0))
         declare(self, 'horizon', 11, 'MPC prediction horizon T_p (samples)',
