@@ -6,9 +6,11 @@ from pathlib import Path
 import time
 
 from coadapt_ros.nodes import conversions as cv
-from coadapt_ros.nodes.pybullet_sim import TrajectoryPlan, write_png
+from coadapt_ros.kinematics import ArmKinematics
+from coadapt_ros.nodes.pybullet_sim import ArmSimulator, TOOL_POINT, TrajectoryPlan, write_png
 from coadapt_ros.nodes.qos import CLOCK, JOINT_STATES, LATCHED, STATUS, TRAJECTORY
 from coadapt_ros.nodes.sim_node import DEFAULT_START, JOINT_NAMES, SimNode
+from coadapt_ros.resources import share_path
 from coadapt_ros.scene import Obstacle
 import numpy as np
 import pytest
@@ -26,6 +28,9 @@ pytestmark = pytest.mark.ros
 
 BUILT_IN = ('use_sim_time', 'start_type_description_service')  # declared by every Node
 GOAL = np.array([0.4, -0.35, 0.1, 1.0, 0.2, 1.0, 0.3])
+#: Half way along ``_move(GOAL)`` (the smoothstep is at 0.5 there).
+MIDWAY = (np.array(DEFAULT_START) + GOAL) / 2
+FOREARM_LINKS = {'left_upper_forearm', 'left_lower_forearm', 'left_wrist'}
 
 
 class Rig:
@@ -68,6 +73,34 @@ def rig(ros, tmp_path):
     return Rig(ros, tmp_path)
 
 
+def _simulator(**kwargs):
+    return ArmSimulator(share_path('urdf', 'baxter_left_arm.urdf'),
+                        share_path('urdf', 'table.urdf'), JOINT_NAMES, **kwargs)
+
+
+@pytest.fixture(scope='module')
+def forearm_zone():
+    """Return a 5 cm safety zone the forearm passes through half way to GOAL (not the tool)."""
+    sim = _simulator()
+    try:
+        sim.reset_joints(MIDWAY)
+        center = sim.link_positions()['left_lower_forearm']
+    finally:
+        sim.close()
+    return Obstacle(center=center, radius=0.05, kind='bowl')
+
+
+def _show(rig, obstacles):
+    count = len(rig.status)
+    rig.obstacle_pub.publish(cv.obstacle_markers(obstacles))
+    assert rig.ros.spin_until(lambda: len(rig.status) > count, 5.0)
+    assert json.loads(rig.status.last.data)['status'] == 'obstacles'
+
+
+def _events(rig):
+    return [json.loads(m.data) for m in rig.contacts.messages]
+
+
 def _move(goal, duration=1.0, start=None, points=11):
     start = np.array(DEFAULT_START) if start is None else start
     s = np.linspace(0.0, 1.0, points)[:, None]
@@ -89,6 +122,7 @@ def test_trajectory_reaches_its_final_point(rig):
     report = rig.execute(_move(GOAL, duration=2.0))
     assert report['status'] == 'succeeded', report
     assert report['success'] and not report['collided']
+    assert report['contacts'] == report['collisions'] == report['zone_intrusions'] == []
     assert report['final_error'] < 0.02
     rig.ros.spin_for(0.1)
     np.testing.assert_allclose(rig.positions(), GOAL, atol=0.02)
@@ -128,21 +162,84 @@ def test_start_mode_reject(ros, tmp_path):
     assert report['status'] == 'rejected' and 'sim/set_joints' in report['reason']
 
 
-def test_collision_with_an_obstacle_marker_is_reported(rig):
-    tool = rig.sim.sim.tool_position()
-    marker_array = cv.obstacle_markers([Obstacle(center=tool, radius=0.08, kind='bowl')])
-    rig.obstacle_pub.publish(marker_array)
-    assert rig.ros.spin_until(lambda: len(rig.status) > 0, 5.0)
-    assert json.loads(rig.status.last.data)['status'] == 'obstacles'
+def test_tool_point_driven_into_a_zone_collides(rig, kin):
+    # The tool passes through the centre of a 8 cm zone half way; it starts and ends outside.
+    _show(rig, [Obstacle(center=kin.fk(MIDWAY), radius=0.08, kind='bowl')])
     report = rig.execute(_move(GOAL, duration=1.0))
     assert report['status'] == 'collided' and report['collided'] and not report['success']
-    kinds = {c['kind'] for c in report['contacts']}
-    assert 'bowl' in kinds
-    assert rig.ros.spin_until(lambda: len(rig.contacts) > 0, 2.0)
-    event = json.loads(rig.contacts.messages[0].data)
-    assert event['event'] == 'begin' and event['object'] == 'obstacle'
-    assert event['ns'] == 'bowl' and event['id'] == 0
-    assert report['min_tool_clearance'][0]['clearance'] < 0.0
+    assert 'tool point in bowl/0 zone' in report['reason']
+    tool = [c for c in report['collisions'] if c['link'] == TOOL_POINT]
+    assert len(tool) == 1 and tool[0]['kind'] == 'bowl' and tool[0]['collision']
+    assert tool[0]['min_distance'] < -0.05  # close to the centre: -d_k
+    assert all(c in report['contacts'] for c in report['collisions'])
+    assert report['min_tool_clearance'][0]['clearance'] == pytest.approx(
+        tool[0]['min_distance'])
+    assert rig.ros.spin_until(lambda: any(
+        e['link'] == TOOL_POINT and e['event'] == 'end' for e in _events(rig)), 2.0)
+    begin = next(e for e in _events(rig) if e['link'] == TOOL_POINT)
+    assert begin['event'] == 'begin' and begin['object'] == 'obstacle'
+    assert begin['ns'] == 'bowl' and begin['id'] == 0
+    assert begin['collision'] and begin['zone_intrusion']
+
+
+def test_forearm_through_a_zone_is_an_intrusion_not_a_collision(rig, forearm_zone):
+    _show(rig, [forearm_zone])
+    report = rig.execute(_move(GOAL, duration=1.0))
+    assert report['status'] == 'succeeded', report['reason']
+    assert report['success'] and not report['collided'] and report['collisions'] == []
+    intruders = {c['link'] for c in report['zone_intrusions']}
+    assert intruders & FOREARM_LINKS and TOOL_POINT not in intruders
+    assert all(c['zone_intrusion'] and not c['collision'] and c['min_distance'] < 0.0
+               for c in report['zone_intrusions'])
+    assert report['contacts'] == report['zone_intrusions']
+    assert report['min_tool_clearance'][0]['clearance'] > 0.1
+    assert rig.ros.spin_until(lambda: {'begin', 'end'} <= {e['event'] for e in _events(rig)},
+                              2.0)
+    assert all(e['zone_intrusion'] and not e['collision'] for e in _events(rig))
+
+
+def test_strict_rule_counts_any_link_in_a_zone(ros, tmp_path, forearm_zone):
+    rig = Rig(ros, tmp_path, zone_links_collide=True)
+    _show(rig, [forearm_zone])
+    report = rig.execute(_move(GOAL, duration=1.0))
+    assert report['status'] == 'collided' and report['zone_links_collide']
+    assert {c['link'] for c in report['collisions']} & FOREARM_LINKS
+    assert report['collisions'] == report['zone_intrusions']
+    assert report['min_tool_clearance'][0]['clearance'] > 0.1
+
+
+def test_tool_point_follows_the_kinematics_with_its_offset():
+    offset = (0.01, -0.02, 0.05)
+    sim = _simulator(tool_offset=offset)
+    try:
+        for q in (np.array(DEFAULT_START), GOAL, MIDWAY):
+            sim.reset_joints(q)
+            np.testing.assert_allclose(sim.tool_position(),
+                                       ArmKinematics.baxter_left(offset).fk(q), atol=1e-6)
+    finally:
+        sim.close()
+    for bad in ([0.0, 0.1], [0.0, math.inf, 0.0], 'abc'):
+        with pytest.raises(ValueError, match='tool_offset'):
+            _simulator(tool_offset=bad)
+
+
+def test_zone_tolerance_on_the_tool_point(kin):
+    sim = _simulator()
+    try:
+        sim.reset_joints(DEFAULT_START)
+        sim.step()
+        tool = kin.fk(np.array(DEFAULT_START))
+        down = np.array([0.0, 0.0, -0.2])  # the centre 20 cm below the tool (gripper down)
+        for inside, expected in ((0.0005, False), (0.002, True)):
+            sim.set_obstacles({('cup', 3): Obstacle(center=tool + down, radius=0.2 + inside,
+                                                    kind='cup')})
+            tool_entries = [c for c in sim.contacts(zone_tolerance=0.001)
+                            if c['link'] == TOOL_POINT]
+            assert bool(tool_entries) == expected, inside
+        assert tool_entries[0]['key'] == ('cup', 3) and tool_entries[0]['collision']
+        assert tool_entries[0]['distance'] == pytest.approx(-0.002, abs=1e-6)
+    finally:
+        sim.close()
 
 
 def test_obstacle_away_from_the_arm_is_no_contact(rig):
@@ -170,8 +267,11 @@ def test_contact_with_the_table_is_reported(rig, kin):
     q_down, _ = kin.inverse(np.array([0.75, 0.35, -0.15]), np.array(DEFAULT_START))
     q_down = kin.clip(q_down)
     report = rig.execute(_move(q_down, duration=1.5))
-    assert report['collided'], report
-    assert any(c['object'] == 'table' for c in report['contacts'])
+    assert report['status'] == 'collided' and report['collided'], report
+    table = [c for c in report['collisions'] if c['object'] == 'table']
+    assert table and all(c['collision'] and not c['zone_intrusion'] for c in table)
+    assert report['zone_intrusions'] == []
+    assert 'on table' in report['reason']
 
 
 def test_bad_inputs_are_rejected_and_the_node_keeps_running(rig):

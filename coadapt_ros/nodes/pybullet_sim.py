@@ -2,9 +2,16 @@
 
 No rclpy here: :class:`ArmSimulator` is driven by ``sim_node`` (and usable from scripts).
 
-Obstacle spheres are the paper's safety zones ``{O_k, d_k}``, not solid objects: they have a
-collision shape for distance queries but never push the arm; a link inside one is reported as a
-contact. The table is solid: the arm is stopped by it and the touch is reported.
+Obstacle spheres are the paper's safety zones ``{O_k, d_k}``, not solid objects: ``d_k`` is
+the smallest distance the TOOL POINT (the ``tool_link`` frame shifted by ``tool_offset``, the
+point of ``ArmKinematics.fk``) must keep from the centre ``O_k``. They have a collision shape for
+distance queries but never push the arm. :meth:`ArmSimulator.contacts` reports
+
+- the tool point closer than ``d_k - zone_tolerance`` to a centre (link ``'tool_point'``): a
+  collision, the planner promised it would not happen;
+- any link's geometry inside a safety zone: a zone intrusion, a collision only with
+  ``zone_links_collide`` (the forearm may pass through a zone the tool point keeps out of);
+- any link touching the table, which is solid (the arm is stopped by it): a collision.
 """
 
 import math
@@ -15,6 +22,8 @@ import numpy as np
 import pybullet
 from scipy.interpolate import CubicHermiteSpline
 
+#: Link name of the tool-point entries of :meth:`ArmSimulator.contacts`.
+TOOL_POINT = 'tool_point'
 #: Colour of obstacle spheres (translucent red) and of the executed tool trail.
 OBSTACLE_RGBA = (0.85, 0.15, 0.1, 0.45)
 TRAIL_RGBA = (0.1, 0.3, 0.9, 1.0)
@@ -98,10 +107,16 @@ class ArmSimulator:
         PyBullet position-control gains.
     force_scale : float
         Motor force limit as a multiple of the URDF effort limits.
+    tool_link : str or None
+        Link whose frame carries the tool point; None: the last link.
+    tool_offset : array_like, shape (3,)
+        Tool point in the ``tool_link`` frame (m), as ``ArmKinematics.baxter_left``'s.
     """
 
     def __init__(self, arm_urdf, table_urdf, joint_names, *, gui=False, time_step=1.0 / 400,
-                 position_gain=0.3, velocity_gain=1.0, force_scale=1.0):
+                 position_gain=0.3, velocity_gain=1.0, force_scale=1.0,
+                 tool_link='left_gripper', tool_offset=(0.0, 0.0, 0.0)):
+        self.tool_offset = _tool_offset(tool_offset)
         self.client = pybullet.connect(pybullet.GUI if gui else pybullet.DIRECT)
         if self.client < 0:
             raise OSError('cannot connect to PyBullet (GUI needs a display)')
@@ -112,7 +127,7 @@ class ArmSimulator:
         self.arm = self._p.loadURDF(str(arm_urdf), useFixedBase=True,
                                     flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
         self.table = self._p.loadURDF(str(table_urdf), useFixedBase=True)
-        self._read_joints(list(joint_names))
+        self._read_joints(list(joint_names), tool_link)
         self.forces = self.effort_limits * force_scale
         self.position_gain = position_gain
         self.velocity_gain = velocity_gain
@@ -121,8 +136,8 @@ class ArmSimulator:
         self._trail_bodies = []
         self.reset_joints(np.zeros(len(self.joint_names)))
 
-    def _read_joints(self, joint_names):
-        """Find the controlled joints and all links by name; read limits from the URDF."""
+    def _read_joints(self, joint_names, tool_link):
+        """Find the controlled joints, all links and the tool link; read the URDF limits."""
         by_name, self.link_names = {}, {-1: 'base'}
         for index in range(self._p.getNumJoints(self.arm)):
             info = self._p.getJointInfo(self.arm, index)
@@ -138,7 +153,13 @@ class ArmSimulator:
         self.upper = np.array([info[9] for info in infos])
         self.effort_limits = np.array([info[10] for info in infos])
         self.velocity_limits = np.array([info[11] for info in infos])
-        self.tool_link = max(self.link_names)  # the last link: the gripper
+        if tool_link is None:
+            self.tool_link = max(self.link_names)  # the last link
+        else:
+            by_link = {name: index for index, name in self.link_names.items()}
+            if tool_link not in by_link:
+                raise ValueError(f'the arm URDF lacks the tool link {tool_link!r}')
+            self.tool_link = by_link[tool_link]
 
     # ---------------------------------------------------------------- state and control
 
@@ -180,9 +201,16 @@ class ArmSimulator:
             self._p.stepSimulation()
 
     def tool_position(self):
-        """Return the position (3,) of the last link (the gripper) in the base frame."""
-        return np.array(self._p.getLinkState(self.arm, self.tool_link,
-                                             computeForwardKinematics=True)[4])
+        """Return the tool point (3,) in the base frame: ``tool_link`` + ``tool_offset``."""
+        state = self._p.getLinkState(self.arm, self.tool_link, computeForwardKinematics=True)
+        rotation = np.array(self._p.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+        return np.array(state[4]) + rotation @ self.tool_offset
+
+    def link_positions(self):
+        """Return each link's frame origin (3,) in the base frame, keyed by link name."""
+        return {name: np.array(self._p.getLinkState(self.arm, index,
+                                                    computeForwardKinematics=True)[4])
+                for index, name in self.link_names.items() if index >= 0}
 
     # ---------------------------------------------------------------- obstacles and contacts
 
@@ -207,22 +235,32 @@ class ArmSimulator:
         self._p.setCollisionFilterPair(self.table, body, -1, -1, 0)
         return body
 
-    def contacts(self, margin=0.0, table_margin=0.002):
-        """Return the arm's current contacts with obstacles and the table.
+    def contacts(self, margin=0.0, table_margin=0.002, zone_tolerance=0.001,
+                 zone_links_collide=False):
+        """Return the arm's current contacts with the safety zones and the table.
 
         Parameters
         ----------
         margin : float
-            Report obstacle pairs closer than this (m); 0: touching or penetrating pairs.
+            Report links closer than this (m) to a safety zone's surface; 0: touching or
+            inside.
         table_margin : float
             The same for the solid table, where the solver keeps a resting link about a
             millimetre off the surface.
+        zone_tolerance : float
+            Report the tool point only when closer than ``d_k - zone_tolerance`` (m) to a
+            centre: the planner's guarantee is ``>= d_k`` up to numerical noise.
+        zone_links_collide : bool
+            Count links inside a safety zone as collisions (the strict rule) rather than as
+            mere zone intrusions.
 
         Returns
         -------
         list of dict
             ``{'object': 'table' | 'obstacle', 'key': (ns, id) or None, 'kind': str,
-            'link': str, 'distance': float}`` with the smallest distance per (object, link).
+            'link': str, 'distance': float, 'zone_intrusion': bool, 'collision': bool}`` with
+            the smallest distance per (object, key, link). ``link`` is :data:`TOOL_POINT` for
+            the tool point, whose ``distance`` is its distance to the centre minus ``d_k``.
         """
         found = {}
         targets = [('table', None, 'table', self.table, table_margin)]
@@ -236,8 +274,16 @@ class ArmSimulator:
                 link = self.link_names.get(point[3], str(point[3]))
                 pair = (obj, key, link)
                 if pair not in found or distance < found[pair]['distance']:
+                    zone = obj == 'obstacle'
                     found[pair] = {'object': obj, 'key': key, 'kind': kind, 'link': link,
-                                   'distance': float(distance)}
+                                   'distance': float(distance), 'zone_intrusion': zone,
+                                   'collision': zone_links_collide or not zone}
+        for key, clearance in self.tool_clearances().items():
+            if clearance < -zone_tolerance:
+                found[('obstacle', key, TOOL_POINT)] = {
+                    'object': 'obstacle', 'key': key, 'kind': self._obstacles[key].kind,
+                    'link': TOOL_POINT, 'distance': clearance, 'zone_intrusion': True,
+                    'collision': True}
         return list(found.values())
 
     def tool_clearances(self):
@@ -297,6 +343,17 @@ class _Bound:
         def bound(*args, **kwargs):
             return function(*args, physicsClientId=self._client, **kwargs)
         return bound
+
+
+def _tool_offset(offset):
+    """Return ``offset`` as a finite array (3,), or raise ValueError."""
+    try:
+        array = np.array(offset, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        array = np.array([])
+    if array.shape != (3,) or not np.all(np.isfinite(array)):
+        raise ValueError(f'tool_offset must be 3 finite numbers, got {offset!r}')
+    return array
 
 
 def approach_time(current, target, velocity_limits, speed_fraction=0.3, minimum=0.5):

@@ -3,12 +3,14 @@
 Topics (relative names, remappable):
 
 - publishes ``joint_states`` (sensor_msgs/JointState, left_s0..left_w2, ``publish_rate`` Hz),
-  ``sim/contacts`` (std_msgs/String JSON: a contact begins or ends during an execution),
-  ``sim/execution`` (std_msgs/String JSON: the report of each trajectory: ``status`` one of
-  succeeded, collided, goal_not_reached, preempted, rejected; ``success``, contacts, errors,
-  tool clearances), ``sim/status`` (std_msgs/String JSON: rejected obstacles or joint resets)
-  and, with ``publish_clock``, ``/clock`` (simulated time; run the other nodes with
-  ``use_sim_time`` to follow it);
+  ``sim/contacts`` (std_msgs/String JSON: a contact begins or ends during an execution, with
+  ``collision`` and ``zone_intrusion`` flags), ``sim/execution`` (std_msgs/String JSON: the
+  report of each trajectory: ``status`` one of succeeded, collided, goal_not_reached,
+  preempted, rejected; ``success``, ``collided``, ``contacts`` (every contact pair),
+  ``collisions`` (those that count), ``zone_intrusions`` (those inside a safety zone),
+  ``final_error``, ``max_tracking_error``, ``min_tool_clearance``, ...), ``sim/status``
+  (std_msgs/String JSON: rejected obstacles or joint resets) and, with ``publish_clock``,
+  ``/clock`` (simulated time; run the other nodes with ``use_sim_time`` to follow it);
 - subscribes ``arm/joint_trajectory`` (trajectory_msgs/JointTrajectory, joints by name,
   ``time_from_start`` honoured, executed on receipt; a new one preempts the current),
   ``scene/obstacles`` (visualization_msgs/MarkerArray, latched) and ``sim/set_joints``
@@ -21,6 +23,15 @@ A trajectory whose first point has ``time_from_start`` > 0 starts from the curre
 joint_trajectory_controller does). If its first point is at 0 s but away from the current
 state, ``start_mode`` decides: ``move`` (default) first moves there at a fraction of the
 velocity limits, ``teleport`` puts the arm there, ``reject`` refuses the trajectory.
+
+What counts as a collision is what the planner promises (the paper's obstacles ``{O_k, d_k}``
+are safety distances between the tool point and a centre, not solid surfaces; the markers'
+``scale.x`` is ``2 d_k``): an execution is ``collided`` when the TOOL POINT (left_gripper +
+``tool_offset``, the point of ``ArmKinematics.baxter_left(tool_offset).fk``) comes closer than
+``d_k - zone_tolerance`` to a centre, or when any link touches the table (closer than
+``table_contact_margin``). Other links entering a safety zone (closer than ``contact_margin`` to
+its sphere) are zone intrusions: published on ``sim/contacts`` and listed in the report, but
+not collisions unless ``zone_links_collide`` is true (the strict rule: every link kept out).
 """
 
 from datetime import datetime, timezone
@@ -31,7 +42,7 @@ from builtin_interfaces.msg import Time
 from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
 from coadapt_ros.nodes import conversions as cv
 from coadapt_ros.nodes.pybullet_sim import approach_time, ArmSimulator, TrajectoryPlan
-from coadapt_ros.nodes.pybullet_sim import write_png
+from coadapt_ros.nodes.pybullet_sim import TOOL_POINT, write_png
 from coadapt_ros.nodes.qos import CLOCK, declare, JOINT_STATES, LATCHED, run_node, STATUS
 from coadapt_ros.nodes.qos import TRAJECTORY
 from coadapt_ros.resources import share_path
@@ -57,6 +68,18 @@ def default_snapshot_dir():
     return os.path.join(ros_home, 'coadapt_ros', 'snapshots')
 
 
+def collision_reason(collisions):
+    """Return a short text naming what collided, e.g. ``'tool point in bowl/0 zone'``."""
+    parts = []
+    for contact in collisions:
+        where = ('table' if contact['object'] == 'table'
+                 else f'{contact["ns"]}/{contact["id"]} zone')
+        what = 'tool point' if contact['link'] == TOOL_POINT else contact['link']
+        parts.append(f'{what} in {where} ({contact["min_distance"]:+.4f} m)'
+                     if contact['object'] == 'obstacle' else f'{what} on {where}')
+    return '; '.join(parts)
+
+
 class Execution:
     """Book-keeping of one trajectory being executed (times in simulated seconds)."""
 
@@ -71,6 +94,10 @@ class Execution:
         self.max_tracking_error = 0.0
         self.tool_path = []
         self.min_clearance = {}
+
+    def sorted_contacts(self):
+        """Return the contact-pair summaries in the order they began."""
+        return sorted(self.contacts.values(), key=lambda c: c['first_time'])
 
     def record_clearances(self, clearances):
         """Keep the smallest tool clearance seen per obstacle key."""
@@ -92,7 +119,8 @@ class SimNode(Node):
         self._declare_parameters()
         self.sim = ArmSimulator(self.arm_urdf, self.table_urdf, JOINT_NAMES, gui=self.gui,
                                 time_step=self.dt / self.substeps,
-                                position_gain=self.position_gain)
+                                position_gain=self.position_gain,
+                                tool_offset=self.tool_offset)
         self.sim.reset_joints(self.start_positions)
         self.tracker = cv.ObstacleTracker(self.obstacle_frames, self.max_obstacle_radius)
         self.sim_time = 0.0
@@ -146,8 +174,17 @@ class SimNode(Node):
                                       value_range=(0.0, 1.0))
         self.settle_time = declare(self, 'settle_time', 0.3, 'Simulated time (s) held at the '
                                    'final point before the report.', value_range=(0.0, 10.0))
+        self.tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0], 'Tool point in the '
+                                   'left_gripper frame (m), 3 numbers (as config/robot.yaml).',
+                                   read_only=True)
+        self.zone_tolerance = declare(self, 'zone_tolerance', 0.001, 'The tool point collides '
+                                      'when closer than d_k minus this (m) to an obstacle '
+                                      'centre.', value_range=(0.0, 0.1))
+        self.zone_links_collide = declare(self, 'zone_links_collide', False, 'Count any link '
+                                          'inside a safety zone as a collision (strict), not '
+                                          'only the tool point.')
         self.contact_margin = declare(self, 'contact_margin', 0.0, 'Report arm links closer '
-                                      'than this (m) to an obstacle sphere.',
+                                      'than this (m) to a safety-zone sphere.',
                                       value_range=(0.0, 0.5))
         self.table_margin = declare(self, 'table_contact_margin', 0.002, 'Report arm links '
                                     'closer than this (m) to the (solid) table.',
@@ -364,7 +401,8 @@ class SimNode(Node):
     def _update_contacts(self, execution, elapsed):
         """Publish contact begin/end events and keep the per-pair summary."""
         now = {}
-        for contact in self.sim.contacts(self.contact_margin, self.table_margin):
+        for contact in self.sim.contacts(self.contact_margin, self.table_margin,
+                                         self.zone_tolerance, self.zone_links_collide):
             pair = (contact['object'], contact['key'], contact['link'])
             now[pair] = contact
             summary = execution.contacts.get(pair)
@@ -390,16 +428,20 @@ class SimNode(Node):
         """Return the JSON fields naming a contact's object and link."""
         key = contact['key']
         return {'object': contact['object'], 'kind': contact['kind'], 'link': contact['link'],
-                'ns': key[0] if key else None, 'id': key[1] if key else None}
+                'ns': key[0] if key else None, 'id': key[1] if key else None,
+                'collision': contact['collision'], 'zone_intrusion': contact['zone_intrusion']}
 
     def _report(self, execution, status, reason=''):
         """Return the execution report as a dict."""
         final_error = float(np.max(np.abs(self.sim.positions() - execution.goal)))
-        contacts = sorted(execution.contacts.values(), key=lambda c: c['first_time'])
+        contacts = execution.sorted_contacts()
+        collisions = [c for c in contacts if c['collision']]
         return {
             'status': status, 'execution': execution.number, 'reason': reason,
-            'success': status == 'succeeded', 'collided': bool(contacts),
-            'contacts': contacts, 'final_error': final_error,
+            'success': status == 'succeeded', 'collided': bool(collisions),
+            'contacts': contacts, 'collisions': collisions,
+            'zone_intrusions': [c for c in contacts if c['zone_intrusion']],
+            'zone_links_collide': self.zone_links_collide, 'final_error': final_error,
             'max_tracking_error': execution.max_tracking_error,
             'duration': execution.plan.duration, 'approach_time': execution.approach,
             'sim_time': self.sim_time, 'tool_final': self.sim.tool_position(),
@@ -411,8 +453,9 @@ class SimNode(Node):
     def _finish(self, execution):
         """Publish the report of a completed execution and show its tool trail."""
         final_error = float(np.max(np.abs(self.sim.positions() - execution.goal)))
-        if execution.contacts:
-            status, reason = 'collided', f'{len(execution.contacts)} contact pair(s)'
+        collisions = [c for c in execution.sorted_contacts() if c['collision']]
+        if collisions:
+            status, reason = 'collided', collision_reason(collisions)
         elif final_error > self.goal_tolerance:
             status, reason = 'goal_not_reached', (f'final error {final_error:.4f} rad > '
                                                   f'{self.goal_tolerance} rad')
