@@ -14,9 +14,9 @@ BAXTER_LEFT_JOINTS = ('left_s0', 'left_s1', 'left_e0', 'left_e1',
                       'left_w0', 'left_w1', 'left_w2')
 
 
-def _rotation_about(axis, angles):
-    """Rotation matrices about a unit ``axis`` (3,) by ``angles`` (...,) -> (..., 3, 3)."""
-    x, y, z = axis
+def _rotation_about_each(axes, angles):
+    """Rotation matrices about unit ``axes`` (n, 3) by ``angles`` (..., n) -> (..., n, 3, 3)."""
+    x, y, z = axes[:, 0], axes[:, 1], axes[:, 2]
     c, s = np.cos(angles), np.sin(angles)
     v = 1.0 - c
     rot = np.empty(np.shape(angles) + (3, 3))
@@ -61,7 +61,7 @@ class ArmKinematics:
         self.upper = np.array(upper, dtype=float)
         self.velocity_limits = np.array(velocity_limits, dtype=float)
         self.n_joints = len(self.joint_names)
-        # All-z axes (Baxter) allow a cheaper rotation; the general path stays correct.
+        # All-z axes (Baxter) allow a cheaper local transform; the general path stays correct.
         self._z_axes = bool(np.allclose(self._axes, [0.0, 0.0, 1.0]))
 
     # ------------------------------------------------------------------ construction
@@ -140,17 +140,21 @@ class ArmKinematics:
             raise ValueError('joint configuration contains NaN or inf')
         return q
 
-    def _joint_rotation(self, i, angles):
-        if self._z_axes:
-            c, s = np.cos(angles), np.sin(angles)
-            rot = np.zeros(np.shape(angles) + (3, 3))
-            rot[..., 0, 0] = c
-            rot[..., 0, 1] = -s
-            rot[..., 1, 0] = s
-            rot[..., 1, 1] = c
-            rot[..., 2, 2] = 1.0
-            return rot
-        return _rotation_about(self._axes[i], angles)
+    def _local_transforms(self, q):
+        """Return each joint's transform from its parent link at angle q: (..., n, 4, 4)."""
+        origins = self._origins
+        if not self._z_axes:
+            local = np.broadcast_to(origins, q.shape + (4, 4)).copy()
+            local[..., :3, :3] = origins[:, :3, :3] @ _rotation_about_each(self._axes, q)
+            return local
+        # origin @ Rz(q) only mixes the first two columns of the origin: no 4x4 products
+        c = np.cos(q)[..., None]
+        s = np.sin(q)[..., None]
+        local = np.empty(q.shape + (4, 4))
+        local[..., 0] = origins[:, :, 0] * c + origins[:, :, 1] * s
+        local[..., 1] = origins[:, :, 1] * c - origins[:, :, 0] * s
+        local[..., 2:] = origins[:, :, 2:]
+        return local
 
     def _frames(self, q):
         """Joint frames and the tool frame for configurations ``q`` (..., n).
@@ -162,20 +166,13 @@ class ArmKinematics:
         pos : ndarray, shape (..., n + 1, 3)
             Origin of each joint frame and, last, of the tool point, in the base frame.
         """
-        batch = q.shape[:-1]
-        rot = np.empty(batch + (self.n_joints + 1, 3, 3))
-        pos = np.empty(batch + (self.n_joints + 1, 3))
-        r_cur = np.broadcast_to(self._base[:3, :3], batch + (3, 3))
-        p_cur = np.broadcast_to(self._base[:3, 3], batch + (3,))
-        for i in range(self.n_joints):
-            origin = self._origins[i]
-            p_cur = p_cur + r_cur @ origin[:3, 3]
-            r_cur = (r_cur @ origin[:3, :3]) @ self._joint_rotation(i, q[..., i])
-            rot[..., i, :, :] = r_cur
-            pos[..., i, :] = p_cur
-        pos[..., -1, :] = p_cur + r_cur @ self._tool[:3, 3]
-        rot[..., -1, :, :] = r_cur @ self._tool[:3, :3]
-        return rot, pos
+        local = self._local_transforms(q)
+        frames = np.empty(q.shape[:-1] + (self.n_joints + 1, 4, 4))
+        current = self._base
+        for i in range(self.n_joints):  # a chain is sequential; each step is one batch matmul
+            current = frames[..., i, :, :] = current @ local[..., i, :, :]
+        frames[..., -1, :, :] = current @ self._tool
+        return frames[..., :3, :3], frames[..., :3, 3]
 
     def pose(self, q):
         """Tool frame in the base frame.
@@ -199,7 +196,7 @@ class ArmKinematics:
     def fk(self, q):
         """Tool point in the base frame: (..., n) -> (..., 3)."""
         q = self._check(q)
-        return self._frames(q)[1][..., -1, :]
+        return self._frames(q)[1][..., -1, :].copy()
 
     def jacobian(self, q):
         """Positional Jacobian d fk / d q: (..., n) -> (..., 3, n)."""
@@ -210,10 +207,19 @@ class ArmKinematics:
         """Tool point (..., 3) and positional Jacobian (..., 3, n) from one pass of the chain."""
         q = self._check(q)
         rot, pos = self._frames(q)
-        axes_world = np.einsum('...jab,jb->...ja', rot[..., :-1, :, :], self._axes)
+        axes = self._world_axes(rot)
         lever = pos[..., -1:, :] - pos[..., :-1, :]
-        jac = np.cross(axes_world, lever)  # (..., n, 3)
-        return pos[..., -1, :], np.swapaxes(jac, -1, -2)
+        jac = np.empty(q.shape[:-1] + (3, self.n_joints))  # column j = axis_j x lever_j
+        jac[..., 0, :] = axes[..., 1] * lever[..., 2] - axes[..., 2] * lever[..., 1]
+        jac[..., 1, :] = axes[..., 2] * lever[..., 0] - axes[..., 0] * lever[..., 2]
+        jac[..., 2, :] = axes[..., 0] * lever[..., 1] - axes[..., 1] * lever[..., 0]
+        return pos[..., -1, :].copy(), jac
+
+    def _world_axes(self, rot):
+        """Return the joint axes in the base frame, (..., n, 3), from ``_frames``' rotations."""
+        if self._z_axes:
+            return rot[..., :-1, :, 2]
+        return np.einsum('...jab,jb->...ja', rot[..., :-1, :, :], self._axes)
 
     def inverse(self, target, q_init, tool_axis=None, axis_weight=0.3, q_rest=None,
                 rest_gain=0.05, tol=1e-5, max_iter=200):
@@ -258,7 +264,7 @@ class ArmKinematics:
             if np.linalg.norm(err) < tol and (axis is None or axis_weight == 0.0 or
                                               np.dot(rot[-1][:, 2], axis) > 0.999):
                 return q, True
-            axes_world = np.einsum('jab,jb->ja', rot[:-1], self._axes)
+            axes_world = self._world_axes(rot)
             jac = np.cross(axes_world, pos[-1] - pos[:-1]).T
             jmat, evec = jac, err
             if axis is not None and axis_weight > 0.0:

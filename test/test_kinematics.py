@@ -194,3 +194,32 @@ def test_table_urdf_surface_height():
         assert lo[1] <= -0.8 + 1e-3 and hi[1] >= 0.8 - 1e-3
     finally:
         pb.disconnect(client)
+
+
+def test_general_axes_match_an_explicit_chain():
+    """The non-z-axis path (any URDF) agrees with a plain product of 4x4 transforms."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(8)
+    n = 4
+    axes = rng.normal(size=(n, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    origins = np.tile(np.eye(4), (n, 1, 1))
+    origins[:, :3, :3] = Rotation.from_rotvec(rng.normal(size=(n, 3))).as_matrix()
+    origins[:, :3, 3] = rng.normal(scale=0.2, size=(n, 3))
+    base, tool = np.eye(4), np.eye(4)
+    tool[:3, 3] = [0.0, 0.0, 0.1]
+    chain = ArmKinematics(origins, axes, base, tool, [f'j{i}' for i in range(n)],
+                          -np.pi * np.ones(n), np.pi * np.ones(n), np.ones(n))
+    q = rng.uniform(-np.pi, np.pi, (6, n))
+    for qi, pos in zip(q, chain.fk(q)):
+        t = base.copy()
+        for origin, axis, angle in zip(origins, axes, qi):
+            rot = np.eye(4)
+            rot[:3, :3] = Rotation.from_rotvec(axis * angle).as_matrix()
+            t = t @ origin @ rot
+        assert np.allclose((t @ tool)[:3, 3], pos, atol=1e-12)
+    eps = 1e-6
+    numeric = np.stack([(chain.fk(q + eps * e) - chain.fk(q - eps * e)) / (2 * eps)
+                        for e in np.eye(n)], axis=-1)
+    assert np.abs(chain.jacobian(q) - numeric).max() < 1e-7
