@@ -179,10 +179,10 @@ class SimNode(Node):
                                    read_only=True)
         self.zone_tolerance = declare(self, 'zone_tolerance', 0.001, 'The tool point collides '
                                       'when closer than d_k minus this (m) to an obstacle '
-                                      'centre.', value_range=(0.0, 0.1))
+                                      'centre.', value_range=(0.0, 0.1), read_only=True)
         self.zone_links_collide = declare(self, 'zone_links_collide', False, 'Count any link '
                                           'inside a safety zone as a collision (strict), not '
-                                          'only the tool point.')
+                                          'only the tool point.', read_only=True)
         self.contact_margin = declare(self, 'contact_margin', 0.0, 'Report arm links closer '
                                       'than this (m) to a safety-zone sphere.',
                                       value_range=(0.0, 0.5))
