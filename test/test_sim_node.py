@@ -208,6 +208,31 @@ def test_strict_rule_counts_any_link_in_a_zone(ros, tmp_path, forearm_zone):
     assert report['min_tool_clearance'][0]['clearance'] > 0.1
 
 
+def test_step_returns_the_tool_clearance_minima_of_its_physics_steps(kin):
+    sim = _simulator()
+    try:
+        sim.reset_joints(DEFAULT_START)
+        sim.command(GOAL, np.zeros(7))
+        path = []
+        for _ in range(40):
+            sim.step()
+            path.append(sim.tool_position())
+        # A 1 cm zone centred on the path between the 20th and 40th step, away from both ends.
+        center = path[29]
+        assert min(np.linalg.norm(path[19] - center), np.linalg.norm(path[39] - center)) > 0.02
+        sim.set_obstacles({('cup', 0): Obstacle(center=center, radius=0.01, kind='cup')})
+        sim.reset_joints(DEFAULT_START)
+        sim.command(GOAL, np.zeros(7))
+        sim.step(20)
+        minima = sim.step(20)
+        assert minima[('cup', 0)] == pytest.approx(-0.01, abs=1e-6)
+        assert sim.tool_clearances()[('cup', 0)] > 0.01  # the end of the period is outside
+        assert not [c for c in sim.contacts() if c['link'] == TOOL_POINT]
+        assert [c for c in sim.contacts(tool_clearances=minima) if c['link'] == TOOL_POINT]
+    finally:
+        sim.close()
+
+
 def test_tool_point_follows_the_kinematics_with_its_offset():
     offset = (0.01, -0.02, 0.05)
     sim = _simulator(tool_offset=offset)

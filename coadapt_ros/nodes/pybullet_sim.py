@@ -196,9 +196,22 @@ class ArmSimulator:
             velocityGains=[self.velocity_gain] * count)
 
     def step(self, count=1):
-        """Advance the physics ``count`` steps."""
+        """Advance the physics ``count`` steps; return the tool clearances' minima over them.
+
+        Returns
+        -------
+        dict
+            Per obstacle key, the smallest :meth:`tool_clearances` value after any of the
+            steps (m); empty without obstacles. A fast tool cannot cross a zone unseen between
+            two control periods.
+        """
+        minima = {}
         for _ in range(count):
             self._p.stepSimulation()
+            if self._obstacles:
+                for key, value in self.tool_clearances().items():
+                    minima[key] = min(value, minima.get(key, np.inf))
+        return minima
 
     def tool_position(self):
         """Return the tool point (3,) in the base frame: ``tool_link`` + ``tool_offset``."""
@@ -236,7 +249,7 @@ class ArmSimulator:
         return body
 
     def contacts(self, margin=0.0, table_margin=0.002, zone_tolerance=0.001,
-                 zone_links_collide=False):
+                 zone_links_collide=False, tool_clearances=None):
         """Return the arm's current contacts with the safety zones and the table.
 
         Parameters
@@ -253,6 +266,9 @@ class ArmSimulator:
         zone_links_collide : bool
             Count links inside a safety zone as collisions (the strict rule) rather than as
             mere zone intrusions.
+        tool_clearances : dict, optional
+            Tool clearances per obstacle key to judge the tool point by, e.g. the minima
+            :meth:`step` returned; default: the current :meth:`tool_clearances`.
 
         Returns
         -------
@@ -278,7 +294,9 @@ class ArmSimulator:
                     found[pair] = {'object': obj, 'key': key, 'kind': kind, 'link': link,
                                    'distance': float(distance), 'zone_intrusion': zone,
                                    'collision': zone_links_collide or not zone}
-        for key, clearance in self.tool_clearances().items():
+        current = self.tool_clearances()
+        for key, clearance in current.items():
+            clearance = min(clearance, (tool_clearances or {}).get(key, np.inf))
             if clearance < -zone_tolerance:
                 found[('obstacle', key, TOOL_POINT)] = {
                     'object': 'obstacle', 'key': key, 'kind': self._obstacles[key].kind,

@@ -32,6 +32,8 @@ are safety distances between the tool point and a centre, not solid surfaces; th
 ``table_contact_margin``). Other links entering a safety zone (closer than ``contact_margin`` to
 its sphere) are zone intrusions: published on ``sim/contacts`` and listed in the report, but
 not collisions unless ``zone_links_collide`` is true (the strict rule: every link kept out).
+The tool point is checked after every physics step (``physics_rate``), links once per control
+period (``publish_rate``).
 """
 
 from datetime import datetime, timezone
@@ -371,7 +373,7 @@ class SimNode(Node):
             elapsed = self.sim_time + self.dt - execution.started
             target, target_velocity = execution.plan.sample(elapsed)
             self.sim.command(target, target_velocity)
-        self.sim.step(self.substeps)
+        clearances = self.sim.step(self.substeps)
         self.sim_time += self.dt
         if self.clock_pub is not None:
             self.clock_pub.publish(Clock(clock=self._sim_stamp()))
@@ -380,29 +382,33 @@ class SimNode(Node):
                                                   velocities=self.sim.velocities(),
                                                   stamp=stamp))
         if execution is not None:
-            self._monitor(execution, target)
+            self._monitor(execution, target, clearances)
 
     def _sim_stamp(self):
         """Return the simulated time as a builtin_interfaces/Time."""
         duration = cv.seconds_to_duration(self.sim_time)
         return Time(sec=duration.sec, nanosec=duration.nanosec)
 
-    def _monitor(self, execution, target):
-        """Track errors and contacts of the running execution; finish it when it is done."""
+    def _monitor(self, execution, target, clearances):
+        """Track errors and contacts of the running execution; finish it when it is done.
+
+        ``clearances`` are the tool clearances' minima over the physics steps of this period.
+        """
         elapsed = self.sim_time - execution.started
         error = float(np.max(np.abs(self.sim.positions() - target)))
         execution.max_tracking_error = max(execution.max_tracking_error, error)
         execution.tool_path.append(self.sim.tool_position())
-        execution.record_clearances(self.sim.tool_clearances())
-        self._update_contacts(execution, elapsed)
+        execution.record_clearances(clearances)
+        self._update_contacts(execution, elapsed, clearances)
         if elapsed >= execution.plan.duration + self.settle_time:
             self._finish(execution)
 
-    def _update_contacts(self, execution, elapsed):
+    def _update_contacts(self, execution, elapsed, clearances):
         """Publish contact begin/end events and keep the per-pair summary."""
         now = {}
         for contact in self.sim.contacts(self.contact_margin, self.table_margin,
-                                         self.zone_tolerance, self.zone_links_collide):
+                                         self.zone_tolerance, self.zone_links_collide,
+                                         clearances):
             pair = (contact['object'], contact['key'], contact['link'])
             now[pair] = contact
             summary = execution.contacts.get(pair)
