@@ -128,7 +128,8 @@ def held_out_situations(pipeline, scene, start, goal, count, rng):
     """Return ``count`` situations with the start, goal and obstacles moved at random.
 
     Starts and goals move horizontally by up to ``SPREAD`` (IK from the scenario's, tool
-    pointing down); obstacles move horizontally around the point of the new imitation's tool
+    pointing down; their tool heights stay at least the adaptation's table margin above the
+    surface); obstacles move horizontally around the point of the new imitation's tool
     path nearest to the scenario's obstacle, so that the imitation still meets them.
     """
     kin = pipeline.kin
@@ -156,8 +157,16 @@ def held_out_situations(pipeline, scene, start, goal, count, rng):
         ends = kin.fk(np.array([new_start, new_goal]))
         if simulated_user.clearance(ends, moved) < 0.03:
             continue  # an obstacle on the start or goal makes no task
+        if np.min(ends[:, 2]) < _lowest_end(scene):
+            continue  # the tool must start and end the table margin above the surface
         found.append(pipeline.situation(moved, new_start, new_goal))
     return found
+
+
+def _lowest_end(scene):
+    """Return the lowest tool height (m) a start or goal may have: the adaptation's margin."""
+    from coadapt_ros.adaptation import AdaptationConfig
+    return scene.table.surface_height + AdaptationConfig().table_margin
 
 
 def _moved_configuration(kin, configuration, spread, rng):

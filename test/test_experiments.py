@@ -6,7 +6,18 @@ import numpy as np
 import pytest
 
 from coadapt_ros import experiments, rewards
+from coadapt_ros.adaptation import AdaptationConfig
 from coadapt_ros.scene import load_scenario
+
+TABLE_MARGIN = AdaptationConfig().table_margin
+
+
+@pytest.mark.parametrize('name', ['leaking_bottle_bowl', 'knife_duck'])
+def test_shipped_scenarios_start_and_end_above_the_table_margin(kin, name):
+    scene, start, goal = load_scenario(name)
+    assert TABLE_MARGIN >= 0.005  # a realistic clearance, not a numerical one
+    heights = kin.fk(np.array([start, goal]))[:, 2] - scene.table.surface_height
+    assert np.all(heights >= TABLE_MARGIN) and np.all(heights <= 0.05)
 
 
 def test_quick_caps_the_run_and_bad_counts_are_refused():
@@ -45,6 +56,8 @@ def test_held_out_situations_move_start_goal_and_obstacle(kin):
         assert moved[2] == scene.obstacles[0].center[2]
         nearest = np.min(np.linalg.norm(kin.fk(situation.y_D)[:, :2] - moved[:2], axis=1))
         assert nearest <= 0.03 * np.sqrt(2) + 1e-9
+        ends = kin.fk(np.array([situation.start, situation.goal]))
+        assert np.all(ends[:, 2] >= scene.table.surface_height + TABLE_MARGIN)
     assert pipeline.adapt(found[0], None) is not None and pipeline.adapt_calls == 1
 
 
