@@ -314,7 +314,7 @@ def _rss_kib():
     return 0
 
 
-def test_50_consecutive_requests_succeed_with_bounded_memory(ros):
+def test_50_consecutive_requests_succeed_with_bounded_memory(ros, kin):
     make_node(ros)
     client = Client(ros)
     rng = np.random.default_rng(3)
@@ -323,10 +323,11 @@ def test_50_consecutive_requests_succeed_with_bounded_memory(ros):
         assert client.send(y_d, std, times)['success']
     before = _rss_kib()
     for _ in range(50):
-        shift = rng.normal(0.0, 0.02, 7)
-        y_shifted = y_d + shift  # start and goal move together: still far from limits
+        y_shifted = y_d + rng.normal(0.0, 0.02, 7)  # start and goal move together
+        while kin.fk(y_shifted[[0, -1]])[:, 2].min() < -0.085:  # keep 1.5 cm over the table
+            y_shifted = y_d + rng.normal(0.0, 0.02, 7)
         reply = client.send(y_shifted, std, times)
-        assert reply['success'], reply
+        assert reply['success'], (reply['status'], reply['reason'], y_shifted[[0, -1]].tolist())
     growth_mib = (_rss_kib() - before) / 1024.0
     assert growth_mib < 8.0, f'RSS grew by {growth_mib:.1f} MiB over 50 adaptations'
 

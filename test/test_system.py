@@ -86,9 +86,19 @@ class User:
         times, y = positions_of(self.adapted.last)
         s = np.linspace(0.0, 1.0, len(times))[:, None]
         feedback = y + np.sin(np.pi * s) * np.array([0.12, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        msg = conversions.trajectory_msg(feedback, JOINTS, times=times)
+        for _ in range(5):
+            reply = self._learning_reply(msg, timeout)
+            # processes discover each other pairwise: the learner may not have been matched
+            # to the imitation node's latched topics yet; it says so, and a resend succeeds
+            if 'has not been received' not in (reply.get('reason') or ''):
+                break
+            self.ros.spin_for(1.0)
+        return reply
+
+    def _learning_reply(self, msg, timeout):
         count = len(self.learning_status)
-        self.pubs['feedback/trajectory'].publish(
-            conversions.trajectory_msg(feedback, JOINTS, times=times))
+        self.pubs['feedback/trajectory'].publish(msg)
 
         def answered():
             return [s for s in statuses(self.learning_status)[count:]
