@@ -128,6 +128,13 @@ def test_trajectory_reaches_its_final_point(rig):
     np.testing.assert_allclose(rig.positions(), GOAL, atol=0.02)
 
 
+def test_targets_follow_the_plan_between_control_periods(rig):
+    # At 5x real time a control period is 20 physics steps: a target held over them would lag.
+    report = rig.execute(_move(GOAL, duration=2.0, points=41))
+    assert report['status'] == 'succeeded'
+    assert report['max_tracking_error'] < 0.004
+
+
 def test_joints_matched_by_name_and_time_honoured(rig):
     order = [3, 1, 0, 6, 5, 4, 2]
     msg = _move(GOAL, duration=3.0)

@@ -369,11 +369,10 @@ class SimNode(Node):
     def _tick(self):
         """Advance the simulation one control period and publish the joint states."""
         execution = self.execution
-        if execution is not None:
-            elapsed = self.sim_time + self.dt - execution.started
-            target, target_velocity = execution.plan.sample(elapsed)
-            self.sim.command(target, target_velocity)
-        clearances = self.sim.step(self.substeps)
+        if execution is None:
+            clearances = self.sim.step(self.substeps)
+        else:
+            target, clearances = self._follow(execution)
         self.sim_time += self.dt
         if self.clock_pub is not None:
             self.clock_pub.publish(Clock(clock=self._sim_stamp()))
@@ -383,6 +382,30 @@ class SimNode(Node):
                                                   stamp=stamp))
         if execution is not None:
             self._monitor(execution, target, clearances)
+
+    def _follow(self, execution):
+        """Step the physics one control period, commanding the plan's target at every step.
+
+        Sampling the plan at every physics step rather than once per control period keeps the
+        tracking error independent of ``real_time_factor`` (a held target lags and cuts
+        corners, at 5x by millimetres at the tool).
+
+        Returns
+        -------
+        target : ndarray, shape (7,)
+            The target at the end of the period.
+        clearances : dict
+            The tool clearances' minima over the period's physics steps.
+        """
+        step = self.dt / self.substeps
+        clearances = {}
+        for index in range(1, self.substeps + 1):
+            elapsed = self.sim_time + index * step - execution.started
+            target, target_velocity = execution.plan.sample(elapsed)
+            self.sim.command(target, target_velocity)
+            for key, value in self.sim.step(1).items():
+                clearances[key] = min(value, clearances.get(key, np.inf))
+        return target, clearances
 
     def _sim_stamp(self):
         """Return the simulated time as a builtin_interfaces/Time."""
