@@ -145,7 +145,7 @@ class AdaptationConfig:
     penalty_max: float = 1e6
     terminal_penalty: float = 1e3
     obstacle_margin: float = 1e-4
-    table_margin: float = 0.01
+    table_margin: float = 0.02
     velocity_limits: bool = True
     duration: float = 10.0
     velocity_scale: float = 1.0

@@ -10,8 +10,10 @@ scene:
     # safety distance from its centre
     - {kind: bowl, center: [0.75, 0.28, -0.03], radius: 0.13}
 task:
-  # tool (gripper point, pointing down) at (0.75, 0.55, -0.08), 2 cm above the table
-  start: [-0.3528, -0.1622, -0.0731, 0.7538, 0.0868, 0.9813, 0.0]
-  # tool at (0.75, 0.0, -0.08)
-  goal: [-1.0485, -0.1944, -0.2098, 0.8481, 0.2564, 0.9372, 0.0]
+  # tool (gripper point, pointing down) at (0.75, 0.55, -0.07), 3 cm above the table: 1 cm
+  # above the adaptation's default table margin (2 cm, which keeps the hand, up to ~20 deg
+  # tilted on the way, off the table)
+  start: [-0.3519, -0.1893, -0.0736, 0.7813, 0.087, 0.9811, 0.0]
+  # tool at (0.75, 0.0, -0.07)
+  goal: [-1.046, -0.2199, -0.2115, 0.8725, 0.2567, 0.9391, 0.0]
   duration: 10.0
