@@ -47,7 +47,7 @@ def rss_mib(pid):
     raise RuntimeError(f'no VmRSS for process {pid}')
 
 
-def jittered(q, kin, rng, lowest=-0.085):
+def jittered(q, kin, rng, lowest=-0.075):
     """Return ``q`` plus small joint noise with the tool still above ``lowest`` (m)."""
     while True:
         candidate = q + rng.normal(0.0, 0.02, 7)

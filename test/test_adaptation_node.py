@@ -324,7 +324,7 @@ def test_50_consecutive_requests_succeed_with_bounded_memory(ros, kin):
     before = _rss_kib()
     for _ in range(50):
         y_shifted = y_d + rng.normal(0.0, 0.02, 7)  # start and goal move together
-        while kin.fk(y_shifted[[0, -1]])[:, 2].min() < -0.085:  # keep 1.5 cm over the table
+        while kin.fk(y_shifted[[0, -1]])[:, 2].min() < -0.075:  # 2.5 cm: over the 2 cm margin
             y_shifted = y_d + rng.normal(0.0, 0.02, 7)
         reply = client.send(y_shifted, std, times)
         assert reply['success'], (reply['status'], reply['reason'], y_shifted[[0, -1]].tolist())
