@@ -2,6 +2,7 @@
 
 import itertools
 import os
+import random
 
 import pytest
 
@@ -9,13 +10,15 @@ import pytest
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('MPLBACKEND', 'Agg')
 
-_DOMAIN_IDS = itertools.count()
+# Domains 1..200 keep Fast DDS ports below 65535. A random start per pytest run keeps two runs
+# on one machine apart (most of the time); within a run, consecutive tests never share one.
+_DOMAIN_IDS = itertools.count(random.SystemRandom().randrange(200))
 
 
 @pytest.fixture
 def ros_domain_id(monkeypatch):
-    """Give the test its own ROS_DOMAIN_ID (1..100, distinct per test in this run)."""
-    domain = 1 + (os.getpid() + next(_DOMAIN_IDS) * 7) % 100
+    """Give the test its own ROS_DOMAIN_ID (1..200, distinct per test in this run)."""
+    domain = 1 + next(_DOMAIN_IDS) % 200
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     return domain
