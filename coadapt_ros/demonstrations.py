@@ -7,6 +7,7 @@ time, ready for :meth:`coadapt_ros.promp.ProMP.fit`. A writer produces rosbag2 r
 """
 
 import csv
+import io
 import os
 import shutil
 import tempfile
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from coadapt_ros.fileio import atomic_write_text
 from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
 from coadapt_ros.resources import share_path
 
@@ -212,20 +214,12 @@ def write_baxter_csv(path, times, positions, joint_names=BAXTER_LEFT_JOINTS, fil
     for j, name in enumerate(names):
         table[:, BAXTER_CSV_COLUMNS.index(name)] = positions[:, j]
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + '.', suffix='.tmp')
-    try:
-        with os.fdopen(fd, 'w', newline='') as handle:
-            writer = csv.writer(handle)
-            writer.writerow(BAXTER_CSV_COLUMNS)
-            for row in table:
-                writer.writerow([f'{v:.6f}' for v in row])
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    buffer = io.StringIO(newline='')
+    writer = csv.writer(buffer)
+    writer.writerow(BAXTER_CSV_COLUMNS)
+    for row in table:
+        writer.writerow([f'{v:.6f}' for v in row])
+    atomic_write_text(path, buffer.getvalue())
 
 
 # ---------------------------------------------------------------------- rosbag2

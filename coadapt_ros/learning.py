@@ -43,12 +43,12 @@ import json
 import math
 import os
 from pathlib import Path
-import tempfile
 
 import numpy as np
 import yaml
 
 from coadapt_ros import rewards
+from coadapt_ros.fileio import atomic_write_bytes, fsync_dir
 
 LEARNING_RULES = ('paper', 'normalized')
 STORE_FORMAT = 'coadapt_ros/reward_weights'
@@ -594,9 +594,10 @@ class WeightStore:
         """Write ``objects`` atomically, keep the old file, then append ``event`` to history."""
         text = _render(objects)
         _parse_store(text.encode(), 'the new state', self.initial)  # never write a bad file
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path.exists():
-            _atomic_write(self.backup_path, self.path.read_bytes())
-        _atomic_write(self.path, text.encode())
+            atomic_write_bytes(self.backup_path, self.path.read_bytes())
+        atomic_write_bytes(self.path, text.encode())
         self._objects = objects
         event = dict(event, time=_now(), state=_plain(objects))
         _append_line(self.history_path, json.dumps(event, sort_keys=True))
@@ -730,24 +731,6 @@ def _now():
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='milliseconds')
 
 
-def _atomic_write(path, data):
-    """Write bytes to ``path`` atomically: temp file in the same dir, fsync, rename, fsync dir."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f'.{path.name}.', suffix='.tmp')
-    try:
-        with os.fdopen(handle, 'wb') as stream:
-            stream.write(data)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temp, path)
-    except BaseException:
-        if os.path.exists(temp):
-            os.unlink(temp)
-        raise
-    _fsync_dir(path.parent)
-
-
 def _append_line(path, line):
     """Append one line durably; a torn last line (crash mid-append) stays a line of its own."""
     path = Path(path)
@@ -762,16 +745,4 @@ def _append_line(path, line):
         stream.write(prefix + line.encode() + b'\n')
         stream.flush()
         os.fsync(stream.fileno())
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(folder):
-    """Fsync a directory so that a rename in it survives a power cut (POSIX)."""
-    try:
-        descriptor = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return  # platforms without directory descriptors
-    try:
-        os.fsync(descriptor)
-    finally:
-        os.close(descriptor)
+    fsync_dir(path.parent)

@@ -25,12 +25,13 @@ Conditioning on a start and a goal uses Cholesky solves of the small (2 d x 2 d)
 covariance, never an explicit inverse; covariances are symmetrised and variances clipped at 0.
 """
 
-import os
-import tempfile
+import io
 from pathlib import Path
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, LinAlgError
+
+from coadapt_ros.fileio import atomic_write_bytes
 
 FORMAT_VERSION = 1
 
@@ -535,17 +536,9 @@ class ProMP:
             shrinkage_used=np.array(np.nan if self.shrinkage_used is None
                                     else self.shrinkage_used),
             n_demonstrations=np.array(self.n_demonstrations))
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + '.', suffix='.tmp')
-        try:
-            with os.fdopen(fd, 'wb') as handle:
-                np.savez(handle, **arrays)
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays)
+        atomic_write_bytes(path, buffer.getvalue())
 
     @classmethod
     def load(cls, path):
