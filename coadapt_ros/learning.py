@@ -49,6 +49,7 @@ import yaml
 
 from coadapt_ros import rewards
 from coadapt_ros.fileio import atomic_write_bytes, fsync_dir
+from coadapt_ros.jsonable import to_plain
 
 LEARNING_RULES = ('paper', 'normalized')
 STORE_FORMAT = 'coadapt_ros/reward_weights'
@@ -323,8 +324,8 @@ class UpdateReport:
         return {
             'manipulated': self.manipulated,
             'obstacle_kinds': list(self.obstacle_kinds),
-            'iteration': _plain(self.iteration),
-            'alpha': _plain(self.alpha),
+            'iteration': to_plain(self.iteration),
+            'alpha': to_plain(self.alpha),
             'feature_difference': self.feature_difference.to_dict(),
             'error': self.error,
             'old_weights': self.old_weights.to_dict(),
@@ -503,7 +504,7 @@ class WeightStore:
             'format': STORE_FORMAT,
             'version': STORE_VERSION,
             'initial': self.initial.to_dict(),
-            'objects': _plain(self._objects),
+            'objects': to_plain(self._objects),
         }
 
     def history(self):
@@ -551,11 +552,11 @@ class WeightStore:
         entry = objects.setdefault(name, {'iterations': 0, 'obstacles': {}})
         entry['iterations'] += 1
         for field in _BASE_FIELDS:
-            entry[field] = _plain(getattr(new_weights, field))
+            entry[field] = to_plain(getattr(new_weights, field))
         for kind in kinds:
             obstacle = entry['obstacles'].setdefault(kind, {'iterations': 0})
             obstacle['iterations'] += 1
-            obstacle['weights'] = _plain(new_weights.obstacle[kind])
+            obstacle['weights'] = to_plain(new_weights.obstacle[kind])
         self._commit(objects, {'event': 'update', 'key': {'manipulated': name,
                                                           'obstacles': list(kinds)},
                                'old_weights': old.to_dict(), 'new_weights':
@@ -599,7 +600,7 @@ class WeightStore:
             atomic_write_bytes(self.backup_path, self.path.read_bytes())
         atomic_write_bytes(self.path, text.encode())
         self._objects = objects
-        event = dict(event, time=_now(), state=_plain(objects))
+        event = dict(event, time=_now(), state=to_plain(objects))
         _append_line(self.history_path, json.dumps(event, sort_keys=True))
 
 
@@ -610,7 +611,7 @@ def _render(objects):
               '# dev_y, dev_z]). Written atomically; hand edits must stay inside the box C\n'
               '# and keep the final "complete: true" line.\n')
     body = {'format': STORE_FORMAT, 'version': STORE_VERSION, 'updated': _now(),
-            'objects': _plain(objects), 'complete': True}
+            'objects': to_plain(objects), 'complete': True}
     return header + yaml.safe_dump(body, sort_keys=False, default_flow_style=None, width=99)
 
 
@@ -708,22 +709,9 @@ def _name(value, what):
     return value
 
 
-def _plain(value):
-    """Return ``value`` with numpy arrays and scalars turned into plain Python types."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
 def _copy(objects):
     """Return a deep copy of a plain store state."""
-    return json.loads(json.dumps(_plain(objects)))
+    return json.loads(json.dumps(to_plain(objects)))
 
 
 def _now():

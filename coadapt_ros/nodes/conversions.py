@@ -13,6 +13,7 @@ import json
 import math
 
 from builtin_interfaces.msg import Duration
+from coadapt_ros.jsonable import to_plain
 from coadapt_ros.scene import MAX_RADIUS, Obstacle
 import numpy as np
 from sensor_msgs.msg import JointState
@@ -544,28 +545,9 @@ def obstacle_markers(obstacles, *, frame_id='base', stamp=None, delete_all_first
 # JSON status messages
 # --------------------------------------------------------------------------------------------
 
-def _jsonable(value):
-    """Return ``value`` with numpy types turned into plain Python and non-finite floats None."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, (np.bool_, bool)):
-        return bool(value)
-    if isinstance(value, (np.integer, int)):
-        return int(value)
-    if isinstance(value, (np.floating, float)):
-        return float(value) if math.isfinite(value) else None
-    if value is None or isinstance(value, str):
-        return value
-    return str(value)
-
-
 def to_json(data):
     """Return ``data`` as strict JSON text (numpy values converted, NaN/inf as null)."""
-    return json.dumps(_jsonable(data), allow_nan=False, sort_keys=True)
+    return json.dumps(to_plain(data, strict=True), allow_nan=False, sort_keys=True)
 
 
 def json_msg(data):
