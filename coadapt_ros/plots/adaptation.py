@@ -3,13 +3,13 @@
 All functions draw with matplotlib's Agg backend into a PNG file and return its path.
 """
 
-from pathlib import Path
-
 import matplotlib
 
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402  (the backend is chosen first)
 import numpy as np  # noqa: E402
+
+from coadapt_ros.plots._figures import save_png  # noqa: E402
 
 #: Line styles of the usual trajectories, so every figure reads the same way.
 STYLES = {
@@ -17,15 +17,6 @@ STYLES = {
     'adapted': {'color': 'tab:red', 'linewidth': 2.0},
 }
 _CYCLE = ('tab:blue', 'tab:green', 'tab:purple', 'tab:orange', 'tab:brown')
-
-
-def _save(fig, path):
-    """Save ``fig`` as PNG at ``path`` (folders created), close it and return the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
 
 
 def _style(label, index):
@@ -143,4 +134,4 @@ def plot_adaptation(kin, scene, trajectories, path, duration=None,
     ax.set_title('clearance: distance to the centre minus $d_k$; height above the table')
     fig.suptitle(title)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_png(fig, path)

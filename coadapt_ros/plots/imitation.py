@@ -11,6 +11,7 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402  (the backend is chosen first)
 import numpy as np  # noqa: E402
 
+from coadapt_ros.plots._figures import save_png  # noqa: E402
 from coadapt_ros.promp import resample  # noqa: E402
 
 TABLE_Z = -0.1
@@ -20,15 +21,6 @@ PATH_STYLES = {
     'conditioned mean': {'color': 'tab:blue', 'linewidth': 2.2},
     'held-out demonstration': {'color': 'tab:green', 'linestyle': ':', 'linewidth': 2.2},
 }
-
-
-def _save(fig, path):
-    """Save ``fig`` as PNG at ``path`` (folders created), close it and return the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
 
 
 def _band(ax, phase, mean, var, color, label):
@@ -102,7 +94,7 @@ def plot_promp(promp, demos, path, conditioned=None, joint_names=None, held_out=
         fig.legend(handles, labels, loc='lower center', ncol=4, fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def _tool_points(kin, trajectory):
@@ -173,7 +165,7 @@ def plot_tool_paths(kin, paths_dict, path, start=None, goal=None, table_z=TABLE_
     ax.legend(fontsize=8, loc='upper left')
     ax.view_init(elev=25, azim=-135)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def imitation_figures(output, demos=None, kin=None, held_out=0, noise=1e-6):

@@ -3,14 +3,14 @@
 All functions draw with matplotlib's Agg backend into a PNG file and return its path.
 """
 
-from pathlib import Path
-
 import matplotlib
 
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402  (the backend is chosen first)
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 import numpy as np  # noqa: E402
+
+from coadapt_ros.plots._figures import save_png  # noqa: E402
 
 #: Line styles of the usual trajectories, so every figure reads the same way.
 STYLES = {
@@ -20,15 +20,6 @@ STYLES = {
     'adapted (learned weights)': {'color': 'tab:blue'},
     'optimal (true weights)': {'color': 'tab:purple', 'linestyle': '-.'},
 }
-
-
-def _save(fig, path):
-    """Save ``fig`` as PNG at ``path`` (folders created) and close it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
 
 
 def plot_learning_curve(curves, path, title='Learning curve under a fixed feedback'):
@@ -58,7 +49,7 @@ def plot_learning_curve(curves, path, title='Learning curve under a fixed feedba
     ax.grid(True, alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def _sphere(ax, center, radius, color):
@@ -114,7 +105,7 @@ def plot_tool_paths(paths, scene, path, title='Tool paths'):
     ax.set_title(title)
     ax.legend(loc='upper left', fontsize=8)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_joint_trajectories(y_D, var_D, trajectories, path, joint_names=None,
@@ -163,4 +154,4 @@ def plot_joint_trajectories(y_D, var_D, trajectories, path, joint_names=None,
     fig.legend(handles, labels, loc='lower right', fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_png(fig, path)
