@@ -6,6 +6,11 @@ scene:
   manipulated: knife
   table: {surface_height: -0.1, borders: [[0.0, 0.8, 0.0], [0.0, -0.8, 0.0]], d_min: 0.1}
   obstacles:
+    # On the lifted middle of the imitation, so the initial weights (w_E = 0) pass above it.
+    # A duck beside the path where it is low (e.g. 8.5 cm off the path at 45/200 of it)
+    # makes the initial adaptation clip its side, but that path still crosses the d_k
+    # footprint (0.74-0.93 d_k from its axis): simulated_user.goes_around, which demands
+    # >= d_k everywhere, never calls such a minimum-deviation path "around".
     - {kind: duck, center: [0.72, 0.33, -0.01], radius: 0.11}
 task:
   # tool at (0.70, 0.60, -0.07), 3 cm above the table
