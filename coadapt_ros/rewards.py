@@ -33,10 +33,11 @@ phi(y))`` field by field, or on ``vector(kinds)`` arrays.
 """
 
 from dataclasses import dataclass, field
-import math
 from types import MappingProxyType
 
 import numpy as np
+
+from coadapt_ros.validation import finite_float, finite_vector
 
 N_JOINTS = 7
 #: Per obstacle kind: [distance, deviation x, deviation y, deviation z].
@@ -47,31 +48,6 @@ W_E_MIN, W_E_MAX = 0.0, 100.0
 W_DEV_MIN = -100.0
 #: The paper's initial weights.
 W_D_INITIAL, W_C_INITIAL = 30.0, 10.0
-
-
-def _weight_vector(value, length, what):
-    try:
-        vec = np.array(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f'{what} must be {length} numbers, got {value!r}') from exc
-    if vec.shape != (length,):
-        raise ValueError(f'{what} must have {length} entries, got {vec.size}')
-    if not np.all(np.isfinite(vec)):
-        raise ValueError(f'{what} contains NaN or inf: {vec.tolist()}')
-    vec.setflags(write=False)
-    return vec
-
-
-def _weight_float(value, what):
-    if isinstance(value, bool):
-        raise ValueError(f'{what} must be a number, got {value!r}')
-    try:
-        number = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f'{what} must be a number, got {value!r}') from exc
-    if not math.isfinite(number):
-        raise ValueError(f'{what} must be finite, got {number}')
-    return number
 
 
 def _check_kinds(kinds):
@@ -116,19 +92,19 @@ class RewardWeights:
     w_S: float = 0.0
 
     def __post_init__(self):
-        object.__setattr__(self, 'w_D', _weight_vector(self.w_D, N_JOINTS, 'w_D'))
-        object.__setattr__(self, 'w_C', _weight_float(self.w_C, 'w_C'))
+        object.__setattr__(self, 'w_D', finite_vector(self.w_D, N_JOINTS, 'w_D', flatten=True))
+        object.__setattr__(self, 'w_C', finite_float(self.w_C, 'w_C'))
         if not hasattr(self.obstacle, 'items'):
             raise ValueError(f'obstacle weights must be a mapping kind -> 4 numbers, '
                              f'got {type(self.obstacle).__name__}')
         blocks = {}
         for kind in sorted(self.obstacle):
             _check_kinds([kind])
-            blocks[kind] = _weight_vector(self.obstacle[kind], OBSTACLE_FEATURES,
-                                          f'obstacle weights of {kind!r}')
+            blocks[kind] = finite_vector(self.obstacle[kind], OBSTACLE_FEATURES,
+                                         f'obstacle weights of {kind!r}', flatten=True)
         object.__setattr__(self, 'obstacle', MappingProxyType(blocks))
-        object.__setattr__(self, 'w_B', _weight_float(self.w_B, 'w_B'))
-        object.__setattr__(self, 'w_S', _weight_float(self.w_S, 'w_S'))
+        object.__setattr__(self, 'w_B', finite_float(self.w_B, 'w_B'))
+        object.__setattr__(self, 'w_S', finite_float(self.w_S, 'w_S'))
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -176,7 +152,7 @@ class RewardWeights:
     def from_vector(cls, vec, kinds):
         """Inverse of :meth:`vector` for the same ``kinds`` order."""
         kinds = _check_kinds(kinds)
-        vec = _weight_vector(vec, cls.size(kinds), 'weight vector')
+        vec = finite_vector(vec, cls.size(kinds), 'weight vector', flatten=True)
         start = N_JOINTS + 1
         blocks = {kind: vec[start + OBSTACLE_FEATURES * i:start + OBSTACLE_FEATURES * (i + 1)]
                   for i, kind in enumerate(kinds)}

@@ -19,11 +19,12 @@ configurations of the left arm::
 """
 
 from dataclasses import dataclass, field
-import math
 from pathlib import Path
 
 import numpy as np
 import yaml
+
+from coadapt_ros.validation import finite_float, finite_vector
 
 #: A sphere bigger than this (m) is taken for a unit mistake (mm or cm given as m).
 MAX_RADIUS = 1.0
@@ -33,31 +34,10 @@ MAX_COORDINATE = 10.0
 
 def _finite_vector(value, length, what):
     """Return ``value`` as a new float array of shape (length,), or raise ValueError."""
-    try:
-        vec = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f'{what} must be {length} numbers, got {value!r}') from exc
-    if vec.shape != (length,):
-        raise ValueError(f'{what} must have shape ({length},), got shape {vec.shape}')
-    if not np.all(np.isfinite(vec)):
-        raise ValueError(f'{what} contains NaN or inf: {vec.tolist()}')
+    vec = finite_vector(value, length, what)
     if np.any(np.abs(vec) > MAX_COORDINATE):
         raise ValueError(f'{what} is more than {MAX_COORDINATE} m from the base: {vec.tolist()}')
-    vec.setflags(write=False)
     return vec
-
-
-def _finite_float(value, what):
-    """Return ``value`` as a finite float, or raise ValueError."""
-    if isinstance(value, bool):
-        raise ValueError(f'{what} must be a number, got {value!r}')
-    try:
-        number = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f'{what} must be a number, got {value!r}') from exc
-    if not math.isfinite(number):
-        raise ValueError(f'{what} must be finite, got {number}')
-    return number
 
 
 def _mapping(data, what, required, optional=()):
@@ -100,7 +80,7 @@ class Obstacle:
 
     def __post_init__(self):
         object.__setattr__(self, 'center', _finite_vector(self.center, 3, 'obstacle center'))
-        radius = _finite_float(self.radius, 'obstacle radius')
+        radius = finite_float(self.radius, 'obstacle radius')
         if radius <= 0.0 or radius > MAX_RADIUS:
             raise ValueError(f'obstacle radius must be in (0, {MAX_RADIUS}] m, got {radius}')
         object.__setattr__(self, 'radius', radius)
@@ -153,12 +133,12 @@ class Table:
     d_min: float = 0.1
 
     def __post_init__(self):
-        height = _finite_float(self.surface_height, 'table surface_height')
+        height = finite_float(self.surface_height, 'table surface_height')
         if abs(height) > MAX_COORDINATE:
             raise ValueError(f'table surface_height {height} m is implausible')
         object.__setattr__(self, 'surface_height', height)
         object.__setattr__(self, 'borders', _borders(self.borders))
-        d_min = _finite_float(self.d_min, 'table d_min')
+        d_min = finite_float(self.d_min, 'table d_min')
         if d_min <= 0.0 or d_min > MAX_RADIUS:
             raise ValueError(f'table d_min must be in (0, {MAX_RADIUS}] m, got {d_min}')
         object.__setattr__(self, 'd_min', d_min)
