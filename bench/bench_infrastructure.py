@@ -9,6 +9,7 @@ from pathlib import Path
 import tempfile
 import time
 
+from _timing import best_of
 from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
 from coadapt_ros.nodes import conversions as cv
 from coadapt_ros.nodes.bag_recorder import BagRecorder
@@ -27,16 +28,6 @@ from trajectory_msgs.msg import JointTrajectory
 NAMES = list(BAXTER_LEFT_JOINTS)
 
 
-def best_of(fn, repeats=200):
-    """Return the median and best wall time (s) of ``fn()`` over ``repeats`` calls."""
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times)), float(np.min(times))
-
-
 def conversions_table():
     """Print the cost of the trajectory and marker conversions."""
     positions = np.random.default_rng(0).uniform(-1, 1, (100, 7))
@@ -50,7 +41,7 @@ def conversions_table():
     print('| conversion | median (ms) | best (ms) |')
     print('|---|---|---|')
     for name, fn in rows:
-        median, best = best_of(fn)
+        median, best = best_of(fn, 200)
         print(f'| {name} | {median * 1e3:.3f} | {best * 1e3:.3f} |')
 
 

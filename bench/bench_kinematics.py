@@ -3,20 +3,9 @@
 Run: ``.venv/bin/python bench/bench_kinematics.py``. Prints a markdown table.
 """
 
-import time
-
+from _timing import best_of
 from coadapt_ros.kinematics import ArmKinematics
 import numpy as np
-
-
-def best_of(fn, repeats=300):
-    """Return the median and best wall time (s) of ``fn()`` over ``repeats`` calls."""
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times)), float(np.min(times))
 
 
 def main():
@@ -31,7 +20,7 @@ def main():
     print('|---|---|---|')
     for name, fn in rows:
         fn()
-        median, best = best_of(fn)
+        median, best = best_of(fn, 300)
         print(f'| {name} | {median * 1e3:.3f} | {best * 1e3:.3f} |')
 
 
