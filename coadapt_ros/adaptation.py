@@ -939,6 +939,10 @@ def _endpoint_problems(y_D, scene, kin, config):
         height = tool[2] - scene.table.surface_height
         if height < -config.clearance_tol:
             problems.append(f'{name} puts the tool {-height * 1e3:.1f} mm below the table')
+        elif height < config.table_margin - config.clearance_tol:
+            problems.append(f'{name} puts the tool {height * 1e3:.1f} mm above the table, less '
+                            f'than the table margin {config.table_margin * 1e3:.1f} mm '
+                            '(AdaptationConfig.table_margin)')
     return problems
 
 

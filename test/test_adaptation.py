@@ -229,3 +229,13 @@ def test_bad_inputs_raise(bowl_task, kin):
     original = y_D.copy()
     adapt(y_D, var_D, scene, weights, kin, AdaptationConfig(mode='whole'))
     np.testing.assert_array_equal(y_D, original)  # inputs are not modified
+
+
+def test_end_inside_the_table_margin_fails_clearly(bowl_task, kin):
+    """An end above the table but closer than table_margin is named, not a vague miss."""
+    scene, y_D, var_D = bowl_task
+    lowest = min(kin.fk(y_D[0])[2], kin.fk(y_D[-1])[2]) - scene.table.surface_height
+    config = AdaptationConfig(table_margin=lowest + 0.005)
+    result = adapt(y_D, var_D, scene, _weights(), kin, config)
+    assert not result.success and result.status == 'invalid_input'
+    assert 'less than the table margin' in result.reason
