@@ -525,6 +525,24 @@ class LoopClient:
         return target
 
     # ------------------------------------------------------------------ feedback
+    def _feedback_status(self, marks):
+        """Return feedback_node's 'accepted' status since ``marks``; raise on a rejection."""
+        for msg in self.inbox['feedback/status'].since(marks['feedback/status']):
+            data = _json(msg)
+            if data.get('status') == 'rejected':
+                raise DemoError(f'feedback_node rejected the feedback: {data.get("reason")}')
+            if data.get('status') == 'accepted':
+                return data
+        return None
+
+    def _learning_status(self, marks):
+        """Return learning_node's first 'updated', 'rejected' or 'error' status since marks."""
+        for msg in self.inbox['learning/status'].since(marks['learning/status']):
+            data = _json(msg)
+            if data.get('status') in ('updated', 'rejected', 'error'):
+                return data
+        return None
+
     def give_feedback(self, trajectory, times, timeout=30.0):
         """Publish feedback/trajectory; return the learning/status 'updated' dict with extras.
 
@@ -534,31 +552,24 @@ class LoopClient:
             learning_node's report (error, alpha, iteration, ...) plus ``weights`` (the new
             reward/weights table) and ``learning_error`` (the learning/error value).
         """
-        marks = self.marks()
-        self.pub['feedback/trajectory'].publish(conversions.trajectory_msg(
-            trajectory, JOINTS, times=times, frame_id='base'))
-
-        def accepted():
-            for msg in self.inbox['feedback/status'].since(marks['feedback/status']):
-                data = _json(msg)
-                if data.get('status') == 'rejected':
-                    raise DemoError(f'feedback_node rejected the feedback: {data.get("reason")}')
-                if data.get('status') == 'accepted':
-                    return data
-            return None
-        self.wait(accepted, timeout, 'feedback/status from feedback_node', 'feedback_node')
-
-        def updated():
-            for msg in self.inbox['learning/status'].since(marks['learning/status']):
-                data = _json(msg)
-                if data.get('status') in ('rejected', 'error'):
-                    raise DemoError(f'learning_node did not learn from the feedback: '
-                                    f'{data.get("status")}: {data.get("reason")}')
-                if data.get('status') == 'updated':
-                    return data
-            return None
-        report = self.wait(updated, timeout, 'learning/status from learning_node',
-                           'learning_node')
+        deadline = time.monotonic() + timeout
+        while True:
+            marks = self.marks()
+            self.pub['feedback/trajectory'].publish(conversions.trajectory_msg(
+                trajectory, JOINTS, times=times, frame_id='base'))
+            self.wait(lambda: self._feedback_status(marks), timeout,
+                      'feedback/status from feedback_node', 'feedback_node')
+            report = self.wait(lambda: self._learning_status(marks), timeout,
+                               'learning/status from learning_node', 'learning_node')
+            if report.get('status') == 'updated':
+                break
+            # Discovery is pairwise: learning_node may not have matched imitation_node's
+            # latched topics yet. Give it a moment and correct again, as a user would.
+            if 'has not been received' not in str(report.get('reason')) or \
+                    time.monotonic() > deadline:
+                raise DemoError(f'learning_node did not learn from the feedback: '
+                                f'{report.get("status")}: {report.get("reason")}')
+            self.spin_for(1.0)
         errors = self.wait(lambda: self.inbox['learning/error'].since(marks['learning/error']),
                            timeout, 'learning/error', 'learning_node')
         weights = self.wait(lambda: self.inbox['reward/weights'].since(marks['reward/weights']),
@@ -582,16 +593,32 @@ def _clearance(report):
     return min(values) if values else None
 
 
-def _sim_result(execution):
-    """Return a short text for a sim/execution report: status, contacts, tool clearance."""
-    parts = []
-    touched = {}
-    for contact in execution.get('contacts') or []:
+def _contact_groups(contacts):
+    """Group contact entries as {'table' or '<ns> zone': {links}} ('tool_point': tool point)."""
+    groups = {}
+    for contact in contacts or []:
         what = 'table' if contact.get('kind') == 'table' else f'{contact.get("ns")} zone'
-        touched.setdefault(what, set()).add(str(contact.get('link')))
-    if touched:
-        parts.append('; '.join(f'{what}: {", ".join(sorted(links))}'
-                               for what, links in sorted(touched.items())))
+        link = str(contact.get('link')).replace('tool_point', 'tool point')
+        groups.setdefault(what, set()).add(link)
+    return '; '.join(f'{what}: {", ".join(sorted(links))}'
+                     for what, links in sorted(groups.items()))
+
+
+def _sim_result(execution):
+    """Return a short text for a sim/execution report: status, collisions, tool clearance.
+
+    Only ``collisions`` (the tool point inside a safety sphere, or a link on the table) make
+    an execution ``collided``; other links crossing a safety sphere are listed apart as zone
+    intrusions.
+    """
+    parts = []
+    collisions = _contact_groups(execution.get('collisions'))
+    if collisions:
+        parts.append(collisions)
+    intrusions = _contact_groups([c for c in execution.get('zone_intrusions') or []
+                                  if not c.get('collision')])
+    if intrusions:
+        parts.append(f'zone intrusions, not collisions: {intrusions}')
     clearances = [c['clearance'] for c in execution.get('min_tool_clearance') or []
                   if c.get('clearance') is not None]
     if clearances:
