@@ -446,7 +446,7 @@ class WeightStore:
     """
 
     def __init__(self, path, history_path=None, initial=None):
-        self.path = Path(path)
+        self.path = check_weights_path(path)
         self.history_path = (Path(history_path) if history_path is not None
                              else self.path.with_suffix('.history.jsonl'))
         self.backup_path = self.path.with_name(self.path.name + '.bak')
@@ -602,6 +602,23 @@ class WeightStore:
         self._objects = objects
         event = dict(event, time=_now(), state=to_plain(objects))
         _append_line(self.history_path, json.dumps(event, sort_keys=True))
+
+
+def check_weights_path(path):
+    """Return ``path`` as a Path after checking it can name a weights file (ValueError)."""
+    path = Path(path).expanduser()
+    if not path.name or path.name in ('.', '..'):
+        raise ValueError(f'weights file {str(path)!r} has no file name')
+    if path.suffix.lower() not in ('.yaml', '.yml'):
+        raise ValueError(f'weights file {str(path)!r} must end in .yaml or .yml')
+    if path.is_dir():
+        raise ValueError(f'weights file {str(path)!r} is a directory')
+    for folder in path.parents:  # the nearest existing folder must be a folder
+        if folder.exists():
+            if not folder.is_dir():
+                raise ValueError(f'weights file {str(path)!r}: {str(folder)!r} is not a folder')
+            break
+    return path
 
 
 def _render(objects):

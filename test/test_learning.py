@@ -347,3 +347,13 @@ def test_weights_for_names_exactly_the_scene_kinds(tmp_path, kin, task):
     learned, _ = CoactiveLearner(store).update(adapted, feedback, y_D, var_D, scene, kin)
     assert learned.w_C != 5.0 and set(learned.obstacle) == {'bowl'}
     assert store.weights_for('knife', ('bowl',)).w_C == 5.0  # another object: initial
+
+
+@pytest.mark.parametrize('name, message', [
+    ('', 'no file name'), ('weights.txt', 'must end in .yaml'), ('folder.yaml', 'is a directory'),
+    ('plain/w.yaml', 'is not a folder')])
+def test_store_path_is_validated(tmp_path, name, message):
+    (tmp_path / 'folder.yaml').mkdir()
+    (tmp_path / 'plain').write_text('a file, not a folder')
+    with pytest.raises(ValueError, match=message):
+        WeightStore(tmp_path / name if name else '')

@@ -261,6 +261,15 @@ def test_a_bad_rule_stops_the_entry_point_with_a_clear_error(ros_domain_id, tmp_
         assert 'cannot start' in proc.log() and 'bogus' in proc.log()
 
 
+def test_a_weights_file_that_is_a_folder_stops_the_entry_point(ros_domain_id, tmp_path):
+    folder = tmp_path / 'weights.yaml'
+    folder.mkdir()
+    with NodeProcess('learning_node', params={'weights_file': str(folder)}) as proc:
+        assert proc.wait(timeout=30.0) == 2
+        assert 'cannot start' in proc.log() and 'is a directory' in proc.log()
+    assert folder.is_dir()  # never moved aside or replaced
+
+
 def test_kill_9_while_writing_then_restart_reloads_the_last_complete_weights(ros, tmp_path):
     path = tmp_path / 'w.yaml'
     config = share_path('config', 'learning_node.yaml')

@@ -30,7 +30,8 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from coadapt_ros.kinematics import ArmKinematics
-from coadapt_ros.learning import CoactiveLearner, LEARNING_RULES, WeightStore
+from coadapt_ros.learning import check_weights_path, CoactiveLearner, LEARNING_RULES
+from coadapt_ros.learning import WeightStore
 from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.scene import Scene, Table
@@ -64,8 +65,8 @@ class LearningNode(ContractNode):
         self._weights_pub = self.publisher(String, 'reward/weights')
         self._error_pub = self.publisher(Float64, 'learning/error')
         self._status_pub = self.publisher(String, 'learning/status')
-        self._path = Path(self._weights_file).expanduser() if self._weights_file else \
-            default_weights_file()
+        # a path that can never hold weights is a start-up error, not a broken file to reset
+        self._path = check_weights_path(self._weights_file or default_weights_file())
         self._store, self._learner, self._broken = self._open_store()
         self.subscription(MarkerArray, 'scene/obstacles', self._on_obstacles)
         self.subscription(String, 'task/context', self._on_context)
