@@ -20,7 +20,12 @@ The two contexts of the paper's experiments (Section V) are built in:
 * ``knife``: go *above* the duck toy (an upward deviation preference).
 
 The geometric tests of a manner, :func:`goes_around` and :func:`goes_above`, decide from the
-tool path alone whether a trajectory followed the user's preference.
+tool path alone whether a trajectory followed the user's preference. An obstacle is the
+paper's sphere of centre ``O_k`` and *minimum safety distance* ``d_k``; the object inside it
+is smaller, its horizontal footprint a disc of radius ``FOOTPRINT * d_k`` (0.75 d_k by
+default). "Around" never passes over that footprint; "above" passes over the object's top,
+within ``TOP * d_k`` (0.5 d_k) of its vertical axis, higher than the centre wherever it is
+over the footprint.
 """
 
 import dataclasses
@@ -33,6 +38,11 @@ from coadapt_ros import rewards
 MANNERS = ('around', 'above')
 #: Tool-point penetration (m) still counted as collision-free (solver tolerance).
 COLLISION_TOLERANCE = 1e-3
+#: Radius of an object's horizontal footprint as a share of its safety radius d_k: d_k is the
+#: minimum safety distance from the centre, the object itself is smaller (see goes_around).
+FOOTPRINT = 0.75
+#: "Above" crosses within this share of d_k of the obstacle's vertical axis (over its top).
+TOP = 0.5
 
 
 # --------------------------------------------------------------------------- geometry
@@ -54,35 +64,78 @@ def horizontal_distance(tool_path, obstacle):
     return np.linalg.norm(path[:, :2] - obstacle.center[:2], axis=1)
 
 
-def goes_around(tool_path, obstacle):
-    """Return whether the path never passes over the obstacle's horizontal footprint disc.
+def goes_around(tool_path, obstacle, footprint=FOOTPRINT):
+    """Return whether the path never passes over the obstacle's horizontal footprint.
 
-    The footprint is the disc of radius ``d_k`` (the safety radius) around the centre's
-    vertical axis; "around" means every tool point stays outside it, at any height.
+    Parameters
+    ----------
+    tool_path : array_like, shape (T, 3)
+        Tool points in the base frame (m).
+    obstacle : Obstacle
+        The sphere of centre ``O_k`` and radius ``d_k``.
+    footprint : float
+        Radius of the physical object's footprint disc as a share of ``d_k``, in (0, 1].
+
+    Notes
+    -----
+    The paper's ``d_k`` is the *minimum safety distance* from the centre (Section V), a sphere
+    larger than the object it guards; the issue defines "around" as never passing over the
+    object's horizontal footprint. The footprint is therefore the disc of radius
+    ``footprint * d_k`` (:data:`FOOTPRINT` by default) around the centre's vertical axis, and
+    "around" means every tool point stays outside it, at any height. A minimum-deviation
+    avoidance that slides along the safety sphere's side at a height other than the centre's
+    enters the ``d_k`` disc a little (the sphere is narrower there) without ever being over
+    the object: it counts as around.
     """
-    return bool(np.all(horizontal_distance(tool_path, obstacle) >= obstacle.radius))
+    radius = _footprint_radius(obstacle, footprint)
+    return bool(np.all(horizontal_distance(tool_path, obstacle) >= radius))
 
 
-def goes_above(tool_path, obstacle, inner=1.0):
+def goes_above(tool_path, obstacle, inner=TOP, footprint=FOOTPRINT):
     """Return whether the path passes over the obstacle's top.
 
-    The path must come within ``inner * d_k`` of the centre's vertical axis (by default: enter
-    the footprint disc at all; a smaller ``inner`` demands crossing nearer the top's middle),
-    and every tool point inside the footprint disc must be higher than the centre (so, being
-    collision-free, it is over the sphere, never beside or under it). Being over the footprint
-    this way is the complement of :func:`goes_around` for collision-free paths that do not dip
-    below the centre next to the obstacle.
+    Parameters
+    ----------
+    tool_path : array_like, shape (T, 3)
+        Tool points in the base frame (m).
+    obstacle : Obstacle
+        The sphere of centre ``O_k`` and radius ``d_k``.
+    inner : float
+        The path must come within ``inner * d_k`` of the centre's vertical axis (over the
+        top's middle, :data:`TOP` by default; 1 accepts any entry into the ``d_k`` disc).
+    footprint : float
+        Footprint radius as a share of ``d_k`` (see :func:`goes_around`).
+
+    Notes
+    -----
+    Besides crossing within ``inner * d_k`` of the axis, every tool point over the footprint
+    disc must be higher than the centre, so a collision-free path is over the sphere there,
+    never beside or under it. With ``inner <= footprint`` "above" and "around" exclude each
+    other; a path that only grazes the footprint's rim (between ``inner`` and ``footprint``)
+    is neither.
     """
+    if not 0.0 < inner <= 1.0:
+        raise ValueError(f'inner must be in (0, 1], got {inner!r}')
     path = _points(tool_path)
     horizontal = horizontal_distance(path, obstacle)
-    inside = horizontal < obstacle.radius
+    over = horizontal < _footprint_radius(obstacle, footprint)
     if not np.any(horizontal <= inner * obstacle.radius):
         return False
-    return bool(np.all(path[inside, 2] > obstacle.center[2]))
+    return bool(np.all(path[over, 2] > obstacle.center[2]))
 
 
-def follows_manner(tool_path, scene, manner, kinds=None):
+def _footprint_radius(obstacle, footprint):
+    """Return the footprint disc's radius (m), ``footprint * d_k``, or raise ValueError."""
+    if not 0.0 < footprint <= 1.0:
+        raise ValueError(f'footprint must be in (0, 1], got {footprint!r}')
+    return footprint * obstacle.radius
+
+
+def follows_manner(tool_path, scene, manner, kinds=None, footprint=FOOTPRINT):
     """Return whether the tool path follows ``manner`` for every obstacle of ``kinds``.
+
+    ``'around'`` is :func:`goes_around`, ``'above'`` :func:`goes_above` (its default ``inner``),
+    both with the same ``footprint``.
 
     Parameters
     ----------
@@ -94,12 +147,14 @@ def follows_manner(tool_path, scene, manner, kinds=None):
         The preferred way of avoiding them.
     kinds : iterable of str, optional
         Obstacle kinds the preference is about; all kinds if omitted.
+    footprint : float
+        Footprint radius as a share of ``d_k`` (see :func:`goes_around`).
     """
     if manner not in MANNERS:
         raise ValueError(f'unknown manner {manner!r}; choose one of {MANNERS}')
     test = goes_around if manner == 'around' else goes_above
     chosen = [o for o in scene.obstacles if kinds is None or o.kind in set(kinds)]
-    return all(test(tool_path, obstacle) for obstacle in chosen)
+    return all(test(tool_path, obstacle, footprint=footprint) for obstacle in chosen)
 
 
 def clearance(tool_path, scene):

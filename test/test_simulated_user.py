@@ -14,8 +14,14 @@ T = 40
 
 @pytest.fixture(scope='module')
 def knife_task(kin):
-    """Return the knife scene, a straight imitation through the duck and a lifted y*."""
-    scene, start, goal = load_scenario('knife_duck')
+    """Return a knife scene, a straight imitation through the duck and a lifted y*.
+
+    The duck stands on the straight line's middle (the shipped scenario's duck stands beside
+    the ProMP imitation, which this synthetic imitation does not follow).
+    """
+    shipped, start, goal = load_scenario('knife_duck')
+    scene = shipped.with_obstacles([Obstacle(center=[0.72, 0.33, -0.01], radius=0.11,
+                                             kind='duck')])
     phase = np.linspace(0.0, 1.0, T)[:, None]
     y_D = start + phase * (goal - start)
     var_D = np.full((T, 7), 0.01)
@@ -39,24 +45,41 @@ def _fixed_adapter(trajectory):
 def test_manners_are_decided_from_the_tool_path():
     bowl = Obstacle(center=[0.5, 0.0, 0.0], radius=0.1, kind='bowl')
     xs = np.linspace(0.2, 0.8, 61)
-    beside = np.stack([xs, np.full_like(xs, 0.15), np.zeros_like(xs)], axis=1)
+
+    def level(offset, height):
+        return np.stack([xs, np.full_like(xs, offset), np.full_like(xs, height)], axis=1)
+
+    beside = level(0.15, 0.0)
     over = np.stack([xs, np.zeros_like(xs), 0.1 + 0.2 * np.exp(-((xs - 0.5) / 0.1) ** 2)], 1)
-    rim = np.stack([xs, np.full_like(xs, 0.08), np.full_like(xs, 0.3)], axis=1)
+    side_clip = level(0.08, 0.06)  # inside d_k, outside the 0.75 d_k footprint
+    rim = level(0.06, 0.3)  # over the footprint, not over the top's middle
     under = over * np.array([1.0, 1.0, -1.0])
     assert simulated_user.goes_around(beside, bowl)
     assert not simulated_user.goes_above(beside, bowl)
     assert simulated_user.goes_above(over, bowl) and not simulated_user.goes_around(over, bowl)
+    assert simulated_user.goes_around(side_clip, bowl)  # beside the object, in its safety zone
+    assert not simulated_user.goes_around(side_clip, bowl, footprint=1.0)  # the d_k disc
+    assert not simulated_user.goes_above(side_clip, bowl)
     assert not simulated_user.goes_around(rim, bowl)  # over the footprint, at any height
-    assert simulated_user.goes_above(rim, bowl)  # over the rim of the top...
-    assert not simulated_user.goes_above(rim, bowl, inner=0.5)  # ...but not over its middle
+    assert not simulated_user.goes_above(rim, bowl)  # ...but not over the top's middle
+    assert simulated_user.goes_above(rim, bowl, inner=1.0)
     assert not simulated_user.goes_above(under, bowl)
+    low_entry = over.copy()
+    low_entry[25, 2] = -0.01  # over the footprint (0.05 from the axis) below the centre
+    assert not simulated_user.goes_above(low_entry, bowl)
     scene = Scene(obstacles=(bowl, dataclasses.replace(bowl, kind='cup', center=[0.5, 0.4, 0])))
     assert simulated_user.follows_manner(over, scene, 'above', kinds=('bowl',))
     assert not simulated_user.follows_manner(over, scene, 'above')
+    assert simulated_user.follows_manner(side_clip, scene, 'around', kinds=('bowl',))
+    assert not simulated_user.follows_manner(side_clip, scene, 'around', ('bowl',), 1.0)
     with pytest.raises(ValueError, match='unknown manner'):
         simulated_user.follows_manner(over, scene, 'through')
     with pytest.raises(ValueError, match=r'\(T, 3\)'):
         simulated_user.goes_around(np.zeros((5, 2)), bowl)
+    with pytest.raises(ValueError, match='footprint'):
+        simulated_user.goes_around(beside, bowl, footprint=0.0)
+    with pytest.raises(ValueError, match='inner'):
+        simulated_user.goes_above(over, bowl, inner=1.5)
 
 
 def test_collision_check_uses_exact_kinematics(kin, knife_task):
