@@ -34,13 +34,23 @@ import numpy as np
 from coadapt_ros import learning, rewards, simulated_user
 from coadapt_ros.learning import CoactiveLearner, WeightStore
 
-#: Scenario file and user context of each experiment.
+#: Scenario file and user context of each experiment, and how its held-out situations place
+#: the obstacle (see :func:`held_out_situations`): the bowl on the new imitation's path, the
+#: duck beside it, as far off the path as in the scenario (a side clip for the initial weights).
 EXPERIMENTS = {
-    'leaking_bottle': {'scenario': 'leaking_bottle_bowl', 'title': 'Leaking bottle, bowl'},
-    'knife': {'scenario': 'knife_duck', 'title': 'Knife, duck toy'},
+    'leaking_bottle': {'scenario': 'leaking_bottle_bowl', 'title': 'Leaking bottle, bowl',
+                       'placement': 'nearest'},
+    'knife': {'scenario': 'knife_duck', 'title': 'Knife, duck toy', 'placement': 'offset'},
 }
 #: How far (m) held-out starts, goals and obstacles move from the scenario's.
 SPREAD = {'start': 0.05, 'goal': 0.05, 'obstacle': 0.03}
+#: 'offset' placement: the obstacle moves up to this many samples along the new imitation's
+#: tool path and up to this far (m) towards or away from it.
+OFFSET_SPREAD = {'samples': 8, 'sideways': 0.01}
+#: Smallest gap (m) between a start or goal tool point and an obstacle's safety sphere, per
+#: placement (the duck beside the path's low start is closer to it than the bowl).
+END_CLEARANCE = {'nearest': 0.03, 'offset': 0.005}
+PLACEMENTS = tuple(END_CLEARANCE)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,15 +134,41 @@ def promp_imitation(n_steps=200):
 
 
 # --------------------------------------------------------------------------- situations
-def held_out_situations(pipeline, scene, start, goal, count, rng):
+def held_out_situations(pipeline, scene, start, goal, count, rng, placement='nearest'):
     """Return ``count`` situations with the start, goal and obstacles moved at random.
 
     Starts and goals move horizontally by up to ``SPREAD`` (IK from the scenario's, tool
     pointing down; their tool heights stay at least the adaptation's table margin above the
-    surface); obstacles move horizontally around the point of the new imitation's tool
-    path nearest to the scenario's obstacle, so that the imitation still meets them.
+    surface and their tool points :data:`END_CLEARANCE` off every safety sphere). Obstacles
+    keep their height and move with the new imitation's tool path:
+
+    * ``'nearest'``: onto the path's point nearest (horizontally) to the scenario's obstacle,
+      then horizontally by up to ``SPREAD['obstacle']``, so the imitation still meets it;
+    * ``'offset'``: the scenario's horizontal offset from the sample of its imitation's tool
+      path nearest to the obstacle is kept, applied at a sample up to
+      ``OFFSET_SPREAD['samples']`` away on the new path and lengthened or shortened by up to
+      ``OFFSET_SPREAD['sideways']``; situations whose imitation misses the obstacle are
+      skipped. An obstacle beside the path stays beside it (not re-centred on it).
+
+    Parameters
+    ----------
+    pipeline : Pipeline
+    scene : Scene
+        The scenario's scene.
+    start, goal : numpy.ndarray, shape (7,)
+        The scenario's start and goal configurations.
+    count : int
+    rng : numpy.random.Generator
+    placement : {'nearest', 'offset'}
+
+    Returns
+    -------
+    list of Situation
     """
+    if placement not in PLACEMENTS:
+        raise ValueError(f'unknown placement {placement!r}; choose one of {PLACEMENTS}')
     kin = pipeline.kin
+    anchors = _path_anchors(kin, pipeline.imitation(start, goal)[0], scene)
     found = []
     attempts = 0
     while len(found) < count:
@@ -145,22 +181,51 @@ def held_out_situations(pipeline, scene, start, goal, count, rng):
             continue
         y_D, _ = pipeline.imitation(new_start, new_goal)
         tool_D = kin.fk(np.asarray(y_D))
-        obstacles = []
-        for obstacle in scene.obstacles:
-            nearest = tool_D[np.argmin(np.linalg.norm(tool_D[:, :2] - obstacle.center[:2],
-                                                      axis=1))]
-            shift = rng.uniform(-SPREAD['obstacle'], SPREAD['obstacle'], size=2)
-            center = np.array([nearest[0] + shift[0], nearest[1] + shift[1],
-                               obstacle.center[2]])
-            obstacles.append(dataclasses.replace(obstacle, center=center))
+        if placement == 'nearest':
+            obstacles = [_nearest_placement(tool_D, obstacle, rng) for obstacle in scene.obstacles]
+        else:
+            obstacles = [_offset_placement(tool_D, obstacle, anchor, rng)
+                         for obstacle, anchor in zip(scene.obstacles, anchors)]
         moved = scene.with_obstacles(obstacles)
         ends = kin.fk(np.array([new_start, new_goal]))
-        if simulated_user.clearance(ends, moved) < 0.03:
+        if simulated_user.clearance(ends, moved) < END_CLEARANCE[placement]:
             continue  # an obstacle on the start or goal makes no task
         if np.min(ends[:, 2]) < _lowest_end(scene):
             continue  # the tool must start and end the table margin above the surface
+        if placement == 'offset' and simulated_user.clearance(tool_D, moved) >= 0:
+            continue  # the imitation misses the obstacle: nothing to adapt
         found.append(pipeline.situation(moved, new_start, new_goal))
     return found
+
+
+def _path_anchors(kin, y_D, scene):
+    """Return per obstacle (sample, horizontal offset (2,)) from its nearest tool point."""
+    tool = kin.fk(np.asarray(y_D))
+    anchors = []
+    for obstacle in scene.obstacles:
+        sample = int(np.argmin(np.linalg.norm(tool[:, :2] - obstacle.center[:2], axis=1)))
+        anchors.append((sample, obstacle.center[:2] - tool[sample, :2]))
+    return anchors
+
+
+def _nearest_placement(tool_D, obstacle, rng):
+    """Return ``obstacle`` on the tool path's point nearest to it, shifted at random."""
+    nearest = tool_D[np.argmin(np.linalg.norm(tool_D[:, :2] - obstacle.center[:2], axis=1))]
+    shift = rng.uniform(-SPREAD['obstacle'], SPREAD['obstacle'], size=2)
+    center = np.array([nearest[0] + shift[0], nearest[1] + shift[1], obstacle.center[2]])
+    return dataclasses.replace(obstacle, center=center)
+
+
+def _offset_placement(tool_D, obstacle, anchor, rng):
+    """Return ``obstacle`` at its anchor's offset from a nearby sample of the tool path."""
+    sample, offset = anchor
+    spread = OFFSET_SPREAD['samples']
+    moved = int(np.clip(sample + rng.integers(-spread, spread + 1), 0, len(tool_D) - 1))
+    length = np.linalg.norm(offset)
+    sideways = offset / length if length > 0 else np.array([1.0, 0.0])
+    shift = rng.uniform(-OFFSET_SPREAD['sideways'], OFFSET_SPREAD['sideways'])
+    center = np.r_[tool_D[moved, :2] + offset + shift * sideways, obstacle.center[2]]
+    return dataclasses.replace(obstacle, center=center)
 
 
 def _lowest_end(scene):
@@ -317,11 +382,13 @@ def run_context(name, pipeline, user, args, rng, folder, progress):
     from coadapt_ros.scene import load_scenario
 
     scene, start, goal = load_scenario(EXPERIMENTS[name]['scenario'])
+    placement = EXPERIMENTS[name]['placement']
     base = pipeline.situation(scene, start, goal)
     training = [base] + held_out_situations(pipeline, scene, start, goal,
-                                            max(args.feedbacks - 1, 0), rng)
+                                            max(args.feedbacks - 1, 0), rng, placement)
     training = training[:args.feedbacks]
-    held_out = held_out_situations(pipeline, scene, start, goal, args.situations, rng)
+    held_out = held_out_situations(pipeline, scene, start, goal, args.situations, rng,
+                                   placement)
     progress(f'{name}: {len(held_out)} held-out situations; computing y* and the baseline')
     truth_of = user.true_weights
     reference = []

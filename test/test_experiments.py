@@ -1,11 +1,12 @@
 """Tests of the experiment command's helpers (the full run is a command, not a test)."""
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
-from coadapt_ros import experiments, rewards
+from coadapt_ros import experiments, rewards, simulated_user
 from coadapt_ros.adaptation import AdaptationConfig
 from coadapt_ros.scene import load_scenario
 
@@ -59,6 +60,55 @@ def test_held_out_situations_move_start_goal_and_obstacle(kin):
         ends = kin.fk(np.array([situation.start, situation.goal]))
         assert np.all(ends[:, 2] >= scene.table.surface_height + TABLE_MARGIN)
     assert pipeline.adapt(found[0], None) is not None and pipeline.adapt_calls == 1
+
+
+def test_offset_placement_keeps_the_obstacle_beside_the_path(kin):
+    shipped, start, goal = load_scenario('knife_duck')
+    phase = np.linspace(0.0, 1.0, 40)[:, None]
+
+    def imitation(s, g):
+        return s + phase * (g - s), np.full((40, 7), 0.01)
+
+    tool = kin.fk(imitation(start, goal)[0])
+    duck = dataclasses.replace(shipped.obstacles[0], radius=0.1,
+                               center=np.r_[tool[20, :2] + [0.085, 0.0], tool[20, 2]])
+    scene = shipped.with_obstacles([duck])
+    pipeline = experiments.Pipeline(kin, imitation, adapter=lambda *a: a[0])
+    found = experiments.held_out_situations(pipeline, scene, start, goal, 4,
+                                            np.random.default_rng(1), 'offset')
+    spread = experiments.OFFSET_SPREAD
+    anchor = np.argmin(np.linalg.norm(tool[:, :2] - duck.center[:2], axis=1))
+    offset = duck.center[:2] - tool[anchor, :2]
+    assert abs(anchor - 20) <= 1 and np.linalg.norm(offset) == pytest.approx(0.085, abs=0.005)
+    for situation in found:
+        center = situation.scene.obstacles[0].center
+        path = kin.fk(situation.y_D)
+        nearby = path[anchor - spread['samples']:anchor + spread['samples'] + 1, :2]
+        residual = center[:2] - nearby - offset
+        # beside a nearby sample, offset as in the scenario, +- the spread along the offset
+        along = np.abs(residual @ offset) / np.linalg.norm(offset)
+        across = np.abs(residual[:, 0] * offset[1] - residual[:, 1] * offset[0])
+        across /= np.linalg.norm(offset)
+        assert np.any((along <= spread['sideways'] + 1e-9) & (across < 1e-9))
+        assert center[2] == duck.center[2]
+        assert simulated_user.clearance(path, situation.scene) < 0  # the imitation meets it
+    with pytest.raises(ValueError, match='placement'):
+        experiments.held_out_situations(pipeline, scene, start, goal, 1,
+                                        np.random.default_rng(1), 'anywhere')
+
+
+def test_knife_initial_weights_go_around_the_duck(kin):
+    """The shipped knife scenario: w_E = 0 slides past the duck's side, off its footprint."""
+    scene, start, goal = load_scenario('knife_duck')
+    pipeline = experiments.Pipeline(kin, experiments.promp_imitation())
+    situation = pipeline.situation(scene, start, goal)
+    duck = scene.obstacles[0]
+    assert simulated_user.clearance(kin.fk(situation.y_D), scene) < 0  # the imitation collides
+    y = pipeline.adapt(situation, rewards.RewardWeights.initial(('duck',)))
+    tool = kin.fk(y)
+    assert pipeline.verified(y, situation)
+    assert simulated_user.goes_around(tool, duck) and not simulated_user.goes_above(tool, duck)
+    assert not simulated_user.goes_around(tool, duck, footprint=1.0)  # it clips the d_k disc
 
 
 def test_summary_table_lists_every_context_and_rule():
