@@ -23,14 +23,15 @@ import time
 import numpy as np
 
 #: The scenarios of the loop: scenario file and how the new situation moves start, goal and
-#: obstacle (horizontal shifts in m; the obstacle is put on the new imitation's path first).
+#: obstacle (horizontal shifts in m, after placing the obstacle with the new imitation's path
+#: by ``placement``, see :func:`new_situation`; the placements of coadapt-experiments).
 SCENARIOS = {
     'leaking_bottle': {'file': 'leaking_bottle_bowl', 'title': 'Leaking bottle past a bowl',
                        'start_shift': (0.03, 0.04), 'goal_shift': (-0.03, 0.03),
-                       'obstacle_shift': (0.02, -0.02)},
+                       'obstacle_shift': (0.02, -0.02), 'placement': 'nearest'},
     'knife': {'file': 'knife_duck', 'title': 'Knife past a duck toy',
               'start_shift': (-0.03, 0.03), 'goal_shift': (0.03, -0.02),
-              'obstacle_shift': (-0.02, 0.02)},
+              'obstacle_shift': (-0.005, 0.01), 'placement': 'offset'},
 }
 #: What the demo owns in its output folder (removed at start, so each run starts afresh).
 OWNED = ('bag', 'snapshots', 'logs', 'params', 'weights.yaml', 'weights.yaml.bak',
@@ -151,26 +152,51 @@ def moved_configuration(kin, configuration, shift):
     return solution
 
 
-def new_situation(kin, imitation, scene, start, goal, start_shift, goal_shift, obstacle_shift):
-    """Return (scene, start, goal) of a new situation: ends moved, obstacles on the new path.
+def new_situation(kin, imitation, scene, start, goal, start_shift, goal_shift, obstacle_shift,
+                  placement='nearest'):
+    """Return (scene, start, goal) of a new situation: ends moved, obstacles with the new path.
 
-    Each obstacle moves to the point of the new imitation's tool path nearest (horizontally)
-    to where it was, plus ``obstacle_shift``, at its old height: the imitation meets it again.
+    Each obstacle keeps its height and moves with the new imitation's tool path, then by
+    ``obstacle_shift`` (2,) m horizontally. ``placement`` says how (the held-out placements of
+    :func:`coadapt_ros.experiments.held_out_situations`):
+
+    * ``'nearest'``: onto the new path's point nearest (horizontally) to where it was, so the
+      imitation meets it again (the bowl on the bottle's path);
+    * ``'offset'``: at the same horizontal offset from the same sample of the new path as from
+      the old imitation's sample nearest to it, so an obstacle beside the path stays beside it
+      (the duck beside the knife's path).
+
+    Raises
+    ------
+    ValueError
+        If the placement is unknown, the inverse kinematics of an end fails or an obstacle
+        comes too near the start or goal (``experiments.END_CLEARANCE``).
     """
     import dataclasses
 
+    from coadapt_ros.experiments import END_CLEARANCE
     from coadapt_ros.simulated_user import clearance
 
+    if placement not in END_CLEARANCE:
+        raise ValueError(f'unknown placement {placement!r}; choose one of '
+                         f'{tuple(END_CLEARANCE)}')
+    old_tool = kin.fk(imitation(start, goal)[0])
     new_start = moved_configuration(kin, start, start_shift)
     new_goal = moved_configuration(kin, goal, goal_shift)
     tool = kin.fk(imitation(new_start, new_goal)[0])
     obstacles = []
     for obstacle in scene.obstacles:
-        nearest = tool[np.argmin(np.linalg.norm(tool[:, :2] - obstacle.center[:2], axis=1))]
-        center = np.r_[nearest[:2] + np.asarray(obstacle_shift), obstacle.center[2]]
+        if placement == 'nearest':
+            sample = np.argmin(np.linalg.norm(tool[:, :2] - obstacle.center[:2], axis=1))
+            offset = np.zeros(2)
+        else:
+            sample = np.argmin(np.linalg.norm(old_tool[:, :2] - obstacle.center[:2], axis=1))
+            offset = obstacle.center[:2] - old_tool[sample, :2]
+        center = np.r_[tool[sample, :2] + offset + np.asarray(obstacle_shift),
+                       obstacle.center[2]]
         obstacles.append(dataclasses.replace(obstacle, center=center))
     moved = scene.with_obstacles(obstacles)
-    if clearance(kin.fk(np.array([new_start, new_goal])), moved) < 0.03:
+    if clearance(kin.fk(np.array([new_start, new_goal])), moved) < END_CLEARANCE[placement]:
         raise ValueError('the new situation puts an obstacle on its start or goal')
     return moved, new_start, new_goal
 
@@ -186,7 +212,7 @@ def scenario_specs(names, kin, imitation):
         specs.append({'name': name, 'title': entry['title'], 'training': (scene, start, goal),
                       'new': new_situation(kin, imitation, scene, start, goal,
                                            entry['start_shift'], entry['goal_shift'],
-                                           entry['obstacle_shift'])})
+                                           entry['obstacle_shift'], entry['placement'])})
     return specs
 
 

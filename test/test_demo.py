@@ -7,6 +7,7 @@ import subprocess
 import time
 
 import numpy as np
+import pytest
 import yaml
 
 from coadapt_ros import demo
@@ -153,6 +154,27 @@ def test_new_situation_moves_the_ends_and_keeps_the_obstacle_on_the_path(kin):
     assert np.allclose(shift[:, :2], [[0.03, 0.04], [-0.03, 0.03]], atol=2e-3)
     assert not np.allclose(moved.obstacles[0].center, scene.obstacles[0].center)
     assert clearance(kin.fk(imitation(new_start, new_goal)[0]), moved) < 0.0  # it collides
+
+
+def test_the_knife_new_situation_keeps_the_duck_beside_the_path(kin):
+    scene, start, goal = load_scenario('knife_duck')
+    imitation = demo.local_imitation()
+    entry = demo.SCENARIOS['knife']
+    moved, new_start, new_goal = demo.new_situation(
+        kin, imitation, scene, start, goal, entry['start_shift'], entry['goal_shift'],
+        (0.0, 0.0), entry['placement'])
+    old_tool, tool = kin.fk(imitation(start, goal)[0]), kin.fk(imitation(new_start, new_goal)[0])
+    duck, new_duck = scene.obstacles[0], moved.obstacles[0]
+    sample = np.argmin(np.linalg.norm(old_tool[:, :2] - duck.center[:2], axis=1))
+    np.testing.assert_allclose(new_duck.center[:2] - tool[sample, :2],
+                               duck.center[:2] - old_tool[sample, :2], atol=1e-12)
+    assert np.linalg.norm(new_duck.center[:2] - tool[sample, :2]) > 0.05  # not re-centred
+    assert new_duck.center[2] == duck.center[2]
+    shipped = demo.new_situation(kin, imitation, scene, start, goal, entry['start_shift'],
+                                 entry['goal_shift'], entry['obstacle_shift'], 'offset')
+    assert clearance(kin.fk(imitation(*shipped[1:])[0]), shipped[0]) < 0.0  # it collides
+    with pytest.raises(ValueError, match='placement'):
+        demo.new_situation(kin, imitation, scene, start, goal, (0, 0), (0, 0), (0, 0), 'bogus')
 
 
 def test_summary_has_one_row_per_stage_and_marks_the_manner():
