@@ -590,6 +590,7 @@ def main(argv=None):
 def finish(args, output, runs, statuses, table, progress):
     """Check the bag and the weights file, write the figures and the summary; return status."""
     from coadapt_ros.kinematics import ArmKinematics
+    from coadapt_ros.simulated_user import FOOTPRINT, TOP
 
     kin = ArmKinematics.baxter_left()
     failures = [f'{name} exited with status {status}' for name, status in statuses.items()
@@ -618,9 +619,10 @@ def finish(args, output, runs, statuses, table, progress):
              f'Weights persisted in `{output / "weights.yaml"}` (objects: '
              f'{", ".join(sorted(stored["objects"])) or "none"}); bag `{output / "bag"}` with '
              f'{sum(counts.values())} messages on {len(counts)} topics.',
-             'manner: decided geometrically (simulated_user.goes_around / goes_above) for the '
-             "user's obstacle kind; min clearance: tool point to the obstacle sphere (adaptation"
-             "_node's report, or the tool path's for rows without one).",
+             'manner: decided geometrically (simulated_user.goes_around: never over the '
+             f'footprint, {FOOTPRINT:g} d_k; goes_above: within {TOP:g} d_k of the axis, over '
+             "the top) for the user's obstacle kind; min clearance: tool point to the obstacle "
+             "sphere (adaptation_node's report, or the tool path's for rows without one).",
              'Node exit statuses: ' + ', '.join(f'{k} {v}' for k, v in statuses.items()) + '.']
     text = summary_markdown(rows, notes)
     (output / 'summary.md').write_text(text)
