@@ -36,8 +36,9 @@ KINDS = ('bowl', 'cup', 'duck')
 
 def random_task(kin, promp, rng):
     """Return (name, scene, y_D, var_D, weights) of one random collision scene, or None."""
-    start_xyz = [rng.uniform(0.6, 0.9), rng.uniform(0.4, 0.65), -0.08]
-    goal_xyz = [rng.uniform(0.6, 0.9), rng.uniform(-0.05, 0.1), -0.08]
+    # ends 3 cm above the table, as in the shipped scenarios: 1 cm above the 2 cm table margin
+    start_xyz = [rng.uniform(0.6, 0.9), rng.uniform(0.4, 0.65), -0.07]
+    goal_xyz = [rng.uniform(0.6, 0.9), rng.uniform(-0.05, 0.1), -0.07]
     rest = np.array([-0.6, -0.3, -0.1, 0.9, 0.1, 0.95, 0.0])
     start, ok_start = kin.inverse(np.array(start_xyz), rest, tool_axis=(0, 0, -1))
     goal, ok_goal = kin.inverse(np.array(goal_xyz), start, tool_axis=(0, 0, -1))
@@ -116,7 +117,8 @@ def main():
                                       step=result.mean_step_time, reward=result.reward,
                                       success=result.success, status=result.status,
                                       windows=result.step_times.size,
-                                      qps=result.qp_solves))
+                                      qps=result.qp_solves,
+                                      fallback=config.mode == 'mpc' and result.mode == 'whole'))
     feasible = {r['task'] for rows in records.values() for r in rows if r['success']}
     print(f'{len(all_tasks)} scenes (2 shipped + {args.scenes} random, seed 7), T = 200; '
           f'{len(feasible)} with a verified solution from some solver; SLSQP on the first '
@@ -160,6 +162,12 @@ def main():
                for r, ref in pairs]
         print(f'| {name} | {np.median(speed):.0f}x | {np.min(speed):.0f}x '
               f'| {np.median(gap):+.3f} | {np.min(gap):+.3f} |')
+    fallbacks = [(name, r) for name, rows in records.items() for r in rows if r['fallback']]
+    if fallbacks:
+        print()
+        names = '; '.join(f'{name} on {r["label"]}' for name, r in fallbacks)
+        print('Solved by the whole-trajectory fallback after the MPC failed (counted in the MPC '
+              f'rows, time included): {names}')
     failures = [(name, r) for name, rows in records.items() for r in rows if not r['success']]
     if failures:
         print()

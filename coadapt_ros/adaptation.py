@@ -47,7 +47,7 @@ solved exactly that way; that is the QP's solution since the model is convex.
 The result is verified with exact FK (:func:`verify`) before success is reported.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import time
 from types import SimpleNamespace
 
@@ -110,6 +110,11 @@ class AdaptationConfig:
         Fraction of the arm's velocity limits to use (0, 1].
     time_limit : float
         Wall-clock budget (s) of one :func:`adapt` call; past it the status is 'time_limit'.
+    whole_fallback : bool
+        If the receding-horizon MPC ends without a verified trajectory (a greedy window can
+        leave the next one no feasible move), solve one whole-trajectory SQP from the
+        imitation within the rest of the time budget; the result says so (``mode='whole'``,
+        ``reason``). Only applies to ``mode='mpc'`` with OSQP.
     f_tol, step_tol, constraint_tol, kkt_tol : float
         Window convergence: either the predicted merit improvement is below
         ``f_tol * max(1, |merit|)`` or the step is below ``step_tol`` (rad); or, after an
@@ -150,6 +155,7 @@ class AdaptationConfig:
     duration: float = 10.0
     velocity_scale: float = 1.0
     time_limit: float = 10.0
+    whole_fallback: bool = True
     f_tol: float = 1e-4
     kkt_tol: float = 1e-2
     step_tol: float = 1e-7
@@ -997,8 +1003,20 @@ def adapt(y_D, var_D, scene, weights, kin, config=None):
         return _result(y, y_D, var_D, scene, weights, kin, config, status, reason, times,
                        iters, solves, 0, started)
     y, status, reason, times, iters, solves, admm = _run_osqp(problem, started)
-    return _result(y, y_D, var_D, scene, weights, kin, config, status, reason, times, iters,
-                   solves, admm, started)
+    result = _result(y, y_D, var_D, scene, weights, kin, config, status, reason, times, iters,
+                     solves, admm, started)
+    if result.success or status == 'time_limit' or not config.whole_fallback or \
+            config.mode != 'mpc':
+        return result
+    whole = replace(config, mode='whole')
+    y, status, reason, times, iters, solves, admm = _run_osqp(
+        _Problem(y_D, var_D, scene, weights, kin, whole), started)
+    fallback = _result(y, y_D, var_D, scene, weights, kin, whole, status, reason, times, iters,
+                       solves, admm, started)
+    if not fallback.success:
+        return result  # the MPC's own failure names the first problem met
+    return replace(fallback, reason=f'receding-horizon MPC failed ({result.reason}); '
+                                    'solved by the whole-trajectory SQP fallback')
 
 
 def _initial_guess(problem):

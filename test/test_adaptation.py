@@ -239,3 +239,24 @@ def test_end_inside_the_table_margin_fails_clearly(bowl_task, kin):
     result = adapt(y_D, var_D, scene, _weights(), kin, config)
     assert not result.success and result.status == 'invalid_input'
     assert 'less than the table margin' in result.reason
+
+
+def test_failed_mpc_falls_back_to_the_whole_trajectory_sqp(bowl_task, kin, monkeypatch):
+    """An MPC run that cannot verify is re-solved whole, and the result says so."""
+    from coadapt_ros import adaptation
+
+    scene, y_D, var_D = bowl_task
+    real_run = adaptation._run_osqp
+
+    def mpc_stuck(problem, started):  # the MPC gives up on the colliding imitation
+        if problem.config.mode == 'mpc':
+            return problem.y_D.copy(), 'iteration_limit', 'stuck', [], [], 0, 0
+        return real_run(problem, started)
+
+    monkeypatch.setattr(adaptation, '_run_osqp', mpc_stuck)
+    off = adapt(y_D, var_D, scene, _weights(), kin, AdaptationConfig(whole_fallback=False))
+    assert not off.success and off.mode == 'mpc'
+    rescued = adapt(y_D, var_D, scene, _weights(), kin)
+    assert rescued.success and rescued.mode == 'whole'
+    assert 'whole-trajectory SQP fallback' in rescued.reason
+    assert min(rescued.min_clearance.values()) >= -1e-3
