@@ -355,35 +355,41 @@ class _Problem:
 
     def violation(self, tool):
         """Return obstacle (K, L) and table (L,) violations (m, >= 0) of tool points (L, 3)."""
-        dist = np.linalg.norm(tool[None, :, :] - self.centers[:, None, :], axis=2)
+        diff = tool[None, :, :] - self.centers[:, None, :]
+        dist = np.sqrt(np.einsum('kta,kta->kt', diff, diff))
         obstacle = np.maximum(0.0, self.clear_min[:, None] - dist)
         table = np.maximum(0.0, self.height_min - tool[:, 2])
         return obstacle, table
 
     def evaluate(self, times, Y, y_fixed, tool, jac):
-        """Return cost F, dF/dY (L, 7), response Hessians (L, 3, 3) or None, violation (m).
+        """Return F, dF/dY (L, 7), response Hessians (L, 3, 3) or None, violation (m), steps.
 
-        One pass over the response terms gives their value, gradient and Hessian.
+        One pass over the response terms gives their value, gradient and Hessian; ``steps``
+        (L, 7) are the differences ``Y(t) - Y(t-1)`` (from ``y_fixed``), reused by the QP.
         """
-        dev = Y - self.y_D[times]
-        w_dev = self.w_diag[times] * dev
-        cost = float(np.sum(w_dev * dev))
+        window = slice(times[0], times[-1] + 1)   # times are consecutive: views, no copies
+        dev = Y - self.y_D[window]
+        w_dev = self.w_diag[window] * dev
+        cost = float(np.einsum('ti,ti->', w_dev, dev))
         grad = 2.0 * w_dev
-        steps = np.diff(np.vstack([y_fixed[None], Y]), axis=0)
-        cost += self.w_C * float(np.sum(steps * steps))
-        grad += 2.0 * self.w_C * steps
-        grad[:-1] -= 2.0 * self.w_C * steps[1:]
+        steps = np.empty_like(Y)
+        steps[0] = Y[0] - y_fixed
+        np.subtract(Y[1:], Y[:-1], out=steps[1:])
+        cost += self.w_C * float(np.einsum('ti,ti->', steps, steps))
+        two_w_c = 2.0 * self.w_C
+        grad += two_w_c * steps
+        grad[:-1] -= two_w_c * steps[1:]
         hess = None
         if self.model.active:
-            c_e, g_e, hess = self.model.evaluate(tool, self.tool_D[times])
+            c_e, g_e, hess = self.model.evaluate(tool, self.tool_D[window])
             cost += float(c_e.sum())
             grad += np.einsum('ta,tai->ti', g_e, jac)
         obstacle, table = self.violation(tool)
-        return cost, grad, hess, float(obstacle.sum() + table.sum())
+        return cost, grad, hess, float(obstacle.sum() + table.sum()), steps
 
     def merit(self, times, lin, y_fixed, mu, terminal):
         """Return (l1 merit, cost F, total violation in m) of a window iterate ``lin``."""
-        cost, _, _, violation = _evaluation(self, lin, times, y_fixed)
+        cost, _, _, violation, _ = _evaluation(self, lin, times, y_fixed)
         merit = cost + mu * violation
         if terminal:
             merit += self.config.terminal_penalty * float(np.abs(lin.Y[-1] - self.goal).sum())
@@ -566,6 +572,11 @@ class _WindowQP:
         self._band_cols = 7 * j + b_idx
         self._band_a, self._band_b = a_idx, b_idx
         self._band = np.zeros((8, self.n_y))
+        # the smoothness term's diagonal, and a writable view of the blocks' diagonals
+        self._smooth_diag = np.full((self.L, 1), 4.0 * self.problem.w_C)
+        self._smooth_diag[-1] = 2.0 * self.problem.w_C
+        blocks = self._p_values[:49 * self.L].reshape(self.L, 7, 7)
+        self._diag_view = np.einsum('tii->ti', blocks)
 
     def assemble(self, lin, radius, mu, y_fixed, times, duals=None):
         """Fill the QP data (objective model, linearised constraints) at ``lin``.
@@ -577,16 +588,16 @@ class _WindowQP:
         L, K, n_y = self.L, p.K, self.n_y
         Y = lin.Y
         blocks = self._p_values[:49 * L].reshape(L, 7, 7)
-        blocks[:] = 0.0
-        smooth_diag = np.full(L, 4.0 * p.w_C)
-        smooth_diag[-1] = 2.0 * p.w_C
-        idx = np.arange(7)
-        blocks[:, idx, idx] = 2.0 * p.w_diag[times] + smooth_diag[:, None]
         grad, h_e = _derivatives(p, lin, times, y_fixed)
         if h_e is not None:  # Gauss-Newton: J^T [H_E]_+ J, task-space curvature made convex
-            vals, vecs = np.linalg.eigh(h_e)
-            h_psd = np.einsum('tij,tj,tkj->tik', vecs, np.maximum(vals, 0.0), vecs)
-            blocks += np.einsum('tai,tab,tbj->tij', lin.jac, h_psd, lin.jac)
+            if lin.gauss_newton is None:  # the same iterate is re-assembled after rejections
+                vals, vecs = np.linalg.eigh(h_e)
+                h_psd = np.einsum('tij,tj,tkj->tik', vecs, np.maximum(vals, 0.0), vecs)
+                lin.gauss_newton = np.einsum('tai,tab,tbj->tij', lin.jac, h_psd, lin.jac)
+            blocks[:] = lin.gauss_newton
+        else:
+            blocks[:] = 0.0
+        self._diag_view += 2.0 * p.w_diag[times[0]:times[-1] + 1] + self._smooth_diag
         self._p_values[-1] = -2.0 * p.w_C
         self._grad = grad
         self.q[:n_y] = grad.ravel()
@@ -595,13 +606,13 @@ class _WindowQP:
         self.l_vec[:n_y] = np.maximum(p.lower - Y, -radius).ravel()
         self.u_vec[:n_y] = np.minimum(p.upper - Y, radius).ravel()
         if p.max_step is not None:
-            steps = np.diff(np.vstack([y_fixed[None], Y]), axis=0)
+            steps = _evaluation(p, lin, times, y_fixed)[4]
             r = self.row_velocity
             self.l_vec[r:r + n_y] = (-p.max_step - steps).ravel()
             self.u_vec[r:r + n_y] = (p.max_step - steps).ravel()
         if K:
             diff = lin.tool[None, :, :] - p.centers[:, None, :]           # (K, L, 3)
-            dist = np.linalg.norm(diff, axis=2)
+            dist = np.sqrt(np.einsum('kta,kta->kt', diff, diff))
             normal = diff / np.maximum(dist, 1e-9)[:, :, None]
             normal[dist < 1e-9] = (0.0, 0.0, 1.0)
             rows = np.einsum('kta,tai->kti', normal, lin.jac)
@@ -664,17 +675,17 @@ class _WindowQP:
         if info != 0:
             return None
         lo, hi = self.l_vec, self.u_vec
-        if np.any(dy < lo[:n_y]) or np.any(dy > hi[:n_y]):
+        if (dy < lo[:n_y]).any() or (dy > hi[:n_y]).any():
             return None
         if self.problem.max_step is not None:
             r = self.row_velocity
             rate = dy.copy()
             rate[7:] -= dy[:-7]
-            if np.any(rate < lo[r:r + n_y]) or np.any(rate > hi[r:r + n_y]):
+            if (rate < lo[r:r + n_y]).any() or (rate > hi[r:r + n_y]).any():
                 return None
         rows = self._a_values[self._first_obs:].reshape(K * L + L, 7)
-        lin_rows = np.einsum('ri,ri->r', rows, np.tile(dy.reshape(L, 7), (K + 1, 1)))
-        if np.any(lin_rows < lo[self.row_obstacle:self.row_slack]):
+        lin_rows = np.einsum('kti,ti->kt', rows.reshape(K + 1, L, 7), dy.reshape(L, 7))
+        if np.any(lin_rows.ravel() < lo[self.row_obstacle:self.row_slack]):
             return None
         return dy
 
@@ -731,7 +742,7 @@ class _WindowQP:
             grad[:-1] -= vel[1:]
         if K:
             diff = candidate.tool[None, :, :] - p.centers[:, None, :]
-            dist = np.maximum(np.linalg.norm(diff, axis=2), 1e-9)
+            dist = np.maximum(np.sqrt(np.einsum('kta,kta->kt', diff, diff)), 1e-9)
             rows = np.einsum('kta,tai->kti', diff / dist[:, :, None], candidate.jac)
             r = self.row_obstacle
             grad += np.einsum('kt,kti->ti', duals[r:r + K * L].reshape(K, L), rows)
@@ -753,7 +764,8 @@ class _Linearisation:
     next_y: np.ndarray = None
     next_tool: np.ndarray = None
     next_jac: np.ndarray = None
-    evaluation: tuple = None   # cached (F, dF/dY, task-space Hessians, violation)
+    evaluation: tuple = None   # cached (F, dF/dY, task-space Hessians, violation, steps)
+    gauss_newton: np.ndarray = None   # cached J^T [H_E]_+ J (L, 7, 7)
 
 
 def _evaluation(problem, lin, times, y_fixed):
