@@ -390,8 +390,8 @@ class ResponseModel:
         for k in range(self.centers.shape[0]):
             self._add_obstacle(k, tool, tool_D, cost, grad, hess, eye)
         if self.w_B != 0.0:
-            for border in self.borders:
-                self._add_gaussian(self.w_B, tool - border, self.d_min, cost, grad, hess, eye)
+            r = tool[None, :, :] - self.borders[:, None, :]     # both borders at once
+            self._add_gaussian(self.w_B, r, self.d_min, cost, grad, hess, eye)
         if self.w_S != 0.0:
             height = tool[:, 2] - self.surface_height
             cost += self.w_S * height ** 2
@@ -401,13 +401,13 @@ class ResponseModel:
         return cost, grad, hess
 
     def _add_gaussian(self, weight, r, scale, cost, grad, hess, eye):
-        """Add ``weight exp(-||r||^2 / scale)`` and its derivatives in place."""
-        gauss = weight * np.exp(-(r * r).sum(axis=1) / scale)
-        cost += gauss
+        """Add ``sum_b weight exp(-||r_b||^2 / scale)`` and derivatives, r (B, T, 3), in place."""
+        gauss = weight * np.exp(-(r * r).sum(axis=2) / scale)
+        cost += gauss.sum(axis=0)
         if grad is not None:
-            grad -= (2.0 / scale) * gauss[:, None] * r
-            hess += (4.0 / scale ** 2) * gauss[:, None, None] * (r[:, :, None] * r[:, None, :])
-            hess -= (2.0 / scale) * gauss[:, None, None] * eye
+            grad -= ((2.0 / scale) * gauss[:, :, None] * r).sum(axis=0)
+            hess += np.einsum('bt,bta,btc->tac', (4.0 / scale ** 2) * gauss, r, r)
+            hess -= (2.0 / scale) * gauss.sum(axis=0)[:, None, None] * eye
 
     def _add_obstacle(self, k, tool, tool_D, cost, grad, hess, eye):
         """Add ``-(w_dist ||r|| + w_dev . (E - E_D)) exp(-||r||^2 / d)`` and derivatives.
