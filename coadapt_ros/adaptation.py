@@ -568,9 +568,14 @@ class _WindowQP:
         """Index arrays mapping the Hessian blocks into LAPACK upper band storage (u = 7)."""
         a_idx, b_idx = np.triu_indices(7)
         j = np.arange(self.L)[:, None]
-        self._band_rows = np.broadcast_to(7 + a_idx - b_idx, (self.L, a_idx.size))
-        self._band_cols = 7 * j + b_idx
-        self._band_a, self._band_b = a_idx, b_idx
+        band_rows = np.broadcast_to(7 + a_idx - b_idx, (self.L, a_idx.size))
+        band_cols = 7 * j + b_idx
+        # flat gather/scatter indices: block upper triangles, then the smoothness coupling
+        # (band row 0, from the sample before), the last entry of the P values
+        self._band_dst = np.concatenate([(band_rows * self.n_y + band_cols).ravel(),
+                                         np.arange(7, self.n_y)])
+        self._band_src = np.concatenate([(49 * j + 7 * a_idx + b_idx).ravel(),
+                                         np.full(self.n_y - 7, 49 * self.L)])
         self._band = np.zeros((8, self.n_y))
         # the smoothness term's diagonal, and a writable view of the blocks' diagonals
         self._smooth_diag = np.full((self.L, 1), 4.0 * self.problem.w_C)
@@ -645,9 +650,9 @@ class _WindowQP:
         positive definite.
         """
         L = self.L
-        weight = np.minimum(obstacle_duals.reshape(-1, L), 0.0) / np.maximum(dist, 1e-9)
-        if not np.any(weight):
+        if not (obstacle_duals < 0.0).any():   # no active obstacle row: no curvature
             return 0.0
+        weight = np.minimum(obstacle_duals.reshape(-1, L), 0.0) / np.maximum(dist, 1e-9)
         jtj = np.einsum('tai,taj->tij', lin.jac, lin.jac)
         curv = (np.einsum('kt,tij->tij', weight, jtj)
                 - np.einsum('kt,kti,ktj->tij', weight, rows, rows))
@@ -666,11 +671,8 @@ class _WindowQP:
         if self.terminal:
             return None
         L, n_y, K = self.L, self.n_y, self.problem.K
-        blocks = self._p_values[:49 * L].reshape(L, 7, 7)
-        band = self._band
-        band[:] = 0.0
-        band[self._band_rows, self._band_cols] = blocks[:, self._band_a, self._band_b]
-        band[0, 7:] = self._p_values[-1]
+        band = self._band   # every entry inside the matrix is rewritten; dpbsv copies it
+        band.reshape(-1)[self._band_dst] = self._p_values[self._band_src]
         _, dy, info = dpbsv(band, -self._grad.ravel())  # banded Cholesky (LAPACK, u = 7)
         if info != 0:
             return None
