@@ -327,8 +327,9 @@ class _Problem:
         """Return the zero-action rollout sample at time t from y_prev = y(t-1), kept feasible."""
         guess = self.y_D[t] + self.rollout @ (y_prev - self.y_D[t - 1])
         if self.max_step is not None:
-            guess = np.clip(guess, y_prev - self.max_step, y_prev + self.max_step)
-        return np.clip(guess, self.lower, self.upper)
+            guess = np.minimum(np.maximum(guess, y_prev - self.max_step),
+                               y_prev + self.max_step)   # np.clip, without its overhead
+        return np.minimum(np.maximum(guess, self.lower), self.upper)
 
     # ------------------------------------------------------------------ window objective
     def cost(self, times, Y, y_fixed, tool):
@@ -353,19 +354,24 @@ class _Problem:
             grad += np.einsum('ta,tai->ti', g_e, jac)
         return grad, hess, steps
 
-    def violation(self, tool):
-        """Return obstacle (K, L) and table (L,) violations (m, >= 0) of tool points (L, 3)."""
-        diff = tool[None, :, :] - self.centers[:, None, :]
-        dist = np.sqrt(np.einsum('kta,kta->kt', diff, diff))
+    def violation(self, tool, dist=None):
+        """Return obstacle (K, L) and table (L,) violations (m, >= 0) of tool points (L, 3).
+
+        ``dist`` (K, L), the tool points' distances to the obstacle centres, if known.
+        """
+        if dist is None:
+            diff = tool[None, :, :] - self.centers[:, None, :]
+            dist = np.sqrt(np.einsum('kta,kta->kt', diff, diff))
         obstacle = np.maximum(0.0, self.clear_min[:, None] - dist)
         table = np.maximum(0.0, self.height_min - tool[:, 2])
         return obstacle, table
 
-    def evaluate(self, times, Y, y_fixed, tool, jac):
+    def evaluate(self, times, Y, y_fixed, tool, jac, dist=None):
         """Return F, dF/dY (L, 7), response Hessians (L, 3, 3) or None, violation (m), steps.
 
         One pass over the response terms gives their value, gradient and Hessian; ``steps``
         (L, 7) are the differences ``Y(t) - Y(t-1)`` (from ``y_fixed``), reused by the QP.
+        ``dist`` (K, L): the obstacle distances of ``tool``, if known.
         """
         window = slice(times[0], times[-1] + 1)   # times are consecutive: views, no copies
         dev = Y - self.y_D[window]
@@ -384,7 +390,7 @@ class _Problem:
             c_e, g_e, hess = self.model.evaluate(tool, self.tool_D[window])
             cost += float(c_e.sum())
             grad += np.einsum('ta,tai->ti', g_e, jac)
-        obstacle, table = self.violation(tool)
+        obstacle, table = self.violation(tool, dist)
         return cost, grad, hess, float(obstacle.sum() + table.sum()), steps
 
     def merit(self, times, lin, y_fixed, mu, terminal):
@@ -616,11 +622,12 @@ class _WindowQP:
             self.l_vec[r:r + n_y] = (-p.max_step - steps).ravel()
             self.u_vec[r:r + n_y] = (p.max_step - steps).ravel()
         if K:
-            diff = lin.tool[None, :, :] - p.centers[:, None, :]           # (K, L, 3)
-            dist = np.sqrt(np.einsum('kta,kta->kt', diff, diff))
-            normal = diff / np.maximum(dist, 1e-9)[:, :, None]
-            normal[dist < 1e-9] = (0.0, 0.0, 1.0)
-            rows = np.einsum('kta,tai->kti', normal, lin.jac)
+            dist, rows = _obstacle_rows(p, lin)
+            if dist.min() < 1e-9:   # a tool point on a centre: push it up
+                diff = lin.tool[None, :, :] - p.centers[:, None, :]       # (K, L, 3)
+                normal = diff / np.maximum(dist, 1e-9)[:, :, None]
+                normal[dist < 1e-9] = (0.0, 0.0, 1.0)
+                rows = np.einsum('kta,tai->kti', normal, lin.jac)
             self._a_values[self._first_obs:self._first_tab] = rows.ravel()
             r = self.row_obstacle
             self.l_vec[r:r + K * L] = (p.clear_min[:, None] - dist).ravel()
@@ -743,9 +750,7 @@ class _WindowQP:
             grad += vel
             grad[:-1] -= vel[1:]
         if K:
-            diff = candidate.tool[None, :, :] - p.centers[:, None, :]
-            dist = np.maximum(np.sqrt(np.einsum('kta,kta->kt', diff, diff)), 1e-9)
-            rows = np.einsum('kta,tai->kti', diff / dist[:, :, None], candidate.jac)
+            rows = _obstacle_rows(p, candidate)[1]
             r = self.row_obstacle
             grad += np.einsum('kt,kti->ti', duals[r:r + K * L].reshape(K, L), rows)
         r = self.row_table
@@ -768,13 +773,37 @@ class _Linearisation:
     next_jac: np.ndarray = None
     evaluation: tuple = None   # cached (F, dF/dY, task-space Hessians, violation, steps)
     gauss_newton: np.ndarray = None   # cached J^T [H_E]_+ J (L, 7, 7)
+    obstacle_dist: np.ndarray = None  # cached distances to the obstacle centres (K, L)
+    obstacle_rows: np.ndarray = None  # cached n^T J of the obstacle constraints (K, L, 7)
 
 
 def _evaluation(problem, lin, times, y_fixed):
     """Return (F, dF/dY (L, 7), response Hessians or None, violation) of ``lin``, cached."""
     if lin.evaluation is None:
-        lin.evaluation = problem.evaluate(times, lin.Y, y_fixed, lin.tool, lin.jac)
+        lin.evaluation = problem.evaluate(times, lin.Y, y_fixed, lin.tool, lin.jac,
+                                          _obstacle_distances(problem, lin))
     return lin.evaluation
+
+
+def _obstacle_distances(problem, lin):
+    """Return the distances (K, L) of ``lin``'s tool points to the obstacle centres, cached."""
+    if lin.obstacle_dist is None:
+        diff = lin.tool[None, :, :] - problem.centers[:, None, :]
+        lin.obstacle_dist = np.sqrt(np.einsum('kta,kta->kt', diff, diff))
+    return lin.obstacle_dist
+
+
+def _obstacle_rows(problem, lin):
+    """Return (distances (K, L), constraint rows n^T J (K, L, 7)) of ``lin``, cached.
+
+    ``n = (E - O_k) / max(||E - O_k||, 1e-9)``; the QP replaces it on a centre.
+    """
+    dist = _obstacle_distances(problem, lin)
+    if lin.obstacle_rows is None:
+        diff = lin.tool[None, :, :] - problem.centers[:, None, :]
+        normal = diff / np.maximum(dist, 1e-9)[:, :, None]
+        lin.obstacle_rows = np.einsum('kta,tai->kti', normal, lin.jac)
+    return dist, lin.obstacle_rows
 
 
 def _derivatives(problem, lin, times, y_fixed):
@@ -1039,7 +1068,8 @@ def _initial_guess(problem):
     y[0] = problem.y_D[0]  # fixed, even if a rounding puts it a hair outside the limits
     if problem.max_step is not None:
         for t in range(1, problem.T):
-            y[t] = np.clip(y[t], y[t - 1] - problem.max_step, y[t - 1] + problem.max_step)
+            y[t] = np.minimum(np.maximum(y[t], y[t - 1] - problem.max_step),
+                              y[t - 1] + problem.max_step)
     return y
 
 
