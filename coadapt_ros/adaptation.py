@@ -603,8 +603,10 @@ class _WindowQP:
         if h_e is not None:  # Gauss-Newton: J^T [H_E]_+ J, task-space curvature made convex
             if lin.gauss_newton is None:  # the same iterate is re-assembled after rejections
                 vals, vecs = np.linalg.eigh(h_e)
-                h_psd = np.einsum('tij,tj,tkj->tik', vecs, np.maximum(vals, 0.0), vecs)
-                lin.gauss_newton = np.einsum('tai,tab,tbj->tij', lin.jac, h_psd, lin.jac)
+                # batched matmuls: several times faster than the equivalent 3-operand einsums
+                h_psd = (vecs * np.maximum(vals, 0.0)[:, None, :]) @ vecs.transpose(0, 2, 1)
+                jac_t = lin.jac.transpose(0, 2, 1)
+                lin.gauss_newton = jac_t @ (h_psd @ lin.jac)
             blocks[:] = lin.gauss_newton
         else:
             blocks[:] = 0.0
@@ -660,9 +662,10 @@ class _WindowQP:
         if not (obstacle_duals < 0.0).any():   # no active obstacle row: no curvature
             return 0.0
         weight = np.minimum(obstacle_duals.reshape(-1, L), 0.0) / np.maximum(dist, 1e-9)
-        jtj = np.einsum('tai,taj->tij', lin.jac, lin.jac)
-        curv = (np.einsum('kt,tij->tij', weight, jtj)
-                - np.einsum('kt,kti,ktj->tij', weight, rows, rows))
+        jtj = lin.jac.transpose(0, 2, 1) @ lin.jac
+        weighted = (weight[:, :, None] * rows).transpose(1, 2, 0)           # (L, 7, K)
+        curv = (weight.sum(axis=0)[:, None, None] * jtj
+                - weighted @ rows.transpose(1, 0, 2))
         norm = np.abs(np.einsum('kt->t', weight)) * np.einsum('tii->t', jtj)  # >= ||curv||_2
         floor = 0.9 * 2.0 * self.problem.w_diag[times].min(axis=1)
         scale = np.minimum(1.0, floor / np.maximum(norm, 1e-300))
