@@ -430,11 +430,13 @@ class ResponseModel:
         d_amp = (w_dist / safe)[:, None] * r + self.w_dev[k]
         c = (-2.0 / scale) * gauss
         grad -= gauss[:, None] * d_amp + (amp * c)[:, None] * r
-        alpha = 4.0 * amp * gauss / scale ** 2 - gauss * w_dist / safe ** 3
-        beta = -2.0 * amp * gauss / scale + gauss * w_dist / safe
-        cross = c[:, None, None] * (d_amp[:, :, None] * r[:, None, :])
-        hess -= (alpha[:, None, None] * (r[:, :, None] * r[:, None, :])
-                 + beta[:, None, None] * eye + cross + np.swapaxes(cross, 1, 2))
+        g_over = gauss * w_dist / safe
+        alpha = 4.0 * amp * gauss / scale ** 2 - g_over / (safe * safe)
+        beta = -2.0 * amp * gauss / scale + g_over
+        # alpha r r^T + c (d_amp r^T + r d_amp^T) = v r^T + r v^T, v = alpha r / 2 + c d_amp
+        half = (0.5 * alpha)[:, None] * r + c[:, None] * d_amp
+        outer = half[:, :, None] * r[:, None, :]
+        hess -= outer + outer.transpose(0, 2, 1) + beta[:, None, None] * eye
 
 
 def response_model(scene, weights):
