@@ -32,6 +32,7 @@ import time
 import numpy as np
 
 from coadapt_ros import learning, rewards, simulated_user
+from coadapt_ros.jsonable import to_plain
 from coadapt_ros.learning import CoactiveLearner, WeightStore
 
 #: Scenario file and user context of each experiment, and how its held-out situations place
@@ -515,19 +516,6 @@ def summary_markdown(results, command):
     return '\n'.join(lines)
 
 
-def _jsonable(value):
-    """Return ``value`` with numpy types made JSON-able (arrays dropped to lists)."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (np.bool_, np.integer, np.floating)):
-        return value.item()
-    return value
-
-
 def run(args, pipeline=None, progress=print, stress=None):
     """Run all experiments with parsed ``args``; return the results dict.
 
@@ -590,7 +578,7 @@ def run(args, pipeline=None, progress=print, stress=None):
     results['seconds'] = time.perf_counter() - began
     command = 'coadapt-experiments ' + ' '.join(args.argv)
     (output / 'summary.md').write_text(summary_markdown(results, command.strip()))
-    (output / 'results.json').write_text(json.dumps(_jsonable(results), indent=1))
+    (output / 'results.json').write_text(json.dumps(to_plain(results), indent=1))
     progress(f'wrote {output}/summary.md, results.json and the PNG plots')
     return results
 

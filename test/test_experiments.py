@@ -9,6 +9,7 @@ import pytest
 from coadapt_ros import experiments, rewards, simulated_user
 from coadapt_ros.adaptation import AdaptationConfig
 from coadapt_ros.scene import load_scenario
+from coadapt_ros.jsonable import to_plain
 
 TABLE_MARGIN = AdaptationConfig().table_margin
 
@@ -128,4 +129,4 @@ def test_summary_table_lists_every_context_and_rule():
     assert '`coadapt-experiments --seed 0`' in text
     assert text.count('| leaking_bottle |') == 2 and text.count('| knife |') == 2
     assert '| paper | 200 | 1.0000 |' in text and '0.100' in text
-    json.dumps(experiments._jsonable({'a': np.arange(3), 'b': np.float64(1.5)}))
+    json.dumps(to_plain({'a': np.arange(3), 'b': np.float64(1.5)}))
