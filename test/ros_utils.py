@@ -21,7 +21,6 @@ request the ``ros_domain_id`` fixture (conftest) so DDS stays on loopback and on
 
 import os
 from pathlib import Path
-import shutil
 import signal
 import subprocess
 import sys
@@ -29,6 +28,7 @@ import tempfile
 import threading
 import time
 
+from coadapt_ros.nodes.demo_loop import executable  # one lookup of entry points
 import pytest
 import rclpy
 from rclpy.context import Context
@@ -173,19 +173,6 @@ def ros_fixture(ros_domain_id):
 # --------------------------------------------------------------------------------------------
 # Subprocesses
 # --------------------------------------------------------------------------------------------
-
-def executable(name):
-    """Return the path of a console-script entry point of this venv (or on PATH)."""
-    for folder in (Path(sys.prefix) / 'bin', Path(sys.executable).parent):
-        candidate = folder / name
-        if candidate.is_file() and os.access(candidate, os.X_OK):
-            return str(candidate)
-    found = shutil.which(name)
-    if found is None:
-        raise FileNotFoundError(f'entry point {name!r} not found in {sys.prefix}/bin or PATH '
-                                '(pip install -e . creates it)')
-    return found
-
 
 def _param_text(value):
     """Return a ``-p name:=value`` value as the YAML rcl parses (strings quoted if needed)."""
