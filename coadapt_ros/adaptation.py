@@ -53,7 +53,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import osqp
-from scipy.linalg.lapack import dpbsv
+from scipy.linalg.lapack import dpbtrf, dpbtrs, dpotrf, dpotrs
 import scipy.sparse as sp
 
 from coadapt_ros.rewards import (check_trajectory, imitation_scale, reward, response_model,
@@ -129,6 +129,13 @@ class AdaptationConfig:
         ADMM iterate reaches the SQP. Ruiz scaling is off (``osqp_scaling=0``): these small
         windows are well scaled already and scaling made ADMM need ten times the iterations.
         Every step still passes the exact merit test, and the result exact verification.
+    active_set_rounds : int
+        Active-set rounds tried on each window QP before OSQP (0: always OSQP). Starting
+        from the previous QP's active set, a round solves the model's KKT system with the
+        active rows as equalities (banded Cholesky); a point that meets every row with
+        multipliers of the right sign is the convex QP's exact solution. Most windows of a
+        receding horizon keep their active set, so this skips most OSQP calls; the result is
+        the same QP solution (tested against OSQP).
     clearance_tol, terminal_tol, limit_tol : float
         Verification tolerances: clearance >= d_k - clearance_tol (m), tool height >= table -
         clearance_tol, terminal error <= terminal_tol (rad), limits within limit_tol (rad).
@@ -166,6 +173,7 @@ class AdaptationConfig:
     osqp_max_iter: int = 20000
     osqp_scaling: int = 0
     polish: bool = True
+    active_set_rounds: int = 4
     clearance_tol: float = 1e-3
     terminal_tol: float = 1e-4
     limit_tol: float = 1e-5
@@ -191,6 +199,9 @@ class AdaptationConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f'{name} must be a positive integer, got {value!r}')
+        rounds = self.active_set_rounds
+        if isinstance(rounds, bool) or not isinstance(rounds, (int, np.integer)) or rounds < 0:
+            raise ValueError(f'active_set_rounds must be an integer >= 0, got {rounds!r}')
         if self.step > self.horizon:
             raise ValueError(f'step ({self.step}) cannot exceed the horizon ({self.horizon})')
         if self.mode not in ('mpc', 'whole'):
@@ -567,6 +578,13 @@ class _WindowQP:
             rows, cols, src, (self.m, self.n))
         self._a_values = np.empty(first_tab + 7 * L)
         self._a_values[0], self._a_values[1] = 1.0, -1.0
+        # the dY columns of A as a dense (rows before the slack rows, 7L) buffer, for the
+        # active-set solve: entries outside the pattern stay zero
+        cols = np.repeat(np.arange(self.n), np.diff(self._a_indptr))
+        on_dy = (cols < n_y) & (self._a_indices < self.row_slack)
+        self._dense_dst = self._a_indices[on_dy] * n_y + cols[on_dy]
+        self._dense_src = self._a_perm[on_dy]
+        self._a_dense = np.zeros((self.row_slack, n_y))
         self._first_obs, self._first_tab = first_obs, first_tab
 
     # ---------------------------------------------------------------- one QP
@@ -671,35 +689,82 @@ class _WindowQP:
         scale = np.minimum(1.0, floor / np.maximum(norm, 1e-300))
         return curv * scale[:, None, None]
 
-    def unconstrained(self):
-        """Return the model's unconstrained minimiser if it satisfies every QP row, else None.
+    def active_set(self, duals):
+        """Solve the QP by a few active-set rounds on the model's KKT system, else None.
 
-        The model is convex, so a minimiser that violates no row (with zero slacks) is the
-        QP's solution; windows away from obstacles and limits are solved this way with one
-        banded Cholesky solve instead of an OSQP call. Terminal windows always use OSQP.
+        The active set is guessed from ``duals`` (the previous QP's multipliers, shifted for a
+        new window; none: the unconstrained minimiser). Each round solves the equality-
+        constrained model (banded Cholesky of P, Schur complement on the active rows), drops
+        rows with a multiplier of the wrong sign and adds the violated ones. A point that
+        satisfies every row with multipliers of the right sign (and below the slack penalty,
+        so zero slacks are optimal) satisfies the KKT conditions of the convex QP: it is the
+        QP's solution, found without OSQP. Terminal windows, and windows whose active set
+        does not settle in ``active_set_rounds``, are left to OSQP.
+
+        Returns
+        -------
+        (dY (n_y,), model value, duals (m,) in OSQP's layout) or None
         """
         if self.terminal:
             return None
-        L, n_y, K = self.L, self.n_y, self.problem.K
-        band = self._band   # every entry inside the matrix is rewritten; dpbsv copies it
+        n_y, rows_end = self.n_y, self.row_slack
+        band = self._band   # every entry inside the matrix is rewritten; dpbtrf copies it
         band.reshape(-1)[self._band_dst] = self._p_values[self._band_src]
-        _, dy, info = dpbsv(band, -self._grad.ravel())  # banded Cholesky (LAPACK, u = 7)
+        chol, info = dpbtrf(band)
         if info != 0:
             return None
-        lo, hi = self.l_vec, self.u_vec
-        if (dy < lo[:n_y]).any() or (dy > hi[:n_y]).any():
-            return None
-        if self.problem.max_step is not None:
-            r = self.row_velocity
-            rate = dy.copy()
-            rate[7:] -= dy[:-7]
-            if (rate < lo[r:r + n_y]).any() or (rate > hi[r:r + n_y]).any():
-                return None
-        rows = self._a_values[self._first_obs:].reshape(K * L + L, 7)
-        lin_rows = np.einsum('kti,ti->kt', rows.reshape(K + 1, L, 7), dy.reshape(L, 7))
-        if np.any(lin_rows.ravel() < lo[self.row_obstacle:self.row_slack]):
-            return None
-        return dy
+        A = self._a_dense
+        A.reshape(-1)[self._dense_dst] = self._a_values[self._dense_src]
+        lo, hi = self.l_vec[:rows_end], self.u_vec[:rows_end]
+        grad = self._grad.reshape(-1)
+        dy_free = dpbtrs(chol, -grad)[0]
+        if duals is None:
+            active = np.empty(0, dtype=int)
+        else:
+            active = np.flatnonzero(duals[:rows_end])
+        upper = duals[active] > 0.0
+        finite = np.isfinite(np.where(upper, hi[active], lo[active]))
+        active, upper = active[finite], upper[finite]
+        low_ok = self.l_vec[:rows_end] - _PRIMAL_TOL
+        high_ok = self.u_vec[:rows_end] + _PRIMAL_TOL
+        for _ in range(self.problem.config.active_set_rounds):
+            if active.size:
+                rows = A[active]
+                bound = np.where(upper, hi[active], lo[active])
+                solved = dpbtrs(chol, rows.T)[0]                        # P^-1 A_S^T
+                schur = rows @ solved
+                factor, info = dpotrf(schur)
+                if info != 0 or np.min(np.diag(factor)) ** 2 < 1e-12 * np.max(np.diag(schur)):
+                    return None   # (nearly) dependent active rows: leave them to OSQP
+                mult = dpotrs(factor, rows @ dy_free - bound)[0]
+                dy = dy_free - solved @ mult
+                wrong = np.where(upper, mult < -_DUAL_TOL, mult > _DUAL_TOL)
+            else:
+                dy, mult, bound, wrong = dy_free, np.empty(0), np.empty(0), np.empty(0, bool)
+            values = A @ dy
+            low, high = values < low_ok, values > high_ok
+            violated = low | high
+            violated[active] = False
+            if not violated.any() and not wrong.any():
+                return self._active_set_solution(dy, grad, active, mult, bound)
+            keep = ~wrong
+            added = np.flatnonzero(violated)
+            active = np.concatenate([active[keep], added])
+            upper = np.concatenate([upper[keep], high[added]])
+        return None
+
+    def _active_set_solution(self, dy, grad, active, mult, bound):
+        """Return (dY, model value, OSQP-layout duals) of a KKT point, or None if a slack pays."""
+        mu = self.penalty_used
+        duals = np.zeros(self.m)
+        duals[active] = mult
+        first, slack = self.row_obstacle, self.row_slack
+        slackable = duals[first:slack]
+        if (slackable < -mu).any():
+            return None   # a slack would be cheaper than the constraint: OSQP decides
+        duals[slack:slack + self.n_s] = -mu - slackable
+        value = 0.5 * (float(grad @ dy) - float(mult @ bound))   # using P dY = -g - A_S^T y
+        return dy, value, duals
 
     def solve(self, lin, radius, mu, y_fixed, times, warm):
         """Solve the QP at ``lin``; return (dY (L, 7) or None, model value, info, solution).
@@ -708,12 +773,12 @@ class _WindowQP:
         """
         self.assemble(lin, radius, mu, y_fixed, times, None if warm is None else warm[1])
         n_y = self.n_y
-        dy = self.unconstrained()
-        if dy is not None:
-            x, duals = self.cold_start()
+        exact = self.active_set(None if warm is None else warm[1])
+        if exact is not None:
+            dy, value, duals = exact
+            x = np.zeros(self.n)
             x[:n_y] = dy
-            return (dy.reshape(self.L, 7), 0.5 * float(self._grad.ravel() @ dy),
-                    _UNCONSTRAINED, (x, duals))
+            return dy.reshape(self.L, 7), value, _ACTIVE_SET, (x, duals)
         self.solver.update(q=self.q, l=self.l_vec, u=self.u_vec,
                            Px=self._p_values[self._p_perm], Ax=self._a_values[self._a_perm])
         if warm is not None:
@@ -814,7 +879,9 @@ def _derivatives(problem, lin, times, y_fixed):
     return _evaluation(problem, lin, times, y_fixed)[1:3]
 
 
-_UNCONSTRAINED = SimpleNamespace(iter=0, status='unconstrained minimiser', status_val=None)
+_ACTIVE_SET = SimpleNamespace(iter=0, status='solved by active-set rounds', status_val=None)
+_PRIMAL_TOL = 1e-9   # row violation (rad or m) an active-set solution may have
+_DUAL_TOL = 1e-10    # multiplier of the wrong sign taken as zero
 
 
 def _linearise(problem, Y, next_time):

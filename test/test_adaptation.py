@@ -132,6 +132,22 @@ def test_several_obstacles_are_all_cleared(bowl_task, kin):
     assert min(result.min_clearance.values()) >= -1e-3
 
 
+def test_active_set_rounds_give_the_osqp_solution_with_fewer_osqp_calls(bowl_task, kin):
+    scene, y_D, var_D = bowl_task
+    path = kin.fk(y_D)
+    crowded = scene.with_obstacles((Obstacle(path[45] + [0.0, 0.0, -0.03], 0.08, 'cup'),
+                                    Obstacle(path[70] + [0.02, 0.0, -0.04], 0.1, 'bowl')))
+    weights = RewardWeights(30.0 * np.ones(7), 10.0,
+                            {'cup': (2.0, 0.0, 0.0, 30.0), 'bowl': (1.0, 20.0, 0.0, 0.0)})
+    exact = adapt(y_D, var_D, crowded, weights, kin)
+    osqp_only = adapt(y_D, var_D, crowded, weights, kin, AdaptationConfig(active_set_rounds=0))
+    assert exact.success and osqp_only.success
+    np.testing.assert_allclose(exact.trajectory, osqp_only.trajectory, atol=1e-6)
+    assert exact.reward == pytest.approx(osqp_only.reward, rel=1e-8)
+    # the constrained windows were solved without ADMM: far fewer OSQP iterations in all
+    assert exact.qp_iterations < 0.5 * osqp_only.qp_iterations
+
+
 def test_goal_inside_an_obstacle_fails_clearly(bowl_task, kin):
     scene, y_D, var_D = bowl_task
     trapped = scene.with_obstacles((Obstacle(kin.fk(y_D[-1]), 0.05, 'bowl'),))
