@@ -707,7 +707,7 @@ class _WindowQP:
         """
         if self.terminal:
             return None
-        n_y, rows_end = self.n_y, self.row_slack
+        rows_end = self.row_slack
         band = self._band   # every entry inside the matrix is rewritten; dpbtrf copies it
         band.reshape(-1)[self._band_dst] = self._p_values[self._band_src]
         chol, info = dpbtrf(band)
