@@ -328,6 +328,9 @@ class _Problem:
         self.clear_min = self.radii + config.obstacle_margin     # (K,)
         self.height_min = scene.table.surface_height + config.table_margin
         self.lower, self.upper = kin.lower, kin.upper
+        longest = self.T * 7   # limits tiled over a window's flattened samples
+        self.lower_flat = np.resize(kin.lower, longest)
+        self.upper_flat = np.resize(kin.upper, longest)
         dt = config.duration / (self.T - 1)
         self.max_step = (config.velocity_scale * kin.velocity_limits * dt
                          if config.velocity_limits else None)
@@ -377,32 +380,29 @@ class _Problem:
         table = np.maximum(0.0, self.height_min - tool[:, 2])
         return obstacle, table
 
-    def evaluate(self, times, Y, y_fixed, tool, jac, dist=None):
-        """Return F, dF/dY (L, 7), response Hessians (L, 3, 3) or None, violation (m), steps.
+    def sample_terms(self, first, Y, y_fixed, tool, jac, dist):
+        """Return the per-sample terms of samples ``first, first + 1, ...`` (n of them).
 
-        One pass over the response terms gives their value, gradient and Hessian; ``steps``
-        (L, 7) are the differences ``Y(t) - Y(t-1)`` (from ``y_fixed``), reused by the QP.
-        ``dist`` (K, L): the obstacle distances of ``tool``, if known.
+        ``Y`` (n, 7), ``tool`` (n, 3), ``jac`` (n, 3, 7), ``dist`` (K, n); ``y_fixed`` is the
+        sample before ``first``. Every term but smoothness is a sum over samples, so a window
+        evaluated together with the rollout sample after it also gives, shifted by one, most
+        of the next window's evaluation (see :func:`_window_evaluation`).
         """
-        window = slice(times[0], times[-1] + 1)   # times are consecutive: views, no copies
-        dev = Y - self.y_D[window]
-        w_dev = self.w_diag[window] * dev
-        cost = float(np.einsum('ti,ti->', w_dev, dev))
+        span = slice(first, first + Y.shape[0])
+        dev = Y - self.y_D[span]
+        w_dev = self.w_diag[span] * dev
+        cost = np.einsum('ti,ti->t', w_dev, dev)
         grad = 2.0 * w_dev
         steps = np.empty_like(Y)
         steps[0] = Y[0] - y_fixed
         np.subtract(Y[1:], Y[:-1], out=steps[1:])
-        cost += self.w_C * float(np.einsum('ti,ti->', steps, steps))
-        two_w_c = 2.0 * self.w_C
-        grad += two_w_c * steps
-        grad[:-1] -= two_w_c * steps[1:]
         hess = None
         if self.model.active:
-            c_e, g_e, hess = self.model.evaluate(tool, self.tool_D[window])
-            cost += float(c_e.sum())
+            c_e, g_e, hess = self.model.evaluate(tool, self.tool_D[span])
+            cost += c_e
             grad += np.einsum('ta,tai->ti', g_e, jac)
         obstacle, table = self.violation(tool, dist)
-        return cost, grad, hess, float(obstacle.sum() + table.sum()), steps
+        return _SampleTerms(cost, grad, hess, obstacle.sum(axis=0) + table, steps)
 
     def merit(self, times, lin, y_fixed, mu, terminal):
         """Return (l1 merit, cost F, total violation in m) of a window iterate ``lin``."""
@@ -454,6 +454,7 @@ class _WindowQP:
         self.l_vec[self.row_slack:self.row_slack + self.n_s] = 0.0
         self.penalty_used = config.penalty
         self._banded_indices()
+        self._chol = None
 
     def cold_start(self):
         """Return a primal/dual warm start for a window without a previous solution.
@@ -616,6 +617,7 @@ class _WindowQP:
         p = self.problem
         L, K, n_y = self.L, p.K, self.n_y
         Y = lin.Y
+        self._chol = None   # the model changes: its factor is recomputed on demand
         blocks = self._p_values[:49 * L].reshape(L, 7, 7)
         grad, h_e = _derivatives(p, lin, times, y_fixed)
         if h_e is not None:  # Gauss-Newton: J^T [H_E]_+ J, task-space curvature made convex
@@ -689,6 +691,15 @@ class _WindowQP:
         scale = np.minimum(1.0, floor / np.maximum(norm, 1e-300))
         return curv * scale[:, None, None]
 
+    def factor(self):
+        """Return the banded Cholesky factor of the model's dY block of P (cached), or None."""
+        if self._chol is None:
+            band = self._band   # every entry inside the matrix is rewritten; dpbtrf copies it
+            band.reshape(-1)[self._band_dst] = self._p_values[self._band_src]
+            chol, info = dpbtrf(band)
+            self._chol = chol if info == 0 else False
+        return self._chol if self._chol is not False else None
+
     def active_set(self, duals):
         """Solve the QP by a few active-set rounds on the model's KKT system, else None.
 
@@ -708,10 +719,8 @@ class _WindowQP:
         if self.terminal:
             return None
         rows_end = self.row_slack
-        band = self._band   # every entry inside the matrix is rewritten; dpbtrf copies it
-        band.reshape(-1)[self._band_dst] = self._p_values[self._band_src]
-        chol, info = dpbtrf(band)
-        if info != 0:
+        chol = self.factor()
+        if chol is None:
             return None
         A = self._a_dense
         A.reshape(-1)[self._dense_dst] = self._a_values[self._dense_src]
@@ -734,7 +743,8 @@ class _WindowQP:
                 solved = dpbtrs(chol, rows.T)[0]                        # P^-1 A_S^T
                 schur = rows @ solved
                 factor, info = dpotrf(schur)
-                if info != 0 or np.min(np.diag(factor)) ** 2 < 1e-12 * np.max(np.diag(schur)):
+                pivots = factor.diagonal()
+                if info != 0 or (pivots * pivots < 1e-12 * schur.diagonal()).any():
                     return None   # (nearly) dependent active rows: leave them to OSQP
                 mult = dpotrs(factor, rows @ dy_free - bound)[0]
                 dy = dy_free - solved @ mult
@@ -802,8 +812,8 @@ class _WindowQP:
         finally:
             self.solver.update_settings(eps_abs=config.eps_abs, eps_rel=config.eps_rel)
 
-    def stationarity(self, candidate, duals, times, y_fixed):
-        """Return max |grad_Y Lagrangian| at ``candidate`` with the QP's multipliers.
+    def residual(self, candidate, duals, times, y_fixed):
+        """Return grad_Y of the Lagrangian (L, 7) at ``candidate`` with the QP's multipliers.
 
         The QP is stationary for its model; re-evaluating the true gradient and the nonlinear
         constraint gradients at the new iterate with the same multipliers measures how far
@@ -826,39 +836,144 @@ class _WindowQP:
         if self.terminal:
             r = self.row_terminal
             grad[-1] += duals[r:r + 7] + duals[r + 7:r + 14]
-        return float(np.max(np.abs(grad)))
+        return grad
+
+    def confirms_optimum(self, candidate, duals, times, y_fixed, kkt_limit, gain_tol):
+        """Return True if the accepted iterate ``candidate`` needs no confirming QP.
+
+        Either the Lagrangian gradient (QP multipliers) is below ``kkt_limit``, or the next
+        QP could improve its model by at most ``gain_tol``. The second test is weak duality:
+        for multipliers of the right sign, the next QP's optimum is at least the dual value,
+        so its improvement is at most ``0.5 r^T P^-1 r + sum_i y_i b_i``, r the residual
+        above and b_i the active bound of row i at ``candidate`` (slack rows add nothing:
+        the slack multipliers absorb mu). P is the model just solved, a close stand-in for
+        the model at ``candidate``, hence the margin ``_GAIN_MARGIN``; the trust region is
+        left out, which only loosens the bound. This saves the confirming QP of most
+        windows whose model is not exact (the response terms are not quadratic).
+        """
+        residual = self.residual(candidate, duals, times, y_fixed)
+        if float(np.max(np.abs(residual))) <= kkt_limit:
+            return True
+        first, slack = self.row_obstacle, self.row_slack
+        if self.terminal or (duals[first:slack] < -self.penalty_used).any():
+            return False
+        chol = self.factor()
+        if chol is None:
+            return False
+        r = residual.reshape(-1)
+        gain = 0.5 * float(r @ dpbtrs(chol, r)[0])
+        gain += self._dual_bound_terms(candidate, duals, y_fixed)
+        return gain <= _GAIN_MARGIN * gain_tol
+
+    def _dual_bound_terms(self, candidate, duals, y_fixed):
+        """Return sum_i y_i b_i over the rows before the slacks.
+
+        b_i is row i's active bound at ``candidate`` in step coordinates (joint limits
+        without the trust region).
+        """
+        p = self.problem
+        n_y, L = self.n_y, self.L
+        Y = candidate.Y.reshape(-1)
+        box = duals[:n_y]
+        total = float(box @ np.where(box > 0, p.upper_flat[:n_y] - Y, p.lower_flat[:n_y] - Y))
+        if p.max_step is not None:
+            r = self.row_velocity
+            vel = duals[r:r + n_y]
+            steps = np.empty_like(candidate.Y)
+            steps[0] = candidate.Y[0] - y_fixed
+            np.subtract(candidate.Y[1:], candidate.Y[:-1], out=steps[1:])
+            limit = np.tile(p.max_step, L)
+            total += float(vel @ (np.where(vel > 0, limit, -limit) - steps.reshape(-1)))
+        if p.K:
+            r = self.row_obstacle
+            dist = _obstacle_distances(p, candidate)
+            total += float(duals[r:r + p.K * L] @ (p.clear_min[:, None] - dist).reshape(-1))
+        r = self.row_table
+        total += float(duals[r:r + L] @ (p.height_min - candidate.tool[:, 2]))
+        return total
+
+
+@dataclass
+class _SampleTerms:
+    """Per-sample parts of the window objective of n samples (see ``sample_terms``)."""
+
+    cost: np.ndarray        # (n,) imitation and response cost
+    grad: np.ndarray        # (n, 7) their gradient
+    hess: np.ndarray        # (n, 3, 3) task-space Hessians of the response terms, or None
+    violation: np.ndarray   # (n,) obstacle and table violation (m)
+    steps: np.ndarray       # (n, 7) Y(t) - Y(t-1)
+
+    def shifted(self):
+        """Return the terms without the first sample (views)."""
+        return _SampleTerms(self.cost[1:], self.grad[1:],
+                            None if self.hess is None else self.hess[1:],
+                            self.violation[1:], self.steps[1:])
 
 
 @dataclass
 class _Linearisation:
-    """A window iterate with its tool points and Jacobians, plus the rollout sample after it."""
+    """A window iterate Y (L, 7) with FK data, maybe also of the rollout sample after it.
+
+    ``tool_all`` (n, 3) and ``jac_all`` (n, 3, 7) cover the window's samples and, if
+    ``next_y`` is set, the zero-action rollout sample after it (n = L or L + 1). Everything
+    derived from them is cached over all n samples, so the next window (shifted by one
+    sample) inherits it.
+    """
 
     Y: np.ndarray
-    tool: np.ndarray
-    jac: np.ndarray
+    tool_all: np.ndarray
+    jac_all: np.ndarray
     next_y: np.ndarray = None
-    next_tool: np.ndarray = None
-    next_jac: np.ndarray = None
-    evaluation: tuple = None   # cached (F, dF/dY, task-space Hessians, violation, steps)
-    gauss_newton: np.ndarray = None   # cached J^T [H_E]_+ J (L, 7, 7)
-    obstacle_dist: np.ndarray = None  # cached distances to the obstacle centres (K, L)
-    obstacle_rows: np.ndarray = None  # cached n^T J of the obstacle constraints (K, L, 7)
+    terms: _SampleTerms = None         # cached per-sample objective terms (n samples)
+    evaluation: tuple = None           # cached (F, dF/dY, task-space Hessians, violation, steps)
+    gauss_newton: np.ndarray = None    # cached J^T [H_E]_+ J (L, 7, 7)
+    obstacle_dist: np.ndarray = None   # cached distances to the obstacle centres (K, n)
+    obstacle_rows: np.ndarray = None   # cached n^T J of the obstacle constraints (K, n, 7)
+
+    @property
+    def tool(self):
+        """Tool points of the window's samples (L, 3)."""
+        return self.tool_all[:self.Y.shape[0]]
+
+    @property
+    def jac(self):
+        """Jacobians of the window's samples (L, 3, 7)."""
+        return self.jac_all[:self.Y.shape[0]]
 
 
 def _evaluation(problem, lin, times, y_fixed):
-    """Return (F, dF/dY (L, 7), response Hessians or None, violation) of ``lin``, cached."""
+    """Return (F, dF/dY (L, 7), response Hessians or None, violation, steps) of ``lin``."""
     if lin.evaluation is None:
-        lin.evaluation = problem.evaluate(times, lin.Y, y_fixed, lin.tool, lin.jac,
-                                          _obstacle_distances(problem, lin))
+        if lin.terms is None:
+            Y = lin.Y if lin.next_y is None else np.vstack([lin.Y, lin.next_y[None]])
+            lin.terms = problem.sample_terms(times[0], Y, y_fixed, lin.tool_all, lin.jac_all,
+                                             _all_distances(problem, lin))
+        lin.evaluation = _window_evaluation(problem, lin.terms, lin.Y.shape[0])
     return lin.evaluation
 
 
-def _obstacle_distances(problem, lin):
-    """Return the distances (K, L) of ``lin``'s tool points to the obstacle centres, cached."""
+def _window_evaluation(problem, terms, L):
+    """Return the window tuple of ``_evaluation`` from the per-sample terms' first L."""
+    steps = terms.steps[:L]
+    cost = float(terms.cost[:L].sum()) + problem.w_C * float(np.einsum('ti,ti->', steps, steps))
+    two_w_c = 2.0 * problem.w_C
+    grad = terms.grad[:L] + two_w_c * steps
+    grad[:-1] -= two_w_c * steps[1:]
+    hess = None if terms.hess is None else terms.hess[:L]
+    return cost, grad, hess, float(terms.violation[:L].sum()), steps
+
+
+def _all_distances(problem, lin):
+    """Return the distances (K, n) of all of ``lin``'s tool points to the centres, cached."""
     if lin.obstacle_dist is None:
-        diff = lin.tool[None, :, :] - problem.centers[:, None, :]
+        diff = lin.tool_all[None, :, :] - problem.centers[:, None, :]
         lin.obstacle_dist = np.sqrt(np.einsum('kta,kta->kt', diff, diff))
     return lin.obstacle_dist
+
+
+def _obstacle_distances(problem, lin):
+    """Return the distances (K, L) of the window's tool points to the obstacle centres."""
+    return _all_distances(problem, lin)[:, :lin.Y.shape[0]]
 
 
 def _obstacle_rows(problem, lin):
@@ -866,12 +981,13 @@ def _obstacle_rows(problem, lin):
 
     ``n = (E - O_k) / max(||E - O_k||, 1e-9)``; the QP replaces it on a centre.
     """
-    dist = _obstacle_distances(problem, lin)
+    dist = _all_distances(problem, lin)
     if lin.obstacle_rows is None:
-        diff = lin.tool[None, :, :] - problem.centers[:, None, :]
+        diff = lin.tool_all[None, :, :] - problem.centers[:, None, :]
         normal = diff / np.maximum(dist, 1e-9)[:, :, None]
-        lin.obstacle_rows = np.einsum('kta,tai->kti', normal, lin.jac)
-    return dist, lin.obstacle_rows
+        lin.obstacle_rows = np.einsum('kta,tai->kti', normal, lin.jac_all)
+    L = lin.Y.shape[0]
+    return dist[:, :L], lin.obstacle_rows[:, :L]
 
 
 def _derivatives(problem, lin, times, y_fixed):
@@ -882,6 +998,10 @@ def _derivatives(problem, lin, times, y_fixed):
 _ACTIVE_SET = SimpleNamespace(iter=0, status='solved by active-set rounds', status_val=None)
 _PRIMAL_TOL = 1e-9   # row violation (rad or m) an active-set solution may have
 _DUAL_TOL = 1e-10    # multiplier of the wrong sign taken as zero
+# the duality bound uses the model just solved, not the one at the new iterate: only a
+# quarter of the convergence tolerance is trusted to it (on the bench scenes, up to the
+# whole tolerance gave the same rewards; 4x did not)
+_GAIN_MARGIN = 0.25
 
 
 def _linearise(problem, Y, next_time):
@@ -891,7 +1011,7 @@ def _linearise(problem, Y, next_time):
         return _Linearisation(Y, tool, jac)
     nxt = problem.guess_next(Y[-1], next_time)
     tool, jac = problem.kin.fk_and_jacobian(np.vstack([Y, nxt[None]]))
-    return _Linearisation(Y, tool[:-1], jac[:-1], nxt, tool[-1], jac[-1])
+    return _Linearisation(Y, tool, jac, nxt)
 
 
 @dataclass
@@ -949,8 +1069,8 @@ def _sqp_window(problem, qp, times, y_fixed, lin, next_time, deadline, warm):
             lin, merit, cost, violation = candidate, new_merit, new_cost, new_violation
             if (not binding and abs(actual - predicted) <= tol
                     and violation <= config.constraint_tol
-                    and qp.stationarity(candidate, solution[1], times, y_fixed)
-                    <= config.kkt_tol * max(1.0, gradient_scale)):
+                    and qp.confirms_optimum(candidate, solution[1], times, y_fixed,
+                                            config.kkt_tol * max(1.0, gradient_scale), tol)):
                 return _finish(problem, lin, violation, iteration, solves, admm, warm)
         else:
             radius *= 0.25
@@ -1218,9 +1338,15 @@ def _shift_linearisation(lin, keep, next_time):
     """Drop the ``keep`` committed samples and append the rollout sample (when step is 1)."""
     if next_time is None or keep != 1 or lin.next_y is None:
         return None
-    return _Linearisation(np.vstack([lin.Y[1:], lin.next_y[None]]),
-                          np.vstack([lin.tool[1:], lin.next_tool[None]]),
-                          np.concatenate([lin.jac[1:], lin.next_jac[None]]))
+    shifted = _Linearisation(np.vstack([lin.Y[1:], lin.next_y[None]]), lin.tool_all[1:],
+                             lin.jac_all[1:])
+    if lin.obstacle_dist is not None:
+        shifted.obstacle_dist = lin.obstacle_dist[:, 1:]
+    if lin.obstacle_rows is not None:
+        shifted.obstacle_rows = lin.obstacle_rows[:, 1:]
+    if lin.terms is not None:   # the new window's y_fixed is the committed sample Y[0]
+        shifted.terms = lin.terms.shifted()
+    return shifted
 
 
 def _fill_tail(problem, y, start):
