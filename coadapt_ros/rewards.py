@@ -33,6 +33,7 @@ phi(y))`` field by field, or on ``vector(kinds)`` arrays.
 """
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from types import MappingProxyType
 
 import numpy as np
@@ -352,6 +353,9 @@ def reward(y, y_D, var_D, scene, weights, kin):
 
 
 # ---------------------------------------------------------------------- optimiser pieces
+_DIAG = np.arange(3)
+
+
 @dataclass(frozen=True)
 class ResponseModel:
     """The task-space response reward terms of one scene and weights, ready for optimisation.
@@ -380,18 +384,32 @@ class ResponseModel:
         """Return c_t for tool points (T, 3) given E_D (T, 3): shape (T,)."""
         return self.evaluate(tool, tool_D, derivatives=False)[0]
 
+    @cached_property
+    def _bumps(self):
+        """Obstacles and (if weighted) borders as Gaussian bumps, evaluated in one pass.
+
+        Bump j costs ``-(w_dist ||r|| + w_dev . (E - E_D) + offset) exp(-||r||^2 / d)``,
+        r = E - centre: an obstacle has offset 0; a border is ``w_dist = 0, w_dev = 0,
+        offset = -w_B`` with ``d = d_min``, i.e. ``w_B exp(-||r||^2 / d_min)``.
+        Returns (centres (J, 3), d (J, 1), w_dist (J, 1), w_dev (J, 3), offset (J, 1)).
+        """
+        borders = self.borders if self.w_B != 0.0 else np.empty((0, 3))
+        n_b = borders.shape[0]
+        centers = np.vstack([self.centers, borders])
+        scale = np.concatenate([self.radii, np.full(n_b, self.d_min)])[:, None]
+        w_dist = np.concatenate([self.w_dist, np.zeros(n_b)])[:, None]
+        w_dev = np.vstack([self.w_dev, np.zeros((n_b, 3))])
+        offset = np.concatenate([np.zeros(self.centers.shape[0]), np.full(n_b, -self.w_B)])
+        return centers, scale, w_dist, w_dev, offset[:, None]
+
     def evaluate(self, tool, tool_D, derivatives=True):
         """Return c_t (T,) and, if ``derivatives``, its gradient (T, 3) and Hessian (T, 3, 3)."""
         n = tool.shape[0]
         cost = np.zeros(n)
         grad = np.zeros((n, 3)) if derivatives else None
         hess = np.zeros((n, 3, 3)) if derivatives else None
-        eye = np.eye(3)
-        for k in range(self.centers.shape[0]):
-            self._add_obstacle(k, tool, tool_D, cost, grad, hess, eye)
-        if self.w_B != 0.0:
-            r = tool[None, :, :] - self.borders[:, None, :]     # both borders at once
-            self._add_gaussian(self.w_B, r, self.d_min, cost, grad, hess, eye)
+        if self._bumps[0].shape[0]:
+            self._add_bumps(tool, tool_D, cost, grad, hess)
         if self.w_S != 0.0:
             height = tool[:, 2] - self.surface_height
             cost += self.w_S * height ** 2
@@ -400,43 +418,35 @@ class ResponseModel:
                 hess[:, 2, 2] += 2.0 * self.w_S
         return cost, grad, hess
 
-    def _add_gaussian(self, weight, r, scale, cost, grad, hess, eye):
-        """Add ``sum_b weight exp(-||r_b||^2 / scale)`` and derivatives, r (B, T, 3), in place."""
-        gauss = weight * np.exp(-(r * r).sum(axis=2) / scale)
-        cost += gauss.sum(axis=0)
-        if grad is not None:
-            grad -= ((2.0 / scale) * gauss[:, :, None] * r).sum(axis=0)
-            hess += np.einsum('bt,bta,btc->tac', (4.0 / scale ** 2) * gauss, r, r)
-            hess -= (2.0 / scale) * gauss.sum(axis=0)[:, None, None] * eye
+    def _add_bumps(self, tool, tool_D, cost, grad, hess):
+        """Add the bumps' cost and derivatives (see ``_bumps``) in place, all bumps at once.
 
-    def _add_obstacle(self, k, tool, tool_D, cost, grad, hess, eye):
-        """Add ``-(w_dist ||r|| + w_dev . (E - E_D)) exp(-||r||^2 / d)`` and derivatives.
-
-        With ``g = exp(-||r||^2 / d)``, ``a = w_dist ||r|| + w_dev . (E - E_D)`` and
+        With ``g = exp(-||r||^2 / d)``, ``a = w_dist ||r|| + w_dev . (E - E_D) + offset`` and
         ``c = -2 g / d`` (so grad g = c r) the Hessian of ``a g`` is
         ``alpha r r^T + beta I + c (grad a r^T + r grad a^T)`` with
         ``alpha = 4 a g / d^2 - g w_dist / ||r||^3`` and ``beta = -2 a g / d + g w_dist / ||r||``.
         """
-        r = tool - self.centers[k]
-        scale, w_dist = self.radii[k], self.w_dist[k]
-        dist2 = (r * r).sum(axis=1)
+        centers, scale, w_dist, w_dev, offset = self._bumps
+        r = tool[None, :, :] - centers[:, None, :]                      # (J, T, 3)
+        dist2 = np.einsum('jta,jta->jt', r, r)
         gauss = np.exp(-dist2 / scale)
         dist = np.sqrt(dist2)
-        amp = w_dist * dist + (tool - tool_D) @ self.w_dev[k]
-        cost -= amp * gauss
+        amp = w_dist * dist + w_dev @ (tool - tool_D).T + offset        # (J, T)
+        cost -= np.einsum('jt,jt->t', amp, gauss)
         if grad is None:
             return
         safe = np.maximum(dist, 1e-9)
-        d_amp = (w_dist / safe)[:, None] * r + self.w_dev[k]
+        d_amp = (w_dist / safe)[:, :, None] * r + w_dev[:, None, :]     # grad a (J, T, 3)
         c = (-2.0 / scale) * gauss
-        grad -= gauss[:, None] * d_amp + (amp * c)[:, None] * r
+        grad -= np.einsum('jt,jta->ta', gauss, d_amp) + np.einsum('jt,jta->ta', amp * c, r)
         g_over = gauss * w_dist / safe
         alpha = 4.0 * amp * gauss / scale ** 2 - g_over / (safe * safe)
         beta = -2.0 * amp * gauss / scale + g_over
         # alpha r r^T + c (d_amp r^T + r d_amp^T) = v r^T + r v^T, v = alpha r / 2 + c d_amp
-        half = (0.5 * alpha)[:, None] * r + c[:, None] * d_amp
-        outer = half[:, :, None] * r[:, None, :]
-        hess -= outer + outer.transpose(0, 2, 1) + beta[:, None, None] * eye
+        half = (0.5 * alpha)[:, :, None] * r + c[:, :, None] * d_amp
+        outer = half.transpose(1, 2, 0) @ r.transpose(1, 0, 2)          # sum over bumps
+        hess -= outer + outer.transpose(0, 2, 1)
+        hess[:, _DIAG, _DIAG] -= beta.sum(axis=0)[:, None]
 
 
 def response_model(scene, weights):
