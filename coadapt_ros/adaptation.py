@@ -62,6 +62,8 @@ from coadapt_ros.scene import Scene
 
 STATUSES = ('converged', 'iteration_limit', 'infeasible', 'time_limit', 'invalid_input')
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED
+# window QP index patterns by (L, terminal, K, velocity limits, dense blocks), see _WindowQP
+_PATTERNS = {}
 
 
 def _identity():
@@ -334,6 +336,8 @@ class _Problem:
         dt = config.duration / (self.T - 1)
         self.max_step = (config.velocity_scale * kin.velocity_limits * dt
                          if config.velocity_limits else None)
+        if self.max_step is not None:
+            self.max_step_flat = np.resize(self.max_step, longest)
         # zero-action rollout of the deviation state: y' - y_D' = C A C^-1 (y - y_D)
         self.rollout = config.C @ config.A @ np.linalg.inv(config.C)
 
@@ -432,8 +436,41 @@ class _WindowQP:
         self.n = self.n_y + self.n_s + (7 if terminal else 0)
         # dense 7x7 blocks carry the response model and the obstacle curvature terms
         self.dense_blocks = problem.model.active or problem.K > 0
-        self._build_P()
-        self._build_A(K, config.velocity_limits)
+        key = (L, terminal, K, bool(config.velocity_limits), self.dense_blocks)
+        if key not in _PATTERNS:   # index arrays only: the same for every adapt() call
+            before = set(vars(self))
+            self._build_P()
+            self._build_A(K, config.velocity_limits)
+            self._banded_indices()
+            pattern = {name: vars(self)[name] for name in set(vars(self)) - before}
+            for value in pattern.values():
+                if isinstance(value, np.ndarray):
+                    value.setflags(write=False)   # shared by later solvers
+            _PATTERNS[key] = pattern
+        vars(self).update(_PATTERNS[key])
+        self._p_values = np.zeros(49 * L + 1)
+        self._a_values = np.empty(self._first_tab + 7 * L)
+        self._a_values[0], self._a_values[1] = 1.0, -1.0
+        self._a_dense = np.zeros((self.row_slack, self.n_y))
+        self._band = np.zeros((8, self.n_y))
+        # the smoothness term's diagonal, and a writable view of the blocks' diagonals
+        self._smooth_diag = np.full((L, 1), 4.0 * problem.w_C)
+        self._smooth_diag[-1] = 2.0 * problem.w_C
+        self._diag_view = np.einsum('tii->ti', self._p_values[:49 * L].reshape(L, 7, 7))
+        self.solver = None   # set up on the first QP the active-set rounds leave to OSQP
+        self.q = np.zeros(self.n)
+        self.l_vec = np.full(self.m, -np.inf)
+        self.u_vec = np.full(self.m, np.inf)
+        self.q[self.n_y:self.n_y + self.n_s] = config.penalty
+        if terminal:
+            self.q[self.n_y + self.n_s:] = config.terminal_penalty
+        self.l_vec[self.row_slack:self.row_slack + self.n_s] = 0.0
+        self.penalty_used = config.penalty
+        self._chol = None
+
+    def _setup_solver(self):
+        """Create the OSQP solver with this window's fixed sparsity pattern."""
+        config = self.problem.config
         P = sp.csc_matrix((self._p_dummy, self._p_indices, self._p_indptr),
                           shape=(self.n, self.n))
         A = sp.csc_matrix((np.ones(self._a_perm.size), self._a_indices, self._a_indptr),
@@ -445,16 +482,6 @@ class _WindowQP:
                           polishing=config.polish, polish_refine_iter=5, warm_starting=True,
                           adaptive_rho=True, adaptive_rho_interval=25, check_termination=10,
                           scaling=config.osqp_scaling)
-        self.q = np.zeros(self.n)
-        self.l_vec = np.full(self.m, -np.inf)
-        self.u_vec = np.full(self.m, np.inf)
-        self.q[self.n_y:self.n_y + self.n_s] = config.penalty
-        if terminal:
-            self.q[self.n_y + self.n_s:] = config.terminal_penalty
-        self.l_vec[self.row_slack:self.row_slack + self.n_s] = 0.0
-        self.penalty_used = config.penalty
-        self._banded_indices()
-        self._chol = None
 
     def cold_start(self):
         """Return a primal/dual warm start for a window without a previous solution.
@@ -510,7 +537,6 @@ class _WindowQP:
         # a diagonally dominant stand-in so that setup sees a PSD matrix with this pattern
         diag = self._p_indices == np.repeat(np.arange(self.n), np.diff(self._p_indptr))
         self._p_dummy = np.where(diag, 1.0, 1e-3)
-        self._p_values = np.zeros(49 * L + 1)
 
     def _build_A(self, K, velocity):
         L, n_y = self.L, self.n_y
@@ -577,15 +603,12 @@ class _WindowQP:
         self.m = row
         self._a_indptr, self._a_indices, self._a_perm = self._pattern(
             rows, cols, src, (self.m, self.n))
-        self._a_values = np.empty(first_tab + 7 * L)
-        self._a_values[0], self._a_values[1] = 1.0, -1.0
         # the dY columns of A as a dense (rows before the slack rows, 7L) buffer, for the
         # active-set solve: entries outside the pattern stay zero
         cols = np.repeat(np.arange(self.n), np.diff(self._a_indptr))
         on_dy = (cols < n_y) & (self._a_indices < self.row_slack)
         self._dense_dst = self._a_indices[on_dy] * n_y + cols[on_dy]
         self._dense_src = self._a_perm[on_dy]
-        self._a_dense = np.zeros((self.row_slack, n_y))
         self._first_obs, self._first_tab = first_obs, first_tab
 
     # ---------------------------------------------------------------- one QP
@@ -601,12 +624,6 @@ class _WindowQP:
                                          np.arange(7, self.n_y)])
         self._band_src = np.concatenate([(49 * j + 7 * a_idx + b_idx).ravel(),
                                          np.full(self.n_y - 7, 49 * self.L)])
-        self._band = np.zeros((8, self.n_y))
-        # the smoothness term's diagonal, and a writable view of the blocks' diagonals
-        self._smooth_diag = np.full((self.L, 1), 4.0 * self.problem.w_C)
-        self._smooth_diag[-1] = 2.0 * self.problem.w_C
-        blocks = self._p_values[:49 * self.L].reshape(self.L, 7, 7)
-        self._diag_view = np.einsum('tii->ti', blocks)
 
     def assemble(self, lin, radius, mu, y_fixed, times, duals=None):
         """Fill the QP data (objective model, linearised constraints) at ``lin``.
@@ -789,6 +806,8 @@ class _WindowQP:
             x = np.zeros(self.n)
             x[:n_y] = dy
             return dy.reshape(self.L, 7), value, _ACTIVE_SET, (x, duals)
+        if self.solver is None:
+            self._setup_solver()
         self.solver.update(q=self.q, l=self.l_vec, u=self.u_vec,
                            Px=self._p_values[self._p_perm], Ax=self._a_values[self._a_perm])
         if warm is not None:
@@ -882,7 +901,7 @@ class _WindowQP:
             steps = np.empty_like(candidate.Y)
             steps[0] = candidate.Y[0] - y_fixed
             np.subtract(candidate.Y[1:], candidate.Y[:-1], out=steps[1:])
-            limit = np.tile(p.max_step, L)
+            limit = p.max_step_flat[:n_y]
             total += float(vel @ (np.where(vel > 0, limit, -limit) - steps.reshape(-1)))
         if p.K:
             r = self.row_obstacle

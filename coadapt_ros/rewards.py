@@ -353,9 +353,6 @@ def reward(y, y_D, var_D, scene, weights, kin):
 
 
 # ---------------------------------------------------------------------- optimiser pieces
-_DIAG = np.arange(3)
-
-
 @dataclass(frozen=True)
 class ResponseModel:
     """The task-space response reward terms of one scene and weights, ready for optimisation.
@@ -436,17 +433,19 @@ class ResponseModel:
         if grad is None:
             return
         safe = np.maximum(dist, 1e-9)
-        d_amp = (w_dist / safe)[:, :, None] * r + w_dev[:, None, :]     # grad a (J, T, 3)
         c = (-2.0 / scale) * gauss
-        grad -= np.einsum('jt,jta->ta', gauss, d_amp) + np.einsum('jt,jta->ta', amp * c, r)
         g_over = gauss * w_dist / safe
+        # grad a = (w_dist / ||r||) r + w_dev, so grad (a g) = (g_over + a c) r + g w_dev
+        grad -= np.einsum('jt,jta->ta', g_over + amp * c, r) + gauss.T @ w_dev
         alpha = 4.0 * amp * gauss / scale ** 2 - g_over / (safe * safe)
         beta = -2.0 * amp * gauss / scale + g_over
-        # alpha r r^T + c (d_amp r^T + r d_amp^T) = v r^T + r v^T, v = alpha r / 2 + c d_amp
-        half = (0.5 * alpha)[:, :, None] * r + c[:, :, None] * d_amp
+        # alpha r r^T + c (grad a r^T + r grad a^T) = v r^T + r v^T with
+        # v = alpha r / 2 + c grad a = (alpha / 2 + c w_dist / ||r||) r + c w_dev
+        half = ((0.5 * alpha - (2.0 / scale) * g_over)[:, :, None] * r
+                + c[:, :, None] * w_dev[:, None, :])
         outer = half.transpose(1, 2, 0) @ r.transpose(1, 0, 2)          # sum over bumps
         hess -= outer + outer.transpose(0, 2, 1)
-        hess[:, _DIAG, _DIAG] -= beta.sum(axis=0)[:, None]
+        hess.reshape(-1, 9)[:, ::4] -= beta.sum(axis=0)[:, None]        # the diagonals
 
 
 def response_model(scene, weights):
