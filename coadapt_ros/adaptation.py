@@ -175,7 +175,7 @@ class AdaptationConfig:
     osqp_max_iter: int = 20000
     osqp_scaling: int = 0
     polish: bool = True
-    active_set_rounds: int = 4
+    active_set_rounds: int = 8
     clearance_tol: float = 1e-3
     terminal_tol: float = 1e-4
     limit_tol: float = 1e-5
@@ -775,7 +775,13 @@ class _WindowQP:
             if not violated.any() and not wrong.any():
                 return self._active_set_solution(dy, grad, active, mult, bound)
             keep = ~wrong
-            added = np.flatnonzero(violated)
+            # add violated obstacle and table rows first: adding every violated row at once
+            # also adds limit rows that the physical constraints then make redundant
+            physical = violated[self.row_obstacle:]
+            if physical.any():
+                added = self.row_obstacle + np.flatnonzero(physical)
+            else:
+                added = np.flatnonzero(violated)
             active = np.concatenate([active[keep], added])
             upper = np.concatenate([upper[keep], high[added]])
         return None
