@@ -137,7 +137,8 @@ class AdaptationConfig:
         active rows as equalities (banded Cholesky); a point that meets every row with
         multipliers of the right sign is the convex QP's exact solution. Most windows of a
         receding horizon keep their active set, so this skips most OSQP calls; the result is
-        the same QP solution (tested against OSQP).
+        the same QP solution (tested against OSQP). MPC windows only: the rounds use dense
+        constraint rows, too large for ``mode='whole'``.
     clearance_tol, terminal_tol, limit_tol : float
         Verification tolerances: clearance >= d_k - clearance_tol (m), tool height >= table -
         clearance_tol, terminal error <= terminal_tol (rad), limits within limit_tol (rad).
@@ -388,9 +389,10 @@ class _Problem:
         """Return the per-sample terms of samples ``first, first + 1, ...`` (n of them).
 
         ``Y`` (n, 7), ``tool`` (n, 3), ``jac`` (n, 3, 7), ``dist`` (K, n); ``y_fixed`` is the
-        sample before ``first``. Every term but smoothness is a sum over samples, so a window
-        evaluated together with the rollout sample after it also gives, shifted by one, most
-        of the next window's evaluation (see :func:`_window_evaluation`).
+        sample before ``first``. Every term is a sum over samples (smoothness: of the step
+        into each sample), so a window evaluated together with the rollout sample after it
+        also gives, shifted by one, most of the next window's evaluation (see
+        :func:`_window_evaluation`).
         """
         span = slice(first, first + Y.shape[0])
         dev = Y - self.y_D[span]
@@ -400,6 +402,7 @@ class _Problem:
         steps = np.empty_like(Y)
         steps[0] = Y[0] - y_fixed
         np.subtract(Y[1:], Y[:-1], out=steps[1:])
+        cost += self.w_C * np.einsum('ti,ti->t', steps, steps)
         hess = None
         if self.model.active:
             c_e, g_e, hess = self.model.evaluate(tool, self.tool_D[span])
@@ -451,7 +454,15 @@ class _WindowQP:
         self._p_values = np.zeros(49 * L + 1)
         self._a_values = np.empty(self._first_tab + 7 * L)
         self._a_values[0], self._a_values[1] = 1.0, -1.0
-        self._a_dense = np.zeros((self.row_slack, self.n_y))
+        # the active-set rounds work on dense rows: for MPC windows, not the whole trajectory
+        self._a_dense = None
+        if config.mode == 'mpc' and config.active_set_rounds:
+            self._a_dense = np.zeros((self.row_slack + (7 if terminal else 0), self.n_y))
+        if terminal and self._a_dense is not None:   # the equalities dY(L-1) = target
+            self._a_dense[self.row_slack:, self.n_y - 7:] = np.eye(7)
+            self._last_sample_rows = np.concatenate([
+                np.arange(self.n_y - 7, self.n_y),
+                self.row_obstacle + L * np.arange(K + 1) + L - 1])   # obstacles, then table
         self._band = np.zeros((8, self.n_y))
         # the smoothness term's diagonal, and a writable view of the blocks' diagonals
         self._smooth_diag = np.full((L, 1), 4.0 * problem.w_C)
@@ -681,7 +692,7 @@ class _WindowQP:
             r = self.row_terminal
             self.u_vec[r:r + 7] = target
             self.l_vec[r + 7:r + 14] = target
-        if np.any(self.l_vec > self.u_vec):
+        if (self.l_vec > self.u_vec).any():
             raise RuntimeError('QP bounds inconsistent (l > u); the iterate left the limits')
 
     def _obstacle_curvature(self, lin, rows, dist, obstacle_duals, times):
@@ -726,14 +737,15 @@ class _WindowQP:
         rows with a multiplier of the wrong sign and adds the violated ones. A point that
         satisfies every row with multipliers of the right sign (and below the slack penalty,
         so zero slacks are optimal) satisfies the KKT conditions of the convex QP: it is the
-        QP's solution, found without OSQP. Terminal windows, and windows whose active set
-        does not settle in ``active_set_rounds``, are left to OSQP.
+        QP's solution, found without OSQP. A terminal window keeps its terminal equalities
+        active (zero terminal slack). Windows whose active set does not settle in
+        ``active_set_rounds``, or whose optimum needs a slack, are left to OSQP.
 
         Returns
         -------
         (dY (n_y,), model value, duals (m,) in OSQP's layout) or None
         """
-        if self.terminal:
+        if self._a_dense is None:
             return None
         rows_end = self.row_slack
         chol = self.factor()
@@ -742,17 +754,27 @@ class _WindowQP:
         A = self._a_dense
         A.reshape(-1)[self._dense_dst] = self._a_values[self._dense_src]
         lo, hi = self.l_vec[:rows_end], self.u_vec[:rows_end]
+        fixed = np.empty(0, dtype=int)
+        if self.terminal:   # y(T-1) = y_D(T-1): 7 equality rows after the others, kept active
+            target = self.u_vec[self.row_terminal:self.row_terminal + 7]
+            lo, hi = np.concatenate([lo, target]), np.concatenate([hi, target])
+            fixed = np.arange(rows_end, rows_end + 7)
         grad = self._grad.reshape(-1)
         dy_free = dpbtrs(chol, -grad)[0]
-        if duals is None:
-            active = np.empty(0, dtype=int)
-        else:
-            active = np.flatnonzero(duals[:rows_end])
-        upper = duals[active] > 0.0
+        active = fixed if duals is None else np.concatenate([fixed,
+                                                             np.flatnonzero(duals[:rows_end])])
+        upper = np.zeros(active.size, dtype=bool)
+        upper[fixed.size:] = duals[active[fixed.size:]] > 0.0
         finite = np.isfinite(np.where(upper, hi[active], lo[active]))
         active, upper = active[finite], upper[finite]
-        low_ok = self.l_vec[:rows_end] - _PRIMAL_TOL
-        high_ok = self.u_vec[:rows_end] + _PRIMAL_TOL
+        low_ok, high_ok = lo - _PRIMAL_TOL, hi + _PRIMAL_TOL
+        if self.terminal:
+            # rows on the last sample alone (box, obstacles, table) are implied by the
+            # equalities (the goal was checked feasible) and would make them dependent
+            implied = np.isin(active, self._last_sample_rows)
+            active, upper = active[~implied], upper[~implied]
+            low_ok[self._last_sample_rows] = -np.inf
+            high_ok[self._last_sample_rows] = np.inf
         for _ in range(self.problem.config.active_set_rounds):
             if active.size:
                 rows = A[active]
@@ -766,6 +788,7 @@ class _WindowQP:
                 mult = dpotrs(factor, rows @ dy_free - bound)[0]
                 dy = dy_free - solved @ mult
                 wrong = np.where(upper, mult < -_DUAL_TOL, mult > _DUAL_TOL)
+                wrong[:fixed.size] = False   # equality rows: either sign
             else:
                 dy, mult, bound, wrong = dy_free, np.empty(0), np.empty(0), np.empty(0, bool)
             values = A @ dy
@@ -773,7 +796,7 @@ class _WindowQP:
             violated = low | high
             violated[active] = False
             if not violated.any() and not wrong.any():
-                return self._active_set_solution(dy, grad, active, mult, bound)
+                return self._active_set_solution(dy, grad, active, mult, bound, fixed.size)
             keep = ~wrong
             # add violated obstacle and table rows first: adding every violated row at once
             # also adds limit rows that the physical constraints then make redundant
@@ -786,16 +809,28 @@ class _WindowQP:
             upper = np.concatenate([upper[keep], high[added]])
         return None
 
-    def _active_set_solution(self, dy, grad, active, mult, bound):
-        """Return (dY, model value, OSQP-layout duals) of a KKT point, or None if a slack pays."""
+    def _active_set_solution(self, dy, grad, active, mult, bound, n_fixed):
+        """Return (dY, model value, OSQP-layout duals) of a KKT point, or None if a slack pays.
+
+        The first ``n_fixed`` active rows are the terminal equalities: their multiplier nu
+        splits into the pair ``|dY - target| <= e`` as ``((nu + p) / 2, (nu - p) / 2)``, p
+        the terminal penalty; ``e = 0`` is optimal only while ``|nu| <= p``.
+        """
         mu = self.penalty_used
         duals = np.zeros(self.m)
-        duals[active] = mult
+        duals[active[n_fixed:]] = mult[n_fixed:]
         first, slack = self.row_obstacle, self.row_slack
         slackable = duals[first:slack]
         if (slackable < -mu).any():
             return None   # a slack would be cheaper than the constraint: OSQP decides
         duals[slack:slack + self.n_s] = -mu - slackable
+        if n_fixed:
+            nu, penalty = mult[:n_fixed], self.problem.config.terminal_penalty
+            if (abs(nu) > penalty).any():
+                return None   # missing the goal would pay: OSQP decides
+            r = self.row_terminal
+            duals[r:r + 7] = 0.5 * (nu + penalty)
+            duals[r + 7:r + 14] = 0.5 * (nu - penalty)
         value = 0.5 * (float(grad @ dy) - float(mult @ bound))   # using P dY = -g - A_S^T y
         return dy, value, duals
 
@@ -877,7 +912,7 @@ class _WindowQP:
         windows whose model is not exact (the response terms are not quadratic).
         """
         residual = self.residual(candidate, duals, times, y_fixed)
-        if float(np.max(np.abs(residual))) <= kkt_limit:
+        if float(abs(residual).max()) <= kkt_limit:
             return True
         first, slack = self.row_obstacle, self.row_slack
         if self.terminal or (duals[first:slack] < -self.penalty_used).any():
@@ -922,7 +957,7 @@ class _WindowQP:
 class _SampleTerms:
     """Per-sample parts of the window objective of n samples (see ``sample_terms``)."""
 
-    cost: np.ndarray        # (n,) imitation and response cost
+    cost: np.ndarray        # (n,) imitation, smoothness (the step into the sample), response
     grad: np.ndarray        # (n, 7) their gradient
     hess: np.ndarray        # (n, 3, 3) task-space Hessians of the response terms, or None
     violation: np.ndarray   # (n,) obstacle and table violation (m)
@@ -980,7 +1015,7 @@ def _evaluation(problem, lin, times, y_fixed):
 def _window_evaluation(problem, terms, L):
     """Return the window tuple of ``_evaluation`` from the per-sample terms' first L."""
     steps = terms.steps[:L]
-    cost = float(terms.cost[:L].sum()) + problem.w_C * float(np.einsum('ti,ti->', steps, steps))
+    cost = float(terms.cost[:L].sum())
     two_w_c = 2.0 * problem.w_C
     grad = terms.grad[:L] + two_w_c * steps
     grad[:-1] -= two_w_c * steps[1:]
@@ -1057,7 +1092,7 @@ def _sqp_window(problem, qp, times, y_fixed, lin, next_time, deadline, warm):
     radius = config.trust_region
     terminal = qp.terminal
     merit, cost, violation = problem.merit(times, lin, y_fixed, mu, terminal)
-    gradient_scale = float(np.max(np.abs(_derivatives(problem, lin, times, y_fixed)[0])))
+    gradient_scale = float(abs(_derivatives(problem, lin, times, y_fixed)[0]).max())
     solves = admm = 0
     for iteration in range(1, config.max_sqp_iterations + 1):
         if time.perf_counter() > deadline:
@@ -1076,7 +1111,8 @@ def _sqp_window(problem, qp, times, y_fixed, lin, next_time, deadline, warm):
         warm = (np.zeros_like(solution[0]), solution[1])  # dY = 0: the iterate moved there
         predicted = merit - (cost + qp_value)
         tol = config.f_tol * max(1.0, abs(merit))
-        if predicted <= tol or np.max(np.abs(step)) <= config.step_tol:
+        step_size = float(abs(step).max())
+        if predicted <= tol or step_size <= config.step_tol:
             if violation <= config.constraint_tol or mu >= config.penalty_max:
                 return _finish(problem, lin, violation, iteration, solves, admm, warm)
             mu = min(10.0 * mu, config.penalty_max)
@@ -1088,7 +1124,7 @@ def _sqp_window(problem, qp, times, y_fixed, lin, next_time, deadline, warm):
         actual = merit - new_merit
         ratio = actual / predicted
         if ratio >= config.accept_ratio:
-            binding = np.max(np.abs(step)) >= 0.99 * radius
+            binding = step_size >= 0.99 * radius
             if ratio > 0.75 and binding:
                 radius = min(2.0 * radius, config.trust_region_max)
             lin, merit, cost, violation = candidate, new_merit, new_cost, new_violation

@@ -72,7 +72,6 @@ def test_imitation_collides_and_adaptation_clears_the_bowl(bowl_task, kin):
     assert result.reward == pytest.approx(reward(y, y_D, var_D, scene, _weights(), kin))
     assert result.step_times.size == result.sqp_iterations.size > 0
     assert result.qp_solves >= result.step_times.size
-    assert result.qp_iterations > 0  # windows at the bowl went through OSQP
 
 
 def test_adaptation_figure_is_written(bowl_task, kin, tmp_path):
