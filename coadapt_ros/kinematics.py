@@ -63,6 +63,9 @@ class ArmKinematics:
         self.n_joints = len(self.joint_names)
         # All-z axes (Baxter) allow a cheaper local transform; the general path stays correct.
         self._z_axes = bool(np.allclose(self._axes, [0.0, 0.0, 1.0]))
+        # origin @ Rz(q): columns (0, 1) become cos(q) [o0, o1] + sin(q) [o1, -o0]
+        self._cols01 = self._origins[:, :, :2].copy()
+        self._cols01_turned = np.stack([self._origins[:, :, 1], -self._origins[:, :, 0]], -1)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -148,11 +151,9 @@ class ArmKinematics:
             local[..., :3, :3] = origins[:, :3, :3] @ _rotation_about_each(self._axes, q)
             return local
         # origin @ Rz(q) only mixes the first two columns of the origin: no 4x4 products
-        c = np.cos(q)[..., None]
-        s = np.sin(q)[..., None]
         local = np.empty(q.shape + (4, 4))
-        local[..., 0] = origins[:, :, 0] * c + origins[:, :, 1] * s
-        local[..., 1] = origins[:, :, 1] * c - origins[:, :, 0] * s
+        local[..., :2] = (self._cols01 * np.cos(q)[..., None, None]
+                          + self._cols01_turned * np.sin(q)[..., None, None])
         local[..., 2:] = origins[:, :, 2:]
         return local
 
