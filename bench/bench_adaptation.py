@@ -1,6 +1,7 @@
 """Benchmark: movement adaptation with OSQP (MPC, whole trajectory) against the SLSQP reference.
 
-Run: ``.venv/bin/python bench/bench_adaptation.py [--scenes 50] [--slsqp-scenes 6]``.
+Run: ``.venv/bin/python bench/bench_adaptation.py [--scenes 50] [--slsqp-scenes 6]
+[--repeat 3]``.
 
 Scenes: the two shipped scenarios plus ``--scenes`` seeded random ones. Every imitation is the
 ProMP learned from ``data/demonstrations`` conditioned on the scene's start and goal (200
@@ -9,7 +10,9 @@ samples, 10 s). Random scenes draw a table-top transfer (start x in [0.6, 0.9], 
 imitation path (so it collides) and, for half of them, random response weights inside box C
 (the other half keep the paper's initial weights). SLSQP, far slower, runs on the first
 ``--slsqp-scenes`` scenes only; speed and objective ratios are paired on that subset.
-Prints markdown tables.
+Every solver runs each scene ``--repeat`` times back to back, and its time for the scene is
+the fastest run (the usual way to time code on a shared machine: slower runs measure waiting
+for a core); the median over all runs is printed too. Prints markdown tables.
 """
 
 import argparse
@@ -98,6 +101,8 @@ def main():
     parser.add_argument('--scenes', type=int, default=50, help='random scenes (seeded)')
     parser.add_argument('--slsqp-scenes', type=int, default=6,
                         help='scenes (from the first) that the slow SLSQP reference solves')
+    parser.add_argument('--repeat', type=int, default=3,
+                        help='runs per scene and solver; the fastest counts')
     args = parser.parse_args()
     kin = ArmKinematics.baxter_left()
     promp = ProMP().fit(load_demonstrations())
@@ -110,10 +115,14 @@ def main():
         for name, config in SOLVERS.items():
             if name == REFERENCE and index >= args.slsqp_scenes:
                 continue
-            cpu = time.process_time()
-            result = adapt(y_D, var_D, scene, weights, kin, config)
-            cpu = time.process_time() - cpu
-            records[name].append(dict(task=index, label=label, time=result.total_time, cpu=cpu,
+            runs, cpus = [], []
+            for _ in range(args.repeat):
+                cpu = time.process_time()
+                runs.append(adapt(y_D, var_D, scene, weights, kin, config))
+                cpus.append(time.process_time() - cpu)
+            result = min(runs, key=lambda run: run.total_time)  # the same result: deterministic
+            records[name].append(dict(task=index, label=label, time=result.total_time,
+                                      all_times=[run.total_time for run in runs], cpu=min(cpus),
                                       step=result.mean_step_time, reward=result.reward,
                                       success=result.success, status=result.status,
                                       windows=result.step_times.size,
@@ -123,13 +132,13 @@ def main():
     print(f'{len(all_tasks)} scenes (2 shipped + {args.scenes} random, seed 7), T = 200; '
           f'{len(feasible)} with a verified solution from some solver; SLSQP on the first '
           f'{min(args.slsqp_scenes, len(all_tasks))}. {time.strftime("%Y-%m-%d %H:%M UTC")}, '
-          'shared 2-core machine (other jobs running: wall times include waiting for a core, '
-          'CPU time is this process only).')
+          f'shared 2-core machine; times: fastest of {args.repeat} runs per scene (CPU time: '
+          'this process only).')
     print()
-    print('| solver | scenes | median total (ms) | p95 total (ms) | median CPU (ms) '
-          '| median per window (ms) | windows | median objective f '
+    print('| solver | scenes | median total (ms) | p95 total (ms) | median of all runs (ms) '
+          '| median CPU (ms) | median per window (ms) | windows | median objective f '
           '| verified success (feasible scenes) |')
-    print('|---|---|---|---|---|---|---|---|---|')
+    print('|---|---|---|---|---|---|---|---|---|---|')
     for name, rows in records.items():
         if not rows:
             continue
@@ -139,8 +148,9 @@ def main():
         rate = sum(r['success'] for r in ok) / max(len(ok), 1)
         cpu = [r['cpu'] * 1e3 for r in rows]
         windows = int(np.median([r['windows'] for r in rows]))
+        every = [t * 1e3 for r in rows for t in r['all_times']]
         print(f'| {name} | {len(rows)} | {np.median(times):.1f} | {percentile(times, 95):.1f} '
-              f'| {np.median(cpu):.1f} | {np.median(steps):.2f} | {windows} '
+              f'| {np.median(every):.1f} | {np.median(cpu):.1f} | {np.median(steps):.2f} | {windows} '
               f'| {np.median([r["reward"] for r in rows]):.4g} '
               f'| {100 * rate:.0f}% ({sum(r["success"] for r in ok)}/{len(ok)}) |')
     print()
