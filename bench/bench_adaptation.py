@@ -150,7 +150,8 @@ def main():
         windows = int(np.median([r['windows'] for r in rows]))
         every = [t * 1e3 for r in rows for t in r['all_times']]
         print(f'| {name} | {len(rows)} | {np.median(times):.1f} | {percentile(times, 95):.1f} '
-              f'| {np.median(every):.1f} | {np.median(cpu):.1f} | {np.median(steps):.2f} | {windows} '
+              f'| {np.median(every):.1f} | {np.median(cpu):.1f} | {np.median(steps):.2f} '
+              f'| {windows} '
               f'| {np.median([r["reward"] for r in rows]):.4g} '
               f'| {100 * rate:.0f}% ({sum(r["success"] for r in ok)}/{len(ok)}) |')
     print()

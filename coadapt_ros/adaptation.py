@@ -40,9 +40,16 @@ constraints add their (sphere) curvature weighted by the previous multipliers, k
 box trust region bounds dY; a step is accepted if the exact l1 merit improves by at least
 ``accept_ratio`` of the predicted improvement. Joint limits and velocity limits are linear and
 hard. Each window length has one OSQP solver whose sparsity pattern is fixed at setup; later
-solves only ``update(q, l, u, Px, Ax)`` and warm-start; every status is checked. A window QP
-whose unconstrained minimiser (one banded Cholesky solve) already satisfies every row is
-solved exactly that way; that is the QP's solution since the model is convex.
+solves only ``update(q, l, u, Px, Ax)`` and warm-start; every status is checked. Before OSQP,
+a few active-set rounds start from the previous QP's active set (shifted with the window) and
+solve the model's KKT system with those rows as equalities (banded Cholesky of the Hessian,
+Schur complement on the active rows); a point meeting every row with multipliers of the right
+sign is the convex QP's exact solution. Consecutive windows share 10 of 11 samples, so their
+active sets rarely change and OSQP is left with the few QPs whose active set does not settle.
+A window converges when the QP predicts no improvement; after an accepted step inside the
+trust region, the confirming QP is skipped when the model predicted the merit change, the
+iterate is feasible and either its Lagrangian gradient is small or weak duality bounds the
+next QP's improvement below the tolerance.
 
 The result is verified with exact FK (:func:`verify`) before success is reported.
 """
