@@ -175,6 +175,12 @@ def run_node(node_cls, args=None, *, multithreaded=False):
             rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # rclpy's known shutdown race (ros2/rclpy#398, ros2cli#854): a signal shuts the
+        # context down while the executor builds its wait set, raising RCLError instead of
+        # ExternalShutdownException. Only that case is a normal exit.
+        if rclpy.ok():
+            raise
     except (ParameterException, ValueError, OSError) as exc:
         if node is not None:  # a failure while running is a bug: keep the traceback
             raise
