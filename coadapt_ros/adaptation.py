@@ -771,7 +771,8 @@ class _WindowQP:
         active = fixed if duals is None else np.concatenate([fixed,
                                                              np.flatnonzero(duals[:rows_end])])
         upper = np.zeros(active.size, dtype=bool)
-        upper[fixed.size:] = duals[active[fixed.size:]] > 0.0
+        if duals is not None:
+            upper[fixed.size:] = duals[active[fixed.size:]] > 0.0
         finite = np.isfinite(np.where(upper, hi[active], lo[active]))
         active, upper = active[finite], upper[finite]
         low_ok, high_ok = lo - _PRIMAL_TOL, hi + _PRIMAL_TOL
@@ -908,29 +909,38 @@ class _WindowQP:
     def confirms_optimum(self, candidate, duals, times, y_fixed, kkt_limit, gain_tol):
         """Return True if the accepted iterate ``candidate`` needs no confirming QP.
 
-        Either the Lagrangian gradient (QP multipliers) is below ``kkt_limit``, or the next
-        QP could improve its model by at most ``gain_tol``. The second test is weak duality:
-        for multipliers of the right sign, the next QP's optimum is at least the dual value,
-        so its improvement is at most ``0.5 r^T P^-1 r + sum_i y_i b_i``, r the residual
-        above and b_i the active bound of row i at ``candidate`` (slack rows add nothing:
-        the slack multipliers absorb mu). P is the model just solved, a close stand-in for
-        the model at ``candidate``, hence the margin ``_GAIN_MARGIN``; the trust region is
-        left out, which only loosens the bound. This saves the confirming QP of most
-        windows whose model is not exact (the response terms are not quadratic).
+        Either the Lagrangian gradient (QP multipliers) is below ``kkt_limit``, or
+        :meth:`next_gain_bound` is below ``_GAIN_MARGIN * gain_tol``. This saves the
+        confirming QP of most windows whose model is not exact (the response terms are not
+        quadratic).
         """
         residual = self.residual(candidate, duals, times, y_fixed)
         if float(abs(residual).max()) <= kkt_limit:
             return True
+        gain = self.next_gain_bound(candidate, duals, y_fixed, residual)
+        return gain is not None and gain <= _GAIN_MARGIN * gain_tol
+
+    def next_gain_bound(self, candidate, duals, y_fixed, residual):
+        """Return an upper bound on the next QP's model improvement at ``candidate``, or None.
+
+        Weak duality: for multipliers ``duals`` of the right sign, the next QP's optimum is at
+        least the dual value, so its improvement is at most ``0.5 r^T P^-1 r + sum_i y_i b_i``,
+        r the Lagrangian gradient ``residual`` (L, 7) at ``candidate`` and b_i the active
+        bound of row i there (slack rows add nothing: the slack multipliers absorb mu). P is
+        the model just solved: exact where the model does not change with the iterate, a
+        close stand-in otherwise, hence the margin in :meth:`confirms_optimum`. The trust
+        region is left out, which only loosens the bound. None for terminal windows and for
+        multipliers beyond the slack penalty.
+        """
         first, slack = self.row_obstacle, self.row_slack
         if self.terminal or (duals[first:slack] < -self.penalty_used).any():
-            return False
+            return None
         chol = self.factor()
         if chol is None:
-            return False
+            return None
         r = residual.reshape(-1)
         gain = 0.5 * float(r @ dpbtrs(chol, r)[0])
-        gain += self._dual_bound_terms(candidate, duals, y_fixed)
-        return gain <= _GAIN_MARGIN * gain_tol
+        return gain + self._dual_bound_terms(candidate, duals, y_fixed)
 
     def _dual_bound_terms(self, candidate, duals, y_fixed):
         """Return sum_i y_i b_i over the rows before the slacks.

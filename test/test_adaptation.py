@@ -275,3 +275,32 @@ def test_failed_mpc_falls_back_to_the_whole_trajectory_sqp(bowl_task, kin, monke
     assert rescued.success and rescued.mode == 'whole'
     assert 'whole-trajectory SQP fallback' in rescued.reason
     assert min(rescued.min_clearance.values()) >= -1e-3
+
+
+@pytest.mark.parametrize('press_on_limit', [False, True])
+def test_duality_bound_equals_the_next_qp_gain_where_the_model_is_exact(bowl_task, kin,
+                                                                        press_on_limit):
+    from coadapt_ros import adaptation as core
+    scene, y_D, var_D = bowl_task
+    free = scene.with_obstacles(())   # initial weights, no obstacles: P is the same everywhere
+    y_D = y_D.copy()
+    if press_on_limit:  # the wrist roll (it leaves the tool point) beyond its upper limit
+        y_D[:, 6] = kin.upper[6] + 0.05
+    problem = core._Problem(y_D, var_D, free, RewardWeights.initial(), kin, AdaptationConfig())
+    qp = core._WindowQP(problem, 11, terminal=False)
+    times = np.arange(41, 52)
+    start = kin.clip(y_D[times] + 0.02 * np.sin(np.arange(11))[:, None] - 0.02)
+    start[:, 6] = np.minimum(start[:, 6], kin.upper[6] - 0.1)   # the QP moves onto the limit
+    y_fixed = start[0]
+    lin = core._linearise(problem, start, times[-1] + 1)
+    step, _, _, (_, duals) = qp.solve(lin, 0.2, 100.0, y_fixed, times, None)
+    assert (duals[:qp.n_y] > 0).any() == press_on_limit
+    half = core._linearise(problem, lin.Y + 0.5 * step, times[-1] + 1)  # feasible: convex
+    bound = qp.next_gain_bound(half, duals, y_fixed, qp.residual(half, duals, times, y_fixed))
+    merit, cost, violation = problem.merit(times, half, y_fixed, 100.0, False)
+    assert violation == 0.0
+    _, value, _, _ = qp.solve(half, 0.2, 100.0, y_fixed, times, None)
+    gain = merit - (cost + value)
+    assert gain > 1e-3   # half a step left: something to gain
+    # the same optimum and multipliers: weak duality holds with equality
+    assert bound == pytest.approx(gain, rel=1e-6)
