@@ -9,7 +9,9 @@ samples, 10 s). Random scenes draw a table-top transfer (start x in [0.6, 0.9], 
 0.65]; goal y in [-0.05, 0.1]; tool 2 cm above the table), one to three obstacles on the
 imitation path (so it collides) and, for half of them, random response weights inside box C
 (the other half keep the paper's initial weights). SLSQP, far slower, runs on the first
-``--slsqp-scenes`` scenes only; speed and objective ratios are paired on that subset.
+``--slsqp-scenes`` scenes only; speed and objective ratios are paired on that subset. The
+row "OSQP for every QP" turns the active-set rounds off (``active_set_rounds=0``), to show
+what they save.
 Every solver runs each scene ``--repeat`` times back to back, and its time for the scene is
 the fastest run (the usual way to time code on a shared machine: slower runs measure waiting
 for a core); the median over all runs is printed too. Prints markdown tables.
@@ -29,6 +31,7 @@ from coadapt_ros.scene import load_scenario, Obstacle, Scene
 
 SOLVERS = {
     'OSQP-MPC (step 1)': AdaptationConfig(),
+    'OSQP-MPC (step 1, OSQP for every QP)': AdaptationConfig(active_set_rounds=0),
     'OSQP-MPC (step = T_p)': AdaptationConfig(step=11),
     'OSQP whole trajectory': AdaptationConfig(mode='whole'),
     'SLSQP-MPC (step 1, reference)': AdaptationConfig(solver='slsqp', time_limit=600.0),
