@@ -60,7 +60,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import osqp
-from scipy.linalg.lapack import dpbtrf, dpbtrs, dpotrf, dpotrs
+from scipy.linalg.lapack import dpbtrf, dpbtrs, dpotrf, dpotrs, dtbtrs
 import scipy.sparse as sp
 
 from coadapt_ros.rewards import (check_trajectory, imitation_scale, reward, response_model,
@@ -787,14 +787,15 @@ class _WindowQP:
             if active.size:
                 rows = A[active]
                 bound = np.where(upper, hi[active], lo[active])
-                solved = dpbtrs(chol, rows.T)[0]                        # P^-1 A_S^T
-                schur = rows @ solved
+                # P = U^T U: the Schur complement A_S P^-1 A_S^T is W^T W, W = U^-T A_S^T
+                half = dtbtrs(chol, rows.T, trans='T')[0]
+                schur = half.T @ half
                 factor, info = dpotrf(schur)
                 pivots = factor.diagonal()
                 if info != 0 or (pivots * pivots < 1e-12 * schur.diagonal()).any():
                     return None   # (nearly) dependent active rows: leave them to OSQP
                 mult = dpotrs(factor, rows @ dy_free - bound)[0]
-                dy = dy_free - solved @ mult
+                dy = dy_free - dtbtrs(chol, half @ mult)[0]             # P^-1 A_S^T mult
                 wrong = np.where(upper, mult < -_DUAL_TOL, mult > _DUAL_TOL)
                 wrong[:fixed.size] = False   # equality rows: either sign
             else:

@@ -139,7 +139,7 @@ class ArmKinematics:
         if q.ndim == 0 or q.shape[-1] != self.n_joints:
             raise ValueError(f'joint configuration must have last dimension {self.n_joints}, '
                              f'got shape {q.shape}')
-        if not np.all(np.isfinite(q)):
+        if not np.isfinite(q).all():
             raise ValueError('joint configuration contains NaN or inf')
         return q
 
