@@ -358,28 +358,6 @@ class _Problem:
         return np.minimum(np.maximum(guess, self.lower), self.upper)
 
     # ------------------------------------------------------------------ window objective
-    def cost(self, times, Y, y_fixed, tool):
-        """Return the minimised window cost F (negative window reward), a float."""
-        dev = Y - self.y_D[times]
-        value = float(np.sum(self.w_diag[times] * dev ** 2))
-        steps = np.diff(np.vstack([y_fixed[None], Y]), axis=0)
-        value += self.w_C * float(np.sum(steps ** 2))
-        if self.model.active:
-            value += float(self.model.cost(tool, self.tool_D[times]).sum())
-        return value
-
-    def gradient(self, times, Y, y_fixed, tool, jac):
-        """Return dF/dY (L, 7) and, if asked, the task-space Hessians of the response terms."""
-        grad = 2.0 * self.w_diag[times] * (Y - self.y_D[times])
-        steps = np.diff(np.vstack([y_fixed[None], Y]), axis=0)
-        grad += 2.0 * self.w_C * steps
-        grad[:-1] -= 2.0 * self.w_C * steps[1:]
-        hess = None
-        if self.model.active:
-            _, g_e, hess = self.model.evaluate(tool, self.tool_D[times])
-            grad += np.einsum('ta,tai->ti', g_e, jac)
-        return grad, hess, steps
-
     def violation(self, tool, dist=None):
         """Return obstacle (K, L) and table (L,) violations (m, >= 0) of tool points (L, 3).
 
@@ -392,11 +370,11 @@ class _Problem:
         table = np.maximum(0.0, self.height_min - tool[:, 2])
         return obstacle, table
 
-    def sample_terms(self, first, Y, y_fixed, tool, jac, dist):
+    def sample_terms(self, first, Y, y_fixed, tool, jac, dist=None):
         """Return the per-sample terms of samples ``first, first + 1, ...`` (n of them).
 
-        ``Y`` (n, 7), ``tool`` (n, 3), ``jac`` (n, 3, 7), ``dist`` (K, n); ``y_fixed`` is the
-        sample before ``first``. Every term is a sum over samples (smoothness: of the step
+        ``Y`` (n, 7), ``tool`` (n, 3), ``jac`` (n, 3, 7), ``dist`` (K, n) if known; ``y_fixed``
+        is the sample before ``first``. Every term is a sum over samples (smoothness: of the step
         into each sample), so a window evaluated together with the rollout sample after it
         also gives, shifted by one, most of the next window's evaluation (see
         :func:`_window_evaluation`).
@@ -918,10 +896,10 @@ class _WindowQP:
         residual = self.residual(candidate, duals, times, y_fixed)
         if float(abs(residual).max()) <= kkt_limit:
             return True
-        gain = self.next_gain_bound(candidate, duals, y_fixed, residual)
+        gain = self.next_gain_bound(candidate, duals, times, y_fixed, residual)
         return gain is not None and gain <= _GAIN_MARGIN * gain_tol
 
-    def next_gain_bound(self, candidate, duals, y_fixed, residual):
+    def next_gain_bound(self, candidate, duals, times, y_fixed, residual):
         """Return an upper bound on the next QP's model improvement at ``candidate``, or None.
 
         Weak duality: for multipliers ``duals`` of the right sign, the next QP's optimum is at
@@ -941,9 +919,9 @@ class _WindowQP:
             return None
         r = residual.reshape(-1)
         gain = 0.5 * float(r @ dpbtrs(chol, r)[0])
-        return gain + self._dual_bound_terms(candidate, duals, y_fixed)
+        return gain + self._dual_bound_terms(candidate, duals, times, y_fixed)
 
-    def _dual_bound_terms(self, candidate, duals, y_fixed):
+    def _dual_bound_terms(self, candidate, duals, times, y_fixed):
         """Return sum_i y_i b_i over the rows before the slacks.
 
         b_i is row i's active bound at ``candidate`` in step coordinates (joint limits
@@ -957,9 +935,7 @@ class _WindowQP:
         if p.max_step is not None:
             r = self.row_velocity
             vel = duals[r:r + n_y]
-            steps = np.empty_like(candidate.Y)
-            steps[0] = candidate.Y[0] - y_fixed
-            np.subtract(candidate.Y[1:], candidate.Y[:-1], out=steps[1:])
+            steps = _evaluation(p, candidate, times, y_fixed)[4]   # cached with the merit
             limit = p.max_step_flat[:n_y]
             total += float(vel @ (np.where(vel > 0, limit, -limit) - steps.reshape(-1)))
         if p.K:
@@ -1477,11 +1453,10 @@ class _WindowNLP:
 
     def objective(self, x):
         """Return the window cost F (to minimise) and its gradient, shape (7L,)."""
-        p, times = self.problem, self.times
-        Y = x.reshape(self.L, 7)
+        p = self.problem
         tool, jac = self._kinematics(x)
-        value = p.cost(times, Y, self.y_fixed, tool)
-        grad = p.gradient(times, Y, self.y_fixed, tool, jac)[0]
+        terms = p.sample_terms(self.times[0], x.reshape(self.L, 7), self.y_fixed, tool, jac)
+        value, grad = _window_evaluation(p, terms, self.L)[:2]
         return value, grad.ravel()
 
     def constraints(self):

@@ -296,7 +296,8 @@ def test_duality_bound_equals_the_next_qp_gain_where_the_model_is_exact(bowl_tas
     step, _, _, (_, duals) = qp.solve(lin, 0.2, 100.0, y_fixed, times, None)
     assert (duals[:qp.n_y] > 0).any() == press_on_limit
     half = core._linearise(problem, lin.Y + 0.5 * step, times[-1] + 1)  # feasible: convex
-    bound = qp.next_gain_bound(half, duals, y_fixed, qp.residual(half, duals, times, y_fixed))
+    bound = qp.next_gain_bound(half, duals, times, y_fixed,
+                               qp.residual(half, duals, times, y_fixed))
     merit, cost, violation = problem.merit(times, half, y_fixed, 100.0, False)
     assert violation == 0.0
     _, value, _, _ = qp.solve(half, 0.2, 100.0, y_fixed, times, None)
