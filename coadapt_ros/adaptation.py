@@ -1468,7 +1468,7 @@ class _WindowNLP:
             diff = diff.toarray()
             offset = np.zeros(7 * L)
             offset[:7] = self.y_fixed
-            bound = np.tile(p.max_step, L)
+            bound = p.max_step_flat[:7 * L]
             cons.append({'type': 'ineq', 'fun': lambda x: bound - (diff @ x - offset),
                          'jac': lambda x: -diff})
             cons.append({'type': 'ineq', 'fun': lambda x: bound + (diff @ x - offset),
