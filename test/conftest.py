@@ -12,13 +12,30 @@ os.environ.setdefault('MPLBACKEND', 'Agg')
 
 # Domains 1..200 keep Fast DDS ports below 65535. A random start per pytest run keeps two runs
 # on one machine apart (most of the time); within a run, consecutive tests never share one.
-_DOMAIN_IDS = itertools.count(random.SystemRandom().randrange(200))
+# COADAPT_TEST_DOMAINS=first-last confines a run to its own range, so suites run side by side
+# on one machine never hear each other.
+
+
+def _domain_range():
+    text = os.environ.get('COADAPT_TEST_DOMAINS', '1-200')
+    try:
+        first, last = (int(part) for part in text.split('-'))
+    except ValueError:
+        raise ValueError(f'COADAPT_TEST_DOMAINS must look like 1-200, got {text!r}') from None
+    if not 1 <= first <= last <= 200:
+        raise ValueError(f'COADAPT_TEST_DOMAINS must lie within 1-200, got {text!r}')
+    return first, last
+
+
+_FIRST_DOMAIN, _LAST_DOMAIN = _domain_range()
+_N_DOMAINS = _LAST_DOMAIN - _FIRST_DOMAIN + 1
+_DOMAIN_IDS = itertools.count(random.SystemRandom().randrange(_N_DOMAINS))
 
 
 @pytest.fixture
 def ros_domain_id(monkeypatch):
-    """Give the test its own ROS_DOMAIN_ID (1..200, distinct per test in this run)."""
-    domain = 1 + next(_DOMAIN_IDS) % 200
+    """Give the test its own ROS_DOMAIN_ID (distinct per test in this run, within the range)."""
+    domain = _FIRST_DOMAIN + next(_DOMAIN_IDS) % _N_DOMAINS
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     return domain
