@@ -2,9 +2,18 @@
 
 No robot is at hand, so this stands in for a person guiding the arm in zero-G mode: the tool
 starts just above the table on the left (x 0.6-0.9 m, y 0.4-0.65 m), is lifted 0.05-0.25 m
-mid-way and set down near y = 0; about 10 s at 100 Hz with the arm at rest at both ends.
-Each demonstration varies the end points, the lift height and where it peaks, a sideways
-bow, a slow wobble of the hand, the lift-off/set-down timing and the speed profile.
+mid-way and set down near y = 0. Each recording is 5.8-13.2 s long at 100 Hz, and looks like a
+person's rather than a planner's:
+
+- long and variable rests at both ends (0.4-3 s), during which the hand settles slightly
+  (a few mrad of slow drift, plus encoder noise) instead of standing perfectly still;
+- slow ramps in and out of the rest: the speed creeps up over 10-35 % of the movement and
+  creeps back down, so where a speed threshold cuts the rest shifts the phase of the demo;
+- uneven speed (a slow random modulation of the pace) and 0-2 hesitations mid-way, where the
+  person nearly stops and goes on;
+- variation across demos of the end points, the lift height and where it peaks, a sideways bow,
+  a slow wobble of the hand, the lift-off/set-down timing, the wrist roll and the arm posture
+  (elbow and wrist) that the inverse kinematics starts from.
 
 The tool path is turned into joints by sequential inverse kinematics on
 :class:`~coadapt_ros.kinematics.ArmKinematics`, each solve warm-started at the previous one so
@@ -14,7 +23,8 @@ Demonstrations that come within 0.05 rad of a joint limit, exceed 60 % of a velo
 jump between IK branches or accelerate a joint by more than 3 rad/s^2 are redrawn.
 
 Command line: ``coadapt-generate-demos --output DIR [--count N] [--seed S]
-[--storage mcap|sqlite3] [--csv]``.
+[--storage mcap|sqlite3] [--csv]``; the CSVs are in the layout of Baxter's joint recorder with
+the endpoint pose columns (``time,left_pos_x,...,left_ori_w,left_s0,...,right_gripper``).
 """
 
 import argparse
@@ -30,8 +40,12 @@ START_X, START_Y = (0.6, 0.9), (0.4, 0.65)
 GOAL_X, GOAL_Y = (0.6, 0.9), (-0.05, 0.1)
 CLEARANCE = (0.02, 0.06)         # tool height above the table at both ends (m)
 LIFT = (0.05, 0.25)              # extra height mid-way (m)
-DURATION = (9.0, 11.0)           # whole recording (s)
-REST = (0.5, 1.0)                # stationary time at each end (s)
+DURATION = (5.8, 13.2)           # whole recording (s), as in real table-top transfers
+MOVING = (4.0, 9.5)              # of which the arm moves (s)
+REST = 0.4                       # at least this long at rest at each end (s)
+REST_END_MAX = 3.0               # at most this long at rest at each end (s)
+RAMP = (0.1, 0.35)               # share of the movement over which the pace creeps up / down
+SETTLE = 0.0015                  # rad, std of the slow drift of the hand while at rest
 RATE = 100.0                     # Baxter's joint recorder (Hz)
 ENCODER_NOISE = 5e-5             # rad, standard deviation of the recorded joint angles
 LIMIT_MARGIN = 0.05              # rad kept from every position limit
@@ -50,9 +64,14 @@ def _smoothstep(u):
 
 
 def _draw_parameters(rng):
-    """Draw one demonstration's end points, shape and timing."""
+    """Draw one demonstration's end points, shape, timing and pace."""
     duration = rng.uniform(*DURATION)
-    rests = rng.uniform(*REST, size=2)
+    moving = rng.uniform(MOVING[0], min(MOVING[1], duration - 2.0 * REST))
+    spare = duration - moving - 2.0 * REST
+    share = rng.beta(1.5, 1.5)                   # how the spare rest splits between the ends
+    rest_start = REST + min(share * spare, REST_END_MAX - REST)
+    rest_end = REST + min((1.0 - share) * spare, REST_END_MAX - REST)
+    n_hesitations = int(rng.choice([0, 1, 1, 2]))
     return dict(
         start=np.array([rng.uniform(*START_X), rng.uniform(*START_Y),
                         TABLE_Z + rng.uniform(*CLEARANCE)]),
@@ -63,34 +82,67 @@ def _draw_parameters(rng):
         bow=rng.normal(0.0, 0.03),               # sideways bow of the path (m)
         lift_lead=rng.uniform(0.0, 0.1),         # lift off before moving sideways
         set_lag=rng.uniform(0.0, 0.1),           # stop sideways before setting down
-        skew=rng.uniform(0.85, 1.15),            # early or late peak speed
         wobble=rng.normal(0.0, 0.004, size=(2, 3)),
         twist=rng.normal(0.0, 0.15),             # wrist roll about the gripper axis (rad)
         wobble_phase=rng.uniform(0.0, 2.0 * np.pi, size=(2, 3)),
-        rest_start=rests[0], rest_end=rests[1],
-        moving=duration - rests.sum(),
-        posture=SEED_POSTURE + rng.normal(0.0, [0.1, 0.05, 0.15, 0.05, 0.15, 0.05, 0.1]))
+        ramp_in=rng.uniform(*RAMP), ramp_out=rng.uniform(*RAMP),
+        pace=rng.normal(0.0, 0.2, size=3),       # slow modulation of the pace (log scale)
+        pace_phase=rng.uniform(0.0, 2.0 * np.pi, size=3),
+        hesitations=[(rng.uniform(0.25, 0.75), rng.uniform(0.5, 0.95),
+                      rng.uniform(0.02, 0.05)) for _ in range(n_hesitations)],
+        settle=rng.normal(0.0, SETTLE, size=(2, 7)),
+        rest_start=rest_start, rest_end=rest_end, moving=moving,
+        posture=SEED_POSTURE + rng.normal(0.0, [0.1, 0.05, 0.2, 0.05, 0.2, 0.05, 0.1]))
 
 
-def tool_path(params, n_samples):
-    """Return the tool points (n_samples, 3) of the moving part of one demonstration.
+def pace_profile(params, n_samples):
+    """Return the progress 0 -> 1 along the path over the moving part, sampled evenly in time.
+
+    The pace (progress per unit time) creeps up from 0 over ``ramp_in`` of the movement and
+    back down over ``ramp_out``, is modulated by a slow random factor, and dips at each
+    hesitation; the progress is its normalised integral.
 
     Parameters
     ----------
     params : dict
         As drawn by :func:`_draw_parameters`.
     n_samples : int
-        Samples at the recording rate over the moving part.
+        Samples over the moving part.
 
     Returns
     -------
-    points : ndarray, shape (n_samples, 3)
-    progress : ndarray, shape (n_samples,)
-        Sideways progress 0 -> 1 along the path, a minimum-jerk profile in time (used to
-        blend the tool axis).
+    ndarray, shape (n_samples,)
+        Non-decreasing, 0 at the first sample and 1 at the last.
     """
     tau = np.linspace(0.0, 1.0, n_samples)
-    u = tau ** params['skew']                         # early or late peak speed
+    pace = (_smoothstep(tau / params['ramp_in']) *
+            _smoothstep((1.0 - tau) / params['ramp_out']))
+    modulation = sum(a * np.sin((k + 1) * np.pi * tau + phi) for k, (a, phi) in
+                     enumerate(zip(params['pace'], params['pace_phase'])))
+    pace = pace * np.exp(modulation)
+    for centre, depth, width in params['hesitations']:
+        pace = pace * (1.0 - depth * np.exp(-0.5 * ((tau - centre) / width) ** 2))
+    progress = np.concatenate([[0.0], np.cumsum(0.5 * (pace[1:] + pace[:-1]))])
+    return progress / progress[-1]
+
+
+def tool_path(params, progress):
+    """Return the tool points along the path at the given progress values.
+
+    Parameters
+    ----------
+    params : dict
+        As drawn by :func:`_draw_parameters`.
+    progress : ndarray, shape (N,)
+        Progress 0 -> 1 along the path (see :func:`pace_profile`).
+
+    Returns
+    -------
+    points : ndarray, shape (N, 3)
+    across : ndarray, shape (N,)
+        Sideways progress 0 -> 1 (used to blend the tool axis and the wrist roll).
+    """
+    u = np.asarray(progress, dtype=float)
     start, goal = params['start'], params['goal']
     across = _smoothstep((u - params['lift_lead']) /
                          (1.0 - params['lift_lead'] - params['set_lag']))
@@ -182,19 +234,22 @@ def generate_demonstration(kin, rng, rate=RATE, max_attempts=50):
     for _ in range(max_attempts):
         params = _draw_parameters(rng)
         n_moving = int(round(params['moving'] * rate))
-        points, progress = tool_path(params, n_moving)
-        raw = _joint_path(kin, points, progress, params['posture'])
+        points, across = tool_path(params, pace_profile(params, n_moving))
+        raw = _joint_path(kin, points, across, params['posture'])
         if raw is None:
             continue
         # a slow wrist twist about the gripper axis, which leaves the tool point in place
-        raw[:, 6] += params['twist'] * progress
+        raw[:, 6] += params['twist'] * across
         joints = _smooth(raw)
         if not _acceptable(kin, raw, joints, rate):
             continue
         n_start = int(round(params['rest_start'] * rate))
         n_end = int(round(params['rest_end'] * rate))
-        positions = np.vstack([np.repeat(joints[:1], n_start, axis=0), joints,
-                               np.repeat(joints[-1:], n_end, axis=0)])
+        # the hand settles while at rest: a slow drift that ends (starts) at the movement
+        settle_in = 1.0 - _smoothstep(np.arange(n_start) / n_start)
+        settle_out = _smoothstep(np.arange(1, n_end + 1) / n_end)
+        positions = np.vstack([joints[0] + np.outer(settle_in, params['settle'][0]), joints,
+                               joints[-1] + np.outer(settle_out, params['settle'][1])])
         positions = positions + rng.normal(0.0, ENCODER_NOISE, positions.shape)
         times = np.arange(positions.shape[0]) / rate
         return times, positions
