@@ -7,7 +7,7 @@ person's rather than a planner's:
 
 - long and variable rests at both ends (0.4-3 s), during which the hand settles slightly
   (a few mrad of slow drift, plus encoder noise) instead of standing perfectly still;
-- slow ramps in and out of the rest: the speed creeps up over 10-35 % of the movement and
+- slow ramps in and out of the rest: the speed creeps up over 15-50 % of the movement and
   creeps back down, so where a speed threshold cuts the rest shifts the phase of the demo;
 - uneven speed (a slow random modulation of the pace) and 0-2 hesitations mid-way, where the
   person nearly stops and goes on;
@@ -44,7 +44,7 @@ DURATION = (5.8, 13.2)           # whole recording (s), as in real table-top tra
 MOVING = (4.0, 9.5)              # of which the arm moves (s)
 REST = 0.4                       # at least this long at rest at each end (s)
 REST_END_MAX = 3.0               # at most this long at rest at each end (s)
-RAMP = (0.1, 0.35)               # share of the movement over which the pace creeps up / down
+RAMP = (0.15, 0.5)               # share of the movement over which the pace creeps up / down
 SETTLE = 0.0015                  # rad, std of the slow drift of the hand while at rest
 RATE = 100.0                     # Baxter's joint recorder (Hz)
 ENCODER_NOISE = 5e-5             # rad, standard deviation of the recorded joint angles

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 9290000000
+    nanoseconds: 9850000000
   files:
   - duration:
-      nanoseconds: 9290000000
-    message_count: 930
+      nanoseconds: 9850000000
+    message_count: 986
     path: demo_002.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000120000000000
-  message_count: 930
+  message_count: 986
   relative_file_paths:
   - demo_002.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000120000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 930
+  - message_count: 986
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 10030000000
+    nanoseconds: 12340000000
   files:
   - duration:
-      nanoseconds: 10030000000
-    message_count: 1004
+      nanoseconds: 12340000000
+    message_count: 1235
     path: demo_004.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000240000000000
-  message_count: 1004
+  message_count: 1235
   relative_file_paths:
   - demo_004.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000240000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1004
+  - message_count: 1235
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

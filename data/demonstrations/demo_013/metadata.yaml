@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 9270000000
+    nanoseconds: 11190000000
   files:
   - duration:
-      nanoseconds: 9270000000
-    message_count: 928
+      nanoseconds: 11190000000
+    message_count: 1120
     path: demo_013.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000780000000000
-  message_count: 928
+  message_count: 1120
   relative_file_paths:
   - demo_013.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000780000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 928
+  - message_count: 1120
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

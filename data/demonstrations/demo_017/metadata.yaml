@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 9470000000
+    nanoseconds: 6210000000
   files:
   - duration:
-      nanoseconds: 9470000000
-    message_count: 948
+      nanoseconds: 6210000000
+    message_count: 622
     path: demo_017.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001020000000000
-  message_count: 948
+  message_count: 622
   relative_file_paths:
   - demo_017.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001020000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 948
+  - message_count: 622
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 9500000000
+    nanoseconds: 7810000000
   files:
   - duration:
-      nanoseconds: 9500000000
-    message_count: 951
+      nanoseconds: 7810000000
+    message_count: 782
     path: demo_018.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001080000000000
-  message_count: 951
+  message_count: 782
   relative_file_paths:
   - demo_018.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001080000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 951
+  - message_count: 782
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 9550000000
+    nanoseconds: 7550000000
   files:
   - duration:
-      nanoseconds: 9550000000
-    message_count: 956
+      nanoseconds: 7550000000
+    message_count: 756
     path: demo_026.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001560000000000
-  message_count: 956
+  message_count: 756
   relative_file_paths:
   - demo_026.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001560000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 956
+  - message_count: 756
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 9860000000
+    nanoseconds: 11330000000
   files:
   - duration:
-      nanoseconds: 9860000000
-    message_count: 987
+      nanoseconds: 11330000000
+    message_count: 1134
     path: demo_027.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001620000000000
-  message_count: 987
+  message_count: 1134
   relative_file_paths:
   - demo_027.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001620000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 987
+  - message_count: 1134
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []
