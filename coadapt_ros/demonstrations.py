@@ -1,8 +1,11 @@
 """Kinesthetic demonstrations: Baxter joint-recorder CSV and rosbag2 JointState recordings.
 
 Loaders pick joints by name (extra columns or joints are ignored), trim the stationary onset
-and offset that every kinesthetic recording has, and return trajectories sampled evenly in
-time, ready for :meth:`coadapt_ros.promp.ProMP.fit`. A writer produces rosbag2 recordings of
+and offset that every kinesthetic recording has (at a fraction of each recording's own peak
+speed, so the cut does not depend on how fast the person moved), and return trajectories
+sampled evenly in time, ready for :meth:`coadapt_ros.promp.ProMP.fit`.
+:func:`learn_imitation` is the one entry point from recordings to a fitted ProMP: it chooses
+the trimming and the ProMP's covariance regularisation by held-out conditioning error. A writer produces rosbag2 recordings of
 ``sensor_msgs/msg/JointState`` (MCAP or sqlite3) with the ``rosbags`` typestore, no rclpy.
 """
 
@@ -26,6 +29,12 @@ BAXTER_RIGHT_JOINTS = tuple(name.replace('left_', 'right_') for name in BAXTER_L
 BAXTER_CSV_COLUMNS = (('time',) + BAXTER_LEFT_JOINTS + ('left_gripper',) +
                       BAXTER_RIGHT_JOINTS + ('right_gripper',))
 _PREFERRED_TOPICS = ('/joint_states', '/robot/joint_states')
+#: Default rest threshold of :func:`trim_rest`, as a fraction of each recording's peak speed.
+REST_SPEED_FRACTION = 0.1
+#: Slower than this (rad/s, joint-space norm, smoothed over 0.1 s) is never movement.
+MIN_MOVING_SPEED = 0.01
+#: Rest-trimming fractions :func:`learn_imitation` chooses from.
+TRIM_FRACTIONS = (0.02, 0.05, 0.1, 0.15, 0.2)
 
 
 def default_demonstrations_dir():
@@ -71,12 +80,8 @@ def _moving_average(values, window):
     return sums / counts
 
 
-def trim_rest(times, positions, speed_threshold=0.02, smoothing=0.1):
-    """Cut the stationary onset and offset of a recording.
-
-    The joint velocity is smoothed with a centred moving average (so encoder noise averages
-    out); the samples from the first to the last one whose smoothed joint-space speed
-    ``|dq/dt|`` exceeds the threshold are kept.
+def smoothed_speed(times, positions, smoothing=0.1):
+    """Joint-space speed of a recording after a centred moving average of its velocity.
 
     Parameters
     ----------
@@ -84,21 +89,15 @@ def trim_rest(times, positions, speed_threshold=0.02, smoothing=0.1):
         Strictly increasing sample times (s).
     positions : array_like, shape (N, d)
         Joint positions (rad).
-    speed_threshold : float
-        Speed (rad/s, Euclidean norm over the joints) above which the arm counts as moving.
     smoothing : float
-        Length (s) of the moving-average window applied to the speed; 0 disables it.
+        Length (s) of the moving-average window applied to the velocity; 0 disables it.
 
     Returns
     -------
-    times : ndarray, shape (M,)
-    positions : ndarray, shape (M, d)
-        The moving part (copies), M >= 2.
+    ndarray, shape (N,)
+        ``|dq/dt|`` (rad/s, Euclidean norm over the joints).
     """
     times, positions = _check_series(times, positions)
-    if not np.isfinite(speed_threshold) or speed_threshold < 0.0:
-        raise ValueError(f'speed_threshold must be a non-negative number, '
-                         f'got {speed_threshold!r}')
     if not np.isfinite(smoothing) or smoothing < 0.0:
         raise ValueError(f'smoothing must be a non-negative number of seconds, '
                          f'got {smoothing!r}')
@@ -107,7 +106,59 @@ def trim_rest(times, positions, speed_threshold=0.02, smoothing=0.1):
     # smooth the velocity vector, not its norm: encoder noise then averages out
     smoothed = np.column_stack([_moving_average(velocity[:, j], window)
                                 for j in range(velocity.shape[1])])
-    moving = np.flatnonzero(np.linalg.norm(smoothed, axis=1) > speed_threshold)
+    return np.linalg.norm(smoothed, axis=1)
+
+
+def trim_rest(times, positions, speed_threshold=None, smoothing=0.1,
+              speed_fraction=REST_SPEED_FRACTION, min_speed=MIN_MOVING_SPEED):
+    """Cut the stationary onset and offset of a recording.
+
+    The joint velocity is smoothed with a centred moving average (so encoder noise averages
+    out); the samples from the first to the last one whose smoothed joint-space speed
+    ``|dq/dt|`` exceeds the threshold are kept. By default the threshold is a fraction of the
+    recording's own peak speed, so where the cut falls along the movement does not depend on
+    how fast the person moved: the same movement recorded twice as slowly is cut at the same
+    points of its path.
+
+    Parameters
+    ----------
+    times : array_like, shape (N,)
+        Strictly increasing sample times (s).
+    positions : array_like, shape (N, d)
+        Joint positions (rad).
+    speed_threshold : float, optional
+        A fixed threshold (rad/s, Euclidean norm over the joints) instead of the fraction.
+    smoothing : float
+        Length (s) of the moving-average window applied to the velocity; 0 disables it.
+    speed_fraction : float in (0, 1)
+        Threshold as a fraction of the peak smoothed speed (when ``speed_threshold`` is
+        ``None``).
+    min_speed : float
+        Floor of the threshold (rad/s): slower is encoder noise or the hand settling, never
+        movement; a recording whose peak is below it never moves.
+
+    Returns
+    -------
+    times : ndarray, shape (M,)
+    positions : ndarray, shape (M, d)
+        The moving part (copies), M >= 2.
+    """
+    times, positions = _check_series(times, positions)
+    if speed_threshold is not None and (not np.isfinite(speed_threshold) or
+                                        speed_threshold < 0.0):
+        raise ValueError(f'speed_threshold must be a non-negative number, '
+                         f'got {speed_threshold!r}')
+    if not np.isfinite(speed_fraction) or not 0.0 < speed_fraction < 1.0:
+        raise ValueError(f'speed_fraction must be in (0, 1), got {speed_fraction!r}')
+    if not np.isfinite(min_speed) or min_speed < 0.0:
+        raise ValueError(f'min_speed must be a non-negative number, got {min_speed!r}')
+    speed = smoothed_speed(times, positions, smoothing)
+    if speed_threshold is None:
+        if speed.max() <= min_speed:
+            raise ValueError(f'the recording never moves faster than {min_speed} rad/s '
+                             '(nothing left after trimming the rest)')
+        speed_threshold = max(speed_fraction * float(speed.max()), min_speed)
+    moving = np.flatnonzero(speed > speed_threshold)
     if moving.size == 0 or moving[-1] == moving[0]:
         raise ValueError(f'the recording never moves faster than {speed_threshold} rad/s '
                          '(nothing left after trimming the rest)')
@@ -406,9 +457,8 @@ def load_recording(path, joint_names=BAXTER_LEFT_JOINTS):
     return load_baxter_csv(path, joint_names)
 
 
-def load_demonstrations(paths=None, joint_names=BAXTER_LEFT_JOINTS, speed_threshold=0.02,
-                        smoothing=0.1):
-    """Load, trim and evenly resample every demonstration found under ``paths``.
+def load_recordings(paths=None, joint_names=BAXTER_LEFT_JOINTS):
+    """Read every recording found under ``paths``, untrimmed.
 
     Parameters
     ----------
@@ -417,13 +467,11 @@ def load_demonstrations(paths=None, joint_names=BAXTER_LEFT_JOINTS, speed_thresh
         recursively). Default :func:`default_demonstrations_dir`.
     joint_names : sequence of str
         Joints to read, in column order.
-    speed_threshold, smoothing : float
-        Passed to :func:`trim_rest`.
 
     Returns
     -------
-    list of ndarray, each shape (T_i, len(joint_names))
-        The moving part of each recording, evenly spaced in time, sorted by path.
+    list of (Path, ndarray (N_i,), ndarray (N_i, len(joint_names)))
+        Each recording's path, times (s) and positions (rad), sorted by path.
     """
     if paths is None:
         paths = [default_demonstrations_dir()]
@@ -432,12 +480,121 @@ def load_demonstrations(paths=None, joint_names=BAXTER_LEFT_JOINTS, speed_thresh
     recordings = [r for p in paths for r in _recordings_under(Path(p))]
     if not recordings:
         raise ValueError(f'no demonstrations (.csv or rosbag2) found in {list(map(str, paths))}')
+    return [(recording,) + tuple(load_recording(recording, joint_names))
+            for recording in recordings]
+
+
+def trim_all(recordings, speed_threshold=None, smoothing=0.1,
+             speed_fraction=REST_SPEED_FRACTION):
+    """Trim the rest of each recording (:func:`trim_rest`) and resample it evenly.
+
+    Parameters
+    ----------
+    recordings : sequence of (path, times, positions)
+        As returned by :func:`load_recordings`.
+    speed_threshold, smoothing, speed_fraction
+        Passed to :func:`trim_rest`.
+
+    Returns
+    -------
+    list of ndarray, each shape (T_i, d)
+    """
     demos = []
-    for recording in recordings:
-        times, positions = load_recording(recording, joint_names)
+    for recording, times, positions in recordings:
         try:
-            times, positions = trim_rest(times, positions, speed_threshold, smoothing)
+            times, positions = trim_rest(times, positions, speed_threshold, smoothing,
+                                         speed_fraction)
         except ValueError as err:
             raise ValueError(f'{recording}: {err}') from None
         demos.append(resample_evenly(times, positions))
     return demos
+
+
+def load_demonstrations(paths=None, joint_names=BAXTER_LEFT_JOINTS, speed_threshold=None,
+                        smoothing=0.1, speed_fraction=REST_SPEED_FRACTION):
+    """Load, trim and evenly resample every demonstration found under ``paths``.
+
+    The rest is cut at a fixed fraction of each recording's peak speed
+    (:data:`REST_SPEED_FRACTION`); :func:`learn_imitation` chooses the fraction from the
+    demonstrations instead.
+
+    Parameters
+    ----------
+    paths : str or Path or sequence of them, optional
+        rosbag2 folders, CSV files, or folders holding any number of either (searched
+        recursively). Default :func:`default_demonstrations_dir`.
+    joint_names : sequence of str
+        Joints to read, in column order.
+    speed_threshold, smoothing, speed_fraction : float
+        Passed to :func:`trim_rest` (a ``speed_threshold`` in rad/s replaces the fraction).
+
+    Returns
+    -------
+    list of ndarray, each shape (T_i, len(joint_names))
+        The moving part of each recording, evenly spaced in time, sorted by path.
+    """
+    return trim_all(load_recordings(paths, joint_names), speed_threshold, smoothing,
+                    speed_fraction)
+
+
+def learn_imitation(paths=None, joint_names=BAXTER_LEFT_JOINTS, n_basis=10, n_steps=200,
+                    speed_fractions=TRIM_FRACTIONS, smoothing=0.1, recordings=None,
+                    **settings):
+    """Learn the imitation from recordings, with every free setting chosen from them.
+
+    The rest trimming (the fraction of each recording's peak speed below which it counts as
+    rest) and the covariance regularisation of the ProMP are chosen together by held-out
+    conditioning error: for every candidate fraction the recordings are trimmed and
+    :meth:`ProMP.fit <coadapt_ros.promp.ProMP.fit>` selects the shrinkage and ridge by
+    leave-one-out (k-fold beyond :data:`~coadapt_ros.promp.MAX_FOLDS` demonstrations); the
+    fraction whose best median held-out joint RMSE is lowest wins (ties: the lighter trim).
+    Each candidate is scored on its own trimmed demonstrations, as a user would score it, so
+    the candidates stop at 20 % of the peak speed, which keeps the slow ramps (a few per cent
+    of the path) rather than cutting into the movement.
+
+    Parameters
+    ----------
+    paths : str or Path or sequence of them, optional
+        As for :func:`load_recordings`.
+    joint_names : sequence of str
+    n_basis, n_steps : int
+        Of the ProMP (the paper: 10 and 200).
+    speed_fractions : sequence of float in (0, 1)
+        Candidate trimming fractions; a single value fixes the trimming.
+    smoothing : float
+        Passed to :func:`trim_rest`.
+    recordings : sequence of (path, times, positions), optional
+        Already read recordings (:func:`load_recordings`) instead of ``paths``.
+    **settings
+        Further :class:`~coadapt_ros.promp.ProMP` settings (e.g. fixed ``shrinkage``).
+
+    Returns
+    -------
+    ProMP
+        Fitted on the demonstrations trimmed with the chosen fraction; its ``selection`` holds
+        the regularisation choice plus ``rest_speed_fraction``, ``cv_error_by_fraction``
+        (median held-out RMSE per candidate, rad) and ``demonstrations``.
+    """
+    from coadapt_ros.promp import ProMP
+
+    fractions = [float(f) for f in np.atleast_1d(speed_fractions)]
+    if not fractions or any(not 0.0 < f < 1.0 for f in fractions):
+        raise ValueError(f'speed_fractions must be numbers in (0, 1), got {speed_fractions!r}')
+    if recordings is None:
+        recordings = load_recordings(paths, joint_names)
+    best, scores = None, {}
+    for fraction in fractions:
+        demos = trim_all(recordings, None, smoothing, fraction)
+        model = ProMP(n_basis=n_basis, n_steps=n_steps, n_joints=len(joint_names),
+                      **settings).fit(demos)
+        score = np.inf if model.selection is None else model.selection['cv_error_median']
+        scores[fraction] = score
+        if best is None or score < best[0]:
+            best = (score, fraction, model)
+    _, fraction, model = best
+    selection = dict(model.selection or {})
+    selection.update(rest_speed_fraction=fraction, demonstrations=len(recordings),
+                     cv_error_by_fraction={str(f): (None if not np.isfinite(v) else float(v))
+                                           for f, v in scores.items()})
+    model.selection = selection
+    return model

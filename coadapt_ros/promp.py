@@ -9,23 +9,30 @@ covariance, cross-joint terms included.
 
 Regularisation of ``Sigma_w``: shrinkage, not an inverse-Wishart prior. With N demonstrations
 the maximum-likelihood covariance of the 70 weights has rank at most N - 1. We shrink its
-off-diagonal part towards the diagonal target (Schaefer and Strimmer 2005, "target D") with a
-data-driven intensity, plus a tiny jitter. Why shrinkage:
+off-diagonal part towards the diagonal target (Schaefer and Strimmer 2005, "target D") and may
+add a small ridge ``rho * mean(diag) * I``, plus a tiny jitter. Why shrinkage:
 
 - it keeps every weight's own variance at its maximum-likelihood value, so the +-2 sigma band
   (which the adaptation stage reads as "freedom to deviate") keeps the spread of the demos;
   an inverse-Wishart prior needs at least 70 prior degrees of freedom for a 70-dimensional
   covariance, which with 20-50 demonstrations would let the prior's scale dominate the band;
-- its intensity is estimated from the data (no scale matrix in rad^2 to guess), and it is
-  small when correlations are strong and well supported, so the cross-joint coupling that makes
-  conditioning on start and goal useful survives;
-- the result is positive definite whenever the intensity or the jitter is positive.
+- the result is positive definite whenever the intensity, the ridge or the jitter is positive.
+
+How much to shrink is chosen by default from the demonstrations at hand, by the error the
+model makes on the task it is used for (``shrinkage='cv'``, ``covariance_ridge='cv'``):
+leave-one-out (or k-fold) inside the training set, each held-out demonstration is predicted
+by the model of the others conditioned on its own start and goal, and the intensity and ridge
+with the lowest median joint RMSE are kept (:func:`select_regularisation`). The Schaefer-Strimmer
+estimate minimises the error of the covariance entries, not of the conditioned mean: on real
+kinesthetic recordings it comes out around 0.15 and weakens the cross-joint and cross-time
+coupling that conditioning relies on. It stays available as ``shrinkage='estimate'``.
 
 Conditioning on a start and a goal uses Cholesky solves of the small (2 d x 2 d) innovation
 covariance, never an explicit inverse; covariances are symmetrised and variances clipped at 0.
 """
 
 import io
+import json
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +41,17 @@ from scipy.linalg import cho_factor, cho_solve, LinAlgError
 from coadapt_ros.fileio import atomic_write_bytes
 
 FORMAT_VERSION = 1
+#: Shrinkage intensities tried by the held-out selection (the Schaefer-Strimmer estimate is
+#: tried as well).
+SHRINKAGE_GRID = (0.0, 1e-3, 3e-3, 0.01, 0.03, 0.1, 0.3, 1.0)
+#: Ridges tried, relative to the mean weight variance (added to the diagonal of ``Sigma_w``).
+RIDGE_GRID = (0.0, 1e-4, 1e-3, 1e-2)
+#: Largest distance (rad) a selected model's conditioned mean may keep from a held-out start or
+#: goal (with the selection's conditioning noise).
+ENDPOINT_TOLERANCE = 1e-3
+#: Largest number of folds: leave-one-out up to this many demonstrations, k-fold beyond.
+MAX_FOLDS = 60
+_MODES = ('cv', 'estimate')
 
 
 def default_centres(n_basis):
@@ -103,7 +121,33 @@ def resample(trajectory, n_steps):
                             for j in range(trajectory.shape[1])])
 
 
-def shrink_covariance(weights, shrinkage=None, jitter=1e-10):
+def shrinkage_estimate(weights):
+    """Schaefer-Strimmer (2005) intensity for shrinking towards the diagonal ("target D").
+
+    Parameters
+    ----------
+    weights : ndarray, shape (N, D)
+        One weight vector per row, N >= 2.
+
+    Returns
+    -------
+    float
+        Intensity in [0, 1]; 1 when the sample correlations are all zero.
+    """
+    n = weights.shape[0]
+    centred = weights - weights.mean(axis=0)
+    sample = centred.T @ centred / n
+    # sum_k (x_ki x_kj - s_ij)^2 without forming the (N, D, D) products
+    squares = centred ** 2
+    scatter_of_entries = squares.T @ squares - n * sample ** 2
+    var_of_entries = np.clip(scatter_of_entries, 0.0, None) / (n * (n - 1))
+    off = ~np.eye(sample.shape[0], dtype=bool)
+    denominator = np.sum(sample[off] ** 2)
+    intensity = 1.0 if denominator <= 0.0 else np.sum(var_of_entries[off]) / denominator
+    return float(np.clip(intensity, 0.0, 1.0))
+
+
+def shrink_covariance(weights, shrinkage=None, jitter=1e-10, ridge=0.0):
     """Maximum-likelihood covariance with its off-diagonal part shrunk towards the diagonal.
 
     Parameters
@@ -111,9 +155,11 @@ def shrink_covariance(weights, shrinkage=None, jitter=1e-10):
     weights : ndarray, shape (N, D)
         One weight vector per row, N >= 2.
     shrinkage : float in [0, 1], optional
-        Shrinkage intensity; ``None`` estimates it (Schaefer and Strimmer 2005, target D).
+        Shrinkage intensity; ``None`` estimates it (:func:`shrinkage_estimate`).
     jitter : float
         Added to the diagonal so the result is positive definite even with zero spread.
+    ridge : float
+        Further added to the diagonal, relative to the mean of the sample variances.
 
     Returns
     -------
@@ -125,20 +171,175 @@ def shrink_covariance(weights, shrinkage=None, jitter=1e-10):
     n = weights.shape[0]
     centred = weights - weights.mean(axis=0)
     sample = centred.T @ centred / n
-    if shrinkage is None:
-        # sum_k (x_ki x_kj - s_ij)^2 without forming the (N, D, D) products
-        squares = centred ** 2
-        scatter_of_entries = squares.T @ squares - n * sample ** 2
-        var_of_entries = np.clip(scatter_of_entries, 0.0, None) / (n * (n - 1))
-        off = ~np.eye(sample.shape[0], dtype=bool)
-        denominator = np.sum(sample[off] ** 2)
-        intensity = 1.0 if denominator <= 0.0 else np.sum(var_of_entries[off]) / denominator
-        intensity = float(np.clip(intensity, 0.0, 1.0))
-    else:
-        intensity = float(shrinkage)
+    intensity = shrinkage_estimate(weights) if shrinkage is None else float(shrinkage)
     cov = (1.0 - intensity) * sample
-    cov[np.diag_indices_from(cov)] = np.diag(sample) + jitter
+    diagonal = np.diag(sample)
+    cov[np.diag_indices_from(cov)] = diagonal + jitter + ridge * float(np.mean(diagonal))
     return 0.5 * (cov + cov.T), intensity
+
+
+def fold_indices(n_demos, folds=None):
+    """Assign demonstrations to cross-validation folds (deterministic, interleaved).
+
+    Parameters
+    ----------
+    n_demos : int
+        Number of demonstrations, >= 3.
+    folds : int, optional
+        Number of folds; default leave-one-out up to :data:`MAX_FOLDS` demonstrations, else
+        :data:`MAX_FOLDS` folds.
+
+    Returns
+    -------
+    ndarray of int, shape (n_demos,)
+        Fold of each demonstration, in ``0 ... k - 1``; every fold leaves >= 2 for training.
+    """
+    if folds is None:
+        folds = min(n_demos, MAX_FOLDS)
+    if int(folds) != folds or not 2 <= folds <= n_demos:
+        raise ValueError(f'folds must be an integer in [2, {n_demos}], got {folds!r}')
+    assignment = np.arange(n_demos) % int(folds)
+    if np.min(np.bincount(assignment, minlength=int(folds))) > n_demos - 2:
+        raise ValueError(f'{folds} folds of {n_demos} demonstrations leave fewer than 2 to '
+                         'train on')
+    return assignment
+
+
+def held_out_errors(weights, rss, observed, basis, shrinkages, ridges, noise=1e-6,
+                    jitter=1e-10, folds=None):
+    """Held-out conditioning error of every (shrinkage, ridge) pair, on the same folds.
+
+    For each fold the weight distribution of the other demonstrations is regularised with each
+    pair, conditioned on every held-out demonstration's own first and last joint state, and
+    its mean compared with that demonstration: the RMSE over all steps and joints, computed
+    exactly from the weights (``|Phi dw|^2`` plus the demonstration's own fit residual).
+
+    Parameters
+    ----------
+    weights : ndarray, shape (N, n_joints * n_basis)
+        Joint-major weights of each demonstration.
+    rss : ndarray, shape (N,)
+        Sum of squared fit residuals of each demonstration (rad^2).
+    observed : ndarray, shape (N, 2, n_joints)
+        First and last joint state of each (resampled) demonstration.
+    basis : ndarray, shape (T, n_basis)
+    shrinkages, ridges : sequence of float
+        Candidate intensities in [0, 1] and relative ridges >= 0.
+    noise : float
+        Conditioning noise variance (rad^2).
+    jitter : float
+        Diagonal jitter of ``Sigma_w``.
+    folds : int, optional
+        See :func:`fold_indices`.
+
+    Returns
+    -------
+    errors : ndarray, shape (len(shrinkages), len(ridges), N)
+        Joint RMSE (rad) of each held-out demonstration.
+    misses : ndarray, shape (len(shrinkages), len(ridges), N)
+        Largest distance (rad, over the joints) of the conditioned mean from the held-out
+        start and goal it was conditioned on.
+    """
+    n_demos, size = weights.shape
+    n_steps, n_basis = basis.shape
+    n_joints = size // n_basis
+    fold = fold_indices(n_demos, folds)
+    k = int(fold.max()) + 1
+    member = np.zeros((k, n_demos))
+    member[fold, np.arange(n_demos)] = 1.0
+    train = 1.0 - member                                         # (k, N)
+    counts = train.sum(axis=1)                                   # (k,)
+    means = train @ weights / counts[:, None]                    # (k, D)
+    # ML covariance of each fold's training set, from one (k, D, D) batch
+    outer = (weights[:, :, None] * weights[:, None, :]).reshape(n_demos, size * size)
+    second = (train @ outer).reshape(k, size, size) / counts[:, None, None]
+    covs = second - means[:, :, None] * means[:, None, :]
+    diagonals = np.einsum('kii->ki', covs)                       # (k, D)
+    # observation rows: every joint at the first and the last step
+    obs = np.zeros((2, n_joints, n_joints, n_basis))
+    joints = np.arange(n_joints)
+    obs[0, joints, joints, :] = basis[0]
+    obs[1, joints, joints, :] = basis[-1]
+    obs = obs.reshape(2 * n_joints, size)                        # (m, D)
+    cov_obs = covs @ obs.T                                       # (k, D, m)
+    obs_cov_obs = obs @ cov_obs                                  # (k, m, m)
+    gram = basis.T @ basis
+    m = obs.shape[0]
+    residual = observed.reshape(n_demos, m) - means[fold] @ obs.T     # (N, m)
+    offset = weights - means[fold]                               # w_i - mu: (N, D)
+    out = np.empty((len(shrinkages), len(ridges), n_demos))
+    misses = np.empty_like(out)
+    for a, shrinkage in enumerate(shrinkages):
+        for b, ridge in enumerate(ridges):
+            added = (shrinkage * diagonals + jitter +
+                     ridge * diagonals.mean(axis=1, keepdims=True))        # (k, D)
+            cross = (1.0 - shrinkage) * cov_obs + added[:, :, None] * obs.T[None]
+            innovation = ((1.0 - shrinkage) * obs_cov_obs +
+                          (obs[None] * added[:, None, :]) @ obs.T + noise * np.eye(m))
+            gain_input = np.linalg.solve(innovation[fold], residual[:, :, None])[:, :, 0]
+            delta = np.einsum('ndm,nm->nd', cross[fold], gain_input) - offset    # (N, D)
+            per_joint = delta.reshape(n_demos, n_joints, n_basis)
+            sq = np.einsum('njb,bc,njc->n', per_joint, gram, per_joint) + rss
+            out[a, b] = np.sqrt(np.clip(sq, 0.0, None) / (n_steps * n_joints))
+            # the mean misses the observation by noise * innovation^-1 * residual
+            misses[a, b] = noise * np.abs(gain_input).max(axis=1)
+    return out, misses
+
+
+def select_regularisation(weights, rss, observed, basis, noise=1e-6, jitter=1e-10,
+                          folds=None, shrinkages=None, ridges=None):
+    """Choose the covariance shrinkage and ridge by held-out conditioning error.
+
+    The candidates are :data:`SHRINKAGE_GRID` with the Schaefer-Strimmer estimate of all the
+    weights added, times :data:`RIDGE_GRID` (or the given sequences). Of the pairs whose
+    conditioned means pass within :data:`ENDPOINT_TOLERANCE` of every held-out start and
+    goal (a covariance too close to the demonstrations' span cannot reach a start outside
+    it), the one with the lowest median held-out joint RMSE (:func:`held_out_errors`) wins,
+    ties going to the stronger regularisation; when none does, the one that misses least.
+
+    Parameters
+    ----------
+    weights, rss, observed, basis, noise, jitter, folds
+        As for :func:`held_out_errors`.
+    shrinkages, ridges : sequence of float, optional
+        Candidates to try instead of the grids (a single value fixes that setting).
+
+    Returns
+    -------
+    dict
+        ``shrinkage``, ``covariance_ridge`` (the chosen values), ``cv_error_median`` and
+        ``cv_error_mean`` (rad, of the chosen pair), ``cv_endpoint_miss`` (rad, its worst
+        distance from a held-out start or goal), ``estimated_shrinkage`` and
+        ``cv_error_estimated`` (median with the estimate and the chosen ridge), ``folds``
+        and ``candidates`` (how many pairs were tried).
+    """
+    estimate = shrinkage_estimate(weights)
+    if shrinkages is None:
+        shrinkages = sorted(set(SHRINKAGE_GRID) | {estimate})
+    shrinkages = [float(v) for v in shrinkages]
+    ridges = [float(v) for v in (RIDGE_GRID if ridges is None else ridges)]
+    estimate_row = shrinkages + [estimate] if estimate not in shrinkages else shrinkages
+    errors, misses = held_out_errors(weights, rss, observed, basis, estimate_row, ridges,
+                                     noise, jitter, folds)
+    medians = np.median(errors, axis=2)
+    worst_miss = misses.max(axis=2)
+    best, best_key = None, None
+    for a, shrinkage in enumerate(shrinkages):
+        for b, ridge in enumerate(ridges):
+            reaches = worst_miss[a, b] <= ENDPOINT_TOLERANCE
+            key = (not reaches, 0.0 if reaches else float(worst_miss[a, b]),
+                   round(float(medians[a, b]), 12), -shrinkage, -ridge)
+            if best_key is None or key < best_key:
+                best, best_key = (a, b), key
+    a, b = best
+    return dict(shrinkage=shrinkages[a], covariance_ridge=ridges[b],
+                cv_error_median=float(medians[a, b]),
+                cv_error_mean=float(errors[a, b].mean()),
+                cv_endpoint_miss=float(worst_miss[a, b]),
+                estimated_shrinkage=estimate,
+                cv_error_estimated=float(medians[estimate_row.index(estimate), b]),
+                folds=int(fold_indices(weights.shape[0], folds).max()) + 1,
+                candidates=len(shrinkages) * len(ridges))
 
 
 def _psd_factor(cov):
@@ -168,18 +369,39 @@ class ProMP:
         Basis centres over the phase; default :func:`default_centres` (one past each end).
     ridge : float
         Ridge (Tikhonov) factor of the per-demonstration weight regression.
-    shrinkage : float in [0, 1], optional
-        Covariance shrinkage intensity; ``None`` estimates it from the demonstrations.
+    shrinkage : {'cv', 'estimate'} or float in [0, 1] or None
+        Covariance shrinkage intensity. ``'cv'`` (default) chooses it by held-out
+        conditioning error on the demonstrations given to :meth:`fit` (see
+        :func:`select_regularisation`); ``'estimate'`` or ``None`` uses the Schaefer-Strimmer
+        estimate; a number fixes it.
+    covariance_ridge : 'cv' or float >= 0
+        Variance added to the diagonal of ``Sigma_w``, relative to the mean weight variance;
+        ``'cv'`` (default) chooses it together with the shrinkage (0 unless the shrinkage is
+        ``'cv'`` too).
+    cv_folds : int, optional
+        Folds of the selection; default leave-one-out (up to :data:`MAX_FOLDS` folds).
+    cv_noise : float
+        Conditioning noise variance (rad^2) used by the selection, as in :meth:`condition`.
     jitter : float
         Variance (rad^2) added to the diagonal of ``Sigma_w`` so it stays positive definite.
     n_joints : int
         Number of joints (7 for Baxter's arm).
     normalize : bool
         Normalise the basis functions to a partition of unity.
+
+    Attributes
+    ----------
+    shrinkage_used, covariance_ridge_used : float
+        The regularisation of the fitted ``Sigma_w``.
+    selection : dict or None
+        What the held-out selection chose and its cross-validated error (see
+        :func:`select_regularisation`), ``None`` when nothing was selected; a caller that
+        selected more (e.g. the rest trimming) may add its own entries.
     """
 
     def __init__(self, n_basis=10, n_steps=200, width=None, centres=None, ridge=1e-6,
-                 shrinkage=None, jitter=1e-10, n_joints=7, normalize=True):
+                 shrinkage='cv', jitter=1e-10, n_joints=7, normalize=True,
+                 covariance_ridge='cv', cv_folds=None, cv_noise=1e-6):
         if int(n_steps) != n_steps or n_steps < 2:
             raise ValueError(f'n_steps must be an integer >= 2, got {n_steps!r}')
         if int(n_joints) != n_joints or n_joints < 1:
@@ -196,15 +418,37 @@ class ProMP:
         for name, value in (('ridge', ridge), ('jitter', jitter)):
             if not np.isfinite(value) or value < 0.0:
                 raise ValueError(f'{name} must be a non-negative number, got {value!r}')
-        if shrinkage is not None and not 0.0 <= shrinkage <= 1.0:
-            raise ValueError(f'shrinkage must be in [0, 1] or None, got {shrinkage!r}')
+        if shrinkage is None:
+            shrinkage = 'estimate'
+        if isinstance(shrinkage, str):
+            if shrinkage not in _MODES:
+                raise ValueError(f"shrinkage must be 'cv', 'estimate', None or a number in "
+                                 f"[0, 1], got {shrinkage!r}")
+        elif not 0.0 <= shrinkage <= 1.0:
+            raise ValueError(f'shrinkage must be in [0, 1], \'cv\' or \'estimate\', '
+                             f'got {shrinkage!r}')
+        if isinstance(covariance_ridge, str):
+            if covariance_ridge != 'cv':
+                raise ValueError(f"covariance_ridge must be 'cv' or a number >= 0, "
+                                 f"got {covariance_ridge!r}")
+        elif not np.isfinite(covariance_ridge) or covariance_ridge < 0.0:
+            raise ValueError(f'covariance_ridge must be a non-negative number or \'cv\', '
+                             f'got {covariance_ridge!r}')
+        if cv_folds is not None and (int(cv_folds) != cv_folds or cv_folds < 2):
+            raise ValueError(f'cv_folds must be an integer >= 2 or None, got {cv_folds!r}')
+        if not np.isfinite(cv_noise) or cv_noise <= 0.0:
+            raise ValueError(f'cv_noise must be a positive variance, got {cv_noise!r}')
         self.n_basis = int(n_basis)
         self.n_steps = int(n_steps)
         self.n_joints = int(n_joints)
         self.centres = centres
         self.width = float(width)
         self.ridge = float(ridge)
-        self.shrinkage = None if shrinkage is None else float(shrinkage)
+        self.shrinkage = shrinkage if isinstance(shrinkage, str) else float(shrinkage)
+        self.covariance_ridge = (covariance_ridge if isinstance(covariance_ridge, str)
+                                 else float(covariance_ridge))
+        self.cv_folds = None if cv_folds is None else int(cv_folds)
+        self.cv_noise = float(cv_noise)
         self.jitter = float(jitter)
         self.normalize = bool(normalize)
         self.phase = np.linspace(0.0, 1.0, self.n_steps)
@@ -215,6 +459,8 @@ class ProMP:
         self.weight_covariance = None   # (n_basis * n_joints, n_basis * n_joints)
         self.noise_variance = None      # (n_joints,) residual variance of the weight fits
         self.shrinkage_used = None
+        self.covariance_ridge_used = None
+        self.selection = None
         self.n_demonstrations = 0
 
     # ------------------------------------------------------------------ properties
@@ -286,17 +532,44 @@ class ProMP:
         Returns
         -------
         ProMP
-            ``self``, fitted.
+            ``self``, fitted; with ``'cv'`` settings and at least 3 demonstrations,
+            :attr:`selection` says what was chosen and its cross-validated error.
         """
         demos = self._check_demos(demos)
-        fits = [self.fit_weights(resample(demo, self.n_steps)) for demo in demos]
+        resampled = [resample(demo, self.n_steps) for demo in demos]
+        fits = [self.fit_weights(demo) for demo in resampled]
         weights = np.array([w for w, _ in fits])
+        residuals = np.array([r for _, r in fits])                   # (N, d) mean squares
+        shrinkage, ridge = self.shrinkage, self.covariance_ridge
+        self.selection = None
+        if 'cv' in (shrinkage, ridge) and len(demos) >= 3:
+            self.selection = select_regularisation(
+                weights, self.n_steps * residuals.sum(axis=1),
+                np.array([demo[[0, -1]] for demo in resampled]), self.basis,
+                noise=self.cv_noise, jitter=self.jitter, folds=self._folds(len(demos)),
+                shrinkages=None if shrinkage == 'cv' else [self._fixed_shrinkage(weights)],
+                ridges=None if ridge == 'cv' else [ridge])
+            shrinkage = self.selection['shrinkage']
+            ridge = self.selection['covariance_ridge']
+        else:  # fixed settings, or too few demonstrations to hold any out
+            shrinkage = self._fixed_shrinkage(weights)
+            ridge = 0.0 if ridge == 'cv' else ridge
         self.mean_weights = weights.mean(axis=0)
         self.weight_covariance, self.shrinkage_used = shrink_covariance(
-            weights, self.shrinkage, self.jitter)
-        self.noise_variance = np.maximum(np.mean([r for _, r in fits], axis=0), 1e-12)
+            weights, shrinkage, self.jitter, ridge)
+        self.covariance_ridge_used = float(ridge)
+        self.noise_variance = np.maximum(residuals.mean(axis=0), 1e-12)
         self.n_demonstrations = len(demos)
         return self
+
+    def _fixed_shrinkage(self, weights):
+        """The intensity when it is not selected: the estimate or the given number."""
+        if isinstance(self.shrinkage, str):
+            return shrinkage_estimate(weights)
+        return self.shrinkage
+
+    def _folds(self, n_demos):
+        return None if self.cv_folds is None else min(self.cv_folds, n_demos)
 
     # ------------------------------------------------------------------ conditioning
     def _joint_vector(self, value, name):
@@ -379,6 +652,8 @@ class ProMP:
         out.weight_covariance = 0.5 * (posterior + posterior.T)
         out.noise_variance = self.noise_variance.copy()
         out.shrinkage_used = self.shrinkage_used
+        out.covariance_ridge_used = self.covariance_ridge_used
+        out.selection = None if self.selection is None else dict(self.selection)
         out.n_demonstrations = self.n_demonstrations
         return out
 
@@ -529,7 +804,14 @@ class ProMP:
             format_version=np.array(FORMAT_VERSION), n_basis=np.array(self.n_basis),
             n_steps=np.array(self.n_steps), n_joints=np.array(self.n_joints),
             centres=self.centres, width=np.array(self.width), ridge=np.array(self.ridge),
-            shrinkage=np.array(np.nan if self.shrinkage is None else self.shrinkage),
+            shrinkage=np.array(np.nan if isinstance(self.shrinkage, str) else self.shrinkage),
+            shrinkage_mode=np.array(self.shrinkage if isinstance(self.shrinkage, str)
+                                    else 'fixed'),
+            covariance_ridge=np.array(np.nan if isinstance(self.covariance_ridge, str)
+                                      else self.covariance_ridge),
+            covariance_ridge_used=np.array(np.nan if self.covariance_ridge_used is None
+                                           else self.covariance_ridge_used),
+            selection=np.array(json.dumps(self.selection)),
             jitter=np.array(self.jitter), normalize=np.array(self.normalize),
             mean_weights=self.mean_weights, weight_covariance=self.weight_covariance,
             noise_variance=self.noise_variance,
@@ -570,10 +852,13 @@ class ProMP:
             raise ValueError(f'{path}: unsupported format version '
                              f'{int(arrays["format_version"])}')
         shrinkage = float(arrays['shrinkage'])
+        mode = str(arrays.get('shrinkage_mode', 'estimate'))    # files before 'cv': estimate
+        ridge = float(arrays.get('covariance_ridge', 0.0))
         out = cls(n_basis=int(arrays['n_basis']), n_steps=int(arrays['n_steps']),
                   width=float(arrays['width']), centres=arrays['centres'],
                   ridge=float(arrays['ridge']),
-                  shrinkage=None if np.isnan(shrinkage) else shrinkage,
+                  shrinkage=mode if np.isnan(shrinkage) else shrinkage,
+                  covariance_ridge='cv' if np.isnan(ridge) else ridge,
                   jitter=float(arrays['jitter']), n_joints=int(arrays['n_joints']),
                   normalize=bool(arrays['normalize']))
         size = out.n_basis * out.n_joints
@@ -589,5 +874,14 @@ class ProMP:
         out.mean_weights, out.weight_covariance, out.noise_variance = mean_w, cov_w, noise
         used = float(arrays.get('shrinkage_used', np.nan))
         out.shrinkage_used = None if np.isnan(used) else used
+        used = float(arrays.get('covariance_ridge_used', np.nan))
+        out.covariance_ridge_used = None if np.isnan(used) else used
+        try:
+            selection = json.loads(str(arrays.get('selection', 'null')))
+        except ValueError:
+            raise ValueError(f'{path}: the selection field is not JSON') from None
+        if selection is not None and not isinstance(selection, dict):
+            raise ValueError(f'{path}: the selection field is not a JSON object')
+        out.selection = selection
         out.n_demonstrations = int(arrays.get('n_demonstrations', 0))
         return out

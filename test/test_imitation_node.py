@@ -232,6 +232,8 @@ def test_entry_point_answers_a_request_and_stops_on_sigint(ros, demos):
                      params={'demonstrations': [str(demos)]}) as proc:
         client = Client(ros)
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
+        # the ready status reports the settings chosen from the demonstrations
+        assert 'rest_speed_fraction' in proc.log() and 'cv_error_median' in proc.log()
         _, start, goal = scenario()
         assert client.send(request(start, goal), timeout=10.0)['status'] == 'ok'
         assert ros.spin_until(lambda: len(client.trajectory) and len(client.std), 5.0)

@@ -12,7 +12,10 @@ Topics (relative names)
 - out ``imitation/std`` (JointTrajectory, latched): same names, times and header stamp; the
   per-joint standard deviation sigma_j(t) in ``positions``.
 - out ``imitation/status`` (std_msgs/String JSON): ``ready`` or ``error`` after learning,
-  then ``ok``, ``rejected`` or ``error`` (no model) for each request, with a reason.
+  then ``ok``, ``rejected`` or ``error`` (no model) for each request, with a reason. ``ready``
+  carries ``settings``: the rest trimming and covariance regularisation chosen from the
+  demonstrations and their cross-validated error (``ProMP.selection``, see
+  :func:`coadapt_ros.demonstrations.learn_imitation`).
 
 If the demonstrations cannot be loaded the node keeps running, says why on the status topic
 and answers every request with that error.
@@ -26,11 +29,10 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from coadapt_ros.demonstrations import default_demonstrations_dir, load_demonstrations
+from coadapt_ros.demonstrations import default_demonstrations_dir, learn_imitation
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.nodes.contract_node import ContractNode
-from coadapt_ros.promp import ProMP
 from coadapt_ros.scene import Table
 
 SHIPPED = 'shipped'
@@ -138,13 +140,14 @@ class ImitationNode(ContractNode):
         """Fit the ProMP; on failure keep running and refuse requests with the reason."""
         try:
             paths = expand_sources(self._sources)
-            demos = load_demonstrations(paths)
-            model = ProMP(n_basis=self._n_basis, n_steps=self._n_steps).fit(demos)
+            # trimming and covariance regularisation chosen by held-out conditioning error
+            model = learn_imitation(paths, n_basis=self._n_basis, n_steps=self._n_steps)
         except (ValueError, OSError) as error:
             reason = f'cannot learn from the demonstrations: {error}'
             self._report('error', reason)
             return None, reason
-        self._report('ready', None, demonstrations=len(demos), sources=paths)
+        self._report('ready', None, demonstrations=model.n_demonstrations, sources=paths,
+                     settings=model.selection)
         return model, None
 
     # ------------------------------------------------------------------ callbacks
