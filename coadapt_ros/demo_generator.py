@@ -45,7 +45,7 @@ MOVING = (4.0, 9.5)              # of which the arm moves (s)
 REST = 0.4                       # at least this long at rest at each end (s)
 REST_END_MAX = 3.0               # at most this long at rest at each end (s)
 RAMP = (0.15, 0.5)               # share of the movement over which the pace creeps up / down
-SETTLE = 0.0015                  # rad, std of the slow drift of the hand while at rest
+SETTLE = 0.001                   # rad/s: std of the drift of the hand at rest, per second
 RATE = 100.0                     # Baxter's joint recorder (Hz)
 ENCODER_NOISE = 5e-5             # rad, standard deviation of the recorded joint angles
 LIMIT_MARGIN = 0.05              # rad kept from every position limit
@@ -90,7 +90,7 @@ def _draw_parameters(rng):
         pace_phase=rng.uniform(0.0, 2.0 * np.pi, size=3),
         hesitations=[(rng.uniform(0.25, 0.75), rng.uniform(0.5, 0.95),
                       rng.uniform(0.02, 0.05)) for _ in range(n_hesitations)],
-        settle=rng.normal(0.0, SETTLE, size=(2, 7)),
+        settle=rng.normal(0.0, SETTLE, size=(2, 7)) * np.array([[rest_start], [rest_end]]),
         rest_start=rest_start, rest_end=rest_end, moving=moving,
         posture=SEED_POSTURE + rng.normal(0.0, [0.1, 0.05, 0.2, 0.05, 0.2, 0.05, 0.1]))
 
@@ -283,6 +283,13 @@ def generate_demonstrations(count, seed=0, kin=None, rate=RATE):
     return [generate_demonstration(kin, rng, rate) for _ in range(int(count))]
 
 
+def _endpoint_poses(kin, positions):
+    """Tool poses (N, 7): position and quaternion (x, y, z, w), as Baxter's recorder writes."""
+    from scipy.spatial.transform import Rotation
+    poses = kin.pose(positions)
+    return np.hstack([poses[:, :3, 3], Rotation.from_matrix(poses[:, :3, :3]).as_quat()])
+
+
 def write_demonstrations(demos, output, storage='mcap', csv=False, joint_names=None,
                          start_time=1.7e9):
     """Write demonstrations as ``demo_NNN`` rosbag2 folders (and CSVs) under ``output``.
@@ -294,7 +301,8 @@ def write_demonstrations(demos, output, storage='mcap', csv=False, joint_names=N
         Folder to fill (created if missing); existing ``demo_NNN`` entries are refused.
     storage : {'mcap', 'sqlite3'}
     csv : bool
-        Also write ``demo_NNN.csv`` in the Baxter joint-recorder layout.
+        Also write ``demo_NNN.csv`` in the Baxter joint-recorder layout, with the endpoint pose
+        columns of the left tool (from the kinematics).
     joint_names : sequence of str, optional
         Default Baxter's left arm joints.
     start_time : float
@@ -310,12 +318,17 @@ def write_demonstrations(demos, output, storage='mcap', csv=False, joint_names=N
     output = Path(output)
     output.mkdir(parents=True, exist_ok=True)
     written = []
+    kin = None
+    if csv:
+        from coadapt_ros.kinematics import ArmKinematics
+        kin = ArmKinematics.baxter_left()
     for i, (times, positions) in enumerate(demos):
         bag = output / f'demo_{i:03d}'
         write_joint_state_bag(bag, times, positions, names, storage=storage,
                               start_time=start_time + 60.0 * i)
         if csv:
-            write_baxter_csv(output / f'demo_{i:03d}.csv', times, positions, names)
+            write_baxter_csv(output / f'demo_{i:03d}.csv', times, positions, names,
+                             endpoint=_endpoint_poses(kin, positions))
         written.append(bag)
     return written
 

@@ -28,6 +28,9 @@ BAXTER_RIGHT_JOINTS = tuple(name.replace('left_', 'right_') for name in BAXTER_L
 #: right arm and gripper.
 BAXTER_CSV_COLUMNS = (('time',) + BAXTER_LEFT_JOINTS + ('left_gripper',) +
                       BAXTER_RIGHT_JOINTS + ('right_gripper',))
+#: Endpoint pose columns some recorders put after ``time``: position (m) and quaternion.
+BAXTER_ENDPOINT_COLUMNS = ('left_pos_x', 'left_pos_y', 'left_pos_z', 'left_ori_x', 'left_ori_y',
+                           'left_ori_z', 'left_ori_w')
 _PREFERRED_TOPICS = ('/joint_states', '/robot/joint_states')
 #: Default rest threshold of :func:`trim_rest`, as a fraction of each recording's peak speed.
 REST_SPEED_FRACTION = 0.1
@@ -234,7 +237,8 @@ def load_baxter_csv(path, joint_names=BAXTER_LEFT_JOINTS):
     return times - times[0], positions
 
 
-def write_baxter_csv(path, times, positions, joint_names=BAXTER_LEFT_JOINTS, fill=None):
+def write_baxter_csv(path, times, positions, joint_names=BAXTER_LEFT_JOINTS, fill=None,
+                     endpoint=None):
     """Write a recording in the Baxter joint-recorder CSV layout (atomically).
 
     Parameters
@@ -247,6 +251,9 @@ def write_baxter_csv(path, times, positions, joint_names=BAXTER_LEFT_JOINTS, fil
         Names of the columns of ``positions``; all must be in :data:`BAXTER_CSV_COLUMNS`.
     fill : dict, optional
         Constant values for the other columns (default 0, grippers 100 = open).
+    endpoint : array_like, shape (N, 7), optional
+        The left tool pose per sample (x, y, z in m, then the quaternion x, y, z, w); written
+        as the :data:`BAXTER_ENDPOINT_COLUMNS` right after ``time``, as some recorders do.
     """
     names = _check_names(joint_names)
     times, positions = _check_series(times, positions)
@@ -258,16 +265,25 @@ def write_baxter_csv(path, times, positions, joint_names=BAXTER_LEFT_JOINTS, fil
         raise ValueError(f'not Baxter recorder columns: {unknown}')
     constants = {'left_gripper': 100.0, 'right_gripper': 100.0}
     constants.update(fill or {})
-    table = np.empty((times.shape[0], len(BAXTER_CSV_COLUMNS)))
-    for c, column in enumerate(BAXTER_CSV_COLUMNS):
+    columns = BAXTER_CSV_COLUMNS
+    if endpoint is not None:
+        endpoint = np.array(endpoint, dtype=float)
+        if endpoint.shape != (times.shape[0], 7) or not np.all(np.isfinite(endpoint)):
+            raise ValueError(f'endpoint must be finite with shape ({times.shape[0]}, 7), '
+                             f'got {endpoint.shape}')
+        columns = columns[:1] + BAXTER_ENDPOINT_COLUMNS + columns[1:]
+    table = np.empty((times.shape[0], len(columns)))
+    for c, column in enumerate(columns):
         table[:, c] = constants.get(column, 0.0)
     table[:, 0] = times - times[0]
+    if endpoint is not None:
+        table[:, 1:8] = endpoint
     for j, name in enumerate(names):
-        table[:, BAXTER_CSV_COLUMNS.index(name)] = positions[:, j]
+        table[:, columns.index(name)] = positions[:, j]
     path = Path(path)
     buffer = io.StringIO(newline='')
     writer = csv.writer(buffer)
-    writer.writerow(BAXTER_CSV_COLUMNS)
+    writer.writerow(columns)
     for row in table:
         writer.writerow([f'{v:.6f}' for v in row])
     atomic_write_text(path, buffer.getvalue())

@@ -262,7 +262,7 @@ def test_load_demonstrations_from_mixed_folders(tmp_path):
     assert len(demos) == 3
     for demo in demos:
         assert demo.shape[1] == 7
-        assert 250 < demo.shape[0] < 300  # trimmed to a little less than the 3 s moving
+        assert 230 < demo.shape[0] < 300  # the 3 s moving, less its slowest 10 % of speed
     # sorted by path: mcap_bag, nested/c.csv, sqlite3_bag
     starts = [s[int(0.6 * RATE)] for s in (sources[0], sources[2], sources[1])]
     for demo, start in zip(demos, starts):
@@ -300,7 +300,7 @@ def test_shipped_demonstrations_load():
     demos = load_demonstrations()
     assert len(demos) == len(bags)
     for demo in demos:
-        assert demo.ndim == 2 and demo.shape[1] == 7 and demo.shape[0] > 300
+        assert demo.ndim == 2 and demo.shape[1] == 7 and demo.shape[0] > 200  # > 2 s moving
     # recorded joint names are exactly the left arm's
     from rosbags.highlevel import AnyReader
     with AnyReader([bags[0]], default_typestore=TS) as reader:
