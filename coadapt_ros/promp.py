@@ -199,7 +199,7 @@ def fold_indices(n_demos, folds=None):
     if int(folds) != folds or not 2 <= folds <= n_demos:
         raise ValueError(f'folds must be an integer in [2, {n_demos}], got {folds!r}')
     assignment = np.arange(n_demos) % int(folds)
-    if np.min(np.bincount(assignment, minlength=int(folds))) > n_demos - 2:
+    if np.max(np.bincount(assignment, minlength=int(folds))) > n_demos - 2:
         raise ValueError(f'{folds} folds of {n_demos} demonstrations leave fewer than 2 to '
                          'train on')
     return assignment

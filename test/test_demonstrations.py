@@ -8,8 +8,11 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import get_typestore, Stores
 
 from coadapt_ros.demonstrations import BAXTER_CSV_COLUMNS, BAXTER_LEFT_JOINTS, \
-    default_demonstrations_dir, load_baxter_csv, load_demonstrations, load_joint_state_bag, \
-    resample_evenly, trim_rest, write_baxter_csv, write_joint_state_bag
+    default_demonstrations_dir, learn_imitation, load_baxter_csv, load_demonstrations, \
+    load_joint_state_bag, load_recordings, resample_evenly, TRIM_FRACTIONS, trim_all, \
+    trim_rest, write_baxter_csv, write_joint_state_bag
+
+from coadapt_ros.promp import resample  # noqa: E402
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 RATE = 100.0
@@ -307,3 +310,77 @@ def test_shipped_demonstrations_load():
         conn, _, raw = next(iter(reader.messages()))
         assert conn.topic == '/joint_states'
         assert tuple(reader.deserialize(raw, conn.msgtype).name) == BAXTER_LEFT_JOINTS
+
+
+# ---------------------------------------------------------------------- trimming and learning
+def ramped_recording(duration, rest=1.5, seed=0):
+    """A movement whose pace creeps up and down slowly, ``duration`` s long, rest both ends."""
+    rng = np.random.default_rng(seed)
+    times = np.arange(int((2 * rest + duration) * RATE)) / RATE
+    u = np.clip((times - rest) / duration, 0.0, 1.0)
+    progress = u ** 4 * (35 - 84 * u + 70 * u ** 2 - 20 * u ** 3)    # flat 3rd-order ends
+    start, goal = rng.uniform(-1, 1, 7), rng.uniform(-1, 1, 7)
+    positions = start + np.outer(progress, goal - start)
+    return times, positions + rng.normal(0.0, 5e-5, positions.shape)
+
+
+def test_trimming_does_not_depend_on_the_recordings_speed():
+    """The same movement recorded at half the speed is cut at the same points of its path."""
+    fast_t, fast_q = ramped_recording(3.0)
+    slow_t, slow_q = ramped_recording(6.0)
+    np.testing.assert_allclose(fast_q[0], slow_q[0])          # same path, another pace
+    _, fast = trim_rest(fast_t, fast_q)
+    _, slow = trim_rest(slow_t, slow_q)
+    span = np.abs(fast_q[-1] - fast_q[0]).max()
+    for end in (0, -1):
+        assert np.abs(fast[end] - slow[end]).max() < 0.003 * span
+    # a fixed threshold in rad/s cuts the slow one at another point of its path
+    _, fast_abs = trim_rest(fast_t, fast_q, speed_threshold=0.3)
+    _, slow_abs = trim_rest(slow_t, slow_q, speed_threshold=0.3)
+    assert np.abs(fast_abs[0] - slow_abs[0]).max() > 0.015 * span
+    # a heavier trim cuts more, and still only the slow ends
+    _, heavy = trim_rest(fast_t, fast_q, speed_fraction=0.3)
+    assert len(heavy) < len(fast) and len(heavy) > 0.5 * 3.0 * RATE
+
+
+@pytest.mark.parametrize('kwargs, message', [
+    (dict(speed_fraction=0.0), 'speed_fraction'),
+    (dict(speed_fraction=1.0), 'speed_fraction'),
+    (dict(min_speed=-1.0), 'min_speed'),
+    (dict(speed_threshold=-0.1), 'speed_threshold'),
+    (dict(smoothing=-1.0), 'smoothing'),
+])
+def test_trim_rest_rejects_bad_settings(kwargs, message):
+    times, positions, _, _ = recording()
+    with pytest.raises(ValueError, match=message):
+        trim_rest(times, positions, **kwargs)
+
+
+def test_learn_imitation_chooses_trimming_and_regularisation(tmp_path, kin):
+    from coadapt_ros.demo_generator import generate_demonstrations, write_demonstrations
+    write_demonstrations(generate_demonstrations(8, seed=21, kin=kin), tmp_path / 'set',
+                         csv=True)
+    recordings = [r for r in load_recordings(tmp_path / 'set') if r[0].suffix == '.csv']
+    assert len(recordings) == 8
+    model = learn_imitation(recordings=recordings)
+    sel = model.selection
+    assert sel['rest_speed_fraction'] in TRIM_FRACTIONS and sel['demonstrations'] == 8
+    scores = sel['cv_error_by_fraction']
+    assert sorted(map(float, scores)) == sorted(TRIM_FRACTIONS)
+    assert sel['cv_error_median'] == pytest.approx(min(scores.values()))
+    assert scores[str(sel['rest_speed_fraction'])] == pytest.approx(sel['cv_error_median'])
+    # the model is the ProMP of the demonstrations trimmed with the chosen fraction
+    demos = trim_all(recordings, speed_fraction=sel['rest_speed_fraction'])
+    np.testing.assert_allclose(model.mean_weights,
+                               np.mean([model.fit_weights(resample(d, 200))[0]
+                                        for d in demos], axis=0))
+    assert model.n_demonstrations == 8 and model.n_basis == 10 and model.n_steps == 200
+    fixed = learn_imitation(recordings=recordings, speed_fractions=0.05, shrinkage=0.0)
+    assert fixed.selection['rest_speed_fraction'] == 0.05 and fixed.shrinkage_used == 0.0
+    # from paths, as imitation_node calls it
+    from_paths = learn_imitation(tmp_path / 'set', speed_fractions=0.05, shrinkage=0.0)
+    assert from_paths.n_demonstrations == 16                  # the bags and the CSVs
+    with pytest.raises(ValueError, match='speed_fractions'):
+        learn_imitation(recordings=recordings, speed_fractions=[0.0])
+    with pytest.raises(ValueError, match='not found'):
+        learn_imitation(tmp_path / 'missing')

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
-from coadapt_ros.promp import default_centres, gaussian_basis, ProMP, resample, \
-    shrink_covariance
+from coadapt_ros.promp import default_centres, ENDPOINT_TOLERANCE, fold_indices, \
+    gaussian_basis, held_out_errors, ProMP, resample, shrink_covariance, shrinkage_estimate
 
 D = 7
 
@@ -276,8 +276,133 @@ def test_methods_before_fit_raise():
     (dict(centres=[0.0, 1.0]), 'centres'),
     (dict(ridge=-1.0), 'ridge'),
     (dict(shrinkage=1.5), 'shrinkage'),
+    (dict(shrinkage='auto'), 'shrinkage'),
+    (dict(covariance_ridge=-1e-3), 'covariance_ridge'),
+    (dict(covariance_ridge='estimate'), 'covariance_ridge'),
+    (dict(cv_folds=1), 'cv_folds'),
+    (dict(cv_noise=0.0), 'cv_noise'),
     (dict(n_basis=2), 'n_basis'),
 ])
 def test_constructor_rejects_bad_settings(kwargs, message):
     with pytest.raises(ValueError, match=message):
         ProMP(**kwargs)
+
+
+# ---------------------------------------------------------------------- held-out selection
+def brute_force_loo(demos, **settings):
+    """Per-demo joint RMSE of ProMP(**settings) fitted on the others, conditioned on its ends."""
+    errors = []
+    for i in range(len(demos)):
+        model = ProMP(**settings).fit(demos[:i] + demos[i + 1:])
+        truth = resample(demos[i], model.n_steps)
+        predicted = model.condition(truth[0], truth[-1]).mean()
+        errors.append(np.sqrt(np.mean((predicted - truth) ** 2)))
+    return np.array(errors)
+
+
+def weights_of(demos, promp):
+    resampled = [resample(d, promp.n_steps) for d in demos]
+    fits = [promp.fit_weights(r) for r in resampled]
+    return (np.array([w for w, _ in fits]),
+            promp.n_steps * np.array([r.sum() for _, r in fits]),
+            np.array([r[[0, -1]] for r in resampled]))
+
+
+@pytest.mark.parametrize('folds', [None, 3])
+def test_held_out_errors_equal_refitting_and_conditioning(folds):
+    demos = smooth_demos(count=7, seed=5)
+    promp = ProMP()
+    weights, rss, observed = weights_of(demos, promp)
+    errors, misses = held_out_errors(weights, rss, observed, promp.basis, [0.0, 0.2, 1.0],
+                                     [0.0, 1e-2], folds=folds)
+    assert errors.shape == misses.shape == (3, 2, 7)
+    if folds is None:
+        for a, shrinkage in enumerate([0.0, 0.2, 1.0]):
+            for b, ridge in enumerate([0.0, 1e-2]):
+                expected = brute_force_loo(demos, shrinkage=shrinkage, covariance_ridge=ridge)
+                np.testing.assert_allclose(errors[a, b], expected, rtol=1e-4, atol=1e-6)
+    else:  # 3 folds: each demo predicted by the model of the other folds
+        fold = fold_indices(7, 3)
+        i = 4
+        train = [d for j, d in enumerate(demos) if fold[j] != fold[i]]
+        model = ProMP(shrinkage=0.2, covariance_ridge=1e-2).fit(train)
+        truth = resample(demos[i], 200)
+        predicted = model.condition(truth[0], truth[-1]).mean()
+        assert errors[1, 1, i] == pytest.approx(np.sqrt(np.mean((predicted - truth) ** 2)),
+                                                rel=1e-4)
+    assert np.all(misses >= 0.0) and np.all(np.isfinite(misses))
+
+
+def coupled_demos(count=30, seed=6):
+    """Demos whose middle is tightly coupled to their ends (a few shared modes, little else)."""
+    mean_w, cov_w = correlated_weight_distribution(seed=seed)
+    basis = ProMP().basis
+    weights = np.random.default_rng(seed).multivariate_normal(mean_w, cov_w, size=count)
+    rng = np.random.default_rng(seed + 1)
+    return [d + rng.normal(0.0, 0.003, d.shape) for d in demos_from_weights(weights, basis)]
+
+
+def test_default_fit_selects_a_setting_better_than_bad_fixed_ones():
+    demos = coupled_demos()
+    model = ProMP().fit(demos)
+    sel = model.selection
+    assert sel['folds'] == 30 and sel['candidates'] >= 30
+    assert model.shrinkage_used == sel['shrinkage'] and sel['shrinkage'] < 0.1
+    assert model.covariance_ridge_used == sel['covariance_ridge']
+    chosen = brute_force_loo(demos, shrinkage=sel['shrinkage'],
+                             covariance_ridge=sel['covariance_ridge'])
+    assert np.median(chosen) == pytest.approx(sel['cv_error_median'], rel=1e-4)
+    diagonal = brute_force_loo(demos, shrinkage=1.0, covariance_ridge=0.0)
+    estimated = brute_force_loo(demos, shrinkage='estimate', covariance_ridge=0.0)
+    assert np.median(chosen) < 0.8 * np.median(diagonal)
+    assert np.median(chosen) <= np.median(estimated)
+    assert sel['cv_error_estimated'] >= sel['cv_error_median']
+    assert sel['estimated_shrinkage'] == pytest.approx(
+        shrinkage_estimate(weights_of(demos, model)[0]))
+    # the covariance is exactly the chosen regularisation of all the demonstrations
+    fixed = ProMP(shrinkage=sel['shrinkage'], covariance_ridge=sel['covariance_ridge'])
+    np.testing.assert_allclose(fixed.fit(demos).weight_covariance, model.weight_covariance)
+    assert fixed.selection is None
+
+
+def test_selected_model_reaches_starts_outside_the_demonstrations_span():
+    demos = smooth_demos(count=5, seed=2)     # 5 demos: a rank-4 sample covariance
+    model = ProMP().fit(demos)
+    assert model.selection['cv_endpoint_miss'] <= ENDPOINT_TOLERANCE
+    rng = np.random.default_rng(9)
+    for _ in range(5):
+        start = rng.normal(0.0, 0.3, D)
+        goal = start + 1.0 + rng.normal(0.0, 0.3, D)
+        mean = model.condition(start, goal).mean()
+        np.testing.assert_allclose(mean[[0, -1]], [start, goal], atol=3e-3)
+
+
+def test_selection_with_k_folds_fixed_parts_and_too_few_demos():
+    demos = smooth_demos(count=12)
+    model = ProMP(cv_folds=4).fit(demos)
+    assert model.selection['folds'] == 4
+    only_ridge = ProMP(shrinkage=0.0).fit(demos)
+    assert only_ridge.selection['shrinkage'] == 0.0 and only_ridge.shrinkage_used == 0.0
+    assert only_ridge.selection['candidates'] == 4
+    two = ProMP().fit(smooth_demos(count=2))   # nothing to hold out: the estimate, no ridge
+    assert two.selection is None and two.covariance_ridge_used == 0.0
+    assert 0.0 <= two.shrinkage_used <= 1.0
+    with pytest.raises(ValueError, match='folds'):
+        fold_indices(5, 6)
+    with pytest.raises(ValueError, match='fewer than 2'):
+        fold_indices(3, 2)
+
+
+def test_selection_survives_conditioning_save_and_load(tmp_path):
+    model = ProMP().fit(smooth_demos(count=8))
+    cond = model.condition(np.zeros(D), np.ones(D))
+    assert cond.selection == model.selection and cond.selection is not model.selection
+    cond.save(tmp_path / 'm.npz')
+    loaded = ProMP.load(tmp_path / 'm.npz')
+    assert loaded.selection == model.selection
+    assert loaded.shrinkage == 'cv' and loaded.covariance_ridge == 'cv'
+    assert loaded.covariance_ridge_used == model.covariance_ridge_used
+    fixed = ProMP(shrinkage=0.3, covariance_ridge=1e-3).fit(smooth_demos(count=4))
+    fixed.save(tmp_path / 'f.npz')
+    again = ProMP.load(tmp_path / 'f.npz')
+    assert again.shrinkage == 0.3 and again.covariance_ridge == 1e-3 and again.selection is None
