@@ -98,7 +98,8 @@ def table_row(label, settings, rows, line_wins=True):
 
 def line_row(rows):
     return (f'| straight joint-space line | - | {rows[:, 1].mean():.4f} | '
-            f'{np.median(rows[:, 1]):.4f} | {rows[:, 1].max():.4f} | {rows[:, 3].mean():.1f} | - |')
+            f'{np.median(rows[:, 1]):.4f} | {rows[:, 1].max():.4f} | '
+            f'{rows[:, 3].mean():.1f} | - |')
 
 
 HEADER = ('| model | settings (most folds; range) | joint RMSE mean (rad) | median | worst '

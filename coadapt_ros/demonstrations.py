@@ -5,8 +5,9 @@ and offset that every kinesthetic recording has (at a fraction of each recording
 speed, so the cut does not depend on how fast the person moved), and return trajectories
 sampled evenly in time, ready for :meth:`coadapt_ros.promp.ProMP.fit`.
 :func:`learn_imitation` is the one entry point from recordings to a fitted ProMP: it chooses
-the trimming and the ProMP's covariance regularisation by held-out conditioning error. A writer produces rosbag2 recordings of
-``sensor_msgs/msg/JointState`` (MCAP or sqlite3) with the ``rosbags`` typestore, no rclpy.
+the trimming and the ProMP's covariance regularisation by held-out conditioning error. A
+writer produces rosbag2 recordings of ``sensor_msgs/msg/JointState`` (MCAP or sqlite3) with
+the ``rosbags`` typestore, no rclpy.
 """
 
 import csv

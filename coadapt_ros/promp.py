@@ -563,7 +563,7 @@ class ProMP:
         return self
 
     def _fixed_shrinkage(self, weights):
-        """The intensity when it is not selected: the estimate or the given number."""
+        """Return the intensity when it is not selected: the estimate or the given number."""
         if isinstance(self.shrinkage, str):
             return shrinkage_estimate(weights)
         return self.shrinkage

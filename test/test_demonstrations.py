@@ -314,7 +314,7 @@ def test_shipped_demonstrations_load():
 
 # ---------------------------------------------------------------------- trimming and learning
 def ramped_recording(duration, rest=1.5, seed=0):
-    """A movement whose pace creeps up and down slowly, ``duration`` s long, rest both ends."""
+    """Return a movement whose pace creeps up and down slowly, ``duration`` s, rest both ends."""
     rng = np.random.default_rng(seed)
     times = np.arange(int((2 * rest + duration) * RATE)) / RATE
     u = np.clip((times - rest) / duration, 0.0, 1.0)
@@ -350,7 +350,7 @@ def test_trimming_does_not_depend_on_the_recordings_speed():
     (dict(speed_threshold=-0.1), 'speed_threshold'),
     (dict(smoothing=-1.0), 'smoothing'),
 ])
-def test_trim_rest_rejects_bad_settings(kwargs, message):
+def test_trim_rest_rejects_bad_fractions(kwargs, message):
     times, positions, _, _ = recording()
     with pytest.raises(ValueError, match=message):
         trim_rest(times, positions, **kwargs)
