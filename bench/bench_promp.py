@@ -24,7 +24,8 @@ import time
 
 import numpy as np
 
-from coadapt_ros.demonstrations import learn_imitation, load_recordings, trim_all
+from coadapt_ros.demonstrations import learn_imitation, load_recordings, REST_SPEED_FRACTION, \
+    trim_all
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.promp import ProMP, resample
 
@@ -146,7 +147,8 @@ def pipeline_table(recordings, kin):
     print(table_row('learn_imitation (all selected by inner LOO)', settings, rows))
     print(line_row(rows))
     rows, _ = pipeline_leave_one_out(recordings, kin, trim={})
-    print(table_row('load_demonstrations default + ProMP()', 'trim 0.1 of peak speed', rows))
+    print(table_row('load_demonstrations default + ProMP()',
+                    f'trim {REST_SPEED_FRACTION} of peak speed', rows))
     print(line_row(rows))
     naive = {'speed_threshold': NAIVE_THRESHOLD}
     rows, chosen = pipeline_leave_one_out(recordings, kin, trim=naive, shrinkage='estimate',

@@ -7,12 +7,13 @@ person's rather than a planner's:
 
 - long and variable rests at both ends (0.4-3 s), during which the hand settles slightly
   (a few mrad of slow drift, plus encoder noise) instead of standing perfectly still;
-- slow ramps in and out of the rest: the speed creeps up over 15-50 % of the movement and
-  creeps back down, so where a speed threshold cuts the rest shifts the phase of the demo;
+- slow ramps in and out of the rest: the arm first creeps (at 4-20 % of the full pace, for
+  up to a quarter of the movement), then speeds up, and creeps again before it stops, so where
+  a speed threshold cuts the rest shifts the phase of the whole demo;
 - uneven speed (a slow random modulation of the pace) and 0-2 hesitations mid-way, where the
   person nearly stops and goes on;
 - variation across demos of the end points, the lift height and where it peaks, a sideways bow,
-  a slow wobble of the hand, the lift-off/set-down timing, the wrist roll and the arm posture
+  a slow wobble of the hand, the wrist roll and the arm posture
   (elbow and wrist) that the inverse kinematics starts from.
 
 The tool path is turned into joints by sequential inverse kinematics on
@@ -44,7 +45,10 @@ DURATION = (5.8, 13.2)           # whole recording (s), as in real table-top tra
 MOVING = (4.0, 9.5)              # of which the arm moves (s)
 REST = 0.4                       # at least this long at rest at each end (s)
 REST_END_MAX = 3.0               # at most this long at rest at each end (s)
-RAMP = (0.15, 0.5)               # share of the movement over which the pace creeps up / down
+CREEP = (0.04, 0.2)              # pace of the creep in and out of rest, share of the full pace
+CREEP_SHARE = (0.0, 0.25)        # share of the movement spent creeping, at each end
+RAMP = (0.1, 0.25)               # share of the movement over which the pace then rises / falls
+END_SLOPE = (0.6, 1.0)           # path progress per unit pace at the ends, share of the mean
 SETTLE = 0.001                   # rad/s: std of the drift of the hand at rest, per second
 RATE = 100.0                     # Baxter's joint recorder (Hz)
 ENCODER_NOISE = 5e-5             # rad, standard deviation of the recorded joint angles
@@ -80,12 +84,13 @@ def _draw_parameters(rng):
         lift=rng.uniform(*LIFT),
         peak=rng.uniform(0.4, 0.6),              # phase of the highest point
         bow=rng.normal(0.0, 0.03),               # sideways bow of the path (m)
-        lift_lead=rng.uniform(0.0, 0.1),         # lift off before moving sideways
-        set_lag=rng.uniform(0.0, 0.1),           # stop sideways before setting down
+        end_slope=rng.uniform(*END_SLOPE),       # how much of the path a creep covers
         wobble=rng.normal(0.0, 0.004, size=(2, 3)),
         twist=rng.normal(0.0, 0.15),             # wrist roll about the gripper axis (rad)
         wobble_phase=rng.uniform(0.0, 2.0 * np.pi, size=(2, 3)),
         ramp_in=rng.uniform(*RAMP), ramp_out=rng.uniform(*RAMP),
+        creep_in=rng.uniform(*CREEP), creep_out=rng.uniform(*CREEP),
+        creep_in_share=rng.uniform(*CREEP_SHARE), creep_out_share=rng.uniform(*CREEP_SHARE),
         pace=rng.normal(0.0, 0.2, size=3),       # slow modulation of the pace (log scale)
         pace_phase=rng.uniform(0.0, 2.0 * np.pi, size=3),
         hesitations=[(rng.uniform(0.25, 0.75), rng.uniform(0.5, 0.95),
@@ -98,9 +103,11 @@ def _draw_parameters(rng):
 def pace_profile(params, n_samples):
     """Return the progress 0 -> 1 along the path over the moving part, sampled evenly in time.
 
-    The pace (progress per unit time) creeps up from 0 over ``ramp_in`` of the movement and
-    back down over ``ramp_out``, is modulated by a slow random factor, and dips at each
-    hesitation; the progress is its normalised integral.
+    The pace (progress per unit time) starts with a creep (a slow pace, ``creep_in`` of the
+    full one, for ``creep_in_share`` of the movement), rises to the full pace over
+    ``ramp_in``, and mirrors that at the end; it is modulated by a slow random factor and dips
+    at each hesitation; the progress is its normalised integral. The creeps are what a fixed
+    rest threshold keeps for some recordings and cuts for others.
 
     Parameters
     ----------
@@ -115,8 +122,13 @@ def pace_profile(params, n_samples):
         Non-decreasing, 0 at the first sample and 1 at the last.
     """
     tau = np.linspace(0.0, 1.0, n_samples)
-    pace = (_smoothstep(tau / params['ramp_in']) *
-            _smoothstep((1.0 - tau) / params['ramp_out']))
+    onset = 0.02                                      # share of the movement to reach a creep
+
+    def end(t, creep, share, ramp):
+        return creep * _smoothstep(t / onset) + (1.0 - creep) * _smoothstep((t - share) / ramp)
+
+    pace = (end(tau, params['creep_in'], params['creep_in_share'], params['ramp_in']) *
+            end(1.0 - tau, params['creep_out'], params['creep_out_share'], params['ramp_out']))
     modulation = sum(a * np.sin((k + 1) * np.pi * tau + phi) for k, (a, phi) in
                      enumerate(zip(params['pace'], params['pace_phase'])))
     pace = pace * np.exp(modulation)
@@ -140,12 +152,12 @@ def tool_path(params, progress):
     -------
     points : ndarray, shape (N, 3)
     across : ndarray, shape (N,)
-        Sideways progress 0 -> 1 (used to blend the tool axis and the wrist roll).
+        Sideways progress 0 -> 1 (used to blend the tool axis and the wrist roll); its slope
+        is ``end_slope`` of the mean at both ends, so the creeps of the pace move the tool.
     """
     u = np.asarray(progress, dtype=float)
     start, goal = params['start'], params['goal']
-    across = _smoothstep((u - params['lift_lead']) /
-                         (1.0 - params['lift_lead'] - params['set_lag']))
+    across = u - (1.0 - params['end_slope']) * np.sin(2.0 * np.pi * u) / (2.0 * np.pi)
     points = start + np.outer(across, goal - start)
     direction = (goal - start)[:2] / np.linalg.norm((goal - start)[:2])
     sideways = np.array([-direction[1], direction[0], 0.0])

@@ -34,7 +34,7 @@ BAXTER_ENDPOINT_COLUMNS = ('left_pos_x', 'left_pos_y', 'left_pos_z', 'left_ori_x
                            'left_ori_z', 'left_ori_w')
 _PREFERRED_TOPICS = ('/joint_states', '/robot/joint_states')
 #: Default rest threshold of :func:`trim_rest`, as a fraction of each recording's peak speed.
-REST_SPEED_FRACTION = 0.1
+REST_SPEED_FRACTION = 0.15
 #: Slower than this (rad/s, joint-space norm, smoothed over 0.1 s) is never movement.
 MIN_MOVING_SPEED = 0.01
 #: Rest-trimming fractions :func:`learn_imitation` chooses from.

@@ -101,5 +101,5 @@ def test_recordings_look_like_a_persons(kin):
         inner = speed[fast[0]:fast[-1] + 1]
         dips += bool(inner.min() < 0.5 * peak)                 # slowed down mid-way
     assert min(rests) > 0.35 and np.ptp(rests) > 0.5
-    assert min(ramps) > 0.4                                    # no step into motion
+    assert min(ramps) > 0.25 and max(ramps) > 1.0              # no step into motion
     assert dips >= 1

@@ -219,6 +219,9 @@ def test_trim_rest_ignores_a_short_twitch_thanks_to_smoothing():
     times, positions, onset, _ = recording()
     positions = positions.copy()
     positions[20] += 0.002  # one glitched sample while at rest
+    assert trim_rest(times, positions, speed_threshold=0.02, smoothing=0.0)[0][0] < onset
+    assert trim_rest(times, positions, speed_threshold=0.02, smoothing=0.2)[0][0] > onset
+    positions[20] += 0.018  # a glitch as fast as a fraction of the peak speed
     assert trim_rest(times, positions, smoothing=0.0)[0][0] < onset
     assert trim_rest(times, positions, smoothing=0.2)[0][0] > onset
 
@@ -269,7 +272,7 @@ def test_load_demonstrations_from_mixed_folders(tmp_path):
     # sorted by path: mcap_bag, nested/c.csv, sqlite3_bag
     starts = [s[int(0.6 * RATE)] for s in (sources[0], sources[2], sources[1])]
     for demo, start in zip(demos, starts):
-        np.testing.assert_allclose(demo[0], start, atol=0.02)
+        np.testing.assert_allclose(demo[0], start, atol=0.03)  # 15 % of peak: ~1.3 % of a move
     single = load_demonstrations(str(tmp_path / 'set' / 'nested' / 'c.csv'))
     np.testing.assert_array_equal(single[0], demos[1])
     both = load_demonstrations([tmp_path / 'set' / 'mcap_bag', tmp_path / 'set' / 'nested'])

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 9780000000
+    nanoseconds: 7260000000
   files:
   - duration:
-      nanoseconds: 9780000000
-    message_count: 979
+      nanoseconds: 7260000000
+    message_count: 727
     path: demo_000.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000000000000000
-  message_count: 979
+  message_count: 727
   relative_file_paths:
   - demo_000.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000000000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 979
+  - message_count: 727
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

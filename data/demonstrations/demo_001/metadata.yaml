@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 11150000000
+    nanoseconds: 11420000000
   files:
   - duration:
-      nanoseconds: 11150000000
-    message_count: 1116
+      nanoseconds: 11420000000
+    message_count: 1143
     path: demo_001.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000060000000000
-  message_count: 1116
+  message_count: 1143
   relative_file_paths:
   - demo_001.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000060000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1116
+  - message_count: 1143
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 9850000000
+    nanoseconds: 10130000000
   files:
   - duration:
-      nanoseconds: 9850000000
-    message_count: 986
+      nanoseconds: 10130000000
+    message_count: 1014
     path: demo_002.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000120000000000
-  message_count: 986
+  message_count: 1014
   relative_file_paths:
   - demo_002.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000120000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 986
+  - message_count: 1014
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 10670000000
+    nanoseconds: 11410000000
   files:
   - duration:
-      nanoseconds: 10670000000
-    message_count: 1068
+      nanoseconds: 11410000000
+    message_count: 1142
     path: demo_003.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000180000000000
-  message_count: 1068
+  message_count: 1142
   relative_file_paths:
   - demo_003.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000180000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1068
+  - message_count: 1142
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 12340000000
+    nanoseconds: 10380000000
   files:
   - duration:
-      nanoseconds: 12340000000
-    message_count: 1235
+      nanoseconds: 10380000000
+    message_count: 1039
     path: demo_004.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000240000000000
-  message_count: 1235
+  message_count: 1039
   relative_file_paths:
   - demo_004.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000240000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1235
+  - message_count: 1039
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

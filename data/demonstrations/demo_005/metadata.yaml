@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 8900000000
+    nanoseconds: 9510000000
   files:
   - duration:
-      nanoseconds: 8900000000
-    message_count: 891
+      nanoseconds: 9510000000
+    message_count: 952
     path: demo_005.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000300000000000
-  message_count: 891
+  message_count: 952
   relative_file_paths:
   - demo_005.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000300000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 891
+  - message_count: 952
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 12460000000
+    nanoseconds: 7870000000
   files:
   - duration:
-      nanoseconds: 12460000000
-    message_count: 1247
+      nanoseconds: 7870000000
+    message_count: 788
     path: demo_006.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000360000000000
-  message_count: 1247
+  message_count: 788
   relative_file_paths:
   - demo_006.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000360000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1247
+  - message_count: 788
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 7070000000
+    nanoseconds: 8540000000
   files:
   - duration:
-      nanoseconds: 7070000000
-    message_count: 708
+      nanoseconds: 8540000000
+    message_count: 855
     path: demo_007.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000420000000000
-  message_count: 708
+  message_count: 855
   relative_file_paths:
   - demo_007.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000420000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 708
+  - message_count: 855
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

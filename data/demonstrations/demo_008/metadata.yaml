@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 7230000000
+    nanoseconds: 8630000000
   files:
   - duration:
-      nanoseconds: 7230000000
-    message_count: 724
+      nanoseconds: 8630000000
+    message_count: 864
     path: demo_008.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000480000000000
-  message_count: 724
+  message_count: 864
   relative_file_paths:
   - demo_008.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000480000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 724
+  - message_count: 864
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

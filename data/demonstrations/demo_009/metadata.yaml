@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 8010000000
+    nanoseconds: 7390000000
   files:
   - duration:
-      nanoseconds: 8010000000
-    message_count: 802
+      nanoseconds: 7390000000
+    message_count: 740
     path: demo_009.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000540000000000
-  message_count: 802
+  message_count: 740
   relative_file_paths:
   - demo_009.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000540000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 802
+  - message_count: 740
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

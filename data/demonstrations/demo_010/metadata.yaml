@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 6650000000
+    nanoseconds: 8580000000
   files:
   - duration:
-      nanoseconds: 6650000000
-    message_count: 666
+      nanoseconds: 8580000000
+    message_count: 859
     path: demo_010.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000600000000000
-  message_count: 666
+  message_count: 859
   relative_file_paths:
   - demo_010.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000600000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 666
+  - message_count: 859
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 8910000000
+    nanoseconds: 10000000000
   files:
   - duration:
-      nanoseconds: 8910000000
-    message_count: 892
+      nanoseconds: 10000000000
+    message_count: 1001
     path: demo_011.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000660000000000
-  message_count: 892
+  message_count: 1001
   relative_file_paths:
   - demo_011.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000660000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 892
+  - message_count: 1001
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 11370000000
+    nanoseconds: 11340000000
   files:
   - duration:
-      nanoseconds: 11370000000
-    message_count: 1138
+      nanoseconds: 11340000000
+    message_count: 1135
     path: demo_012.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000720000000000
-  message_count: 1138
+  message_count: 1135
   relative_file_paths:
   - demo_012.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000720000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1138
+  - message_count: 1135
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 11190000000
+    nanoseconds: 6620000000
   files:
   - duration:
-      nanoseconds: 11190000000
-    message_count: 1120
+      nanoseconds: 6620000000
+    message_count: 663
     path: demo_013.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000780000000000
-  message_count: 1120
+  message_count: 663
   relative_file_paths:
   - demo_013.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000780000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1120
+  - message_count: 663
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

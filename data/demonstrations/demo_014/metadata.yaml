@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 10830000000
+    nanoseconds: 10990000000
   files:
   - duration:
-      nanoseconds: 10830000000
-    message_count: 1084
+      nanoseconds: 10990000000
+    message_count: 1100
     path: demo_014.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000840000000000
-  message_count: 1084
+  message_count: 1100
   relative_file_paths:
   - demo_014.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000840000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1084
+  - message_count: 1100
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 10410000000
+    nanoseconds: 10630000000
   files:
   - duration:
-      nanoseconds: 10410000000
-    message_count: 1042
+      nanoseconds: 10630000000
+    message_count: 1064
     path: demo_015.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000900000000000
-  message_count: 1042
+  message_count: 1064
   relative_file_paths:
   - demo_015.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000900000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1042
+  - message_count: 1064
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

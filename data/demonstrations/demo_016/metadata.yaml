@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 11300000000
+    nanoseconds: 13140000000
   files:
   - duration:
-      nanoseconds: 11300000000
-    message_count: 1131
+      nanoseconds: 13140000000
+    message_count: 1315
     path: demo_016.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000960000000000
-  message_count: 1131
+  message_count: 1315
   relative_file_paths:
   - demo_016.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000960000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1131
+  - message_count: 1315
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

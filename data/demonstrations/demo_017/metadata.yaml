@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 6210000000
+    nanoseconds: 10710000000
   files:
   - duration:
-      nanoseconds: 6210000000
-    message_count: 622
+      nanoseconds: 10710000000
+    message_count: 1072
     path: demo_017.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001020000000000
-  message_count: 622
+  message_count: 1072
   relative_file_paths:
   - demo_017.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001020000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 622
+  - message_count: 1072
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

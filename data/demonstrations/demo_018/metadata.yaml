@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 7810000000
+    nanoseconds: 7460000000
   files:
   - duration:
-      nanoseconds: 7810000000
-    message_count: 782
+      nanoseconds: 7460000000
+    message_count: 747
     path: demo_018.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001080000000000
-  message_count: 782
+  message_count: 747
   relative_file_paths:
   - demo_018.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001080000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 782
+  - message_count: 747
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

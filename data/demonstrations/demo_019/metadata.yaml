@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 9320000000
+    nanoseconds: 7300000000
   files:
   - duration:
-      nanoseconds: 9320000000
-    message_count: 933
+      nanoseconds: 7300000000
+    message_count: 731
     path: demo_019.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001140000000000
-  message_count: 933
+  message_count: 731
   relative_file_paths:
   - demo_019.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001140000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 933
+  - message_count: 731
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 13140000000
+    nanoseconds: 8900000000
   files:
   - duration:
-      nanoseconds: 13140000000
-    message_count: 1315
+      nanoseconds: 8900000000
+    message_count: 891
     path: demo_020.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001200000000000
-  message_count: 1315
+  message_count: 891
   relative_file_paths:
   - demo_020.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001200000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1315
+  - message_count: 891
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 9910000000
+    nanoseconds: 6970000000
   files:
   - duration:
-      nanoseconds: 9910000000
-    message_count: 992
+      nanoseconds: 6970000000
+    message_count: 698
     path: demo_021.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001260000000000
-  message_count: 992
+  message_count: 698
   relative_file_paths:
   - demo_021.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001260000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 992
+  - message_count: 698
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 10250000000
+    nanoseconds: 8740000000
   files:
   - duration:
-      nanoseconds: 10250000000
-    message_count: 1026
+      nanoseconds: 8740000000
+    message_count: 875
     path: demo_022.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001320000000000
-  message_count: 1026
+  message_count: 875
   relative_file_paths:
   - demo_022.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001320000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1026
+  - message_count: 875
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 6200000000
+    nanoseconds: 6030000000
   files:
   - duration:
-      nanoseconds: 6200000000
-    message_count: 621
+      nanoseconds: 6030000000
+    message_count: 604
     path: demo_023.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001380000000000
-  message_count: 621
+  message_count: 604
   relative_file_paths:
   - demo_023.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001380000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 621
+  - message_count: 604
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 9150000000
+    nanoseconds: 10350000000
   files:
   - duration:
-      nanoseconds: 9150000000
-    message_count: 916
+      nanoseconds: 10350000000
+    message_count: 1036
     path: demo_024.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001440000000000
-  message_count: 916
+  message_count: 1036
   relative_file_paths:
   - demo_024.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001440000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 916
+  - message_count: 1036
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 5850000000
+    nanoseconds: 12540000000
   files:
   - duration:
-      nanoseconds: 5850000000
-    message_count: 586
+      nanoseconds: 12540000000
+    message_count: 1255
     path: demo_025.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001500000000000
-  message_count: 586
+  message_count: 1255
   relative_file_paths:
   - demo_025.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001500000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 586
+  - message_count: 1255
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 7550000000
+    nanoseconds: 9740000000
   files:
   - duration:
-      nanoseconds: 7550000000
-    message_count: 756
+      nanoseconds: 9740000000
+    message_count: 975
     path: demo_026.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001560000000000
-  message_count: 756
+  message_count: 975
   relative_file_paths:
   - demo_026.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001560000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 756
+  - message_count: 975
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 11330000000
+    nanoseconds: 12780000000
   files:
   - duration:
-      nanoseconds: 11330000000
-    message_count: 1134
+      nanoseconds: 12780000000
+    message_count: 1279
     path: demo_027.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001620000000000
-  message_count: 1134
+  message_count: 1279
   relative_file_paths:
   - demo_027.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001620000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1134
+  - message_count: 1279
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

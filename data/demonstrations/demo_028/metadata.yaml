@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 11580000000
+    nanoseconds: 9310000000
   files:
   - duration:
-      nanoseconds: 11580000000
-    message_count: 1159
+      nanoseconds: 9310000000
+    message_count: 932
     path: demo_028.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001680000000000
-  message_count: 1159
+  message_count: 932
   relative_file_paths:
   - demo_028.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001680000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1159
+  - message_count: 932
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

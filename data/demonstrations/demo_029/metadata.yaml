@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 11120000000
+    nanoseconds: 10540000000
   files:
   - duration:
-      nanoseconds: 11120000000
-    message_count: 1113
+      nanoseconds: 10540000000
+    message_count: 1055
     path: demo_029.mcap
     starting_time:
       nanoseconds_since_epoch: 1700001740000000000
-  message_count: 1113
+  message_count: 1055
   relative_file_paths:
   - demo_029.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700001740000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1113
+  - message_count: 1055
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []

@@ -1,0 +1,30 @@
+rosbag2_bagfile_information:
+  compression_format: ''
+  compression_mode: ''
+  custom_data: null
+  duration:
+    nanoseconds: 11270000000
+  files:
+  - duration:
+      nanoseconds: 11270000000
+    message_count: 1128
+    path: demo_046.mcap
+    starting_time:
+      nanoseconds_since_epoch: 1700002760000000000
+  message_count: 1128
+  relative_file_paths:
+  - demo_046.mcap
+  ros_distro: rosbags
+  starting_time:
+    nanoseconds_since_epoch: 1700002760000000000
+  storage_identifier: mcap
+  topics_with_message_count:
+  - message_count: 1128
+    topic_metadata:
+      name: /joint_states
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: sensor_msgs/msg/JointState
+      type_description_hash: 
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  version: 9
