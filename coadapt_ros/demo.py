@@ -125,11 +125,9 @@ def local_imitation():
     The demo needs it only to place the obstacle of a new situation on the imitation's path
     before asking the nodes; the nodes' imitation is what the loop uses.
     """
-    from coadapt_ros.demonstrations import default_demonstrations_dir, load_demonstrations
-    from coadapt_ros.promp import ProMP
+    from coadapt_ros.demonstrations import default_demonstrations_dir, learn_imitation
 
-    model = ProMP(n_basis=10, n_steps=200).fit(
-        load_demonstrations([default_demonstrations_dir()]))
+    model = learn_imitation([default_demonstrations_dir()], n_basis=10, n_steps=200)
 
     def imitation(start, goal):
         conditioned = model.condition(start, goal, noise=1e-6)

@@ -123,10 +123,10 @@ class Pipeline:
 def promp_imitation(n_steps=200):
     """Return ``imitation(start, goal)`` from a ProMP fitted to the shipped demonstrations."""
     from coadapt_ros import demonstrations
-    from coadapt_ros.promp import ProMP
 
-    demos = demonstrations.load_demonstrations([demonstrations.default_demonstrations_dir()])
-    model = ProMP(n_steps=n_steps).fit(demos)
+    # as imitation_node learns it: trimming and regularisation chosen from the demonstrations
+    model = demonstrations.learn_imitation([demonstrations.default_demonstrations_dir()],
+                                           n_steps=n_steps)
 
     def imitation(start, goal):
         conditioned = model.condition(start, goal)

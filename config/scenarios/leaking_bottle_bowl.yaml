@@ -6,9 +6,10 @@ scene:
   manipulated: leaking_bottle
   table: {surface_height: -0.1, borders: [[0.0, 0.8, 0.0], [0.0, -0.8, 0.0]], d_min: 0.1}
   obstacles:
-    # midway between start and goal, sitting on the table; radius = d_k, the tool's minimum
-    # safety distance from its centre
-    - {kind: bowl, center: [0.75, 0.28, -0.03], radius: 0.13}
+    # midway between start and goal, sitting on the table, on the imitation's path (which
+    # crosses y = 0.28 at x = 0.773 with the shipped demonstrations); radius = d_k, the tool's
+    # minimum safety distance from its centre
+    - {kind: bowl, center: [0.77, 0.28, -0.03], radius: 0.13}
 task:
   # tool (gripper point, pointing down) at (0.75, 0.55, -0.07), 3 cm above the table: 1 cm
   # above the adaptation's default table margin (2 cm, which keeps the hand, up to ~20 deg
