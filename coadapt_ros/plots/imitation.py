@@ -207,8 +207,13 @@ def imitation_figures(output, demos=None, kin=None, held_out=0, noise=1e-6):
     truth = resample(np.asarray(demos[held_out], float), prior.n_steps)
     conditioned = prior.condition(truth[0], truth[-1], noise=noise)
     output = Path(output)
+    title = f'ProMP learned from {len(train)} demonstrations'
+    if prior.selection is not None:  # the settings chosen by held-out error, and that error
+        title += (f' (shrinkage {prior.shrinkage_used:.3g}, ridge '
+                  f'{prior.covariance_ridge_used:g}: LOO median '
+                  f'{prior.selection["cv_error_median"]:.3f} rad)')
     promp_png = plot_promp(prior, train, output / 'promp.png', conditioned=conditioned,
-                           joint_names=kin.joint_names, held_out=truth)
+                           joint_names=kin.joint_names, held_out=truth, title=title)
     tools_png = plot_tool_paths(
         kin, {'prior mean': prior.mean(), 'conditioned mean': conditioned.mean(),
               'held-out demonstration': truth},
