@@ -588,7 +588,9 @@ def learn_imitation(paths=None, joint_names=BAXTER_LEFT_JOINTS, n_basis=10, n_st
     Returns
     -------
     ProMP
-        Fitted on the demonstrations trimmed with the chosen fraction; its ``selection`` holds
+        Fitted on the demonstrations trimmed with the chosen fraction (with fewer than 3
+        recordings nothing can be held out: the candidate nearest
+        :data:`REST_SPEED_FRACTION` and the ProMP's fixed fallbacks); its ``selection`` holds
         the regularisation choice plus ``rest_speed_fraction``, ``cv_error_by_fraction``
         (median held-out RMSE per candidate, rad) and ``demonstrations``.
     """
@@ -599,6 +601,8 @@ def learn_imitation(paths=None, joint_names=BAXTER_LEFT_JOINTS, n_basis=10, n_st
         raise ValueError(f'speed_fractions must be numbers in (0, 1), got {speed_fractions!r}')
     if recordings is None:
         recordings = load_recordings(paths, joint_names)
+    if len(recordings) < 3:  # nothing to hold out: the default trimming
+        fractions = [min(fractions, key=lambda f: abs(f - REST_SPEED_FRACTION))]
     best, scores = None, {}
     for fraction in fractions:
         demos = trim_all(recordings, None, smoothing, fraction)

@@ -385,5 +385,8 @@ def test_learn_imitation_chooses_trimming_and_regularisation(tmp_path, kin):
     assert from_paths.n_demonstrations == 16                  # the bags and the CSVs
     with pytest.raises(ValueError, match='speed_fractions'):
         learn_imitation(recordings=recordings, speed_fractions=[0.0])
+    two = learn_imitation(recordings=recordings[:2])          # nothing to hold out
+    assert two.selection['rest_speed_fraction'] == 0.15 and two.n_demonstrations == 2
+    assert 'cv_error_median' not in two.selection
     with pytest.raises(ValueError, match='not found'):
         learn_imitation(tmp_path / 'missing')
