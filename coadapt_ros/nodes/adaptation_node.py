@@ -167,6 +167,7 @@ class AdaptationNode(ContractNode):
         self._weight_table = None
         self._imitation = {}     # stamp -> {'trajectory': msg, 'std': msg}, newest kept
         self._latest = None      # the newest complete imitation pair
+        self._refused = False    # the last try was refused: the scene or context was unknown
         self._lock = threading.Lock()
         self._trajectory_pub = self.publisher(JointTrajectory, 'adaptation/trajectory')
         self._status_pub = self.publisher(String, 'adaptation/status')
@@ -231,13 +232,16 @@ class AdaptationNode(ContractNode):
         except ValueError as error:
             self._reject(f'scene/obstacles: {error}')
             return
-        if after != before and self._latest is not None:
+        if (after != before or self._refused) and self._latest is not None:
             # the published adaptation was verified against the old scene: redo it (latched
-            # inputs arrive in any order, so the scene may come after the imitation)
+            # inputs arrive in any order, so the scene may come after the imitation); after a
+            # refusal for an unknown scene, any scene message is worth a new try
             self._resubmit('scene')
 
     def _on_context(self, msg):
         self._context = msg.data.strip()
+        if self._refused and self._latest is not None:
+            self._resubmit('scene')
 
     def _on_weights(self, msg):
         try:
@@ -264,10 +268,32 @@ class AdaptationNode(ContractNode):
             self._reject(f'imitation: {error}')
             return
         self._latest = pair
+        if self._refuse_unknown_inputs():
+            return
         self._worker.submit(_Job(inputs, 'imitation'))
+
+    def _refuse_unknown_inputs(self):
+        """Refuse to plan while the scene or context cannot be trusted; return the reason.
+
+        A publisher that cannot be matched, or a volatile one whose messages were lost, leaves
+        the scene unknown, not empty (see ``StateSubscription.problem``). The refusal is
+        reported on adaptation/status; the next scene or context message re-adapts.
+        """
+        reason = self.input_problem()
+        self._refused = reason is not None
+        if reason is not None:
+            self._reject(f'refusing to plan: {reason}')
+        return reason
+
+    def on_input_problem(self, reason):
+        """Report a publisher of an input that cannot be matched on adaptation/status."""
+        report = dict(status='input_error', success=False, reason=reason)
+        self._status_pub.publish(conversions.json_msg(report))
 
     def _resubmit(self, trigger):
         """Adapt the latest imitation again on the current inputs; return the job or None."""
+        if self._refuse_unknown_inputs():
+            return None
         try:
             job = _Job(self._inputs(self._latest['trajectory'], self._latest['std']), trigger)
         except ValueError as error:
@@ -303,9 +329,11 @@ class AdaptationNode(ContractNode):
             return response
         job = self._resubmit('service')
         if job is None:
+            reason = (f'refusing to plan: {self.input_problem()}' if self._refused
+                      else 'the latest imitation is unusable')
             response.success = False
             response.message = conversions.to_json(dict(
-                status='rejected', success=False, reason='the latest imitation is unusable'))
+                status='rejected', success=False, reason=reason))
             return response
         if not job.done.wait(self.get_parameter('service_timeout').value):
             job.report = dict(status='timeout', success=False,

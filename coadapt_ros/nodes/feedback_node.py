@@ -222,6 +222,10 @@ class FeedbackNode(ContractNode):
             raise ValueError('the arm did not move during the capture')
         return times, positions
 
+    def on_input_problem(self, reason):
+        """Report a publisher of an input that cannot be matched on feedback/status."""
+        self._status_pub.publish(conversions.status_msg('error', reason=reason))
+
     # ------------------------------------------------------------------ output
     def _reject(self, reason):
         report = dict(status='rejected', reason=reason)

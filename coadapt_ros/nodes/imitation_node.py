@@ -187,6 +187,10 @@ class ImitationNode(ContractNode):
         check_endpoints(self._kin, self._table, self._tracker.obstacles, start, goal)
         return start, goal
 
+    def on_input_problem(self, reason):
+        """Report a publisher of an input that cannot be matched on imitation/status."""
+        self._report('error', reason)
+
     # ------------------------------------------------------------------ output
     def _report(self, status, reason, **extra):
         report = dict(status=status, reason=reason, **extra)

@@ -132,7 +132,8 @@ class LearningNode(ContractNode):
         context = self._context or self.get_parameter('context').value
         scene = Scene(obstacles=self._tracker.obstacles, table=self._table,
                       manipulated=context)
-        self._adapted = dict(msg=msg, scene=scene)
+        # an unheard scene is unknown, not empty: never learn from it (say why on feedback)
+        self._adapted = dict(msg=msg, scene=scene, problem=self.input_problem())
 
     # ------------------------------------------------------------------ feedback
     def _on_feedback(self, msg):
@@ -159,6 +160,9 @@ class LearningNode(ContractNode):
             raise ValueError('nothing to correct: no adaptation/trajectory has been received')
         names = self._kin.joint_names
         adapted_msg, scene = self._adapted['msg'], self._adapted['scene']
+        if self._adapted.get('problem'):
+            raise ValueError(f'the scene or context of the adapted trajectory was unknown: '
+                             f'{self._adapted["problem"]}')
         imitation = self._imitations.get(_stamp_key(adapted_msg.header), {})
         if len(imitation) < 2:
             raise ValueError('the imitation (trajectory and std) the adapted trajectory was '
@@ -197,6 +201,10 @@ class LearningNode(ContractNode):
                 os.replace(self._path, kept)
                 return kept
         raise OSError(f'too many broken copies of {self._path}')
+
+    def on_input_problem(self, reason):
+        """Report a publisher of an input that cannot be matched on learning/status."""
+        self._report('error', reason)
 
     # ------------------------------------------------------------------ output
     def _publish_weights(self, store):

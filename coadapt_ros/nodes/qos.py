@@ -4,7 +4,9 @@ QoS of the contract: trajectories and requests are reliable (volatile, depth 10)
 state of something (obstacles, context, weights, the latest imitation and adaptation) is reliable
 + transient_local with depth 1, so a late subscriber still gets it ("latched"). A latched topic
 needs a transient_local subscriber to receive the stored sample: use :data:`LATCHED` on both
-sides.
+sides. The state inputs that come from outside the package (:data:`STATE_INPUTS`) are read
+with a transient_local and a volatile subscription (``state_input.StateSubscription``), so
+publishers with the default QoS (reliable, volatile) are heard as well.
 """
 
 import sys
@@ -63,6 +65,17 @@ TOPICS = {
     'sim/status': (_STRING, STATUS),
     'sim/set_joints': ('sensor_msgs/msg/JointState', TRAJECTORY),
 }
+
+
+#: State inputs published by perception or user code, often with the default QoS (reliable,
+#: volatile): the nodes hear latched and volatile publishers of these alike.
+STATE_INPUTS = ('scene/obstacles', 'task/context')
+
+
+def describe(profile):
+    """Return a QoS profile as text, e.g. ``'reliable, transient_local, depth 1'``."""
+    return (f'{profile.reliability.name.lower()}, {profile.durability.name.lower()}, '
+            f'depth {profile.depth}')
 
 
 def topic_qos(topic):

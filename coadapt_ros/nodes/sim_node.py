@@ -45,8 +45,9 @@ from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
 from coadapt_ros.nodes import conversions as cv
 from coadapt_ros.nodes.pybullet_sim import approach_time, ArmSimulator, TrajectoryPlan
 from coadapt_ros.nodes.pybullet_sim import TOOL_POINT, write_png
-from coadapt_ros.nodes.qos import CLOCK, declare, JOINT_STATES, LATCHED, run_node, STATUS
+from coadapt_ros.nodes.qos import CLOCK, declare, JOINT_STATES, run_node, STATUS
 from coadapt_ros.nodes.qos import TRAJECTORY
+from coadapt_ros.nodes.state_input import StateSubscription
 from coadapt_ros.resources import share_path
 import numpy as np
 from rclpy.clock import Clock as SteadyClock, ClockType
@@ -244,7 +245,9 @@ class SimNode(Node):
                           if self.publish_clock else None)
         self.create_subscription(JointTrajectory, 'arm/joint_trajectory', self._on_trajectory,
                                  TRAJECTORY)
-        self.create_subscription(MarkerArray, 'scene/obstacles', self._on_obstacles, LATCHED)
+        # latched and default-QoS (volatile) scene publishers alike
+        self.scene_input = StateSubscription(self, MarkerArray, 'scene/obstacles',
+                                             self._on_obstacles, on_problem=self._on_problem)
         self.create_subscription(JointState, 'sim/set_joints', self._on_set_joints, TRAJECTORY)
         self.create_service(Trigger, 'sim/snapshot', self._on_snapshot)
         self.create_service(Trigger, 'sim/reset', self._on_reset)
@@ -260,6 +263,11 @@ class SimNode(Node):
         self.get_logger().warning(f'rejected {what}: {reason}', throttle_duration_sec=1.0)
         publisher.publish(cv.status_msg('rejected', input=what, reason=reason,
                                         success=False, **fields))
+
+    def _on_problem(self, reason):
+        """Report a scene publisher that cannot be matched on sim/status."""
+        self.status_pub.publish(cv.status_msg('error', input='scene/obstacles', reason=reason,
+                                              success=False))
 
     # ---------------------------------------------------------------- inputs
 

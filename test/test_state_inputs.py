@@ -1,0 +1,201 @@
+"""State inputs: default-QoS (volatile) and latched publishers are heard; unheard ones refused.
+
+The bar of issue 13: with only imitation_node and adaptation_node running, a default-QoS
+publisher of one bowl plus a request gives a trajectory that clears the bowl, or a clear
+refusal; never a success with 0 obstacles.
+"""
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from coadapt_ros.adaptation import verify
+from coadapt_ros.nodes import qos
+from coadapt_ros.nodes.adaptation_node import AdaptationNode
+from coadapt_ros.nodes.imitation_node import ImitationNode
+from coadapt_ros.nodes.state_input import StateSubscription
+from node_fixtures import obstacles_msg, positions_of, request, scenario, statuses, write_demos
+from ros_utils import RosHarness
+
+pytestmark = pytest.mark.ros
+
+#: What most perception and user code publishes with: rclpy's default (reliable, volatile).
+DEFAULT_QOS = QoSProfile(depth=10)
+BEST_EFFORT = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+@pytest.fixture
+def ros(ros_domain_id):
+    """Give the test a private rclpy context and executor on its own domain."""
+    with RosHarness() as harness:
+        yield harness
+
+
+@pytest.fixture(scope='module')
+def demos(tmp_path_factory):
+    """Folder of synthetic CSV demonstrations."""
+    return write_demos(tmp_path_factory.mktemp('demos'))
+
+
+# ------------------------------------------------------------------ StateSubscription alone
+
+class Reader:
+    """A node with one StateSubscription on 'state', recording what reaches the callback."""
+
+    def __init__(self, ros):
+        self.node = ros.node('reader')
+        self.messages, self.problems = [], []
+        self.state = StateSubscription(self.node, String, 'state',
+                                       lambda msg: self.messages.append(msg.data),
+                                       on_problem=self.problems.append)
+
+    def data(self):
+        return list(self.messages)
+
+
+def test_latched_history_and_default_qos_publishers_are_heard_once_each(ros):
+    writer = ros.node('writer')
+    latched = writer.create_publisher(String, 'state', qos.LATCHED)
+    latched.publish(String(data='before'))      # published before the reader exists
+    reader = Reader(ros)
+    volatile = writer.create_publisher(String, 'state', DEFAULT_QOS)
+    assert ros.spin_until(lambda: reader.data() == ['before'], timeout=10.0)
+    assert ros.wait_for_subscribers(volatile, count=1, timeout=10.0)
+    assert ros.spin_until(lambda: latched.get_subscription_count() == 2, timeout=10.0)
+    latched.publish(String(data='latched'))     # reaches both readers: taken once
+    assert ros.spin_until(lambda: len(reader.data()) >= 2, timeout=10.0)
+    volatile.publish(String(data='volatile'))
+    assert ros.spin_until(lambda: len(reader.data()) >= 3, timeout=10.0)
+    ros.spin_for(0.3)
+    assert reader.data() == ['before', 'latched', 'volatile']
+    assert reader.problems == [] and reader.state.problem() is None
+
+
+def test_a_best_effort_publisher_is_a_problem_that_is_reported(ros):
+    reader = Reader(ros)
+    writer = ros.node('writer')
+    writer.create_publisher(String, 'state', BEST_EFFORT)
+    assert ros.spin_until(lambda: reader.problems, timeout=10.0)
+    assert 'RELIABILITY' in reader.problems[0]
+    assert 'best_effort' in reader.state.problem()
+
+
+def test_a_volatile_publisher_that_was_never_heard_leaves_the_state_unknown(ros):
+    reader = Reader(ros)
+    writer = ros.node('writer')
+    volatile = writer.create_publisher(String, 'state', DEFAULT_QOS)
+    assert ros.wait_for_publishers(reader.node, 'state', timeout=10.0)
+    assert 'no message received yet' in reader.state.problem()
+    assert ros.wait_for_subscribers(volatile, count=1, timeout=10.0)
+    volatile.publish(String(data='now'))
+    assert ros.spin_until(lambda: reader.data() == ['now'], timeout=10.0)
+    assert reader.state.problem() is None
+
+
+# ------------------------------------------------------------------ imitation + adaptation
+
+class Pipeline:
+    """imitation_node and adaptation_node, plus the test's user with its publishers."""
+
+    def __init__(self, ros, demos, user=None):
+        self.ros = ros
+        self.user = user or ros.node('user')
+        ros.add(ImitationNode(context=ros.context, parameter_overrides=[
+            Parameter('demonstrations', value=[str(demos)])]))
+        ros.add(AdaptationNode(context=ros.context, parameter_overrides=[
+            Parameter('time_limit', value=60.0)]))
+        self.status = ros.collect(self.user, String, 'adaptation/status', qos.LATCHED)
+        self.trajectory = ros.collect(self.user, JointTrajectory, 'adaptation/trajectory',
+                                      qos.LATCHED)
+        self.requests = self.user.create_publisher(JointTrajectory, 'task/request',
+                                                   qos.TRAJECTORY)
+        self.scene, self.start, self.goal = scenario()
+
+    def request(self):
+        """Send the scenario's request; return the adaptation statuses that follow."""
+        assert self.ros.wait_for_subscribers(self.requests, timeout=30.0)
+        count = len(self.status)
+        self.requests.publish(request(self.start, self.goal))
+        assert self.ros.spin_until(lambda: len(self.status) > count, timeout=60.0)
+        return statuses(self.status)[count:]
+
+    def final(self, timeout=60.0):
+        """Wait until the statuses settle (no new one for 1 s); return the last."""
+        count = -1
+        while count != len(self.status):
+            count = len(self.status)
+            self.ros.spin_for(1.0)
+        return statuses(self.status)[-1]
+
+
+def _clears_the_bowl(pipeline, kin):
+    _, y = positions_of(pipeline.trajectory.last)
+    bowl = pipeline.scene.obstacles[0]
+    distance = np.linalg.norm(kin.fk(y) - bowl.center, axis=1)
+    return float(distance.min()) >= bowl.radius - 1e-3
+
+
+def test_a_default_qos_bowl_publisher_is_heard_and_the_trajectory_clears_the_bowl(
+        ros, demos, kin):
+    pipeline = Pipeline(ros, demos)
+    bowl = pipeline.user.create_publisher(MarkerArray, 'scene/obstacles', DEFAULT_QOS)
+    # both nodes subscribe to the scene; wait until the volatile readers match, then publish
+    assert ros.wait_for_subscribers(bowl, count=2, timeout=30.0)
+    bowl.publish(obstacles_msg(pipeline.scene.obstacles))
+    ros.spin_for(0.3)
+    replies = pipeline.request()
+    assert all(r['success'] is False or r['n_obstacles'] == 1 for r in replies), replies
+    final = pipeline.final()
+    assert final['success'] and final['n_obstacles'] == 1, final
+    assert final['clearances']['obstacles'][0]['clearance'] >= -1e-3
+    assert ros.spin_until(lambda: len(pipeline.trajectory), timeout=10.0)
+    assert _clears_the_bowl(pipeline, kin)
+    assert verify(positions_of(pipeline.trajectory.last)[1],
+                  positions_of(pipeline.trajectory.last)[1], pipeline.scene, kin).ok
+
+
+def test_a_lost_default_qos_scene_is_refused_then_heard_when_published_again(ros, demos, kin):
+    user = ros.node('user')
+    bowl = user.create_publisher(MarkerArray, 'scene/obstacles', DEFAULT_QOS)
+    bowl.publish(obstacles_msg(scenario()[0].obstacles))  # before the nodes exist: lost
+    pipeline = Pipeline(ros, demos, user)
+    assert ros.wait_for_subscribers(bowl, count=2, timeout=30.0)
+    replies = pipeline.request()
+    assert not any(r['success'] for r in replies), replies   # never success with 0 obstacles
+    assert 'refusing to plan' in replies[0]['reason']
+    assert 'volatile' in replies[0]['reason']
+    bowl.publish(obstacles_msg(pipeline.scene.obstacles))  # heard now: re-adapted
+    final = pipeline.final()
+    assert final['success'] and final['n_obstacles'] == 1, final
+    assert _clears_the_bowl(pipeline, kin)
+
+
+def test_a_best_effort_scene_publisher_is_refused_with_the_reason(ros, demos):
+    pipeline = Pipeline(ros, demos)
+    bowl = pipeline.user.create_publisher(MarkerArray, 'scene/obstacles', BEST_EFFORT)
+    assert ros.wait_for_publishers(pipeline.user, 'scene/obstacles', timeout=10.0)
+    ros.spin_for(0.5)
+    bowl.publish(obstacles_msg(pipeline.scene.obstacles))
+    replies = pipeline.request()
+    ros.spin_for(0.5)
+    every = statuses(pipeline.status)
+    assert not any(r['success'] for r in every), every
+    assert any(r['status'] == 'input_error' and 'RELIABILITY' in r['reason'] for r in every)
+    assert 'best_effort' in replies[-1]['reason'] and 'refusing to plan' in replies[-1]['reason']
+
+
+def test_a_default_qos_context_publisher_is_heard(ros, demos):
+    pipeline = Pipeline(ros, demos)
+    scene = pipeline.user.create_publisher(MarkerArray, 'scene/obstacles', qos.LATCHED)
+    scene.publish(obstacles_msg(pipeline.scene.obstacles))
+    context = pipeline.user.create_publisher(String, 'task/context', DEFAULT_QOS)
+    assert ros.wait_for_subscribers(context, count=1, timeout=30.0)
+    context.publish(String(data='knife'))
+    ros.spin_for(0.3)
+    pipeline.request()
+    final = pipeline.final()
+    assert final['context'] == 'knife' and final['n_obstacles'] == 1, final
