@@ -12,8 +12,12 @@
   <maintainer email="maintainers@coadapt-ros.invalid">coadapt_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every key resolves with rosdep for Jazzy (test/test_packaging.py checks them against
+       test/data/rosdep-keys.txt, a copy of the keys ros/rosdistro defines). -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
@@ -21,19 +25,24 @@
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- Not in rosdep on every platform: install with pip (see requirements.txt). -->
-  <exec_depend>python3-osqp-pip</exec_depend>
   <exec_depend>python3-pybullet-pip</exec_depend>
   <exec_depend>python3-yourdfpy-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- osqp (the QP solver, 1.x) has no rosdep key: pip install "osqp>=1,<2" (README). -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-timeout</test_depend>
+  <test_depend>python3-setuptools</test_depend>
+  <test_depend>python3-colcon-common-extensions</test_depend>
+  <!-- mcap (the MCAP reader the bag tests check bags with) has no rosdep key:
+       pip install mcap (README). -->
 
   <export>
     <build_type>ament_python</build_type>

@@ -28,6 +28,10 @@ setup(
         ('share/' + PACKAGE + '/urdf', glob('urdf/*.urdf')),
     ] + tree('config') + tree('data'),
     install_requires=['setuptools'],
+    # colcon test runs pytest (not unittest) only for packages that declare a pytest test
+    # dependency; as Jazzy's `ros2 pkg create` template: the 'test' extra (setuptools >= 72
+    # ignores tests_require, which colcon reads too)
+    extras_require={'test': ['pytest']},
     zip_safe=True,
     maintainer='coadapt_ros maintainers',
     maintainer_email='maintainers@coadapt-ros.invalid',

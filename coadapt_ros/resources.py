@@ -33,3 +33,39 @@ def share_dir():
 def share_path(*parts):
     """Return the path of a file below the share directory (e.g. urdf/table.urdf)."""
     return share_dir().joinpath(*parts)
+
+
+def urdf_path(value, default, what='urdf'):
+    """Return the URDF file a parameter names, checked to exist.
+
+    Parameters
+    ----------
+    value : str
+        Empty: ``default``; an absolute path (``~`` expanded); otherwise a name under the
+        package's ``urdf/`` share folder (e.g. ``table.urdf``), else relative to the current
+        directory.
+    default : str
+        File name under ``urdf/`` used when ``value`` is empty.
+    what : str
+        The parameter's name, for the error message.
+
+    Returns
+    -------
+    pathlib.Path
+
+    Raises
+    ------
+    ValueError
+        If the file does not exist, naming where it was looked for.
+    """
+    text = str(value).strip() or default
+    path = Path(text).expanduser()
+    if path.is_absolute():
+        candidates = [path]
+    else:
+        candidates = [share_dir() / 'urdf' / path, Path.cwd() / path]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise ValueError(f'{what}: no URDF file {text!r} (looked for '
+                     f'{" and ".join(str(c) for c in candidates)})')

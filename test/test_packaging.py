@@ -71,3 +71,90 @@ def test_colcon_build(tmp_path):
         assert (install / 'lib' / 'coadapt_ros' / node).is_file(), node
     assert (install / 'share' / 'coadapt_ros' / 'package.xml').is_file()
     assert (install / 'share' / 'coadapt_ros' / 'urdf' / 'table.urdf').is_file()
+
+
+# --------------------------------------------------------------------------------------------
+# rosdep: every key resolves for Jazzy, every import is declared
+# --------------------------------------------------------------------------------------------
+
+#: Keys that resolve for Jazzy: a copy of ros/rosdistro's rosdep/base.yaml, rosdep/python.yaml
+#: and jazzy/distribution.yaml package names (/work/shared/ros/rosdep-keys.txt).
+ROSDEP_KEYS = ROOT / 'test' / 'data' / 'rosdep-keys.txt'
+#: Third-party Python modules the code imports -> their rosdep key (None: no key; installed
+#: with pip, as the README says).
+PYTHON_KEYS = {
+    'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
+    'matplotlib': 'python3-matplotlib', 'pybullet': 'python3-pybullet-pip',
+    'yourdfpy': 'python3-yourdfpy-pip', 'rosbags': 'python3-rosbags-pip',
+    'pytest': 'python3-pytest', 'setuptools': 'python3-setuptools',
+    'osqp': None, 'mcap': None,
+}
+#: Modules of this repository (the package and the test and bench helpers).
+FIRST_PARTY = {'coadapt_ros', 'ros_utils', 'node_fixtures', 'conftest', '_timing'}
+
+
+def _keys():
+    return {line.strip() for line in ROSDEP_KEYS.read_text().splitlines()
+            if line.strip() and not line.startswith('#')}
+
+
+def _depends():
+    """Return {tag: set of keys} of package.xml (depend, exec_depend, test_depend, ...)."""
+    found = {}
+    for element in ElementTree.parse(ROOT / 'package.xml').getroot():
+        if isinstance(element.tag, str) and element.tag.endswith('depend'):
+            found.setdefault(element.tag, set()).add(element.text.strip())
+    return found
+
+
+def _imports(folder):
+    """Return the top-level module names imported by the .py files under ``folder``."""
+    import ast
+
+    names = set()
+    for path in sorted((ROOT / folder).rglob('*.py')) if (ROOT / folder).is_dir() else [
+            ROOT / folder]:
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                names.update(alias.name.split('.')[0] for alias in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                names.add(node.module.split('.')[0])
+    return names
+
+
+def test_the_rosdep_key_list_is_the_full_jazzy_list():
+    keys = _keys()
+    assert len(keys) > 4000
+    assert {'rclpy', 'std_msgs', 'python3-numpy', 'python3-pybullet-pip'} <= keys
+    assert 'python3-osqp-pip' not in keys   # the key the README once used: it does not exist
+
+
+def test_every_package_xml_key_resolves_for_jazzy():
+    keys = _keys()
+    declared = set().union(*_depends().values())
+    unknown = sorted(declared - keys)
+    assert not unknown, f'package.xml keys rosdep cannot resolve for Jazzy: {unknown}'
+
+
+def test_every_import_is_declared_in_package_xml_or_installed_with_pip():
+    keys, depends = _keys(), _depends()
+    run = depends.get('depend', set()) | depends.get('exec_depend', set())
+    test = run | depends.get('test_depend', set())
+    stdlib = set(sys.stdlib_module_names)
+    readme = (ROOT / 'README.md').read_text()
+    requirements = (ROOT / 'requirements.txt').read_text()
+    for folder, declared in (('coadapt_ros', run), ('test', test), ('bench', test),
+                             ('tools', test), ('setup.py', test)):
+        for name in sorted(_imports(folder) - stdlib - FIRST_PARTY):
+            if name not in PYTHON_KEYS:  # a ROS package: declared under its own name
+                assert name in keys, (f'{folder} imports {name}: add its rosdep key (or None '
+                                      'and a pip line in the README) to PYTHON_KEYS')
+                assert name in declared, f'{folder} imports {name}: declare it in package.xml'
+                continue
+            key = PYTHON_KEYS[name]
+            if key is None:
+                assert 'pip install' in readme and name in readme.split('## Building')[1], \
+                    f'the README must say that {name} is installed with pip'
+                assert name in requirements, f'requirements.txt must list {name}'
+            else:
+                assert key in keys and key in declared, f'{folder} imports {name}: declare {key}'

@@ -27,7 +27,6 @@ import threading
 import time
 
 import numpy as np
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -37,7 +36,7 @@ from visualization_msgs.msg import MarkerArray
 from coadapt_ros.adaptation import AdaptationConfig, adapt, verify
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.learning import STORE_FORMAT
-from coadapt_ros.nodes import conversions, qos
+from coadapt_ros.nodes import conversions, parameters, qos
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.rewards import RewardWeights
 from coadapt_ros.scene import Scene, Table
@@ -190,38 +189,32 @@ class AdaptationNode(ContractNode):
 
     # ------------------------------------------------------------------ setup
     def _declare_parameters(self):
+        # every parameter but tool_offset is read with get_parameter where it is used, so a
+        # change applies from the next adaptation
         declare = qos.declare
         declare(self, 'time_limit', 5.0,
                 'wall-clock budget of one adaptation (s); over it the result is a failure and '
-                'nothing is published', value_range=(1e-4, 600.0))
+                'nothing is published', value_range=(1e-4, 600.0), at_use=True)
         declare(self, 'horizon', 11, 'MPC prediction horizon T_p (samples)',
-                value_range=(1, 1000))
-        mode = declare(self, 'mode', 'mpc', 'adaptation mode: "mpc" (receding horizon) or '
-                       '"whole" (one SQP over the whole trajectory)',
-                       constraints='one of: ' + ', '.join(MODES))
-        if mode not in MODES:
-            raise ValueError(f'parameter mode must be one of {MODES}, got {mode!r}')
-        self.add_on_set_parameters_callback(self._check_new_parameters)
-        declare(self, 'execute', False, 'also send verified results to arm/joint_trajectory')
+                value_range=(1, 1000), at_use=True)
+        declare(self, 'mode', 'mpc', 'adaptation mode: "mpc" (receding horizon) or '
+                '"whole" (one SQP over the whole trajectory)',
+                constraints='one of: ' + ', '.join(MODES), check=parameters.one_of(MODES),
+                at_use=True)
+        declare(self, 'execute', False, 'also send verified results to arm/joint_trajectory',
+                at_use=True)
         declare(self, 'fallback_to_imitation', False,
                 'when adaptation fails, publish the imitation instead, but only if it verifies '
-                'collision-free')
+                'collision-free', at_use=True)
         declare(self, 'service_timeout', 30.0,
                 'longest the adaptation/adapt service waits for its result (s)',
-                value_range=(0.1, 3600.0))
+                value_range=(0.1, 3600.0), at_use=True)
         declare(self, 'context', 'leaking_bottle',
-                'manipulated object kind used until task/context says otherwise')
+                'manipulated object kind used until task/context says otherwise',
+                check=parameters.non_empty, at_use=True)
         self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
                                     'tool point in the left_gripper frame (m), 3 numbers',
-                                    read_only=True)
-
-    @staticmethod
-    def _check_new_parameters(params):
-        for param in params:
-            if param.name == 'mode' and param.value not in MODES:
-                return SetParametersResult(successful=False,
-                                           reason=f'mode must be one of {MODES}')
-        return SetParametersResult(successful=True)
+                                    read_only=True, check=parameters.finite_vector(3))
 
     # ------------------------------------------------------------------ inputs
     def _on_obstacles(self, msg):

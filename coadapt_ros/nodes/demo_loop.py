@@ -109,16 +109,40 @@ def ros_environment(environ=None, default_domain=DEFAULT_DOMAIN_ID):
     return env
 
 
-def executable(name):
-    """Return the path of a console-script entry point next to this Python, or on PATH."""
-    candidate = Path(sys.executable).parent / name
-    if candidate.is_file() and os.access(candidate, os.X_OK):
-        return str(candidate)
+def _executable_candidates(name):
+    """Yield the places a console-script entry point may be, most specific first."""
+    package = Path(__file__).resolve().parents[1]  # .../coadapt_ros
+    if package.parent.name == 'site-packages':     # <prefix>/lib/pythonX.Y/site-packages
+        yield package.parents[3] / 'lib' / 'coadapt_ros' / name   # this colcon install
+    try:  # a sourced colcon workspace: where `ros2 run coadapt_ros <name>` looks
+        from ament_index_python.packages import get_package_prefix
+        yield Path(get_package_prefix('coadapt_ros')) / 'lib' / 'coadapt_ros' / name
+    except Exception:  # noqa: B902 - not indexed (pip or a source checkout)
+        pass
+    yield Path(sys.executable).parent / name      # a venv or pip install
     found = shutil.which(name)
-    if found is None:
-        raise DemoError(f'entry point {name!r} not found next to {sys.executable} nor on PATH '
-                        '(pip install -e . creates it)')
-    return found
+    if found is not None:
+        yield Path(found)
+
+
+def executable(name):
+    """Return the path of a console-script entry point of this package.
+
+    Looked for in ``lib/coadapt_ros`` of the colcon install this module runs from, then of the
+    ``coadapt_ros`` prefix in the ament index (a sourced workspace, as ``ros2 run``), then next
+    to this Python (a venv or pip install), then on PATH.
+
+    Raises
+    ------
+    DemoError
+        If none of them has it.
+    """
+    for candidate in _executable_candidates(name):
+        if candidate.is_file() and os.access(candidate, os.X_OK):
+            return str(candidate)
+    raise DemoError(f'entry point {name!r} not found in lib/coadapt_ros of a colcon install '
+                    f'(source its setup.sh), next to {sys.executable} nor on PATH '
+                    '(pip install -e . creates it)')
 
 
 def write_params_file(path, params):

@@ -114,20 +114,21 @@ class FeedbackNode(ContractNode):
         self.get_logger().info('ready: waiting for feedback/trajectory or feedback/start')
 
     def _declare_parameters(self):
+        # all read with get_parameter where they are used: a change applies from the next use
         declare = qos.declare
         declare(self, 'n_steps', 200,
                 'points T of an accepted feedback trajectory (the ProMP length)',
-                value_range=(2, 10000))
+                value_range=(2, 10000), at_use=True)
         declare(self, 'duration', 10.0, 'duration (s) given to feedback whose times are all zero',
-                value_range=(0.01, 3600.0))
+                value_range=(0.01, 3600.0), at_use=True)
         declare(self, 'limit_tolerance', 1e-3, 'allowed excess over the joint limits (rad)',
-                value_range=(0.0, 0.5))
+                value_range=(0.0, 0.5), at_use=True)
         declare(self, 'rest_speed', 0.02,
                 'joint speed (rad/s) under which the ends of a capture count as rest and are '
-                'trimmed', value_range=(0.0, 10.0))
+                'trimmed', value_range=(0.0, 10.0), at_use=True)
         declare(self, 'max_capture_samples', 60000,
                 'most joint_states samples one capture keeps (10 min at 100 Hz)',
-                value_range=(10, 10_000_000))
+                value_range=(10, 10_000_000), at_use=True)
 
     # ------------------------------------------------------------------ feedback trajectory
     def _on_trajectory(self, msg):

@@ -28,7 +28,7 @@ from visualization_msgs.msg import MarkerArray
 
 from coadapt_ros.demonstrations import default_demonstrations_dir, load_demonstrations
 from coadapt_ros.kinematics import ArmKinematics
-from coadapt_ros.nodes import conversions, qos
+from coadapt_ros.nodes import conversions, parameters, qos
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.promp import ProMP
 from coadapt_ros.scene import Table
@@ -117,22 +117,15 @@ class ImitationNode(ContractNode):
                                 value_range=(2, 10000), read_only=True)
         self._duration = declare(self, 'duration', 10.0,
                                  'time_from_start of the last published point (s)',
-                                 value_range=(0.01, 3600.0))
+                                 value_range=(0.01, 3600.0),
+                                 on_change=lambda v: setattr(self, '_duration', float(v)))
         self._noise = declare(self, 'condition_noise', 1e-6,
                               'observation noise variance of start and goal (rad^2)',
-                              value_range=(1e-12, 1.0))
+                              value_range=(1e-12, 1.0),
+                              on_change=lambda v: setattr(self, '_noise', float(v)))
         self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
                                     'tool point in the left_gripper frame (m), 3 numbers',
-                                    read_only=True)
-        self.add_post_set_parameters_callback(self._on_parameters_set)
-
-    def _on_parameters_set(self, params):
-        """Take new values of the parameters that may change at run time."""
-        for param in params:
-            if param.name == 'duration':
-                self._duration = float(param.value)
-            elif param.name == 'condition_noise':
-                self._noise = float(param.value)
+                                    read_only=True, check=parameters.finite_vector(3))
 
     def _learn(self):
         """Fit the ProMP; on failure keep running and refuse requests with the reason."""

@@ -32,7 +32,7 @@ from visualization_msgs.msg import MarkerArray
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.learning import check_weights_path, CoactiveLearner, LEARNING_RULES
 from coadapt_ros.learning import WeightStore
-from coadapt_ros.nodes import conversions, qos
+from coadapt_ros.nodes import conversions, parameters, qos
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.scene import Scene, Table
 
@@ -84,21 +84,20 @@ class LearningNode(ContractNode):
             'YAML file of the learned weights; empty: $ROS_HOME/coadapt_ros/weights.yaml '
             '(ROS_HOME defaults to ~/.ros)', read_only=True)
         declare(self, 'context', 'leaking_bottle',
-                'manipulated object kind used until task/context says otherwise')
+                'manipulated object kind used until task/context says otherwise',
+                check=parameters.non_empty, at_use=True)
         self._rule = declare(self, 'rule', 'paper',
                              'learning rule: "paper" (Algorithm 1) or "normalized" '
                              '(per-feature normalised step)', read_only=True,
-                             constraints='one of: ' + ', '.join(LEARNING_RULES))
-        if self._rule not in LEARNING_RULES:
-            raise ValueError(f'parameter rule must be one of {LEARNING_RULES}, '
-                             f'got {self._rule!r}')
+                             constraints='one of: ' + ', '.join(LEARNING_RULES),
+                             check=parameters.one_of(LEARNING_RULES))
         self._tolerance = declare(self, 'endpoint_tolerance', 0.05,
                                   'largest start/goal difference (rad) between a feedback and '
                                   'the adapted trajectory it corrects',
                                   value_range=(0.0, 3.2), read_only=True)
         self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
                                     'tool point in the left_gripper frame (m), 3 numbers',
-                                    read_only=True)
+                                    read_only=True, check=parameters.finite_vector(3))
 
     def _open_store(self):
         """Load the weight store; a broken file is reported and never overwritten."""

@@ -124,10 +124,15 @@ class ArmSimulator:
         self._p.setGravity(0.0, 0.0, -9.81)
         self._p.setTimeStep(time_step)
         self.time_step = time_step
-        self.arm = self._p.loadURDF(str(arm_urdf), useFixedBase=True,
-                                    flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
-        self.table = self._p.loadURDF(str(table_urdf), useFixedBase=True)
-        self._read_joints(list(joint_names), tool_link)
+        try:  # a file PyBullet cannot load is a bad parameter (one line), not a traceback
+            self.arm = self._p.loadURDF(str(arm_urdf), useFixedBase=True,
+                                        flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
+            self.table = self._p.loadURDF(str(table_urdf), useFixedBase=True)
+            self._read_joints(list(joint_names), tool_link)
+        except (pybullet.error, ValueError) as error:
+            pybullet.disconnect(self.client)
+            raise ValueError(f'cannot load the arm {arm_urdf} and table {table_urdf} URDFs: '
+                             f'{error}') from None
         self.forces = self.effort_limits * force_scale
         self.position_gain = position_gain
         self.velocity_gain = velocity_gain

@@ -18,6 +18,8 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from coadapt_ros.nodes import parameters
+
 #: Trajectories, requests, feedback: every message counts, none is replayed to late joiners.
 TRAJECTORY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                         reliability=ReliabilityPolicy.RELIABLE,
@@ -115,8 +117,12 @@ def _range_descriptor(descriptor, default, value_range):
 
 
 def declare(node, name, default, description, *, value_range=None, read_only=False,
-            constraints='', array_type=None):
+            constraints='', array_type=None, check=None, on_change=None, at_use=False):
     """Declare a parameter with a descriptor and return its (possibly overridden) value.
+
+    A parameter that is not read-only must say how a change takes effect: ``on_change`` or
+    ``at_use`` (see :mod:`coadapt_ros.nodes.parameters`); ``check`` validates the start-up
+    value and every change (a bad change is refused with the reason).
 
     Parameters
     ----------
@@ -134,10 +140,21 @@ def declare(node, name, default, description, *, value_range=None, read_only=Fal
         Free text describing further constraints.
     array_type : rclpy.parameter.Parameter.Type, optional
         Type of an array parameter whose default is an empty list (rclpy cannot infer it).
+    check : callable, optional
+        ``check(value)`` raises ValueError naming what is wrong with a value.
+    on_change : callable, optional
+        ``on_change(value)`` applies an accepted new value.
+    at_use : bool
+        The node reads the parameter with ``get_parameter`` at each use.
 
     Returns
     -------
     The parameter value.
+
+    Raises
+    ------
+    ValueError
+        If ``check`` rejects the start-up value.
     """
     descriptor = ParameterDescriptor(description=description, read_only=read_only,
                                      additional_constraints=constraints)
@@ -147,10 +164,14 @@ def declare(node, name, default, description, *, value_range=None, read_only=Fal
         if array_type is None:
             raise ValueError(f'parameter {name!r}: give array_type for an empty-list default')
         parameter = node.declare_parameter(name, array_type, descriptor)
-        return [] if parameter.type_ == Parameter.Type.NOT_SET else list(parameter.value)
-    value = list(default) if isinstance(default, tuple) else default
-    parameter = node.declare_parameter(name, value, descriptor)
-    return list(parameter.value) if isinstance(default, (list, tuple)) else parameter.value
+        value = [] if parameter.type_ == Parameter.Type.NOT_SET else list(parameter.value)
+    else:
+        parameter = node.declare_parameter(
+            name, list(default) if isinstance(default, tuple) else default, descriptor)
+        value = list(parameter.value) if isinstance(default, (list, tuple)) else parameter.value
+    parameters.register(node, name, value, read_only=read_only, check=check,
+                        on_change=on_change, at_use=at_use)
+    return value
 
 
 def run_node(node_cls, args=None, *, multithreaded=False):

@@ -43,12 +43,13 @@ from pathlib import Path
 from builtin_interfaces.msg import Time
 from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
 from coadapt_ros.nodes import conversions as cv
+from coadapt_ros.nodes import parameters
 from coadapt_ros.nodes.pybullet_sim import approach_time, ArmSimulator, TrajectoryPlan
 from coadapt_ros.nodes.pybullet_sim import TOOL_POINT, write_png
 from coadapt_ros.nodes.qos import CLOCK, declare, JOINT_STATES, run_node, STATUS
 from coadapt_ros.nodes.qos import TRAJECTORY
 from coadapt_ros.nodes.state_input import StateSubscription
-from coadapt_ros.resources import share_path
+from coadapt_ros.resources import urdf_path
 import numpy as np
 from rclpy.clock import Clock as SteadyClock, ClockType
 from rclpy.node import Node
@@ -69,6 +70,12 @@ def default_snapshot_dir():
     """Return ``$ROS_HOME/coadapt_ros/snapshots`` (``~/.ros`` when ROS_HOME is unset)."""
     ros_home = os.environ.get('ROS_HOME') or os.path.join(os.path.expanduser('~'), '.ros')
     return os.path.join(ros_home, 'coadapt_ros', 'snapshots')
+
+
+def _check_snapshot_dir(value):
+    """Refuse a snapshot_dir that names an existing file."""
+    if value and Path(value).expanduser().exists() and not Path(value).expanduser().is_dir():
+        raise ValueError(f'must be a folder; {value} is a file')
 
 
 def collision_reason(collisions):
@@ -151,32 +158,42 @@ class SimNode(Node):
                                value_range=(50.0, 10000.0), read_only=True)
         self.position_gain = declare(self, 'position_gain', 0.3, 'PyBullet position-control '
                                      'gain.', value_range=(0.001, 10.0), read_only=True)
-        self.arm_urdf = declare(self, 'arm_urdf', '', 'Arm URDF (empty: the package\'s '
-                                'urdf/baxter_left_arm.urdf).', read_only=True) or str(
-            share_path('urdf', 'baxter_left_arm.urdf'))
-        self.table_urdf = declare(self, 'table_urdf', '', 'Table URDF (empty: the '
-                                  'package\'s urdf/table.urdf).', read_only=True) or str(
-            share_path('urdf', 'table.urdf'))
+        self.arm_urdf = str(urdf_path(declare(
+            self, 'arm_urdf', '', 'Arm URDF: empty (the package\'s urdf/baxter_left_arm.urdf),'
+            ' a file name under share/coadapt_ros/urdf, or a path.', read_only=True),
+            'baxter_left_arm.urdf', 'arm_urdf'))
+        self.table_urdf = str(urdf_path(declare(
+            self, 'table_urdf', '', 'Table URDF: empty (the package\'s urdf/table.urdf), a '
+            'file name under share/coadapt_ros/urdf, or a path.', read_only=True),
+            'table.urdf', 'table_urdf'))
+        # Run-time changes: each dynamic parameter is checked and applied by _set (an
+        # attribute) or by its own on_change; the rest are read-only.
         start = declare(self, 'start_positions', list(DEFAULT_START), 'Initial joint '
-                        'positions left_s0..left_w2 (rad), also used by sim/reset.')
+                        'positions left_s0..left_w2 (rad), also used by sim/reset.',
+                        check=self._checked_start,
+                        on_change=lambda v: setattr(self, 'start_positions',
+                                                    self._checked_start(v)))
         self.start_positions = self._checked_start(start)
         self.start_mode = declare(self, 'start_mode', 'move', 'When a trajectory starts at '
                                   '0 s away from the arm: move, teleport or reject.',
-                                  constraints='one of ' + ', '.join(START_MODES))
-        if self.start_mode not in START_MODES:
-            raise ValueError(f'start_mode must be one of {START_MODES}, got '
-                             f'{self.start_mode!r}')
+                                  constraints='one of ' + ', '.join(START_MODES),
+                                  check=parameters.one_of(START_MODES),
+                                  on_change=self._set('start_mode'))
         self.start_tolerance = declare(self, 'start_tolerance', 0.01, 'Largest joint '
                                        'difference (rad) treated as already at the start.',
-                                       value_range=(0.0, 1.0))
+                                       value_range=(0.0, 1.0),
+                                       on_change=self._set('start_tolerance'))
         self.approach_speed = declare(self, 'approach_speed', 0.3, 'Fraction of the velocity '
                                       'limits used by a start_mode=move approach.',
-                                      value_range=(0.01, 1.0))
+                                      value_range=(0.01, 1.0),
+                                      on_change=self._set('approach_speed'))
         self.goal_tolerance = declare(self, 'goal_tolerance', 0.02, 'Largest final joint '
                                       'error (rad) of a successful execution.',
-                                      value_range=(0.0, 1.0))
+                                      value_range=(0.0, 1.0),
+                                      on_change=self._set('goal_tolerance'))
         self.settle_time = declare(self, 'settle_time', 0.3, 'Simulated time (s) held at the '
-                                   'final point before the report.', value_range=(0.0, 10.0))
+                                   'final point before the report.', value_range=(0.0, 10.0),
+                                   on_change=self._set('settle_time'))
         self.tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0], 'Tool point in the '
                                    'left_gripper frame (m), 3 numbers (as config/robot.yaml).',
                                    read_only=True)
@@ -188,13 +205,15 @@ class SimNode(Node):
                                           'only the tool point.', read_only=True)
         self.contact_margin = declare(self, 'contact_margin', 0.0, 'Report arm links closer '
                                       'than this (m) to a safety-zone sphere.',
-                                      value_range=(0.0, 0.5))
+                                      value_range=(0.0, 0.5),
+                                      on_change=self._set('contact_margin'))
         self.table_margin = declare(self, 'table_contact_margin', 0.002, 'Report arm links '
                                     'closer than this (m) to the (solid) table.',
-                                    value_range=(0.0, 0.5))
+                                    value_range=(0.0, 0.5), on_change=self._set('table_margin'))
         self.limit_tolerance = declare(self, 'limit_tolerance', 0.001, 'Tolerance (rad) on '
                                        'the joint limits of trajectory points.',
-                                       value_range=(0.0, 0.1))
+                                       value_range=(0.0, 0.1),
+                                       on_change=self._set('limit_tolerance'))
         self.obstacle_frames = declare(self, 'obstacle_frames', ['base', ''], 'Accepted '
                                        'header.frame_id of obstacle markers.',
                                        read_only=True)
@@ -203,29 +222,38 @@ class SimNode(Node):
                                            value_range=(0.001, cv.MAX_OBSTACLE_RADIUS),
                                            read_only=True)
         self.trail_points = declare(self, 'trail_points', 40, 'Tool-path spheres shown after '
-                                    'an execution (0: none).', value_range=(0, 500))
+                                    'an execution (0: none).', value_range=(0, 500),
+                                    on_change=self._set('trail_points'))
         self.publish_clock = declare(self, 'publish_clock', False, 'Publish the simulated '
                                      'time on /clock.', read_only=True)
         self.snapshot_dir = declare(self, 'snapshot_dir', '', 'Folder for sim/snapshot PNGs '
-                                    '(empty: $ROS_HOME/coadapt_ros/snapshots).') or (
+                                    '(empty: $ROS_HOME/coadapt_ros/snapshots).',
+                                    check=_check_snapshot_dir,
+                                    on_change=lambda v: setattr(
+                                        self, 'snapshot_dir', v or default_snapshot_dir())) or (
             default_snapshot_dir())
         self.snapshot_size = declare(self, 'snapshot_size', [640, 480], 'Snapshot width and '
-                                     'height (pixels, 16..4096).')
-        if len(self.snapshot_size) != 2 or not all(16 <= v <= 4096 for v in self.snapshot_size):
-            raise ValueError(f'snapshot_size must be [width, height] in 16..4096, got '
-                             f'{self.snapshot_size}')
-        self.camera = {
-            'target': declare(self, 'camera_target', [0.65, 0.3, -0.1], 'Point the snapshot '
-                              'camera looks at (m, base frame).'),
-            'distance': declare(self, 'camera_distance', 1.9, 'Camera distance (m).',
-                                value_range=(0.1, 20.0)),
-            'yaw': declare(self, 'camera_yaw', 60.0, 'Camera yaw (deg).',
-                           value_range=(-360.0, 360.0)),
-            'pitch': declare(self, 'camera_pitch', -35.0, 'Camera pitch (deg).',
-                             value_range=(-89.0, 89.0)),
-        }
+                                     'height (pixels, 16..4096).',
+                                     check=parameters.finite_vector(2, 16, 4096),
+                                     on_change=self._set('snapshot_size'))
+        self.camera = {}
+        self.camera['target'] = declare(
+            self, 'camera_target', [0.65, 0.3, -0.1], 'Point the snapshot camera looks at (m, '
+            'base frame).', check=parameters.finite_vector(3),
+            on_change=lambda v: self.camera.update(target=v))
+        for key, default, text, value_range in (
+                ('distance', 1.9, 'Camera distance (m).', (0.1, 20.0)),
+                ('yaw', 60.0, 'Camera yaw (deg).', (-360.0, 360.0)),
+                ('pitch', -35.0, 'Camera pitch (deg).', (-89.0, 89.0))):
+            self.camera[key] = declare(self, f'camera_{key}', default, text,
+                                       value_range=value_range,
+                                       on_change=lambda v, k=key: self.camera.update({k: v}))
         self.dt = self.real_time_factor / self.rate
         self.substeps = max(1, int(round(self.dt * physics_rate)))
+
+    def _set(self, attribute):
+        """Return an on_change callback that stores a parameter's new value in ``attribute``."""
+        return lambda value: setattr(self, attribute, value)
 
     def _checked_start(self, start):
         """Return ``start_positions`` as an array (7,), or raise ValueError."""

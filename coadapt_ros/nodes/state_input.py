@@ -135,13 +135,13 @@ class StateSubscription:
         self._callback(msg)
 
     def _latched_incompatible(self, event):
-        """A volatile publisher does not match the transient_local reader: expected."""
+        """Log (debug) a volatile publisher the transient_local reader cannot match: expected."""
         self.node.get_logger().debug(
             f'{self.topic}: the transient_local reader does not match a publisher '
             f'({policy_name(event.last_policy_kind)}); the volatile reader takes it')
 
     def _incompatible(self, event):
-        """A publisher that not even the volatile reader matches: report it."""
+        """Report a publisher that not even the volatile reader matches."""
         self.incompatible_events += 1
         reason = (f'{self.topic}: a publisher offers a QoS this node cannot match (policy '
                   f'{policy_name(event.last_policy_kind)}); its messages are not received. '
