@@ -87,8 +87,11 @@ def test_quick_demo_runs_the_whole_loop(tmp_path, ros_domain_id):
 def test_interrupted_demo_stops_every_node(tmp_path, ros_domain_id):
     output = tmp_path / 'demo'
     params = str(output / 'params')
+    # a suite run from a background job (`make test &`, a CI script) inherits SIGINT ignored,
+    # and Python then keeps ignoring it: give the demo the default a terminal would
     process = subprocess.Popen(demo_command(output), stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, text=True, stdin=subprocess.DEVNULL)
+                               stderr=subprocess.STDOUT, text=True, stdin=subprocess.DEVNULL,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         lines = []
         deadline = time.monotonic() + 120.0
