@@ -213,13 +213,18 @@ class NodeProcess:
         Arguments placed before ``--ros-args``.
     env : dict, optional
         Extra environment variables (ROS_DOMAIN_ID etc. are inherited from the test).
+    node_name : str, optional
+        ``-r __node:=`` remapping.
+    log_level : str, optional
+        ``--log-level`` (e.g. ``'debug'``).
     """
 
     def __init__(self, name, params_file=None, params=None, remaps=None, extra_args=(),
-                 env=None, node_name=None):
+                 env=None, node_name=None, log_level=None):
         path = name if os.sep in str(name) else executable(name)
         self.name = Path(path).name
-        self.argv = [path, *extra_args, *ros_args(params_file, params, remaps, node_name)]
+        self.argv = [path, *extra_args,
+                     *ros_args(params_file, params, remaps, node_name, log_level)]
         self.env = {**os.environ, 'PYTHONUNBUFFERED': '1', **(env or {})}
         self._log_file = tempfile.NamedTemporaryFile(prefix=f'{self.name}_', suffix='.log',
                                                      delete=False)

@@ -47,12 +47,19 @@ class Client:
                                                     qos.LATCHED)
 
     def send(self, msg, timeout=5.0):
-        """Publish a request; return the next status (a dict)."""
+        """Publish a request; return the next status (a dict) that answers it.
+
+        The node subscribes to requests before it has learned, so its "ready" report may
+        arrive after the request was sent: it is no answer.
+        """
         assert self.ros.wait_for_subscribers(self.requests)
         count = len(self.status)
         self.requests.publish(msg)
-        assert self.ros.spin_until(lambda: len(self.status) > count, timeout)
-        return statuses(self.status)[count]
+
+        def answers():
+            return [s for s in statuses(self.status)[count:] if s['status'] != 'ready']
+        assert self.ros.spin_until(answers, timeout)
+        return answers()[0]
 
 
 def make_node(ros, demos, **params):

@@ -181,6 +181,7 @@ class AdaptationNode(ContractNode):
                             callback_group=MutuallyExclusiveCallbackGroup())
         self._worker = _Worker(self._run)
         self.get_logger().info('ready: waiting for imitation/trajectory and imitation/std')
+        self.health.ready('waiting for imitation/trajectory and imitation/std')
 
     def destroy_node(self):
         """Stop the worker thread, then destroy the node."""
@@ -357,6 +358,19 @@ class AdaptationNode(ContractNode):
         self._status_pub.publish(conversions.json_msg(report))
         log = self.get_logger().info if report['success'] else self.get_logger().warning
         log(f"adaptation {report['status']}: {report['reason'] or 'verified'}")
+        timings = report.get('timings') or {}
+        self.get_logger().debug(  # timings in s: total, wall, mean/max window; QP solves
+            f"adaptation ({trigger}): context {inputs['context']!r}, "
+            f"{report['n_obstacles']} obstacle(s), weights "
+            f"{conversions.to_json(inputs['weights'].to_dict())}; status {report['status']}, "
+            f"timings {conversions.to_json(timings)}, reward {report.get('reward')}, "
+            f"clearances {conversions.to_json(report.get('clearances'))}")
+        figures = dict(status=report['status'], n_obstacles=report['n_obstacles'],
+                       **{f'timing_{k}': v for k, v in timings.items()})
+        if report['success']:
+            self.health.ok(f"adaptation {report['status']}", **figures)
+        else:
+            self.health.warn(f"adaptation {report['status']}: {report['reason']}", **figures)
         return report
 
     def _config(self, inputs):
@@ -422,6 +436,7 @@ class AdaptationNode(ContractNode):
         report = dict(status='rejected', success=False, reason=reason)
         self._status_pub.publish(conversions.json_msg(report))
         self.get_logger().warning(reason)
+        self.health.warn(reason)
         return report
 
 

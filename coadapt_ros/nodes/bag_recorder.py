@@ -18,6 +18,7 @@ info``/``ros2 bag play`` and the ``rosbags`` and ``mcap`` readers accept:
 from datetime import datetime, timezone
 from pathlib import Path
 
+from coadapt_ros.nodes.diagnostics import Health
 from coadapt_ros.nodes.qos import declare, message_class, run_node, TOPICS
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -119,6 +120,7 @@ class BagRecorder(Node):
 
     def __init__(self, **kwargs):
         super().__init__('bag_recorder', **kwargs)
+        self.health = Health(self)
         self._declare_parameters()
         self.typestore = get_typestore(Stores.ROS2_JAZZY)
         self.writer = Writer(self.path, version=9, storage_plugin=STORAGES[self.storage])
@@ -128,6 +130,7 @@ class BagRecorder(Node):
         self.subscriptions_by_topic = {}
         self._waiting = {}  # resolved topic -> contract QoS (or None) until its type is known
         self._failed = set()
+        self.health.ready(f'recording to {self.path}', storage=self.storage)
         for topic in self.topics:
             self._request(topic)
         self.create_timer(self.discovery_period, self._discover)
@@ -201,6 +204,7 @@ class BagRecorder(Node):
         """Log once that ``topic`` cannot be recorded."""
         self._failed.add(topic)
         self.get_logger().error(f'not recording {topic}: {reason}')
+        self.health.warn(f'not recording {topic}: {reason}')
 
     def _subscribe(self, topic, type_name, contract_qos):
         """Create the raw subscription of ``topic`` with a QoS matching its publishers."""

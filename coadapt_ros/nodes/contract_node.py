@@ -15,11 +15,20 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from coadapt_ros.nodes import qos
+from coadapt_ros.nodes.diagnostics import Health
 from coadapt_ros.nodes.state_input import policy_name, StateSubscription
 
 
 class ContractNode(Node):
-    """rclpy Node with contract-QoS helpers for the relative topic names of the package."""
+    """rclpy Node with contract-QoS helpers for the relative topic names of the package.
+
+    It also owns the node's :class:`~coadapt_ros.nodes.diagnostics.Health` on /diagnostics
+    (``self.health``).
+    """
+
+    def __init__(self, node_name, **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.health = Health(self)
 
     def publisher(self, msg_type, topic):
         """Create a publisher on a contract topic with its contract QoS."""
@@ -33,7 +42,7 @@ class ContractNode(Node):
         """
         if topic.lstrip('/') in qos.STATE_INPUTS:
             state = StateSubscription(self, msg_type, topic, callback,
-                                      on_problem=self.on_input_problem, **kwargs)
+                                      on_problem=self._input_problem, **kwargs)
             self.state_inputs[topic] = state
             return state
         events = SubscriptionEventCallbacks(
@@ -65,6 +74,10 @@ class ContractNode(Node):
                   f'The contract QoS of {topic} is '
                   f'{qos.describe(qos.topic_qos(topic))}.')
         self.get_logger().error(reason)
+        self._input_problem(reason)
+
+    def _input_problem(self, reason):
+        self.health.error(reason)
         self.on_input_problem(reason)
 
     def on_input_problem(self, reason):

@@ -112,6 +112,7 @@ class FeedbackNode(ContractNode):
         self.create_service(Trigger, 'feedback/start', self._on_start)
         self.create_service(Trigger, 'feedback/stop', self._on_stop)
         self.get_logger().info('ready: waiting for feedback/trajectory or feedback/start')
+        self.health.ready('waiting for feedback/trajectory or feedback/start')
 
     def _declare_parameters(self):
         # all read with get_parameter where they are used: a change applies from the next use
@@ -160,6 +161,9 @@ class FeedbackNode(ContractNode):
                       duration=float(times[-1] - times[0]))
         self._status_pub.publish(conversions.json_msg(report))
         self.get_logger().info(f'accepted feedback from {source}')
+        self.get_logger().debug(f'feedback from {source}: resampled to {report["points"]} '
+                                f'points over {report["duration"]:.3f} s')
+        self.health.ok(f'accepted feedback from {source}')
         return report
 
     # ------------------------------------------------------------------ kinesthetic capture
@@ -232,6 +236,7 @@ class FeedbackNode(ContractNode):
         report = dict(status='rejected', reason=reason)
         self._status_pub.publish(conversions.json_msg(report))
         self.get_logger().warning(reason)
+        self.health.note(reason)
         return report
 
 

@@ -11,14 +11,19 @@ Topics (relative names)
   increasing), so subscribers pair it with its std and later with its adaptation.
 - out ``imitation/std`` (JointTrajectory, latched): same names, times and header stamp; the
   per-joint standard deviation sigma_j(t) in ``positions``.
-- out ``imitation/status`` (std_msgs/String JSON): ``ready`` or ``error`` after learning,
-  then ``ok``, ``rejected`` or ``error`` (no model) for each request, with a reason.
+- out ``imitation/status`` (std_msgs/String JSON, latched): ``ready`` or ``error`` after
+  learning, then ``ok``, ``rejected`` or ``error`` (no model) for each request, with a reason;
+  every report carries ``ready`` (the ProMP is learned), so a late subscriber knows.
+
+``task/request`` is subscribed to before the ProMP is learned: a request sent during start-up
+waits in the subscription's queue and is answered once learning is done.
 
 If the demonstrations cannot be loaded the node keeps running, says why on the status topic
 and answers every request with that error.
 """
 
 import sys
+import time
 
 from builtin_interfaces.msg import Time
 import numpy as np
@@ -99,9 +104,12 @@ class ImitationNode(ContractNode):
         self._status_pub = self.publisher(String, 'imitation/status')
         self._trajectory_pub = self.publisher(JointTrajectory, 'imitation/trajectory')
         self._std_pub = self.publisher(JointTrajectory, 'imitation/std')
-        self._model, self._model_error = self._learn()
+        # subscribe before learning: requests sent meanwhile wait in the queue (depth 10) and
+        # are answered once spinning starts; imitation/status is latched and says "ready"
+        self._model, self._model_error = None, 'the ProMP is not learned yet'
         self.subscription(MarkerArray, 'scene/obstacles', self._on_obstacles)
         self.subscription(JointTrajectory, 'task/request', self._on_request)
+        self._model, self._model_error = self._learn()
 
     # ------------------------------------------------------------------ setup
     def _declare_parameters(self):
@@ -136,8 +144,11 @@ class ImitationNode(ContractNode):
         except (ValueError, OSError) as error:
             reason = f'cannot learn from the demonstrations: {error}'
             self._report('error', reason)
+            self.health.error(reason)
             return None, reason
         self._report('ready', None, demonstrations=len(demos), sources=paths)
+        self.health.ready(f'ProMP learned from {len(demos)} demonstrations',
+                          demonstrations=len(demos))
         return model, None
 
     # ------------------------------------------------------------------ callbacks
@@ -151,6 +162,7 @@ class ImitationNode(ContractNode):
         if self._model is None:
             self._report('error', self._model_error)
             return
+        began = time.perf_counter()
         try:
             start, goal = self._parse_request(msg)
             conditioned = self._model.condition(start, goal, noise=self._noise)
@@ -158,7 +170,15 @@ class ImitationNode(ContractNode):
             std = np.sqrt(np.clip(conditioned.variance(), 0.0, None))
         except ValueError as error:
             self._report('rejected', f'task/request: {error}')
+            self.health.note(f'task/request: {error}')
             return
+        elapsed = time.perf_counter() - began
+        self.get_logger().debug(
+            f'request: start {np.round(start, 3).tolist()}, goal {np.round(goal, 3).tolist()}; '
+            f'conditioned in {elapsed * 1e3:.2f} ms, {mean.shape[0]} points over '
+            f'{self._duration:g} s, max std {float(std.max()):.4f} rad, '
+            f'{len(self._tracker)} obstacle(s) known')
+        self.health.ok('answering requests', condition_time=elapsed)
         times = np.linspace(0.0, self._duration, mean.shape[0])
         stamp = self._unique_stamp()
         names = self._kin.joint_names
@@ -186,7 +206,8 @@ class ImitationNode(ContractNode):
 
     # ------------------------------------------------------------------ output
     def _report(self, status, reason, **extra):
-        report = dict(status=status, reason=reason, **extra)
+        report = dict(status=status, reason=reason, ready=self._model is not None or
+                      status == 'ready', **extra)
         self._status_pub.publish(conversions.json_msg(report))
         if status in ('rejected', 'error'):
             self.get_logger().warning(reason)

@@ -107,9 +107,11 @@ class LearningNode(ContractNode):
             reason = (f'weights file {self._path} is unusable ({error}); it is left as it '
                       'is: fix it or call learning/reset to replace it')
             self._report('error', reason)
+            self.health.error(reason)
             return None, None, reason
         self._publish_weights(store)
         self._report('ready', None, weights_file=str(self._path))
+        self.health.ready(f'weights in {self._path}')
         return store, CoactiveLearner(store, self._rule, self._tolerance), None
 
     # ------------------------------------------------------------------ inputs
@@ -141,10 +143,20 @@ class LearningNode(ContractNode):
             _, report = self._learner.update(**inputs, kin=self._kin)
         except ValueError as error:
             self._report('rejected', f'feedback/accepted: {error}')
+            self.health.note(f'feedback/accepted: {error}')
             return
         except OSError as error:  # the store keeps its old state when a write fails
             self._report('error', f'cannot save the weights to {self._path}: {error}')
+            self.health.error(f'cannot save the weights to {self._path}: {error}')
             return
+        learned = self._store.table().get('objects', {}).get(report.manipulated)
+        self.get_logger().debug(
+            f'update of {report.manipulated!r} with {list(report.obstacle_kinds)}: error '
+            f'{report.error:.6f}, iteration {conversions.to_json(report.iteration)}, alpha '
+            f'{conversions.to_json(report.alpha)}, clipped {report.clipped}; weights now '
+            f'{conversions.to_json(learned)}')
+        self.health.ok('learning', learning_error=report.error,
+                       iteration=conversions.to_json(report.iteration))
         self._publish_weights(self._store)
         self._error_pub.publish(Float64(data=report.error))
         self._report('updated', None, error=report.error, context=report.manipulated,
@@ -188,6 +200,7 @@ class LearningNode(ContractNode):
             self._report('error', response.message)
             return response
         self._publish_weights(self._store)
+        self.health.ready(f'weights reset; in {self._path}')
         response.success, response.message = True, f'weights reset; saved to {self._path}'
         self._report('reset', None, weights_file=str(self._path))
         return response

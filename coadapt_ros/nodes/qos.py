@@ -53,7 +53,7 @@ TOPICS = {
     'task/request': (_TRAJ, TRAJECTORY),
     'imitation/trajectory': (_TRAJ, LATCHED),
     'imitation/std': (_TRAJ, LATCHED),
-    'imitation/status': (_STRING, STATUS),
+    'imitation/status': (_STRING, LATCHED),  # latched: says whether the ProMP is ready
     'adaptation/trajectory': (_TRAJ, LATCHED),
     'adaptation/status': (_STRING, LATCHED),
     'feedback/trajectory': (_TRAJ, TRAJECTORY),

@@ -44,6 +44,7 @@ from builtin_interfaces.msg import Time
 from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
 from coadapt_ros.nodes import conversions as cv
 from coadapt_ros.nodes import parameters
+from coadapt_ros.nodes.diagnostics import Health
 from coadapt_ros.nodes.pybullet_sim import approach_time, ArmSimulator, TrajectoryPlan
 from coadapt_ros.nodes.pybullet_sim import TOOL_POINT, write_png
 from coadapt_ros.nodes.qos import CLOCK, declare, JOINT_STATES, run_node, STATUS
@@ -138,6 +139,8 @@ class SimNode(Node):
         self.executions = 0
         self.snapshots = 0
         self._make_interfaces()
+        self.health = Health(self)
+        self.health.ready('idle')
         self.get_logger().info(
             f'sim_node ready: {"GUI" if self.gui else "DIRECT"}, {self.rate:g} Hz, '
             f'real-time factor {self.real_time_factor:g}')
@@ -289,11 +292,13 @@ class SimNode(Node):
     def _reject(self, publisher, what, reason, **fields):
         """Log a rejected input (throttled) and report it on ``publisher``."""
         self.get_logger().warning(f'rejected {what}: {reason}', throttle_duration_sec=1.0)
+        self.health.note(f'rejected {what}: {reason}')
         publisher.publish(cv.status_msg('rejected', input=what, reason=reason,
                                         success=False, **fields))
 
     def _on_problem(self, reason):
         """Report a scene publisher that cannot be matched on sim/status."""
+        self.health.error(reason)
         self.status_pub.publish(cv.status_msg('error', input='scene/obstacles', reason=reason,
                                               success=False))
 
@@ -526,8 +531,20 @@ class SimNode(Node):
                                                   f'{self.goal_tolerance} rad')
         else:
             status, reason = 'succeeded', ''
-        self.execution_pub.publish(cv.json_msg(self._report(execution, status, reason)))
+        report = self._report(execution, status, reason)
+        self.execution_pub.publish(cv.json_msg(report))
         self.get_logger().info(f'trajectory {execution.number}: {status} {reason}')
+        self.get_logger().debug(
+            f'trajectory {execution.number}: final error {final_error:.5f} rad, max tracking '
+            f'error {execution.max_tracking_error:.5f} rad, {len(execution.contacts)} contact '
+            f'pair(s), tool clearances {cv.to_json(report["min_tool_clearance"])}')
+        figures = dict(last_execution=execution.number, last_status=status,
+                       last_final_error=final_error,
+                       last_max_tracking_error=execution.max_tracking_error)
+        if status == 'succeeded':
+            self.health.ok(f'trajectory {execution.number} succeeded', **figures)
+        else:
+            self.health.warn(f'trajectory {execution.number}: {status} {reason}', **figures)
         if self.trail_points > 0 and execution.tool_path:
             path = np.array(execution.tool_path)
             pick = np.linspace(0, len(path) - 1, min(self.trail_points, len(path)))
