@@ -87,6 +87,8 @@ PYTHON_KEYS = {
     'matplotlib': 'python3-matplotlib', 'pybullet': 'python3-pybullet-pip',
     'yourdfpy': 'python3-yourdfpy-pip', 'rosbags': 'python3-rosbags-pip',
     'pytest': 'python3-pytest', 'setuptools': 'python3-setuptools',
+    'colcon_core': 'python3-colcon-common-extensions',
+    'colcon_python_setup_py': 'python3-colcon-common-extensions',
     'osqp': None, 'mcap': None,
 }
 #: Modules of this repository (the package and the test and bench helpers).
@@ -158,3 +160,41 @@ def test_every_import_is_declared_in_package_xml_or_installed_with_pip():
                 assert name in requirements, f'requirements.txt must list {name}'
             else:
                 assert key in keys and key in declared, f'{folder} imports {name}: declare {key}'
+
+
+# --------------------------------------------------------------------------------------------
+# colcon test: the tests and coadapt-demo find the nodes in lib/coadapt_ros
+# --------------------------------------------------------------------------------------------
+
+def test_setup_py_declares_pytest_so_colcon_test_runs_the_suite():
+    """Declare pytest: colcon runs pytest only then (else unittest, which finds 0 tests)."""
+    from colcon_core.package_augmentation.python import extract_dependencies
+    from colcon_python_setup_py.package_identification.python_setup_py import (
+        get_setup_information)
+
+    tests = extract_dependencies(get_setup_information(ROOT / 'setup.py')).get('test', ())
+    assert 'pytest' in {str(d) for d in tests}
+
+
+def test_executables_are_found_in_lib_coadapt_ros_of_a_sourced_workspace(
+        tmp_path, monkeypatch):
+    from coadapt_ros.nodes import demo_loop
+
+    prefix = tmp_path / 'install' / 'coadapt_ros'
+    marker = prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'coadapt_ros'
+    marker.parent.mkdir(parents=True)
+    marker.write_text('')
+    script = prefix / 'lib' / 'coadapt_ros' / 'only_in_the_install'
+    script.parent.mkdir(parents=True)
+    script.write_text('#!/bin/sh\n')
+    script.chmod(0o755)
+    monkeypatch.setenv('AMENT_PREFIX_PATH', str(prefix))
+    monkeypatch.setenv('PATH', '/nowhere')
+    assert demo_loop.executable('only_in_the_install') == str(script)
+    with pytest.raises(demo_loop.DemoError, match='lib/coadapt_ros'):
+        demo_loop.executable('no_such_node')
+    # without the workspace: next to this Python, as in a venv
+    monkeypatch.delenv('AMENT_PREFIX_PATH')
+    here = Path(sys.executable).parent
+    if (here / 'sim_node').is_file():
+        assert demo_loop.executable('sim_node') == str(here / 'sim_node')
