@@ -140,7 +140,7 @@ def _clears_the_bowl(pipeline, kin):
 
 
 def test_a_default_qos_bowl_publisher_is_heard_and_the_trajectory_clears_the_bowl(
-        ros, demos, kin):
+        ros, demos, kin, capfd):
     pipeline = Pipeline(ros, demos)
     bowl = pipeline.user.create_publisher(MarkerArray, 'scene/obstacles', DEFAULT_QOS)
     # both nodes subscribe to the scene; wait until the volatile readers match, then publish
@@ -156,6 +156,8 @@ def test_a_default_qos_bowl_publisher_is_heard_and_the_trajectory_clears_the_bow
     assert _clears_the_bowl(pipeline, kin)
     assert verify(positions_of(pipeline.trajectory.last)[1],
                   positions_of(pipeline.trajectory.last)[1], pipeline.scene, kin).ok
+    # no latched publisher, so no transient_local reader: the publisher has nothing to warn
+    assert 'incompatible QoS' not in capfd.readouterr().err
 
 
 def test_a_lost_default_qos_scene_is_refused_then_heard_when_published_again(ros, demos, kin):

@@ -7,9 +7,11 @@ transient_local subscription does not match a volatile publisher (rclpy only war
 volatile subscription matches both but never receives the latched history. So a
 :class:`StateSubscription` is two subscriptions on one topic:
 
-- reliable + transient_local, depth 10: matches latched publishers and receives their history
-  (the scene published before this node started);
-- reliable + volatile, depth 10: matches every reliable publisher, volatile or latched.
+- reliable + volatile, depth 10: matches every reliable publisher, volatile or latched;
+- reliable + transient_local, depth 10, created once a latched publisher appears in the graph
+  (so default-QoS publishers alone never meet an incompatible subscription and never warn):
+  matches latched publishers and receives their history (the scene published before this
+  node started).
 
 A message of a latched publisher reaches both; it is handed to the callback once (the second
 copy has the same source timestamp and publication sequence number). Each subscription keeps
@@ -112,16 +114,29 @@ class StateSubscription:
         self._on_problem = on_problem
         self._seen = deque(maxlen=SEEN_KEPT)
         self._lock = threading.Lock()
-        self.subscriptions = [
-            node.create_subscription(
-                msg_type, topic, self._take, LATCHED_READER,
-                event_callbacks=SubscriptionEventCallbacks(
-                    incompatible_qos=self._latched_incompatible), **kwargs),
-            node.create_subscription(
-                msg_type, topic, self._take, VOLATILE_READER,
-                event_callbacks=SubscriptionEventCallbacks(
-                    incompatible_qos=self._incompatible), **kwargs),
-        ]
+        self._make = lambda qos, events: node.create_subscription(
+            msg_type, topic, self._take, qos, event_callbacks=events, **kwargs)
+        self.subscriptions = [self._make(VOLATILE_READER, SubscriptionEventCallbacks(
+            incompatible_qos=self._incompatible, matched=lambda event: self._maybe_latch()))]
+        self.latched = None
+        # the transient_local reader exists only once a latched publisher does, so a node that
+        # only ever meets default-QoS publishers does not make them warn about an
+        # incompatible (transient_local) subscription; the matched event of the volatile
+        # reader creates it (problem() looks again, as a fallback)
+        self._maybe_latch()
+
+    def _maybe_latch(self):
+        """Create the transient_local reader once a latched publisher shows up."""
+        if self.latched is not None:
+            return
+        resolved = self.node.resolve_topic_name(self.topic)
+        if not any(info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                   for info in self.node.get_publishers_info_by_topic(resolved)):
+            return
+        self.latched = self._make(LATCHED_READER, SubscriptionEventCallbacks(
+            incompatible_qos=self._latched_incompatible))
+        self.subscriptions.append(self.latched)
+        self.node.get_logger().debug(f'{self.topic}: a latched publisher: reading its history')
 
     def _take(self, msg, info):
         """Hand ``msg`` to the callback unless it is the second copy of one already taken."""
@@ -156,6 +171,7 @@ class StateSubscription:
         Looks at the ROS graph: a publisher that cannot be matched, or a volatile publisher
         while nothing has been received on the topic (its earlier messages are lost).
         """
+        self._maybe_latch()
         bad = incompatible_publishers(self.node, self.topic)
         if bad:
             return (f'{self.topic}: {len(bad)} publisher(s) with a QoS this node cannot match: '
@@ -171,7 +187,7 @@ class StateSubscription:
         return None
 
     def destroy(self):
-        """Destroy both subscriptions."""
+        """Destroy the subscriptions."""
         for subscription in self.subscriptions:
             self.node.destroy_subscription(subscription)
         self.subscriptions = []
