@@ -126,17 +126,22 @@ class StateSubscription:
         self._maybe_latch()
 
     def _maybe_latch(self):
-        """Create the transient_local reader once a latched publisher shows up."""
-        if self.latched is not None:
-            return
-        resolved = self.node.resolve_topic_name(self.topic)
-        if not any(info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
-                   for info in self.node.get_publishers_info_by_topic(resolved)):
-            return
-        self.latched = self._make(LATCHED_READER, SubscriptionEventCallbacks(
-            incompatible_qos=self._latched_incompatible))
-        self.subscriptions.append(self.latched)
+        """Create the transient_local reader once a latched publisher shows up.
+
+        Returns True when it was created by this call (its history is still on its way).
+        """
+        with self._lock:
+            if self.latched is not None:
+                return False
+            resolved = self.node.resolve_topic_name(self.topic)
+            if not any(info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                       for info in self.node.get_publishers_info_by_topic(resolved)):
+                return False
+            self.latched = self._make(LATCHED_READER, SubscriptionEventCallbacks(
+                incompatible_qos=self._latched_incompatible))
+            self.subscriptions.append(self.latched)
         self.node.get_logger().debug(f'{self.topic}: a latched publisher: reading its history')
+        return True
 
     def _take(self, msg, info):
         """Hand ``msg`` to the callback unless it is the second copy of one already taken."""
@@ -171,7 +176,8 @@ class StateSubscription:
         Looks at the ROS graph: a publisher that cannot be matched, or a volatile publisher
         while nothing has been received on the topic (its earlier messages are lost).
         """
-        self._maybe_latch()
+        if self._maybe_latch():  # only now: the matched event did not come (yet)
+            return (f'{self.topic}: a latched publisher appeared; its history is on its way')
         bad = incompatible_publishers(self.node, self.topic)
         if bad:
             return (f'{self.topic}: {len(bad)} publisher(s) with a QoS this node cannot match: '
