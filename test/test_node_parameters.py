@@ -72,6 +72,7 @@ NODES = (SimNode, ImitationNode, AdaptationNode, FeedbackNode, LearningNode, Bag
 def test_every_parameter_of_every_node_is_read_only_or_applied(ros, tmp_path, demos):
     for kind in NODES:
         node = build(ros, kind, tmp_path, demos)
+        assert node.context is ros.context, kind.__name__  # no attribute shadows rclpy's
         assert parameters.unapplied(node) == [], kind.__name__
         for name in node._parameters:
             if name in parameters.BUILTIN:

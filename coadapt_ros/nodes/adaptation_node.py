@@ -162,7 +162,7 @@ class AdaptationNode(ContractNode):
         self._kin = ArmKinematics.baxter_left(tool_offset=tuple(self._tool_offset))
         self._table = Table()
         self._tracker = conversions.ObstacleTracker()
-        self._context = ''
+        self._task_context = ''  # not _context: rclpy's Node keeps its Context there
         self._weight_table = None
         self._imitation = {}     # stamp -> {'trajectory': msg, 'std': msg}, newest kept
         self._latest = None      # the newest complete imitation pair
@@ -233,7 +233,7 @@ class AdaptationNode(ContractNode):
             self._resubmit('scene')
 
     def _on_context(self, msg):
-        self._context = msg.data.strip()
+        self._task_context = msg.data.strip()
         if self._refused and self._latest is not None:
             self._resubmit('scene')
 
@@ -308,7 +308,7 @@ class AdaptationNode(ContractNode):
             raise ValueError('imitation/std has negative standard deviations')
         with self._lock:
             obstacles = self._tracker.obstacles
-        context = self._context or self.get_parameter('context').value
+        context = self._task_context or self.get_parameter('context').value
         scene = Scene(obstacles=obstacles, table=self._table, manipulated=context)
         weights = weights_from_table(self._weight_table, context, scene.obstacle_kinds())
         return dict(y_d=y_d, var_d=std ** 2, times=times, scene=scene, weights=weights,

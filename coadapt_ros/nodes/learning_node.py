@@ -59,7 +59,7 @@ class LearningNode(ContractNode):
         self._kin = ArmKinematics.baxter_left(tool_offset=tuple(self._tool_offset))
         self._table = Table()
         self._tracker = conversions.ObstacleTracker()
-        self._context = ''
+        self._task_context = ''  # not _context: rclpy's Node keeps its Context there
         self._imitations = {}    # stamp -> {'trajectory': msg, 'std': msg}
         self._adapted = None     # dict(msg=..., scene=...) of the latest adapted trajectory
         self._weights_pub = self.publisher(String, 'reward/weights')
@@ -122,7 +122,7 @@ class LearningNode(ContractNode):
             self._report('rejected', f'scene/obstacles: {error}')
 
     def _on_context(self, msg):
-        self._context = msg.data.strip()
+        self._task_context = msg.data.strip()
 
     def _on_imitation(self, part, msg):
         self._imitations.setdefault(_stamp_key(msg.header), {})[part] = msg
@@ -130,7 +130,7 @@ class LearningNode(ContractNode):
             del self._imitations[old]
 
     def _on_adapted(self, msg):
-        context = self._context or self.get_parameter('context').value
+        context = self._task_context or self.get_parameter('context').value
         scene = Scene(obstacles=self._tracker.obstacles, table=self._table,
                       manipulated=context)
         # an unheard scene is unknown, not empty: never learn from it (say why on feedback)
