@@ -147,7 +147,7 @@ def test_topics_are_taken_while_an_adaptation_runs(ros_domain_id):
 
 
 def _topics_are_taken_while_an_adaptation_runs(ros):
-    make_node(ros, service_timeout=300.0)
+    node = make_node(ros, service_timeout=300.0)
     client = Client(ros)
     scene, _, _ = scenario()
     client.scene(scene.obstacles)
@@ -155,7 +155,9 @@ def _topics_are_taken_while_an_adaptation_runs(ros):
     client.ready()
     client.pubs['imitation/trajectory'].publish(mean_msg)
     client.pubs['imitation/std'].publish(std_msg)
-    ros.spin_for(0.05)
+    # the pair is taken (the job submitted) before the context changes, however busy the
+    # machine: a fixed short spin let the context overtake the std now and then
+    assert ros.spin_until(lambda: node._latest is not None, timeout=30.0)
     client.pubs['task/context'].publish(String(data='knife'))  # arrives mid-adaptation
     future = client.adapt.call_async(Trigger.Request())
     response = ros.spin_until_future(future, timeout=300.0)

@@ -277,7 +277,11 @@ def test_recorded_sim_run_loads_as_a_demonstration(ros_domain_id, tmp_path):
                                               TRAJECTORY)
         assert harness.wait_for_subscribers(trajectories, timeout=20.0), sim.log()
         assert rec.wait_for_log('recording', timeout=20.0), rec.log()
-        harness.spin_for(0.5)  # rest at the start, as a kinesthetic recording has
+        # the recorder's subscription is in the graph (on a busy machine it appears later
+        # than the log line), then rest at the start, as a kinesthetic recording has: long
+        # enough for the recorder and the simulator to match however busy the machine is
+        assert harness.spin_until(lambda: probe.count_subscribers('joint_states') >= 1, 20.0)
+        harness.spin_for(1.5)
         trajectories.publish(cv.trajectory_msg(goal[None], NAMES, times=[2.0]))
         assert harness.spin_until(lambda: len(reports) > 0, 20.0), sim.log()
         harness.spin_for(0.5)
