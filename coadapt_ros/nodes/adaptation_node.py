@@ -27,7 +27,6 @@ import threading
 import time
 
 import numpy as np
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -37,7 +36,7 @@ from visualization_msgs.msg import MarkerArray
 from coadapt_ros.adaptation import AdaptationConfig, adapt, verify
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.learning import STORE_FORMAT
-from coadapt_ros.nodes import conversions, qos
+from coadapt_ros.nodes import conversions, parameters, qos
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.rewards import RewardWeights
 from coadapt_ros.scene import Scene, Table
@@ -163,10 +162,11 @@ class AdaptationNode(ContractNode):
         self._kin = ArmKinematics.baxter_left(tool_offset=tuple(self._tool_offset))
         self._table = Table()
         self._tracker = conversions.ObstacleTracker()
-        self._context = ''
+        self._task_context = ''  # not _context: rclpy's Node keeps its Context there
         self._weight_table = None
         self._imitation = {}     # stamp -> {'trajectory': msg, 'std': msg}, newest kept
         self._latest = None      # the newest complete imitation pair
+        self._refused = False    # the last try was refused: the scene or context was unknown
         self._lock = threading.Lock()
         self._trajectory_pub = self.publisher(JointTrajectory, 'adaptation/trajectory')
         self._status_pub = self.publisher(String, 'adaptation/status')
@@ -181,6 +181,7 @@ class AdaptationNode(ContractNode):
                             callback_group=MutuallyExclusiveCallbackGroup())
         self._worker = _Worker(self._run)
         self.get_logger().info('ready: waiting for imitation/trajectory and imitation/std')
+        self.health.ready('waiting for imitation/trajectory and imitation/std')
 
     def destroy_node(self):
         """Stop the worker thread, then destroy the node."""
@@ -189,38 +190,32 @@ class AdaptationNode(ContractNode):
 
     # ------------------------------------------------------------------ setup
     def _declare_parameters(self):
+        # every parameter but tool_offset is read with get_parameter where it is used, so a
+        # change applies from the next adaptation
         declare = qos.declare
         declare(self, 'time_limit', 5.0,
                 'wall-clock budget of one adaptation (s); over it the result is a failure and '
-                'nothing is published', value_range=(1e-4, 600.0))
+                'nothing is published', value_range=(1e-4, 600.0), at_use=True)
         declare(self, 'horizon', 11, 'MPC prediction horizon T_p (samples)',
-                value_range=(1, 1000))
-        mode = declare(self, 'mode', 'mpc', 'adaptation mode: "mpc" (receding horizon) or '
-                       '"whole" (one SQP over the whole trajectory)',
-                       constraints='one of: ' + ', '.join(MODES))
-        if mode not in MODES:
-            raise ValueError(f'parameter mode must be one of {MODES}, got {mode!r}')
-        self.add_on_set_parameters_callback(self._check_new_parameters)
-        declare(self, 'execute', False, 'also send verified results to arm/joint_trajectory')
+                value_range=(1, 1000), at_use=True)
+        declare(self, 'mode', 'mpc', 'adaptation mode: "mpc" (receding horizon) or '
+                '"whole" (one SQP over the whole trajectory)',
+                constraints='one of: ' + ', '.join(MODES), check=parameters.one_of(MODES),
+                at_use=True)
+        declare(self, 'execute', False, 'also send verified results to arm/joint_trajectory',
+                at_use=True)
         declare(self, 'fallback_to_imitation', False,
                 'when adaptation fails, publish the imitation instead, but only if it verifies '
-                'collision-free')
+                'collision-free', at_use=True)
         declare(self, 'service_timeout', 30.0,
                 'longest the adaptation/adapt service waits for its result (s)',
-                value_range=(0.1, 3600.0))
+                value_range=(0.1, 3600.0), at_use=True)
         declare(self, 'context', 'leaking_bottle',
-                'manipulated object kind used until task/context says otherwise')
+                'manipulated object kind used until task/context says otherwise',
+                check=parameters.non_empty, at_use=True)
         self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
                                     'tool point in the left_gripper frame (m), 3 numbers',
-                                    read_only=True)
-
-    @staticmethod
-    def _check_new_parameters(params):
-        for param in params:
-            if param.name == 'mode' and param.value not in MODES:
-                return SetParametersResult(successful=False,
-                                           reason=f'mode must be one of {MODES}')
-        return SetParametersResult(successful=True)
+                                    read_only=True, check=parameters.finite_vector(3))
 
     # ------------------------------------------------------------------ inputs
     def _on_obstacles(self, msg):
@@ -231,13 +226,16 @@ class AdaptationNode(ContractNode):
         except ValueError as error:
             self._reject(f'scene/obstacles: {error}')
             return
-        if after != before and self._latest is not None:
+        if (after != before or self._refused) and self._latest is not None:
             # the published adaptation was verified against the old scene: redo it (latched
-            # inputs arrive in any order, so the scene may come after the imitation)
+            # inputs arrive in any order, so the scene may come after the imitation); after a
+            # refusal for an unknown scene, any scene message is worth a new try
             self._resubmit('scene')
 
     def _on_context(self, msg):
-        self._context = msg.data.strip()
+        self._task_context = msg.data.strip()
+        if self._refused and self._latest is not None:
+            self._resubmit('scene')
 
     def _on_weights(self, msg):
         try:
@@ -264,10 +262,32 @@ class AdaptationNode(ContractNode):
             self._reject(f'imitation: {error}')
             return
         self._latest = pair
+        if self._refuse_unknown_inputs():
+            return
         self._worker.submit(_Job(inputs, 'imitation'))
+
+    def _refuse_unknown_inputs(self):
+        """Refuse to plan while the scene or context cannot be trusted; return the reason.
+
+        A publisher that cannot be matched, or a volatile one whose messages were lost, leaves
+        the scene unknown, not empty (see ``StateSubscription.problem``). The refusal is
+        reported on adaptation/status; the next scene or context message re-adapts.
+        """
+        reason = self.input_problem()
+        self._refused = reason is not None
+        if reason is not None:
+            self._reject(f'refusing to plan: {reason}')
+        return reason
+
+    def on_input_problem(self, reason):
+        """Report a publisher of an input that cannot be matched on adaptation/status."""
+        report = dict(status='input_error', success=False, reason=reason)
+        self._status_pub.publish(conversions.json_msg(report))
 
     def _resubmit(self, trigger):
         """Adapt the latest imitation again on the current inputs; return the job or None."""
+        if self._refuse_unknown_inputs():
+            return None
         try:
             job = _Job(self._inputs(self._latest['trajectory'], self._latest['std']), trigger)
         except ValueError as error:
@@ -288,7 +308,7 @@ class AdaptationNode(ContractNode):
             raise ValueError('imitation/std has negative standard deviations')
         with self._lock:
             obstacles = self._tracker.obstacles
-        context = self._context or self.get_parameter('context').value
+        context = self._task_context or self.get_parameter('context').value
         scene = Scene(obstacles=obstacles, table=self._table, manipulated=context)
         weights = weights_from_table(self._weight_table, context, scene.obstacle_kinds())
         return dict(y_d=y_d, var_d=std ** 2, times=times, scene=scene, weights=weights,
@@ -303,9 +323,11 @@ class AdaptationNode(ContractNode):
             return response
         job = self._resubmit('service')
         if job is None:
+            reason = (f'refusing to plan: {self.input_problem()}' if self._refused
+                      else 'the latest imitation is unusable')
             response.success = False
             response.message = conversions.to_json(dict(
-                status='rejected', success=False, reason='the latest imitation is unusable'))
+                status='rejected', success=False, reason=reason))
             return response
         if not job.done.wait(self.get_parameter('service_timeout').value):
             job.report = dict(status='timeout', success=False,
@@ -336,6 +358,19 @@ class AdaptationNode(ContractNode):
         self._status_pub.publish(conversions.json_msg(report))
         log = self.get_logger().info if report['success'] else self.get_logger().warning
         log(f"adaptation {report['status']}: {report['reason'] or 'verified'}")
+        timings = report.get('timings') or {}
+        self.get_logger().debug(  # timings in s: total, wall, mean/max window; QP solves
+            f"adaptation ({trigger}): context {inputs['context']!r}, "
+            f"{report['n_obstacles']} obstacle(s), weights "
+            f"{conversions.to_json(inputs['weights'].to_dict())}; status {report['status']}, "
+            f"timings {conversions.to_json(timings)}, reward {report.get('reward')}, "
+            f"clearances {conversions.to_json(report.get('clearances'))}")
+        figures = dict(status=report['status'], n_obstacles=report['n_obstacles'],
+                       **{f'timing_{k}': v for k, v in timings.items()})
+        if report['success']:
+            self.health.ok(f"adaptation {report['status']}", **figures)
+        else:
+            self.health.warn(f"adaptation {report['status']}: {report['reason']}", **figures)
         return report
 
     def _config(self, inputs):
@@ -401,6 +436,7 @@ class AdaptationNode(ContractNode):
         report = dict(status='rejected', success=False, reason=reason)
         self._status_pub.publish(conversions.json_msg(report))
         self.get_logger().warning(reason)
+        self.health.warn(reason)
         return report
 
 

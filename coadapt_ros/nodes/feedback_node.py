@@ -112,22 +112,24 @@ class FeedbackNode(ContractNode):
         self.create_service(Trigger, 'feedback/start', self._on_start)
         self.create_service(Trigger, 'feedback/stop', self._on_stop)
         self.get_logger().info('ready: waiting for feedback/trajectory or feedback/start')
+        self.health.ready('waiting for feedback/trajectory or feedback/start')
 
     def _declare_parameters(self):
+        # all read with get_parameter where they are used: a change applies from the next use
         declare = qos.declare
         declare(self, 'n_steps', 200,
                 'points T of an accepted feedback trajectory (the ProMP length)',
-                value_range=(2, 10000))
+                value_range=(2, 10000), at_use=True)
         declare(self, 'duration', 10.0, 'duration (s) given to feedback whose times are all zero',
-                value_range=(0.01, 3600.0))
+                value_range=(0.01, 3600.0), at_use=True)
         declare(self, 'limit_tolerance', 1e-3, 'allowed excess over the joint limits (rad)',
-                value_range=(0.0, 0.5))
+                value_range=(0.0, 0.5), at_use=True)
         declare(self, 'rest_speed', 0.02,
                 'joint speed (rad/s) under which the ends of a capture count as rest and are '
-                'trimmed', value_range=(0.0, 10.0))
+                'trimmed', value_range=(0.0, 10.0), at_use=True)
         declare(self, 'max_capture_samples', 60000,
                 'most joint_states samples one capture keeps (10 min at 100 Hz)',
-                value_range=(10, 10_000_000))
+                value_range=(10, 10_000_000), at_use=True)
 
     # ------------------------------------------------------------------ feedback trajectory
     def _on_trajectory(self, msg):
@@ -159,6 +161,9 @@ class FeedbackNode(ContractNode):
                       duration=float(times[-1] - times[0]))
         self._status_pub.publish(conversions.json_msg(report))
         self.get_logger().info(f'accepted feedback from {source}')
+        self.get_logger().debug(f'feedback from {source}: resampled to {report["points"]} '
+                                f'points over {report["duration"]:.3f} s')
+        self.health.ok(f'accepted feedback from {source}')
         return report
 
     # ------------------------------------------------------------------ kinesthetic capture
@@ -222,11 +227,16 @@ class FeedbackNode(ContractNode):
             raise ValueError('the arm did not move during the capture')
         return times, positions
 
+    def on_input_problem(self, reason):
+        """Report a publisher of an input that cannot be matched on feedback/status."""
+        self._status_pub.publish(conversions.status_msg('error', reason=reason))
+
     # ------------------------------------------------------------------ output
     def _reject(self, reason):
         report = dict(status='rejected', reason=reason)
         self._status_pub.publish(conversions.json_msg(report))
         self.get_logger().warning(reason)
+        self.health.note(reason)
         return report
 
 

@@ -11,17 +11,22 @@ Topics (relative names)
   increasing), so subscribers pair it with its std and later with its adaptation.
 - out ``imitation/std`` (JointTrajectory, latched): same names, times and header stamp; the
   per-joint standard deviation sigma_j(t) in ``positions``.
-- out ``imitation/status`` (std_msgs/String JSON): ``ready`` or ``error`` after learning,
-  then ``ok``, ``rejected`` or ``error`` (no model) for each request, with a reason. ``ready``
-  carries ``settings``: the rest trimming and covariance regularisation chosen from the
-  demonstrations and their cross-validated error (``ProMP.selection``, see
+- out ``imitation/status`` (std_msgs/String JSON, latched): ``ready`` or ``error`` after
+  learning, then ``ok``, ``rejected`` or ``error`` (no model) for each request, with a reason;
+  every report carries ``ready`` (the ProMP is learned), so a late subscriber knows. The
+  ``ready`` report carries ``settings``: the rest trimming and covariance regularisation chosen
+  from the demonstrations and their cross-validated error (``ProMP.selection``, see
   :func:`coadapt_ros.demonstrations.learn_imitation`).
+
+``task/request`` is subscribed to before the ProMP is learned: a request sent during start-up
+waits in the subscription's queue and is answered once learning is done.
 
 If the demonstrations cannot be loaded the node keeps running, says why on the status topic
 and answers every request with that error.
 """
 
 import sys
+import time
 
 from builtin_interfaces.msg import Time
 import numpy as np
@@ -31,7 +36,7 @@ from visualization_msgs.msg import MarkerArray
 
 from coadapt_ros.demonstrations import default_demonstrations_dir, learn_imitation
 from coadapt_ros.kinematics import ArmKinematics
-from coadapt_ros.nodes import conversions, qos
+from coadapt_ros.nodes import conversions, parameters, qos
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.scene import Table
 
@@ -101,9 +106,12 @@ class ImitationNode(ContractNode):
         self._status_pub = self.publisher(String, 'imitation/status')
         self._trajectory_pub = self.publisher(JointTrajectory, 'imitation/trajectory')
         self._std_pub = self.publisher(JointTrajectory, 'imitation/std')
-        self._model, self._model_error = self._learn()
+        # subscribe before learning: requests sent meanwhile wait in the queue (depth 10) and
+        # are answered once spinning starts; imitation/status is latched and says "ready"
+        self._model, self._model_error = None, 'the ProMP is not learned yet'
         self.subscription(MarkerArray, 'scene/obstacles', self._on_obstacles)
         self.subscription(JointTrajectory, 'task/request', self._on_request)
+        self._model, self._model_error = self._learn()
 
     # ------------------------------------------------------------------ setup
     def _declare_parameters(self):
@@ -119,22 +127,15 @@ class ImitationNode(ContractNode):
                                 value_range=(2, 10000), read_only=True)
         self._duration = declare(self, 'duration', 10.0,
                                  'time_from_start of the last published point (s)',
-                                 value_range=(0.01, 3600.0))
+                                 value_range=(0.01, 3600.0),
+                                 on_change=lambda v: setattr(self, '_duration', float(v)))
         self._noise = declare(self, 'condition_noise', 1e-6,
                               'observation noise variance of start and goal (rad^2)',
-                              value_range=(1e-12, 1.0))
+                              value_range=(1e-12, 1.0),
+                              on_change=lambda v: setattr(self, '_noise', float(v)))
         self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
                                     'tool point in the left_gripper frame (m), 3 numbers',
-                                    read_only=True)
-        self.add_post_set_parameters_callback(self._on_parameters_set)
-
-    def _on_parameters_set(self, params):
-        """Take new values of the parameters that may change at run time."""
-        for param in params:
-            if param.name == 'duration':
-                self._duration = float(param.value)
-            elif param.name == 'condition_noise':
-                self._noise = float(param.value)
+                                    read_only=True, check=parameters.finite_vector(3))
 
     def _learn(self):
         """Fit the ProMP; on failure keep running and refuse requests with the reason."""
@@ -145,9 +146,12 @@ class ImitationNode(ContractNode):
         except (ValueError, OSError) as error:
             reason = f'cannot learn from the demonstrations: {error}'
             self._report('error', reason)
+            self.health.error(reason)
             return None, reason
         self._report('ready', None, demonstrations=model.n_demonstrations, sources=paths,
                      settings=model.selection)
+        self.health.ready(f'ProMP learned from {model.n_demonstrations} demonstrations',
+                          demonstrations=model.n_demonstrations)
         return model, None
 
     # ------------------------------------------------------------------ callbacks
@@ -161,6 +165,7 @@ class ImitationNode(ContractNode):
         if self._model is None:
             self._report('error', self._model_error)
             return
+        began = time.perf_counter()
         try:
             start, goal = self._parse_request(msg)
             conditioned = self._model.condition(start, goal, noise=self._noise)
@@ -168,7 +173,15 @@ class ImitationNode(ContractNode):
             std = np.sqrt(np.clip(conditioned.variance(), 0.0, None))
         except ValueError as error:
             self._report('rejected', f'task/request: {error}')
+            self.health.note(f'task/request: {error}')
             return
+        elapsed = time.perf_counter() - began
+        self.get_logger().debug(
+            f'request: start {np.round(start, 3).tolist()}, goal {np.round(goal, 3).tolist()}; '
+            f'conditioned in {elapsed * 1e3:.2f} ms, {mean.shape[0]} points over '
+            f'{self._duration:g} s, max std {float(std.max()):.4f} rad, '
+            f'{len(self._tracker)} obstacle(s) known')
+        self.health.ok('answering requests', condition_time=elapsed)
         times = np.linspace(0.0, self._duration, mean.shape[0])
         stamp = self._unique_stamp()
         names = self._kin.joint_names
@@ -190,9 +203,14 @@ class ImitationNode(ContractNode):
         check_endpoints(self._kin, self._table, self._tracker.obstacles, start, goal)
         return start, goal
 
+    def on_input_problem(self, reason):
+        """Report a publisher of an input that cannot be matched on imitation/status."""
+        self._report('error', reason)
+
     # ------------------------------------------------------------------ output
     def _report(self, status, reason, **extra):
-        report = dict(status=status, reason=reason, **extra)
+        report = dict(status=status, reason=reason, ready=self._model is not None or
+                      status == 'ready', **extra)
         self._status_pub.publish(conversions.json_msg(report))
         if status in ('rejected', 'error'):
             self.get_logger().warning(reason)

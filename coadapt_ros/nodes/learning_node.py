@@ -32,7 +32,7 @@ from visualization_msgs.msg import MarkerArray
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.learning import check_weights_path, CoactiveLearner, LEARNING_RULES
 from coadapt_ros.learning import WeightStore
-from coadapt_ros.nodes import conversions, qos
+from coadapt_ros.nodes import conversions, parameters, qos
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.scene import Scene, Table
 
@@ -59,7 +59,7 @@ class LearningNode(ContractNode):
         self._kin = ArmKinematics.baxter_left(tool_offset=tuple(self._tool_offset))
         self._table = Table()
         self._tracker = conversions.ObstacleTracker()
-        self._context = ''
+        self._task_context = ''  # not _context: rclpy's Node keeps its Context there
         self._imitations = {}    # stamp -> {'trajectory': msg, 'std': msg}
         self._adapted = None     # dict(msg=..., scene=...) of the latest adapted trajectory
         self._weights_pub = self.publisher(String, 'reward/weights')
@@ -84,21 +84,20 @@ class LearningNode(ContractNode):
             'YAML file of the learned weights; empty: $ROS_HOME/coadapt_ros/weights.yaml '
             '(ROS_HOME defaults to ~/.ros)', read_only=True)
         declare(self, 'context', 'leaking_bottle',
-                'manipulated object kind used until task/context says otherwise')
+                'manipulated object kind used until task/context says otherwise',
+                check=parameters.non_empty, at_use=True)
         self._rule = declare(self, 'rule', 'paper',
                              'learning rule: "paper" (Algorithm 1) or "normalized" '
                              '(per-feature normalised step)', read_only=True,
-                             constraints='one of: ' + ', '.join(LEARNING_RULES))
-        if self._rule not in LEARNING_RULES:
-            raise ValueError(f'parameter rule must be one of {LEARNING_RULES}, '
-                             f'got {self._rule!r}')
+                             constraints='one of: ' + ', '.join(LEARNING_RULES),
+                             check=parameters.one_of(LEARNING_RULES))
         self._tolerance = declare(self, 'endpoint_tolerance', 0.05,
                                   'largest start/goal difference (rad) between a feedback and '
                                   'the adapted trajectory it corrects',
                                   value_range=(0.0, 3.2), read_only=True)
         self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
                                     'tool point in the left_gripper frame (m), 3 numbers',
-                                    read_only=True)
+                                    read_only=True, check=parameters.finite_vector(3))
 
     def _open_store(self):
         """Load the weight store; a broken file is reported and never overwritten."""
@@ -108,9 +107,11 @@ class LearningNode(ContractNode):
             reason = (f'weights file {self._path} is unusable ({error}); it is left as it '
                       'is: fix it or call learning/reset to replace it')
             self._report('error', reason)
+            self.health.error(reason)
             return None, None, reason
         self._publish_weights(store)
         self._report('ready', None, weights_file=str(self._path))
+        self.health.ready(f'weights in {self._path}')
         return store, CoactiveLearner(store, self._rule, self._tolerance), None
 
     # ------------------------------------------------------------------ inputs
@@ -121,7 +122,7 @@ class LearningNode(ContractNode):
             self._report('rejected', f'scene/obstacles: {error}')
 
     def _on_context(self, msg):
-        self._context = msg.data.strip()
+        self._task_context = msg.data.strip()
 
     def _on_imitation(self, part, msg):
         self._imitations.setdefault(_stamp_key(msg.header), {})[part] = msg
@@ -129,10 +130,11 @@ class LearningNode(ContractNode):
             del self._imitations[old]
 
     def _on_adapted(self, msg):
-        context = self._context or self.get_parameter('context').value
+        context = self._task_context or self.get_parameter('context').value
         scene = Scene(obstacles=self._tracker.obstacles, table=self._table,
                       manipulated=context)
-        self._adapted = dict(msg=msg, scene=scene)
+        # an unheard scene is unknown, not empty: never learn from it (say why on feedback)
+        self._adapted = dict(msg=msg, scene=scene, problem=self.input_problem())
 
     # ------------------------------------------------------------------ feedback
     def _on_feedback(self, msg):
@@ -141,10 +143,20 @@ class LearningNode(ContractNode):
             _, report = self._learner.update(**inputs, kin=self._kin)
         except ValueError as error:
             self._report('rejected', f'feedback/accepted: {error}')
+            self.health.note(f'feedback/accepted: {error}')
             return
         except OSError as error:  # the store keeps its old state when a write fails
             self._report('error', f'cannot save the weights to {self._path}: {error}')
+            self.health.error(f'cannot save the weights to {self._path}: {error}')
             return
+        learned = self._store.table().get('objects', {}).get(report.manipulated)
+        self.get_logger().debug(
+            f'update of {report.manipulated!r} with {list(report.obstacle_kinds)}: error '
+            f'{report.error:.6f}, iteration {conversions.to_json(report.iteration)}, alpha '
+            f'{conversions.to_json(report.alpha)}, clipped {report.clipped}; weights now '
+            f'{conversions.to_json(learned)}')
+        self.health.ok('learning', learning_error=report.error,
+                       iteration=conversions.to_json(report.iteration))
         self._publish_weights(self._store)
         self._error_pub.publish(Float64(data=report.error))
         self._report('updated', None, error=report.error, context=report.manipulated,
@@ -159,6 +171,9 @@ class LearningNode(ContractNode):
             raise ValueError('nothing to correct: no adaptation/trajectory has been received')
         names = self._kin.joint_names
         adapted_msg, scene = self._adapted['msg'], self._adapted['scene']
+        if self._adapted.get('problem'):
+            raise ValueError(f'the scene or context of the adapted trajectory was unknown: '
+                             f'{self._adapted["problem"]}')
         imitation = self._imitations.get(_stamp_key(adapted_msg.header), {})
         if len(imitation) < 2:
             raise ValueError('the imitation (trajectory and std) the adapted trajectory was '
@@ -185,6 +200,7 @@ class LearningNode(ContractNode):
             self._report('error', response.message)
             return response
         self._publish_weights(self._store)
+        self.health.ready(f'weights reset; in {self._path}')
         response.success, response.message = True, f'weights reset; saved to {self._path}'
         self._report('reset', None, weights_file=str(self._path))
         return response
@@ -197,6 +213,10 @@ class LearningNode(ContractNode):
                 os.replace(self._path, kept)
                 return kept
         raise OSError(f'too many broken copies of {self._path}')
+
+    def on_input_problem(self, reason):
+        """Report a publisher of an input that cannot be matched on learning/status."""
+        self._report('error', reason)
 
     # ------------------------------------------------------------------ output
     def _publish_weights(self, store):

@@ -4,7 +4,9 @@ QoS of the contract: trajectories and requests are reliable (volatile, depth 10)
 state of something (obstacles, context, weights, the latest imitation and adaptation) is reliable
 + transient_local with depth 1, so a late subscriber still gets it ("latched"). A latched topic
 needs a transient_local subscriber to receive the stored sample: use :data:`LATCHED` on both
-sides.
+sides. The state inputs that come from outside the package (:data:`STATE_INPUTS`) are read
+with a transient_local and a volatile subscription (``state_input.StateSubscription``), so
+publishers with the default QoS (reliable, volatile) are heard as well.
 """
 
 import sys
@@ -15,6 +17,8 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from coadapt_ros.nodes import parameters
 
 #: Trajectories, requests, feedback: every message counts, none is replayed to late joiners.
 TRAJECTORY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
@@ -49,7 +53,7 @@ TOPICS = {
     'task/request': (_TRAJ, TRAJECTORY),
     'imitation/trajectory': (_TRAJ, LATCHED),
     'imitation/std': (_TRAJ, LATCHED),
-    'imitation/status': (_STRING, STATUS),
+    'imitation/status': (_STRING, LATCHED),  # latched: says whether the ProMP is ready
     'adaptation/trajectory': (_TRAJ, LATCHED),
     'adaptation/status': (_STRING, LATCHED),
     'feedback/trajectory': (_TRAJ, TRAJECTORY),
@@ -63,6 +67,17 @@ TOPICS = {
     'sim/status': (_STRING, STATUS),
     'sim/set_joints': ('sensor_msgs/msg/JointState', TRAJECTORY),
 }
+
+
+#: State inputs published by perception or user code, often with the default QoS (reliable,
+#: volatile): the nodes hear latched and volatile publishers of these alike.
+STATE_INPUTS = ('scene/obstacles', 'task/context')
+
+
+def describe(profile):
+    """Return a QoS profile as text, e.g. ``'reliable, transient_local, depth 1'``."""
+    return (f'{profile.reliability.name.lower()}, {profile.durability.name.lower()}, '
+            f'depth {profile.depth}')
 
 
 def topic_qos(topic):
@@ -102,8 +117,12 @@ def _range_descriptor(descriptor, default, value_range):
 
 
 def declare(node, name, default, description, *, value_range=None, read_only=False,
-            constraints='', array_type=None):
+            constraints='', array_type=None, check=None, on_change=None, at_use=False):
     """Declare a parameter with a descriptor and return its (possibly overridden) value.
+
+    A parameter that is not read-only must say how a change takes effect: ``on_change`` or
+    ``at_use`` (see :mod:`coadapt_ros.nodes.parameters`); ``check`` validates the start-up
+    value and every change (a bad change is refused with the reason).
 
     Parameters
     ----------
@@ -121,10 +140,21 @@ def declare(node, name, default, description, *, value_range=None, read_only=Fal
         Free text describing further constraints.
     array_type : rclpy.parameter.Parameter.Type, optional
         Type of an array parameter whose default is an empty list (rclpy cannot infer it).
+    check : callable, optional
+        ``check(value)`` raises ValueError naming what is wrong with a value.
+    on_change : callable, optional
+        ``on_change(value)`` applies an accepted new value.
+    at_use : bool
+        The node reads the parameter with ``get_parameter`` at each use.
 
     Returns
     -------
     The parameter value.
+
+    Raises
+    ------
+    ValueError
+        If ``check`` rejects the start-up value.
     """
     descriptor = ParameterDescriptor(description=description, read_only=read_only,
                                      additional_constraints=constraints)
@@ -134,10 +164,14 @@ def declare(node, name, default, description, *, value_range=None, read_only=Fal
         if array_type is None:
             raise ValueError(f'parameter {name!r}: give array_type for an empty-list default')
         parameter = node.declare_parameter(name, array_type, descriptor)
-        return [] if parameter.type_ == Parameter.Type.NOT_SET else list(parameter.value)
-    value = list(default) if isinstance(default, tuple) else default
-    parameter = node.declare_parameter(name, value, descriptor)
-    return list(parameter.value) if isinstance(default, (list, tuple)) else parameter.value
+        value = [] if parameter.type_ == Parameter.Type.NOT_SET else list(parameter.value)
+    else:
+        parameter = node.declare_parameter(
+            name, list(default) if isinstance(default, tuple) else default, descriptor)
+        value = list(parameter.value) if isinstance(default, (list, tuple)) else parameter.value
+    parameters.register(node, name, value, read_only=read_only, check=check,
+                        on_change=on_change, at_use=at_use)
+    return value
 
 
 def run_node(node_cls, args=None, *, multithreaded=False):
