@@ -1,0 +1,394 @@
+"""Corrections like a person's: kinesthetic recordings drawn through waypoints, not from a model.
+
+The simulated user (:mod:`coadapt_ros.simulated_user`) answers with a blend of the robot's own
+trajectory and the adaptation under hidden weights: its corrections come from the reward model
+the robot optimises and lie a short step from the robot's trajectory. A person's correction
+does neither. This module makes corrections the way a person records one on Baxter in zero-G
+mode, without the reward model:
+
+* **Path.** The person moves the tool from the start to the goal through a few waypoints chosen
+  by the preferred manner: *around* an obstacle (beside its safety sphere, on one side of the
+  transfer, at about the centre's height) or *above* it (over its centre), lifting off the
+  table after the start and lowering before the goal. The waypoints are joined by a
+  shape-preserving (PCHIP) curve in arc length, which does not overshoot them; the curve is
+  pushed outwards until the recorded tool path clears every obstacle's zone by ``clearance``.
+* **Posture.** The person holds the arm in a posture of their own: the joints come from IK
+  (tool pointing down) seeded from, and pulled towards, another arm posture, offset from the
+  robot's start and goal by ``posture`` (0.5-0.8 rad at s0, e0 and w0 by default), so the
+  recording starts and ends away from the robot's start and goal in joint space although the
+  tool is where the robot's is.
+* **Timing.** A rest at the start and at the end, one or two hesitations on the way, and an
+  uneven speed (a smooth random speed profile) give a recording of a person's length, tens of
+  seconds at 100 Hz.
+* **Preparation**, as the paper's authors did: the recording is resampled (by time) to the
+  robot's T samples and its first and last samples are replaced by the robot's start and goal
+  (:func:`prepare`).
+
+Against the robot's trajectory such a correction gives an error ``e`` of order 1 rad^2, like a
+real one recorded on Baxter (e(0) ~ 1.2 rad^2), not the ~0.07 rad^2 of the simulated user.
+"""
+
+import dataclasses
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+
+from coadapt_ros import simulated_user
+from coadapt_ros.learning import resample_trajectory
+
+#: Recording rate of Baxter's joint recorder (Hz).
+RATE = 100.0
+#: The person's posture difference, per unit: the elbow swung about the shoulder-wrist line
+#: (s0 and w0 one way, e0 the other keeps the tool where it is), scaled by a random amount in
+#: :data:`POSTURE_RANGE` (rad) of random sign.
+POSTURE_PATTERN = (1.0, 0.0, -1.0, 0.0, 1.0, 0.0, 0.0)
+POSTURE_RANGE = (0.5, 0.8)
+#: Share of the path over which the person's posture settles after the start (and before the
+#: goal) towards the robot's own.
+SETTLE = 0.05
+#: Tool axis the person keeps (the carried object upright): the gripper pointing down.
+TOOL_AXIS = (0.0, 0.0, -1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class HumanCorrection:
+    """One generated kinesthetic correction.
+
+    Attributes
+    ----------
+    times : numpy.ndarray, shape (N,)
+        Sample times (s) from 0, at :data:`RATE`.
+    joints : numpy.ndarray, shape (N, 7)
+        The recording: joint angles (rad) at ``times``.
+    prepared : numpy.ndarray, shape (T, 7)
+        The recording resampled to the robot's T samples with its ends replaced by the robot's
+        start and goal (what the learner is given).
+    tool_path : numpy.ndarray, shape (N, 3)
+        Tool points of the recording (m).
+    waypoints : numpy.ndarray, shape (W, 3)
+        The tool waypoints the path was drawn through (m).
+    manner : str
+        ``'around'`` or ``'above'``.
+    rests : tuple of (float, float)
+        Start and stop times (s) of the rests and hesitations.
+    clearance : float
+        Smallest distance (m) of the recorded tool path to an obstacle's safety sphere.
+    """
+
+    times: np.ndarray
+    joints: np.ndarray
+    prepared: np.ndarray
+    tool_path: np.ndarray
+    waypoints: np.ndarray
+    manner: str
+    rests: tuple
+    clearance: float
+
+    @property
+    def duration(self):
+        """Return the recording's length (s)."""
+        return float(self.times[-1] - self.times[0])
+
+
+def prepare(joints, times, start, goal, n_steps):
+    """Resample a recording to ``n_steps`` samples by time and replace its ends.
+
+    Parameters
+    ----------
+    joints : array_like, shape (N, 7)
+        The recording.
+    times : array_like, shape (N,)
+        Its strictly increasing sample times.
+    start, goal : array_like, shape (7,)
+        The robot's start and goal; they replace the first and last samples.
+    n_steps : int
+        Samples T of the robot's trajectory.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_steps, 7)
+    """
+    out = resample_trajectory(joints, n_steps, times)
+    out[0] = np.asarray(start, dtype=float)
+    out[-1] = np.asarray(goal, dtype=float)
+    return out
+
+
+def waypoints(tool_start, tool_goal, obstacle, manner, clearance=0.03, lift=0.08, side=None):
+    """Return the tool waypoints a person would draw around or above one obstacle.
+
+    Parameters
+    ----------
+    tool_start, tool_goal : array_like, shape (3,)
+        Tool points at the start and the goal (m).
+    obstacle : Obstacle
+        The sphere ``{O_k, d_k}`` to avoid.
+    manner : {'around', 'above'}
+        Pass beside the sphere (at the centre's height) or over its centre.
+    clearance : float
+        Gap (m) kept outside the sphere at the passing waypoint.
+    lift : float
+        Height (m) the tool is lifted after the start and before the goal.
+    side : array_like, shape (2,), optional
+        Horizontal direction to pass an obstacle ``'around'``; default: perpendicular to the
+        transfer, towards the robot (-x), where the arm has room.
+
+    Returns
+    -------
+    numpy.ndarray, shape (7, 3)
+        Start, lifted start, approach, pass, depart, lifted goal, goal.
+    """
+    if manner not in simulated_user.MANNERS:
+        raise ValueError(f'unknown manner {manner!r}; choose one of {simulated_user.MANNERS}')
+    p0 = np.asarray(tool_start, dtype=float)
+    p1 = np.asarray(tool_goal, dtype=float)
+    centre, radius = obstacle.center, obstacle.radius
+    along = p1[:2] - p0[:2]
+    length = max(np.linalg.norm(along), 1e-9)
+    along = along / length
+    if side is None:
+        side = np.array([-along[1], along[0]])
+        side = side if side[0] <= 0 else -side
+    side = np.asarray(side, dtype=float)
+    side = side / np.linalg.norm(side)
+    reach = radius + clearance
+    # where the obstacle lies along the transfer, and how far before and after it the tool
+    # approaches and departs (less when the obstacle stands near the start or the goal)
+    share = float(np.clip((centre[:2] - p0[:2]) @ along / length, 0.0, 1.0))
+    before = min(radius, 0.6 * share * length)
+    after = min(radius, 0.6 * (1.0 - share) * length)
+    if manner == 'around':
+        height = max(centre[2], min(p0[2], p1[2]) + 0.5 * lift)
+        beside = centre[:2] + side * reach
+        pass_point = np.r_[beside, height]
+        approach = np.r_[centre[:2] - along * before + 0.8 * side * reach, height]
+        depart = np.r_[centre[:2] + along * after + 0.8 * side * reach, height]
+        up = np.r_[0.0, 0.0, lift]
+    else:
+        top = centre[2] + reach
+        pass_point = np.r_[centre[:2], top]
+        approach = np.r_[centre[:2] - along * before, top]
+        depart = np.r_[centre[:2] + along * after, top]
+        up = np.r_[0.0, 0.0, max(lift, 0.8 * (top - min(p0[2], p1[2])))]
+    lifted_start = p0 + up + 0.25 * np.r_[(approach - p0)[:2], 0.0]
+    lifted_goal = p1 + up + 0.25 * np.r_[(depart - p1)[:2], 0.0]
+    return np.array([p0, lifted_start, approach, pass_point, depart, lifted_goal, p1])
+
+
+def draw_path(points, n_samples):
+    """Return ``n_samples`` points of the PCHIP curve through ``points`` by arc length.
+
+    Parameters
+    ----------
+    points : array_like, shape (W, 3)
+        Waypoints, consecutive ones distinct.
+    n_samples : int
+        Output samples.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_samples, 3)
+    """
+    points = np.asarray(points, dtype=float)
+    chord = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
+    curve = PchipInterpolator(chord / chord[-1], points, axis=0)
+    return curve(np.linspace(0.0, 1.0, n_samples))
+
+
+def progress_profile(rng, duration_range=(20.0, 40.0), rest_range=(1.0, 3.0),
+                     hesitations=(1, 2), rate=RATE):
+    """Return a person's progress along a path, sampled at ``rate``.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+    duration_range : (float, float)
+        Range (s) of the whole recording's length.
+    rest_range : (float, float)
+        Range (s) of the rests at the start and the end.
+    hesitations : (int, int)
+        Smallest and largest number of pauses on the way.
+    rate : float
+        Samples per second.
+
+    Returns
+    -------
+    times : numpy.ndarray, shape (N,)
+        Sample times (s) from 0.
+    progress : numpy.ndarray, shape (N,)
+        Non-decreasing, 0 during the first rest, 1 during the last.
+    rests : tuple of (float, float)
+        Rests and hesitations (start, stop) in seconds.
+    """
+    duration = rng.uniform(*duration_range)
+    times = np.arange(int(round(duration * rate)) + 1) / rate
+    first, last = rng.uniform(*rest_range, size=2)
+    moving = (times > first) & (times < duration - last)
+    # a smooth, uneven speed: a bell over the movement times random slow waves
+    phase = np.clip((times - first) / (duration - first - last), 0.0, 1.0)
+    speed = np.sin(np.pi * phase)
+    for harmonic in (2, 3, 5):
+        speed *= 1.0 + rng.uniform(0.15, 0.4) * np.sin(2 * np.pi * harmonic * phase
+                                                        + rng.uniform(0, 2 * np.pi))
+    rests = [(0.0, float(first))]
+    count = rng.integers(hesitations[0], hesitations[1] + 1)
+    for centre in np.sort(rng.uniform(0.25, 0.75, size=count)):
+        length = rng.uniform(0.5, 2.0)
+        middle = first + centre * (duration - first - last)
+        pause = np.abs(times - middle) < length / 2
+        ramp = np.clip((np.abs(times - middle) - length / 2) / 0.4, 0.0, 1.0)
+        speed *= ramp  # slows into the pause and speeds up after it
+        rests.append((float(times[pause][0]), float(times[pause][-1])))
+    rests.append((float(duration - last), float(duration)))
+    speed = np.where(moving, np.maximum(speed, 0.0), 0.0)
+    progress = np.cumsum(speed)
+    progress /= progress[-1]
+    return times, progress, tuple(rests)
+
+
+def other_posture(kin, configuration, offset, tool_axis=TOOL_AXIS, rounds=40):
+    """Return a configuration with the same tool point reached from another arm posture.
+
+    The configuration nearest to ``configuration + offset`` among those that put the tool at
+    ``configuration``'s tool point, pointing along ``tool_axis``: alternately a step towards
+    the posture and IK back onto the tool point (``rounds`` times).
+
+    Parameters
+    ----------
+    kin : ArmKinematics
+    configuration : array_like, shape (7,)
+    offset : array_like, shape (7,)
+        The person's posture difference (rad).
+    tool_axis : array_like, shape (3,)
+
+    Returns
+    -------
+    numpy.ndarray, shape (7,)
+    """
+    configuration = np.asarray(configuration, dtype=float)
+    rest = kin.clip(configuration + np.asarray(offset, dtype=float))
+    return _toward(kin, kin.fk(configuration), configuration, rest, tool_axis, rounds)
+
+
+def _toward(kin, target, q, rest, tool_axis, rounds, gain=0.5):
+    """Return IK solutions for ``target`` moved ``rounds`` times towards ``rest``."""
+    for _ in range(rounds):
+        q, _ = kin.inverse(target, q + gain * (rest - q), tool_axis=tool_axis, rest_gain=0.0)
+    return q
+
+
+def human_correction(reference, scene, kin, manner, rng=None, kinds=None, clearance=0.03,
+                     posture=None, keep_range=(0.0, 0.2), berth_range=(0.1, 0.25),
+                     lift_range=(0.1, 0.2), duration_range=(20.0, 40.0),
+                     ik_samples=120, rate=RATE):
+    """Return a correction recorded the way a person would, for the robot's ``reference``.
+
+    Parameters
+    ----------
+    reference : array_like, shape (T, 7)
+        The robot's trajectory being corrected (its start, goal and T are used).
+    scene : Scene
+        Obstacles and table.
+    kin : ArmKinematics
+    manner : {'around', 'above'}
+        How the person avoids the obstacles of ``kinds``.
+    rng : numpy.random.Generator or int, optional
+        Randomness (posture, side heights, timing); a seed is accepted.
+    kinds : iterable of str, optional
+        Obstacle kinds the manner is about (all by default); the obstacle nearest to the
+        straight transfer is the one the waypoints go around or above.
+    clearance : float
+        Gap (m) the waypoints keep from the obstacle's safety sphere; the whole recorded tool
+        path keeps a third of it from every sphere (or half the start's or goal's own gap,
+        if smaller), and stays 2 cm above the table.
+    posture : array_like, shape (7,), optional
+        Posture offset (rad) of the person's arm; by default :data:`POSTURE_PATTERN` times a
+        random amount in :data:`POSTURE_RANGE` of random sign.
+    keep_range : (float, float)
+        Range of the share of the posture offset the person keeps on the way (all of it is
+        there where they take and release the arm, at the start and the goal).
+    berth_range : (float, float)
+        Range (m) of the extra gap the person leaves beyond ``clearance`` at the pass.
+    lift_range : (float, float)
+        Range (m) of the lift off the table after the start and before the goal.
+    duration_range : (float, float)
+        Range (s) of the recording's length.
+    ik_samples : int
+        Points of the path solved by IK (the recording interpolates between them).
+    rate : float
+        Recording rate (Hz).
+
+    Returns
+    -------
+    HumanCorrection
+
+    Raises
+    ------
+    ValueError
+        If the scene has no obstacle of ``kinds`` or no collision-free path is found.
+    """
+    rng = np.random.default_rng(rng)
+    y = np.array(reference, dtype=float)
+    if y.ndim != 2 or y.shape[1] != 7 or y.shape[0] < 2:
+        raise ValueError(f'reference must have shape (T >= 2, 7), got {y.shape}')
+    chosen = [o for o in scene.obstacles if kinds is None or o.kind in set(kinds)]
+    if not chosen:
+        raise ValueError(f'the scene has no obstacle of kinds {kinds} to correct around')
+    ends = kin.fk(y[[0, -1]])
+    mid = 0.5 * (ends[0] + ends[1])
+    target = min(chosen, key=lambda o: np.linalg.norm(o.center[:2] - mid[:2]))
+    drawn = rng.choice((-1.0, 1.0)) * rng.uniform(*POSTURE_RANGE) * np.array(POSTURE_PATTERN)
+    posture = drawn if posture is None else posture  # drawn anyway: the same rest follows
+    posture = np.asarray(posture, dtype=float)
+    first_posture = other_posture(kin, y[0], posture, kin.pose(y[0])[:3, 2])
+    keep = rng.uniform(*keep_range)
+    times, progress, rests = progress_profile(rng, duration_range, rate=rate)
+    # the start or goal itself may stand close to a sphere: ask for what it allows
+    required = min(clearance / 3, 0.5 * simulated_user.clearance(ends, scene))
+    berth = rng.uniform(*berth_range)  # a person gives the object a wide berth
+    lift = rng.uniform(*lift_range)
+    gap = clearance
+    for _ in range(8):
+        points = waypoints(ends[0], ends[1], target, manner, gap + berth, lift=lift)
+        fine = draw_path(points, ik_samples)
+        joints = _track(kin, fine, y, posture, keep, first_posture)
+        recording = _interpolate(joints, progress)
+        tool = kin.fk(recording)
+        margin = simulated_user.clearance(tool, scene)
+        above_table = np.min(tool[:, 2]) >= scene.table.surface_height + 0.02
+        if margin >= required and above_table:
+            break
+        gap += clearance
+    else:
+        raise ValueError(f'no collision-free correction {manner} the {target.kind} found')
+    prepared = prepare(recording, times, y[0], y[-1], len(y))
+    return HumanCorrection(times, recording, prepared, tool, points, manner, rests,
+                           float(margin))
+
+
+def _track(kin, path, reference, posture, keep, first):
+    """Return IK solutions (M, 7) along a tool path, each seeded from the one before.
+
+    Each is pulled towards the reference's configuration at the same phase plus the person's
+    posture offset: whole where the person takes and releases the arm, settling to ``keep``
+    of it within about :data:`SETTLE` of the path.
+    """
+    solutions = np.empty((len(path), 7))
+    phases = np.linspace(0.0, 1.0, len(reference))
+    axes = kin.pose(reference)[:, :3, 2]  # the person keeps the tool as the robot holds it
+    q = first
+    for index, point in enumerate(path):
+        share = index / max(len(path) - 1, 1)
+        robot = np.array([np.interp(share, phases, reference[:, j]) for j in range(7)])
+        ends = np.exp(-(share / SETTLE) ** 2) + np.exp(-((1.0 - share) / SETTLE) ** 2)
+        offset = posture * (keep + (1.0 - keep) * min(ends, 1.0))
+        axis = np.array([np.interp(share, phases, axes[:, j]) for j in range(3)])
+        q = _toward(kin, point, q, kin.clip(robot + offset), axis, 3, gain=0.3)
+        solutions[index] = q
+    return solutions
+
+
+def _interpolate(joints, progress):
+    """Return the joints (N, 7) at path ``progress`` (N,) from solutions at even progress."""
+    grid = np.linspace(0.0, 1.0, len(joints))
+    return np.stack([np.interp(progress, grid, joints[:, j]) for j in range(7)], axis=1)
