@@ -1,12 +1,18 @@
-"""The paper's rewards-learning experiments (Section V-B), reproduced with a simulated user.
+"""The paper's rewards-learning experiments (Section V-B), with two kinds of synthetic feedback.
 
 Run ``coadapt-experiments --output out/experiments`` (``--quick`` for a short smoke run). It
 writes PNG plots, ``summary.md`` (the table below) and ``results.json``.
 
-1. Learning curve under a fixed feedback (the paper's Fig. 5b): in the leaking-bottle scenario
-   the user gives one feedback ``ybar`` for the adaptation under the initial weights; the robot
-   then adapts and updates against that same ``ybar`` ten times, recording
-   ``e(i) = (1/T) sum ||ybar - y^(i)||^2``.
+Two kinds of feedback (:data:`FEEDBACK_KINDS`): the simulated user (alpha-informative, drawn
+from the reward model under hidden weights, :mod:`coadapt_ros.simulated_user`) and human-like
+corrections (waypoints around or above the object, another arm posture, rests and uneven
+timing; no reward model, :mod:`coadapt_ros.human_corrections`) in the same user's manner.
+
+1. Learning curves under a fixed feedback (the paper's Fig. 5b): the user gives one feedback
+   ``ybar`` for the adaptation under the initial weights; the robot then adapts and updates
+   against that same ``ybar`` ten times, recording ``e(i) = (1/T) sum ||ybar - y^(i)||^2``
+   over all 7 joints and over the paper's s0, s1, e0 (:data:`CURVES`: the simulated user on
+   the leaking bottle, human-like corrections on both scenarios).
 2. Leaking bottle: the imitation collides with the bowl, the initial weights clear it by going
    above; the user (go around bowls) gives up to ``--feedbacks`` feedbacks on training
    situations; the learned weights are tested on held-out situations.
@@ -16,9 +22,10 @@ Held-out situations (``--situations``, seeded) move the start, the goal and the 
 each, before and after learning: the share of adaptations that are verified collision-free
 (exact forward kinematics) *and* follow the user's manner (decided geometrically, see
 :func:`coadapt_ros.simulated_user.follows_manner`); the regret ``f*(y*) - f*(y)`` under the true
-weights, summed over situations and normalised by the initial regret; and ``cos(w, w*)``. Both
-learning rules run on the same situations and feedback protocol: ``paper`` (Algorithm 1) and
-``normalized`` (per-feature normalisation, :mod:`coadapt_ros.learning`).
+weights, summed over situations and normalised by the initial regret; and ``cos(w, w*)``.
+Success is reported after the first correction and after all of them. Every (feedback kind,
+rule) pair of :data:`RUNS` runs on the same situations: ``checked`` (the default, validated
+update), ``paper`` (Algorithm 1) and ``normalized`` (:mod:`coadapt_ros.learning`).
 """
 
 import argparse
@@ -96,6 +103,15 @@ class Pipeline:
 
     def solve(self, y_D, var_D, scene, weights, kin):
         """Return the adapted trajectory (T, 7); the simulated user's adapter too."""
+        result = self.result(y_D, var_D, scene, weights, kin)
+        return np.array(getattr(result, 'trajectory', result), dtype=float)
+
+    def learner_adapter(self, y_D, var_D, scene, weights, kin, config=None):
+        """Return the adaptation result; the checked learner's re-adaptation (counted)."""
+        return self.result(y_D, var_D, scene, weights, kin)
+
+    def result(self, y_D, var_D, scene, weights, kin):
+        """Return the adapter's result (an AdaptationResult, or a trajectory), counted."""
         began = time.perf_counter()
         if self.adapter is None:
             from coadapt_ros import adaptation
@@ -107,7 +123,7 @@ class Pipeline:
         status = getattr(result, 'status', 'trajectory')
         self.statuses[status] = self.statuses.get(status, 0) + 1
         self.last_status = status
-        return np.array(getattr(result, 'trajectory', result), dtype=float)
+        return result
 
     def adapt(self, situation, weights):
         """Return the adapted trajectory (T, 7) of ``situation`` under ``weights``."""
@@ -307,18 +323,58 @@ def evaluate(pipeline, user, situations, weights_of, reference):
 
 
 # --------------------------------------------------------------------------- experiments
-def learning_curve(pipeline, user, situation, rule, iterations, folder):
-    """Return e(0..iterations) under one fixed feedback (the paper's Fig. 5b)."""
-    store = WeightStore(Path(folder) / f'curve_{rule}_T{len(situation.y_D)}.yaml')
-    learner = CoactiveLearner(store, rule=rule)
+#: Joints of the paper's Fig. 5b after its first point (s0, s1, e0; see the README).
+PAPER_JOINTS = (0, 1, 2)
+#: Feedback kinds: the simulated user (alpha-informative, from the reward model) and the
+#: human-like corrections of :mod:`coadapt_ros.human_corrections` (no reward model).
+FEEDBACK_KINDS = ('simulated', 'human')
+
+
+def error_3(feedback, adapted):
+    """Return e over the paper's three joints s0, s1, e0 only (rad^2)."""
+    diff = np.asarray(feedback)[:, PAPER_JOINTS] - np.asarray(adapted)[:, PAPER_JOINTS]
+    return float(np.mean(np.sum(diff ** 2, axis=1)))
+
+
+def make_learner(pipeline, store, rule):
+    """Return a CoactiveLearner whose checked rule re-adapts through ``pipeline``."""
+    return CoactiveLearner(store, rule=rule, adapter=pipeline.learner_adapter)
+
+
+def correction(kind, pipeline, user, y, situation, rng):
+    """Return one feedback trajectory (T, 7) of ``kind`` for the robot's ``y``, or None.
+
+    ``'simulated'``: the simulated user's (None when it is satisfied); ``'human'``: a
+    human-like correction in the user's manner, resampled with its ends replaced.
+    """
+    if kind == 'simulated':
+        return user.feedback(y, situation.y_D, situation.var_D, situation.scene,
+                             pipeline.kin).trajectory
+    from coadapt_ros import human_corrections
+    context = user.context(situation.scene)
+    return human_corrections.human_correction(
+        y, situation.scene, pipeline.kin, context.manner, rng=rng,
+        kinds=context.obstacle_kinds).prepared
+
+
+def learning_curve(pipeline, user, situation, rule, iterations, folder, kind='simulated',
+                   rng=None):
+    """Return e(0..iterations) under one fixed feedback (the paper's Fig. 5b protocol).
+
+    ``errors`` are over the 7 joints, ``errors_3`` over s0, s1 and e0; ``rises`` the increase
+    of e (7 joints) of each update as a share of e(0) (negative: it fell).
+    """
+    store = WeightStore(Path(folder) / f'curve_{kind}_{situation.scene.manipulated}_{rule}_'
+                        f'T{len(situation.y_D)}.yaml')
+    learner = make_learner(pipeline, store, rule)
     y = pipeline.adapt(situation, learner.weights_for(situation.scene))
-    answer = user.feedback(y, situation.y_D, situation.var_D, situation.scene, pipeline.kin)
-    if answer.trajectory is None:
+    fixed = correction(kind, pipeline, user, y, situation, rng)
+    if fixed is None:
         raise RuntimeError('the user is satisfied with the initial adaptation: no curve')
-    fixed = answer.trajectory
-    errors, clipped, largest, stopped = [], [], [], None
+    errors, errors_3, clipped, largest, adaptations, stopped = [], [], [], [], [], None
     for i in range(iterations + 1):
         errors.append(learning.learning_error(fixed, y))
+        errors_3.append(error_3(fixed, y))
         if i == iterations:
             break
         try:
@@ -334,14 +390,26 @@ def learning_curve(pipeline, user, situation, rule, iterations, folder):
         change = report.new_weights.vector(kinds) - report.old_weights.vector(kinds)
         clipped.append(report.clipped)
         largest.append(float(np.max(np.abs(change) / width)))
+        adaptations.append(report.adaptations)
         y = pipeline.adapt(situation, learner.weights_for(situation.scene))
-    return {'errors': errors, 'ratio': errors[-1] / errors[0] if errors[0] > 0 else 0.0,
+    rises = (np.diff(errors) / errors[0]).tolist() if errors[0] > 0 else []
+    return {'errors': errors, 'errors_3': errors_3,
+            'ratio': errors[-1] / errors[0] if errors[0] > 0 else 0.0,
             'feedback': fixed, 'clipped': clipped, 'largest_step': largest,
+            'adaptations': adaptations, 'largest_rise': max(rises) if rises else 0.0,
             'stopped': stopped}
 
 
-def train(pipeline, user, situations, rule, folder, name):
+def train(pipeline, user, situations, rule, folder, name, kind='simulated', rng=None,
+          checkpoints=()):
     """Give one feedback per training situation (skipped where the user is satisfied).
+
+    Parameters
+    ----------
+    kind : {'simulated', 'human'}
+        Who corrects (see :func:`correction`).
+    checkpoints : iterable of int
+        After this many training situations, the weights are copied into ``snapshots``.
 
     Returns
     -------
@@ -350,36 +418,51 @@ def train(pipeline, user, situations, rule, folder, name):
         Per training situation: whether feedback was given, its error, alpha, clipping.
     first : dict
         Trajectories of the first training situation (for the figures).
+    snapshots : dict
+        Checkpoint -> {context (manipulated kind): RewardWeights of the scene}.
     """
-    store = WeightStore(Path(folder) / f'{name}_{rule}.yaml')
-    learner = CoactiveLearner(store, rule=rule)
-    log, first = [], {}
+    store = WeightStore(Path(folder) / f'{name}_{kind}_{rule}.yaml')
+    learner = make_learner(pipeline, store, rule)
+    log, first, snapshots = [], {}, {}
     for index, situation in enumerate(situations):
         y = pipeline.adapt(situation, learner.weights_for(situation.scene))
         status = pipeline.last_status
         try:
-            answer = user.feedback(y, situation.y_D, situation.var_D, situation.scene,
-                                   pipeline.kin)
+            regret = (user.feedback(y, situation.y_D, situation.var_D, situation.scene,
+                                    pipeline.kin) if kind == 'simulated' else None)
+            feedback = (regret.trajectory if regret is not None
+                        else correction(kind, pipeline, user, y, situation, rng))
             if index == 0:
-                first = {'adapted': y, 'feedback': answer.trajectory}
-            if answer.trajectory is None:
-                log.append({'feedback': False, 'regret': answer.optimal_gain})
-                continue
-            _, report = learner.update(y, answer.trajectory, situation.y_D, situation.var_D,
-                                       situation.scene, pipeline.kin)
+                first = {'adapted': y, 'feedback': feedback}
+            if feedback is None:
+                log.append({'feedback': False, 'regret': regret.optimal_gain})
+            else:
+                _, report = learner.update(y, feedback, situation.y_D, situation.var_D,
+                                           situation.scene, pipeline.kin)
+                entry = {'feedback': True, 'error': report.error,
+                         'error_after': report.error_after, 'alpha': report.alpha,
+                         'clipped': report.clipped, 'adaptations': report.adaptations,
+                         'accepted': report.accepted}
+                if regret is not None:
+                    entry.update(regret=regret.optimal_gain, blend=regret.blend,
+                                 informativeness=regret.informativeness,
+                                 noise_scale=regret.noise_scale)
+                log.append(entry)
         except ValueError as error:  # no feedback possible, or the adaptation missed the goal
             first = first or {'adapted': y, 'feedback': None}
             log.append({'feedback': False, 'failed': str(error), 'adaptation_status': status})
-            continue
-        log.append({'feedback': True, 'regret': answer.optimal_gain, 'error': report.error,
-                    'alpha': report.alpha, 'clipped': report.clipped,
-                    'blend': answer.blend, 'informativeness': answer.informativeness,
-                    'noise_scale': answer.noise_scale})
-    return learner, log, first
+        if index + 1 in set(checkpoints):
+            snapshots[index + 1] = learner.weights_for(situation.scene)
+    return learner, log, first, snapshots
+
+
+#: (feedback kind, learning rule) pairs of the held-out experiments.
+RUNS = (('simulated', 'checked'), ('simulated', 'paper'), ('simulated', 'normalized'),
+        ('human', 'checked'), ('human', 'paper'))
 
 
 def run_context(name, pipeline, user, args, rng, folder, progress):
-    """Run experiment 2 or 3 for one context, for both learning rules."""
+    """Run experiment 2 or 3 for one context, for every feedback kind and rule of RUNS."""
     from coadapt_ros.scene import load_scenario
 
     scene, start, goal = load_scenario(EXPERIMENTS[name]['scenario'])
@@ -407,22 +490,31 @@ def run_context(name, pipeline, user, args, rng, folder, progress):
               'cos_before': weight_cosines(initial.for_kinds(kinds), truth_of(scene), kinds),
               'rules': {}}
     trajectories = {'base': base, 'before_base': None}
-    for rule in learning.LEARNING_RULES:
-        progress(f'{name}: training with the {rule} rule ({len(training)} feedbacks)')
-        learner, log, first = train(pipeline, user, training, rule, folder, name)
+    for kind, rule in RUNS:
+        label = f'{kind}, {rule}'
+        progress(f'{name}: {kind} feedback, {rule} rule ({len(training)} feedbacks)')
+        human_rng = np.random.default_rng([args.seed, len(name)])
+        learner, log, first, snapshots = train(pipeline, user, training, rule, folder, name,
+                                               kind, human_rng, checkpoints=(1,))
         after = evaluate(pipeline, user, held_out, learner.weights_for, reference)
+        after_1 = (evaluate(pipeline, user, held_out, lambda _, w=snapshots[1]: w, reference)
+                   if len(training) > 1 and 1 in snapshots else after)
         learned = learner.weights_for(scene)
-        result['rules'][rule] = {
-            'after': _public(after), 'training': log,
+        result['rules'][label] = {
+            'kind': kind, 'rule': rule,
+            'after': _public(after), 'after_1': _public(after_1), 'training': log,
             'feedbacks': sum(entry['feedback'] for entry in log),
+            'adaptations': sum(entry.get('adaptations', 0) for entry in log),
             'normalized_regret': (after['regret'] / before['regret']
                                   if before['regret'] > 0 else float('nan')),
             'cos_after': weight_cosines(learned, truth_of(scene), kinds),
             'weights': learned.to_dict()}
-        trajectories[rule] = {'first': first, 'after_held_out': after['trajectories'][0],
-                              'learned_base': pipeline.adapt(base, learned)}
-        progress(f'{name} [{rule}]: success {before["success"]:.0%} -> {after["success"]:.0%}'
-                 f', regret ratio {result["rules"][rule]["normalized_regret"]:.2f}')
+        trajectories[label] = {'first': first, 'after_held_out': after['trajectories'][0],
+                               'learned_base': pipeline.adapt(base, learned)}
+        progress(f'{name} [{label}]: success {before["success"]:.0%} -> '
+                 f'{after_1["success"]:.0%} after 1, {after["success"]:.0%} after '
+                 f'{len(training)}; regret ratio '
+                 f'{result["rules"][label]["normalized_regret"]:.2f}')
     trajectories['before_held_out'] = before['trajectories'][0]
     trajectories['optimal_held_out'] = reference[0]['optimal'] if reference else None
     trajectories['held_out'] = held_out[0] if held_out else None
@@ -473,36 +565,45 @@ def summary_markdown(results, command):
     """Return the summary table of all experiments as markdown."""
     lines = ['# Rewards learning experiments', '', f'Command: `{command}`', '']
     curve = results['learning_curve']
-    lines += ['## Learning curve under a fixed feedback (leaking bottle, Fig. 5b)', '',
-              "largest step: the largest weight change of one update, as a share of that "
-              "weight's box width; clipped: components the projection onto C changed.", '',
-              '| rule | T | e(0) | e(1) | e(3) | e(last) | e(last)/e(0) | largest step | '
-              'clipped (first update) |', '|---|---|---|---|---|---|---|---|---|']
+    lines += ['## Learning curves under a fixed feedback (the paper\'s Fig. 5b protocol)', '',
+              'e over all 7 joints, e3 over s0, s1, e0 only; largest rise: the largest '
+              'increase of e of one update as a share of e(0) (negative: it always fell); '
+              'adaptations: re-adaptations the updates cost in all; largest step: the '
+              "largest weight change of one update, as a share of that weight's box width.", '',
+              '| feedback | scenario | rule | T | e(0) | e(1) | e(3) | e(last) | e(last)/e(0) | '
+              'largest rise | e3(0) | e3(last) | adaptations | largest step |',
+              '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     for data in curve.values():
-        e = data['errors'] + [float('nan')] * 2
+        e = data['errors']
         steps = data['largest_step'] or [float('nan')]
         stopped = (f' (stopped at i = {data["stopped"]["iteration"]}: the adaptation '
                    f'{data["stopped"]["adaptation_status"]})' if data['stopped'] else '')
-        lines.append(f'| {data["rule"]} | {data["T"]} | {e[0]:.4f} | {e[1]:.4f} | '
-                     f'{e[min(3, len(data["errors"]) - 1)]:.4f} | '
-                     f'{data["errors"][-1]:.4f}{stopped} | {data["ratio"]:.3f} | '
-                     f'{max(steps):.0%} | {(data["clipped"] or ["-"])[0]} |')
+        lines.append(f'| {data.get("kind", "simulated")} | {data.get("scenario", "")} | '
+                     f'{data["rule"]} | {data["T"]} | {e[0]:.4f} | {e[min(1, len(e) - 1)]:.4f} '
+                     f'| {e[min(3, len(e) - 1)]:.4f} | {e[-1]:.4f}{stopped} | '
+                     f'{data["ratio"]:.3f} | {data.get("largest_rise", float("nan")):+.1%} | '
+                     f'{data.get("errors_3", [float("nan")])[0]:.4f} | '
+                     f'{data.get("errors_3", [float("nan")])[-1]:.4f} | '
+                     f'{sum(data.get("adaptations", []))} | {max(steps):.0%} |')
     lines += ['', '## Held-out situations', '',
-              'success = verified collision-free and in the user\'s manner; regret normalised '
-              'by the initial weights\' regret; cos over all weights / obstacle weights only.',
-              '',
-              '| context | rule | feedbacks | imitation collides | around / above before | '
-              'around / above after | success before | success after | collision-free after | '
-              'regret after/before | cos before | cos after |',
-              '|---|---|---|---|---|---|---|---|---|---|---|---|']
+              'success = verified collision-free and in the user\'s manner, after 1 and after '
+              'all training corrections; regret normalised by the initial weights\' regret '
+              '(under the simulated user\'s hidden weights); cos over all weights / obstacle '
+              'weights only.', '',
+              '| context | feedback, rule | feedbacks | imitation collides | around / above '
+              'before | around / above after | success before | success after 1 | '
+              'success after all | collision-free after | regret after/before | cos before | '
+              'cos after |',
+              '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     for name, data in results['contexts'].items():
-        for rule, rule_data in data['rules'].items():
+        for label, rule_data in data['rules'].items():
+            after_1 = rule_data.get('after_1', rule_data['after'])
             lines.append(
-                f'| {name} | {rule} | {rule_data["feedbacks"]} | '
+                f'| {name} | {label} | {rule_data["feedbacks"]} | '
                 f'{data["imitation_collides"]:.0%} | '
                 f'{data["before"]["around"]:.0%} / {data["before"]["above"]:.0%} | '
                 f'{rule_data["after"]["around"]:.0%} / {rule_data["after"]["above"]:.0%} | '
-                f'{data["before"]["success"]:.0%} | '
+                f'{data["before"]["success"]:.0%} | {after_1["success"]:.0%} | '
                 f'{rule_data["after"]["success"]:.0%} | '
                 f'{rule_data["after"]["collision_free"]:.0%} | '
                 f'{rule_data["normalized_regret"]:.3f} | '
@@ -516,15 +617,23 @@ def summary_markdown(results, command):
     return '\n'.join(lines)
 
 
+#: Learning curves: (feedback kind, scenario, rules). The simulated user's runs on the
+#: leaking bottle (the paper's Fig. 5b); human-like corrections on both scenarios.
+CURVES = (('simulated', 'leaking_bottle', learning.LEARNING_RULES),
+          ('human', 'leaking_bottle', ('checked', 'paper')),
+          ('human', 'knife', ('checked', 'paper')))
+
+
 def run(args, pipeline=None, progress=print, stress=None):
     """Run all experiments with parsed ``args``; return the results dict.
 
     ``pipeline`` defaults to the ProMP on the shipped demonstrations and the MPC adaptation;
     ``stress`` (the same at ``args.stress_steps`` samples, built by default when that is > 0)
-    repeats the learning curve at a higher sampling rate, where the features, sums over the
-    samples, are larger and the paper's step is worse conditioned.
+    repeats the simulated user's learning curve at a higher sampling rate, where the features,
+    sums over the samples, are larger and the paper's step is worse conditioned.
     """
     from coadapt_ros.kinematics import ArmKinematics
+    from coadapt_ros.scene import load_scenario
 
     began = time.perf_counter()
     output = Path(args.output)
@@ -539,35 +648,43 @@ def run(args, pipeline=None, progress=print, stress=None):
     results = {'seed': args.seed, 'situations': args.situations, 'contexts': {},
                'learning_curve': {}}
     with tempfile.TemporaryDirectory(prefix='coadapt_experiments_') as folder:
-        from coadapt_ros.scene import load_scenario
-        scene, start, goal = load_scenario(EXPERIMENTS['leaking_bottle']['scenario'])
         curves = {}
-        for pipe in [pipeline] + ([stress] if stress else []):
+        runs = [(pipeline, kind, name, rules) for kind, name, rules in CURVES]
+        if stress:
+            runs.append((stress, 'simulated', 'leaking_bottle', learning.STEP_RULES))
+        for pipe, kind, name, rules in runs:
+            scene, start, goal = load_scenario(EXPERIMENTS[name]['scenario'])
             situation = pipe.situation(scene, start, goal)
             steps = len(situation.y_D)
-            for rule in learning.LEARNING_RULES:
-                progress(f'learning curve ({rule} rule, T = {steps}, {args.iterations} '
-                         'iterations)')
-                curve = learning_curve(pipe, user, situation, rule, args.iterations, folder)
-                key = f'{rule}, T = {steps}'
-                curves[key] = curve['errors']
+            for rule in rules:
+                progress(f'learning curve ({kind} feedback, {name}, {rule} rule, T = {steps}, '
+                         f'{args.iterations} iterations)')
+                curve = learning_curve(pipe, user, situation, rule, args.iterations, folder,
+                                       kind, np.random.default_rng(args.seed))
+                key = f'{kind}, {name}, {rule}, T = {steps}'
+                if pipe is pipeline:
+                    curves.setdefault(f'{kind}, {name}', {})[rule] = curve
                 results['learning_curve'][key] = {
-                    'rule': rule, 'T': steps, 'errors': curve['errors'],
+                    'kind': kind, 'scenario': name, 'rule': rule, 'T': steps,
+                    'errors': curve['errors'], 'errors_3': curve['errors_3'],
                     'ratio': curve['ratio'], 'clipped': curve['clipped'],
-                    'largest_step': curve['largest_step'], 'stopped': curve['stopped']}
+                    'largest_step': curve['largest_step'], 'largest_rise': curve['largest_rise'],
+                    'adaptations': curve['adaptations'], 'stopped': curve['stopped']}
                 if curve['stopped']:
                     progress(f'  stopped at iteration {curve["stopped"]["iteration"]}: '
                              f'{curve["stopped"]["reason"]}')
                 progress(f'  e(0) = {curve["errors"][0]:.4f}, e({len(curve["errors"]) - 1}) = '
                          f'{curve["errors"][-1]:.4f}, ratio {curve["ratio"]:.3f}, largest '
-                         f'step {max(curve["largest_step"]):.0%} of the box')
+                         f'rise {curve["largest_rise"]:+.1%} of e(0), e3 '
+                         f'{curve["errors_3"][0]:.3f} -> {curve["errors_3"][-1]:.3f}')
         from coadapt_ros.plots import learning as plots
-        plots.plot_learning_curve(curves, output / 'learning_curve.png')
+        plots.plot_learning_curves(curves, output / 'learning_curve.png')
         for name in EXPERIMENTS:
             result, trajectories = run_context(name, pipeline, user, args, rng, folder,
                                                progress)
             results['contexts'][name] = result
-            write_figures(pipeline, name, trajectories, output, args.figure_rule)
+            write_figures(pipeline, name, trajectories, output,
+                          f'{args.figure_kind}, {args.figure_rule}')
     pipes = [pipeline] + ([stress] if stress else [])
     results['adapt_calls'] = sum(p.adapt_calls for p in pipes)
     results['adapt_seconds'] = sum(p.adapt_seconds for p in pipes)
@@ -601,8 +718,10 @@ def parse_args(argv=None):
     parser.add_argument('--stress-steps', type=int, default=600,
                         help='samples T of the extra learning curve at a higher sampling rate '
                              '(0: skip it)')
-    parser.add_argument('--figure-rule', default='paper', choices=learning.LEARNING_RULES,
+    parser.add_argument('--figure-rule', default='checked', choices=learning.LEARNING_RULES,
                         help='learning rule whose trajectories the figures show')
+    parser.add_argument('--figure-kind', default='human', choices=FEEDBACK_KINDS,
+                        help='feedback kind whose trajectories the figures show')
     parser.add_argument('--quick', action='store_true',
                         help='smoke run: 3 situations, 3 curve iterations')
     raw = sys.argv[1:] if argv is None else list(argv)
@@ -610,6 +729,8 @@ def parse_args(argv=None):
     if args.quick:
         args.situations = min(args.situations, 3)
         args.iterations = min(args.iterations, 3)
+    if (args.figure_kind, args.figure_rule) not in RUNS:
+        parser.error(f'--figure-kind/--figure-rule must be one of {RUNS}')
     if args.situations < 1 or args.feedbacks < 1 or args.iterations < 1:
         parser.error('--situations, --feedbacks and --iterations must be >= 1')
     args.argv = raw

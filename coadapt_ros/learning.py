@@ -21,6 +21,30 @@ weights ``w_O`` per (manipulated kind, obstacle kind) and the rest (``w_D``, ``w
 ``w_S``) per manipulated kind. Each key has its own iteration count and hence its own
 ``alpha`` schedule; a key that was never updated uses the paper's initial weights.
 
+The checked update (``rule='checked'``, the default). A person's correction lies far from the
+robot's trajectory (e ~ 1 rad^2, not the ~0.07 of a simulated user that draws it from the
+reward model), and the paper's step ``alpha_i (phi(ybar) - phi(y))`` then slams weights to the
+box and swings the next adaptation between manners: e rises after some updates. The checked
+update never keeps weights whose adapted trajectory is further from the feedback than the
+trajectory the robot ran. It is a validated pattern search along co-active directions:
+
+1. The paper's step ``s = alpha_i (phi(ybar) - phi(y))`` and its parts on the feature groups
+   (the obstacle blocks; w_D; w_C; w_B and w_S) are the search directions, in that order.
+2. Along each direction, from the best weights so far, the length 1 is tried; if the
+   re-adapted trajectory comes closer to the feedback the length is doubled while it keeps
+   improving, otherwise it is cut (x0.25) until it improves or gets below 5%. Every trial is
+   projected onto C and re-adapted (with the adaptation the robot uses); a trial whose
+   adaptation fails is rejected.
+3. The best trial is kept only if its e is below the e of the robot's trajectory; otherwise the
+   weights stay as they were (step 0). At most ``budget`` adaptations are spent (8 by default,
+   about 1 s at T = 200).
+
+Every trial is ``w + sum_g c_g s_g`` with ``c_g >= 0`` before the projection, so it moves each
+weight in the sign of its feature difference, as the paper's update does: the co-active
+direction is kept, only how far to go along it (and along which groups) is measured on the
+robot's own next move instead of assumed. The iteration counts and ``alpha_i`` stay the paper's,
+so later feedback still starts from shorter steps.
+
 The optional ``rule='normalized'`` (off by default; ``'paper'`` reproduces the paper) is for
 features of very different scales. The features are sums over the T samples of terms in rad^2,
 m and m^2, so the size of one paper step depends on the units and on the sampling rate (the
@@ -51,7 +75,9 @@ from coadapt_ros import rewards
 from coadapt_ros.fileio import atomic_write_bytes, fsync_dir
 from coadapt_ros.jsonable import to_plain
 
-LEARNING_RULES = ('paper', 'normalized')
+LEARNING_RULES = ('checked', 'paper', 'normalized')
+#: Rules whose step is a plain formula (no re-adaptation): what :func:`coactive_step` does.
+STEP_RULES = ('paper', 'normalized')
 STORE_FORMAT = 'coadapt_ros/reward_weights'
 STORE_VERSION = 1
 _BASE_FIELDS = ('w_D', 'w_C', 'w_B', 'w_S')
@@ -210,8 +236,8 @@ def coactive_step(weights, phi_feedback, phi_adapted, base_alpha, obstacle_alpha
     RewardWeights
         ``w + alpha * step`` per part (not yet projected; may lie outside C).
     """
-    if rule not in LEARNING_RULES:
-        raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
+    if rule not in STEP_RULES:
+        raise ValueError(f'unknown learning rule {rule!r}; choose one of {STEP_RULES}')
     kinds = _kinds_of(weights)
     if _kinds_of(phi_feedback) != kinds or _kinds_of(phi_adapted) != kinds:
         raise ValueError(f'features and weights name different obstacle kinds: weights '
@@ -306,6 +332,21 @@ class UpdateReport:
         Number of weight components the projection onto C changed.
     rule : str
         Learning rule used.
+    error_after : float or None
+        e of the feedback against the trajectory adapted under ``new_weights`` (the robot's
+        next move; rad^2); None for the plain rules, which do not re-adapt.
+    step : dict
+        The accepted step, in units of the paper's step ``alpha (phi(ybar) - phi(y))``: one
+        length per direction ``{'all': c, 'w_D': c, 'obstacles': c, 'w_C': c, 'w_B, w_S': c}``
+        (the kept weights are ``Proj_C(w + sum c_g s_g)``; all 0 when the check kept the old
+        weights). The plain rules report ``{'all': 1.0}``.
+    accepted : bool
+        Whether the weights changed (False: no trial came closer to the feedback).
+    adaptations : int
+        Adaptations the update cost (0 for the plain rules).
+    trials : tuple of dict
+        Every trial of the checked update: ``direction``, ``length``, ``error`` (None when its
+        adaptation failed) and the adaptation ``status``.
     """
 
     manipulated: str
@@ -318,6 +359,16 @@ class UpdateReport:
     new_weights: object
     clipped: int
     rule: str
+    error_after: object = None
+    step: dict = dataclasses.field(default_factory=lambda: {'all': 1.0})
+    accepted: bool = True
+    adaptations: int = 0
+    trials: tuple = ()
+
+    @property
+    def error_before(self):
+        """Return e of the feedback against the trajectory the robot ran (= ``error``)."""
+        return self.error
 
     def to_dict(self):
         """Return the report as plain JSON-able types."""
@@ -332,37 +383,63 @@ class UpdateReport:
             'new_weights': self.new_weights.to_dict(),
             'clipped': self.clipped,
             'rule': self.rule,
+            'error_before': self.error,
+            'error_after': self.error_after,
+            'step': to_plain(self.step),
+            'accepted': self.accepted,
+            'adaptations': self.adaptations,
+            'trials': to_plain(list(self.trials)),
         }
 
 
 class CoactiveLearner:
-    """Algorithm 1 of the paper on top of a :class:`WeightStore`.
+    """Algorithm 1 of the paper on top of a :class:`WeightStore`, checked by default.
 
     Parameters
     ----------
     store : WeightStore
         Where the weights, their iteration counts and the history live.
-    rule : {'paper', 'normalized'}
-        ``'paper'`` (default) is the paper's update; ``'normalized'`` the per-feature
-        normalised step of the module docstring.
+    rule : {'checked', 'paper', 'normalized'}
+        ``'checked'`` (default): the paper's co-active directions, each trial re-adapted and
+        kept only if it brings the robot's next move closer to the feedback (module
+        docstring). ``'paper'``: the paper's update as printed; ``'normalized'``: the
+        per-feature normalised step.
     endpoint_tolerance : float
         Feedback whose first or last configuration is further than this (rad, max over joints)
         from the adapted trajectory's is rejected.
     eta : float
         Largest step of the normalised rule as a fraction of the box width (in (0, 1]).
+    adapter : callable, optional
+        ``adapter(y_D, var_D, scene, weights, kin, config)`` returning an AdaptationResult (its
+        ``success`` and ``trajectory`` are used) or a (T, 7) trajectory; the checked rule's
+        re-adaptation. :func:`coadapt_ros.adaptation.adapt` by default.
+    config : AdaptationConfig, optional
+        Settings of the re-adaptation (the robot's adaptation settings: use the same ones);
+        ``update(..., adapt_config=)`` overrides it for one call.
+    budget : int
+        Most adaptations one checked update may spend (>= 1).
     """
 
-    def __init__(self, store, rule='paper', endpoint_tolerance=0.05, eta=0.25):
+    #: Search directions of the checked rule, in the order they are tried.
+    DIRECTIONS = ('all', 'obstacles', 'w_D', 'w_C', 'w_B, w_S')
+
+    def __init__(self, store, rule='checked', endpoint_tolerance=0.05, eta=0.25, adapter=None,
+                 config=None, budget=8):
         if rule not in LEARNING_RULES:
             raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
         if not np.isfinite(endpoint_tolerance) or endpoint_tolerance < 0:
             raise ValueError(f'endpoint_tolerance must be >= 0, got {endpoint_tolerance!r}')
         if not 0.0 < eta <= 1.0:
             raise ValueError(f'eta must be in (0, 1], got {eta!r}')
+        if isinstance(budget, bool) or int(budget) != budget or budget < 1:
+            raise ValueError(f'budget must be an integer >= 1, got {budget!r}')
         self.store = store
         self.rule = rule
         self.endpoint_tolerance = float(endpoint_tolerance)
         self.eta = float(eta)
+        self.adapter = adapter
+        self.config = config
+        self.budget = int(budget)
 
     def weights_for(self, scene):
         """Return the current weights for ``scene`` (its manipulated and obstacle kinds)."""
@@ -372,7 +449,8 @@ class CoactiveLearner:
         """Return :func:`learning_error` of ``feedback`` against ``adapted``."""
         return learning_error(feedback, adapted)
 
-    def update(self, adapted, feedback, y_D, var_D, scene, kin, feedback_times=None):
+    def update(self, adapted, feedback, y_D, var_D, scene, kin, feedback_times=None,
+               adapt_config=None):
         """Update the scene's weights from one feedback trajectory and persist them.
 
         Parameters
@@ -389,13 +467,16 @@ class CoactiveLearner:
             Kinematics used by the features.
         feedback_times : array_like, shape (N,), optional
             Sample times of ``feedback``.
+        adapt_config : AdaptationConfig, optional
+            Re-adaptation settings of this call (the checked rule); the learner's by default.
 
         Returns
         -------
         new_weights : RewardWeights
             The projected weights, also saved in the store.
         report : UpdateReport
-            Feature difference, learning rates, the learning error and the clipping count.
+            Feature difference, learning rates, the learning error before and after, the
+            accepted step, the adaptations it cost and the clipping count.
         """
         y = _trajectory(adapted, 'adapted trajectory')
         ybar = prepare_feedback(feedback, y, feedback_times, self.endpoint_tolerance)
@@ -409,16 +490,113 @@ class CoactiveLearner:
                                for kind, i in iteration['obstacles'].items()}}
         phi_good = rewards.features(ybar, y_D, var_D, scene, kin)
         phi_bad = rewards.features(y, y_D, var_D, scene, kin)
-        raw = coactive_step(old, phi_good, phi_bad, alpha['base'], alpha['obstacles'],
-                            self.rule, self.eta)
-        new = raw.project()
-        clipped = int(np.count_nonzero(raw.vector(kinds) != new.vector(kinds)))
         difference = type(old).from_vector(phi_good.vector(kinds) - phi_bad.vector(kinds),
                                            kinds)
-        report = UpdateReport(scene.manipulated, kinds, iteration, alpha, difference,
-                              learning_error(ybar, y), old, new, clipped, self.rule)
+        error = learning_error(ybar, y)
+        if self.rule in STEP_RULES:
+            raw = coactive_step(old, phi_good, phi_bad, alpha['base'], alpha['obstacles'],
+                                self.rule, self.eta)
+            new = raw.project()
+            clipped = int(np.count_nonzero(raw.vector(kinds) != new.vector(kinds)))
+            report = UpdateReport(scene.manipulated, kinds, iteration, alpha, difference,
+                                  error, old, new, clipped, self.rule)
+        else:
+            search = _CheckedSearch(self, old, kinds, ybar, y_D, var_D, scene, kin,
+                                    adapt_config if adapt_config is not None else self.config)
+            step = coactive_step(old, phi_good, phi_bad, alpha['base'], alpha['obstacles'])
+            new, clipped, lengths, after = search.run(step.vector(kinds) - old.vector(kinds),
+                                                      error)
+            report = UpdateReport(scene.manipulated, kinds, iteration, alpha, difference,
+                                  error, old, new, clipped, self.rule, error_after=after,
+                                  step=lengths, accepted=new != old,
+                                  adaptations=search.used, trials=tuple(search.trials))
         self.store.record_update(scene.manipulated, new, report.to_dict())
         return new, report
+
+
+class _CheckedSearch:
+    """The checked rule's validated pattern search along co-active directions (one update)."""
+
+    GROW, CUT, SMALLEST = 2.0, 0.25, 0.05
+
+    def __init__(self, learner, old, kinds, ybar, y_D, var_D, scene, kin, config):
+        self.learner, self.old, self.kinds = learner, old, kinds
+        self.ybar, self.y_D, self.var_D, self.scene, self.kin = ybar, y_D, var_D, scene, kin
+        self.config = config
+        self.low, self.high = old.lower_bounds(kinds), old.upper_bounds(kinds)
+        self.used = 0
+        self.trials = []
+
+    def masks(self):
+        """Return direction name -> boolean mask over ``vector(kinds)``."""
+        layout = _layout(self.old, self.kinds)
+        index = np.arange(layout.size)
+        base = layout == 0
+        return {'all': np.ones(layout.size, bool), 'w_D': index < rewards.N_JOINTS,
+                'obstacles': layout > 0, 'w_C': index == rewards.N_JOINTS,
+                'w_B, w_S': base & (index > rewards.N_JOINTS)}
+
+    def evaluate(self, lengths, step, direction, masks):
+        """Adapt under ``Proj_C(w + sum c_g s_g)``; return (error or None, vector, raw)."""
+        raw = self.old.vector(self.kinds).copy()
+        for name, length in lengths.items():
+            raw = raw + length * step * masks[name]
+        vector = np.clip(raw, self.low, self.high)
+        weights = rewards.RewardWeights.from_vector(vector, self.kinds)
+        self.used += 1
+        status, trajectory = self.adapt(weights)
+        error = None if trajectory is None else learning_error(self.ybar, trajectory)
+        self.trials.append({'direction': direction, 'length': lengths[direction],
+                            'error': error, 'status': status})
+        return error, vector, raw
+
+    def adapt(self, weights):
+        """Return (status, trajectory or None when the adaptation failed)."""
+        adapter = self.learner.adapter
+        if adapter is None:
+            from coadapt_ros import adaptation  # late: only the checked rule adapts
+            result = adaptation.adapt(self.y_D, self.var_D, self.scene, weights, self.kin,
+                                      self.config)
+        else:
+            result = adapter(self.y_D, self.var_D, self.scene, weights, self.kin, self.config)
+        if hasattr(result, 'trajectory'):
+            status = str(getattr(result, 'status', 'done'))
+            if not getattr(result, 'success', True):
+                return status, None
+            result = result.trajectory
+        trajectory = np.asarray(result, dtype=float)
+        if trajectory.shape != self.ybar.shape or not np.all(np.isfinite(trajectory)):
+            return 'bad trajectory', None
+        return 'done', trajectory
+
+    def run(self, step, error):
+        """Search; return (weights, clipped count, lengths, error after or None)."""
+        masks = self.masks()
+        lengths = {name: 0.0 for name in CoactiveLearner.DIRECTIONS}
+        best = (error, self.old.vector(self.kinds), None)
+        for direction in CoactiveLearner.DIRECTIONS:
+            if self.used >= self.learner.budget:
+                break
+            if not np.any(step * masks[direction]):
+                continue
+            length = 1.0
+            improved = False
+            while self.used < self.learner.budget and length >= self.SMALLEST:
+                trial = dict(lengths, **{direction: lengths[direction] + length})
+                result = self.evaluate(trial, step, direction, masks)
+                if result[0] is not None and result[0] < best[0]:
+                    best, lengths, improved = result, trial, True
+                    length *= self.GROW  # it helped: go further the same way
+                elif improved:
+                    break
+                else:
+                    length *= self.CUT
+        if best[2] is None:
+            return self.old, 0, {name: 0.0 for name in lengths}, None if not self.used \
+                else float(error)
+        new = rewards.RewardWeights.from_vector(best[1], self.kinds)
+        clipped = int(np.count_nonzero(best[2] != best[1]))
+        return new, clipped, lengths, float(best[0])
 
 
 # --------------------------------------------------------------------------- the store

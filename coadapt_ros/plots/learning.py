@@ -155,3 +155,40 @@ def plot_joint_trajectories(y_D, var_D, trajectories, path, joint_names=None,
     fig.suptitle(title)
     fig.tight_layout()
     return save_png(fig, path)
+
+
+def plot_learning_curves(panels, path):
+    """Plot fixed-feedback learning curves, one panel per feedback kind and scenario.
+
+    Parameters
+    ----------
+    panels : dict
+        Panel title -> {rule: curve} with ``curve['errors']`` (7 joints) and
+        ``curve['errors_3']`` (s0, s1, e0), sequences of e(0), e(1), ... (rad^2).
+    path : str or Path
+        PNG file to write.
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
+    fig, axes = plt.subplots(1, max(len(panels), 1), figsize=(4.6 * max(len(panels), 1), 3.8),
+                             squeeze=False)
+    for ax, (title, curves) in zip(axes[0], panels.items()):
+        for index, (rule, curve) in enumerate(curves.items()):
+            color = f'C{index}'
+            for key, style, joints in (('errors', '-', '7 joints'),
+                                       ('errors_3', '--', 's0, s1, e0')):
+                errors = np.asarray(curve[key], dtype=float)
+                ax.plot(np.arange(len(errors)), errors, style, marker='o', markersize=3,
+                        color=color, label=f'{rule} ({joints})')
+        ax.set_xlabel('iteration i')
+        ax.set_ylabel('e(i) (rad^2)')
+        ax.set_title(title)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle('Learning curves under a fixed feedback (synthetic corrections)')
+    fig.tight_layout()
+    return save_png(fig, path)
