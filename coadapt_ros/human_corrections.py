@@ -228,8 +228,8 @@ def progress_profile(rng, duration_range=(20.0, 40.0), rest_range=(1.0, 3.0),
     phase = np.clip((times - first) / (duration - first - last), 0.0, 1.0)
     speed = np.sin(np.pi * phase)
     for harmonic in (2, 3, 5):
-        speed *= 1.0 + rng.uniform(0.15, 0.4) * np.sin(2 * np.pi * harmonic * phase
-                                                        + rng.uniform(0, 2 * np.pi))
+        wave = np.sin(2 * np.pi * harmonic * phase + rng.uniform(0, 2 * np.pi))
+        speed *= 1.0 + rng.uniform(0.15, 0.4) * wave
     rests = [(0.0, float(first))]
     count = rng.integers(hesitations[0], hesitations[1] + 1)
     for centre in np.sort(rng.uniform(0.25, 0.75, size=count)):
@@ -279,7 +279,7 @@ def _toward(kin, target, q, rest, tool_axis, rounds, gain=0.5):
 
 def human_correction(reference, scene, kin, manner, rng=None, kinds=None, clearance=0.03,
                      posture=None, keep_range=(0.0, 0.2), berth_range=(0.1, 0.25),
-                     lift_range=(0.1, 0.2), duration_range=(20.0, 40.0),
+                     lift_range=(0.02, 0.06), duration_range=(20.0, 40.0),
                      ik_samples=120, rate=RATE):
     """Return a correction recorded the way a person would, for the robot's ``reference``.
 

@@ -4,6 +4,10 @@
   ros__parameters:
     weights_file: ""          # empty: $ROS_HOME/coadapt_ros/weights.yaml (ROS_HOME: ~/.ros)
     context: leaking_bottle   # manipulated object kind until task/context says otherwise
-    rule: paper               # "paper" (Algorithm 1) or "normalized"
+    rule: checked             # "checked" (re-adapted, never further), "paper" or "normalized"
     endpoint_tolerance: 0.05  # largest start/goal gap (rad) of a feedback to what it corrects
     tool_offset: [0.0, 0.0, 0.0]  # tool point in the left_gripper frame (m)
+    # the checked rule's re-adaptation: the same parameters as adaptation_node
+    time_limit: 5.0           # wall-clock budget of one adaptation (s)
+    horizon: 11               # MPC prediction horizon T_p (samples)
+    mode: mpc                 # "mpc" (receding horizon) or "whole" (one SQP over all T)

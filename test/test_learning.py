@@ -4,6 +4,7 @@ import dataclasses
 import json
 import os
 import re
+import types
 
 import numpy as np
 import pytest
@@ -140,7 +141,7 @@ def test_normalized_step_equals_the_paper_step_for_small_differences():
 def test_update_uses_the_rewards_features_and_per_key_alphas(tmp_path, kin, task):
     scene, y_D, var_D, adapted, feedback = task
     store = WeightStore(tmp_path / 'weights.yaml')
-    learner = CoactiveLearner(store)
+    learner = CoactiveLearner(store, rule='paper')
     w0 = learner.weights_for(scene)
     assert w0 == rewards.RewardWeights.initial(('bowl',))
     new, report = learner.update(adapted, feedback, y_D, var_D, scene, kin)
@@ -190,7 +191,7 @@ def test_weights_never_leave_the_box(tmp_path, kin, task):
 def test_rejected_feedback_changes_nothing(tmp_path, kin, task):
     scene, y_D, var_D, adapted, feedback = task
     store = WeightStore(tmp_path / 'weights.yaml')
-    learner = CoactiveLearner(store, endpoint_tolerance=0.01)
+    learner = CoactiveLearner(store, rule='paper', endpoint_tolerance=0.01)
     shifted = feedback + 0.05
     with pytest.raises(ValueError, match='feedback rejected'):
         learner.update(adapted, shifted, y_D, var_D, scene, kin)
@@ -216,11 +217,130 @@ def test_normalized_rule_through_the_learner(tmp_path, kin, task):
         CoactiveLearner(normed.store, rule='normalized', eta=0.0)
 
 
+# --------------------------------------------------------------------------- checked rule
+@pytest.fixture(scope='module')
+def knife_correction(kin):
+    """Return the knife scenario's ProMP situation, w_0's adaptation and a person's correction.
+
+    The correction (human-like, seed 0) is large (e ~ 0.5 rad^2) and the paper's first step
+    on it makes the next adaptation further from it (checked in the test).
+    """
+    from coadapt_ros import human_corrections
+    from coadapt_ros.experiments import Pipeline, promp_imitation
+
+    scene, start, goal = load_scenario('knife_duck')
+    pipeline = Pipeline(kin, promp_imitation())
+    situation = pipeline.situation(scene, start, goal)
+    y = pipeline.adapt(situation, rewards.RewardWeights.initial(('duck',)))
+    made = human_corrections.human_correction(y, scene, kin, 'above', rng=0)
+    return pipeline, situation, y, made.prepared
+
+
+def test_checked_update_never_moves_further_where_the_paper_rule_does(tmp_path, kin,
+                                                                        knife_correction):
+    pipeline, situation, y, ybar = knife_correction
+    args = (situation.y_D, situation.var_D, situation.scene, kin)
+    before = learning.learning_error(ybar, y)
+    assert before > 0.3  # a large, person-like correction
+    paper = CoactiveLearner(WeightStore(tmp_path / 'paper.yaml'), rule='paper')
+    w_paper, _ = paper.update(y, ybar, *args)
+    assert learning.learning_error(ybar, pipeline.adapt(situation, w_paper)) > 1.02 * before
+    checked = CoactiveLearner(WeightStore(tmp_path / 'checked.yaml'))
+    assert checked.rule == 'checked'  # the default
+    current = y
+    for _ in range(3):
+        w, report = checked.update(current, ybar, *args)
+        assert report.error_before == pytest.approx(learning.learning_error(ybar, current))
+        assert report.error_after <= report.error_before
+        nxt = pipeline.adapt(situation, w)  # the robot's next move: what the check measured
+        assert learning.learning_error(ybar, nxt) == pytest.approx(report.error_after)
+        assert w.in_box()
+        current = nxt
+    assert learning.learning_error(ybar, current) < before  # and it did come closer
+
+
+def test_checked_report_states_step_errors_and_cost(tmp_path, kin, knife_correction):
+    pipeline, situation, y, ybar = knife_correction
+    store = WeightStore(tmp_path / 'w.yaml')
+    learner = CoactiveLearner(store, budget=5)
+    new, report = learner.update(y, ybar, situation.y_D, situation.var_D, situation.scene, kin)
+    assert 1 <= report.adaptations <= 5 and len(report.trials) == report.adaptations
+    assert set(report.step) == set(CoactiveLearner.DIRECTIONS)
+    assert all(length >= 0.0 for length in report.step.values())
+    assert report.accepted == (new != report.old_weights) == any(report.step.values())
+    best = min(t['error'] for t in report.trials if t['error'] is not None)
+    assert report.error_after == pytest.approx(best if report.accepted else report.error)
+    # the kept weights are Proj_C(w + sum_g c_g s_g) along the paper's step s
+    kinds = ('duck',)
+    paper = CoactiveLearner(WeightStore(tmp_path / 'p.yaml'), rule='paper')
+    raw = learning.coactive_step(report.old_weights, rewards.features(
+        ybar, situation.y_D, situation.var_D, situation.scene, kin), rewards.features(
+        y, situation.y_D, situation.var_D, situation.scene, kin), 1.0, {'duck': 1.0})
+    step = raw.vector(kinds) - report.old_weights.vector(kinds)
+    masks = learning._CheckedSearch(paper, report.old_weights, kinds, ybar, situation.y_D,
+                                    situation.var_D, situation.scene, kin, None).masks()
+    expected = report.old_weights.vector(kinds) + sum(
+        report.step[name] * step * masks[name] for name in masks)
+    np.testing.assert_allclose(new.vector(kinds), np.clip(expected, new.lower_bounds(kinds),
+                                                          new.upper_bounds(kinds)))
+    entry = store.history()[-1]
+    for key in ('error_before', 'error_after', 'step', 'adaptations', 'accepted', 'trials'):
+        assert key in entry['report']
+    json.dumps(report.to_dict())
+    assert store.iterations('knife', 'duck') == 1
+
+
+def _adapter_answering(trajectory, success=True):
+    """Return a checked-rule adapter that always answers ``trajectory``."""
+    result = types.SimpleNamespace(trajectory=np.array(trajectory), success=success,
+                                   status='converged' if success else 'infeasible')
+    calls = []
+
+    def adapter(y_D, var_D, scene, weights, kin, config):
+        calls.append(weights)
+        return result
+    adapter.calls = calls
+    return adapter
+
+
+def test_checked_update_keeps_the_weights_when_no_trial_comes_closer(tmp_path, kin, task):
+    scene, y_D, var_D, adapted, feedback = task
+    for worse, success in ((adapted + 0.3, True), (feedback, False)):
+        store = WeightStore(tmp_path / f'w{success}.yaml')
+        adapter = _adapter_answering(worse, success)
+        learner = CoactiveLearner(store, adapter=adapter, budget=6)
+        old = learner.weights_for(scene)
+        new, report = learner.update(adapted, feedback, y_D, var_D, scene, kin)
+        assert new == old and not report.accepted
+        assert all(v == 0.0 for v in report.step.values())
+        assert report.error_after == pytest.approx(report.error_before)
+        assert report.adaptations == len(adapter.calls) == 6  # the budget is kept
+        assert all(w.in_box() for w in adapter.calls)
+        # a failed adaptation (its trajectory equals the feedback) is never taken
+        assert all(t['error'] is None for t in report.trials) == (not success)
+        assert store.iterations('leaking_bottle') == 1  # the feedback still counts
+        assert store.history()[-1]['report']['accepted'] is False
+    with pytest.raises(ValueError, match='budget'):
+        CoactiveLearner(store, budget=0)
+
+
+def test_checked_update_stays_in_the_box_on_wild_feedback(tmp_path, kin, task):
+    scene, y_D, var_D, adapted, _ = task
+    rng = np.random.default_rng(5)
+    wild = adapted + np.sin(np.linspace(0, np.pi, T))[:, None] * rng.normal(0, 1.5, 7)
+    # an adapter that makes any weight change look better: the search goes to the box
+    learner = CoactiveLearner(WeightStore(tmp_path / 'w.yaml'),
+                              adapter=_adapter_answering(wild), budget=8)
+    new, report = learner.update(adapted, wild, y_D, var_D, scene, kin)
+    assert new.in_box() and report.accepted and report.error_after == 0.0
+    assert report.step['all'] == 1.0  # the paper's step, clipped to C, came no closer after
+
+
 # --------------------------------------------------------------------------- the store
 def _learned_store(tmp_path, kin, task, updates=1):
     scene, y_D, var_D, adapted, feedback = task
     store = WeightStore(tmp_path / 'weights.yaml')
-    learner = CoactiveLearner(store)
+    learner = CoactiveLearner(store, rule='paper')
     results = [learner.update(adapted, feedback, y_D, var_D, scene, kin)[0]
                for _ in range(updates)]
     return store, scene, results
@@ -344,7 +464,8 @@ def test_weights_for_names_exactly_the_scene_kinds(tmp_path, kin, task):
     store = WeightStore(tmp_path / 'w.yaml', initial=initial)
     assert set(store.weights_for('knife', ('bowl',)).obstacle) == {'bowl'}
     assert store.weights_for('knife', ('cup',)).obstacle['cup'].tolist() == [1, 2, 3, 4]
-    learned, _ = CoactiveLearner(store).update(adapted, feedback, y_D, var_D, scene, kin)
+    learned, _ = CoactiveLearner(store, rule='paper').update(adapted, feedback, y_D, var_D,
+                                                             scene, kin)
     assert learned.w_C != 5.0 and set(learned.obstacle) == {'bowl'}
     assert store.weights_for('knife', ('bowl',)).w_C == 5.0  # another object: initial
 

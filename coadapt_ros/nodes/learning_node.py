@@ -12,6 +12,12 @@ Topics and services (relative names)
   ``learning/error`` (std_msgs/Float64), ``learning/status`` (std_msgs/String JSON).
 - service ``learning/reset`` (std_srvs/Trigger): back to the initial weights.
 
+The update is the core's checked one by default (``rule: checked``): every candidate is
+re-adapted, with the same adaptation parameters as adaptation_node (``time_limit``, ``horizon``,
+``mode``, and the duration of the adapted trajectory for its velocity limits), and weights are
+kept only if the robot's next move comes closer to the correction. The status message reports
+the error before and after, the accepted step and the adaptations it cost.
+
 The weights live in ``weights_file`` (default ``$ROS_HOME/coadapt_ros/weights.yaml``, ROS_HOME
 defaulting to ``~/.ros``), written atomically by the core's WeightStore; on start the node
 reloads and republishes them. A broken file is reported and left untouched: the node then
@@ -29,6 +35,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
+from coadapt_ros.adaptation import AdaptationConfig
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.learning import check_weights_path, CoactiveLearner, LEARNING_RULES
 from coadapt_ros.learning import WeightStore
@@ -85,8 +92,10 @@ class LearningNode(ContractNode):
             '(ROS_HOME defaults to ~/.ros)', read_only=True)
         declare(self, 'context', 'leaking_bottle',
                 'manipulated object kind used until task/context says otherwise')
-        self._rule = declare(self, 'rule', 'paper',
-                             'learning rule: "paper" (Algorithm 1) or "normalized" '
+        self._rule = declare(self, 'rule', 'checked',
+                             'learning rule: "checked" (the paper\'s directions, each step '
+                             're-adapted and kept only if it brings the next move closer to '
+                             'the feedback), "paper" (Algorithm 1) or "normalized" '
                              '(per-feature normalised step)', read_only=True,
                              constraints='one of: ' + ', '.join(LEARNING_RULES))
         if self._rule not in LEARNING_RULES:
@@ -99,6 +108,26 @@ class LearningNode(ContractNode):
         self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
                                     'tool point in the left_gripper frame (m), 3 numbers',
                                     read_only=True)
+        # the checked rule re-adapts: the same parameters (names, defaults) as adaptation_node
+        declare(self, 'time_limit', 5.0,
+                'wall-clock budget of one adaptation (s); over it the result is a failure and '
+                'nothing is published', value_range=(1e-4, 600.0))
+        declare(self, 'horizon', 11, 'MPC prediction horizon T_p (samples)',
+                value_range=(1, 1000))
+        mode = declare(self, 'mode', 'mpc', 'adaptation mode: "mpc" (receding horizon) or '
+                       '"whole" (one SQP over the whole trajectory)',
+                       constraints='one of: mpc, whole')
+        if mode not in ('mpc', 'whole'):
+            raise ValueError(f'parameter mode must be one of mpc, whole, got {mode!r}')
+
+    def _adapt_config(self, times):
+        """Return the adaptation settings of adaptation_node for a trajectory's sample times."""
+        duration = float(times[-1] - times[0])
+        return AdaptationConfig(time_limit=self.get_parameter('time_limit').value,
+                                horizon=self.get_parameter('horizon').value,
+                                mode=self.get_parameter('mode').value,
+                                velocity_limits=duration > 0.0,
+                                duration=duration if duration > 0.0 else 1.0)
 
     def _open_store(self):
         """Load the weight store; a broken file is reported and never overwritten."""
@@ -149,7 +178,9 @@ class LearningNode(ContractNode):
         self._error_pub.publish(Float64(data=report.error))
         self._report('updated', None, error=report.error, context=report.manipulated,
                      kinds=list(report.obstacle_kinds), alpha=report.alpha,
-                     iteration=report.iteration, clipped=report.clipped)
+                     iteration=report.iteration, clipped=report.clipped, rule=report.rule,
+                     error_after=report.error_after, step=report.step,
+                     accepted=report.accepted, adaptations=report.adaptations)
 
     def _pair(self, msg):
         """Return the learner's inputs for a feedback message, or raise ValueError why not."""
@@ -164,11 +195,11 @@ class LearningNode(ContractNode):
             raise ValueError('the imitation (trajectory and std) the adapted trajectory was '
                              'computed from has not been received')
         _, feedback = conversions.trajectory_from_msg(msg, names, min_points=2)
-        _, adapted = conversions.trajectory_from_msg(adapted_msg, names, min_points=2)
+        times, adapted = conversions.trajectory_from_msg(adapted_msg, names, min_points=2)
         _, y_d = conversions.trajectory_from_msg(imitation['trajectory'], names, min_points=2)
         _, std = conversions.trajectory_from_msg(imitation['std'], names, min_points=2)
         return dict(adapted=adapted, feedback=feedback, y_D=y_d, var_D=np.square(std),
-                    scene=scene)
+                    scene=scene, adapt_config=self._adapt_config(times))
 
     def _on_reset(self, request, response):
         try:

@@ -1,0 +1,84 @@
+"""Tests of coadapt_ros.human_corrections: corrections recorded the way a person would."""
+
+import numpy as np
+import pytest
+
+from coadapt_ros import human_corrections, learning, rewards, simulated_user
+from coadapt_ros.experiments import Pipeline, promp_imitation
+from coadapt_ros.scene import load_scenario
+
+
+@pytest.fixture(scope='module')
+def situations(kin):
+    """Return per scenario (scene, start, goal, y_D, robot's adaptation under w_0)."""
+    pipeline = Pipeline(kin, promp_imitation())
+    out = {}
+    for name in ('leaking_bottle_bowl', 'knife_duck'):
+        scene, start, goal = load_scenario(name)
+        situation = pipeline.situation(scene, start, goal)
+        y = pipeline.adapt(situation, rewards.RewardWeights.initial(scene.obstacle_kinds()))
+        out[name] = (scene, start, goal, situation.y_D, y)
+    return out
+
+
+@pytest.mark.parametrize('name, manner', [('leaking_bottle_bowl', 'around'),
+                                          ('knife_duck', 'above')])
+@pytest.mark.parametrize('seed', [0, 1])
+def test_a_correction_looks_like_a_person_s(kin, situations, name, manner, seed):
+    scene, start, goal, y_D, y = situations[name]
+    made = human_corrections.human_correction(y, scene, kin, manner, rng=seed)
+    # a person's length at Baxter's 100 Hz
+    assert 20.0 <= made.duration <= 40.0 and len(made.times) >= 2000
+    np.testing.assert_allclose(np.diff(made.times), 0.01, atol=1e-9)
+    # rests at both ends and at least one hesitation on the way (no motion for >= 0.5 s)
+    speed = np.linalg.norm(np.diff(made.joints, axis=0), axis=1)
+    assert np.all(speed[:100] == 0.0) and np.all(speed[-100:] == 0.0)
+    assert len(made.rests) >= 3
+    for begin, end in made.rests[1:-1]:
+        inside = (made.times[:-1] >= begin) & (made.times[1:] <= end)
+        assert end - begin >= 0.4 and np.all(speed[inside] < 1e-9)
+    # uneven timing: the speed while moving varies by more than a factor 2 beyond the ramps
+    moving = speed[speed > 0.05 * speed.max()]
+    assert np.percentile(moving, 90) > 2 * np.percentile(moving, 10)
+    # another arm posture: the recording starts and ends away from the robot's start and goal
+    assert 0.45 <= np.max(np.abs(made.joints[0] - start)) <= 1.0
+    assert np.max(np.abs(made.joints[-1] - goal)) >= 0.3
+    np.testing.assert_allclose(kin.fk(made.joints[0]), kin.fk(start), atol=1e-4)
+    # prepared as the paper's authors did: T samples, ends replaced by the start and goal
+    assert made.prepared.shape == y.shape
+    np.testing.assert_array_equal(made.prepared[0], y[0])
+    np.testing.assert_array_equal(made.prepared[-1], y[-1])
+    learning.check_endpoints(made.prepared, y)
+    # e(0) of order 1 rad^2 against the robot's trajectory and the imitation
+    for reference in (y, y_D):
+        assert 0.3 <= learning.learning_error(made.prepared, reference) <= 3.0
+    # clears every obstacle's zone, above the table, in the person's manner
+    assert made.clearance > 0.0
+    assert simulated_user.clearance(kin.fk(made.joints), scene) > 0.0
+    assert simulated_user.is_collision_free(made.prepared, scene, kin)
+    assert simulated_user.follows_manner(kin.fk(made.prepared), scene, manner)
+    other = 'above' if manner == 'around' else 'around'
+    assert not simulated_user.follows_manner(kin.fk(made.prepared), scene, other)
+
+
+def test_corrections_are_seeded_and_inputs_checked(kin, situations):
+    scene, _, _, _, y = situations['leaking_bottle_bowl']
+    first = human_corrections.human_correction(y, scene, kin, 'around', rng=3)
+    again = human_corrections.human_correction(y, scene, kin, 'around', rng=3)
+    other = human_corrections.human_correction(y, scene, kin, 'around', rng=4)
+    np.testing.assert_array_equal(first.joints, again.joints)
+    assert first.joints.shape != other.joints.shape or not np.allclose(first.joints,
+                                                                       other.joints)
+    with pytest.raises(ValueError, match='manner'):
+        human_corrections.human_correction(y, scene, kin, 'under', rng=0)
+    with pytest.raises(ValueError, match='no obstacle of kinds'):
+        human_corrections.human_correction(y, scene, kin, 'around', rng=0, kinds=('cup',))
+    with pytest.raises(ValueError, match='shape'):
+        human_corrections.human_correction(y[:, :6], scene, kin, 'around', rng=0)
+
+
+def test_the_generator_does_not_use_the_reward_model():
+    import inspect
+    source = inspect.getsource(human_corrections)
+    assert 'rewards' not in source.replace('reward model', '')
+    assert 'features(' not in source and 'adapt(' not in source
