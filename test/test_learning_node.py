@@ -99,6 +99,8 @@ class Client:
 
 
 def make_node(ros, path, **params):
+    # the plumbing tests use the paper's rule (no re-adaptation): quick, whatever the load
+    params.setdefault('rule', 'paper')
     overrides = [Parameter('weights_file', value=str(path))]
     overrides += [Parameter(k, value=v) for k, v in params.items()]
     return ros.add(LearningNode(context=ros.context, parameter_overrides=overrides))
@@ -120,6 +122,29 @@ def test_feedback_updates_persists_and_publishes_the_weights(ros, tmp_path):
     entry = table['objects']['leaking_bottle']
     assert entry['iterations'] == 1 and entry['obstacles']['bowl']['iterations'] == 1
     assert table == WeightStore(path).table()  # what is published is what is on disk
+
+
+def test_the_checked_rule_re_adapts_with_the_adaptation_parameters(ros, tmp_path):
+    path = tmp_path / 'w.yaml'
+    client = Client(ros)
+    node = make_node(ros, path, rule='checked', horizon=7, time_limit=20.0)
+    assert node.get_parameter('mode').value == 'mpc'
+    configs = []
+    real = node._adapt_config
+    node._adapt_config = lambda times: configs.append(real(times)) or configs[-1]
+    client.publish_situation()
+    _, _, adapted, feedback = trajectories()
+    reply = client.send_feedback(feedback, timeout=120.0)
+    assert reply['status'] == 'updated' and reply['rule'] == 'checked', reply
+    assert 1 <= reply['adaptations'] <= 8
+    assert reply['error'] == pytest.approx(learning_error(feedback, adapted))
+    assert reply['error_after'] <= reply['error']  # never further from the correction
+    assert set(reply['step']) >= {'all', 'w_D'} and isinstance(reply['accepted'], bool)
+    config = configs[-1]
+    assert config.horizon == 7 and config.time_limit == 20.0 and config.mode == 'mpc'
+    assert config.duration == pytest.approx(10.0) and config.velocity_limits
+    entry = WeightStore(path).history()[-1]['report']
+    assert entry['adaptations'] == reply['adaptations']
 
 
 def test_feedback_with_nothing_to_correct_is_rejected_and_changes_nothing(ros, tmp_path):
@@ -278,7 +303,7 @@ def test_kill_9_while_writing_then_restart_reloads_the_last_complete_weights(ros
     good = conversions.trajectory_msg(feedback, JOINTS, duration=10.0)
     for _ in range(2):
         with NodeProcess('learning_node', params_file=config,
-                         params={'weights_file': str(path)}) as proc:
+                         params={'weights_file': str(path), 'rule': 'paper'}) as proc:
             assert proc.wait_for_log('ready', timeout=30.0), proc.log()
             pub = client.pubs['feedback/accepted']
             assert ros.wait_for_subscribers(pub, timeout=30.0), proc.log()
