@@ -46,6 +46,9 @@ POSTURE_RANGE = (0.5, 0.8)
 #: Share of the path over which the person's posture settles after the start (and before the
 #: goal) towards the robot's own.
 SETTLE = 0.05
+#: Largest joint change (rad) between consecutive IK samples of the path before the posture
+#: pull is dropped for plain tracking from the previous sample.
+MAX_JUMP = 0.2
 #: Tool axis the person keeps (the carried object upright): the gripper pointing down.
 TOOL_AXIS = (0.0, 0.0, -1.0)
 
@@ -383,7 +386,12 @@ def _track(kin, path, reference, posture, keep, first):
         ends = np.exp(-(share / SETTLE) ** 2) + np.exp(-((1.0 - share) / SETTLE) ** 2)
         offset = posture * (keep + (1.0 - keep) * min(ends, 1.0))
         axis = np.array([np.interp(share, phases, axes[:, j]) for j in range(3)])
-        q = _toward(kin, point, q, kin.clip(robot + offset), axis, 3, gain=0.3)
+        moved = _toward(kin, point, q, kin.clip(robot + offset), axis, 3, gain=0.3)
+        for tool_axis in (axis, None):  # a person's arm never flips posture between samples
+            if np.max(np.abs(moved - q)) <= MAX_JUMP:
+                break
+            moved, _ = kin.inverse(point, q, tool_axis=tool_axis, rest_gain=0.0)
+        q = moved
         solutions[index] = q
     return solutions
 

@@ -37,6 +37,8 @@ def test_a_correction_looks_like_a_person_s(kin, situations, name, manner, seed)
     for begin, end in made.rests[1:-1]:
         inside = (made.times[:-1] >= begin) & (made.times[1:] <= end)
         assert end - begin >= 0.4 and np.all(speed[inside] < 1e-9)
+    # a person's arm never flips posture between samples
+    assert np.max(np.abs(np.diff(made.joints, axis=0))) <= human_corrections.MAX_JUMP
     # uneven timing: the speed while moving varies by more than a factor 2 beyond the ramps
     moving = speed[speed > 0.05 * speed.max()]
     assert np.percentile(moving, 90) > 2 * np.percentile(moving, 10)
