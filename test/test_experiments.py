@@ -112,6 +112,28 @@ def test_knife_initial_weights_go_around_the_duck(kin):
     assert not simulated_user.goes_around(tool, duck, footprint=1.0)  # it clips the d_k disc
 
 
+def test_learning_curve_with_human_like_feedback_never_rises(tmp_path, kin):
+    scene, start, goal = load_scenario('leaking_bottle_bowl')
+    phase = np.linspace(0.0, 1.0, 40)[:, None]
+
+    def imitation(s, g):
+        return s + phase * (g - s), np.full((40, 7), 0.01)
+
+    pipeline = experiments.Pipeline(kin, imitation)
+    situation = pipeline.situation(scene, start, goal)
+    user = simulated_user.SimulatedUser(adapter=pipeline.solve)
+    curve = experiments.learning_curve(pipeline, user, situation, 'checked', 2, tmp_path,
+                                       'human', np.random.default_rng(0))
+    assert len(curve['errors']) == len(curve['errors_3']) == 3 and curve['errors'][0] > 0.3
+    assert all(b <= a for a, b in zip(curve['errors'], curve['errors'][1:]))
+    assert curve['largest_rise'] <= 0.0 and all(1 <= n <= 8 for n in curve['adaptations'])
+    assert all(0 < e3 <= e for e3, e in zip(curve['errors_3'], curve['errors']))  # a subset
+    weights = np.zeros((40, 7))
+    weights[:, list(experiments.PAPER_JOINTS)] = 1.0
+    assert experiments.error_3(weights, np.zeros((40, 7))) == pytest.approx(3.0)
+    assert {kind for kind, _ in experiments.RUNS} == set(experiments.FEEDBACK_KINDS)
+
+
 def test_summary_table_lists_every_context_and_rule():
     rule = {'after': {'success': 1.0, 'collision_free': 1.0, 'around': 1.0, 'above': 0.0},
             'feedbacks': 3, 'normalized_regret': 0.05,
@@ -121,12 +143,17 @@ def test_summary_table_lists_every_context_and_rule():
                'cos_before': {'all': 0.8, 'obstacle': 0.0}}
     curve = {'rule': 'paper', 'T': 200, 'errors': [1.0, 0.5, 0.2, 0.1], 'ratio': 0.1,
              'largest_step': [0.1, 0.05, 0.02], 'clipped': [2, 1, 1], 'stopped': None}
-    results = {'learning_curve': {'paper, T = 200': curve},
+    human = dict(curve, kind='human', scenario='knife', rule='checked', errors_3=[0.4, 0.3],
+                 largest_rise=-0.05, adaptations=[8, 8, 8])
+    context['rules']['human, checked'] = dict(rule, after_1={'success': 0.5})
+    results = {'learning_curve': {'paper, T = 200': curve, 'human': human},
                'contexts': {'leaking_bottle': context, 'knife': context}, 'situations': 20,
                'seed': 0, 'adapt_calls': 5, 'adapt_statuses': {'converged': 5},
                'adapt_seconds': 1.0, 'seconds': 2.0}
     text = experiments.summary_markdown(results, 'coadapt-experiments --seed 0')
     assert '`coadapt-experiments --seed 0`' in text
-    assert text.count('| leaking_bottle |') == 2 and text.count('| knife |') == 2
+    assert text.count('| leaking_bottle |') == 3 and text.count('| knife |') == 4
     assert '| paper | 200 | 1.0000 |' in text and '0.100' in text
+    assert '| human | knife | checked | 200 |' in text and '| 24 |' in text
+    assert '| 0% | 50% | 100% |' in text  # success before, after 1, after all
     json.dumps(to_plain({'a': np.arange(3), 'b': np.float64(1.5)}))
