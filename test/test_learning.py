@@ -236,8 +236,8 @@ def knife_correction(kin):
     return pipeline, situation, y, made.prepared
 
 
-def test_checked_update_never_moves_further_where_the_paper_rule_does(tmp_path, kin,
-                                                                        knife_correction):
+def test_checked_update_never_moves_further_where_the_paper_rule_does(
+        tmp_path, kin, knife_correction):
     pipeline, situation, y, ybar = knife_correction
     args = (situation.y_D, situation.var_D, situation.scene, kin)
     before = learning.learning_error(ybar, y)
