@@ -31,8 +31,9 @@ trajectory the robot ran. It is a validated pattern search along co-active direc
 1. The paper's step ``s = alpha_i (phi(ybar) - phi(y))`` and its parts on the feature groups
    (the obstacle blocks; w_D; w_C; w_B and w_S) are the search directions, in that order.
 2. Along each direction, from the best weights so far, the length 1 is tried; if the
-   re-adapted trajectory comes closer to the feedback the length is doubled while it keeps
-   improving, otherwise it is cut (x0.25) until it improves or gets below 5%. Every trial is
+   re-adapted trajectory comes closer to the feedback, further steps, each twice the last,
+   are taken while it keeps improving (lengths 1, 3, 7, ...); otherwise the length is cut
+   (x0.25) until it improves or gets below 5%. Every trial is
    projected onto C and re-adapted (with the adaptation the robot uses); a trial whose
    adaptation fails is rejected.
 3. The best trial is kept only if its e is below the e of the robot's trajectory; otherwise the
