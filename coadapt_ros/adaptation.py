@@ -81,6 +81,10 @@ def _a_default():
     return 0.9 * np.eye(7)
 
 
+#: Adaptation modes: receding-horizon MPC windows, or one SQP over the whole trajectory.
+MODES = ('mpc', 'whole')
+
+
 @dataclass(frozen=True)
 class AdaptationConfig:
     """Settings of :func:`adapt` (defaults: the paper's MPC, tolerances for exact results).
@@ -214,7 +218,7 @@ class AdaptationConfig:
             raise ValueError(f'active_set_rounds must be an integer >= 0, got {rounds!r}')
         if self.step > self.horizon:
             raise ValueError(f'step ({self.step}) cannot exceed the horizon ({self.horizon})')
-        if self.mode not in ('mpc', 'whole'):
+        if self.mode not in MODES:
             raise ValueError(f"mode must be 'mpc' or 'whole', got {self.mode!r}")
         if self.solver not in ('osqp', 'slsqp'):
             raise ValueError(f"solver must be 'osqp' or 'slsqp', got {self.solver!r}")

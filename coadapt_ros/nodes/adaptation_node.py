@@ -33,7 +33,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from coadapt_ros.adaptation import AdaptationConfig, adapt, verify
+from coadapt_ros.adaptation import AdaptationConfig, adapt, MODES, verify
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.learning import STORE_FORMAT
 from coadapt_ros.nodes import conversions, parameters, qos
@@ -95,10 +95,6 @@ def check_weight_table(table):
     for manipulated, entry in (table.get('objects') or {}).items():
         kinds = tuple(sorted((entry.get('obstacles') or {}) if isinstance(entry, dict) else ()))
         weights_from_table(table, manipulated, kinds)
-
-
-#: Adaptation modes of :class:`coadapt_ros.adaptation.AdaptationConfig`.
-MODES = ('mpc', 'whole')
 
 
 class _Job:
