@@ -1168,7 +1168,7 @@ def _shift_warm(qp_from, qp_to, warm, shift):
 
 
 # ---------------------------------------------------------------------- verification
-def verify(trajectory, y_D, scene, kin, config=None):
+def verify(trajectory, y_D, scene, kin, config=None, times=None):
     """Check a trajectory with exact FK against every constraint of the adaptation problem.
 
     Parameters
@@ -1178,6 +1178,11 @@ def verify(trajectory, y_D, scene, kin, config=None):
     kin : ArmKinematics
     config : AdaptationConfig, optional
         Tolerances, velocity limits and duration.
+    times : array_like, shape (T,), optional
+        The times (s) the trajectory will actually be executed at. When given, the velocity
+        limits are checked segment by segment on these times (whatever
+        ``config.velocity_limits`` and ``config.duration`` say), so unevenly spaced times
+        cannot hide a fast segment; they must be finite and strictly increasing.
 
     Returns
     -------
@@ -1186,6 +1191,7 @@ def verify(trajectory, y_D, scene, kin, config=None):
     config = config or AdaptationConfig()
     y = check_trajectory(trajectory, 'trajectory')
     y_D = check_trajectory(y_D, 'y_D', y.shape[0])
+    steps = _segment_times(times, y.shape[0]) if times is not None else None
     tool = kin.fk(y)
     centers, radii = scene.obstacle_arrays()
     clearance = (np.linalg.norm(tool[:, None, :] - centers[None], axis=2) - radii[None])
@@ -1194,7 +1200,10 @@ def verify(trajectory, y_D, scene, kin, config=None):
     terminal = float(np.max(np.abs(y[-1] - y_D[-1])))
     limit = float(max(np.max(kin.lower - y), np.max(y - kin.upper), 0.0))
     velocity = 0.0
-    if config.velocity_limits:
+    if steps is not None:  # the real times: one allowance per segment
+        allowed = config.velocity_scale * kin.velocity_limits * steps[:, None]
+        velocity = float(max(np.max(np.abs(np.diff(y, axis=0)) - allowed, initial=0.0), 0.0))
+    elif config.velocity_limits:
         dt = config.duration / (y.shape[0] - 1)
         allowed = config.velocity_scale * kin.velocity_limits * dt
         velocity = float(max(np.max(np.abs(np.diff(y, axis=0)) - allowed), 0.0))
@@ -1211,10 +1220,31 @@ def verify(trajectory, y_D, scene, kin, config=None):
         problems.append(f'final sample {terminal:.2e} rad from the goal y_D(T)')
     if limit > config.limit_tol:
         problems.append(f'joint limits exceeded by {limit:.2e} rad')
-    if velocity > 1e-9:
+    if velocity > 1e-9 and steps is not None:
+        speed = np.abs(np.diff(y, axis=0)) / steps[:, None] / kin.velocity_limits
+        segment, joint = np.unravel_index(int(np.argmax(speed)), speed.shape)
+        problems.append(f'velocity limits exceeded on the times sent: segment {segment} '
+                        f'({steps[segment]:.4f} s) moves {kin.joint_names[joint]} at '
+                        f'{speed[segment, joint]:.2f}x its limit')
+    elif velocity > 1e-9:
         problems.append(f'velocity limits exceeded by {velocity:.2e} rad per sample')
     return Verification(not problems, '; '.join(problems), min_clearance, clearance, table,
                         terminal, limit, velocity)
+
+
+def _segment_times(times, n_points):
+    """Return the segment durations (T-1,) of ``times`` (T,), or raise ValueError."""
+    times = np.asarray(times, dtype=float).reshape(-1)
+    if times.shape != (n_points,):
+        raise ValueError(f'times must have {n_points} entries (one per sample), got '
+                         f'{times.shape[0]}')
+    if not np.all(np.isfinite(times)):
+        raise ValueError('times must be finite')
+    steps = np.diff(times)
+    if np.any(steps <= 0.0):
+        raise ValueError(f'times must increase strictly (segment {int(np.argmin(steps))} '
+                         f'lasts {float(np.min(steps)):.3g} s)')
+    return steps
 
 
 def _endpoint_problems(y_D, scene, kin, config):

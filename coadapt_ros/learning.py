@@ -56,6 +56,37 @@ STORE_FORMAT = 'coadapt_ros/reward_weights'
 STORE_VERSION = 1
 _BASE_FIELDS = ('w_D', 'w_C', 'w_B', 'w_S')
 _BOX_TOLERANCE = 1e-9
+#: Longest manipulated-object or obstacle kind name (characters) the store accepts as a key.
+MAX_NAME_LENGTH = 64
+#: Most manipulated-object kinds one store holds (each has its own weights).
+MAX_OBJECTS = 100
+#: Most obstacle kinds per manipulated object.
+MAX_OBSTACLE_KINDS = 100
+
+
+def check_context_name(name, what='context'):
+    """Return ``name`` if it can be a weight-store key (a ``task/context`` or obstacle kind).
+
+    Parameters
+    ----------
+    name : str
+    what : str
+        What the name is, for the error message.
+
+    Raises
+    ------
+    ValueError
+        If it is not a non-empty printable string of at most :data:`MAX_NAME_LENGTH`
+        characters.
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f'{what} must be a non-empty string')
+    if len(name) > MAX_NAME_LENGTH:
+        raise ValueError(f'{what} is {len(name)} characters long; at most {MAX_NAME_LENGTH} '
+                         f'are accepted (it starts {name[:20]!r})')
+    if not name.isprintable():
+        raise ValueError(f'{what} {name[:20]!r} contains control characters')
+    return name
 
 
 # --------------------------------------------------------------------------- arithmetic
@@ -431,8 +462,10 @@ class WeightStore:
         The YAML file. Loaded and validated if it exists (a broken file raises ValueError and
         is left untouched); created on the first update otherwise.
     history_path : str or Path, optional
-        JSON-lines file that gets one line per update, reset and rollback (time, key, old and
-        new weights, error, alpha, and the whole state after it, for rollback). Defaults to
+        JSON-lines file that gets one line per update, reset, rollback and recovery (time,
+        key, old and new weights, error, alpha, and the change: ``changes`` maps each entry
+        that changed to its new value, None when removed; a reset starts from nothing).
+        Replaying the lines gives the state after any of them (rollback). Defaults to
         ``path`` with the suffix ``.history.jsonl``.
     initial : RewardWeights, optional
         Weights of keys never updated; ``RewardWeights.initial()`` (the paper's) by default.
@@ -442,7 +475,10 @@ class WeightStore:
     Every write goes to a temporary file in the same directory, is fsynced and renamed over
     the file (``os.replace``), then the directory is fsynced; the previous version is kept as
     ``<path>.bak``. The file ends with ``complete: true`` so that a file truncated at a line
-    boundary is detected.
+    boundary is detected. The weights file is written before the history line; if a crash
+    comes between the two, the next start finds that the history does not replay to the file
+    and appends a ``recovered`` line with the difference, so the two agree again. Names are
+    bounded (:data:`MAX_NAME_LENGTH`, :data:`MAX_OBJECTS`, :data:`MAX_OBSTACLE_KINDS`).
     """
 
     def __init__(self, path, history_path=None, initial=None):
@@ -454,6 +490,22 @@ class WeightStore:
         self._objects = {}
         if self.path.exists():
             self._objects = _parse_store(self.path.read_bytes(), str(self.path), self.initial)
+            self._reconcile()
+
+    def _reconcile(self):
+        """Append a ``recovered`` history line if the history does not replay to the file."""
+        try:
+            entries = self.history()
+            replayed = _replay(entries, len(entries))
+        except ValueError:
+            return  # an unreadable history is reported by history() to whoever reads it
+        changes = _changes(replayed, self._objects)
+        if changes or (not entries and self._objects):
+            _append_line(self.history_path, json.dumps({
+                'event': 'recovered', 'time': _now(), 'changes': changes,
+                'reason': 'the weights file differs from the history (a crash between the '
+                          'weights write and the history append?): the file is kept and the '
+                          'difference recorded'}, sort_keys=True))
 
     # ---- reading
     def iterations(self, manipulated, obstacle_kind=None):
@@ -526,7 +578,8 @@ class WeightStore:
             except json.JSONDecodeError as error:
                 raise ValueError(f'{self.history_path}:{number}: not a JSON line ({error})'
                                  ) from None
-            if not isinstance(entry, dict) or 'state' not in entry:
+            if not isinstance(entry, dict) or ('state' not in entry
+                                               and 'changes' not in entry):
                 raise ValueError(f'{self.history_path}:{number}: not a history entry')
             entries.append(entry)
         return entries
@@ -544,9 +597,18 @@ class WeightStore:
         report : dict
             JSON-able details appended to the history (error, alpha, feature difference...).
         """
-        name = _name(manipulated, 'manipulated kind')
+        name = check_context_name(_name(manipulated, 'manipulated kind'), 'manipulated kind')
         kinds = _kinds_of(new_weights)
+        for kind in kinds:
+            check_context_name(kind, 'obstacle kind')
         _check_in_box(new_weights, kinds, f'update of {name!r}')
+        if name not in self._objects and len(self._objects) >= MAX_OBJECTS:
+            raise ValueError(f'the store holds {len(self._objects)} manipulated kinds already '
+                             f'(MAX_OBJECTS); {name!r} is not added')
+        known = set((self._objects.get(name) or {}).get('obstacles', {}))
+        if len(known | set(kinds)) > MAX_OBSTACLE_KINDS:
+            raise ValueError(f'{name!r} would have more than {MAX_OBSTACLE_KINDS} obstacle '
+                             'kinds (MAX_OBSTACLE_KINDS)')
         old = self.weights_for(name, kinds)
         objects = _copy(self._objects)
         entry = objects.setdefault(name, {'iterations': 0, 'obstacles': {}})
@@ -585,7 +647,7 @@ class WeightStore:
         if not -len(entries) <= index < len(entries):
             raise ValueError(f'no history entry {index}: the history has {len(entries)}')
         target = entries[index]
-        state = target['state']
+        state = _replay(entries, index % len(entries) + 1)
         objects = _validate_objects(state, f'history entry {index}', self.initial)
         self._commit(objects, {'event': 'rollback', 'to_entry': index % len(entries),
                                'to_time': target.get('time')})
@@ -599,9 +661,43 @@ class WeightStore:
         if self.path.exists():
             atomic_write_bytes(self.backup_path, self.path.read_bytes())
         atomic_write_bytes(self.path, text.encode())
-        self._objects = objects
-        event = dict(event, time=_now(), state=to_plain(objects))
+        before, self._objects = self._objects, objects
+        if event['event'] == 'reset':
+            before = {}  # replay starts from nothing at a reset
+        event = dict(event, time=_now(), changes=_changes(before, objects))
         _append_line(self.history_path, json.dumps(event, sort_keys=True))
+
+
+def _changes(before, after):
+    """Return the entries of ``after`` that differ from ``before`` (removed ones as None)."""
+    before, after = to_plain(before), to_plain(after)
+    changes = {name: entry for name, entry in after.items() if before.get(name) != entry}
+    changes.update({name: None for name in before if name not in after})
+    return changes
+
+
+def _replay(entries, count):
+    """Return the store state after the first ``count`` history entries.
+
+    Lines of the older format carry the whole ``state``; newer ones the ``changes`` (and a
+    reset starts from nothing).
+    """
+    state = {}
+    for entry in entries[:count]:
+        if 'state' in entry:
+            state = _copy(entry['state'] or {})
+            continue
+        if entry.get('event') == 'reset':
+            state = {}
+        changes = entry.get('changes') or {}
+        if not isinstance(changes, dict):
+            raise ValueError('a history entry\'s "changes" must be a mapping')
+        for name, value in changes.items():
+            if value is None:
+                state.pop(name, None)
+            else:
+                state[name] = value
+    return state
 
 
 def check_weights_path(path):

@@ -21,22 +21,22 @@ A change of the obstacle set re-adapts the latest imitation, since what was publ
 verified against the old scene.
 """
 
-import functools
 import sys
 import threading
 import time
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from coadapt_ros.adaptation import AdaptationConfig, adapt, verify
+from coadapt_ros.adaptation import AdaptationConfig, adapt, Verification, verify
 from coadapt_ros.kinematics import ArmKinematics
-from coadapt_ros.learning import STORE_FORMAT
+from coadapt_ros.learning import check_context_name, STORE_FORMAT
 from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.rewards import RewardWeights
@@ -100,6 +100,46 @@ def check_weight_table(table):
 
 #: Adaptation modes of :class:`coadapt_ros.adaptation.AdaptationConfig`.
 MODES = ('mpc', 'whole')
+#: What ``execute`` does when the request's start is not where the arm is.
+APPROACHES = ('plan', 'refuse')
+#: Triggers whose verified result may be sent to the arm (a new request or the service).
+MOVING_TRIGGERS = ('imitation', 'service')
+#: History depth of the adaptation/status publisher (answers of a burst of requests).
+STATUS_DEPTH = 100
+
+
+def approach_line(current, target, velocity_limits, speed_fraction, rate=20.0, minimum=1.0):
+    """Return a rest-to-rest joint-space line (minimum-jerk timing) from the arm to a start.
+
+    It is only the imitation the approach is adapted from: the planner moves it out of the
+    obstacles' zones and the verifier checks the result like any other trajectory.
+
+    Parameters
+    ----------
+    current, target : ndarray, shape (7,)
+        Measured joint positions and the request's start (rad).
+    velocity_limits : ndarray, shape (7,)
+    speed_fraction : float
+        Mean speed as a fraction of the velocity limits (the peak is 1.875 times it).
+    rate : float
+        Samples per second.
+    minimum : float
+        Shortest duration (s).
+
+    Returns
+    -------
+    times : ndarray, shape (N,)
+        From 0, evenly spaced, N >= 20.
+    positions : ndarray, shape (N, 7)
+    """
+    current, target = np.asarray(current, float), np.asarray(target, float)
+    duration = max(float(np.max(np.abs(target - current)
+                                / (np.asarray(velocity_limits) * speed_fraction))), minimum)
+    n_points = int(np.clip(np.ceil(duration * rate) + 1, 20, 400))
+    times = np.linspace(0.0, duration, n_points)
+    tau = times / duration
+    blend = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
+    return times, current + blend[:, None] * (target - current)
 
 
 class _Job:
@@ -107,7 +147,7 @@ class _Job:
 
     def __init__(self, inputs, trigger):
         self.inputs = inputs
-        self.trigger = trigger  # 'imitation', 'service' or 'scene'
+        self.trigger = trigger  # 'imitation', 'service', 'scene' or 'latched'
         self.done = threading.Event()
         self.report = None
 
@@ -115,8 +155,9 @@ class _Job:
 class _Worker:
     """A single background thread that runs the latest submitted job (latest wins)."""
 
-    def __init__(self, run):
+    def __init__(self, run, superseded=None):
         self._run = run
+        self._superseded = superseded
         self._cv = threading.Condition()
         self._job = None
         self._stopping = False
@@ -127,9 +168,12 @@ class _Worker:
         with self._cv:
             superseded, self._job = self._job, job
             self._cv.notify()
-        if superseded is not None:  # never started: tell a waiting caller what happened
+        if superseded is not None:  # never started: tell the caller what happened
             superseded.report = dict(status='superseded', success=False,
-                                     reason='a newer request replaced this one')
+                                     reason='a newer request replaced this one before it '
+                                     'started')
+            if self._superseded is not None:
+                self._superseded(superseded)
             superseded.done.set()
 
     def stop(self):
@@ -168,18 +212,27 @@ class AdaptationNode(ContractNode):
         self._imitation = {}     # stamp -> {'trajectory': msg, 'std': msg}, newest kept
         self._latest = None      # the newest complete imitation pair
         self._lock = threading.Lock()
+        self._state = None       # (positions (7,), velocities (7,) or None, monotonic time)
+        self._started_ns = time.time_ns()  # what was published before this is history
+        self._moved = set()      # imitation stamps already sent to the arm (at most once)
         self._trajectory_pub = self.publisher(JointTrajectory, 'adaptation/trajectory')
-        self._status_pub = self.publisher(String, 'adaptation/status')
+        # latched like the contract says, but deeper: a burst of answers is not overwritten
+        # before a reliable reader with a deep queue has them (late joiners still get the
+        # latest; a depth-1 reader keeps only that)
+        self._status_pub = self.create_publisher(String, 'adaptation/status', QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=STATUS_DEPTH,
+            reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self._arm_pub = self.publisher(JointTrajectory, 'arm/joint_trajectory')
         self.subscription(MarkerArray, 'scene/obstacles', self._on_obstacles)
         self.subscription(String, 'task/context', self._on_context)
         self.subscription(String, 'reward/weights', self._on_weights)
+        self.subscription(JointState, 'joint_states', self._on_joint_state)
         for part in ('trajectory', 'std'):
+            # two arguments: rclpy then passes the message info (its source timestamp)
             self.subscription(JointTrajectory, f'imitation/{part}',
-                              functools.partial(self._on_imitation, part))
-        self.create_service(Trigger, 'adaptation/adapt', self._on_adapt,
-                            callback_group=MutuallyExclusiveCallbackGroup())
-        self._worker = _Worker(self._run)
+                              lambda msg, info, part=part: self._on_imitation(part, msg, info))
+        self.create_service(Trigger, 'adaptation/adapt', self._on_adapt)
+        self._worker = _Worker(self._run, self._on_superseded)
         self.get_logger().info('ready: waiting for imitation/trajectory and imitation/std')
 
     def destroy_node(self):
@@ -213,6 +266,27 @@ class AdaptationNode(ContractNode):
         self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
                                     'tool point in the left_gripper frame (m), 3 numbers',
                                     read_only=True)
+        declare(self, 'start_tolerance', 0.01,
+                'largest joint difference (rad) between the measured joint_states and the '
+                "request's start for the arm to count as there (keep it <= sim_node's)",
+                value_range=(0.0, 0.5))
+        approach = declare(self, 'approach', 'plan',
+                           "with execute, when the request's start is not where the arm is: "
+                           '"plan" a verified approach from the measured state (adapted and '
+                           'verified like any trajectory) or "refuse" to move',
+                           constraints='one of: ' + ', '.join(APPROACHES))
+        if approach not in APPROACHES:
+            raise ValueError(f'parameter approach must be one of {APPROACHES}, got '
+                             f'{approach!r}')
+        declare(self, 'approach_speed', 0.3,
+                'mean speed of a planned approach as a fraction of the velocity limits',
+                value_range=(0.01, 0.5))
+        declare(self, 'state_timeout', 0.5,
+                'joint_states older than this (s, steady clock) do not count as the arm\'s '
+                'state: nothing is sent to the arm', value_range=(0.01, 60.0))
+        declare(self, 'rest_speed', 0.05,
+                'fastest joint speed (rad/s) at which the arm counts as at rest; a moving arm '
+                'is not sent a new trajectory', value_range=(0.0, 10.0))
 
     @staticmethod
     def _check_new_parameters(params):
@@ -220,6 +294,9 @@ class AdaptationNode(ContractNode):
             if param.name == 'mode' and param.value not in MODES:
                 return SetParametersResult(successful=False,
                                            reason=f'mode must be one of {MODES}')
+            if param.name == 'approach' and param.value not in APPROACHES:
+                return SetParametersResult(successful=False,
+                                           reason=f'approach must be one of {APPROACHES}')
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ inputs
@@ -232,12 +309,37 @@ class AdaptationNode(ContractNode):
             self._reject(f'scene/obstacles: {error}')
             return
         if after != before and self._latest is not None:
-            # the published adaptation was verified against the old scene: redo it (latched
-            # inputs arrive in any order, so the scene may come after the imitation)
+            # the published adaptation was verified against the old scene: say so at once
+            # (latched, so late joiners learn it too), then redo it (latched inputs arrive in
+            # any order, so the scene may come after the imitation)
+            self._status_pub.publish(conversions.json_msg(dict(
+                status='stale', success=False, stale=True,
+                imitation_stamp=conversions.duration_to_seconds(
+                    self._latest['trajectory'].header.stamp),
+                reason='scene/obstacles changed: the latched adaptation/trajectory was '
+                       'verified against the previous scene; re-adapting')))
             self._resubmit('scene')
 
     def _on_context(self, msg):
-        self._context = msg.data.strip()
+        try:
+            self._context = check_context_name(msg.data.strip())
+        except ValueError as error:
+            self._reject(f'task/context: {error}')
+
+    def _on_joint_state(self, msg):
+        if not all(name in msg.name for name in self._kin.joint_names):
+            return  # e.g. gripper or head states on the same topic: not ours
+        try:
+            positions = conversions.joint_state_positions(msg, self._kin.joint_names)
+        except ValueError:
+            return  # unusable states never count as the arm's state
+        velocities = None
+        if len(msg.velocity) == len(msg.name):
+            by_name = dict(zip(msg.name, msg.velocity))
+            velocities = np.array([by_name[name] for name in self._kin.joint_names])
+            if not np.all(np.isfinite(velocities)):
+                velocities = None
+        self._state = (positions, velocities, time.monotonic())
 
     def _on_weights(self, msg):
         try:
@@ -248,11 +350,15 @@ class AdaptationNode(ContractNode):
             return
         self._weight_table = table
 
-    def _on_imitation(self, part, msg):
+    def _on_imitation(self, part, msg, info=None):
         key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
         pair = self._imitation.setdefault(key, {})
         pair[part] = msg
-        if len(pair) < 2:
+        # published before this node started: the latched history of an earlier run, which
+        # may prepare a plan but never move the arm
+        if info is not None and info['source_timestamp'] < self._started_ns:
+            pair['history'] = True
+        if 'trajectory' not in pair or 'std' not in pair:
             # keep only the stamps of the last few half-received pairs
             for old in list(self._imitation)[:-4]:
                 del self._imitation[old]
@@ -264,7 +370,8 @@ class AdaptationNode(ContractNode):
             self._reject(f'imitation: {error}')
             return
         self._latest = pair
-        self._worker.submit(_Job(inputs, 'imitation'))
+        trigger = 'latched' if pair.get('history') or key in self._moved else 'imitation'
+        self._worker.submit(_Job(inputs, trigger))
 
     def _resubmit(self, trigger):
         """Adapt the latest imitation again on the current inputs; return the job or None."""
@@ -292,7 +399,7 @@ class AdaptationNode(ContractNode):
         scene = Scene(obstacles=obstacles, table=self._table, manipulated=context)
         weights = weights_from_table(self._weight_table, context, scene.obstacle_kinds())
         return dict(y_d=y_d, var_d=std ** 2, times=times, scene=scene, weights=weights,
-                    header=trajectory_msg.header, context=context)
+                    header=trajectory_msg.header, context=context, state=self._state)
 
     # ------------------------------------------------------------------ service
     def _on_adapt(self, request, response):
@@ -318,8 +425,12 @@ class AdaptationNode(ContractNode):
     def _run(self, inputs, trigger):
         """Adapt, verify, publish what verified and the status; return the status dict.
 
-        Results of a re-run after a scene change are not sent to the arm even with
-        ``execute``: only a new request (imitation) or the service moves the robot.
+        Only a new request (imitation published while this node runs, once per stamp) or the
+        service moves the robot: re-runs after a scene change and the latched history that
+        a restarted node receives prepare a plan (``adaptation/trajectory``) but send nothing
+        to the arm. What is sent starts where ``joint_states`` says the arm is: either the
+        request's start is within ``start_tolerance`` of it, or a verified approach is
+        planned (``approach:=plan``), or nothing moves (the status says why).
         """
         try:
             report, trajectory = self._adapt(inputs)
@@ -330,21 +441,33 @@ class AdaptationNode(ContractNode):
         report.update(trigger=trigger, context=inputs['context'],
                       n_obstacles=len(inputs['scene'].obstacles),
                       imitation_stamp=conversions.duration_to_seconds(inputs['header'].stamp),
-                      published=trajectory is not None, fallback=report.get('fallback', False))
+                      published=trajectory is not None, fallback=report.get('fallback', False),
+                      executed=False)
         if trajectory is not None:
-            self._publish(trajectory, inputs, to_arm=trigger != 'scene')
+            self._publish(trajectory, inputs)
+            if self.get_parameter('execute').value:
+                self._execute(trajectory, inputs, trigger, report)
         self._status_pub.publish(conversions.json_msg(report))
         log = self.get_logger().info if report['success'] else self.get_logger().warning
         log(f"adaptation {report['status']}: {report['reason'] or 'verified'}")
         return report
 
-    def _config(self, inputs):
-        duration = float(inputs['times'][-1] - inputs['times'][0])
+    def _config(self, inputs, duration=None):
+        if duration is None:
+            duration = float(inputs['times'][-1] - inputs['times'][0])
         return AdaptationConfig(time_limit=self.get_parameter('time_limit').value,
                                 horizon=self.get_parameter('horizon').value,
                                 mode=self.get_parameter('mode').value,
                                 velocity_limits=duration > 0.0,
                                 duration=duration if duration > 0.0 else 1.0)
+
+    def _check(self, trajectory, y_d, inputs, config, times):
+        """Verify with exact FK on the times that will be sent (uneven times included)."""
+        try:
+            return verify(trajectory, y_d, inputs['scene'], self._kin, config, times=times)
+        except ValueError as error:  # e.g. times that do not increase
+            return Verification(False, f'the times to send are unusable: {error}',
+                                np.zeros(0), np.zeros((0, 0)), 0.0, 0.0, 0.0, 0.0)
 
     def _adapt(self, inputs):
         """Return the status dict and the trajectory to publish (None: publish nothing)."""
@@ -371,7 +494,7 @@ class AdaptationNode(ContractNode):
             report.update(status='time_limit', success=False,
                           reason=f'took {elapsed:.3f} s, over time_limit {config.time_limit} s')
             return report, self._fallback(inputs, report, config)
-        check = verify(result.trajectory, inputs['y_d'], inputs['scene'], self._kin, config)
+        check = self._check(result.trajectory, inputs['y_d'], inputs, config, inputs['times'])
         if not check.ok:  # belt and braces: never publish what does not verify here
             report.update(status='unverified', success=False, reason=check.reason)
             return report, self._fallback(inputs, report, config)
@@ -381,21 +504,99 @@ class AdaptationNode(ContractNode):
         """Return the imitation if the fallback is enabled and it verifies, else None."""
         if not self.get_parameter('fallback_to_imitation').value:
             return None
-        check = verify(inputs['y_d'], inputs['y_d'], inputs['scene'], self._kin, config)
+        check = self._check(inputs['y_d'], inputs['y_d'], inputs, config, inputs['times'])
         report['fallback'] = bool(check.ok)
         if not check.ok:
             report['fallback_reason'] = f'the imitation does not verify either: {check.reason}'
         return inputs['y_d'] if check.ok else None
 
-    def _publish(self, trajectory, inputs, to_arm):
+    def _publish(self, trajectory, inputs):
         names, times = self._kin.joint_names, inputs['times']
         self._trajectory_pub.publish(conversions.trajectory_msg(
             trajectory, names, times=times, frame_id=inputs['header'].frame_id,
             stamp=inputs['header'].stamp))
-        if to_arm and self.get_parameter('execute').value:
-            command = conversions.trajectory_msg(trajectory, names, times=times,
-                                                 frame_id=inputs['header'].frame_id)
-            self._arm_pub.publish(command)  # zero stamp: start now, not at the imitation's
+
+    def _execute(self, trajectory, inputs, trigger, report):
+        """Send a verified trajectory to the arm if this trigger may move it and it is safe.
+
+        Fills ``report`` with ``executed``, ``execute_reason`` and ``approach``.
+        """
+        if trigger not in MOVING_TRIGGERS:
+            report['execute_reason'] = (
+                'not sent to the arm: only a new request or adaptation/adapt moves it ('
+                + ('latched input of an earlier run or an already executed request)'
+                   if trigger == 'latched' else 're-adapted after a scene change)'))
+            return
+        try:
+            times, positions, approach = self._motion(trajectory, inputs)
+        except ValueError as error:
+            report['execute_reason'] = f'not sent to the arm: {error}'
+            self.get_logger().warning(report['execute_reason'])
+            return
+        self._arm_pub.publish(conversions.trajectory_msg(  # zero stamp: start now
+            positions, self._kin.joint_names, times=times, frame_id=inputs['header'].frame_id))
+        stamp = inputs['header'].stamp
+        self._moved.add((stamp.sec, stamp.nanosec))
+        report.update(executed=True, approach=approach, execute_reason='')
+
+    def _motion(self, trajectory, inputs):
+        """Return the times (N,), positions (N, 7) and approach report of the arm command.
+
+        Raises ValueError (the reason) when the arm's state is unknown, stale or moving, or
+        the start is away and no verified approach can be had.
+        """
+        state = inputs['state']
+        if state is None:
+            raise ValueError("no joint_states received: the arm's state is unknown")
+        current, velocities, received = state
+        age = time.monotonic() - received
+        if age > self.get_parameter('state_timeout').value:
+            raise ValueError(f'the latest joint_states is {age:.2f} s old (state_timeout '
+                             f"{self.get_parameter('state_timeout').value} s)")
+        rest = self.get_parameter('rest_speed').value
+        if velocities is not None and np.max(np.abs(velocities)) > rest:
+            raise ValueError(f'the arm is moving ({np.max(np.abs(velocities)):.3f} rad/s > '
+                             f'rest_speed {rest} rad/s); send the request when it is at rest')
+        times = inputs['times'] - inputs['times'][0]
+        gap = float(np.max(np.abs(trajectory[0] - current)))
+        if gap <= self.get_parameter('start_tolerance').value:
+            return times, trajectory, dict(planned=False, gap=gap)
+        if self.get_parameter('approach').value == 'refuse':
+            raise ValueError(f"the request's start is {gap:.3f} rad from the arm (more than "
+                             'start_tolerance) and approach is "refuse"')
+        line_times, line = approach_line(current, trajectory[0], self._kin.velocity_limits,
+                                         self.get_parameter('approach_speed').value)
+        config = self._config(inputs, duration=float(line_times[-1]))
+        result = adapt(line, np.zeros_like(line), inputs['scene'], self._weights_for_approach(
+            inputs), self._kin, config)
+        if not result.success:
+            raise ValueError(f"the request's start is {gap:.3f} rad from the arm and no "
+                             f'verified approach was found ({result.status}: {result.reason})')
+        check = self._check(result.trajectory, line, inputs, config, line_times)
+        if not check.ok:
+            raise ValueError(f'the approach does not verify: {check.reason}')
+        times = np.concatenate([line_times, line_times[-1] + times[1:]])
+        positions = np.vstack([result.trajectory, trajectory[1:]])
+        whole = self._check(positions, positions, inputs, config, times)
+        if not whole.ok:
+            raise ValueError(f'approach + trajectory does not verify: {whole.reason}')
+        clearance = [float(v) for v in check.min_clearance]
+        return times, positions, dict(planned=True, gap=gap, duration=float(line_times[-1]),
+                                      points=int(line_times.size), min_clearance=clearance,
+                                      table_clearance=float(check.table_clearance))
+
+    @staticmethod
+    def _weights_for_approach(inputs):
+        """Return the weights the approach is adapted with: the request's own."""
+        return inputs['weights']
+
+    def _on_superseded(self, job):
+        """Answer on adaptation/status a request that a newer one replaced before it started."""
+        report = dict(job.report, trigger=job.trigger, context=job.inputs['context'],
+                      imitation_stamp=conversions.duration_to_seconds(
+                          job.inputs['header'].stamp), published=False, executed=False)
+        job.report = report
+        self._status_pub.publish(conversions.json_msg(report))
 
     def _reject(self, reason):
         report = dict(status='rejected', success=False, reason=reason)
@@ -407,9 +608,12 @@ class AdaptationNode(ContractNode):
 def main(args=None):
     """Run the adaptation node until Ctrl-C; return the exit status.
 
-    A multi-threaded executor lets topics be taken while the service waits for its result.
+    A single-threaded executor: the optimisation runs on the node's worker thread, so the
+    executor only takes messages (a multi-threaded executor with exclusive callback groups
+    delayed requests by seconds). The adaptation/adapt service blocks the executor while it
+    waits for its result; messages arriving meanwhile queue and are taken afterwards.
     """
-    return qos.run_node(AdaptationNode, args, multithreaded=True)
+    return qos.run_node(AdaptationNode, args)
 
 
 if __name__ == '__main__':

@@ -14,6 +14,7 @@ import math
 
 from builtin_interfaces.msg import Duration
 from coadapt_ros.jsonable import to_plain
+from coadapt_ros.learning import check_context_name
 from coadapt_ros.scene import MAX_RADIUS, Obstacle
 import numpy as np
 from sensor_msgs.msg import JointState
@@ -25,6 +26,10 @@ from visualization_msgs.msg import Marker, MarkerArray
 BASE_FRAMES = ('base', '')
 #: Largest obstacle radius accepted by default (m): the scene's limit.
 MAX_OBSTACLE_RADIUS = MAX_RADIUS
+#: Most obstacles a scene may hold (a planner and a simulator stall on thousands).
+MAX_OBSTACLES = 64
+#: Most markers one MarkerArray may carry (DELETEs included).
+MAX_MARKERS = 1024
 
 _ACTION_NAMES = {Marker.ADD: 'ADD', Marker.DELETE: 'DELETE', Marker.DELETEALL: 'DELETEALL'}
 
@@ -356,7 +361,8 @@ def _normalise_frame(frame_id):
 
 def _marker_label(marker):
     """Return a short description of a marker for error messages."""
-    return f'marker (ns={marker.ns!r}, id={marker.id})'
+    ns = marker.ns if len(marker.ns) <= 40 else marker.ns[:40] + '...'
+    return f'marker (ns={ns!r}, id={marker.id})'
 
 
 def obstacle_from_marker(marker, *, frames=BASE_FRAMES, max_radius=MAX_OBSTACLE_RADIUS):
@@ -387,6 +393,7 @@ def obstacle_from_marker(marker, *, frames=BASE_FRAMES, max_radius=MAX_OBSTACLE_
                          f'{accepted} (no TF lookup is done)')
     if not marker.ns:
         raise ValueError(f'{label} has an empty ns; ns names the obstacle kind')
+    check_context_name(marker.ns, f'{label}: ns (the obstacle kind)')
     position = marker.pose.position
     center = np.array([position.x, position.y, position.z])
     if not np.all(np.isfinite(center)):
@@ -424,13 +431,20 @@ class ObstacleTracker:
         Accepted ``header.frame_id`` values for ADD markers.
     max_radius : float
         Largest radius accepted (m).
+    max_obstacles : int
+        Most obstacles the set may hold; an array that would leave more is rejected whole,
+        as is one with more than :data:`MAX_MARKERS` markers.
     """
 
-    def __init__(self, frames=BASE_FRAMES, max_radius=MAX_OBSTACLE_RADIUS):
+    def __init__(self, frames=BASE_FRAMES, max_radius=MAX_OBSTACLE_RADIUS,
+                 max_obstacles=MAX_OBSTACLES):
         if not math.isfinite(max_radius) or max_radius <= 0.0:
             raise ValueError(f'max_radius must be finite and > 0, got {max_radius!r}')
+        if int(max_obstacles) < 1:
+            raise ValueError(f'max_obstacles must be >= 1, got {max_obstacles!r}')
         self.frames = tuple(frames)
         self.max_radius = float(max_radius)
+        self.max_obstacles = int(max_obstacles)
         self._obstacles = {}
 
     def apply(self, marker_array):
@@ -441,9 +455,15 @@ class ObstacleTracker:
         ValueError
             If any marker is invalid; nothing is applied then.
         """
+        if len(marker_array.markers) > MAX_MARKERS:
+            raise ValueError(f'{len(marker_array.markers)} markers in one array; at most '
+                             f'{MAX_MARKERS} are accepted')
         updated = dict(self._obstacles)
         for marker in marker_array.markers:
             self._apply_marker(updated, marker)
+        if len(updated) > self.max_obstacles:
+            raise ValueError(f'the scene would hold {len(updated)} obstacles; at most '
+                             f'{self.max_obstacles} are accepted (max_obstacles)')
         self._obstacles = updated
         return self.obstacles
 

@@ -31,7 +31,7 @@ from visualization_msgs.msg import MarkerArray
 
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.learning import check_weights_path, CoactiveLearner, LEARNING_RULES
-from coadapt_ros.learning import WeightStore
+from coadapt_ros.learning import check_context_name, WeightStore
 from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.scene import Scene, Table
@@ -121,7 +121,10 @@ class LearningNode(ContractNode):
             self._report('rejected', f'scene/obstacles: {error}')
 
     def _on_context(self, msg):
-        self._context = msg.data.strip()
+        try:
+            self._context = check_context_name(msg.data.strip())
+        except ValueError as error:
+            self._report('rejected', f'task/context: {error}')
 
     def _on_imitation(self, part, msg):
         self._imitations.setdefault(_stamp_key(msg.header), {})[part] = msg
