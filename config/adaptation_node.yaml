@@ -10,3 +10,9 @@
     service_timeout: 30.0     # longest adaptation/adapt waits for its result (s)
     context: leaking_bottle   # manipulated object kind until task/context says otherwise
     tool_offset: [0.0, 0.0, 0.0]  # tool point in the left_gripper frame (m)
+    # Motion safety (with execute): what is sent starts where joint_states says the arm is.
+    start_tolerance: 0.01     # rad between joint_states and the request's start to count as there
+    approach: plan            # start away from the arm: "plan" a verified approach or "refuse"
+    approach_speed: 0.3       # mean speed of a planned approach, fraction of the velocity limits
+    state_timeout: 0.5        # joint_states older than this (s) do not count: nothing moves
+    rest_speed: 0.05          # fastest joint speed (rad/s) of an arm at rest; a moving arm waits

@@ -10,7 +10,9 @@
     arm_urdf: ''                    # empty: the package's urdf/baxter_left_arm.urdf
     table_urdf: ''                  # empty: the package's urdf/table.urdf
     start_positions: [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]   # left_s0..left_w2 (rad)
-    start_mode: move                # first point at 0 s away from the arm: move|teleport|reject
+    start_mode: reject              # first point at 0 s away from the arm: reject|move|teleport
+    velocity_tolerance: 0.01        # fraction over the velocity limits before a command is refused
+    max_obstacles: 64               # most obstacles a scene may hold (larger: rejected)
     start_tolerance: 0.01           # rad treated as already at the first point
     approach_speed: 0.3             # fraction of the velocity limits for start_mode=move
     goal_tolerance: 0.02            # largest final joint error of a success (rad)

@@ -7,6 +7,8 @@ from builtin_interfaces.msg import Time
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
@@ -28,6 +30,9 @@ pytestmark = pytest.mark.ros
 
 #: Short trajectories keep each adaptation well under a second on a loaded 2-core machine.
 T = 50
+#: A latched reader of adaptation/status that keeps every answer.
+STATUS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 @pytest.fixture
@@ -52,7 +57,8 @@ class Client:
     def __init__(self, ros):
         self.ros = ros
         node = self.node = ros.node('others')
-        self.status = ros.collect(node, String, 'adaptation/status', qos.LATCHED)
+        # deep enough to hear every answer of a burst (a depth-1 reader keeps the latest)
+        self.status = ros.collect(node, String, 'adaptation/status', STATUS_QOS)
         self.trajectory = ros.collect(node, JointTrajectory, 'adaptation/trajectory',
                                       qos.LATCHED)
         self.arm = ros.collect(node, JointTrajectory, 'arm/joint_trajectory', qos.TRAJECTORY)
@@ -64,6 +70,20 @@ class Client:
                                          ('reward/weights', String))}
         self.adapt = node.create_client(Trigger, 'adaptation/adapt')
         self._stamp = 0
+        self.joint_states = node.create_publisher(JointState, 'joint_states', qos.JOINT_STATES)
+        self.arm_state = None  # where the stand-in arm is (joint_states at 50 Hz once set)
+        node.create_timer(0.02, self._publish_state)
+
+    def _publish_state(self):
+        if self.arm_state is not None:
+            self.joint_states.publish(conversions.joint_state_msg(
+                self.arm_state, JOINTS, velocities=np.zeros(7)))
+
+    def park(self, q):
+        """Put the stand-in arm at ``q`` and wait until adaptation_node has heard of it."""
+        self.arm_state = np.asarray(q, float)
+        assert self.ros.wait_for_subscribers(self.joint_states, timeout=30.0)
+        self.ros.spin_for(0.2)
 
     def ready(self, timeout=30.0):
         """Wait until the node subscribes to every input topic."""
@@ -86,10 +106,16 @@ class Client:
         mean_msg, std_msg = self.imitation_msgs(y_d, std, times)
         return self.send_msgs(mean_msg, std_msg, timeout)
 
-    def status_after(self, count, timeout=30.0):
-        """Return the first adaptation/status after the first ``count`` (dict)."""
-        assert self.ros.spin_until(lambda: len(self.status) > count, timeout)
-        return statuses(self.status)[count]
+    def status_after(self, count, timeout=30.0, stale=False):
+        """Return the first adaptation/status after the first ``count`` (dict).
+
+        'stale' notices (a scene change) are skipped unless ``stale``.
+        """
+        def found():
+            return [s for s in statuses(self.status)[count:]
+                    if stale or s['status'] != 'stale']
+        assert self.ros.spin_until(lambda: len(found()) > 0, timeout)
+        return found()[0]
 
     def send_msgs(self, mean_msg, std_msg, timeout=30.0):
         self.ready()
@@ -141,8 +167,8 @@ def test_service_reruns_on_the_latest_inputs_and_answers_with_the_status(ros):
 
 
 def test_topics_are_taken_while_an_adaptation_runs(ros_domain_id):
-    # as in main(): a multi-threaded executor, so the waiting service blocks nothing else
-    with RosHarness(multithreaded=True) as ros:
+    # as in main(): a single-threaded executor; the optimisation runs on the worker thread
+    with RosHarness() as ros:
         _topics_are_taken_while_an_adaptation_runs(ros)
 
 
@@ -196,13 +222,18 @@ def test_a_scene_change_re_adapts_the_latest_imitation_without_moving_the_arm(ro
     make_node(ros, execute=True)
     client = Client(ros)
     y_d, std, times = imitation()
+    client.park(y_d[0])
     first = client.send(y_d, std, times)  # no obstacles known yet
     assert first['success'] and first['n_obstacles'] == 0 and first['trigger'] == 'imitation'
+    assert first['executed'], first
     count = len(client.status)
     scene, _, _ = scenario()
     client.scene(scene.obstacles)  # e.g. the latched scene arriving late
-    again = client.status_after(count)
+    stale = client.status_after(count, stale=True)  # said at once: the latched one is old
+    assert stale['status'] == 'stale' and stale['stale'] and 'scene' in stale['reason']
+    again = client.status_after(count + 1)
     assert again['trigger'] == 'scene' and again['success'] and again['n_obstacles'] == 1
+    assert not again['executed'] and 'scene change' in again['execute_reason']
     assert ros.spin_until(lambda: len(client.trajectory) == 2)
     assert verify(positions_of(client.trajectory.last)[1], y_d, scene, kin).ok
     ros.spin_for(0.2)
@@ -224,6 +255,7 @@ def test_start_inside_an_obstacle_fails_with_the_reason(ros, kin):
 def test_execute_sends_verified_results_to_the_arm(ros):
     make_node(ros, execute=True)
     client = Client(ros)
+    client.park(imitation()[0][0])
     assert client.send(*imitation())['success']
     assert ros.spin_until(lambda: len(client.arm))
     assert client.arm.last.header.stamp == Time()  # start now
@@ -349,3 +381,147 @@ def test_entry_point_adapts_and_stops_on_sigint(ros):
         began = time.monotonic()
         assert proc.stop() == 0
         assert time.monotonic() - began < 10.0
+
+
+# ------------------------------------------------------------------ motion safety (issue 16)
+def test_uneven_times_are_verified_as_sent_and_never_reach_the_arm(ros, kin):
+    """199 segments squeezed into 0.3 s, the last point at 10 s: too fast on the real times."""
+    make_node(ros, execute=True)
+    client = Client(ros)
+    y_d, std, _ = imitation(n=200)
+    times = np.concatenate([np.linspace(0.0, 0.3, 199), [10.0]])
+    even = verify(y_d, y_d, scenario()[0].__class__(), kin,
+                  times=np.linspace(0.0, 10.0, 200))
+    assert even.ok  # the same points on even times are slow enough
+    client.park(y_d[0])
+    reply = client.send(y_d, std, times)
+    assert not reply['success'] and reply['status'] == 'unverified', reply
+    assert 'times sent' in reply['reason'] and not reply['published']
+    assert not reply['executed']
+    ros.spin_for(0.2)
+    assert len(client.arm) == 0 and len(client.trajectory) == 0
+
+
+def test_latched_history_prepares_a_plan_but_never_moves_the_arm(ros):
+    """A restarted node hears the latched imitation pair again: it must not execute it."""
+    client = Client(ros)
+    y_d, std, times = imitation()
+    client.arm_state = y_d[0]
+    mean_msg, std_msg = client.imitation_msgs(y_d, std, times)
+    client.pubs['imitation/trajectory'].publish(mean_msg)  # latched before the node exists
+    client.pubs['imitation/std'].publish(std_msg)
+    ros.spin_for(0.1)
+    make_node(ros, execute=True)
+    reply = client.status_after(0)
+    assert reply['trigger'] == 'latched' and reply['success'] and reply['published'], reply
+    assert not reply['executed'] and 'only a new request' in reply['execute_reason']
+    assert ros.spin_until(lambda: len(client.trajectory) > 0)  # the plan is prepared
+    ros.spin_for(0.3)
+    assert len(client.arm) == 0
+    client.park(y_d[0])
+    fresh = client.send(y_d, std, times)  # a new request does move it
+    assert fresh['trigger'] == 'imitation' and fresh['executed'], fresh
+    assert ros.spin_until(lambda: len(client.arm) == 1)
+
+
+def test_without_joint_states_nothing_moves(ros):
+    make_node(ros, execute=True)
+    client = Client(ros)
+    reply = client.send(*imitation())
+    assert reply['success'] and not reply['executed']
+    assert 'joint_states' in reply['execute_reason']
+    client.arm_state = imitation()[0][0] + 0.0
+    client.park(client.arm_state)
+    client.arm_state = None  # joint_states stop: they go stale
+    ros.spin_for(0.7)
+    reply = client.send(*imitation())
+    assert not reply['executed'] and 'old' in reply['execute_reason'], reply
+    ros.spin_for(0.1)
+    assert len(client.arm) == 0
+
+
+def _approach_setup(ros, kin, **params):
+    make_node(ros, execute=True, **params)
+    client = Client(ros)
+    scene, start, goal = scenario()
+    client.scene(scene.obstacles)
+    y_d, std, times = imitation()
+    line = y_d[::-1]  # the straight way back from the goal crosses the bowl's zone
+    assert not verify(line, line, scene, kin).ok
+    client.park(y_d[-1])  # the arm is parked at the goal, e.g. after a first run
+    return client, scene, (y_d, std, times)
+
+
+def test_a_request_away_from_the_arm_gets_a_verified_approach(ros, kin):
+    client, scene, request = _approach_setup(ros, kin)
+    reply = client.send(*request)
+    assert reply['success'] and reply['executed'], reply
+    assert reply['approach']['planned'] and reply['approach']['gap'] > 0.5
+    assert ros.spin_until(lambda: len(client.arm) == 1)
+    times, command = positions_of(client.arm.last)
+    np.testing.assert_allclose(command[0], request[0][-1], atol=1e-9)  # from where the arm is
+    check = verify(command, command, scene, kin, times=times)
+    assert check.ok, check.reason  # approach and trajectory, on the times sent
+    np.testing.assert_allclose(command[-1], request[0][-1], atol=1e-4)
+
+
+def test_approach_refuse_moves_nothing_and_says_why(ros, kin):
+    client, _, request = _approach_setup(ros, kin, approach='refuse')
+    reply = client.send(*request)
+    assert reply['success'] and not reply['executed']
+    assert 'start_tolerance' in reply['execute_reason'], reply
+    ros.spin_for(0.2)
+    assert len(client.arm) == 0
+
+
+def test_every_request_of_a_burst_gets_an_answer(ros):
+    make_node(ros)
+    client = Client(ros)
+    client.ready()
+    y_d, std, times = imitation()
+    stamps = []
+    for _ in range(8):
+        mean_msg, std_msg = client.imitation_msgs(y_d, std, times)
+        stamps.append(conversions.duration_to_seconds(mean_msg.header.stamp))
+        client.pubs['imitation/trajectory'].publish(mean_msg)
+        client.pubs['imitation/std'].publish(std_msg)
+
+    def answered():
+        return {s.get('imitation_stamp') for s in statuses(client.status)} >= set(stamps)
+    assert ros.spin_until(answered, 60.0), statuses(client.status)
+    kinds = {s['status'] for s in statuses(client.status)}
+    assert kinds <= {'converged', 'iteration_limit', 'superseded'}, kinds
+    assert statuses(client.status)[-1]['success']  # the latest request is the one adapted
+
+
+def test_an_overlong_context_is_rejected(ros):
+    make_node(ros)
+    client = Client(ros)
+    client.ready()
+    client.pubs['task/context'].publish(String(data='x' * 100_000))
+    assert ros.spin_until(lambda: len(client.status) > 0)
+    reply = statuses(client.status)[0]
+    assert reply['status'] == 'rejected' and 'at most 64' in reply['reason']
+    assert len(reply['reason']) < 300
+    assert client.send(*imitation())['context'] == 'leaking_bottle'
+
+
+def test_entry_point_restarted_with_execute_sends_nothing_on_latched_inputs(ros):
+    client = Client(ros)
+    y_d, std, times = imitation()
+    client.arm_state = y_d[0]
+    params = {'time_limit': 60.0, 'execute': True}
+    with NodeProcess('adaptation_node', params=params) as proc:
+        assert proc.wait_for_log('ready', timeout=30.0), proc.log()
+        client.ready()
+        assert client.send(y_d, std, times, timeout=60.0)['executed']
+        assert ros.spin_until(lambda: len(client.arm) == 1, 5.0)
+        assert proc.stop() == 0
+    count = len(client.status)
+    with NodeProcess('adaptation_node', params=params) as proc:
+        assert proc.wait_for_log('ready', timeout=30.0), proc.log()
+        reply = client.status_after(count, timeout=60.0)  # the latched pair, re-adapted
+        assert reply['trigger'] == 'latched' and not reply['executed'], reply
+        ros.spin_for(0.5)
+        assert len(client.arm) == 1, 'the restarted node moved the arm'
+        assert proc.stop() == 0

@@ -106,6 +106,8 @@ APPROACHES = ('plan', 'refuse')
 MOVING_TRIGGERS = ('imitation', 'service')
 #: History depth of the adaptation/status publisher (answers of a burst of requests).
 STATUS_DEPTH = 100
+#: Queue depth of the imitation subscriptions (a burst of requests).
+IMITATION_DEPTH = 50
 
 
 def approach_line(current, target, velocity_limits, speed_fraction, rate=20.0, minimum=1.0):
@@ -228,9 +230,15 @@ class AdaptationNode(ContractNode):
         self.subscription(String, 'reward/weights', self._on_weights)
         self.subscription(JointState, 'joint_states', self._on_joint_state)
         for part in ('trajectory', 'std'):
-            # two arguments: rclpy then passes the message info (its source timestamp)
-            self.subscription(JointTrajectory, f'imitation/{part}',
-                              lambda msg, info, part=part: self._on_imitation(part, msg, info))
+            # two arguments: rclpy then passes the message info (its source timestamp);
+            # latched like the contract, but a deeper queue, so a burst of requests is not
+            # thinned out by this reader (each one gets an answer on adaptation/status)
+            self.create_subscription(
+                JointTrajectory, f'imitation/{part}',
+                lambda msg, info, part=part: self._on_imitation(part, msg, info),
+                QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=IMITATION_DEPTH,
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.create_service(Trigger, 'adaptation/adapt', self._on_adapt)
         self._worker = _Worker(self._run, self._on_superseded)
         self.get_logger().info('ready: waiting for imitation/trajectory and imitation/std')

@@ -19,10 +19,16 @@ Topics (relative names, remappable):
   ``snapshot_dir``, the answer's message is its path) and ``sim/reset`` (std_srvs/Trigger: arm
   back to ``start_positions``).
 
-A trajectory whose first point has ``time_from_start`` > 0 starts from the current state (as
-joint_trajectory_controller does). If its first point is at 0 s but away from the current
-state, ``start_mode`` decides: ``move`` (default) first moves there at a fraction of the
-velocity limits, ``teleport`` puts the arm there, ``reject`` refuses the trajectory.
+Like a trajectory controller with limits, every command is checked before anything moves and
+refused (a ``rejected`` report on ``sim/execution`` with the reason, also on ``sim/status``)
+when a point is outside the position limits or a segment (including one from the current
+state, see below) or a given point velocity is faster than the URDF velocity limits (plus
+``velocity_tolerance``). A trajectory whose first point has ``time_from_start`` > 0 starts
+from the current state (as joint_trajectory_controller does). If its first point is at 0 s but
+away from the current state, ``start_mode`` decides: ``reject`` (default) refuses it,
+``move`` first moves there at a fraction of the velocity limits along a joint-space line that
+is checked first (refused if the tool point would enter a safety zone or go below the table
+surface), ``teleport`` puts the arm there (a simulator convenience, e.g. for the demo).
 
 What counts as a collision is what the planner promises (the paper's obstacles ``{O_k, d_k}``
 are safety distances between the tool point and a centre, not solid surfaces; the markers'
@@ -41,13 +47,14 @@ import os
 from pathlib import Path
 
 from builtin_interfaces.msg import Time
-from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
+from coadapt_ros.kinematics import ArmKinematics, BAXTER_LEFT_JOINTS
 from coadapt_ros.nodes import conversions as cv
 from coadapt_ros.nodes.pybullet_sim import approach_time, ArmSimulator, TrajectoryPlan
 from coadapt_ros.nodes.pybullet_sim import TOOL_POINT, write_png
 from coadapt_ros.nodes.qos import CLOCK, declare, JOINT_STATES, LATCHED, run_node, STATUS
 from coadapt_ros.nodes.qos import TRAJECTORY
 from coadapt_ros.resources import share_path
+from coadapt_ros.scene import Table
 import numpy as np
 from rclpy.clock import Clock as SteadyClock, ClockType
 from rclpy.node import Node
@@ -61,7 +68,7 @@ from visualization_msgs.msg import MarkerArray
 JOINT_NAMES = list(BAXTER_LEFT_JOINTS)
 #: A neutral pose above the table, inside every joint range.
 DEFAULT_START = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]
-START_MODES = ('move', 'teleport', 'reject')
+START_MODES = ('reject', 'move', 'teleport')
 
 
 def default_snapshot_dir():
@@ -124,7 +131,9 @@ class SimNode(Node):
                                 position_gain=self.position_gain,
                                 tool_offset=self.tool_offset)
         self.sim.reset_joints(self.start_positions)
-        self.tracker = cv.ObstacleTracker(self.obstacle_frames, self.max_obstacle_radius)
+        self.tracker = cv.ObstacleTracker(self.obstacle_frames, self.max_obstacle_radius,
+                                          self.max_obstacles)
+        self.kin = ArmKinematics.baxter_left(tool_offset=tuple(self.tool_offset))
         self.sim_time = 0.0
         self.execution = None
         self.executions = 0
@@ -159,8 +168,9 @@ class SimNode(Node):
         start = declare(self, 'start_positions', list(DEFAULT_START), 'Initial joint '
                         'positions left_s0..left_w2 (rad), also used by sim/reset.')
         self.start_positions = self._checked_start(start)
-        self.start_mode = declare(self, 'start_mode', 'move', 'When a trajectory starts at '
-                                  '0 s away from the arm: move, teleport or reject.',
+        self.start_mode = declare(self, 'start_mode', 'reject', 'When a trajectory starts at '
+                                  '0 s away from the arm: reject, move (along a checked line) '
+                                  'or teleport.',
                                   constraints='one of ' + ', '.join(START_MODES))
         if self.start_mode not in START_MODES:
             raise ValueError(f'start_mode must be one of {START_MODES}, got '
@@ -171,6 +181,12 @@ class SimNode(Node):
         self.approach_speed = declare(self, 'approach_speed', 0.3, 'Fraction of the velocity '
                                       'limits used by a start_mode=move approach.',
                                       value_range=(0.01, 1.0))
+        self.velocity_tolerance = declare(self, 'velocity_tolerance', 0.01, 'Fraction by which '
+                                          'a command may exceed the velocity limits before it '
+                                          'is refused.', value_range=(0.0, 0.05))
+        self.max_obstacles = declare(self, 'max_obstacles', cv.MAX_OBSTACLES, 'Most obstacles '
+                                     'a scene may hold; larger scenes are rejected.',
+                                     value_range=(1, 1000), read_only=True)
         self.goal_tolerance = declare(self, 'goal_tolerance', 0.02, 'Largest final joint '
                                       'error (rad) of a successful execution.',
                                       value_range=(0.0, 1.0))
@@ -321,6 +337,9 @@ class SimNode(Node):
         except ValueError as exc:
             self._reject(self.execution_pub, 'arm/joint_trajectory', str(exc),
                          execution=self.executions + 1)
+            self.status_pub.publish(cv.status_msg(
+                'rejected', input='arm/joint_trajectory', reason=str(exc), success=False,
+                execution=self.executions + 1))
             self.executions += 1
             return
         self._abort('a new trajectory')
@@ -357,12 +376,50 @@ class SimNode(Node):
             else:
                 approach = approach_time(current, positions[0], self.sim.velocity_limits,
                                          self.approach_speed)
+                self._check_line(current, positions[0])
         if times[0] > 0.0 or approach > 0.0:
             times = np.concatenate([[0.0], times + approach])
             positions = np.vstack([current, positions])
             if velocities is not None:
                 velocities = np.vstack([np.zeros(len(JOINT_NAMES)), velocities])
+        self._check_speeds(times, positions, velocities)
         return TrajectoryPlan(times, positions, velocities), approach
+
+    def _check_speeds(self, times, positions, velocities):
+        """Raise ValueError if a segment or a point velocity exceeds the velocity limits."""
+        limits = self.sim.velocity_limits * (1.0 + self.velocity_tolerance)
+        if len(times) > 1:
+            speed = np.abs(np.diff(positions, axis=0)) / np.diff(times)[:, None] / limits
+            segment, joint = np.unravel_index(int(np.argmax(speed)), speed.shape)
+            if speed[segment, joint] > 1.0:
+                raise ValueError(
+                    f'segment {segment} ({times[segment]:.3f}-{times[segment + 1]:.3f} s, '
+                    'counting the start from the current state) moves '
+                    f'{JOINT_NAMES[joint]} at {speed[segment, joint] * limits[joint]:.3f} '
+                    f'rad/s, over its limit {self.sim.velocity_limits[joint]:.3f} rad/s')
+        if velocities is not None:
+            ratio = np.abs(velocities) / limits
+            point, joint = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+            if ratio[point, joint] > 1.0:
+                raise ValueError(f'point {point} asks {JOINT_NAMES[joint]} for '
+                                 f'{velocities[point, joint]:.3f} rad/s, over its limit '
+                                 f'{self.sim.velocity_limits[joint]:.3f} rad/s')
+
+    def _check_line(self, current, target, samples=200):
+        """Raise ValueError if the joint-space line to ``target`` takes the tool into a zone."""
+        blend = np.linspace(0.0, 1.0, samples)[:, None]
+        tool = self.kin.fk(current + blend * (target - current))
+        for key, obstacle in zip(self.tracker.keys, self.tracker.obstacles):
+            gap = np.linalg.norm(tool - obstacle.center, axis=1) - obstacle.radius
+            if np.min(gap) < -self.zone_tolerance:
+                raise ValueError(
+                    'start_mode=move: the line from the arm to the first point (at 0 s) would '
+                    f'take the tool point {-np.min(gap):.3f} m into {key[0]}/{key[1]}\'s zone; '
+                    'start the trajectory where the arm is')
+        low = float(np.min(tool[:, 2]))
+        if low < Table().surface_height:
+            raise ValueError('start_mode=move: the line from the arm to the first point would '
+                             f'take the tool point below the table surface (z = {low:.3f} m)')
 
     # ---------------------------------------------------------------- control loop
 
