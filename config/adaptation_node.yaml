@@ -13,6 +13,7 @@
     # Motion safety (with execute): what is sent starts where joint_states says the arm is.
     start_tolerance: 0.01     # rad between joint_states and the request's start to count as there
     approach: plan            # start away from the arm: "plan" a verified approach or "refuse"
+    approach_margin: 0.01     # extra clearance (m) beyond d_k a planned approach aims for
     approach_speed: 0.3       # mean speed of a planned approach, fraction of the velocity limits
     state_timeout: 0.5        # joint_states older than this (s) do not count: nothing moves
     rest_speed: 0.05          # fastest joint speed (rad/s) of an arm at rest; a moving arm waits

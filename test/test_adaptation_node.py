@@ -525,3 +525,37 @@ def test_entry_point_restarted_with_execute_sends_nothing_on_latched_inputs(ros)
         ros.spin_for(0.5)
         assert len(client.arm) == 1, 'the restarted node moved the arm'
         assert proc.stop() == 0
+
+
+def test_parked_at_the_goal_a_request_never_takes_the_tool_into_the_bowl(ros, kin, tmp_path):
+    """The bar, end to end with sim_node: tool clearance from joint_states over the motion."""
+    from coadapt_ros.nodes.sim_node import SimNode
+    sim = ros.add(SimNode(context=ros.context, parameter_overrides=[
+        Parameter('real_time_factor', value=5.0), Parameter('snapshot_dir', value=str(tmp_path)),
+        Parameter('trail_points', value=0)]))
+    make_node(ros, execute=True)
+    client = Client(ros)
+    probe = client.node
+    states = ros.collect(probe, JointState, 'joint_states', qos.JOINT_STATES)
+    reports = ros.collect(probe, String, 'sim/execution', qos.STATUS)
+    set_joints = probe.create_publisher(JointState, 'sim/set_joints', qos.TRAJECTORY)
+    assert ros.wait_for_subscribers(set_joints)
+    scene, _, _ = scenario()
+    client.scene(scene.obstacles)
+    y_d, std, times = imitation(n=200)  # as imitation_node sends: 200 points over 10 s
+    set_joints.publish(conversions.joint_state_msg(y_d[-1], JOINTS))  # parked at the goal
+    assert ros.spin_until(lambda: np.allclose(sim.sim.positions(), y_d[-1], atol=1e-6), 5.0)
+    ros.spin_for(0.2)
+    since = len(states)
+    reply = client.send(y_d, std, times)
+    assert reply['executed'] and reply['approach']['planned'], reply
+    assert ros.spin_until(lambda: len(reports) > 0, 60.0)
+    report = json.loads(reports.last.data)
+    assert report['status'] == 'succeeded', json.dumps(report)
+    tool = kin.fk(np.array([conversions.joint_state_positions(m, JOINTS)
+                            for m in states.messages[since:]]))
+    bowl = scene.obstacles[0]
+    clearance = np.linalg.norm(tool - bowl.center, axis=1) - bowl.radius
+    moved = np.max(np.linalg.norm(tool - tool[0], axis=1))
+    assert moved > 0.2  # it did go from the goal to the start and back
+    assert clearance.min() >= -1e-3, f'the tool went {-clearance.min():.4f} m into the zone'

@@ -156,11 +156,83 @@ def test_first_point_later_than_zero_starts_from_current_state(rig):
     assert report['max_tracking_error'] < 0.05  # interpolated, no jump
 
 
-def test_start_far_away_is_approached_first(rig):
+def test_start_far_away_is_approached_first_with_start_mode_move(ros, tmp_path):
+    rig = Rig(ros, tmp_path, start_mode='move')
     far = GOAL.copy()
     report = rig.execute(_move(DEFAULT_START, start=far, duration=1.0))
     assert report['status'] == 'succeeded'
     assert report['approach_time'] > 0.5
+
+
+def test_start_far_away_is_rejected_by_default(rig):
+    report = rig.execute(_move(DEFAULT_START, start=GOAL, duration=1.0))
+    assert report['status'] == 'rejected' and 'away from the arm' in report['reason']
+    assert rig.ros.spin_until(lambda: len(rig.status) > 0, 5.0)
+    status = json.loads(rig.status.last.data)
+    assert status['status'] == 'rejected' and status['input'] == 'arm/joint_trajectory'
+
+
+def test_start_mode_move_refuses_a_line_through_a_zone(ros, tmp_path, kin):
+    rig = Rig(ros, tmp_path, start_mode='move')
+    centre = kin.fk(MIDWAY)  # the tool passes here half way along the joint-space line
+    _show(rig, [Obstacle(center=centre, radius=0.05, kind='bowl')])
+    report = rig.execute(_move(DEFAULT_START, start=GOAL, duration=1.0))
+    assert report['status'] == 'rejected' and "bowl/0's zone" in report['reason'], report
+    np.testing.assert_allclose(rig.positions(), DEFAULT_START, atol=0.01)  # it never moved
+
+
+def _speeds(rig, since):
+    """Return the largest |velocity| / limit over the joint_states since index ``since``."""
+    limits = rig.sim.sim.velocity_limits
+    ratios = [np.max(np.abs(np.array(m.velocity)) / limits)
+              for m in rig.states.messages[since:] if len(m.velocity) == 7]
+    return max(ratios)
+
+
+def test_a_command_over_the_velocity_limits_is_refused(rig):
+    """A direct 2 rad jump of e0 in 0.01 s: refused, nothing moves faster than the limits."""
+    here = rig.positions()
+    jump = here.copy()
+    jump[2] += 2.0 if here[2] < 0.5 else -2.0
+    since = len(rig.states)
+    report = rig.execute(cv.trajectory_msg(np.vstack([here, jump]), JOINT_NAMES,
+                                           times=[0.0, 0.01]))
+    assert report['status'] == 'rejected' and 'over its limit' in report['reason'], report
+    assert 'left_e0' in report['reason']
+    assert rig.ros.spin_until(lambda: len(rig.states) > since + 20, 5.0)
+    assert _speeds(rig, since) <= 1.05
+    np.testing.assert_allclose(rig.positions(), here, atol=0.01)
+    # the same jump as the first point later than 0 s: the segment from the arm is too fast
+    report = rig.execute(cv.trajectory_msg(jump[None], JOINT_NAMES, times=[0.01]))
+    assert report['status'] == 'rejected' and 'current state' in report['reason'], report
+    velocity = _move(GOAL, duration=2.0)
+    for point in velocity.points:
+        point.velocities = [5.0] * 7
+    report = rig.execute(velocity)
+    assert report['status'] == 'rejected' and 'asks' in report['reason'], report
+    since = len(rig.states)
+    report = rig.execute(_move(GOAL, duration=2.0))  # within the limits: runs
+    assert report['status'] == 'succeeded'
+    assert _speeds(rig, since) <= 1.05
+
+
+def test_a_huge_scene_is_rejected_and_joint_states_keep_flowing(rig):
+    markers = cv.obstacle_markers([Obstacle(center=[0.6 + 1e-4 * i, 0.3, 0.2], radius=0.01,
+                                            kind='bowl') for i in range(10_000)],
+                                  delete_all_first=False)
+    count = len(rig.status)
+    rig.obstacle_pub.publish(markers)
+    assert rig.ros.spin_until(lambda: len(rig.status) > count, 10.0)
+    status = json.loads(rig.status.messages[count].data)
+    assert status['status'] == 'rejected' and 'markers' in status['reason']
+    too_many = cv.obstacle_markers([Obstacle(center=[0.6, 0.3 - 0.01 * i, 0.2], radius=0.01,
+                                             kind='bowl') for i in range(65)])
+    rig.obstacle_pub.publish(too_many)
+    assert rig.ros.spin_until(lambda: len(rig.status) > count + 1, 10.0)
+    status = json.loads(rig.status.messages[count + 1].data)
+    assert status['status'] == 'rejected' and 'at most 64' in status['reason']
+    since = len(rig.states)
+    assert rig.ros.spin_until(lambda: len(rig.states) > since + 10, 5.0)
 
 
 def test_start_mode_reject(ros, tmp_path):
@@ -316,12 +388,14 @@ def test_bad_inputs_are_rejected_and_the_node_keeps_running(rig):
     assert report['status'] == 'rejected' and 'outside' in report['reason']
     cube = Marker(type=Marker.CUBE, ns='box', action=Marker.ADD)
     cube.scale.x = 0.1
+    assert rig.ros.spin_until(lambda: len(rig.status) >= 2, 5.0)  # the two refusals above
+    count = len(rig.status)
     rig.obstacle_pub.publish(MarkerArray(markers=[cube]))
-    assert rig.ros.spin_until(lambda: len(rig.status) > 0, 5.0)
+    assert rig.ros.spin_until(lambda: len(rig.status) > count, 5.0)
     status = json.loads(rig.status.last.data)
     assert status['status'] == 'rejected' and 'SPHERE' in status['reason']
     rig.set_joints_pub.publish(JointState(name=JOINT_NAMES[:3], position=[0.0] * 3))
-    assert rig.ros.spin_until(lambda: len(rig.status) > 1, 5.0)
+    assert rig.ros.spin_until(lambda: len(rig.status) > count + 1, 5.0)
     assert 'lacks joints' in json.loads(rig.status.last.data)['reason']
     assert rig.execute(_move(GOAL))['status'] == 'succeeded'
 

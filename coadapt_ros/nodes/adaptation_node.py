@@ -21,6 +21,7 @@ A change of the obstacle set re-adapts the latest imitation, since what was publ
 verified against the old scene.
 """
 
+import dataclasses
 import sys
 import threading
 import time
@@ -110,7 +111,34 @@ STATUS_DEPTH = 100
 IMITATION_DEPTH = 50
 
 
-def approach_line(current, target, velocity_limits, speed_fraction, rate=20.0, minimum=1.0):
+def interpolated(times, positions, max_step=0.005):
+    """Return the trajectory a controller follows between the points, sampled densely.
+
+    Parameters
+    ----------
+    times : ndarray, shape (N,)
+    positions : ndarray, shape (N, 7)
+    max_step : float
+        Largest joint change (rad) between two returned samples.
+
+    Returns
+    -------
+    times : ndarray, shape (M,)
+    positions : ndarray, shape (M, 7)
+        Linear interpolation in joint space (what sim_node and a trajectory controller without
+        velocities execute), M >= N.
+    """
+    steps = np.max(np.abs(np.diff(positions, axis=0)), axis=1)
+    pieces = np.maximum(1, np.ceil(steps / max_step)).astype(int)
+    fractions = np.concatenate([np.arange(n) / n + i for i, n in enumerate(pieces)]
+                               + [[len(pieces)]])
+    index = np.minimum(fractions.astype(int), len(pieces) - 1)
+    within = (fractions - index)[:, None]
+    dense = positions[index] + within * (positions[index + 1] - positions[index])
+    return times[index] + within[:, 0] * (times[index + 1] - times[index]), dense
+
+
+def approach_line(current, target, velocity_limits, speed_fraction, rate=100.0, minimum=1.0):
     """Return a rest-to-rest joint-space line (minimum-jerk timing) from the arm to a start.
 
     It is only the imitation the approach is adapted from: the planner moves it out of the
@@ -131,13 +159,13 @@ def approach_line(current, target, velocity_limits, speed_fraction, rate=20.0, m
     Returns
     -------
     times : ndarray, shape (N,)
-        From 0, evenly spaced, N >= 20.
+        From 0, evenly spaced, 20 <= N <= 1000.
     positions : ndarray, shape (N, 7)
     """
     current, target = np.asarray(current, float), np.asarray(target, float)
     duration = max(float(np.max(np.abs(target - current)
                                 / (np.asarray(velocity_limits) * speed_fraction))), minimum)
-    n_points = int(np.clip(np.ceil(duration * rate) + 1, 20, 400))
+    n_points = int(np.clip(np.ceil(duration * rate) + 1, 20, 1000))
     times = np.linspace(0.0, duration, n_points)
     tau = times / duration
     blend = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
@@ -286,6 +314,9 @@ class AdaptationNode(ContractNode):
         if approach not in APPROACHES:
             raise ValueError(f'parameter approach must be one of {APPROACHES}, got '
                              f'{approach!r}')
+        declare(self, 'approach_margin', 0.01,
+                'extra clearance (m) beyond d_k a planned approach aims for, for the '
+                'controller\'s tracking error', value_range=(0.0, 0.2))
         declare(self, 'approach_speed', 0.3,
                 'mean speed of a planned approach as a fraction of the velocity limits',
                 value_range=(0.01, 0.5))
@@ -407,7 +438,8 @@ class AdaptationNode(ContractNode):
         scene = Scene(obstacles=obstacles, table=self._table, manipulated=context)
         weights = weights_from_table(self._weight_table, context, scene.obstacle_kinds())
         return dict(y_d=y_d, var_d=std ** 2, times=times, scene=scene, weights=weights,
-                    header=trajectory_msg.header, context=context, state=self._state)
+                    header=trajectory_msg.header, context=context, state=self._state,
+                    submitted=time.monotonic())
 
     # ------------------------------------------------------------------ service
     def _on_adapt(self, request, response):
@@ -557,10 +589,11 @@ class AdaptationNode(ContractNode):
         if state is None:
             raise ValueError("no joint_states received: the arm's state is unknown")
         current, velocities, received = state
-        age = time.monotonic() - received
+        age = inputs['submitted'] - received  # when the request came
         if age > self.get_parameter('state_timeout').value:
-            raise ValueError(f'the latest joint_states is {age:.2f} s old (state_timeout '
-                             f"{self.get_parameter('state_timeout').value} s)")
+            raise ValueError(f'the latest joint_states was {age:.2f} s old when the request '
+                             f"came (state_timeout {self.get_parameter('state_timeout').value}"
+                             ' s)')
         rest = self.get_parameter('rest_speed').value
         if velocities is not None and np.max(np.abs(velocities)) > rest:
             raise ValueError(f'the arm is moving ({np.max(np.abs(velocities)):.3f} rad/s > '
@@ -568,13 +601,19 @@ class AdaptationNode(ContractNode):
         times = inputs['times'] - inputs['times'][0]
         gap = float(np.max(np.abs(trajectory[0] - current)))
         if gap <= self.get_parameter('start_tolerance').value:
+            dense_times, dense = interpolated(times, trajectory)
+            check = self._check(dense, dense, inputs, self._config(inputs), dense_times)
+            if not check.ok:
+                raise ValueError('the trajectory, as executed between its points, does not '
+                                 f'verify: {check.reason}')
             return times, trajectory, dict(planned=False, gap=gap)
         if self.get_parameter('approach').value == 'refuse':
             raise ValueError(f"the request's start is {gap:.3f} rad from the arm (more than "
                              'start_tolerance) and approach is "refuse"')
         line_times, line = approach_line(current, trajectory[0], self._kin.velocity_limits,
                                          self.get_parameter('approach_speed').value)
-        config = self._config(inputs, duration=float(line_times[-1]))
+        config = dataclasses.replace(self._config(inputs, duration=float(line_times[-1])),
+                                     obstacle_margin=self.get_parameter('approach_margin').value)
         result = adapt(line, np.zeros_like(line), inputs['scene'], self._weights_for_approach(
             inputs), self._kin, config)
         if not result.success:
@@ -585,9 +624,11 @@ class AdaptationNode(ContractNode):
             raise ValueError(f'the approach does not verify: {check.reason}')
         times = np.concatenate([line_times, line_times[-1] + times[1:]])
         positions = np.vstack([result.trajectory, trajectory[1:]])
-        whole = self._check(positions, positions, inputs, config, times)
+        dense_times, dense = interpolated(times, positions)
+        whole = self._check(dense, dense, inputs, config, dense_times)
         if not whole.ok:
-            raise ValueError(f'approach + trajectory does not verify: {whole.reason}')
+            raise ValueError('approach + trajectory, as executed between the points, does '
+                             f'not verify: {whole.reason}')
         clearance = [float(v) for v in check.min_clearance]
         return times, positions, dict(planned=True, gap=gap, duration=float(line_times[-1]),
                                       points=int(line_times.size), min_clearance=clearance,
