@@ -445,7 +445,7 @@ def _approach_setup(ros, kin, **params):
     client = Client(ros)
     scene, start, goal = scenario()
     client.scene(scene.obstacles)
-    y_d, std, times = imitation()
+    y_d, std, times = imitation(n=200)  # fine enough to verify between its points too
     line = y_d[::-1]  # the straight way back from the goal crosses the bowl's zone
     assert not verify(line, line, scene, kin).ok
     client.park(y_d[-1])  # the arm is parked at the goal, e.g. after a first run
@@ -559,3 +559,17 @@ def test_parked_at_the_goal_a_request_never_takes_the_tool_into_the_bowl(ros, ki
     moved = np.max(np.linalg.norm(tool - tool[0], axis=1))
     assert moved > 0.2  # it did go from the goal to the start and back
     assert clearance.min() >= -1e-3, f'the tool went {-clearance.min():.4f} m into the zone'
+
+
+def test_a_trajectory_that_dips_into_a_zone_between_its_points_is_not_sent(ros, kin):
+    make_node(ros, execute=True)
+    client = Client(ros)
+    scene, _, _ = scenario()
+    client.scene(scene.obstacles)
+    y_d, std, times = imitation(n=30)  # coarse: verified at its points, not between them
+    client.park(y_d[0])
+    reply = client.send(y_d, std, times)
+    assert reply['success'] and reply['published'], reply
+    assert not reply['executed'] and 'between its points' in reply['execute_reason'], reply
+    ros.spin_for(0.2)
+    assert len(client.arm) == 0
