@@ -257,3 +257,34 @@ def test_entry_point_accepts_feedback_and_stops_on_sigint(ros):
         assert reply['status'] == 'accepted'
         assert ros.spin_until(lambda: len(client.accepted), 5.0)
         assert proc.stop() == 0
+
+
+def _feedback_msg(positions, times):
+    return conversions.trajectory_msg(positions, JOINTS, times=times)
+
+
+def test_feedback_no_person_could_give_is_rejected(ros, kin):
+    """Alternating between the joint limits every 50 ms, or through the table: refused."""
+    make_node(ros)
+    client = Client(ros)
+    times = np.arange(200) * 0.05
+    corners = np.where((np.arange(200) % 2 == 0)[:, None], kin.lower, kin.upper)
+    reply = client.send(_feedback_msg(corners, times))
+    assert reply['status'] == 'rejected' and 'velocity limit' in reply['reason'], reply
+    _, start, goal = scenario()
+    line = start + (goal - start) * np.linspace(0.0, 1.0, 200)[:, None]
+    shaky = line.copy()
+    shaky[::2, 3] += 0.03  # 0.03 rad zig-zag every 50 ms: 1.2 rad/s, 48 rad/s^2
+    reply = client.send(_feedback_msg(shaky, times))
+    assert reply['status'] == 'rejected' and 'accelerates' in reply['reason'], reply
+    # the tool pushed 5 cm under the table surface, half way
+    target = kin.fk(line[100]) * np.array([1.0, 1.0, 0.0]) + np.array([0.0, 0.0, -0.15])
+    q_down = kin.clip(kin.inverse(target, line[100])[0])
+    blend = np.sin(np.linspace(0.0, np.pi, 200))[:, None]
+    low = line + blend * (q_down - line[100])
+    assert kin.fk(low)[:, 2].min() < -0.11
+    reply = client.send(_feedback_msg(low, times))
+    assert reply['status'] == 'rejected' and 'below the table' in reply['reason'], reply
+    assert len(client.accepted) == 0
+    reply = client.send(_feedback_msg(line, times))  # an ordinary correction still passes
+    assert reply['status'] == 'accepted', reply

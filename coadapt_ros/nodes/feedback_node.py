@@ -11,6 +11,12 @@ Topics and services (relative names)
 - out ``feedback/accepted`` (JointTrajectory, reliable, volatile so a restarted learner never
   learns the same correction twice): ``n_steps`` points evenly spaced in time.
 - out ``feedback/status`` (std_msgs/String JSON): ``accepted``, ``rejected``, ``recording``.
+
+A correction must be one a person could have given: within the joint limits, no segment faster
+than the velocity limits (times as given, ``velocity_margin``), no acceleration over
+``acceleration_limit``, and the tool point never below the table surface
+(``table_tolerance``). Anything else is rejected with the reason,
+before it reaches the learner: one absurd feedback must not wipe the learned preferences.
 """
 
 import sys
@@ -26,6 +32,7 @@ from coadapt_ros.demonstrations import trim_rest
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.nodes.contract_node import ContractNode
+from coadapt_ros.scene import Table
 
 
 def resample_in_time(times, positions, n_steps):
@@ -49,6 +56,53 @@ def resample_in_time(times, positions, n_steps):
     new_times = np.linspace(times[0], times[-1], n_steps)
     columns = [np.interp(new_times, times, positions[:, j]) for j in range(positions.shape[1])]
     return new_times, np.stack(columns, axis=1)
+
+
+#: Shortest time base (s) of an acceleration estimate: a 100 Hz recorder's period.
+MIN_ACCELERATION_BASE = 0.01
+
+
+def check_humanly_possible(kin, times, positions, *, velocity_margin=1.0,
+                           acceleration_limit=10.0, table_height=-0.1, table_tolerance=0.005):
+    """Raise ValueError naming why a correction cannot have come from a person.
+
+    Parameters
+    ----------
+    kin : ArmKinematics
+    times : ndarray, shape (N,)
+        Strictly increasing (s).
+    positions : ndarray, shape (N, 7)
+    velocity_margin : float
+        Segment speeds up to this multiple of the velocity limits are accepted.
+    acceleration_limit : float
+        Largest joint acceleration (rad/s^2), from second differences of the samples as given
+        (each over at least :data:`MIN_ACCELERATION_BASE` s, so stamp jitter does not count).
+    table_height : float
+        Height of the table surface in the base frame (m).
+    table_tolerance : float
+        How far (m) the tool point may appear below the surface (sensor noise).
+    """
+    steps = np.diff(times)
+    speed = np.abs(np.diff(positions, axis=0)) / steps[:, None] / kin.velocity_limits
+    segment, joint = np.unravel_index(int(np.argmax(speed)), speed.shape)
+    if speed[segment, joint] > velocity_margin:
+        raise ValueError(f'segment {segment} ({times[segment]:.3f}-{times[segment + 1]:.3f} s) '
+                         f'moves {kin.joint_names[joint]} at {speed[segment, joint]:.1f}x its '
+                         'velocity limit: not a correction a person could give')
+    if len(times) > 2:
+        velocity = np.diff(positions, axis=0) / steps[:, None]
+        middle = np.maximum(0.5 * (times[2:] - times[:-2]), MIN_ACCELERATION_BASE)
+        acceleration = np.abs(np.diff(velocity, axis=0)) / middle[:, None]
+        point, joint = np.unravel_index(int(np.argmax(acceleration)), acceleration.shape)
+        if acceleration[point, joint] > acceleration_limit:
+            raise ValueError(f'point {point + 1} accelerates {kin.joint_names[joint]} at '
+                             f'{acceleration[point, joint]:.1f} rad/s^2 (acceleration_limit '
+                             f'{acceleration_limit}): not a correction a person could give')
+    low = kin.fk(positions)[:, 2]
+    if np.min(low) < table_height - table_tolerance:
+        point = int(np.argmin(low))
+        raise ValueError(f'point {point} puts the tool {table_height - low[point]:.3f} m below '
+                         'the table surface: the arm cannot have been there')
 
 
 def check_limits(kin, positions, tolerance):
@@ -103,6 +157,7 @@ class FeedbackNode(ContractNode):
         super().__init__('feedback_node', **kwargs)
         self._declare_parameters()
         self._kin = ArmKinematics.baxter_left()
+        self._table_height = Table().surface_height
         self._lock = threading.Lock()
         self._capture = None     # the _Capture between feedback/start and feedback/stop
         self._accepted_pub = self.publisher(JointTrajectory, 'feedback/accepted')
@@ -128,6 +183,14 @@ class FeedbackNode(ContractNode):
         declare(self, 'max_capture_samples', 60000,
                 'most joint_states samples one capture keeps (10 min at 100 Hz)',
                 value_range=(10, 10_000_000))
+        declare(self, 'velocity_margin', 1.0,
+                'segment speeds up to this multiple of the velocity limits are accepted',
+                value_range=(0.1, 2.0))
+        declare(self, 'acceleration_limit', 10.0,
+                'largest joint acceleration (rad/s^2) of a correction',
+                value_range=(0.1, 1000.0))
+        declare(self, 'table_tolerance', 0.005,
+                'how far (m) the tool may appear below the table surface', value_range=(0.0, 0.1))
 
     # ------------------------------------------------------------------ feedback trajectory
     def _on_trajectory(self, msg):
@@ -149,6 +212,12 @@ class FeedbackNode(ContractNode):
 
     def _accept(self, times, positions, source):
         check_limits(self._kin, positions, self.get_parameter('limit_tolerance').value)
+        param = self.get_parameter
+        check_humanly_possible(self._kin, times, positions,
+                               velocity_margin=param('velocity_margin').value,
+                               acceleration_limit=param('acceleration_limit').value,
+                               table_height=self._table_height,
+                               table_tolerance=param('table_tolerance').value)
         times, positions = resample_in_time(times, positions,
                                             self.get_parameter('n_steps').value)
         positions = self._kin.clip(positions)  # within tolerance: snap onto the limits
