@@ -38,6 +38,7 @@ setup(
             'coadapt-demo = coadapt_ros.demo:main',
             'coadapt-generate-demos = coadapt_ros.demo_generator:main',
             'coadapt-experiments = coadapt_ros.experiments:main',
+            'coadapt-bag-reindex = coadapt_ros.bag_reindex:main',
             'sim_node = coadapt_ros.nodes.sim_node:main',
             'imitation_node = coadapt_ros.nodes.imitation_node:main',
             'adaptation_node = coadapt_ros.nodes.adaptation_node:main',

@@ -8,6 +8,7 @@
     all_topics: false           # also record every other topic (not /rosout, /parameter_events)
     discovery_period: 0.5       # s between looks for the types of not yet seen topics
     queue_depth: 100            # subscription queue depth
+    flush_interval: 1.0         # s between flushes to disk: what a SIGKILL or power cut can lose
     topics:                     # default: every topic of the contract
       - adaptation/status
       - adaptation/trajectory

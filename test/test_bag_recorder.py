@@ -1,7 +1,10 @@
 """Tests of bag_recorder: a subprocess records, is stopped by a signal, the bag is read back."""
 
 from datetime import datetime, timezone
+from pathlib import Path
 import signal
+import subprocess
+import sys
 import time
 
 from coadapt_ros.nodes import conversions as cv
@@ -286,3 +289,54 @@ def test_recorded_sim_run_loads_as_a_demonstration(ros_domain_id, tmp_path):
     assert times[-1] > 1.0
     np.testing.assert_allclose(positions[-1], goal, atol=0.02)
     assert np.ptp(positions[:, 0]) > 0.3  # the movement itself was recorded
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_sigkilled_recorder_leaves_a_bag_the_reindex_command_recovers(ros, tmp_path, storage):
+    """SIGKILL: no metadata.yaml; coadapt-bag-reindex makes every flushed message readable."""
+    output = tmp_path / 'killed'
+    recorder = _recorder(output, storage=storage, flush_interval=0.2,
+                         topics=['feedback/trajectory', 'scene/obstacles'])
+    node = ros.node('publisher')
+    feedback = node.create_publisher(JointTrajectory, 'feedback/trajectory', TRAJECTORY)
+    with recorder:
+        assert ros.wait_for_subscribers(feedback, timeout=20.0), recorder.log()
+        sent = []
+        for index in range(20):
+            rows = np.linspace(0.0, 0.01 * (index + 1), 50)[:, None] * np.ones((1, 7))
+            sent.append(cv.trajectory_msg(rows, NAMES, 4.0))
+            feedback.publish(sent[-1])
+        files = list(output.glob('*.mcap')) + list(output.glob('*.db3'))
+        assert files
+        storage_file = files[0]
+
+        def durable():  # flushed: the file holds them (sqlite3: committed rows)
+            if storage == 'mcap':
+                return storage_file.stat().st_size > 20 * 50 * 7 * 8
+            import sqlite3
+            with sqlite3.connect(f'file:{storage_file}?mode=ro', uri=True) as db:
+                return db.execute('SELECT count(*) FROM messages').fetchone()[0] >= 20
+        assert ros.spin_until(durable, 20.0), recorder.log()
+        ros.spin_for(0.5)  # a last flush period (the next messages are what a crash may lose)
+        recorder.stop(sig=signal.SIGKILL)
+    assert not (output / 'metadata.yaml').exists()
+    with pytest.raises(Exception):
+        Reader(output).open()  # unreadable as it is
+    done = subprocess.run([str(Path(sys.executable).parent / 'coadapt-bag-reindex'),
+                           str(output)], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert '20 message(s)' in done.stdout, done.stdout
+    got, connections = _read_rosbags(output)
+    assert _same(got['/feedback/trajectory'], sent)
+    assert '/feedback/trajectory' in connections
+    again = subprocess.run([str(Path(sys.executable).parent / 'coadapt-bag-reindex'),
+                            str(output)], capture_output=True, text=True, timeout=60)
+    assert again.returncode == 1 and 'exists' in again.stderr  # never silently overwritten
+
+
+def test_reindex_refuses_what_is_not_a_bag(tmp_path):
+    from coadapt_ros.bag_reindex import main
+    assert main([str(tmp_path / 'nothing')]) == 1
+    (tmp_path / 'bag').mkdir()
+    (tmp_path / 'bag' / 'bag.mcap').write_bytes(b'not mcap at all')
+    assert main([str(tmp_path / 'bag')]) == 1

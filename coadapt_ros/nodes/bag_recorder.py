@@ -11,11 +11,16 @@ info``/``ros2 bag play`` and the ``rosbags`` and ``mcap`` readers accept:
 - the QoS offered by the publishers is stored per topic (``offered_qos_profiles``), so latched
   topics re-latch on playback; latched publishers are read with a transient_local subscription
   so their stored sample is recorded too (rosbag2's adaptive QoS);
-- the bag is closed (metadata.yaml written) when the node is destroyed: on SIGINT and SIGTERM.
-  A SIGKILL loses the bag (rosbags writes the index and metadata only on close).
+- the bag is closed (metadata.yaml written) when the node is destroyed: on SIGINT and SIGTERM;
+- every ``flush_interval`` seconds what was received is made durable: MCAP closes the pending
+  chunk and writes it to the file (fsynced), sqlite3 commits. A SIGKILL or a power cut loses
+  at most that window; ``coadapt-bag-reindex <bag>`` (:mod:`coadapt_ros.bag_reindex`) then
+  repairs the torn MCAP file and writes the missing metadata.yaml, as ``ros2 bag reindex``.
+  (The flush reaches into the rosbags writers, which have no public flush.)
 """
 
 from datetime import datetime, timezone
+import os
 from pathlib import Path
 
 from coadapt_ros.nodes.qos import declare, message_class, run_node, TOPICS
@@ -131,6 +136,8 @@ class BagRecorder(Node):
         for topic in self.topics:
             self._request(topic)
         self.create_timer(self.discovery_period, self._discover)
+        self.flushes = 0
+        self.create_timer(self.flush_interval, self.flush)
         self._discover()
         if self._waiting:
             self.get_logger().info(f'waiting for a publisher to learn the type of: '
@@ -162,6 +169,10 @@ class BagRecorder(Node):
                                         value_range=(0.05, 10.0), read_only=True)
         self.depth = declare(self, 'queue_depth', 100, 'Subscription queue depth.',
                              value_range=(1, 10000), read_only=True)
+        self.flush_interval = declare(self, 'flush_interval', 1.0, 'Seconds between flushes '
+                                      'to disk (MCAP chunk written and fsynced, sqlite3 '
+                                      'commit): what a crash can lose at most.',
+                                      value_range=(0.05, 60.0), read_only=True)
         self.path = bag_path(output, if_exists)
 
     # ---------------------------------------------------------------- subscriptions
@@ -268,6 +279,33 @@ class BagRecorder(Node):
         stamp = self.get_clock().now().nanoseconds
         self.writer.write(self._connection(topic, type_name, contract_qos), stamp, data)
         self.counts[topic] += 1
+
+    def flush(self):
+        """Make every message written so far durable (a crash then loses nothing before it).
+
+        Returns
+        -------
+        bool
+            True if something was flushed.
+        """
+        storage = getattr(self.writer, 'storage', None)
+        if storage is None:
+            return False
+        chunk = getattr(storage, 'chunk', None)
+        if chunk is not None:  # rosbags' McapWriter: close the pending chunk into the file
+            if not chunk.bio.tell():
+                return False
+            storage.close_chunk()
+            storage.bio.flush()
+            os.fsync(storage.bio.fileno())
+        elif getattr(storage, 'conn', None) is not None:  # Sqlite3Writer
+            if not storage.conn.in_transaction:
+                return False
+            storage.conn.commit()
+        else:
+            return False
+        self.flushes += 1
+        return True
 
     def close(self):
         """Close the bag (writes metadata.yaml); safe to call twice."""
