@@ -357,3 +357,66 @@ def test_store_path_is_validated(tmp_path, name, message):
     (tmp_path / 'plain').write_text('a file, not a folder')
     with pytest.raises(ValueError, match=message):
         WeightStore(tmp_path / name if name else '')
+
+
+# ------------------------------------------------------------------ store bounds (issue 16)
+def _initial_weights(kinds=('bowl',)):
+    return rewards.RewardWeights.initial(kinds).for_kinds(kinds)
+
+
+def test_history_lines_hold_the_change_not_the_whole_table(tmp_path):
+    store = WeightStore(tmp_path / 'w.yaml')
+    for index in range(12):
+        store.record_update(f'object_{index:02d}', _initial_weights(), {'error': 0.0})
+    lines = store.history_path.read_text().splitlines()
+    entries = [json.loads(line) for line in lines]
+    assert all('state' not in e for e in entries)
+    assert [list(e['changes']) for e in entries] == [[f'object_{i:02d}'] for i in range(12)]
+    sizes = [len(line) for line in lines]
+    assert max(sizes) < 1.5 * min(sizes)  # the last line is not 12 times the first
+    store.rollback(4)  # replaying the changes gives the state after entry 4
+    assert set(store.table()['objects']) == {f'object_{i:02d}' for i in range(5)}
+    store.reset()
+    store.rollback(-3)
+    assert set(store.table()['objects']) == {f'object_{i:02d}' for i in range(12)}
+
+
+def test_names_and_counts_are_bounded(tmp_path, monkeypatch):
+    from coadapt_ros import learning
+    with pytest.raises(ValueError, match='at most 64'):
+        learning.check_context_name('x' * (1 << 20))
+    with pytest.raises(ValueError, match='control characters'):
+        learning.check_context_name('knife\n')
+    store = WeightStore(tmp_path / 'w.yaml')
+    with pytest.raises(ValueError, match='at most 64'):
+        store.record_update('y' * 65, _initial_weights(), {})
+    with pytest.raises(ValueError, match='obstacle kind'):
+        store.record_update('knife', _initial_weights(('z' * 65,)), {})
+    monkeypatch.setattr(learning, 'MAX_OBJECTS', 3)
+    for name in ('a', 'b', 'c'):
+        store.record_update(name, _initial_weights(), {})
+    with pytest.raises(ValueError, match='MAX_OBJECTS'):
+        store.record_update('d', _initial_weights(), {})
+    store.record_update('a', _initial_weights(), {})  # a known one still learns
+    assert not store.path.read_text().count('\nd:')
+
+
+def test_a_crash_between_the_weights_write_and_the_history_append_is_reconciled(
+        tmp_path, monkeypatch):
+    from coadapt_ros import learning
+    store = WeightStore(tmp_path / 'w.yaml')
+    store.record_update('knife', _initial_weights(), {})
+
+    def crash(path, line):
+        raise OSError('power cut')
+    monkeypatch.setattr(learning, '_append_line', crash)
+    with pytest.raises(OSError):
+        store.record_update('bottle', _initial_weights(), {})  # in the file, not the history
+    monkeypatch.undo()
+    assert [e['event'] for e in store.history()] == ['update']
+    again = WeightStore(store.path)  # the restart notices and records the difference
+    events = again.history()
+    assert [e['event'] for e in events] == ['update', 'recovered']
+    assert list(events[-1]['changes']) == ['bottle']
+    assert learning._replay(events, len(events)) == again.table()['objects']
+    assert [e['event'] for e in WeightStore(store.path).history()] == ['update', 'recovered']

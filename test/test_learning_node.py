@@ -12,6 +12,7 @@ from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
+import yaml
 
 from coadapt_ros.learning import learning_error, WeightStore
 from coadapt_ros.nodes import conversions, qos
@@ -296,3 +297,22 @@ def test_kill_9_while_writing_then_restart_reloads_the_last_complete_weights(ros
         assert table == WeightStore(path).table()  # the file loads: it is complete
         assert table['objects']['leaking_bottle']['iterations'] >= 2
         assert proc.stop() == 0
+
+
+def test_an_overlong_context_is_rejected_and_never_becomes_a_key(ros, tmp_path):
+    path = tmp_path / 'w.yaml'
+    client = Client(ros)
+    make_node(ros, path)
+    assert ros.spin_until(lambda: len(client.weights))
+    client.publish_situation()
+    pub = client.pubs['task/context']
+    count = len(client.status)
+    pub.publish(String(data='b' * (1 << 20)))  # 1 MiB
+    assert ros.spin_until(lambda: client.answers(count), 5.0)
+    reply = client.answers(count)[0]
+    assert reply['status'] == 'rejected' and 'at most 64' in reply['reason'], reply
+    assert len(json.dumps(reply)) < 1000
+    _, _, _, feedback = trajectories()
+    assert client.send_feedback(feedback)['status'] == 'updated'
+    assert list(yaml.safe_load(path.read_text())['objects']) == ['leaking_bottle']
+    assert path.stat().st_size < 10_000
