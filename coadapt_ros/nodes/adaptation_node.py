@@ -4,19 +4,37 @@ Topics and services (relative names)
 ------------------------------------
 - in ``imitation/trajectory`` + ``imitation/std`` (JointTrajectory, latched), paired by header
   stamp; ``scene/obstacles`` (MarkerArray, latched); ``task/context`` (std_msgs/String, the
-  manipulated object kind, latched); ``reward/weights`` (std_msgs/String JSON weight table,
-  latched).
+  manipulated object kind, latched, at most 64 printable characters); ``reward/weights``
+  (std_msgs/String JSON weight table, latched); ``joint_states`` (the arm's measured state).
 - out ``adaptation/trajectory`` (JointTrajectory, latched): only verified results, with the
-  imitation's header stamp and times; ``adaptation/status`` (std_msgs/String JSON, latched):
-  status, success, reason, timings, clearances; ``arm/joint_trajectory`` (JointTrajectory) when
-  the ``execute`` parameter is true.
+  imitation's header stamp and times; ``adaptation/status`` (std_msgs/String JSON, latched,
+  history 100): status, success, reason, timings, clearances, executed / execute_reason /
+  approach; one answer per request (``superseded`` when a newer one replaced it before it
+  started), and ``stale`` as soon as a scene change makes the latched trajectory out of date;
+  ``arm/joint_trajectory`` (JointTrajectory) when the ``execute`` parameter is true.
 - service ``adaptation/adapt`` (std_srvs/Trigger): re-run on the latest inputs and answer with
   the status JSON.
 
+Motion safety (``execute``): nothing moves unless asked and nothing moves unverified.
+
+- Only a new request moves the arm: an imitation pair published while this node runs (each
+  stamp once), or the service. Latched inputs of an earlier run (published before this node
+  started, told by the message's source timestamp) and re-runs after a scene change prepare a
+  plan (``adaptation/trajectory``) but send nothing.
+- Every trajectory is verified with exact FK on the times it will be sent at (uneven times
+  included), at its points and as executed between them (linear interpolation in joint space).
+- What is sent starts where ``joint_states`` says the arm is: fresh (``state_timeout``) and at
+  rest (``rest_speed``), the request's start within ``start_tolerance`` of it, or else a
+  verified approach from the measured state is planned with the same planner and verifier
+  (``approach:=plan``, with ``approach_margin`` of extra clearance) and sent in front of it,
+  or nothing is sent (``approach:=refuse``). The status says what was done and why not.
+
 Threading: the optimisation runs on a worker thread of its own, never on the executor thread,
-so topics and the service stay responsive while it works. The worker takes the latest job only
-(a flood of requests never queues up work); the service waits for its own job's result, so
-run the node on a multi-threaded executor (main() does) for other callbacks to go on meanwhile.
+so topics stay responsive while it works. The worker takes the latest job only (a flood of
+requests never queues up work; every replaced request is answered ``superseded``). main()
+spins a single-threaded executor: a multi-threaded one with exclusive callback groups delayed
+requests by seconds. The service waits for its own job's result, blocking the executor
+meanwhile (messages queue and are taken afterwards).
 A change of the obstacle set re-adapts the latest imitation, since what was published was
 verified against the old scene.
 """
