@@ -274,7 +274,7 @@ def test_feedback_no_person_could_give_is_rejected(ros, kin):
     _, start, goal = scenario()
     line = start + (goal - start) * np.linspace(0.0, 1.0, 200)[:, None]
     shaky = line.copy()
-    shaky[::2, 3] += 0.03  # 0.03 rad zig-zag every 50 ms: 1.2 rad/s, 48 rad/s^2
+    shaky[::2, 5] += 0.15  # w1 zig-zag of 0.15 rad every 50 ms: 3 rad/s (< 4), 120 rad/s^2
     reply = client.send(_feedback_msg(shaky, times))
     assert reply['status'] == 'rejected' and 'accelerates' in reply['reason'], reply
     # the tool pushed 5 cm under the table surface, half way

@@ -63,7 +63,7 @@ MIN_ACCELERATION_BASE = 0.01
 
 
 def check_humanly_possible(kin, times, positions, *, velocity_margin=1.0,
-                           acceleration_limit=10.0, table_height=-0.1, table_tolerance=0.005):
+                           acceleration_limit=50.0, table_height=-0.1, table_tolerance=0.005):
     """Raise ValueError naming why a correction cannot have come from a person.
 
     Parameters
@@ -186,7 +186,7 @@ class FeedbackNode(ContractNode):
         declare(self, 'velocity_margin', 1.0,
                 'segment speeds up to this multiple of the velocity limits are accepted',
                 value_range=(0.1, 2.0))
-        declare(self, 'acceleration_limit', 10.0,
+        declare(self, 'acceleration_limit', 50.0,
                 'largest joint acceleration (rad/s^2) of a correction',
                 value_range=(0.1, 1000.0))
         declare(self, 'table_tolerance', 0.005,
