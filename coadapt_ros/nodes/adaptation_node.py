@@ -127,6 +127,8 @@ MOVING_TRIGGERS = ('imitation', 'service')
 STATUS_DEPTH = 100
 #: Queue depth of the imitation subscriptions (a burst of requests).
 IMITATION_DEPTH = 50
+#: Executed imitation stamps remembered (each is sent to the arm at most once).
+MOVED_KEPT = 1000
 
 
 def interpolated(times, positions, max_step=0.005):
@@ -262,7 +264,7 @@ class AdaptationNode(ContractNode):
         self._lock = threading.Lock()
         self._state = None       # (positions (7,), velocities (7,) or None, monotonic time)
         self._started_ns = time.time_ns()  # what was published before this is history
-        self._moved = set()      # imitation stamps already sent to the arm (at most once)
+        self._moved = {}         # imitation stamps already sent to the arm (at most once)
         self._trajectory_pub = self.publisher(JointTrajectory, 'adaptation/trajectory')
         # latched like the contract says, but deeper: a burst of answers is not overwritten
         # before a reliable reader with a deep queue has them (late joiners still get the
@@ -594,7 +596,9 @@ class AdaptationNode(ContractNode):
         self._arm_pub.publish(conversions.trajectory_msg(  # zero stamp: start now
             positions, self._kin.joint_names, times=times, frame_id=inputs['header'].frame_id))
         stamp = inputs['header'].stamp
-        self._moved.add((stamp.sec, stamp.nanosec))
+        self._moved[(stamp.sec, stamp.nanosec)] = True
+        for old in list(self._moved)[:-MOVED_KEPT]:  # bounded: the newest stamps only
+            del self._moved[old]
         report.update(executed=True, approach=approach, execute_reason='')
 
     def _motion(self, trajectory, inputs):
