@@ -13,7 +13,8 @@ imitation node: it publishes the leaking-bottle scene once, then
 
 Run: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=58 .venv/bin/python
 bench/bench_adaptation_node.py [--count 200] [--steps 200] [--burst 10] [--bursts 5]
-[--no-obstacles]``. Prints a markdown table.
+[--no-obstacles] [--no-joint-states]``. Prints a markdown table. joint_states are published
+at 100 Hz meanwhile (as sim_node does), since the node reads them.
 """
 
 import argparse
@@ -31,6 +32,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
@@ -84,8 +86,13 @@ def start_node():
 class Imitator:
     """Publishes imitation pairs and waits for each adaptation/status."""
 
-    def __init__(self, context):
+    def __init__(self, context, joint_states=True):
         self.node = rclpy.create_node('bench_imitator', context=context)
+        if joint_states:  # as sim_node or the robot does: 100 Hz, which the node reads
+            states = self.node.create_publisher(JointState, 'joint_states', qos.JOINT_STATES)
+            _, start, _ = load_scenario('leaking_bottle_bowl')
+            self.node.create_timer(0.01, lambda: states.publish(conversions.joint_state_msg(
+                start, BAXTER_LEFT_JOINTS, velocities=np.zeros(7))))
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.statuses = []
@@ -169,13 +176,13 @@ def _p(values, q):
     return float(np.percentile(values, q)) if len(values) else float('nan')
 
 
-def run(count, steps, obstacles, burst=10, bursts=5):
+def run(count, steps, obstacles, burst=10, bursts=5, joint_states=True):
     """Run the benchmark; return the table rows."""
     context = Context()
     rclpy.init(context=context)
     node_process = start_node()
     try:
-        imitator = Imitator(context)
+        imitator = Imitator(context, joint_states)
         imitator.wait_for_node()
         scene, _, _ = load_scenario('leaking_bottle_bowl')
         imitator.pubs['scene/obstacles'].publish(
@@ -212,6 +219,7 @@ def run(count, steps, obstacles, burst=10, bursts=5):
     return [('requests (after %d warm-up)' % WARM_UP, f'{count}'),
             ('trajectory length T', f'{steps}'),
             ('obstacles', '1 bowl' if obstacles else 'none'),
+            ('joint_states at 100 Hz', 'yes' if joint_states else 'no'),
             ('failures', f'{len(failures)}' + (f' (first: {failures[0]})' if failures else '')),
             ('failure kinds', ', '.join(sorted({str(f).split(':')[0] for f in failures}))
              or '-'),
@@ -237,12 +245,14 @@ def main():
     parser.add_argument('--burst', type=int, default=10, help='requests per burst')
     parser.add_argument('--bursts', type=int, default=5)
     parser.add_argument('--no-obstacles', action='store_true')
+    parser.add_argument('--no-joint-states', action='store_true',
+                        help='do not publish joint_states at 100 Hz meanwhile')
     options = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # stop the node on SIGTERM too
     rows = run(options.count, options.steps, not options.no_obstacles, options.burst,
-               options.bursts)
+               options.bursts, not options.no_joint_states)
     print('| adaptation_node benchmark | value |\n|---|---|')
     for name, value in rows:
         print(f'| {name} | {value} |')
