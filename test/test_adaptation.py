@@ -305,3 +305,21 @@ def test_duality_bound_equals_the_next_qp_gain_where_the_model_is_exact(bowl_tas
     assert gain > 1e-3   # half a step left: something to gain
     # the same optimum and multipliers: weak duality holds with equality
     assert bound == pytest.approx(gain, rel=1e-6)
+
+
+def test_verify_checks_speeds_on_the_times_actually_sent(kin):
+    """The same points on even times pass; 199 segments squeezed into 0.3 s do not."""
+    scene, start, goal = load_scenario('leaking_bottle_bowl')
+    free = scene.__class__(obstacles=[], table=scene.table, manipulated=scene.manipulated)
+    y = start + (goal - start) * np.linspace(0.0, 1.0, 200)[:, None]
+    assert verify(y, y, free, kin, times=np.linspace(0.0, 10.0, 200)).ok
+    uneven = np.concatenate([np.linspace(0.0, 0.3, 199), [10.0]])
+    config = AdaptationConfig(duration=10.0)  # what the uniform check would assume
+    assert verify(y, y, free, kin, config).ok
+    check = verify(y, y, free, kin, config, times=uneven)
+    assert not check.ok and 'times sent' in check.reason and 'left_s0' in check.reason
+    assert check.velocity_violation > 0.0
+    for bad, words in ((uneven[:-1], '200 entries'), (uneven[::-1], 'increase strictly'),
+                       (np.full(200, np.nan), 'finite')):
+        with pytest.raises(ValueError, match=words):
+            verify(y, y, free, kin, times=bad)

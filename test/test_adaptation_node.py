@@ -214,6 +214,7 @@ def test_fallback_publishes_the_imitation_only_if_it_verifies(ros):
     reply = client.status_after(count)
     assert reply['trigger'] == 'scene'
     assert not reply['success'] and reply['published'] and reply['fallback']
+    assert not reply.get('stale')  # the imitation replaced what was latched
     assert ros.spin_until(lambda: len(client.trajectory))
     np.testing.assert_allclose(positions_of(client.trajectory.last)[1], imitation()[0])
 
@@ -238,6 +239,18 @@ def test_a_scene_change_re_adapts_the_latest_imitation_without_moving_the_arm(ro
     assert verify(positions_of(client.trajectory.last)[1], y_d, scene, kin).ok
     ros.spin_for(0.2)
     assert len(client.arm) == 1  # only the request's result was executed
+
+
+def test_a_failed_re_adaptation_after_a_scene_change_says_the_latched_one_is_stale(ros, kin):
+    make_node(ros)
+    client = Client(ros)
+    y_d, std, times = imitation()
+    assert client.send(y_d, std, times)['published']
+    count = len(client.status)
+    client.scene([obstacle_at(kin.fk(y_d[0]), 0.05, 'duck')])  # now the start is inside
+    reply = client.status_after(count)
+    assert reply['trigger'] == 'scene' and not reply['published'], reply
+    assert reply['stale'] and 'previous scene' in reply['stale_reason']
 
 
 def test_start_inside_an_obstacle_fails_with_the_reason(ros, kin):

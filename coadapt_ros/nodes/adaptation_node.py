@@ -507,6 +507,10 @@ class AdaptationNode(ContractNode):
             self._publish(trajectory, inputs)
             if self.get_parameter('execute').value:
                 self._execute(trajectory, inputs, trigger, report)
+        elif trigger == 'scene':  # what stays latched was verified against the old scene
+            report['stale'] = True
+            report['stale_reason'] = ('the latched adaptation/trajectory was verified against '
+                                      'a previous scene and must not be used')
         self._status_pub.publish(conversions.json_msg(report))
         log = self.get_logger().info if report['success'] else self.get_logger().warning
         log(f"adaptation {report['status']}: {report['reason'] or 'verified'}")
