@@ -351,3 +351,21 @@ def test_json_from_msg():
         cv.json_from_msg(String(data='{a'))
     with pytest.raises(ValueError, match='JSON object'):
         cv.json_from_msg(String(data='[1, 2]'))
+
+
+def test_scene_size_and_kind_names_are_bounded():
+    from coadapt_ros.nodes.conversions import MAX_MARKERS, ObstacleTracker
+
+    def markers(count, kind='bowl', step=0.1, **kwargs):
+        return cv.obstacle_markers([Obstacle(center=[0.6, step * i, 0.2], radius=0.02,
+                                             kind=kind) for i in range(count)], **kwargs)
+    tracker = ObstacleTracker(max_obstacles=3)
+    tracker.apply(markers(3))
+    with pytest.raises(ValueError, match='at most 3'):
+        tracker.apply(markers(4))
+    assert len(tracker) == 3  # unchanged
+    with pytest.raises(ValueError, match='markers in one array'):
+        ObstacleTracker().apply(markers(MAX_MARKERS + 1, step=0.0, delete_all_first=False))
+    with pytest.raises(ValueError, match='at most 64') as error:
+        ObstacleTracker().apply(markers(1, kind='k' * (1 << 20)))
+    assert len(str(error.value)) < 300
