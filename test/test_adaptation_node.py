@@ -173,7 +173,7 @@ def test_topics_are_taken_while_an_adaptation_runs(ros_domain_id):
 
 
 def _topics_are_taken_while_an_adaptation_runs(ros):
-    make_node(ros, service_timeout=300.0)
+    node = make_node(ros, service_timeout=300.0)
     client = Client(ros)
     scene, _, _ = scenario()
     client.scene(scene.obstacles)
@@ -181,11 +181,12 @@ def _topics_are_taken_while_an_adaptation_runs(ros):
     client.ready()
     client.pubs['imitation/trajectory'].publish(mean_msg)
     client.pubs['imitation/std'].publish(std_msg)
-    ros.spin_for(0.05)
+    assert ros.spin_until(lambda: node._latest is not None)  # its inputs are taken
     client.pubs['task/context'].publish(String(data='knife'))  # arrives mid-adaptation
     future = client.adapt.call_async(Trigger.Request())
     response = ros.spin_until_future(future, timeout=300.0)
     assert json.loads(response.message).get('context') == 'knife', response.message
+    assert ros.spin_until(lambda: len(client.status) >= 2)
     first = statuses(client.status)[0]
     assert first["context"] == "leaking_bottle", statuses(client.status)
 
@@ -527,6 +528,7 @@ def test_entry_point_restarted_with_execute_sends_nothing_on_latched_inputs(ros)
     with NodeProcess('adaptation_node', params=params) as proc:
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         client.ready()
+        client.park(y_d[0])
         assert client.send(y_d, std, times, timeout=60.0)['executed']
         assert ros.spin_until(lambda: len(client.arm) == 1, 5.0)
         assert proc.stop() == 0

@@ -298,7 +298,9 @@ def test_a_sigkilled_recorder_leaves_a_bag_the_reindex_command_recovers(ros, tmp
     recorder = _recorder(output, storage=storage, flush_interval=0.2,
                          topics=['feedback/trajectory', 'scene/obstacles'])
     node = ros.node('publisher')
-    feedback = node.create_publisher(JointTrajectory, 'feedback/trajectory', TRAJECTORY)
+    deep = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)  # none dropped by the writer
+    feedback = node.create_publisher(JointTrajectory, 'feedback/trajectory', deep)
     with recorder:
         assert ros.wait_for_subscribers(feedback, timeout=20.0), recorder.log()
         sent = []

@@ -13,7 +13,8 @@ info``/``ros2 bag play`` and the ``rosbags`` and ``mcap`` readers accept:
   so their stored sample is recorded too (rosbag2's adaptive QoS);
 - the bag is closed (metadata.yaml written) when the node is destroyed: on SIGINT and SIGTERM;
 - every ``flush_interval`` seconds what was received is made durable: MCAP closes the pending
-  chunk and writes it to the file (fsynced), sqlite3 commits. A SIGKILL or a power cut loses
+  chunk and writes it to the file (fsynced on a thread of its own, so a slow disk never
+  stalls receiving), sqlite3 commits. A SIGKILL or a power cut loses
   at most that window; ``coadapt-bag-reindex <bag>`` (:mod:`coadapt_ros.bag_reindex`) then
   repairs the torn MCAP file and writes the missing metadata.yaml, as ``ros2 bag reindex``.
   (The flush reaches into the rosbags writers, which have no public flush.)
@@ -22,6 +23,7 @@ info``/``ros2 bag play`` and the ``rosbags`` and ``mcap`` readers accept:
 from datetime import datetime, timezone
 import os
 from pathlib import Path
+import threading
 
 from coadapt_ros.nodes.qos import declare, message_class, run_node, TOPICS
 from rclpy.node import Node
@@ -113,6 +115,49 @@ def subscription_qos(offered, fallback=None, depth=100):
                                   else DurabilityPolicy.VOLATILE))
 
 
+class _Syncer:
+    """fsyncs a file descriptor on a thread of its own, so a slow disk never stalls receiving.
+
+    The executor thread keeps writing (POSIX allows write and fsync at once); a request made
+    while a sync runs is served by the next one.
+    """
+
+    def __init__(self):
+        self._wake = threading.Condition()
+        self._fd = None
+        self._stopping = False
+        self.syncs = 0
+        self._thread = threading.Thread(target=self._loop, name='bag-fsync', daemon=True)
+        self._thread.start()
+
+    def request(self, fd):
+        """Ask for an fsync of ``fd`` (an int) soon."""
+        with self._wake:
+            self._fd = fd
+            self._wake.notify()
+
+    def stop(self):
+        """Finish the pending sync and end the thread (safe to call twice)."""
+        with self._wake:
+            self._stopping = True
+            self._wake.notify()
+        self._thread.join(timeout=10.0)
+
+    def _loop(self):
+        while True:
+            with self._wake:
+                while self._fd is None and not self._stopping:
+                    self._wake.wait()
+                fd, self._fd = self._fd, None
+                if fd is None:
+                    return
+            try:
+                os.fsync(fd)
+                self.syncs += 1
+            except OSError:  # closed meanwhile: close() has written and closed the file
+                pass
+
+
 class BagRecorder(Node):
     """Record topics into a rosbag2 until the node is destroyed.
 
@@ -137,6 +182,7 @@ class BagRecorder(Node):
             self._request(topic)
         self.create_timer(self.discovery_period, self._discover)
         self.flushes = 0
+        self._syncer = _Syncer()
         self.create_timer(self.flush_interval, self.flush)
         self._discover()
         if self._waiting:
@@ -296,8 +342,8 @@ class BagRecorder(Node):
             if not chunk.bio.tell():
                 return False
             storage.close_chunk()
-            storage.bio.flush()
-            os.fsync(storage.bio.fileno())
+            storage.bio.flush()  # in the OS now: a killed process loses nothing before this
+            self._syncer.request(storage.bio.fileno())  # on disk soon: off this thread
         elif getattr(storage, 'conn', None) is not None:  # Sqlite3Writer
             if not storage.conn.in_transaction:
                 return False
@@ -310,6 +356,7 @@ class BagRecorder(Node):
     def close(self):
         """Close the bag (writes metadata.yaml); safe to call twice."""
         writer, self.writer = self.writer, None
+        self._syncer.stop()
         if writer is None:
             return
         try:
