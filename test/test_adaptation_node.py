@@ -128,6 +128,8 @@ class Client:
 
 def make_node(ros, **params):
     params.setdefault('time_limit', 60.0)  # generous: the machine is shared while testing
+    # the stand-in arm's joint_states flow only while the test spins: generous too
+    params.setdefault('state_timeout', 5.0)
     overrides = [Parameter(k, value=v) for k, v in params.items()]
     return ros.add(AdaptationNode(context=ros.context, parameter_overrides=overrides))
 
@@ -439,7 +441,7 @@ def test_latched_history_prepares_a_plan_but_never_moves_the_arm(ros):
 
 
 def test_without_joint_states_nothing_moves(ros):
-    make_node(ros, execute=True)
+    make_node(ros, execute=True, state_timeout=0.3)
     client = Client(ros)
     reply = client.send(*imitation())
     assert reply['success'] and not reply['executed']
@@ -447,7 +449,7 @@ def test_without_joint_states_nothing_moves(ros):
     client.arm_state = imitation()[0][0] + 0.0
     client.park(client.arm_state)
     client.arm_state = None  # joint_states stop: they go stale
-    ros.spin_for(0.7)
+    ros.spin_for(1.0)
     reply = client.send(*imitation())
     assert not reply['executed'] and 'old' in reply['execute_reason'], reply
     ros.spin_for(0.1)
@@ -524,7 +526,7 @@ def test_entry_point_restarted_with_execute_sends_nothing_on_latched_inputs(ros)
     client = Client(ros)
     y_d, std, times = imitation()
     client.arm_state = y_d[0]
-    params = {'time_limit': 60.0, 'execute': True}
+    params = {'time_limit': 60.0, 'execute': True, 'state_timeout': 5.0}
     with NodeProcess('adaptation_node', params=params) as proc:
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         client.ready()
