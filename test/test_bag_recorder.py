@@ -331,6 +331,10 @@ def test_a_sigkilled_recorder_leaves_a_bag_the_reindex_command_recovers(ros, tmp
     got, connections = _read_rosbags(output)
     assert _same(got['/feedback/trajectory'], sent)
     assert '/feedback/trajectory' in connections
+    if storage == 'mcap':  # the mcap library reads the repaired file too
+        with open(storage_file, 'rb') as stream:
+            raw = [bytes(m.data) for _, _, m in make_reader(stream).iter_messages()]
+        assert _same(raw, sent)
     again = subprocess.run([str(Path(sys.executable).parent / 'coadapt-bag-reindex'),
                             str(output)], capture_output=True, text=True, timeout=60)
     assert again.returncode == 1 and 'exists' in again.stderr  # never silently overwritten
