@@ -136,7 +136,7 @@ def test_sim_node_parameters(ros, tmp_path):
     for name, value in (('gui', True), ('publish_rate', 50.0), ('arm_urdf', 'x.urdf')):
         assert not set_one(sim, name, value).successful, name           # read-only
     refused = set_one(sim, 'start_mode', 'bogus')
-    assert not refused.successful and 'move, teleport, reject' in refused.reason
+    assert not refused.successful and 'reject, move, teleport' in refused.reason
     assert sim.start_mode == 'move'
     refused = set_one(sim, 'snapshot_size', [8, 4800])
     assert not refused.successful and 'snapshot_size' in refused.reason

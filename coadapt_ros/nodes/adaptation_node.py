@@ -4,38 +4,57 @@ Topics and services (relative names)
 ------------------------------------
 - in ``imitation/trajectory`` + ``imitation/std`` (JointTrajectory, latched), paired by header
   stamp; ``scene/obstacles`` (MarkerArray, latched); ``task/context`` (std_msgs/String, the
-  manipulated object kind, latched); ``reward/weights`` (std_msgs/String JSON weight table,
-  latched).
+  manipulated object kind, latched, at most 64 printable characters); ``reward/weights``
+  (std_msgs/String JSON weight table, latched); ``joint_states`` (the arm's measured state).
 - out ``adaptation/trajectory`` (JointTrajectory, latched): only verified results, with the
-  imitation's header stamp and times; ``adaptation/status`` (std_msgs/String JSON, latched):
-  status, success, reason, timings, clearances; ``arm/joint_trajectory`` (JointTrajectory) when
-  the ``execute`` parameter is true.
+  imitation's header stamp and times; ``adaptation/status`` (std_msgs/String JSON, latched,
+  history 100): status, success, reason, timings, clearances, executed / execute_reason /
+  approach; one answer per request (``superseded`` when a newer one replaced it before it
+  started), and ``stale`` as soon as a scene change makes the latched trajectory out of date;
+  ``arm/joint_trajectory`` (JointTrajectory) when the ``execute`` parameter is true.
 - service ``adaptation/adapt`` (std_srvs/Trigger): re-run on the latest inputs and answer with
   the status JSON.
 
+Motion safety (``execute``): nothing moves unless asked and nothing moves unverified.
+
+- Only a new request moves the arm: an imitation pair published while this node runs (each
+  stamp once), or the service. Latched inputs of an earlier run (published before this node
+  started, told by the message's source timestamp) and re-runs after a scene change prepare a
+  plan (``adaptation/trajectory``) but send nothing.
+- Every trajectory is verified with exact FK on the times it will be sent at (uneven times
+  included), at its points and as executed between them (linear interpolation in joint space).
+- What is sent starts where ``joint_states`` says the arm is: fresh (``state_timeout``) and at
+  rest (``rest_speed``), the request's start within ``start_tolerance`` of it, or else a
+  verified approach from the measured state is planned with the same planner and verifier
+  (``approach:=plan``, with ``approach_margin`` of extra clearance) and sent in front of it,
+  or nothing is sent (``approach:=refuse``). The status says what was done and why not.
+
 Threading: the optimisation runs on a worker thread of its own, never on the executor thread,
-so topics and the service stay responsive while it works. The worker takes the latest job only
-(a flood of requests never queues up work); the service waits for its own job's result, so
-run the node on a multi-threaded executor (main() does) for other callbacks to go on meanwhile.
+so topics stay responsive while it works. The worker takes the latest job only (a flood of
+requests never queues up work; every replaced request is answered ``superseded``). main()
+spins a single-threaded executor: a multi-threaded one with exclusive callback groups delayed
+requests by seconds. The service waits for its own job's result, blocking the executor
+meanwhile (messages queue and are taken afterwards).
 A change of the obstacle set re-adapts the latest imitation, since what was published was
 verified against the old scene.
 """
 
-import functools
+import dataclasses
 import sys
 import threading
 import time
 
 import numpy as np
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from coadapt_ros.adaptation import AdaptationConfig, adapt, MODES, verify
+from coadapt_ros.adaptation import AdaptationConfig, adapt, MODES, Verification, verify
 from coadapt_ros.kinematics import ArmKinematics
-from coadapt_ros.learning import STORE_FORMAT
+from coadapt_ros.learning import check_context_name, STORE_FORMAT
 from coadapt_ros.nodes import conversions, parameters, qos
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.rewards import RewardWeights
@@ -97,12 +116,85 @@ def check_weight_table(table):
         weights_from_table(table, manipulated, kinds)
 
 
+#: What ``execute`` does when the request's start is not where the arm is.
+APPROACHES = ('plan', 'refuse')
+#: Triggers whose verified result may be sent to the arm (a new request or the service).
+MOVING_TRIGGERS = ('imitation', 'service')
+#: History depth of the adaptation/status publisher (answers of a burst of requests).
+STATUS_DEPTH = 100
+#: Queue depth of the imitation subscriptions (a burst of requests).
+IMITATION_DEPTH = 50
+#: Executed imitation stamps remembered (each is sent to the arm at most once).
+MOVED_KEPT = 1000
+
+
+def interpolated(times, positions, max_step=0.005):
+    """Return the trajectory a controller follows between the points, sampled densely.
+
+    Parameters
+    ----------
+    times : ndarray, shape (N,)
+    positions : ndarray, shape (N, 7)
+    max_step : float
+        Largest joint change (rad) between two returned samples.
+
+    Returns
+    -------
+    times : ndarray, shape (M,)
+    positions : ndarray, shape (M, 7)
+        Linear interpolation in joint space (what sim_node and a trajectory controller without
+        velocities execute), M >= N.
+    """
+    steps = np.max(np.abs(np.diff(positions, axis=0)), axis=1)
+    pieces = np.maximum(1, np.ceil(steps / max_step)).astype(int)
+    fractions = np.concatenate([np.arange(n) / n + i for i, n in enumerate(pieces)]
+                               + [[len(pieces)]])
+    index = np.minimum(fractions.astype(int), len(pieces) - 1)
+    within = (fractions - index)[:, None]
+    dense = positions[index] + within * (positions[index + 1] - positions[index])
+    return times[index] + within[:, 0] * (times[index + 1] - times[index]), dense
+
+
+def approach_line(current, target, velocity_limits, speed_fraction, rate=100.0, minimum=1.0):
+    """Return a rest-to-rest joint-space line (minimum-jerk timing) from the arm to a start.
+
+    It is only the imitation the approach is adapted from: the planner moves it out of the
+    obstacles' zones and the verifier checks the result like any other trajectory.
+
+    Parameters
+    ----------
+    current, target : ndarray, shape (7,)
+        Measured joint positions and the request's start (rad).
+    velocity_limits : ndarray, shape (7,)
+    speed_fraction : float
+        Mean speed as a fraction of the velocity limits (the peak is 1.875 times it).
+    rate : float
+        Samples per second.
+    minimum : float
+        Shortest duration (s).
+
+    Returns
+    -------
+    times : ndarray, shape (N,)
+        From 0, evenly spaced, 20 <= N <= 1000.
+    positions : ndarray, shape (N, 7)
+    """
+    current, target = np.asarray(current, float), np.asarray(target, float)
+    duration = max(float(np.max(np.abs(target - current)
+                                / (np.asarray(velocity_limits) * speed_fraction))), minimum)
+    n_points = int(np.clip(np.ceil(duration * rate) + 1, 20, 1000))
+    times = np.linspace(0.0, duration, n_points)
+    tau = times / duration
+    blend = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
+    return times, current + blend[:, None] * (target - current)
+
+
 class _Job:
     """One adaptation request: an immutable snapshot of the inputs plus its result slot."""
 
     def __init__(self, inputs, trigger):
         self.inputs = inputs
-        self.trigger = trigger  # 'imitation', 'service' or 'scene'
+        self.trigger = trigger  # 'imitation', 'service', 'scene' or 'latched'
         self.done = threading.Event()
         self.report = None
 
@@ -110,8 +202,9 @@ class _Job:
 class _Worker:
     """A single background thread that runs the latest submitted job (latest wins)."""
 
-    def __init__(self, run):
+    def __init__(self, run, superseded=None):
         self._run = run
+        self._superseded = superseded
         self._cv = threading.Condition()
         self._job = None
         self._stopping = False
@@ -122,9 +215,12 @@ class _Worker:
         with self._cv:
             superseded, self._job = self._job, job
             self._cv.notify()
-        if superseded is not None:  # never started: tell a waiting caller what happened
+        if superseded is not None:  # never started: tell the caller what happened
             superseded.report = dict(status='superseded', success=False,
-                                     reason='a newer request replaced this one')
+                                     reason='a newer request replaced this one before it '
+                                     'started')
+            if self._superseded is not None:
+                self._superseded(superseded)
             superseded.done.set()
 
     def stop(self):
@@ -164,18 +260,33 @@ class AdaptationNode(ContractNode):
         self._latest = None      # the newest complete imitation pair
         self._refused = False    # the last try was refused: the scene or context was unknown
         self._lock = threading.Lock()
+        self._state = None       # (positions (7,), velocities (7,) or None, monotonic time)
+        self._started_ns = time.time_ns()  # what was published before this is history
+        self._moved = {}         # imitation stamps already sent to the arm (at most once)
         self._trajectory_pub = self.publisher(JointTrajectory, 'adaptation/trajectory')
-        self._status_pub = self.publisher(String, 'adaptation/status')
+        # latched like the contract says, but deeper: a burst of answers is not overwritten
+        # before a reliable reader with a deep queue has them (late joiners still get the
+        # latest; a depth-1 reader keeps only that)
+        self._status_pub = self.create_publisher(String, 'adaptation/status', QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=STATUS_DEPTH,
+            reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self._arm_pub = self.publisher(JointTrajectory, 'arm/joint_trajectory')
         self.subscription(MarkerArray, 'scene/obstacles', self._on_obstacles)
         self.subscription(String, 'task/context', self._on_context)
         self.subscription(String, 'reward/weights', self._on_weights)
+        self.subscription(JointState, 'joint_states', self._on_joint_state)
         for part in ('trajectory', 'std'):
-            self.subscription(JointTrajectory, f'imitation/{part}',
-                              functools.partial(self._on_imitation, part))
-        self.create_service(Trigger, 'adaptation/adapt', self._on_adapt,
-                            callback_group=MutuallyExclusiveCallbackGroup())
-        self._worker = _Worker(self._run)
+            # two arguments: rclpy then passes the message info (its source timestamp);
+            # latched like the contract, but a deeper queue, so a burst of requests is not
+            # thinned out by this reader (each one gets an answer on adaptation/status)
+            self.create_subscription(
+                JointTrajectory, f'imitation/{part}',
+                lambda msg, info, part=part: self._on_imitation(part, msg, info),
+                QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=IMITATION_DEPTH,
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.create_service(Trigger, 'adaptation/adapt', self._on_adapt)
+        self._worker = _Worker(self._run, self._on_superseded)
         self.get_logger().info('ready: waiting for imitation/trajectory and imitation/std')
         self.health.ready('waiting for imitation/trajectory and imitation/std')
 
@@ -212,6 +323,28 @@ class AdaptationNode(ContractNode):
         self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
                                     'tool point in the left_gripper frame (m), 3 numbers',
                                     read_only=True, check=parameters.finite_vector(3))
+        declare(self, 'start_tolerance', 0.01,
+                'largest joint difference (rad) between the measured joint_states and the '
+                "request's start for the arm to count as there (keep it <= sim_node's)",
+                value_range=(0.0, 0.5), at_use=True)
+        declare(self, 'approach', 'plan',
+                "with execute, when the request's start is not where the arm is: "
+                '"plan" a verified approach from the measured state (adapted and '
+                'verified like any trajectory) or "refuse" to move',
+                constraints='one of: ' + ', '.join(APPROACHES),
+                check=parameters.one_of(APPROACHES), at_use=True)
+        declare(self, 'approach_margin', 0.01,
+                'extra clearance (m) beyond d_k a planned approach aims for, for the '
+                'controller\'s tracking error', value_range=(0.0, 0.2), at_use=True)
+        declare(self, 'approach_speed', 0.3,
+                'mean speed of a planned approach as a fraction of the velocity limits',
+                value_range=(0.01, 0.5), at_use=True)
+        declare(self, 'state_timeout', 0.5,
+                'joint_states older than this (s, steady clock) do not count as the arm\'s '
+                'state: nothing is sent to the arm', value_range=(0.01, 60.0), at_use=True)
+        declare(self, 'rest_speed', 0.05,
+                'fastest joint speed (rad/s) at which the arm counts as at rest; a moving arm '
+                'is not sent a new trajectory', value_range=(0.0, 10.0), at_use=True)
 
     # ------------------------------------------------------------------ inputs
     def _on_obstacles(self, msg):
@@ -222,16 +355,44 @@ class AdaptationNode(ContractNode):
         except ValueError as error:
             self._reject(f'scene/obstacles: {error}')
             return
+        if after != before and self._latest is not None:
+            # the published adaptation was verified against the old scene: say so at once
+            # (latched, so late joiners learn it too)
+            self._status_pub.publish(conversions.json_msg(dict(
+                status='stale', success=False, stale=True,
+                imitation_stamp=conversions.duration_to_seconds(
+                    self._latest['trajectory'].header.stamp),
+                reason='scene/obstacles changed: the latched adaptation/trajectory was '
+                       'verified against the previous scene; re-adapting')))
         if (after != before or self._refused) and self._latest is not None:
-            # the published adaptation was verified against the old scene: redo it (latched
-            # inputs arrive in any order, so the scene may come after the imitation); after a
-            # refusal for an unknown scene, any scene message is worth a new try
+            # redo it (latched inputs arrive in any order, so the scene may come after the
+            # imitation); after a refusal for an unknown scene, any scene message is worth a
+            # new try
             self._resubmit('scene')
 
     def _on_context(self, msg):
-        self._task_context = msg.data.strip()
+        try:
+            self._task_context = check_context_name(msg.data.strip())
+        except ValueError as error:
+            self._reject(f'task/context: {error}')
+            return
         if self._refused and self._latest is not None:
             self._resubmit('scene')
+
+    def _on_joint_state(self, msg):
+        if not all(name in msg.name for name in self._kin.joint_names):
+            return  # e.g. gripper or head states on the same topic: not ours
+        try:
+            positions = conversions.joint_state_positions(msg, self._kin.joint_names)
+        except ValueError:
+            return  # unusable states never count as the arm's state
+        velocities = None
+        if len(msg.velocity) == len(msg.name):
+            by_name = dict(zip(msg.name, msg.velocity))
+            velocities = np.array([by_name[name] for name in self._kin.joint_names])
+            if not np.all(np.isfinite(velocities)):
+                velocities = None
+        self._state = (positions, velocities, time.monotonic())
 
     def _on_weights(self, msg):
         try:
@@ -242,11 +403,15 @@ class AdaptationNode(ContractNode):
             return
         self._weight_table = table
 
-    def _on_imitation(self, part, msg):
+    def _on_imitation(self, part, msg, info=None):
         key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
         pair = self._imitation.setdefault(key, {})
         pair[part] = msg
-        if len(pair) < 2:
+        # published before this node started: the latched history of an earlier run, which
+        # may prepare a plan but never move the arm
+        if info is not None and info['source_timestamp'] < self._started_ns:
+            pair['history'] = True
+        if 'trajectory' not in pair or 'std' not in pair:
             # keep only the stamps of the last few half-received pairs
             for old in list(self._imitation)[:-4]:
                 del self._imitation[old]
@@ -260,7 +425,8 @@ class AdaptationNode(ContractNode):
         self._latest = pair
         if self._refuse_unknown_inputs():
             return
-        self._worker.submit(_Job(inputs, 'imitation'))
+        trigger = 'latched' if pair.get('history') or key in self._moved else 'imitation'
+        self._worker.submit(_Job(inputs, trigger))
 
     def _refuse_unknown_inputs(self):
         """Refuse to plan while the scene or context cannot be trusted; return the reason.
@@ -308,7 +474,8 @@ class AdaptationNode(ContractNode):
         scene = Scene(obstacles=obstacles, table=self._table, manipulated=context)
         weights = weights_from_table(self._weight_table, context, scene.obstacle_kinds())
         return dict(y_d=y_d, var_d=std ** 2, times=times, scene=scene, weights=weights,
-                    header=trajectory_msg.header, context=context)
+                    header=trajectory_msg.header, context=context, state=self._state,
+                    submitted=time.monotonic())
 
     # ------------------------------------------------------------------ service
     def _on_adapt(self, request, response):
@@ -336,8 +503,12 @@ class AdaptationNode(ContractNode):
     def _run(self, inputs, trigger):
         """Adapt, verify, publish what verified and the status; return the status dict.
 
-        Results of a re-run after a scene change are not sent to the arm even with
-        ``execute``: only a new request (imitation) or the service moves the robot.
+        Only a new request (imitation published while this node runs, once per stamp) or the
+        service moves the robot: re-runs after a scene change and the latched history that
+        a restarted node receives prepare a plan (``adaptation/trajectory``) but send nothing
+        to the arm. What is sent starts where ``joint_states`` says the arm is: either the
+        request's start is within ``start_tolerance`` of it, or a verified approach is
+        planned (``approach:=plan``), or nothing moves (the status says why).
         """
         try:
             report, trajectory = self._adapt(inputs)
@@ -348,9 +519,16 @@ class AdaptationNode(ContractNode):
         report.update(trigger=trigger, context=inputs['context'],
                       n_obstacles=len(inputs['scene'].obstacles),
                       imitation_stamp=conversions.duration_to_seconds(inputs['header'].stamp),
-                      published=trajectory is not None, fallback=report.get('fallback', False))
+                      published=trajectory is not None, fallback=report.get('fallback', False),
+                      executed=False)
         if trajectory is not None:
-            self._publish(trajectory, inputs, to_arm=trigger != 'scene')
+            self._publish(trajectory, inputs)
+            if self.get_parameter('execute').value:
+                self._execute(trajectory, inputs, trigger, report)
+        elif trigger == 'scene':  # what stays latched was verified against the old scene
+            report['stale'] = True
+            report['stale_reason'] = ('the latched adaptation/trajectory was verified against '
+                                      'a previous scene and must not be used')
         self._status_pub.publish(conversions.json_msg(report))
         log = self.get_logger().info if report['success'] else self.get_logger().warning
         log(f"adaptation {report['status']}: {report['reason'] or 'verified'}")
@@ -369,13 +547,22 @@ class AdaptationNode(ContractNode):
             self.health.warn(f"adaptation {report['status']}: {report['reason']}", **figures)
         return report
 
-    def _config(self, inputs):
-        duration = float(inputs['times'][-1] - inputs['times'][0])
+    def _config(self, inputs, duration=None):
+        if duration is None:
+            duration = float(inputs['times'][-1] - inputs['times'][0])
         return AdaptationConfig(time_limit=self.get_parameter('time_limit').value,
                                 horizon=self.get_parameter('horizon').value,
                                 mode=self.get_parameter('mode').value,
                                 velocity_limits=duration > 0.0,
                                 duration=duration if duration > 0.0 else 1.0)
+
+    def _check(self, trajectory, y_d, inputs, config, times):
+        """Verify with exact FK on the times that will be sent (uneven times included)."""
+        try:
+            return verify(trajectory, y_d, inputs['scene'], self._kin, config, times=times)
+        except ValueError as error:  # e.g. times that do not increase
+            return Verification(False, f'the times to send are unusable: {error}',
+                                np.zeros(0), np.zeros((0, 0)), 0.0, 0.0, 0.0, 0.0)
 
     def _adapt(self, inputs):
         """Return the status dict and the trajectory to publish (None: publish nothing)."""
@@ -402,7 +589,7 @@ class AdaptationNode(ContractNode):
             report.update(status='time_limit', success=False,
                           reason=f'took {elapsed:.3f} s, over time_limit {config.time_limit} s')
             return report, self._fallback(inputs, report, config)
-        check = verify(result.trajectory, inputs['y_d'], inputs['scene'], self._kin, config)
+        check = self._check(result.trajectory, inputs['y_d'], inputs, config, inputs['times'])
         if not check.ok:  # belt and braces: never publish what does not verify here
             report.update(status='unverified', success=False, reason=check.reason)
             return report, self._fallback(inputs, report, config)
@@ -412,21 +599,110 @@ class AdaptationNode(ContractNode):
         """Return the imitation if the fallback is enabled and it verifies, else None."""
         if not self.get_parameter('fallback_to_imitation').value:
             return None
-        check = verify(inputs['y_d'], inputs['y_d'], inputs['scene'], self._kin, config)
+        check = self._check(inputs['y_d'], inputs['y_d'], inputs, config, inputs['times'])
         report['fallback'] = bool(check.ok)
         if not check.ok:
             report['fallback_reason'] = f'the imitation does not verify either: {check.reason}'
         return inputs['y_d'] if check.ok else None
 
-    def _publish(self, trajectory, inputs, to_arm):
+    def _publish(self, trajectory, inputs):
         names, times = self._kin.joint_names, inputs['times']
         self._trajectory_pub.publish(conversions.trajectory_msg(
             trajectory, names, times=times, frame_id=inputs['header'].frame_id,
             stamp=inputs['header'].stamp))
-        if to_arm and self.get_parameter('execute').value:
-            command = conversions.trajectory_msg(trajectory, names, times=times,
-                                                 frame_id=inputs['header'].frame_id)
-            self._arm_pub.publish(command)  # zero stamp: start now, not at the imitation's
+
+    def _execute(self, trajectory, inputs, trigger, report):
+        """Send a verified trajectory to the arm if this trigger may move it and it is safe.
+
+        Fills ``report`` with ``executed``, ``execute_reason`` and ``approach``.
+        """
+        if trigger not in MOVING_TRIGGERS:
+            report['execute_reason'] = (
+                'not sent to the arm: only a new request or adaptation/adapt moves it ('
+                + ('latched input of an earlier run or an already executed request)'
+                   if trigger == 'latched' else 're-adapted after a scene change)'))
+            return
+        try:
+            times, positions, approach = self._motion(trajectory, inputs)
+        except ValueError as error:
+            report['execute_reason'] = f'not sent to the arm: {error}'
+            self.get_logger().warning(report['execute_reason'])
+            return
+        self._arm_pub.publish(conversions.trajectory_msg(  # zero stamp: start now
+            positions, self._kin.joint_names, times=times, frame_id=inputs['header'].frame_id))
+        stamp = inputs['header'].stamp
+        self._moved[(stamp.sec, stamp.nanosec)] = True
+        for old in list(self._moved)[:-MOVED_KEPT]:  # bounded: the newest stamps only
+            del self._moved[old]
+        report.update(executed=True, approach=approach, execute_reason='')
+
+    def _motion(self, trajectory, inputs):
+        """Return the times (N,), positions (N, 7) and approach report of the arm command.
+
+        Raises ValueError (the reason) when the arm's state is unknown, stale or moving, or
+        the start is away and no verified approach can be had.
+        """
+        state = inputs['state']
+        if state is None:
+            raise ValueError("no joint_states received: the arm's state is unknown")
+        current, velocities, received = state
+        age = inputs['submitted'] - received  # when the request came
+        if age > self.get_parameter('state_timeout').value:
+            raise ValueError(f'the latest joint_states was {age:.2f} s old when the request '
+                             f"came (state_timeout {self.get_parameter('state_timeout').value}"
+                             ' s)')
+        rest = self.get_parameter('rest_speed').value
+        if velocities is not None and np.max(np.abs(velocities)) > rest:
+            raise ValueError(f'the arm is moving ({np.max(np.abs(velocities)):.3f} rad/s > '
+                             f'rest_speed {rest} rad/s); send the request when it is at rest')
+        times = inputs['times'] - inputs['times'][0]
+        gap = float(np.max(np.abs(trajectory[0] - current)))
+        if gap <= self.get_parameter('start_tolerance').value:
+            dense_times, dense = interpolated(times, trajectory)
+            check = self._check(dense, dense, inputs, self._config(inputs), dense_times)
+            if not check.ok:
+                raise ValueError('the trajectory, as executed between its points, does not '
+                                 f'verify: {check.reason}')
+            return times, trajectory, dict(planned=False, gap=gap)
+        if self.get_parameter('approach').value == 'refuse':
+            raise ValueError(f"the request's start is {gap:.3f} rad from the arm (more than "
+                             'start_tolerance) and approach is "refuse"')
+        line_times, line = approach_line(current, trajectory[0], self._kin.velocity_limits,
+                                         self.get_parameter('approach_speed').value)
+        config = dataclasses.replace(self._config(inputs, duration=float(line_times[-1])),
+                                     obstacle_margin=self.get_parameter('approach_margin').value)
+        result = adapt(line, np.zeros_like(line), inputs['scene'], self._weights_for_approach(
+            inputs), self._kin, config)
+        if not result.success:
+            raise ValueError(f"the request's start is {gap:.3f} rad from the arm and no "
+                             f'verified approach was found ({result.status}: {result.reason})')
+        check = self._check(result.trajectory, line, inputs, config, line_times)
+        if not check.ok:
+            raise ValueError(f'the approach does not verify: {check.reason}')
+        times = np.concatenate([line_times, line_times[-1] + times[1:]])
+        positions = np.vstack([result.trajectory, trajectory[1:]])
+        dense_times, dense = interpolated(times, positions)
+        whole = self._check(dense, dense, inputs, config, dense_times)
+        if not whole.ok:
+            raise ValueError('approach + trajectory, as executed between the points, does '
+                             f'not verify: {whole.reason}')
+        clearance = [float(v) for v in check.min_clearance]
+        return times, positions, dict(planned=True, gap=gap, duration=float(line_times[-1]),
+                                      points=int(line_times.size), min_clearance=clearance,
+                                      table_clearance=float(check.table_clearance))
+
+    @staticmethod
+    def _weights_for_approach(inputs):
+        """Return the weights the approach is adapted with: the request's own."""
+        return inputs['weights']
+
+    def _on_superseded(self, job):
+        """Answer on adaptation/status a request that a newer one replaced before it started."""
+        report = dict(job.report, trigger=job.trigger, context=job.inputs['context'],
+                      imitation_stamp=conversions.duration_to_seconds(
+                          job.inputs['header'].stamp), published=False, executed=False)
+        job.report = report
+        self._status_pub.publish(conversions.json_msg(report))
 
     def _reject(self, reason):
         report = dict(status='rejected', success=False, reason=reason)
@@ -439,9 +715,12 @@ class AdaptationNode(ContractNode):
 def main(args=None):
     """Run the adaptation node until Ctrl-C; return the exit status.
 
-    A multi-threaded executor lets topics be taken while the service waits for its result.
+    A single-threaded executor: the optimisation runs on the node's worker thread, so the
+    executor only takes messages (a multi-threaded executor with exclusive callback groups
+    delayed requests by seconds). The adaptation/adapt service blocks the executor while it
+    waits for its result; messages arriving meanwhile queue and are taken afterwards.
     """
-    return qos.run_node(AdaptationNode, args, multithreaded=True)
+    return qos.run_node(AdaptationNode, args)
 
 
 if __name__ == '__main__':

@@ -11,12 +11,19 @@ info``/``ros2 bag play`` and the ``rosbags`` and ``mcap`` readers accept:
 - the QoS offered by the publishers is stored per topic (``offered_qos_profiles``), so latched
   topics re-latch on playback; latched publishers are read with a transient_local subscription
   so their stored sample is recorded too (rosbag2's adaptive QoS);
-- the bag is closed (metadata.yaml written) when the node is destroyed: on SIGINT and SIGTERM.
-  A SIGKILL loses the bag (rosbags writes the index and metadata only on close).
+- the bag is closed (metadata.yaml written) when the node is destroyed: on SIGINT and SIGTERM;
+- every ``flush_interval`` seconds what was received is made durable: MCAP closes the pending
+  chunk and writes it to the file (fsynced on a thread of its own, so a slow disk never
+  stalls receiving), sqlite3 commits. A SIGKILL or a power cut loses
+  at most that window; ``coadapt-bag-reindex <bag>`` (:mod:`coadapt_ros.bag_reindex`) then
+  repairs the torn MCAP file and writes the missing metadata.yaml, as ``ros2 bag reindex``.
+  (The flush reaches into the rosbags writers, which have no public flush.)
 """
 
 from datetime import datetime, timezone
+import os
 from pathlib import Path
+import threading
 
 from coadapt_ros.nodes.diagnostics import Health
 from coadapt_ros.nodes.qos import declare, message_class, run_node, TOPICS
@@ -109,6 +116,49 @@ def subscription_qos(offered, fallback=None, depth=100):
                                   else DurabilityPolicy.VOLATILE))
 
 
+class _Syncer:
+    """fsyncs a file descriptor on a thread of its own, so a slow disk never stalls receiving.
+
+    The executor thread keeps writing (POSIX allows write and fsync at once); a request made
+    while a sync runs is served by the next one.
+    """
+
+    def __init__(self):
+        self._wake = threading.Condition()
+        self._fd = None
+        self._stopping = False
+        self.syncs = 0
+        self._thread = threading.Thread(target=self._loop, name='bag-fsync', daemon=True)
+        self._thread.start()
+
+    def request(self, fd):
+        """Ask for an fsync of ``fd`` (an int) soon."""
+        with self._wake:
+            self._fd = fd
+            self._wake.notify()
+
+    def stop(self):
+        """Finish the pending sync and end the thread (safe to call twice)."""
+        with self._wake:
+            self._stopping = True
+            self._wake.notify()
+        self._thread.join(timeout=10.0)
+
+    def _loop(self):
+        while True:
+            with self._wake:
+                while self._fd is None and not self._stopping:
+                    self._wake.wait()
+                fd, self._fd = self._fd, None
+                if fd is None:
+                    return
+            try:
+                os.fsync(fd)
+                self.syncs += 1
+            except OSError:  # closed meanwhile: close() has written and closed the file
+                pass
+
+
 class BagRecorder(Node):
     """Record topics into a rosbag2 until the node is destroyed.
 
@@ -134,6 +184,9 @@ class BagRecorder(Node):
         for topic in self.topics:
             self._request(topic)
         self.create_timer(self.discovery_period, self._discover)
+        self.flushes = 0
+        self._syncer = _Syncer()
+        self.create_timer(self.flush_interval, self.flush)
         self._discover()
         if self._waiting:
             self.get_logger().info(f'waiting for a publisher to learn the type of: '
@@ -165,6 +218,10 @@ class BagRecorder(Node):
                                         value_range=(0.05, 10.0), read_only=True)
         self.depth = declare(self, 'queue_depth', 100, 'Subscription queue depth.',
                              value_range=(1, 10000), read_only=True)
+        self.flush_interval = declare(self, 'flush_interval', 1.0, 'Seconds between flushes '
+                                      'to disk (MCAP chunk written and fsynced, sqlite3 '
+                                      'commit): what a crash can lose at most.',
+                                      value_range=(0.05, 60.0), read_only=True)
         self.path = bag_path(output, if_exists)
 
     # ---------------------------------------------------------------- subscriptions
@@ -273,9 +330,37 @@ class BagRecorder(Node):
         self.writer.write(self._connection(topic, type_name, contract_qos), stamp, data)
         self.counts[topic] += 1
 
+    def flush(self):
+        """Make every message written so far durable (a crash then loses nothing before it).
+
+        Returns
+        -------
+        bool
+            True if something was flushed.
+        """
+        storage = getattr(self.writer, 'storage', None)
+        if storage is None:
+            return False
+        chunk = getattr(storage, 'chunk', None)
+        if chunk is not None:  # rosbags' McapWriter: close the pending chunk into the file
+            if not chunk.bio.tell():
+                return False
+            storage.close_chunk()
+            storage.bio.flush()  # in the OS now: a killed process loses nothing before this
+            self._syncer.request(storage.bio.fileno())  # on disk soon: off this thread
+        elif getattr(storage, 'conn', None) is not None:  # Sqlite3Writer
+            if not storage.conn.in_transaction:
+                return False
+            storage.conn.commit()
+        else:
+            return False
+        self.flushes += 1
+        return True
+
     def close(self):
         """Close the bag (writes metadata.yaml); safe to call twice."""
         writer, self.writer = self.writer, None
+        self._syncer.stop()
         if writer is None:
             return
         try:

@@ -38,7 +38,7 @@ from visualization_msgs.msg import MarkerArray
 from coadapt_ros.adaptation import AdaptationConfig, MODES as ADAPTATION_MODES
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.learning import check_weights_path, CoactiveLearner, LEARNING_RULES
-from coadapt_ros.learning import WeightStore
+from coadapt_ros.learning import check_context_name, WeightStore
 from coadapt_ros.nodes import conversions, parameters, qos
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.scene import Scene, Table
@@ -151,7 +151,10 @@ class LearningNode(ContractNode):
             self._report('rejected', f'scene/obstacles: {error}')
 
     def _on_context(self, msg):
-        self._task_context = msg.data.strip()
+        try:
+            self._task_context = check_context_name(msg.data.strip())
+        except ValueError as error:
+            self._report('rejected', f'task/context: {error}')
 
     def _on_imitation(self, part, msg):
         self._imitations.setdefault(_stamp_key(msg.header), {})[part] = msg
