@@ -4,6 +4,7 @@
   ros__parameters:
     time_limit: 5.0           # wall-clock budget of one adaptation (s); over it: failure
     horizon: 11               # MPC prediction horizon T_p (samples)
+    velocity_scale: 1.0       # share of the URDF velocity limits a plan may use (tracking headroom)
     mode: mpc                 # "mpc" (receding horizon) or "whole" (one SQP over all T)
     execute: false            # also send verified results to arm/joint_trajectory
     fallback_to_imitation: false  # on failure publish the imitation if it verifies collision-free

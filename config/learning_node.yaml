@@ -10,4 +10,5 @@
     # the checked rule's re-adaptation: the same parameters as adaptation_node
     time_limit: 5.0           # wall-clock budget of one adaptation (s)
     horizon: 11               # MPC prediction horizon T_p (samples)
+    velocity_scale: 1.0       # share of the URDF velocity limits a plan may use (tracking headroom)
     mode: mpc                 # "mpc" (receding horizon) or "whole" (one SQP over all T)

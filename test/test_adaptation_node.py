@@ -1,5 +1,6 @@
 """adaptation_node: verified results only, service, time budget, fallback, bad input, memory."""
 
+import dataclasses
 import json
 import time
 
@@ -21,6 +22,7 @@ from coadapt_ros.nodes.adaptation_node import (AdaptationNode, check_weight_tabl
                                                weights_from_table)
 from coadapt_ros.resources import share_path
 from coadapt_ros.rewards import RewardWeights
+from coadapt_ros.scene import Obstacle
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
                            obstacle_at, obstacles_msg, positions_of, publish_at_rate, scenario,
                            statuses)
@@ -458,10 +460,24 @@ def test_without_joint_states_nothing_moves(ros):
     assert len(client.arm) == 0
 
 
+def approach_scene():
+    """Return the leaking-bottle scene with the bowl where the straight test line meets it.
+
+    The straight joint-space line of :func:`imitation` crosses y = 0.28 nearer x = 0.75 than the
+    shipped scenario's bowl (placed on the ProMP's path); with the bowl off-centre the MPC
+    passes it at full speed in one step, which is verified at the samples but cuts the zone
+    between them, and the node rightly refuses to send it.
+    """
+    scene, _, _ = scenario()
+    bowl = scene.obstacles[0]
+    return dataclasses.replace(scene, obstacles=(Obstacle(np.array([0.75, 0.28, -0.03]),
+                                                          bowl.radius, bowl.kind),))
+
+
 def _approach_setup(ros, kin, **params):
     make_node(ros, execute=True, **params)
     client = Client(ros)
-    scene, start, goal = scenario()
+    scene = approach_scene()
     client.scene(scene.obstacles)
     y_d, std, times = imitation(n=200)  # fine enough to verify between its points too
     line = y_d[::-1]  # the straight way back from the goal crosses the bowl's zone
@@ -559,7 +575,7 @@ def test_parked_at_the_goal_a_request_never_takes_the_tool_into_the_bowl(ros, ki
     reports = ros.collect(probe, String, 'sim/execution', qos.STATUS)
     set_joints = probe.create_publisher(JointState, 'sim/set_joints', qos.TRAJECTORY)
     assert ros.wait_for_subscribers(set_joints)
-    scene, _, _ = scenario()
+    scene = approach_scene()
     client.scene(scene.obstacles)
     y_d, std, times = imitation(n=200)  # as imitation_node sends: 200 points over 10 s
     set_joints.publish(conversions.joint_state_msg(y_d[-1], JOINTS))  # parked at the goal

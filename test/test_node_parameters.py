@@ -137,7 +137,8 @@ def test_sim_node_parameters(ros, tmp_path):
         assert not set_one(sim, name, value).successful, name           # read-only
     refused = set_one(sim, 'start_mode', 'bogus')
     assert not refused.successful and 'reject, move, teleport' in refused.reason
-    assert sim.start_mode == 'move'
+    assert sim.start_mode == 'reject'  # the default stays
+    assert set_one(sim, 'start_mode', 'move').successful and sim.start_mode == 'move'
     refused = set_one(sim, 'snapshot_size', [8, 4800])
     assert not refused.successful and 'snapshot_size' in refused.reason
     assert not set_one(sim, 'start_positions', [0.0] * 6).successful

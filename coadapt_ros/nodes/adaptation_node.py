@@ -124,6 +124,8 @@ MOVING_TRIGGERS = ('imitation', 'service')
 STATUS_DEPTH = 100
 #: Queue depth of the imitation subscriptions (a burst of requests).
 IMITATION_DEPTH = 50
+#: Approach lines tried, as divisors of ``approach_speed``, until one can be adapted.
+APPROACH_SLOWDOWNS = (1, 2, 4)
 #: Executed imitation stamps remembered (each is sent to the arm at most once).
 MOVED_KEPT = 1000
 
@@ -305,6 +307,9 @@ class AdaptationNode(ContractNode):
                 'nothing is published', value_range=(1e-4, 600.0), at_use=True)
         declare(self, 'horizon', 11, 'MPC prediction horizon T_p (samples)',
                 value_range=(1, 1000), at_use=True)
+        declare(self, 'velocity_scale', 1.0,
+                'share of the URDF velocity limits the adapted trajectory may use (headroom '
+                "for the controller's tracking)", value_range=(0.05, 1.0), at_use=True)
         declare(self, 'mode', 'mpc', 'adaptation mode: "mpc" (receding horizon) or '
                 '"whole" (one SQP over the whole trajectory)',
                 constraints='one of: ' + ', '.join(MODES), check=parameters.one_of(MODES),
@@ -553,6 +558,7 @@ class AdaptationNode(ContractNode):
         return AdaptationConfig(time_limit=self.get_parameter('time_limit').value,
                                 horizon=self.get_parameter('horizon').value,
                                 mode=self.get_parameter('mode').value,
+                                velocity_scale=self.get_parameter('velocity_scale').value,
                                 velocity_limits=duration > 0.0,
                                 duration=duration if duration > 0.0 else 1.0)
 
@@ -667,12 +673,7 @@ class AdaptationNode(ContractNode):
         if self.get_parameter('approach').value == 'refuse':
             raise ValueError(f"the request's start is {gap:.3f} rad from the arm (more than "
                              'start_tolerance) and approach is "refuse"')
-        line_times, line = approach_line(current, trajectory[0], self._kin.velocity_limits,
-                                         self.get_parameter('approach_speed').value)
-        config = dataclasses.replace(self._config(inputs, duration=float(line_times[-1])),
-                                     obstacle_margin=self.get_parameter('approach_margin').value)
-        result = adapt(line, np.zeros_like(line), inputs['scene'], self._weights_for_approach(
-            inputs), self._kin, config)
+        line_times, line, result, config = self._plan_approach(current, trajectory[0], inputs)
         if not result.success:
             raise ValueError(f"the request's start is {gap:.3f} rad from the arm and no "
                              f'verified approach was found ({result.status}: {result.reason})')
@@ -682,7 +683,7 @@ class AdaptationNode(ContractNode):
         times = np.concatenate([line_times, line_times[-1] + times[1:]])
         positions = np.vstack([result.trajectory, trajectory[1:]])
         dense_times, dense = interpolated(times, positions)
-        whole = self._check(dense, dense, inputs, config, dense_times)
+        whole = self._check(dense, dense, inputs, self._config(inputs), dense_times)
         if not whole.ok:
             raise ValueError('approach + trajectory, as executed between the points, does '
                              f'not verify: {whole.reason}')
@@ -690,6 +691,28 @@ class AdaptationNode(ContractNode):
         return times, positions, dict(planned=True, gap=gap, duration=float(line_times[-1]),
                                       points=int(line_times.size), min_clearance=clearance,
                                       table_clearance=float(check.table_clearance))
+
+    def _plan_approach(self, current, start, inputs):
+        """Adapt a rest-to-rest line from the arm to ``start``; slower lines if it fails.
+
+        Returns the line's times (N,), the line (N, 7), the adaptation result and its config.
+        The approach may dodge at twice its mean speed, never at the limits, so a controller
+        tracks it closely; a line too quick to dodge the scene is retried at half and a
+        quarter of its speed (longer approaches) before the request is refused.
+        """
+        speed = self.get_parameter('approach_speed').value
+        for slower in APPROACH_SLOWDOWNS:
+            line_times, line = approach_line(current, start, self._kin.velocity_limits,
+                                             speed / slower)
+            config = dataclasses.replace(
+                self._config(inputs, duration=float(line_times[-1])),
+                obstacle_margin=self.get_parameter('approach_margin').value,
+                velocity_scale=min(1.0, 2.0 * speed))
+            result = adapt(line, np.zeros_like(line), inputs['scene'],
+                           self._weights_for_approach(inputs), self._kin, config)
+            if result.success:
+                break
+        return line_times, line, result, config
 
     @staticmethod
     def _weights_for_approach(inputs):

@@ -114,6 +114,9 @@ class LearningNode(ContractNode):
                 'nothing is published', value_range=(1e-4, 600.0), at_use=True)
         declare(self, 'horizon', 11, 'MPC prediction horizon T_p (samples)',
                 value_range=(1, 1000), at_use=True)
+        declare(self, 'velocity_scale', 1.0,
+                'share of the URDF velocity limits the adapted trajectory may use (headroom '
+                "for the controller's tracking)", value_range=(0.05, 1.0), at_use=True)
         declare(self, 'mode', 'mpc', 'adaptation mode: "mpc" (receding horizon) or '
                 '"whole" (one SQP over the whole trajectory)',
                 constraints='one of: ' + ', '.join(ADAPTATION_MODES),
@@ -125,6 +128,7 @@ class LearningNode(ContractNode):
         return AdaptationConfig(time_limit=self.get_parameter('time_limit').value,
                                 horizon=self.get_parameter('horizon').value,
                                 mode=self.get_parameter('mode').value,
+                                velocity_scale=self.get_parameter('velocity_scale').value,
                                 velocity_limits=duration > 0.0,
                                 duration=duration if duration > 0.0 else 1.0)
 
