@@ -63,6 +63,7 @@ import osqp
 from scipy.linalg.lapack import dpbtrf, dpbtrs, dpotrf, dpotrs, dtbtrs
 import scipy.sparse as sp
 
+from coadapt_ros.kinematics import ChainPass
 from coadapt_ros.rewards import (check_trajectory, imitation_scale, reward, response_model,
                                  RewardWeights)
 from coadapt_ros.scene import Scene
@@ -149,6 +150,20 @@ class AdaptationConfig:
     clearance_tol, terminal_tol, limit_tol : float
         Verification tolerances: clearance >= d_k - clearance_tol (m), tool height >= table -
         clearance_tol, terminal error <= terminal_tol (rad), limits within limit_tol (rad).
+    whole_arm : bool
+        Keep every link out of the objects' bodies and above the table: each collision
+        sphere s of the arm (:meth:`ArmKinematics.collision_spheres`) at least ``r_s +
+        body_k`` from every centre O_k and above the table, as body rows of the same window
+        QPs (see :func:`_body_slots`), and verified with exact FK. False: the paper's
+        tool-point constraints only (``body_clearance`` is still reported).
+    body_margin, body_table_margin : float
+        Extra clearance (m) the optimiser aims for beyond ``r_s + body_k``, and for the
+        spheres above the table (the simulator reports a link within 2 mm of the table).
+    body_rows : int
+        Body-row slots per window sample: the nearest sphere-object and sphere-table pairs.
+    body_check_distance : float
+        Pairs with a gap below this (m) at the iterate may enter the QP; every pair is in the
+        merit and in the verification.
     """
 
     A: np.ndarray = field(default_factory=_a_default)
@@ -187,6 +202,11 @@ class AdaptationConfig:
     clearance_tol: float = 1e-3
     terminal_tol: float = 1e-4
     limit_tol: float = 1e-5
+    whole_arm: bool = True
+    body_margin: float = 1e-4
+    body_table_margin: float = 0.003
+    body_rows: int = 4
+    body_check_distance: float = 0.05
 
     def __post_init__(self):
         for name in ('A', 'B', 'C'):
@@ -205,7 +225,7 @@ class AdaptationConfig:
         if np.linalg.matrix_rank(self.B) < n:
             raise ValueError('B must have full row rank so that every output sequence is '
                              'reachable (the optimiser works on y directly)')
-        for name in ('horizon', 'step', 'max_sqp_iterations', 'osqp_max_iter'):
+        for name in ('horizon', 'step', 'max_sqp_iterations', 'osqp_max_iter', 'body_rows'):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f'{name} must be a positive integer, got {value!r}')
@@ -227,7 +247,13 @@ class AdaptationConfig:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f'{name} must be a positive finite number, got {value!r}')
-        for name in ('obstacle_margin', 'table_margin', 'limit_tol'):
+        if not isinstance(self.whole_arm, (bool, np.bool_)):
+            raise ValueError(f'whole_arm must be True or False, got {self.whole_arm!r}')
+        if not np.isfinite(self.body_check_distance) or self.body_check_distance <= 0:
+            raise ValueError('body_check_distance must be a positive finite number, got '
+                             f'{self.body_check_distance!r}')
+        for name in ('obstacle_margin', 'table_margin', 'limit_tol', 'body_margin',
+                     'body_table_margin'):
             if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise ValueError(f'{name} must be >= 0, got {getattr(self, name)!r}')
         if not 0 < self.accept_ratio < 1:
@@ -248,6 +274,9 @@ class Verification:
     terminal_error: float       # max |y(T-1) - y_D(T-1)| (rad)
     limit_violation: float      # largest excursion beyond the joint limits (rad)
     velocity_violation: float   # largest excess over the velocity limit per sample (rad)
+    body_clearance: float = np.inf        # min over t, spheres, objects (m), see body_check
+    body_table_clearance: float = np.inf  # min over t and spheres of the gap to the table (m)
+    body_clearances: np.ndarray = None    # (T, K) min over spheres of ||c_s - O_k|| - r_s - b_k
 
 
 @dataclass(frozen=True)
@@ -289,6 +318,12 @@ class AdaptationResult:
         ``z(t) = C^-1 (y(t) - y_D(t))`` and ``a(t) = B^+ (z(t+1) - A z(t))``.
     tool_path : ndarray, shape (T, 3)
         Tool points of the trajectory.
+    body_clearance : float
+        Whole arm: ``min ||c_s(y(t)) - O_k|| - r_s - body_k`` over time, collision spheres and
+        obstacles (m; negative: a link enters an object's body; inf without obstacles).
+        Reported whether or not ``whole_arm`` constrained it.
+    body_table_clearance : float
+        Lowest collision sphere's height above the table surface (m, its bottom).
     """
 
     trajectory: np.ndarray
@@ -309,6 +344,8 @@ class AdaptationResult:
     tool_path: np.ndarray
     mode: str = 'mpc'
     solver: str = 'osqp'
+    body_clearance: float = np.inf
+    body_table_clearance: float = np.inf
 
     @property
     def mean_step_time(self):
@@ -337,6 +374,12 @@ class _Problem:
         self.K = self.centers.shape[0]
         self.clear_min = self.radii + config.obstacle_margin     # (K,)
         self.height_min = scene.table.surface_height + config.table_margin
+        # whole arm: centre distances (K, S) and heights (S,) every collision sphere must keep
+        self.whole_arm = bool(config.whole_arm and kin.n_spheres)
+        self.body_clear = (scene.body_radii()[:, None] + kin.sphere_radii[None, :]
+                           + config.body_margin)
+        self.body_height = (scene.table.surface_height + config.body_table_margin
+                            + kin.sphere_radii)
         self.lower, self.upper = kin.lower, kin.upper
         longest = self.T * 7   # limits tiled over a window's flattened samples
         self.lower_flat = np.resize(kin.lower, longest)
@@ -370,11 +413,12 @@ class _Problem:
         table = np.maximum(0.0, self.height_min - tool[:, 2])
         return obstacle, table
 
-    def sample_terms(self, first, Y, y_fixed, tool, jac, dist=None):
+    def sample_terms(self, first, Y, y_fixed, tool, jac, dist=None, body=None):
         """Return the per-sample terms of samples ``first, first + 1, ...`` (n of them).
 
-        ``Y`` (n, 7), ``tool`` (n, 3), ``jac`` (n, 3, 7), ``dist`` (K, n) if known; ``y_fixed``
-        is the sample before ``first``. Every term is a sum over samples (smoothness: of the step
+        ``Y`` (n, 7), ``tool`` (n, 3), ``jac`` (n, 3, 7), ``dist`` (K, n) if known, ``body``
+        (n,) the samples' whole-arm violation (m, see :func:`_body_violation`) if checked;
+        ``y_fixed`` is the sample before ``first``. Every term is a sum over samples (smoothness: of the step
         into each sample), so a window evaluated together with the rollout sample after it
         also gives, shifted by one, most of the next window's evaluation (see
         :func:`_window_evaluation`).
@@ -394,7 +438,10 @@ class _Problem:
             cost += c_e
             grad += np.einsum('ta,tai->ti', g_e, jac)
         obstacle, table = self.violation(tool, dist)
-        return _SampleTerms(cost, grad, hess, obstacle.sum(axis=0) + table, steps)
+        violation = obstacle.sum(axis=0) + table
+        if body is not None:
+            violation = violation + body
+        return _SampleTerms(cost, grad, hess, violation, steps)
 
     def merit(self, times, lin, y_fixed, mu, terminal):
         """Return (l1 merit, cost F, total violation in m) of a window iterate ``lin``."""
@@ -409,22 +456,27 @@ class _Problem:
 class _WindowQP:
     """One OSQP solver for windows of L samples; the sparsity pattern is fixed at setup.
 
-    Variables ``x = [dY (7L), s_obs (K L), s_tab (L), e (7, terminal windows only)]``.
-    Rows: trust-region/limit box on dY (7L), velocity differences (7L, optional), linearised
-    obstacles (K L), linearised table (L), slacks >= 0 (K L + L), terminal (14, optional).
+    Variables ``x = [dY (7L), s_obs (K L), s_tab (L), s_body (M L), e (7, terminal windows
+    only)]``. Rows: trust-region/limit box on dY (7L), velocity differences (7L, optional),
+    linearised obstacles (K L), linearised table (L), body rows (M L, whole-arm windows only:
+    M slots per sample, see :func:`_body_slots`), slacks >= 0 (K L + L + M L), terminal (14,
+    optional). ``body`` windows carry the body rows; the others are exactly the tool-only QP.
     """
 
-    def __init__(self, problem, L, terminal):
+    def __init__(self, problem, L, terminal, body=False):
         self.L, self.terminal = L, terminal
         self.problem = problem
         config = problem.config
         K = problem.K
+        self.body_slots = config.body_rows if body else 0
         self.n_y = 7 * L
-        self.n_s = K * L + L
+        self.n_b = self.body_slots * L
+        self.n_s = K * L + L + self.n_b
         self.n = self.n_y + self.n_s + (7 if terminal else 0)
         # dense 7x7 blocks carry the response model and the obstacle curvature terms
         self.dense_blocks = problem.model.active or problem.K > 0
-        key = (L, terminal, K, bool(config.velocity_limits), self.dense_blocks)
+        key = (L, terminal, K, bool(config.velocity_limits), self.dense_blocks,
+               self.body_slots)
         if key not in _PATTERNS:   # index arrays only: the same for every adapt() call
             before = set(vars(self))
             self._build_P()
@@ -437,7 +489,7 @@ class _WindowQP:
             _PATTERNS[key] = pattern
         vars(self).update(_PATTERNS[key])
         self._p_values = np.zeros(49 * L + 1)
-        self._a_values = np.empty(self._first_tab + 7 * L)
+        self._a_values = np.empty(self._first_body + 7 * self.n_b)
         self._a_values[0], self._a_values[1] = 1.0, -1.0
         # the active-set rounds work on dense rows: for MPC windows, not the whole trajectory
         self._a_dense = None
@@ -447,7 +499,8 @@ class _WindowQP:
             self._a_dense[self.row_slack:, self.n_y - 7:] = np.eye(7)
             self._last_sample_rows = np.concatenate([
                 np.arange(self.n_y - 7, self.n_y),
-                self.row_obstacle + L * np.arange(K + 1) + L - 1])   # obstacles, then table
+                self.row_obstacle + L * np.arange(K + 1) + L - 1,   # obstacles, then table
+                self.row_body + self.body_slots * (L - 1) + np.arange(self.body_slots)])
         self._band = np.zeros((8, self.n_y))
         # the smoothness term's diagonal, and a writable view of the blocks' diagonals
         self._smooth_diag = np.full((L, 1), 4.0 * problem.w_C)
@@ -494,14 +547,17 @@ class _WindowQP:
         return np.zeros(self.n), y
 
     def time_blocks(self):
-        """Return (first row, rows, rows per sample) of the row blocks indexed by sample."""
-        L, K = self.L, self.problem.K
-        blocks = [(0, 7 * L, 7)]
+        """Return {name: (first row, rows, rows per sample)} of the row blocks by sample."""
+        L, K, m = self.L, self.problem.K, self.body_slots
+        blocks = {'box': (0, 7 * L, 7)}
         if self.problem.max_step is not None:
-            blocks.append((self.row_velocity, 7 * L, 7))
-        blocks += [(self.row_obstacle + k * L, L, 1) for k in range(K)]
-        blocks.append((self.row_table, L, 1))
-        blocks += [(self.row_slack + k * L, L, 1) for k in range(K + 1)]
+            blocks['velocity'] = (self.row_velocity, 7 * L, 7)
+        blocks.update({f'obstacle {k}': (self.row_obstacle + k * L, L, 1) for k in range(K)})
+        blocks['table'] = (self.row_table, L, 1)
+        blocks.update({f'slack {k}': (self.row_slack + k * L, L, 1) for k in range(K + 1)})
+        if m:
+            blocks['body'] = (self.row_body, m * L, m)
+            blocks['slack body'] = (self.row_slack + (K + 1) * L, m * L, m)
         return blocks
 
     # ---------------------------------------------------------------- patterns
@@ -539,6 +595,8 @@ class _WindowQP:
         rows, cols, src = [], [], []
         one, minus_one, first_obs = 0, 1, 2
         first_tab = first_obs + 7 * K * L
+        first_body = first_tab + 7 * L
+        m = self.body_slots
         row = 0
         for i in range(n_y):                               # box on dY
             rows.append(row + i)
@@ -578,6 +636,17 @@ class _WindowQP:
             cols.append(n_y + K * L + j)
             src.append(one)
         row += L
+        self.row_body = row
+        for j in range(L):   # M body rows per sample, each with its slack
+            for i in range(m):
+                for a in range(7):
+                    rows.append(row + m * j + i)
+                    cols.append(7 * j + a)
+                    src.append(first_body + 7 * (m * j + i) + a)
+                rows.append(row + m * j + i)
+                cols.append(n_y + K * L + L + m * j + i)
+                src.append(one)
+        row += m * L
         self.row_slack = row
         for i in range(self.n_s):
             rows.append(row + i)
@@ -605,7 +674,7 @@ class _WindowQP:
         on_dy = (cols < n_y) & (self._a_indices < self.row_slack)
         self._dense_dst = self._a_indices[on_dy] * n_y + cols[on_dy]
         self._dense_src = self._a_perm[on_dy]
-        self._first_obs, self._first_tab = first_obs, first_tab
+        self._first_obs, self._first_tab, self._first_body = first_obs, first_tab, first_body
 
     # ---------------------------------------------------------------- one QP
     def _banded_indices(self):
@@ -669,9 +738,14 @@ class _WindowQP:
             if duals is not None:
                 blocks += self._obstacle_curvature(lin, rows, dist, duals[r:r + K * L],
                                                    times)
-        self._a_values[self._first_tab:] = lin.jac[:, 2, :].ravel()
+        self._a_values[self._first_tab:self._first_body] = lin.jac[:, 2, :].ravel()
         r = self.row_table
         self.l_vec[r:r + L] = p.height_min - lin.tool[:, 2]
+        if self.body_slots:
+            slots = _body_slots(p, lin)
+            self._a_values[self._first_body:] = slots.rows.ravel()
+            r = self.row_body
+            self.l_vec[r:r + self.n_b] = slots.lower.ravel()
         if self.terminal:
             target = p.goal - Y[-1]
             r = self.row_terminal
@@ -893,6 +967,8 @@ class _WindowQP:
         confirming QP of most windows whose model is not exact (the response terms are not
         quadratic).
         """
+        if self.body_slots and duals[self.row_body:self.row_slack].any():
+            return False   # active body rows: the residual below leaves them out
         residual = self.residual(candidate, duals, times, y_fixed)
         if float(abs(residual).max()) <= kkt_limit:
             return True
@@ -983,6 +1059,9 @@ class _Linearisation:
     gauss_newton: np.ndarray = None    # cached J^T [H_E]_+ J (L, 7, 7)
     obstacle_dist: np.ndarray = None   # cached distances to the obstacle centres (K, n)
     obstacle_rows: np.ndarray = None   # cached n^T J of the obstacle constraints (K, n, 7)
+    chain: object = None               # whole arm: the ChainPass of the n samples
+    body_gap: np.ndarray = None        # cached whole-arm gaps (n, K + 1, S), see _body_gaps
+    body_slots: SimpleNamespace = None  # cached body rows of the window, see _body_slots
 
     @property
     def tool(self):
@@ -1001,7 +1080,8 @@ def _evaluation(problem, lin, times, y_fixed):
         if lin.terms is None:
             Y = lin.Y if lin.next_y is None else np.vstack([lin.Y, lin.next_y[None]])
             lin.terms = problem.sample_terms(times[0], Y, y_fixed, lin.tool_all, lin.jac_all,
-                                             _all_distances(problem, lin))
+                                             _all_distances(problem, lin),
+                                             _body_violation(problem, lin))
         lin.evaluation = _window_evaluation(problem, lin.terms, lin.Y.shape[0])
     return lin.evaluation
 
@@ -1044,6 +1124,84 @@ def _obstacle_rows(problem, lin):
     return dist[:, :L], lin.obstacle_rows[:, :L]
 
 
+def _body_gaps(problem, lin):
+    """Return the whole-arm gaps (n, K + 1, S) of ``lin``'s samples (m), cached.
+
+    Entry (t, k, s): ``||c_s - O_k|| - (r_s + body_k + body_margin)`` for k < K and, last,
+    the sphere's height above ``table + body_table_margin + r_s``; negative: violated.
+    """
+    if lin.body_gap is None:
+        centres = lin.chain.centres                                   # (n, S, 3)
+        gap = np.empty((centres.shape[0], problem.K + 1, centres.shape[1]))
+        if problem.K:
+            diff = centres[:, None, :, :] - problem.centers[None, :, None, :]
+            gap[:, :-1] = np.sqrt(np.einsum('tksa,tksa->tks', diff, diff)) - problem.body_clear
+        gap[:, -1] = centres[:, :, 2] - problem.body_height
+        lin.body_gap = gap
+    return lin.body_gap
+
+
+def _body_violation(problem, lin):
+    """Return the whole-arm violation (n,) of ``lin``'s samples (m), or None if unchecked."""
+    if lin.chain is None:
+        return None
+    gap = _body_gaps(problem, lin)
+    return np.maximum(-gap, 0.0).sum(axis=(1, 2))
+
+
+def _body_slots(problem, lin):
+    """Return the body rows of the window iterate ``lin`` (its L samples), cached.
+
+    Per sample, the ``body_rows`` sphere-object and sphere-table pairs with the smallest gaps
+    below ``body_check_distance`` fill the sample's slots (in pair order, so that an unchanged
+    set keeps its slots and the previous multipliers); other slots stay free (no
+    coefficients, no lower bound). A pair's row is the linearised gap,
+    ``n^T J_s dY + s >= -gap`` (n: the unit vector from the centre, or up for the table).
+
+    Returns
+    -------
+    SimpleNamespace
+        ``rows`` (L, M, 7), ``lower`` (L, M), ``pairs`` (L, M) flat (object, sphere) indices
+        or -1, ``any`` whether a slot is used.
+    """
+    if lin.body_slots is not None:
+        return lin.body_slots
+    config, L = problem.config, lin.Y.shape[0]
+    m = config.body_rows
+    gap = _body_gaps(problem, lin)[:L].reshape(L, -1)
+    count = gap.shape[1]
+    if m < count:
+        index = np.argpartition(gap, m - 1, axis=1)[:, :m]
+        index.sort(axis=1)
+    else:
+        index = np.broadcast_to(np.arange(count), (L, count))
+    chosen = np.take_along_axis(gap, index, axis=1)
+    near = chosen < config.body_check_distance
+    rows = np.zeros((L, m, 7))
+    lower = np.full((L, m), -np.inf)
+    pairs = np.full((L, m), -1)
+    if near.any():
+        samples, slots = np.nonzero(near)
+        pair = index[samples, slots]
+        spheres = pair % problem.kin.n_spheres
+        objects = pair // problem.kin.n_spheres
+        jac = problem.kin.sphere_jacobians(lin.chain, samples, spheres)   # (P, 3, 7)
+        normal = np.zeros((pair.size, 3))
+        normal[:, 2] = 1.0
+        on_object = objects < problem.K
+        if on_object.any():
+            diff = (lin.chain.centres[samples[on_object], spheres[on_object]]
+                    - problem.centers[objects[on_object]])
+            dist = np.linalg.norm(diff, axis=1)
+            inside = dist > 1e-9   # a centre on the object's centre keeps "up"
+            normal[np.flatnonzero(on_object)[inside]] = diff[inside] / dist[inside, None]
+        rows[samples, slots] = np.einsum('pa,pai->pi', normal, jac)
+        lower[samples, slots] = -chosen[samples, slots]
+        pairs[samples, slots] = pair
+    lin.body_slots = SimpleNamespace(rows=rows, lower=lower, pairs=pairs, any=bool(near.any()))
+    return lin.body_slots
+
+
 def _derivatives(problem, lin, times, y_fixed):
     """Return (dF/dY (L, 7), response Hessians (L, 3, 3) or None) of ``lin``, cached."""
     return _evaluation(problem, lin, times, y_fixed)[1:3]
@@ -1059,12 +1217,16 @@ _GAIN_MARGIN = 0.25
 
 
 def _linearise(problem, Y, next_time):
-    """FK and Jacobians of Y (L, 7) and of the rollout sample at ``next_time`` in one call."""
-    if next_time is None:
-        tool, jac = problem.kin.fk_and_jacobian(Y)
-        return _Linearisation(Y, tool, jac)
-    nxt = problem.guess_next(Y[-1], next_time)
-    tool, jac = problem.kin.fk_and_jacobian(np.vstack([Y, nxt[None]]))
+    """FK and Jacobians of Y (L, 7) and of the rollout sample at ``next_time`` in one call.
+
+    With whole-arm constraints the same chain pass also places the collision spheres.
+    """
+    nxt = None if next_time is None else problem.guess_next(Y[-1], next_time)
+    q = Y if nxt is None else np.vstack([Y, nxt[None]])
+    if problem.whole_arm:
+        chain = problem.kin.chain_pass(q)
+        return _Linearisation(Y, chain.tool, chain.jac, nxt, chain=chain)
+    tool, jac = problem.kin.fk_and_jacobian(q)
     return _Linearisation(Y, tool, jac, nxt)
 
 
@@ -1077,10 +1239,25 @@ class _WindowOutcome:
     qp_solves: int
     qp_iterations: int
     warm: tuple
+    qp: object = None
 
 
-def _sqp_window(problem, qp, times, y_fixed, lin, next_time, deadline, warm):
-    """Run the trust-region SQP on one window starting from ``lin``."""
+def _sqp_window(problem, qp, times, y_fixed, lin, next_time, deadline, warm, body_qp=None):
+    """Run the trust-region SQP on one window starting from ``lin``.
+
+    ``body_qp`` (a callable returning the window's QP with body rows) is used from the first
+    iterate with a sphere near an object or the table on; ``outcome.qp`` is the QP last used.
+    """
+    used = [qp]
+    outcome = _sqp_iterations(problem, used, times, y_fixed, lin, next_time, deadline, warm,
+                              body_qp)
+    outcome.qp = used[0]
+    return outcome
+
+
+def _sqp_iterations(problem, used, times, y_fixed, lin, next_time, deadline, warm, body_qp):
+    """Run the SQP of :func:`_sqp_window`; ``used[0]`` is the QP, replaced when it switches."""
+    qp = used[0]
     config = problem.config
     mu = config.penalty
     radius = config.trust_region
@@ -1092,6 +1269,11 @@ def _sqp_window(problem, qp, times, y_fixed, lin, next_time, deadline, warm):
         if time.perf_counter() > deadline:
             return _WindowOutcome(lin, 'time_limit', 'time limit reached', iteration - 1,
                                   solves, admm, warm)
+        if body_qp is not None and not qp.body_slots and _body_slots(problem, lin).any:
+            twin = body_qp()
+            twin.penalty_used = qp.penalty_used
+            warm = None if warm is None else _shift_warm(qp, twin, warm, 0)
+            qp = used[0] = twin
         step, qp_value, info, solution = qp.solve(lin, radius, mu, y_fixed, times, warm)
         solves += 1
         admm += int(info.iter)
@@ -1151,20 +1333,24 @@ def _shift_warm(qp_from, qp_to, warm, shift):
     """Shift an OSQP primal/dual solution by ``shift`` samples into ``qp_to``'s layout.
 
     Without a usable previous solution the duals start at their value for inactive
-    constraints: ``-mu`` on the slack rows (the slack cost), zero elsewhere.
+    constraints: ``-mu`` on the slack rows (the slack cost), zero elsewhere. Row blocks
+    ``qp_from`` lacks (the body rows of a whole-arm window) start inactive.
     """
     if warm is None or qp_from.L != qp_to.L or qp_from.terminal != qp_to.terminal:
         return qp_to.cold_start()
     x, y = warm
-    y_new = np.zeros_like(y)
+    y_new = np.zeros(qp_to.m)
     y_new[qp_to.row_slack:qp_to.row_slack + qp_to.n_s] = -qp_to.penalty_used
-    for start, length, width in qp_to.time_blocks():
+    source = qp_from.time_blocks()
+    for name, (start, length, width) in qp_to.time_blocks().items():
+        if name not in source:
+            continue
+        first = source[name][0]
         cut = shift * width
-        y_new[start:start + length - cut] = y[start + cut:start + length]
+        y_new[start:start + length - cut] = y[first + cut:first + length]
     if qp_to.terminal:
-        r = qp_to.row_terminal
-        y_new[r:] = y[r:]
-    return np.zeros_like(x), y_new  # dY = 0: the shifted iterate is the previous solution
+        y_new[qp_to.row_terminal:] = y[qp_from.row_terminal:]
+    return np.zeros(qp_to.n), y_new  # dY = 0: the shifted iterate is the previous solution
 
 
 # ---------------------------------------------------------------------- verification
@@ -1213,8 +1399,61 @@ def verify(trajectory, y_D, scene, kin, config=None):
         problems.append(f'joint limits exceeded by {limit:.2e} rad')
     if velocity > 1e-9:
         problems.append(f'velocity limits exceeded by {velocity:.2e} rad per sample')
+    body = body_check(y, scene, kin, config)
+    if config.whole_arm:
+        problems += body.problems
     return Verification(not problems, '; '.join(problems), min_clearance, clearance, table,
-                        terminal, limit, velocity)
+                        terminal, limit, velocity, body.clearance, body.table_clearance,
+                        body.clearances)
+
+
+def body_check(trajectory, scene, kin, config=None):
+    """Check every collision sphere of the arm with exact FK: out of the bodies, above the table.
+
+    Parameters
+    ----------
+    trajectory : array_like, shape (T, 7)
+    scene : Scene
+    kin : ArmKinematics
+    config : AdaptationConfig, optional
+        ``clearance_tol`` (m) is the tolerance.
+
+    Returns
+    -------
+    SimpleNamespace
+        ``clearances`` (T, K): min over spheres of ``||c_s - O_k|| - r_s - body_k`` (m);
+        ``clearance``: its minimum (inf without obstacles); ``table_clearance``: the lowest
+        sphere bottom above the table surface (m; inf without spheres); ``problems``: list
+        of str, one per object entered and for the table.
+    """
+    config = config or AdaptationConfig()
+    y = np.array(trajectory, dtype=float)
+    if y.ndim != 2 or y.shape[1] != kin.n_joints:
+        raise ValueError(f'trajectory must have shape (T, {kin.n_joints}), got {y.shape}')
+    centres, radii = kin.collision_spheres(y)                          # (T, S, 3), (S,)
+    objects, _ = scene.obstacle_arrays()
+    bodies = scene.body_radii()
+    gaps = (np.linalg.norm(centres[:, None, :, :] - objects[None, :, None, :], axis=3)
+            - radii - bodies[:, None])                                 # (T, K, S)
+    problems = []
+    clearances = np.full((y.shape[0], len(bodies)), np.inf)
+    if radii.size and bodies.size:
+        clearances = gaps.min(axis=2)
+        for k in np.flatnonzero(clearances.min(axis=0) < -config.clearance_tol):
+            t, sphere = np.unravel_index(np.argmin(gaps[:, k]), gaps[:, k].shape)
+            problems.append(f'link {kin.sphere_links[sphere]} enters the body of obstacle {k} '
+                            f'({scene.obstacles[k].kind}, body radius '
+                            f'{scene.obstacles[k].body_radius:.3f} m) by '
+                            f'{-gaps[t, k, sphere] * 1e3:.1f} mm at sample {t}')
+    heights = centres[..., 2] - radii - scene.table.surface_height       # (T, S)
+    table = float(heights.min()) if heights.size else np.inf
+    if table < -config.clearance_tol:
+        t, sphere = np.unravel_index(np.argmin(heights), heights.shape)
+        problems.append(f'link {kin.sphere_links[sphere]} {-table * 1e3:.1f} mm below the '
+                        f'table surface at sample {t}')
+    clearance = float(clearances.min()) if clearances.size else np.inf
+    return SimpleNamespace(clearances=clearances, clearance=clearance, table_clearance=table,
+                           problems=problems)
 
 
 def _endpoint_problems(y_D, scene, kin, config):
@@ -1237,6 +1476,16 @@ def _endpoint_problems(y_D, scene, kin, config):
             problems.append(f'{name} puts the tool {height * 1e3:.1f} mm above the table, less '
                             f'than the table margin {config.table_margin * 1e3:.1f} mm '
                             '(AdaptationConfig.table_margin)')
+        if config.whole_arm:
+            body = body_check(q[None], scene, kin, config)
+            problems += [f'{name}: {text.replace(" at sample 0", "")}'
+                         for text in body.problems]
+            lowest = body.table_clearance
+            if -config.clearance_tol <= lowest < config.body_table_margin - config.clearance_tol:
+                problems.append(f'{name} puts a link {lowest * 1e3:.1f} mm above the table, '
+                                f'less than the body table margin '
+                                f'{config.body_table_margin * 1e3:.1f} mm '
+                                '(AdaptationConfig.body_table_margin)')
     return problems
 
 
@@ -1349,19 +1598,23 @@ def _run_osqp(problem, started):
     for i, L, keep in _windows(problem):
         tic = time.perf_counter()
         terminal = i + L == problem.T - 1
-        key = (L, terminal)
-        if key not in solvers:
-            solvers[key] = _WindowQP(problem, L, terminal)
-        qp = solvers[key]
         times = np.arange(i + 1, i + L + 1)
         next_time = None if terminal else i + L + 1
         lin = _next_linearisation(problem, y, lin, times, next_time)
+        # whole arm: windows with a sphere near an object or the table get the body rows
+        body = problem.whole_arm and _body_slots(problem, lin).any
+        qp = _window_qp(solvers, problem, L, terminal, body)
         warm = qp.cold_start() if prev_qp is None else _shift_warm(prev_qp, qp, warm, shift)
+        twin = None
+        if problem.whole_arm and not body:
+            def twin(L=L, terminal=terminal):
+                return _window_qp(solvers, problem, L, terminal, True)
         try:
-            outcome = _sqp_window(problem, qp, times, y[i], lin, next_time, deadline, warm)
+            outcome = _sqp_window(problem, qp, times, y[i], lin, next_time, deadline, warm,
+                                  twin)
         except RuntimeError as exc:
-            outcome = _WindowOutcome(lin, 'infeasible', str(exc), 0, 0, 0, None)
-        lin, warm, prev_qp, shift = outcome.lin, outcome.warm, qp, keep
+            outcome = _WindowOutcome(lin, 'infeasible', str(exc), 0, 0, 0, None, qp)
+        lin, warm, prev_qp, shift = outcome.lin, outcome.warm, outcome.qp, keep
         y[times] = lin.Y
         step_times.append(time.perf_counter() - tic)
         iterations.append(outcome.iterations)
@@ -1380,6 +1633,14 @@ def _run_osqp(problem, started):
             for t in range(i + L + 1, min(i + L + 1 + keep, problem.T)):
                 y[t] = problem.guess_next(y[t - 1], t)  # seed the samples entering the window
     return y, status, reason, step_times, iterations, solves, admm
+
+
+def _window_qp(solvers, problem, L, terminal, body):
+    """Return the (cached) window QP of length L, with body rows if ``body``."""
+    key = (L, terminal, bool(body))
+    if key not in solvers:
+        solvers[key] = _WindowQP(problem, L, terminal, bool(body))
+    return solvers[key]
 
 
 def _next_linearisation(problem, y, lin, times, next_time):
@@ -1401,6 +1662,12 @@ def _shift_linearisation(lin, keep, next_time):
         shifted.obstacle_rows = lin.obstacle_rows[:, 1:]
     if lin.terms is not None:   # the new window's y_fixed is the committed sample Y[0]
         shifted.terms = lin.terms.shifted()
+    if lin.chain is not None:
+        c = lin.chain
+        shifted.chain = ChainPass(c.tool[1:], c.jac[1:], c.centres[1:], c.axes[1:],
+                                  c.origins[1:])
+        if lin.body_gap is not None:
+            shifted.body_gap = lin.body_gap[1:]
     return shifted
 
 
@@ -1431,7 +1698,8 @@ def _result(y, y_D, var_D, scene, weights, kin, config, status, reason, step_tim
         min_clearance={k: float(c) for k, c in enumerate(check.min_clearance)},
         table_clearance=check.table_clearance, terminal_error=check.terminal_error,
         states=states, actions=actions, tool_path=kin.fk(y), mode=config.mode,
-        solver=config.solver)
+        solver=config.solver, body_clearance=check.body_clearance,
+        body_table_clearance=check.body_table_clearance)
 
 
 # ---------------------------------------------------------------------- SLSQP reference

@@ -2,6 +2,17 @@
 
 The chain is read once with yourdfpy; evaluation is our own vectorised numpy code, so a whole
 trajectory (T x 7 configurations) is one call inside the optimiser's inner loop.
+
+Collision spheres. Every moving link of the chain (from the first joint's child to the tool
+link, and the links fixed to them) is covered by spheres built from its URDF ``<collision>``
+primitives (:func:`cover_primitive`): a cylinder at least as long as its radius by spheres on
+its axis, spaced at most one radius apart (each sphere's radius ``sqrt(R^2 + (s/2)^2)`` <=
+1.12 R); a flat cylinder (a disc, e.g. Baxter's hand) by a ring of spheres on its rim and one
+at its centre; a box by a grid of spheres each circumscribing one cell. The union of a link's
+spheres contains its collision geometry, so keeping every sphere at least ``r_s + body`` from
+an object's centre keeps the real link out of the object's body sphere. A ``tool_offset`` (a
+tool carried past the tool link) is not covered: the planner keeps its point ``d_k`` from
+every object.
 """
 
 from pathlib import Path
@@ -12,6 +23,95 @@ from coadapt_ros.resources import share_path
 
 BAXTER_LEFT_JOINTS = ('left_s0', 'left_s1', 'left_e0', 'left_e1',
                       'left_w0', 'left_w1', 'left_w2')
+
+
+#: Spheres on the rim of a flat cylinder (a disc), see :func:`cover_primitive`.
+DISC_RING = 8
+
+
+def cover_primitive(kind, size):
+    """Return spheres whose union contains a URDF collision primitive (in its own frame).
+
+    Parameters
+    ----------
+    kind : {'sphere', 'cylinder', 'box'}
+    size : tuple of float
+        ``(radius,)``, ``(radius, length)`` (axis z, centred) or ``(x, y, z)`` edge lengths (m).
+
+    Returns
+    -------
+    centres : ndarray, shape (m, 3)
+    radii : ndarray, shape (m,)
+    """
+    if kind == 'sphere':
+        return np.zeros((1, 3)), np.array([float(size[0])])
+    if kind == 'cylinder':
+        radius, length = (float(v) for v in size)
+        if length >= radius:   # along the axis, at most one radius apart
+            count = int(np.ceil(length / radius - 1e-9))
+            spacing = length / count
+            z = -0.5 * length + spacing * (np.arange(count) + 0.5)
+            centres = np.column_stack([np.zeros(count), np.zeros(count), z])
+            return centres, np.full(count, np.hypot(radius, 0.5 * spacing))
+        # a disc: a ring of DISC_RING spheres at 0.75 R covering the rim, one at the centre
+        # for what the ring leaves uncovered
+        half = 0.5 * length
+        ring, angle = 0.75 * radius, np.pi / DISC_RING
+        ring_radius = np.sqrt(ring * ring + radius * radius - 2.0 * ring * radius * np.cos(angle)
+                              + half * half)
+        reach = np.sqrt(ring_radius ** 2 - half * half)   # in the disc's mid-plane
+        inner = ring * np.cos(angle) - np.sqrt(max(reach ** 2 - (ring * np.sin(angle)) ** 2,
+                                                   0.0))
+        phi = 2.0 * angle * np.arange(DISC_RING)
+        centres = np.column_stack([ring * np.cos(phi), ring * np.sin(phi),
+                                   np.zeros(DISC_RING)])
+        radii = np.full(DISC_RING, ring_radius)
+        if inner > 0.0:
+            centres = np.vstack([centres, np.zeros(3)])
+            radii = np.append(radii, np.hypot(inner, half))
+        return centres, radii
+    if kind == 'box':
+        dims = np.array([float(v) for v in size])
+        cell = 1.2 * dims.min()   # cells about as long as the box is thin
+        counts = np.maximum(1, np.ceil(dims / cell - 1e-9)).astype(int)
+        edges = dims / counts
+        axes = [-0.5 * d + e * (np.arange(c) + 0.5) for d, e, c in zip(dims, edges, counts)]
+        centres = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing='ij')], axis=1)
+        return centres, np.full(len(centres), 0.5 * float(np.linalg.norm(edges)))
+    raise ValueError(f'unsupported collision primitive {kind!r}')
+
+
+def _link_spheres(link):
+    """Return (centres (m, 3), radii (m,)) covering a yourdfpy link's collision elements."""
+    centres, radii = [], []
+    for collision in link.collisions:
+        geometry = collision.geometry
+        if geometry.cylinder is not None:
+            local = cover_primitive('cylinder', (geometry.cylinder.radius,
+                                                 geometry.cylinder.length))
+        elif geometry.box is not None:
+            local = cover_primitive('box', tuple(geometry.box.size))
+        elif geometry.sphere is not None:
+            local = cover_primitive('sphere', (geometry.sphere.radius,))
+        else:
+            raise ValueError(f'link {link.name!r}: only box, cylinder and sphere collision '
+                             'geometry is supported (no meshes)')
+        origin = np.eye(4) if collision.origin is None else np.asarray(collision.origin, float)
+        centres.append(local[0] @ origin[:3, :3].T + origin[:3, 3])
+        radii.append(local[1])
+    if not centres:
+        return np.zeros((0, 3)), np.zeros(0)
+    return np.vstack(centres), np.concatenate(radii)
+
+
+class ChainPass:
+    """One evaluation of the chain (see :meth:`ArmKinematics.chain_pass`)."""
+
+    __slots__ = ('tool', 'jac', 'centres', 'axes', 'origins')
+
+    def __init__(self, tool, jac, centres, axes, origins):
+        self.tool, self.jac, self.centres = tool, jac, centres
+        self.axes, self.origins = axes, origins
 
 
 def _rotation_about_each(axes, angles):
@@ -32,6 +132,35 @@ def _rotation_about_each(axes, angles):
     return rot
 
 
+def _chain_spheres(robot, placed):
+    """Return the ``spheres`` argument of ArmKinematics for the moving links ``placed``.
+
+    ``placed`` maps each moving link of the chain to (joint frame index, transform from that
+    frame); links hanging off them by fixed joints (off the chain) are added too.
+    """
+    placed = dict(placed)
+    links = {link.name: link for link in robot.robot.links}
+    grew = True
+    while grew:   # fixed children of moving links move with them
+        grew = False
+        for joint in robot.robot.joints:
+            if joint.type == 'fixed' and joint.parent in placed and joint.child not in placed:
+                frame, transform = placed[joint.parent]
+                origin = np.eye(4) if joint.origin is None else np.asarray(joint.origin, float)
+                placed[joint.child] = (frame, transform @ origin)
+                grew = True
+    frames, offsets, radii, names = [], [], [], []
+    for name, (frame, transform) in placed.items():
+        centres, sizes = _link_spheres(links[name])
+        frames += [frame] * len(sizes)
+        offsets.append(centres @ transform[:3, :3].T + transform[:3, 3])
+        radii.append(sizes)
+        names += [name] * len(sizes)
+    if not names:
+        return None
+    return np.array(frames), np.vstack(offsets), np.concatenate(radii), tuple(names)
+
+
 class ArmKinematics:
     """Forward kinematics of a serial chain of revolute joints.
 
@@ -47,10 +176,15 @@ class ArmKinematics:
         Fixed transform from the last joint's child link to the tool frame.
     joint_names, lower, upper, velocity_limits : sequences of length n
         Names and limits (rad, rad/s) of the joints, in chain order.
+    spheres : tuple, optional
+        Collision spheres ``(frames (S,), offsets (S, 3), radii (S,), links (S,))``: sphere s
+        moves with joint frame ``frames[s]`` (the child frame of that joint, after its
+        rotation) at ``offsets[s]`` in it; ``links`` names the link each covers. Default:
+        none (``from_urdf`` builds them from the collision geometry).
     """
 
     def __init__(self, joint_origins, joint_axes, base_to_first, last_to_tool,
-                 joint_names, lower, upper, velocity_limits):
+                 joint_names, lower, upper, velocity_limits, spheres=None):
         self._origins = np.array(joint_origins, dtype=float)
         axes = np.array(joint_axes, dtype=float)
         self._axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
@@ -66,6 +200,25 @@ class ArmKinematics:
         # origin @ Rz(q): columns (0, 1) become cos(q) [o0, o1] + sin(q) [o1, -o0]
         self._cols01 = self._origins[:, :, :2].copy()
         self._cols01_turned = np.stack([self._origins[:, :, 1], -self._origins[:, :, 0]], -1)
+        if spheres is None:
+            spheres = (np.zeros(0, int), np.zeros((0, 3)), np.zeros(0), ())
+        frames, offsets, radii, links = spheres
+        self._sphere_frame = np.array(frames, dtype=int).reshape(-1)
+        self._sphere_offset = np.array(offsets, dtype=float).reshape(-1, 3)
+        self.sphere_radii = np.array(radii, dtype=float).reshape(-1)
+        self.sphere_links = tuple(links)
+        count = self._sphere_frame.size
+        if not (self._sphere_offset.shape[0] == self.sphere_radii.size == len(self.sphere_links)
+                == count):
+            raise ValueError('spheres: frames, offsets, radii and links must have one entry '
+                             'per sphere')
+        if count and (self._sphere_frame.min() < 0 or self._sphere_frame.max() >= self.n_joints
+                      or not np.all(self.sphere_radii > 0)):
+            raise ValueError('spheres: frame indices must name joints and radii be > 0')
+        self.sphere_radii.setflags(write=False)
+        # column j of a sphere's Jacobian is zero unless the sphere moves with joint j
+        self._sphere_moves = (np.arange(self.n_joints)[None, :]
+                              <= self._sphere_frame[:, None]).astype(float)   # (S, n)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -94,10 +247,13 @@ class ArmKinematics:
         fixed = np.eye(4)
         base_to_first = None
         origins, axes, names, lower, upper, vel = [], [], [], [], [], []
+        placed = {}   # moving link -> (joint frame index, transform from that frame)
         for joint in chain:
             origin = np.eye(4) if joint.origin is None else np.asarray(joint.origin, float)
             if joint.type == 'fixed':
                 fixed = fixed @ origin
+                if base_to_first is not None:
+                    placed[joint.child] = (len(origins) - 1, fixed.copy())
                 continue
             if joint.type not in ('revolute', 'continuous'):
                 raise ValueError(f'joint {joint.name!r}: unsupported type {joint.type!r}')
@@ -115,6 +271,7 @@ class ArmKinematics:
             upper.append(np.inf if continuous else float(limit.upper))
             vel.append(np.inf if limit is None or limit.velocity is None
                        else float(limit.velocity))
+            placed[joint.child] = (len(origins) - 1, np.eye(4))
         if base_to_first is None:
             raise ValueError(f'no movable joint between {base_link!r} and {tool_link!r}')
         offset = np.asarray(tool_offset, dtype=float)
@@ -122,7 +279,8 @@ class ArmKinematics:
             raise ValueError(f'tool_offset must be 3 finite numbers, got {tool_offset!r}')
         tool = fixed.copy()
         tool[:3, 3] = fixed[:3, 3] + fixed[:3, :3] @ offset
-        return cls(origins, axes, base_to_first, tool, names, lower, upper, vel)
+        spheres = _chain_spheres(robot, placed)
+        return cls(origins, axes, base_to_first, tool, names, lower, upper, vel, spheres)
 
     @classmethod
     def baxter_left(cls, tool_offset=(0.0, 0.0, 0.0), urdf_path=None):
@@ -215,6 +373,108 @@ class ArmKinematics:
         jac[..., 1, :] = axes[..., 2] * lever[..., 0] - axes[..., 0] * lever[..., 2]
         jac[..., 2, :] = axes[..., 0] * lever[..., 1] - axes[..., 1] * lever[..., 0]
         return pos[..., -1, :].copy(), jac
+
+    @property
+    def n_spheres(self):
+        """Return the number S of collision spheres."""
+        return self.sphere_radii.size
+
+    def _sphere_centres(self, rot, pos):
+        """Return the sphere centres (..., S, 3) from ``_frames``' rotations and origins."""
+        frame = self._sphere_frame
+        return pos[..., frame, :] + np.einsum('...sab,sb->...sa', rot[..., frame, :, :],
+                                              self._sphere_offset)
+
+    def collision_spheres(self, q):
+        """Return the arm's collision spheres at configurations ``q``.
+
+        Parameters
+        ----------
+        q : array_like, shape (..., n)
+
+        Returns
+        -------
+        centres : ndarray, shape (..., S, 3)
+            Sphere centres in the base frame (m).
+        radii : ndarray, shape (S,)
+            Sphere radii (m), the same for every configuration.
+        """
+        q = self._check(q)
+        rot, pos = self._frames(q)
+        return self._sphere_centres(rot, pos), self.sphere_radii.copy()
+
+    def collision_spheres_and_jacobians(self, q):
+        """Return the collision spheres and their positional Jacobians from one chain pass.
+
+        Parameters
+        ----------
+        q : array_like, shape (..., n)
+
+        Returns
+        -------
+        centres : ndarray, shape (..., S, 3)
+        jacobians : ndarray, shape (..., S, 3, n)
+            d centre / d q.
+        radii : ndarray, shape (S,)
+        """
+        q = self._check(q)
+        chain = self.chain_pass(q)
+        every = np.arange(self.n_spheres)
+        index = np.broadcast_to(every, q.shape[:-1] + every.shape)
+        samples = np.broadcast_to(np.arange(int(np.prod(q.shape[:-1]))).reshape(
+            q.shape[:-1] + (1,)), index.shape)
+        jac = self.sphere_jacobians(chain, samples.reshape(-1), index.reshape(-1))
+        return (chain.centres, jac.reshape(q.shape[:-1] + (self.n_spheres, 3, self.n_joints)),
+                self.sphere_radii.copy())
+
+    def chain_pass(self, q):
+        """Evaluate the tool point, its Jacobian and the sphere centres in one chain pass.
+
+        Parameters
+        ----------
+        q : ndarray, shape (m, n) or (n,)
+            Checked configurations.
+
+        Returns
+        -------
+        ChainPass
+            ``tool`` (..., 3), ``jac`` (..., 3, n), ``centres`` (..., S, 3) and the joint axes
+            and origins that :meth:`sphere_jacobians` needs.
+        """
+        rot, pos = self._frames(q)
+        axes = self._world_axes(rot)
+        lever = pos[..., -1:, :] - pos[..., :-1, :]
+        jac = np.empty(q.shape[:-1] + (3, self.n_joints))
+        jac[..., 0, :] = axes[..., 1] * lever[..., 2] - axes[..., 2] * lever[..., 1]
+        jac[..., 1, :] = axes[..., 2] * lever[..., 0] - axes[..., 0] * lever[..., 2]
+        jac[..., 2, :] = axes[..., 0] * lever[..., 1] - axes[..., 1] * lever[..., 0]
+        return ChainPass(pos[..., -1, :].copy(), jac, self._sphere_centres(rot, pos),
+                         axes, pos[..., :-1, :])
+
+    def sphere_jacobians(self, chain, samples, spheres):
+        """Return the Jacobians (P, 3, n) of sphere ``spheres[p]`` at sample ``samples[p]``.
+
+        Parameters
+        ----------
+        chain : ChainPass
+            Of configurations (m, n) (or (n,), then ``samples`` must be 0).
+        samples, spheres : ndarray of int, shape (P,)
+        """
+        axes = chain.axes.reshape(-1, self.n_joints, 3)[samples]          # (P, n, 3)
+        origins = chain.origins.reshape(-1, self.n_joints, 3)[samples]
+        centres = chain.centres.reshape(-1, self.n_spheres, 3)[samples, spheres]
+        lever = centres[:, None, :] - origins
+        moves = self._sphere_moves[spheres]                               # (P, n)
+        jac = np.empty((samples.size, 3, self.n_joints))
+        jac[:, 0] = (axes[..., 1] * lever[..., 2] - axes[..., 2] * lever[..., 1]) * moves
+        jac[:, 1] = (axes[..., 2] * lever[..., 0] - axes[..., 0] * lever[..., 2]) * moves
+        jac[:, 2] = (axes[..., 0] * lever[..., 1] - axes[..., 1] * lever[..., 0]) * moves
+        return jac
+
+    def skeleton(self, q):
+        """Return the joint origins and the tool point, (..., n + 1, 3): the link skeleton."""
+        q = self._check(q)
+        return self._frames(q)[1]
 
     def _world_axes(self, rot):
         """Return the joint axes in the base frame, (..., n, 3), from ``_frames``' rotations."""

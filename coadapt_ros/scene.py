@@ -3,7 +3,9 @@
 Everything is expressed in the robot's base frame, in metres, as in the paper (Section IV-B and
 V): each object on the table is abstracted as a sphere ``{O_k, d_k}`` (centre and minimum safety
 distance of the tool point), the table by its surface height and its leftmost and rightmost
-locations ``B_1, B_2``.
+locations ``B_1, B_2``. Each object also has a body, the sphere of radius ``body_radius <= d_k``
+around ``O_k`` that no link of the arm may enter (the tool point keeps ``d_k``, the paper's
+safety distance for the tool and the object it carries).
 
 Scenario files (``config/scenarios/*.yaml``) hold a scene and a task, the start and goal joint
 configurations of the left arm::
@@ -12,7 +14,7 @@ configurations of the left arm::
       manipulated: leaking_bottle
       table: {surface_height: -0.1, borders: [[0, 0.8, 0], [0, -0.8, 0]], d_min: 0.1}
       obstacles:
-        - {kind: bowl, center: [0.75, 0.3, -0.05], radius: 0.12}
+        - {kind: bowl, center: [0.75, 0.3, -0.05], radius: 0.12, body_radius: 0.09}
     task:
       start: [7 joint angles, rad]
       goal: [7 joint angles, rad]
@@ -30,6 +32,9 @@ from coadapt_ros.validation import finite_float, finite_vector
 MAX_RADIUS = 1.0
 #: Obstacle centres and table points farther than this from the base (m) are rejected.
 MAX_COORDINATE = 10.0
+#: An obstacle's body radius when none is given, as a share of its safety distance d_k: the
+#: footprint share of :mod:`coadapt_ros.simulated_user` (d_k is larger than the object).
+DEFAULT_BODY_SHARE = 0.75
 
 
 def _finite_vector(value, length, what):
@@ -61,7 +66,7 @@ def _kind_name(value, what):
 
 @dataclass(frozen=True)
 class Obstacle:
-    """A spherical object the tool point must keep away from.
+    """A spherical object: a body no link may enter, a safety distance for the tool point.
 
     Parameters
     ----------
@@ -72,11 +77,16 @@ class Obstacle:
         most ``MAX_RADIUS``.
     kind : str
         Object kind, e.g. ``'bowl'`` or ``'duck'``; reward weights are keyed by it.
+    body_radius : float, optional
+        Radius (m) of the object's own body, the sphere around ``O_k`` that no link of the
+        arm may enter; in (0, ``radius``]. Default (None): ``DEFAULT_BODY_SHARE * radius``
+        (0.75 d_k), stored as that number.
     """
 
     center: np.ndarray
     radius: float
     kind: str
+    body_radius: float = None
 
     def __post_init__(self):
         object.__setattr__(self, 'center', _finite_vector(self.center, 3, 'obstacle center'))
@@ -85,26 +95,36 @@ class Obstacle:
             raise ValueError(f'obstacle radius must be in (0, {MAX_RADIUS}] m, got {radius}')
         object.__setattr__(self, 'radius', radius)
         object.__setattr__(self, 'kind', _kind_name(self.kind, 'obstacle kind'))
+        if self.body_radius is None:
+            body = DEFAULT_BODY_SHARE * radius
+        else:
+            body = finite_float(self.body_radius, 'obstacle body_radius')
+            if body <= 0.0 or body > radius:
+                raise ValueError(f'obstacle body_radius must be in (0, radius = {radius}] m '
+                                 f'(the body lies inside the safety distance d_k), got {body}')
+        object.__setattr__(self, 'body_radius', body)
 
     def __eq__(self, other):
         if not isinstance(other, Obstacle):
             return NotImplemented
         return (self.kind == other.kind and self.radius == other.radius
+                and self.body_radius == other.body_radius
                 and np.array_equal(self.center, other.center))
 
     def __hash__(self):
-        return hash((self.kind, self.radius, tuple(self.center)))
+        return hash((self.kind, self.radius, self.body_radius, tuple(self.center)))
 
     def to_dict(self):
         """Return the obstacle as plain YAML/JSON types."""
         return {'kind': self.kind, 'center': [float(c) for c in self.center],
-                'radius': float(self.radius)}
+                'radius': float(self.radius), 'body_radius': float(self.body_radius)}
 
     @classmethod
     def from_dict(cls, data):
-        """Build an obstacle from ``{'kind', 'center', 'radius'}`` (validated)."""
-        _mapping(data, 'obstacle', ('kind', 'center', 'radius'))
-        return cls(center=data['center'], radius=data['radius'], kind=data['kind'])
+        """Build an obstacle from ``{'kind', 'center', 'radius', 'body_radius' (optional)}``."""
+        _mapping(data, 'obstacle', ('kind', 'center', 'radius'), ('body_radius',))
+        return cls(center=data['center'], radius=data['radius'], kind=data['kind'],
+                   body_radius=data.get('body_radius'))
 
 
 def _borders(value):
@@ -214,6 +234,10 @@ class Scene:
         centers = np.array([o.center for o in self.obstacles], dtype=float).reshape(-1, 3)
         radii = np.array([o.radius for o in self.obstacles], dtype=float)
         return centers, radii
+
+    def body_radii(self):
+        """Return the obstacles' body radii (K,) as a new array (K may be 0)."""
+        return np.array([o.body_radius for o in self.obstacles], dtype=float)
 
     def to_dict(self):
         """Return the scene as plain YAML/JSON types."""

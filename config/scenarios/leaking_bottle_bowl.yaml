@@ -8,7 +8,8 @@ scene:
   obstacles:
     # midway between start and goal, sitting on the table; radius = d_k, the tool's minimum
     # safety distance from its centre
-    - {kind: bowl, center: [0.75, 0.28, -0.03], radius: 0.13}
+    # body_radius: the bowl itself, which no link of the arm may enter
+    - {kind: bowl, center: [0.75, 0.28, -0.03], radius: 0.13, body_radius: 0.1}
 task:
   # tool (gripper point, pointing down) at (0.75, 0.55, -0.07), 3 cm above the table: 1 cm
   # above the adaptation's default table margin (2 cm, which keeps the hand, up to ~20 deg
