@@ -206,7 +206,7 @@ class AdaptationConfig:
     body_margin: float = 1e-4
     body_table_margin: float = 0.003
     body_rows: int = 4
-    body_check_distance: float = 0.05
+    body_check_distance: float = 0.02
 
     def __post_init__(self):
         for name in ('A', 'B', 'C'):
@@ -380,6 +380,15 @@ class _Problem:
                            + config.body_margin)
         self.body_height = (scene.table.surface_height + config.body_table_margin
                             + kin.sphere_radii)
+        # the spheres of one joint frame are one rigid body: per object, only its nearest
+        # sphere enters a QP (the rows of several would be linearly dependent)
+        frames = kin._sphere_frame
+        groups = np.unique(frames)
+        members = [np.flatnonzero(frames == f) for f in groups]
+        width = max((m.size for m in members), default=0)
+        self.body_groups = np.full((groups.size, width), kin.n_spheres)   # padded: a +inf gap
+        for g, m in enumerate(members):
+            self.body_groups[g, :m.size] = m
         self.lower, self.upper = kin.lower, kin.upper
         longest = self.T * 7   # limits tiled over a window's flattened samples
         self.lower_flat = np.resize(kin.lower, longest)
@@ -502,6 +511,15 @@ class _WindowQP:
                 self.row_obstacle + L * np.arange(K + 1) + L - 1,   # obstacles, then table
                 self.row_body + self.body_slots * (L - 1) + np.arange(self.body_slots)])
         self._band = np.zeros((8, self.n_y))
+        if self.body_slots and self._a_dense is not None:   # the sample of each dense row
+            sample = np.full(self._a_dense.shape[0], L - 1)
+            sample[:self.n_y] = np.arange(self.n_y) // 7
+            if problem.max_step is not None:
+                sample[self.row_velocity:self.row_velocity + self.n_y] = np.arange(self.n_y) // 7
+            sample[self.row_obstacle:self.row_body] = np.arange(self.row_body
+                                                                - self.row_obstacle) % L
+            sample[self.row_body:self.row_slack] = np.arange(self.n_b) // self.body_slots
+            self._row_sample = sample
         # the smoothness term's diagonal, and a writable view of the blocks' diagonals
         self._smooth_diag = np.full((L, 1), 4.0 * problem.w_C)
         self._smooth_diag[-1] = 2.0 * problem.w_C
@@ -844,8 +862,25 @@ class _WindowQP:
                 schur = half.T @ half
                 factor, info = dpotrf(schur)
                 pivots = factor.diagonal()
-                if info != 0 or (pivots * pivots < 1e-12 * schur.diagonal()).any():
-                    return None   # (nearly) dependent active rows: leave them to OSQP
+                weak = (pivots * pivots < 1e-12 * schur.diagonal()) if info == 0 else None
+                if info != 0 or weak.any():
+                    if not self.body_slots:
+                        return None   # (nearly) dependent active rows: leave them to OSQP
+                    # whole arm: a body row may be implied by limit rows on its sample (a
+                    # trust region binding every joint): drop the physical row on the
+                    # dependent row's sample (else the dependent row) and go on
+                    drop = info - 1 if info != 0 else int(np.flatnonzero(weak)[0])
+                    if drop < fixed.size:
+                        return None
+                    same = ((self._row_sample[active] == self._row_sample[active[drop]])
+                            & (active >= self.row_obstacle))
+                    same[:fixed.size] = False
+                    same[drop] = False
+                    if same.any():
+                        drop = int(np.flatnonzero(same)[0])
+                    keep = np.arange(active.size) != drop
+                    active, upper = active[keep], upper[keep]
+                    continue
                 mult = dpotrs(factor, rows @ dy_free - bound)[0]
                 dy = dy_free - dtbtrs(chol, half @ mult)[0]             # P^-1 A_S^T mult
                 wrong = np.where(upper, mult < -_DUAL_TOL, mult > _DUAL_TOL)
@@ -1149,13 +1184,22 @@ def _body_violation(problem, lin):
     return np.maximum(-gap, 0.0).sum(axis=(1, 2))
 
 
+def _body_near(problem, lin):
+    """Return whether a sphere of the window iterate ``lin`` is near an object or the table."""
+    gap = _body_gaps(problem, lin)[:lin.Y.shape[0]]
+    return bool(gap.min() < problem.config.body_check_distance)
+
+
 def _body_slots(problem, lin):
     """Return the body rows of the window iterate ``lin`` (its L samples), cached.
 
     Per sample, the ``body_rows`` sphere-object and sphere-table pairs with the smallest gaps
     below ``body_check_distance`` fill the sample's slots (in pair order, so that an unchanged
     set keeps its slots and the previous multipliers); other slots stay free (no
-    coefficients, no lower bound). A pair's row is the linearised gap,
+    coefficients, no lower bound). Only the ``_BODY_PER_GROUP`` nearest spheres of each
+    rigid body (the spheres of one joint frame) per object are candidates: the rows of a
+    rigid body's spheres against one object span at most three directions, so more would
+    make the active rows dependent. A pair's row is the linearised gap,
     ``n^T J_s dY + s >= -gap`` (n: the unit vector from the centre, or up for the table).
 
     Returns
@@ -1168,15 +1212,28 @@ def _body_slots(problem, lin):
         return lin.body_slots
     config, L = problem.config, lin.Y.shape[0]
     m = config.body_rows
-    gap = _body_gaps(problem, lin)[:L].reshape(L, -1)
-    count = gap.shape[1]
+    S = problem.kin.n_spheres
+    gap = _body_gaps(problem, lin)[:L]                                # (L, K + 1, S)
+    padded = np.concatenate([gap, np.full(gap.shape[:2] + (1,), np.inf)], axis=2)
+    grouped = padded[:, :, problem.body_groups]                       # (L, K + 1, G, width)
+    per = min(_BODY_PER_GROUP, grouped.shape[3])
+    if per < grouped.shape[3]:
+        nearest = np.argpartition(grouped, per - 1, axis=3)[..., :per]
+    else:
+        nearest = np.broadcast_to(np.arange(per), grouped.shape)
+    group_gap = np.take_along_axis(grouped, nearest, axis=3).reshape(L, -1)
+    sphere = problem.body_groups[np.arange(problem.body_groups.shape[0])[:, None], nearest]
+    count = group_gap.shape[1]
     if m < count:
-        index = np.argpartition(gap, m - 1, axis=1)[:, :m]
+        index = np.argpartition(group_gap, m - 1, axis=1)[:, :m]
         index.sort(axis=1)
     else:
         index = np.broadcast_to(np.arange(count), (L, count))
-    chosen = np.take_along_axis(gap, index, axis=1)
+    chosen = np.take_along_axis(group_gap, index, axis=1)
     near = chosen < config.body_check_distance
+    # flat (object, sphere) pair of each chosen candidate
+    objects_of = np.repeat(np.arange(problem.K + 1), problem.body_groups.shape[0] * per)
+    index = objects_of[index] * S + np.take_along_axis(sphere.reshape(L, -1), index, axis=1)
     rows = np.zeros((L, m, 7))
     lower = np.full((L, m), -np.inf)
     pairs = np.full((L, m), -1)
@@ -1207,6 +1264,11 @@ def _derivatives(problem, lin, times, y_fixed):
     return _evaluation(problem, lin, times, y_fixed)[1:3]
 
 
+#: Candidates per rigid body (the spheres of one joint frame) and object for a window's body
+#: rows: the rows of one body's spheres against one object are nearly dependent beyond two.
+_BODY_PER_GROUP = 2
+#: The SLSQP reference's body constraints: the pairs closer than this (m) at a window's start.
+_SLSQP_BODY_DISTANCE = 0.1
 _ACTIVE_SET = SimpleNamespace(iter=0, status='solved by active-set rounds', status_val=None)
 _PRIMAL_TOL = 1e-9   # row violation (rad or m) an active-set solution may have
 _DUAL_TOL = 1e-10    # multiplier of the wrong sign taken as zero
@@ -1269,7 +1331,7 @@ def _sqp_iterations(problem, used, times, y_fixed, lin, next_time, deadline, war
         if time.perf_counter() > deadline:
             return _WindowOutcome(lin, 'time_limit', 'time limit reached', iteration - 1,
                                   solves, admm, warm)
-        if body_qp is not None and not qp.body_slots and _body_slots(problem, lin).any:
+        if body_qp is not None and not qp.body_slots and _body_near(problem, lin):
             twin = body_qp()
             twin.penalty_used = qp.penalty_used
             warm = None if warm is None else _shift_warm(qp, twin, warm, 0)
@@ -1602,7 +1664,7 @@ def _run_osqp(problem, started):
         next_time = None if terminal else i + L + 1
         lin = _next_linearisation(problem, y, lin, times, next_time)
         # whole arm: windows with a sphere near an object or the table get the body rows
-        body = problem.whole_arm and _body_slots(problem, lin).any
+        body = problem.whole_arm and _body_near(problem, lin)
         qp = _window_qp(solvers, problem, L, terminal, body)
         warm = qp.cold_start() if prev_qp is None else _shift_warm(prev_qp, qp, warm, shift)
         twin = None
@@ -1706,18 +1768,55 @@ def _result(y, y_D, var_D, scene, weights, kin, config, status, reason, step_tim
 class _WindowNLP:
     """The nonlinear window problem for ``scipy.optimize.minimize(method='SLSQP')``."""
 
-    def __init__(self, problem, times, y_fixed, terminal):
+    def __init__(self, problem, times, y_fixed, terminal, Y0=None):
         self.problem, self.times, self.y_fixed = problem, times, y_fixed
         self.terminal = terminal
         self.L = times.size
-        self._key, self._fk = None, None
+        self._key, self._fk, self._chain = None, None, None
+        self.body_pairs = None
+        if problem.whole_arm and Y0 is not None:
+            # whole arm: the (sample, object, sphere) pairs near the start of the window
+            gap = _body_gaps(problem, _Linearisation(Y0, None, None,
+                                                     chain=problem.kin.chain_pass(Y0)))
+            near = np.nonzero(gap < _SLSQP_BODY_DISTANCE)
+            if near[0].size:
+                self.body_pairs = near
 
     def _kinematics(self, x):
         key = x.tobytes()
         if key != self._key:
             self._key = key
-            self._fk = self.problem.kin.fk_and_jacobian(x.reshape(self.L, 7))
+            self._chain = self.problem.kin.chain_pass(x.reshape(self.L, 7))
+            self._fk = self._chain.tool, self._chain.jac
         return self._fk
+
+    def _body(self, x):
+        """Return the gaps (P,) of the window's near body pairs (>= 0: clear)."""
+        p = self.problem
+        self._kinematics(x)
+        t, k, s = self.body_pairs
+        centres = self._chain.centres[t, s]
+        out = centres[:, 2] - p.body_height[s]
+        on_object = k < p.K
+        out[on_object] = (np.linalg.norm(centres[on_object] - p.centers[k[on_object]], axis=1)
+                          - p.body_clear[k[on_object], s[on_object]])
+        return out
+
+    def _body_jac(self, x):
+        """Return the Jacobian (P, 7L) of :meth:`_body`."""
+        p = self.problem
+        self._kinematics(x)
+        t, k, s = self.body_pairs
+        jac = p.kin.sphere_jacobians(self._chain, t, s)                  # (P, 3, 7)
+        normal = np.zeros((t.size, 3))
+        normal[:, 2] = 1.0
+        on_object = k < p.K
+        diff = self._chain.centres[t[on_object], s[on_object]] - p.centers[k[on_object]]
+        normal[on_object] = diff / np.maximum(np.linalg.norm(diff, axis=1), 1e-9)[:, None]
+        out = np.zeros((t.size, 7 * self.L))
+        columns = 7 * t[:, None] + np.arange(7)
+        out[np.arange(t.size)[:, None], columns] = np.einsum('pa,pai->pi', normal, jac)
+        return out
 
     def objective(self, x):
         """Return the window cost F (to minimise) and its gradient, shape (7L,)."""
@@ -1731,6 +1830,8 @@ class _WindowNLP:
         """Return the SLSQP constraint dictionaries (inequalities >= 0, terminal equality)."""
         p, L = self.problem, self.L
         cons = [{'type': 'ineq', 'fun': self._clearance, 'jac': self._clearance_jac}]
+        if self.body_pairs is not None:
+            cons.append({'type': 'ineq', 'fun': self._body, 'jac': self._body_jac})
         if p.max_step is not None:
             diff = sp.eye(7 * L, format='csr') - sp.eye(7 * L, k=-7, format='csr')
             diff = diff.toarray()
@@ -1775,7 +1876,7 @@ class _WindowNLP:
 def _slsqp_window(problem, times, y_fixed, Y0, terminal):
     from scipy.optimize import minimize
 
-    nlp = _WindowNLP(problem, times, y_fixed, terminal)
+    nlp = _WindowNLP(problem, times, y_fixed, terminal, Y0)
     bounds = list(zip(np.tile(problem.lower, times.size), np.tile(problem.upper, times.size)))
     result = minimize(nlp.objective, Y0.ravel(), jac=True, method='SLSQP', bounds=bounds,
                       constraints=nlp.constraints(),

@@ -122,9 +122,10 @@ def test_several_obstacles_are_all_cleared(bowl_task, kin):
     path = kin.fk(y_D)
     obstacles = (Obstacle(path[40] + [0.0, 0.0, -0.03], 0.08, 'cup'),
                  Obstacle(path[60] + [0.02, 0.0, -0.04], 0.1, 'bowl'),
-                 Obstacle(path[85] + [-0.02, 0.0, -0.02], 0.07, 'cup'))
+                 Obstacle(path[85] + [-0.02, 0.0, -0.02], 0.07, 'cup', body_radius=0.03))
     crowded = scene.with_obstacles(obstacles)
-    assert len(verify(y_D, y_D, crowded, kin).reason.split(';')) == 3
+    reasons = verify(y_D, y_D, crowded, kin).reason.split(';')
+    assert sum('penetrated' in reason for reason in reasons) == 3
     result = adapt(y_D, var_D, crowded, RewardWeights.initial(('bowl', 'cup')), kin)
     assert result.success, result.reason
     assert set(result.min_clearance) == {0, 1, 2}
