@@ -306,3 +306,114 @@ def test_duality_bound_equals_the_next_qp_gain_where_the_model_is_exact(bowl_tas
     assert gain > 1e-3   # half a step left: something to gain
     # the same optimum and multipliers: weak duality holds with equality
     assert bound == pytest.approx(gain, rel=1e-6)
+
+
+# ---------------------------------------------------------------------- whole arm
+def _wrist_case(kin, bowl_task):
+    """A small object where the imitation's wrist (the w1 joint) passes, the tool ~0.25 m below.
+
+    The tool-point constraint never fires: the object sits far outside its d_k.
+    """
+    scene, y_D, var_D = bowl_task
+    t = y_D.shape[0] // 2
+    wrist = kin.skeleton(y_D[t])[5]   # the w1 joint origin, on the forearm's end
+    tool = kin.fk(y_D[t])
+    assert 0.2 < np.linalg.norm(wrist - tool) < 0.3
+    obstacle = Obstacle(wrist, 0.05, 'cup', body_radius=0.03)
+    return scene.with_obstacles([obstacle]), y_D, var_D
+
+
+def _skeleton_clearance(kin, trajectory, scene):
+    """Return the smallest distance of the link skeleton to an object's body surface (m)."""
+    skeleton = kin.skeleton(trajectory)                         # (T, 8, 3)
+    share = np.linspace(0.0, 1.0, 21)[:, None, None, None]
+    points = (skeleton[None, :, :-1] * (1 - share) + skeleton[None, :, 1:] * share)
+    centers, _ = scene.obstacle_arrays()
+    dist = np.linalg.norm(points[..., None, :] - centers, axis=-1) - scene.body_radii()
+    return float(dist.min())
+
+
+def test_wrist_case_tool_only_passes_through_and_whole_arm_clears(bowl_task, kin):
+    scene, y_D, var_D = _wrist_case(kin, bowl_task)
+    weights = RewardWeights.initial(('cup',))
+    tool_only = adapt(y_D, var_D, scene, weights, kin, AdaptationConfig(whole_arm=False))
+    assert tool_only.success   # the paper's constraints hold ...
+    assert tool_only.min_clearance[0] > 0.1
+    assert tool_only.body_clearance < -0.02   # ... and the forearm goes through the object
+    assert _skeleton_clearance(kin, tool_only.trajectory, scene) < 0.0
+    assert 'enters the body' in verify(tool_only.trajectory, y_D, scene, kin).reason
+    whole = adapt(y_D, var_D, scene, weights, kin)
+    assert whole.success, whole.reason
+    assert whole.body_clearance >= -1e-3 and whole.body_table_clearance >= -1e-3
+    assert _skeleton_clearance(kin, whole.trajectory, scene) >= -1e-3
+    assert whole.min_clearance[0] > 0.0
+    check = verify(whole.trajectory, y_D, scene, kin)
+    assert check.ok and check.body_clearance == whole.body_clearance
+    assert check.body_clearances.shape == (y_D.shape[0], 1)
+
+
+def test_body_rows_are_the_linearised_gaps(bowl_task, kin):
+    from coadapt_ros import adaptation as ad
+
+    scene, y_D, var_D = _wrist_case(kin, bowl_task)
+    problem = ad._Problem(y_D, var_D, scene, RewardWeights.initial(('cup',)), kin,
+                          AdaptationConfig(body_check_distance=0.1))
+    t0 = y_D.shape[0] // 2 - 5
+    Y = y_D[t0:t0 + 11]
+    lin = ad._linearise(problem, Y, None)
+    slots = ad._body_slots(problem, lin)
+    assert slots.any and slots.rows.shape == (11, problem.config.body_rows, 7)
+    used = np.argwhere(slots.pairs >= 0)
+    assert len(used) >= 11
+    S = kin.n_spheres
+    rng = np.random.default_rng(12)
+    direction = rng.normal(size=(11, 7))
+    eps = 1e-6
+
+    def gaps(Y_new):
+        return ad._body_gaps(problem, ad._linearise(problem, Y_new, None))
+
+    plus, minus = gaps(Y + eps * direction), gaps(Y - eps * direction)
+    for t, slot in used:
+        pair = slots.pairs[t, slot]
+        k, s = divmod(pair, S)
+        numeric = (plus[t, k, s] - minus[t, k, s]) / (2 * eps)
+        assert slots.rows[t, slot] @ direction[t] == pytest.approx(numeric, abs=1e-6)
+        assert slots.lower[t, slot] == pytest.approx(-gaps(Y)[t, k, s])
+    # free slots carry no row; the chosen pairs are the nearest of their rigid bodies
+    free = slots.pairs < 0
+    assert np.all(slots.rows[free] == 0.0) and np.all(np.isinf(slots.lower[free]))
+    gap = gaps(Y)
+    for t in range(11):
+        assert (-slots.lower[t][~free[t]]).min() == pytest.approx(gap[t].min())
+
+
+def test_whole_arm_changes_nothing_when_no_link_comes_near(bowl_task, kin):
+    scene, y_D, var_D = bowl_task
+    # the tool's d_k matters (the sphere reaches 1 cm above the path), the small body not
+    far = scene.with_obstacles([Obstacle(kin.fk(y_D[60]) - [0.0, 0.0, 0.09], 0.1, 'bowl',
+                                         body_radius=0.01)])
+    weights = RewardWeights.initial(('bowl',))
+    config = AdaptationConfig(body_check_distance=0.01)   # the hand stays 1.8 cm off the table
+    tool_only = adapt(y_D, var_D, far, weights, kin, replace_config(config, whole_arm=False))
+    whole = adapt(y_D, var_D, far, weights, kin, config)
+    assert tool_only.success and whole.success
+    assert tool_only.min_clearance[0] < 0.01   # the tool constraint was active
+    assert np.array_equal(tool_only.trajectory, whole.trajectory)
+    assert whole.body_clearance > 0.01
+
+
+def replace_config(config, **changes):
+    import dataclasses
+
+    return dataclasses.replace(config, **changes)
+
+
+def test_start_inside_a_body_fails_clearly(bowl_task, kin):
+    scene, y_D, var_D = bowl_task
+    wrist = kin.skeleton(y_D[0])[6]
+    blocked = scene.with_obstacles([Obstacle(wrist + [0.0, 0.0, 0.1], 0.12, 'cup',
+                                             body_radius=0.05)])
+    result = adapt(y_D, var_D, blocked, RewardWeights.initial(('cup',)), kin)
+    assert result.status == 'invalid_input'
+    assert 'start y_D(0): link' in result.reason and 'enters the body' in result.reason

@@ -223,3 +223,106 @@ def test_general_axes_match_an_explicit_chain():
     numeric = np.stack([(chain.fk(q + eps * e) - chain.fk(q - eps * e)) / (2 * eps)
                         for e in np.eye(n)], axis=-1)
     assert np.abs(chain.jacobian(q) - numeric).max() < 1e-7
+
+
+def test_sphere_jacobians_match_finite_differences(kin):
+    q = random_configs(kin, 10, seed=9)
+    centres, jac, radii = kin.collision_spheres_and_jacobians(q)
+    assert centres.shape == (10, kin.n_spheres, 3) and radii.shape == (kin.n_spheres,)
+    assert jac.shape == (10, kin.n_spheres, 3, 7)
+    assert np.allclose(centres, kin.collision_spheres(q)[0])
+    eps = 1e-6
+    numeric = np.stack([(kin.collision_spheres(q + eps * e)[0]
+                         - kin.collision_spheres(q - eps * e)[0]) / (2 * eps)
+                        for e in np.eye(7)], axis=-1)
+    assert np.abs(jac - numeric).max() < 1e-7
+    single = kin.collision_spheres(q[0])[0]
+    assert single.shape == (kin.n_spheres, 3) and np.allclose(single, centres[0])
+
+
+@pytest.mark.parametrize('kind, size', [('cylinder', (0.06, 0.27)), ('cylinder', (0.04, 0.025)),
+                                        ('cylinder', (0.045, 0.12)), ('box', (0.02, 0.09, 0.02)),
+                                        ('box', (0.3, 0.34, 0.8)), ('sphere', (0.05,))])
+def test_cover_primitive_contains_the_primitive(kind, size):
+    from coadapt_ros.kinematics import cover_primitive
+
+    centres, radii = cover_primitive(kind, size)
+    rng = np.random.default_rng(10)
+    if kind == 'box':
+        points = rng.uniform(-0.5, 0.5, (20000, 3)) * np.array(size)
+    elif kind == 'cylinder':
+        radius, length = size
+        points = rng.uniform(-1, 1, (40000, 3)) * [radius, radius, 0.5 * length]
+        points = points[np.hypot(points[:, 0], points[:, 1]) <= radius]
+        rim = np.linspace(0, 2 * np.pi, 200)
+        edge = np.column_stack([radius * np.cos(rim), radius * np.sin(rim),
+                                np.full(200, 0.5 * length)])
+        points = np.vstack([points, edge, edge * [1, 1, -1]])
+    else:
+        direction = rng.normal(size=(2000, 3))
+        points = size[0] * direction / np.linalg.norm(direction, axis=1, keepdims=True)
+    outside = (np.linalg.norm(points[:, None] - centres[None], axis=2) - radii).min(axis=1)
+    assert outside.max() <= 1e-12
+    # not a gross over-approximation
+    assert radii.max() <= (size[0] if kind == 'sphere' else 0.6 * max(size)) + 1e-12
+
+
+def test_spheres_cover_every_moving_link_and_the_skeleton(kin):
+    import yourdfpy
+
+    robot = yourdfpy.URDF.load(str(share_path('urdf', 'baxter_left_arm.urdf')),
+                               build_scene_graph=False, load_meshes=False)
+    moving = {'left_upper_shoulder', 'left_lower_shoulder', 'left_upper_elbow',
+              'left_lower_elbow', 'left_upper_forearm', 'left_lower_forearm', 'left_wrist',
+              'left_hand', 'left_gripper'}
+    assert set(kin.sphere_links) == moving
+    q = random_configs(kin, 30, seed=11)
+    centres, radii = kin.collision_spheres(q)
+    # the link skeleton: joint origins and the tool point joined by segments
+    skeleton = kin.skeleton(q)
+    share = np.linspace(0.0, 1.0, 25)[:, None, None, None]
+    points = skeleton[None, :, :-1] * (1 - share) + skeleton[None, :, 1:] * share
+    points = points.transpose(1, 0, 2, 3).reshape(30, -1, 3)
+    gap = np.linalg.norm(points[:, :, None] - centres[:, None], axis=3) - radii
+    assert gap.min(axis=2).max() <= 0.0
+    # every link's collision geometry (points on its primitives, placed by PyBullet) is inside
+    import pybullet as pb
+
+    client = pb.connect(pb.DIRECT)
+    try:
+        body = pb.loadURDF(str(share_path('urdf', 'baxter_left_arm.urdf')), useFixedBase=True,
+                           physicsClientId=client)
+        infos = [pb.getJointInfo(body, i, physicsClientId=client)
+                 for i in range(pb.getNumJoints(body, physicsClientId=client))]
+        joints = {info[1].decode(): info[0] for info in infos}
+        links = {info[12].decode(): info[0] for info in infos}
+        shapes = {link.name: link.collisions[0] for link in robot.robot.links if link.collisions}
+        for qi, spheres in zip(q[:10], centres[:10]):
+            for name, value in zip(kin.joint_names, qi):
+                pb.resetJointState(body, joints[name], value, physicsClientId=client)
+            for name in moving:
+                state = pb.getLinkState(body, links[name], computeForwardKinematics=True,
+                                        physicsClientId=client)
+                frame = np.eye(4)
+                frame[:3, :3] = np.array(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+                frame[:3, 3] = state[4]
+                collision = shapes[name]
+                geometry = collision.geometry
+                if geometry.cylinder is not None:
+                    r = geometry.cylinder.radius
+                    corners = np.array([[x * r, y * r, z * 0.5 * geometry.cylinder.length]
+                                        for x, y in ((1, 0), (0, 1), (-1, 0), (0, -1),
+                                                     (0.7071, 0.7071), (-0.7071, 0.7071))
+                                        for z in (-1, 0, 1)])
+                else:
+                    half = 0.5 * np.array(geometry.box.size)
+                    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1)
+                                        for z in (-1, 1)]) * half
+                world = (frame @ collision.origin @ np.c_[corners, np.ones(len(corners))].T)
+                world = world[:3].T
+                own = np.array([link == name for link in kin.sphere_links])
+                gaps = (np.linalg.norm(world[:, None] - spheres[own][None], axis=2)
+                        - radii[own]).min(axis=1)
+                assert gaps.max() <= 1e-6, name   # PyBullet poses are float32-accurate
+    finally:
+        pb.disconnect(client)

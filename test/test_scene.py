@@ -105,3 +105,29 @@ def test_scenario_errors_name_the_problem(tmp_path):
                     'task: {start: [0, 0, 0], goal: [0, 0, 0, 0, 0, 0, 0]}\n')
     with pytest.raises(ValueError, match='start'):
         load_scenario(path)
+
+
+def test_obstacle_body_radius_default_validation_and_round_trip():
+    from coadapt_ros.scene import DEFAULT_BODY_SHARE
+
+    plain = Obstacle([0.7, 0.3, 0.0], 0.12, 'bowl')
+    assert plain.body_radius == pytest.approx(DEFAULT_BODY_SHARE * 0.12)
+    sized = Obstacle([0.7, 0.3, 0.0], 0.12, 'bowl', body_radius=0.1)
+    assert sized.body_radius == 0.1 and sized != plain
+    assert Obstacle.from_dict(sized.to_dict()) == sized
+    # a dict without body_radius (today's files) takes the default
+    old = {'kind': 'bowl', 'center': [0.7, 0.3, 0.0], 'radius': 0.12}
+    assert Obstacle.from_dict(old) == plain
+    for bad in (0.0, -0.01, 0.13, float('nan')):
+        with pytest.raises(ValueError, match='body_radius'):
+            Obstacle([0.7, 0.3, 0.0], 0.12, 'bowl', body_radius=bad)
+    scene = Scene(obstacles=(sized, plain))
+    assert scene.body_radii().tolist() == [0.1, plain.body_radius]
+    assert Scene.from_dict(yaml.safe_load(yaml.safe_dump(scene.to_dict()))) == scene
+
+
+def test_shipped_scenarios_carry_the_bodies():
+    bodies = {'leaking_bottle_bowl': 0.1, 'knife_duck': 0.07}
+    for name, body in bodies.items():
+        scene, _, _ = load_scenario(name)
+        assert [o.body_radius for o in scene.obstacles] == [body]
