@@ -15,14 +15,17 @@
     approach_speed: 0.3             # fraction of the velocity limits for start_mode=move
     goal_tolerance: 0.02            # largest final joint error of a success (rad)
     settle_time: 0.3                # simulated s held at the final point before the report
-    # Obstacles {O_k, d_k} are safety distances of the TOOL POINT from a centre (markers:
-    # scale.x = 2 d_k). Collided = the tool point closer than d_k - zone_tolerance to a centre,
-    # or any link touching the table. Other links inside a zone are zone intrusions: reported
-    # (sim/contacts, the report's zone_intrusions) but no collision unless zone_links_collide.
+    # Obstacles: a body (body_radius, in the marker's text) no link may touch, inside the
+    # safety distance d_k of the TOOL POINT from the centre (markers: scale.x = 2 d_k).
+    # Collided = a link touching a body, the tool point closer than d_k - zone_tolerance to a
+    # centre, or any link touching the table. Links inside a zone but off the body are zone
+    # intrusions: reported (sim/contacts, zone_intrusions), no collision unless
+    # zone_links_collide.
     tool_offset: [0.0, 0.0, 0.0]    # tool point in the left_gripper frame (m), as robot.yaml
     zone_tolerance: 0.001           # tool point collides closer than d_k - this to a centre (m)
     zone_links_collide: false       # true: any link inside a safety zone is a collision
-    contact_margin: 0.0             # report links closer than this to the zone spheres (m)
+    body_links_collide: true        # any link touching an object's body is a collision
+    contact_margin: 0.0             # report links closer than this to zones and bodies (m)
     table_contact_margin: 0.002     # the same for the solid table (resting links stay ~1 mm off)
     limit_tolerance: 0.001          # tolerance on the joint limits of trajectory points (rad)
     obstacle_frames: [base, '']     # accepted header.frame_id of obstacle markers

@@ -117,6 +117,8 @@ def test_the_imitation_through_the_bowl_is_adapted_and_verified(ros, kin):
     assert reply['success'] and reply['published'], reply
     assert reply['clearances']['obstacles'][0]['kind'] == 'bowl'
     assert reply['clearances']['obstacles'][0]['clearance'] >= -1e-3
+    # whole arm: no link enters the bowl's body (carried by the marker) nor the table
+    assert reply['clearances']['body'] >= -1e-3 and reply['clearances']['body_table'] >= -1e-3
     assert reply['timings']['total'] > 0.0
     assert ros.spin_until(lambda: len(client.trajectory))
     msg = client.trajectory.last

@@ -351,3 +351,24 @@ def test_json_from_msg():
         cv.json_from_msg(String(data='{a'))
     with pytest.raises(ValueError, match='JSON object'):
         cv.json_from_msg(String(data='[1, 2]'))
+
+
+def test_markers_carry_the_body_radius_in_their_text():
+    obstacles = [Obstacle(center=[0.7, 0.3, -0.05], radius=0.13, kind='bowl', body_radius=0.1),
+                 Obstacle(center=[0.6, 0.1, 0.0], radius=0.1, kind='duck', body_radius=0.07)]
+    array = cv.obstacle_markers(obstacles, delete_all_first=False)
+    assert [m.text for m in array.markers] == ['body_radius=0.1', 'body_radius=0.07']
+    assert [m.scale.x for m in array.markers] == [0.26, 0.2]   # still 2 d_k
+    assert cv.obstacles_from_markers(array) == sorted(obstacles, key=lambda o: o.kind)
+    # today's markers (no text, or text that is not a body radius) keep working
+    plain = _sphere(diameter=0.2)
+    plain.text = 'a label'
+    (obstacle,) = cv.obstacles_from_markers(_array(plain))
+    assert obstacle.radius == 0.1 and obstacle.body_radius == pytest.approx(0.075)
+    for text, message in (('body_radius=big', 'must be a number'),
+                          ('body_radius=nan', 'non-finite'),
+                          ('body_radius=0.2', 'body_radius must be in')):
+        bad = _sphere(diameter=0.2)
+        bad.text = text
+        with pytest.raises(ValueError, match=message):
+            cv.obstacles_from_markers(_array(bad))

@@ -189,7 +189,22 @@ def test_tool_point_driven_into_a_zone_collides(rig, kin):
     assert begin['collision'] and begin['zone_intrusion']
 
 
-def test_forearm_through_a_zone_is_an_intrusion_not_a_collision(rig, forearm_zone):
+def test_forearm_through_a_body_collides(rig, forearm_zone):
+    _show(rig, [forearm_zone])
+    report = rig.execute(_move(GOAL, duration=1.0))
+    assert report['status'] == 'collided' and report['body_links_collide']
+    touching = {c['link'] for c in report['body_contacts']}
+    assert touching & FOREARM_LINKS and TOOL_POINT not in touching
+    assert report['body_contacts'] == report['collisions']
+    assert all(c['collision'] and c['zone_intrusion'] and c['min_body_distance'] <= 0.0
+               for c in report['body_contacts'])
+    assert 'body' in report['reason'] and 'bowl/0' in report['reason']
+    assert report['min_tool_clearance'][0]['clearance'] > 0.1
+
+
+def test_forearm_through_a_zone_is_an_intrusion_not_a_collision(ros, tmp_path,
+                                                                forearm_zone):
+    rig = Rig(ros, tmp_path, body_links_collide=False)
     _show(rig, [forearm_zone])
     report = rig.execute(_move(GOAL, duration=1.0))
     assert report['status'] == 'succeeded', report['reason']

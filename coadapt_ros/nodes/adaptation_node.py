@@ -363,7 +363,10 @@ class AdaptationNode(ContractNode):
                          windows=int(result.step_times.size), qp_solves=result.qp_solves),
             clearances=dict(obstacles=[dict(index=int(k), kind=kinds[int(k)], clearance=v)
                                        for k, v in sorted(result.min_clearance.items())],
-                            table=result.table_clearance),
+                            table=result.table_clearance,
+                            # whole arm: min over time, links and objects (null: no object)
+                            body=result.body_clearance,
+                            body_table=result.body_table_clearance),
             terminal_error=result.terminal_error)
         if not result.success:
             return report, self._fallback(inputs, report, config)

@@ -359,6 +359,26 @@ def _marker_label(marker):
     return f'marker (ns={marker.ns!r}, id={marker.id})'
 
 
+#: How a marker's ``text`` carries the object's body radius (m), e.g. ``'body_radius=0.1'``.
+BODY_RADIUS_KEY = 'body_radius'
+
+
+def _body_radius(marker, label):
+    """Return the ``body_radius=<m>`` a marker's text carries, or None (the default body)."""
+    for token in marker.text.replace(';', ' ').replace(',', ' ').split():
+        key, sep, value = token.partition('=')
+        if sep and key.strip() == BODY_RADIUS_KEY:
+            try:
+                body = float(value)
+            except ValueError:
+                raise ValueError(f'{label} has text {marker.text!r}: {BODY_RADIUS_KEY} must be '
+                                 'a number of metres') from None
+            if not math.isfinite(body):
+                raise ValueError(f'{label} has a non-finite {BODY_RADIUS_KEY} {value!r}')
+            return body
+    return None
+
+
 def obstacle_from_marker(marker, *, frames=BASE_FRAMES, max_radius=MAX_OBSTACLE_RADIUS):
     """Return the Obstacle described by an ADD/MODIFY SPHERE marker.
 
@@ -366,7 +386,11 @@ def obstacle_from_marker(marker, *, frames=BASE_FRAMES, max_radius=MAX_OBSTACLE_
     ----------
     marker : visualization_msgs.msg.Marker
         ``ns`` is the obstacle kind, ``pose.position`` the centre, ``scale.x`` the diameter
-        (``scale.y`` and ``scale.z`` must be 0 or equal to ``scale.x``).
+        ``2 d_k`` of the tool's safety sphere (``scale.y`` and ``scale.z`` must be 0 or equal to
+        ``scale.x``). The object's body radius rides in ``text`` as ``body_radius=<m>``
+        (RViz does not draw the text of a SPHERE); without it (today's markers, any other
+        text) the body takes the default of :class:`~coadapt_ros.scene.Obstacle`,
+        ``DEFAULT_BODY_SHARE * d_k``.
     frames : sequence of str
         Accepted ``header.frame_id`` values (a leading '/' is ignored).
     max_radius : float
@@ -403,8 +427,9 @@ def obstacle_from_marker(marker, *, frames=BASE_FRAMES, max_radius=MAX_OBSTACLE_
     radius = 0.5 * diameter
     if radius > max_radius:
         raise ValueError(f'{label} has radius {radius} m, more than the {max_radius} m allowed')
-    try:  # the scene checks the rest (e.g. a centre far from the base)
-        return Obstacle(center=center, radius=radius, kind=marker.ns)
+    body = _body_radius(marker, label)
+    try:  # the scene checks the rest (e.g. a centre far from the base, the body's size)
+        return Obstacle(center=center, radius=radius, kind=marker.ns, body_radius=body)
     except ValueError as exc:
         raise ValueError(f'{label}: {exc}') from None
 
@@ -517,7 +542,8 @@ def obstacle_markers(obstacles, *, frame_id='base', stamp=None, delete_all_first
     Returns
     -------
     visualization_msgs.msg.MarkerArray
-        Marker ids count from 0 within each kind.
+        Marker ids count from 0 within each kind; ``scale`` is ``2 d_k``, ``text`` carries
+        the body radius as ``body_radius=<m>`` (recorded in bags with the marker).
     """
     array = MarkerArray()
     if delete_all_first:
@@ -536,6 +562,9 @@ def obstacle_markers(obstacles, *, frame_id='base', stamp=None, delete_all_first
         marker.pose.orientation.w = 1.0
         diameter = 2.0 * float(obstacle.radius)
         marker.scale.x = marker.scale.y = marker.scale.z = diameter
+        body = getattr(obstacle, 'body_radius', None)
+        if body is not None:
+            marker.text = f'{BODY_RADIUS_KEY}={float(body)!r}'
         marker.color.r, marker.color.g, marker.color.b, marker.color.a = (float(c) for c in rgba)
         array.markers.append(marker)
     return array

@@ -2,13 +2,15 @@
 
 No rclpy here: :class:`ArmSimulator` is driven by ``sim_node`` (and usable from scripts).
 
-Obstacle spheres are the paper's safety zones ``{O_k, d_k}``, not solid objects: ``d_k`` is
-the smallest distance the TOOL POINT (the ``tool_link`` frame shifted by ``tool_offset``, the
-point of ``ArmKinematics.fk``) must keep from the centre ``O_k``. They have a collision shape for
-distance queries but never push the arm. :meth:`ArmSimulator.contacts` reports
+Each obstacle has two spheres around its centre ``O_k``: its body (``body_radius``), the
+object itself, and the paper's safety zone ``d_k``, the smallest distance the TOOL POINT (the
+``tool_link`` frame shifted by ``tool_offset``, the point of ``ArmKinematics.fk``) must keep
+from ``O_k``. The body is a PyBullet collision shape used for distance queries (it never pushes
+the arm); the zone is drawn translucent around it. :meth:`ArmSimulator.contacts` reports
 
 - the tool point closer than ``d_k - zone_tolerance`` to a centre (link ``'tool_point'``): a
   collision, the planner promised it would not happen;
+- any link touching an object's body: a collision (``body_links_collide``, default);
 - any link's geometry inside a safety zone: a zone intrusion, a collision only with
   ``zone_links_collide`` (the forearm may pass through a zone the tool point keeps out of);
 - any link touching the table, which is solid (the arm is stopped by it): a collision.
@@ -26,6 +28,8 @@ from scipy.interpolate import CubicHermiteSpline
 TOOL_POINT = 'tool_point'
 #: Colour of obstacle spheres (translucent red) and of the executed tool trail.
 OBSTACLE_RGBA = (0.85, 0.15, 0.1, 0.45)
+#: Colour of the obstacles' bodies (inside their safety zones).
+BODY_RGBA = (0.95, 0.55, 0.1, 0.9)
 TRAIL_RGBA = (0.1, 0.3, 0.9, 1.0)
 
 
@@ -133,6 +137,7 @@ class ArmSimulator:
         self.velocity_gain = velocity_gain
         self._obstacles = {}
         self._obstacle_bodies = {}
+        self._zone_bodies = {}
         self._trail_bodies = []
         self.reset_joints(np.zeros(len(self.joint_names)))
 
@@ -229,18 +234,24 @@ class ArmSimulator:
 
     def set_obstacles(self, obstacles):
         """Replace the obstacle spheres; ``obstacles`` maps a key to an Obstacle."""
-        for body in self._obstacle_bodies.values():
+        for body in list(self._obstacle_bodies.values()) + list(self._zone_bodies.values()):
             self._p.removeBody(body)
         self._obstacles = dict(obstacles)
         self._obstacle_bodies = {key: self._add_sphere(obstacle)
                                  for key, obstacle in self._obstacles.items()}
+        self._zone_bodies = {key: self._p.createMultiBody(
+            0.0, -1, self._p.createVisualShape(pybullet.GEOM_SPHERE,
+                                               radius=float(obstacle.radius),
+                                               rgbaColor=OBSTACLE_RGBA),
+            basePosition=[float(c) for c in obstacle.center])
+            for key, obstacle in self._obstacles.items()}
 
     def _add_sphere(self, obstacle):
-        """Create a sphere body that reports distances but never pushes the arm."""
-        radius = float(obstacle.radius)
+        """Create the object's body sphere: it reports distances but never pushes the arm."""
+        radius = float(_body_radius(obstacle))
         shape = self._p.createCollisionShape(pybullet.GEOM_SPHERE, radius=radius)
         visual = self._p.createVisualShape(pybullet.GEOM_SPHERE, radius=radius,
-                                           rgbaColor=OBSTACLE_RGBA)
+                                           rgbaColor=BODY_RGBA)
         body = self._p.createMultiBody(0.0, shape, visual,
                                        basePosition=[float(c) for c in obstacle.center])
         for link in self.link_names:
@@ -249,14 +260,14 @@ class ArmSimulator:
         return body
 
     def contacts(self, margin=0.0, table_margin=0.002, zone_tolerance=0.001,
-                 zone_links_collide=False, tool_clearances=None):
-        """Return the arm's current contacts with the safety zones and the table.
+                 zone_links_collide=False, tool_clearances=None, body_links_collide=True):
+        """Return the arm's current contacts with the objects, their safety zones and the table.
 
         Parameters
         ----------
         margin : float
-            Report links closer than this (m) to a safety zone's surface; 0: touching or
-            inside.
+            Report links closer than this (m) to a safety zone's or a body's surface; 0:
+            touching or inside.
         table_margin : float
             The same for the solid table, where the solver keeps a resting link about a
             millimetre off the surface.
@@ -269,31 +280,51 @@ class ArmSimulator:
         tool_clearances : dict, optional
             Tool clearances per obstacle key to judge the tool point by, e.g. the minima
             :meth:`step` returned; default: the current :meth:`tool_clearances`.
+        body_links_collide : bool
+            Count a link touching an object's body as a collision (the default: a real arm
+            collides with every link it has).
 
         Returns
         -------
         list of dict
             ``{'object': 'table' | 'obstacle', 'key': (ns, id) or None, 'kind': str,
-            'link': str, 'distance': float, 'zone_intrusion': bool, 'collision': bool}`` with
-            the smallest distance per (object, key, link). ``link`` is :data:`TOOL_POINT` for
-            the tool point, whose ``distance`` is its distance to the centre minus ``d_k``.
+            'link': str, 'distance': float, 'zone_intrusion': bool, 'body_contact': bool,
+            'body_distance': float or None, 'collision': bool}`` with the smallest distance
+            per (object, key, link). For an obstacle ``distance`` is to its safety zone's
+            surface, ``body_distance`` to its body's; ``link`` is :data:`TOOL_POINT` for the
+            tool point, whose ``distance`` is its distance to the centre minus ``d_k``.
         """
         found = {}
-        targets = [('table', None, 'table', self.table, table_margin)]
-        targets += [('obstacle', key, self._obstacles[key].kind, body, margin)
-                    for key, body in self._obstacle_bodies.items()]
-        for obj, key, kind, body, limit in targets:
-            for point in self._p.getClosestPoints(self.arm, body, limit):
-                distance = point[8]
-                if distance > limit:
+        for point in self._p.getClosestPoints(self.arm, self.table, table_margin):
+            distance = point[8]
+            if distance > table_margin:
+                continue
+            link = self.link_names.get(point[3], str(point[3]))
+            pair = ('table', None, link)
+            if pair not in found or distance < found[pair]['distance']:
+                found[pair] = {'object': 'table', 'key': None, 'kind': 'table', 'link': link,
+                               'distance': float(distance), 'zone_intrusion': False,
+                               'body_contact': False, 'body_distance': None,
+                               'collision': True}
+        for key, body in self._obstacle_bodies.items():
+            obstacle = self._obstacles[key]
+            zone = float(obstacle.radius) - float(_body_radius(obstacle))   # zone - body
+            # the zone and the body are concentric spheres: one query measures both
+            for point in self._p.getClosestPoints(self.arm, body, zone + margin):
+                body_distance = float(point[8])
+                distance = body_distance - zone
+                in_zone, touching = distance <= margin, body_distance <= margin
+                if not (in_zone or touching):
                     continue
                 link = self.link_names.get(point[3], str(point[3]))
-                pair = (obj, key, link)
+                pair = ('obstacle', key, link)
                 if pair not in found or distance < found[pair]['distance']:
-                    zone = obj == 'obstacle'
-                    found[pair] = {'object': obj, 'key': key, 'kind': kind, 'link': link,
-                                   'distance': float(distance), 'zone_intrusion': zone,
-                                   'collision': zone_links_collide or not zone}
+                    found[pair] = {'object': 'obstacle', 'key': key, 'kind': obstacle.kind,
+                                   'link': link, 'distance': distance,
+                                   'zone_intrusion': in_zone, 'body_contact': touching,
+                                   'body_distance': body_distance,
+                                   'collision': bool((touching and body_links_collide)
+                                                     or (in_zone and zone_links_collide))}
         current = self.tool_clearances()
         for key, clearance in current.items():
             clearance = min(clearance, (tool_clearances or {}).get(key, np.inf))
@@ -301,7 +332,7 @@ class ArmSimulator:
                 found[('obstacle', key, TOOL_POINT)] = {
                     'object': 'obstacle', 'key': key, 'kind': self._obstacles[key].kind,
                     'link': TOOL_POINT, 'distance': clearance, 'zone_intrusion': True,
-                    'collision': True}
+                    'body_contact': False, 'body_distance': None, 'collision': True}
         return list(found.values())
 
     def tool_clearances(self):
@@ -361,6 +392,12 @@ class _Bound:
         def bound(*args, **kwargs):
             return function(*args, physicsClientId=self._client, **kwargs)
         return bound
+
+
+def _body_radius(obstacle):
+    """Return an obstacle's body radius (m); objects without one are all body (``d_k``)."""
+    body = getattr(obstacle, 'body_radius', None)
+    return float(obstacle.radius) if body is None else float(body)
 
 
 def _tool_offset(offset):

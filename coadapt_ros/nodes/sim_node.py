@@ -24,16 +24,18 @@ joint_trajectory_controller does). If its first point is at 0 s but away from th
 state, ``start_mode`` decides: ``move`` (default) first moves there at a fraction of the
 velocity limits, ``teleport`` puts the arm there, ``reject`` refuses the trajectory.
 
-What counts as a collision is what the planner promises (the paper's obstacles ``{O_k, d_k}``
-are safety distances between the tool point and a centre, not solid surfaces; the markers'
-``scale.x`` is ``2 d_k``): an execution is ``collided`` when the TOOL POINT (left_gripper +
-``tool_offset``, the point of ``ArmKinematics.baxter_left(tool_offset).fk``) comes closer than
-``d_k - zone_tolerance`` to a centre, or when any link touches the table (closer than
-``table_contact_margin``). Other links entering a safety zone (closer than ``contact_margin`` to
-its sphere) are zone intrusions: published on ``sim/contacts`` and listed in the report, but
-not collisions unless ``zone_links_collide`` is true (the strict rule: every link kept out).
-The tool point is checked after every physics step (``physics_rate``), links once per control
-period (``publish_rate``).
+What counts as a collision is what the planner promises. Each object is a body (its own
+sphere, ``body_radius``, carried in the marker's ``text`` as ``body_radius=<m>``) inside the
+paper's safety zone ``{O_k, d_k}`` (a safety distance between the tool point and the centre;
+the markers' ``scale.x`` is ``2 d_k``). An execution is ``collided`` when any link touches an
+object's body (closer than ``contact_margin``; ``body_links_collide``, default true), when
+the TOOL POINT (left_gripper + ``tool_offset``, the point of
+``ArmKinematics.baxter_left(tool_offset).fk``) comes closer than ``d_k - zone_tolerance`` to a
+centre, or when any link touches the table (closer than ``table_contact_margin``). Links
+entering a safety zone but not the body are zone intrusions: published on ``sim/contacts``
+and listed in the report, but not collisions unless ``zone_links_collide`` is true (the
+strict rule: every link kept out of every zone). The tool point is checked after every
+physics step (``physics_rate``), links once per control period (``publish_rate``).
 """
 
 from datetime import datetime, timezone
@@ -74,11 +76,15 @@ def collision_reason(collisions):
     """Return a short text naming what collided, e.g. ``'tool point in bowl/0 zone'``."""
     parts = []
     for contact in collisions:
-        where = ('table' if contact['object'] == 'table'
-                 else f'{contact["ns"]}/{contact["id"]} zone')
         what = 'tool point' if contact['link'] == TOOL_POINT else contact['link']
-        parts.append(f'{what} in {where} ({contact["min_distance"]:+.4f} m)'
-                     if contact['object'] == 'obstacle' else f'{what} on {where}')
+        if contact['object'] != 'obstacle':
+            parts.append(f'{what} on table')
+        elif contact.get('body_contact'):
+            parts.append(f'{what} touches the {contact["ns"]}/{contact["id"]} body '
+                         f'({contact["min_body_distance"]:+.4f} m)')
+        else:
+            parts.append(f'{what} in {contact["ns"]}/{contact["id"]} zone '
+                         f'({contact["min_distance"]:+.4f} m)')
     return '; '.join(parts)
 
 
@@ -185,8 +191,11 @@ class SimNode(Node):
         self.zone_links_collide = declare(self, 'zone_links_collide', False, 'Count any link '
                                           'inside a safety zone as a collision (strict), not '
                                           'only the tool point.', read_only=True)
+        self.body_links_collide = declare(self, 'body_links_collide', True, 'Count any link '
+                                          "touching an object's body as a collision.",
+                                          read_only=True)
         self.contact_margin = declare(self, 'contact_margin', 0.0, 'Report arm links closer '
-                                      'than this (m) to a safety-zone sphere.',
+                                      'than this (m) to a safety-zone or body sphere.',
                                       value_range=(0.0, 0.5))
         self.table_margin = declare(self, 'table_contact_margin', 0.002, 'Report arm links '
                                     'closer than this (m) to the (solid) table.',
@@ -431,7 +440,7 @@ class SimNode(Node):
         now = {}
         for contact in self.sim.contacts(self.contact_margin, self.table_margin,
                                          self.zone_tolerance, self.zone_links_collide,
-                                         clearances):
+                                         clearances, self.body_links_collide):
             pair = (contact['object'], contact['key'], contact['link'])
             now[pair] = contact
             summary = execution.contacts.get(pair)
@@ -441,6 +450,12 @@ class SimNode(Node):
                     'min_distance': contact['distance']}
             summary['last_time'] = elapsed
             summary['min_distance'] = min(summary['min_distance'], contact['distance'])
+            if contact.get('body_distance') is not None:
+                summary['min_body_distance'] = min(summary.get('min_body_distance', np.inf),
+                                                   contact['body_distance'])
+            # a pair counts as it was at its worst: touching the body once is a contact
+            for flag in ('collision', 'zone_intrusion', 'body_contact'):
+                summary[flag] = bool(summary[flag] or contact.get(flag))
             if pair not in execution.active_contacts:
                 self.contacts_pub.publish(cv.status_msg(
                     'contact', event='begin', execution=execution.number, time=elapsed,
@@ -458,7 +473,8 @@ class SimNode(Node):
         key = contact['key']
         return {'object': contact['object'], 'kind': contact['kind'], 'link': contact['link'],
                 'ns': key[0] if key else None, 'id': key[1] if key else None,
-                'collision': contact['collision'], 'zone_intrusion': contact['zone_intrusion']}
+                'collision': contact['collision'], 'zone_intrusion': contact['zone_intrusion'],
+                'body_contact': bool(contact.get('body_contact'))}
 
     def _report(self, execution, status, reason=''):
         """Return the execution report as a dict."""
@@ -470,7 +486,9 @@ class SimNode(Node):
             'success': status == 'succeeded', 'collided': bool(collisions),
             'contacts': contacts, 'collisions': collisions,
             'zone_intrusions': [c for c in contacts if c['zone_intrusion']],
-            'zone_links_collide': self.zone_links_collide, 'final_error': final_error,
+            'body_contacts': [c for c in contacts if c['body_contact']],
+            'zone_links_collide': self.zone_links_collide,
+            'body_links_collide': self.body_links_collide, 'final_error': final_error,
             'max_tracking_error': execution.max_tracking_error,
             'duration': execution.plan.duration, 'approach_time': execution.approach,
             'sim_time': self.sim_time, 'tool_final': self.sim.tool_position(),
