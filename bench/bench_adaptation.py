@@ -15,6 +15,16 @@ what they save.
 Every solver runs each scene ``--repeat`` times back to back, and its time for the scene is
 the fastest run (the usual way to time code on a shared machine: slower runs measure waiting
 for a core); the median over all runs is printed too. Prints markdown tables.
+
+Whole arm. Every row but "tool only" keeps each collision sphere of the arm out of the
+objects' bodies (``whole_arm``, the default; random objects get the default body, 0.75 d_k,
+and tasks whose start or goal already puts a link in a body are drawn again); the "tool
+only" row is the paper's constraints alone, in the same process, for the cost of the
+whole-arm rows. Then the paper's four scenes (the demo's: both scenarios, training and new
+situation, bodies 0.1 m and 0.07 m) and scenes where a tool-only plan makes a link collide
+(an object where the wrist passes, one beside the forearm, a tall object beside the path)
+are solved tool-only and whole-arm side by side: success, tool clearance, body clearance
+and the clearance of the link skeleton (joint origins joined by segments).
 """
 
 import argparse
@@ -22,7 +32,7 @@ import time
 
 import numpy as np
 
-from coadapt_ros.adaptation import adapt, AdaptationConfig
+from coadapt_ros.adaptation import adapt, AdaptationConfig, body_check
 from coadapt_ros.demonstrations import load_demonstrations
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.promp import ProMP
@@ -31,6 +41,7 @@ from coadapt_ros.scene import load_scenario, Obstacle, Scene
 
 SOLVERS = {
     'OSQP-MPC (step 1)': AdaptationConfig(),
+    'OSQP-MPC (step 1, tool only: whole_arm=False)': AdaptationConfig(whole_arm=False),
     'OSQP-MPC (step 1, OSQP for every QP)': AdaptationConfig(active_set_rounds=0),
     'OSQP-MPC (step = T_p)': AdaptationConfig(step=11),
     'OSQP whole trajectory': AdaptationConfig(mode='whole'),
@@ -70,6 +81,8 @@ def random_task(kin, promp, rng):
     if not obstacles:
         return None
     scene = Scene(obstacles=tuple(obstacles), manipulated='leaking_bottle')
+    if body_check(y_D[[0, -1]], scene, kin).problems:
+        return None   # a link of the start or goal in a body: no feasible trajectory
     weights = RewardWeights.initial(scene.obstacle_kinds())
     if rng.random() < 0.5:
         blocks = {kind: np.concatenate([[rng.uniform(0, 20)], rng.uniform(-50, 50, 3)])
@@ -95,6 +108,93 @@ def tasks(kin, promp, count, seed=7):
             yield (f'random {made}',) + task[1:]
 
 
+def paper_scenes(kin):
+    """Yield (name, scene, y_D, var_D, weights): the demo's four scenes (training and new)."""
+    from coadapt_ros import demo
+
+    imitation = demo.local_imitation()
+    for spec in demo.scenario_specs(list(demo.SCENARIOS), kin, imitation):
+        for situation in ('training', 'new'):
+            scene, start, goal = spec[situation]
+            y_D, var_D = imitation(start, goal)
+            yield (f'{spec["name"]} ({situation})', scene, y_D, var_D,
+                   RewardWeights.initial(scene.obstacle_kinds()))
+
+
+def arm_scenes(kin, base_tasks):
+    """Yield scenes where a tool-only plan makes a link collide, built on ``base_tasks``.
+
+    Per task, at mid-trajectory of the imitation: a small object where the wrist (the w1
+    joint) passes, the tool ~0.25 m below; an object beside the forearm (4 cm off its
+    middle, level with it); a tall object (a column of spheres 8 cm apart from the table up
+    to the forearm's height) 5 cm beside the forearm's middle.
+    """
+    for name, scene, y_D, var_D, _ in base_tasks:
+        t = y_D.shape[0] // 2
+        joints = kin.skeleton(y_D[t])
+        forearm = 0.5 * (joints[3] + joints[5])          # the e1 and w1 joint origins
+        along = joints[5] - joints[3]
+        side = np.cross(along, [0.0, 0.0, 1.0])
+        side /= max(np.linalg.norm(side), 1e-9)
+        table = scene.table.surface_height
+        made = {
+            'wrist over the path': [Obstacle(joints[5], 0.06, 'cup', body_radius=0.04)],
+            'beside the forearm': [Obstacle(forearm + 0.04 * side, 0.06, 'cup',
+                                            body_radius=0.045)],
+            'tall object beside': [Obstacle(np.r_[forearm[:2] + 0.05 * side[:2], z], 0.06,
+                                            'bottle', body_radius=0.045)
+                                   for z in np.arange(table + 0.05, forearm[2] + 0.03, 0.08)],
+        }
+        for label, obstacles in made.items():
+            moved = scene.with_obstacles(obstacles)
+            if body_check(y_D[[0, -1]], moved, kin).problems:
+                continue   # the start or goal already touches it
+            yield (f'{name}: {label}', moved, y_D, var_D,
+                   RewardWeights.initial(moved.obstacle_kinds()))
+
+
+def skeleton_clearance(kin, trajectory, scene):
+    """Return the smallest distance (m) of the link skeleton to an object's body surface."""
+    if not scene.obstacles:
+        return float('inf')
+    joints = kin.skeleton(trajectory)                                   # (T, n + 1, 3)
+    share = np.linspace(0.0, 1.0, 21)[:, None, None, None]
+    points = joints[None, :, :-1] * (1 - share) + joints[None, :, 1:] * share
+    centers, _ = scene.obstacle_arrays()
+    dist = np.linalg.norm(points[..., None, :] - centers, axis=-1) - scene.body_radii()
+    return float(dist.min())
+
+
+def side_by_side(kin, tasks_list, repeat):
+    """Print tool-only against whole-arm for each scene; return the whole-arm times (s)."""
+    print('| scene | tool only: success | tool clearance (m) | body clearance (m) '
+          '| whole arm: success | tool clearance (m) | body clearance (m) '
+          '| skeleton clearance (m) | lowest link above table (m) | whole-arm time (ms) |')
+    print('|---|---|---|---|---|---|---|---|---|---|')
+    times, successes = [], []
+    for label, scene, y_D, var_D, weights in tasks_list:
+        row = [label]
+        for whole in (False, True):
+            config = AdaptationConfig(whole_arm=whole)
+            runs = [adapt(y_D, var_D, scene, weights, kin, config) for _ in range(repeat)]
+            result = min(runs, key=lambda run: run.total_time)
+            tool = min(result.min_clearance.values(), default=float('inf'))
+            row += ['yes' if result.success else f'no ({result.status})', f'{tool:+.4f}',
+                    f'{result.body_clearance:+.4f}']
+            if whole:
+                row += [f'{skeleton_clearance(kin, result.trajectory, scene):+.4f}',
+                        f'{result.body_table_clearance:+.4f}',
+                        f'{result.total_time * 1e3:.0f}']
+                times.append(result.total_time)
+                successes.append(result.success)
+        print('| ' + ' | '.join(row) + ' |')
+    print()
+    print(f'Whole arm: {sum(successes)}/{len(successes)} verified; median adapt '
+          f'{np.median(times) * 1e3:.0f} ms (fastest of {repeat} runs each).')
+    print()
+    return times
+
+
 def percentile(values, q):
     return float(np.percentile(values, q)) if len(values) else float('nan')
 
@@ -106,10 +206,25 @@ def main():
                         help='scenes (from the first) that the slow SLSQP reference solves')
     parser.add_argument('--repeat', type=int, default=3,
                         help='runs per scene and solver; the fastest counts')
+    parser.add_argument('--arm-only', action='store_true',
+                        help='only the whole-arm tables (paper scenes and link-collision '
+                        'scenes), not the solver comparison')
     args = parser.parse_args()
     kin = ArmKinematics.baxter_left()
     promp = ProMP().fit(load_demonstrations())
     all_tasks = list(tasks(kin, promp, args.scenes))
+    paper = list(paper_scenes(kin))
+    adapt(*paper[0][2:4], paper[0][1], paper[0][4], kin)   # warm-up
+    print(f'The paper\'s four scenes (bodies: bowl 0.1 m, duck 0.07 m), tool only against '
+          f'whole arm. {time.strftime("%Y-%m-%d %H:%M UTC")}, shared 2-core machine.')
+    print()
+    side_by_side(kin, paper, args.repeat)
+    print('Scenes where a tool-only plan makes a link collide (on the paper\'s scenes and the '
+          'first random ones):')
+    print()
+    side_by_side(kin, list(arm_scenes(kin, paper + all_tasks[2:5])), args.repeat)
+    if args.arm_only:
+        return
     for name, config in SOLVERS.items():  # warm-up: imports, first OSQP setups
         if name != REFERENCE:
             adapt(*all_tasks[0][2:4], all_tasks[0][1], all_tasks[0][4], kin, config)

@@ -164,6 +164,11 @@ class AdaptationConfig:
     body_check_distance : float
         Pairs with a gap below this (m) at the iterate may enter the QP; every pair is in the
         merit and in the verification.
+    body_eps_fallback : float
+        ``eps_fallback`` of QPs with body rows: their active rows are often degenerate (a
+        link pressed against an object while the trust region binds), where ADMM takes
+        tens of thousands of iterations to 1e-7; the merit test and the exact verification
+        still judge every step.
     """
 
     A: np.ndarray = field(default_factory=_a_default)
@@ -207,6 +212,7 @@ class AdaptationConfig:
     body_table_margin: float = 0.003
     body_rows: int = 4
     body_check_distance: float = 0.02
+    body_eps_fallback: float = 1e-5
 
     def __post_init__(self):
         for name in ('A', 'B', 'C'):
@@ -241,6 +247,7 @@ class AdaptationConfig:
         positive = ('trust_region', 'trust_region_min', 'trust_region_max', 'penalty',
                     'penalty_max', 'terminal_penalty', 'duration', 'time_limit', 'f_tol',
                     'step_tol', 'constraint_tol', 'kkt_tol', 'eps_abs', 'eps_rel', 'eps_fallback',
+                    'body_eps_fallback',
                     'clearance_tol',
                     'terminal_tol', 'velocity_scale')
         for name in positive:
@@ -962,7 +969,8 @@ class _WindowQP:
     def _solve_tight(self):
         """Re-solve the current QP to ``eps_fallback`` (polishing failed or was skipped)."""
         config = self.problem.config
-        self.solver.update_settings(eps_abs=config.eps_fallback, eps_rel=config.eps_fallback)
+        eps = config.body_eps_fallback if self.body_slots else config.eps_fallback
+        self.solver.update_settings(eps_abs=eps, eps_rel=eps)
         try:
             return self.solver.solve(raise_error=False)
         finally:
