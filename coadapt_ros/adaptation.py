@@ -55,6 +55,7 @@ The result is verified with exact FK (:func:`verify`) before success is reported
 """
 
 from dataclasses import dataclass, field, replace
+from functools import partial
 import time
 from types import SimpleNamespace
 
@@ -434,10 +435,10 @@ class _Problem:
 
         ``Y`` (n, 7), ``tool`` (n, 3), ``jac`` (n, 3, 7), ``dist`` (K, n) if known, ``body``
         (n,) the samples' whole-arm violation (m, see :func:`_body_violation`) if checked;
-        ``y_fixed`` is the sample before ``first``. Every term is a sum over samples (smoothness: of the step
-        into each sample), so a window evaluated together with the rollout sample after it
-        also gives, shifted by one, most of the next window's evaluation (see
-        :func:`_window_evaluation`).
+        ``y_fixed`` is the sample before ``first``. Every term is a sum over samples
+        (smoothness: of the step into each sample), so a window evaluated together with the
+        rollout sample after it also gives, shifted by one, most of the next window's
+        evaluation (see :func:`_window_evaluation`).
         """
         span = slice(first, first + Y.shape[0])
         dev = Y - self.y_D[span]
@@ -1676,9 +1677,8 @@ def _run_osqp(problem, started):
         qp = _window_qp(solvers, problem, L, terminal, body)
         warm = qp.cold_start() if prev_qp is None else _shift_warm(prev_qp, qp, warm, shift)
         twin = None
-        if problem.whole_arm and not body:
-            def twin(L=L, terminal=terminal):
-                return _window_qp(solvers, problem, L, terminal, True)
+        if problem.whole_arm and not body:   # switched to if an iterate comes near
+            twin = partial(_window_qp, solvers, problem, L, terminal, True)
         try:
             outcome = _sqp_window(problem, qp, times, y[i], lin, next_time, deadline, warm,
                                   twin)

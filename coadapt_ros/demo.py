@@ -363,6 +363,28 @@ def snapshot_montage(snapshots, path, title):
     return Path(path)
 
 
+def whole_arm_figure(runs, kin, output):
+    """Plot the whole arm's clearance over time of every situation; return the PNG path."""
+    from coadapt_ros.plots.adaptation import plot_whole_arm_clearance
+
+    panels = {}
+    for run in runs:
+        for situation, data in run.situations.items():
+            trajectories = dict(data['trajectories'])
+            learned = [k for k in trajectories if k.startswith('adapted after feedback')]
+            if learned:
+                trajectories['adapted (learned weights)'] = trajectories[learned[-1]]
+            keep = {k: trajectories[k] for k in ('imitation', 'adapted (initial weights)',
+                                                 'adapted (learned weights)')
+                    if k in trajectories}
+            if keep:
+                panels[f'{SCENARIOS[run.name]["title"]}, {situation}'] = (data['scene'], keep)
+    if not panels:
+        return None
+    return plot_whole_arm_clearance(kin, panels, Path(output) / 'whole_arm_clearance.png',
+                                    DURATION)
+
+
 def learning_error_figure(runs, output):
     """Plot learning_node's error e(i) of each feedback per scenario; return the PNG path."""
     import matplotlib
@@ -401,8 +423,8 @@ def summary_markdown(rows, notes):
     """Return the summary table (markdown) of every stage, with ``notes`` lines below."""
     lines = ['# make demo: the co-active loop', '',
              '| scenario | situation | stage | adaptation | solve time (s) | min clearance (m) | '
-             'manner (wanted) | sim execution | learning error | obstacle weights '
-             '[d, dx, dy, dz] |', '|---|---|---|---|---|---|---|---|---|---|']
+             'link clearance (m) | manner (wanted) | sim execution | learning error | '
+             'obstacle weights [d, dx, dy, dz] |', '|---|---|---|---|---|---|---|---|---|---|---|']
     for row in rows:
         weights = row.get('weights')
         if weights is not None:
@@ -414,7 +436,8 @@ def summary_markdown(rows, notes):
         lines.append(
             f'| {row["scenario"]} | {row["situation"]} | {row["stage"]} | '
             f'{row.get("status") or "-"} | {_number(row.get("solve_time"), 2)} | '
-            f'{_number(clearance, 4)} | {row["manner"]} ({row["wanted"]}: {mark}) | '
+            f'{_number(clearance, 4)} | {_number(row.get("body_clearance"), 4)} | '
+            f'{row["manner"]} ({row["wanted"]}: {mark}) | '
             f'{row.get("sim", "-")} | {_number(row.get("error"), 5)} | {weights or "-"} |')
     return '\n'.join(lines + [''] + list(notes) + [''])
 
@@ -610,6 +633,9 @@ def finish(args, output, runs, statuses, table, progress):
     error_png = learning_error_figure(runs, output)
     if error_png is not None:
         progress(f'figure {error_png}')
+    arm_png = whole_arm_figure(runs, kin, output)
+    if arm_png is not None:
+        progress(f'figure {arm_png}')
     rows = [row for run in runs for row in run.stages]
     learned = [row for row in rows if row['stage'] == 'adapted (learned weights)']
     feedbacks = sum(1 for row in rows if row.get('error') is not None)
@@ -622,7 +648,9 @@ def finish(args, output, runs, statuses, table, progress):
              'manner: decided geometrically (simulated_user.goes_around: never over the '
              f'footprint, {FOOTPRINT:g} d_k; goes_above: within {TOP:g} d_k of the axis, over '
              "the top) for the user's obstacle kind; min clearance: tool point to the obstacle "
-             "sphere (adaptation_node's report, or the tool path's for rows without one).",
+             "sphere (adaptation_node's report, or the tool path's for rows without one); link "
+             "clearance: the whole arm's (every collision sphere) from the objects' bodies and "
+             'above the table (negative: a link inside an object; see whole_arm_clearance.png).',
              'Node exit statuses: ' + ', '.join(f'{k} {v}' for k, v in statuses.items()) + '.']
     text = summary_markdown(rows, notes)
     (output / 'summary.md').write_text(text)

@@ -676,9 +676,12 @@ class ScenarioRun:
         manner = manners[0] if manners else 'neither'
         if gap < -COLLISION_TOLERANCE:  # through the safety zone: not a way of avoiding it
             manner, manners = 'through the zone', []
+        from coadapt_ros.adaptation import body_check
+        body = body_check(trajectory, scene, self.kin)   # whole arm: links from the bodies
         row = {'scenario': self.name, 'stage': label, 'situation': situation,
                'manner': manner, 'wanted': context.manner, 'follows': context.manner in manners,
-               'tool_clearance': gap, **fields}
+               'tool_clearance': gap, 'body_clearance': min(body.clearance,
+                                                            body.table_clearance), **fields}
         self.stages.append(row)
         return row
 

@@ -135,3 +135,69 @@ def plot_adaptation(kin, scene, trajectories, path, duration=None,
     fig.suptitle(title)
     fig.tight_layout()
     return save_png(fig, path)
+
+
+def whole_arm_clearance(kin, scene, trajectory):
+    """Return the whole arm's clearance over time of a joint trajectory (T, 7).
+
+    Returns
+    -------
+    bodies : ndarray, shape (T,)
+        Min over collision spheres and objects of ``||c_s - O_k|| - r_s - body_k`` (m; inf
+        without objects); negative: a link inside an object's body.
+    table : ndarray, shape (T,)
+        The lowest sphere's bottom above the table surface (m).
+    """
+    from coadapt_ros.adaptation import body_check
+
+    trajectory = np.asarray(trajectory, dtype=float)
+    check = body_check(trajectory, scene, kin)
+    bodies = (check.clearances.min(axis=1) if check.clearances.shape[1]
+              else np.full(trajectory.shape[0], np.inf))
+    centres, radii = kin.collision_spheres(trajectory)
+    table = (centres[..., 2] - radii).min(axis=1) - scene.table.surface_height
+    return bodies, table
+
+
+def plot_whole_arm_clearance(kin, scenes, path, duration=None,
+                             title='Whole-arm clearance'):
+    """Plot, per scene, every link's clearance from the objects' bodies and the table.
+
+    Parameters
+    ----------
+    kin : ArmKinematics
+    scenes : dict
+        Panel title -> (Scene, {label: joint trajectory (T, 7)}).
+    path : str or Path
+        PNG file to write.
+    duration : float, optional
+        Trajectory duration (s) for the time axis; default the sample index.
+    title : str
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
+    if not scenes:
+        raise ValueError('no scenes to plot')
+    fig, axes = plt.subplots(1, len(scenes), figsize=(5.2 * len(scenes), 4.2), squeeze=False)
+    for ax, (name, (scene, trajectories)) in zip(axes[0], scenes.items()):
+        for index, (label, trajectory) in enumerate(trajectories.items()):
+            bodies, table = whole_arm_clearance(kin, scene, trajectory)
+            time = (np.linspace(0.0, duration, len(bodies)) if duration
+                    else np.arange(len(bodies)))
+            style = _style(label, index)
+            ax.plot(time, bodies, label=f'{label}: min {bodies.min():+.3f} m', **style)
+            ax.plot(time, table, color=style['color'], linestyle=':', linewidth=1.0)
+        ax.axhline(0.0, color='black', linewidth=0.8)
+        ax.set_ylim(bottom=max(ax.get_ylim()[0], -0.15), top=min(ax.get_ylim()[1], 0.3))
+        ax.set_xlabel('time (s)' if duration else 'sample')
+        ax.set_ylabel('clearance (m)')
+        ax.set_title(name, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(f'{title}: every link (collision spheres) from the objects\' bodies '
+                 '(solid) and above the table (dotted); below 0: contact')
+    fig.tight_layout()
+    return save_png(fig, path)

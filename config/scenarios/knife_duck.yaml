@@ -6,14 +6,14 @@ scene:
   manipulated: knife
   table: {surface_height: -0.1, borders: [[0.0, 0.8, 0.0], [0.0, -0.8, 0.0]], d_min: 0.1}
   obstacles:
-    # Beside and below the imitation where it is still low: 3.5 cm to +x (towards the arm's
-    # outside) of its tool point at sample 59 of 200, (0.727, 0.48, 0.05), centre 5 cm above
-    # the table. The imitation clips the safety sphere (d_k = 0.1 m) and its hand passes
-    # through the duck's body (body_radius 0.07 m); placed 9 cm from the start so that the
-    # hand (4 cm in radius) starts clear of the body. The initial weights (w_E = 0) slide along
-    # the sphere, off the duck's footprint (0.75 d_k, see simulated_user.goes_around): around.
-    # A user who wants the knife above it can teach that.
-    - {kind: duck, center: [0.762, 0.485, -0.05], radius: 0.1, body_radius: 0.07}
+    # Beside the imitation where it is still low: 8 cm to +x (towards the arm's outside) of
+    # its tool point at sample 52 of 200, (0.720, 0.546, 0.015), centre 7 cm above the table.
+    # The imitation clips the safety sphere (d_k = 0.1 m) and its hand the duck's body
+    # (body_radius 0.07 m); 13 cm from the start, so that the hand (4 cm in radius) starts
+    # clear of the body. The initial weights (w_E = 0) slide along the sphere's side, off the
+    # duck's footprint (0.75 d_k, see simulated_user.goes_around): around. A user who wants
+    # the knife above it can teach that.
+    - {kind: duck, center: [0.802, 0.525, -0.03], radius: 0.1, body_radius: 0.07}
 task:
   # tool at (0.70, 0.60, -0.07), 3 cm above the table
   start: [-0.2644, -0.2667, -0.0566, 0.955, 0.0706, 0.8841, 0.0]
