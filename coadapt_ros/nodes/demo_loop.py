@@ -594,10 +594,11 @@ def _clearance(report):
 
 
 def _contact_groups(contacts):
-    """Group contact entries as {'table' or '<ns> zone': {links}} ('tool_point': tool point)."""
+    """Group contact entries as {'table', '<ns> body' or '<ns> zone': {links}}."""
     groups = {}
     for contact in contacts or []:
-        what = 'table' if contact.get('kind') == 'table' else f'{contact.get("ns")} zone'
+        what = ('table' if contact.get('kind') == 'table' else f'{contact.get("ns")} body'
+                if contact.get('body_contact') else f'{contact.get("ns")} zone')
         link = str(contact.get('link')).replace('tool_point', 'tool point')
         groups.setdefault(what, set()).add(link)
     return '; '.join(f'{what}: {", ".join(sorted(links))}'
@@ -607,9 +608,9 @@ def _contact_groups(contacts):
 def _sim_result(execution):
     """Return a short text for a sim/execution report: status, collisions, tool clearance.
 
-    Only ``collisions`` (the tool point inside a safety sphere, or a link on the table) make
-    an execution ``collided``; other links crossing a safety sphere are listed apart as zone
-    intrusions.
+    Only ``collisions`` (a link touching an object's body, the tool point inside a safety
+    sphere, or a link on the table) make an execution ``collided``; other links crossing a
+    safety sphere are listed apart as zone intrusions.
     """
     parts = []
     collisions = _contact_groups(execution.get('collisions'))
