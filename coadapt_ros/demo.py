@@ -423,8 +423,9 @@ def summary_markdown(rows, notes):
     """Return the summary table (markdown) of every stage, with ``notes`` lines below."""
     lines = ['# make demo: the co-active loop', '',
              '| scenario | situation | stage | adaptation | solve time (s) | min clearance (m) | '
-             'link clearance (m) | manner (wanted) | sim execution | learning error | '
-             'obstacle weights [d, dx, dy, dz] |', '|---|---|---|---|---|---|---|---|---|---|---|']
+             'manner (wanted) | sim execution | learning error | obstacle weights '
+             '[d, dx, dy, dz] | link clearance (m) |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
     for row in rows:
         weights = row.get('weights')
         if weights is not None:
@@ -436,9 +437,9 @@ def summary_markdown(rows, notes):
         lines.append(
             f'| {row["scenario"]} | {row["situation"]} | {row["stage"]} | '
             f'{row.get("status") or "-"} | {_number(row.get("solve_time"), 2)} | '
-            f'{_number(clearance, 4)} | {_number(row.get("body_clearance"), 4)} | '
-            f'{row["manner"]} ({row["wanted"]}: {mark}) | '
-            f'{row.get("sim", "-")} | {_number(row.get("error"), 5)} | {weights or "-"} |')
+            f'{_number(clearance, 4)} | {row["manner"]} ({row["wanted"]}: {mark}) | '
+            f'{row.get("sim", "-")} | {_number(row.get("error"), 5)} | {weights or "-"} | '
+            f'{_number(row.get("body_clearance"), 4)} |')
     return '\n'.join(lines + [''] + list(notes) + [''])
 
 

@@ -310,7 +310,7 @@ def test_duality_bound_equals_the_next_qp_gain_where_the_model_is_exact(bowl_tas
 
 # ---------------------------------------------------------------------- whole arm
 def _wrist_case(kin, bowl_task):
-    """A small object where the imitation's wrist (the w1 joint) passes, the tool ~0.25 m below.
+    """Return a small object where the wrist (the w1 joint) passes, the tool ~0.25 m below.
 
     The tool-point constraint never fires: the object sits far outside its d_k.
     """
