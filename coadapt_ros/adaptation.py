@@ -3,8 +3,9 @@
 Problem. Given the imitation mean ``y_D`` (T, 7) and variance ``var_D`` (T, 7), a scene and
 reward weights, find ``y`` (T, 7) with ``y(0) = y_D(0)`` maximising ``f(y) = w . phi(y)``
 (:mod:`coadapt_ros.rewards`) subject to joint limits, ``||E(y(t)) - O_k|| >= d_k`` for every
-obstacle, the tool above the table plane, ``y(T-1) = y_D(T-1)`` and (optionally) joint velocity
-limits for a trajectory of ``duration`` seconds.
+obstacle, the tool above the table plane, ``y(T-1) = y_D(T-1)``, (optionally) joint velocity
+limits for a trajectory of ``duration`` seconds and (``whole_arm``) every link of the arm out
+of the objects' bodies and above the table.
 
 Dynamics and the state. The paper's ``z(t+1) = A z(t) + B a(t), y = C z`` with ``A = 0.9 I,
 B = C = I`` (from Ghalamzan et al. 2015). Here the state is the deviation from the imitation,
@@ -51,7 +52,20 @@ trust region, the confirming QP is skipped when the model predicted the merit ch
 iterate is feasible and either its Lagrangian gradient is small or weak duality bounds the
 next QP's improvement below the tolerance.
 
-The result is verified with exact FK (:func:`verify`) before success is reported.
+Whole arm (``whole_arm``, beyond the paper). Every collision sphere s of the arm
+(:meth:`ArmKinematics.collision_spheres`) keeps ``||c_s(y) - O_k|| >= r_s + body_k`` from every
+object and its bottom ``body_table_margin`` above the table. These are one more kind of row
+of the window QP, the body rows: M slots per sample (``body_rows``), filled at each iterate
+with the sphere-object and sphere-table pairs nearest to contact (gap below
+``body_check_distance``; at most two spheres of one rigid body per object), each linearised
+like the tool rows and l1-slacked (:func:`_body_slots`). A window none of whose spheres is
+near uses the tool-only QP, unchanged; one whose iterate comes near switches to the QP with
+body rows (same solver class, its own fixed pattern, the duals carried over). The merit and
+the verification count every pair, so a step that pushes an unmodelled pair into contact is
+judged by its true violation and the next QP models the pair.
+
+The result is verified with exact FK (:func:`verify`, whole arm by :func:`body_check`) before
+success is reported.
 """
 
 from dataclasses import dataclass, field, replace
