@@ -206,6 +206,9 @@ def main():
                         help='scenes (from the first) that the slow SLSQP reference solves')
     parser.add_argument('--repeat', type=int, default=3,
                         help='runs per scene and solver; the fastest counts')
+    parser.add_argument('--solvers', default='',
+                        help='only the solver rows whose name contains this text (e.g. '
+                        '"step 1": the step-1 rows, tool only, OSQP-only and SLSQP)')
     parser.add_argument('--arm-only', action='store_true',
                         help='only the whole-arm tables (paper scenes and link-collision '
                         'scenes), not the solver comparison')
@@ -225,12 +228,13 @@ def main():
     side_by_side(kin, list(arm_scenes(kin, paper + all_tasks[2:5])), args.repeat)
     if args.arm_only:
         return
-    for name, config in SOLVERS.items():  # warm-up: imports, first OSQP setups
+    solvers = {name: config for name, config in SOLVERS.items() if args.solvers in name}
+    for name, config in solvers.items():  # warm-up: imports, first OSQP setups
         if name != REFERENCE:
             adapt(*all_tasks[0][2:4], all_tasks[0][1], all_tasks[0][4], kin, config)
-    records = {name: [] for name in SOLVERS}
+    records = {name: [] for name in solvers}
     for index, (label, scene, y_D, var_D, weights) in enumerate(all_tasks):
-        for name, config in SOLVERS.items():
+        for name, config in solvers.items():
             if name == REFERENCE and index >= args.slsqp_scenes:
                 continue
             runs, cpus = [], []
@@ -273,7 +277,7 @@ def main():
               f'| {np.median([r["reward"] for r in rows]):.4g} '
               f'| {100 * rate:.0f}% ({sum(r["success"] for r in ok)}/{len(ok)}) |')
     print()
-    reference = {r['task']: r for r in records[REFERENCE]}
+    reference = {r['task']: r for r in records.get(REFERENCE, [])}
     if not reference:
         return
     print(f'Paired with the reference on its {len(reference)} scenes (objective f is maximised; '
