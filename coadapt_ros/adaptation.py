@@ -176,8 +176,11 @@ class AdaptationConfig:
         QPs (see :func:`_body_slots`), and verified with exact FK. False: the paper's
         tool-point constraints only (``body_clearance`` is still reported).
     body_margin, body_table_margin : float
-        Extra clearance (m) the optimiser aims for beyond ``r_s + body_k``, and for the
-        spheres above the table (the simulator reports a link within 2 mm of the table).
+        Extra clearance (m) the optimiser aims for beyond ``r_s + body_k`` (5 mm: a link's
+        chord between two samples, as a controller interpolates them, dips a few mm deeper
+        than the samples, and adaptation_node checks the command between its points), and for
+        the spheres above the table (the simulator reports a
+        link within 2 mm of the table).
     body_rows : int
         Body-row slots per window sample: the nearest sphere-object and sphere-table pairs.
     body_check_distance : float
@@ -227,7 +230,7 @@ class AdaptationConfig:
     terminal_tol: float = 1e-4
     limit_tol: float = 1e-5
     whole_arm: bool = True
-    body_margin: float = 1e-4
+    body_margin: float = 5e-3
     body_table_margin: float = 0.003
     body_rows: int = 4
     body_check_distance: float = 0.02

@@ -99,7 +99,11 @@ def test_offset_placement_keeps_the_obstacle_beside_the_path(kin):
 
 
 def test_knife_initial_weights_go_around_the_duck(kin):
-    """The shipped knife scenario: w_E = 0 slides past the duck's side, off its footprint."""
+    """The shipped knife scenario: w_E = 0 slides past the duck's side, off its footprint.
+
+    (Before the whole-arm constraints it also clipped the d_k disc; keeping the hand out of the
+    duck's body now takes it wider.)
+    """
     scene, start, goal = load_scenario('knife_duck')
     pipeline = experiments.Pipeline(kin, experiments.promp_imitation())
     situation = pipeline.situation(scene, start, goal)
@@ -109,7 +113,6 @@ def test_knife_initial_weights_go_around_the_duck(kin):
     tool = kin.fk(y)
     assert pipeline.verified(y, situation)
     assert simulated_user.goes_around(tool, duck) and not simulated_user.goes_above(tool, duck)
-    assert not simulated_user.goes_around(tool, duck, footprint=1.0)  # it clips the d_k disc
 
 
 def test_learning_curve_with_human_like_feedback_never_rises(tmp_path, kin):

@@ -70,9 +70,15 @@ class User:
         return start, goal
 
     def adaptation_after(self, count, timeout=90.0):
-        """Wait for the adaptation status after the first ``count``; return it."""
-        assert self.ros.spin_until(lambda: len(self.adaptation_status) > count, timeout)
-        return statuses(self.adaptation_status)[count]
+        """Wait for the first answer after the first ``count`` statuses; return it.
+
+        ``stale`` notices (a scene change made the latched trajectory stale) answer no request.
+        """
+        def answers():
+            return [s for s in statuses(self.adaptation_status)[count:]
+                    if s['status'] != 'stale']
+        assert self.ros.spin_until(lambda: len(answers()) > 0, timeout)
+        return answers()[0]
 
     def request(self, start, goal, timeout=90.0):
         """Publish a task request; return the adaptation status it leads to."""

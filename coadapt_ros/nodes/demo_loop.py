@@ -34,6 +34,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
@@ -57,7 +58,7 @@ LISTENED = {
     'imitation/status': String, 'adaptation/trajectory': JointTrajectory,
     'adaptation/status': String, 'feedback/status': String, 'learning/status': String,
     'learning/error': Float64, 'reward/weights': String, 'sim/execution': String,
-    'sim/status': String,
+    'sim/status': String, 'joint_states': JointState,
 }
 #: Topics the scripted user publishes, with the nodes that must read them before it does.
 PUBLISHED = {
@@ -67,6 +68,7 @@ PUBLISHED = {
     'task/request': (JointTrajectory, ('imitation_node', 'bag_recorder')),
     'feedback/trajectory': (JointTrajectory, ('feedback_node', 'bag_recorder')),
     'arm/joint_trajectory': (JointTrajectory, ('sim_node', 'bag_recorder')),
+    'sim/set_joints': (JointState, ('sim_node',)),
 }
 #: Endpoints that show a node is up (its heavy start-up work is done before they exist).
 READY_ENDPOINTS = {
@@ -529,6 +531,22 @@ class LoopClient:
             return None
         return self.wait(finished, timeout, 'sim/execution (the simulated run)', 'sim_node')
 
+    def park(self, positions, timeout=10.0):
+        """Put the simulated arm at rest at ``positions`` (sim/set_joints).
+
+        What the person does before each run, moving the arm back in zero-G mode: every run
+        then starts where its request starts (adaptation_node plans from joint_states and
+        would otherwise have to plan an approach). Returns once joint_states show it there.
+        """
+        mark = self.inbox['joint_states'].mark()
+        self.pub['sim/set_joints'].publish(conversions.joint_state_msg(positions, JOINTS))
+
+        def there():
+            return any(np.allclose(conversions.joint_state_positions(msg, JOINTS), positions,
+                                   atol=1e-4)
+                       for msg in self.inbox['joint_states'].since(mark))
+        self.wait(there, timeout, 'joint_states at the parked pose', 'sim_node')
+
     def execute(self, msg):
         """Forward a JointTrajectory to arm/joint_trajectory (start now); return the inbox mark."""
         mark = self.inbox['sim/execution'].mark()
@@ -718,6 +736,7 @@ class ScenarioRun:
     def _imitate_and_adapt(self, situation, scene, start, goal):
         """Publish scene and request; return the imitation, adaptation report and trajectory."""
         self.client.set_scene(scene)
+        self.client.park(start)
         marks = self.client.marks()
         imitation = self.client.request(start, goal)
         self.progress(f'{situation} situation: imitation_node answered ({len(imitation["y_D"])}'
@@ -796,6 +815,7 @@ class ScenarioRun:
         self._row(f'feedback {iteration}', 'training', answer.trajectory,
                   error=learned['learning_error'],
                   weights=self.weights_of(learned['weights'], scene))
+        self.client.park(situation['start'])
         mark = self.client.inbox['sim/execution'].mark()
         report, adapted = self.client.readapt(imitation['stamp'])
         _check_adapted(report, adapted, f're-adaptation after feedback {iteration}')
