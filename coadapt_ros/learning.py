@@ -36,9 +36,25 @@ trajectory the robot ran. It is a validated pattern search along co-active direc
    (x0.25) until it improves or gets below 5%. Every trial is
    projected onto C and re-adapted (with the adaptation the robot uses); a trial whose
    adaptation fails is rejected.
-3. The best trial is kept only if its e is below the e of the robot's trajectory; otherwise the
+3. The best trial is kept only if it is better than the robot's trajectory; otherwise the
    weights stay as they were (step 0). At most ``budget`` adaptations are spent (8 by default,
    about 1 s at T = 200).
+
+What "better" means is the ``criterion``. Both never keep a trial whose e is above the e of the
+robot's trajectory (the next move is never further from the feedback in joint space):
+
+* ``'tool'`` (the default): among those trials, the one whose tool path comes closest to the
+  feedback's, :func:`tool_path_error` after time-aligning the feedback to the trial by the
+  progress along each tool path (:func:`align_feedback`); the obstacle blocks are tried
+  first. A person's correction says where the tool should go. In joint space it also carries
+  their other arm posture (an elbow swing that leaves the tool where it is, invisible to every
+  reward feature) and their timing (rests, hesitations), and these dominate e: on a
+  human-like knife correction e is 0.58 rad^2 for the robot going around the duck and 0.55 for
+  going above it as the person did, so judging by e alone picks weights by posture and timing
+  and the manner is left to chance. The tool-path distance of the same two trajectories is
+  0.044 against 0.025 m^2.
+* ``'error'``: the trial with the lowest e (all directions in :attr:`CoactiveLearner.DIRECTIONS`
+  order).
 
 Every trial is ``w + sum_g c_g s_g`` with ``c_g >= 0`` before the projection, so it moves each
 weight in the sign of its feature difference, as the paper's update does: the co-active
@@ -77,6 +93,11 @@ from coadapt_ros.fileio import atomic_write_bytes, fsync_dir
 from coadapt_ros.jsonable import to_plain
 
 LEARNING_RULES = ('checked', 'paper', 'normalized')
+#: How the checked rule ranks its trials (see the module docstring).
+CRITERIA = ('tool', 'error')
+#: Weight of the joint-space path length in :func:`tool_progress` (keeps the progress strictly
+#: increasing where the arm moves but the tool does not, e.g. a posture change at rest).
+PROGRESS_JOINT_SHARE = 1e-3
 #: Rules whose step is a plain formula (no re-adaptation): what :func:`coactive_step` does.
 STEP_RULES = ('paper', 'normalized')
 STORE_FORMAT = 'coadapt_ros/reward_weights'
@@ -213,6 +234,90 @@ def prepare_feedback(feedback, adapted, times=None, tolerance=0.05):
     return resample_trajectory(feedback, len(adapted), times)
 
 
+def tool_progress(trajectory, kin, joint_share=PROGRESS_JOINT_SHARE):
+    """Return the progress along a trajectory's tool path, from 0 at its start to 1 at its end.
+
+    Parameters
+    ----------
+    trajectory : array_like, shape (N, 7)
+        Joint angles (rad).
+    kin : ArmKinematics
+        Provides ``fk`` (tool point, m).
+    joint_share : float
+        Share of the progress measured along the joint-space path instead (>= 0), so that the
+        progress grows where only the arm's posture changes.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N,)
+        Non-decreasing; constant only where the trajectory stands still.
+    """
+    q = _trajectory(trajectory, 'trajectory')
+    if not np.isfinite(joint_share) or joint_share < 0:
+        raise ValueError(f'joint_share must be a finite number >= 0, got {joint_share!r}')
+    lengths = []
+    for points in (np.asarray(kin.fk(q)), q):
+        step = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        lengths.append(np.r_[0.0, np.cumsum(step)])
+    tool, joints = lengths
+    if joints[-1] <= 0.0:
+        raise ValueError('the trajectory never moves: it has no progress to align by')
+    tool = tool / tool[-1] if tool[-1] > 0.0 else np.zeros_like(tool)
+    progress = tool + joint_share * joints / joints[-1]
+    return progress / progress[-1]
+
+
+def align_feedback(feedback, reference, kin):
+    """Return ``feedback`` retimed so that its tool is as far along its path as the reference's.
+
+    A person's timing (rests, hesitations, an uneven speed) carries no preference; what their
+    correction says is where the tool goes. Sample t of the result is the feedback at the
+    point of its own tool path (by :func:`tool_progress`) that the reference's tool has reached
+    at its sample t. The feedback's first and last samples are kept.
+
+    Parameters
+    ----------
+    feedback : array_like, shape (N, 7)
+        The user's trajectory, any length.
+    reference : array_like, shape (T, 7)
+        The trajectory whose timing is taken (e.g. the robot's adapted trajectory).
+    kin : ArmKinematics
+
+    Returns
+    -------
+    numpy.ndarray, shape (T, 7)
+    """
+    ybar = _trajectory(feedback, 'feedback')
+    y = _trajectory(reference, 'reference trajectory')
+    if ybar.shape[1] != y.shape[1]:
+        raise ValueError(f'feedback has {ybar.shape[1]} joints, the reference {y.shape[1]}')
+    own, target = tool_progress(ybar, kin), tool_progress(y, kin)
+    return np.stack([np.interp(target, own, ybar[:, j]) for j in range(ybar.shape[1])],
+                    axis=1)
+
+
+def tool_path_error(feedback, adapted, kin):
+    """Return the mean squared tool distance (m^2) of two paths, the feedback time-aligned.
+
+    Parameters
+    ----------
+    feedback : array_like, shape (N, 7)
+        The user's trajectory.
+    adapted : array_like, shape (T, 7)
+        The robot's trajectory; the feedback is aligned to it (:func:`align_feedback`).
+    kin : ArmKinematics
+
+    Returns
+    -------
+    float
+        ``(1/T) sum_t ||E(ybar_aligned(t)) - E(y(t))||^2``.
+    """
+    y = _trajectory(adapted, 'adapted trajectory')
+    aligned = align_feedback(feedback, y, kin)
+    gap = np.asarray(kin.fk(aligned)) - np.asarray(kin.fk(y))
+    return float(np.mean(np.sum(gap ** 2, axis=1)))
+
+
 def coactive_step(weights, phi_feedback, phi_adapted, base_alpha, obstacle_alpha,
                   rule='paper', eta=0.25):
     """Return the weights after one Algorithm 1 step, before the projection onto C.
@@ -347,7 +452,14 @@ class UpdateReport:
         Adaptations the update cost (0 for the plain rules).
     trials : tuple of dict
         Every trial of the checked update: ``direction``, ``length``, ``error`` (None when its
-        adaptation failed) and the adaptation ``status``.
+        adaptation failed), ``tool_error`` (criterion ``'tool'``; None when not computed) and
+        the adaptation ``status``.
+    criterion : str or None
+        How the checked rule ranked its trials (``'tool'`` or ``'error'``); None for the plain
+        rules.
+    tool_error, tool_error_after : float or None
+        :func:`tool_path_error` (m^2) of the feedback against the robot's trajectory and
+        against the kept weights' adaptation (criterion ``'tool'``; None otherwise).
     """
 
     manipulated: str
@@ -365,6 +477,9 @@ class UpdateReport:
     accepted: bool = True
     adaptations: int = 0
     trials: tuple = ()
+    criterion: object = None
+    tool_error: object = None
+    tool_error_after: object = None
 
     @property
     def error_before(self):
@@ -390,6 +505,9 @@ class UpdateReport:
             'accepted': self.accepted,
             'adaptations': self.adaptations,
             'trials': to_plain(list(self.trials)),
+            'criterion': self.criterion,
+            'tool_error': self.tool_error,
+            'tool_error_after': self.tool_error_after,
         }
 
 
@@ -419,15 +537,23 @@ class CoactiveLearner:
         ``update(..., adapt_config=)`` overrides it for one call.
     budget : int
         Most adaptations one checked update may spend (>= 1).
+    criterion : {'tool', 'error'}
+        How the checked rule ranks trials whose e is not above the robot's (module
+        docstring): by the tool-path distance to the time-aligned feedback (default), or by e.
     """
 
-    #: Search directions of the checked rule, in the order they are tried.
+    #: Search directions of the checked rule, in the order criterion 'error' tries them.
     DIRECTIONS = ('all', 'obstacles', 'w_D', 'w_C', 'w_B, w_S')
+    #: Order of the directions per criterion: 'tool' tries the obstacle blocks, where a
+    #: person's manner lives, before the whole step moves the imitation weights.
+    ORDER = {'tool': ('obstacles', 'all', 'w_D', 'w_C', 'w_B, w_S'), 'error': DIRECTIONS}
 
     def __init__(self, store, rule='checked', endpoint_tolerance=0.05, eta=0.25, adapter=None,
-                 config=None, budget=8):
+                 config=None, budget=8, criterion='tool'):
         if rule not in LEARNING_RULES:
             raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
+        if criterion not in CRITERIA:
+            raise ValueError(f'unknown criterion {criterion!r}; choose one of {CRITERIA}')
         if not np.isfinite(endpoint_tolerance) or endpoint_tolerance < 0:
             raise ValueError(f'endpoint_tolerance must be >= 0, got {endpoint_tolerance!r}')
         if not 0.0 < eta <= 1.0:
@@ -441,6 +567,7 @@ class CoactiveLearner:
         self.adapter = adapter
         self.config = config
         self.budget = int(budget)
+        self.criterion = criterion
 
     def weights_for(self, scene):
         """Return the current weights for ``scene`` (its manipulated and obstacle kinds)."""
@@ -506,11 +633,13 @@ class CoactiveLearner:
                                     adapt_config if adapt_config is not None else self.config)
             step = coactive_step(old, phi_good, phi_bad, alpha['base'], alpha['obstacles'])
             new, clipped, lengths, after = search.run(step.vector(kinds) - old.vector(kinds),
-                                                      error)
+                                                      error, y)
             report = UpdateReport(scene.manipulated, kinds, iteration, alpha, difference,
                                   error, old, new, clipped, self.rule, error_after=after,
                                   step=lengths, accepted=new != old,
-                                  adaptations=search.used, trials=tuple(search.trials))
+                                  adaptations=search.used, trials=tuple(search.trials),
+                                  criterion=self.criterion, tool_error=search.tool_before,
+                                  tool_error_after=search.tool_after)
         self.store.record_update(scene.manipulated, new, report.to_dict())
         return new, report
 
@@ -527,6 +656,8 @@ class _CheckedSearch:
         self.low, self.high = old.lower_bounds(kinds), old.upper_bounds(kinds)
         self.used = 0
         self.trials = []
+        self.tool_before = self.tool_after = None
+        self.error_limit = np.inf
 
     def masks(self):
         """Return direction name -> boolean mask over ``vector(kinds)``."""
@@ -537,8 +668,18 @@ class _CheckedSearch:
                 'obstacles': layout > 0, 'w_C': index == rewards.N_JOINTS,
                 'w_B, w_S': base & (index > rewards.N_JOINTS)}
 
+    def score(self, trajectory, error):
+        """Return (score, tool error or None) of a trial: lower scores are better."""
+        if self.learner.criterion == 'error':
+            return error, None
+        tool = tool_path_error(self.ybar, trajectory, self.kin)
+        return tool, tool
+
     def evaluate(self, lengths, step, direction, masks):
-        """Adapt under ``Proj_C(w + sum c_g s_g)``; return (error or None, vector, raw)."""
+        """Adapt under ``Proj_C(w + sum c_g s_g)``; return (score or None, vector, raw, e).
+
+        The score is None when the adaptation failed or its e is above the robot's.
+        """
         raw = self.old.vector(self.kinds).copy()
         for name, length in lengths.items():
             raw = raw + length * step * masks[name]
@@ -547,9 +688,12 @@ class _CheckedSearch:
         self.used += 1
         status, trajectory = self.adapt(weights)
         error = None if trajectory is None else learning_error(self.ybar, trajectory)
+        score = tool = None
+        if error is not None and error <= self.error_limit:
+            score, tool = self.score(trajectory, error)
         self.trials.append({'direction': direction, 'length': lengths[direction],
-                            'error': error, 'status': status})
-        return error, vector, raw
+                            'error': error, 'tool_error': tool, 'status': status})
+        return score, vector, raw, error
 
     def adapt(self, weights):
         """Return (status, trajectory or None when the adaptation failed)."""
@@ -570,12 +714,18 @@ class _CheckedSearch:
             return 'bad trajectory', None
         return 'done', trajectory
 
-    def run(self, step, error):
-        """Search; return (weights, clipped count, lengths, error after or None)."""
+    def run(self, step, error, robot):
+        """Search; return (weights, clipped count, lengths, error after or None).
+
+        ``error`` is e of the robot's trajectory ``robot`` (T, 7): no kept trial exceeds it.
+        """
         masks = self.masks()
         lengths = {name: 0.0 for name in CoactiveLearner.DIRECTIONS}
-        best = (error, self.old.vector(self.kinds), None)
-        for direction in CoactiveLearner.DIRECTIONS:
+        self.error_limit = error
+        score, self.tool_before = self.score(robot, error)
+        self.tool_after = self.tool_before
+        best = (score, self.old.vector(self.kinds), None, error)
+        for direction in CoactiveLearner.ORDER[self.learner.criterion]:
             if self.used >= self.learner.budget:
                 break
             if not np.any(step * masks[direction]):
@@ -597,7 +747,9 @@ class _CheckedSearch:
                 else float(error)
         new = rewards.RewardWeights.from_vector(best[1], self.kinds)
         clipped = int(np.count_nonzero(best[2] != best[1]))
-        return new, clipped, lengths, float(best[0])
+        if self.learner.criterion == 'tool':
+            self.tool_after = float(best[0])
+        return new, clipped, lengths, float(best[3])
 
 
 # --------------------------------------------------------------------------- the store

@@ -268,8 +268,19 @@ def test_checked_report_states_step_errors_and_cost(tmp_path, kin, knife_correct
     assert set(report.step) == set(CoactiveLearner.DIRECTIONS)
     assert all(length >= 0.0 for length in report.step.values())
     assert report.accepted == (new != report.old_weights) == any(report.step.values())
-    best = min(t['error'] for t in report.trials if t['error'] is not None)
-    assert report.error_after == pytest.approx(best if report.accepted else report.error)
+    # the default criterion: the closest tool path among trials no further in e
+    assert report.criterion == 'tool'
+    eligible = [t for t in report.trials
+                if t['error'] is not None and t['error'] <= report.error_before]
+    assert all(t['tool_error'] is not None for t in eligible)
+    if report.accepted:
+        kept = min(eligible, key=lambda t: t['tool_error'])
+        assert report.tool_error_after == pytest.approx(kept['tool_error'])
+        assert report.tool_error_after < report.tool_error
+        assert report.error_after == pytest.approx(kept['error'])
+    else:
+        assert report.error_after == pytest.approx(report.error)
+    assert report.tool_error == pytest.approx(learning.tool_path_error(ybar, y, kin))
     # the kept weights are Proj_C(w + sum_g c_g s_g) along the paper's step s
     kinds = ('duck',)
     paper = CoactiveLearner(WeightStore(tmp_path / 'p.yaml'), rule='paper')
@@ -324,16 +335,74 @@ def test_checked_update_keeps_the_weights_when_no_trial_comes_closer(tmp_path, k
         CoactiveLearner(store, budget=0)
 
 
-def test_checked_update_stays_in_the_box_on_wild_feedback(tmp_path, kin, task):
+@pytest.mark.parametrize('criterion', learning.CRITERIA)
+def test_checked_update_stays_in_the_box_on_wild_feedback(tmp_path, kin, task, criterion):
     scene, y_D, var_D, adapted, _ = task
     rng = np.random.default_rng(5)
     wild = adapted + np.sin(np.linspace(0, np.pi, T))[:, None] * rng.normal(0, 1.5, 7)
     # an adapter that makes any weight change look better: the search goes to the box
     learner = CoactiveLearner(WeightStore(tmp_path / 'w.yaml'),
-                              adapter=_adapter_answering(wild), budget=8)
+                              adapter=_adapter_answering(wild), budget=8, criterion=criterion)
     new, report = learner.update(adapted, wild, y_D, var_D, scene, kin)
     assert new.in_box() and report.accepted and report.error_after == 0.0
-    assert report.step['all'] == 1.0  # the paper's step, clipped to C, came no closer after
+    first = CoactiveLearner.ORDER[criterion][0]
+    assert report.step[first] == 1.0  # the first step, clipped to C, came no closer after
+    assert report.trials[0]['direction'] == first
+
+
+def _warped(trajectory, power):
+    """Return ``trajectory`` run along the same path with phase ``t ** power``."""
+    phase = np.linspace(0.0, 1.0, len(trajectory))
+    return learning.resample_trajectory(trajectory, len(trajectory), phase ** (1.0 / power))
+
+
+def test_alignment_by_tool_progress_ignores_timing(kin, task):
+    _, y_D, _, adapted, feedback = task
+    slow = _warped(feedback, 2.0)  # the same path, first slow then fast
+    # a rest in the middle: the same samples repeated
+    rest = np.concatenate([feedback[:T // 2], np.repeat(feedback[T // 2:T // 2 + 1], 15, 0),
+                           feedback[T // 2:]])
+    for other in (slow, rest):
+        assert learning.learning_error(learning.resample_trajectory(other, T), feedback) > 1e-3
+        aligned = learning.align_feedback(other, feedback, kin)
+        assert aligned.shape == feedback.shape
+        np.testing.assert_allclose(aligned, feedback, atol=0.02)
+        assert learning.tool_path_error(other, feedback, kin) < 1e-5
+    np.testing.assert_array_equal(learning.align_feedback(slow, adapted, kin)[[0, -1]],
+                                  slow[[0, -1]])
+    progress = learning.tool_progress(rest, kin)
+    assert progress[0] == 0.0 and progress[-1] == 1.0 and np.all(np.diff(progress) >= 0)
+    assert np.all(np.diff(progress)[T // 2:T // 2 + 15] == 0.0)  # at rest: no progress
+    # the arm's posture moving while the tool stands still still counts a little
+    from coadapt_ros.human_corrections import POSTURE_PATTERN, other_posture
+    elbow = other_posture(kin, y_D[0], 0.3 * np.array(POSTURE_PATTERN))  # the same tool point
+    assert 0.0 < learning.tool_progress(np.array([y_D[0], elbow, y_D[-1]]), kin)[1] < 0.01
+    assert learning.tool_path_error(adapted, feedback, kin) > 1e-4
+    with pytest.raises(ValueError, match='never moves'):
+        learning.tool_progress(np.repeat(y_D[:1], 5, axis=0), kin)
+
+
+def test_tool_criterion_never_takes_a_trial_further_in_e(tmp_path, kin, task):
+    scene, y_D, var_D, adapted, feedback = task
+    before = learning.learning_error(feedback, adapted)
+    # the feedback's own path, badly timed: its tool path is the feedback's, but e is larger
+    late = _warped(feedback, 4.0)
+    assert learning.learning_error(feedback, late) > before
+    assert learning.tool_path_error(feedback, late, kin) < 1e-5
+    learner = CoactiveLearner(WeightStore(tmp_path / 'a.yaml'),
+                              adapter=_adapter_answering(late), budget=4)
+    new, report = learner.update(adapted, feedback, y_D, var_D, scene, kin)
+    assert not report.accepted and new == report.old_weights
+    assert all(t['tool_error'] is None for t in report.trials)
+    # timed a little differently, within the robot's e: taken for its tool path
+    near = _warped(feedback, 1.15)
+    assert learning.learning_error(feedback, near) < before
+    learner = CoactiveLearner(WeightStore(tmp_path / 'b.yaml'),
+                              adapter=_adapter_answering(near), budget=4)
+    new, report = learner.update(adapted, feedback, y_D, var_D, scene, kin)
+    assert report.accepted and report.tool_error_after < 1e-5 < report.tool_error
+    with pytest.raises(ValueError, match='criterion'):
+        CoactiveLearner(WeightStore(tmp_path / 'c.yaml'), criterion='speed')
 
 
 # --------------------------------------------------------------------------- the store
