@@ -520,9 +520,9 @@ class CoactiveLearner:
         Where the weights, their iteration counts and the history live.
     rule : {'checked', 'paper', 'normalized'}
         ``'checked'`` (default): the paper's co-active directions, each trial re-adapted and
-        kept only if it brings the robot's next move closer to the feedback (module
-        docstring). ``'paper'``: the paper's update as printed; ``'normalized'``: the
-        per-feature normalised step.
+        kept only if it brings the robot's next move closer to the feedback (by
+        ``criterion``) and never further from it in e (module docstring). ``'paper'``: the
+        paper's update as printed; ``'normalized'``: the per-feature normalised step.
     endpoint_tolerance : float
         Feedback whose first or last configuration is further than this (rad, max over joints)
         from the adapted trajectory's is rejected.
