@@ -86,8 +86,12 @@ class User:
         self.pubs['task/request'].publish(request(start, goal))
         return self.adaptation_after(count, timeout)
 
-    def correct(self, timeout=30.0):
-        """Correct the latest adapted trajectory: further to the side. Return learning status."""
+    def correct(self, timeout=120.0):
+        """Correct the latest adapted trajectory: further to the side. Return learning status.
+
+        The checked update re-adapts up to 8 trials before it answers, so a busy machine takes
+        tens of seconds.
+        """
         assert self.ros.spin_until(lambda: len(self.adapted), timeout)
         times, y = positions_of(self.adapted.last)
         s = np.linspace(0.0, 1.0, len(times))[:, None]
