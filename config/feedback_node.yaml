@@ -8,6 +8,6 @@
     rest_speed: 0.02          # joint speed (rad/s) below which capture ends count as rest
     max_capture_samples: 60000  # most joint_states samples one capture keeps
     # A correction must be one a person could give (else rejected with the reason):
-    velocity_margin: 1.0      # segment speeds up to this multiple of the velocity limits
+    velocity_margin: 1.01     # segment speeds up to this multiple of the velocity limits
     acceleration_limit: 50.0  # largest joint acceleration (rad/s^2) of a correction
     table_tolerance: 0.005    # how far (m) the tool may appear below the table surface

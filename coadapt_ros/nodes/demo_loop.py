@@ -547,6 +547,16 @@ class LoopClient:
                        for msg in self.inbox['joint_states'].since(mark))
         self.wait(there, timeout, 'joint_states at the parked pose', 'sim_node')
 
+    def run_of(self, report, mark, duration):
+        """Return the sim/execution report of an adapted run, or why none was sent.
+
+        adaptation_node sends only what verifies as executed (``executed`` in its report);
+        a refusal is shown as such instead of waiting for a run that never comes.
+        """
+        if report.get('executed') is False:
+            return {'status': 'not sent', 'reason': report.get('execute_reason') or ''}
+        return self.wait_execution(mark, duration)
+
     def execute(self, msg):
         """Forward a JointTrajectory to arm/joint_trajectory (start now); return the inbox mark."""
         mark = self.inbox['sim/execution'].mark()
@@ -654,6 +664,8 @@ def _sim_result(execution):
     sphere, or a link on the table) make an execution ``collided``; other links crossing a
     safety sphere are listed apart as zone intrusions.
     """
+    if execution['status'] == 'not sent':
+        return f'not sent by adaptation_node ({execution["reason"]})'
     parts = []
     collisions = _contact_groups(execution.get('collisions'))
     if collisions:
@@ -773,7 +785,7 @@ class ScenarioRun:
         scene, start, goal = self.spec['training']
         imitation, report, adapted, mark = self._imitate_and_adapt('training', scene, start,
                                                                    goal)
-        execution = self.client.wait_execution(mark, self.duration)
+        execution = self.client.run_of(report, mark, self.duration)
         self.progress(f'adapted (initial weights) ran in sim_node: {_sim_result(execution)}')
         self._row('adapted (initial weights)', 'training', adapted, report, execution,
                   weights=self.weights_of(weights_table, scene),
@@ -791,7 +803,7 @@ class ScenarioRun:
         new_scene, new_start, new_goal = self.spec['new']
         imitation, report, adapted, mark = self._imitate_and_adapt('new', new_scene,
                                                                    new_start, new_goal)
-        execution = self.client.wait_execution(mark, self.duration)
+        execution = self.client.run_of(report, mark, self.duration)
         self.progress(f'adapted (learned weights) ran in sim_node: {_sim_result(execution)}')
         self._row('imitation', 'new', imitation['y_D'])
         row = self._row('adapted (learned weights)', 'new', adapted, report, execution,
@@ -819,7 +831,7 @@ class ScenarioRun:
         mark = self.client.inbox['sim/execution'].mark()
         report, adapted = self.client.readapt(imitation['stamp'])
         _check_adapted(report, adapted, f're-adaptation after feedback {iteration}')
-        execution = self.client.wait_execution(mark, self.duration)
+        execution = self.client.run_of(report, mark, self.duration)
         self.progress(f'adapted after feedback {iteration}: {report["status"]}, ran: '
                       f'{_sim_result(execution)}')
         self._row(f'adapted after feedback {iteration}', 'training', adapted, report,

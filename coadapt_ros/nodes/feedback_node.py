@@ -62,7 +62,7 @@ def resample_in_time(times, positions, n_steps):
 MIN_ACCELERATION_BASE = 0.01
 
 
-def check_humanly_possible(kin, times, positions, *, velocity_margin=1.0,
+def check_humanly_possible(kin, times, positions, *, velocity_margin=1.01,
                            acceleration_limit=50.0, table_height=-0.1, table_tolerance=0.005):
     """Raise ValueError naming why a correction cannot have come from a person.
 
@@ -185,7 +185,7 @@ class FeedbackNode(ContractNode):
         declare(self, 'max_capture_samples', 60000,
                 'most joint_states samples one capture keeps (10 min at 100 Hz)',
                 value_range=(10, 10_000_000), at_use=True)
-        declare(self, 'velocity_margin', 1.0,
+        declare(self, 'velocity_margin', 1.01,
                 'segment speeds up to this multiple of the velocity limits are accepted',
                 value_range=(0.1, 2.0), at_use=True)
         declare(self, 'acceleration_limit', 50.0,
