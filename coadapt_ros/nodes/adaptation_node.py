@@ -52,10 +52,11 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from coadapt_ros.adaptation import AdaptationConfig, adapt, MODES, Verification, verify
+from coadapt_ros.adaptation import adapt, Verification, verify
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.learning import check_context_name, STORE_FORMAT
 from coadapt_ros.nodes import conversions, parameters, qos
+from coadapt_ros.nodes.adaptation_settings import adaptation_config, declare_adaptation_parameters
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.rewards import RewardWeights
 from coadapt_ros.scene import Scene, Table
@@ -302,18 +303,7 @@ class AdaptationNode(ContractNode):
         # every parameter but tool_offset is read with get_parameter where it is used, so a
         # change applies from the next adaptation
         declare = qos.declare
-        declare(self, 'time_limit', 5.0,
-                'wall-clock budget of one adaptation (s); over it the result is a failure and '
-                'nothing is published', value_range=(1e-4, 600.0), at_use=True)
-        declare(self, 'horizon', 11, 'MPC prediction horizon T_p (samples)',
-                value_range=(1, 1000), at_use=True)
-        declare(self, 'velocity_scale', 1.0,
-                'share of the URDF velocity limits the adapted trajectory may use (headroom '
-                "for the controller's tracking)", value_range=(0.05, 1.0), at_use=True)
-        declare(self, 'mode', 'mpc', 'adaptation mode: "mpc" (receding horizon) or '
-                '"whole" (one SQP over the whole trajectory)',
-                constraints='one of: ' + ', '.join(MODES), check=parameters.one_of(MODES),
-                at_use=True)
+        declare_adaptation_parameters(self)
         declare(self, 'execute', False, 'also send verified results to arm/joint_trajectory',
                 at_use=True)
         declare(self, 'fallback_to_imitation', False,
@@ -555,12 +545,7 @@ class AdaptationNode(ContractNode):
     def _config(self, inputs, duration=None):
         if duration is None:
             duration = float(inputs['times'][-1] - inputs['times'][0])
-        return AdaptationConfig(time_limit=self.get_parameter('time_limit').value,
-                                horizon=self.get_parameter('horizon').value,
-                                mode=self.get_parameter('mode').value,
-                                velocity_scale=self.get_parameter('velocity_scale').value,
-                                velocity_limits=duration > 0.0,
-                                duration=duration if duration > 0.0 else 1.0)
+        return adaptation_config(self, duration)
 
     def _check(self, trajectory, y_d, inputs, config, times):
         """Verify with exact FK on the times that will be sent (uneven times included)."""

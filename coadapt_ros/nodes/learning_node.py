@@ -35,11 +35,11 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from coadapt_ros.adaptation import AdaptationConfig, MODES as ADAPTATION_MODES
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.learning import check_weights_path, CoactiveLearner, LEARNING_RULES
 from coadapt_ros.learning import check_context_name, WeightStore
 from coadapt_ros.nodes import conversions, parameters, qos
+from coadapt_ros.nodes.adaptation_settings import adaptation_config, declare_adaptation_parameters
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.scene import Scene, Table
 
@@ -107,30 +107,12 @@ class LearningNode(ContractNode):
         self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
                                     'tool point in the left_gripper frame (m), 3 numbers',
                                     read_only=True, check=parameters.finite_vector(3))
-        # the checked rule re-adapts: the same parameters (names, defaults) as adaptation_node,
-        # read where they are used, so a change applies from the next feedback
-        declare(self, 'time_limit', 5.0,
-                'wall-clock budget of one adaptation (s); over it the result is a failure and '
-                'nothing is published', value_range=(1e-4, 600.0), at_use=True)
-        declare(self, 'horizon', 11, 'MPC prediction horizon T_p (samples)',
-                value_range=(1, 1000), at_use=True)
-        declare(self, 'velocity_scale', 1.0,
-                'share of the URDF velocity limits the adapted trajectory may use (headroom '
-                "for the controller's tracking)", value_range=(0.05, 1.0), at_use=True)
-        declare(self, 'mode', 'mpc', 'adaptation mode: "mpc" (receding horizon) or '
-                '"whole" (one SQP over the whole trajectory)',
-                constraints='one of: ' + ', '.join(ADAPTATION_MODES),
-                check=parameters.one_of(ADAPTATION_MODES), at_use=True)
+        # the checked rule re-adapts: with adaptation_node's parameters
+        declare_adaptation_parameters(self)
 
     def _adapt_config(self, times):
         """Return the adaptation settings of adaptation_node for a trajectory's sample times."""
-        duration = float(times[-1] - times[0])
-        return AdaptationConfig(time_limit=self.get_parameter('time_limit').value,
-                                horizon=self.get_parameter('horizon').value,
-                                mode=self.get_parameter('mode').value,
-                                velocity_scale=self.get_parameter('velocity_scale').value,
-                                velocity_limits=duration > 0.0,
-                                duration=duration if duration > 0.0 else 1.0)
+        return adaptation_config(self, float(times[-1] - times[0]))
 
     def _open_store(self):
         """Load the weight store; a broken file is reported and never overwritten."""
