@@ -1529,9 +1529,10 @@ def body_check(trajectory, scene, kin, config=None):
     -------
     SimpleNamespace
         ``clearances`` (T, K): min over spheres of ``||c_s - O_k|| - r_s - body_k`` (m);
-        ``clearance``: its minimum (inf without obstacles); ``table_clearance``: the lowest
-        sphere bottom above the table surface (m; inf without spheres); ``problems``: list
-        of str, one per object entered and for the table.
+        ``clearance``: its minimum (inf without obstacles); ``table_clearances`` (T,): the
+        lowest sphere bottom above the table surface (m) and ``table_clearance`` its minimum
+        (inf without spheres); ``problems``: list of str, one per object entered and for the
+        table.
     """
     config = config or AdaptationConfig()
     y = np.array(trajectory, dtype=float)
@@ -1553,13 +1554,16 @@ def body_check(trajectory, scene, kin, config=None):
                             f'{scene.obstacles[k].body_radius:.3f} m) by '
                             f'{-gaps[t, k, sphere] * 1e3:.1f} mm at sample {t}')
     heights = centres[..., 2] - radii - scene.table.surface_height       # (T, S)
+    table_clearances = (heights.min(axis=1) if radii.size
+                        else np.full(y.shape[0], np.inf))
     table = float(heights.min()) if heights.size else np.inf
     if table < -config.clearance_tol:
         t, sphere = np.unravel_index(np.argmin(heights), heights.shape)
         problems.append(f'link {kin.sphere_links[sphere]} {-table * 1e3:.1f} mm below the '
                         f'table surface at sample {t}')
     clearance = float(clearances.min()) if clearances.size else np.inf
-    return SimpleNamespace(clearances=clearances, clearance=clearance, table_clearance=table,
+    return SimpleNamespace(clearances=clearances, clearance=clearance,
+                           table_clearances=table_clearances, table_clearance=table,
                            problems=problems)
 
 

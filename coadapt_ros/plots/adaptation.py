@@ -154,9 +154,7 @@ def whole_arm_clearance(kin, scene, trajectory):
     check = body_check(trajectory, scene, kin)
     bodies = (check.clearances.min(axis=1) if check.clearances.shape[1]
               else np.full(trajectory.shape[0], np.inf))
-    centres, radii = kin.collision_spheres(trajectory)
-    table = (centres[..., 2] - radii).min(axis=1) - scene.table.surface_height
-    return bodies, table
+    return bodies, check.table_clearances
 
 
 def plot_whole_arm_clearance(kin, scenes, path, duration=None,
