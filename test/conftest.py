@@ -46,3 +46,18 @@ def kin():
     """Baxter's left arm kinematics, shared by the whole session (it is immutable)."""
     from coadapt_ros.kinematics import ArmKinematics
     return ArmKinematics.baxter_left()
+
+
+@pytest.fixture
+def ros(ros_domain_id):
+    """Give the test a private rclpy context and executor on its own domain."""
+    from ros_utils import RosHarness  # imports rclpy: only for the tests that use it
+    with RosHarness() as harness:
+        yield harness
+
+
+@pytest.fixture(scope='module')
+def demos(tmp_path_factory):
+    """Folder of synthetic CSV demonstrations."""
+    from node_fixtures import write_demos
+    return write_demos(tmp_path_factory.mktemp('demos'))

@@ -37,13 +37,6 @@ STATUS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-@pytest.fixture
-def ros(ros_domain_id):
-    """Give the test a private rclpy context and executor on its own domain."""
-    with RosHarness() as harness:
-        yield harness
-
-
 def imitation(start=None, goal=None, n=T, duration=10.0):
     """Return y_D (n, 7) on the joint-space line from start to goal and its std (n, 7)."""
     _, s, g = scenario()

@@ -17,16 +17,9 @@ from coadapt_ros.nodes.feedback_node import FeedbackNode, resample_in_time
 from coadapt_ros.resources import share_path
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
                            positions_of, publish_at_rate, scenario, statuses, synthetic_demo)
-from ros_utils import NodeProcess, RosHarness
+from ros_utils import NodeProcess
 
 pytestmark = pytest.mark.ros
-
-
-@pytest.fixture
-def ros(ros_domain_id):
-    """Give the test a private rclpy context and executor on its own domain."""
-    with RosHarness() as harness:
-        yield harness
 
 
 class Client:

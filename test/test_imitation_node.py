@@ -12,23 +12,10 @@ from coadapt_ros.nodes.imitation_node import expand_sources, ImitationNode
 from coadapt_ros.resources import share_path
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
                            obstacle_at, obstacles_msg, positions_of, publish_at_rate, request,
-                           scenario, statuses, write_demos)
+                           scenario, statuses)
 from ros_utils import NodeProcess, RosHarness
 
 pytestmark = pytest.mark.ros
-
-
-@pytest.fixture
-def ros(ros_domain_id):
-    """Give the test a private rclpy context and executor on its own domain."""
-    with RosHarness() as harness:
-        yield harness
-
-
-@pytest.fixture(scope='module')
-def demos(tmp_path_factory):
-    """Folder of synthetic CSV demonstrations."""
-    return write_demos(tmp_path_factory.mktemp('demos'))
 
 
 class Client:

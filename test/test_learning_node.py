@@ -20,18 +20,11 @@ from coadapt_ros.nodes.learning_node import default_weights_file, LearningNode
 from coadapt_ros.resources import share_path
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
                            obstacles_msg, publish_at_rate, scenario, statuses)
-from ros_utils import NodeProcess, RosHarness
+from ros_utils import NodeProcess
 
 pytestmark = pytest.mark.ros
 
 STAMP = Time(sec=1234, nanosec=5678)
-
-
-@pytest.fixture
-def ros(ros_domain_id):
-    """Give the test a private rclpy context and executor on its own domain."""
-    with RosHarness() as harness:
-        yield harness
 
 
 def trajectories():

@@ -25,23 +25,10 @@ from coadapt_ros.nodes.imitation_node import ImitationNode
 from coadapt_ros.nodes.learning_node import LearningNode
 from coadapt_ros.nodes.sim_node import SimNode
 from coadapt_ros.resources import share_dir, share_path
-from node_fixtures import JOINTS, scenario, statuses, write_demos
+from node_fixtures import JOINTS, scenario, statuses
 from ros_utils import NodeProcess, RosHarness
 
 pytestmark = pytest.mark.ros
-
-
-@pytest.fixture
-def ros(ros_domain_id):
-    """Give the test a private rclpy context and executor on its own domain."""
-    with RosHarness() as harness:
-        yield harness
-
-
-@pytest.fixture(scope='module')
-def demos(tmp_path_factory):
-    """Folder of synthetic CSV demonstrations."""
-    return write_demos(tmp_path_factory.mktemp('demos'))
 
 
 def _overrides(params):

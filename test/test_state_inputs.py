@@ -18,27 +18,13 @@ from coadapt_ros.nodes import qos
 from coadapt_ros.nodes.adaptation_node import AdaptationNode
 from coadapt_ros.nodes.imitation_node import ImitationNode
 from coadapt_ros.nodes.state_input import StateSubscription
-from node_fixtures import obstacles_msg, positions_of, request, scenario, statuses, write_demos
-from ros_utils import RosHarness
+from node_fixtures import obstacles_msg, positions_of, request, scenario, statuses
 
 pytestmark = pytest.mark.ros
 
 #: What most perception and user code publishes with: rclpy's default (reliable, volatile).
 DEFAULT_QOS = QoSProfile(depth=10)
 BEST_EFFORT = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
-
-
-@pytest.fixture
-def ros(ros_domain_id):
-    """Give the test a private rclpy context and executor on its own domain."""
-    with RosHarness() as harness:
-        yield harness
-
-
-@pytest.fixture(scope='module')
-def demos(tmp_path_factory):
-    """Folder of synthetic CSV demonstrations."""
-    return write_demos(tmp_path_factory.mktemp('demos'))
 
 
 # ------------------------------------------------------------------ StateSubscription alone
