@@ -7,6 +7,7 @@
     real_time_factor: 1.0           # simulated seconds per wall-clock second
     physics_rate: 400.0             # physics steps per simulated second
     position_gain: 0.3              # PyBullet position-control gain
+    force_scale: 100.0              # motor force limit x the URDF effort limits (follows the plan)
     arm_urdf: ''                    # empty: the package's urdf/baxter_left_arm.urdf
     table_urdf: ''                  # empty: the package's urdf/table.urdf
     start_positions: [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]   # left_s0..left_w2 (rad)

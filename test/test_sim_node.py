@@ -9,7 +9,7 @@ from coadapt_ros.nodes import conversions as cv
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.nodes.pybullet_sim import ArmSimulator, TOOL_POINT, TrajectoryPlan, write_png
 from coadapt_ros.nodes.qos import CLOCK, JOINT_STATES, LATCHED, STATUS, TRAJECTORY
-from coadapt_ros.nodes.sim_node import DEFAULT_START, JOINT_NAMES, SimNode
+from coadapt_ros.nodes.sim_node import DEFAULT_START, FORCE_SCALE, JOINT_NAMES, SimNode
 from coadapt_ros.resources import share_path
 from coadapt_ros.scene import Obstacle
 import numpy as np
@@ -101,11 +101,21 @@ def _events(rig):
     return [json.loads(m.data) for m in rig.contacts.messages]
 
 
-def _move(goal, duration=1.0, start=None, points=11):
+def _rows(goal, start=None, points=11):
     start = np.array(DEFAULT_START) if start is None else start
     s = np.linspace(0.0, 1.0, points)[:, None]
-    rows = start + (np.asarray(goal) - start) * (3 * s ** 2 - 2 * s ** 3)
-    return cv.trajectory_msg(rows, JOINT_NAMES, duration)
+    return start + (np.asarray(goal) - start) * (3 * s ** 2 - 2 * s ** 3)
+
+
+def _move(goal, duration=1.0, start=None, points=11):
+    return cv.trajectory_msg(_rows(goal, start, points), JOINT_NAMES, duration)
+
+
+def _between(rows, pieces=40):
+    """Return the rows (N, 7) and the joint-space lines between them, ``pieces`` per segment."""
+    f = np.arange(pieces)[:, None, None] / pieces
+    lines = (rows[:-1] + f * (rows[1:] - rows[:-1])).transpose(1, 0, 2).reshape(-1, 7)
+    return np.vstack([lines, rows[-1:]])
 
 
 def test_joint_states_at_the_publish_rate(rig):
@@ -132,7 +142,32 @@ def test_targets_follow_the_plan_between_control_periods(rig):
     # At 5x real time a control period is 20 physics steps: a target held over them would lag.
     report = rig.execute(_move(GOAL, duration=2.0, points=41))
     assert report['status'] == 'succeeded'
-    assert report['max_tracking_error'] < 0.004
+    assert report['max_tracking_error'] < 0.001
+
+
+def test_the_arm_lands_on_the_plan_through_its_corners():
+    """A 50 ms dash of s0 at 1.4 rad/s, as an adapted plan may hold: followed within 1 mrad.
+
+    The old command (the step's end with its slope, at Baxter's own torques) lagged such a
+    dash by 0.08 rad, enough to put the forearm of the demo into the bowl.
+    """
+    start = np.array(DEFAULT_START)
+    dash = start + np.array([0.07, 0, 0, 0, 0, 0, 0])
+    plan = TrajectoryPlan([0.0, 0.3, 0.35, 0.65], np.vstack([start, start, dash, dash]))
+    sim = _simulator(time_step=1.0 / 400, force_scale=FORCE_SCALE)
+    try:
+        sim.reset_joints(start)
+        errors = []
+        for step in range(320):
+            sim.command(*plan.command(step / 400, 1.0 / 400))
+            sim.step()
+            errors.append(np.max(np.abs(sim.positions() - plan.sample((step + 1) / 400)[0])))
+        assert max(errors) < 1e-3  # at the corner, the solver's coupling to e0: 0.65 mrad
+        assert np.max(np.abs(sim.efforts()) / sim.effort_limits) < 1.0  # holding: no strain
+    finally:
+        sim.close()
+    with pytest.raises(ValueError, match='step'):
+        plan.command(0.0, 0.0)
 
 
 def test_joints_matched_by_name_and_time_honoured(rig):
@@ -272,6 +307,61 @@ def test_forearm_through_a_body_collides(rig, forearm_zone):
                for c in report['body_contacts'])
     assert 'body' in report['reason'] and 'bowl/0' in report['reason']
     assert report['min_tool_clearance'][0]['clearance'] > 0.1
+
+
+def _above_the_forearm():
+    """Return a point 10 cm above the forearm half way along ``_move(GOAL)`` (m, (3,))."""
+    sim = _simulator()
+    try:
+        sim.reset_joints(MIDWAY)
+        return sim.link_positions()['left_lower_forearm'] + np.array([0.0, 0.0, 0.1])
+    finally:
+        sim.close()
+
+
+def _closest_link(centre, rows):
+    """Return the smallest distance (m) of the arm's URDF geometry to ``centre`` over ``rows``."""
+    sim = _simulator()
+    try:
+        sim.set_obstacles({('probe', 0): Obstacle(center=centre, radius=0.001,
+                                                  kind='probe', body_radius=0.001)})
+        gaps = []
+        for q in rows:
+            sim.reset_joints(q)
+            gaps += [c['body_distance'] for c in sim.contacts(margin=1.0)
+                     if c['body_distance'] is not None]
+        return min(gaps) + 0.001
+    finally:
+        sim.close()
+
+
+def test_a_verified_trajectory_past_an_object_runs_on_the_plan_without_contact(rig, kin):
+    """Issue 15: a plan whose collision spheres clear a body by 3 mm is executed as planned."""
+    rows = _rows(GOAL, points=21)
+    centre = _above_the_forearm()
+    centres, radii = kin.collision_spheres(_between(rows))  # the plan, between its points too
+    body = float(np.min(np.linalg.norm(centres - centre, axis=-1) - radii)) - 0.003
+    assert body > 0.01
+    _show(rig, [Obstacle(center=centre, radius=body + 0.02, kind='bowl', body_radius=body)])
+    report = rig.execute(cv.trajectory_msg(rows, JOINT_NAMES, 1.0))
+    assert report['status'] == 'succeeded', report['reason']
+    assert report['collisions'] == report['body_contacts'] == []
+    assert report['max_tracking_error'] < 1e-3
+    assert report['max_link_deviation'] < 5e-4 and report['max_tool_deviation'] < 5e-4
+    assert report['max_effort_ratio'] < 5.0
+
+
+def test_a_link_two_millimetres_inside_a_body_is_a_collision(rig):
+    """The same plan past a body 2 mm larger than the arm's closest approach: a collision."""
+    rows = _rows(GOAL, points=21)
+    centre = _above_the_forearm()
+    body = _closest_link(centre, _between(rows)) + 0.002
+    _show(rig, [Obstacle(center=centre, radius=body + 0.02, kind='bowl', body_radius=body)])
+    report = rig.execute(cv.trajectory_msg(rows, JOINT_NAMES, 1.0))
+    assert report['status'] == 'collided' and report['collisions'] == report['body_contacts']
+    assert {c['link'] for c in report['body_contacts']} & FOREARM_LINKS
+    deepest = min(c['min_body_distance'] for c in report['body_contacts'])
+    assert deepest == pytest.approx(-0.002, abs=5e-4)
 
 
 def test_forearm_through_a_zone_is_an_intrusion_not_a_collision(ros, tmp_path,

@@ -93,6 +93,35 @@ class TrajectoryPlan:
         slope = (self.positions[index + 1] - self.positions[index]) / (t1 - t0)
         return self.positions[index] + slope * (t - t0), slope
 
+    def command(self, t, step):
+        """Return the motor command (J,), (J,) of the physics step from ``t`` to ``t + step``.
+
+        PyBullet's position motor asks, for the coming step of length ``h``, the joint velocity
+        ``kp (q* - q) / h + kd (v* - v) + v`` (``kd = 1``: ``kp (q* - q) / h + v*``), so the
+        plan's position at the START of the step with the step's mean velocity lands the arm
+        on the plan at the step's end, corners included (the target at the step's end with
+        its slope led the plan by one step, ``v h``).
+
+        Parameters
+        ----------
+        t : float
+            Start of the physics step (s from the start of execution).
+        step : float
+            Its length (s), > 0.
+
+        Returns
+        -------
+        target : ndarray, shape (J,)
+            The plan's positions at ``t``.
+        velocity : ndarray, shape (J,)
+            ``(plan(t + step) - plan(t)) / step``.
+        """
+        if not step > 0.0:
+            raise ValueError(f'step must be > 0 s, got {step}')
+        start, _ = self.sample(t)
+        end, _ = self.sample(t + step)
+        return start, (end - start) / step
+
 
 class ArmSimulator:
     """The arm and the table in a PyBullet world, stepped by the caller.
@@ -187,6 +216,12 @@ class ArmSimulator:
         """Return the applied motor torques (J,)."""
         states = self._p.getJointStates(self.arm, self.joint_indices)
         return np.array([state[3] for state in states])
+
+    def joint_state(self):
+        """Return the joint positions, velocities and applied motor torques, (J,) each."""
+        states = np.array([(state[0], state[1], state[3]) for state in
+                           self._p.getJointStates(self.arm, self.joint_indices)])
+        return states[:, 0], states[:, 1], states[:, 2]
 
     def reset_joints(self, positions):
         """Put the arm at ``positions`` (J,) at rest and hold it there."""
@@ -397,6 +432,37 @@ class _Bound:
         def bound(*args, **kwargs):
             return function(*args, physicsClientId=self._client, **kwargs)
         return bound
+
+
+def merge_contacts(worst, contacts):
+    """Fold contacts into the worst seen per (object, key, link): smallest distances, any flag.
+
+    Parameters
+    ----------
+    worst : dict
+        ``(object, key, link)`` -> contact (as :meth:`ArmSimulator.contacts` gives); updated
+        in place and returned.
+    contacts : list of dict
+        New contacts, e.g. of one more physics step.
+
+    Returns
+    -------
+    dict
+        ``worst``.
+    """
+    for contact in contacts:
+        pair = (contact['object'], contact['key'], contact['link'])
+        kept = worst.get(pair)
+        if kept is None:
+            worst[pair] = dict(contact)
+            continue
+        kept['distance'] = min(kept['distance'], contact['distance'])
+        if contact.get('body_distance') is not None:
+            kept['body_distance'] = min(contact['body_distance'], np.inf if kept.get(
+                'body_distance') is None else kept['body_distance'])
+        for flag in ('collision', 'zone_intrusion', 'body_contact'):
+            kept[flag] = bool(kept.get(flag) or contact.get(flag))
+    return worst
 
 
 def _body_radius(obstacle):

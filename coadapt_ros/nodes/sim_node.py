@@ -40,8 +40,20 @@ the TOOL POINT (left_gripper + ``tool_offset``, the point of
 centre, or when any link touches the table (closer than ``table_contact_margin``). Links
 entering a safety zone but not the body are zone intrusions: published on ``sim/contacts``
 and listed in the report, but not collisions unless ``zone_links_collide`` is true (the
-strict rule: every link kept out of every zone). The tool point is checked after every
-physics step (``physics_rate``), links once per control period (``publish_rate``).
+strict rule: every link kept out of every zone). The tool point and every link are checked
+after every physics step (``physics_rate``): the contacts are those of the motion executed.
+
+The arm follows what it is sent as Baxter's joint trajectory action does: at every physics
+step the plan at its own time (``time_from_start``; linear between the points, or a cubic
+Hermite spline when every point has velocities) is commanded with its velocity as
+feed-forward, with motors ``force_scale`` times the URDF effort limits (100: stiff enough to
+follow the plan's corners). Each report says how closely: ``max_tracking_error`` (rad, the
+largest joint error over the physics steps), ``max_tool_deviation`` and
+``max_link_deviation`` (m, the tool point and the arm's collision spheres,
+``ArmKinematics.collision_spheres``, from where the plan puts them) and ``max_effort_ratio``
+(the largest motor torque over the URDF effort limit: above 1, a real Baxter could not follow
+the command as sent; at a corner of a piecewise-linear command it is an impulse of one
+physics step).
 """
 
 from datetime import datetime, timezone
@@ -54,7 +66,7 @@ from coadapt_ros.nodes import conversions as cv
 from coadapt_ros.nodes import parameters
 from coadapt_ros.nodes.diagnostics import Health
 from coadapt_ros.nodes.pybullet_sim import approach_time, ArmSimulator, TrajectoryPlan
-from coadapt_ros.nodes.pybullet_sim import TOOL_POINT, write_png
+from coadapt_ros.nodes.pybullet_sim import merge_contacts, TOOL_POINT, write_png
 from coadapt_ros.nodes.qos import CLOCK, declare, JOINT_STATES, run_node, STATUS
 from coadapt_ros.nodes.qos import TRAJECTORY
 from coadapt_ros.nodes.state_input import StateSubscription
@@ -74,6 +86,8 @@ JOINT_NAMES = list(BAXTER_LEFT_JOINTS)
 #: A neutral pose above the table, inside every joint range.
 DEFAULT_START = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]
 START_MODES = ('reject', 'move', 'teleport')
+#: Default motor force limit (x the URDF effort limits): stiff enough to follow what is sent.
+FORCE_SCALE = 100.0
 
 
 def default_snapshot_dir():
@@ -86,6 +100,11 @@ def _check_snapshot_dir(value):
     """Refuse a snapshot_dir that names an existing file."""
     if value and Path(value).expanduser().exists() and not Path(value).expanduser().is_dir():
         raise ValueError(f'must be a folder; {value} is a file')
+
+
+def _joint_name(index):
+    """Return the name of joint ``index`` (None for None)."""
+    return None if index is None else JOINT_NAMES[index]
 
 
 def collision_reason(collisions):
@@ -116,8 +135,14 @@ class Execution:
         self.active_contacts = {}
         self.contacts = {}
         self.max_tracking_error = 0.0
+        self.tracking_joint = None
+        self.max_tool_deviation = 0.0
+        self.max_link_deviation = 0.0
+        self.max_effort_ratio = 0.0
+        self.effort_joint = None
         self.tool_path = []
         self.min_clearance = {}
+        self._executed, self._planned = [], []
 
     def sorted_contacts(self):
         """Return the contact-pair summaries in the order they began."""
@@ -127,6 +152,34 @@ class Execution:
         """Keep the smallest tool clearance seen per obstacle key."""
         for key, value in clearances.items():
             self.min_clearance[key] = min(value, self.min_clearance.get(key, np.inf))
+
+    def record_step(self, executed, planned, effort_ratios):
+        """Keep one physics step: joint positions (7,) reached and planned, torque / limit (7,)."""
+        error = np.abs(executed - planned)
+        joint = int(np.argmax(error))
+        if error[joint] > self.max_tracking_error:
+            self.max_tracking_error, self.tracking_joint = float(error[joint]), joint
+        joint = int(np.argmax(np.abs(effort_ratios)))
+        if abs(effort_ratios[joint]) > self.max_effort_ratio:
+            self.max_effort_ratio, self.effort_joint = float(abs(effort_ratios[joint])), joint
+        self._executed.append(executed)
+        self._planned.append(planned)
+
+    def record_deviations(self, kin):
+        """Measure the kept steps' tool and link deviations from the plan, then drop them.
+
+        The deviation of a link is that of its collision spheres (``kin.collision_spheres``):
+        where the executed arm is, in metres, away from where the plan puts it.
+        """
+        if not self._executed:
+            return
+        executed, planned = np.array(self._executed), np.array(self._planned)
+        self._executed, self._planned = [], []
+        tool = np.linalg.norm(kin.fk(executed) - kin.fk(planned), axis=-1)
+        links = np.linalg.norm(kin.collision_spheres(executed)[0]
+                               - kin.collision_spheres(planned)[0], axis=-1)
+        self.max_tool_deviation = max(self.max_tool_deviation, float(np.max(tool)))
+        self.max_link_deviation = max(self.max_link_deviation, float(np.max(links)))
 
 
 class SimNode(Node):
@@ -144,7 +197,7 @@ class SimNode(Node):
         self.sim = ArmSimulator(self.arm_urdf, self.table_urdf, JOINT_NAMES, gui=self.gui,
                                 time_step=self.dt / self.substeps,
                                 position_gain=self.position_gain,
-                                tool_offset=self.tool_offset)
+                                force_scale=self.force_scale, tool_offset=self.tool_offset)
         self.sim.reset_joints(self.start_positions)
         self.tracker = cv.ObstacleTracker(self.obstacle_frames, self.max_obstacle_radius,
                                           self.max_obstacles)
@@ -176,6 +229,10 @@ class SimNode(Node):
                                value_range=(50.0, 10000.0), read_only=True)
         self.position_gain = declare(self, 'position_gain', 0.3, 'PyBullet position-control '
                                      'gain.', value_range=(0.001, 10.0), read_only=True)
+        self.force_scale = declare(self, 'force_scale', FORCE_SCALE, 'Motor force limit as a '
+                                   'multiple of the URDF effort limits (the report\'s '
+                                   'max_effort_ratio says what the motion needed).',
+                                   value_range=(0.1, 1000.0), read_only=True)
         self.arm_urdf = str(urdf_path(declare(
             self, 'arm_urdf', '', 'Arm URDF: empty (the package\'s urdf/baxter_left_arm.urdf),'
             ' a file name under share/coadapt_ros/urdf, or a path.', read_only=True),
@@ -480,7 +537,7 @@ class SimNode(Node):
         if execution is None:
             clearances = self.sim.step(self.substeps)
         else:
-            target, clearances = self._follow(execution)
+            target, clearances, contacts = self._follow(execution)
         self.sim_time += self.dt
         if self.clock_pub is not None:
             self.clock_pub.publish(Clock(clock=self._sim_stamp()))
@@ -489,57 +546,66 @@ class SimNode(Node):
                                                   velocities=self.sim.velocities(),
                                                   stamp=stamp))
         if execution is not None:
-            self._monitor(execution, target, clearances)
+            self._monitor(execution, target, clearances, contacts)
 
     def _follow(self, execution):
-        """Step the physics one control period, commanding the plan's target at every step.
+        """Step the physics one control period along the plan, checking every physics step.
 
-        Sampling the plan at every physics step rather than once per control period keeps the
-        tracking error independent of ``real_time_factor`` (a held target lags and cuts
-        corners, at 5x by millimetres at the tool).
+        Like a trajectory controller, every physics step commands the plan at its own time
+        (the trajectory's ``time_from_start``): the position at the step's start and the mean
+        velocity over the step as feed-forward (:meth:`TrajectoryPlan.command`), so the arm is
+        on the plan at the end of each step, between the trajectory's points too, whatever
+        ``real_time_factor``. The tracking error and the contacts are those of every step: a
+        link that touches an object between two control periods is a contact.
 
         Returns
         -------
         target : ndarray, shape (7,)
-            The target at the end of the period.
+            The plan's positions at the end of the period.
         clearances : dict
             The tool clearances' minima over the period's physics steps.
+        contacts : list of dict
+            The worst contact per (object, key, link) over the period's physics steps.
         """
         step = self.dt / self.substeps
-        clearances = {}
-        for index in range(1, self.substeps + 1):
+        clearances, contacts = {}, {}
+        for index in range(self.substeps):
             elapsed = self.sim_time + index * step - execution.started
-            target, target_velocity = execution.plan.sample(elapsed)
-            self.sim.command(target, target_velocity)
-            for key, value in self.sim.step(1).items():
+            self.sim.command(*execution.plan.command(elapsed, step))
+            minima = self.sim.step(1)
+            for key, value in minima.items():
                 clearances[key] = min(value, clearances.get(key, np.inf))
-        return target, clearances
+            target, _ = execution.plan.sample(elapsed + step)
+            positions, _, efforts = self.sim.joint_state()
+            execution.record_step(positions, target, efforts / self.sim.effort_limits)
+            merge_contacts(contacts, self.sim.contacts(
+                self.contact_margin, self.table_margin, self.zone_tolerance,
+                self.zone_links_collide, minima, self.body_links_collide))
+        execution.record_deviations(self.kin)
+        return target, clearances, list(contacts.values())
 
     def _sim_stamp(self):
         """Return the simulated time as a builtin_interfaces/Time."""
         duration = cv.seconds_to_duration(self.sim_time)
         return Time(sec=duration.sec, nanosec=duration.nanosec)
 
-    def _monitor(self, execution, target, clearances):
-        """Track errors and contacts of the running execution; finish it when it is done.
+    def _monitor(self, execution, target, clearances, contacts):
+        """Track the contacts of the running execution; finish it when it is done.
 
-        ``clearances`` are the tool clearances' minima over the physics steps of this period.
+        ``clearances`` are the tool clearances' minima and ``contacts`` the worst contacts
+        over the physics steps of this period.
         """
         elapsed = self.sim_time - execution.started
-        error = float(np.max(np.abs(self.sim.positions() - target)))
-        execution.max_tracking_error = max(execution.max_tracking_error, error)
         execution.tool_path.append(self.sim.tool_position())
         execution.record_clearances(clearances)
-        self._update_contacts(execution, elapsed, clearances)
+        self._update_contacts(execution, elapsed, contacts)
         if elapsed >= execution.plan.duration + self.settle_time:
             self._finish(execution)
 
-    def _update_contacts(self, execution, elapsed, clearances):
+    def _update_contacts(self, execution, elapsed, contacts):
         """Publish contact begin/end events and keep the per-pair summary."""
         now = {}
-        for contact in self.sim.contacts(self.contact_margin, self.table_margin,
-                                         self.zone_tolerance, self.zone_links_collide,
-                                         clearances, self.body_links_collide):
+        for contact in contacts:
             pair = (contact['object'], contact['key'], contact['link'])
             now[pair] = contact
             summary = execution.contacts.get(pair)
@@ -589,6 +655,11 @@ class SimNode(Node):
             'zone_links_collide': self.zone_links_collide,
             'body_links_collide': self.body_links_collide, 'final_error': final_error,
             'max_tracking_error': execution.max_tracking_error,
+            'max_tracking_error_joint': _joint_name(execution.tracking_joint),
+            'max_tool_deviation': execution.max_tool_deviation,
+            'max_link_deviation': execution.max_link_deviation,
+            'max_effort_ratio': execution.max_effort_ratio,
+            'max_effort_joint': _joint_name(execution.effort_joint),
             'duration': execution.plan.duration, 'approach_time': execution.approach,
             'sim_time': self.sim_time, 'tool_final': self.sim.tool_position(),
             'min_tool_clearance': [
@@ -612,11 +683,15 @@ class SimNode(Node):
         self.get_logger().info(f'trajectory {execution.number}: {status} {reason}')
         self.get_logger().debug(
             f'trajectory {execution.number}: final error {final_error:.5f} rad, max tracking '
-            f'error {execution.max_tracking_error:.5f} rad, {len(execution.contacts)} contact '
-            f'pair(s), tool clearances {cv.to_json(report["min_tool_clearance"])}')
+            f'error {execution.max_tracking_error:.5f} rad, deviation from the plan: tool '
+            f'{execution.max_tool_deviation:.5f} m, links {execution.max_link_deviation:.5f} '
+            f'm, torque {execution.max_effort_ratio:.2f} x the effort limit, '
+            f'{len(execution.contacts)} contact pair(s), tool clearances '
+            f'{cv.to_json(report["min_tool_clearance"])}')
         figures = dict(last_execution=execution.number, last_status=status,
                        last_final_error=final_error,
-                       last_max_tracking_error=execution.max_tracking_error)
+                       last_max_tracking_error=execution.max_tracking_error,
+                       last_max_link_deviation=execution.max_link_deviation)
         if status == 'succeeded':
             self.health.ok(f'trajectory {execution.number} succeeded', **figures)
         else:
