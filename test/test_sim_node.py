@@ -556,6 +556,10 @@ def test_plan_interpolation():
     spline = TrajectoryPlan([0.0, 1.0], np.array([[0.0], [1.0]]), np.array([[0.0], [0.0]]))
     assert spline.sample(0.5)[0][0] == pytest.approx(0.5)
     assert spline.sample(0.5)[1][0] == pytest.approx(1.5)
+    times = [-1.0, 0.0, 0.25, 1.0, 2.0, 2.9, 3.0, 5.0]
+    for each in (plan, spline):
+        np.testing.assert_allclose(each.positions_at(times),
+                                   [each.sample(t)[0] for t in times], atol=1e-12)
 
 
 def test_bad_parameter_stops_the_node_with_a_clear_message(ros_domain_id):

@@ -93,6 +93,23 @@ class TrajectoryPlan:
         slope = (self.positions[index + 1] - self.positions[index]) / (t1 - t0)
         return self.positions[index] + slope * (t - t0), slope
 
+    def positions_at(self, times):
+        """Return the target positions (N, J) at ``times`` (N,), held after the end.
+
+        The positions of :meth:`sample`, for many times in one call.
+        """
+        times = np.clip(np.asarray(times, dtype=float), self.times[0], self.duration)
+        if len(self.times) == 1:
+            return np.repeat(self.positions[-1:], len(times), axis=0)
+        if self._spline is not None:
+            return self._spline(times)
+        index = np.clip(np.searchsorted(self.times, times, side='right') - 1, 0,
+                        len(self.times) - 2)
+        t0, t1 = self.times[index], self.times[index + 1]
+        within = ((times - t0) / (t1 - t0))[:, None]
+        return self.positions[index] + within * (self.positions[index + 1]
+                                                 - self.positions[index])
+
     def command(self, t, step):
         """Return the motor command (J,), (J,) of the physics step from ``t`` to ``t + step``.
 
@@ -118,8 +135,7 @@ class TrajectoryPlan:
         """
         if not step > 0.0:
             raise ValueError(f'step must be > 0 s, got {step}')
-        start, _ = self.sample(t)
-        end, _ = self.sample(t + step)
+        start, end = self.positions_at([t, t + step])
         return start, (end - start) / step
 
 
@@ -319,7 +335,8 @@ class ArmSimulator:
             mere zone intrusions.
         tool_clearances : dict, optional
             Tool clearances per obstacle key to judge the tool point by, e.g. the minima
-            :meth:`step` returned; default: the current :meth:`tool_clearances`.
+            :meth:`step` returned (the current state included); keys it lacks are judged by
+            the current :meth:`tool_clearances`.
         body_links_collide : bool
             Count a link touching an object's body as a collision (the default: a real arm
             collides with every link it has).
@@ -365,9 +382,10 @@ class ArmSimulator:
                                    'body_distance': body_distance,
                                    'collision': bool((touching and body_links_collide)
                                                      or (in_zone and zone_links_collide))}
-        current = self.tool_clearances()
-        for key, clearance in current.items():
-            clearance = min(clearance, (tool_clearances or {}).get(key, np.inf))
+        given = tool_clearances or {}
+        current = {} if set(self._obstacles) <= set(given) else self.tool_clearances()
+        for key in self._obstacles:
+            clearance = min(given.get(key, np.inf), current.get(key, np.inf))
             if clearance < -zone_tolerance:
                 found[('obstacle', key, TOOL_POINT)] = {
                     'object': 'obstacle', 'key': key, 'kind': self._obstacles[key].kind,

@@ -569,13 +569,14 @@ class SimNode(Node):
         """
         step = self.dt / self.substeps
         clearances, contacts = {}, {}
+        elapsed = self.sim_time - execution.started + step * np.arange(self.substeps + 1)
+        targets = execution.plan.positions_at(elapsed)  # at each physics step's bounds
         for index in range(self.substeps):
-            elapsed = self.sim_time + index * step - execution.started
-            self.sim.command(*execution.plan.command(elapsed, step))
+            target = targets[index + 1]
+            self.sim.command(targets[index], (target - targets[index]) / step)
             minima = self.sim.step(1)
             for key, value in minima.items():
                 clearances[key] = min(value, clearances.get(key, np.inf))
-            target, _ = execution.plan.sample(elapsed + step)
             positions, _, efforts = self.sim.joint_state()
             execution.record_step(positions, target, efforts / self.sim.effort_limits)
             merge_contacts(contacts, self.sim.contacts(
