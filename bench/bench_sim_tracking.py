@@ -10,7 +10,7 @@ URDF effort limits). Prints a markdown table per command: the largest joint erro
 physics steps, the tool point's and the collision spheres' largest deviation from where the
 plan puts them, the smallest distance of the arm's URDF geometry to an object's body as
 executed and as planned (the same plan, set kinematically), the final joint error and the
-largest motor torque over the effort limits. No ROS needed.
+largest motor torque over the effort limits. No node is started and nothing is published.
 """
 
 import argparse
