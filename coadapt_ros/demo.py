@@ -2,7 +2,7 @@
 
 Stage 0: load the arm and show the forward kinematics of a sample trajectory; stage 1: the
 imitation figures (ProMP, tool paths). Then every node runs as its own process
-(:mod:`coadapt_ros.nodes.demo_loop`) and a scripted user, the simulated user of
+(:mod:`coadapt_ros.clients.demo_loop`) and a scripted user, the simulated user of
 :mod:`coadapt_ros.simulated_user`, goes through the paper's scenarios: it publishes the scene,
 the context and a request; the adapted trajectory (initial weights) runs in sim_node and so does
 the imitation; the user gives feedback (feedback_node -> learning_node), the weights update and
@@ -22,16 +22,17 @@ import time
 
 import numpy as np
 
-#: The scenarios of the loop: scenario file and how the new situation moves start, goal and
-#: obstacle (horizontal shifts in m, after placing the obstacle with the new imitation's path
-#: by ``placement``, see :func:`new_situation`; the placements of coadapt-experiments).
+from coadapt_ros import scenarios
+
+#: The scenarios of the loop (of :data:`coadapt_ros.scenarios.SCENARIOS`) and how their new
+#: situation moves start, goal and obstacle: horizontal shifts in m, after placing the obstacle
+#: with the new imitation's path by the scenario's placement
+#: (:func:`coadapt_ros.scenarios.new_situation`).
 SCENARIOS = {
-    'leaking_bottle': {'file': 'leaking_bottle_bowl', 'title': 'Leaking bottle past a bowl',
-                       'start_shift': (0.03, 0.04), 'goal_shift': (-0.03, 0.03),
-                       'obstacle_shift': (0.02, -0.02), 'placement': 'nearest'},
-    'knife': {'file': 'knife_duck', 'title': 'Knife past a duck toy',
-              'start_shift': (-0.03, 0.03), 'goal_shift': (0.03, -0.02),
-              'obstacle_shift': (-0.005, 0.01), 'placement': 'offset'},
+    'leaking_bottle': {'start_shift': (0.03, 0.04), 'goal_shift': (-0.03, 0.03),
+                       'obstacle_shift': (0.02, -0.02)},
+    'knife': {'start_shift': (-0.03, 0.03), 'goal_shift': (0.03, -0.02),
+              'obstacle_shift': (-0.005, 0.01)},
 }
 #: What the demo owns in its output folder (removed at start, so each run starts afresh).
 OWNED = ('bag', 'snapshots', 'logs', 'params', 'weights.yaml', 'weights.yaml.bak',
@@ -119,84 +120,9 @@ def prepare_output(output):
 
 
 # ---------------------------------------------------------------------- situations
-def local_imitation():
-    """Return ``imitation(start, goal) -> (y_D, var_D)`` fitted like imitation_node's.
-
-    The demo needs it only to place the obstacle of a new situation on the imitation's path
-    before asking the nodes; the nodes' imitation is what the loop uses.
-    """
-    from coadapt_ros.demonstrations import default_demonstrations_dir, learn_imitation
-
-    model = learn_imitation([default_demonstrations_dir()], n_basis=10, n_steps=200)
-
-    def imitation(start, goal):
-        conditioned = model.condition(start, goal, noise=1e-6)
-        return conditioned.mean(), conditioned.variance()
-    return imitation
-
-
-def moved_configuration(kin, configuration, shift):
-    """Return a configuration whose tool point moved horizontally by ``shift`` (2,) m.
-
-    Raises
-    ------
-    ValueError
-        If the inverse kinematics does not converge inside the joint limits.
-    """
-    target = kin.fk(np.asarray(configuration, dtype=float)) + np.r_[np.asarray(shift), 0.0]
-    solution, converged = kin.inverse(target, configuration, tool_axis=(0.0, 0.0, -1.0))
-    if not converged or not kin.within_limits(solution):
-        raise ValueError(f'no configuration puts the tool at {np.round(target, 3).tolist()}')
-    return solution
-
-
-def new_situation(kin, imitation, scene, start, goal, start_shift, goal_shift, obstacle_shift,
-                  placement='nearest'):
-    """Return (scene, start, goal) of a new situation: ends moved, obstacles with the new path.
-
-    Each obstacle keeps its height and moves with the new imitation's tool path, then by
-    ``obstacle_shift`` (2,) m horizontally. ``placement`` says how (the held-out placements of
-    :func:`coadapt_ros.experiments.held_out_situations`):
-
-    * ``'nearest'``: onto the new path's point nearest (horizontally) to where it was, so the
-      imitation meets it again (the bowl on the bottle's path);
-    * ``'offset'``: at the same horizontal offset from the same sample of the new path as from
-      the old imitation's sample nearest to it, so an obstacle beside the path stays beside it
-      (the duck beside the knife's path).
-
-    Raises
-    ------
-    ValueError
-        If the placement is unknown, the inverse kinematics of an end fails or an obstacle
-        comes too near the start or goal (``experiments.END_CLEARANCE``).
-    """
-    import dataclasses
-
-    from coadapt_ros.experiments import END_CLEARANCE
-    from coadapt_ros.simulated_user import clearance
-
-    if placement not in END_CLEARANCE:
-        raise ValueError(f'unknown placement {placement!r}; choose one of '
-                         f'{tuple(END_CLEARANCE)}')
-    old_tool = kin.fk(imitation(start, goal)[0])
-    new_start = moved_configuration(kin, start, start_shift)
-    new_goal = moved_configuration(kin, goal, goal_shift)
-    tool = kin.fk(imitation(new_start, new_goal)[0])
-    obstacles = []
-    for obstacle in scene.obstacles:
-        if placement == 'nearest':
-            sample = np.argmin(np.linalg.norm(tool[:, :2] - obstacle.center[:2], axis=1))
-            offset = np.zeros(2)
-        else:
-            sample = np.argmin(np.linalg.norm(old_tool[:, :2] - obstacle.center[:2], axis=1))
-            offset = obstacle.center[:2] - old_tool[sample, :2]
-        center = np.r_[tool[sample, :2] + offset + np.asarray(obstacle_shift),
-                       obstacle.center[2]]
-        obstacles.append(dataclasses.replace(obstacle, center=center))
-    moved = scene.with_obstacles(obstacles)
-    if clearance(kin.fk(np.array([new_start, new_goal])), moved) < END_CLEARANCE[placement]:
-        raise ValueError('the new situation puts an obstacle on its start or goal')
-    return moved, new_start, new_goal
+#: The imitation the demo places its new situations with: imitation_node's
+#: (:func:`coadapt_ros.scenarios.promp_imitation`; the nodes' imitation is what the loop uses).
+local_imitation = scenarios.promp_imitation
 
 
 def scenario_specs(names, kin, imitation):
@@ -205,63 +131,77 @@ def scenario_specs(names, kin, imitation):
 
     specs = []
     for name in names:
-        entry = SCENARIOS[name]
-        scene, start, goal = load_scenario(entry['file'])
-        specs.append({'name': name, 'title': entry['title'], 'training': (scene, start, goal),
-                      'new': new_situation(kin, imitation, scene, start, goal,
-                                           entry['start_shift'], entry['goal_shift'],
-                                           entry['obstacle_shift'], entry['placement'])})
+        entry, shifts = scenarios.SCENARIOS[name], SCENARIOS[name]
+        scene, start, goal = load_scenario(entry.file)
+        specs.append({'name': name, 'title': entry.title, 'training': (scene, start, goal),
+                      'new': scenarios.new_situation(
+                          kin, imitation, scene, start, goal, shifts['start_shift'],
+                          shifts['goal_shift'], shifts['obstacle_shift'], entry.placement)})
     return specs
 
 
 def initial_contrast(run, kin):
     """Add the new situation adapted with the initial weights, in-process (for contrast)."""
     from coadapt_ros.adaptation import AdaptationConfig, adapt
+    from coadapt_ros.clients.demo_loop import Stage
     from coadapt_ros.rewards import RewardWeights
 
     situation = run.situations['new']
-    scene = situation['scene']
+    scene = situation.scene
     weights = RewardWeights.initial(scene.obstacle_kinds())
-    result = adapt(situation['y_D'], situation['var_D'], scene, weights, kin,
+    result = adapt(situation.y_D, situation.var_D, scene, weights, kin,
                    AdaptationConfig(duration=DURATION, time_limit=60.0))
-    label = 'adapted (initial weights)'
-    situation['trajectories'][label] = result.trajectory
     kind = run.user.context(scene).obstacle_kinds[0]
     clearances = list(result.min_clearance.values())
-    run.stage(label + ', in-process', 'new', result.trajectory, scene,
+    run.stage(Stage.INITIAL_IN_PROCESS, 'new', result.trajectory,
               status=result.status, solve_time=result.total_time,
               clearance=min(clearances) if clearances else None, sim='not run',
               weights=np.asarray(weights.obstacle[kind]))
 
 
 # ---------------------------------------------------------------------- outputs
+def figure_trajectories(run, situation):
+    """Return label -> trajectory (T, 7) of one situation of a run, in the figures' order.
+
+    The imitation, the adaptation under the initial weights (in-process in the new situation),
+    the first feedback and the adaptation under the learned weights (the last re-adaptation
+    in the training situation).
+    """
+    from coadapt_ros.clients.demo_loop import Stage
+
+    picks = (('imitation', (Stage.IMITATION,), 0),
+             ('adapted (initial weights)', (Stage.INITIAL, Stage.INITIAL_IN_PROCESS), 0),
+             ('feedback', (Stage.FEEDBACK,), 0),
+             ('adapted (learned weights)', (Stage.READAPTED, Stage.LEARNED), -1))
+    chosen = {}
+    for label, stages, index in picks:
+        rows = [row for row in run.rows if row.situation == situation and row.stage in stages]
+        if rows:
+            chosen[label] = rows[index].trajectory
+    return chosen
+
+
 def scenario_figures(run, kin, output):
     """Write the tool-path, joint and snapshot figures of one scenario; return the paths."""
     from coadapt_ros.plots import learning as plots
 
     written = []
-    title = SCENARIOS[run.name]['title']
+    title = scenarios.SCENARIOS[run.name].title
     for situation, caption in (('training', 'training situation (with feedback)'),
                                ('new', 'new situation')):
         data = run.situations[situation]
-        trajectories = data['trajectories']
-        order = ['imitation', 'adapted (initial weights)', 'feedback 1',
-                 'adapted (learned weights)']
-        learned = [k for k in trajectories if k.startswith('adapted after feedback')]
-        if learned:
-            trajectories = {**trajectories, 'adapted (learned weights)': trajectories[learned[-1]]}
-        paths = {('feedback' if k == 'feedback 1' else k): kin.fk(trajectories[k])
-                 for k in order if k in trajectories}
-        written.append(tool_path_figure(paths, data['scene'],
+        trajectories = figure_trajectories(run, situation)
+        paths = {label: kin.fk(trajectory) for label, trajectory in trajectories.items()}
+        written.append(tool_path_figure(paths, data.scene,
                                         output / f'{run.name}_{situation}_paths.png',
                                         f'{title}: {caption}'))
-        joints = {('feedback' if k == 'feedback 1' else k): trajectories[k]
-                  for k in order[1:] if k in trajectories}
+        joints = {label: trajectory for label, trajectory in trajectories.items()
+                  if label != 'imitation'}
         written.append(plots.plot_joint_trajectories(
-            data['y_D'], data['var_D'], joints, output / f'{run.name}_{situation}_joints.png',
+            data.y_D, data.var_D, joints, output / f'{run.name}_{situation}_joints.png',
             kin.joint_names, f'{title}, {caption}: joints with the ProMP \u00b12\u03c3 band'))
-    snapshots = [(row['stage'] + ('' if row['situation'] == 'training' else ', new situation'),
-                  row['snapshot']) for row in run.stages if row.get('snapshot')]
+    snapshots = [(row.label + ('' if row.situation == 'training' else ', new situation'),
+                  row.snapshot) for row in run.rows if row.snapshot]
     if snapshots:
         written.append(snapshot_montage(snapshots, output / f'{run.name}_snapshots.png',
                                         f'{title}: sim_node snapshots (blue: executed tool '
@@ -368,15 +308,11 @@ def whole_arm_figure(runs, kin, output):
     panels = {}
     for run in runs:
         for situation, data in run.situations.items():
-            trajectories = dict(data['trajectories'])
-            learned = [k for k in trajectories if k.startswith('adapted after feedback')]
-            if learned:
-                trajectories['adapted (learned weights)'] = trajectories[learned[-1]]
-            keep = {k: trajectories[k] for k in ('imitation', 'adapted (initial weights)',
-                                                 'adapted (learned weights)')
-                    if k in trajectories}
+            keep = {label: trajectory for label, trajectory
+                    in figure_trajectories(run, situation).items() if label != 'feedback'}
             if keep:
-                panels[f'{SCENARIOS[run.name]["title"]}, {situation}'] = (data['scene'], keep)
+                title = scenarios.SCENARIOS[run.name].title
+                panels[f'{title}, {situation}'] = (data.scene, keep)
     if not panels:
         return None
     return plot_whole_arm_clearance(kin, panels, Path(output) / 'whole_arm_clearance.png',
@@ -390,8 +326,8 @@ def learning_error_figure(runs, output):
     import matplotlib.pyplot as plt
     from matplotlib.ticker import MaxNLocator
 
-    curves = {SCENARIOS[run.name]['title']: [row['error'] for row in run.stages
-                                             if row.get('error') is not None] for run in runs}
+    curves = {scenarios.SCENARIOS[run.name].title: [row.error for row in run.rows
+                                                    if row.error is not None] for run in runs}
     curves = {title: errors for title, errors in curves.items() if errors}
     if not curves:
         return None
@@ -418,26 +354,31 @@ def _number(value, digits):
 
 
 def summary_markdown(rows, notes):
-    """Return the summary table (markdown) of every stage, with ``notes`` lines below."""
+    """Return the summary table (markdown) of every stage, with ``notes`` lines below.
+
+    Parameters
+    ----------
+    rows : sequence of coadapt_ros.clients.demo_loop.StageRow
+    notes : sequence of str
+    """
     lines = ['# make demo: the co-active loop', '',
              '| scenario | situation | stage | adaptation | solve time (s) | min clearance (m) | '
              'manner (wanted) | sim execution | learning error | obstacle weights '
              '[d, dx, dy, dz] | link clearance (m) |',
              '|---|---|---|---|---|---|---|---|---|---|---|']
     for row in rows:
-        weights = row.get('weights')
+        weights = row.weights
         if weights is not None:
             weights = '[' + ', '.join(f'{w:g}' for w in np.round(weights, 2)) + ']'
-        clearance = row.get('clearance')
-        if clearance is None:
-            clearance = row.get('tool_clearance')
-        mark = 'yes' if row['follows'] else 'no'
+        clearance = row.clearance if row.clearance is not None else row.judgement.clearance
+        judgement = row.judgement
+        mark = 'yes' if judgement.follows_safely else 'no'
         lines.append(
-            f'| {row["scenario"]} | {row["situation"]} | {row["stage"]} | '
-            f'{row.get("status") or "-"} | {_number(row.get("solve_time"), 2)} | '
-            f'{_number(clearance, 4)} | {row["manner"]} ({row["wanted"]}: {mark}) | '
-            f'{row.get("sim", "-")} | {_number(row.get("error"), 5)} | {weights or "-"} | '
-            f'{_number(row.get("body_clearance"), 4)} |')
+            f'| {row.scenario} | {row.situation} | {row.label} | '
+            f'{row.status or "-"} | {_number(row.solve_time, 2)} | '
+            f'{_number(clearance, 4)} | {judgement.label} ({judgement.wanted}: {mark}) | '
+            f'{row.sim} | {_number(row.error, 5)} | {weights or "-"} | '
+            f'{_number(row.body_clearance, 4)} |')
     return '\n'.join(lines + [''] + list(notes) + [''])
 
 
@@ -521,7 +462,7 @@ def parse_overrides(items):
     """Return {node: {param: value}} from ``NODE.PARAM=VALUE`` strings (values as YAML)."""
     import yaml
 
-    from coadapt_ros.nodes.demo_loop import NODE_ORDER
+    from coadapt_ros.clients.launch import NODE_ORDER
 
     overrides = {}
     for item in items:
@@ -546,19 +487,19 @@ def _terminate(signum, frame):
 
 def run_loop(args, output, progress):
     """Run stages 0-1 and the loop; return (runs, node exit statuses, last weight table)."""
+    from coadapt_ros.clients import demo_loop, launch
     from coadapt_ros.kinematics import ArmKinematics
-    from coadapt_ros.nodes import demo_loop
     from coadapt_ros.simulated_user import SimulatedUser
 
-    env = demo_loop.ros_environment()
+    env = launch.ros_environment()
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
     env['ROS_LOG_DIR'] = str((output / 'logs' / 'ros').resolve())
-    params = demo_loop.node_params(output, args.real_time_factor)
+    params = launch.node_params(output, args.real_time_factor)
     for node, values in args.overrides.items():
         params[node].update(values)
     runs = []
     with demo_loop.Loop(output, params, env) as loop:
-        progress(f'started {", ".join(demo_loop.NODE_ORDER)} (ROS_DOMAIN_ID '
+        progress(f'started {", ".join(launch.NODE_ORDER)} (ROS_DOMAIN_ID '
                  f'{env["ROS_DOMAIN_ID"]}, LOCALHOST discovery; logs in {output}/logs)')
         progress(f'stage 0: kinematics showcase -> {showcase_kinematics(output)}')
         if not args.quick:
@@ -571,12 +512,12 @@ def run_loop(args, output, progress):
         progress('new situations placed; waiting for the nodes')
         loop.connect(progress)
         user = SimulatedUser(seed=0)
-        table = loop.initial_weights()
+        table = loop.client.weights_table()
         for spec in specs:
             progress(f'scenario {spec["name"]}: {spec["title"]}')
             run = loop.scenario(spec, user, kin, DURATION, progress)
             run.run(args.feedbacks, table)
-            table = demo_loop._json(loop.client.inbox['reward/weights'].last)
+            table = loop.client.weights_table()
             runs.append(run)
         statuses = loop.close()
     progress('nodes stopped (SIGINT): ' + ', '.join(f'{k} {v}' for k, v in statuses.items()))
@@ -595,7 +536,7 @@ def main(argv=None):
         return 0
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
-        from coadapt_ros.nodes.demo_loop import DemoError
+        from coadapt_ros.clients.launch import DemoError
         try:
             runs, statuses, table = run_loop(args, output, progress)
         except DemoError as error:
@@ -611,6 +552,7 @@ def main(argv=None):
 
 def finish(args, output, runs, statuses, table, progress):
     """Check the bag and the weights file, write the figures and the summary; return status."""
+    from coadapt_ros.clients.demo_loop import Stage
     from coadapt_ros.kinematics import ArmKinematics
     from coadapt_ros.simulated_user import FOOTPRINT, TOP
 
@@ -635,9 +577,9 @@ def finish(args, output, runs, statuses, table, progress):
     arm_png = whole_arm_figure(runs, kin, output)
     if arm_png is not None:
         progress(f'figure {arm_png}')
-    rows = [row for run in runs for row in run.stages]
-    learned = [row for row in rows if row['stage'] == 'adapted (learned weights)']
-    feedbacks = sum(1 for row in rows if row.get('error') is not None)
+    rows = [row for run in runs for row in run.rows]
+    learned = [row for row in rows if row.stage == Stage.LEARNED]
+    feedbacks = sum(1 for row in rows if row.error is not None)
     notes = [f'Command: `coadapt-demo --output {args.output}'
              f'{" --quick" if args.quick else ""}`; {feedbacks} feedback(s); wall time '
              f'{progress.elapsed:.0f} s.',
@@ -655,9 +597,10 @@ def finish(args, output, runs, statuses, table, progress):
     (output / 'summary.md').write_text(text)
     print(text, flush=True)
     for row in learned:
-        if not row['follows']:
-            print(f'[demo] WARNING: {row["scenario"]}: in the new situation the learned '
-                  f'adaptation goes {row["manner"]}, the user wants {row["wanted"]}',
+        if not row.judgement.follows_safely:
+            print(f'[demo] WARNING: {row.scenario}: in the new situation the learned '
+                  f'adaptation goes {row.judgement.label}, the user wants '
+                  f'{row.judgement.wanted}',
                   file=sys.stderr, flush=True)
     if failures:
         print('[demo] FAILED: ' + '; '.join(failures), file=sys.stderr, flush=True)

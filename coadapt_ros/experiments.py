@@ -29,7 +29,6 @@ update), ``paper`` (Algorithm 1) and ``normalized`` (:mod:`coadapt_ros.learning`
 """
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
 import sys
@@ -38,38 +37,24 @@ import time
 
 import numpy as np
 
-from coadapt_ros import learning, rewards, simulated_user
+from coadapt_ros import learning, rewards, scenarios, simulated_user
 from coadapt_ros.jsonable import to_plain
 from coadapt_ros.learning import CoactiveLearner, WeightStore
 
-#: Scenario file and user context of each experiment, and how its held-out situations place
-#: the obstacle (see :func:`held_out_situations`): the bowl on the new imitation's path, the
-#: duck beside it, as far off the path as in the scenario (a side clip for the initial weights).
-EXPERIMENTS = {
-    'leaking_bottle': {'scenario': 'leaking_bottle_bowl', 'title': 'Leaking bottle, bowl',
-                       'placement': 'nearest'},
-    'knife': {'scenario': 'knife_duck', 'title': 'Knife, duck toy', 'placement': 'offset'},
-}
+#: Scenario of each experiment (:data:`coadapt_ros.scenarios.SCENARIOS`): file, title and how
+#: its held-out situations place the obstacle (see :func:`held_out_situations`): the bowl on the
+#: new imitation's path, the duck beside it, as far off the path as in the scenario (a side clip
+#: for the initial weights).
+EXPERIMENTS = scenarios.SCENARIOS
 #: How far (m) held-out starts, goals and obstacles move from the scenario's.
 SPREAD = {'start': 0.05, 'goal': 0.05, 'obstacle': 0.03}
 #: 'offset' placement: the obstacle moves up to this many samples along the new imitation's
 #: tool path and up to this far (m) towards or away from it.
 OFFSET_SPREAD = {'samples': 8, 'sideways': 0.01}
-#: Smallest gap (m) between a start or goal tool point and an obstacle's safety sphere, per
-#: placement (the duck beside the path's low start is closer to it than the bowl).
-END_CLEARANCE = {'nearest': 0.03, 'offset': 0.005}
-PLACEMENTS = tuple(END_CLEARANCE)
-
-
-@dataclasses.dataclass(frozen=True)
-class Situation:
-    """One context x_c: scene, start and goal, and the imitation conditioned on them."""
-
-    scene: object
-    start: np.ndarray
-    goal: np.ndarray
-    y_D: np.ndarray
-    var_D: np.ndarray
+END_CLEARANCE = scenarios.END_CLEARANCE
+PLACEMENTS = scenarios.PLACEMENTS
+Situation = scenarios.Situation
+promp_imitation = scenarios.promp_imitation
 
 
 class Pipeline:
@@ -136,20 +121,6 @@ class Pipeline:
                                       self.kin).ok)
 
 
-def promp_imitation(n_steps=200):
-    """Return ``imitation(start, goal)`` from a ProMP fitted to the shipped demonstrations."""
-    from coadapt_ros import demonstrations
-
-    # as imitation_node learns it: trimming and regularisation chosen from the demonstrations
-    model = demonstrations.learn_imitation([demonstrations.default_demonstrations_dir()],
-                                           n_steps=n_steps)
-
-    def imitation(start, goal):
-        conditioned = model.condition(start, goal)
-        return conditioned.mean(), conditioned.variance()
-    return imitation
-
-
 # --------------------------------------------------------------------------- situations
 def held_out_situations(pipeline, scene, start, goal, count, rng, placement='nearest'):
     """Return ``count`` situations with the start, goal and obstacles moved at random.
@@ -182,10 +153,10 @@ def held_out_situations(pipeline, scene, start, goal, count, rng, placement='nea
     -------
     list of Situation
     """
-    if placement not in PLACEMENTS:
-        raise ValueError(f'unknown placement {placement!r}; choose one of {PLACEMENTS}')
+    scenarios.check_placement(placement)
     kin = pipeline.kin
-    anchors = _path_anchors(kin, pipeline.imitation(start, goal)[0], scene)
+    old_tool = kin.fk(np.asarray(pipeline.imitation(start, goal)[0]))
+    anchors = [scenarios.path_anchor(old_tool, obstacle) for obstacle in scene.obstacles]
     found = []
     attempts = 0
     while len(found) < count:
@@ -204,10 +175,9 @@ def held_out_situations(pipeline, scene, start, goal, count, rng, placement='nea
             obstacles = [_offset_placement(tool_D, obstacle, anchor, rng)
                          for obstacle, anchor in zip(scene.obstacles, anchors)]
         moved = scene.with_obstacles(obstacles)
-        ends = kin.fk(np.array([new_start, new_goal]))
-        if simulated_user.clearance(ends, moved) < END_CLEARANCE[placement]:
+        if not scenarios.ends_clear(kin, moved, new_start, new_goal, placement):
             continue  # an obstacle on the start or goal makes no task
-        if np.min(ends[:, 2]) < _lowest_end(scene):
+        if np.min(kin.fk(np.array([new_start, new_goal]))[:, 2]) < _lowest_end(scene):
             continue  # the tool must start and end the table margin above the surface
         if placement == 'offset' and simulated_user.clearance(tool_D, moved) >= 0:
             continue  # the imitation misses the obstacle: nothing to adapt
@@ -215,34 +185,18 @@ def held_out_situations(pipeline, scene, start, goal, count, rng, placement='nea
     return found
 
 
-def _path_anchors(kin, y_D, scene):
-    """Return per obstacle (sample, horizontal offset (2,)) from its nearest tool point."""
-    tool = kin.fk(np.asarray(y_D))
-    anchors = []
-    for obstacle in scene.obstacles:
-        sample = int(np.argmin(np.linalg.norm(tool[:, :2] - obstacle.center[:2], axis=1)))
-        anchors.append((sample, obstacle.center[:2] - tool[sample, :2]))
-    return anchors
-
-
 def _nearest_placement(tool_D, obstacle, rng):
     """Return ``obstacle`` on the tool path's point nearest to it, shifted at random."""
-    nearest = tool_D[np.argmin(np.linalg.norm(tool_D[:, :2] - obstacle.center[:2], axis=1))]
     shift = rng.uniform(-SPREAD['obstacle'], SPREAD['obstacle'], size=2)
-    center = np.array([nearest[0] + shift[0], nearest[1] + shift[1], obstacle.center[2]])
-    return dataclasses.replace(obstacle, center=center)
+    return scenarios.place_nearest(tool_D, obstacle, shift)
 
 
 def _offset_placement(tool_D, obstacle, anchor, rng):
     """Return ``obstacle`` at its anchor's offset from a nearby sample of the tool path."""
-    sample, offset = anchor
     spread = OFFSET_SPREAD['samples']
-    moved = int(np.clip(sample + rng.integers(-spread, spread + 1), 0, len(tool_D) - 1))
-    length = np.linalg.norm(offset)
-    sideways = offset / length if length > 0 else np.array([1.0, 0.0])
-    shift = rng.uniform(-OFFSET_SPREAD['sideways'], OFFSET_SPREAD['sideways'])
-    center = np.r_[tool_D[moved, :2] + offset + shift * sideways, obstacle.center[2]]
-    return dataclasses.replace(obstacle, center=center)
+    samples = rng.integers(-spread, spread + 1)
+    sideways = rng.uniform(-OFFSET_SPREAD['sideways'], OFFSET_SPREAD['sideways'])
+    return scenarios.place_offset(tool_D, obstacle, anchor, samples, sideways)
 
 
 def _lowest_end(scene):
@@ -253,11 +207,11 @@ def _lowest_end(scene):
 
 def _moved_configuration(kin, configuration, spread, rng):
     """Return a configuration whose tool point is moved horizontally, or None if IK fails."""
-    target = kin.fk(configuration) + np.r_[rng.uniform(-spread, spread, size=2), 0.0]
-    solution, converged = kin.inverse(target, configuration, tool_axis=(0.0, 0.0, -1.0))
-    if not converged or not kin.within_limits(solution):
+    shift = rng.uniform(-spread, spread, size=2)
+    try:
+        return scenarios.moved_configuration(kin, configuration, shift)
+    except ValueError:
         return None
-    return solution
 
 
 # --------------------------------------------------------------------------- metrics
@@ -298,15 +252,11 @@ def evaluate(pipeline, user, situations, weights_of, reference):
     for situation, ref in zip(situations, reference):
         y = pipeline.adapt(situation, weights_of(situation.scene))
         free = pipeline.verified(y, situation)
-        manner = user.follows_manner(y, situation.scene, pipeline.kin)
+        judgement = scenarios.judge_manner(pipeline.kin.fk(y), situation.scene,
+                                           user.context(situation.scene))
         f_y = user.true_reward(y, situation.y_D, situation.var_D, situation.scene, pipeline.kin)
-        tool = pipeline.kin.fk(y)
-        kinds = user.context(situation.scene).obstacle_kinds
-        details.append({'collision_free': free, 'manner': manner,
-                        'around': simulated_user.follows_manner(tool, situation.scene,
-                                                                'around', kinds),
-                        'above': simulated_user.follows_manner(tool, situation.scene,
-                                                               'above', kinds),
+        details.append({'collision_free': free, 'manner': judgement.follows,
+                        'around': judgement.around, 'above': judgement.above,
                         'regret': ref['f_star'] - f_y})
         paths.append(y)
     count = max(len(details), 1)
@@ -465,8 +415,8 @@ def run_context(name, pipeline, user, args, rng, folder, progress):
     """Run experiment 2 or 3 for one context, for every feedback kind and rule of RUNS."""
     from coadapt_ros.scene import load_scenario
 
-    scene, start, goal = load_scenario(EXPERIMENTS[name]['scenario'])
-    placement = EXPERIMENTS[name]['placement']
+    scene, start, goal = load_scenario(EXPERIMENTS[name].file)
+    placement = EXPERIMENTS[name].placement
     base = pipeline.situation(scene, start, goal)
     training = [base] + held_out_situations(pipeline, scene, start, goal,
                                             max(args.feedbacks - 1, 0), rng, placement)
@@ -540,7 +490,7 @@ def write_figures(pipeline, name, trajectories, folder, rule):
         paths['feedback'] = kin.fk(first['feedback'])
     paths['adapted (learned weights)'] = kin.fk(trajectories[rule]['learned_base'])
     written = [plots.plot_tool_paths(paths, base.scene, Path(folder) / f'{name}_paths.png',
-                                     f'{EXPERIMENTS[name]["title"]}: training situation '
+                                     f'{EXPERIMENTS[name].short_title}: training situation '
                                      f'({rule} rule)')]
     held = trajectories['held_out']
     if held is not None:
@@ -550,14 +500,15 @@ def write_figures(pipeline, name, trajectories, folder, rule):
              'adapted (learned weights)': kin.fk(trajectories[rule]['after_held_out']),
              'optimal (true weights)': kin.fk(trajectories['optimal_held_out'])},
             held.scene, Path(folder) / f'{name}_held_out_paths.png',
-            f'{EXPERIMENTS[name]["title"]}: a held-out situation ({rule} rule)'))
+            f'{EXPERIMENTS[name].short_title}: a held-out situation ({rule} rule)'))
     joint_sets = {'adapted (initial weights)': first['adapted'],
                   'adapted (learned weights)': trajectories[rule]['learned_base']}
     if first.get('feedback') is not None:
         joint_sets['feedback'] = first['feedback']
     written.append(plots.plot_joint_trajectories(
         base.y_D, base.var_D, joint_sets, Path(folder) / f'{name}_joints.png',
-        kin.joint_names, f'{EXPERIMENTS[name]["title"]}: joints with the ProMP +-2 sigma band'))
+        kin.joint_names,
+        f'{EXPERIMENTS[name].short_title}: joints with the ProMP +-2 sigma band'))
     return written
 
 
@@ -653,7 +604,7 @@ def run(args, pipeline=None, progress=print, stress=None):
         if stress:
             runs.append((stress, 'simulated', 'leaking_bottle', learning.STEP_RULES))
         for pipe, kind, name, rules in runs:
-            scene, start, goal = load_scenario(EXPERIMENTS[name]['scenario'])
+            scene, start, goal = load_scenario(EXPERIMENTS[name].file)
             situation = pipe.situation(scene, start, goal)
             steps = len(situation.y_D)
             for rule in rules:

@@ -872,14 +872,7 @@ class WeightStore:
         RewardWeights
             Learned weights of the keys that have some, the initial weights otherwise.
         """
-        kinds = tuple(sorted({_name(k, 'obstacle kind') for k in obstacle_kinds}))
-        initial = self.initial.for_kinds(kinds)
-        entry = self._objects.get(_name(manipulated, 'manipulated kind'), {})
-        learned = entry.get('obstacles', {})
-        obstacle = {kind: (np.array(learned[kind]['weights']) if kind in learned
-                           else initial.obstacle[kind]) for kind in kinds}
-        fields = {name: entry[name] for name in _BASE_FIELDS if name in entry}
-        return dataclasses.replace(initial, obstacle=obstacle, **fields)
+        return _weights_of(self._objects, self.initial, manipulated, obstacle_kinds)
 
     def table(self):
         """Return the whole store as a JSON-able dict (the ``reward/weights`` topic's body)."""
@@ -1029,6 +1022,57 @@ def _replay(entries, count):
             else:
                 state[name] = value
     return state
+
+
+def weights_from_table(table, manipulated, obstacle_kinds, where='reward/weights'):
+    """Return the weights to adapt with from a published table (:meth:`WeightStore.table`).
+
+    The table is validated as the store validates its file (format, version, shapes, the
+    box C), then read as :meth:`WeightStore.weights_for` reads the store.
+
+    Parameters
+    ----------
+    table : dict or None
+        The decoded ``reward/weights`` JSON; None (nothing received yet) gives the paper's
+        initial weights.
+    manipulated : str
+        Manipulated object kind.
+    obstacle_kinds : iterable of str
+        Obstacle kinds in the scene.
+    where : str
+        Named in error messages.
+
+    Returns
+    -------
+    RewardWeights
+
+    Raises
+    ------
+    ValueError
+        If the table is not a valid weight table (naming the problem).
+    """
+    if table is None:
+        return rewards.RewardWeights.initial(tuple(obstacle_kinds))
+    if not isinstance(table, dict) or table.get('format') != STORE_FORMAT:
+        raise ValueError(f'{where}: not a weight table (expected "format": "{STORE_FORMAT}")')
+    if table.get('version') != STORE_VERSION:
+        raise ValueError(f'{where}: unsupported store version {table.get("version")!r}')
+    initial = (rewards.RewardWeights.from_dict(table['initial']) if 'initial' in table
+               else rewards.RewardWeights.initial())
+    objects = _validate_objects(table.get('objects'), where, initial)
+    return _weights_of(objects, initial, manipulated, obstacle_kinds)
+
+
+def _weights_of(objects, initial, manipulated, obstacle_kinds):
+    """Return the weights of one context from a validated objects mapping."""
+    kinds = tuple(sorted({_name(k, 'obstacle kind') for k in obstacle_kinds}))
+    base = initial.for_kinds(kinds)
+    entry = objects.get(_name(manipulated, 'manipulated kind'), {})
+    learned = entry.get('obstacles', {})
+    obstacle = {kind: (np.array(learned[kind]['weights']) if kind in learned
+                       else base.obstacle[kind]) for kind in kinds}
+    fields = {name: entry[name] for name in _BASE_FIELDS if name in entry}
+    return dataclasses.replace(base, obstacle=obstacle, **fields)
 
 
 def check_weights_path(path):

@@ -29,6 +29,7 @@ over the footprint.
 """
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -167,16 +168,24 @@ def clearance(tool_path, scene):
 def is_collision_free(trajectory, scene, kin, tolerance=COLLISION_TOLERANCE):
     """Return whether a joint trajectory keeps its tool point outside every obstacle sphere.
 
-    Checked with exact forward kinematics at every time step; ``tolerance`` (m) of penetration
-    is accepted (the solver's accuracy). Joint limits and the table plane are checked too.
+    The adaptation's own verifier (:func:`coadapt_ros.adaptation.verify`, exact forward
+    kinematics at every time step) with a person's demonstration in mind: the tool point
+    against the safety spheres and the table plane, and the joint limits (1e-6 rad), accepting
+    ``tolerance`` (m) of penetration (the solver's accuracy); not the velocity limits nor the
+    whole arm (a correction is resampled and checked again by the learner).
     """
+    from coadapt_ros import adaptation  # imported late: the optimiser is only needed here
+
     joints = np.asarray(trajectory, dtype=float)
-    if not np.all(kin.within_limits(joints, tol=1e-6)):
-        return False
-    tool = kin.fk(joints)
-    if np.min(tool[:, 2]) < scene.table.surface_height - tolerance:
-        return False
-    return clearance(tool, scene) >= -tolerance
+    return adaptation.verify(joints, joints, scene, kin, _tool_point_check(tolerance)).ok
+
+
+@functools.lru_cache(maxsize=8)
+def _tool_point_check(tolerance):
+    """Return the verifier's settings of :func:`is_collision_free` (tool point, no speeds)."""
+    from coadapt_ros import adaptation
+    return adaptation.AdaptationConfig(clearance_tol=float(tolerance), limit_tol=1e-6,
+                                       velocity_limits=False, whole_arm=False)
 
 
 def _points(tool_path):

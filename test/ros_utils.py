@@ -28,7 +28,7 @@ import tempfile
 import threading
 import time
 
-from coadapt_ros.nodes.demo_loop import executable  # one lookup of entry points
+from coadapt_ros.clients.launch import executable  # one lookup of entry points
 import pytest
 import rclpy
 from rclpy.context import Context

@@ -10,15 +10,16 @@ import numpy as np
 import pytest
 import yaml
 
-from coadapt_ros import demo
-from coadapt_ros.nodes import demo_loop
+from coadapt_ros import demo, scenarios
+from coadapt_ros.clients import launch
+from coadapt_ros.clients.demo_loop import Stage, StageRow
 from coadapt_ros.scene import load_scenario
 from coadapt_ros.simulated_user import clearance
 
 
 def demo_command(output, *extra):
     """Return the argv of a quick demo run into ``output``."""
-    return [demo_loop.executable('coadapt-demo'), '--output', str(output), '--quick', *extra]
+    return [launch.executable('coadapt-demo'), '--output', str(output), '--quick', *extra]
 
 
 def processes_mentioning(text):
@@ -46,12 +47,31 @@ def wait_until_gone(text, timeout=10.0):
 
 
 def summary_rows(path):
-    """Return the summary table rows as lists of cells."""
-    rows = []
+    """Return the summary table rows as dicts keyed by the header's column names."""
+    header, rows = None, []
     for line in Path(path).read_text().splitlines():
-        if line.startswith('| ') and not line.startswith('| scenario'):
-            rows.append([cell.strip() for cell in line.strip('|').split('|')])
+        if not line.startswith('| '):
+            continue
+        cells = [cell.strip() for cell in line.strip().strip('|').split('|')]
+        if header is None:
+            header = cells
+        else:
+            assert len(cells) == len(header), line
+            rows.append(dict(zip(header, cells)))
     return rows
+
+
+def assert_png(path, shape=None):
+    """Check that ``path`` is a PNG with content (not one flat colour), of ``shape`` if given."""
+    import matplotlib.image as mpimg
+
+    image = mpimg.imread(str(path))
+    assert image.ndim == 3 and image.shape[2] in (3, 4), (path, image.shape)
+    if shape is not None:
+        assert image.shape[:2] == shape, (path, image.shape)
+    else:
+        assert min(image.shape[:2]) >= 200, (path, image.shape)
+    assert float(image[..., :3].std()) > 0.01, f'{path} is blank'
 
 
 def test_quick_demo_runs_the_whole_loop(tmp_path, ros_domain_id):
@@ -61,13 +81,30 @@ def test_quick_demo_runs_the_whole_loop(tmp_path, ros_domain_id):
                             timeout=240, stdin=subprocess.DEVNULL)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     assert f'ROS_DOMAIN_ID {ros_domain_id}' in result.stdout
-    rows = {(row[0], row[1], row[2]): row for row in summary_rows(output / 'summary.md')}
+    table = summary_rows(output / 'summary.md')
+    rows = {(row['scenario'], row['situation'], row['stage']): row for row in table}
+    assert [key[2] for key in rows if key[1] == 'training'] == [
+        'imitation', 'adapted (initial weights)', 'feedback 1', 'adapted after feedback 1']
+    assert [key[2] for key in rows if key[1] == 'new'] == [
+        'imitation', 'adapted (learned weights)', 'adapted (initial weights), in-process']
     learned = rows[('leaking_bottle', 'new', 'adapted (learned weights)')]
-    assert learned[3] == 'converged'
-    assert learned[6] == 'around (around: yes)'
+    assert learned['adaptation'] == 'converged'
+    assert learned['manner (wanted)'] == 'around (around: yes)'
+    assert learned['sim execution'] != 'not run', learned  # ran, or adaptation_node said why not
+    assert float(learned['min clearance (m)']) >= -1e-3
     initial = rows[('leaking_bottle', 'training', 'adapted (initial weights)')]
-    assert initial[6].startswith('above')  # the paper's initial weights go over the bowl
-    assert float(rows[('leaking_bottle', 'training', 'feedback 1')][8]) > 0.0
+    # the paper's initial weights go over the bowl
+    assert initial['manner (wanted)'] == 'above (around: no)'
+    imitation = rows[('leaking_bottle', 'training', 'imitation')]
+    assert imitation['manner (wanted)'] == 'through the zone (around: no)'
+    assert imitation['sim execution'].startswith('collided'), imitation
+    feedback = rows[('leaking_bottle', 'training', 'feedback 1')]
+    assert float(feedback['learning error']) > 0.0
+    # learning changed the weights of the bowl, and the re-adaptation used the new ones
+    readapted = rows[('leaking_bottle', 'training', 'adapted after feedback 1')]
+    weights = 'obstacle weights [d, dx, dy, dz]'
+    assert feedback[weights] != initial[weights]
+    assert readapted[weights] == feedback[weights] == learned[weights]
     counts = demo.bag_message_counts(output / 'bag')
     for topic, least in (('/task/request', 2), ('/feedback/trajectory', 1),
                          ('/feedback/accepted', 1), ('/reward/weights', 2),
@@ -75,12 +112,15 @@ def test_quick_demo_runs_the_whole_loop(tmp_path, ros_domain_id):
                          ('/joint_states', 100)):
         assert counts.get(topic, 0) >= least, (topic, counts)
     store = yaml.safe_load((output / 'weights.yaml').read_text())
-    assert 'leaking_bottle' in str(store)
+    bowl = store['objects']['leaking_bottle']['obstacles']['bowl']
+    assert bowl['iterations'] == 1
+    assert learned[weights] == '[' + ', '.join(f'{w:g}' for w in np.round(bowl['weights'], 2)) \
+        + ']'
     for name in ('imitation', 'adapted_initial', 'learned'):
-        assert (output / 'snapshots' / f'leaking_bottle_{name}.png').stat().st_size > 1000
+        assert_png(output / 'snapshots' / f'leaking_bottle_{name}.png', (420, 560))
     for name in ('leaking_bottle_training_paths', 'leaking_bottle_new_joints',
-                 'learning_error', 'leaking_bottle_snapshots'):
-        assert (output / f'{name}.png').stat().st_size > 1000
+                 'learning_error', 'leaking_bottle_snapshots', 'whole_arm_clearance'):
+        assert_png(output / f'{name}.png')
     assert wait_until_gone(params) == []
 
 
@@ -102,7 +142,7 @@ def test_interrupted_demo_stops_every_node(tmp_path, ros_domain_id):
             lines.append(line)
             if 'scenario leaking_bottle' in line:
                 break
-        assert len(processes_mentioning(params)) == len(demo_loop.NODE_ORDER), ''.join(lines)
+        assert len(processes_mentioning(params)) == len(launch.NODE_ORDER), ''.join(lines)
         process.send_signal(signal.SIGINT)
         rest, _ = process.communicate(timeout=60)
     finally:
@@ -115,13 +155,13 @@ def test_interrupted_demo_stops_every_node(tmp_path, ros_domain_id):
 
 
 def test_ros_environment_is_loopback_with_a_domain():
-    env = demo_loop.ros_environment({'ROS_DOMAIN_ID': '', 'PATH': '/bin'}, default_domain=42)
+    env = launch.ros_environment({'ROS_DOMAIN_ID': '', 'PATH': '/bin'}, default_domain=42)
     assert env['ROS_DOMAIN_ID'] == '42'
     assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
     assert env['PATH'] == '/bin'
-    assert demo_loop.ros_environment({'ROS_DOMAIN_ID': '7'})['ROS_DOMAIN_ID'] == '7'
+    assert launch.ros_environment({'ROS_DOMAIN_ID': '7'})['ROS_DOMAIN_ID'] == '7'
     try:
-        demo_loop.ros_environment({'ROS_DOMAIN_ID': 'seven'})
+        launch.ros_environment({'ROS_DOMAIN_ID': 'seven'})
     except ValueError as error:
         assert 'ROS_DOMAIN_ID' in str(error)
     else:
@@ -129,11 +169,11 @@ def test_ros_environment_is_loopback_with_a_domain():
 
 
 def test_node_parameters_keep_the_demo_inside_its_folder(tmp_path):
-    params = demo_loop.node_params(tmp_path)
+    params = launch.node_params(tmp_path)
     assert params['adaptation_node']['execute'] is True
     assert Path(params['learning_node']['weights_file']).parent == tmp_path.resolve()
     assert Path(params['bag_recorder']['output']).parent == tmp_path.resolve()
-    path = demo_loop.write_params_file(tmp_path / 'sim.yaml', params['sim_node'])
+    path = launch.write_params_file(tmp_path / 'sim.yaml', params['sim_node'])
     loaded = yaml.safe_load(path.read_text())
     assert loaded['/**']['ros__parameters']['start_mode'] == 'teleport'
 
@@ -151,8 +191,8 @@ def test_prepare_output_removes_only_what_the_demo_owns(tmp_path):
 def test_new_situation_moves_the_ends_and_keeps_the_obstacle_on_the_path(kin):
     scene, start, goal = load_scenario('leaking_bottle_bowl')
     imitation = demo.local_imitation()
-    moved, new_start, new_goal = demo.new_situation(kin, imitation, scene, start, goal,
-                                                    (0.03, 0.04), (-0.03, 0.03), (0.02, -0.02))
+    moved, new_start, new_goal = scenarios.new_situation(
+        kin, imitation, scene, start, goal, (0.03, 0.04), (-0.03, 0.03), (0.02, -0.02))
     shift = kin.fk(np.array([new_start, new_goal])) - kin.fk(np.array([start, goal]))
     assert np.allclose(shift[:, :2], [[0.03, 0.04], [-0.03, 0.03]], atol=2e-3)
     assert not np.allclose(moved.obstacles[0].center, scene.obstacles[0].center)
@@ -162,10 +202,11 @@ def test_new_situation_moves_the_ends_and_keeps_the_obstacle_on_the_path(kin):
 def test_the_knife_new_situation_keeps_the_duck_beside_the_path(kin):
     scene, start, goal = load_scenario('knife_duck')
     imitation = demo.local_imitation()
-    entry = demo.SCENARIOS['knife']
-    moved, new_start, new_goal = demo.new_situation(
+    entry, placement = demo.SCENARIOS['knife'], scenarios.SCENARIOS['knife'].placement
+    assert placement == 'offset'
+    moved, new_start, new_goal = scenarios.new_situation(
         kin, imitation, scene, start, goal, entry['start_shift'], entry['goal_shift'],
-        (0.0, 0.0), entry['placement'])
+        (0.0, 0.0), placement)
     old_tool, tool = kin.fk(imitation(start, goal)[0]), kin.fk(imitation(new_start, new_goal)[0])
     duck, new_duck = scene.obstacles[0], moved.obstacles[0]
     sample = np.argmin(np.linalg.norm(old_tool[:, :2] - duck.center[:2], axis=1))
@@ -173,26 +214,37 @@ def test_the_knife_new_situation_keeps_the_duck_beside_the_path(kin):
                                duck.center[:2] - old_tool[sample, :2], atol=1e-12)
     assert np.linalg.norm(new_duck.center[:2] - tool[sample, :2]) > 0.05  # not re-centred
     assert new_duck.center[2] == duck.center[2]
-    shipped = demo.new_situation(kin, imitation, scene, start, goal, entry['start_shift'],
-                                 entry['goal_shift'], entry['obstacle_shift'], 'offset')
+    shipped = scenarios.new_situation(kin, imitation, scene, start, goal, entry['start_shift'],
+                                      entry['goal_shift'], entry['obstacle_shift'], 'offset')
     assert clearance(kin.fk(imitation(*shipped[1:])[0]), shipped[0]) < 0.0  # it collides
     with pytest.raises(ValueError, match='placement'):
-        demo.new_situation(kin, imitation, scene, start, goal, (0, 0), (0, 0), (0, 0), 'bogus')
+        scenarios.new_situation(kin, imitation, scene, start, goal, (0, 0), (0, 0), (0, 0),
+                                'bogus')
 
 
-def test_summary_has_one_row_per_stage_and_marks_the_manner():
-    rows = [{'scenario': 's', 'situation': 'new', 'stage': 'adapted', 'status': 'converged',
-             'solve_time': 0.5, 'clearance': 0.01, 'manner': 'around', 'wanted': 'around',
-             'follows': True, 'sim': 'succeeded', 'error': None, 'weights': [0, -20, 1, -14]},
-            {'scenario': 's', 'situation': 'training', 'stage': 'imitation', 'status': None,
-             'tool_clearance': -0.03, 'manner': 'through the zone', 'wanted': 'around',
-             'follows': False, 'sim': 'collided'}]
-    text = demo.summary_markdown(rows, ['a note'])
-    lines = [line for line in text.splitlines() if line.startswith('| s |')]
-    assert len(lines) == 2
-    assert 'around (around: yes)' in lines[0] and '[0, -20, 1, -14]' in lines[0]
-    assert '-0.0300' in lines[1] and '(around: no)' in lines[1]
-    assert text.rstrip().endswith('a note')
+def test_summary_has_one_row_per_stage_and_marks_the_manner(tmp_path):
+    around = scenarios.MannerJudgement('around', around=True, above=False, clearance=0.02)
+    through = scenarios.MannerJudgement('around', around=True, above=False, clearance=-0.03)
+    y = np.zeros((5, 7))
+    rows = [StageRow('s', 'new', Stage.LEARNED, y, around, 0.004, status='converged',
+                     solve_time=0.5, clearance=0.01, sim='succeeded',
+                     weights=np.array([0, -20, 1, -14])),
+            StageRow('s', 'training', Stage.IMITATION, y, through, -0.05, sim='collided'),
+            StageRow('s', 'training', Stage.READAPTED, y, around, 0.01, iteration=2)]
+    path = tmp_path / 'summary.md'
+    path.write_text(demo.summary_markdown(rows, ['a note']))
+    table = summary_rows(path)
+    assert [row['stage'] for row in table] == ['adapted (learned weights)', 'imitation',
+                                               'adapted after feedback 2']
+    assert table[0]['manner (wanted)'] == 'around (around: yes)'
+    assert table[0]['obstacle weights [d, dx, dy, dz]'] == '[0, -20, 1, -14]'
+    assert table[0]['min clearance (m)'] == '0.0100'  # the adaptation's report first
+    assert table[0]['solve time (s)'] == '0.50' and table[0]['link clearance (m)'] == '0.0040'
+    # through a safety sphere counts as no manner, whatever the path does beside it
+    assert table[1]['manner (wanted)'] == 'through the zone (around: no)'
+    assert table[1]['min clearance (m)'] == '-0.0300' and table[1]['adaptation'] == '-'
+    assert table[2]['sim execution'] == 'not run' and table[2]['learning error'] == '-'
+    assert path.read_text().rstrip().endswith('a note')
 
 
 def test_a_node_that_cannot_start_fails_the_demo_clearly(tmp_path, ros_domain_id):

@@ -178,7 +178,7 @@ def test_setup_py_declares_pytest_so_colcon_test_runs_the_suite():
 
 def test_executables_are_found_in_lib_coadapt_ros_of_a_sourced_workspace(
         tmp_path, monkeypatch):
-    from coadapt_ros.nodes import demo_loop
+    from coadapt_ros.clients import launch
 
     prefix = tmp_path / 'install' / 'coadapt_ros'
     marker = prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'coadapt_ros'
@@ -190,11 +190,11 @@ def test_executables_are_found_in_lib_coadapt_ros_of_a_sourced_workspace(
     script.chmod(0o755)
     monkeypatch.setenv('AMENT_PREFIX_PATH', str(prefix))
     monkeypatch.setenv('PATH', '/nowhere')
-    assert demo_loop.executable('only_in_the_install') == str(script)
-    with pytest.raises(demo_loop.DemoError, match='lib/coadapt_ros'):
-        demo_loop.executable('no_such_node')
+    assert launch.executable('only_in_the_install') == str(script)
+    with pytest.raises(launch.DemoError, match='lib/coadapt_ros'):
+        launch.executable('no_such_node')
     # without the workspace: next to this Python, as in a venv
     monkeypatch.delenv('AMENT_PREFIX_PATH')
     here = Path(sys.executable).parent
     if (here / 'sim_node').is_file():
-        assert demo_loop.executable('sim_node') == str(here / 'sim_node')
+        assert launch.executable('sim_node') == str(here / 'sim_node')

@@ -1,10 +1,10 @@
-"""qos.run_node: the Jazzy main() pattern, including rclpy's shutdown race."""
+"""runtime.run_node: the Jazzy main() pattern, including rclpy's shutdown race."""
 
 import pytest
 import rclpy
 from rclpy.node import Node
 
-from coadapt_ros.nodes.qos import run_node
+from coadapt_ros.nodes.runtime import run_node
 
 
 def _node_raising(shutdown_first):

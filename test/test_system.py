@@ -1,11 +1,12 @@
 """The four core nodes together: in one process on one executor, and as separate processes.
 
-The scripted user publishes the scene, the context and a request, reads the adapted
-trajectory, corrects it (same start and goal, passing further to the side) and checks that
-the weights are learned, persisted and used; then nodes are killed and restarted.
+The scripted user (``make demo``'s, :class:`coadapt_ros.clients.scripted_user.ScriptedUser`)
+publishes the scene, the context and a request, reads the adapted trajectory, corrects it (same
+start and goal, passing further to the side) and checks that the weights are learned, persisted
+and used (adaptation_node adapts with them and the trajectory changes); then nodes are killed
+and restarted.
 """
 
-import json
 import signal
 import sys
 import time
@@ -13,20 +14,18 @@ import time
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from std_msgs.msg import String
-from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
-from visualization_msgs.msg import MarkerArray
 
-from coadapt_ros.learning import WeightStore
-from coadapt_ros.nodes import conversions, qos
+from coadapt_ros.clients.scripted_user import ScriptedUser
+from coadapt_ros.learning import weights_from_table, WeightStore
+from coadapt_ros.nodes import qos
 from coadapt_ros.nodes.adaptation_node import AdaptationNode
 from coadapt_ros.nodes.feedback_node import FeedbackNode
 from coadapt_ros.nodes.imitation_node import ImitationNode
 from coadapt_ros.nodes.learning_node import LearningNode
 from coadapt_ros.resources import share_path
-from node_fixtures import (BackgroundSpin, JOINTS, obstacles_msg, positions_of,
-                           publish_at_rate, request, scenario, statuses)
+from coadapt_ros.rewards import RewardWeights
+from node_fixtures import BackgroundSpin, positions_of, publish_at_rate, request, scenario
 from ros_utils import NodeProcess, RosHarness
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -35,108 +34,47 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 N_STEPS = 100
 
 
-class User:
-    """The scripted user and every observer topic of the system."""
+#: The nodes of these tests (no simulator, no recorder).
+CORE = ('imitation_node', 'adaptation_node', 'feedback_node', 'learning_node')
 
-    def __init__(self, ros):
-        self.ros = ros
-        node = self.node = ros.node('user')
-        self.adapted = ros.collect(node, JointTrajectory, 'adaptation/trajectory', qos.LATCHED)
-        self.adaptation_status = ros.collect(node, String, 'adaptation/status', qos.LATCHED)
-        self.imitation_status = ros.collect(node, String, 'imitation/status', qos.STATUS)
-        self.accepted = ros.collect(node, JointTrajectory, 'feedback/accepted', qos.TRAJECTORY)
-        self.weights = ros.collect(node, String, 'reward/weights', qos.LATCHED)
-        self.learning_status = ros.collect(node, String, 'learning/status', qos.STATUS)
-        self.pubs = {topic: node.create_publisher(kind, topic, qos.topic_qos(topic))
-                     for topic, kind in (('scene/obstacles', MarkerArray),
-                                         ('task/context', String),
-                                         ('task/request', JointTrajectory),
-                                         ('feedback/trajectory', JointTrajectory))}
-        self.adapt = node.create_client(Trigger, 'adaptation/adapt')
 
-    def wait_for_system(self, timeout=60.0):
-        """Wait until every input topic has its subscribers (all nodes are up)."""
-        counts = {'scene/obstacles': 3, 'task/context': 2, 'task/request': 1,
-                  'feedback/trajectory': 1}
-        for topic, count in counts.items():
-            assert self.ros.wait_for_subscribers(self.pubs[topic], count, timeout), topic
+def scripted_user(ros):
+    """Return the scripted user of ``make demo`` on the harness' executor, for the core nodes."""
+    return ScriptedUser(ros.node('user'), ros.executor, nodes=CORE)
 
-    def situation(self):
-        """Publish the leaking-bottle scene and context; return start and goal."""
-        scene, start, goal = scenario()
-        self.pubs['scene/obstacles'].publish(obstacles_msg(scene.obstacles))
-        self.pubs['task/context'].publish(String(data=scene.manipulated))
-        self.ros.spin_for(0.3)
-        return start, goal
 
-    def adaptation_after(self, count, timeout=90.0):
-        """Wait for the first answer after the first ``count`` statuses; return it.
-
-        ``stale`` notices (a scene change made the latched trajectory stale) answer no request.
-        """
-        def answers():
-            return [s for s in statuses(self.adaptation_status)[count:]
-                    if s['status'] != 'stale']
-        assert self.ros.spin_until(lambda: len(answers()) > 0, timeout)
-        return answers()[0]
-
-    def request(self, start, goal, timeout=90.0):
-        """Publish a task request; return the adaptation status it leads to."""
-        count = len(self.adaptation_status)
-        self.pubs['task/request'].publish(request(start, goal))
-        return self.adaptation_after(count, timeout)
-
-    def correct(self, timeout=120.0):
-        """Correct the latest adapted trajectory: further to the side. Return learning status.
-
-        The checked update re-adapts up to 8 trials before it answers, so a busy machine takes
-        tens of seconds.
-        """
-        assert self.ros.spin_until(lambda: len(self.adapted), timeout)
-        times, y = positions_of(self.adapted.last)
-        s = np.linspace(0.0, 1.0, len(times))[:, None]
-        feedback = y + np.sin(np.pi * s) * np.array([0.12, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-        msg = conversions.trajectory_msg(feedback, JOINTS, times=times)
-        for _ in range(5):
-            reply = self._learning_reply(msg, timeout)
-            # processes discover each other pairwise: the learner may not have been matched
-            # to the imitation node's latched topics yet; it says so, and a resend succeeds
-            if 'has not been received' not in (reply.get('reason') or ''):
-                break
-            self.ros.spin_for(1.0)
-        return reply
-
-    def _learning_reply(self, msg, timeout):
-        count = len(self.learning_status)
-        self.pubs['feedback/trajectory'].publish(msg)
-
-        def answered():
-            return [s for s in statuses(self.learning_status)[count:]
-                    if s['status'] in ('updated', 'rejected', 'error')]
-        assert self.ros.spin_until(answered, timeout)
-        return answered()[0]
-
-    def latest_weights(self):
-        """Return the latest reward/weights table."""
-        return json.loads(self.weights.last.data)
+def corrected(y):
+    """Return a correction of ``y`` (T, 7): same start and goal, passing further to the side."""
+    s = np.linspace(0.0, 1.0, len(y))[:, None]
+    return y + np.sin(np.pi * s) * np.array([0.12, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 
 def run_the_loop(user, weights_file):
-    """Request, adapt, correct, learn, re-adapt with the learned weights."""
-    user.wait_for_system()
-    start, goal = user.situation()
-    first = user.request(start, goal)
+    """Request, adapt, correct, learn, re-adapt with the learned weights; return the request.
+
+    The checked update re-adapts up to 8 trials before it answers, so a busy machine takes
+    tens of seconds.
+    """
+    user.wait_ready(60.0, progress=lambda line: None)
+    scene, start, goal = scenario()
+    user.set_scene(scene)
+    marks = user.marks()
+    imitation = user.request(start, goal)
+    first, adapted = user.wait_adaptation(imitation['stamp'], marks)
     assert first['success'] and first['published'], first
-    learned = user.correct()
+    learned = user.give_feedback(corrected(adapted), imitation['times'], timeout=120.0)
     assert learned['status'] == 'updated', learned
-    assert user.ros.spin_until(
-        lambda: user.weights.last is not None and
-        'leaking_bottle' in user.latest_weights()['objects'], 10.0)
-    assert user.latest_weights() == WeightStore(weights_file).table()
-    user.ros.spin_for(0.3)  # the adaptation node takes the new weights
-    reply = user.ros.call(user.adapt, Trigger.Request(), timeout=90.0)
-    assert reply.success, reply.message
-    return start, goal
+    table = learned['weights']
+    assert 'leaking_bottle' in table['objects'] and table == WeightStore(weights_file).table()
+    assert user.weights_table() == table
+    new = weights_from_table(table, scene.manipulated, scene.obstacle_kinds())
+    assert new != RewardWeights.initial(scene.obstacle_kinds())
+    # used: adaptation_node adapts with the learned weights, and they change the trajectory
+    reply, readapted = user.readapt(imitation['stamp'], new, timeout=90.0)
+    assert reply['success'], reply
+    assert RewardWeights.from_dict(reply['weights']) == new
+    assert np.max(np.abs(readapted - adapted)) > 1e-3
+    return start, goal, imitation
 
 
 def test_in_one_process_on_one_executor(ros_domain_id, tmp_path):
@@ -150,9 +88,10 @@ def test_in_one_process_on_one_executor(ros_domain_id, tmp_path):
         ros.add(FeedbackNode(context=ctx))
         ros.add(LearningNode(context=ctx, parameter_overrides=[
             Parameter('weights_file', value=str(weights_file))]))
-        user = User(ros)
+        user = scripted_user(ros)
+        accepted = ros.collect(user.node, JointTrajectory, 'feedback/accepted', qos.TRAJECTORY)
         run_the_loop(user, weights_file)
-        assert len(user.accepted) == 1 and len(positions_of(user.accepted.last)[0]) == 200
+        assert len(accepted) == 1 and len(positions_of(accepted.last)[0]) == 200
 
 
 def _processes(weights_file):
@@ -176,9 +115,9 @@ def test_as_separate_processes_with_kills_restarts_and_a_flood(ros_domain_id, tm
                 proc.start()
             for proc in procs.values():
                 assert proc.wait_for_log('ready', timeout=60.0), proc.log()
-            user = User(ros)
-            start, goal = run_the_loop(user, weights_file)
-            learned = user.latest_weights()
+            user = scripted_user(ros)
+            start, goal, imitation = run_the_loop(user, weights_file)
+            learned = user.weights_table()
 
             # kill -9 the learner and the adapter; restarted, they get every latched input
             # back, the learner republishes the weights and the adapter adapts on its own
@@ -186,28 +125,30 @@ def test_as_separate_processes_with_kills_restarts_and_a_flood(ros_domain_id, tm
                 procs[name].process.send_signal(signal.SIGKILL)
                 procs[name].process.wait(timeout=10.0)
                 killed.append(procs[name])
-            weights_before = len(user.weights)
-            status_before = len(user.adaptation_status)
+            marks = user.marks()
             procs.update({k: v for k, v in _processes(weights_file).items()
                           if k in ('learning_node', 'adaptation_node')})
             procs['learning_node'].start()
             procs['adaptation_node'].start()
             for name in ('learning_node', 'adaptation_node'):
                 assert procs[name].wait_for_log('ready', timeout=60.0), procs[name].log()
-            assert ros.spin_until(lambda: len(user.weights) > weights_before, 60.0)
-            assert user.latest_weights() == learned
-            again = user.adaptation_after(status_before)
+            assert ros.spin_until(
+                lambda: user.inbox['reward/weights'].since(marks['reward/weights']), 60.0)
+            assert user.weights_table() == learned
+            again, _ = user.wait_adaptation(imitation['stamp'], marks)
             assert again['success'], again
 
             # a 1 kHz flood of garbage on the user-facing inputs; then it still works
             bad = request(start, goal)
             bad.points[1].positions[0] = float('nan')
             with BackgroundSpin(ros):
-                publish_at_rate(user.pubs['task/request'], [bad] * 500, rate=1000.0)
-                publish_at_rate(user.pubs['feedback/trajectory'], [bad] * 500, rate=1000.0)
+                publish_at_rate(user.pub['task/request'], [bad] * 500, rate=1000.0)
+                publish_at_rate(user.pub['feedback/trajectory'], [bad] * 500, rate=1000.0)
                 time.sleep(0.5)
             assert all(p.alive for p in procs.values()), {n: p.log() for n, p in procs.items()}
-            assert user.request(start, goal)['success']
+            marks = user.marks()
+            imitation = user.request(start, goal, strict=False)  # the flood was rejected
+            assert user.wait_adaptation(imitation['stamp'], marks)[0]['success']
         except BaseException:
             for proc in [*killed, *procs.values()]:
                 sys.stderr.write(f'--- log of {proc.name} ---\n{proc.log()}\n')

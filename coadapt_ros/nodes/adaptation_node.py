@@ -8,9 +8,10 @@ Topics and services (relative names)
   (std_msgs/String JSON weight table, latched); ``joint_states`` (the arm's measured state).
 - out ``adaptation/trajectory`` (JointTrajectory, latched): only verified results, with the
   imitation's header stamp and times; ``adaptation/status`` (std_msgs/String JSON, latched,
-  history 100): status, success, reason, timings, clearances, executed / execute_reason /
-  approach; one answer per request (``superseded`` when a newer one replaced it before it
-  started), and ``stale`` as soon as a scene change makes the latched trajectory out of date;
+  history 100): status, success, reason, timings, clearances, the weights used, executed /
+  execute_reason / approach; one answer per request (``superseded`` when a newer one
+  replaced it before it started), and ``stale`` as soon as a scene change makes the latched
+  trajectory out of date;
   ``arm/joint_trajectory`` (JointTrajectory) when the ``execute`` parameter is true.
 - service ``adaptation/adapt`` (std_srvs/Trigger): re-run on the latest inputs and answer with
   the status JSON.
@@ -54,67 +55,19 @@ from visualization_msgs.msg import MarkerArray
 
 from coadapt_ros.adaptation import adapt, Verification, verify
 from coadapt_ros.kinematics import ArmKinematics
-from coadapt_ros.learning import check_context_name, STORE_FORMAT
-from coadapt_ros.nodes import conversions, parameters, qos
+from coadapt_ros.learning import check_context_name, weights_from_table
+from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.adaptation_settings import adaptation_config, declare_adaptation_parameters
 from coadapt_ros.nodes.contract_node import ContractNode
-from coadapt_ros.rewards import RewardWeights
 from coadapt_ros.scene import Scene, Table
 
 
-def weights_from_table(table, manipulated, kinds):
-    """Return the weights to adapt with from a ``reward/weights`` table.
-
-    Mirrors ``WeightStore.weights_for`` on the JSON table that the learning node publishes
-    (``WeightStore.table()``): learned weights of the keys that have some, the table's initial
-    weights otherwise.
-
-    Parameters
-    ----------
-    table : dict or None
-        The decoded JSON; None (nothing received yet) gives the paper's initial weights.
-    manipulated : str
-        Manipulated object kind.
-    kinds : sequence of str
-        Obstacle kinds of the scene.
-
-    Returns
-    -------
-    RewardWeights
-        Inside the box C.
-    """
-    if table is None:
-        return RewardWeights.initial(kinds)
-    if not isinstance(table, dict) or table.get('format') != STORE_FORMAT:
-        raise ValueError(f'not a weight table (expected "format": "{STORE_FORMAT}")')
-    initial = RewardWeights.from_dict(table['initial']) if 'initial' in table else \
-        RewardWeights.initial()
-    objects = table.get('objects') or {}
-    if not isinstance(objects, dict):
-        raise ValueError('"objects" must be a mapping of manipulated kind -> weights')
-    base = initial.for_kinds(kinds)
-    entry = objects.get(manipulated)
-    if entry is None:
-        return base
-    try:
-        learned = entry.get('obstacles') or {}
-        blocks = {kind: learned[kind]['weights'] if kind in learned else base.obstacle[kind]
-                  for kind in kinds}
-        weights = RewardWeights(w_D=entry['w_D'], w_C=entry['w_C'], obstacle=blocks,
-                                w_B=entry['w_B'], w_S=entry['w_S'])
-    except (KeyError, TypeError, AttributeError) as error:
-        raise ValueError(f'weights of {manipulated!r} are malformed ({error!r})') from None
-    if not weights.in_box():
-        raise ValueError(f'weights of {manipulated!r} lie outside the box C')
-    return weights
-
-
 def check_weight_table(table):
-    """Raise ValueError unless every entry of a ``reward/weights`` table is usable."""
+    """Raise ValueError unless a ``reward/weights`` table is a valid weight table.
+
+    Validated by :func:`coadapt_ros.learning.weights_from_table`, the weight store's parser.
+    """
     weights_from_table(table, '__none__', ())
-    for manipulated, entry in (table.get('objects') or {}).items():
-        kinds = tuple(sorted((entry.get('obstacles') or {}) if isinstance(entry, dict) else ()))
-        weights_from_table(table, manipulated, kinds)
 
 
 #: What ``execute`` does when the request's start is not where the arm is.
@@ -302,7 +255,7 @@ class AdaptationNode(ContractNode):
     def _declare_parameters(self):
         # every parameter but tool_offset is read with get_parameter where it is used, so a
         # change applies from the next adaptation
-        declare = qos.declare
+        declare = parameters.declare
         declare_adaptation_parameters(self)
         declare(self, 'execute', False, 'also send verified results to arm/joint_trajectory',
                 at_use=True)
@@ -512,6 +465,7 @@ class AdaptationNode(ContractNode):
                           reason=f'{type(error).__name__}: {error}')
             trajectory = None
         report.update(trigger=trigger, context=inputs['context'],
+                      weights=inputs['weights'].to_dict(),
                       n_obstacles=len(inputs['scene'].obstacles),
                       imitation_stamp=conversions.duration_to_seconds(inputs['header'].stamp),
                       published=trajectory is not None, fallback=report.get('fallback', False),
@@ -731,7 +685,7 @@ def main(args=None):
     delayed requests by seconds). The adaptation/adapt service blocks the executor while it
     waits for its result; messages arriving meanwhile queue and are taken afterwards.
     """
-    return qos.run_node(AdaptationNode, args)
+    return runtime.run_node(AdaptationNode, args)
 
 
 if __name__ == '__main__':

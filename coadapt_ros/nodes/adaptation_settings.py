@@ -6,23 +6,24 @@ is read where it is used, so a change applies from the next adaptation.
 """
 
 from coadapt_ros.adaptation import AdaptationConfig, MODES
-from coadapt_ros.nodes import parameters, qos
+from coadapt_ros.nodes import parameters
 
 
 def declare_adaptation_parameters(node):
     """Declare ``time_limit``, ``horizon``, ``velocity_scale`` and ``mode`` on ``node``."""
-    qos.declare(node, 'time_limit', 5.0,
-                'wall-clock budget of one adaptation (s); over it the result is a failure and '
-                'nothing is published', value_range=(1e-4, 600.0), at_use=True)
-    qos.declare(node, 'horizon', 11, 'MPC prediction horizon T_p (samples)',
-                value_range=(1, 1000), at_use=True)
-    qos.declare(node, 'velocity_scale', 1.0,
-                'share of the URDF velocity limits the adapted trajectory may use (headroom '
-                "for the controller's tracking)", value_range=(0.05, 1.0), at_use=True)
-    qos.declare(node, 'mode', 'mpc', 'adaptation mode: "mpc" (receding horizon) or '
-                '"whole" (one SQP over the whole trajectory)',
-                constraints='one of: ' + ', '.join(MODES), check=parameters.one_of(MODES),
-                at_use=True)
+    declare = parameters.declare
+    declare(node, 'time_limit', 5.0,
+            'wall-clock budget of one adaptation (s); over it the result is a failure and '
+            'nothing is published', value_range=(1e-4, 600.0), at_use=True)
+    declare(node, 'horizon', 11, 'MPC prediction horizon T_p (samples)',
+            value_range=(1, 1000), at_use=True)
+    declare(node, 'velocity_scale', 1.0,
+            'share of the URDF velocity limits the adapted trajectory may use (headroom '
+            "for the controller's tracking)", value_range=(0.05, 1.0), at_use=True)
+    declare(node, 'mode', 'mpc', 'adaptation mode: "mpc" (receding horizon) or '
+            '"whole" (one SQP over the whole trajectory)',
+            constraints='one of: ' + ', '.join(MODES), check=parameters.one_of(MODES),
+            at_use=True)
 
 
 def adaptation_config(node, duration):

@@ -26,7 +26,9 @@ from pathlib import Path
 import threading
 
 from coadapt_ros.nodes.diagnostics import Health
-from coadapt_ros.nodes.qos import declare, message_class, run_node, TOPICS
+from coadapt_ros.nodes.parameters import declare
+from coadapt_ros.nodes.qos import message_class, TOPICS
+from coadapt_ros.nodes.runtime import run_node
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,

@@ -30,7 +30,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from coadapt_ros.demonstrations import trim_rest
 from coadapt_ros.kinematics import ArmKinematics
-from coadapt_ros.nodes import conversions, qos
+from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.scene import Table
 
@@ -171,7 +171,7 @@ class FeedbackNode(ContractNode):
 
     def _declare_parameters(self):
         # all read with get_parameter where they are used: a change applies from the next use
-        declare = qos.declare
+        declare = parameters.declare
         declare(self, 'n_steps', 200,
                 'points T of an accepted feedback trajectory (the ProMP length)',
                 value_range=(2, 10000), at_use=True)
@@ -312,7 +312,7 @@ class FeedbackNode(ContractNode):
 
 def main(args=None):
     """Run the feedback node until Ctrl-C; return the exit status."""
-    return qos.run_node(FeedbackNode, args)
+    return runtime.run_node(FeedbackNode, args)
 
 
 if __name__ == '__main__':

@@ -36,7 +36,7 @@ from visualization_msgs.msg import MarkerArray
 
 from coadapt_ros.demonstrations import default_demonstrations_dir, learn_imitation
 from coadapt_ros.kinematics import ArmKinematics
-from coadapt_ros.nodes import conversions, parameters, qos
+from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.scene import Table
 
@@ -115,7 +115,7 @@ class ImitationNode(ContractNode):
 
     # ------------------------------------------------------------------ setup
     def _declare_parameters(self):
-        declare = qos.declare
+        declare = parameters.declare
         self._sources = declare(
             self, 'demonstrations', [SHIPPED],
             'rosbag2 folders of joint_states, Baxter joint-recorder CSV files, or folders of '
@@ -220,7 +220,7 @@ class ImitationNode(ContractNode):
 
 def main(args=None):
     """Run the imitation node until Ctrl-C; return the exit status."""
-    return qos.run_node(ImitationNode, args)
+    return runtime.run_node(ImitationNode, args)
 
 
 if __name__ == '__main__':

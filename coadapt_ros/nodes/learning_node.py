@@ -38,7 +38,7 @@ from visualization_msgs.msg import MarkerArray
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.learning import check_weights_path, CoactiveLearner, LEARNING_RULES
 from coadapt_ros.learning import check_context_name, WeightStore
-from coadapt_ros.nodes import conversions, parameters, qos
+from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.adaptation_settings import adaptation_config, declare_adaptation_parameters
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.scene import Scene, Table
@@ -85,7 +85,7 @@ class LearningNode(ContractNode):
         self.create_service(Trigger, 'learning/reset', self._on_reset)
 
     def _declare_parameters(self):
-        declare = qos.declare
+        declare = parameters.declare
         self._weights_file = declare(
             self, 'weights_file', '',
             'YAML file of the learned weights; empty: $ROS_HOME/coadapt_ros/weights.yaml '
@@ -253,7 +253,7 @@ class LearningNode(ContractNode):
 
 def main(args=None):
     """Run the learning node until Ctrl-C; return the exit status."""
-    return qos.run_node(LearningNode, args)
+    return runtime.run_node(LearningNode, args)
 
 
 if __name__ == '__main__':

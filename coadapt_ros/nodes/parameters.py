@@ -1,6 +1,6 @@
 """What happens when a node's parameter is set at run time (``ros2 param set``).
 
-Every parameter a node declares with :func:`coadapt_ros.nodes.qos.declare` is one of:
+Every parameter a node declares with :func:`declare` is one of:
 
 - read-only (``read_only=True``): rclpy refuses every change after start-up;
 - applied by a callback (``on_change=``): called with the new value once it is set;
@@ -15,7 +15,9 @@ rclpy itself. :func:`unapplied` names the parameters that would be accepted and 
 
 import array
 
-from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.parameter import Parameter
 
 #: Parameters rclpy declares by itself (it applies use_sim_time; the other is read-only).
 BUILTIN = ('use_sim_time', 'start_type_description_service')
@@ -114,7 +116,7 @@ def _apply(table, params):
 def unapplied(node):
     """Return the names of the node's parameters a change would be accepted and ignored for.
 
-    A parameter declared without :func:`register` (not through ``qos.declare``) counts as
+    A parameter declared without :func:`register` (not through :func:`declare`) counts as
     unapplied unless it is read-only.
     """
     table = getattr(node, '_coadapt_parameter_rules', {})
@@ -159,3 +161,74 @@ def finite_vector(length, low=None, high=None):
             if (low is not None and v < low) or (high is not None and v > high):
                 raise ValueError(f'values must lie in [{low}, {high}], got {values}')
     return check
+
+
+def _range_descriptor(descriptor, default, value_range):
+    """Add an integer or floating-point range to ``descriptor`` (step 0: any value)."""
+    low, high = value_range
+    if isinstance(default, bool):
+        raise ValueError('a bool parameter cannot have a range')
+    if isinstance(default, int):
+        descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
+                                                 step=1)]
+    else:
+        descriptor.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                              to_value=float(high), step=0.0)]
+
+
+def declare(node, name, default, description, *, value_range=None, read_only=False,
+            constraints='', array_type=None, check=None, on_change=None, at_use=False):
+    """Declare a parameter with a descriptor and return its (possibly overridden) value.
+
+    A parameter that is not read-only must say how a change takes effect: ``on_change`` or
+    ``at_use`` (see this module); ``check`` validates the start-up
+    value and every change (a bad change is refused with the reason).
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+    name : str
+    default : bool, int, float, str or list
+        Default value; its type is the parameter's type (an int stays an int).
+    description : str
+        Shown by ``ros2 param describe``.
+    value_range : (low, high), optional
+        Inclusive range for int/float parameters, enforced by rclpy.
+    read_only : bool
+        Reject changes after start-up.
+    constraints : str
+        Free text describing further constraints.
+    array_type : rclpy.parameter.Parameter.Type, optional
+        Type of an array parameter whose default is an empty list (rclpy cannot infer it).
+    check : callable, optional
+        ``check(value)`` raises ValueError naming what is wrong with a value.
+    on_change : callable, optional
+        ``on_change(value)`` applies an accepted new value.
+    at_use : bool
+        The node reads the parameter with ``get_parameter`` at each use.
+
+    Returns
+    -------
+    The parameter value.
+
+    Raises
+    ------
+    ValueError
+        If ``check`` rejects the start-up value.
+    """
+    descriptor = ParameterDescriptor(description=description, read_only=read_only,
+                                     additional_constraints=constraints)
+    if value_range is not None:
+        _range_descriptor(descriptor, default, value_range)
+    if isinstance(default, (list, tuple)) and not default:
+        if array_type is None:
+            raise ValueError(f'parameter {name!r}: give array_type for an empty-list default')
+        parameter = node.declare_parameter(name, array_type, descriptor)
+        value = [] if parameter.type_ == Parameter.Type.NOT_SET else list(parameter.value)
+    else:
+        parameter = node.declare_parameter(
+            name, list(default) if isinstance(default, tuple) else default, descriptor)
+        value = list(parameter.value) if isinstance(default, (list, tuple)) else parameter.value
+    register(node, name, value, read_only=read_only, check=check, on_change=on_change,
+             at_use=at_use)
+    return value

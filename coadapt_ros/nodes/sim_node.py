@@ -55,8 +55,9 @@ from coadapt_ros.nodes import parameters
 from coadapt_ros.nodes.diagnostics import Health
 from coadapt_ros.nodes.pybullet_sim import approach_time, ArmSimulator, TrajectoryPlan
 from coadapt_ros.nodes.pybullet_sim import TOOL_POINT, write_png
-from coadapt_ros.nodes.qos import CLOCK, declare, JOINT_STATES, run_node, STATUS
-from coadapt_ros.nodes.qos import TRAJECTORY
+from coadapt_ros.nodes.parameters import declare
+from coadapt_ros.nodes.qos import CLOCK, JOINT_STATES, STATUS, TRAJECTORY
+from coadapt_ros.nodes.runtime import run_node
 from coadapt_ros.nodes.state_input import StateSubscription
 from coadapt_ros.resources import urdf_path
 from coadapt_ros.scene import Table
