@@ -234,6 +234,7 @@ def tool_path_figure(paths, scene, path, title):
     from matplotlib.patches import Circle
     from matplotlib.ticker import MaxNLocator
 
+    from coadapt_ros.plots._figures import draw_sphere
     from coadapt_ros.plots.learning import STYLES
 
     fig = plt.figure(figsize=(15.0, 4.8))
@@ -245,11 +246,9 @@ def tool_path_figure(paths, scene, path, title):
         ax3.plot(*np.asarray(tool).T, label=label, **style)
         top.plot(tool[:, 1], tool[:, 0], label=label, **style)
         side.plot(tool[:, 1], tool[:, 2], label=label, **style)
-    u, v = np.mgrid[0:2 * np.pi:24j, 0:np.pi:12j]
     for obstacle in scene.obstacles:
         c, r = obstacle.center, obstacle.radius
-        ax3.plot_surface(c[0] + r * np.cos(u) * np.sin(v), c[1] + r * np.sin(u) * np.sin(v),
-                         c[2] + r * np.cos(v), color='tab:orange', alpha=0.25, linewidth=0)
+        draw_sphere(ax3, c, r, 'tab:orange')
         top.add_patch(Circle((c[1], c[0]), r, color='tab:orange', alpha=0.3))
         side.add_patch(Circle((c[1], c[2]), r, color='tab:orange', alpha=0.3))
         for ax, xy in ((top, (c[1], c[0])), (side, (c[1], c[2]))):

@@ -21,6 +21,7 @@ import numpy as np
 
 from coadapt_ros.fileio import atomic_write_text
 from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
+from coadapt_ros.resampling import interpolate
 from coadapt_ros.resources import share_path
 
 JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
@@ -183,9 +184,7 @@ def resample_evenly(times, positions):
     ndarray, shape (N, d)
     """
     times, positions = _check_series(times, positions)
-    even = np.linspace(times[0], times[-1], times.shape[0])
-    return np.column_stack([np.interp(even, times, positions[:, j])
-                            for j in range(positions.shape[1])])
+    return interpolate(np.linspace(times[0], times[-1], times.shape[0]), times, positions)
 
 
 # ---------------------------------------------------------------------- Baxter CSV

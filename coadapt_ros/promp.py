@@ -39,6 +39,7 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve, LinAlgError
 
 from coadapt_ros.fileio import atomic_write_bytes
+from coadapt_ros.resampling import resample_phase
 
 FORMAT_VERSION = 1
 #: Shrinkage intensities tried by the held-out selection (the Schaefer-Strimmer estimate is
@@ -115,10 +116,7 @@ def resample(trajectory, n_steps):
     -------
     ndarray, shape (n_steps, d)
     """
-    source = np.linspace(0.0, 1.0, trajectory.shape[0])
-    target = np.linspace(0.0, 1.0, n_steps)
-    return np.column_stack([np.interp(target, source, trajectory[:, j])
-                            for j in range(trajectory.shape[1])])
+    return resample_phase(trajectory, n_steps)
 
 
 def shrinkage_estimate(weights):

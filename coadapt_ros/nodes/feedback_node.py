@@ -32,6 +32,7 @@ from coadapt_ros.demonstrations import trim_rest
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.contract_node import ContractNode
+from coadapt_ros.resampling import interpolate
 from coadapt_ros.scene import Table
 
 
@@ -54,8 +55,7 @@ def resample_in_time(times, positions, n_steps):
     new_positions : ndarray, shape (n_steps, J)
     """
     new_times = np.linspace(times[0], times[-1], n_steps)
-    columns = [np.interp(new_times, times, positions[:, j]) for j in range(positions.shape[1])]
-    return new_times, np.stack(columns, axis=1)
+    return new_times, interpolate(new_times, times, positions)
 
 
 #: Shortest time base (s) of an acceleration estimate: a 100 Hz recorder's period.

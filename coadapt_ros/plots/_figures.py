@@ -1,8 +1,9 @@
-"""What the figure modules share: saving a finished figure as PNG."""
+"""What the figure modules share: saving a finished figure as PNG, drawing an obstacle sphere."""
 
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402  (the backend is chosen first)
@@ -27,3 +28,22 @@ def save_png(fig, path):
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def draw_sphere(ax, center, radius, color, alpha=0.25):
+    """Draw a translucent sphere (an obstacle's safety zone) into a 3D axes ``ax``.
+
+    Parameters
+    ----------
+    ax : mpl_toolkits.mplot3d.Axes3D
+    center : array_like, shape (3,)
+        Centre (m).
+    radius : float
+        Radius (m).
+    color : str
+    alpha : float
+    """
+    u, v = np.mgrid[0:2 * np.pi:24j, 0:np.pi:12j]
+    ax.plot_surface(center[0] + radius * np.cos(u) * np.sin(v),
+                    center[1] + radius * np.sin(u) * np.sin(v),
+                    center[2] + radius * np.cos(v), color=color, alpha=alpha, linewidth=0)

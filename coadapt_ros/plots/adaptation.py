@@ -9,7 +9,7 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402  (the backend is chosen first)
 import numpy as np  # noqa: E402
 
-from coadapt_ros.plots._figures import save_png  # noqa: E402
+from coadapt_ros.plots._figures import draw_sphere, save_png  # noqa: E402
 
 #: Line styles of the usual trajectories, so every figure reads the same way.
 STYLES = {
@@ -37,13 +37,6 @@ def _tool_paths(kin, trajectories):
     return paths
 
 
-def _draw_sphere(ax, center, radius, color):
-    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 12))
-    ax.plot_surface(center[0] + radius * np.cos(u) * np.sin(v),
-                    center[1] + radius * np.sin(u) * np.sin(v),
-                    center[2] + radius * np.cos(v), color=color, alpha=0.25, linewidth=0)
-
-
 def _draw_table(ax, scene, points):
     lo, hi = points.min(axis=0), points.max(axis=0)
     pad = 0.1
@@ -67,7 +60,7 @@ def draw_tool_paths(ax, kin, scene, trajectories):
     paths = _tool_paths(kin, trajectories)
     points = [np.vstack(list(paths.values()))]
     for k, obstacle in enumerate(scene.obstacles):
-        _draw_sphere(ax, obstacle.center, obstacle.radius, _CYCLE[k % len(_CYCLE)])
+        draw_sphere(ax, obstacle.center, obstacle.radius, _CYCLE[k % len(_CYCLE)])
         ax.text(*(obstacle.center + [0, 0, obstacle.radius + 0.01]),
                 f'{obstacle.kind} {k}', fontsize=8)
         points.append(obstacle.center + np.array([[-1, -1, -1], [1, 1, 1]]) * obstacle.radius)

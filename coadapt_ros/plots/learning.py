@@ -10,7 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402  (the backend is chosen first)
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 import numpy as np  # noqa: E402
 
-from coadapt_ros.plots._figures import save_png  # noqa: E402
+from coadapt_ros.plots._figures import draw_sphere, save_png  # noqa: E402
 
 #: Line styles of the usual trajectories, so every figure reads the same way.
 STYLES = {
@@ -52,14 +52,6 @@ def plot_learning_curve(curves, path, title='Learning curve under a fixed feedba
     return save_png(fig, path)
 
 
-def _sphere(ax, center, radius, color):
-    """Draw a translucent sphere."""
-    u, v = np.mgrid[0:2 * np.pi:24j, 0:np.pi:12j]
-    ax.plot_surface(center[0] + radius * np.cos(u) * np.sin(v),
-                    center[1] + radius * np.sin(u) * np.sin(v),
-                    center[2] + radius * np.cos(v), color=color, alpha=0.25, linewidth=0)
-
-
 def plot_tool_paths(paths, scene, path, title='Tool paths'):
     """Plot 3D tool paths with the obstacle spheres and the table plane.
 
@@ -85,7 +77,7 @@ def plot_tool_paths(paths, scene, path, title='Tool paths'):
     for label, tool in zip(paths, points):
         ax.plot(tool[:, 0], tool[:, 1], tool[:, 2], label=label, **STYLES.get(label, {}))
     for obstacle in scene.obstacles:
-        _sphere(ax, obstacle.center, obstacle.radius, 'tab:orange')
+        draw_sphere(ax, obstacle.center, obstacle.radius, 'tab:orange')
         ax.text(*obstacle.center, obstacle.kind)
     every = np.vstack(points + [o.center for o in scene.obstacles])
     low, high = every.min(axis=0) - 0.1, every.max(axis=0) + 0.1
