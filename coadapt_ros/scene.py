@@ -272,6 +272,48 @@ class Scene:
             raise ValueError(f'{path}: {exc}') from exc
 
 
+def endpoint_problems(tools, obstacles, table, clearance_tol, table_margin):
+    """Return why tool points cannot start or end a trajectory: the one endpoint rule.
+
+    A start or goal must leave its tool point outside every obstacle's safety sphere and at
+    least ``table_margin`` above the table surface, both up to ``clearance_tol``: the
+    adaptation's own rule (``AdaptationConfig.clearance_tol`` and ``table_margin``), so that
+    imitation_node refuses what the adaptation could never adapt.
+
+    Parameters
+    ----------
+    tools : dict
+        Name (e.g. ``'start y_D(0)'``) -> tool point (3,) in the base frame (m).
+    obstacles : sequence of Obstacle
+    table : Table
+    clearance_tol : float
+        Accepted penetration (m).
+    table_margin : float
+        Least height (m) of the tool point above the table surface.
+
+    Returns
+    -------
+    list of str
+        One sentence per problem, naming the point (empty: usable).
+    """
+    problems = []
+    for name, tool in tools.items():
+        tool = np.asarray(tool, dtype=float)
+        for k, obstacle in enumerate(obstacles):
+            gap = np.linalg.norm(tool - obstacle.center) - obstacle.radius
+            if gap < -clearance_tol:
+                problems.append(f'{name} puts the tool {-gap * 1e3:.1f} mm inside obstacle {k} '
+                                f'({obstacle.kind}, d_k = {obstacle.radius:.3f} m)')
+        height = tool[2] - table.surface_height
+        if height < -clearance_tol:
+            problems.append(f'{name} puts the tool {-height * 1e3:.1f} mm below the table')
+        elif height < table_margin - clearance_tol:
+            problems.append(f'{name} puts the tool {height * 1e3:.1f} mm above the table, less '
+                            f'than the table margin {table_margin * 1e3:.1f} mm '
+                            '(AdaptationConfig.table_margin)')
+    return problems
+
+
 def _load_yaml(path):
     path = Path(path)
     if not path.is_file():

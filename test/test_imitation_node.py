@@ -171,7 +171,7 @@ def test_start_inside_an_obstacle_is_rejected_until_the_obstacle_is_deleted(ros,
     client.obstacles.publish(obstacles_msg([obstacle_at(kin.fk(start), 0.05, 'bowl')]))
     ros.spin_for(0.2)
     reply = client.send(request(start, goal))
-    assert reply['status'] == 'rejected' and 'inside the bowl' in reply['reason']
+    assert reply['status'] == 'rejected' and 'inside obstacle 0 (bowl' in reply['reason']
     client.obstacles.publish(MarkerArray(markers=[Marker(action=Marker.DELETEALL)]))
     ros.spin_for(0.2)
     assert client.send(request(start, goal))['status'] == 'ok'

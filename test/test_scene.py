@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import yaml
 
-from coadapt_ros.scene import load_scenario, Obstacle, Scene, scenario_path, Table
+from coadapt_ros.scene import endpoint_problems, load_scenario, Obstacle, Scene, scenario_path, Table
 
 SHIPPED = ('leaking_bottle_bowl', 'knife_duck')
 
@@ -131,3 +131,19 @@ def test_shipped_scenarios_carry_the_bodies():
     for name, body in bodies.items():
         scene, _, _ = load_scenario(name)
         assert [o.body_radius for o in scene.obstacles] == [body]
+
+
+def test_endpoint_rule_names_each_problem_with_the_adaptation_thresholds():
+    table = Table(surface_height=-0.1)
+    bowl = Obstacle(center=(0.7, 0.3, -0.05), radius=0.08, kind='bowl')
+    ok = {'start': (0.7, 0.5, -0.06), 'goal': (0.7, 0.0, -0.06)}
+    assert endpoint_problems(ok, [bowl], table, 1e-3, 0.02) == []
+    inside = endpoint_problems({'goal': (0.7, 0.3, -0.05)}, [bowl], table, 1e-3, 0.02)
+    assert inside == ['goal puts the tool 80.0 mm inside obstacle 0 (bowl, d_k = 0.080 m)']
+    low = endpoint_problems({'start': (0.7, 0.5, -0.09)}, [], table, 1e-3, 0.02)
+    assert len(low) == 1 and 'less than the table margin 20.0 mm' in low[0]
+    assert endpoint_problems({'start': (0.7, 0.5, -0.09)}, [], table, 1e-3, 0.0) == []
+    below = endpoint_problems({'start': (0.7, 0.5, -0.11)}, [], table, 1e-3, 0.02)
+    assert len(below) == 1 and '10.0 mm below the table' in below[0]
+    # the tolerance: 0.5 mm inside the sphere still counts as outside
+    assert endpoint_problems({'s': (0.7, 0.3, -0.05 + 0.0805)}, [bowl], table, 1e-3, 0.0) == []

@@ -34,11 +34,12 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
+from coadapt_ros.adaptation import AdaptationConfig
 from coadapt_ros.demonstrations import default_demonstrations_dir, learn_imitation
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.contract_node import ContractNode
-from coadapt_ros.scene import Table
+from coadapt_ros.scene import endpoint_problems, Table
 
 SHIPPED = 'shipped'
 
@@ -66,6 +67,10 @@ def expand_sources(entries):
 def check_endpoints(kin, table, obstacles, start, goal):
     """Raise ValueError when a start or goal configuration is unusable.
 
+    The adaptation's endpoint rule (:func:`coadapt_ros.scene.endpoint_problems` with the
+    default :class:`~coadapt_ros.adaptation.AdaptationConfig` tolerances and table margin),
+    after the joint limits: a request the adaptation would refuse is refused here.
+
     Parameters
     ----------
     kin : ArmKinematics
@@ -77,20 +82,16 @@ def check_endpoints(kin, table, obstacles, start, goal):
     start, goal : ndarray, shape (7,)
         Joint states (rad) in the arm's joint order.
     """
+    config = AdaptationConfig()
     for name, q in (('start', start), ('goal', goal)):
-        if not kin.within_limits(q):
+        if not kin.within_limits(q, tol=config.limit_tol):
             outside = [kin.joint_names[j] for j in range(kin.n_joints)
                        if not kin.lower[j] <= q[j] <= kin.upper[j]]
             raise ValueError(f'{name} is outside the joint limits at {", ".join(outside)}')
-        tool = kin.fk(q)
-        if tool[2] < table.surface_height:
-            raise ValueError(f'{name} puts the tool {table.surface_height - tool[2]:.3f} m '
-                             f'below the table surface (z = {table.surface_height:.3f} m)')
-        for obstacle in obstacles:
-            depth = obstacle.radius - float(np.linalg.norm(tool - obstacle.center))
-            if depth > 0.0:
-                raise ValueError(f'{name} puts the tool inside the {obstacle.kind} obstacle at '
-                                 f'{np.round(obstacle.center, 3).tolist()} ({depth:.3f} m deep)')
+    problems = endpoint_problems({'start': kin.fk(start), 'goal': kin.fk(goal)}, obstacles,
+                                 table, config.clearance_tol, config.table_margin)
+    if problems:
+        raise ValueError('; '.join(problems))
 
 
 class ImitationNode(ContractNode):
