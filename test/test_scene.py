@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import yaml
 
-from coadapt_ros.scene import endpoint_problems, load_scenario, Obstacle, Scene, scenario_path, Table
+from coadapt_ros.scene import (endpoint_problems, load_scenario, Obstacle, Scene, scenario_path,
+                               Table)
 
 SHIPPED = ('leaking_bottle_bowl', 'knife_duck')
 
