@@ -195,12 +195,6 @@ class RewardWeights:
                 total += float(block @ other.obstacle[kind])
         return total
 
-    def combine(self, other, scale=1.0):
-        """Return ``self + scale * other`` over the union of both kinds."""
-        kinds = tuple(sorted(set(self.obstacle) | set(other.obstacle)))
-        vec = self.vector(kinds) + scale * other.vector(kinds)
-        return RewardWeights.from_vector(vec, kinds)
-
     def __eq__(self, other):
         if not isinstance(other, RewardWeights):
             return NotImplemented

@@ -219,7 +219,7 @@ def test_qos_conversion_and_adaptive_subscription():
 
 
 def test_best_effort_publisher_and_a_1khz_flood(ros_domain_id, tmp_path):
-    """Issue 7: the recorder adapts to a best-effort publisher and keeps up with 1 kHz."""
+    """The recorder adapts to a best-effort publisher and keeps up with 1 kHz."""
     output = tmp_path / 'flood'
     with RosHarness() as harness:
         recorder = _recorder(output, topics=['joint_states', 'task/request'])

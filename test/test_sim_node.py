@@ -475,7 +475,7 @@ def test_bad_parameter_stops_the_node_with_a_clear_message(ros_domain_id):
 
 
 def test_subprocess_survives_a_flood_of_bad_messages(ros_domain_id):
-    """Issue 7: 1 kHz of bad markers and trajectories, then a valid trajectory still runs."""
+    """1 kHz of bad markers and trajectories, then a valid trajectory still runs."""
     params_file = REPO / 'config' / 'sim_node.yaml'
     with NodeProcess('sim_node', params_file=params_file,
                      params={'real_time_factor': 5.0}) as node, RosHarness() as harness:

@@ -1,6 +1,6 @@
 """State inputs: default-QoS (volatile) and latched publishers are heard; unheard ones refused.
 
-The bar of issue 13: with only imitation_node and adaptation_node running, a default-QoS
+With only imitation_node and adaptation_node running, a default-QoS
 publisher of one bowl plus a request gives a trajectory that clears the bowl, or a clear
 refusal; never a success with 0 obstacles.
 """

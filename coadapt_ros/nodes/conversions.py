@@ -18,7 +18,7 @@ from coadapt_ros.learning import check_context_name
 from coadapt_ros.scene import MAX_RADIUS, Obstacle
 import numpy as np
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, String
+from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -618,8 +618,3 @@ def json_from_msg(msg):
     if not isinstance(data, dict):
         raise ValueError(f'expected a JSON object, got {type(data).__name__}')
     return data
-
-
-def float_msg(value):
-    """Return a std_msgs/Float64 for ``value``."""
-    return Float64(data=float(value))

@@ -183,11 +183,6 @@ class ArmSimulator:
         states = self._p.getJointStates(self.arm, self.joint_indices)
         return np.array([state[1] for state in states])
 
-    def efforts(self):
-        """Return the applied motor torques (J,)."""
-        states = self._p.getJointStates(self.arm, self.joint_indices)
-        return np.array([state[3] for state in states])
-
     def reset_joints(self, positions):
         """Put the arm at ``positions`` (J,) at rest and hold it there."""
         positions = np.asarray(positions, dtype=float)
