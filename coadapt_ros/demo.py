@@ -57,11 +57,8 @@ def sample_transfer(kin, n_steps=200):
 
 def showcase_kinematics(output):
     """Plot joint angles and the tool path of a sample transfer; return the PNG path."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
     from coadapt_ros.kinematics import ArmKinematics
+    from coadapt_ros.plots._figures import plt, save_png
 
     kin = ArmKinematics.baxter_left()
     q = sample_transfer(kin)
@@ -82,9 +79,7 @@ def showcase_kinematics(output):
     ax3.set_zlabel('z (m)')
     ax3.set_title('Tool path (forward kinematics)')
     fig.tight_layout()
-    path = Path(output) / 'kinematics_showcase.png'
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    path = save_png(fig, Path(output) / 'kinematics_showcase.png')
     print(f'tool start {np.round(tool[0], 3)} m, goal {np.round(tool[-1], 3)} m, '
           f'peak height {tool[:, 2].max():.3f} m')
     return path
@@ -228,13 +223,10 @@ def tool_path_figure(paths, scene, path, title):
     -------
     Path
     """
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
     from matplotlib.patches import Circle
     from matplotlib.ticker import MaxNLocator
 
-    from coadapt_ros.plots._figures import draw_sphere
+    from coadapt_ros.plots._figures import draw_sphere, plt, save_png
     from coadapt_ros.plots.learning import STYLES
 
     fig = plt.figure(figsize=(15.0, 4.8))
@@ -275,17 +267,14 @@ def tool_path_figure(paths, scene, path, title):
     side.legend(fontsize=8, loc='upper right')
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return Path(path)
+    return save_png(fig, path, dpi=100)
 
 
 def snapshot_montage(snapshots, path, title):
     """Put the simulator snapshots side by side with captions; return the PNG path."""
-    import matplotlib
-    matplotlib.use('Agg')
     import matplotlib.image as mpimg
-    import matplotlib.pyplot as plt
+
+    from coadapt_ros.plots._figures import plt, save_png
 
     fig, axes = plt.subplots(1, len(snapshots), figsize=(4.6 * len(snapshots), 3.9),
                              squeeze=False)
@@ -295,9 +284,7 @@ def snapshot_montage(snapshots, path, title):
         ax.axis('off')
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return Path(path)
+    return save_png(fig, path, dpi=100)
 
 
 def whole_arm_figure(runs, kin, output):
@@ -320,10 +307,9 @@ def whole_arm_figure(runs, kin, output):
 
 def learning_error_figure(runs, output):
     """Plot learning_node's error e(i) of each feedback per scenario; return the PNG path."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
     from matplotlib.ticker import MaxNLocator
+
+    from coadapt_ros.plots._figures import plt, save_png
 
     curves = {scenarios.SCENARIOS[run.name].title: [row.error for row in run.rows
                                                     if row.error is not None] for run in runs}
@@ -341,10 +327,7 @@ def learning_error_figure(runs, output):
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    path = Path(output) / 'learning_error.png'
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_png(fig, Path(output) / 'learning_error.png')
 
 
 def _number(value, digits):

@@ -159,4 +159,10 @@ def test_summary_table_lists_every_context_and_rule():
     assert '| paper | 200 | 1.0000 |' in text and '0.100' in text
     assert '| human | knife | checked | 200 |' in text and '| 24 |' in text
     assert '| 0% | 50% | 100% |' in text  # success before, after 1, after all
-    json.dumps(to_plain({'a': np.arange(3), 'b': np.float64(1.5)}))
+    plain = json.loads(json.dumps(to_plain({'a': np.arange(3), 'b': np.float64(1.5),
+                                            'c': (np.bool_(True), np.int64(2))})))
+    assert plain == {'a': [0, 1, 2], 'b': 1.5, 'c': [True, 2]}
+    # what run() writes to results.json reads back as the same numbers
+    written = json.loads(json.dumps(to_plain(results)))
+    assert written['contexts']['knife']['rules']['human, checked']['after_1'] == {'success': 0.5}
+    assert written['learning_curve']['human']['adaptations'] == [8, 8, 8]

@@ -14,26 +14,24 @@ Parameters are declared with :func:`coadapt_ros.nodes.parameters.declare`; every
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+
+def _profile(depth, reliability=ReliabilityPolicy.RELIABLE,
+             durability=DurabilityPolicy.VOLATILE):
+    """Return a keep-last QoS profile."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability,
+                      durability=durability)
+
+
 #: Trajectories, requests, feedback: every message counts, none is replayed to late joiners.
-TRAJECTORY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
+TRAJECTORY = _profile(10)
 #: The latest state of something (obstacles, context, weights, latest results): latched.
-LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                     reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED = _profile(1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Status reports, contacts, errors.
-STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                    reliability=ReliabilityPolicy.RELIABLE,
-                    durability=DurabilityPolicy.VOLATILE)
+STATUS = _profile(10)
 #: joint_states at 100 Hz: reliable like joint_state_publisher, so reliable readers can match.
-JOINT_STATES = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                          reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.VOLATILE)
+JOINT_STATES = _profile(10)
 #: /clock, as rclcpp's ClockQoS (best effort, depth 1); rclpy's time source matches it.
-CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                   reliability=ReliabilityPolicy.BEST_EFFORT,
-                   durability=DurabilityPolicy.VOLATILE)
+CLOCK = _profile(1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 _TRAJ = 'trajectory_msgs/msg/JointTrajectory'
 _STRING = 'std_msgs/msg/String'

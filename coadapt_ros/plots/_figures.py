@@ -9,7 +9,7 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402  (the backend is chosen first)
 
 
-def save_png(fig, path):
+def save_png(fig, path, dpi=110):
     """Save ``fig`` as PNG at ``path`` (folders created), close it and return the path.
 
     Parameters
@@ -18,6 +18,8 @@ def save_png(fig, path):
         The finished figure; it is closed afterwards.
     path : str or Path
         Destination PNG file.
+    dpi : float
+        Resolution.
 
     Returns
     -------
@@ -25,7 +27,7 @@ def save_png(fig, path):
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
 
