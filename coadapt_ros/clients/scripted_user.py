@@ -101,8 +101,8 @@ class ScriptedUser:
     Parameters
     ----------
     node : rclpy.node.Node, optional
-        The user's node, spun by ``executor``; when None (:meth:`private`), a node on a private
-        context with its own executor.
+        The user's node, spun by ``executor`` (e.g. a test harness'); when None, a node
+        ``demo_user`` on a private context with its own executor, shut down by :meth:`close`.
     executor : rclpy executor, optional
         Spun while waiting (with ``node``: the executor it is on).
     nodes : sequence of str
