@@ -259,17 +259,19 @@ def test_end_inside_the_table_margin_fails_clearly(bowl_task, kin):
 
 def test_failed_mpc_falls_back_to_the_whole_trajectory_sqp(bowl_task, kin, monkeypatch):
     """An MPC run that cannot verify is re-solved whole, and the result says so."""
-    from coadapt_ros import adaptation
+    from coadapt_ros.adaptation import driver
+    from coadapt_ros.adaptation.results import RunResult
 
     scene, y_D, var_D = bowl_task
-    real_run = adaptation._run_osqp
+    real_drive = driver.drive
 
-    def mpc_stuck(problem, started):  # the MPC gives up on the colliding imitation
+    def mpc_stuck(problem, solver, deadline):  # the MPC gives up on the colliding imitation
         if problem.config.mode == 'mpc':
-            return problem.y_D.copy(), 'iteration_limit', 'stuck', [], [], 0, 0
-        return real_run(problem, started)
+            return RunResult(problem.y_D.copy(), 'iteration_limit', 'stuck', np.zeros(0),
+                             np.zeros(0, dtype=int), 0, 0)
+        return real_drive(problem, solver, deadline)
 
-    monkeypatch.setattr(adaptation, '_run_osqp', mpc_stuck)
+    monkeypatch.setattr(driver, 'drive', mpc_stuck)
     off = adapt(y_D, var_D, scene, _weights(), kin, AdaptationConfig(whole_fallback=False))
     assert not off.success and off.mode == 'mpc'
     rescued = adapt(y_D, var_D, scene, _weights(), kin)
@@ -281,28 +283,31 @@ def test_failed_mpc_falls_back_to_the_whole_trajectory_sqp(bowl_task, kin, monke
 @pytest.mark.parametrize('press_on_limit', [False, True])
 def test_duality_bound_equals_the_next_qp_gain_where_the_model_is_exact(bowl_task, kin,
                                                                         press_on_limit):
-    from coadapt_ros import adaptation as core
+    from coadapt_ros.adaptation.certificates import next_gain_bound, residual
+    from coadapt_ros.adaptation.iterate import linearise
+    from coadapt_ros.adaptation.problem import Problem
+    from coadapt_ros.adaptation.qp import WindowQP
+
     scene, y_D, var_D = bowl_task
     free = scene.with_obstacles(())   # initial weights, no obstacles: P is the same everywhere
     y_D = y_D.copy()
     if press_on_limit:  # the wrist roll (it leaves the tool point) beyond its upper limit
         y_D[:, 6] = kin.upper[6] + 0.05
-    problem = core._Problem(y_D, var_D, free, RewardWeights.initial(), kin, AdaptationConfig())
-    qp = core._WindowQP(problem, 11, terminal=False)
+    problem = Problem(y_D, var_D, free, RewardWeights.initial(), kin, AdaptationConfig())
+    qp = WindowQP(problem, 11, terminal=False)
     times = np.arange(41, 52)
     start = kin.clip(y_D[times] + 0.02 * np.sin(np.arange(11))[:, None] - 0.02)
     start[:, 6] = np.minimum(start[:, 6], kin.upper[6] - 0.1)   # the QP moves onto the limit
     y_fixed = start[0]
-    lin = core._linearise(problem, start, times[-1] + 1)
-    step, _, _, (_, duals) = qp.solve(lin, 0.2, 100.0, y_fixed, times, None)
+    lin = linearise(problem, times[0], y_fixed, start, times[-1] + 1)
+    solution = qp.solve(lin, 0.2, 100.0, None)
+    duals = solution.duals
     assert (duals[:qp.n_y] > 0).any() == press_on_limit
-    half = core._linearise(problem, lin.Y + 0.5 * step, times[-1] + 1)  # feasible: convex
-    bound = qp.next_gain_bound(half, duals, times, y_fixed,
-                               qp.residual(half, duals, times, y_fixed))
-    merit, cost, violation = problem.merit(times, half, y_fixed, 100.0, False)
+    half = lin.moved(0.5 * solution.step)  # feasible: convex
+    bound = next_gain_bound(qp, half, duals, residual(qp, half, duals))
+    merit, cost, violation = problem.merit(half, 100.0, False)
     assert violation == 0.0
-    _, value, _, _ = qp.solve(half, 0.2, 100.0, y_fixed, times, None)
-    gain = merit - (cost + value)
+    gain = merit - (cost + qp.solve(half, 0.2, 100.0, None).value)
     assert gain > 1e-3   # half a step left: something to gain
     # the same optimum and multipliers: weak duality holds with equality
     assert bound == pytest.approx(gain, rel=1e-6)
@@ -371,15 +376,16 @@ def test_wrist_case_tool_only_passes_through_and_whole_arm_clears(bowl_task, kin
 
 
 def test_body_rows_are_the_linearised_gaps(bowl_task, kin):
-    from coadapt_ros import adaptation as ad
+    from coadapt_ros.adaptation.iterate import linearise
+    from coadapt_ros.adaptation.problem import Problem
 
     scene, y_D, var_D = _wrist_case(kin, bowl_task)
-    problem = ad._Problem(y_D, var_D, scene, RewardWeights.initial(('cup',)), kin,
+    problem = Problem(y_D, var_D, scene, RewardWeights.initial(('cup',)), kin,
                           AdaptationConfig(body_check_distance=0.1))
     t0 = y_D.shape[0] // 2 - 5
     Y = y_D[t0:t0 + 11]
-    lin = ad._linearise(problem, Y, None)
-    slots = ad._body_slots(problem, lin)
+    lin = linearise(problem, t0, y_D[t0 - 1], Y, None)
+    slots = lin.body_slots
     assert slots.any and slots.rows.shape == (11, problem.config.body_rows, 7)
     used = np.argwhere(slots.pairs >= 0)
     assert len(used) >= 11
@@ -389,7 +395,7 @@ def test_body_rows_are_the_linearised_gaps(bowl_task, kin):
     eps = 1e-6
 
     def gaps(Y_new):
-        return ad._body_gaps(problem, ad._linearise(problem, Y_new, None))
+        return linearise(problem, t0, y_D[t0 - 1], Y_new, None).body_gap_all
 
     plus, minus = gaps(Y + eps * direction), gaps(Y - eps * direction)
     for t, slot in used:
@@ -435,3 +441,99 @@ def test_start_inside_a_body_fails_clearly(bowl_task, kin):
     result = adapt(y_D, var_D, blocked, RewardWeights.initial(('cup',)), kin)
     assert result.status == 'invalid_input'
     assert 'start y_D(0): link' in result.reason and 'enters the body' in result.reason
+
+
+# ---------------------------------------------------------------------- package structure
+def test_endpoint_problems_names_the_start_and_goal_problems(bowl_task, kin):
+    from coadapt_ros.adaptation import endpoint_problems
+
+    scene, y_D, _ = bowl_task
+    assert endpoint_problems(y_D, scene, kin) == []
+    goal = scene.with_obstacles([Obstacle(kin.fk(y_D[-1]), 0.05, 'bowl', body_radius=0.02)])
+    problems = endpoint_problems(y_D, goal, kin, AdaptationConfig(whole_arm=False))
+    assert len(problems) == 1 and problems[0].startswith('goal y_D(T) puts the tool')
+
+
+def test_schedules_commit_every_sample_once(kin):
+    from coadapt_ros.adaptation.driver import windows
+
+    for config in (AdaptationConfig(), AdaptationConfig(step=11), AdaptationConfig(step=4),
+                   AdaptationConfig(mode='whole')):
+        kept = []
+        parts = list(windows(SAMPLES, config))
+        for window in parts:
+            assert window.times[0] == window.start + 1 and window.first == window.start + 1
+            assert window.length >= min(config.horizon, SAMPLES - 1)   # never a short one
+            assert window.terminal == (window is parts[-1])
+            assert (window.rollout_time is None) == window.terminal
+            kept.extend(window.times[:window.keep])
+        assert kept == list(range(1, SAMPLES))
+
+
+def test_iterates_are_frozen_and_their_values_belong_to_their_window(bowl_task, kin):
+    """The window's place and fixed sample are fields of the iterate: no stale cache."""
+    from coadapt_ros.adaptation.iterate import linearise
+    from coadapt_ros.adaptation.problem import Problem
+
+    scene, y_D, var_D = bowl_task
+    problem = Problem(y_D, var_D, scene, _weights(), kin, AdaptationConfig())
+    Y = y_D[41:52] + 0.01
+    lin = linearise(problem, 41, y_D[40], Y, 52)
+    with pytest.raises(ValueError):
+        lin.Y[0, 0] = 0.0
+    first = lin.evaluation
+    assert lin.evaluation is first   # cached
+    other = linearise(problem, 41, y_D[40] + 0.05, Y, 52)
+    assert other.evaluation.cost > first.cost   # a larger first step: more smoothness cost
+    shifted = lin.shifted(53)
+    fresh = linearise(problem, 42, Y[0], shifted.Y, 53)
+    assert shifted.first == 42 and np.array_equal(shifted.y_fixed, Y[0])
+    assert shifted.evaluation.cost == pytest.approx(fresh.evaluation.cost, rel=1e-12)
+    np.testing.assert_allclose(shifted.evaluation.grad, fresh.evaluation.grad, atol=1e-12)
+
+
+@pytest.mark.parametrize('terminal', [False, True])
+def test_qp_layout_rows_are_the_window_constraints(bowl_task, kin, terminal):
+    """A x of the assembled QP is each block's constraint function of x = [dY, s, e]."""
+    import scipy.sparse as sp
+
+    from coadapt_ros.adaptation.iterate import linearise
+    from coadapt_ros.adaptation.problem import Problem
+    from coadapt_ros.adaptation.qp import WindowQP
+
+    scene, y_D, var_D = _wrist_case(kin, bowl_task)
+    scene = scene.with_obstacles(scene.obstacles + bowl_task[0].obstacles)
+    problem = Problem(y_D, var_D, scene, RewardWeights.initial(scene.obstacle_kinds()), kin,
+                      AdaptationConfig(body_check_distance=0.1))
+    L, K, first = 11, problem.K, y_D.shape[0] // 2 - 5
+    if terminal:
+        first = y_D.shape[0] - L
+    lin = linearise(problem, first, y_D[first - 1], y_D[first:first + L],
+                    None if terminal else first + L)
+    qp = WindowQP(problem, L, terminal, body=True)
+    qp.assemble(lin, 0.2, 100.0)
+    lay = qp.layout
+    A = sp.csc_matrix((qp.a_values[lay.a_perm], lay.a_indices, lay.a_indptr),
+                      shape=(qp.m, qp.n))
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=qp.n)
+    dY, s = x[:qp.n_y].reshape(L, 7), x[qp.n_y:qp.n_y + qp.n_s]
+    Ax = A @ x
+    np.testing.assert_allclose(Ax[:qp.n_y], dY.ravel())
+    velocity = dY.copy()
+    velocity[1:] -= dY[:-1]
+    r = lay.row_velocity
+    np.testing.assert_allclose(Ax[r:r + qp.n_y], velocity.ravel())
+    rows = np.concatenate([lin.obstacle_rows.reshape(K * L, 7), lin.jac[:, 2, :]])
+    linear = np.einsum('ri,ri->r', rows, np.tile(dY, (K + 1, 1)))
+    body = np.einsum('tmi,ti->tm', lin.body_slots.rows, dY).ravel()
+    r = lay.row_obstacle
+    np.testing.assert_allclose(Ax[r:lay.row_slack], np.concatenate([linear, body]) + s)
+    np.testing.assert_allclose(Ax[lay.row_slack:lay.row_terminal], s)
+    assert lin.body_slots.any
+    if terminal:
+        e = x[qp.n_y + qp.n_s:]
+        np.testing.assert_allclose(Ax[lay.row_terminal:], np.r_[dY[-1] - e, dY[-1] + e])
+    assert qp.m == lay.row_terminal + (14 if terminal else 0)
+    # P's dY block: the model's Hessian is symmetric positive definite in band storage
+    assert qp.factor() is not None

@@ -1,0 +1,114 @@
+"""Side by side: the adaptation package against an older single-module adaptation, one process.
+
+Run: ``.venv/bin/python bench/compare_adaptation_refactor.py [--old PATH | --rev REV]
+[--scenes 12] [--repeat 3] [--slsqp-scenes 2]``.
+
+The older code is ``git show REV:coadapt_ros/adaptation.py`` (default ``main``; or a file given
+with ``--old``), imported as a module of its own beside :mod:`coadapt_ros.adaptation`. Both
+solve the bench scenes of ``bench/bench_adaptation.py`` (the shipped scenarios, the first
+``--scenes`` random ones, the paper's four scenes and the link-collision scenes) with the
+bench's solver rows, interleaved (old, new, old, new, ... ``--repeat`` times per scene and
+row; the fastest run counts). Prints the largest trajectory and reward differences (they
+should be 0, at most 1e-9) and, per row, the median times and their ratio.
+"""
+
+import argparse
+import importlib.util
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import bench_adaptation as bench  # noqa: E402
+from coadapt_ros import adaptation as new  # noqa: E402
+from coadapt_ros.demonstrations import load_demonstrations  # noqa: E402
+from coadapt_ros.kinematics import ArmKinematics  # noqa: E402
+from coadapt_ros.promp import ProMP  # noqa: E402
+
+
+def load_old(path, rev):
+    """Import the older adaptation module from ``path`` or from git revision ``rev``."""
+    if path is None:
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        text = subprocess.run(['git', 'show', f'{rev}:coadapt_ros/adaptation.py'], cwd=root,
+                              check=True, capture_output=True, text=True).stdout
+        handle = tempfile.NamedTemporaryFile('w', suffix='_old_adaptation.py', delete=False)
+        with handle:
+            handle.write(text)
+        path = handle.name
+    spec = importlib.util.spec_from_file_location('old_adaptation', path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def configs(module):
+    """Return the bench's solver rows as configs of ``module``."""
+    rows = {}
+    for name, config in bench.SOLVERS.items():
+        fields = {f: getattr(config, f) for f in config.__dataclass_fields__}
+        rows[name] = module.AdaptationConfig(**fields)
+    return rows
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--old', default=None, help='path of the older adaptation.py')
+    parser.add_argument('--rev', default='main', help='git revision of the older module')
+    parser.add_argument('--scenes', type=int, default=12, help='random bench scenes')
+    parser.add_argument('--repeat', type=int, default=3, help='interleaved runs per scene')
+    parser.add_argument('--slsqp-scenes', type=int, default=2,
+                        help='scenes the slow SLSQP reference solves')
+    parser.add_argument('--solvers', default='', help='only rows whose name contains this')
+    args = parser.parse_args()
+    old = load_old(args.old, args.rev)
+    kin = ArmKinematics.baxter_left()
+    promp = ProMP().fit(load_demonstrations())
+    scenes = list(bench.tasks(kin, promp, args.scenes))
+    paper = list(bench.paper_scenes(kin))
+    scenes += paper + list(bench.arm_scenes(kin, paper + scenes[2:5]))
+    rows = {name: (configs(old)[name], configs(new)[name]) for name in bench.SOLVERS
+            if args.solvers in name}
+    for old_config, new_config in rows.values():   # warm-up: imports, first OSQP setups
+        if old_config.solver == 'osqp':
+            task = scenes[0]
+            old.adapt(task[2], task[3], task[1], task[4], kin, old_config)
+            new.adapt(task[2], task[3], task[1], task[4], kin, new_config)
+    print(f'{len(scenes)} bench scenes; old: git {args.rev if args.old is None else args.old}; '
+          f'{time.strftime("%Y-%m-%d %H:%M UTC")}; fastest of {args.repeat} interleaved runs')
+    print()
+    print('| solver | scenes | max abs trajectory diff (rad) | max abs reward diff '
+          '| same status | old median (ms) | new median (ms) | new / old |')
+    print('|---|---|---|---|---|---|---|---|')
+    for name, (old_config, new_config) in rows.items():
+        count = args.slsqp_scenes if old_config.solver == 'slsqp' else len(scenes)
+        worst_y = worst_r = 0.0
+        same = 0
+        times = {'old': [], 'new': []}
+        for _, scene, y_D, var_D, weights in scenes[:count]:
+            best = {'old': np.inf, 'new': np.inf}
+            results = {}
+            for _ in range(args.repeat):
+                for label, module, config in (('old', old, old_config),
+                                              ('new', new, new_config)):
+                    result = module.adapt(y_D, var_D, scene, weights, kin, config)
+                    best[label] = min(best[label], result.total_time)
+                    results[label] = result
+            a, b = results['old'], results['new']
+            worst_y = max(worst_y, float(np.max(np.abs(a.trajectory - b.trajectory))))
+            worst_r = max(worst_r, abs(a.reward - b.reward))
+            same += (a.status, a.success, a.mode) == (b.status, b.success, b.mode)
+            for label in best:
+                times[label].append(best[label] * 1e3)
+        old_ms, new_ms = np.median(times['old']), np.median(times['new'])
+        print(f'| {name} | {count} | {worst_y:.1e} | {worst_r:.1e} | {same}/{count} '
+              f'| {old_ms:.1f} | {new_ms:.1f} | {new_ms / old_ms:.3f} |')
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,210 @@
+"""Settings of the movement adaptation: :class:`AdaptationConfig` and the mode and status names."""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Statuses of an :class:`~coadapt_ros.adaptation.AdaptationResult`.
+STATUSES = ('converged', 'iteration_limit', 'infeasible', 'time_limit', 'invalid_input')
+
+
+def _identity():
+    return np.eye(7)
+
+
+def _a_default():
+    return 0.9 * np.eye(7)
+
+
+#: Adaptation modes: receding-horizon MPC windows, or one SQP over the whole trajectory.
+MODES = ('mpc', 'whole')
+
+
+@dataclass(frozen=True)
+class AdaptationConfig:
+    """Settings of :func:`adapt` (defaults: the paper's MPC, tolerances for exact results).
+
+    Parameters
+    ----------
+    A, B, C : ndarray
+        System matrices, shapes (n, n), (n, m), (7, n); C must be square and invertible and B of
+        full row rank (see the module notes). Default ``0.9 I, I, I``.
+    horizon : int
+        Prediction horizon T_p (samples), default 11.
+    step : int
+        Samples kept per MPC solve (1 = classic receding horizon; the authors applied T_p).
+    mode : {'mpc', 'whole'}
+        Receding-horizon windows, or one SQP over the whole trajectory.
+    solver : {'osqp', 'slsqp'}
+        Sequential QPs with OSQP, or the reference: ``scipy.optimize.minimize(method='SLSQP')``
+        on each window's nonlinear problem (the analogue of the paper's fmincon).
+    max_sqp_iterations : int
+        SQP iterations per window (accepted or rejected steps, penalty raises included).
+    trust_region, trust_region_min, trust_region_max : float
+        Initial, smallest and largest box trust-region radius (rad).
+    accept_ratio : float
+        Minimum actual / predicted merit improvement to accept a step.
+    penalty, penalty_max : float
+        Initial and largest l1 penalty mu on constraint violation (reward units per m).
+    terminal_penalty : float
+        l1 penalty on the terminal error (reward units per rad).
+    obstacle_margin, table_margin : float
+        Extra clearance (m) the optimiser aims for beyond d_k and above the table.
+    velocity_limits : bool
+        Enforce ``|y(t+1) - y(t)| <= velocity_scale * v_max * duration / (T - 1)``.
+    duration : float
+        Trajectory duration (s) for the velocity limits.
+    velocity_scale : float
+        Fraction of the arm's velocity limits to use (0, 1].
+    time_limit : float
+        Wall-clock budget (s) of one :func:`adapt` call; past it the status is 'time_limit'.
+    whole_fallback : bool
+        If the receding-horizon MPC ends without a verified trajectory (a greedy window can
+        leave the next one no feasible move), solve one whole-trajectory SQP from the
+        imitation within the rest of the time budget; the result says so (``mode='whole'``,
+        ``reason``). Only applies to ``mode='mpc'`` with OSQP.
+    f_tol, step_tol, constraint_tol, kkt_tol : float
+        Window convergence: either the predicted merit improvement is below
+        ``f_tol * max(1, |merit|)`` or the step is below ``step_tol`` (rad); or, after an
+        accepted step strictly inside the trust region, the model predicted the merit change
+        to ``f_tol``, the violation is below ``constraint_tol`` (m) and the Lagrangian gradient
+        at the new iterate (QP multipliers) is below ``kkt_tol`` times the initial gradient
+        scale (this saves the confirming QP where the model is exact).
+    eps_abs, eps_rel, eps_fallback, osqp_max_iter, osqp_scaling, polish
+        OSQP settings. ADMM runs to ``eps_abs/eps_rel`` only to find the active set; the
+        polished solution (an exact solve of the reduced KKT system) is what is used. If
+        polishing does not succeed the QP is solved again to ``eps_fallback``, so no loose
+        ADMM iterate reaches the SQP. Ruiz scaling is off (``osqp_scaling=0``): these small
+        windows are well scaled already and scaling made ADMM need ten times the iterations.
+        Every step still passes the exact merit test, and the result exact verification.
+    active_set_rounds : int
+        Active-set rounds tried on each window QP before OSQP (0: always OSQP). Starting
+        from the previous QP's active set, a round solves the model's KKT system with the
+        active rows as equalities (banded Cholesky); a point that meets every row with
+        multipliers of the right sign is the convex QP's exact solution. Most windows of a
+        receding horizon keep their active set, so this skips most OSQP calls; the result is
+        the same QP solution (tested against OSQP). MPC windows only: the rounds use dense
+        constraint rows, too large for ``mode='whole'``.
+    clearance_tol, terminal_tol, limit_tol : float
+        Verification tolerances: clearance >= d_k - clearance_tol (m), tool height >= table -
+        clearance_tol, terminal error <= terminal_tol (rad), limits within limit_tol (rad).
+    whole_arm : bool
+        Keep every link out of the objects' bodies and above the table: each collision
+        sphere s of the arm (:meth:`ArmKinematics.collision_spheres`) at least ``r_s +
+        body_k`` from every centre O_k and above the table, as body rows of the same window
+        QPs (see :func:`_body_slots`), and verified with exact FK. False: the paper's
+        tool-point constraints only (``body_clearance`` is still reported).
+    body_margin, body_table_margin : float
+        Extra clearance (m) the optimiser aims for beyond ``r_s + body_k`` (5 mm: a link's
+        chord between two samples, as a controller interpolates them, dips a few mm deeper
+        than the samples, and adaptation_node checks the command between its points), and for
+        the spheres above the table (the simulator reports a
+        link within 2 mm of the table).
+    body_rows : int
+        Body-row slots per window sample: the nearest sphere-object and sphere-table pairs.
+    body_check_distance : float
+        Pairs with a gap below this (m) at the iterate may enter the QP; every pair is in the
+        merit and in the verification.
+    body_eps_fallback : float
+        ``eps_fallback`` of QPs with body rows: their active rows are often degenerate (a
+        link pressed against an object while the trust region binds), where ADMM takes
+        tens of thousands of iterations to 1e-7; the merit test and the exact verification
+        still judge every step.
+    """
+
+    A: np.ndarray = field(default_factory=_a_default)
+    B: np.ndarray = field(default_factory=_identity)
+    C: np.ndarray = field(default_factory=_identity)
+    horizon: int = 11
+    step: int = 1
+    mode: str = 'mpc'
+    solver: str = 'osqp'
+    max_sqp_iterations: int = 30
+    trust_region: float = 0.2
+    trust_region_min: float = 1e-6
+    trust_region_max: float = 1.0
+    accept_ratio: float = 0.25
+    penalty: float = 1e2
+    penalty_max: float = 1e6
+    terminal_penalty: float = 1e3
+    obstacle_margin: float = 1e-4
+    table_margin: float = 0.02
+    velocity_limits: bool = True
+    duration: float = 10.0
+    velocity_scale: float = 1.0
+    time_limit: float = 10.0
+    whole_fallback: bool = True
+    f_tol: float = 1e-4
+    kkt_tol: float = 1e-2
+    step_tol: float = 1e-7
+    constraint_tol: float = 1e-6
+    eps_abs: float = 1e-3
+    eps_rel: float = 1e-3
+    eps_fallback: float = 1e-7
+    osqp_max_iter: int = 20000
+    osqp_scaling: int = 0
+    polish: bool = True
+    active_set_rounds: int = 8
+    clearance_tol: float = 1e-3
+    terminal_tol: float = 1e-4
+    limit_tol: float = 1e-5
+    whole_arm: bool = True
+    body_margin: float = 5e-3
+    body_table_margin: float = 0.003
+    body_rows: int = 4
+    body_check_distance: float = 0.02
+    body_eps_fallback: float = 1e-5
+
+    def __post_init__(self):
+        for name in ('A', 'B', 'C'):
+            value = np.array(getattr(self, name), dtype=float)
+            if value.ndim != 2 or not np.all(np.isfinite(value)):
+                raise ValueError(f'{name} must be a finite 2-D matrix, got shape {value.shape}')
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        n = self.A.shape[0]
+        if self.A.shape != (n, n) or self.C.shape != (7, n) or self.B.shape[0] != n:
+            raise ValueError(f'A (n, n), B (n, m), C (7, n) expected, got {self.A.shape}, '
+                             f'{self.B.shape}, {self.C.shape}')
+        if n != 7 or np.linalg.matrix_rank(self.C) < 7:
+            raise ValueError('C must be an invertible 7 x 7 matrix: y = y_D + C z maps the '
+                             'state one-to-one onto joint positions')
+        if np.linalg.matrix_rank(self.B) < n:
+            raise ValueError('B must have full row rank so that every output sequence is '
+                             'reachable (the optimiser works on y directly)')
+        for name in ('horizon', 'step', 'max_sqp_iterations', 'osqp_max_iter', 'body_rows'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f'{name} must be a positive integer, got {value!r}')
+        rounds = self.active_set_rounds
+        if isinstance(rounds, bool) or not isinstance(rounds, (int, np.integer)) or rounds < 0:
+            raise ValueError(f'active_set_rounds must be an integer >= 0, got {rounds!r}')
+        if self.step > self.horizon:
+            raise ValueError(f'step ({self.step}) cannot exceed the horizon ({self.horizon})')
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be 'mpc' or 'whole', got {self.mode!r}")
+        if self.solver not in ('osqp', 'slsqp'):
+            raise ValueError(f"solver must be 'osqp' or 'slsqp', got {self.solver!r}")
+        positive = ('trust_region', 'trust_region_min', 'trust_region_max', 'penalty',
+                    'penalty_max', 'terminal_penalty', 'duration', 'time_limit', 'f_tol',
+                    'step_tol', 'constraint_tol', 'kkt_tol', 'eps_abs', 'eps_rel', 'eps_fallback',
+                    'body_eps_fallback',
+                    'clearance_tol',
+                    'terminal_tol', 'velocity_scale')
+        for name in positive:
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f'{name} must be a positive finite number, got {value!r}')
+        if not isinstance(self.whole_arm, (bool, np.bool_)):
+            raise ValueError(f'whole_arm must be True or False, got {self.whole_arm!r}')
+        if not np.isfinite(self.body_check_distance) or self.body_check_distance <= 0:
+            raise ValueError('body_check_distance must be a positive finite number, got '
+                             f'{self.body_check_distance!r}')
+        for name in ('obstacle_margin', 'table_margin', 'limit_tol', 'body_margin',
+                     'body_table_margin'):
+            if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0:
+                raise ValueError(f'{name} must be >= 0, got {getattr(self, name)!r}')
+        if not 0 < self.accept_ratio < 1:
+            raise ValueError(f'accept_ratio must be in (0, 1), got {self.accept_ratio}')
+        if self.velocity_scale > 1:
+            raise ValueError(f'velocity_scale must be in (0, 1], got {self.velocity_scale}')

@@ -1,0 +1,199 @@
+"""The SQP iterate of one window: a linearisation point that keeps what is derived from it.
+
+An :class:`Iterate` is fixed by its fields: the problem, the window's first sample index, the
+fixed sample before the window, the window's samples ``Y`` and the time of the zero-action
+rollout sample after them (None for a terminal window). These fields are the cache key: they
+are frozen (the arrays read-only), and every cached value (FK, the objective, the constraint
+rows, the Gauss-Newton blocks, the body rows) is a function of them alone, so a cached value
+can never belong to another window or another fixed sample.
+"""
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from coadapt_ros.adaptation.problem import body_violation, window_evaluation
+from coadapt_ros.kinematics import ChainPass
+
+
+def _frozen(array):
+    array = np.asarray(array)
+    array.setflags(write=False)
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class Iterate:
+    """A window iterate Y (L, 7) with FK data, maybe also of the rollout sample after it.
+
+    Attributes
+    ----------
+    problem : Problem
+    first : int
+        Time index of ``Y[0]``.
+    y_fixed : ndarray, shape (7,)
+        The fixed sample before the window, ``y(first - 1)``.
+    Y : ndarray, shape (L, 7)
+        The window's samples.
+    rollout_time : int or None
+        Time of the rollout sample after the window (``first + L``; None for a terminal
+        window): the window's moved iterates evaluate it with their FK (see
+        :func:`linearise`).
+    tool_all, jac_all : ndarray, shapes (n, 3) and (n, 3, 7)
+        Tool points and Jacobians of the window's samples and, if ``next_y`` is set, of the
+        rollout sample after them (n = L or L + 1). Everything derived from them is kept over
+        all n samples, so the next window (shifted by one sample) inherits it.
+    next_y : ndarray, shape (7,) or None
+        The rollout sample, if evaluated.
+    chain : ChainPass or None
+        Whole arm: the chain pass of the n samples (collision spheres).
+    """
+
+    problem: object
+    first: int
+    y_fixed: np.ndarray
+    Y: np.ndarray
+    rollout_time: object
+    tool_all: np.ndarray
+    jac_all: np.ndarray
+    next_y: np.ndarray = None
+    chain: ChainPass = None
+
+    @property
+    def L(self):
+        """Number of window samples."""
+        return self.Y.shape[0]
+
+    @property
+    def times(self):
+        """Time indices (L,) of the window's samples."""
+        return np.arange(self.first, self.first + self.L)
+
+    @property
+    def tool(self):
+        """Tool points of the window's samples (L, 3)."""
+        return self.tool_all[:self.L]
+
+    @property
+    def jac(self):
+        """Jacobians of the window's samples (L, 3, 7)."""
+        return self.jac_all[:self.L]
+
+    # ------------------------------------------------------------------ cached values
+    def _seed(self, name, value):
+        """Store an inherited cached value (the cached_property's slot)."""
+        self.__dict__[name] = value
+
+    @cached_property
+    def obstacle_dist_all(self):
+        """Distances (K, n) of all tool points to the obstacle centres."""
+        return self.problem.distances(self.tool_all)
+
+    @cached_property
+    def obstacle_rows_all(self):
+        """Linearised obstacle rows ``n^T J`` (K, n, 7) of all tool points."""
+        return self.problem.obstacle_rows(self.tool_all, self.jac_all, self.obstacle_dist_all)
+
+    @property
+    def obstacle_dist(self):
+        """Distances (K, L) of the window's tool points to the obstacle centres."""
+        return self.obstacle_dist_all[:, :self.L]
+
+    @property
+    def obstacle_rows(self):
+        """Linearised obstacle rows (K, L, 7) of the window's samples."""
+        return self.obstacle_rows_all[:, :self.L]
+
+    @cached_property
+    def body_gap_all(self):
+        """Whole-arm gaps (n, K + 1, S) of all samples (m), see ``Problem.body_gaps``."""
+        return self.problem.body_gaps(self.chain.centres)
+
+    @cached_property
+    def terms(self):
+        """Per-sample objective terms (:class:`SampleTerms`) of all n samples."""
+        Y = self.Y if self.next_y is None else np.vstack([self.Y, self.next_y[None]])
+        body = None if self.chain is None else body_violation(self.body_gap_all)
+        return self.problem.sample_terms(self.first, Y, self.y_fixed, self.tool_all,
+                                         self.jac_all, self.obstacle_dist_all, body)
+
+    @cached_property
+    def evaluation(self):
+        """The window objective (:class:`Evaluation`): cost, gradient, violation, steps."""
+        return window_evaluation(self.problem, self.terms, self.L)
+
+    @cached_property
+    def gauss_newton(self):
+        """Return ``J^T [H_E]_+ J`` (L, 7, 7): the response terms' convex model, or None."""
+        h_e = self.evaluation.hess
+        if h_e is None:
+            return None
+        vals, vecs = np.linalg.eigh(h_e)
+        # batched matmuls: several times faster than the equivalent 3-operand einsums
+        h_psd = (vecs * np.maximum(vals, 0.0)[:, None, :]) @ vecs.transpose(0, 2, 1)
+        jac = self.jac
+        return jac.transpose(0, 2, 1) @ (h_psd @ jac)
+
+    @cached_property
+    def body_near(self):
+        """Whether a sphere of the window's samples is near an object or the table."""
+        gap = self.body_gap_all[:self.L]
+        return bool(gap.min() < self.problem.config.body_check_distance)
+
+    @cached_property
+    def body_slots(self):
+        """The window's body rows (:class:`BodySlots`, see ``Problem.body_slots``)."""
+        return self.problem.body_slots(self.chain, self.body_gap_all[:self.L])
+
+    # ------------------------------------------------------------------ new iterates
+    def moved(self, step):
+        """Return the iterate ``Y + step`` of the same window (fresh FK)."""
+        return linearise(self.problem, self.first, self.y_fixed, self.Y + step,
+                         self.rollout_time)
+
+    def shifted(self, rollout_time):
+        """Return the next window's iterate: drop ``Y[0]`` (committed), append ``next_y``.
+
+        The next window's fixed sample is ``Y[0]``; its rollout sample is at
+        ``rollout_time``. What is cached over the n samples is inherited. None if the rollout
+        sample was not evaluated.
+        """
+        if self.next_y is None:
+            return None
+        chain = None
+        if self.chain is not None:
+            c = self.chain
+            chain = ChainPass(c.tool[1:], c.jac[1:], c.centres[1:], c.axes[1:], c.origins[1:])
+        shifted = Iterate(self.problem, self.first + 1, self.Y[0],
+                          _frozen(np.vstack([self.Y[1:], self.next_y[None]])), rollout_time,
+                          self.tool_all[1:], self.jac_all[1:], chain=chain)
+        cached = self.__dict__
+        if 'obstacle_dist_all' in cached:
+            shifted._seed('obstacle_dist_all', self.obstacle_dist_all[:, 1:])
+        if 'obstacle_rows_all' in cached:
+            shifted._seed('obstacle_rows_all', self.obstacle_rows_all[:, 1:])
+        if 'terms' in cached:   # the new window's y_fixed is the committed sample Y[0]
+            shifted._seed('terms', self.terms.shifted())
+        if 'body_gap_all' in cached:
+            shifted._seed('body_gap_all', self.body_gap_all[1:])
+        return shifted
+
+
+def linearise(problem, first, y_fixed, Y, rollout_time):
+    """Return the :class:`Iterate` of window samples Y (L, 7) starting at time ``first``.
+
+    FK and Jacobians of Y and, unless ``rollout_time`` is None, of the zero-action rollout
+    sample at ``rollout_time`` come from one call. With whole-arm constraints the same chain
+    pass also places the collision spheres.
+    """
+    Y = _frozen(Y)
+    nxt = None if rollout_time is None else _frozen(problem.guess_next(Y[-1], rollout_time))
+    q = Y if nxt is None else np.vstack([Y, nxt[None]])
+    y_fixed = _frozen(np.array(y_fixed, dtype=float))
+    if problem.whole_arm:
+        chain = problem.kin.chain_pass(q)
+        return Iterate(problem, first, y_fixed, Y, rollout_time, chain.tool, chain.jac, nxt,
+                       chain)
+    tool, jac = problem.kin.fk_and_jacobian(q)
+    return Iterate(problem, first, y_fixed, Y, rollout_time, tool, jac, nxt)

@@ -1,0 +1,331 @@
+"""The window problem: everything fixed during one adapt() call, and the window's cost and rows.
+
+A window is samples ``first .. first + L - 1`` of the trajectory, after the fixed sample
+``y_fixed = y(first - 1)``. Its cost ``F`` is the negated reward of the window's samples
+(imitation, smoothness of the steps into them, response terms), its constraints the tool
+rows (``||E - O_k|| >= d_k + margin``, the tool above the table), the joint and velocity
+limits, the terminal goal (last window) and, with ``whole_arm``, the body rows: every
+collision sphere out of every object's body and above the table (:func:`body_gaps`,
+:func:`body_slots`). The functions here are the mathematics of these terms on arrays; an
+:class:`~coadapt_ros.adaptation.iterate.Iterate` evaluates them at one point and keeps them.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from coadapt_ros.rewards import imitation_scale, response_model
+
+#: Candidates per rigid body (the spheres of one joint frame) and object for a window's body
+#: rows: the rows of one body's spheres against one object are nearly dependent beyond two.
+BODY_PER_GROUP = 2
+
+
+@dataclass
+class SampleTerms:
+    """Per-sample parts of the window objective of n samples (see :meth:`Problem.sample_terms`).
+
+    Attributes
+    ----------
+    cost : ndarray, shape (n,)
+        Imitation, smoothness (of the step into the sample) and response terms.
+    grad : ndarray, shape (n, 7)
+        Their gradient (the smoothness part of it added by :func:`window_evaluation`).
+    hess : ndarray, shape (n, 3, 3) or None
+        Task-space Hessians of the response terms (None without response terms).
+    violation : ndarray, shape (n,)
+        Obstacle, table and (whole arm) body violation (m).
+    steps : ndarray, shape (n, 7)
+        ``Y(t) - Y(t-1)``.
+    """
+
+    cost: np.ndarray
+    grad: np.ndarray
+    hess: np.ndarray
+    violation: np.ndarray
+    steps: np.ndarray
+
+    def shifted(self):
+        """Return the terms without the first sample (views)."""
+        return SampleTerms(self.cost[1:], self.grad[1:],
+                           None if self.hess is None else self.hess[1:],
+                           self.violation[1:], self.steps[1:])
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """The window objective at an iterate of L samples (see :func:`window_evaluation`).
+
+    Attributes
+    ----------
+    cost : float
+        F, the window cost (negated reward).
+    grad : ndarray, shape (L, 7)
+        dF/dY.
+    hess : ndarray, shape (L, 3, 3) or None
+        Task-space Hessians of the response terms.
+    violation : float
+        Total constraint violation (m) of the tool and (whole arm) body rows.
+    steps : ndarray, shape (L, 7)
+        ``Y(t) - Y(t-1)``, the first from ``y_fixed``.
+    """
+
+    cost: float
+    grad: np.ndarray
+    hess: np.ndarray
+    violation: float
+    steps: np.ndarray
+
+
+@dataclass(frozen=True)
+class BodySlots:
+    """The body rows of a window iterate of L samples, M slots per sample (see body_slots).
+
+    Attributes
+    ----------
+    rows : ndarray, shape (L, M, 7)
+        ``n^T J_s`` of the pair in each slot (zero in free slots).
+    lower : ndarray, shape (L, M)
+        ``-gap`` of the pair (m; -inf in free slots).
+    pairs : ndarray, shape (L, M)
+        Flat ``object * S + sphere`` index of the pair (object K: the table), or -1.
+    any : bool
+        Whether a slot is used.
+    """
+
+    rows: np.ndarray
+    lower: np.ndarray
+    pairs: np.ndarray
+    any: bool
+
+
+class Problem:
+    """Everything fixed during one adapt() call, shared by the window solvers.
+
+    Parameters
+    ----------
+    y_D, var_D : ndarray, shape (T, 7)
+        Imitation mean and variance (checked).
+    scene : Scene
+    weights : RewardWeights
+    kin : ArmKinematics
+    config : AdaptationConfig
+    """
+
+    def __init__(self, y_D, var_D, scene, weights, kin, config):
+        self.y_D = y_D
+        # the terminal target inside the limits (a ProMP end may overshoot them by ~1e-7)
+        self.goal = kin.clip(y_D[-1])
+        self.T = y_D.shape[0]
+        self.kin = kin
+        self.config = config
+        self.scene = scene
+        self.weights = weights
+        self.tool_D = kin.fk(y_D)
+        self.w_diag = weights.w_D * imitation_scale(var_D)       # (T, 7)
+        self.w_C = float(weights.w_C)
+        self.model = response_model(scene, weights)
+        self.centers, self.radii = scene.obstacle_arrays()
+        self.K = self.centers.shape[0]
+        self.clear_min = self.radii + config.obstacle_margin     # (K,)
+        self.height_min = scene.table.surface_height + config.table_margin
+        # whole arm: centre distances (K, S) and heights (S,) every collision sphere must keep
+        self.whole_arm = bool(config.whole_arm and kin.n_spheres)
+        self.body_clear = (scene.body_radii()[:, None] + kin.sphere_radii[None, :]
+                           + config.body_margin)
+        self.body_height = (scene.table.surface_height + config.body_table_margin
+                            + kin.sphere_radii)
+        # the spheres of one joint frame are one rigid body: per object, only its nearest
+        # spheres enter a QP (the rows of several would be linearly dependent)
+        frames = kin._sphere_frame
+        groups = np.unique(frames)
+        members = [np.flatnonzero(frames == f) for f in groups]
+        width = max((m.size for m in members), default=0)
+        self.body_groups = np.full((groups.size, width), kin.n_spheres)   # padded: a +inf gap
+        for g, m in enumerate(members):
+            self.body_groups[g, :m.size] = m
+        self.lower, self.upper = kin.lower, kin.upper
+        longest = self.T * 7   # limits tiled over a window's flattened samples
+        self.lower_flat = np.resize(kin.lower, longest)
+        self.upper_flat = np.resize(kin.upper, longest)
+        dt = config.duration / (self.T - 1)
+        self.max_step = (config.velocity_scale * kin.velocity_limits * dt
+                         if config.velocity_limits else None)
+        if self.max_step is not None:
+            self.max_step_flat = np.resize(self.max_step, longest)
+        # zero-action rollout of the deviation state: y' - y_D' = C A C^-1 (y - y_D)
+        self.rollout = config.C @ config.A @ np.linalg.inv(config.C)
+
+    def guess_next(self, y_prev, t):
+        """Return the zero-action rollout sample at time t from y_prev = y(t-1), kept feasible."""
+        guess = self.y_D[t] + self.rollout @ (y_prev - self.y_D[t - 1])
+        if self.max_step is not None:
+            guess = np.minimum(np.maximum(guess, y_prev - self.max_step),
+                               y_prev + self.max_step)   # np.clip, without its overhead
+        return np.minimum(np.maximum(guess, self.lower), self.upper)
+
+    def initial_guess(self):
+        """Return the starting trajectory (T, 7): y_D inside the limits, velocity-feasible."""
+        y = self.kin.clip(self.y_D)
+        y[0] = self.y_D[0]  # fixed, even if a rounding puts it a hair outside the limits
+        if self.max_step is not None:
+            for t in range(1, self.T):
+                y[t] = np.minimum(np.maximum(y[t], y[t - 1] - self.max_step),
+                                  y[t - 1] + self.max_step)
+        return y
+
+    # ------------------------------------------------------------------ tool rows
+    def distances(self, tool):
+        """Return the distances (K, n) of tool points (n, 3) to the obstacle centres."""
+        diff = tool[None, :, :] - self.centers[:, None, :]
+        return np.sqrt(np.einsum('kta,kta->kt', diff, diff))
+
+    def obstacle_rows(self, tool, jac, dist):
+        """Return the linearised obstacle rows ``n^T J`` (K, n, 7) of tool points (n, 3).
+
+        ``n = (E - O_k) / max(||E - O_k||, 1e-9)``, ``dist`` (K, n) the distances; the QP
+        replaces n on a centre.
+        """
+        diff = tool[None, :, :] - self.centers[:, None, :]
+        normal = diff / np.maximum(dist, 1e-9)[:, :, None]
+        return np.einsum('kta,tai->kti', normal, jac)
+
+    def violation(self, tool, dist=None):
+        """Return obstacle (K, L) and table (L,) violations (m, >= 0) of tool points (L, 3).
+
+        ``dist`` (K, L), the tool points' distances to the obstacle centres, if known.
+        """
+        if dist is None:
+            dist = self.distances(tool)
+        obstacle = np.maximum(0.0, self.clear_min[:, None] - dist)
+        table = np.maximum(0.0, self.height_min - tool[:, 2])
+        return obstacle, table
+
+    # ------------------------------------------------------------------ objective
+    def sample_terms(self, first, Y, y_fixed, tool, jac, dist=None, body=None):
+        """Return the per-sample terms of samples ``first, first + 1, ...`` (n of them).
+
+        ``Y`` (n, 7), ``tool`` (n, 3), ``jac`` (n, 3, 7), ``dist`` (K, n) if known, ``body``
+        (n,) the samples' whole-arm violation (m, see :func:`body_violation`) if checked;
+        ``y_fixed`` is the sample before ``first``. Every term is a sum over samples
+        (smoothness: of the step into each sample), so a window evaluated together with the
+        rollout sample after it also gives, shifted by one, most of the next window's
+        evaluation (see :func:`window_evaluation`).
+        """
+        span = slice(first, first + Y.shape[0])
+        dev = Y - self.y_D[span]
+        w_dev = self.w_diag[span] * dev
+        cost = np.einsum('ti,ti->t', w_dev, dev)
+        grad = 2.0 * w_dev
+        steps = np.empty_like(Y)
+        steps[0] = Y[0] - y_fixed
+        np.subtract(Y[1:], Y[:-1], out=steps[1:])
+        cost += self.w_C * np.einsum('ti,ti->t', steps, steps)
+        hess = None
+        if self.model.active:
+            c_e, g_e, hess = self.model.evaluate(tool, self.tool_D[span])
+            cost += c_e
+            grad += np.einsum('ta,tai->ti', g_e, jac)
+        obstacle, table = self.violation(tool, dist)
+        violation = obstacle.sum(axis=0) + table
+        if body is not None:
+            violation = violation + body
+        return SampleTerms(cost, grad, hess, violation, steps)
+
+    def merit(self, lin, mu, terminal):
+        """Return (l1 merit, cost F, total violation in m) of a window iterate ``lin``."""
+        evaluation = lin.evaluation
+        merit = evaluation.cost + mu * evaluation.violation
+        if terminal:
+            merit += self.config.terminal_penalty * float(np.abs(lin.Y[-1] - self.goal).sum())
+        return merit, evaluation.cost, evaluation.violation
+
+    # ------------------------------------------------------------------ body rows
+    def body_gaps(self, centres):
+        """Return the whole-arm gaps (n, K + 1, S) of sphere centres (n, S, 3) (m).
+
+        Entry (t, k, s): ``||c_s - O_k|| - (r_s + body_k + body_margin)`` for k < K and, last,
+        the sphere's height above ``table + body_table_margin + r_s``; negative: violated.
+        """
+        gap = np.empty((centres.shape[0], self.K + 1, centres.shape[1]))
+        if self.K:
+            diff = centres[:, None, :, :] - self.centers[None, :, None, :]
+            gap[:, :-1] = np.sqrt(np.einsum('tksa,tksa->tks', diff, diff)) - self.body_clear
+        gap[:, -1] = centres[:, :, 2] - self.body_height
+        return gap
+
+    def body_slots(self, chain, gap):
+        """Return the body rows (:class:`BodySlots`) of a window's L samples.
+
+        ``chain`` is the samples' :class:`~coadapt_ros.kinematics.ChainPass`, ``gap`` (L, K +
+        1, S) their :meth:`body_gaps`. Per sample, the ``body_rows`` sphere-object and
+        sphere-table pairs with the smallest gaps below ``body_check_distance`` fill the
+        sample's slots (in pair order, so that an unchanged set keeps its slots and the
+        previous multipliers); other slots stay free (no coefficients, no lower bound). Only
+        the ``BODY_PER_GROUP`` nearest spheres of each rigid body (the spheres of one joint
+        frame) per object are candidates: the rows of a rigid body's spheres against one
+        object span at most three directions, so more would make the active rows dependent.
+        A pair's row is the linearised gap, ``n^T J_s dY + s >= -gap`` (n: the unit vector
+        from the centre, or up for the table).
+        """
+        config, L = self.config, gap.shape[0]
+        m = config.body_rows
+        S = self.kin.n_spheres
+        padded = np.concatenate([gap, np.full(gap.shape[:2] + (1,), np.inf)], axis=2)
+        grouped = padded[:, :, self.body_groups]                       # (L, K + 1, G, width)
+        per = min(BODY_PER_GROUP, grouped.shape[3])
+        if per < grouped.shape[3]:
+            nearest = np.argpartition(grouped, per - 1, axis=3)[..., :per]
+        else:
+            nearest = np.broadcast_to(np.arange(per), grouped.shape)
+        group_gap = np.take_along_axis(grouped, nearest, axis=3).reshape(L, -1)
+        sphere = self.body_groups[np.arange(self.body_groups.shape[0])[:, None], nearest]
+        count = group_gap.shape[1]
+        if m < count:
+            index = np.argpartition(group_gap, m - 1, axis=1)[:, :m]
+            index.sort(axis=1)
+        else:
+            index = np.broadcast_to(np.arange(count), (L, count))
+        chosen = np.take_along_axis(group_gap, index, axis=1)
+        near = chosen < config.body_check_distance
+        # flat (object, sphere) pair of each chosen candidate
+        objects_of = np.repeat(np.arange(self.K + 1), self.body_groups.shape[0] * per)
+        index = objects_of[index] * S + np.take_along_axis(sphere.reshape(L, -1), index, axis=1)
+        rows = np.zeros((L, m, 7))
+        lower = np.full((L, m), -np.inf)
+        pairs = np.full((L, m), -1)
+        if near.any():
+            samples, slots = np.nonzero(near)
+            pair = index[samples, slots]
+            spheres = pair % S
+            objects = pair // S
+            jac = self.kin.sphere_jacobians(chain, samples, spheres)   # (P, 3, 7)
+            normal = np.zeros((pair.size, 3))
+            normal[:, 2] = 1.0
+            on_object = objects < self.K
+            if on_object.any():
+                diff = (chain.centres[samples[on_object], spheres[on_object]]
+                        - self.centers[objects[on_object]])
+                dist = np.linalg.norm(diff, axis=1)
+                inside = dist > 1e-9   # a centre on the object's centre keeps "up"
+                normal[np.flatnonzero(on_object)[inside]] = diff[inside] / dist[inside, None]
+            rows[samples, slots] = np.einsum('pa,pai->pi', normal, jac)
+            lower[samples, slots] = -chosen[samples, slots]
+            pairs[samples, slots] = pair
+        return BodySlots(rows=rows, lower=lower, pairs=pairs, any=bool(near.any()))
+
+
+def body_violation(gap):
+    """Return the whole-arm violation (n,) of samples with :meth:`Problem.body_gaps` ``gap``."""
+    return np.maximum(-gap, 0.0).sum(axis=(1, 2))
+
+
+def window_evaluation(problem, terms, L):
+    """Return the :class:`Evaluation` of a window of L samples from its per-sample terms."""
+    steps = terms.steps[:L]
+    cost = float(terms.cost[:L].sum())
+    two_w_c = 2.0 * problem.w_C
+    grad = terms.grad[:L] + two_w_c * steps
+    grad[:-1] -= two_w_c * steps[1:]
+    hess = None if terms.hess is None else terms.hess[:L]
+    return Evaluation(cost, grad, hess, float(terms.violation[:L].sum()), steps)

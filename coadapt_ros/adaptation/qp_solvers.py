@@ -1,0 +1,253 @@
+"""Solvers of the assembled window QP, behind one interface: ``solve(warm)``.
+
+Each solver belongs to one :class:`~coadapt_ros.adaptation.qp.WindowQP` and solves the QP
+its last ``assemble`` left. ``solve`` returns a :class:`QPSolution`,
+or None where the solver cannot decide the QP (the window QP then asks the next one):
+
+- :class:`ActiveSetRounds`: a few rounds from the previous QP's active set (shifted with the
+  window) on the model's KKT system, with those rows as equalities (banded Cholesky of the
+  Hessian, Schur complement on the active rows). A point meeting every row with multipliers
+  of the right sign is the convex QP's exact solution. Consecutive windows share 10 of 11
+  samples, so their active sets rarely change.
+- :class:`OSQPSolver`: OSQP on the layout's fixed sparsity pattern (set up once, later solves
+  only ``update(q, l, u, Px, Ax)`` and warm-start); ADMM finds the active set and the
+  polished solution is used, else the QP is solved again to ``eps_fallback``. It always
+  answers (``step`` None when the QP was not solved).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+from scipy.linalg.lapack import dpbtrs, dpotrf, dpotrs, dtbtrs
+import scipy.sparse as sp
+
+_SOLVED = osqp.SolverStatus.OSQP_SOLVED
+_PRIMAL_TOL = 1e-9   # row violation (rad or m) an active-set solution may have
+_DUAL_TOL = 1e-10    # multiplier of the wrong sign taken as zero
+ACTIVE_SET_STATUS = 'solved by active-set rounds'
+
+
+@dataclass(frozen=True)
+class QPSolution:
+    """A window QP's answer (see ``WindowQP.solve``).
+
+    Attributes
+    ----------
+    step : ndarray, shape (L, 7) or None
+        dY, None if the solver failed.
+    value : float or None
+        The model's optimal value (the change of the model cost F).
+    iterations : int
+        ADMM iterations (0 for the active-set rounds).
+    status : str
+        The solver's status text.
+    x, duals : ndarray or None
+        Primal (n,) and dual (m,) solution in OSQP's layout.
+    """
+
+    step: np.ndarray
+    value: float
+    iterations: int
+    status: str
+    x: np.ndarray = None
+    duals: np.ndarray = None
+
+
+class ActiveSetRounds:
+    """Active-set rounds on the model's KKT system (MPC windows; see the module notes).
+
+    Parameters
+    ----------
+    qp : WindowQP
+    """
+
+    def __init__(self, qp):
+        self.qp = qp
+        lay = qp.layout
+        self.rounds = qp.problem.config.active_set_rounds
+        self._dense = np.zeros((lay.row_slack + (7 if qp.terminal else 0), lay.n_y))
+        if qp.terminal:   # the equalities dY(L-1) = target
+            self._dense[lay.row_slack:, lay.n_y - 7:] = np.eye(7)
+
+    def solve(self, warm):
+        """Solve the QP by a few active-set rounds, or return None to leave it to OSQP.
+
+        The active set is guessed from the duals of ``warm`` (the previous QP's multipliers,
+        shifted for a new window; none: the unconstrained minimiser). Each round solves the
+        equality-constrained model (banded Cholesky of P, Schur complement on the active
+        rows), drops rows with a multiplier of the wrong sign and adds the violated ones. A
+        point that satisfies every row with multipliers of the right sign (and below the
+        slack penalty, so zero slacks are optimal) satisfies the KKT conditions of the convex
+        QP: it is the QP's solution, found without OSQP. A terminal window keeps its terminal
+        equalities active (zero terminal slack). Windows whose active set does not settle in
+        ``active_set_rounds``, or whose optimum needs a slack, are left to OSQP.
+        """
+        qp, lay = self.qp, self.qp.layout
+        duals = None if warm is None else warm[1]
+        rows_end = lay.row_slack
+        chol = qp.factor()
+        if chol is None:
+            return None
+        A = self._dense
+        A.reshape(-1)[lay.dense_dst] = qp.a_values[lay.dense_src]
+        lo, hi = qp.l_vec[:rows_end], qp.u_vec[:rows_end]
+        fixed = np.empty(0, dtype=int)
+        if qp.terminal:   # y(T-1) = y_D(T-1): 7 equality rows after the others, kept active
+            target = qp.u_vec[lay.row_terminal:lay.row_terminal + 7]
+            lo, hi = np.concatenate([lo, target]), np.concatenate([hi, target])
+            fixed = np.arange(rows_end, rows_end + 7)
+        grad = qp.grad.reshape(-1)
+        dy_free = dpbtrs(chol, -grad)[0]
+        active = fixed if duals is None else np.concatenate([fixed,
+                                                             np.flatnonzero(duals[:rows_end])])
+        upper = np.zeros(active.size, dtype=bool)
+        if duals is not None:
+            upper[fixed.size:] = duals[active[fixed.size:]] > 0.0
+        finite = np.isfinite(np.where(upper, hi[active], lo[active]))
+        active, upper = active[finite], upper[finite]
+        low_ok, high_ok = lo - _PRIMAL_TOL, hi + _PRIMAL_TOL
+        if qp.terminal:
+            # rows on the last sample alone (box, obstacles, table) are implied by the
+            # equalities (the goal was checked feasible) and would make them dependent
+            implied = np.isin(active, lay.last_sample_rows)
+            active, upper = active[~implied], upper[~implied]
+            low_ok[lay.last_sample_rows] = -np.inf
+            high_ok[lay.last_sample_rows] = np.inf
+        for _ in range(self.rounds):
+            if active.size:
+                rows = A[active]
+                bound = np.where(upper, hi[active], lo[active])
+                # P = U^T U: the Schur complement A_S P^-1 A_S^T is W^T W, W = U^-T A_S^T
+                half = dtbtrs(chol, rows.T, trans='T')[0]
+                schur = half.T @ half
+                factor, info = dpotrf(schur)
+                pivots = factor.diagonal()
+                weak = (pivots * pivots < 1e-12 * schur.diagonal()) if info == 0 else None
+                if info != 0 or weak.any():
+                    if not qp.body_slots:
+                        return None   # (nearly) dependent active rows: leave them to OSQP
+                    # whole arm: a body row may be implied by limit rows on its sample (a
+                    # trust region binding every joint): drop the physical row on the
+                    # dependent row's sample (else the dependent row) and go on
+                    drop = info - 1 if info != 0 else int(np.flatnonzero(weak)[0])
+                    if drop < fixed.size:
+                        return None
+                    same = ((lay.row_sample[active] == lay.row_sample[active[drop]])
+                            & (active >= lay.row_obstacle))
+                    same[:fixed.size] = False
+                    same[drop] = False
+                    if same.any():
+                        drop = int(np.flatnonzero(same)[0])
+                    keep = np.arange(active.size) != drop
+                    active, upper = active[keep], upper[keep]
+                    continue
+                mult = dpotrs(factor, rows @ dy_free - bound)[0]
+                dy = dy_free - dtbtrs(chol, half @ mult)[0]             # P^-1 A_S^T mult
+                wrong = np.where(upper, mult < -_DUAL_TOL, mult > _DUAL_TOL)
+                wrong[:fixed.size] = False   # equality rows: either sign
+            else:
+                dy, mult, bound, wrong = dy_free, np.empty(0), np.empty(0), np.empty(0, bool)
+            values = A @ dy
+            low, high = values < low_ok, values > high_ok
+            violated = low | high
+            violated[active] = False
+            if not violated.any() and not wrong.any():
+                return self._solution(dy, grad, active, mult, bound, fixed.size)
+            keep = ~wrong
+            # add violated obstacle and table rows first: adding every violated row at once
+            # also adds limit rows that the physical constraints then make redundant
+            physical = violated[lay.row_obstacle:]
+            if physical.any():
+                added = lay.row_obstacle + np.flatnonzero(physical)
+            else:
+                added = np.flatnonzero(violated)
+            active = np.concatenate([active[keep], added])
+            upper = np.concatenate([upper[keep], high[added]])
+        return None
+
+    def _solution(self, dy, grad, active, mult, bound, n_fixed):
+        """Return the :class:`QPSolution` of a KKT point, or None if a slack pays.
+
+        The first ``n_fixed`` active rows are the terminal equalities: their multiplier nu
+        splits into the pair ``|dY - target| <= e`` as ``((nu + p) / 2, (nu - p) / 2)``, p
+        the terminal penalty; ``e = 0`` is optimal only while ``|nu| <= p``.
+        """
+        qp, lay = self.qp, self.qp.layout
+        mu = qp.penalty_used
+        duals = np.zeros(qp.m)
+        duals[active[n_fixed:]] = mult[n_fixed:]
+        first, slack = lay.row_obstacle, lay.row_slack
+        slackable = duals[first:slack]
+        if (slackable < -mu).any():
+            return None   # a slack would be cheaper than the constraint: OSQP decides
+        duals[slack:slack + qp.n_s] = -mu - slackable
+        if n_fixed:
+            nu, penalty = mult[:n_fixed], qp.problem.config.terminal_penalty
+            if (abs(nu) > penalty).any():
+                return None   # missing the goal would pay: OSQP decides
+            r = lay.row_terminal
+            duals[r:r + 7] = 0.5 * (nu + penalty)
+            duals[r + 7:r + 14] = 0.5 * (nu - penalty)
+        value = 0.5 * (float(grad @ dy) - float(mult @ bound))   # using P dY = -g - A_S^T y
+        x = np.zeros(qp.n)
+        x[:qp.n_y] = dy
+        return QPSolution(dy.reshape(qp.L, 7), value, 0, ACTIVE_SET_STATUS, x, duals)
+
+
+class OSQPSolver:
+    """OSQP on the window QP's fixed sparsity pattern, set up on its first QP.
+
+    Parameters
+    ----------
+    qp : WindowQP
+    """
+
+    def __init__(self, qp):
+        self.qp = qp
+        self.solver = None
+
+    def _setup(self):
+        """Create the OSQP solver with the window's fixed sparsity pattern."""
+        qp, lay = self.qp, self.qp.layout
+        config = qp.problem.config
+        P = sp.csc_matrix((lay.p_dummy, lay.p_indices, lay.p_indptr), shape=(qp.n, qp.n))
+        A = sp.csc_matrix((np.ones(lay.a_perm.size), lay.a_indices, lay.a_indptr),
+                          shape=(qp.m, qp.n))
+        self.solver = osqp.OSQP()
+        self.solver.setup(P, np.zeros(qp.n), A, np.full(qp.m, -np.inf),
+                          np.full(qp.m, np.inf), verbose=False, eps_abs=config.eps_abs,
+                          eps_rel=config.eps_rel, max_iter=config.osqp_max_iter,
+                          polishing=config.polish, polish_refine_iter=5, warm_starting=True,
+                          adaptive_rho=True, adaptive_rho_interval=25, check_termination=10,
+                          scaling=config.osqp_scaling)
+
+    def solve(self, warm):
+        """Solve the assembled QP with OSQP; return its :class:`QPSolution` (always)."""
+        qp, lay = self.qp, self.qp.layout
+        if self.solver is None:
+            self._setup()
+        self.solver.update(q=qp.q, l=qp.l_vec, u=qp.u_vec, Px=qp.p_values[lay.p_perm],
+                           Ax=qp.a_values[lay.a_perm])
+        if warm is not None:
+            self.solver.warm_start(x=warm[0], y=warm[1])
+        result = self.solver.solve(raise_error=False)
+        info = result.info
+        if qp.problem.config.polish and info.status_polish != 1:
+            result = self._solve_tight()
+            info = result.info
+        if info.status_val != _SOLVED:
+            return QPSolution(None, None, int(info.iter), info.status)
+        x = result.x
+        return QPSolution(x[:qp.n_y].reshape(qp.L, 7), float(info.obj_val), int(info.iter),
+                          info.status, x.copy(), result.y.copy())
+
+    def _solve_tight(self):
+        """Re-solve the current QP to ``eps_fallback`` (polishing failed or was skipped)."""
+        config = self.qp.problem.config
+        eps = config.body_eps_fallback if self.qp.body_slots else config.eps_fallback
+        self.solver.update_settings(eps_abs=eps, eps_rel=eps)
+        try:
+            return self.solver.solve(raise_error=False)
+        finally:
+            self.solver.update_settings(eps_abs=config.eps_abs, eps_rel=config.eps_rel)

@@ -1,0 +1,239 @@
+"""Verification with exact FK: :func:`verify`, :func:`body_check` and :func:`endpoint_problems`.
+
+Every result of :func:`~coadapt_ros.adaptation.adapt` passes :func:`verify` before it is called
+a success; :func:`endpoint_problems` names the start and goal problems that leave no feasible
+trajectory at all.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from coadapt_ros.adaptation.config import AdaptationConfig
+from coadapt_ros.rewards import check_trajectory
+
+
+@dataclass(frozen=True)
+class BodyCheck:
+    """Whole-arm check of a trajectory (see :func:`body_check`).
+
+    Attributes
+    ----------
+    clearances : ndarray, shape (T, K)
+        Min over the collision spheres of ``||c_s - O_k|| - r_s - body_k`` (m).
+    clearance : float
+        Its minimum (inf without obstacles or spheres).
+    table_clearances : ndarray, shape (T,)
+        The lowest sphere bottom above the table surface (m; inf without spheres).
+    table_clearance : float
+        Its minimum.
+    problems : list of str
+        One per object entered, and one for the table.
+    """
+
+    clearances: np.ndarray
+    clearance: float
+    table_clearances: np.ndarray
+    table_clearance: float
+    problems: list
+
+
+@dataclass(frozen=True)
+class Verification:
+    """Exact-FK check of a trajectory (see :func:`verify`)."""
+
+    ok: bool
+    reason: str
+    min_clearance: np.ndarray   # (K,) min_t ||E(y(t)) - O_k|| - d_k (m)
+    clearance: np.ndarray       # (T, K) ||E(y(t)) - O_k|| - d_k (m)
+    table_clearance: float      # min_t tool height above the table (m)
+    terminal_error: float       # max |y(T-1) - y_D(T-1)| (rad)
+    limit_violation: float      # largest excursion beyond the joint limits (rad)
+    velocity_violation: float   # largest excess over the velocity limit per sample (rad)
+    body_clearance: float = np.inf        # min over t, spheres, objects (m), see body_check
+    body_table_clearance: float = np.inf  # min over t and spheres of the gap to the table (m)
+    body_clearances: np.ndarray = None    # (T, K) min over spheres of ||c_s - O_k|| - r_s - b_k
+
+
+def verify(trajectory, y_D, scene, kin, config=None, times=None):
+    """Check a trajectory with exact FK against every constraint of the adaptation problem.
+
+    Parameters
+    ----------
+    trajectory, y_D : array_like, shape (T, 7)
+    scene : Scene
+    kin : ArmKinematics
+    config : AdaptationConfig, optional
+        Tolerances, velocity limits and duration.
+    times : array_like, shape (T,), optional
+        The times (s) the trajectory will actually be executed at. When given, the velocity
+        limits are checked segment by segment on these times (whatever
+        ``config.velocity_limits`` and ``config.duration`` say), so unevenly spaced times
+        cannot hide a fast segment; they must be finite and strictly increasing.
+
+    Returns
+    -------
+    Verification
+    """
+    config = config or AdaptationConfig()
+    y = check_trajectory(trajectory, 'trajectory')
+    y_D = check_trajectory(y_D, 'y_D', y.shape[0])
+    steps = _segment_times(times, y.shape[0]) if times is not None else None
+    tool = kin.fk(y)
+    centers, radii = scene.obstacle_arrays()
+    clearance = (np.linalg.norm(tool[:, None, :] - centers[None], axis=2) - radii[None])
+    min_clearance = clearance.min(axis=0) if clearance.size else np.zeros(0)
+    table = float(np.min(tool[:, 2] - scene.table.surface_height))
+    terminal = float(np.max(np.abs(y[-1] - y_D[-1])))
+    limit = float(max(np.max(kin.lower - y), np.max(y - kin.upper), 0.0))
+    velocity = 0.0
+    if steps is not None:  # the real times: one allowance per segment
+        allowed = config.velocity_scale * kin.velocity_limits * steps[:, None]
+        velocity = float(max(np.max(np.abs(np.diff(y, axis=0)) - allowed, initial=0.0), 0.0))
+    elif config.velocity_limits:
+        dt = config.duration / (y.shape[0] - 1)
+        allowed = config.velocity_scale * kin.velocity_limits * dt
+        velocity = float(max(np.max(np.abs(np.diff(y, axis=0)) - allowed), 0.0))
+    problems = []
+    if np.any(np.abs(y[0] - y_D[0]) > 1e-12):
+        problems.append('the trajectory does not start at y_D(0)')
+    for k in np.flatnonzero(min_clearance < -config.clearance_tol):
+        t = int(np.argmin(clearance[:, k]))
+        problems.append(f'obstacle {k} ({scene.obstacles[k].kind}) penetrated by '
+                        f'{-min_clearance[k] * 1e3:.1f} mm at sample {t}')
+    if table < -config.clearance_tol:
+        problems.append(f'tool {-table * 1e3:.1f} mm below the table surface')
+    if terminal > config.terminal_tol:
+        problems.append(f'final sample {terminal:.2e} rad from the goal y_D(T)')
+    if limit > config.limit_tol:
+        problems.append(f'joint limits exceeded by {limit:.2e} rad')
+    if velocity > 1e-9 and steps is not None:
+        speed = np.abs(np.diff(y, axis=0)) / steps[:, None] / kin.velocity_limits
+        segment, joint = np.unravel_index(int(np.argmax(speed)), speed.shape)
+        problems.append(f'velocity limits exceeded on the times sent: segment {segment} '
+                        f'({steps[segment]:.4f} s) moves {kin.joint_names[joint]} at '
+                        f'{speed[segment, joint]:.2f}x its limit')
+    elif velocity > 1e-9:
+        problems.append(f'velocity limits exceeded by {velocity:.2e} rad per sample')
+    body = body_check(y, scene, kin, config)
+    if config.whole_arm:
+        problems += body.problems
+    return Verification(not problems, '; '.join(problems), min_clearance, clearance, table,
+                        terminal, limit, velocity, body.clearance, body.table_clearance,
+                        body.clearances)
+
+
+def body_check(trajectory, scene, kin, config=None):
+    """Check every collision sphere of the arm with exact FK: out of the bodies, above the table.
+
+    Parameters
+    ----------
+    trajectory : array_like, shape (T, 7)
+    scene : Scene
+    kin : ArmKinematics
+    config : AdaptationConfig, optional
+        ``clearance_tol`` (m) is the tolerance.
+
+    Returns
+    -------
+    BodyCheck
+    """
+    config = config or AdaptationConfig()
+    y = np.array(trajectory, dtype=float)
+    if y.ndim != 2 or y.shape[1] != kin.n_joints:
+        raise ValueError(f'trajectory must have shape (T, {kin.n_joints}), got {y.shape}')
+    centres, radii = kin.collision_spheres(y)                          # (T, S, 3), (S,)
+    objects, _ = scene.obstacle_arrays()
+    bodies = scene.body_radii()
+    gaps = (np.linalg.norm(centres[:, None, :, :] - objects[None, :, None, :], axis=3)
+            - radii - bodies[:, None])                                 # (T, K, S)
+    problems = []
+    clearances = np.full((y.shape[0], len(bodies)), np.inf)
+    if radii.size and bodies.size:
+        clearances = gaps.min(axis=2)
+        for k in np.flatnonzero(clearances.min(axis=0) < -config.clearance_tol):
+            t, sphere = np.unravel_index(np.argmin(gaps[:, k]), gaps[:, k].shape)
+            problems.append(f'link {kin.sphere_links[sphere]} enters the body of obstacle {k} '
+                            f'({scene.obstacles[k].kind}, body radius '
+                            f'{scene.obstacles[k].body_radius:.3f} m) by '
+                            f'{-gaps[t, k, sphere] * 1e3:.1f} mm at sample {t}')
+    heights = centres[..., 2] - radii - scene.table.surface_height       # (T, S)
+    table_clearances = (heights.min(axis=1) if radii.size
+                        else np.full(y.shape[0], np.inf))
+    table = float(heights.min()) if heights.size else np.inf
+    if table < -config.clearance_tol:
+        t, sphere = np.unravel_index(np.argmin(heights), heights.shape)
+        problems.append(f'link {kin.sphere_links[sphere]} {-table * 1e3:.1f} mm below the '
+                        f'table surface at sample {t}')
+    clearance = float(clearances.min()) if clearances.size else np.inf
+    return BodyCheck(clearances=clearances, clearance=clearance,
+                     table_clearances=table_clearances, table_clearance=table,
+                     problems=problems)
+
+
+def _segment_times(times, n_points):
+    """Return the segment durations (T-1,) of ``times`` (T,), or raise ValueError."""
+    times = np.asarray(times, dtype=float).reshape(-1)
+    if times.shape != (n_points,):
+        raise ValueError(f'times must have {n_points} entries (one per sample), got '
+                         f'{times.shape[0]}')
+    if not np.all(np.isfinite(times)):
+        raise ValueError('times must be finite')
+    steps = np.diff(times)
+    if np.any(steps <= 0.0):
+        raise ValueError(f'times must increase strictly (segment {int(np.argmin(steps))} '
+                         f'lasts {float(np.min(steps)):.3g} s)')
+    return steps
+
+
+def endpoint_problems(y_D, scene, kin, config=None):
+    """Return the reasons why no feasible trajectory can exist: the start or goal is infeasible.
+
+    Parameters
+    ----------
+    y_D : array_like, shape (T, 7)
+        The imitation; its first and last samples are the start and the goal.
+    scene : Scene
+    kin : ArmKinematics
+    config : AdaptationConfig, optional
+        Tolerances and margins (``limit_tol``, ``clearance_tol``, ``table_margin``,
+        ``whole_arm``, ``body_table_margin``).
+
+    Returns
+    -------
+    list of str
+        One sentence per problem (joint limits, the tool inside an obstacle's d_k or below
+        the table or its margin, with ``whole_arm`` a link in a body or too low); empty when
+        both ends are feasible.
+    """
+    config = config or AdaptationConfig()
+    y_D = check_trajectory(y_D, 'y_D')
+    problems = []
+    points = {'start y_D(0)': y_D[0], 'goal y_D(T)': y_D[-1]}
+    for name, q in points.items():
+        if not kin.within_limits(q, tol=config.limit_tol):
+            problems.append(f'{name} is outside the joint limits')
+        tool = kin.fk(q)
+        for k, obstacle in enumerate(scene.obstacles):
+            gap = np.linalg.norm(tool - obstacle.center) - obstacle.radius
+            if gap < -config.clearance_tol:
+                problems.append(f'{name} puts the tool {-gap * 1e3:.1f} mm inside obstacle {k} '
+                                f'({obstacle.kind}, d_k = {obstacle.radius:.3f} m)')
+        height = tool[2] - scene.table.surface_height
+        if height < -config.clearance_tol:
+            problems.append(f'{name} puts the tool {-height * 1e3:.1f} mm below the table')
+        elif height < config.table_margin - config.clearance_tol:
+            problems.append(f'{name} puts the tool {height * 1e3:.1f} mm above the table, less '
+                            f'than the table margin {config.table_margin * 1e3:.1f} mm '
+                            '(AdaptationConfig.table_margin)')
+        if config.whole_arm:
+            body = body_check(q[None], scene, kin, config)
+            problems += [f'{name}: {text.replace(" at sample 0", "")}'
+                         for text in body.problems]
+            lowest = body.table_clearance
+            if -config.clearance_tol <= lowest < config.body_table_margin - config.clearance_tol:
+                problems.append(f'{name} puts a link {lowest * 1e3:.1f} mm above the table, '
+                                f'less than the body table margin '
+                                f'{config.body_table_margin * 1e3:.1f} mm '
+                                '(AdaptationConfig.body_table_margin)')
+    return problems
