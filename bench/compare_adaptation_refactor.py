@@ -7,9 +7,10 @@ The older code is ``git show REV:coadapt_ros/adaptation.py`` (default ``main``; 
 with ``--old``), imported as a module of its own beside :mod:`coadapt_ros.adaptation`. Both
 solve the bench scenes of ``bench/bench_adaptation.py`` (the shipped scenarios, the first
 ``--scenes`` random ones, the paper's four scenes and the link-collision scenes) with the
-bench's solver rows, interleaved (old, new, old, new, ... ``--repeat`` times per scene and
-row; the fastest run counts). Prints the largest trajectory and reward differences (they
-should be 0, at most 1e-9) and, per row, the median times and their ratio.
+bench's solver rows (``--solvers``), interleaved (old, new, old, new, ... ``--repeat`` times
+per scene and row; the fastest run counts). Prints the largest trajectory and reward
+differences (they should be 0, at most 1e-9) over the scenes where neither run reached its time
+limit, and, per row, the median times and their ratio.
 """
 
 import argparse
@@ -47,11 +48,13 @@ def load_old(path, rev):
     return module
 
 
-def configs(module):
-    """Return the bench's solver rows as configs of ``module``."""
+def configs(module, time_limit=None):
+    """Return the bench's solver rows as configs of ``module`` (maybe another time limit)."""
     rows = {}
     for name, config in bench.SOLVERS.items():
         fields = {f: getattr(config, f) for f in config.__dataclass_fields__}
+        if time_limit is not None:
+            fields['time_limit'] = time_limit
         rows[name] = module.AdaptationConfig(**fields)
     return rows
 
@@ -62,8 +65,11 @@ def main():
     parser.add_argument('--rev', default='main', help='git revision of the older module')
     parser.add_argument('--scenes', type=int, default=12, help='random bench scenes')
     parser.add_argument('--repeat', type=int, default=3, help='interleaved runs per scene')
-    parser.add_argument('--slsqp-scenes', type=int, default=2,
+    parser.add_argument('--slsqp-scenes', type=int, default=1,
                         help='scenes the slow SLSQP reference solves')
+    parser.add_argument('--time-limit', type=float, default=None,
+                        help='time_limit (s) of every row (default: the bench\'s); a run '
+                        'that reaches it depends on the machine\'s speed, not on the code')
     parser.add_argument('--solvers', default='', help='only rows whose name contains this')
     args = parser.parse_args()
     old = load_old(args.old, args.rev)
@@ -72,8 +78,8 @@ def main():
     scenes = list(bench.tasks(kin, promp, args.scenes))
     paper = list(bench.paper_scenes(kin))
     scenes += paper + list(bench.arm_scenes(kin, paper + scenes[2:5]))
-    rows = {name: (configs(old)[name], configs(new)[name]) for name in bench.SOLVERS
-            if args.solvers in name}
+    rows = {name: (configs(old, args.time_limit)[name], configs(new, args.time_limit)[name])
+            for name in bench.SOLVERS if args.solvers in name}
     for old_config, new_config in rows.values():   # warm-up: imports, first OSQP setups
         if old_config.solver == 'osqp':
             task = scenes[0]
@@ -83,12 +89,12 @@ def main():
           f'{time.strftime("%Y-%m-%d %H:%M UTC")}; fastest of {args.repeat} interleaved runs')
     print()
     print('| solver | scenes | max abs trajectory diff (rad) | max abs reward diff '
-          '| same status | old median (ms) | new median (ms) | new / old |')
-    print('|---|---|---|---|---|---|---|---|')
+          '| same status | timed out | old median (ms) | new median (ms) | new / old |')
+    print('|---|---|---|---|---|---|---|---|---|')
     for name, (old_config, new_config) in rows.items():
         count = args.slsqp_scenes if old_config.solver == 'slsqp' else len(scenes)
         worst_y = worst_r = 0.0
-        same = 0
+        same = timed_out = 0
         times = {'old': [], 'new': []}
         for _, scene, y_D, var_D, weights in scenes[:count]:
             best = {'old': np.inf, 'new': np.inf}
@@ -100,14 +106,17 @@ def main():
                     best[label] = min(best[label], result.total_time)
                     results[label] = result
             a, b = results['old'], results['new']
+            for label in best:
+                times[label].append(best[label] * 1e3)
+            if 'time_limit' in (a.status, b.status):
+                timed_out += 1   # where the clock stopped it: not comparable
+                continue
             worst_y = max(worst_y, float(np.max(np.abs(a.trajectory - b.trajectory))))
             worst_r = max(worst_r, abs(a.reward - b.reward))
             same += (a.status, a.success, a.mode) == (b.status, b.success, b.mode)
-            for label in best:
-                times[label].append(best[label] * 1e3)
         old_ms, new_ms = np.median(times['old']), np.median(times['new'])
-        print(f'| {name} | {count} | {worst_y:.1e} | {worst_r:.1e} | {same}/{count} '
-              f'| {old_ms:.1f} | {new_ms:.1f} | {new_ms / old_ms:.3f} |')
+        print(f'| {name} | {count} | {worst_y:.1e} | {worst_r:.1e} | {same}/{count - timed_out} '
+              f'| {timed_out} | {old_ms:.1f} | {new_ms:.1f} | {new_ms / old_ms:.3f} |')
 
 
 if __name__ == '__main__':

@@ -381,7 +381,7 @@ def test_body_rows_are_the_linearised_gaps(bowl_task, kin):
 
     scene, y_D, var_D = _wrist_case(kin, bowl_task)
     problem = Problem(y_D, var_D, scene, RewardWeights.initial(('cup',)), kin,
-                          AdaptationConfig(body_check_distance=0.1))
+                      AdaptationConfig(body_check_distance=0.1))
     t0 = y_D.shape[0] // 2 - 5
     Y = y_D[t0:t0 + 11]
     lin = linearise(problem, t0, y_D[t0 - 1], Y, None)

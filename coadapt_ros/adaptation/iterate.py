@@ -62,7 +62,7 @@ class Iterate:
 
     @property
     def L(self):
-        """Number of window samples."""
+        """Return the number of window samples L."""
         return self.Y.shape[0]
 
     @property
@@ -87,12 +87,12 @@ class Iterate:
 
     @cached_property
     def obstacle_dist_all(self):
-        """Distances (K, n) of all tool points to the obstacle centres."""
+        """Return the distances (K, n) of all tool points to the obstacle centres."""
         return self.problem.distances(self.tool_all)
 
     @cached_property
     def obstacle_rows_all(self):
-        """Linearised obstacle rows ``n^T J`` (K, n, 7) of all tool points."""
+        """Return the linearised obstacle rows ``n^T J`` (K, n, 7) of all tool points."""
         return self.problem.obstacle_rows(self.tool_all, self.jac_all, self.obstacle_dist_all)
 
     @property
@@ -107,12 +107,12 @@ class Iterate:
 
     @cached_property
     def body_gap_all(self):
-        """Whole-arm gaps (n, K + 1, S) of all samples (m), see ``Problem.body_gaps``."""
+        """Return the whole-arm gaps (n, K + 1, S) of all samples (m): ``Problem.body_gaps``."""
         return self.problem.body_gaps(self.chain.centres)
 
     @cached_property
     def terms(self):
-        """Per-sample objective terms (:class:`SampleTerms`) of all n samples."""
+        """Return the per-sample objective terms (``SampleTerms``) of all n samples."""
         Y = self.Y if self.next_y is None else np.vstack([self.Y, self.next_y[None]])
         body = None if self.chain is None else body_violation(self.body_gap_all)
         return self.problem.sample_terms(self.first, Y, self.y_fixed, self.tool_all,
@@ -120,7 +120,7 @@ class Iterate:
 
     @cached_property
     def evaluation(self):
-        """The window objective (:class:`Evaluation`): cost, gradient, violation, steps."""
+        """Return the window objective (``Evaluation``): cost, gradient, violation, steps."""
         return window_evaluation(self.problem, self.terms, self.L)
 
     @cached_property
@@ -137,13 +137,13 @@ class Iterate:
 
     @cached_property
     def body_near(self):
-        """Whether a sphere of the window's samples is near an object or the table."""
+        """Return whether a sphere of the window's samples is near an object or the table."""
         gap = self.body_gap_all[:self.L]
         return bool(gap.min() < self.problem.config.body_check_distance)
 
     @cached_property
     def body_slots(self):
-        """The window's body rows (:class:`BodySlots`, see ``Problem.body_slots``)."""
+        """Return the window's body rows (``BodySlots``, see ``Problem.body_slots``)."""
         return self.problem.body_slots(self.chain, self.body_gap_all[:self.L])
 
     # ------------------------------------------------------------------ new iterates
