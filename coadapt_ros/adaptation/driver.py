@@ -10,7 +10,7 @@ drives the configured schedule and, if the MPC ends without a verified trajector
 whole-trajectory fallback, and verifies the result.
 """
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 import time
 
 import numpy as np
@@ -28,7 +28,7 @@ from coadapt_ros.scene import Scene
 WINDOW_SOLVERS = {'osqp': SQPWindowSolver, 'slsqp': SLSQPWindowSolver}
 
 
-@dataclass(frozen=True)
+@dataclass
 class Window:
     """One window of a schedule: samples ``start + 1 .. start + length`` after ``y(start)``.
 
@@ -42,22 +42,23 @@ class Window:
         Samples kept (committed) after the solve.
     terminal : bool
         The window ends at the last sample (and carries the goal).
+    times : ndarray, shape (L,)
+        Time indices of the window's samples.
     """
 
     start: int
     length: int
     keep: int
     terminal: bool
+    times: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self):
+        self.times = np.arange(self.start + 1, self.start + self.length + 1)
 
     @property
     def first(self):
         """Time index of the window's first sample."""
         return self.start + 1
-
-    @property
-    def times(self):
-        """Time indices (L,) of the window's samples."""
-        return np.arange(self.start + 1, self.start + self.length + 1)
 
     @property
     def rollout_time(self):
@@ -135,7 +136,10 @@ def drive(problem, solver, deadline):
         # seed the samples entering the next window with the zero-action rollout
         after = i + window.length + 1
         for t in range(after, min(after + window.keep, problem.T)):
-            y[t] = problem.guess_next(y[t - 1], t)
+            if t == after and outcome.rollout is not None:
+                y[t] = outcome.rollout   # the solver's: the same guess_next(y[t - 1], t)
+            else:
+                y[t] = problem.guess_next(y[t - 1], t)
     return RunResult(y, status, reason, np.array(step_times, dtype=float),
                      np.array(iterations, dtype=int), int(solves), int(admm))
 

@@ -9,7 +9,6 @@ can never belong to another window or another fixed sample.
 """
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
@@ -18,12 +17,28 @@ from coadapt_ros.kinematics import ChainPass
 
 
 def _frozen(array):
-    array = np.asarray(array)
     array.setflags(write=False)
     return array
 
 
-@dataclass(frozen=True, eq=False)
+class cached_property:   # noqa: N801 (named as functools', which takes a lock per access)
+    """A property computed once per instance and kept in its ``__dict__``."""
+
+    def __init__(self, func):
+        self.func = func
+        self.__doc__ = func.__doc__
+
+    def __set_name__(self, owner, name):
+        self.name = name
+
+    def __get__(self, instance, owner=None):
+        if instance is None:
+            return self
+        value = instance.__dict__[self.name] = self.func(instance)
+        return value
+
+
+@dataclass(frozen=True, eq=False, init=False)
 class Iterate:
     """A window iterate Y (L, 7) with FK data, maybe also of the rollout sample after it.
 
@@ -59,6 +74,14 @@ class Iterate:
     jac_all: np.ndarray
     next_y: np.ndarray = None
     chain: ChainPass = None
+
+    def __init__(self, problem, first, y_fixed, Y, rollout_time, tool_all, jac_all,
+                 next_y=None, chain=None):
+        # frozen: the fields go straight into __dict__ (a frozen dataclass's own __init__
+        # costs several times more, and an adaptation builds thousands of iterates)
+        vars(self).update(problem=problem, first=first, y_fixed=y_fixed, Y=Y,
+                          rollout_time=rollout_time, tool_all=tool_all, jac_all=jac_all,
+                          next_y=next_y, chain=chain)
 
     @property
     def L(self):

@@ -52,7 +52,7 @@ class SampleTerms:
                            self.violation[1:], self.steps[1:])
 
 
-@dataclass(frozen=True)
+@dataclass
 class Evaluation:
     """The window objective at an iterate of L samples (see :func:`window_evaluation`).
 
@@ -77,7 +77,7 @@ class Evaluation:
     steps: np.ndarray
 
 
-@dataclass(frozen=True)
+@dataclass
 class BodySlots:
     """The body rows of a window iterate of L samples, M slots per sample (see body_slots).
 

@@ -186,7 +186,7 @@ class WindowQP:
         curv = (weight.sum(axis=0)[:, None, None] * jtj
                 - weighted @ rows.transpose(1, 0, 2))
         norm = np.abs(np.einsum('kt->t', weight)) * np.einsum('tii->t', jtj)  # >= ||curv||_2
-        floor = 0.9 * 2.0 * self.problem.w_diag[lin.times].min(axis=1)
+        floor = 0.9 * 2.0 * self.problem.w_diag[lin.first:lin.first + L].min(axis=1)
         scale = np.minimum(1.0, floor / np.maximum(norm, 1e-300))
         return curv * scale[:, None, None]
 

@@ -28,7 +28,7 @@ _DUAL_TOL = 1e-10    # multiplier of the wrong sign taken as zero
 ACTIVE_SET_STATUS = 'solved by active-set rounds'
 
 
-@dataclass(frozen=True)
+@dataclass
 class QPSolution:
     """A window QP's answer (see ``WindowQP.solve``).
 

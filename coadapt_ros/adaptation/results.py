@@ -5,7 +5,7 @@ from dataclasses import dataclass
 import numpy as np
 
 
-@dataclass(frozen=True)
+@dataclass
 class WindowOutcome:
     """What a window solver returns for one window.
 
@@ -24,6 +24,9 @@ class WindowOutcome:
         QPs solved (SLSQP: its iterations).
     qp_iterations : int
         ADMM iterations over the window's OSQP solves.
+    rollout : ndarray, shape (7,) or None
+        The zero-action rollout sample after the window (from ``Y[-1]``), if the solver
+        computed it.
     """
 
     Y: np.ndarray
@@ -32,9 +35,10 @@ class WindowOutcome:
     iterations: int
     qp_solves: int = 0
     qp_iterations: int = 0
+    rollout: np.ndarray = None
 
 
-@dataclass(frozen=True)
+@dataclass
 class RunResult:
     """A receding-horizon run over the windows of one schedule (see ``driver.drive``).
 

@@ -25,7 +25,7 @@ from coadapt_ros.adaptation.qp import WindowQP
 from coadapt_ros.adaptation.results import WindowOutcome
 
 
-@dataclass(frozen=True)
+@dataclass
 class SQPResult:
     """The SQP's end on one window: the outcome and what the next window starts from.
 
@@ -171,7 +171,7 @@ class SQPWindowSolver:
             if keep == 1:
                 lin = last.lin.shifted(window.rollout_time)
                 if (lin is not None and lin.L == window.length and lin.first == window.first
-                        and np.array_equal(lin.y_fixed, y[window.start])):
+                        and not (lin.y_fixed != y[window.start]).any()):
                     return lin
         return linearise(self.problem, window.first, y[window.start], y[window.times],
                          window.rollout_time)
@@ -198,4 +198,4 @@ class SQPWindowSolver:
             result = SQPResult(lin, 'infeasible', str(exc), 0, 0, 0, None, qp)
         self._previous = (result, window.keep)
         return WindowOutcome(result.lin.Y, result.status, result.reason, result.iterations,
-                             result.qp_solves, result.qp_iterations)
+                             result.qp_solves, result.qp_iterations, result.lin.next_y)
