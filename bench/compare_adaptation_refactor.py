@@ -7,7 +7,7 @@ The older code is ``git show REV:coadapt_ros/adaptation.py`` (default ``main``; 
 with ``--old``), imported as a module of its own beside :mod:`coadapt_ros.adaptation`. Both
 solve the bench scenes of ``bench/bench_adaptation.py`` (the shipped scenarios, the first
 ``--scenes`` random ones, the paper's four scenes and the link-collision scenes) with the
-bench's solver rows (``--solvers``), interleaved (old, new, old, new, ... ``--repeat`` times
+bench's solver rows (``--solvers``), interleaved (old, new, new, old, ... ``--repeat`` times
 per scene and row; the fastest run counts). Prints the largest trajectory and reward
 differences (they should be 0, at most 1e-9) over the scenes where neither run reached its time
 limit, and, per row, the median times and their ratio.
@@ -71,6 +71,7 @@ def main():
                         help='time_limit (s) of every row (default: the bench\'s); a run '
                         'that reaches it depends on the machine\'s speed, not on the code')
     parser.add_argument('--solvers', default='', help='only rows whose name contains this')
+    parser.add_argument('--skip', default=None, help='no rows whose name contains this')
     args = parser.parse_args()
     old = load_old(args.old, args.rev)
     kin = ArmKinematics.baxter_left()
@@ -79,7 +80,8 @@ def main():
     paper = list(bench.paper_scenes(kin))
     scenes += paper + list(bench.arm_scenes(kin, paper + scenes[2:5]))
     rows = {name: (configs(old, args.time_limit)[name], configs(new, args.time_limit)[name])
-            for name in bench.SOLVERS if args.solvers in name}
+            for name in bench.SOLVERS
+            if args.solvers in name and not (args.skip and args.skip in name)}
     for old_config, new_config in rows.values():   # warm-up: imports, first OSQP setups
         if old_config.solver == 'osqp':
             task = scenes[0]
@@ -89,25 +91,33 @@ def main():
           f'{time.strftime("%Y-%m-%d %H:%M UTC")}; fastest of {args.repeat} interleaved runs')
     print()
     print('| solver | scenes | max abs trajectory diff (rad) | max abs reward diff '
-          '| same status | timed out | old median (ms) | new median (ms) | new / old |')
-    print('|---|---|---|---|---|---|---|---|---|')
+          '| same status | timed out | old median (ms) | new median (ms) | new / old '
+          '| old median CPU (ms) | new median CPU (ms) | new / old CPU |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|---|')
     for name, (old_config, new_config) in rows.items():
         count = args.slsqp_scenes if old_config.solver == 'slsqp' else len(scenes)
+        if not count:
+            continue
         worst_y = worst_r = 0.0
         same = timed_out = 0
         times = {'old': [], 'new': []}
+        cpus = {'old': [], 'new': []}
         for _, scene, y_D, var_D, weights in scenes[:count]:
             best = {'old': np.inf, 'new': np.inf}
+            cpu = {'old': np.inf, 'new': np.inf}
             results = {}
-            for _ in range(args.repeat):
-                for label, module, config in (('old', old, old_config),
-                                              ('new', new, new_config)):
+            for repeat in range(args.repeat):
+                runs = (('old', old, old_config), ('new', new, new_config))
+                for label, module, config in runs[::1 if repeat % 2 == 0 else -1]:
+                    started = time.process_time()
                     result = module.adapt(y_D, var_D, scene, weights, kin, config)
+                    cpu[label] = min(cpu[label], time.process_time() - started)
                     best[label] = min(best[label], result.total_time)
                     results[label] = result
             a, b = results['old'], results['new']
             for label in best:
                 times[label].append(best[label] * 1e3)
+                cpus[label].append(cpu[label] * 1e3)
             if 'time_limit' in (a.status, b.status):
                 timed_out += 1   # where the clock stopped it: not comparable
                 continue
@@ -115,8 +125,10 @@ def main():
             worst_r = max(worst_r, abs(a.reward - b.reward))
             same += (a.status, a.success, a.mode) == (b.status, b.success, b.mode)
         old_ms, new_ms = np.median(times['old']), np.median(times['new'])
+        old_cpu, new_cpu = np.median(cpus['old']), np.median(cpus['new'])
         print(f'| {name} | {count} | {worst_y:.1e} | {worst_r:.1e} | {same}/{count - timed_out} '
-              f'| {timed_out} | {old_ms:.1f} | {new_ms:.1f} | {new_ms / old_ms:.3f} |')
+              f'| {timed_out} | {old_ms:.1f} | {new_ms:.1f} | {new_ms / old_ms:.3f} '
+              f'| {old_cpu:.1f} | {new_cpu:.1f} | {new_cpu / old_cpu:.3f} |')
 
 
 if __name__ == '__main__':
