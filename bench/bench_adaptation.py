@@ -25,6 +25,9 @@ situation, bodies 0.1 m and 0.07 m) and scenes where a tool-only plan makes a li
 (an object where the wrist passes, one beside the forearm, a tall object beside the path)
 are solved tool-only and whole-arm side by side: success, tool clearance, body clearance
 and the clearance of the link skeleton (joint origins joined by segments).
+
+``bench/compare_adaptation_refactor.py`` runs these scenes and rows side by side against the
+single-module adaptation of a git revision (the same numbers, and the time of each).
 """
 
 import argparse
