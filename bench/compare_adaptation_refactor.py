@@ -102,7 +102,8 @@ def main():
         same = timed_out = 0
         times = {'old': [], 'new': []}
         cpus = {'old': [], 'new': []}
-        for _, scene, y_D, var_D, weights in scenes[:count]:
+        differing = []
+        for label, scene, y_D, var_D, weights in scenes[:count]:
             best = {'old': np.inf, 'new': np.inf}
             cpu = {'old': np.inf, 'new': np.inf}
             results = {}
@@ -121,7 +122,10 @@ def main():
             if 'time_limit' in (a.status, b.status):
                 timed_out += 1   # where the clock stopped it: not comparable
                 continue
-            worst_y = max(worst_y, float(np.max(np.abs(a.trajectory - b.trajectory))))
+            diff = float(np.max(np.abs(a.trajectory - b.trajectory)))
+            if diff > 1e-9:
+                differing.append(f'{label} ({a.status}/{a.mode} vs {b.status}/{b.mode})')
+            worst_y = max(worst_y, diff)
             worst_r = max(worst_r, abs(a.reward - b.reward))
             same += (a.status, a.success, a.mode) == (b.status, b.success, b.mode)
         old_ms, new_ms = np.median(times['old']), np.median(times['new'])
@@ -129,6 +133,8 @@ def main():
         print(f'| {name} | {count} | {worst_y:.1e} | {worst_r:.1e} | {same}/{count - timed_out} '
               f'| {timed_out} | {old_ms:.1f} | {new_ms:.1f} | {new_ms / old_ms:.3f} '
               f'| {old_cpu:.1f} | {new_cpu:.1f} | {new_cpu / old_cpu:.3f} |')
+        if differing:   # e.g. a whole-trajectory fallback that the clock cut short
+            print(f'|   differing: {"; ".join(differing)} | | | | | | | | | | | |')
 
 
 if __name__ == '__main__':
