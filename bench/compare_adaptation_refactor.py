@@ -17,19 +17,27 @@ import argparse
 import importlib.util
 import os
 import subprocess
-import sys
 import tempfile
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from coadapt_ros import adaptation as new
+from coadapt_ros.demonstrations import load_demonstrations
+from coadapt_ros.kinematics import ArmKinematics
+from coadapt_ros.promp import ProMP
 
-import bench_adaptation as bench  # noqa: E402
-from coadapt_ros import adaptation as new  # noqa: E402
-from coadapt_ros.demonstrations import load_demonstrations  # noqa: E402
-from coadapt_ros.kinematics import ArmKinematics  # noqa: E402
-from coadapt_ros.promp import ProMP  # noqa: E402
+
+def _module(name, path):
+    """Import the Python file ``path`` as a module called ``name``."""
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+bench = _module('bench_adaptation', os.path.join(os.path.dirname(os.path.abspath(__file__)),
+                                                 'bench_adaptation.py'))
 
 
 def load_old(path, rev):
@@ -42,10 +50,7 @@ def load_old(path, rev):
         with handle:
             handle.write(text)
         path = handle.name
-    spec = importlib.util.spec_from_file_location('old_adaptation', path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return _module('old_adaptation', path)
 
 
 def configs(module, time_limit=None):
