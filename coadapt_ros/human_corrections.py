@@ -40,15 +40,27 @@ from coadapt_ros.learning import resample_trajectory
 RATE = 100.0
 #: The person's posture difference, per unit: the elbow swung about the shoulder-wrist line
 #: (s0 and w0 one way, e0 the other keeps the tool where it is), scaled by a random amount in
-#: :data:`POSTURE_RANGE` (rad) of random sign.
+#: :data:`POSTURE_RANGE` (rad) of random sign. The real recording of the issue starts 0.74 rad
+#: (norm over s0, e0, w0) from the robot's start: the amount 0.35-0.55 gives 0.6-0.95.
 POSTURE_PATTERN = (1.0, 0.0, -1.0, 0.0, 1.0, 0.0, 0.0)
-POSTURE_RANGE = (0.5, 0.8)
-#: Share of the path over which the person's posture settles after the start (and before the
-#: goal) towards the robot's own.
+POSTURE_RANGE = (0.35, 0.55)
+#: Range (rad, random sign) of the person's wrist roll (w2 about the tool axis; the real
+#: recording differs from the imitation by 0.28 rad RMS at w2).
+ROLL_RANGE = (0.15, 0.4)
+#: Share of the path over which the person's posture changes after taking the arm (and before
+#: releasing it) to the one they hold on the way.
 SETTLE = 0.05
 #: Largest joint change (rad) between consecutive IK samples of the path before the posture
 #: pull is dropped for plain tracking from the previous sample.
 MAX_JUMP = 0.2
+#: Largest joint difference (rad) of the recording's last sample from the posture the person
+#: releases the arm in; beyond it the IK tracking drifted into another branch of the arm
+#: (elbow stretched, wrist bent) and the path is drawn again with a wider gap.
+BRANCH_GAP = 0.3
+#: Pulls (share of the way per IK round) towards the person's posture, tried in turn until
+#: the IK sample stays within :data:`MAX_JUMP` of the one before.
+PULL_GAINS = (0.3, 0.1, 0.03)
+PULL_ROUNDS = 8
 #: Tool axis the person keeps (the carried object upright): the gripper pointing down.
 TOOL_AXIS = (0.0, 0.0, -1.0)
 
@@ -280,9 +292,10 @@ def _toward(kin, target, q, rest, tool_axis, rounds, gain=0.5):
     return q
 
 
-def human_correction(reference, scene, kin, manner, rng=None, kinds=None, clearance=0.03,
-                     posture=None, keep_range=(0.0, 0.2), berth_range=(0.1, 0.25),
-                     lift_range=(0.02, 0.06), duration_range=(20.0, 40.0),
+def human_correction(reference, scene, kin, manner, rng=None, kinds=None, clearance=0.02,
+                     posture=None, keep_range=(0.8, 1.2), release_range=(0.5, 0.8),
+                     berth_range=(0.0, 0.02), lift_range=(0.02, 0.06),
+                     duration_range=(20.0, 40.0),
                      ik_samples=120, rate=RATE):
     """Return a correction recorded the way a person would, for the robot's ``reference``.
 
@@ -305,13 +318,19 @@ def human_correction(reference, scene, kin, manner, rng=None, kinds=None, cleara
         path keeps a third of it from every sphere (or half the start's or goal's own gap,
         if smaller), and stays 2 cm above the table.
     posture : array_like, shape (7,), optional
-        Posture offset (rad) of the person's arm; by default :data:`POSTURE_PATTERN` times a
-        random amount in :data:`POSTURE_RANGE` of random sign.
+        Posture offset (rad) of the person's arm where they take it; by default
+        :data:`POSTURE_PATTERN` times a random amount in :data:`POSTURE_RANGE` of random sign,
+        plus a wrist roll (w2) in :data:`ROLL_RANGE` of random sign.
     keep_range : (float, float)
-        Range of the share of the posture offset the person keeps on the way (all of it is
-        there where they take and release the arm, at the start and the goal).
+        Range of the share of the posture offset the person holds on the way (the real
+        recording differs from the imitation more on the way than at its start: 0.56, 0.54,
+        0.68 rad RMS at s0, e0, w0).
+    release_range : (float, float)
+        Range of the share of the offset left where they release the arm at the goal (the
+        real recording ends 0.47 rad from the goal, starts 0.74 from the start).
     berth_range : (float, float)
-        Range (m) of the extra gap the person leaves beyond ``clearance`` at the pass.
+        Range (m) of the extra gap the person leaves beyond ``clearance`` at the pass (the
+        real recording's tool path clears the bowl's zone by 1 cm).
     lift_range : (float, float)
         Range (m) of the lift off the table after the start and before the goal.
     duration_range : (float, float)
@@ -341,10 +360,11 @@ def human_correction(reference, scene, kin, manner, rng=None, kinds=None, cleara
     mid = 0.5 * (ends[0] + ends[1])
     target = min(chosen, key=lambda o: np.linalg.norm(o.center[:2] - mid[:2]))
     drawn = rng.choice((-1.0, 1.0)) * rng.uniform(*POSTURE_RANGE) * np.array(POSTURE_PATTERN)
+    drawn[6] += rng.choice((-1.0, 1.0)) * rng.uniform(*ROLL_RANGE)
     posture = drawn if posture is None else posture  # drawn anyway: the same rest follows
     posture = np.asarray(posture, dtype=float)
     first_posture = other_posture(kin, y[0], posture, kin.pose(y[0])[:3, 2])
-    keep = rng.uniform(*keep_range)
+    shares = (rng.uniform(*keep_range), rng.uniform(*release_range))
     times, progress, rests = progress_profile(rng, duration_range, rate=rate)
     # the start or goal itself may stand close to a sphere: ask for what it allows
     required = min(clearance / 3, 0.5 * simulated_user.clearance(ends, scene))
@@ -354,28 +374,32 @@ def human_correction(reference, scene, kin, manner, rng=None, kinds=None, cleara
     for _ in range(8):
         points = waypoints(ends[0], ends[1], target, manner, gap + berth, lift=lift)
         fine = draw_path(points, ik_samples)
-        joints = _track(kin, fine, y, posture, keep, first_posture)
+        joints = _track(kin, fine, y, posture, shares, first_posture)
         recording = _interpolate(joints, progress)
         tool = kin.fk(recording)
         margin = simulated_user.clearance(tool, scene)
         above_table = np.min(tool[:, 2]) >= scene.table.surface_height + 0.02
-        if margin >= required and above_table:
+        # the arm ends in the posture the person releases it in, not in another IK branch
+        released = np.max(np.abs(joints[-1] - (y[-1] + shares[1] * posture))) <= BRANCH_GAP
+        if margin >= required and above_table and released:
             break
         gap += clearance
     else:
-        raise ValueError(f'no collision-free correction {manner} the {target.kind} found')
+        raise ValueError(f'no collision-free correction {manner} the {target.kind} found '
+                         '(or the arm drifted into another posture)')
     prepared = prepare(recording, times, y[0], y[-1], len(y))
     return HumanCorrection(times, recording, prepared, tool, points, manner, rests,
                            float(margin))
 
 
-def _track(kin, path, reference, posture, keep, first):
+def _track(kin, path, reference, posture, shares, first):
     """Return IK solutions (M, 7) along a tool path, each seeded from the one before.
 
     Each is pulled towards the reference's configuration at the same phase plus the person's
-    posture offset: whole where the person takes and releases the arm, settling to ``keep``
-    of it within about :data:`SETTLE` of the path.
+    posture offset: whole where the person takes the arm, ``shares = (keep, release)`` of it
+    on the way and where they release it, changing within about :data:`SETTLE` of the path.
     """
+    keep, release = shares
     solutions = np.empty((len(path), 7))
     phases = np.linspace(0.0, 1.0, len(reference))
     axes = kin.pose(reference)[:, :3, 2]  # the person keeps the tool as the robot holds it
@@ -383,14 +407,19 @@ def _track(kin, path, reference, posture, keep, first):
     for index, point in enumerate(path):
         share = index / max(len(path) - 1, 1)
         robot = np.array([np.interp(share, phases, reference[:, j]) for j in range(7)])
-        ends = np.exp(-(share / SETTLE) ** 2) + np.exp(-((1.0 - share) / SETTLE) ** 2)
-        offset = posture * (keep + (1.0 - keep) * min(ends, 1.0))
+        offset = posture * (keep + (1.0 - keep) * np.exp(-(share / SETTLE) ** 2)
+                            + (release - keep) * np.exp(-((1.0 - share) / SETTLE) ** 2))
         axis = np.array([np.interp(share, phases, axes[:, j]) for j in range(3)])
-        moved = _toward(kin, point, q, kin.clip(robot + offset), axis, 3, gain=0.3)
-        for tool_axis in (axis, None):  # a person's arm never flips posture between samples
+        rest = kin.clip(robot + offset)
+        for gain in PULL_GAINS:  # a person's arm never flips posture between samples
+            moved = _toward(kin, point, q, rest, axis, PULL_ROUNDS, gain=gain)
             if np.max(np.abs(moved - q)) <= MAX_JUMP:
                 break
-            moved, _ = kin.inverse(point, q, tool_axis=tool_axis, rest_gain=0.0)
+        else:
+            for tool_axis in (axis, None):
+                moved, _ = kin.inverse(point, q, tool_axis=tool_axis, rest_gain=0.0)
+                if np.max(np.abs(moved - q)) <= MAX_JUMP:
+                    break
         q = moved
         solutions[index] = q
     return solutions

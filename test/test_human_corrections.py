@@ -42,9 +42,17 @@ def test_a_correction_looks_like_a_person_s(kin, situations, name, manner, seed)
     # uneven timing: the speed while moving varies by more than a factor 2 beyond the ramps
     moving = speed[speed > 0.05 * speed.max()]
     assert np.percentile(moving, 90) > 2 * np.percentile(moving, 10)
-    # another arm posture: the recording starts and ends away from the robot's start and goal
-    assert 0.45 <= np.max(np.abs(made.joints[0] - start)) <= 1.0
-    assert np.max(np.abs(made.joints[-1] - goal)) >= 0.3
+    # another arm posture, as in the real recording (0.74 rad from the start at s0, e0, w0,
+    # 0.47 from the goal): the recording starts and ends away from the robot's start and goal
+    swing = [0, 2, 4]
+    assert 0.5 <= np.linalg.norm((made.joints[0] - start)[swing]) <= 1.0
+    assert 0.25 <= np.linalg.norm((made.joints[-1] - goal)[swing]) <= 0.8
+    assert np.max(np.abs(made.joints[-1] - goal)) <= 0.8  # no other IK branch at the goal
+    # held on the way, in the joints the real recording differs in (RMS [0.56 0.11 0.54
+    # 0.18 0.68 0.13 0.28] rad against the imitation): w0 most, s1 and w1 little
+    rms = np.sqrt(np.mean((made.prepared - y_D) ** 2, axis=0))
+    assert rms[4] >= max(rms[1], rms[3], rms[5]) and max(rms[1], rms[5]) < 0.35
+    assert 0.1 <= rms[6] <= 0.45  # the wrist roll
     np.testing.assert_allclose(kin.fk(made.joints[0]), kin.fk(start), atol=1e-4)
     # prepared as the paper's authors did: T samples, ends replaced by the start and goal
     assert made.prepared.shape == y.shape
