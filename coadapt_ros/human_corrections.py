@@ -47,6 +47,10 @@ POSTURE_RANGE = (0.35, 0.55)
 #: Range (rad, random sign) of the person's wrist roll (w2 about the tool axis; the real
 #: recording differs from the imitation by 0.28 rad RMS at w2).
 ROLL_RANGE = (0.15, 0.4)
+#: Range of the person's lead or lag against an even pace (:func:`progress_profile`). The real
+#: recording's tool path lies 0.14 m from the imitation's on average and 0.43 m at most
+#: (clearing the bowl by 1 cm, so most of that is timing); an even pace gives 0.09 and 0.17 m.
+SKEW_RANGE = (1.5, 3.0)
 #: Share of the path over which the person's posture changes after taking the arm (and before
 #: releasing it) to the one they hold on the way.
 SETTLE = 0.05
@@ -211,7 +215,7 @@ def draw_path(points, n_samples):
 
 
 def progress_profile(rng, duration_range=(20.0, 40.0), rest_range=(1.0, 3.0),
-                     hesitations=(1, 2), rate=RATE):
+                     hesitations=(1, 2), rate=RATE, skew_range=SKEW_RANGE):
     """Return a person's progress along a path, sampled at ``rate``.
 
     Parameters
@@ -225,6 +229,9 @@ def progress_profile(rng, duration_range=(20.0, 40.0), rest_range=(1.0, 3.0),
         Smallest and largest number of pauses on the way.
     rate : float
         Samples per second.
+    skew_range : (float, float)
+        Range of the power ``g >= 1`` of the person's lead or lag (random which): the progress
+        ``p`` becomes ``p ** g`` (late: slow to get going) or ``1 - (1 - p) ** g`` (early).
 
     Returns
     -------
@@ -258,6 +265,8 @@ def progress_profile(rng, duration_range=(20.0, 40.0), rest_range=(1.0, 3.0),
     speed = np.where(moving, np.maximum(speed, 0.0), 0.0)
     progress = np.cumsum(speed)
     progress /= progress[-1]
+    power = rng.uniform(*skew_range)
+    progress = progress ** power if rng.random() < 0.5 else 1.0 - (1.0 - progress) ** power
     return times, progress, tuple(rests)
 
 
