@@ -58,13 +58,18 @@ SETTLE = 0.05
 #: pull is dropped for plain tracking from the previous sample.
 MAX_JUMP = 0.2
 #: Largest joint difference (rad) of the recording's last sample from the posture the person
-#: releases the arm in; beyond it the IK tracking drifted into another branch of the arm
-#: (elbow stretched, wrist bent) and the path is drawn again with a wider gap.
+#: releases the arm in (the one nearest to the goal plus their offset that puts the tool at
+#: the goal's tool point); beyond it the IK tracking drifted into another branch of the arm
+#: (elbow stretched, wrist bent) and the path is drawn again with a wider gap (if no gap
+#: avoids the drift, the first collision-free drawing is kept).
 BRANCH_GAP = 0.3
 #: Pulls (share of the way per IK round) towards the person's posture, tried in turn until
 #: the IK sample stays within :data:`MAX_JUMP` of the one before.
 PULL_GAINS = (0.3, 0.1, 0.03)
-PULL_ROUNDS = 8
+PULL_ROUNDS = 3
+#: Smallest cosine between the person's tool axis and the robot's at the same phase: the
+#: person holds the object as the robot does (an IK solution that tilts it more is not taken).
+MIN_UPRIGHT = float(np.cos(np.radians(10.0)))
 #: Tool axis the person keeps (the carried object upright): the gripper pointing down.
 TOOL_AXIS = (0.0, 0.0, -1.0)
 
@@ -374,12 +379,14 @@ def human_correction(reference, scene, kin, manner, rng=None, kinds=None, cleara
     posture = np.asarray(posture, dtype=float)
     first_posture = other_posture(kin, y[0], posture, kin.pose(y[0])[:3, 2])
     shares = (rng.uniform(*keep_range), rng.uniform(*release_range))
+    last_posture = other_posture(kin, y[-1], shares[1] * posture, kin.pose(y[-1])[:3, 2])
     times, progress, rests = progress_profile(rng, duration_range, rate=rate)
     # the start or goal itself may stand close to a sphere: ask for what it allows
     required = min(clearance / 3, 0.5 * simulated_user.clearance(ends, scene))
     berth = rng.uniform(*berth_range)  # a person gives the object a wide berth
     lift = rng.uniform(*lift_range)
     gap = clearance
+    drawn_clear = None
     for _ in range(8):
         points = waypoints(ends[0], ends[1], target, manner, gap + berth, lift=lift)
         fine = draw_path(points, ik_samples)
@@ -389,13 +396,16 @@ def human_correction(reference, scene, kin, manner, rng=None, kinds=None, cleara
         margin = simulated_user.clearance(tool, scene)
         above_table = np.min(tool[:, 2]) >= scene.table.surface_height + 0.02
         # the arm ends in the posture the person releases it in, not in another IK branch
-        released = np.max(np.abs(joints[-1] - (y[-1] + shares[1] * posture))) <= BRANCH_GAP
-        if margin >= required and above_table and released:
-            break
+        released = np.max(np.abs(joints[-1] - last_posture)) <= BRANCH_GAP
+        if margin >= required and above_table:
+            drawn_clear = drawn_clear or (recording, tool, points, margin)
+            if released:
+                break
         gap += clearance
     else:
-        raise ValueError(f'no collision-free correction {manner} the {target.kind} found '
-                         '(or the arm drifted into another posture)')
+        if drawn_clear is None:
+            raise ValueError(f'no collision-free correction {manner} the {target.kind} found')
+        recording, tool, points, margin = drawn_clear  # the first clear one, drifted or not
     prepared = prepare(recording, times, y[0], y[-1], len(y))
     return HumanCorrection(times, recording, prepared, tool, points, manner, rests,
                            float(margin))
@@ -419,10 +429,15 @@ def _track(kin, path, reference, posture, shares, first):
         offset = posture * (keep + (1.0 - keep) * np.exp(-(share / SETTLE) ** 2)
                             + (release - keep) * np.exp(-((1.0 - share) / SETTLE) ** 2))
         axis = np.array([np.interp(share, phases, axes[:, j]) for j in range(3)])
+        axis = axis / np.linalg.norm(axis)
         rest = kin.clip(robot + offset)
-        for gain in PULL_GAINS:  # a person's arm never flips posture between samples
+
+        def smooth(candidate):  # a person's arm never flips posture between samples,
+            upright = kin.pose(candidate)[:3, 2] @ axis >= MIN_UPRIGHT  # nor tilts the tool
+            return upright and np.max(np.abs(candidate - q)) <= MAX_JUMP
+        for gain in PULL_GAINS:
             moved = _toward(kin, point, q, rest, axis, PULL_ROUNDS, gain=gain)
-            if np.max(np.abs(moved - q)) <= MAX_JUMP:
+            if smooth(moved):
                 break
         else:
             for tool_axis in (axis, None):

@@ -26,41 +26,62 @@ robot's trajectory (e ~ 1 rad^2, not the ~0.07 of a simulated user that draws it
 reward model), and the paper's step ``alpha_i (phi(ybar) - phi(y))`` then slams weights to the
 box and swings the next adaptation between manners: e rises after some updates. The checked
 update never keeps weights whose adapted trajectory is further from the feedback than the
-trajectory the robot ran. It is a validated pattern search along co-active directions:
+trajectory the robot ran. It is a validated pattern search (a compass / generalised pattern
+search, each trial checked by re-adapting) whose first directions are the co-active ones:
 
-1. The paper's step ``s = alpha_i (phi(ybar) - phi(y))`` and its parts on the feature groups
-   (the obstacle blocks; w_D; w_C; w_B and w_S) are the search directions, in that order.
+1. The paper's step ``s = alpha_i (phi(ybar) - phi(y))``, its parts on the feature groups (the
+   obstacle blocks; w_D; w_C; w_B and w_S) and ``'w_D shape'``, s's w_D part less its mean
+   (it raises the imitation weights of the joints where the person kept closer to the
+   imitation than on average and lowers the others: which joints may leave the imitation,
+   not how much the imitation weighs against the other rewards).
 2. Along each direction, from the best weights so far, the length 1 is tried; if the
    re-adapted trajectory comes closer to the feedback, further steps, each twice the last,
    are taken while it keeps improving (lengths 1, 3, 7, ...); otherwise the length is cut
    (x0.25) until it improves or gets below 5%. Every trial is
    projected onto C and re-adapted (with the adaptation the robot uses); a trial whose
    adaptation fails is rejected.
-3. The best trial is kept only if it is better than the robot's trajectory; otherwise the
+3. The last ``COMPASS_RESERVE`` (2) adaptations of each update go to compass directions: one
+   weight at a time moved by ``COMPASS_SHARE`` (a quarter) of its box width, the paper's
+   sign first, then the other (length 1, then 0.25). The co-active directions alone do not
+   span the weight space positively, so a search along them can stall where a better weight
+   is one coordinate away (on human-like corrections the best weights found by a plain
+   coordinate search raise w_D on some joints, against the paper's sign). The weight the
+   compass starts from moves on by one with each feedback of the key (its iteration count,
+   persisted in the store), so repeated feedback, as in the paper's protocol, tries every
+   weight in turn: the directions accumulate across updates without extra state.
+4. The best trial is kept only if it is better than the robot's trajectory; otherwise the
    weights stay as they were (step 0). At most ``budget`` adaptations are spent (8 by default,
    about 1 s at T = 200).
 
-What "better" means is the ``criterion``. Both never keep a trial whose e is above the e of the
+What "better" means is the ``criterion``. None keeps a trial whose e is above the e of the
 robot's trajectory (the next move is never further from the feedback in joint space):
 
-* ``'tool'`` (the default): among those trials, the one whose tool path comes closest to the
+* ``'both'`` (the default): the trial with the smallest ``d_tool / d_tool(y) + e / e(y)``,
+  its tool-path distance to the feedback and its e, each relative to the robot's trajectory's
+  (so a trial must gain in one more than it loses in the other, and neither unit rules).
+* ``'tool'``: the trial whose tool path comes closest to the
   feedback's, :func:`tool_path_error` after time-aligning the feedback to the trial by the
   progress along each tool path (:func:`align_feedback`); the obstacle blocks are tried
-  first. A person's correction says where the tool should go. In joint space it also carries
+  first (also for ``'both'``). A person's correction says where the tool should go. In joint
+  space it also carries
   their other arm posture (an elbow swing that leaves the tool where it is, invisible to every
   reward feature) and their timing (rests, hesitations), and these dominate e: on a
   human-like knife correction e is 0.58 rad^2 for the robot going around the duck and 0.55 for
   going above it as the person did, so judging by e alone picks weights by posture and timing
   and the manner is left to chance. The tool-path distance of the same two trajectories is
-  0.044 against 0.025 m^2.
+  0.044 against 0.025 m^2. Ranking by the tool path alone, though, keeps no trial that only
+  lowers e, and e stalls (e(10)/e(0) 0.92-0.99 on human-like corrections; 0.75-0.84 with
+  ``'both'`` and the compass, see the README).
 * ``'error'``: the trial with the lowest e (all directions in :attr:`CoactiveLearner.DIRECTIONS`
   order).
 
-Every trial is ``w + sum_g c_g s_g`` with ``c_g >= 0`` before the projection, so it moves each
-weight in the sign of its feature difference, as the paper's update does: the co-active
-direction is kept, only how far to go along it (and along which groups) is measured on the
-robot's own next move instead of assumed. The iteration counts and ``alpha_i`` stay the paper's,
-so later feedback still starts from shorter steps.
+A trial along the co-active directions is ``w + sum_g c_g s_g`` with ``c_g >= 0`` before the
+projection, so it moves each weight in the sign of its feature difference, as the paper's
+update does; only how far to go along it (and along which groups) is measured on the robot's
+own next move instead of assumed. The compass trials (``compass=False`` turns them off) may
+move one weight against that sign, and are kept only when the robot's next move comes closer
+to the correction. The iteration counts and ``alpha_i`` stay the paper's, so later feedback
+still starts from shorter steps.
 
 The optional ``rule='normalized'`` (off by default; ``'paper'`` reproduces the paper) is for
 features of very different scales. The features are sums over the T samples of terms in rad^2,
@@ -94,7 +115,12 @@ from coadapt_ros.jsonable import to_plain
 
 LEARNING_RULES = ('checked', 'paper', 'normalized')
 #: How the checked rule ranks its trials (see the module docstring).
-CRITERIA = ('tool', 'error')
+CRITERIA = ('both', 'tool', 'error')
+#: Length of a compass direction of the checked rule: this share of the weight's box width.
+COMPASS_SHARE = 0.25
+#: Names of the components of ``RewardWeights.vector`` for the reports (w_D per joint).
+JOINT_NAMES = ('s0', 's1', 'e0', 'e1', 'w0', 'w1', 'w2')
+OBSTACLE_NAMES = ('distance', 'dev_x', 'dev_y', 'dev_z')
 #: Weight of the joint-space path length in :func:`tool_progress` (keeps the progress strictly
 #: increasing where the arm moves but the tool does not, e.g. a posture change at rest).
 PROGRESS_JOINT_SHARE = 1e-3
@@ -395,6 +421,25 @@ def coactive_step(weights, phi_feedback, phi_adapted, base_alpha, obstacle_alpha
     return type(weights).from_vector(w + alpha * step, kinds)
 
 
+def component_names(kinds):
+    """Return the names of the components of ``RewardWeights.vector(kinds)``.
+
+    Parameters
+    ----------
+    kinds : sequence of str
+        Obstacle kinds, in the vector's order.
+
+    Returns
+    -------
+    list of str
+        ``w_D[s0]`` ... ``w_D[w2]``, ``w_C``, ``w_O[kind].distance`` ... ``.dev_z`` per kind,
+        ``w_B``, ``w_S``.
+    """
+    names = [f'w_D[{joint}]' for joint in JOINT_NAMES] + ['w_C']
+    names += [f'w_O[{kind}].{part}' for kind in kinds for part in OBSTACLE_NAMES]
+    return names + ['w_B', 'w_S']
+
+
 def _alpha_vector(weights, kinds, base_alpha, obstacle_alpha):
     """Return the per-component learning rate laid out like ``weights.vector(kinds)``."""
     marker = _layout(weights, kinds)
@@ -473,10 +518,12 @@ class UpdateReport:
         e of the feedback against the trajectory adapted under ``new_weights`` (the robot's
         next move; rad^2); None for the plain rules, which do not re-adapt.
     step : dict
-        The accepted step, in units of the paper's step ``alpha (phi(ybar) - phi(y))``: one
-        length per direction ``{'all': c, 'w_D': c, 'obstacles': c, 'w_C': c, 'w_B, w_S': c}``
-        (the kept weights are ``Proj_C(w + sum c_g s_g)``; all 0 when the check kept the old
-        weights). The plain rules report ``{'all': 1.0}``.
+        The accepted step: one length per co-active direction ``{'all': c, 'obstacles': c,
+        'w_D': c, 'w_D shape': c, 'w_C': c, 'w_B, w_S': c}`` in units of the paper's step
+        ``alpha (phi(ybar) - phi(y))`` (or its centred w_D part), plus one per compass
+        direction that was kept (e.g. ``'w_D[e1]+'``, in units of ``COMPASS_SHARE`` of the
+        weight's box width); the kept weights are ``Proj_C(w + sum c_g d_g)``. All 0 when the
+        check kept the old weights. The plain rules report ``{'all': 1.0}``.
     accepted : bool
         Whether the weights changed (False: no trial came closer to the feedback).
     adaptations : int
@@ -568,19 +615,25 @@ class CoactiveLearner:
         ``update(..., adapt_config=)`` overrides it for one call.
     budget : int
         Most adaptations one checked update may spend (>= 1).
-    criterion : {'tool', 'error'}
+    criterion : {'both', 'tool', 'error'}
         How the checked rule ranks trials whose e is not above the robot's (module
-        docstring): by the tool-path distance to the time-aligned feedback (default), or by e.
+        docstring): by the tool-path distance to the time-aligned feedback and e, each
+        relative to the robot's (default), by the tool-path distance alone, or by e.
+    compass : bool
+        Whether the checked rule spends the last ``COMPASS_RESERVE`` adaptations of each
+        update on compass directions (one weight moved at a time; module docstring).
     """
 
     #: Search directions of the checked rule, in the order criterion 'error' tries them.
-    DIRECTIONS = ('all', 'obstacles', 'w_D', 'w_C', 'w_B, w_S')
+    DIRECTIONS = ('all', 'obstacles', 'w_D', 'w_D shape', 'w_C', 'w_B, w_S')
     #: Order of the directions per criterion: 'tool' tries the obstacle blocks, where a
     #: person's manner lives, before the whole step moves the imitation weights.
-    ORDER = {'tool': ('obstacles', 'all', 'w_D', 'w_C', 'w_B, w_S'), 'error': DIRECTIONS}
+    ORDER = {'tool': ('obstacles', 'all', 'w_D shape', 'w_D', 'w_C', 'w_B, w_S'),
+             'error': DIRECTIONS}
+    ORDER['both'] = ORDER['tool']
 
     def __init__(self, store, rule='checked', endpoint_tolerance=0.05, eta=0.25, adapter=None,
-                 config=None, budget=8, criterion='tool'):
+                 config=None, budget=8, criterion='both', compass=True):
         if rule not in LEARNING_RULES:
             raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
         if criterion not in CRITERIA:
@@ -599,6 +652,7 @@ class CoactiveLearner:
         self.config = config
         self.budget = int(budget)
         self.criterion = criterion
+        self.compass = bool(compass)
 
     def weights_for(self, scene):
         """Return the current weights for ``scene`` (its manipulated and obstacle kinds)."""
@@ -661,7 +715,8 @@ class CoactiveLearner:
                                   error, old, new, clipped, self.rule)
         else:
             search = _CheckedSearch(self, old, kinds, ybar, y_D, var_D, scene, kin,
-                                    adapt_config if adapt_config is not None else self.config)
+                                    adapt_config if adapt_config is not None else self.config,
+                                    iteration['base'])
             step = coactive_step(old, phi_good, phi_bad, alpha['base'], alpha['obstacles'])
             new, clipped, lengths, after = search.run(step.vector(kinds) - old.vector(kinds),
                                                       error, y)
@@ -679,9 +734,14 @@ class _CheckedSearch:
     """The checked rule's validated pattern search along co-active directions (one update)."""
 
     GROW, CUT, SMALLEST = 2.0, 0.25, 0.05
+    #: A compass direction is cut once at most (lengths 1 and 0.25 of COMPASS_SHARE).
+    COMPASS_SMALLEST = 0.25
+    #: Adaptations of each update kept for the compass directions.
+    COMPASS_RESERVE = 2
 
-    def __init__(self, learner, old, kinds, ybar, y_D, var_D, scene, kin, config):
+    def __init__(self, learner, old, kinds, ybar, y_D, var_D, scene, kin, config, iteration=1):
         self.learner, self.old, self.kinds = learner, old, kinds
+        self.iteration = int(iteration)
         self.ybar, self.y_D, self.var_D, self.scene, self.kin = ybar, y_D, var_D, scene, kin
         self.config = config
         self.low, self.high = old.lower_bounds(kinds), old.upper_bounds(kinds)
@@ -704,16 +764,58 @@ class _CheckedSearch:
         if self.learner.criterion == 'error':
             return error, None
         tool = tool_path_error(self.ybar, trajectory, self.kin)
-        return tool, tool
+        if self.learner.criterion == 'tool':
+            return tool, tool
+        # 'both': each distance relative to the robot's own (set by run before any trial)
+        return (tool / max(self.tool_scale, 1e-12) + error / max(self.error_limit, 1e-12),
+                tool)
 
-    def evaluate(self, lengths, step, direction, masks):
+    def compass(self, step):
+        """Return the compass directions (name -> vector), in the order this update tries them.
+
+        One per weight and sign, ``COMPASS_SHARE`` of its box width long, the sign of the
+        paper's step first; the weight to start from moves on by one with each feedback of the
+        key, so that successive updates on the same correction try every weight in turn.
+        """
+        names = component_names(self.kinds)
+        width = self.high - self.low
+        count = len(names)
+        first = (self.iteration - 1) % count
+        out = {}
+        for offset in range(count):
+            j = (first + offset) % count
+            sign = 1.0 if step[j] >= 0 else -1.0
+            for signed in (sign, -sign):
+                vector = np.zeros(count)
+                vector[j] = signed * COMPASS_SHARE * width[j]
+                out[f'{names[j]}{"+" if signed > 0 else "-"}'] = vector
+        return out
+
+    def directions(self, step):
+        """Return direction name -> search direction (vector over ``vector(kinds)``).
+
+        The parts of the paper's step ``step`` on the feature groups, and ``'w_D shape'``:
+        its w_D part less the part's mean, which raises the imitation weights of the joints
+        where the feedback kept closer to the imitation than on average and lowers the others
+        (the person's other posture says which joints may leave the imitation, not how
+        strongly the whole imitation weighs against the other rewards).
+        """
+        masks = self.masks()
+        out = {name: step * mask for name, mask in masks.items()}
+        joints = masks['w_D']
+        shape = np.zeros_like(step)
+        shape[joints] = step[joints] - np.mean(step[joints])
+        out['w_D shape'] = shape
+        return out
+
+    def evaluate(self, lengths, directions, direction):
         """Adapt under ``Proj_C(w + sum c_g s_g)``; return (score or None, vector, raw, e).
 
         The score is None when the adaptation failed or its e is above the robot's.
         """
         raw = self.old.vector(self.kinds).copy()
         for name, length in lengths.items():
-            raw = raw + length * step * masks[name]
+            raw = raw + length * directions[name]
         vector = np.clip(raw, self.low, self.high)
         weights = rewards.RewardWeights.from_vector(vector, self.kinds)
         self.used += 1
@@ -724,7 +826,7 @@ class _CheckedSearch:
             score, tool = self.score(trajectory, error)
         self.trials.append({'direction': direction, 'length': lengths[direction],
                             'error': error, 'tool_error': tool, 'status': status})
-        return score, vector, raw, error
+        return score, vector, raw, error, tool
 
     def adapt(self, weights):
         """Return (status, trajectory or None when the adaptation failed)."""
@@ -750,22 +852,35 @@ class _CheckedSearch:
 
         ``error`` is e of the robot's trajectory ``robot`` (T, 7): no kept trial exceeds it.
         """
-        masks = self.masks()
+        directions = self.directions(step)
+        order = list(CoactiveLearner.ORDER[self.learner.criterion])
+        if self.learner.compass:
+            compass = self.compass(step)
+            directions.update(compass)
+            order += list(compass)
         lengths = {name: 0.0 for name in CoactiveLearner.DIRECTIONS}
         self.error_limit = error
+        self.tool_scale = 1.0
+        if self.learner.criterion != 'error':
+            self.tool_scale = tool_path_error(self.ybar, robot, self.kin)
         score, self.tool_before = self.score(robot, error)
         self.tool_after = self.tool_before
-        best = (score, self.old.vector(self.kinds), None, error)
-        for direction in CoactiveLearner.ORDER[self.learner.criterion]:
-            if self.used >= self.learner.budget:
-                break
-            if not np.any(step * masks[direction]):
+        best = (score, self.old.vector(self.kinds), None, error, self.tool_before)
+        reserve = min(self.COMPASS_RESERVE, self.learner.budget - 1) if self.learner.compass \
+            else 0
+        for direction in order:
+            limit = self.learner.budget - (reserve if direction in lengths else 0)
+            if self.used >= limit:
                 continue
+            if not np.any(directions[direction]):
+                continue
+            smallest = self.SMALLEST if direction in lengths else self.COMPASS_SMALLEST
+            lengths.setdefault(direction, 0.0)
             length = 1.0
             improved = False
-            while self.used < self.learner.budget and length >= self.SMALLEST:
+            while self.used < limit and length >= smallest:
                 trial = dict(lengths, **{direction: lengths[direction] + length})
-                result = self.evaluate(trial, step, direction, masks)
+                result = self.evaluate(trial, directions, direction)
                 if result[0] is not None and result[0] < best[0]:
                     best, lengths, improved = result, trial, True
                     length *= self.GROW  # it helped: go further the same way
@@ -773,13 +888,15 @@ class _CheckedSearch:
                     break
                 else:
                     length *= self.CUT
+        lengths = {name: length for name, length in lengths.items()
+                   if name in CoactiveLearner.DIRECTIONS or length}
         if best[2] is None:
             return self.old, 0, {name: 0.0 for name in lengths}, None if not self.used \
                 else float(error)
         new = rewards.RewardWeights.from_vector(best[1], self.kinds)
         clipped = int(np.count_nonzero(best[2] != best[1]))
-        if self.learner.criterion == 'tool':
-            self.tool_after = float(best[0])
+        if self.learner.criterion != 'error':
+            self.tool_after = float(best[4])
         return new, clipped, lengths, float(best[3])
 
 

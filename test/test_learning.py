@@ -265,33 +265,39 @@ def test_checked_report_states_step_errors_and_cost(tmp_path, kin, knife_correct
     learner = CoactiveLearner(store, budget=5)
     new, report = learner.update(y, ybar, situation.y_D, situation.var_D, situation.scene, kin)
     assert 1 <= report.adaptations <= 5 and len(report.trials) == report.adaptations
-    assert set(report.step) == set(CoactiveLearner.DIRECTIONS)
+    assert set(CoactiveLearner.DIRECTIONS) <= set(report.step)
     assert all(length >= 0.0 for length in report.step.values())
     assert report.accepted == (new != report.old_weights) == any(report.step.values())
-    # the default criterion: the closest tool path among trials no further in e
-    assert report.criterion == 'tool'
+    # the default criterion: the trial closest in tool path and e together (each relative to
+    # the robot's trajectory) among trials no further in e
+    assert report.criterion == 'both'
     eligible = [t for t in report.trials
                 if t['error'] is not None and t['error'] <= report.error_before]
     assert all(t['tool_error'] is not None for t in eligible)
+
+    def score(trial):
+        return trial['tool_error'] / report.tool_error + trial['error'] / report.error_before
     if report.accepted:
-        kept = min(eligible, key=lambda t: t['tool_error'])
+        kept = min(eligible, key=score)
         assert report.tool_error_after == pytest.approx(kept['tool_error'])
-        assert report.tool_error_after < report.tool_error
+        assert score(kept) < 2.0
         assert report.error_after == pytest.approx(kept['error'])
     else:
         assert report.error_after == pytest.approx(report.error)
     assert report.tool_error == pytest.approx(learning.tool_path_error(ybar, y, kin))
-    # the kept weights are Proj_C(w + sum_g c_g s_g) along the paper's step s
+    # the kept weights are Proj_C(w + sum_g c_g d_g) along the directions of the paper's step s
+    # (and the compass directions the search tried)
     kinds = ('duck',)
     paper = CoactiveLearner(WeightStore(tmp_path / 'p.yaml'), rule='paper')
     raw = learning.coactive_step(report.old_weights, rewards.features(
         ybar, situation.y_D, situation.var_D, situation.scene, kin), rewards.features(
         y, situation.y_D, situation.var_D, situation.scene, kin), 1.0, {'duck': 1.0})
     step = raw.vector(kinds) - report.old_weights.vector(kinds)
-    masks = learning._CheckedSearch(paper, report.old_weights, kinds, ybar, situation.y_D,
-                                    situation.var_D, situation.scene, kin, None).masks()
+    search = learning._CheckedSearch(paper, report.old_weights, kinds, ybar, situation.y_D,
+                                     situation.var_D, situation.scene, kin, None)
+    directions = dict(search.directions(step), **search.compass(step))
     expected = report.old_weights.vector(kinds) + sum(
-        report.step[name] * step * masks[name] for name in masks)
+        report.step[name] * directions[name] for name in report.step)
     np.testing.assert_allclose(new.vector(kinds), np.clip(expected, new.lower_bounds(kinds),
                                                           new.upper_bounds(kinds)))
     entry = store.history()[-1]
@@ -348,6 +354,33 @@ def test_checked_update_stays_in_the_box_on_wild_feedback(tmp_path, kin, task, c
     first = CoactiveLearner.ORDER[criterion][0]
     assert report.step[first] == 1.0  # the first step, clipped to C, came no closer after
     assert report.trials[0]['direction'] == first
+
+
+def test_compass_directions_find_a_weight_the_coactive_directions_miss(tmp_path, kin, task):
+    scene, y_D, var_D, adapted, feedback = task
+    # a model in which only raising w_D at e1 against the paper's sign brings y closer
+    closer = adapted + 0.5 * (feedback - adapted)
+
+    def adapter(y_D, var_D, scene, weights, kin, config):
+        return closer if weights.w_D[3] > 40.0 else adapted + 0.2
+    found = {}
+    for compass in (False, True):
+        learner = CoactiveLearner(WeightStore(tmp_path / f'w{compass}.yaml'), adapter=adapter,
+                                  compass=compass)
+        for update in range(1, 15):  # the same correction again, as in the paper's protocol
+            new, report = learner.update(adapted, feedback, y_D, var_D, scene, kin)
+            assert report.adaptations == 8 or report.accepted
+            assert report.error_after <= report.error_before and new.in_box()
+            if report.accepted:
+                found[compass] = (update, report)
+                break
+    assert False not in found  # the paper's directions never raise w_D[e1] here
+    update, report = found[True]
+    # the compass tries one weight further each update: e1 (index 3) at the 4th at the latest
+    assert update <= 4 and report.step['w_D[e1]+'] > 0.0
+    assert report.error_after == pytest.approx(learning.learning_error(feedback, closer))
+    names = learning.component_names(('bowl',))
+    assert names[3] == 'w_D[e1]' and len(names) == rewards.RewardWeights.size(('bowl',))
 
 
 def _warped(trajectory, power):
