@@ -13,13 +13,16 @@ mode, without the reward model:
   shape-preserving (PCHIP) curve in arc length, which does not overshoot them; the curve is
   pushed outwards until the recorded tool path clears every obstacle's zone by ``clearance``.
 * **Posture.** The person holds the arm in a posture of their own: the joints come from IK
-  (tool pointing down) seeded from, and pulled towards, another arm posture, offset from the
-  robot's start and goal by ``posture`` (0.5-0.8 rad at s0, e0 and w0 by default), so the
-  recording starts and ends away from the robot's start and goal in joint space although the
-  tool is where the robot's is.
-* **Timing.** A rest at the start and at the end, one or two hesitations on the way, and an
-  uneven speed (a smooth random speed profile) give a recording of a person's length, tens of
-  seconds at 100 Hz.
+  (the tool held as the robot holds it) seeded from, and pulled towards, another arm posture,
+  offset from the robot's by ``posture`` (an elbow swing of 0.35-0.55 rad at s0, e0 and w0 and
+  a 0.15-0.4 rad wrist roll at w2 by default) where they take the arm, 0.8-1.2 times that on
+  the way and 0.5-0.8 times it where they release it, so the recording starts and ends away
+  from the robot's start and goal in joint space although the tool is where the robot's is.
+  These follow the real recording of issue 12 (0.74 rad from the start at s0, e0, w0, 0.47
+  from the goal, RMS [0.56 0.11 0.54 0.18 0.68 0.13 0.28] rad against the imitation).
+* **Timing.** A rest at the start and at the end, one or two hesitations on the way, an
+  uneven speed (a smooth random speed profile) and a lead or lag against an even pace give a
+  recording of a person's length, tens of seconds at 100 Hz.
 * **Preparation**, as the paper's authors did: the recording is resampled (by time) to the
   robot's T samples and its first and last samples are replaced by the robot's start and goal
   (:func:`prepare`).
