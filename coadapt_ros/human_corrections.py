@@ -38,6 +38,7 @@ from scipy.interpolate import PchipInterpolator
 
 from coadapt_ros import simulated_user
 from coadapt_ros.learning import resample_trajectory
+from coadapt_ros.resampling import interpolate
 
 #: Recording rate of Baxter's joint recorder (Hz).
 RATE = 100.0
@@ -425,14 +426,14 @@ def _track(kin, path, reference, posture, shares, first):
     solutions = np.empty((len(path), 7))
     phases = np.linspace(0.0, 1.0, len(reference))
     axes = kin.pose(reference)[:, :3, 2]  # the person keeps the tool as the robot holds it
+    along = np.arange(len(path)) / max(len(path) - 1, 1)
+    robots, tool_axes = interpolate(along, phases, reference), interpolate(along, phases, axes)
     q = first
     for index, point in enumerate(path):
-        share = index / max(len(path) - 1, 1)
-        robot = np.array([np.interp(share, phases, reference[:, j]) for j in range(7)])
+        share, robot = along[index], robots[index]
         offset = posture * (keep + (1.0 - keep) * np.exp(-(share / SETTLE) ** 2)
                             + (release - keep) * np.exp(-((1.0 - share) / SETTLE) ** 2))
-        axis = np.array([np.interp(share, phases, axes[:, j]) for j in range(3)])
-        axis = axis / np.linalg.norm(axis)
+        axis = tool_axes[index] / np.linalg.norm(tool_axes[index])
         rest = kin.clip(robot + offset)
 
         def smooth(candidate):  # a person's arm never flips posture between samples,
@@ -455,4 +456,4 @@ def _track(kin, path, reference, posture, shares, first):
 def _interpolate(joints, progress):
     """Return the joints (N, 7) at path ``progress`` (N,) from solutions at even progress."""
     grid = np.linspace(0.0, 1.0, len(joints))
-    return np.stack([np.interp(progress, grid, joints[:, j]) for j in range(7)], axis=1)
+    return interpolate(progress, grid, joints)

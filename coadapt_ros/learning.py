@@ -112,6 +112,7 @@ import yaml
 from coadapt_ros import rewards
 from coadapt_ros.fileio import atomic_write_bytes, fsync_dir
 from coadapt_ros.jsonable import to_plain
+from coadapt_ros.resampling import interpolate
 
 LEARNING_RULES = ('checked', 'paper', 'normalized')
 #: How the checked rule ranks its trials (see the module docstring).
@@ -229,8 +230,7 @@ def resample_trajectory(trajectory, n_steps, times=None):
         raise ValueError(f'n_steps must be an integer >= 2, got {n_steps!r}')
     phase = _phase(times, len(samples))
     target = np.linspace(0.0, 1.0, int(n_steps))
-    return np.stack([np.interp(target, phase, samples[:, j])
-                     for j in range(samples.shape[1])], axis=1)
+    return interpolate(target, phase, samples)
 
 
 def check_endpoints(feedback, adapted, tolerance=0.05):
@@ -349,8 +349,7 @@ def align_feedback(feedback, reference, kin):
     if ybar.shape[1] != y.shape[1]:
         raise ValueError(f'feedback has {ybar.shape[1]} joints, the reference {y.shape[1]}')
     own, target = tool_progress(ybar, kin), tool_progress(y, kin)
-    return np.stack([np.interp(target, own, ybar[:, j]) for j in range(ybar.shape[1])],
-                    axis=1)
+    return interpolate(target, own, ybar)
 
 
 def tool_path_error(feedback, adapted, kin):
