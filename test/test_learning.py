@@ -222,7 +222,7 @@ def test_normalized_rule_through_the_learner(tmp_path, kin, task):
 def knife_correction(kin):
     """Return the knife scenario's ProMP situation, w_0's adaptation and a person's correction.
 
-    The correction (human-like, seed 0) is large (e ~ 0.5 rad^2) and the paper's first step
+    The correction (human-like, seed 2) is large (e ~ 0.5 rad^2) and the paper's first step
     on it makes the next adaptation further from it (checked in the test).
     """
     from coadapt_ros import human_corrections
@@ -232,7 +232,7 @@ def knife_correction(kin):
     pipeline = Pipeline(kin, promp_imitation())
     situation = pipeline.situation(scene, start, goal)
     y = pipeline.adapt(situation, rewards.RewardWeights.initial(('duck',)))
-    made = human_corrections.human_correction(y, scene, kin, 'above', rng=0)
+    made = human_corrections.human_correction(y, scene, kin, 'above', rng=2)
     return pipeline, situation, y, made.prepared
 
 
