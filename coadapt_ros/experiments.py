@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 
-from coadapt_ros import learning, rewards, scenarios, simulated_user
+from coadapt_ros import adaptation, learning, rewards, scenarios, simulated_user
 from coadapt_ros.jsonable import to_plain
 from coadapt_ros.learning import CoactiveLearner, WeightStore
 
@@ -127,7 +127,8 @@ def held_out_situations(pipeline, scene, start, goal, count, rng, placement='nea
 
     Starts and goals move horizontally by up to ``SPREAD`` (IK from the scenario's, tool
     pointing down; their tool heights stay at least the adaptation's table margin above the
-    surface and their tool points :data:`END_CLEARANCE` off every safety sphere). Obstacles
+    surface and their tool points :data:`END_CLEARANCE` off every safety sphere, and the
+    adaptation's endpoint rule holds, whole arm included). Obstacles
     keep their height and move with the new imitation's tool path:
 
     * ``'nearest'``: onto the path's point nearest (horizontally) to the scenario's obstacle,
@@ -181,6 +182,8 @@ def held_out_situations(pipeline, scene, start, goal, count, rng, placement='nea
             continue  # the tool must start and end the table margin above the surface
         if placement == 'offset' and simulated_user.clearance(tool_D, moved) >= 0:
             continue  # the imitation misses the obstacle: nothing to adapt
+        if adaptation.endpoint_problems(y_D, moved, kin):
+            continue  # a link in a body at the start or goal: no weights could adapt it
         found.append(pipeline.situation(moved, new_start, new_goal))
     return found
 
