@@ -107,6 +107,37 @@ class BackgroundSpin:
         self._thread.join(timeout=5.0)
 
 
+class Gate:
+    """A callable that holds every call of ``inner`` until the test opens it.
+
+    Put in place of a node's work function, it makes "while the node is busy" an event:
+    :attr:`entered` is set once a call waits, and the call goes on after :meth:`open`.
+
+    Parameters
+    ----------
+    inner : callable
+    timeout : float
+        Longest a call waits (s) before it raises TimeoutError.
+    """
+
+    def __init__(self, inner, timeout=120.0):
+        self.inner = inner
+        self.timeout = timeout
+        self.entered = threading.Event()
+        self._open = threading.Event()
+
+    def __call__(self, *args, **kwargs):
+        """Say a call is waiting, wait until open, then call ``inner``."""
+        self.entered.set()
+        if not self._open.wait(self.timeout):
+            raise TimeoutError(f'the gate stayed closed for {self.timeout} s')
+        return self.inner(*args, **kwargs)
+
+    def open(self):
+        """Let the waiting call and every later one through."""
+        self._open.set()
+
+
 def publish_at_rate(publisher, messages, rate=1000.0):
     """Publish ``messages`` at ``rate`` Hz (best effort pacing); return the achieved rate."""
     began = time.monotonic()

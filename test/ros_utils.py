@@ -10,6 +10,17 @@ In-process (see rclpy's own tests)::
         ros.add(SimNode(context=ros.context))
         assert ros.spin_until(lambda: got.messages, timeout=5.0)
 
+Every wait is on a condition or an event, never on the clock alone: a message or status that
+arrives, a subscription count, a service that becomes ready, or the two events that order
+messages between nodes:
+
+- :meth:`RosHarness.wait_delivered`: every reader matched to a publisher has acknowledged
+  what it sent (reliable QoS), so the message is in the node's queue before the test sends the
+  next one;
+- :meth:`RosHarness.drain`: an in-process node has taken every message already in its queues
+  (its callbacks ran), e.g. the scene before the request, or nothing left in flight before a
+  test asserts that something did *not* arrive (:meth:`RosHarness.settle`).
+
 Subprocesses (the console-script entry points of the venv)::
 
     with NodeProcess('sim_node', params={'gui': False}) as sim:
@@ -32,8 +43,10 @@ from coadapt_ros.nodes.demo_loop import executable  # one lookup of entry points
 import pytest
 import rclpy
 from rclpy.context import Context
+from rclpy.duration import Duration
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.subscription import Subscription
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
@@ -100,15 +113,10 @@ class RosHarness:
     def collect(self, node, msg_type, topic, qos, raw=False):
         """Subscribe ``node`` to ``topic``; return the :class:`Collected` it fills."""
         collected = Collected()
+        collected.node = node
         collected.subscription = node.create_subscription(msg_type, topic, collected, qos,
                                                           raw=raw)
         return collected
-
-    def spin_for(self, seconds):
-        """Spin the executor for ``seconds``."""
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=min(0.05, max(deadline - time.monotonic(), 0)))
 
     def spin_until(self, predicate, timeout=5.0):
         """Spin until ``predicate()`` is true; return whether it became true in time."""
@@ -142,6 +150,89 @@ class RosHarness:
         return self.spin_until(
             lambda: subscription_node.count_publishers(topic) >= count, timeout)
 
+    @staticmethod
+    def wait_delivered(*publishers, timeout=10.0):
+        """Wait until every matched reader has acknowledged all that ``publishers`` sent.
+
+        Then each message is in its readers' queues: a node takes it before anything the test
+        publishes afterwards on a subscription it created later (rclpy takes the ready
+        subscriptions of a node in creation order), and :meth:`drain` can take it at once.
+        Readers must be matched first (e.g. :meth:`wait_for_subscribers`): unmatched ones are
+        not waited for. Best-effort publishers return at once.
+
+        Raises
+        ------
+        TimeoutError
+            If a reader has not acknowledged within ``timeout`` s.
+        """
+        for publisher in publishers:
+            if not publisher.wait_for_all_acked(Duration(seconds=timeout)):
+                raise TimeoutError(f'{publisher.topic_name}: not acknowledged by every reader '
+                                   f'after {timeout} s')
+
+    def drain(self, node, timeout=10.0):
+        """Spin until ``node`` has taken every message already waiting in its subscriptions.
+
+        A message delivered before the call (see :meth:`wait_delivered`) has been handed to
+        ``node``'s callback when this returns. How: a guard condition of ``node`` is triggered
+        and waited for, in rounds, until a round in which no subscription of ``node`` took a
+        message; the executor takes a node's ready subscriptions before its guard conditions,
+        so such a round means nothing was waiting. Only for the single-threaded harness.
+
+        Raises
+        ------
+        TimeoutError
+            If the rounds do not end within ``timeout`` s.
+        """
+        if not isinstance(self.executor, SingleThreadedExecutor):
+            raise ValueError('drain needs the single-threaded executor (callbacks in order)')
+        taken, fired = [0], [0]
+        originals = {sub: sub.callback for sub in node.subscriptions}
+        for sub, callback in originals.items():
+            sub.callback = _counting(callback, taken, sub._callback_type)
+        guard = node.create_guard_condition(lambda: fired.__setitem__(0, fired[0] + 1))
+        deadline = time.monotonic() + timeout
+        try:
+            while True:
+                before, rounds = taken[0], fired[0]
+                guard.trigger()
+                if not self.spin_until(lambda: fired[0] > rounds,
+                                       max(deadline - time.monotonic(), 0.0)):
+                    raise TimeoutError(f'{node.get_name()} still taking messages after '
+                                       f'{timeout} s')
+                if taken[0] == before:
+                    return
+        finally:
+            node.destroy_guard_condition(guard)
+            for sub, callback in originals.items():
+                sub.callback = callback
+
+    def settle(self, sender, receiver, timeout=10.0):
+        """Make sure ``receiver`` has taken all that ``sender`` published to it so far.
+
+        ``sender`` is an in-process node (its publishers are waited on, see
+        :meth:`wait_delivered`), ``receiver`` a node of this harness (drained, see
+        :meth:`drain`). Afterwards a message that has not arrived was never sent: the way to
+        assert that something did *not* happen without waiting for a while.
+        """
+        topics = {sub.topic_name for sub in receiver.subscriptions}
+        self.wait_delivered(*(pub for pub in sender.publishers if pub.topic_name in topics),
+                            timeout=timeout)
+        self.drain(receiver, timeout)
+
+    def deliver(self, publisher, msg, node=None, timeout=10.0):
+        """Publish ``msg`` once ``publisher`` has a reader; return once it is delivered.
+
+        Delivered means acknowledged by every matched reader (:meth:`wait_delivered`) and, for
+        an in-process ``node`` of this harness, taken by it (:meth:`drain`).
+        """
+        if not self.wait_for_subscribers(publisher, timeout=timeout):
+            raise TimeoutError(f'{publisher.topic_name}: no subscriber after {timeout} s')
+        publisher.publish(msg)
+        self.wait_delivered(publisher, timeout=timeout)
+        if node is not None:
+            self.drain(node, timeout)
+
     def close(self):
         """Destroy every node, shut the executor and the context down."""
         self.executor.shutdown(timeout_sec=2.0)
@@ -157,6 +248,19 @@ class RosHarness:
     def __exit__(self, *exc):
         """Close the harness."""
         self.close()
+
+
+def _counting(callback, counter, callback_type):
+    """Return ``callback`` wrapped to add 1 to ``counter[0]`` per message (same arguments)."""
+    if callback_type is Subscription.CallbackType.WithMessageInfo:
+        def counted(msg, info):
+            counter[0] += 1
+            return callback(msg, info)
+    else:
+        def counted(msg):
+            counter[0] += 1
+            return callback(msg)
+    return counted
 
 
 @pytest.fixture(name='ros')

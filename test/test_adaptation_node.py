@@ -23,9 +23,9 @@ from coadapt_ros.nodes.adaptation_node import (AdaptationNode, check_weight_tabl
 from coadapt_ros.resources import share_path
 from coadapt_ros.rewards import RewardWeights
 from coadapt_ros.scene import Obstacle
-from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
-                           obstacle_at, obstacles_msg, positions_of, publish_at_rate, scenario,
-                           statuses)
+from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, Gate,
+                           JOINTS, obstacle_at, obstacles_msg, positions_of, publish_at_rate,
+                           scenario, statuses)
 from ros_utils import NodeProcess, RosHarness
 
 pytestmark = pytest.mark.ros
@@ -47,10 +47,15 @@ def imitation(start=None, goal=None, n=T, duration=10.0):
 
 
 class Client:
-    """Stands in for the other nodes around adaptation_node."""
+    """Stands in for the other nodes around adaptation_node.
 
-    def __init__(self, ros):
+    ``target`` is the adaptation_node when it runs in-process: inputs are then handed on
+    once it has taken them; for a subprocess (None), once its readers acknowledged them.
+    """
+
+    def __init__(self, ros, target=None):
         self.ros = ros
+        self.target = target
         node = self.node = ros.node('others')
         # deep enough to hear every answer of a burst (a depth-1 reader keeps the latest)
         self.status = ros.collect(node, String, 'adaptation/status', STATUS_QOS)
@@ -75,10 +80,14 @@ class Client:
                 self.arm_state, JOINTS, velocities=np.zeros(7)))
 
     def park(self, q):
-        """Put the stand-in arm at ``q`` and wait until adaptation_node has heard of it."""
+        """Put the stand-in arm at ``q`` and wait until adaptation_node has heard of it.
+
+        Its joint_states reader has it (acknowledged) before a request is published, and the
+        node takes the ready joint_states before the imitation subscribed to after them.
+        """
         self.arm_state = np.asarray(q, float)
-        assert self.ros.wait_for_subscribers(self.joint_states, timeout=30.0)
-        self.ros.spin_for(0.2)
+        self.ros.deliver(self.joint_states, conversions.joint_state_msg(
+            self.arm_state, JOINTS, velocities=np.zeros(7)), self.target, timeout=30.0)
 
     def ready(self, timeout=30.0):
         """Wait until the node subscribes to every input topic."""
@@ -87,8 +96,11 @@ class Client:
 
     def scene(self, obstacles):
         self.ready()
-        self.pubs['scene/obstacles'].publish(obstacles_msg(obstacles))
-        self.ros.spin_for(0.1)
+        self.ros.deliver(self.pubs['scene/obstacles'], obstacles_msg(obstacles), self.target)
+
+    def settle(self):
+        """Return once every message the in-process node published has been taken here."""
+        self.ros.settle(self.target, self.node)
 
     def imitation_msgs(self, y_d, std, times):
         self._stamp += 1
@@ -130,8 +142,8 @@ def make_node(ros, **params):
 
 
 def test_the_imitation_through_the_bowl_is_adapted_and_verified(ros, kin):
-    make_node(ros)
-    client = Client(ros)
+    node = make_node(ros)
+    client = Client(ros, node)
     scene, _, _ = scenario()
     client.scene(scene.obstacles)
     y_d, std, times = imitation()
@@ -153,13 +165,12 @@ def test_the_imitation_through_the_bowl_is_adapted_and_verified(ros, kin):
 
 
 def test_service_reruns_on_the_latest_inputs_and_answers_with_the_status(ros):
-    make_node(ros)
-    client = Client(ros)
+    node = make_node(ros)
+    client = Client(ros, node)
     reply = ros.call(client.adapt, Trigger.Request())
     assert not reply.success and 'no imitation' in json.loads(reply.message)['reason']
     assert client.send(*imitation())['success']
-    client.pubs['task/context'].publish(String(data='knife'))
-    ros.spin_for(0.1)
+    ros.deliver(client.pubs['task/context'], String(data='knife'), node)
     reply = ros.call(client.adapt, Trigger.Request(), timeout=30.0)
     assert reply.success
     assert json.loads(reply.message)['context'] == 'knife'
@@ -173,17 +184,19 @@ def test_topics_are_taken_while_an_adaptation_runs(ros_domain_id):
 
 def _topics_are_taken_while_an_adaptation_runs(ros):
     node = make_node(ros, service_timeout=300.0)
-    client = Client(ros)
+    gate = node._worker._run = Gate(node._worker._run)  # adaptations wait until it opens
+    client = Client(ros, node)
     scene, _, _ = scenario()
     client.scene(scene.obstacles)
-    mean_msg, std_msg = client.imitation_msgs(*imitation(n=100))  # a slower one
+    mean_msg, std_msg = client.imitation_msgs(*imitation())
     client.ready()
     client.pubs['imitation/trajectory'].publish(mean_msg)
     client.pubs['imitation/std'].publish(std_msg)
-    # the pair is taken (the job submitted) before the context changes, however busy the
-    # machine: a fixed short spin let the context overtake the std now and then
-    assert ros.spin_until(lambda: node._latest is not None, timeout=30.0)
+    assert ros.spin_until(gate.entered.is_set, timeout=30.0)  # the adaptation has begun
     client.pubs['task/context'].publish(String(data='knife'))  # arrives mid-adaptation
+    # taken by the executor while the worker is still inside that adaptation
+    assert ros.spin_until(lambda: node._task_context == 'knife', timeout=30.0)
+    gate.open()
     future = client.adapt.call_async(Trigger.Request())
     response = ros.spin_until_future(future, timeout=300.0)
     assert json.loads(response.message).get('context') == 'knife', response.message
@@ -193,20 +206,20 @@ def _topics_are_taken_while_an_adaptation_runs(ros):
 
 
 def test_over_the_time_budget_is_a_failure_and_nothing_is_published(ros):
-    make_node(ros, time_limit=1e-4)
-    client = Client(ros)
+    node = make_node(ros, time_limit=1e-4)
+    client = Client(ros, node)
     scene, _, _ = scenario()
     client.scene(scene.obstacles)
     reply = client.send(*imitation())
     assert reply['status'] == 'time_limit' and not reply['success'], reply
     assert not reply['published']
-    ros.spin_for(0.2)
+    client.settle()
     assert len(client.trajectory) == 0
 
 
 def test_fallback_publishes_the_imitation_only_if_it_verifies(ros):
-    make_node(ros, time_limit=1e-4, fallback_to_imitation=True)
-    client = Client(ros)
+    node = make_node(ros, time_limit=1e-4, fallback_to_imitation=True)
+    client = Client(ros, node)
     scene, _, _ = scenario()
     client.scene(scene.obstacles)
     reply = client.send(*imitation())
@@ -222,8 +235,8 @@ def test_fallback_publishes_the_imitation_only_if_it_verifies(ros):
 
 
 def test_a_scene_change_re_adapts_the_latest_imitation_without_moving_the_arm(ros, kin):
-    make_node(ros, execute=True)
-    client = Client(ros)
+    node = make_node(ros, execute=True)
+    client = Client(ros, node)
     y_d, std, times = imitation()
     client.park(y_d[0])
     first = client.send(y_d, std, times)  # no obstacles known yet
@@ -239,13 +252,13 @@ def test_a_scene_change_re_adapts_the_latest_imitation_without_moving_the_arm(ro
     assert not again['executed'] and 'scene change' in again['execute_reason']
     assert ros.spin_until(lambda: len(client.trajectory) == 2)
     assert verify(positions_of(client.trajectory.last)[1], y_d, scene, kin).ok
-    ros.spin_for(0.2)
+    client.settle()
     assert len(client.arm) == 1  # only the request's result was executed
 
 
 def test_a_failed_re_adaptation_after_a_scene_change_says_the_latched_one_is_stale(ros, kin):
-    make_node(ros)
-    client = Client(ros)
+    node = make_node(ros)
+    client = Client(ros, node)
     y_d, std, times = imitation()
     assert client.send(y_d, std, times)['published']
     count = len(client.status)
@@ -256,20 +269,20 @@ def test_a_failed_re_adaptation_after_a_scene_change_says_the_latched_one_is_sta
 
 
 def test_start_inside_an_obstacle_fails_with_the_reason(ros, kin):
-    make_node(ros)
-    client = Client(ros)
+    node = make_node(ros)
+    client = Client(ros, node)
     y_d, std, times = imitation()
     client.scene([obstacle_at(kin.fk(y_d[0]), 0.05, 'duck')])
     reply = client.send(y_d, std, times)
     assert reply['status'] == 'invalid_input' and 'inside obstacle' in reply['reason']
     assert not reply['published']
-    ros.spin_for(0.2)
+    client.settle()
     assert len(client.trajectory) == 0
 
 
 def test_execute_sends_verified_results_to_the_arm(ros):
-    make_node(ros, execute=True)
-    client = Client(ros)
+    node = make_node(ros, execute=True)
+    client = Client(ros, node)
     client.park(imitation()[0][0])
     assert client.send(*imitation())['success']
     assert ros.spin_until(lambda: len(client.arm))
@@ -305,8 +318,8 @@ def _bad_inputs(client):
 
 
 def test_bad_input_is_rejected_on_the_status_topic_and_the_node_keeps_working(ros):
-    make_node(ros)
-    client = Client(ros)
+    node = make_node(ros)
+    client = Client(ros, node)
     client.ready()
     topics = {String: 'reward/weights', MarkerArray: 'scene/obstacles'}
     for label, action, words in _bad_inputs(client):
@@ -320,7 +333,7 @@ def test_bad_input_is_rejected_on_the_status_topic_and_the_node_keeps_working(ro
         reply = statuses(client.status)[count]
         assert reply['status'] == 'rejected', (label, reply)
         assert words in reply['reason'].lower(), (label, reply['reason'])
-    ros.spin_for(0.1)
+    client.settle()
     assert len(client.trajectory) == 0
     assert client.send(*imitation())['success']
 
@@ -340,8 +353,8 @@ def test_learned_weights_of_the_context_are_used(tmp_path):
 
 
 def test_a_1khz_flood_of_inputs_is_survived(ros):
-    make_node(ros)
-    client = Client(ros)
+    node = make_node(ros)
+    client = Client(ros, node)
     scene, _, _ = scenario()
     bad = [action for _, action, _ in _bad_inputs(client) if isinstance(action, tuple)]
     floods = [(client.pubs['imitation/trajectory'], [bad[i % len(bad)][0] for i in range(500)]),
@@ -350,7 +363,7 @@ def test_a_1khz_flood_of_inputs_is_survived(ros):
     with BackgroundSpin(ros):
         for pub, messages in floods:
             publish_at_rate(pub, messages, rate=1000.0)
-    ros.spin_for(0.3)
+    ros.settle(client.node, node)  # the flood is taken (the scene before the next request)
     assert client.send(*imitation())['success']
 
 
@@ -362,8 +375,8 @@ def _rss_kib():
 
 
 def test_50_consecutive_requests_succeed_with_bounded_memory(ros, kin):
-    make_node(ros)
-    client = Client(ros)
+    node = make_node(ros)
+    client = Client(ros, node)
     rng = np.random.default_rng(3)
     y_d, std, times = imitation(n=30)
     for _ in range(5):  # warm-up: solver set-up, caches, first allocations
@@ -401,8 +414,8 @@ def test_entry_point_adapts_and_stops_on_sigint(ros):
 # ------------------------------------------------------------------ motion safety (issue 16)
 def test_uneven_times_are_verified_as_sent_and_never_reach_the_arm(ros, kin):
     """199 segments squeezed into 0.3 s, the last point at 10 s: too fast on the real times."""
-    make_node(ros, execute=True)
-    client = Client(ros)
+    node = make_node(ros, execute=True)
+    client = Client(ros, node)
     y_d, std, _ = imitation(n=200)
     times = np.concatenate([np.linspace(0.0, 0.3, 199), [10.0]])
     even = verify(y_d, y_d, scenario()[0].__class__(), kin,
@@ -413,7 +426,7 @@ def test_uneven_times_are_verified_as_sent_and_never_reach_the_arm(ros, kin):
     assert not reply['success'] and reply['status'] == 'unverified', reply
     assert 'times sent' in reply['reason'] and not reply['published']
     assert not reply['executed']
-    ros.spin_for(0.2)
+    client.settle()
     assert len(client.arm) == 0 and len(client.trajectory) == 0
 
 
@@ -425,13 +438,12 @@ def test_latched_history_prepares_a_plan_but_never_moves_the_arm(ros):
     mean_msg, std_msg = client.imitation_msgs(y_d, std, times)
     client.pubs['imitation/trajectory'].publish(mean_msg)  # latched before the node exists
     client.pubs['imitation/std'].publish(std_msg)
-    ros.spin_for(0.1)
-    make_node(ros, execute=True)
+    client.target = make_node(ros, execute=True)
     reply = client.status_after(0)
     assert reply['trigger'] == 'latched' and reply['success'] and reply['published'], reply
     assert not reply['executed'] and 'only a new request' in reply['execute_reason']
     assert ros.spin_until(lambda: len(client.trajectory) > 0)  # the plan is prepared
-    ros.spin_for(0.3)
+    client.settle()
     assert len(client.arm) == 0
     client.park(y_d[0])
     fresh = client.send(y_d, std, times)  # a new request does move it
@@ -440,18 +452,20 @@ def test_latched_history_prepares_a_plan_but_never_moves_the_arm(ros):
 
 
 def test_without_joint_states_nothing_moves(ros):
-    make_node(ros, execute=True, state_timeout=0.3)
-    client = Client(ros)
+    node = make_node(ros, execute=True, state_timeout=0.3)
+    client = Client(ros, node)
     reply = client.send(*imitation())
     assert reply['success'] and not reply['executed']
     assert 'joint_states' in reply['execute_reason']
     client.arm_state = imitation()[0][0] + 0.0
     client.park(client.arm_state)
     client.arm_state = None  # joint_states stop: they go stale
-    ros.spin_for(1.0)
+    ros.settle(client.node, node)
+    # the condition itself: the latest state the node has is older than state_timeout
+    assert ros.spin_until(lambda: time.monotonic() - node._state[2] > 0.6, timeout=10.0)
     reply = client.send(*imitation())
     assert not reply['executed'] and 'old' in reply['execute_reason'], reply
-    ros.spin_for(0.1)
+    client.settle()
     assert len(client.arm) == 0
 
 
@@ -470,8 +484,8 @@ def approach_scene():
 
 
 def _approach_setup(ros, kin, **params):
-    make_node(ros, execute=True, **params)
-    client = Client(ros)
+    node = make_node(ros, execute=True, **params)
+    client = Client(ros, node)
     scene = approach_scene()
     client.scene(scene.obstacles)
     y_d, std, times = imitation(n=200)  # fine enough to verify between its points too
@@ -499,13 +513,13 @@ def test_approach_refuse_moves_nothing_and_says_why(ros, kin):
     reply = client.send(*request)
     assert reply['success'] and not reply['executed']
     assert 'start_tolerance' in reply['execute_reason'], reply
-    ros.spin_for(0.2)
+    client.settle()
     assert len(client.arm) == 0
 
 
 def test_every_request_of_a_burst_gets_an_answer(ros):
-    make_node(ros)
-    client = Client(ros)
+    node = make_node(ros)
+    client = Client(ros, node)
     client.ready()
     y_d, std, times = imitation()
     stamps = []
@@ -524,8 +538,8 @@ def test_every_request_of_a_burst_gets_an_answer(ros):
 
 
 def test_an_overlong_context_is_rejected(ros):
-    make_node(ros)
-    client = Client(ros)
+    node = make_node(ros)
+    client = Client(ros, node)
     client.ready()
     client.pubs['task/context'].publish(String(data='x' * 100_000))
     assert ros.spin_until(lambda: len(client.status) > 0)
@@ -552,8 +566,16 @@ def test_entry_point_restarted_with_execute_sends_nothing_on_latched_inputs(ros)
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         reply = client.status_after(count, timeout=60.0)  # the latched pair, re-adapted
         assert reply['trigger'] == 'latched' and not reply['executed'], reply
-        ros.spin_for(0.5)
-        assert len(client.arm) == 1, 'the restarted node moved the arm'
+        # a new request (12 s long) is sent to the arm after the latched one was handled:
+        # anything the latched one had sent comes first on the same topic
+        client.park(y_d[0])
+        y_d, std, times = imitation(duration=12.0)
+        assert client.send(y_d, std, times, timeout=60.0)['executed']
+
+        def durations():
+            return [round(positions_of(m)[0][-1], 6) for m in client.arm.messages]
+        assert ros.spin_until(lambda: 12.0 in durations(), 10.0)
+        assert durations() == [10.0, 12.0], 'the restarted node moved the arm'
         assert proc.stop() == 0
 
 
@@ -563,8 +585,8 @@ def test_parked_at_the_goal_a_request_never_takes_the_tool_into_the_bowl(ros, ki
     sim = ros.add(SimNode(context=ros.context, parameter_overrides=[
         Parameter('real_time_factor', value=5.0), Parameter('snapshot_dir', value=str(tmp_path)),
         Parameter('trail_points', value=0)]))
-    make_node(ros, execute=True)
-    client = Client(ros)
+    node = make_node(ros, execute=True)
+    client = Client(ros, node)
     probe = client.node
     states = ros.collect(probe, JointState, 'joint_states', qos.JOINT_STATES)
     reports = ros.collect(probe, String, 'sim/execution', qos.STATUS)
@@ -575,7 +597,11 @@ def test_parked_at_the_goal_a_request_never_takes_the_tool_into_the_bowl(ros, ki
     y_d, std, times = imitation(n=200)  # as imitation_node sends: 200 points over 10 s
     set_joints.publish(conversions.joint_state_msg(y_d[-1], JOINTS))  # parked at the goal
     assert ros.spin_until(lambda: np.allclose(sim.sim.positions(), y_d[-1], atol=1e-6), 5.0)
-    ros.spin_for(0.2)
+    # the node hears the arm at rest there before the request
+    def at_rest_there():
+        return node._state is not None and np.allclose(node._state[0], y_d[-1], atol=1e-3) \
+            and node._state[1] is not None and np.max(np.abs(node._state[1])) < 0.01
+    assert ros.spin_until(at_rest_there, 10.0), node._state
     since = len(states)
     reply = client.send(y_d, std, times)
     assert reply['executed'] and reply['approach']['planned'], reply
@@ -592,8 +618,8 @@ def test_parked_at_the_goal_a_request_never_takes_the_tool_into_the_bowl(ros, ki
 
 
 def test_a_trajectory_that_dips_into_a_zone_between_its_points_is_not_sent(ros, kin):
-    make_node(ros, execute=True)
-    client = Client(ros)
+    node = make_node(ros, execute=True)
+    client = Client(ros, node)
     scene, _, _ = scenario()
     client.scene(scene.obstacles)
     y_d, std, times = imitation(n=30)  # coarse: verified at its points, not between them
@@ -601,5 +627,5 @@ def test_a_trajectory_that_dips_into_a_zone_between_its_points_is_not_sent(ros, 
     reply = client.send(y_d, std, times)
     assert reply['success'] and reply['published'], reply
     assert not reply['executed'] and 'between its points' in reply['execute_reason'], reply
-    ros.spin_for(0.2)
+    client.settle()
     assert len(client.arm) == 0
