@@ -149,6 +149,21 @@ def publish_at_rate(publisher, messages, rate=1000.0):
     return len(messages) / max(time.monotonic() - began, 1e-9)
 
 
+def publish_in_batches(ros, publisher, messages, node, batch=5):
+    """Publish ``messages`` a few at a time, each batch once the in-process ``node`` took the last.
+
+    A reliable reader keeps only the newest ``depth`` messages it has not taken, so a stream at
+    a fixed rate loses some when the node falls behind (on a busy machine); batches smaller
+    than the depth arrive whole, however slow the machine (see ``RosHarness.drain``).
+    """
+    assert ros.wait_for_subscribers(publisher, timeout=30.0)
+    for begin in range(0, len(messages), batch):
+        for msg in messages[begin:begin + batch]:
+            publisher.publish(msg)
+        ros.wait_delivered(publisher)
+        ros.drain(node)
+
+
 #: Parameters every rclpy node declares by itself.
 _BUILTIN_PARAMETERS = ('use_sim_time', 'start_type_description_service')
 

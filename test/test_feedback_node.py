@@ -1,7 +1,6 @@
 """feedback_node: validation and resampling of feedback trajectories, kinesthetic capture."""
 
 import json
-import time
 
 from builtin_interfaces.msg import Time
 import numpy as np
@@ -16,7 +15,8 @@ from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.nodes.feedback_node import FeedbackNode, resample_in_time
 from coadapt_ros.resources import share_path
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
-                           positions_of, publish_at_rate, scenario, statuses, synthetic_demo)
+                           positions_of, publish_at_rate, publish_in_batches, scenario, statuses,
+                           synthetic_demo)
 from ros_utils import NodeProcess
 
 pytestmark = pytest.mark.ros
@@ -134,13 +134,13 @@ def _bad_feedback(kin):
 
 
 def test_bad_feedback_is_rejected_with_the_reason_and_nothing_is_accepted(ros, kin):
-    make_node(ros)
+    node = make_node(ros)
     client = Client(ros)
     for label, msg, words in _bad_feedback(kin):
         reply = client.send(msg)
         assert reply['status'] == 'rejected', (label, reply)
         assert words in reply['reason'].lower(), (label, reply['reason'])
-    ros.spin_for(0.1)
+    ros.settle(node, client.node)  # whatever it published is here now
     assert len(client.accepted) == 0
     times, positions = correction()
     assert client.send(conversions.trajectory_msg(positions, JOINTS, times=times))[
@@ -159,7 +159,7 @@ def _joint_states(times, positions):
 
 
 def test_kinesthetic_capture_trims_the_rest_and_publishes_the_movement(ros):
-    make_node(ros)
+    node = make_node(ros)
     client = Client(ros)
     _, start, goal = scenario()
     times, positions = synthetic_demo(start, goal, np.random.default_rng(1), rate=100.0,
@@ -169,16 +169,10 @@ def test_kinesthetic_capture_trims_the_rest_and_publishes_the_movement(ros):
     broken = _joint_states(times[100:101], positions[100:101])[0]
     broken.position[2] = float('nan')
     gripper_only = conversions.joint_state_msg([0.02], ['left_gripper'])
-    with BackgroundSpin(ros):
-        for chunk in (messages[:100], [broken, gripper_only], messages[100:]):
-            publish_at_rate(client.joint_states, chunk, rate=200.0)
-            time.sleep(0.1)  # let the node drain its queue (depth 10) on a loaded machine
-        time.sleep(0.3)
-        future = client.stop.call_async(Trigger.Request())
-        deadline = time.monotonic() + 5.0
-        while not future.done() and time.monotonic() < deadline:
-            time.sleep(0.01)
-    reply = future.result()
+    # every sample reaches the node (its queue holds 10): the stamps, not the pace, count
+    publish_in_batches(ros, client.joint_states,
+                       messages[:100] + [broken, gripper_only] + messages[100:], node)
+    reply = ros.call(client.stop, Trigger.Request())
     assert reply.success, reply.message
     assert json.loads(reply.message)['invalid_ignored'] == 1  # the NaN one; not the gripper's
     assert ros.spin_until(lambda: len(client.accepted))
@@ -191,7 +185,7 @@ def test_kinesthetic_capture_trims_the_rest_and_publishes_the_movement(ros):
 
 
 def test_capture_services_refuse_what_makes_no_sense(ros):
-    make_node(ros)
+    node = make_node(ros)
     client = Client(ros)
     reply = ros.call(client.stop, Trigger.Request())
     assert not reply.success and 'not recording' in reply.message
@@ -201,27 +195,27 @@ def test_capture_services_refuse_what_makes_no_sense(ros):
     # a capture of an arm at rest has nothing left after trimming
     assert ros.call(client.start, Trigger.Request()).success
     _, start, _ = scenario()
-    with BackgroundSpin(ros):
-        publish_at_rate(client.joint_states,
-                        _joint_states(np.arange(50) / 100.0, np.repeat(start[None], 50, 0)),
-                        rate=400.0)
-    ros.spin_for(0.2)
+    publish_in_batches(ros, client.joint_states,
+                       _joint_states(np.arange(50) / 100.0, np.repeat(start[None], 50, 0)), node)
     reply = ros.call(client.stop, Trigger.Request())
     assert not reply.success and 'rad/s' in reply.message
+    ros.settle(node, client.node)
     assert len(client.accepted) == 0
 
 
 def test_a_1khz_flood_of_feedback_is_survived(ros, kin):
-    make_node(ros)
+    node = make_node(ros)
     client = Client(ros)
     times, positions = correction(n_points=30)
     good = conversions.trajectory_msg(positions, JOINTS, times=times)
     bad = [msg for _, msg, _ in _bad_feedback(kin)]
-    flood = [good if i % 50 == 0 else bad[i % len(bad)] for i in range(1000)]
+    # the last one is good: a reader that falls behind drops the oldest, never the newest
+    flood = [good if i % 50 == 49 else bad[i % len(bad)] for i in range(1000)]
     assert ros.wait_for_subscribers(client.feedback)
     with BackgroundSpin(ros):
         publish_at_rate(client.feedback, flood, rate=1000.0)
-    ros.spin_for(0.5)
+    ros.settle(client.node, node)  # the node has taken what it kept of the flood
+    ros.settle(node, client.node)  # and its answers are here
     assert len(client.accepted) >= 1
     assert client.send(good)['status'] == 'accepted'
 
