@@ -46,6 +46,7 @@ from rclpy.context import Context
 from rclpy.duration import Duration
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy
 from rclpy.subscription import Subscription
 import yaml
 
@@ -150,8 +151,7 @@ class RosHarness:
         return self.spin_until(
             lambda: subscription_node.count_publishers(topic) >= count, timeout)
 
-    @staticmethod
-    def wait_delivered(*publishers, timeout=10.0):
+    def wait_delivered(self, *publishers, timeout=10.0):
         """Wait until every matched reader has acknowledged all that ``publishers`` sent.
 
         Then each message is in its readers' queues: a node takes it before anything the test
@@ -160,15 +160,31 @@ class RosHarness:
         Readers must be matched first (e.g. :meth:`wait_for_subscribers`): unmatched ones are
         not waited for. Best-effort publishers return at once.
 
+        A latched (transient_local) publisher that has a volatile reader in this process is
+        not waited for: Fast DDS never acknowledges in-process to such a reader once the
+        publisher kept a message from before the reader matched. In-process readers have the
+        message when ``publish`` returns anyway; :meth:`drain` takes it.
+
         Raises
         ------
         TimeoutError
             If a reader has not acknowledged within ``timeout`` s.
         """
         for publisher in publishers:
+            if self._volatile_reader_here(publisher):
+                continue
             if not publisher.wait_for_all_acked(Duration(seconds=timeout)):
                 raise TimeoutError(f'{publisher.topic_name}: not acknowledged by every reader '
                                    f'after {timeout} s')
+
+    def _volatile_reader_here(self, publisher):
+        """Return whether a latched ``publisher`` has a volatile reader on a node of ours."""
+        if publisher.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL:
+            return False
+        ours = {(node.get_name(), node.get_namespace()) for node in self._nodes}
+        infos = self._nodes[0].get_subscriptions_info_by_topic(publisher.topic_name)
+        return any(info.qos_profile.durability == DurabilityPolicy.VOLATILE
+                   and (info.node_name, info.node_namespace) in ours for info in infos)
 
     def drain(self, node, timeout=10.0):
         """Spin until ``node`` has taken every message already waiting in its subscriptions.

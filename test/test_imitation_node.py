@@ -152,28 +152,27 @@ def _bad_requests(start, goal, kin):
 
 
 def test_bad_requests_are_rejected_and_the_node_keeps_working(ros, demos, kin):
-    make_node(ros, demos)
+    node = make_node(ros, demos)
     client = Client(ros)
     _, start, goal = scenario()
     for label, msg, words in _bad_requests(start, goal, kin):
         reply = client.send(msg)
         assert reply['status'] == 'rejected', (label, reply)
         assert words in reply['reason'].lower(), (label, reply['reason'])
-    ros.spin_for(0.1)
+    ros.settle(node, client.node)  # whatever it published is here now
     assert len(client.trajectory) == 0  # nothing published for any bad request
     assert client.send(request(start, goal))['status'] == 'ok'
 
 
 def test_start_inside_an_obstacle_is_rejected_until_the_obstacle_is_deleted(ros, demos, kin):
-    make_node(ros, demos)
+    node = make_node(ros, demos)
     client = Client(ros)
     _, start, goal = scenario()
-    client.obstacles.publish(obstacles_msg([obstacle_at(kin.fk(start), 0.05, 'bowl')]))
-    ros.spin_for(0.2)
+    ros.deliver(client.obstacles, obstacles_msg([obstacle_at(kin.fk(start), 0.05, 'bowl')]),
+                node)
     reply = client.send(request(start, goal))
     assert reply['status'] == 'rejected' and 'inside the bowl' in reply['reason']
-    client.obstacles.publish(MarkerArray(markers=[Marker(action=Marker.DELETEALL)]))
-    ros.spin_for(0.2)
+    ros.deliver(client.obstacles, MarkerArray(markers=[Marker(action=Marker.DELETEALL)]), node)
     assert client.send(request(start, goal))['status'] == 'ok'
 
 
@@ -195,16 +194,18 @@ def test_unusable_demonstrations_leave_the_node_running_and_saying_why(ros, tmp_
 
 
 def test_a_1khz_flood_of_requests_is_survived(ros, demos):
-    make_node(ros, demos)
+    node = make_node(ros, demos)
     client = Client(ros)
     _, start, goal = scenario()
     assert ros.wait_for_subscribers(client.requests)
     bad = request(start, goal)
     bad.points[0].positions[0] = float('nan')
-    flood = [request(start, goal) if i % 10 == 0 else bad for i in range(1000)]
+    # the last one is good: a reader that falls behind drops the oldest, never the newest
+    flood = [request(start, goal) if i % 10 == 9 else bad for i in range(1000)]
     with BackgroundSpin(ros):
         publish_at_rate(client.requests, flood, rate=1000.0)
-    ros.spin_for(0.5)
+    ros.settle(client.node, node)  # the node has taken what it kept of the flood
+    ros.settle(node, client.node)  # and its answers are here
     assert len(client.trajectory) >= 1
     assert client.send(request(start, goal))['status'] == 'ok'
 
