@@ -2,7 +2,6 @@
 
 import json
 import signal
-import time
 
 from builtin_interfaces.msg import Time
 import numpy as np
@@ -40,10 +39,15 @@ def trajectories():
 
 
 class Client:
-    """Stands in for the other nodes: publishes their outputs, collects the learner's."""
+    """Stands in for the other nodes: publishes their outputs, collects the learner's.
 
-    def __init__(self, ros):
+    ``target`` is the learning_node when it runs in-process: inputs are then handed on once
+    it has taken them; for a subprocess (None), once its readers acknowledged them.
+    """
+
+    def __init__(self, ros, target=None):
         self.ros = ros
+        self.target = target
         node = self.node = ros.node('others')
         self.weights = ros.collect(node, String, 'reward/weights', qos.LATCHED)
         self.error = ros.collect(node, Float64, 'learning/error', qos.STATUS)
@@ -57,22 +61,27 @@ class Client:
                                          ('task/context', String))}
         self.reset = node.create_client(Trigger, 'learning/reset')
 
+    def deliver(self, topic, msg):
+        """Publish ``msg`` on ``topic``; return once the learner has it (see ros.deliver)."""
+        self.ros.deliver(self.pubs[topic], msg, self.target, timeout=30.0)
+
     def publish_situation(self, stamp=STAMP, adapted=True):
-        """Publish context, scene, imitation and (optionally) the adapted trajectory."""
+        """Publish context, scene, imitation and (optionally) the adapted trajectory.
+
+        Each is delivered before the next is published: the adapted trajectory comes after
+        its scene, and everything before the feedback that follows.
+        """
         y_d, std, y, _ = trajectories()
         scene, _, _ = scenario()
-        self.pubs['task/context'].publish(String(data='leaking_bottle'))
-        self.pubs['scene/obstacles'].publish(obstacles_msg(scene.obstacles))
+        self.deliver('task/context', String(data='leaking_bottle'))
+        self.deliver('scene/obstacles', obstacles_msg(scene.obstacles))
         times = np.linspace(0.0, 10.0, 200)
-        self.pubs['imitation/trajectory'].publish(
-            conversions.trajectory_msg(y_d, JOINTS, times=times, stamp=stamp))
-        self.pubs['imitation/std'].publish(
-            conversions.std_msg(std, JOINTS, times=times, stamp=stamp))
+        self.deliver('imitation/trajectory',
+                     conversions.trajectory_msg(y_d, JOINTS, times=times, stamp=stamp))
+        self.deliver('imitation/std', conversions.std_msg(std, JOINTS, times=times, stamp=stamp))
         if adapted:
-            self.ros.spin_for(0.1)  # the adapted trajectory comes after its scene
-            self.pubs['adaptation/trajectory'].publish(
-                conversions.trajectory_msg(y, JOINTS, times=times, stamp=stamp))
-        self.ros.spin_for(0.2)
+            self.deliver('adaptation/trajectory',
+                         conversions.trajectory_msg(y, JOINTS, times=times, stamp=stamp))
 
     def send_feedback(self, positions, timeout=5.0):
         """Publish a feedback/accepted trajectory; return the next learning/status (dict)."""
@@ -103,7 +112,7 @@ def make_node(ros, path, **params):
 def test_feedback_updates_persists_and_publishes_the_weights(ros, tmp_path):
     path = tmp_path / 'w.yaml'
     client = Client(ros)
-    make_node(ros, path)
+    client.target = make_node(ros, path)
     assert ros.spin_until(lambda: len(client.weights))
     assert client.latest_weights()['objects'] == {}  # nothing learned yet
     client.publish_situation()
@@ -121,7 +130,7 @@ def test_feedback_updates_persists_and_publishes_the_weights(ros, tmp_path):
 def test_the_checked_rule_re_adapts_with_the_adaptation_parameters(ros, tmp_path):
     path = tmp_path / 'w.yaml'
     client = Client(ros)
-    node = make_node(ros, path, rule='checked', horizon=7, time_limit=20.0)
+    node = client.target = make_node(ros, path, rule='checked', horizon=7, time_limit=20.0)
     assert node.get_parameter('mode').value == 'mpc'
     configs = []
     real = node._adapt_config
@@ -144,7 +153,7 @@ def test_the_checked_rule_re_adapts_with_the_adaptation_parameters(ros, tmp_path
 def test_feedback_with_nothing_to_correct_is_rejected_and_changes_nothing(ros, tmp_path):
     path = tmp_path / 'w.yaml'
     client = Client(ros)
-    make_node(ros, path)
+    client.target = make_node(ros, path)
     _, _, _, feedback = trajectories()
     reply = client.send_feedback(feedback)
     assert reply['status'] == 'rejected' and 'nothing to correct' in reply['reason']
@@ -152,9 +161,8 @@ def test_feedback_with_nothing_to_correct_is_rejected_and_changes_nothing(ros, t
     client.publish_situation()
     other = Time(sec=99)
     y_d, _, y, _ = trajectories()
-    client.pubs['adaptation/trajectory'].publish(
-        conversions.trajectory_msg(y, JOINTS, duration=10.0, stamp=other))
-    ros.spin_for(0.2)
+    client.deliver('adaptation/trajectory',
+                   conversions.trajectory_msg(y, JOINTS, duration=10.0, stamp=other))
     reply = client.send_feedback(feedback)
     assert reply['status'] == 'rejected' and 'imitation' in reply['reason']
     assert not path.exists()
@@ -163,7 +171,7 @@ def test_feedback_with_nothing_to_correct_is_rejected_and_changes_nothing(ros, t
 def test_mismatched_and_malformed_feedback_is_rejected(ros, tmp_path):
     path = tmp_path / 'w.yaml'
     client = Client(ros)
-    make_node(ros, path)
+    client.target = make_node(ros, path)
     client.publish_situation()
     _, _, _, feedback = trajectories()
     shifted = feedback.copy()
@@ -187,7 +195,7 @@ def test_mismatched_and_malformed_feedback_is_rejected(ros, tmp_path):
 def test_reset_returns_to_the_initial_weights(ros, tmp_path):
     path = tmp_path / 'w.yaml'
     client = Client(ros)
-    make_node(ros, path)
+    client.target = make_node(ros, path)
     client.publish_situation()
     assert client.send_feedback(trajectories()[3])['status'] == 'updated'
     assert ros.call(client.reset, Trigger.Request()).success
@@ -198,7 +206,7 @@ def test_reset_returns_to_the_initial_weights(ros, tmp_path):
 def test_restart_reloads_and_republishes_the_weights(ros, tmp_path):
     path = tmp_path / 'w.yaml'
     client = Client(ros)
-    first = make_node(ros, path)
+    first = client.target = make_node(ros, path)
     client.publish_situation()
     assert client.send_feedback(trajectories()[3])['status'] == 'updated'
     learned = WeightStore(path).table()
@@ -215,7 +223,7 @@ def test_a_broken_weights_file_is_reported_and_never_overwritten(ros, tmp_path):
     path.write_text('format: coadapt_ros/reward_weights\nversion: 1\nobjects: {oops\n')
     original = path.read_bytes()
     client = Client(ros)
-    make_node(ros, path)
+    client.target = make_node(ros, path)
     client.publish_situation()
     reply = client.send_feedback(trajectories()[3])
     assert reply['status'] == 'rejected' and str(path) in reply['reason']
@@ -232,7 +240,7 @@ def test_a_broken_weights_file_is_reported_and_never_overwritten(ros, tmp_path):
 def test_a_1khz_flood_of_feedback_is_survived(ros, tmp_path):
     path = tmp_path / 'w.yaml'
     client = Client(ros)
-    make_node(ros, path)
+    client.target = make_node(ros, path)
     client.publish_situation()
     feedback = trajectories()[3]
     good = conversions.trajectory_msg(feedback, JOINTS, duration=10.0)
@@ -243,8 +251,8 @@ def test_a_1khz_flood_of_feedback_is_survived(ros, tmp_path):
     assert ros.wait_for_subscribers(pub)
     with BackgroundSpin(ros):
         publish_at_rate(pub, flood, rate=1000.0)
-        time.sleep(0.5)
-    ros.spin_for(0.2)
+    ros.settle(client.node, client.target)  # the learner has taken what it kept of the flood
+    ros.settle(client.target, client.node)  # and the weights it published last are here
     assert WeightStore(path).table() == client.latest_weights()
     assert client.send_feedback(feedback)['status'] == 'updated'
 
@@ -262,15 +270,10 @@ def test_config_file_holds_every_parameter_with_its_default(ros, tmp_path, monke
     assert config_parameters('learning_node.yaml') == declared_parameters(node)
 
 
-def _first_update(ros, proc, pub, msg, timeout=20.0):
-    """Publish ``msg`` until the node logs an update; return whether it did."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        pub.publish(msg)
-        ros.spin_for(0.2)
-        if 'updated' in proc.log():
-            return True
-    return False
+def _first_update(proc, pub, msg, timeout=30.0):
+    """Publish ``msg`` (after the situation was delivered); return whether the node updated."""
+    pub.publish(msg)
+    return proc.wait_for_log('updated', timeout)
 
 
 def test_a_bad_rule_stops_the_entry_point_with_a_clear_error(ros_domain_id, tmp_path):
@@ -302,7 +305,7 @@ def test_kill_9_while_writing_then_restart_reloads_the_last_complete_weights(ros
             pub = client.pubs['feedback/accepted']
             assert ros.wait_for_subscribers(pub, timeout=30.0), proc.log()
             client.publish_situation()
-            assert _first_update(ros, proc, pub, good), proc.log()
+            assert _first_update(proc, pub, good), proc.log()
             with BackgroundSpin(ros):  # keep it busy writing, then kill it mid-stream
                 publish_at_rate(pub, [good] * 150, rate=300.0)
                 proc.process.send_signal(signal.SIGKILL)
@@ -320,7 +323,7 @@ def test_kill_9_while_writing_then_restart_reloads_the_last_complete_weights(ros
 def test_an_overlong_context_is_rejected_and_never_becomes_a_key(ros, tmp_path):
     path = tmp_path / 'w.yaml'
     client = Client(ros)
-    make_node(ros, path)
+    client.target = make_node(ros, path)
     assert ros.spin_until(lambda: len(client.weights))
     client.publish_situation()
     pub = client.pubs['task/context']
