@@ -124,7 +124,7 @@ def test_trajectory_reaches_its_final_point(rig):
     assert report['success'] and not report['collided']
     assert report['contacts'] == report['collisions'] == report['zone_intrusions'] == []
     assert report['final_error'] < 0.02
-    rig.ros.spin_for(0.1)
+    rig.ros.settle(rig.sim, rig.probe)  # every joint_states published so far is here
     np.testing.assert_allclose(rig.positions(), GOAL, atol=0.02)
 
 
@@ -427,7 +427,9 @@ def test_set_joints_teleports_and_reset_returns(rig):
 def test_new_trajectory_preempts_the_running_one(rig):
     count = len(rig.reports)
     rig.trajectory_pub.publish(_move(GOAL, duration=5.0))
-    rig.ros.spin_for(0.3)
+    # the second one comes while the first runs: once the arm has left the start
+    assert rig.ros.spin_until(
+        lambda: not np.allclose(rig.positions(), DEFAULT_START, atol=1e-3), 10.0)
     rig.trajectory_pub.publish(_move(DEFAULT_START, start=rig.positions(), duration=0.5))
     assert rig.ros.spin_until(lambda: len(rig.reports) >= count + 2, 10.0)
     first, second = (json.loads(m.data) for m in rig.reports.messages[count:count + 2])
