@@ -84,6 +84,26 @@ def positions_of(msg):
     return conversions.trajectory_from_msg(msg, JOINTS, increasing_time=False)
 
 
+def health_value(diagnostics, node_name, key):
+    """Return a value of a node's latest health on ``/diagnostics`` (str; None if not yet).
+
+    ``diagnostics`` is a Collected of DiagnosticArray messages.
+    """
+    for array in reversed(diagnostics.messages):
+        for status in array.status:
+            if status.name == f'{node_name}: health':
+                values = {kv.key: kv.value for kv in status.values}
+                if key in values:
+                    return values[key]
+    return None
+
+
+def health_count(diagnostics, node_name, key):
+    """Return a count a node reports on ``/diagnostics`` (0 until it reports one)."""
+    value = health_value(diagnostics, node_name, key)
+    return 0 if value is None else int(value)
+
+
 class BackgroundSpin:
     """Spin a harness' executor on a thread (so the test thread can publish at a fixed rate)."""
 

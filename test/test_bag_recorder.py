@@ -12,12 +12,14 @@ from coadapt_ros.nodes.bag_recorder import BagRecorder, bag_path, rosbags_qos
 from coadapt_ros.nodes.bag_recorder import subscription_qos
 from coadapt_ros.nodes.qos import JOINT_STATES, LATCHED, STATUS, TOPICS, TRAJECTORY
 from coadapt_ros.scene import Obstacle
+from diagnostic_msgs.msg import DiagnosticArray
 from mcap.reader import make_reader
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
+from node_fixtures import health_count
 from ros_utils import NodeProcess, REPO, ros_fixture, RosHarness  # noqa: F401
 from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.rosbag2 import Reader
@@ -40,9 +42,16 @@ def _recorder(output, **params):
                        params={'output': str(output), **params})
 
 
+def _recorded(harness, node, key='messages'):
+    """Return a function: the recorder's count ``key`` on /diagnostics (its health)."""
+    diagnostics = harness.collect(node, DiagnosticArray, '/diagnostics', STATUS)
+    return lambda: health_count(diagnostics, 'bag_recorder', key)
+
+
 def _publish_session(harness, recorder):
     """Publish a little of everything; return {topic: [messages in order]}."""
     node = harness.node('publisher')
+    recorded = _recorded(harness, node)
     obstacles = node.create_publisher(MarkerArray, 'scene/obstacles', LATCHED)
     # Latched before the recorder subscribes: it must still be recorded (transient_local).
     obstacle_msg = cv.obstacle_markers([Obstacle(center=[0.7, 0.3, -0.05], radius=0.1,
@@ -70,7 +79,9 @@ def _publish_session(harness, recorder):
         send(states, '/joint_states', cv.joint_state_msg(np.full(7, index * 0.01), NAMES))
     send(error, '/learning/error', Float64(data=0.25))
     send(extra, '/extra/chatter', String(data='hello'))
-    harness.spin_for(1.0)  # let reliable delivery finish before the stop signal
+    # the recorder says it has written them all before the stop signal
+    total = sum(len(messages) for messages in sent.values())
+    assert harness.spin_until(lambda: recorded() >= total, 30.0), recorder.log()
     return sent
 
 
@@ -146,13 +157,14 @@ def test_sqlite3_bag_after_sigint(ros_domain_id, tmp_path):
         recorder = _recorder(output, storage='sqlite3')  # default: every contract topic
         try:
             node = harness.node('publisher')
+            recorded = _recorded(harness, node)
             context = node.create_publisher(String, 'task/context', LATCHED)
             recorder.start()
             assert harness.wait_for_subscribers(context, timeout=20.0), recorder.log()
             messages = [String(data=f'kind_{i}') for i in range(3)]
             for msg in messages:
                 context.publish(msg)
-            harness.spin_for(0.5)
+            assert harness.spin_until(lambda: recorded() >= 3, 30.0), recorder.log()
             assert recorder.stop(signal.SIGINT, timeout=15.0) == 0, recorder.log()
         finally:
             recorder.close()
@@ -226,6 +238,7 @@ def test_best_effort_publisher_and_a_1khz_flood(ros_domain_id, tmp_path):
         try:
             recorder.start()
             node = harness.node('flooder')
+            recorded = _recorded(harness, node, '/task/request')
             best_effort = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
             states = node.create_publisher(JointState, 'joint_states', best_effort)
             deep = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
@@ -239,8 +252,9 @@ def test_best_effort_publisher_and_a_1khz_flood(ros_domain_id, tmp_path):
                 requests.publish(request)
                 states.publish(cv.joint_state_msg(np.full(7, sent * 1e-3), NAMES))
                 sent += 1
-                time.sleep(0.001)
-            harness.spin_for(1.0)
+                time.sleep(0.001)  # pacing: about 1 kHz
+            # the recorder has written (nearly) all of the reliable ones before the stop signal
+            assert harness.spin_until(lambda: recorded() >= 0.95 * sent, 30.0), recorder.log()
             assert recorder.alive, recorder.log()
             assert recorder.stop(signal.SIGTERM, timeout=15.0) == 0, recorder.log()
         finally:
@@ -275,19 +289,19 @@ def test_recorded_sim_run_loads_as_a_demonstration(ros_domain_id, tmp_path):
     with RosHarness() as harness, NodeProcess('sim_node', params={
             'real_time_factor': 2.0}) as sim, _recorder(output, topics=['joint_states']) as rec:
         probe = harness.node('user')
+        recorded = _recorded(harness, probe, '/joint_states')
         reports = harness.collect(probe, String, 'sim/execution', STATUS)
         trajectories = probe.create_publisher(JointTrajectory, 'arm/joint_trajectory',
                                               TRAJECTORY)
         assert harness.wait_for_subscribers(trajectories, timeout=20.0), sim.log()
         assert rec.wait_for_log('recording', timeout=20.0), rec.log()
-        # the recorder's subscription is in the graph (on a busy machine it appears later
-        # than the log line), then rest at the start, as a kinesthetic recording has: long
-        # enough for the recorder and the simulator to match however busy the machine is
-        assert harness.spin_until(lambda: probe.count_subscribers('joint_states') >= 1, 20.0)
-        harness.spin_for(1.5)
+        # rest at the start, as a kinesthetic recording has: a second of it recorded (100 Hz)
+        assert harness.spin_until(lambda: recorded() >= 100, 30.0), rec.log()
         trajectories.publish(cv.trajectory_msg(goal[None], NAMES, times=[2.0]))
         assert harness.spin_until(lambda: len(reports) > 0, 20.0), sim.log()
-        harness.spin_for(0.5)
+        at_goal = recorded()
+        # and half a second of rest at the goal
+        assert harness.spin_until(lambda: recorded() >= at_goal + 50, 30.0), rec.log()
         assert rec.stop(signal.SIGTERM, timeout=15.0) == 0, rec.log()
     times, positions = load_joint_state_bag(output)
     assert times[-1] > 1.0
@@ -302,6 +316,7 @@ def test_a_sigkilled_recorder_leaves_a_bag_the_reindex_command_recovers(ros, tmp
     recorder = _recorder(output, storage=storage, flush_interval=0.2,
                          topics=['feedback/trajectory', 'scene/obstacles'])
     node = ros.node('publisher')
+    durable = _recorded(ros, node, 'durable')
     deep = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)  # none dropped by the writer
     feedback = node.create_publisher(JointTrajectory, 'feedback/trajectory', deep)
@@ -316,14 +331,15 @@ def test_a_sigkilled_recorder_leaves_a_bag_the_reindex_command_recovers(ros, tmp
         assert files
         storage_file = files[0]
 
-        def durable():  # flushed: the file holds them (sqlite3: committed rows)
+        def in_the_file():  # flushed: the file holds them (sqlite3: committed rows)
             if storage == 'mcap':
                 return storage_file.stat().st_size > 20 * 50 * 7 * 8
             import sqlite3
             with sqlite3.connect(f'file:{storage_file}?mode=ro', uri=True) as db:
                 return db.execute('SELECT count(*) FROM messages').fetchone()[0] >= 20
-        assert ros.spin_until(durable, 20.0), recorder.log()
-        ros.spin_for(0.5)  # a last flush period (the next messages are what a crash may lose)
+        # the recorder says a flush made all 20 durable, and the file holds them
+        assert ros.spin_until(lambda: durable() >= 20, 30.0), recorder.log()
+        assert ros.spin_until(in_the_file, 20.0), recorder.log()
         recorder.stop(sig=signal.SIGKILL)
     assert not (output / 'metadata.yaml').exists()
     with pytest.raises(Exception):

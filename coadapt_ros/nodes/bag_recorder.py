@@ -18,6 +18,8 @@ info``/``ros2 bag play`` and the ``rosbags`` and ``mcap`` readers accept:
   at most that window; ``coadapt-bag-reindex <bag>`` (:mod:`coadapt_ros.bag_reindex`) then
   repairs the torn MCAP file and writes the missing metadata.yaml, as ``ros2 bag reindex``.
   (The flush reaches into the rosbags writers, which have no public flush.)
+- its health on ``/diagnostics`` counts the messages: ``messages`` recorded in all, one value
+  per topic (its name), and ``durable``, the messages made durable by the latest flush.
 """
 
 from datetime import datetime, timezone
@@ -329,6 +331,9 @@ class BagRecorder(Node):
         stamp = self.get_clock().now().nanoseconds
         self.writer.write(self._connection(topic, type_name, contract_qos), stamp, data)
         self.counts[topic] += 1
+        # on /diagnostics: messages recorded in all and per topic
+        self.health.ok(f'recording to {self.path}', messages=sum(self.counts.values()),
+                       **{topic: self.counts[topic]})
 
     def flush(self):
         """Make every message written so far durable (a crash then loses nothing before it).
@@ -355,6 +360,7 @@ class BagRecorder(Node):
         else:
             return False
         self.flushes += 1
+        self.health.ok(f'recording to {self.path}', durable=sum(self.counts.values()))
         return True
 
     def close(self):
