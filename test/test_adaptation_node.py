@@ -597,8 +597,8 @@ def test_parked_at_the_goal_a_request_never_takes_the_tool_into_the_bowl(ros, ki
     y_d, std, times = imitation(n=200)  # as imitation_node sends: 200 points over 10 s
     set_joints.publish(conversions.joint_state_msg(y_d[-1], JOINTS))  # parked at the goal
     assert ros.spin_until(lambda: np.allclose(sim.sim.positions(), y_d[-1], atol=1e-6), 5.0)
-    # the node hears the arm at rest there before the request
-    def at_rest_there():
+
+    def at_rest_there():  # the node hears the arm at rest there before the request
         return node._state is not None and np.allclose(node._state[0], y_d[-1], atol=1e-3) \
             and node._state[1] is not None and np.max(np.abs(node._state[1])) < 0.01
     assert ros.spin_until(at_rest_there, 10.0), node._state
