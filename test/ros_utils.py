@@ -236,18 +236,21 @@ class RosHarness:
                             timeout=timeout)
         self.drain(receiver, timeout)
 
-    def deliver(self, publisher, msg, node=None, timeout=10.0):
-        """Publish ``msg`` once ``publisher`` has a reader; return once it is delivered.
+    def deliver(self, publisher, msg, *nodes, subscribers=1, timeout=10.0):
+        """Publish ``msg`` once ``publisher`` has readers; return once it is delivered.
 
-        Delivered means acknowledged by every matched reader (:meth:`wait_delivered`) and, for
-        an in-process ``node`` of this harness, taken by it (:meth:`drain`).
+        Delivered means acknowledged by every matched reader (:meth:`wait_delivered`) and
+        taken by each in-process node of ``nodes`` (:meth:`drain`; None entries are skipped,
+        for nodes that run as subprocesses).
         """
-        if not self.wait_for_subscribers(publisher, timeout=timeout):
-            raise TimeoutError(f'{publisher.topic_name}: no subscriber after {timeout} s')
+        if not self.wait_for_subscribers(publisher, subscribers, timeout):
+            raise TimeoutError(f'{publisher.topic_name}: fewer than {subscribers} subscriber(s) '
+                               f'after {timeout} s')
         publisher.publish(msg)
         self.wait_delivered(publisher, timeout=timeout)
-        if node is not None:
-            self.drain(node, timeout)
+        for node in nodes:
+            if node is not None:
+                self.drain(node, timeout)
 
     def close(self):
         """Destroy every node, shut the executor and the context down."""

@@ -56,7 +56,7 @@ def test_latched_history_and_default_qos_publishers_are_heard_once_each(ros):
     assert ros.spin_until(lambda: len(reader.data()) >= 2, timeout=10.0)
     volatile.publish(String(data='volatile'))
     assert ros.spin_until(lambda: len(reader.data()) >= 3, timeout=10.0)
-    ros.spin_for(0.3)
+    ros.settle(writer, reader.node)  # any second copy has been taken too
     assert reader.data() == ['before', 'latched', 'volatile']
     assert reader.problems == [] and reader.state.problem() is None
 
@@ -90,10 +90,10 @@ class Pipeline:
     def __init__(self, ros, demos, user=None):
         self.ros = ros
         self.user = user or ros.node('user')
-        ros.add(ImitationNode(context=ros.context, parameter_overrides=[
-            Parameter('demonstrations', value=[str(demos)])]))
-        ros.add(AdaptationNode(context=ros.context, parameter_overrides=[
-            Parameter('time_limit', value=60.0)]))
+        self.nodes = (ros.add(ImitationNode(context=ros.context, parameter_overrides=[
+            Parameter('demonstrations', value=[str(demos)])])),
+                      ros.add(AdaptationNode(context=ros.context, parameter_overrides=[
+                          Parameter('time_limit', value=60.0)])))
         self.status = ros.collect(self.user, String, 'adaptation/status', qos.LATCHED)
         self.trajectory = ros.collect(self.user, JointTrajectory, 'adaptation/trajectory',
                                       qos.LATCHED)
@@ -109,13 +109,20 @@ class Pipeline:
         assert self.ros.spin_until(lambda: len(self.status) > count, timeout=60.0)
         return statuses(self.status)[count:]
 
-    def final(self, timeout=60.0):
-        """Wait until the statuses settle (no new one for 1 s); return the last."""
-        count = -1
-        while count != len(self.status):
-            count = len(self.status)
-            self.ros.spin_for(1.0)
-        return statuses(self.status)[-1]
+    def deliver(self, publisher, msg, subscribers=1):
+        """Publish ``msg``; return once both nodes have taken it (see ros.deliver)."""
+        self.ros.deliver(publisher, msg, *self.nodes, subscribers=subscribers, timeout=30.0)
+
+    def answer(self, count, trigger=None, timeout=60.0):
+        """Return the first answer after the first ``count`` statuses (of ``trigger``).
+
+        'stale' notices (the scene changed) answer no request.
+        """
+        def answers():
+            return [s for s in statuses(self.status)[count:] if s['status'] != 'stale'
+                    and trigger in (None, s.get('trigger'))]
+        assert self.ros.spin_until(answers, timeout), statuses(self.status)
+        return answers()[0]
 
 
 def _clears_the_bowl(pipeline, kin):
@@ -129,13 +136,12 @@ def test_a_default_qos_bowl_publisher_is_heard_and_the_trajectory_clears_the_bow
         ros, demos, kin, capfd):
     pipeline = Pipeline(ros, demos)
     bowl = pipeline.user.create_publisher(MarkerArray, 'scene/obstacles', DEFAULT_QOS)
-    # both nodes subscribe to the scene; wait until the volatile readers match, then publish
-    assert ros.wait_for_subscribers(bowl, count=2, timeout=30.0)
-    bowl.publish(obstacles_msg(pipeline.scene.obstacles))
-    ros.spin_for(0.3)
+    # both nodes subscribe to the scene; once the volatile readers match, it is delivered
+    pipeline.deliver(bowl, obstacles_msg(pipeline.scene.obstacles), subscribers=2)
+    count = len(pipeline.status)
     replies = pipeline.request()
     assert all(r['success'] is False or r['n_obstacles'] == 1 for r in replies), replies
-    final = pipeline.final()
+    final = pipeline.answer(count)
     assert final['success'] and final['n_obstacles'] == 1, final
     assert final['clearances']['obstacles'][0]['clearance'] >= -1e-3
     assert ros.spin_until(lambda: len(pipeline.trajectory), timeout=10.0)
@@ -156,8 +162,9 @@ def test_a_lost_default_qos_scene_is_refused_then_heard_when_published_again(ros
     assert not any(r['success'] for r in replies), replies   # never success with 0 obstacles
     assert 'refusing to plan' in replies[0]['reason']
     assert 'volatile' in replies[0]['reason']
+    count = len(pipeline.status)
     bowl.publish(obstacles_msg(pipeline.scene.obstacles))  # heard now: re-adapted
-    final = pipeline.final()
+    final = pipeline.answer(count, trigger='scene')
     assert final['success'] and final['n_obstacles'] == 1, final
     assert _clears_the_bowl(pipeline, kin)
 
@@ -166,24 +173,26 @@ def test_a_best_effort_scene_publisher_is_refused_with_the_reason(ros, demos):
     pipeline = Pipeline(ros, demos)
     bowl = pipeline.user.create_publisher(MarkerArray, 'scene/obstacles', BEST_EFFORT)
     assert ros.wait_for_publishers(pipeline.user, 'scene/obstacles', timeout=10.0)
-    ros.spin_for(0.5)
+
+    def reported():  # the adaptation node was told by its reader that it cannot match
+        return any(r['status'] == 'input_error' and 'RELIABILITY' in r['reason']
+                   for r in statuses(pipeline.status))
+    assert ros.spin_until(reported, timeout=30.0), statuses(pipeline.status)
     bowl.publish(obstacles_msg(pipeline.scene.obstacles))
     replies = pipeline.request()
-    ros.spin_for(0.5)
+    ros.settle(pipeline.nodes[1], pipeline.user)  # everything it said is here
     every = statuses(pipeline.status)
     assert not any(r['success'] for r in every), every
-    assert any(r['status'] == 'input_error' and 'RELIABILITY' in r['reason'] for r in every)
     assert 'best_effort' in replies[-1]['reason'] and 'refusing to plan' in replies[-1]['reason']
 
 
 def test_a_default_qos_context_publisher_is_heard(ros, demos):
     pipeline = Pipeline(ros, demos)
     scene = pipeline.user.create_publisher(MarkerArray, 'scene/obstacles', qos.LATCHED)
-    scene.publish(obstacles_msg(pipeline.scene.obstacles))
+    pipeline.deliver(scene, obstacles_msg(pipeline.scene.obstacles), subscribers=2)
     context = pipeline.user.create_publisher(String, 'task/context', DEFAULT_QOS)
-    assert ros.wait_for_subscribers(context, count=1, timeout=30.0)
-    context.publish(String(data='knife'))
-    ros.spin_for(0.3)
+    pipeline.deliver(context, String(data='knife'))
+    count = len(pipeline.status)
     pipeline.request()
-    final = pipeline.final()
+    final = pipeline.answer(count)
     assert final['context'] == 'knife' and final['n_obstacles'] == 1, final
