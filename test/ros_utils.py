@@ -119,6 +119,16 @@ class RosHarness:
                                                           raw=raw)
         return collected
 
+    def spin_for(self, seconds):
+        """Spin the executor for ``seconds``.
+
+        Only the pause between the tries of a loop that checks a condition; never a way to
+        order messages (see :meth:`wait_delivered` and :meth:`drain`).
+        """
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=min(0.05, max(deadline - time.monotonic(), 0)))
+
     def spin_until(self, predicate, timeout=5.0):
         """Spin until ``predicate()`` is true; return whether it became true in time."""
         deadline = time.monotonic() + timeout

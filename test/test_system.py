@@ -8,7 +8,6 @@ the weights are learned, persisted and used; then nodes are killed and restarted
 import json
 import signal
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -18,7 +17,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from coadapt_ros.learning import WeightStore
+from coadapt_ros.learning import learning_error, WeightStore
 from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.nodes.adaptation_node import AdaptationNode
 from coadapt_ros.nodes.feedback_node import FeedbackNode
@@ -47,6 +46,7 @@ class User:
         self.accepted = ros.collect(node, JointTrajectory, 'feedback/accepted', qos.TRAJECTORY)
         self.weights = ros.collect(node, String, 'reward/weights', qos.LATCHED)
         self.learning_status = ros.collect(node, String, 'learning/status', qos.STATUS)
+        self.feedback_status = ros.collect(node, String, 'feedback/status', qos.STATUS)
         self.pubs = {topic: node.create_publisher(kind, topic, qos.topic_qos(topic))
                      for topic, kind in (('scene/obstacles', MarkerArray),
                                          ('task/context', String),
@@ -64,9 +64,11 @@ class User:
     def situation(self):
         """Publish the leaking-bottle scene and context; return start and goal."""
         scene, start, goal = scenario()
-        self.pubs['scene/obstacles'].publish(obstacles_msg(scene.obstacles))
-        self.pubs['task/context'].publish(String(data=scene.manipulated))
-        self.ros.spin_for(0.3)
+        # acknowledged by every node's reader before the request is published
+        self.ros.deliver(self.pubs['scene/obstacles'], obstacles_msg(scene.obstacles),
+                         subscribers=3, timeout=60.0)
+        self.ros.deliver(self.pubs['task/context'], String(data=scene.manipulated),
+                         subscribers=2, timeout=60.0)
         return start, goal
 
     def adaptation_after(self, count, timeout=90.0):
@@ -87,8 +89,9 @@ class User:
         return self.adaptation_after(count, timeout)
 
     def correct(self, timeout=120.0):
-        """Correct the latest adapted trajectory: further to the side. Return learning status.
+        """Correct the latest adapted trajectory: further to the side.
 
+        Returns the learning status, the corrected trajectory (T, 7) and the feedback (T, 7).
         The checked update re-adapts up to 8 trials before it answers, so a busy machine takes
         tens of seconds.
         """
@@ -103,8 +106,8 @@ class User:
             # to the imitation node's latched topics yet; it says so, and a resend succeeds
             if 'has not been received' not in (reply.get('reason') or ''):
                 break
-            self.ros.spin_for(1.0)
-        return reply
+            self.ros.spin_for(1.0)  # the pause of this polling loop (it checks the reply)
+        return reply, y, feedback
 
     def _learning_reply(self, msg, timeout):
         count = len(self.learning_status)
@@ -127,15 +130,28 @@ def run_the_loop(user, weights_file):
     start, goal = user.situation()
     first = user.request(start, goal)
     assert first['success'] and first['published'], first
-    learned = user.correct()
+    learned, before, feedback = user.correct()
     assert learned['status'] == 'updated', learned
     assert user.ros.spin_until(
         lambda: user.weights.last is not None and
         'leaking_bottle' in user.latest_weights()['objects'], 10.0)
     assert user.latest_weights() == WeightStore(weights_file).table()
-    user.ros.spin_for(0.3)  # the adaptation node takes the new weights
-    reply = user.ros.call(user.adapt, Trigger.Request(), timeout=90.0)
-    assert reply.success, reply.message
+    # used: the next adaptation runs with the learned weights (the adaptation node says which
+    # it used; it may hear the latched table a moment after this test did, so ask again)
+    weights = WeightStore(weights_file).weights_for('leaking_bottle', ('bowl',)).to_dict()
+    count = len(user.adapted)
+    for _ in range(5):
+        reply = user.ros.call(user.adapt, Trigger.Request(), timeout=90.0)
+        assert reply.success, reply.message
+        if json.loads(reply.message)['weights'] == weights:
+            break
+    assert json.loads(reply.message)['weights'] == weights, (reply.message, weights)
+    # and they change the robot's next move, towards the correction
+    assert learned['accepted'], learned  # the update kept new weights
+    assert user.ros.spin_until(lambda: len(user.adapted) > count, 10.0)
+    _, after = positions_of(user.adapted.last)
+    assert np.max(np.abs(after - before)) > 1e-3
+    assert learning_error(feedback, after) < learning_error(feedback, before)
     return start, goal
 
 
@@ -202,12 +218,19 @@ def test_as_separate_processes_with_kills_restarts_and_a_flood(ros_domain_id, tm
             # a 1 kHz flood of garbage on the user-facing inputs; then it still works
             bad = request(start, goal)
             bad.points[1].positions[0] = float('nan')
+            last = request(start, goal)  # the flood's last feedback: one it answers apart
+            last.points[1].positions[0] = float('inf')
+            count = len(user.feedback_status)
             with BackgroundSpin(ros):
                 publish_at_rate(user.pubs['task/request'], [bad] * 500, rate=1000.0)
-                publish_at_rate(user.pubs['feedback/trajectory'], [bad] * 500, rate=1000.0)
-                time.sleep(0.5)
-            assert all(p.alive for p in procs.values()), {n: p.log() for n, p in procs.items()}
+                publish_at_rate(user.pubs['feedback/trajectory'], [bad] * 499 + [last],
+                                rate=1000.0)
+            # the request queues behind the flood: answered, the flood of requests is done
             assert user.request(start, goal)['success']
+            assert ros.spin_until(lambda: any(  # and the feedback node got through its flood
+                'infinite' in (s.get('reason') or '')
+                for s in statuses(user.feedback_status)[count:]), 60.0)
+            assert all(p.alive for p in procs.values()), {n: p.log() for n, p in procs.items()}
         except BaseException:
             for proc in [*killed, *procs.values()]:
                 sys.stderr.write(f'--- log of {proc.name} ---\n{proc.log()}\n')
