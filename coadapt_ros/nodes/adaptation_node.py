@@ -8,10 +8,10 @@ Topics and services (relative names)
   (std_msgs/String JSON weight table, latched); ``joint_states`` (the arm's measured state).
 - out ``adaptation/trajectory`` (JointTrajectory, latched): only verified results, with the
   imitation's header stamp and times; ``adaptation/status`` (std_msgs/String JSON, latched,
-  history 100): status, success, reason, timings, clearances, the weights adapted with,
-  executed / execute_reason / approach; one answer per request (``superseded`` when a
-  newer one replaced it before it started), and ``stale`` as soon as a scene change makes
-  the latched trajectory out of date; ``arm/joint_trajectory`` (JointTrajectory) when the ``execute`` parameter is true.
+  history 100): status, success, reason, timings, clearances, executed / execute_reason /
+  approach, the weights adapted with; one answer per request (``superseded`` when a newer one
+  replaced it before it started), and ``stale`` as soon as a scene change makes the latched
+  trajectory out of date; ``arm/joint_trajectory`` (JointTrajectory) when ``execute`` is true.
 - service ``adaptation/adapt`` (std_srvs/Trigger): re-run on the latest inputs and answer with
   the status JSON.
 
