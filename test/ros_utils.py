@@ -189,7 +189,7 @@ class RosHarness:
 
     def _volatile_reader_here(self, publisher):
         """Return whether a latched ``publisher`` has a volatile reader on a node of ours."""
-        if publisher.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL:
+        if publisher.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL or not self._nodes:
             return False
         ours = {(node.get_name(), node.get_namespace()) for node in self._nodes}
         infos = self._nodes[0].get_subscriptions_info_by_topic(publisher.topic_name)

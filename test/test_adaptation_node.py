@@ -35,6 +35,8 @@ T = 50
 #: A latched reader of adaptation/status that keeps every answer.
 STATUS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Longest wait for an answer (s): beyond the node's time_limit (60 s), which answers first.
+ANSWER_TIMEOUT = 90.0
 
 
 def imitation(start=None, goal=None, n=T, duration=10.0):
@@ -108,12 +110,12 @@ class Client:
         return (conversions.trajectory_msg(y_d, JOINTS, times=times, stamp=stamp),
                 conversions.trajectory_msg(std, JOINTS, times=times, stamp=stamp))
 
-    def send(self, y_d, std, times, timeout=30.0):
+    def send(self, y_d, std, times, timeout=ANSWER_TIMEOUT):
         """Publish an imitation pair; return the next adaptation/status (dict)."""
         mean_msg, std_msg = self.imitation_msgs(y_d, std, times)
         return self.send_msgs(mean_msg, std_msg, timeout)
 
-    def status_after(self, count, timeout=30.0, stale=False):
+    def status_after(self, count, timeout=ANSWER_TIMEOUT, stale=False):
         """Return the first adaptation/status after the first ``count`` (dict).
 
         'stale' notices (a scene change) are skipped unless ``stale``.
@@ -124,7 +126,7 @@ class Client:
         assert self.ros.spin_until(lambda: len(found()) > 0, timeout)
         return found()[0]
 
-    def send_msgs(self, mean_msg, std_msg, timeout=30.0):
+    def send_msgs(self, mean_msg, std_msg, timeout=ANSWER_TIMEOUT):
         self.ready()
         count = len(self.status)
         self.pubs['imitation/trajectory'].publish(mean_msg)
@@ -171,7 +173,7 @@ def test_service_reruns_on_the_latest_inputs_and_answers_with_the_status(ros):
     assert not reply.success and 'no imitation' in json.loads(reply.message)['reason']
     assert client.send(*imitation())['success']
     ros.deliver(client.pubs['task/context'], String(data='knife'), node)
-    reply = ros.call(client.adapt, Trigger.Request(), timeout=30.0)
+    reply = ros.call(client.adapt, Trigger.Request(), timeout=ANSWER_TIMEOUT)
     assert reply.success
     assert json.loads(reply.message)['context'] == 'knife'
 
@@ -404,7 +406,7 @@ def test_entry_point_adapts_and_stops_on_sigint(ros):
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         client = Client(ros)
         client.ready()
-        assert client.send(*imitation(), timeout=60.0)['success']
+        assert client.send(*imitation())['success']
         assert ros.spin_until(lambda: len(client.trajectory), 5.0)
         began = time.monotonic()
         assert proc.stop() == 0
@@ -558,19 +560,19 @@ def test_entry_point_restarted_with_execute_sends_nothing_on_latched_inputs(ros)
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         client.ready()
         client.park(y_d[0])
-        assert client.send(y_d, std, times, timeout=60.0)['executed']
+        assert client.send(y_d, std, times)['executed']
         assert ros.spin_until(lambda: len(client.arm) == 1, 5.0)
         assert proc.stop() == 0
     count = len(client.status)
     with NodeProcess('adaptation_node', params=params) as proc:
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
-        reply = client.status_after(count, timeout=60.0)  # the latched pair, re-adapted
+        reply = client.status_after(count)  # the latched pair, re-adapted
         assert reply['trigger'] == 'latched' and not reply['executed'], reply
         # a new request (12 s long) is sent to the arm after the latched one was handled:
         # anything the latched one had sent comes first on the same topic
         client.park(y_d[0])
         y_d, std, times = imitation(duration=12.0)
-        assert client.send(y_d, std, times, timeout=60.0)['executed']
+        assert client.send(y_d, std, times)['executed']
 
         def durations():
             return [round(positions_of(m)[0][-1], 6) for m in client.arm.messages]

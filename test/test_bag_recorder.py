@@ -69,6 +69,8 @@ def _publish_session(harness, recorder):
 
     def send(publisher, topic, msg):
         publisher.publish(msg)
+        # acknowledged before the next: a shallow writer history never drops one unsent
+        harness.wait_delivered(publisher)
         sent.setdefault(topic, []).append(msg)
 
     send(context, '/task/context', String(data='leaking_bottle'))
@@ -162,8 +164,9 @@ def test_sqlite3_bag_after_sigint(ros_domain_id, tmp_path):
             recorder.start()
             assert harness.wait_for_subscribers(context, timeout=20.0), recorder.log()
             messages = [String(data=f'kind_{i}') for i in range(3)]
-            for msg in messages:
+            for msg in messages:  # each acknowledged before the next (the writer keeps one)
                 context.publish(msg)
+                harness.wait_delivered(context)
             assert harness.spin_until(lambda: recorded() >= 3, 30.0), recorder.log()
             assert recorder.stop(signal.SIGINT, timeout=15.0) == 0, recorder.log()
         finally:

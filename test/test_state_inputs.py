@@ -166,6 +166,7 @@ def test_a_lost_default_qos_scene_is_refused_then_heard_when_published_again(ros
     bowl.publish(obstacles_msg(pipeline.scene.obstacles))  # heard now: re-adapted
     final = pipeline.answer(count, trigger='scene')
     assert final['success'] and final['n_obstacles'] == 1, final
+    assert ros.spin_until(lambda: len(pipeline.trajectory), timeout=10.0)
     assert _clears_the_bowl(pipeline, kin)
 
 

@@ -64,11 +64,12 @@ class User:
     def situation(self):
         """Publish the leaking-bottle scene and context; return start and goal."""
         scene, start, goal = scenario()
-        # acknowledged by every node's reader before the request is published
+        # acknowledged by every node's readers before the request is published (a node reads
+        # a state input with a volatile and, for a latched publisher, a latched reader)
         self.ros.deliver(self.pubs['scene/obstacles'], obstacles_msg(scene.obstacles),
-                         subscribers=3, timeout=60.0)
+                         subscribers=2 * 3, timeout=60.0)
         self.ros.deliver(self.pubs['task/context'], String(data=scene.manipulated),
-                         subscribers=2, timeout=60.0)
+                         subscribers=2 * 2, timeout=60.0)
         return start, goal
 
     def adaptation_after(self, count, timeout=90.0):
