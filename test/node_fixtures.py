@@ -84,6 +84,26 @@ def positions_of(msg):
     return conversions.trajectory_from_msg(msg, JOINTS, increasing_time=False)
 
 
+def health_value(diagnostics, node_name, key):
+    """Return a value of a node's latest health on ``/diagnostics`` (str; None if not yet).
+
+    ``diagnostics`` is a Collected of DiagnosticArray messages.
+    """
+    for array in reversed(diagnostics.messages):
+        for status in array.status:
+            if status.name == f'{node_name}: health':
+                values = {kv.key: kv.value for kv in status.values}
+                if key in values:
+                    return values[key]
+    return None
+
+
+def health_count(diagnostics, node_name, key):
+    """Return a count a node reports on ``/diagnostics`` (0 until it reports one)."""
+    value = health_value(diagnostics, node_name, key)
+    return 0 if value is None else int(value)
+
+
 class BackgroundSpin:
     """Spin a harness' executor on a thread (so the test thread can publish at a fixed rate)."""
 
@@ -107,6 +127,37 @@ class BackgroundSpin:
         self._thread.join(timeout=5.0)
 
 
+class Gate:
+    """A callable that holds every call of ``inner`` until the test opens it.
+
+    Put in place of a node's work function, it makes "while the node is busy" an event:
+    :attr:`entered` is set once a call waits, and the call goes on after :meth:`open`.
+
+    Parameters
+    ----------
+    inner : callable
+    timeout : float
+        Longest a call waits (s) before it raises TimeoutError.
+    """
+
+    def __init__(self, inner, timeout=120.0):
+        self.inner = inner
+        self.timeout = timeout
+        self.entered = threading.Event()
+        self._open = threading.Event()
+
+    def __call__(self, *args, **kwargs):
+        """Say a call is waiting, wait until open, then call ``inner``."""
+        self.entered.set()
+        if not self._open.wait(self.timeout):
+            raise TimeoutError(f'the gate stayed closed for {self.timeout} s')
+        return self.inner(*args, **kwargs)
+
+    def open(self):
+        """Let the waiting call and every later one through."""
+        self._open.set()
+
+
 def publish_at_rate(publisher, messages, rate=1000.0):
     """Publish ``messages`` at ``rate`` Hz (best effort pacing); return the achieved rate."""
     began = time.monotonic()
@@ -116,6 +167,21 @@ def publish_at_rate(publisher, messages, rate=1000.0):
         if delay > 0:
             time.sleep(delay)
     return len(messages) / max(time.monotonic() - began, 1e-9)
+
+
+def publish_in_batches(ros, publisher, messages, node, batch=5):
+    """Publish ``messages`` a few at a time, each batch once the in-process ``node`` took the last.
+
+    A reliable reader keeps only the newest ``depth`` messages it has not taken, so a stream at
+    a fixed rate loses some when the node falls behind (on a busy machine); batches smaller
+    than the depth arrive whole, however slow the machine (see ``RosHarness.drain``).
+    """
+    assert ros.wait_for_subscribers(publisher, timeout=30.0)
+    for begin in range(0, len(messages), batch):
+        for msg in messages[begin:begin + batch]:
+            publisher.publish(msg)
+        ros.wait_delivered(publisher)
+        ros.drain(node)
 
 
 #: Parameters every rclpy node declares by itself.

@@ -9,15 +9,14 @@ and restarted.
 
 import signal
 import sys
-import time
 
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from trajectory_msgs.msg import JointTrajectory
 
-from coadapt_ros.clients.scripted_user import ScriptedUser
-from coadapt_ros.learning import weights_from_table, WeightStore
+from coadapt_ros.clients.scripted_user import json_of, ScriptedUser
+from coadapt_ros.learning import learning_error, weights_from_table, WeightStore
 from coadapt_ros.nodes import qos
 from coadapt_ros.nodes.adaptation_node import AdaptationNode
 from coadapt_ros.nodes.feedback_node import FeedbackNode
@@ -62,8 +61,9 @@ def run_the_loop(user, weights_file):
     imitation = user.request(start, goal)
     first, adapted = user.wait_adaptation(imitation['stamp'], marks)
     assert first['success'] and first['published'], first
-    learned = user.give_feedback(corrected(adapted), imitation['times'], timeout=120.0)
-    assert learned['status'] == 'updated', learned
+    feedback = corrected(adapted)
+    learned = user.give_feedback(feedback, imitation['times'], timeout=120.0)
+    assert learned['status'] == 'updated' and learned['accepted'], learned
     table = learned['weights']
     assert 'leaking_bottle' in table['objects'] and table == WeightStore(weights_file).table()
     assert user.weights_table() == table
@@ -74,6 +74,7 @@ def run_the_loop(user, weights_file):
     assert reply['success'], reply
     assert RewardWeights.from_dict(reply['weights']) == new
     assert np.max(np.abs(readapted - adapted)) > 1e-3
+    assert learning_error(feedback, readapted) < learning_error(feedback, adapted)  # towards it
     return start, goal, imitation
 
 
@@ -141,14 +142,21 @@ def test_as_separate_processes_with_kills_restarts_and_a_flood(ros_domain_id, tm
             # a 1 kHz flood of garbage on the user-facing inputs; then it still works
             bad = request(start, goal)
             bad.points[1].positions[0] = float('nan')
+            last = request(start, goal)  # the flood's last feedback: one it answers apart
+            last.points[1].positions[0] = float('inf')
+            feedback_mark = user.inbox['feedback/status'].mark()
             with BackgroundSpin(ros):
                 publish_at_rate(user.pub['task/request'], [bad] * 500, rate=1000.0)
-                publish_at_rate(user.pub['feedback/trajectory'], [bad] * 500, rate=1000.0)
-                time.sleep(0.5)
-            assert all(p.alive for p in procs.values()), {n: p.log() for n, p in procs.items()}
+                publish_at_rate(user.pub['feedback/trajectory'], [bad] * 499 + [last],
+                                rate=1000.0)
             marks = user.marks()
-            imitation = user.request(start, goal, strict=False)  # the flood was rejected
+            # the request queues behind the flood: answered, the flood of requests is done
+            imitation = user.request(start, goal, strict=False)
             assert user.wait_adaptation(imitation['stamp'], marks)[0]['success']
+            assert ros.spin_until(lambda: any(  # and the feedback node got through its flood
+                'infinite' in (json_of(msg).get('reason') or '')
+                for msg in user.inbox['feedback/status'].since(feedback_mark)), 60.0)
+            assert all(p.alive for p in procs.values()), {n: p.log() for n, p in procs.items()}
         except BaseException:
             for proc in [*killed, *procs.values()]:
                 sys.stderr.write(f'--- log of {proc.name} ---\n{proc.log()}\n')
