@@ -386,28 +386,39 @@ def test_body_rows_are_the_linearised_gaps(bowl_task, kin):
     Y = y_D[t0:t0 + 11]
     lin = linearise(problem, t0, y_D[t0 - 1], Y, None)
     slots = lin.body_slots
-    assert slots.any and slots.rows.shape == (11, problem.config.body_rows, 7)
+    assert slots.any and slots.rows.shape == (11, problem.config.body_rows, 14)
     used = np.argwhere(slots.pairs >= 0)
     assert len(used) >= 11
-    S = kin.n_spheres
+    S, K = kin.n_spheres, problem.K
     rng = np.random.default_rng(12)
     direction = rng.normal(size=(11, 7))
     eps = 1e-6
 
     def gaps(Y_new):
-        return linearise(problem, t0, y_D[t0 - 1], Y_new, None).body_gap_all
+        """Sample pairs, segment-midpoint pairs and the tool at the midpoints, flat (11, -)."""
+        other = linearise(problem, t0, y_D[t0 - 1], Y_new, None)
+        return np.concatenate([other.body_gap_all.reshape(11, -1),
+                               other.mid_gap_all.reshape(11, -1), other.mid_tool_gap_all],
+                              axis=1)
 
-    plus, minus = gaps(Y + eps * direction), gaps(Y - eps * direction)
+    plus, minus, gap = gaps(Y + eps * direction), gaps(Y - eps * direction), gaps(Y)
+    kinds = set()
     for t, slot in used:
         pair = slots.pairs[t, slot]
-        k, s = divmod(pair, S)
-        numeric = (plus[t, k, s] - minus[t, k, s]) / (2 * eps)
-        assert slots.rows[t, slot] @ direction[t] == pytest.approx(numeric, abs=1e-6)
-        assert slots.lower[t, slot] == pytest.approx(-gaps(Y)[t, k, s])
+        kind = min(pair // ((K + 1) * S), 2)
+        kinds.add(kind)
+        column = pair if kind < 2 else 2 * (K + 1) * S + (pair - 2 * (K + 1) * S)
+        numeric = (plus[t, column] - minus[t, column]) / (2 * eps)
+        row = slots.rows[t, slot]
+        linear = row[7:] @ direction[t] + (row[:7] @ direction[t - 1] if t else 0.0)
+        assert linear == pytest.approx(numeric, abs=1e-6)
+        assert slots.lower[t, slot] == pytest.approx(-gap[t, column])
+        if kind == 0:   # a sample pair does not move with the sample before
+            assert np.all(row[:7] == 0.0)
+    assert {0, 1} <= kinds   # sample and segment pairs are both modelled
     # free slots carry no row; the chosen pairs are the nearest of their rigid bodies
     free = slots.pairs < 0
     assert np.all(slots.rows[free] == 0.0) and np.all(np.isinf(slots.lower[free]))
-    gap = gaps(Y)
     for t in range(11):
         assert (-slots.lower[t][~free[t]]).min() == pytest.approx(gap[t].min())
 
@@ -418,7 +429,9 @@ def test_whole_arm_changes_nothing_when_no_link_comes_near(bowl_task, kin):
     far = scene.with_obstacles([Obstacle(kin.fk(y_D[60]) - [0.0, 0.0, 0.09], 0.1, 'bowl',
                                          body_radius=0.01)])
     weights = RewardWeights.initial(('bowl',))
-    config = AdaptationConfig(body_check_distance=0.01)   # the hand stays 1.8 cm off the table
+    # the hand stays 1.8 cm off the table; no segment rows (they also model the tool's d_k
+    # between the samples, which the tool-only QP leaves to the verification)
+    config = AdaptationConfig(body_check_distance=0.01, segment_rows=False)
     tool_only = adapt(y_D, var_D, far, weights, kin, replace_config(config, whole_arm=False))
     whole = adapt(y_D, var_D, far, weights, kin, config)
     assert tool_only.success and whole.success
@@ -526,7 +539,9 @@ def test_qp_layout_rows_are_the_window_constraints(bowl_task, kin, terminal):
     np.testing.assert_allclose(Ax[r:r + qp.n_y], velocity.ravel())
     rows = np.concatenate([lin.obstacle_rows.reshape(K * L, 7), lin.jac[:, 2, :]])
     linear = np.einsum('ri,ri->r', rows, np.tile(dY, (K + 1, 1)))
-    body = np.einsum('tmi,ti->tm', lin.body_slots.rows, dY).ravel()
+    before = np.vstack([np.zeros((1, 7)), dY[:-1]])   # y_fixed does not move
+    body = (np.einsum('tmi,ti->tm', lin.body_slots.rows[:, :, 7:], dY)
+            + np.einsum('tmi,ti->tm', lin.body_slots.rows[:, :, :7], before)).ravel()
     r = lay.row_obstacle
     np.testing.assert_allclose(Ax[r:lay.row_slack], np.concatenate([linear, body]) + s)
     np.testing.assert_allclose(Ax[lay.row_slack:lay.row_terminal], s)

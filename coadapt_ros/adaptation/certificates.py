@@ -98,7 +98,7 @@ def _dual_bound_terms(qp, candidate, duals):
         r = lay.row_velocity
         vel = duals[r:r + n_y]
         steps = candidate.evaluation.steps   # cached with the merit
-        limit = p.max_step_flat[:n_y]
+        limit = p.max_steps_flat[7 * candidate.first:7 * candidate.first + n_y]
         total += float(vel @ (np.where(vel > 0, limit, -limit) - steps.reshape(-1)))
     if p.K:
         r = lay.row_obstacle

@@ -52,6 +52,16 @@ class AdaptationConfig:
         Extra clearance (m) the optimiser aims for beyond d_k and above the table.
     velocity_limits : bool
         Enforce ``|y(t+1) - y(t)| <= velocity_scale * v_max * duration / (T - 1)``.
+    end_ramp : float
+        With the velocity limits: the trajectory starts and ends at rest, with the
+        acceleration ``v_max / end_ramp`` per joint. Within ``end_ramp`` seconds of either
+        end a segment may move a joint only what that acceleration allows from rest (and to
+        rest at the goal): the velocity bound rises from zero to the limit over the first
+        ``end_ramp`` seconds and falls back to zero over the last (0: the velocity limits
+        everywhere, the paper's constraint). Default 0.5 s (3 rad/s^2 for Baxter's 1.5 rad/s
+        joints): an adapted plan must not leave the start or reach the goal at full speed (a
+        jerk no controller follows, and a fast chord the samples do not show). The
+        verification checks the same bounds, on the real times when given.
     duration : float
         Trajectory duration (s) for the velocity limits.
     velocity_scale : float
@@ -85,6 +95,10 @@ class AdaptationConfig:
         receding horizon keep their active set, so this skips most OSQP calls; the result is
         the same QP solution (tested against OSQP). MPC windows only: the rounds use dense
         constraint rows, too large for ``mode='whole'``.
+    check_step : float
+        :func:`verify` checks the tool and the body clearances along the joint-space chords
+        between the samples (what a trajectory controller interpolates), at points at most
+        this far apart per joint (rad; 0.005, as adaptation_node checks a command).
     clearance_tol, terminal_tol, limit_tol : float
         Verification tolerances: clearance >= d_k - clearance_tol (m), tool height >= table -
         clearance_tol, terminal error <= terminal_tol (rad), limits within limit_tol (rad).
@@ -100,8 +114,15 @@ class AdaptationConfig:
         than the samples, and adaptation_node checks the command between its points), and for
         the spheres above the table (the simulator reports a
         link within 2 mm of the table).
+    segment_rows : bool
+        Whole arm: constrain the segments between samples too, not only the samples. The
+        spheres at each segment's midpoint ``(y(t-1) + y(t)) / 2`` (the chord a controller
+        interpolates) are candidates of the same body slots, linearised in both samples, and
+        in the merit; :func:`verify` checks the chords densely. Default True: a fast segment
+        (0.075 rad per joint) can cut 10-15 mm deeper into a body than its two samples.
     body_rows : int
-        Body-row slots per window sample: the nearest sphere-object and sphere-table pairs.
+        Body-row slots per window sample: the nearest sphere-object and sphere-table pairs
+        (of the sample and of the segment into it).
     body_check_distance : float
         Pairs with a gap below this (m) at the iterate may enter the QP; every pair is in the
         merit and in the verification.
@@ -130,6 +151,7 @@ class AdaptationConfig:
     obstacle_margin: float = 1e-4
     table_margin: float = 0.02
     velocity_limits: bool = True
+    end_ramp: float = 0.5
     duration: float = 10.0
     velocity_scale: float = 1.0
     time_limit: float = 10.0
@@ -145,12 +167,14 @@ class AdaptationConfig:
     osqp_scaling: int = 0
     polish: bool = True
     active_set_rounds: int = 8
+    check_step: float = 0.005
     clearance_tol: float = 1e-3
     terminal_tol: float = 1e-4
     limit_tol: float = 1e-5
     whole_arm: bool = True
     body_margin: float = 5e-3
     body_table_margin: float = 0.003
+    segment_rows: bool = True
     body_rows: int = 4
     body_check_distance: float = 0.02
     body_eps_fallback: float = 1e-5
@@ -188,19 +212,20 @@ class AdaptationConfig:
         positive = ('trust_region', 'trust_region_min', 'trust_region_max', 'penalty',
                     'penalty_max', 'terminal_penalty', 'duration', 'time_limit', 'f_tol',
                     'step_tol', 'constraint_tol', 'kkt_tol', 'eps_abs', 'eps_rel', 'eps_fallback',
-                    'body_eps_fallback',
+                    'body_eps_fallback', 'check_step',
                     'clearance_tol',
                     'terminal_tol', 'velocity_scale')
         for name in positive:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f'{name} must be a positive finite number, got {value!r}')
-        if not isinstance(self.whole_arm, (bool, np.bool_)):
-            raise ValueError(f'whole_arm must be True or False, got {self.whole_arm!r}')
+        for name in ('whole_arm', 'segment_rows'):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f'{name} must be True or False, got {getattr(self, name)!r}')
         if not np.isfinite(self.body_check_distance) or self.body_check_distance <= 0:
             raise ValueError('body_check_distance must be a positive finite number, got '
                              f'{self.body_check_distance!r}')
-        for name in ('obstacle_margin', 'table_margin', 'limit_tol', 'body_margin',
+        for name in ('obstacle_margin', 'table_margin', 'limit_tol', 'body_margin', 'end_ramp',
                      'body_table_margin'):
             if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise ValueError(f'{name} must be >= 0, got {getattr(self, name)!r}')

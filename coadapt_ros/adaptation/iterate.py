@@ -134,10 +134,38 @@ class Iterate:
         return self.problem.body_gaps(self.chain.centres)
 
     @cached_property
+    def mid_chain(self):
+        """Return the chain pass of the n segment midpoints ``(y(t-1) + y(t)) / 2``, or None.
+
+        Whole arm with ``segment_rows``: the segment into each of the n samples, the first
+        from ``y_fixed`` (a controller moves the arm along these chords).
+        """
+        if self.chain is None or not self.problem.segments:
+            return None
+        Y = self.Y if self.next_y is None else np.vstack([self.Y, self.next_y[None]])
+        before = np.vstack([self.y_fixed[None], Y[:-1]])
+        return self.problem.kin.chain_pass(0.5 * (before + Y))
+
+    @cached_property
+    def mid_gap_all(self):
+        """Return the whole-arm gaps (n, K + 1, S) of the segment midpoints, or None."""
+        mid = self.mid_chain
+        return None if mid is None else self.problem.body_gaps(mid.centres)
+
+    @cached_property
+    def mid_tool_gap_all(self):
+        """Return the tool's gaps (n, K) to d_k + margin at the segment midpoints, or None."""
+        mid = self.mid_chain
+        return None if mid is None else self.problem.tool_segment_gaps(mid)
+
+    @cached_property
     def terms(self):
         """Return the per-sample objective terms (``SampleTerms``) of all n samples."""
         Y = self.Y if self.next_y is None else np.vstack([self.Y, self.next_y[None]])
         body = None if self.chain is None else body_violation(self.body_gap_all)
+        if body is not None and self.mid_gap_all is not None:
+            body = (body + body_violation(self.mid_gap_all)
+                    + np.maximum(-self.mid_tool_gap_all, 0.0).sum(axis=1))
         return self.problem.sample_terms(self.first, Y, self.y_fixed, self.tool_all,
                                          self.jac_all, self.obstacle_dist_all, body)
 
@@ -162,12 +190,22 @@ class Iterate:
     def body_near(self):
         """Return whether a sphere of the window's samples is near an object or the table."""
         gap = self.body_gap_all[:self.L]
-        return bool(gap.min() < self.problem.config.body_check_distance)
+        limit = self.problem.config.body_check_distance
+        if self.mid_gap_all is not None and (
+                self.mid_gap_all[:self.L].min() < limit
+                or self.mid_tool_gap_all[:self.L].min(initial=np.inf) < limit):
+            return True
+        return bool(gap.min() < limit)
 
     @cached_property
     def body_slots(self):
         """Return the window's body rows (``BodySlots``, see ``Problem.body_slots``)."""
-        return self.problem.body_slots(self.chain, self.body_gap_all[:self.L])
+        mid = self.mid_chain
+        if mid is None:
+            return self.problem.body_slots(self.chain, self.body_gap_all[:self.L])
+        return self.problem.body_slots(self.chain, self.body_gap_all[:self.L], mid,
+                                       self.mid_gap_all[:self.L],
+                                       self.mid_tool_gap_all[:self.L])
 
     # ------------------------------------------------------------------ new iterates
     def moved(self, step):
@@ -200,6 +238,14 @@ class Iterate:
             shifted._seed('terms', self.terms.shifted())
         if 'body_gap_all' in cached:
             shifted._seed('body_gap_all', self.body_gap_all[1:])
+        if cached.get('mid_chain') is not None:   # the segment into Y[1] is unchanged
+            c = self.mid_chain
+            shifted._seed('mid_chain', ChainPass(c.tool[1:], c.jac[1:], c.centres[1:],
+                                                 c.axes[1:], c.origins[1:]))
+            if 'mid_gap_all' in cached:
+                shifted._seed('mid_gap_all', self.mid_gap_all[1:])
+            if 'mid_tool_gap_all' in cached:
+                shifted._seed('mid_tool_gap_all', self.mid_tool_gap_all[1:])
         return shifted
 
 

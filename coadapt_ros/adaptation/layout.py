@@ -188,15 +188,18 @@ def qp_layout(L, terminal, K, velocity, dense_blocks, body_slots):
     per_row = sp.kron(eye_L, np.ones((1, 7)))
     # the linearised rows (obstacles by obstacle, the table, the body slots by sample), each
     # with 7 coefficients of its own sample, in row order
-    linearised = sp.kron(np.ones((K + 1, 1)), per_row)
-    if m:
-        linearised = sp.vstack([linearised, sp.kron(eye_L, np.ones((m, 7)))])
+    linearised = _sourced(sp.kron(np.ones((K + 1, 1)), per_row),
+                          lambda r, c: first_obs + 7 * r + c % 7)
+    if m:   # body rows: 14 coefficients, the previous sample's 7 (segment rows) and their own
+        own = sp.kron(eye_L, np.ones((m, 7)))
+        linearised = sp.vstack([linearised, _sourced(
+            own + sp.kron(shift, np.ones((m, 7))),
+            lambda r, c: first_body + 14 * r + 7 * (c // 7 == r // m) + c % 7)])
     rows = [[_sourced(sp.identity(n_y), one), None, None]]                         # box
     if velocity:
         rows.append([(_sourced(sp.kron(eye_L, eye_7), one)
                       + _sourced(sp.kron(shift, eye_7), minus_one)), None, None])
-    rows.append([_sourced(linearised, lambda r, c: first_obs + 7 * r + c % 7),
-                 _sourced(sp.identity(n_s), one), None])
+    rows.append([linearised, _sourced(sp.identity(n_s), one), None])
     rows.append([None, _sourced(sp.identity(n_s), one), None])                   # s >= 0
     if terminal:   # -e <= dY(L-1) - target <= e as the pair dY - e <= t, dY + e >= t
         last = sp.hstack([sp.csr_matrix((7, n_y - 7)), eye_7])
@@ -224,10 +227,10 @@ def qp_layout(L, terminal, K, velocity, dense_blocks, body_slots):
     band_dst = np.concatenate([(band_rows * n_y + band_cols).ravel(), np.arange(7, n_y)])
     band_src = np.concatenate([(49 * j + 7 * a_idx + b_idx).ravel(),
                                np.full(n_y - 7, 49 * L)])
+    # (not the body rows: a segment row of the last sample also moves the one before)
     last_sample_rows = np.concatenate([
         np.arange(n_y - 7, n_y),
-        row_obstacle + L * np.arange(K + 1) + L - 1,   # obstacles, then the table
-        row_body + m * (L - 1) + np.arange(m)])
+        row_obstacle + L * np.arange(K + 1) + L - 1])   # obstacles, then the table
     row_sample = np.full(row_slack + n_e, L - 1)   # the terminal equalities: the last
     row_sample[:n_y] = np.arange(n_y) // 7
     if velocity:
@@ -240,7 +243,7 @@ def qp_layout(L, terminal, K, velocity, dense_blocks, body_slots):
         row_velocity=row_velocity, row_obstacle=row_obstacle, row_table=row_table,
         row_body=row_body, row_slack=row_slack, row_terminal=row_terminal,
         first_obs=first_obs, first_tab=first_tab, first_body=first_body,
-        n_a_values=first_body + 7 * n_b, p_indptr=p_indptr, p_indices=p_indices,
+        n_a_values=first_body + 14 * n_b, p_indptr=p_indptr, p_indices=p_indices,
         p_perm=p_perm, p_dummy=p_dummy, a_indptr=a_indptr, a_indices=a_indices,
         a_perm=a_perm, dense_dst=_ro(a_indices[on_dy] * n_y + cols[on_dy]),
         dense_src=_ro(a_perm[on_dy]), band_dst=_ro(band_dst), band_src=_ro(band_src),

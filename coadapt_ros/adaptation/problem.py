@@ -83,12 +83,15 @@ class BodySlots:
 
     Attributes
     ----------
-    rows : ndarray, shape (L, M, 7)
-        ``n^T J_s`` of the pair in each slot (zero in free slots).
+    rows : ndarray, shape (L, M, 14)
+        The linearised gap of the pair in each slot: its coefficients on the previous sample
+        (a segment pair's), then on its own (zero in free slots).
     lower : ndarray, shape (L, M)
         ``-gap`` of the pair (m; -inf in free slots).
     pairs : ndarray, shape (L, M)
-        Flat ``object * S + sphere`` index of the pair (object K: the table), or -1.
+        Flat ``object * S + sphere`` index of the pair (object K: the table), plus ``(K + 1)
+        S`` for a pair of the segment into the sample; ``2 (K + 1) S + k`` for the tool and
+        obstacle k at that segment's midpoint; -1 in free slots.
     any : bool
         Whether a slot is used.
     """
@@ -131,6 +134,7 @@ class Problem:
         self.height_min = scene.table.surface_height + config.table_margin
         # whole arm: centre distances (K, S) and heights (S,) every collision sphere must keep
         self.whole_arm = bool(config.whole_arm and kin.n_spheres)
+        self.segments = bool(self.whole_arm and config.segment_rows)
         self.body_clear = (scene.body_radii()[:, None] + kin.sphere_radii[None, :]
                            + config.body_margin)
         self.body_height = (scene.table.surface_height + config.body_table_margin
@@ -153,6 +157,12 @@ class Problem:
                          if config.velocity_limits else None)
         if self.max_step is not None:
             self.max_step_flat = np.resize(self.max_step, longest)
+            # per sample t, the largest step into it (row 0 unused): the velocity limits,
+            # lowered near the ends by the ramp from and to rest (see ``end_ramp``)
+            self.max_steps = np.vstack([self.max_step[None], step_envelope(
+                np.arange(self.T) * dt, config.velocity_scale * kin.velocity_limits,
+                config.end_ramp)])
+            self.max_steps_flat = self.max_steps.reshape(-1)
         # zero-action rollout of the deviation state: y' - y_D' = C A C^-1 (y - y_D)
         self.rollout = config.C @ config.A @ np.linalg.inv(config.C)
 
@@ -160,8 +170,9 @@ class Problem:
         """Return the zero-action rollout sample at time t from y_prev = y(t-1), kept feasible."""
         guess = self.y_D[t] + self.rollout @ (y_prev - self.y_D[t - 1])
         if self.max_step is not None:
-            guess = np.minimum(np.maximum(guess, y_prev - self.max_step),
-                               y_prev + self.max_step)   # np.clip, without its overhead
+            step = self.max_steps[t]
+            guess = np.minimum(np.maximum(guess, y_prev - step),
+                               y_prev + step)   # np.clip, without its overhead
         return np.minimum(np.maximum(guess, self.lower), self.upper)
 
     def initial_guess(self):
@@ -170,8 +181,8 @@ class Problem:
         y[0] = self.y_D[0]  # fixed, even if a rounding puts it a hair outside the limits
         if self.max_step is not None:
             for t in range(1, self.T):
-                y[t] = np.minimum(np.maximum(y[t], y[t - 1] - self.max_step),
-                                  y[t - 1] + self.max_step)
+                y[t] = np.minimum(np.maximum(y[t], y[t - 1] - self.max_steps[t]),
+                                  y[t - 1] + self.max_steps[t])
         return y
 
     # ------------------------------------------------------------------ tool rows
@@ -254,23 +265,82 @@ class Problem:
         gap[:, -1] = centres[:, :, 2] - self.body_height
         return gap
 
-    def body_slots(self, chain, gap):
+    def tool_segment_gaps(self, mid_chain):
+        """Return the tool's gaps (n, K) at segment midpoints: ``||E - O_k|| - d_k - margin``."""
+        return (self.distances(mid_chain.tool) - self.clear_min[:, None]).T
+
+    def body_slots(self, chain, gap, mid_chain=None, mid_gap=None, tool_gap=None):
         """Return the body rows (:class:`BodySlots`) of a window's L samples.
 
         ``chain`` is the samples' :class:`~coadapt_ros.kinematics.ChainPass`, ``gap`` (L, K +
-        1, S) their :meth:`body_gaps`. Per sample, the ``body_rows`` sphere-object and
-        sphere-table pairs with the smallest gaps below ``body_check_distance`` fill the
-        sample's slots (in pair order, so that an unchanged set keeps its slots and the
-        previous multipliers); other slots stay free (no coefficients, no lower bound). Only
-        the ``BODY_PER_GROUP`` nearest spheres of each rigid body (the spheres of one joint
-        frame) per object are candidates: the rows of a rigid body's spheres against one
-        object span at most three directions, so more would make the active rows dependent.
-        A pair's row is the linearised gap, ``n^T J_s dY + s >= -gap`` (n: the unit vector
-        from the centre, or up for the table).
+        1, S) their :meth:`body_gaps`; ``mid_chain`` and ``mid_gap`` the same of the segment
+        midpoints ``(Y(t-1) + Y(t)) / 2`` into each sample (the first from ``y_fixed``), if
+        the segments are constrained too, and ``tool_gap`` (L, K) the tool's
+        :meth:`tool_segment_gaps` there. Per sample, the ``body_rows`` sphere-object,
+        sphere-table and (segment) tool-object pairs with the smallest gaps
+        below ``body_check_distance`` fill the sample's slots (in pair order, so that an
+        unchanged set keeps its slots and the previous multipliers); other slots stay free
+        (no coefficients, no lower bound). Only the ``BODY_PER_GROUP`` nearest spheres of
+        each rigid body (the spheres of one joint frame) per object are candidates: the rows
+        of a rigid body's spheres against one object span at most three directions, so more
+        would make the active rows dependent. A pair's row is the linearised gap, ``n^T J_s
+        dY + s >= -gap`` (n: the unit vector from the centre, or up for the table); a
+        segment pair's row is ``n^T J_s(q_mid) (dY(t-1) + dY(t)) / 2``. The rows have 14
+        coefficients: on the previous sample, then on their own.
         """
         config, L = self.config, gap.shape[0]
         m = config.body_rows
         S = self.kin.n_spheres
+        group_gap, index = self._body_candidates(gap)
+        if mid_gap is not None:   # segment pairs: flat index offset by (K + 1) S
+            mid_group, mid_index = self._body_candidates(mid_gap)
+            group_gap = np.concatenate([group_gap, mid_group], axis=1)
+            index = np.concatenate([index, mid_index + (self.K + 1) * S], axis=1)
+        if tool_gap is not None and self.K:   # the tool at the midpoints: 2 (K + 1) S + k
+            group_gap = np.concatenate([group_gap, tool_gap], axis=1)
+            index = np.concatenate([index, np.broadcast_to(
+                2 * (self.K + 1) * S + np.arange(self.K), tool_gap.shape)], axis=1)
+        count = group_gap.shape[1]
+        if m < count:
+            chosen_at = np.argpartition(group_gap, m - 1, axis=1)[:, :m]
+            chosen_at.sort(axis=1)
+        else:
+            chosen_at = np.broadcast_to(np.arange(count), (L, count))
+        chosen = np.take_along_axis(group_gap, chosen_at, axis=1)
+        index = np.take_along_axis(index, chosen_at, axis=1)
+        near = chosen < config.body_check_distance
+        rows = np.zeros((L, m, 14))
+        lower = np.full((L, m), -np.inf)
+        pairs = np.full((L, m), -1)
+        if near.any():
+            samples, slots = np.nonzero(near)
+            pair = index[samples, slots]
+            kind = np.minimum(pair // ((self.K + 1) * S), 2)   # sample, segment, tool
+            for which_kind, source in ((0, chain), (1, mid_chain), (2, mid_chain)):
+                which = kind == which_kind
+                if not which.any():
+                    continue
+                if which_kind == 2:
+                    row = self._tool_rows(source, samples[which],
+                                          pair[which] - 2 * (self.K + 1) * S)
+                else:
+                    row = self._pair_rows(source, samples[which],
+                                          pair[which] - which_kind * (self.K + 1) * S)
+                if which_kind:   # d q_mid / dY(t-1) = d q_mid / dY(t) = I / 2
+                    rows[samples[which], slots[which], :7] = 0.5 * row
+                    rows[samples[which], slots[which], 7:] = 0.5 * row
+                else:
+                    rows[samples[which], slots[which], 7:] = row
+            lower[samples, slots] = -chosen[samples, slots]
+            pairs[samples, slots] = pair
+        return BodySlots(rows=rows, lower=lower, pairs=pairs, any=bool(near.any()))
+
+    def _body_candidates(self, gap):
+        """Return the candidate gaps (L, C) and flat ``object * S + sphere`` pairs (L, C).
+
+        Per rigid body and object (or the table), its ``BODY_PER_GROUP`` nearest spheres.
+        """
+        L, S = gap.shape[0], self.kin.n_spheres
         padded = np.concatenate([gap, np.full(gap.shape[:2] + (1,), np.inf)], axis=2)
         grouped = padded[:, :, self.body_groups]                       # (L, K + 1, G, width)
         per = min(BODY_PER_GROUP, grouped.shape[3])
@@ -280,39 +350,68 @@ class Problem:
             nearest = np.broadcast_to(np.arange(per), grouped.shape)
         group_gap = np.take_along_axis(grouped, nearest, axis=3).reshape(L, -1)
         sphere = self.body_groups[np.arange(self.body_groups.shape[0])[:, None], nearest]
-        count = group_gap.shape[1]
-        if m < count:
-            index = np.argpartition(group_gap, m - 1, axis=1)[:, :m]
-            index.sort(axis=1)
-        else:
-            index = np.broadcast_to(np.arange(count), (L, count))
-        chosen = np.take_along_axis(group_gap, index, axis=1)
-        near = chosen < config.body_check_distance
-        # flat (object, sphere) pair of each chosen candidate
         objects_of = np.repeat(np.arange(self.K + 1), self.body_groups.shape[0] * per)
-        index = objects_of[index] * S + np.take_along_axis(sphere.reshape(L, -1), index, axis=1)
-        rows = np.zeros((L, m, 7))
-        lower = np.full((L, m), -np.inf)
-        pairs = np.full((L, m), -1)
-        if near.any():
-            samples, slots = np.nonzero(near)
-            pair = index[samples, slots]
-            spheres = pair % S
-            objects = pair // S
-            jac = self.kin.sphere_jacobians(chain, samples, spheres)   # (P, 3, 7)
-            normal = np.zeros((pair.size, 3))
-            normal[:, 2] = 1.0
-            on_object = objects < self.K
-            if on_object.any():
-                diff = (chain.centres[samples[on_object], spheres[on_object]]
-                        - self.centers[objects[on_object]])
-                dist = np.linalg.norm(diff, axis=1)
-                inside = dist > 1e-9   # a centre on the object's centre keeps "up"
-                normal[np.flatnonzero(on_object)[inside]] = diff[inside] / dist[inside, None]
-            rows[samples, slots] = np.einsum('pa,pai->pi', normal, jac)
-            lower[samples, slots] = -chosen[samples, slots]
-            pairs[samples, slots] = pair
-        return BodySlots(rows=rows, lower=lower, pairs=pairs, any=bool(near.any()))
+        return group_gap, objects_of[None, :] * S + sphere.reshape(L, -1)
+
+    def _tool_rows(self, chain, samples, objects):
+        """Return ``n^T J`` (P, 7) of the tool at ``samples`` of chain and ``objects`` (P,)."""
+        diff = chain.tool[samples] - self.centers[objects]
+        dist = np.linalg.norm(diff, axis=1)
+        normal = np.zeros_like(diff)
+        normal[:, 2] = 1.0   # a tool point on a centre: push it up
+        inside = dist > 1e-9
+        normal[inside] = diff[inside] / dist[inside, None]
+        return np.einsum('pa,pai->pi', normal, chain.jac[samples])
+
+    def _pair_rows(self, chain, samples, pair):
+        """Return ``n^T J_s`` (P, 7) of the flat pairs ``pair`` (P,) at ``samples`` of chain."""
+        S = self.kin.n_spheres
+        spheres = pair % S
+        objects = pair // S
+        jac = self.kin.sphere_jacobians(chain, samples, spheres)   # (P, 3, 7)
+        normal = np.zeros((pair.size, 3))
+        normal[:, 2] = 1.0
+        on_object = objects < self.K
+        if on_object.any():
+            diff = (chain.centres[samples[on_object], spheres[on_object]]
+                    - self.centers[objects[on_object]])
+            dist = np.linalg.norm(diff, axis=1)
+            inside = dist > 1e-9   # a centre on the object's centre keeps "up"
+            normal[np.flatnonzero(on_object)[inside]] = diff[inside] / dist[inside, None]
+        return np.einsum('pa,pai->pi', normal, jac)
+
+
+def step_envelope(times, velocity_limits, ramp):
+    """Return the largest joint steps (N - 1, n) of segments on ``times`` (N,), ends at rest.
+
+    Each segment may move a joint at most its velocity limit times the segment's duration
+    and, within ``ramp`` seconds of either end, at most what a constant acceleration
+    ``v_max / ramp`` allows from rest at the start and to rest at the end: over ``[t0, t1]``
+    ``v_max (t1^2 - t0^2) / (2 ramp)`` from the start (``t`` measured from it), likewise
+    from the end. ``ramp`` 0: the velocity limits only.
+
+    Parameters
+    ----------
+    times : ndarray, shape (N,)
+        Increasing sample times (s).
+    velocity_limits : ndarray, shape (n,)
+        Velocity limits (rad/s), already scaled.
+    ramp : float
+        Time (s) to reach the full velocity limit from rest (and to stop from it).
+
+    Returns
+    -------
+    ndarray, shape (N - 1, n)
+    """
+    times = np.asarray(times, dtype=float)
+    begin, end = times[:-1] - times[0], times[1:] - times[0]
+    span = np.diff(times)
+    if ramp > 0:
+        total = times[-1] - times[0]
+        from_start = (end ** 2 - begin ** 2) / (2.0 * ramp)
+        to_end = ((total - begin) ** 2 - (total - end) ** 2) / (2.0 * ramp)
+        span = np.minimum(span, np.minimum(from_start, to_end))
+    return span[:, None] * np.asarray(velocity_limits)[None, :]
 
 
 def body_violation(gap):

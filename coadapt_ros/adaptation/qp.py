@@ -136,8 +136,9 @@ class WindowQP:
         if p.max_step is not None:
             steps = evaluation.steps
             r = lay.row_velocity
-            self.l_vec[r:r + n_y] = (-p.max_step - steps).ravel()
-            self.u_vec[r:r + n_y] = (p.max_step - steps).ravel()
+            limit = p.max_steps[lin.first:lin.first + L]
+            self.l_vec[r:r + n_y] = (-limit - steps).ravel()
+            self.u_vec[r:r + n_y] = (limit - steps).ravel()
         if K:
             dist, rows = lin.obstacle_dist, lin.obstacle_rows
             if dist.min() < 1e-9:   # a tool point on a centre: push it up

@@ -1,8 +1,8 @@
 """SLSQP as a window solver: the reference, ``scipy.optimize.minimize(method='SLSQP')``.
 
 Each window's nonlinear problem (the same cost and constraints as the SQP's: tool rows,
-limits, velocity limits, the terminal goal and, with ``whole_arm``, the body pairs near the
-window's start) goes to SLSQP, the analogue of the paper's fmincon. Far slower than the SQP;
+limits, velocity limits, the terminal goal and, with ``whole_arm``, the body pairs of the
+samples and of the segment midpoints near the window's start) goes to SLSQP, the analogue of the paper's fmincon. Far slower than the SQP;
 the bench compares the two.
 """
 
@@ -25,13 +25,30 @@ class WindowNLP:
         self.terminal = terminal
         self.L = times.size
         self._key, self._fk, self._chain = None, None, None
-        self.body_pairs = None
+        self._mid_key, self._mid_chain = None, None
+        self.body_pairs = self.mid_pairs = None
         if problem.whole_arm and Y0 is not None:
             # whole arm: the (sample, object, sphere) pairs near the start of the window
             gap = problem.body_gaps(problem.kin.chain_pass(Y0).centres)
             near = np.nonzero(gap < BODY_DISTANCE)
             if near[0].size:
                 self.body_pairs = near
+            if problem.segments:   # and of the segments into the samples (their midpoints)
+                gap = problem.body_gaps(problem.kin.chain_pass(self._midpoints(Y0)).centres)
+                near = np.nonzero(gap < BODY_DISTANCE)
+                if near[0].size:
+                    self.mid_pairs = near
+
+    def _midpoints(self, Y):
+        """Return the segment midpoints (L, 7) ``(Y(t-1) + Y(t)) / 2``, Y(-1) = y_fixed."""
+        return 0.5 * (np.vstack([self.y_fixed[None], Y[:-1]]) + Y)
+
+    def _mid(self, x):
+        key = x.tobytes()
+        if key != self._mid_key:
+            self._mid_key = key
+            self._mid_chain = self.problem.kin.chain_pass(self._midpoints(x.reshape(self.L, 7)))
+        return self._mid_chain
 
     def _kinematics(self, x):
         key = x.tobytes()
@@ -41,32 +58,40 @@ class WindowNLP:
             self._fk = self._chain.tool, self._chain.jac
         return self._fk
 
-    def _body(self, x):
+    def _body(self, x, segments=False):
         """Return the gaps (P,) of the window's near body pairs (>= 0: clear)."""
         p = self.problem
         self._kinematics(x)
-        t, k, s = self.body_pairs
-        centres = self._chain.centres[t, s]
+        chain = self._mid(x) if segments else self._chain
+        t, k, s = self.mid_pairs if segments else self.body_pairs
+        centres = chain.centres[t, s]
         out = centres[:, 2] - p.body_height[s]
         on_object = k < p.K
         out[on_object] = (np.linalg.norm(centres[on_object] - p.centers[k[on_object]], axis=1)
                           - p.body_clear[k[on_object], s[on_object]])
         return out
 
-    def _body_jac(self, x):
+    def _body_jac(self, x, segments=False):
         """Return the Jacobian (P, 7L) of :meth:`_body`."""
         p = self.problem
         self._kinematics(x)
-        t, k, s = self.body_pairs
-        jac = p.kin.sphere_jacobians(self._chain, t, s)                  # (P, 3, 7)
+        chain = self._mid(x) if segments else self._chain
+        t, k, s = self.mid_pairs if segments else self.body_pairs
+        jac = p.kin.sphere_jacobians(chain, t, s)                        # (P, 3, 7)
         normal = np.zeros((t.size, 3))
         normal[:, 2] = 1.0
         on_object = k < p.K
-        diff = self._chain.centres[t[on_object], s[on_object]] - p.centers[k[on_object]]
+        diff = chain.centres[t[on_object], s[on_object]] - p.centers[k[on_object]]
         normal[on_object] = diff / np.maximum(np.linalg.norm(diff, axis=1), 1e-9)[:, None]
         out = np.zeros((t.size, 7 * self.L))
+        row = np.einsum('pa,pai->pi', normal, jac)
         columns = 7 * t[:, None] + np.arange(7)
-        out[np.arange(t.size)[:, None], columns] = np.einsum('pa,pai->pi', normal, jac)
+        if not segments:
+            out[np.arange(t.size)[:, None], columns] = row
+            return out
+        out[np.arange(t.size)[:, None], columns] = 0.5 * row   # d q_mid / dY(t) = I / 2
+        later = t > 0                                         # and / dY(t-1) in the window
+        out[np.flatnonzero(later)[:, None], columns[later] - 7] = 0.5 * row[later]
         return out
 
     def objective(self, x):
@@ -83,12 +108,15 @@ class WindowNLP:
         cons = [{'type': 'ineq', 'fun': self._clearance, 'jac': self._clearance_jac}]
         if self.body_pairs is not None:
             cons.append({'type': 'ineq', 'fun': self._body, 'jac': self._body_jac})
+        if self.mid_pairs is not None:
+            cons.append({'type': 'ineq', 'fun': lambda x: self._body(x, True),
+                         'jac': lambda x: self._body_jac(x, True)})
         if p.max_step is not None:
             diff = sp.eye(7 * L, format='csr') - sp.eye(7 * L, k=-7, format='csr')
             diff = diff.toarray()
             offset = np.zeros(7 * L)
             offset[:7] = self.y_fixed
-            bound = p.max_step_flat[:7 * L]
+            bound = p.max_steps[self.times].reshape(-1)
             cons.append({'type': 'ineq', 'fun': lambda x: bound - (diff @ x - offset),
                          'jac': lambda x: -diff})
             cons.append({'type': 'ineq', 'fun': lambda x: bound + (diff @ x - offset),

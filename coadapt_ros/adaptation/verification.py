@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from coadapt_ros.adaptation.config import AdaptationConfig
+from coadapt_ros.adaptation.problem import step_envelope
 from coadapt_ros.rewards import check_trajectory
 
 
@@ -20,13 +21,15 @@ class BodyCheck:
     Attributes
     ----------
     clearances : ndarray, shape (T, K)
-        Min over the collision spheres of ``||c_s - O_k|| - r_s - body_k`` (m).
+        Min over the collision spheres of ``||c_s - O_k|| - r_s - body_k`` (m) at the samples.
     clearance : float
-        Its minimum (inf without obstacles or spheres).
+        The minimum along the whole trajectory, the chords between the samples included (inf
+        without obstacles or spheres).
     table_clearances : ndarray, shape (T,)
-        The lowest sphere bottom above the table surface (m; inf without spheres).
+        The lowest sphere bottom above the table surface (m; inf without spheres), at the
+        samples.
     table_clearance : float
-        Its minimum.
+        The minimum along the whole trajectory, chords included.
     problems : list of str
         One per object entered, and one for the table.
     """
@@ -44,15 +47,78 @@ class Verification:
 
     ok: bool
     reason: str
-    min_clearance: np.ndarray   # (K,) min_t ||E(y(t)) - O_k|| - d_k (m)
+    min_clearance: np.ndarray   # (K,) min ||E(y) - O_k|| - d_k (m), chords included
     clearance: np.ndarray       # (T, K) ||E(y(t)) - O_k|| - d_k (m)
-    table_clearance: float      # min_t tool height above the table (m)
+    table_clearance: float      # min tool height above the table (m), chords included
     terminal_error: float       # max |y(T-1) - y_D(T-1)| (rad)
     limit_violation: float      # largest excursion beyond the joint limits (rad)
     velocity_violation: float   # largest excess over the velocity limit per sample (rad)
-    body_clearance: float = np.inf        # min over t, spheres, objects (m), see body_check
-    body_table_clearance: float = np.inf  # min over t and spheres of the gap to the table (m)
+    body_clearance: float = np.inf        # min over spheres, objects, chords (m): body_check
+    body_table_clearance: float = np.inf  # min over spheres, chords of the gap to the table
     body_clearances: np.ndarray = None    # (T, K) min over spheres of ||c_s - O_k|| - r_s - b_k
+
+
+def chord_points(positions, max_step=0.005):
+    """Return points along the joint-space chords between samples, at most max_step apart.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (N, n)
+    max_step : float
+        Largest joint change (rad) between two returned points.
+
+    Returns
+    -------
+    dense : ndarray, shape (M, n)
+        The linear interpolation (what sim_node and a trajectory controller without
+        velocities execute), every sample included, M >= N.
+    segment : ndarray of int, shape (M,)
+        The segment ``(t, t + 1)`` of each point (N - 1 for the last sample).
+    within : ndarray, shape (M,)
+        The point's fraction along its segment (0: the sample t itself).
+    """
+    positions = np.asarray(positions, dtype=float)
+    if positions.shape[0] < 2:
+        return positions.copy(), np.zeros(positions.shape[0], dtype=int), np.zeros(
+            positions.shape[0])
+    steps = np.max(np.abs(np.diff(positions, axis=0)), axis=1)
+    pieces = np.maximum(1, np.ceil(steps / max_step)).astype(int)
+    fractions = np.concatenate([np.arange(n) / n + i for i, n in enumerate(pieces)]
+                               + [[len(pieces)]])
+    index = np.minimum(fractions.astype(int), len(pieces) - 1)
+    within = fractions - index
+    dense = positions[index] + within[:, None] * (positions[index + 1] - positions[index])
+    segment = np.where(within >= 1.0, index + 1, index)
+    return dense, segment, np.where(within >= 1.0, 0.0, within)
+
+
+def interpolated(times, positions, max_step=0.005):
+    """Return the trajectory a controller follows between the points, sampled densely.
+
+    Parameters
+    ----------
+    times : ndarray, shape (N,)
+    positions : ndarray, shape (N, 7)
+    max_step : float
+        Largest joint change (rad) between two returned samples.
+
+    Returns
+    -------
+    times : ndarray, shape (M,)
+    positions : ndarray, shape (M, 7)
+        Linear interpolation in joint space (see :func:`chord_points`), M >= N.
+    """
+    times = np.asarray(times, dtype=float)
+    dense, segment, within = chord_points(positions, max_step)
+    after = np.minimum(segment + 1, times.size - 1)
+    return times[segment] + within * (times[after] - times[segment]), dense
+
+
+def _where(segment, within):
+    """Return 'sample t' or 'between samples t and t + 1 (fraction f)' of a chord point."""
+    if within == 0.0:
+        return f'sample {segment}'
+    return f'between samples {segment} and {segment + 1} (at {within:.2f} of the segment)'
 
 
 def verify(trajectory, y_D, scene, kin, config=None, times=None):
@@ -64,12 +130,16 @@ def verify(trajectory, y_D, scene, kin, config=None, times=None):
     scene : Scene
     kin : ArmKinematics
     config : AdaptationConfig, optional
-        Tolerances, velocity limits and duration.
+        Tolerances, velocity limits and duration; ``check_step``: the tool and (whole arm)
+        body clearances are checked along the chords between the samples too, at points at
+        most ``check_step`` rad apart per joint (what a controller executes).
     times : array_like, shape (T,), optional
         The times (s) the trajectory will actually be executed at. When given, the velocity
         limits are checked segment by segment on these times (whatever
-        ``config.velocity_limits`` and ``config.duration`` say), so unevenly spaced times
-        cannot hide a fast segment; they must be finite and strictly increasing.
+        ``config.velocity_limits``, ``config.duration`` and ``config.end_ramp`` say), so
+        unevenly spaced times cannot hide a fast segment; they must be finite and strictly
+        increasing. Without them, the velocity limits with the end ramp on the plan's own
+        grid (``duration``).
 
     Returns
     -------
@@ -79,42 +149,55 @@ def verify(trajectory, y_D, scene, kin, config=None, times=None):
     y = check_trajectory(trajectory, 'trajectory')
     y_D = check_trajectory(y_D, 'y_D', y.shape[0])
     steps = _segment_times(times, y.shape[0]) if times is not None else None
-    tool = kin.fk(y)
+    dense, segment, within = chord_points(y, config.check_step)
+    at_sample = within == 0.0
+    tool_dense = kin.fk(dense)
     centers, radii = scene.obstacle_arrays()
-    clearance = (np.linalg.norm(tool[:, None, :] - centers[None], axis=2) - radii[None])
-    min_clearance = clearance.min(axis=0) if clearance.size else np.zeros(0)
-    table = float(np.min(tool[:, 2] - scene.table.surface_height))
+    dense_clearance = (np.linalg.norm(tool_dense[:, None, :] - centers[None], axis=2)
+                       - radii[None])                                  # (M, K)
+    clearance = dense_clearance[at_sample]
+    min_clearance = (dense_clearance.min(axis=0) if dense_clearance.size
+                     else np.zeros(0))
+    heights = tool_dense[:, 2] - scene.table.surface_height
+    table = float(np.min(heights))
     terminal = float(np.max(np.abs(y[-1] - y_D[-1])))
     limit = float(max(np.max(kin.lower - y), np.max(y - kin.upper), 0.0))
     velocity = 0.0
-    if steps is not None:  # the real times: one allowance per segment
+    allowed = None
+    if steps is not None:  # the real times: one allowance per segment (the end ramp is a
+        # bound of the plan on its own sample grid: densely interpolated times would break it)
         allowed = config.velocity_scale * kin.velocity_limits * steps[:, None]
-        velocity = float(max(np.max(np.abs(np.diff(y, axis=0)) - allowed, initial=0.0), 0.0))
     elif config.velocity_limits:
-        dt = config.duration / (y.shape[0] - 1)
-        allowed = config.velocity_scale * kin.velocity_limits * dt
-        velocity = float(max(np.max(np.abs(np.diff(y, axis=0)) - allowed), 0.0))
+        allowed = step_envelope(np.linspace(0.0, config.duration, y.shape[0]),
+                                config.velocity_scale * kin.velocity_limits, config.end_ramp)
+    if allowed is not None:   # the velocity limits, lower near the ends (end_ramp)
+        velocity = float(max(np.max(np.abs(np.diff(y, axis=0)) - allowed, initial=0.0), 0.0))
     problems = []
     if np.any(np.abs(y[0] - y_D[0]) > 1e-12):
         problems.append('the trajectory does not start at y_D(0)')
     for k in np.flatnonzero(min_clearance < -config.clearance_tol):
-        t = int(np.argmin(clearance[:, k]))
+        i = int(np.argmin(dense_clearance[:, k]))
         problems.append(f'obstacle {k} ({scene.obstacles[k].kind}) penetrated by '
-                        f'{-min_clearance[k] * 1e3:.1f} mm at sample {t}')
+                        f'{-min_clearance[k] * 1e3:.1f} mm at '
+                        f'{_where(segment[i], within[i])}')
     if table < -config.clearance_tol:
-        problems.append(f'tool {-table * 1e3:.1f} mm below the table surface')
+        i = int(np.argmin(heights))
+        problems.append(f'tool {-table * 1e3:.1f} mm below the table surface at '
+                        f'{_where(segment[i], within[i])}')
     if terminal > config.terminal_tol:
         problems.append(f'final sample {terminal:.2e} rad from the goal y_D(T)')
     if limit > config.limit_tol:
         problems.append(f'joint limits exceeded by {limit:.2e} rad')
     if velocity > 1e-9 and steps is not None:
-        speed = np.abs(np.diff(y, axis=0)) / steps[:, None] / kin.velocity_limits
-        segment, joint = np.unravel_index(int(np.argmax(speed)), speed.shape)
-        problems.append(f'velocity limits exceeded on the times sent: segment {segment} '
-                        f'({steps[segment]:.4f} s) moves {kin.joint_names[joint]} at '
-                        f'{speed[segment, joint]:.2f}x its limit')
+        excess = np.abs(np.diff(y, axis=0)) / allowed
+        worst, joint = np.unravel_index(int(np.argmax(excess)), excess.shape)
+        speed = abs(y[worst + 1, joint] - y[worst, joint]) / steps[worst]
+        problems.append(f'velocity limits exceeded on the times sent: segment {worst} '
+                        f'({steps[worst]:.4f} s) moves {kin.joint_names[joint]} at '
+                        f'{speed / kin.velocity_limits[joint]:.2f}x its limit')
     elif velocity > 1e-9:
-        problems.append(f'velocity limits exceeded by {velocity:.2e} rad per sample')
+        problems.append(f'velocity limits exceeded by {velocity:.2e} rad per sample (with '
+                        f'end_ramp {config.end_ramp} s from and to rest)')
     body = body_check(y, scene, kin, config)
     if config.whole_arm:
         problems += body.problems
@@ -132,7 +215,8 @@ def body_check(trajectory, scene, kin, config=None):
     scene : Scene
     kin : ArmKinematics
     config : AdaptationConfig, optional
-        ``clearance_tol`` (m) is the tolerance.
+        ``clearance_tol`` (m) is the tolerance; the chords between the samples are checked
+        at points at most ``check_step`` rad apart per joint (:func:`chord_points`).
 
     Returns
     -------
@@ -142,30 +226,35 @@ def body_check(trajectory, scene, kin, config=None):
     y = np.array(trajectory, dtype=float)
     if y.ndim != 2 or y.shape[1] != kin.n_joints:
         raise ValueError(f'trajectory must have shape (T, {kin.n_joints}), got {y.shape}')
-    centres, radii = kin.collision_spheres(y)                          # (T, S, 3), (S,)
+    dense, segment, within = chord_points(y, config.check_step)
+    at_sample = within == 0.0
+    centres, radii = kin.collision_spheres(dense)                      # (M, S, 3), (S,)
     objects, _ = scene.obstacle_arrays()
     bodies = scene.body_radii()
     gaps = (np.linalg.norm(centres[:, None, :, :] - objects[None, :, None, :], axis=3)
             - radii - bodies[:, None])                                 # (T, K, S)
     problems = []
     clearances = np.full((y.shape[0], len(bodies)), np.inf)
+    clearance = np.inf
     if radii.size and bodies.size:
-        clearances = gaps.min(axis=2)
-        for k in np.flatnonzero(clearances.min(axis=0) < -config.clearance_tol):
-            t, sphere = np.unravel_index(np.argmin(gaps[:, k]), gaps[:, k].shape)
+        dense_clearances = gaps.min(axis=2)                            # (M, K)
+        clearances = dense_clearances[at_sample]
+        clearance = float(dense_clearances.min())
+        for k in np.flatnonzero(dense_clearances.min(axis=0) < -config.clearance_tol):
+            i, sphere = np.unravel_index(np.argmin(gaps[:, k]), gaps[:, k].shape)
             problems.append(f'link {kin.sphere_links[sphere]} enters the body of obstacle {k} '
                             f'({scene.obstacles[k].kind}, body radius '
                             f'{scene.obstacles[k].body_radius:.3f} m) by '
-                            f'{-gaps[t, k, sphere] * 1e3:.1f} mm at sample {t}')
-    heights = centres[..., 2] - radii - scene.table.surface_height       # (T, S)
-    table_clearances = (heights.min(axis=1) if radii.size
+                            f'{-gaps[i, k, sphere] * 1e3:.1f} mm at '
+                            f'{_where(segment[i], within[i])}')
+    heights = centres[..., 2] - radii - scene.table.surface_height       # (M, S)
+    table_clearances = (heights[at_sample].min(axis=1) if radii.size
                         else np.full(y.shape[0], np.inf))
     table = float(heights.min()) if heights.size else np.inf
     if table < -config.clearance_tol:
-        t, sphere = np.unravel_index(np.argmin(heights), heights.shape)
+        i, sphere = np.unravel_index(np.argmin(heights), heights.shape)
         problems.append(f'link {kin.sphere_links[sphere]} {-table * 1e3:.1f} mm below the '
-                        f'table surface at sample {t}')
-    clearance = float(clearances.min()) if clearances.size else np.inf
+                        f'table surface at {_where(segment[i], within[i])}')
     return BodyCheck(clearances=clearances, clearance=clearance,
                      table_clearances=table_clearances, table_clearance=table,
                      problems=problems)

@@ -53,6 +53,7 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from coadapt_ros.adaptation import adapt, Verification, verify
+from coadapt_ros.adaptation.verification import interpolated  # the core's chord rule
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.learning import check_context_name, STORE_FORMAT
 from coadapt_ros.nodes import conversions, parameters, qos
@@ -129,33 +130,6 @@ IMITATION_DEPTH = 50
 APPROACH_SLOWDOWNS = (1, 2, 4)
 #: Executed imitation stamps remembered (each is sent to the arm at most once).
 MOVED_KEPT = 1000
-
-
-def interpolated(times, positions, max_step=0.005):
-    """Return the trajectory a controller follows between the points, sampled densely.
-
-    Parameters
-    ----------
-    times : ndarray, shape (N,)
-    positions : ndarray, shape (N, 7)
-    max_step : float
-        Largest joint change (rad) between two returned samples.
-
-    Returns
-    -------
-    times : ndarray, shape (M,)
-    positions : ndarray, shape (M, 7)
-        Linear interpolation in joint space (what sim_node and a trajectory controller without
-        velocities execute), M >= N.
-    """
-    steps = np.max(np.abs(np.diff(positions, axis=0)), axis=1)
-    pieces = np.maximum(1, np.ceil(steps / max_step)).astype(int)
-    fractions = np.concatenate([np.arange(n) / n + i for i, n in enumerate(pieces)]
-                               + [[len(pieces)]])
-    index = np.minimum(fractions.astype(int), len(pieces) - 1)
-    within = (fractions - index)[:, None]
-    dense = positions[index] + within * (positions[index + 1] - positions[index])
-    return times[index] + within[:, 0] * (times[index + 1] - times[index]), dense
 
 
 def approach_line(current, target, velocity_limits, speed_fraction, rate=100.0, minimum=1.0):
