@@ -9,7 +9,7 @@ example, with ``scipy.sparse.kron`` and ``bmat``)::
     velocity     [ kron(I_L, I_7) - kron(S_L, I_7)            ]   (velocity limits only)
     obstacles    [ kron(1_K, kron(I_L, 1_7^T))  |            ]
     table        [ kron(I_L, 1_7^T)              |  I_n_s     ]   linearised rows + slack
-    body         [ kron(I_L, 1_{M x 7})          |            ]   (whole-arm windows only)
+    body         [ kron(I_L + S_L, 1_{M x 7})    |            ]   (whole-arm windows only)
     slacks       [                                  I_n_s     ]   s >= 0
     terminal     [ [0 .. I_7; 0 .. I_7]                 [-I; I]]   (terminal windows only)
 
@@ -17,8 +17,9 @@ example, with ``scipy.sparse.kron`` and ``bmat``)::
 diagonal only without response terms and obstacles) plus the smoothness coupling
 ``kron(S_L^T, I_7)``. Every entry of the pattern records where its value comes from: the
 P values are the L upper 7x7 blocks (``49 j + 7 a + b``) and the coupling (the last value);
-the A values are +1, -1 and then 7 coefficients per linearised row (obstacle, table and body
-rows in row order). :class:`QPLayout` keeps the CSC pattern and these sources, so that a
+the A values are +1, -1 and then 7 coefficients per linearised obstacle and table row and 14
+per body row (on the previous sample, then on its own: a body slot may hold a pair of the
+segment into its sample), in row order. :class:`QPLayout` keeps the CSC pattern and these sources, so that a
 window QP only gathers its values into OSQP's order (``Px = p_values[p_perm]``).
 """
 
@@ -62,7 +63,7 @@ class QPLayout:
         P's dY block in LAPACK upper band storage (8, n_y):
         ``band.flat[band_dst] = p_values[band_src]``.
     last_sample_rows : ndarray
-        Terminal windows: the box, obstacle, table and body rows of the last sample.
+        Terminal windows: the box, obstacle and table rows of the last sample.
     row_sample : ndarray, shape (row_slack + 7 terminal,)
         The sample of each row before the slacks, then of the terminal equalities (the
         active-set rounds' rows).

@@ -2,8 +2,9 @@
 
 Each window's nonlinear problem (the same cost and constraints as the SQP's: tool rows,
 limits, velocity limits, the terminal goal and, with ``whole_arm``, the body pairs of the
-samples and of the segment midpoints near the window's start) goes to SLSQP, the analogue of the paper's fmincon. Far slower than the SQP;
-the bench compares the two.
+samples and of the segment midpoints near the window's start) goes to SLSQP, the analogue of
+the paper's fmincon. Far slower than the SQP; the bench compares the two. (The tool's d_k at
+the segment midpoints, which the SQP also models, is left to the verification here.)
 """
 
 import numpy as np
