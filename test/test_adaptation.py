@@ -552,3 +552,70 @@ def test_qp_layout_rows_are_the_window_constraints(bowl_task, kin, terminal):
     assert qp.m == lay.row_terminal + (14 if terminal else 0)
     # P's dY block: the model's Hessian is symmetric positive definite in band storage
     assert qp.factor() is not None
+
+
+def _segment_cut(kin):
+    """Return a coarse imitation and an object its samples clear but one segment cuts.
+
+    15 samples: the forearm moves ~7 cm per segment. A small object beside the middle
+    segment's chord is 2 mm clear of every sample and 9 mm inside at the segment's middle.
+    """
+    from coadapt_ros.adaptation import body_check
+
+    scene, start, goal = load_scenario('leaking_bottle_bowl')
+    y_D, var_D = lifted_transfer(kin, start, goal, samples=15)
+    j = y_D.shape[0] // 2
+    centres, radii = kin.collision_spheres(y_D[[j, j + 1]])
+    middle, _ = kin.collision_spheres(0.5 * (y_D[j] + y_D[j + 1]))
+    far = np.linalg.norm(middle - kin.fk(y_D[j]), axis=1) > 0.15   # not the tool's spheres
+    s = int(np.argmax(np.linalg.norm(centres[1] - centres[0], axis=1) * far))
+    side = np.cross(centres[0, s] - centres[1, s], [0.0, 0.0, 1.0])
+    centre = middle[s] + (radii[s] + 0.01) * side / np.linalg.norm(side)
+    reach = np.linalg.norm(centres[:, s] - centre, axis=1).min() - 0.002
+    body = reach - radii[s]
+    cut = scene.with_obstacles([Obstacle(centre, body + 1e-3, 'cup', body_radius=body)])
+    samples_only = body_check(y_D, cut, kin, AdaptationConfig(check_step=10.0))
+    assert samples_only.clearance > 1e-3 and not samples_only.problems
+    return cut, y_D, var_D, j
+
+
+def test_verify_checks_the_chords_between_the_samples(kin):
+    scene, y_D, var_D, j = _segment_cut(kin)
+    check = verify(y_D, y_D, scene, kin)
+    assert not check.ok and check.body_clearance < -5e-3
+    assert f'between samples {j} and {j + 1}' in check.reason
+    assert np.all(check.body_clearances > 1e-3)   # per sample: clear
+
+
+def test_segment_rows_keep_the_links_out_between_the_samples(kin):
+    scene, y_D, var_D, _ = _segment_cut(kin)
+    weights = RewardWeights.initial(('cup',))
+    samples_only = adapt(y_D, var_D, scene, weights, kin, AdaptationConfig(segment_rows=False))
+    assert not samples_only.success and 'between samples' in samples_only.reason
+    result = adapt(y_D, var_D, scene, weights, kin)
+    assert result.success, result.reason
+    assert result.body_clearance > 0.0   # along the chords (verify's dense check)
+
+
+def test_adapted_plans_start_and_end_at_rest(bowl_task, kin):
+    from coadapt_ros.adaptation.problem import step_envelope
+
+    scene, y_D, var_D = bowl_task
+    config = AdaptationConfig()
+    result = adapt(y_D, var_D, scene, _weights((0.0, 10.0, 0.0, 0.0)), kin, config)
+    assert result.success, result.reason
+    times = np.linspace(0.0, config.duration, y_D.shape[0])
+    allowed = step_envelope(times, kin.velocity_limits, config.end_ramp)
+    dt = times[1]
+    # from rest at a = v / end_ramp: a dt^2 / 2 in the first segment, likewise the last
+    np.testing.assert_allclose(allowed[[0, -1]], kin.velocity_limits * dt ** 2
+                               / (2 * config.end_ramp) * np.ones((2, 1)))
+    np.testing.assert_allclose(allowed[y_D.shape[0] // 2], kin.velocity_limits * dt)
+    steps = np.abs(np.diff(result.trajectory, axis=0))
+    assert np.all(steps <= allowed + 1e-9)
+    # a plan that leaves the start at 0.9 of the velocity limits is refused
+    jump = result.trajectory.copy()
+    jump[1] = jump[0] + 0.9 * kin.velocity_limits * dt
+    check = verify(jump, y_D, scene, kin, config)
+    assert not check.ok and 'end_ramp' in check.reason
+    assert check.velocity_violation > 0.5 * kin.velocity_limits.min() * dt
