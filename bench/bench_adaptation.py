@@ -11,7 +11,9 @@ imitation path (so it collides) and, for half of them, random response weights i
 (the other half keep the paper's initial weights). SLSQP, far slower, runs on the first
 ``--slsqp-scenes`` scenes only; speed and objective ratios are paired on that subset. The
 row "OSQP for every QP" turns the active-set rounds off (``active_set_rounds=0``), to show
-what they save.
+what they save; the row "samples only" is the planner before issue 15's chords and end ramp
+(no segment rows, full speed allowed at the ends), judged by today's verification (which
+checks the chords between the samples).
 Every solver runs each scene ``--repeat`` times back to back, and its time for the scene is
 the fastest run (the usual way to time code on a shared machine: slower runs measure waiting
 for a core); the median over all runs is printed too. Prints markdown tables.
@@ -43,6 +45,8 @@ SOLVERS = {
     'OSQP-MPC (step 1)': AdaptationConfig(),
     'OSQP-MPC (step 1, tool only: whole_arm=False)': AdaptationConfig(whole_arm=False),
     'OSQP-MPC (step 1, OSQP for every QP)': AdaptationConfig(active_set_rounds=0),
+    'OSQP-MPC (step 1, samples only: segment_rows=False, end_ramp=0)': AdaptationConfig(
+        segment_rows=False, end_ramp=0.0),
     'OSQP-MPC (step = T_p)': AdaptationConfig(step=11),
     'OSQP whole trajectory': AdaptationConfig(mode='whole'),
     'SLSQP-MPC (step 1, reference)': AdaptationConfig(solver='slsqp', time_limit=600.0),

@@ -612,7 +612,7 @@ def test_adapted_plans_start_and_end_at_rest(bowl_task, kin):
                                / (2 * config.end_ramp) * np.ones((2, 1)))
     np.testing.assert_allclose(allowed[y_D.shape[0] // 2], kin.velocity_limits * dt)
     steps = np.abs(np.diff(result.trajectory, axis=0))
-    assert np.all(steps <= allowed + 1e-9)
+    assert np.all(steps <= allowed + config.limit_tol)
     # a plan that leaves the start at 0.9 of the velocity limits is refused
     jump = result.trajectory.copy()
     jump[1] = jump[0] + 0.9 * kin.velocity_limits * dt

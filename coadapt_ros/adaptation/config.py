@@ -101,7 +101,8 @@ class AdaptationConfig:
         this far apart per joint (rad; 0.005, as adaptation_node checks a command).
     clearance_tol, terminal_tol, limit_tol : float
         Verification tolerances: clearance >= d_k - clearance_tol (m), tool height >= table -
-        clearance_tol, terminal error <= terminal_tol (rad), limits within limit_tol (rad).
+        clearance_tol, terminal error <= terminal_tol (rad), joint and velocity limits within
+        limit_tol (rad).
     whole_arm : bool
         Keep every link out of the objects' bodies and above the table: each collision
         sphere s of the arm (:meth:`ArmKinematics.collision_spheres`) at least ``r_s +

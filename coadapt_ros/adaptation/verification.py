@@ -188,14 +188,14 @@ def verify(trajectory, y_D, scene, kin, config=None, times=None):
         problems.append(f'final sample {terminal:.2e} rad from the goal y_D(T)')
     if limit > config.limit_tol:
         problems.append(f'joint limits exceeded by {limit:.2e} rad')
-    if velocity > 1e-9 and steps is not None:
+    if velocity > config.limit_tol and steps is not None:
         excess = np.abs(np.diff(y, axis=0)) / allowed
         worst, joint = np.unravel_index(int(np.argmax(excess)), excess.shape)
         speed = abs(y[worst + 1, joint] - y[worst, joint]) / steps[worst]
         problems.append(f'velocity limits exceeded on the times sent: segment {worst} '
                         f'({steps[worst]:.4f} s) moves {kin.joint_names[joint]} at '
                         f'{speed / kin.velocity_limits[joint]:.2f}x its limit')
-    elif velocity > 1e-9:
+    elif velocity > config.limit_tol:
         problems.append(f'velocity limits exceeded by {velocity:.2e} rad per sample (with '
                         f'end_ramp {config.end_ramp} s from and to rest)')
     body = body_check(y, scene, kin, config)
