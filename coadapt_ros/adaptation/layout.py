@@ -19,8 +19,9 @@ diagonal only without response terms and obstacles) plus the smoothness coupling
 P values are the L upper 7x7 blocks (``49 j + 7 a + b``) and the coupling (the last value);
 the A values are +1, -1 and then 7 coefficients per linearised obstacle and table row and 14
 per body row (on the previous sample, then on its own: a body slot may hold a pair of the
-segment into its sample), in row order. :class:`QPLayout` keeps the CSC pattern and these sources, so that a
-window QP only gathers its values into OSQP's order (``Px = p_values[p_perm]``).
+segment into its sample), in row order. :class:`QPLayout` keeps the CSC pattern and these
+sources, so that a window QP only gathers its values into OSQP's order (``Px =
+p_values[p_perm]``).
 """
 
 from dataclasses import dataclass
