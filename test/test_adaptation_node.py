@@ -16,6 +16,7 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 from coadapt_ros.adaptation import verify
+from coadapt_ros.adaptation.verification import interpolated
 from coadapt_ros.learning import WeightStore
 from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.nodes.adaptation_node import (AdaptationNode, check_weight_table,
@@ -591,15 +592,18 @@ def test_parked_at_the_goal_a_request_never_takes_the_tool_into_the_bowl(ros, ki
     assert clearance.min() >= -1e-3, f'the tool went {-clearance.min():.4f} m into the zone'
 
 
-def test_a_trajectory_that_dips_into_a_zone_between_its_points_is_not_sent(ros, kin):
+def test_a_coarse_trajectory_is_adapted_to_clear_between_its_points(ros, kin):
+    # coarse: the planner used to verify it at its points only, and the node refused the
+    # plan that dipped into the zone between them; the planner now checks the chords too
     make_node(ros, execute=True)
     client = Client(ros)
     scene, _, _ = scenario()
     client.scene(scene.obstacles)
-    y_d, std, times = imitation(n=30)  # coarse: verified at its points, not between them
+    y_d, std, times = imitation(n=30)
     client.park(y_d[0])
     reply = client.send(y_d, std, times)
-    assert reply['success'] and reply['published'], reply
-    assert not reply['executed'] and 'between its points' in reply['execute_reason'], reply
-    ros.spin_for(0.2)
-    assert len(client.arm) == 0
+    assert reply['success'] and reply['published'] and reply['executed'], reply
+    assert ros.spin_until(lambda: len(client.arm) == 1)
+    sent_times, command = positions_of(client.arm.last)
+    dense_times, dense = interpolated(sent_times, command)
+    assert verify(dense, dense, scene, kin, times=dense_times).ok
