@@ -121,6 +121,13 @@ class AdaptationConfig:
         interpolates) are candidates of the same body slots, linearised in both samples, and
         in the merit; :func:`verify` checks the chords densely. Default True: a fast segment
         (0.075 rad per joint) can cut 10-15 mm deeper into a body than its two samples.
+        The tool's d_k is kept at the midpoints too (to half of ``clearance_tol``).
+    segment_margin : float
+        The clearance (m) beyond ``r_s + body_k`` (and above the table) the segment midpoints
+        keep, at most ``body_margin``: 2 mm, so that a link sliding along a body at the
+        samples' 5 mm leaves the segment rows inactive (a midpoint row active together with
+        the rows of both its samples would be nearly dependent, and the QP degenerate); they
+        act where a chord dips more than 3 mm below its samples.
     body_rows : int
         Body-row slots per window sample: the nearest sphere-object and sphere-table pairs
         (of the sample and of the segment into it).
@@ -176,6 +183,7 @@ class AdaptationConfig:
     body_margin: float = 5e-3
     body_table_margin: float = 0.003
     segment_rows: bool = True
+    segment_margin: float = 2e-3
     body_rows: int = 4
     body_check_distance: float = 0.02
     body_eps_fallback: float = 1e-5
@@ -227,6 +235,7 @@ class AdaptationConfig:
             raise ValueError('body_check_distance must be a positive finite number, got '
                              f'{self.body_check_distance!r}')
         for name in ('obstacle_margin', 'table_margin', 'limit_tol', 'body_margin', 'end_ramp',
+                     'segment_margin',
                      'body_table_margin'):
             if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise ValueError(f'{name} must be >= 0, got {getattr(self, name)!r}')

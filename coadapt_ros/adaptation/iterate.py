@@ -150,7 +150,7 @@ class Iterate:
     def mid_gap_all(self):
         """Return the whole-arm gaps (n, K + 1, S) of the segment midpoints, or None."""
         mid = self.mid_chain
-        return None if mid is None else self.problem.body_gaps(mid.centres)
+        return None if mid is None else self.problem.body_gaps(mid.centres, segment=True)
 
     @cached_property
     def mid_tool_gap_all(self):

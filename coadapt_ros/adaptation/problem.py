@@ -135,6 +135,12 @@ class Problem:
         # whole arm: centre distances (K, S) and heights (S,) every collision sphere must keep
         self.whole_arm = bool(config.whole_arm and kin.n_spheres)
         self.segments = bool(self.whole_arm and config.segment_rows)
+        # the midpoints keep smaller margins than the samples: along a link or the tool that
+        # slides on its margin at the samples, the segment rows stay inactive (not dependent)
+        self.segment_relief = config.body_margin - min(config.segment_margin, config.body_margin)
+        self.segment_table_relief = (config.body_table_margin
+                                     - min(config.segment_margin, config.body_table_margin))
+        self.segment_tool_clear = self.clear_min - 0.5 * config.clearance_tol
         self.body_clear = (scene.body_radii()[:, None] + kin.sphere_radii[None, :]
                            + config.body_margin)
         self.body_height = (scene.table.surface_height + config.body_table_margin
@@ -252,22 +258,31 @@ class Problem:
         return merit, evaluation.cost, evaluation.violation
 
     # ------------------------------------------------------------------ body rows
-    def body_gaps(self, centres):
+    def body_gaps(self, centres, segment=False):
         """Return the whole-arm gaps (n, K + 1, S) of sphere centres (n, S, 3) (m).
 
         Entry (t, k, s): ``||c_s - O_k|| - (r_s + body_k + body_margin)`` for k < K and, last,
         the sphere's height above ``table + body_table_margin + r_s``; negative: violated.
+        ``segment``: of segment midpoints, whose margins are ``segment_margin`` (at most the
+        sample margins), see :attr:`AdaptationConfig.segment_margin`.
         """
         gap = np.empty((centres.shape[0], self.K + 1, centres.shape[1]))
         if self.K:
             diff = centres[:, None, :, :] - self.centers[None, :, None, :]
             gap[:, :-1] = np.sqrt(np.einsum('tksa,tksa->tks', diff, diff)) - self.body_clear
         gap[:, -1] = centres[:, :, 2] - self.body_height
+        if segment:
+            gap[:, :-1] += self.segment_relief
+            gap[:, -1] += self.segment_table_relief
         return gap
 
     def tool_segment_gaps(self, mid_chain):
-        """Return the tool's gaps (n, K) at segment midpoints: ``||E - O_k|| - d_k - margin``."""
-        return (self.distances(mid_chain.tool) - self.clear_min[:, None]).T
+        """Return the tool's gaps (n, K) at segment midpoints (m).
+
+        ``||E - O_k|| - (d_k + obstacle_margin - clearance_tol / 2)``: a chord may dip half
+        the verification's tolerance below the samples' bound before its row is active.
+        """
+        return (self.distances(mid_chain.tool) - self.segment_tool_clear[:, None]).T
 
     def body_slots(self, chain, gap, mid_chain=None, mid_gap=None, tool_gap=None):
         """Return the body rows (:class:`BodySlots`) of a window's L samples.

@@ -35,7 +35,8 @@ class WindowNLP:
             if near[0].size:
                 self.body_pairs = near
             if problem.segments:   # and of the segments into the samples (their midpoints)
-                gap = problem.body_gaps(problem.kin.chain_pass(self._midpoints(Y0)).centres)
+                gap = problem.body_gaps(problem.kin.chain_pass(self._midpoints(Y0)).centres,
+                                        segment=True)
                 near = np.nonzero(gap < BODY_DISTANCE)
                 if near[0].size:
                     self.mid_pairs = near
@@ -70,6 +71,8 @@ class WindowNLP:
         on_object = k < p.K
         out[on_object] = (np.linalg.norm(centres[on_object] - p.centers[k[on_object]], axis=1)
                           - p.body_clear[k[on_object], s[on_object]])
+        if segments:
+            out += np.where(on_object, p.segment_relief, p.segment_table_relief)
         return out
 
     def _body_jac(self, x, segments=False):
