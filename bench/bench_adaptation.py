@@ -55,6 +55,11 @@ REFERENCE = 'SLSQP-MPC (step 1, reference)'
 KINDS = ('bowl', 'cup', 'duck')
 
 
+def ends_in_a_body(y_D, scene, kin):
+    """Return whether the start or the goal puts a link in an object's body (each alone)."""
+    return any(body_check(y_D[[t]], scene, kin).problems for t in (0, -1))
+
+
 def random_task(kin, promp, rng):
     """Return (name, scene, y_D, var_D, weights) of one random collision scene, or None."""
     # ends 3 cm above the table, as in the shipped scenarios: 1 cm above the 2 cm table margin
@@ -85,7 +90,7 @@ def random_task(kin, promp, rng):
     if not obstacles:
         return None
     scene = Scene(obstacles=tuple(obstacles), manipulated='leaking_bottle')
-    if body_check(y_D[[0, -1]], scene, kin).problems:
+    if ends_in_a_body(y_D, scene, kin):
         return None   # a link of the start or goal in a body: no feasible trajectory
     weights = RewardWeights.initial(scene.obstacle_kinds())
     if rng.random() < 0.5:
@@ -151,7 +156,7 @@ def arm_scenes(kin, base_tasks):
         }
         for label, obstacles in made.items():
             moved = scene.with_obstacles(obstacles)
-            if body_check(y_D[[0, -1]], moved, kin).problems:
+            if ends_in_a_body(y_D, moved, kin):
                 continue   # the start or goal already touches it
             yield (f'{name}: {label}', moved, y_D, var_D,
                    RewardWeights.initial(moved.obstacle_kinds()))
