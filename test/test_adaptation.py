@@ -386,28 +386,39 @@ def test_body_rows_are_the_linearised_gaps(bowl_task, kin):
     Y = y_D[t0:t0 + 11]
     lin = linearise(problem, t0, y_D[t0 - 1], Y, None)
     slots = lin.body_slots
-    assert slots.any and slots.rows.shape == (11, problem.config.body_rows, 7)
+    assert slots.any and slots.rows.shape == (11, problem.config.body_rows, 14)
     used = np.argwhere(slots.pairs >= 0)
     assert len(used) >= 11
-    S = kin.n_spheres
+    S, K = kin.n_spheres, problem.K
     rng = np.random.default_rng(12)
     direction = rng.normal(size=(11, 7))
     eps = 1e-6
 
     def gaps(Y_new):
-        return linearise(problem, t0, y_D[t0 - 1], Y_new, None).body_gap_all
+        """Sample pairs, segment-midpoint pairs and the tool at the midpoints, flat (11, -)."""
+        other = linearise(problem, t0, y_D[t0 - 1], Y_new, None)
+        return np.concatenate([other.body_gap_all.reshape(11, -1),
+                               other.mid_gap_all.reshape(11, -1), other.mid_tool_gap_all],
+                              axis=1)
 
-    plus, minus = gaps(Y + eps * direction), gaps(Y - eps * direction)
+    plus, minus, gap = gaps(Y + eps * direction), gaps(Y - eps * direction), gaps(Y)
+    kinds = set()
     for t, slot in used:
         pair = slots.pairs[t, slot]
-        k, s = divmod(pair, S)
-        numeric = (plus[t, k, s] - minus[t, k, s]) / (2 * eps)
-        assert slots.rows[t, slot] @ direction[t] == pytest.approx(numeric, abs=1e-6)
-        assert slots.lower[t, slot] == pytest.approx(-gaps(Y)[t, k, s])
+        kind = min(pair // ((K + 1) * S), 2)
+        kinds.add(kind)
+        column = pair if kind < 2 else 2 * (K + 1) * S + (pair - 2 * (K + 1) * S)
+        numeric = (plus[t, column] - minus[t, column]) / (2 * eps)
+        row = slots.rows[t, slot]
+        linear = row[7:] @ direction[t] + (row[:7] @ direction[t - 1] if t else 0.0)
+        assert linear == pytest.approx(numeric, abs=1e-6)
+        assert slots.lower[t, slot] == pytest.approx(-gap[t, column])
+        if kind == 0:   # a sample pair does not move with the sample before
+            assert np.all(row[:7] == 0.0)
+    assert {0, 1} <= kinds   # sample and segment pairs are both modelled
     # free slots carry no row; the chosen pairs are the nearest of their rigid bodies
     free = slots.pairs < 0
     assert np.all(slots.rows[free] == 0.0) and np.all(np.isinf(slots.lower[free]))
-    gap = gaps(Y)
     for t in range(11):
         assert (-slots.lower[t][~free[t]]).min() == pytest.approx(gap[t].min())
 
@@ -418,7 +429,9 @@ def test_whole_arm_changes_nothing_when_no_link_comes_near(bowl_task, kin):
     far = scene.with_obstacles([Obstacle(kin.fk(y_D[60]) - [0.0, 0.0, 0.09], 0.1, 'bowl',
                                          body_radius=0.01)])
     weights = RewardWeights.initial(('bowl',))
-    config = AdaptationConfig(body_check_distance=0.01)   # the hand stays 1.8 cm off the table
+    # the hand stays 1.8 cm off the table; no segment rows (they also model the tool's d_k
+    # between the samples, which the tool-only QP leaves to the verification)
+    config = AdaptationConfig(body_check_distance=0.01, segment_rows=False)
     tool_only = adapt(y_D, var_D, far, weights, kin, replace_config(config, whole_arm=False))
     whole = adapt(y_D, var_D, far, weights, kin, config)
     assert tool_only.success and whole.success
@@ -526,7 +539,9 @@ def test_qp_layout_rows_are_the_window_constraints(bowl_task, kin, terminal):
     np.testing.assert_allclose(Ax[r:r + qp.n_y], velocity.ravel())
     rows = np.concatenate([lin.obstacle_rows.reshape(K * L, 7), lin.jac[:, 2, :]])
     linear = np.einsum('ri,ri->r', rows, np.tile(dY, (K + 1, 1)))
-    body = np.einsum('tmi,ti->tm', lin.body_slots.rows, dY).ravel()
+    before = np.vstack([np.zeros((1, 7)), dY[:-1]])   # y_fixed does not move
+    body = (np.einsum('tmi,ti->tm', lin.body_slots.rows[:, :, 7:], dY)
+            + np.einsum('tmi,ti->tm', lin.body_slots.rows[:, :, :7], before)).ravel()
     r = lay.row_obstacle
     np.testing.assert_allclose(Ax[r:lay.row_slack], np.concatenate([linear, body]) + s)
     np.testing.assert_allclose(Ax[lay.row_slack:lay.row_terminal], s)
@@ -537,3 +552,70 @@ def test_qp_layout_rows_are_the_window_constraints(bowl_task, kin, terminal):
     assert qp.m == lay.row_terminal + (14 if terminal else 0)
     # P's dY block: the model's Hessian is symmetric positive definite in band storage
     assert qp.factor() is not None
+
+
+def _segment_cut(kin):
+    """Return a coarse imitation and an object its samples clear but one segment cuts.
+
+    15 samples: the forearm moves ~7 cm per segment. A small object beside the middle
+    segment's chord is 2 mm clear of every sample and 9 mm inside at the segment's middle.
+    """
+    from coadapt_ros.adaptation import body_check
+
+    scene, start, goal = load_scenario('leaking_bottle_bowl')
+    y_D, var_D = lifted_transfer(kin, start, goal, samples=15)
+    j = y_D.shape[0] // 2
+    centres, radii = kin.collision_spheres(y_D[[j, j + 1]])
+    middle, _ = kin.collision_spheres(0.5 * (y_D[j] + y_D[j + 1]))
+    far = np.linalg.norm(middle - kin.fk(y_D[j]), axis=1) > 0.15   # not the tool's spheres
+    s = int(np.argmax(np.linalg.norm(centres[1] - centres[0], axis=1) * far))
+    side = np.cross(centres[0, s] - centres[1, s], [0.0, 0.0, 1.0])
+    centre = middle[s] + (radii[s] + 0.01) * side / np.linalg.norm(side)
+    reach = np.linalg.norm(centres[:, s] - centre, axis=1).min() - 0.002
+    body = reach - radii[s]
+    cut = scene.with_obstacles([Obstacle(centre, body + 1e-3, 'cup', body_radius=body)])
+    samples_only = body_check(y_D, cut, kin, AdaptationConfig(check_step=10.0))
+    assert samples_only.clearance > 1e-3 and not samples_only.problems
+    return cut, y_D, var_D, j
+
+
+def test_verify_checks_the_chords_between_the_samples(kin):
+    scene, y_D, var_D, j = _segment_cut(kin)
+    check = verify(y_D, y_D, scene, kin)
+    assert not check.ok and check.body_clearance < -5e-3
+    assert f'between samples {j} and {j + 1}' in check.reason
+    assert np.all(check.body_clearances > 1e-3)   # per sample: clear
+
+
+def test_segment_rows_keep_the_links_out_between_the_samples(kin):
+    scene, y_D, var_D, _ = _segment_cut(kin)
+    weights = RewardWeights.initial(('cup',))
+    samples_only = adapt(y_D, var_D, scene, weights, kin, AdaptationConfig(segment_rows=False))
+    assert not samples_only.success and 'between samples' in samples_only.reason
+    result = adapt(y_D, var_D, scene, weights, kin)
+    assert result.success, result.reason
+    assert result.body_clearance > 0.0   # along the chords (verify's dense check)
+
+
+def test_adapted_plans_start_and_end_at_rest(bowl_task, kin):
+    from coadapt_ros.adaptation.problem import step_envelope
+
+    scene, y_D, var_D = bowl_task
+    config = AdaptationConfig()
+    result = adapt(y_D, var_D, scene, _weights((0.0, 10.0, 0.0, 0.0)), kin, config)
+    assert result.success, result.reason
+    times = np.linspace(0.0, config.duration, y_D.shape[0])
+    allowed = step_envelope(times, kin.velocity_limits, config.end_ramp)
+    dt = times[1]
+    # from rest at a = v / end_ramp: a dt^2 / 2 in the first segment, likewise the last
+    np.testing.assert_allclose(allowed[[0, -1]], kin.velocity_limits * dt ** 2
+                               / (2 * config.end_ramp) * np.ones((2, 1)))
+    np.testing.assert_allclose(allowed[y_D.shape[0] // 2], kin.velocity_limits * dt)
+    steps = np.abs(np.diff(result.trajectory, axis=0))
+    assert np.all(steps <= allowed + config.limit_tol)
+    # a plan that leaves the start at 0.9 of the velocity limits is refused
+    jump = result.trajectory.copy()
+    jump[1] = jump[0] + 0.9 * kin.velocity_limits * dt
+    check = verify(jump, y_D, scene, kin, config)
+    assert not check.ok and 'end_ramp' in check.reason
+    assert check.velocity_violation > 0.5 * kin.velocity_limits.min() * dt
