@@ -3,14 +3,15 @@
 Run: ``.venv/bin/python bench/compare_adaptation_refactor.py [--old PATH | --rev REV]
 [--scenes 12] [--repeat 3] [--slsqp-scenes 2]``.
 
-The older code is ``git show REV:coadapt_ros/adaptation.py`` (default ``main``; or a file given
-with ``--old``), imported as a module of its own beside :mod:`coadapt_ros.adaptation`. Both
-solve the bench scenes of ``bench/bench_adaptation.py`` (the shipped scenarios, the first
-``--scenes`` random ones, the paper's four scenes and the link-collision scenes) with the
-bench's solver rows (``--solvers``), interleaved (old, new, new, old, ... ``--repeat`` times
-per scene and row; the fastest run counts). Prints the largest trajectory and reward
-differences (they should be 0, at most 1e-9) over the scenes where neither run reached its time
-limit, and, per row, the median times and their ratio.
+The older code is ``git show REV:coadapt_ros/adaptation.py`` (default ``8960542``, the last
+single module; or a file given with ``--old``), imported as a module of its own beside
+:mod:`coadapt_ros.adaptation`; settings added since (:data:`ADDED_SINCE`) are set so that
+both solve the same problem. Both solve the bench scenes of ``bench/bench_adaptation.py`` (the
+shipped scenarios, the first ``--scenes`` random ones, the paper's four scenes and the
+link-collision scenes) with the bench's solver rows (``--solvers``), interleaved (old, new,
+new, old, ... ``--repeat`` times per scene and row; the fastest run counts). Prints the largest
+trajectory and reward differences (they should be 0, at most 1e-9) over the scenes where
+neither run reached its time limit, and, per row, the median times and their ratio.
 """
 
 import argparse
@@ -53,11 +54,24 @@ def load_old(path, rev):
     return _module('old_adaptation', path)
 
 
-def configs(module, time_limit=None):
-    """Return the bench's solver rows as configs of ``module`` (maybe another time limit)."""
+#: Settings the package has and the single module had not, at the values that pose its problem
+#: (no segment rows, no end ramp), so that both solve the same problem.
+ADDED_SINCE = {'segment_rows': False, 'end_ramp': 0.0}
+
+
+def configs(module, time_limit=None, older=None):
+    """Return the bench's solver rows as configs of ``module`` (maybe another time limit).
+
+    Fields ``module`` lacks are left out; with ``older`` (the other module), the fields of
+    :data:`ADDED_SINCE` that it lacks take the values that pose its problem.
+    """
+    known = module.AdaptationConfig.__dataclass_fields__
     rows = {}
     for name, config in bench.SOLVERS.items():
-        fields = {f: getattr(config, f) for f in config.__dataclass_fields__}
+        fields = {f: getattr(config, f) for f in config.__dataclass_fields__ if f in known}
+        if older is not None:
+            fields.update({f: value for f, value in ADDED_SINCE.items()
+                           if f in known and f not in older.AdaptationConfig.__dataclass_fields__})
         if time_limit is not None:
             fields['time_limit'] = time_limit
         rows[name] = module.AdaptationConfig(**fields)
@@ -67,7 +81,7 @@ def configs(module, time_limit=None):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--old', default=None, help='path of the older adaptation.py')
-    parser.add_argument('--rev', default='main', help='git revision of the older module')
+    parser.add_argument('--rev', default='8960542', help='git revision of the older module')
     parser.add_argument('--scenes', type=int, default=12, help='random bench scenes')
     parser.add_argument('--repeat', type=int, default=3, help='interleaved runs per scene')
     parser.add_argument('--slsqp-scenes', type=int, default=1,
@@ -84,7 +98,8 @@ def main():
     scenes = list(bench.tasks(kin, promp, args.scenes))
     paper = list(bench.paper_scenes(kin))
     scenes += paper + list(bench.arm_scenes(kin, paper + scenes[2:5]))
-    rows = {name: (configs(old, args.time_limit)[name], configs(new, args.time_limit)[name])
+    rows = {name: (configs(old, args.time_limit)[name],
+                   configs(new, args.time_limit, older=old)[name])
             for name in bench.SOLVERS
             if args.solvers in name and not (args.skip and args.skip in name)}
     for old_config, new_config in rows.values():   # warm-up: imports, first OSQP setups
