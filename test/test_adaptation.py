@@ -280,6 +280,27 @@ def test_failed_mpc_falls_back_to_the_whole_trajectory_sqp(bowl_task, kin, monke
     assert min(rescued.min_clearance.values()) >= -1e-3
 
 
+def test_a_failed_fallback_counts_in_the_reported_time(bowl_task, kin, monkeypatch):
+    """When the fallback fails too, total_time still covers both runs (MPC and fallback)."""
+    import time
+
+    from coadapt_ros.adaptation import driver
+    from coadapt_ros.adaptation.results import RunResult
+
+    scene, y_D, var_D = bowl_task
+
+    def both_stuck(problem, solver, deadline):
+        if problem.config.mode == 'whole':
+            time.sleep(0.3)   # the fallback's (failed) work
+        return RunResult(problem.y_D.copy(), 'iteration_limit', 'stuck', np.zeros(0),
+                         np.zeros(0, dtype=int), 0, 0)
+
+    monkeypatch.setattr(driver, 'drive', both_stuck)
+    result = adapt(y_D, var_D, scene, _weights(), kin)
+    assert not result.success and result.mode == 'mpc' and 'stuck' in result.reason
+    assert result.total_time >= 0.3
+
+
 @pytest.mark.parametrize('press_on_limit', [False, True])
 def test_duality_bound_equals_the_next_qp_gain_where_the_model_is_exact(bowl_task, kin,
                                                                         press_on_limit):

@@ -216,7 +216,8 @@ def adapt(y_D, var_D, scene, weights, kin, config=None):
     whole = replace(config, mode='whole')
     rescued = _result(inputs, whole, _run(inputs, whole, deadline), started)
     if not rescued.success:
-        return result  # the MPC's own failure names the first problem met
+        # the MPC's own failure names the first problem met; the time is the whole call's
+        return replace(result, total_time=time.perf_counter() - started)
     return replace(rescued, reason=f'receding-horizon MPC failed ({result.reason}); '
                                    'solved by the whole-trajectory SQP fallback')
 
