@@ -147,13 +147,8 @@ class Problem:
                             + kin.sphere_radii)
         # the spheres of one joint frame are one rigid body: per object, only its nearest
         # spheres enter a QP (the rows of several would be linearly dependent)
-        frames = kin._sphere_frame
-        groups = np.unique(frames)
-        members = [np.flatnonzero(frames == f) for f in groups]
-        width = max((m.size for m in members), default=0)
-        self.body_groups = np.full((groups.size, width), kin.n_spheres)   # padded: a +inf gap
-        for g, m in enumerate(members):
-            self.body_groups[g, :m.size] = m
+        self.sphere_group = np.unique(kin._sphere_frame, return_inverse=True)[1].reshape(-1)
+        self.n_groups = int(self.sphere_group.max(initial=-1)) + 1
         self.lower, self.upper = kin.lower, kin.upper
         longest = self.T * 7   # limits tiled over a window's flattened samples
         self.lower_flat = np.resize(kin.lower, longest)
@@ -305,68 +300,76 @@ class Problem:
         """
         config, L = self.config, gap.shape[0]
         m = config.body_rows
-        S = self.kin.n_spheres
-        group_gap, index = self._body_candidates(gap)
-        if mid_gap is not None:   # segment pairs: flat index offset by (K + 1) S
-            mid_group, mid_index = self._body_candidates(mid_gap)
-            group_gap = np.concatenate([group_gap, mid_group], axis=1)
-            index = np.concatenate([index, mid_index + (self.K + 1) * S], axis=1)
-        if tool_gap is not None and self.K:   # the tool at the midpoints: 2 (K + 1) S + k
-            group_gap = np.concatenate([group_gap, tool_gap], axis=1)
-            index = np.concatenate([index, np.broadcast_to(
-                2 * (self.K + 1) * S + np.arange(self.K), tool_gap.shape)], axis=1)
-        count = group_gap.shape[1]
-        if m < count:
-            chosen_at = np.argpartition(group_gap, m - 1, axis=1)[:, :m]
-            chosen_at.sort(axis=1)
-        else:
-            chosen_at = np.broadcast_to(np.arange(count), (L, count))
-        chosen = np.take_along_axis(group_gap, chosen_at, axis=1)
-        index = np.take_along_axis(index, chosen_at, axis=1)
-        near = chosen < config.body_check_distance
         rows = np.zeros((L, m, 14))
         lower = np.full((L, m), -np.inf)
         pairs = np.full((L, m), -1)
-        if near.any():
-            samples, slots = np.nonzero(near)
-            pair = index[samples, slots]
-            kind = np.minimum(pair // ((self.K + 1) * S), 2)   # sample, segment, tool
-            for which_kind, source in ((0, chain), (1, mid_chain), (2, mid_chain)):
-                which = kind == which_kind
-                if not which.any():
-                    continue
-                if which_kind == 2:
-                    row = self._tool_rows(source, samples[which],
-                                          pair[which] - 2 * (self.K + 1) * S)
-                else:
-                    row = self._pair_rows(source, samples[which],
-                                          pair[which] - which_kind * (self.K + 1) * S)
-                if which_kind:   # d q_mid / dY(t-1) = d q_mid / dY(t) = I / 2
-                    rows[samples[which], slots[which], :7] = 0.5 * row
-                    rows[samples[which], slots[which], 7:] = 0.5 * row
-                else:
-                    rows[samples[which], slots[which], 7:] = row
-            lower[samples, slots] = -chosen[samples, slots]
-            pairs[samples, slots] = pair
-        return BodySlots(rows=rows, lower=lower, pairs=pairs, any=bool(near.any()))
+        samples, pair, pair_gap = self._near_pairs(gap, mid_gap, tool_gap)
+        if not samples.size:
+            return BodySlots(rows=rows, lower=lower, pairs=pairs, any=False)
+        samples, pair, pair_gap, slots = self._fill_slots(samples, pair, pair_gap, m)
+        S = self.kin.n_spheres
+        kind = np.minimum(pair // ((self.K + 1) * S), 2)   # sample, segment, tool
+        for which_kind, source in ((0, chain), (1, mid_chain), (2, mid_chain)):
+            which = kind == which_kind
+            if not which.any():
+                continue
+            if which_kind == 2:
+                row = self._tool_rows(source, samples[which],
+                                      pair[which] - 2 * (self.K + 1) * S)
+            else:
+                row = self._pair_rows(source, samples[which],
+                                      pair[which] - which_kind * (self.K + 1) * S)
+            if which_kind:   # d q_mid / dY(t-1) = d q_mid / dY(t) = I / 2
+                rows[samples[which], slots[which], :7] = 0.5 * row
+                rows[samples[which], slots[which], 7:] = 0.5 * row
+            else:
+                rows[samples[which], slots[which], 7:] = row
+        lower[samples, slots] = -pair_gap
+        pairs[samples, slots] = pair
+        return BodySlots(rows=rows, lower=lower, pairs=pairs, any=True)
 
-    def _body_candidates(self, gap):
-        """Return the candidate gaps (L, C) and flat ``object * S + sphere`` pairs (L, C).
+    def _near_pairs(self, gap, mid_gap, tool_gap):
+        """Return (samples, flat pairs, gaps) (P,) of the pairs below ``body_check_distance``.
 
-        Per rigid body and object (or the table), its ``BODY_PER_GROUP`` nearest spheres.
+        Only pairs that can fill a slot: per sample, rigid body and object (or the table),
+        the ``BODY_PER_GROUP`` nearest spheres (of the samples and of the segments apart).
         """
-        L, S = gap.shape[0], self.kin.n_spheres
-        padded = np.concatenate([gap, np.full(gap.shape[:2] + (1,), np.inf)], axis=2)
-        grouped = padded[:, :, self.body_groups]                       # (L, K + 1, G, width)
-        per = min(BODY_PER_GROUP, grouped.shape[3])
-        if per < grouped.shape[3]:
-            nearest = np.argpartition(grouped, per - 1, axis=3)[..., :per]
-        else:
-            nearest = np.broadcast_to(np.arange(per), grouped.shape)
-        group_gap = np.take_along_axis(grouped, nearest, axis=3).reshape(L, -1)
-        sphere = self.body_groups[np.arange(self.body_groups.shape[0])[:, None], nearest]
-        objects_of = np.repeat(np.arange(self.K + 1), self.body_groups.shape[0] * per)
-        return group_gap, objects_of[None, :] * S + sphere.reshape(L, -1)
+        limit = self.config.body_check_distance
+        S, objects = self.kin.n_spheres, self.K + 1
+        found = []   # (samples, flat pairs, gaps, rigid-body groups) of each kind of pair
+        for block, gaps in enumerate((gap, mid_gap)):   # samples, then segments
+            if gaps is None:
+                continue
+            t, k, sphere = np.nonzero(gaps < limit)
+            if t.size:
+                body = ((block * gaps.shape[0] + t) * objects + k) * self.n_groups
+                found.append((t, (block * objects + k) * S + sphere, gaps[t, k, sphere],
+                              body + self.sphere_group[sphere]))
+        if tool_gap is not None and self.K:   # the tool at the midpoints: one pair per object
+            t, k = np.nonzero(tool_gap < limit)
+            if t.size:
+                found.append((t, 2 * objects * S + k, tool_gap[t, k],
+                              -1 - np.arange(t.size)))   # a group each
+        if not found:
+            empty = np.empty(0, dtype=int)
+            return empty, empty, np.empty(0)
+        t, pair, pair_gap, group = (np.concatenate(part) for part in zip(*found))
+        order = np.lexsort((pair_gap, group))
+        keep = order[_rank_in_runs(group[order]) < BODY_PER_GROUP]
+        return t[keep], pair[keep], pair_gap[keep]
+
+    @staticmethod
+    def _fill_slots(samples, pair, pair_gap, m):
+        """Keep each sample's m smallest gaps; return them with their slots (pair order).
+
+        Slots in pair order: a sample whose set of pairs is unchanged keeps their slots (and
+        the previous QP's multipliers on them).
+        """
+        order = np.lexsort((pair_gap, samples))
+        keep = order[_rank_in_runs(samples[order]) < m]
+        keep = keep[np.lexsort((pair[keep], samples[keep]))]
+        samples = samples[keep]
+        return samples, pair[keep], pair_gap[keep], _rank_in_runs(samples)
 
     def _tool_rows(self, chain, samples, objects):
         """Return ``n^T J`` (P, 7) of the tool at ``samples`` of chain and ``objects`` (P,)."""
@@ -394,6 +397,14 @@ class Problem:
             inside = dist > 1e-9   # a centre on the object's centre keeps "up"
             normal[np.flatnonzero(on_object)[inside]] = diff[inside] / dist[inside, None]
         return np.einsum('pa,pai->pi', normal, jac)
+
+
+def _rank_in_runs(keys):
+    """Return each element's position (n,) within its run of equal ``keys`` (n,), sorted."""
+    start = np.ones(keys.size, dtype=bool)
+    np.not_equal(keys[1:], keys[:-1], out=start[1:])
+    index = np.arange(keys.size)
+    return index - np.maximum.accumulate(np.where(start, index, 0))
 
 
 def step_envelope(times, velocity_limits, ramp):
