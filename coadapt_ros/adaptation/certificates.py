@@ -15,13 +15,32 @@ from scipy.linalg.lapack import dpbtrs
 GAIN_MARGIN = 0.25
 
 
-def residual(qp, candidate, duals):
+def body_terms(qp, candidate, duals):
+    """Return the active body rows at ``candidate``: (samples, multipliers, rows, gaps) (P,).
+
+    The pairs are those the QP's slots held (``qp.slot_pairs``), re-linearised at the new
+    iterate; the multipliers are the QP's (<= 0 on an active lower bound). None without
+    active body rows.
+    """
+    lay = qp.layout
+    if not qp.body_slots:
+        return None
+    body = duals[lay.row_body:lay.row_slack].reshape(qp.L, qp.body_slots)
+    samples, slots = np.nonzero(body)
+    if not samples.size:
+        return None
+    rows, gaps = candidate.body_pairs(samples, qp.slot_pairs[samples, slots])
+    return samples, body[samples, slots], rows, gaps
+
+
+def residual(qp, candidate, duals, body=None):
     """Return grad_Y of the Lagrangian (L, 7) at ``candidate`` with the QP's multipliers.
 
     The QP is stationary for its model; re-evaluating the true gradient and the nonlinear
     constraint gradients at the new iterate with the same multipliers measures how far the
     new iterate is from a KKT point of the true window problem. ``qp`` is the
-    :class:`~coadapt_ros.adaptation.qp.WindowQP` just solved, ``duals`` its multipliers.
+    :class:`~coadapt_ros.adaptation.qp.WindowQP` just solved, ``duals`` its multipliers,
+    ``body`` the :func:`body_terms` of its active body rows.
     """
     p, lay = qp.problem, qp.layout
     L, K, n_y = qp.L, p.K, qp.n_y
@@ -40,6 +59,11 @@ def residual(qp, candidate, duals):
     if qp.terminal:
         r = lay.row_terminal
         grad[-1] += duals[r:r + 7] + duals[r + 7:r + 14]
+    if body is not None:   # a row moves its own sample and (segment rows) the one before
+        samples, mult, rows, _ = body
+        np.add.at(grad, samples, mult[:, None] * rows[:, 7:])
+        before = samples > 0
+        np.add.at(grad, samples[before] - 1, mult[before, None] * rows[before, :7])
     return grad
 
 
@@ -50,17 +74,15 @@ def confirms_optimum(qp, candidate, duals, kkt_limit, gain_tol):
     :func:`next_gain_bound` is below ``GAIN_MARGIN * gain_tol``. This saves the confirming QP
     of most windows whose model is not exact (the response terms are not quadratic).
     """
-    lay = qp.layout
-    if qp.body_slots and duals[lay.row_body:lay.row_slack].any():
-        return False   # active body rows: the residual leaves them out
-    gradient = residual(qp, candidate, duals)
+    body = body_terms(qp, candidate, duals)
+    gradient = residual(qp, candidate, duals, body)
     if float(abs(gradient).max()) <= kkt_limit:
         return True
-    gain = next_gain_bound(qp, candidate, duals, gradient)
+    gain = next_gain_bound(qp, candidate, duals, gradient, body)
     return gain is not None and gain <= GAIN_MARGIN * gain_tol
 
 
-def next_gain_bound(qp, candidate, duals, gradient):
+def next_gain_bound(qp, candidate, duals, gradient, body=None):
     """Return an upper bound on the next QP's model improvement at ``candidate``, or None.
 
     Weak duality: for multipliers ``duals`` of the right sign, the next QP's optimum is at
@@ -80,10 +102,10 @@ def next_gain_bound(qp, candidate, duals, gradient):
         return None
     r = gradient.reshape(-1)
     gain = 0.5 * float(r @ dpbtrs(chol, r)[0])
-    return gain + _dual_bound_terms(qp, candidate, duals)
+    return gain + _dual_bound_terms(qp, candidate, duals, body)
 
 
-def _dual_bound_terms(qp, candidate, duals):
+def _dual_bound_terms(qp, candidate, duals, body=None):
     """Return sum_i y_i b_i over the rows before the slacks.
 
     b_i is row i's active bound at ``candidate`` in step coordinates (joint limits without
@@ -106,4 +128,6 @@ def _dual_bound_terms(qp, candidate, duals):
         total += float(duals[r:r + p.K * L] @ (p.clear_min[:, None] - dist).reshape(-1))
     r = lay.row_table
     total += float(duals[r:r + L] @ (p.height_min - candidate.tool[:, 2]))
+    if body is not None:   # body rows: row dY >= -gap
+        total -= float(body[1] @ body[3])
     return total

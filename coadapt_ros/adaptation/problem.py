@@ -307,7 +307,19 @@ class Problem:
         if not samples.size:
             return BodySlots(rows=rows, lower=lower, pairs=pairs, any=False)
         samples, pair, pair_gap, slots = self._fill_slots(samples, pair, pair_gap, m)
+        rows[samples, slots] = self.pair_rows(chain, mid_chain, samples, pair)
+        lower[samples, slots] = -pair_gap
+        pairs[samples, slots] = pair
+        return BodySlots(rows=rows, lower=lower, pairs=pairs, any=True)
+
+    def pair_rows(self, chain, mid_chain, samples, pair):
+        """Return the body rows (P, 14) of the flat pairs ``pair`` (P,) at ``samples`` (P,).
+
+        Pairs as in :class:`BodySlots`, ``chain`` and ``mid_chain`` the chain passes of the
+        samples and of the segment midpoints into them (see :meth:`body_slots`).
+        """
         S = self.kin.n_spheres
+        rows = np.zeros((pair.size, 14))
         kind = np.minimum(pair // ((self.K + 1) * S), 2)   # sample, segment, tool
         for which_kind, source in ((0, chain), (1, mid_chain), (2, mid_chain)):
             which = kind == which_kind
@@ -320,13 +332,11 @@ class Problem:
                 row = self._pair_rows(source, samples[which],
                                       pair[which] - which_kind * (self.K + 1) * S)
             if which_kind:   # d q_mid / dY(t-1) = d q_mid / dY(t) = I / 2
-                rows[samples[which], slots[which], :7] = 0.5 * row
-                rows[samples[which], slots[which], 7:] = 0.5 * row
+                rows[which, :7] = 0.5 * row
+                rows[which, 7:] = 0.5 * row
             else:
-                rows[samples[which], slots[which], 7:] = row
-        lower[samples, slots] = -pair_gap
-        pairs[samples, slots] = pair
-        return BodySlots(rows=rows, lower=lower, pairs=pairs, any=True)
+                rows[which, 7:] = row
+        return rows
 
     def _near_pairs(self, gap, mid_gap, tool_gap):
         """Return (samples, flat pairs, gaps) (P,) of the pairs below ``body_check_distance``.

@@ -60,6 +60,7 @@ class WindowQP:
         self.l_vec[lay.row_slack:lay.row_slack + self.n_s] = 0.0
         self.penalty_used = config.penalty
         self.grad = None
+        self.slot_pairs = None   # the pairs (L, M) of the body slots last assembled
         self._chol = None
         self.solvers = []
         # the active-set rounds work on dense rows: for MPC windows, not the whole trajectory
@@ -156,6 +157,7 @@ class WindowQP:
         self.l_vec[r:r + L] = p.height_min - lin.tool[:, 2]
         if self.body_slots:
             slots = lin.body_slots
+            self.slot_pairs = slots.pairs
             self.a_values[lay.first_body:] = slots.rows.ravel()
             r = lay.row_body
             self.l_vec[r:r + lay.n_b] = slots.lower.ravel()
