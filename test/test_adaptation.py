@@ -334,6 +334,36 @@ def test_duality_bound_equals_the_next_qp_gain_where_the_model_is_exact(bowl_tas
     assert bound == pytest.approx(gain, rel=1e-6)
 
 
+def test_certificate_residual_counts_the_active_body_rows(bowl_task, kin):
+    """At the QP's own iterate the residual is -P dY (stationarity) only with the body rows."""
+    import scipy.sparse as sp
+
+    from coadapt_ros.adaptation.certificates import body_terms, residual
+    from coadapt_ros.adaptation.iterate import linearise
+    from coadapt_ros.adaptation.problem import Problem
+    from coadapt_ros.adaptation.qp import WindowQP
+
+    scene, y_D, var_D = _wrist_case(kin, bowl_task)
+    problem = Problem(y_D, var_D, scene, RewardWeights.initial(('cup',)), kin,
+                      AdaptationConfig())
+    qp = WindowQP(problem, 11, terminal=False, body=True)
+    t0 = y_D.shape[0] // 2 - 5   # the wrist passes through the object here
+    lin = linearise(problem, t0, y_D[t0 - 1], y_D[t0:t0 + 11], t0 + 11)
+    solution = qp.solve(lin, 0.2, 100.0, None)
+    body = body_terms(qp, lin, solution.duals)
+    assert body is not None and (body[1] < 0).all()   # active lower bounds
+    assert (body[0] > 0).any()   # rows that also move the sample before (segments)
+    lay = qp.layout
+    upper = sp.csc_matrix((qp.p_values[lay.p_perm], lay.p_indices, lay.p_indptr),
+                          shape=(qp.n, qp.n)).toarray()
+    hessian = (upper + upper.T - np.diag(upper.diagonal()))[:qp.n_y, :qp.n_y]
+    stationary = -(hessian @ solution.step.ravel())
+    with_body = residual(qp, lin, solution.duals, body).ravel()
+    assert with_body == pytest.approx(stationary, abs=1e-6)
+    without = residual(qp, lin, solution.duals).ravel()
+    assert abs(without - stationary).max() > 1e-3
+
+
 def test_verify_checks_speeds_on_the_times_actually_sent(kin):
     """The same points on even times pass; 199 segments squeezed into 0.3 s do not."""
     scene, start, goal = load_scenario('leaking_bottle_bowl')
