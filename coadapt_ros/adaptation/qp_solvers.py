@@ -11,8 +11,13 @@ or None where the solver cannot decide the QP (the window QP then asks the next 
   samples, so their active sets rarely change.
 - :class:`OSQPSolver`: OSQP on the layout's fixed sparsity pattern (set up once, later solves
   only ``update(q, l, u, Px, Ax)`` and warm-start); ADMM finds the active set and the
-  polished solution is used, else the QP is solved again to ``eps_fallback``. It always
-  answers (``step`` None when the QP was not solved).
+  polished solution is used. Where polishing fails (degenerate active rows, common with
+  body rows), MPC windows start the active-set rounds from ADMM's active set and, failing
+  those, solve the QP again to ``eps_fallback`` within ``TIGHT_MAX_ITER`` iterations, else
+  take ADMM's own solution (to ``eps_abs``): the SQP's exact merit test judges every step,
+  the verification the result. The whole trajectory's QPs are solved again to
+  ``eps_fallback`` (its SQP needs exact steps to converge). It always answers (``step``
+  None when the QP was not solved).
 """
 
 from dataclasses import dataclass
@@ -26,6 +31,13 @@ _SOLVED = osqp.SolverStatus.OSQP_SOLVED
 _PRIMAL_TOL = 1e-9   # row violation (rad or m) an active-set solution may have
 _DUAL_TOL = 1e-10    # multiplier of the wrong sign taken as zero
 ACTIVE_SET_STATUS = 'solved by active-set rounds'
+#: Active-set rounds from ADMM's active set where OSQP's polishing failed.
+POLISH_ROUNDS = 30
+#: ADMM iterations of the tight re-solve: degenerate body QPs may need 20000 and more (0.1-0.2
+#: s each), for a step the merit test judges anyway.
+TIGHT_MAX_ITER = 2000
+#: ADMM multipliers below this share of the largest count as inactive rows.
+_ADMM_DUAL_FLOOR = 1e-6
 
 
 @dataclass
@@ -70,7 +82,7 @@ class ActiveSetRounds:
         if qp.terminal:   # the equalities dY(L-1) = target
             self._dense[lay.row_slack:, lay.n_y - 7:] = np.eye(7)
 
-    def solve(self, warm):
+    def solve(self, warm, rounds=None):
         """Solve the QP by a few active-set rounds, or return None to leave it to OSQP.
 
         The active set is guessed from the duals of ``warm`` (the previous QP's multipliers,
@@ -81,7 +93,8 @@ class ActiveSetRounds:
         slack penalty, so zero slacks are optimal) satisfies the KKT conditions of the convex
         QP: it is the QP's solution, found without OSQP. A terminal window keeps its terminal
         equalities active (zero terminal slack). Windows whose active set does not settle in
-        ``active_set_rounds``, or whose optimum needs a slack, are left to OSQP.
+        ``rounds`` (default ``active_set_rounds``), or whose optimum needs a slack, are left
+        to OSQP.
         """
         qp, lay = self.qp, self.qp.layout
         duals = None if warm is None else warm[1]
@@ -114,7 +127,7 @@ class ActiveSetRounds:
             active, upper = active[~implied], upper[~implied]
             low_ok[lay.last_sample_rows] = -np.inf
             high_ok[lay.last_sample_rows] = np.inf
-        for _ in range(self.rounds):
+        for _ in range(self.rounds if rounds is None else rounds):
             if active.size:
                 rows = A[active]
                 bound = np.where(upper, hi[active], lo[active])
@@ -234,7 +247,16 @@ class OSQPSolver:
         result = self.solver.solve(raise_error=False)
         info = result.info
         if qp.problem.config.polish and info.status_polish != 1:
-            result = self._solve_tight()
+            rounds = self._active_set_rounds()
+            exact = self._polish_by_active_set(rounds, result)
+            if exact is not None:
+                return exact
+            if rounds is None:   # the whole trajectory's SQP needs exact steps to converge
+                result = self._solve_tight()
+            else:   # an MPC window: a capped re-solve, else ADMM's step
+                tight = self._solve_tight(TIGHT_MAX_ITER)
+                if tight.info.status_val == _SOLVED or info.status_val != _SOLVED:
+                    result = tight
             info = result.info
         if info.status_val != _SOLVED:
             return QPSolution(None, None, int(info.iter), info.status)
@@ -242,12 +264,29 @@ class OSQPSolver:
         return QPSolution(x[:qp.n_y].reshape(qp.L, 7), float(info.obj_val), int(info.iter),
                           info.status, x.copy(), result.y.copy())
 
-    def _solve_tight(self):
+    def _active_set_rounds(self):
+        """Return the window QP's :class:`ActiveSetRounds` (MPC windows), or None."""
+        return next((solver for solver in self.qp.solvers
+                     if isinstance(solver, ActiveSetRounds)), None)
+
+    @staticmethod
+    def _polish_by_active_set(rounds, result):
+        """Return the exact solution from ADMM's active set by active-set rounds, or None."""
+        if rounds is None or result.info.status_val != _SOLVED:
+            return None
+        duals = result.y.copy()
+        duals[abs(duals) < _ADMM_DUAL_FLOOR * (1.0 + abs(duals).max())] = 0.0
+        return rounds.solve((result.x, duals), POLISH_ROUNDS)
+
+    def _solve_tight(self, max_iter=None):
         """Re-solve the current QP to ``eps_fallback`` (polishing failed or was skipped)."""
         config = self.qp.problem.config
         eps = config.body_eps_fallback if self.qp.body_slots else config.eps_fallback
-        self.solver.update_settings(eps_abs=eps, eps_rel=eps)
+        self.solver.update_settings(eps_abs=eps, eps_rel=eps,
+                                    max_iter=min(max_iter or config.osqp_max_iter,
+                                                 config.osqp_max_iter))
         try:
             return self.solver.solve(raise_error=False)
         finally:
-            self.solver.update_settings(eps_abs=config.eps_abs, eps_rel=config.eps_rel)
+            self.solver.update_settings(eps_abs=config.eps_abs, eps_rel=config.eps_rel,
+                                        max_iter=config.osqp_max_iter)
