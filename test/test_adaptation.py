@@ -364,6 +364,34 @@ def test_certificate_residual_counts_the_active_body_rows(bowl_task, kin):
     assert abs(without - stationary).max() > 1e-3
 
 
+def test_active_set_rounds_one_change_at_a_time_give_the_osqp_solution(bowl_task, kin,
+                                                                       monkeypatch):
+    """Rounds that change one row each (after the full exchanges) end at OSQP's optimum."""
+    from coadapt_ros.adaptation import qp_solvers
+    from coadapt_ros.adaptation.iterate import linearise
+    from coadapt_ros.adaptation.problem import Problem
+    from coadapt_ros.adaptation.qp import WindowQP
+
+    scene, y_D, var_D = _wrist_case(kin, bowl_task)
+    problem = Problem(y_D, var_D, scene, RewardWeights.initial(('cup',)), kin,
+                      AdaptationConfig())
+    qp = WindowQP(problem, 11, terminal=False, body=True)
+    rounds, osqp = qp.solvers
+    monkeypatch.setattr(qp_solvers, 'FULL_ROUNDS', 0)   # only single changes
+    solved = 0
+    for t0 in range(40, 66, 5):   # windows where the wrist meets the object (at 60)
+        lin = linearise(problem, t0, y_D[t0 - 1], y_D[t0:t0 + 11], t0 + 11)
+        qp.assemble(lin, 0.2, 100.0)
+        exact = rounds.solve(None, 60)
+        reference = osqp.solve(None)
+        if exact is None:
+            continue
+        solved += 1
+        assert exact.value == pytest.approx(reference.value, rel=1e-4, abs=1e-8)
+        np.testing.assert_allclose(exact.step, reference.step, atol=1e-4)
+    assert solved >= 3
+
+
 def test_verify_checks_speeds_on_the_times_actually_sent(kin):
     """The same points on even times pass; 199 segments squeezed into 0.3 s do not."""
     scene, start, goal = load_scenario('leaking_bottle_bowl')

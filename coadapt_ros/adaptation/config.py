@@ -96,8 +96,12 @@ class AdaptationConfig:
         active rows as equalities (banded Cholesky); a point that meets every row with
         multipliers of the right sign is the convex QP's exact solution. Most windows of a
         receding horizon keep their active set, so this skips most OSQP calls; the result is
-        the same QP solution (tested against OSQP). MPC windows only: the rounds use dense
-        constraint rows, too large for ``mode='whole'``.
+        the same QP solution (tested against OSQP). The first ``qp_solvers.FULL_ROUNDS``
+        rounds exchange every wrong row at once; the later ones drop the rows with a wrong
+        multiplier, else add the most violated row (the full exchanges can cycle on the body
+        rows' degenerate sets): 24 rounds leave a third to none of the OSQP calls that 8
+        full rounds did on the bench scenes. MPC windows
+        only: the rounds use dense constraint rows, too large for ``mode='whole'``.
     check_step : float
         :func:`verify` checks the tool and the body clearances along the joint-space chords
         between the samples (what a trajectory controller interpolates), at points at most
@@ -177,7 +181,7 @@ class AdaptationConfig:
     osqp_max_iter: int = 20000
     osqp_scaling: int = 0
     polish: bool = True
-    active_set_rounds: int = 8
+    active_set_rounds: int = 24
     check_step: float = 0.005
     clearance_tol: float = 1e-3
     terminal_tol: float = 1e-4

@@ -31,6 +31,8 @@ _SOLVED = osqp.SolverStatus.OSQP_SOLVED
 _PRIMAL_TOL = 1e-9   # row violation (rad or m) an active-set solution may have
 _DUAL_TOL = 1e-10    # multiplier of the wrong sign taken as zero
 ACTIVE_SET_STATUS = 'solved by active-set rounds'
+#: Rounds that exchange every wrong row at once; later rounds change one row each.
+FULL_ROUNDS = 4
 #: Active-set rounds from ADMM's active set where OSQP's polishing failed.
 POLISH_ROUNDS = 30
 #: ADMM iterations of the tight re-solve: degenerate body QPs may need 20000 and more (0.1-0.2
@@ -127,7 +129,7 @@ class ActiveSetRounds:
             active, upper = active[~implied], upper[~implied]
             low_ok[lay.last_sample_rows] = -np.inf
             high_ok[lay.last_sample_rows] = np.inf
-        for _ in range(self.rounds if rounds is None else rounds):
+        for round_ in range(self.rounds if rounds is None else rounds):
             if active.size:
                 rows = A[active]
                 bound = np.where(upper, hi[active], lo[active])
@@ -167,6 +169,18 @@ class ActiveSetRounds:
             violated[active] = False
             if not violated.any() and not wrong.any():
                 return self._solution(dy, grad, active, mult, bound, fixed.size)
+            if round_ >= FULL_ROUNDS:
+                # the full exchanges did not settle (they can cycle): rows with a wrong
+                # multiplier out, else the most violated row in
+                if wrong.any():
+                    active, upper = active[~wrong], upper[~wrong]
+                else:
+                    excess = np.where(violated, np.maximum(low_ok - values, values - high_ok),
+                                      -1.0)
+                    added = int(np.argmax(excess))
+                    active = np.append(active, added)
+                    upper = np.append(upper, high[added])
+                continue
             keep = ~wrong
             # add violated obstacle and table rows first: adding every violated row at once
             # also adds limit rows that the physical constraints then make redundant
