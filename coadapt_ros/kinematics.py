@@ -113,6 +113,17 @@ class ChainPass:
         self.tool, self.jac, self.centres = tool, jac, centres
         self.axes, self.origins = axes, origins
 
+    def rows(self, index):
+        """Return the pass of the configurations ``index`` (a slice: views) of a batch."""
+        return ChainPass(self.tool[index], self.jac[index], self.centres[index],
+                         self.axes[index], self.origins[index])
+
+    @staticmethod
+    def stacked(first, second):
+        """Return one pass of the configurations of ``first``, then those of ``second``."""
+        return ChainPass(*(np.concatenate([getattr(first, name), getattr(second, name)])
+                           for name in ChainPass.__slots__))
+
 
 def _rotation_about_each(axes, angles):
     """Rotation matrices about unit ``axes`` (n, 3) by ``angles`` (..., n) -> (..., n, 3, 3)."""

@@ -131,6 +131,12 @@ class Iterate:
     @cached_property
     def body_gap_all(self):
         """Return the whole-arm gaps (n, K + 1, S) of all samples (m): ``Problem.body_gaps``."""
+        both = self.__dict__.get('both_chain')
+        if both is not None:   # samples and midpoints from one chain pass: one evaluation
+            n = self.tool_all.shape[0]
+            gap = self.problem.body_gaps(both.centres, segments_from=n)
+            self._seed('mid_gap_all', gap[n:])
+            return gap[:n]
         return self.problem.body_gaps(self.chain.centres)
 
     @cached_property
@@ -142,15 +148,24 @@ class Iterate:
         """
         if self.chain is None or not self.problem.segments:
             return None
-        Y = self.Y if self.next_y is None else np.vstack([self.Y, self.next_y[None]])
-        before = np.vstack([self.y_fixed[None], Y[:-1]])
-        return self.problem.kin.chain_pass(0.5 * (before + Y))
+        return self.problem.kin.chain_pass(_midpoints(self.y_fixed, self.Y, self.next_y))
+
+    @cached_property
+    def both_chain(self):
+        """Return one chain pass of the n samples, then of the n midpoints (if constrained)."""
+        mid = self.mid_chain
+        return self.chain if mid is None else ChainPass.stacked(self.chain, mid)
 
     @cached_property
     def mid_gap_all(self):
         """Return the whole-arm gaps (n, K + 1, S) of the segment midpoints, or None."""
         mid = self.mid_chain
-        return None if mid is None else self.problem.body_gaps(mid.centres, segment=True)
+        if mid is None:
+            return None
+        if 'both_chain' in self.__dict__ and 'body_gap_all' not in self.__dict__:
+            self.body_gap_all   # noqa: B018 (evaluates both at once and keeps the midpoints')
+            return self.__dict__['mid_gap_all']
+        return self.problem.body_gaps(mid.centres, segment=True)
 
     @cached_property
     def mid_tool_gap_all(self):
@@ -200,10 +215,9 @@ class Iterate:
     @cached_property
     def body_slots(self):
         """Return the window's body rows (``BodySlots``, see ``Problem.body_slots``)."""
-        mid = self.mid_chain
-        if mid is None:
+        if self.mid_chain is None:
             return self.problem.body_slots(self.chain, self.body_gap_all[:self.L])
-        return self.problem.body_slots(self.chain, self.body_gap_all[:self.L], mid,
+        return self.problem.body_slots(self.both_chain, self.body_gap_all[:self.L],
                                        self.mid_gap_all[:self.L],
                                        self.mid_tool_gap_all[:self.L])
 
@@ -226,7 +240,7 @@ class Iterate:
             gaps[segment] = mid.reshape(mid.shape[0], -1)[samples[segment],
                                                           pair[segment] - block]
             gaps[tool] = self.mid_tool_gap_all[samples[tool], pair[tool] - 2 * block]
-        return p.pair_rows(self.chain, self.mid_chain, samples, pair), gaps
+        return p.pair_rows(self.both_chain, samples, pair), gaps
 
     # ------------------------------------------------------------------ new iterates
     def moved(self, step):
@@ -243,10 +257,7 @@ class Iterate:
         """
         if self.next_y is None:
             return None
-        chain = None
-        if self.chain is not None:
-            c = self.chain
-            chain = ChainPass(c.tool[1:], c.jac[1:], c.centres[1:], c.axes[1:], c.origins[1:])
+        chain = None if self.chain is None else self.chain.rows(slice(1, None))
         shifted = Iterate(self.problem, self.first + 1, self.Y[0],
                           _frozen(np.vstack([self.Y[1:], self.next_y[None]])), rollout_time,
                           self.tool_all[1:], self.jac_all[1:], chain=chain)
@@ -260,14 +271,18 @@ class Iterate:
         if 'body_gap_all' in cached:
             shifted._seed('body_gap_all', self.body_gap_all[1:])
         if cached.get('mid_chain') is not None:   # the segment into Y[1] is unchanged
-            c = self.mid_chain
-            shifted._seed('mid_chain', ChainPass(c.tool[1:], c.jac[1:], c.centres[1:],
-                                                 c.axes[1:], c.origins[1:]))
+            shifted._seed('mid_chain', self.mid_chain.rows(slice(1, None)))
             if 'mid_gap_all' in cached:
                 shifted._seed('mid_gap_all', self.mid_gap_all[1:])
             if 'mid_tool_gap_all' in cached:
                 shifted._seed('mid_tool_gap_all', self.mid_tool_gap_all[1:])
         return shifted
+
+
+def _midpoints(y_fixed, Y, next_y):
+    """Return the midpoints (n, 7) of the segments into Y's samples and ``next_y`` (if any)."""
+    q = Y if next_y is None else np.vstack([Y, next_y[None]])
+    return 0.5 * (np.vstack([y_fixed[None], q[:-1]]) + q)
 
 
 def linearise(problem, first, y_fixed, Y, rollout_time):
@@ -282,8 +297,18 @@ def linearise(problem, first, y_fixed, Y, rollout_time):
     q = Y if nxt is None else np.vstack([Y, nxt[None]])
     y_fixed = _frozen(np.array(y_fixed, dtype=float))
     if problem.whole_arm:
-        chain = problem.kin.chain_pass(q)
-        return Iterate(problem, first, y_fixed, Y, rollout_time, chain.tool, chain.jac, nxt,
-                       chain)
+        n = q.shape[0]
+        if not problem.segments:
+            chain = problem.kin.chain_pass(q)
+            return Iterate(problem, first, y_fixed, Y, rollout_time, chain.tool, chain.jac,
+                           nxt, chain)
+        # the samples and the segment midpoints into them in one chain pass
+        both = problem.kin.chain_pass(np.vstack([q, _midpoints(y_fixed, Y, nxt)]))
+        chain = both.rows(slice(None, n))
+        lin = Iterate(problem, first, y_fixed, Y, rollout_time, chain.tool, chain.jac, nxt,
+                      chain)
+        lin._seed('mid_chain', both.rows(slice(n, None)))
+        lin._seed('both_chain', both)
+        return lin
     tool, jac = problem.kin.fk_and_jacobian(q)
     return Iterate(problem, first, y_fixed, Y, rollout_time, tool, jac, nxt)

@@ -253,22 +253,24 @@ class Problem:
         return merit, evaluation.cost, evaluation.violation
 
     # ------------------------------------------------------------------ body rows
-    def body_gaps(self, centres, segment=False):
+    def body_gaps(self, centres, segment=False, segments_from=None):
         """Return the whole-arm gaps (n, K + 1, S) of sphere centres (n, S, 3) (m).
 
         Entry (t, k, s): ``||c_s - O_k|| - (r_s + body_k + body_margin)`` for k < K and, last,
         the sphere's height above ``table + body_table_margin + r_s``; negative: violated.
         ``segment``: of segment midpoints, whose margins are ``segment_margin`` (at most the
-        sample margins), see :attr:`AdaptationConfig.segment_margin`.
+        sample margins), see :attr:`AdaptationConfig.segment_margin`; ``segments_from``: the
+        centres from this index on are segment midpoints.
         """
         gap = np.empty((centres.shape[0], self.K + 1, centres.shape[1]))
         if self.K:
             diff = centres[:, None, :, :] - self.centers[None, :, None, :]
             gap[:, :-1] = np.sqrt(np.einsum('tksa,tksa->tks', diff, diff)) - self.body_clear
         gap[:, -1] = centres[:, :, 2] - self.body_height
-        if segment:
-            gap[:, :-1] += self.segment_relief
-            gap[:, -1] += self.segment_table_relief
+        if segment or segments_from is not None:
+            mid = gap[segments_from or 0:]
+            mid[:, :-1] += self.segment_relief
+            mid[:, -1] += self.segment_table_relief
         return gap
 
     def tool_segment_gaps(self, mid_chain):
@@ -279,18 +281,18 @@ class Problem:
         """
         return (self.distances(mid_chain.tool) - self.segment_tool_clear[:, None]).T
 
-    def body_slots(self, chain, gap, mid_chain=None, mid_gap=None, tool_gap=None):
+    def body_slots(self, chain, gap, mid_gap=None, tool_gap=None):
         """Return the body rows (:class:`BodySlots`) of a window's L samples.
 
-        ``chain`` is the samples' :class:`~coadapt_ros.kinematics.ChainPass`, ``gap`` (L, K +
-        1, S) their :meth:`body_gaps`; ``mid_chain`` and ``mid_gap`` the same of the segment
-        midpoints ``(Y(t-1) + Y(t)) / 2`` into each sample (the first from ``y_fixed``), if
-        the segments are constrained too, and ``tool_gap`` (L, K) the tool's
-        :meth:`tool_segment_gaps` there. Per sample, the ``body_rows`` sphere-object,
-        sphere-table and (segment) tool-object pairs with the smallest gaps
-        below ``body_check_distance`` fill the sample's slots (in pair order, so that an
-        unchanged set keeps its slots and the previous multipliers); other slots stay free
-        (no coefficients, no lower bound). Only the ``BODY_PER_GROUP`` nearest spheres of
+        ``chain`` is the :class:`~coadapt_ros.kinematics.ChainPass` of the window's n >= L
+        samples and, if the segments are constrained too, then of the n segment midpoints
+        ``(Y(t-1) + Y(t)) / 2`` into them (the first from ``y_fixed``); ``gap`` (L, K + 1, S)
+        the samples' :meth:`body_gaps`, ``mid_gap`` the same of the midpoints, and
+        ``tool_gap`` (L, K) the tool's :meth:`tool_segment_gaps` there. Per sample, the
+        ``body_rows`` sphere-object, sphere-table and (segment) tool-object pairs with the
+        smallest gaps below ``body_check_distance`` fill the sample's slots (in pair order,
+        so that an unchanged set keeps its slots and the previous multipliers); other slots
+        stay free (no coefficients, no lower bound). Only the ``BODY_PER_GROUP`` nearest spheres of
         each rigid body (the spheres of one joint frame) per object are candidates: the rows
         of a rigid body's spheres against one object span at most three directions, so more
         would make the active rows dependent. A pair's row is the linearised gap, ``n^T J_s
@@ -307,35 +309,32 @@ class Problem:
         if not samples.size:
             return BodySlots(rows=rows, lower=lower, pairs=pairs, any=False)
         samples, pair, pair_gap, slots = self._fill_slots(samples, pair, pair_gap, m)
-        rows[samples, slots] = self.pair_rows(chain, mid_chain, samples, pair)
+        rows[samples, slots] = self.pair_rows(chain, samples, pair)
         lower[samples, slots] = -pair_gap
         pairs[samples, slots] = pair
         return BodySlots(rows=rows, lower=lower, pairs=pairs, any=True)
 
-    def pair_rows(self, chain, mid_chain, samples, pair):
+    def pair_rows(self, chain, samples, pair):
         """Return the body rows (P, 14) of the flat pairs ``pair`` (P,) at ``samples`` (P,).
 
-        Pairs as in :class:`BodySlots`, ``chain`` and ``mid_chain`` the chain passes of the
-        samples and of the segment midpoints into them (see :meth:`body_slots`).
+        Pairs as in :class:`BodySlots`; ``chain`` the pass of the n samples, then of the n
+        segment midpoints into them (see :meth:`body_slots`).
         """
         S = self.kin.n_spheres
+        block = (self.K + 1) * S
+        n = chain.tool.shape[0] // 2   # (without midpoints only sample pairs occur)
+        kind = np.minimum(pair // block, 2)   # sample, segment, tool
+        at = samples + n * (kind > 0)         # a segment's midpoint in the pass
         rows = np.zeros((pair.size, 14))
-        kind = np.minimum(pair // ((self.K + 1) * S), 2)   # sample, segment, tool
-        for which_kind, source in ((0, chain), (1, mid_chain), (2, mid_chain)):
-            which = kind == which_kind
-            if not which.any():
-                continue
-            if which_kind == 2:
-                row = self._tool_rows(source, samples[which],
-                                      pair[which] - 2 * (self.K + 1) * S)
-            else:
-                row = self._pair_rows(source, samples[which],
-                                      pair[which] - which_kind * (self.K + 1) * S)
-            if which_kind:   # d q_mid / dY(t-1) = d q_mid / dY(t) = I / 2
-                rows[which, :7] = 0.5 * row
-                rows[which, 7:] = 0.5 * row
-            else:
-                rows[which, 7:] = row
+        spheres = kind < 2
+        row = np.empty((pair.size, 7))
+        if spheres.any():
+            row[spheres] = self._pair_rows(chain, at[spheres], pair[spheres] % block)
+        if not spheres.all():
+            row[~spheres] = self._tool_rows(chain, at[~spheres], pair[~spheres] - 2 * block)
+        segment = kind > 0   # d q_mid / dY(t-1) = d q_mid / dY(t) = I / 2
+        rows[segment, :7] = rows[segment, 7:] = 0.5 * row[segment]
+        rows[~segment, 7:] = row[~segment]
         return rows
 
     def _near_pairs(self, gap, mid_gap, tool_gap):
