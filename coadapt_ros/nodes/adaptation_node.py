@@ -54,7 +54,6 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from coadapt_ros.adaptation import adapt, Verification, verify
-from coadapt_ros.adaptation.verification import interpolated  # the core's chord rule
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.learning import check_context_name, weights_from_table
 from coadapt_ros.nodes import conversions, parameters, runtime
@@ -580,8 +579,8 @@ class AdaptationNode(ContractNode):
         times = inputs['times'] - inputs['times'][0]
         gap = float(np.max(np.abs(trajectory[0] - current)))
         if gap <= self.get_parameter('start_tolerance').value:
-            dense_times, dense = interpolated(times, trajectory)
-            check = self._check(dense, dense, inputs, self._config(inputs), dense_times)
+            # verify checks the chords between the points too (what the controller executes)
+            check = self._check(trajectory, trajectory, inputs, self._config(inputs), times)
             if not check.ok:
                 raise ValueError('the trajectory, as executed between its points, does not '
                                  f'verify: {check.reason}')
@@ -598,8 +597,7 @@ class AdaptationNode(ContractNode):
             raise ValueError(f'the approach does not verify: {check.reason}')
         times = np.concatenate([line_times, line_times[-1] + times[1:]])
         positions = np.vstack([result.trajectory, trajectory[1:]])
-        dense_times, dense = interpolated(times, positions)
-        whole = self._check(dense, dense, inputs, self._config(inputs), dense_times)
+        whole = self._check(positions, positions, inputs, self._config(inputs), times)
         if not whole.ok:
             raise ValueError('approach + trajectory, as executed between the points, does '
                              f'not verify: {whole.reason}')
