@@ -635,3 +635,26 @@ def test_config_file_lists_every_parameter_with_its_default(ros, tmp_path):
         got = declared[name]
         assert (list(got) if isinstance(got, (list, tuple)) else got) == value, name
         assert node.describe_parameter(name).description, name
+
+
+def test_execution_measures_the_tool_and_link_deviations_from_the_plan():
+    """A lagging wrist shows as tool and link deviations, the largest kept over batches."""
+    from coadapt_ros.nodes.sim_node import Execution
+
+    kin = ArmKinematics.baxter_left()
+    execution = Execution(1, None, None, 0.0, False)
+    planned = np.array(DEFAULT_START, dtype=float)
+    lagging = planned.copy()
+    lagging[5] -= 0.05   # w1 behind the plan
+    execution.record_step(planned, planned, np.zeros(7))
+    execution.record_step(lagging, planned, np.zeros(7))
+    execution.record_deviations(kin)
+    tool = np.linalg.norm(kin.fk(lagging) - kin.fk(planned))
+    links = np.linalg.norm(kin.collision_spheres(lagging)[0]
+                           - kin.collision_spheres(planned)[0], axis=-1).max()
+    assert execution.max_tool_deviation == pytest.approx(tool) and tool > 0.005
+    assert execution.max_link_deviation == pytest.approx(links)
+    assert execution.max_tracking_error == pytest.approx(0.05)
+    execution.record_step(planned, planned, np.zeros(7))   # a later batch on the plan
+    execution.record_deviations(kin)
+    assert execution.max_tool_deviation == pytest.approx(tool)

@@ -174,11 +174,11 @@ class Execution:
         """
         if not self._executed:
             return
-        executed, planned = np.array(self._executed), np.array(self._planned)
+        count = len(self._executed)
+        chain = kin.chain_pass(np.array(self._executed + self._planned))   # one pass for both
         self._executed, self._planned = [], []
-        tool = np.linalg.norm(kin.fk(executed) - kin.fk(planned), axis=-1)
-        links = np.linalg.norm(kin.collision_spheres(executed)[0]
-                               - kin.collision_spheres(planned)[0], axis=-1)
+        tool = np.linalg.norm(chain.tool[:count] - chain.tool[count:], axis=-1)
+        links = np.linalg.norm(chain.centres[:count] - chain.centres[count:], axis=-1)
         self.max_tool_deviation = max(self.max_tool_deviation, float(np.max(tool)))
         self.max_link_deviation = max(self.max_link_deviation, float(np.max(links)))
 
