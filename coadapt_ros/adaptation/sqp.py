@@ -134,7 +134,9 @@ def sqp_window(problem, qp, lin, deadline, warm, body_qp=None):
                                          config.kkt_tol * max(1.0, gradient_scale), tol)):
                 return finish(iteration)
         else:
-            radius *= 0.25
+            # shrink below the rejected step (a radius the step did not reach would give the
+            # same QP and the same step again)
+            radius = 0.25 * min(radius, step_size)
             if radius < config.trust_region_min:
                 if violation <= config.constraint_tol:
                     return finish(iteration)
