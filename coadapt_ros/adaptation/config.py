@@ -137,7 +137,9 @@ class AdaptationConfig:
         act where a chord dips more than 3 mm below its samples.
     body_rows : int
         Body-row slots per window sample: the nearest sphere-object and sphere-table pairs
-        (of the sample and of the segment into it).
+        (of the sample and of the segment into it). Six: with four, a link pressed against
+        an object filled the slots and a near pair outside them was pushed in by the step,
+        which the merit then rejected (random bench scenes: 30% fewer QPs with six).
     body_check_distance : float
         Pairs with a gap below this (m) at the iterate may enter the QP; every pair is in the
         merit and in the verification.
@@ -191,7 +193,7 @@ class AdaptationConfig:
     body_table_margin: float = 0.003
     segment_rows: bool = True
     segment_margin: float = 2e-3
-    body_rows: int = 4
+    body_rows: int = 6
     body_check_distance: float = 0.02
     body_eps_fallback: float = 1e-5
 

@@ -17,8 +17,11 @@ import numpy as np
 from coadapt_ros.rewards import imitation_scale, response_model
 
 #: Candidates per rigid body (the spheres of one joint frame) and object for a window's body
-#: rows: the rows of one body's spheres against one object are nearly dependent beyond two.
-BODY_PER_GROUP = 2
+#: rows: the rows of one body's spheres against one object are nearly dependent beyond a few
+#: (the active-set rounds drop dependent rows). With two, a hand pressed against an object
+#: left its third sphere out of the QP, and steps that pushed it in were rejected over and
+#: over (knife training: 282 QPs with two, 239 with three).
+BODY_PER_GROUP = 3
 
 
 @dataclass
