@@ -83,10 +83,10 @@ class AdaptationConfig:
     eps_abs, eps_rel, eps_fallback, osqp_max_iter, osqp_scaling, polish
         OSQP settings. ADMM runs to ``eps_abs/eps_rel`` only to find the active set; the
         polished solution (an exact solve of the reduced KKT system) is what is used. If
-        polishing does not succeed the QP is solved again to ``eps_fallback``; MPC windows
-        first try active-set rounds from ADMM's active set, cap the re-solve at
-        ``qp_solvers.TIGHT_MAX_ITER`` iterations and, where even that does not converge, take
-        ADMM's solution to ``eps_abs`` as the step (degenerate body QPs, see
+        polishing does not succeed, MPC windows try active-set rounds from ADMM's active
+        set; failing those the QP is solved again to ``eps_fallback`` within
+        ``qp_solvers.TIGHT_MAX_ITER`` iterations and, where even that does not converge,
+        ADMM's solution to ``eps_abs`` is the step (degenerate body QPs, see
         ``body_eps_fallback``). Ruiz scaling is off (``osqp_scaling=0``): these small
         windows are well scaled already and scaling made ADMM need ten times the iterations.
         Every step still passes the exact merit test, and the result exact verification.

@@ -12,12 +12,11 @@ or None where the solver cannot decide the QP (the window QP then asks the next 
 - :class:`OSQPSolver`: OSQP on the layout's fixed sparsity pattern (set up once, later solves
   only ``update(q, l, u, Px, Ax)`` and warm-start); ADMM finds the active set and the
   polished solution is used. Where polishing fails (degenerate active rows, common with
-  body rows), MPC windows start the active-set rounds from ADMM's active set and, failing
-  those, solve the QP again to ``eps_fallback`` within ``TIGHT_MAX_ITER`` iterations, else
-  take ADMM's own solution (to ``eps_abs``): the SQP's exact merit test judges every step,
-  the verification the result. The whole trajectory's QPs are solved again to
-  ``eps_fallback`` (its SQP needs exact steps to converge). It always answers (``step``
-  None when the QP was not solved).
+  body rows), MPC windows start the active-set rounds from ADMM's active set; failing those
+  (and for the whole trajectory's QP), the QP is solved again to ``eps_fallback`` within
+  ``TIGHT_MAX_ITER`` iterations, else ADMM's own solution (to ``eps_abs``) is the step: the
+  SQP's exact merit test judges every step, the verification the result. It always answers
+  (``step`` None when the QP was not solved).
 """
 
 from dataclasses import dataclass
@@ -36,7 +35,8 @@ FULL_ROUNDS = 4
 #: Active-set rounds from ADMM's active set where OSQP's polishing failed.
 POLISH_ROUNDS = 30
 #: ADMM iterations of the tight re-solve: degenerate body QPs may need 20000 and more (0.1-0.2
-#: s each), for a step the merit test judges anyway.
+#: s each for a window, 1 s for the whole trajectory), for a step the merit test judges
+#: anyway.
 TIGHT_MAX_ITER = 2000
 #: ADMM multipliers below this share of the largest count as inactive rows.
 _ADMM_DUAL_FLOOR = 1e-6
@@ -265,12 +265,9 @@ class OSQPSolver:
             exact = self._polish_by_active_set(rounds, result)
             if exact is not None:
                 return exact
-            if rounds is None:   # the whole trajectory's SQP needs exact steps to converge
-                result = self._solve_tight()
-            else:   # an MPC window: a capped re-solve, else ADMM's step
-                tight = self._solve_tight(TIGHT_MAX_ITER)
-                if tight.info.status_val == _SOLVED or info.status_val != _SOLVED:
-                    result = tight
+            tight = self._solve_tight()   # capped: else ADMM's own step
+            if tight.info.status_val == _SOLVED or info.status_val != _SOLVED:
+                result = tight
             info = result.info
         if info.status_val != _SOLVED:
             return QPSolution(None, None, int(info.iter), info.status)
@@ -292,13 +289,12 @@ class OSQPSolver:
         duals[abs(duals) < _ADMM_DUAL_FLOOR * (1.0 + abs(duals).max())] = 0.0
         return rounds.solve((result.x, duals), POLISH_ROUNDS)
 
-    def _solve_tight(self, max_iter=None):
-        """Re-solve the current QP to ``eps_fallback`` (polishing failed or was skipped)."""
+    def _solve_tight(self):
+        """Re-solve the current QP to ``eps_fallback`` within ``TIGHT_MAX_ITER`` iterations."""
         config = self.qp.problem.config
         eps = config.body_eps_fallback if self.qp.body_slots else config.eps_fallback
         self.solver.update_settings(eps_abs=eps, eps_rel=eps,
-                                    max_iter=min(max_iter or config.osqp_max_iter,
-                                                 config.osqp_max_iter))
+                                    max_iter=min(TIGHT_MAX_ITER, config.osqp_max_iter))
         try:
             return self.solver.solve(raise_error=False)
         finally:
