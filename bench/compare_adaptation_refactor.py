@@ -10,8 +10,12 @@ both solve the same problem. Both solve the bench scenes of ``bench/bench_adapta
 shipped scenarios, the first ``--scenes`` random ones, the paper's four scenes and the
 link-collision scenes) with the bench's solver rows (``--solvers``), interleaved (old, new,
 new, old, ... ``--repeat`` times per scene and row; the fastest run counts). Prints the largest
-trajectory and reward differences (they should be 0, at most 1e-9) over the scenes where
-neither run reached its time limit, and, per row, the median times and their ratio.
+trajectory and reward differences over the scenes where neither run reached its time limit,
+and, per row, the median times and their ratio. The differences were 0 for the package as
+issue 14 left it; since then the solver itself changed (issue 15: the certificate covers body
+rows, degenerate QPs are polished by active-set rounds, a rejected step shrinks the trust
+region below itself, six body slots and three spheres per rigid body), so they are not 0
+any more even on the old problem: what this compares now is time.
 """
 
 import argparse
