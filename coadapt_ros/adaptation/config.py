@@ -97,11 +97,11 @@ class AdaptationConfig:
         multipliers of the right sign is the convex QP's exact solution. Most windows of a
         receding horizon keep their active set, so this skips most OSQP calls; the result is
         the same QP solution (tested against OSQP). The first ``qp_solvers.FULL_ROUNDS``
-        rounds exchange every wrong row at once; the later ones drop the rows with a wrong
-        multiplier, else add the most violated row (the full exchanges can cycle on the body
-        rows' degenerate sets): 24 rounds leave a third to none of the OSQP calls that 8
-        full rounds did on the bench scenes. MPC windows
-        only: the rounds use dense constraint rows, too large for ``mode='whole'``.
+        round (one) exchanges every wrong row at once; the later ones drop the rows with a
+        wrong multiplier, else add the most violated row (full exchanges can cycle on the
+        body rows' degenerate sets): 24 rounds leave a fifth to none of the OSQP calls that 8
+        full exchanges did on the bench scenes. MPC windows only: the rounds use dense
+        constraint rows, too large for ``mode='whole'``.
     check_step : float
         :func:`verify` checks the tool and the body clearances along the joint-space chords
         between the samples (what a trajectory controller interpolates), at points at most

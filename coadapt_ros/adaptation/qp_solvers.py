@@ -30,8 +30,8 @@ _SOLVED = osqp.SolverStatus.OSQP_SOLVED
 _PRIMAL_TOL = 1e-9   # row violation (rad or m) an active-set solution may have
 _DUAL_TOL = 1e-10    # multiplier of the wrong sign taken as zero
 ACTIVE_SET_STATUS = 'solved by active-set rounds'
-#: Rounds that exchange every wrong row at once; later rounds change one row each.
-FULL_ROUNDS = 4
+#: Rounds that exchange every wrong row at once; later rounds drop the wrong rows or add one.
+FULL_ROUNDS = 1
 #: Active-set rounds from ADMM's active set where OSQP's polishing failed.
 POLISH_ROUNDS = 30
 #: ADMM iterations of the tight re-solve: degenerate body QPs may need 20000 and more (0.1-0.2
