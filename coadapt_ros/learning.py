@@ -119,6 +119,9 @@ LEARNING_RULES = ('checked', 'paper', 'normalized')
 CRITERIA = ('both', 'tool', 'error')
 #: Length of a compass direction of the checked rule: this share of the weight's box width.
 COMPASS_SHARE = 0.25
+#: How far the checked rule moves each obstacle sideways, as a share of its d_k, to check that
+#: a trial's manner is the object's and not one placement's (:func:`moved_scenes`).
+JITTER = 0.25
 #: Names of the components of ``RewardWeights.vector`` for the reports (w_D per joint).
 JOINT_NAMES = ('s0', 's1', 'e0', 'e1', 'w0', 'w1', 'w2')
 OBSTACLE_NAMES = ('distance', 'dev_x', 'dev_y', 'dev_z')
@@ -374,6 +377,72 @@ def tool_path_error(feedback, adapted, kin):
     return float(np.mean(np.sum(gap ** 2, axis=1)))
 
 
+def path_manners(tool_path, scene):
+    """Return how a tool path passes each obstacle of a scene: above, around or neither.
+
+    Parameters
+    ----------
+    tool_path : array_like, shape (T, 3)
+        Tool points (m).
+    scene : Scene
+
+    Returns
+    -------
+    tuple of str or None
+        Per obstacle of ``scene.obstacles``: ``'above'`` (over the object's top,
+        :func:`coadapt_ros.simulated_user.goes_above`), ``'around'`` (never over its footprint,
+        :func:`coadapt_ros.simulated_user.goes_around`) or None (neither: it grazes the
+        footprint's rim).
+    """
+    from coadapt_ros import simulated_user  # late: only the checked rule judges paths
+    out = []
+    for obstacle in scene.obstacles:
+        if simulated_user.goes_above(tool_path, obstacle):
+            out.append('above')
+        elif simulated_user.goes_around(tool_path, obstacle):
+            out.append('around')
+        else:
+            out.append(None)
+    return tuple(out)
+
+
+def moved_scenes(scene, tool_path, manners, share=JITTER):
+    """Return the scene twice with its obstacles moved sideways, to check a manner on.
+
+    Each obstacle with a manner (not None in ``manners``) moves horizontally by ``share`` of
+    its ``d_k``, perpendicular to the straight transfer from the path's first to its last tool
+    point: once to one side, once to the other (the side on which passing is cheaper is what
+    such a move changes).
+
+    Parameters
+    ----------
+    scene : Scene
+    tool_path : array_like, shape (T, 3)
+        Tool points (m) of the trajectory whose transfer is used.
+    manners : sequence of str or None
+        Per obstacle of ``scene.obstacles`` (:func:`path_manners`).
+    share : float
+        Move as a share of each obstacle's ``d_k``.
+
+    Returns
+    -------
+    tuple of Scene
+        Two scenes (none if no obstacle has a manner or the transfer is vertical).
+    """
+    path = np.asarray(tool_path, dtype=float)
+    along = path[-1, :2] - path[0, :2]
+    if np.linalg.norm(along) < 1e-9 or not any(m is not None for m in manners):
+        return ()
+    side = np.array([-along[1], along[0], 0.0]) / np.linalg.norm(along)
+    out = []
+    for sign in (1.0, -1.0):
+        obstacles = [dataclasses.replace(o, center=o.center + sign * share * o.radius * side)
+                     if manner is not None else o
+                     for o, manner in zip(scene.obstacles, manners)]
+        out.append(scene.with_obstacles(obstacles))
+    return tuple(out)
+
+
 def coactive_step(weights, phi_feedback, phi_adapted, base_alpha, obstacle_alpha,
                   rule='paper', eta=0.25):
     """Return the weights after one Algorithm 1 step, before the projection onto C.
@@ -537,6 +606,13 @@ class UpdateReport:
     tool_error, tool_error_after : float or None
         :func:`tool_path_error` (m^2) of the feedback against the robot's trajectory and
         against the kept weights' adaptation (criterion ``'tool'``; None otherwise).
+    manner : dict or None
+        The checked rule's manner check: ``feedback`` (per obstacle, how the feedback passes
+        it: ``'above'``, ``'around'`` or None, :func:`path_manners`), ``before`` and ``after``
+        (the manner rank of the robot's trajectory and of the kept weights: 0 the feedback's
+        manner, also with the obstacles moved; 1 only where they stand; 2 not) and ``checks``
+        (adaptations spent on moved scenes, included in ``adaptations``); None for the plain
+        rules or when the feedback passes no obstacle in a manner.
     """
 
     manipulated: str
@@ -557,6 +633,7 @@ class UpdateReport:
     criterion: object = None
     tool_error: object = None
     tool_error_after: object = None
+    manner: object = None
 
     @property
     def error_before(self):
@@ -585,6 +662,7 @@ class UpdateReport:
             'criterion': self.criterion,
             'tool_error': self.tool_error,
             'tool_error_after': self.tool_error_after,
+            'manner': to_plain(self.manner),
         }
 
 
@@ -632,7 +710,8 @@ class CoactiveLearner:
     ORDER['both'] = ORDER['tool']
 
     def __init__(self, store, rule='checked', endpoint_tolerance=0.05, eta=0.25, adapter=None,
-                 config=None, budget=8, criterion='both', compass=True):
+                 config=None, budget=10, criterion='both', compass=False, keep_manner=True,
+                 jitter=JITTER, manner_sign=True, hold_manner=True, across=True):
         if rule not in LEARNING_RULES:
             raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
         if criterion not in CRITERIA:
@@ -652,6 +731,13 @@ class CoactiveLearner:
         self.budget = int(budget)
         self.criterion = criterion
         self.compass = bool(compass)
+        self.keep_manner = bool(keep_manner)
+        self.manner_sign = bool(manner_sign)
+        self.hold_manner = bool(hold_manner)
+        self.across = bool(across)
+        if not np.isfinite(jitter) or not 0.0 <= jitter <= 1.0:
+            raise ValueError(f'jitter must be in [0, 1] (a share of d_k), got {jitter!r}')
+        self.jitter = float(jitter)
 
     def weights_for(self, scene):
         """Return the current weights for ``scene`` (its manipulated and obstacle kinds)."""
@@ -722,9 +808,11 @@ class CoactiveLearner:
             report = UpdateReport(scene.manipulated, kinds, iteration, alpha, difference,
                                   error, old, new, clipped, self.rule, error_after=after,
                                   step=lengths, accepted=new != old,
-                                  adaptations=search.used, trials=tuple(search.trials),
+                                  adaptations=search.used + search.checks,
+                                  trials=tuple(search.trials),
                                   criterion=self.criterion, tool_error=search.tool_before,
-                                  tool_error_after=search.tool_after)
+                                  tool_error_after=search.tool_after,
+                                  manner=search.manner_report())
         self.store.record_update(scene.manipulated, new, report.to_dict())
         return new, report
 
@@ -737,6 +825,9 @@ class _CheckedSearch:
     COMPASS_SMALLEST = 0.25
     #: Adaptations of each update kept for the compass directions.
     COMPASS_RESERVE = 2
+    #: Adaptations of each update kept for a second try along the obstacle blocks, spent only
+    #: when no trial yet passes the obstacles the way the feedback does.
+    MANNER_RESERVE = 2
 
     def __init__(self, learner, old, kinds, ybar, y_D, var_D, scene, kin, config, iteration=1):
         self.learner, self.old, self.kinds = learner, old, kinds
@@ -748,6 +839,19 @@ class _CheckedSearch:
         self.trials = []
         self.tool_before = self.tool_after = None
         self.error_limit = np.inf
+        self.manner = (path_manners(kin.fk(ybar), scene) if learner.keep_manner
+                       else None)
+        if self.manner is not None and not any(self.manner):
+            self.manner = None  # the feedback passes no obstacle in a manner: nothing to keep
+        self.variations = ()
+        if self.manner is not None and learner.jitter > 0:
+            from coadapt_ros import adaptation  # late: only the checked rule adapts
+            self.variations = tuple(
+                moved for moved in moved_scenes(scene, kin.fk(ybar), self.manner,
+                                                learner.jitter)
+                if not adaptation.endpoint_problems(y_D, moved, kin, config))
+        self.checks = 0
+        self.rank_before = self.rank_after = None
 
     def masks(self):
         """Return direction name -> boolean mask over ``vector(kinds)``."""
@@ -768,6 +872,106 @@ class _CheckedSearch:
         # 'both': each distance relative to the robot's own (set by run before any trial)
         return (tool / max(self.tool_scale, 1e-12) + error / max(self.error_limit, 1e-12),
                 tool)
+
+    def same_manner(self, trajectory, scene=None):
+        """Return whether a trajectory passes every obstacle the way the feedback does."""
+        if self.manner is None:
+            return True
+        found = path_manners(self.kin.fk(trajectory), scene or self.scene)
+        return all(want is None or got == want for want, got in zip(self.manner, found))
+
+    def manner_report(self):
+        """Return the manner part of the update's report (None without a manner)."""
+        if self.manner is None:
+            return None
+        return {'feedback': list(self.manner), 'before': self.rank_before,
+                'after': self.rank_after, 'checks': self.checks}
+
+    def manner_signs(self):
+        """Return per weight +1 / -1 where the feedback's manner rules out lowering / raising it.
+
+        The upward deviation weight ``dev_z`` of an obstacle kind that the feedback passes
+        above may not fall, and that of a kind it passes around may not rise: a person who
+        carried the object around never showed it to go higher over that object (a lift on
+        the way, which ``phi(ybar) - phi(y)`` also sees, is no preference for passing over
+        it), and one who went above never showed it to stay lower. 0 elsewhere (free).
+        """
+        signs = np.zeros(self.low.size)
+        if self.manner is None or not self.learner.manner_sign:
+            return signs
+        shown = {}
+        for obstacle, manner in zip(self.scene.obstacles, self.manner):
+            if manner is not None:
+                shown.setdefault(obstacle.kind, set()).add(manner)
+        start = rewards.N_JOINTS + 1
+        for index, kind in enumerate(self.kinds):
+            if len(shown.get(kind, ())) == 1:
+                z = start + rewards.OBSTACLE_FEATURES * index + 3
+                signs[z] = 1.0 if shown[kind] == {'above'} else -1.0
+        return signs
+
+    def across_transfer(self, step):
+        """Return ``step`` without the part of its deviation weights along the transfer.
+
+        The deviation of the tool from the imitation along the straight transfer (start to
+        goal, horizontal) near an obstacle is the person's lead or lag at that moment, not
+        how they passed the object: around it is a deviation across the transfer, above it
+        one upwards. That part of ``phi(ybar) - phi(y)``, large for a person's uneven pace,
+        is left out of the obstacle weights' step.
+        """
+        ends = np.asarray(self.kin.fk(self.ybar[[0, -1]]), dtype=float)
+        along = np.r_[ends[1, :2] - ends[0, :2], 0.0]
+        if np.linalg.norm(along) < 1e-9:
+            return step
+        along /= np.linalg.norm(along)
+        step = step.copy()
+        start = rewards.N_JOINTS + 1
+        for index in range(len(self.kinds)):
+            dev = slice(start + rewards.OBSTACLE_FEATURES * index + 1,
+                        start + rewards.OBSTACLE_FEATURES * (index + 1))
+            step[dev] = step[dev] - (step[dev] @ along) * along
+        return step
+
+    def held_deviation(self, step):
+        """Return ``step`` whose deviation weights only scale up the current ones, per kind.
+
+        Used when the robot already passes the obstacles the way the feedback does: a
+        correction in the same manner may make that manner more decided (a longer deviation
+        weight vector, the same direction), not turn it (its timing and posture, which
+        ``phi(ybar) - phi(y)`` also sees, would otherwise rotate the deviation weights towards
+        another manner on the next situation).
+        """
+        step = step.copy()
+        old = self.old.vector(self.kinds)
+        start = rewards.N_JOINTS + 1
+        for index in range(len(self.kinds)):
+            dev = slice(start + rewards.OBSTACLE_FEATURES * index + 1,
+                        start + rewards.OBSTACLE_FEATURES * (index + 1))
+            norm = np.linalg.norm(old[dev])
+            if norm == 0.0:
+                continue  # no manner in the weights yet: the step may set one
+            unit = old[dev] / norm
+            step[dev] = max(0.0, float(step[dev] @ unit)) * unit
+        return step
+
+    def manner_rank(self, trajectory, weights):
+        """Return 0 (the feedback's manner, also with the obstacles moved), 1 or 2 (not).
+
+        Rank 1: the trajectory passes the obstacles the way the feedback does, but the
+        weights do not where the obstacles stand a little elsewhere (:func:`moved_scenes`):
+        the manner is the object's, not one placement's. The moved scenes' adaptations are
+        counted in :attr:`checks` (not in the budget); an adaptation that fails there counts
+        against the weights (moved scenes whose start or goal no weights could adapt are
+        left out).
+        """
+        if not self.same_manner(trajectory):
+            return 2
+        for scene in self.variations:
+            self.checks += 1
+            _, moved = self.adapt(weights, scene)
+            if moved is None or not self.same_manner(moved, scene):
+                return 1
+        return 0
 
     def compass(self, step):
         """Return the compass directions (name -> vector), in the order this update tries them.
@@ -820,22 +1024,26 @@ class _CheckedSearch:
         self.used += 1
         status, trajectory = self.adapt(weights)
         error = None if trajectory is None else learning_error(self.ybar, trajectory)
-        score = tool = None
+        score = tool = rank = None
         if error is not None and error <= self.error_limit:
             score, tool = self.score(trajectory, error)
+            rank = self.manner_rank(trajectory, weights)
+            score = (rank, score)
         self.trials.append({'direction': direction, 'length': lengths[direction],
-                            'error': error, 'tool_error': tool, 'status': status})
+                            'error': error, 'tool_error': tool, 'status': status,
+                            'manner_rank': rank})
         return score, vector, raw, error, tool
 
-    def adapt(self, weights):
+    def adapt(self, weights, scene=None):
         """Return (status, trajectory or None when the adaptation failed)."""
         adapter = self.learner.adapter
+        scene = scene or self.scene
         if adapter is None:
             from coadapt_ros import adaptation  # late: only the checked rule adapts
-            result = adaptation.adapt(self.y_D, self.var_D, self.scene, weights, self.kin,
+            result = adaptation.adapt(self.y_D, self.var_D, scene, weights, self.kin,
                                       self.config)
         else:
-            result = adapter(self.y_D, self.var_D, self.scene, weights, self.kin, self.config)
+            result = adapter(self.y_D, self.var_D, scene, weights, self.kin, self.config)
         if hasattr(result, 'trajectory'):
             status = str(getattr(result, 'status', 'done'))
             if not getattr(result, 'success', True):
@@ -846,29 +1054,58 @@ class _CheckedSearch:
             return 'bad trajectory', None
         return 'done', trajectory
 
+    def search_directions(self, step, robot):
+        """Return (direction name -> vector, the order to try them) for the paper's ``step``.
+
+        The step's upward deviation weights are first kept from moving against the
+        feedback's manner (:meth:`manner_signs`) and, when the robot's trajectory ``robot``
+        already passes the obstacles the feedback's way, its deviation weights from turning
+        (:meth:`held_deviation`); the co-active directions (:meth:`directions`) and the
+        compass directions that respect the same signs follow from it.
+        """
+        if self.learner.across:
+            step = self.across_transfer(step)
+        signs = self.manner_signs()
+        step = np.where(signs * step < 0, 0.0, step)
+        if self.learner.hold_manner and self.manner is not None and self.same_manner(robot):
+            step = self.held_deviation(step)
+        directions = self.directions(step)
+        order = list(CoactiveLearner.ORDER[self.learner.criterion])
+        if self.learner.compass:
+            compass = {name: vector for name, vector in self.compass(step).items()
+                       if not np.any(signs * vector < 0)}
+            directions.update(compass)
+            order += list(compass)
+        return directions, order
+
     def run(self, step, error, robot):
         """Search; return (weights, clipped count, lengths, error after or None).
 
         ``error`` is e of the robot's trajectory ``robot`` (T, 7): no kept trial exceeds it.
         """
-        directions = self.directions(step)
-        order = list(CoactiveLearner.ORDER[self.learner.criterion])
-        if self.learner.compass:
-            compass = self.compass(step)
-            directions.update(compass)
-            order += list(compass)
+        directions, order = self.search_directions(step, robot)
         lengths = {name: 0.0 for name in CoactiveLearner.DIRECTIONS}
         self.error_limit = error
         self.tool_scale = 1.0
         if self.learner.criterion != 'error':
             self.tool_scale = tool_path_error(self.ybar, robot, self.kin)
         score, self.tool_before = self.score(robot, error)
+        score = (self.manner_rank(robot, self.old), score)
+        self.rank_before = self.rank_after = score[0]
         self.tool_after = self.tool_before
         best = (score, self.old.vector(self.kinds), None, error, self.tool_before)
-        reserve = min(self.COMPASS_RESERVE, self.learner.budget - 1) if self.learner.compass \
-            else 0
+        budget = self.learner.budget
+        retry = min(self.MANNER_RESERVE, budget - 1) if self.manner is not None else 0
+        reserve = min(self.COMPASS_RESERVE, budget - 1 - retry) if self.learner.compass else 0
+        order.append('obstacles again')
         for direction in order:
-            limit = self.learner.budget - (reserve if direction in lengths else 0)
+            if direction == 'obstacles again':
+                if best[0][0] == 0:
+                    continue  # the manner is kept already: no second try
+                limit = budget
+                direction = 'obstacles'
+            else:
+                limit = budget - retry - (reserve if direction in lengths else 0)
             if self.used >= limit:
                 continue
             if not np.any(directions[direction]):
@@ -893,6 +1130,7 @@ class _CheckedSearch:
             return self.old, 0, {name: 0.0 for name in lengths}, None if not self.used \
                 else float(error)
         new = rewards.RewardWeights.from_vector(best[1], self.kinds)
+        self.rank_after = best[0][0]
         clipped = int(np.count_nonzero(best[2] != best[1]))
         if self.learner.criterion != 'error':
             self.tool_after = float(best[4])

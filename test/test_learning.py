@@ -264,7 +264,8 @@ def test_checked_report_states_step_errors_and_cost(tmp_path, kin, knife_correct
     store = WeightStore(tmp_path / 'w.yaml')
     learner = CoactiveLearner(store, budget=5)
     new, report = learner.update(y, ybar, situation.y_D, situation.var_D, situation.scene, kin)
-    assert 1 <= report.adaptations <= 5 and len(report.trials) == report.adaptations
+    checks = report.manner['checks'] if report.manner else 0
+    assert 1 <= len(report.trials) <= 5 and report.adaptations == len(report.trials) + checks
     assert set(CoactiveLearner.DIRECTIONS) <= set(report.step)
     assert all(length >= 0.0 for length in report.step.values())
     assert report.accepted == (new != report.old_weights) == any(report.step.values())
@@ -295,7 +296,7 @@ def test_checked_report_states_step_errors_and_cost(tmp_path, kin, knife_correct
     step = raw.vector(kinds) - report.old_weights.vector(kinds)
     search = learning._CheckedSearch(paper, report.old_weights, kinds, ybar, situation.y_D,
                                      situation.var_D, situation.scene, kin, None)
-    directions = dict(search.directions(step), **search.compass(step))
+    directions, _ = search.search_directions(step, y)
     expected = report.old_weights.vector(kinds) + sum(
         report.step[name] * directions[name] for name in report.step)
     np.testing.assert_allclose(new.vector(kinds), np.clip(expected, new.lower_bounds(kinds),
@@ -331,7 +332,8 @@ def test_checked_update_keeps_the_weights_when_no_trial_comes_closer(tmp_path, k
         assert new == old and not report.accepted
         assert all(v == 0.0 for v in report.step.values())
         assert report.error_after == pytest.approx(report.error_before)
-        assert report.adaptations == len(adapter.calls) == 6  # the budget is kept
+        assert len(report.trials) == 6  # the budget is kept
+        assert report.adaptations == len(adapter.calls)  # trials and moved-scene checks
         assert all(w.in_box() for w in adapter.calls)
         # a failed adaptation (its trajectory equals the feedback) is never taken
         assert all(t['error'] is None for t in report.trials) == (not success)
@@ -366,10 +368,10 @@ def test_compass_directions_find_a_weight_the_coactive_directions_miss(tmp_path,
     found = {}
     for compass in (False, True):
         learner = CoactiveLearner(WeightStore(tmp_path / f'w{compass}.yaml'), adapter=adapter,
-                                  compass=compass)
+                                  compass=compass, keep_manner=False)
         for update in range(1, 15):  # the same correction again, as in the paper's protocol
             new, report = learner.update(adapted, feedback, y_D, var_D, scene, kin)
-            assert report.adaptations == 8 or report.accepted
+            assert report.adaptations == learner.budget or report.accepted
             assert report.error_after <= report.error_before and new.in_box()
             if report.accepted:
                 found[compass] = (update, report)
@@ -381,6 +383,145 @@ def test_compass_directions_find_a_weight_the_coactive_directions_miss(tmp_path,
     assert report.error_after == pytest.approx(learning.learning_error(feedback, closer))
     names = learning.component_names(('bowl',))
     assert names[3] == 'w_D[e1]' and len(names) == rewards.RewardWeights.size(('bowl',))
+
+
+def _line(start, stop, n=50):
+    """Return n points on the segment from start to stop."""
+    return np.linspace(np.asarray(start, float), np.asarray(stop, float), n)
+
+
+def test_path_manners_tell_above_from_around(task):
+    scene = task[0]
+    bowl = scene.obstacles[0]
+    c, d = bowl.center, bowl.radius
+    over = _line(c + [0.0, -0.3, d + 0.02], c + [0.0, 0.3, d + 0.02])
+    beside = _line(c + [-1.2 * d, -0.3, 0.0], c + [-1.2 * d, 0.3, 0.0])
+    rim = _line(c + [-0.6 * d, -0.3, d], c + [-0.6 * d, 0.3, d])  # over the rim only
+    assert learning.path_manners(over, scene) == ('above',)
+    assert learning.path_manners(beside, scene) == ('around',)
+    assert learning.path_manners(rim, scene) == (None,)
+
+
+def test_moved_scenes_move_the_obstacles_with_a_manner_sideways(task):
+    scene = task[0]
+    bowl = scene.obstacles[0]
+    path = _line(bowl.center + [0.0, -0.3, 0.1], bowl.center + [0.0, 0.3, 0.1])
+    moved = learning.moved_scenes(scene, path, ('around',), share=0.5)
+    assert len(moved) == 2
+    shifts = [m.obstacles[0].center - bowl.center for m in moved]
+    for shift in shifts:  # perpendicular to the transfer (along y), horizontal, 0.5 d_k
+        np.testing.assert_allclose(np.abs(shift), [0.5 * bowl.radius, 0.0, 0.0], atol=1e-12)
+    assert shifts[0][0] == -shifts[1][0]
+    assert learning.moved_scenes(scene, path, (None,)) == ()
+
+
+def _judged(kin, verdicts):
+    """Return a path_manners stand-in: the verdict of the trajectory whose tool path it gets."""
+    tools = [(np.asarray(kin.fk(trajectory)), verdict) for trajectory, verdict in verdicts]
+
+    def judge(tool_path, scene):
+        for tool, verdict in tools:
+            if tool.shape == np.shape(tool_path) and np.allclose(tool, tool_path):
+                return (verdict,)
+        return (None,)
+    return judge
+
+
+def test_checked_update_keeps_the_feedback_s_manner_before_closeness(
+        tmp_path, kin, task, monkeypatch):
+    scene, y_D, var_D, adapted, feedback = task
+    # the robot goes above, the feedback around; every second trial comes closer in e but
+    # still goes above, the others come less close and go around
+    closer = adapted + 0.6 * (feedback - adapted)
+    around = adapted + 0.3 * (feedback - adapted)
+    monkeypatch.setattr(learning, 'path_manners', _judged(
+        kin, [(feedback, 'around'), (around, 'around'), (closer, 'above'),
+              (adapted, 'above')]))
+    for keep in (True, False):
+        calls = []
+
+        def adapter(y_D, var_D, scene, weights, kin, config):
+            calls.append(weights)
+            return closer if len(calls) % 2 else around
+        learner = CoactiveLearner(WeightStore(tmp_path / f'w{keep}.yaml'), adapter=adapter,
+                                  keep_manner=keep, jitter=0.0)
+        new, report = learner.update(adapted, feedback, y_D, var_D, scene, kin)
+        assert report.accepted and new.in_box()
+        assert report.error_after <= report.error_before
+        kept = learning.learning_error(feedback, around if keep else closer)
+        assert report.error_after == pytest.approx(kept)
+        if keep:
+            assert report.manner == {'feedback': ['around'], 'before': 2, 'after': 0,
+                                     'checks': 0}
+            ranks = [t['manner_rank'] for t in report.trials if t['manner_rank'] is not None]
+            assert min(ranks) == report.manner['after']
+        else:
+            assert report.manner is None
+
+
+def test_moved_scene_checks_rank_weights_whose_manner_holds_elsewhere_first(
+        tmp_path, kin, task, monkeypatch):
+    scene, y_D, var_D, adapted, feedback = task
+    # two candidates go around where the bowl stands and come equally close; only weights
+    # with a strong sideways deviation keep going around when the bowl stands elsewhere
+    near = adapted + 0.5 * (feedback - adapted)
+    monkeypatch.setattr(learning, 'path_manners', _judged(
+        kin, [(feedback, 'around'), (near, 'around'), (adapted, 'above')]))
+    bowl = scene.obstacles[0]
+
+    def adapter(y_D, var_D, moved, weights, kin, config):
+        at_home = np.allclose(moved.obstacles[0].center, bowl.center)
+        if at_home or abs(weights.obstacle['bowl'][1]) > 1.0:
+            return near
+        return adapted  # elsewhere it goes above again
+    learner = CoactiveLearner(WeightStore(tmp_path / 'w.yaml'), adapter=adapter)
+    new, report = learner.update(adapted, feedback, y_D, var_D, scene, kin)
+    assert report.manner['checks'] > 0
+    assert report.adaptations == len(report.trials) + report.manner['checks']
+    ranks = {t['manner_rank'] for t in report.trials if t['manner_rank'] is not None}
+    if 0 in ranks:  # some trial moved the sideways deviation weight far enough
+        assert report.manner['after'] == 0 and abs(new.obstacle['bowl'][1]) > 1.0
+    else:
+        assert report.manner['after'] == 1
+
+
+def test_manner_signs_and_a_held_manner_shape_the_step(tmp_path, kin, task, monkeypatch):
+    scene, y_D, var_D, adapted, feedback = task
+    kinds = ('bowl',)
+    monkeypatch.setattr(learning, 'path_manners', lambda tool, scene: ('around',))
+    old = _weights(kinds, block=(1.0, -4.0, 0.0, -3.0))
+    learner = CoactiveLearner(WeightStore(tmp_path / 'w.yaml'), jitter=0.0, across=False)
+    search = learning._CheckedSearch(learner, old, kinds, feedback, y_D, var_D, scene, kin,
+                                     None)
+    z = rewards.N_JOINTS + 1 + 3
+    assert search.manner_signs()[z] == -1.0  # around: dev_z may not rise
+    step = np.zeros(rewards.RewardWeights.size(kinds))
+    step[:rewards.N_JOINTS] = -5.0
+    step[rewards.N_JOINTS + 1:rewards.N_JOINTS + 5] = [2.0, -2.0, 6.0, 4.0]
+    directions, order = search.search_directions(step, adapted)
+    dev = slice(rewards.N_JOINTS + 2, rewards.N_JOINTS + 5)
+    # the robot passes the bowl as the feedback does: the deviation weights only lengthen
+    unit = old.vector(kinds)[dev] / np.linalg.norm(old.vector(kinds)[dev])
+    moved = directions['obstacles'][dev]
+    np.testing.assert_allclose(moved, (np.r_[-2.0, 6.0, 0.0] @ unit) * unit)
+    assert np.r_[-2.0, 6.0, 0.0] @ unit > 0.0
+    assert directions['obstacles'][z] <= 0.0
+    assert directions['obstacles'][rewards.N_JOINTS + 1] == 2.0  # distance weight: free
+    np.testing.assert_allclose(directions['w_D'][:rewards.N_JOINTS], -5.0)
+    assert order[0] == 'obstacles'
+    options = {'manner_sign': False, 'hold_manner': False, 'jitter': 0.0}
+    for across in (False, True):
+        free = learning._CheckedSearch(
+            CoactiveLearner(WeightStore(tmp_path / 'f.yaml'), across=across, **options), old,
+            kinds, feedback, y_D, var_D, scene, kin, None)
+        shown = free.search_directions(step, adapted)[0]['obstacles'][dev]
+        ends = kin.fk(feedback[[0, -1]])
+        along = np.r_[ends[1, :2] - ends[0, :2], 0.0]
+        if across:  # no deviation along the transfer: the person's lead or lag
+            assert shown @ along == pytest.approx(0.0, abs=1e-9)
+            assert shown[2] == 4.0
+        else:
+            np.testing.assert_allclose(shown, [-2.0, 6.0, 4.0])
 
 
 def _warped(trajectory, power):
