@@ -40,7 +40,8 @@ search, each trial checked by re-adapting) whose first directions are the co-act
    (x0.25) until it improves or gets below 5%. Every trial is
    projected onto C and re-adapted (with the adaptation the robot uses); a trial whose
    adaptation fails is rejected.
-3. The last ``COMPASS_RESERVE`` (2) adaptations of each update go to compass directions: one
+3. With ``compass=True`` (off by default, see below) the last ``COMPASS_RESERVE`` (2)
+   adaptations of each update go to compass directions: one
    weight at a time moved by ``COMPASS_SHARE`` (a quarter) of its box width, the paper's
    sign first, then the other (length 1, then 0.25). The co-active directions alone do not
    span the weight space positively, so a search along them can stall where a better weight
@@ -49,9 +50,41 @@ search, each trial checked by re-adapting) whose first directions are the co-act
    compass starts from moves on by one with each feedback of the key (its iteration count,
    persisted in the store), so repeated feedback, as in the paper's protocol, tries every
    weight in turn: the directions accumulate across updates without extra state.
-4. The best trial is kept only if it is better than the robot's trajectory; otherwise the
-   weights stay as they were (step 0). At most ``budget`` adaptations are spent (8 by default,
-   about 1 s at T = 200).
+4. If no trial passes the obstacles the way the feedback does yet, the last
+   ``MANNER_RESERVE`` (2) adaptations try the obstacle blocks again, from the best weights so
+   far (whose other directions may have lowered e enough for the manner to fit under it).
+5. The best trial is kept only if it is better than the robot's trajectory; otherwise the
+   weights stay as they were (step 0). At most ``budget`` trials are spent (10 by default,
+   about 3 s at T = 200), plus the moved-scene checks below.
+
+The manner of the correction (``keep_manner``, on by default). Held-out situations showed why
+the learned weights did not carry a person's manner to new situations: a search that only
+asks "closer to the feedback?" keeps trials that lower e by fitting the person's posture and
+timing while the manner is left to chance, and those weights then pass the object the other
+way (or the adaptation fails) once the object stands elsewhere. What a person shows first is
+how the tool passes the object, so the checked rule ranks trials first by that:
+
+* The feedback's manner per obstacle, from its tool path and the scene alone
+  (:func:`path_manners`: above, around or neither, the geometric tests of
+  :mod:`coadapt_ros.simulated_user`; nothing hidden from the robot). A trial's rank is 0 if
+  its trajectory passes every obstacle that way and the same weights still do (their
+  adaptation succeeds and keeps the manner) with the obstacles moved sideways by ``jitter``
+  (a quarter) of ``d_k`` to either side (:func:`moved_scenes`: a preference about an object is
+  not about one placement of it); 1 if only where they stand; 2 if not. Trials are compared by
+  rank first, then by the criterion; the e limit holds for all of them.
+* The step's upward deviation weight may not move against the manner (``manner_sign``): not
+  up for an object the feedback passes around (its lift on the way is no wish to go over the
+  object), not down for one it passes above.
+* The deviation weights' step leaves out the part along the straight transfer (``across``):
+  near the object, a deviation along the transfer is the person's lead or lag at that moment,
+  not where they passed it (before, this part, a random timing sign per correction, turned
+  the deviation weights from one correction to the next).
+* Once the robot already passes the obstacles the feedback's way (``hold_manner``), the
+  deviation weights may only lengthen along their current direction, not turn: a correction
+  in the same manner carries no news about the manner, only posture and timing.
+* The imitation weights w_D move only once the robot passes the obstacles the feedback's way
+  (``imitation='held'``; ``'always'`` and ``'never'`` are the alternatives): the person's other
+  arm posture, which dominates e, is no reason to change how the robot passes the object.
 
 What "better" means is the ``criterion``. None keeps a trial whose e is above the e of the
 robot's trajectory (the next move is never further from the feedback in joint space):
@@ -78,10 +111,14 @@ robot's trajectory (the next move is never further from the feedback in joint sp
 A trial along the co-active directions is ``w + sum_g c_g s_g`` with ``c_g >= 0`` before the
 projection, so it moves each weight in the sign of its feature difference, as the paper's
 update does; only how far to go along it (and along which groups) is measured on the robot's
-own next move instead of assumed. The compass trials (``compass=False`` turns them off) may
+own next move instead of assumed. The compass trials (``compass=True`` turns them on) may
 move one weight against that sign, and are kept only when the robot's next move comes closer
-to the correction. The iteration counts and ``alpha_i`` stay the paper's, so later feedback
-still starts from shorter steps.
+to the correction. They are off by default: on held-out situations, the compass steps that
+were kept were mostly one imitation weight set near the floor of C (w_D[e0] 26 -> 1 on one
+knife correction), which lowered e on the training scene by fitting the person's posture and
+broke the manner elsewhere (held-out success 100% -> 40% for that update, see the README).
+The iteration counts and ``alpha_i`` stay the paper's, so later feedback still starts from
+shorter steps.
 
 The optional ``rule='normalized'`` (off by default; ``'paper'`` reproduces the paper) is for
 features of very different scales. The features are sums over the T samples of terms in rad^2,
@@ -122,6 +159,9 @@ COMPASS_SHARE = 0.25
 #: How far the checked rule moves each obstacle sideways, as a share of its d_k, to check that
 #: a trial's manner is the object's and not one placement's (:func:`moved_scenes`).
 JITTER = 0.25
+#: When the checked rule may move the imitation weights w_D: 'always', 'held' (only once the
+#: robot passes the obstacles the way the feedback does) or 'never'.
+IMITATION_STEPS = ('always', 'held', 'never')
 #: Names of the components of ``RewardWeights.vector`` for the reports (w_D per joint).
 JOINT_NAMES = ('s0', 's1', 'e0', 'e1', 'w0', 'w1', 'w2')
 OBSTACLE_NAMES = ('distance', 'dev_x', 'dev_y', 'dev_z')
@@ -691,14 +731,32 @@ class CoactiveLearner:
         Settings of the re-adaptation (the robot's adaptation settings: use the same ones);
         ``update(..., adapt_config=)`` overrides it for one call.
     budget : int
-        Most adaptations one checked update may spend (>= 1).
+        Most trials (adaptations) one checked update may spend (>= 1); the moved-scene checks
+        come on top (at most two per trial).
     criterion : {'both', 'tool', 'error'}
         How the checked rule ranks trials whose e is not above the robot's (module
         docstring): by the tool-path distance to the time-aligned feedback and e, each
         relative to the robot's (default), by the tool-path distance alone, or by e.
     compass : bool
         Whether the checked rule spends the last ``COMPASS_RESERVE`` adaptations of each
-        update on compass directions (one weight moved at a time; module docstring).
+        update on compass directions (one weight moved at a time; module docstring). Off by
+        default.
+    keep_manner : bool
+        Whether the checked rule ranks trials first by whether they pass the obstacles the way
+        the feedback does (:func:`path_manners`), also with the obstacles moved.
+    jitter : float
+        Sideways move of the obstacles for that check, as a share of ``d_k`` (0: no moved
+        scenes), in [0, 1].
+    manner_sign : bool
+        Whether the upward deviation weight may not move against the feedback's manner.
+    hold_manner : bool
+        Whether, once the robot passes the obstacles the feedback's way, the deviation weights
+        may only lengthen along their direction.
+    across : bool
+        Whether the deviation weights' step leaves out its part along the transfer.
+    imitation : {'held', 'always', 'never'}
+        When the checked rule may move w_D: once the robot passes the obstacles the feedback's
+        way (default), always, or never.
     """
 
     #: Search directions of the checked rule, in the order criterion 'error' tries them.
@@ -711,7 +769,8 @@ class CoactiveLearner:
 
     def __init__(self, store, rule='checked', endpoint_tolerance=0.05, eta=0.25, adapter=None,
                  config=None, budget=10, criterion='both', compass=False, keep_manner=True,
-                 jitter=JITTER, manner_sign=True, hold_manner=True, across=True):
+                 jitter=JITTER, manner_sign=True, hold_manner=True, across=True,
+                 imitation='held'):
         if rule not in LEARNING_RULES:
             raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
         if criterion not in CRITERIA:
@@ -735,6 +794,10 @@ class CoactiveLearner:
         self.manner_sign = bool(manner_sign)
         self.hold_manner = bool(hold_manner)
         self.across = bool(across)
+        if imitation not in IMITATION_STEPS:
+            raise ValueError(f'unknown imitation {imitation!r}; choose one of '
+                             f'{IMITATION_STEPS}')
+        self.imitation = imitation
         if not np.isfinite(jitter) or not 0.0 <= jitter <= 1.0:
             raise ValueError(f'jitter must be in [0, 1] (a share of d_k), got {jitter!r}')
         self.jitter = float(jitter)
@@ -1067,8 +1130,12 @@ class _CheckedSearch:
             step = self.across_transfer(step)
         signs = self.manner_signs()
         step = np.where(signs * step < 0, 0.0, step)
-        if self.learner.hold_manner and self.manner is not None and self.same_manner(robot):
+        held = self.manner is None or self.same_manner(robot)
+        if self.learner.hold_manner and self.manner is not None and held:
             step = self.held_deviation(step)
+        if self.learner.imitation == 'never' or (self.learner.imitation == 'held'
+                                                 and not held):
+            step = np.where(self.masks()['w_D'], 0.0, step)
         directions = self.directions(step)
         order = list(CoactiveLearner.ORDER[self.learner.criterion])
         if self.learner.compass:
