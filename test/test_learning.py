@@ -308,6 +308,27 @@ def test_checked_report_states_step_errors_and_cost(tmp_path, kin, knife_correct
     assert store.iterations('knife', 'duck') == 1
 
 
+def test_checked_update_ranks_a_person_s_manner_first(tmp_path, kin, knife_correction):
+    pipeline, situation, y, ybar = knife_correction
+    scene = situation.scene
+    # the person passes the duck above where the robot, under w_0, goes around it
+    assert learning.path_manners(kin.fk(ybar), scene) == ('above',)
+    assert learning.path_manners(kin.fk(y), scene) == ('around',)
+    learner = CoactiveLearner(WeightStore(tmp_path / 'w.yaml'))
+    new, report = learner.update(y, ybar, situation.y_D, situation.var_D, scene, kin)
+    assert report.manner['feedback'] == ['above'] and report.manner['before'] == 2
+    ranked = [t['manner_rank'] for t in report.trials if t['manner_rank'] is not None]
+    assert report.manner['after'] == min(ranked + [2])  # the best rank any trial reached
+    assert report.error_after <= report.error_before
+    nxt = pipeline.adapt(situation, new)
+    assert learning.learning_error(ybar, nxt) == pytest.approx(report.error_after)
+    if report.manner['after'] < 2:  # kept for its manner: the next move goes above
+        assert learning.path_manners(kin.fk(nxt), scene) == ('above',)
+    # the step's upward deviation weight never fell (the person went above)
+    assert new.obstacle['duck'][3] >= report.old_weights.obstacle['duck'][3]
+    assert np.array_equal(new.w_D, report.old_weights.w_D)  # posture waits for the manner
+
+
 def _adapter_answering(trajectory, success=True):
     """Return a checked-rule adapter that always answers ``trajectory``."""
     result = types.SimpleNamespace(trajectory=np.array(trajectory), success=success,
