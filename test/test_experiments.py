@@ -129,7 +129,10 @@ def test_learning_curve_with_human_like_feedback_never_rises(tmp_path, kin):
                                        'human', np.random.default_rng(0))
     assert len(curve['errors']) == len(curve['errors_3']) == 3 and curve['errors'][0] > 0.3
     assert all(b <= a for a, b in zip(curve['errors'], curve['errors'][1:]))
-    assert curve['largest_rise'] <= 0.0 and all(1 <= n <= 8 for n in curve['adaptations'])
+    budget = experiments.make_learner(pipeline, None, 'checked').budget
+    # each update: at most `budget` trials, and at most two moved-scene checks per trial
+    assert curve['largest_rise'] <= 0.0
+    assert all(1 <= n <= 3 * budget + 2 for n in curve['adaptations'])
     assert all(0 < e3 <= e for e3, e in zip(curve['errors_3'], curve['errors']))  # a subset
     weights = np.zeros((40, 7))
     weights[:, list(experiments.PAPER_JOINTS)] = 1.0

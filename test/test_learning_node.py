@@ -13,7 +13,7 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 import yaml
 
-from coadapt_ros.learning import learning_error, WeightStore
+from coadapt_ros.learning import CoactiveLearner, learning_error, WeightStore
 from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.nodes.learning_node import default_weights_file, LearningNode
 from coadapt_ros.resources import share_path
@@ -139,7 +139,7 @@ def test_the_checked_rule_re_adapts_with_the_adaptation_parameters(ros, tmp_path
     _, _, adapted, feedback = trajectories()
     reply = client.send_feedback(feedback, timeout=120.0)
     assert reply['status'] == 'updated' and reply['rule'] == 'checked', reply
-    assert 1 <= reply['adaptations'] <= 8
+    assert 1 <= reply['adaptations'] <= 3 * CoactiveLearner(None).budget + 2  # with checks
     assert reply['error'] == pytest.approx(learning_error(feedback, adapted))
     assert reply['error_after'] <= reply['error']  # never further from the correction
     assert set(reply['step']) >= {'all', 'w_D'} and isinstance(reply['accepted'], bool)
