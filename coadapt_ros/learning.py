@@ -82,9 +82,14 @@ how the tool passes the object, so the checked rule ranks trials first by that:
 * Once the robot already passes the obstacles the feedback's way (``hold_manner``), the
   deviation weights may only lengthen along their current direction, not turn: a correction
   in the same manner carries no news about the manner, only posture and timing.
-* The imitation weights w_D move only once the robot passes the obstacles the feedback's way
-  (``imitation='held'``; ``'always'`` and ``'never'`` are the alternatives): the person's other
-  arm posture, which dominates e, is no reason to change how the robot passes the object.
+* The imitation weights w_D are not moved (``imitation='never'``, the default; ``'held'``
+  moves them once the robot passes the obstacles the feedback's way, ``'always'`` as before).
+  The person's other arm posture dominates e, and fitting it is no reason to change how the
+  robot moves elsewhere: on held-out situations, kept w_D steps made the manner or the
+  adaptation fail where the object or the ends stand elsewhere (with ``'held'``, one bottle
+  correction's ``'w_D shape'`` step, w_D then 4-43, took held-out success from 70% to 0%:
+  every adaptation failed), which no check on the training scene saw. The price is e: what
+  these corrections have that the model can express is mostly in w_D (see the README).
 
 What "better" means is the ``criterion``. None keeps a trial whose e is above the e of the
 robot's trajectory (the next move is never further from the feedback in joint space):
@@ -754,9 +759,9 @@ class CoactiveLearner:
         may only lengthen along their direction.
     across : bool
         Whether the deviation weights' step leaves out its part along the transfer.
-    imitation : {'held', 'always', 'never'}
-        When the checked rule may move w_D: once the robot passes the obstacles the feedback's
-        way (default), always, or never.
+    imitation : {'never', 'held', 'always'}
+        When the checked rule may move w_D: never (default), once the robot passes the
+        obstacles the feedback's way, or always.
     """
 
     #: Search directions of the checked rule, in the order criterion 'error' tries them.
@@ -770,7 +775,7 @@ class CoactiveLearner:
     def __init__(self, store, rule='checked', endpoint_tolerance=0.05, eta=0.25, adapter=None,
                  config=None, budget=10, criterion='both', compass=False, keep_manner=True,
                  jitter=JITTER, manner_sign=True, hold_manner=True, across=True,
-                 imitation='held'):
+                 imitation='never'):
         if rule not in LEARNING_RULES:
             raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
         if criterion not in CRITERIA:

@@ -511,7 +511,8 @@ def test_manner_signs_and_a_held_manner_shape_the_step(tmp_path, kin, task, monk
     kinds = ('bowl',)
     monkeypatch.setattr(learning, 'path_manners', lambda tool, scene: ('around',))
     old = _weights(kinds, block=(1.0, -4.0, 0.0, -3.0))
-    learner = CoactiveLearner(WeightStore(tmp_path / 'w.yaml'), jitter=0.0, across=False)
+    learner = CoactiveLearner(WeightStore(tmp_path / 'w.yaml'), jitter=0.0, across=False,
+                              imitation='always')
     search = learning._CheckedSearch(learner, old, kinds, feedback, y_D, var_D, scene, kin,
                                      None)
     z = rewards.N_JOINTS + 1 + 3
@@ -530,6 +531,12 @@ def test_manner_signs_and_a_held_manner_shape_the_step(tmp_path, kin, task, monk
     assert directions['obstacles'][rewards.N_JOINTS + 1] == 2.0  # distance weight: free
     np.testing.assert_allclose(directions['w_D'][:rewards.N_JOINTS], -5.0)
     assert order[0] == 'obstacles'
+    never = learning._CheckedSearch(CoactiveLearner(WeightStore(tmp_path / 'n.yaml')), old,
+                                    kinds, feedback, y_D, var_D, scene, kin, None)
+    assert not np.any(never.search_directions(step, adapted)[0]['all'][:rewards.N_JOINTS])
+    for bad in ({'imitation': 'sometimes'}, {'jitter': 2.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            CoactiveLearner(WeightStore(tmp_path / 'b.yaml'), **bad)
     options = {'manner_sign': False, 'hold_manner': False, 'jitter': 0.0}
     for across in (False, True):
         free = learning._CheckedSearch(
