@@ -131,12 +131,6 @@ class Iterate:
     @cached_property
     def body_gap_all(self):
         """Return the whole-arm gaps (n, K + 1, S) of all samples (m): ``Problem.body_gaps``."""
-        both = self.__dict__.get('both_chain')
-        if both is not None:   # samples and midpoints from one chain pass: one evaluation
-            n = self.tool_all.shape[0]
-            gap = self.problem.body_gaps(both.centres, segments_from=n)
-            self._seed('mid_gap_all', gap[n:])
-            return gap[:n]
         return self.problem.body_gaps(self.chain.centres)
 
     @cached_property
@@ -160,12 +154,7 @@ class Iterate:
     def mid_gap_all(self):
         """Return the whole-arm gaps (n, K + 1, S) of the segment midpoints, or None."""
         mid = self.mid_chain
-        if mid is None:
-            return None
-        if 'both_chain' in self.__dict__ and 'body_gap_all' not in self.__dict__:
-            self.body_gap_all   # noqa: B018 (evaluates both at once and keeps the midpoints')
-            return self.__dict__['mid_gap_all']
-        return self.problem.body_gaps(mid.centres, segment=True)
+        return None if mid is None else self.problem.body_gaps(mid.centres, segments_from=0)
 
     @cached_property
     def mid_tool_gap_all(self):
@@ -302,13 +291,17 @@ def linearise(problem, first, y_fixed, Y, rollout_time):
             chain = problem.kin.chain_pass(q)
             return Iterate(problem, first, y_fixed, Y, rollout_time, chain.tool, chain.jac,
                            nxt, chain)
-        # the samples and the segment midpoints into them in one chain pass
+        # the samples and the segment midpoints into them in one chain pass and one gap
+        # evaluation (every iterate's merit needs both)
         both = problem.kin.chain_pass(np.vstack([q, _midpoints(y_fixed, Y, nxt)]))
+        gap = problem.body_gaps(both.centres, segments_from=n)
         chain = both.rows(slice(None, n))
         lin = Iterate(problem, first, y_fixed, Y, rollout_time, chain.tool, chain.jac, nxt,
                       chain)
         lin._seed('mid_chain', both.rows(slice(n, None)))
         lin._seed('both_chain', both)
+        lin._seed('body_gap_all', gap[:n])
+        lin._seed('mid_gap_all', gap[n:])
         return lin
     tool, jac = problem.kin.fk_and_jacobian(q)
     return Iterate(problem, first, y_fixed, Y, rollout_time, tool, jac, nxt)

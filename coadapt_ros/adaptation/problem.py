@@ -256,22 +256,22 @@ class Problem:
         return merit, evaluation.cost, evaluation.violation
 
     # ------------------------------------------------------------------ body rows
-    def body_gaps(self, centres, segment=False, segments_from=None):
+    def body_gaps(self, centres, segments_from=None):
         """Return the whole-arm gaps (n, K + 1, S) of sphere centres (n, S, 3) (m).
 
         Entry (t, k, s): ``||c_s - O_k|| - (r_s + body_k + body_margin)`` for k < K and, last,
         the sphere's height above ``table + body_table_margin + r_s``; negative: violated.
-        ``segment``: of segment midpoints, whose margins are ``segment_margin`` (at most the
-        sample margins), see :attr:`AdaptationConfig.segment_margin`; ``segments_from``: the
-        centres from this index on are segment midpoints.
+        ``segments_from``: the centres from this index on are of segment midpoints (0: all),
+        whose margins are ``segment_margin`` (at most the sample margins), see
+        :attr:`AdaptationConfig.segment_margin`.
         """
         gap = np.empty((centres.shape[0], self.K + 1, centres.shape[1]))
         if self.K:
             diff = centres[:, None, :, :] - self.centers[None, :, None, :]
             gap[:, :-1] = np.sqrt(np.einsum('tksa,tksa->tks', diff, diff)) - self.body_clear
         gap[:, -1] = centres[:, :, 2] - self.body_height
-        if segment or segments_from is not None:
-            mid = gap[segments_from or 0:]
+        if segments_from is not None:
+            mid = gap[segments_from:]
             mid[:, :-1] += self.segment_relief
             mid[:, -1] += self.segment_table_relief
         return gap
@@ -295,10 +295,10 @@ class Problem:
         ``body_rows`` sphere-object, sphere-table and (segment) tool-object pairs with the
         smallest gaps below ``body_check_distance`` fill the sample's slots (in pair order,
         so that an unchanged set keeps its slots and the previous multipliers); other slots
-        stay free (no coefficients, no lower bound). Only the ``BODY_PER_GROUP`` nearest spheres of
-        each rigid body (the spheres of one joint frame) per object are candidates: the rows
-        of a rigid body's spheres against one object span at most three directions, so more
-        would make the active rows dependent. A pair's row is the linearised gap, ``n^T J_s
+        stay free (no coefficients, no lower bound). Only the ``BODY_PER_GROUP`` nearest
+        spheres of each rigid body (the spheres of one joint frame) per object are
+        candidates: the rows of more of one rigid body's spheres against one object would be
+        nearly dependent. A pair's row is the linearised gap, ``n^T J_s
         dY + s >= -gap`` (n: the unit vector from the centre, or up for the table); a
         segment pair's row is ``n^T J_s(q_mid) (dY(t-1) + dY(t)) / 2``. The rows have 14
         coefficients: on the previous sample, then on their own.

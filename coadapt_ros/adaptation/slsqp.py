@@ -36,7 +36,7 @@ class WindowNLP:
                 self.body_pairs = near
             if problem.segments:   # and of the segments into the samples (their midpoints)
                 gap = problem.body_gaps(problem.kin.chain_pass(self._midpoints(Y0)).centres,
-                                        segment=True)
+                                        segments_from=0)
                 near = np.nonzero(gap < BODY_DISTANCE)
                 if near[0].size:
                     self.mid_pairs = near
