@@ -907,7 +907,8 @@ class _CheckedSearch:
         self.trials = []
         self.tool_before = self.tool_after = None
         self.error_limit = np.inf
-        self.manner = (path_manners(kin.fk(ybar), scene) if learner.keep_manner
+        feedback_path = kin.fk(ybar) if learner.keep_manner else None
+        self.manner = (path_manners(feedback_path, scene) if learner.keep_manner
                        else None)
         if self.manner is not None and not any(self.manner):
             self.manner = None  # the feedback passes no obstacle in a manner: nothing to keep
@@ -915,7 +916,7 @@ class _CheckedSearch:
         if self.manner is not None and learner.jitter > 0:
             from coadapt_ros import adaptation  # late: only the checked rule adapts
             self.variations = tuple(
-                moved for moved in moved_scenes(scene, kin.fk(ybar), self.manner,
+                moved for moved in moved_scenes(scene, feedback_path, self.manner,
                                                 learner.jitter)
                 if not adaptation.endpoint_problems(y_D, moved, kin, config))
         self.checks = 0
@@ -955,6 +956,13 @@ class _CheckedSearch:
         return {'feedback': list(self.manner), 'before': self.rank_before,
                 'after': self.rank_after, 'checks': self.checks}
 
+    def deviation_slices(self):
+        """Return per obstacle kind the slice of its dev_x, dev_y, dev_z in the weight vector."""
+        start = rewards.N_JOINTS + 1
+        return [slice(start + rewards.OBSTACLE_FEATURES * index + 1,
+                      start + rewards.OBSTACLE_FEATURES * (index + 1))
+                for index in range(len(self.kinds))]
+
     def manner_signs(self):
         """Return per weight +1 / -1 where the feedback's manner rules out lowering / raising it.
 
@@ -971,11 +979,9 @@ class _CheckedSearch:
         for obstacle, manner in zip(self.scene.obstacles, self.manner):
             if manner is not None:
                 shown.setdefault(obstacle.kind, set()).add(manner)
-        start = rewards.N_JOINTS + 1
-        for index, kind in enumerate(self.kinds):
+        for kind, dev in zip(self.kinds, self.deviation_slices()):
             if len(shown.get(kind, ())) == 1:
-                z = start + rewards.OBSTACLE_FEATURES * index + 3
-                signs[z] = 1.0 if shown[kind] == {'above'} else -1.0
+                signs[dev.stop - 1] = 1.0 if shown[kind] == {'above'} else -1.0   # dev_z
         return signs
 
     def across_transfer(self, step):
@@ -993,10 +999,7 @@ class _CheckedSearch:
             return step
         along /= np.linalg.norm(along)
         step = step.copy()
-        start = rewards.N_JOINTS + 1
-        for index in range(len(self.kinds)):
-            dev = slice(start + rewards.OBSTACLE_FEATURES * index + 1,
-                        start + rewards.OBSTACLE_FEATURES * (index + 1))
+        for dev in self.deviation_slices():
             step[dev] = step[dev] - (step[dev] @ along) * along
         return step
 
@@ -1011,10 +1014,7 @@ class _CheckedSearch:
         """
         step = step.copy()
         old = self.old.vector(self.kinds)
-        start = rewards.N_JOINTS + 1
-        for index in range(len(self.kinds)):
-            dev = slice(start + rewards.OBSTACLE_FEATURES * index + 1,
-                        start + rewards.OBSTACLE_FEATURES * (index + 1))
+        for dev in self.deviation_slices():
             norm = np.linalg.norm(old[dev])
             if norm == 0.0:
                 continue  # no manner in the weights yet: the step may set one
