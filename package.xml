@@ -34,6 +34,8 @@
   <exec_depend>python3-yourdfpy-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
   <!-- osqp (the QP solver, 1.x) has no rosdep key: pip install "osqp>=1,<2" (README). -->
+  <!-- threadpoolctl (optional: adapt() runs BLAS on one thread) has no rosdep key:
+       pip install threadpoolctl (README). -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

@@ -301,6 +301,36 @@ def test_a_failed_fallback_counts_in_the_reported_time(bowl_task, kin, monkeypat
     assert result.total_time >= 0.3
 
 
+def test_adapt_runs_blas_on_one_thread_and_restores_it(bowl_task, kin, monkeypatch):
+    """Inside adapt() every BLAS library runs one thread; afterwards the count is restored.
+
+    (Small matrices gain nothing from a second thread, and OpenBLAS's threads stall each
+    other where the other cores are busy.)
+    """
+    import threadpoolctl
+
+    from coadapt_ros.adaptation import driver
+
+    def blas_threads():
+        return {pool['num_threads'] for pool in threadpoolctl.threadpool_info()
+                if pool['user_api'] == 'blas'}
+
+    scene, y_D, var_D = bowl_task
+    seen = []
+    drive = driver.drive
+
+    def recording(problem, solver, deadline):
+        seen.append(blas_threads())
+        return drive(problem, solver, deadline)
+
+    monkeypatch.setattr(driver, 'drive', recording)
+    with threadpoolctl.threadpool_limits(limits=2, user_api='blas'):
+        assert blas_threads() == {2}
+        assert adapt(y_D, var_D, scene, _weights(), kin).success
+        assert blas_threads() == {2}
+    assert seen and all(threads == {1} for threads in seen)
+
+
 @pytest.mark.parametrize('press_on_limit', [False, True])
 def test_duality_bound_equals_the_next_qp_gain_where_the_model_is_exact(bowl_task, kin,
                                                                         press_on_limit):

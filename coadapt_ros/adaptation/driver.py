@@ -10,6 +10,7 @@ drives the configured schedule and, if the MPC ends without a verified trajector
 whole-trajectory fallback, and verifies the result.
 """
 
+from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 import time
 
@@ -23,6 +24,11 @@ from coadapt_ros.adaptation.sqp import SQPWindowSolver
 from coadapt_ros.adaptation.verification import endpoint_problems, verify
 from coadapt_ros.rewards import check_trajectory, reward, RewardWeights
 from coadapt_ros.scene import Scene
+
+try:   # optional (no rosdep key): without it BLAS keeps its own thread count
+    from threadpoolctl import ThreadpoolController
+except ImportError:   # pragma: no cover - the package's requirements install it
+    ThreadpoolController = None
 
 #: Window solvers by ``AdaptationConfig.solver``.
 WINDOW_SOLVERS = {'osqp': SQPWindowSolver, 'slsqp': SLSQPWindowSolver}
@@ -199,6 +205,30 @@ def adapt(y_D, var_D, scene, weights, kin, config=None):
     AdaptationResult
         Deterministic for equal inputs (unless the time limit interrupts).
     """
+    with _one_blas_thread():
+        return _adapt(y_D, var_D, scene, weights, kin, config)
+
+
+_BLAS = []   # the ThreadpoolController, made on first use (it scans the loaded libraries)
+
+
+def _one_blas_thread():
+    """Return a context in which BLAS and LAPACK run on one thread (threadpoolctl).
+
+    The adaptation's matrices are small (a window QP has ~80 columns): a second BLAS
+    thread gains nothing on them, and where the other cores are busy, OpenBLAS's threads
+    wait for each other on every call (one MPC window measured 0.29 s on one thread and
+    11.9 s on two, with the second core loaded). A null context without threadpoolctl.
+    """
+    if ThreadpoolController is None:
+        return nullcontext()
+    if not _BLAS:
+        _BLAS.append(ThreadpoolController())
+    return _BLAS[0].limit(limits=1, user_api='blas')
+
+
+def _adapt(y_D, var_D, scene, weights, kin, config):
+    """Run :func:`adapt` (BLAS already limited to one thread)."""
     started = time.perf_counter()
     inputs, config = _check_adapt_inputs(y_D, var_D, scene, weights, kin, config)
     problems = endpoint_problems(inputs.y_D, scene, kin, config)
