@@ -79,7 +79,10 @@ class AdaptationConfig:
         accepted step strictly inside the trust region, the model predicted the merit change
         to ``f_tol``, the violation is below ``constraint_tol`` (m) and the Lagrangian gradient
         at the new iterate (QP multipliers) is below ``kkt_tol`` times the initial gradient
-        scale (this saves the confirming QP where the model is exact).
+        scale (this saves the confirming QP where the model is exact). ``constraint_tol``
+        is 10 um, a tenth of the smallest margin the constraints carry (``obstacle_margin``):
+        at 1 um the whole-trajectory SQP spent its last iterations at the largest penalties
+        chasing micrometres with slow, degenerate QPs (one bench scene: 8.4 s, now 2.3 s).
     eps_abs, eps_rel, eps_fallback, osqp_max_iter, osqp_scaling, polish
         OSQP settings. ADMM runs to ``eps_abs/eps_rel`` only to find the active set; the
         polished solution (an exact solve of the reduced KKT system) is what is used. If
@@ -176,7 +179,7 @@ class AdaptationConfig:
     f_tol: float = 1e-4
     kkt_tol: float = 1e-2
     step_tol: float = 1e-7
-    constraint_tol: float = 1e-6
+    constraint_tol: float = 1e-5
     eps_abs: float = 1e-3
     eps_rel: float = 1e-3
     eps_fallback: float = 1e-7
