@@ -35,3 +35,24 @@ def test_runtime_error_while_running_is_not_hidden(ros_domain_id):
     with pytest.raises(RuntimeError, match='wait set'):
         run_node(_node_raising(shutdown_first=False), [])
     assert not rclpy.ok()   # the context is shut down all the same
+
+
+def test_a_node_runs_blas_on_one_thread(ros_domain_id):
+    """run_node limits BLAS to one thread while the node lives, and restores it afterwards."""
+    import threadpoolctl
+
+    def blas_threads():
+        return {pool['num_threads'] for pool in threadpoolctl.threadpool_info()
+                if pool['user_api'] == 'blas'}
+
+    seen = []
+
+    class Recording(Node):
+        def __init__(self):
+            seen.append(blas_threads())
+            raise ValueError('recorded')   # a bad start: run_node returns 2
+
+    with threadpoolctl.threadpool_limits(limits=2, user_api='blas'):
+        assert run_node(Recording, []) == 2
+        assert blas_threads() == {2}
+    assert seen == [{1}]

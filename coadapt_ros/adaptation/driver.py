@@ -10,7 +10,6 @@ drives the configured schedule and, if the MPC ends without a verified trajector
 whole-trajectory fallback, and verifies the result.
 """
 
-from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 import time
 
@@ -22,13 +21,9 @@ from coadapt_ros.adaptation.results import AdaptationResult, RunResult
 from coadapt_ros.adaptation.slsqp import SLSQPWindowSolver
 from coadapt_ros.adaptation.sqp import SQPWindowSolver
 from coadapt_ros.adaptation.verification import endpoint_problems, verify
+from coadapt_ros.blas import one_blas_thread
 from coadapt_ros.rewards import check_trajectory, reward, RewardWeights
 from coadapt_ros.scene import Scene
-
-try:   # optional (no rosdep key): without it BLAS keeps its own thread count
-    from threadpoolctl import ThreadpoolController
-except ImportError:   # pragma: no cover - the package's requirements install it
-    ThreadpoolController = None
 
 #: Window solvers by ``AdaptationConfig.solver``.
 WINDOW_SOLVERS = {'osqp': SQPWindowSolver, 'slsqp': SLSQPWindowSolver}
@@ -205,26 +200,8 @@ def adapt(y_D, var_D, scene, weights, kin, config=None):
     AdaptationResult
         Deterministic for equal inputs (unless the time limit interrupts).
     """
-    with _one_blas_thread():
+    with one_blas_thread():   # small matrices: see coadapt_ros.blas
         return _adapt(y_D, var_D, scene, weights, kin, config)
-
-
-_BLAS = []   # the ThreadpoolController, made on first use (it scans the loaded libraries)
-
-
-def _one_blas_thread():
-    """Return a context in which BLAS and LAPACK run on one thread (threadpoolctl).
-
-    The adaptation's matrices are small (a window QP has ~80 columns): a second BLAS
-    thread gains nothing on them, and where the other cores are busy, OpenBLAS's threads
-    wait for each other on every call (one MPC window measured 0.29 s on one thread and
-    11.9 s on two, with the second core loaded). A null context without threadpoolctl.
-    """
-    if ThreadpoolController is None:
-        return nullcontext()
-    if not _BLAS:
-        _BLAS.append(ThreadpoolController())
-    return _BLAS[0].limit(limits=1, user_api='blas')
 
 
 def _adapt(y_D, var_D, scene, weights, kin, config):

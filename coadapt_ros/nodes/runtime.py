@@ -6,6 +6,8 @@ import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
+from coadapt_ros.blas import one_blas_thread
+
 
 def run_node(node_cls, args=None, *, multithreaded=False):
     """Run a node class the Jazzy way; return the process exit status.
@@ -13,7 +15,9 @@ def run_node(node_cls, args=None, *, multithreaded=False):
     ``rclpy.init(args)``, build the node, spin until Ctrl-C or an external shutdown (rclpy's
     SIGINT/SIGTERM handler), then ``destroy_node`` (nodes release files there) and
     ``try_shutdown``. A node that cannot start because of a bad parameter or file prints one
-    clear line on stderr and the process exits with status 2.
+    clear line on stderr and the process exits with status 2. BLAS runs on one thread
+    meanwhile (:mod:`coadapt_ros.blas`: the nodes share the robot's computer, and BLAS
+    threads only stall on small matrices).
 
     Parameters
     ----------
@@ -29,6 +33,12 @@ def run_node(node_cls, args=None, *, multithreaded=False):
     int
         0 on a normal shutdown, 2 if the node could not start.
     """
+    with one_blas_thread():
+        return _run(node_cls, args, multithreaded)
+
+
+def _run(node_cls, args, multithreaded):
+    """Run the node (:func:`run_node`, BLAS already on one thread)."""
     rclpy.init(args=args)
     node = None
     status = 0
