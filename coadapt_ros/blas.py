@@ -25,7 +25,9 @@ _CONTROLLER = []   # made on first use: it scans the loaded libraries
 def one_blas_thread():
     """Return a context manager in which BLAS and LAPACK run on one thread.
 
-    On exit the previous thread counts are restored. A null context without threadpoolctl.
+    On exit the previous thread counts are restored. The limit is process-wide: callers in
+    several threads at once may leave it at one thread (which only costs large products a
+    second core). A null context without threadpoolctl.
     """
     if ThreadpoolController is None:
         return nullcontext()
