@@ -10,7 +10,8 @@ All corrections are synthetic (:mod:`coadapt_ros.human_corrections`,
 :mod:`coadapt_ros.simulated_user`). About 4 minutes per seed on an idle core.
 
 Run: ``.venv/bin/python bench/bench_held_out.py [--seeds 0,1,2] [--situations 10]
-[--runs human:checked,simulated:checked]``.
+[--runs human:checked,simulated:checked] [--option key=value ...]`` (``--option`` sets a
+:class:`coadapt_ros.learning.CoactiveLearner` keyword of the checked rule, value read as YAML).
 """
 
 import argparse
@@ -23,6 +24,8 @@ import numpy as np
 from coadapt_ros import experiments, simulated_user
 from coadapt_ros.kinematics import ArmKinematics
 
+import bench_learning_curve
+
 
 def parse_args(argv):
     """Return the command line's seeds, situation count and (kind, rule) runs."""
@@ -31,7 +34,10 @@ def parse_args(argv):
     parser.add_argument('--situations', type=int, default=10, help='held-out situations')
     parser.add_argument('--runs', default='human:checked,simulated:checked',
                         help='comma-separated feedback-kind:rule pairs')
+    parser.add_argument('--option', action='append', default=[],
+                        help='CoactiveLearner keyword of the checked rule, key=value')
     args = parser.parse_args(argv)
+    args.option = bench_learning_curve.parse_options(args.option)
     args.seeds = [int(seed) for seed in args.seeds.split(',')]
     args.runs = tuple(tuple(run.split(':')) for run in args.runs.split(','))
     return args
@@ -43,6 +49,7 @@ def main(argv=None):
     kin = ArmKinematics.baxter_left()
     pipeline = experiments.Pipeline(kin, experiments.promp_imitation())
     experiments.RUNS = args.runs
+    experiments.LEARNER_OPTIONS = args.option
     rows = {}
     for seed in args.seeds:
         options = argparse.Namespace(seed=seed, situations=args.situations, feedbacks=3)

@@ -289,9 +289,20 @@ def error_3(feedback, adapted):
     return float(np.mean(np.sum(diff ** 2, axis=1)))
 
 
+#: Keyword arguments of :class:`CoactiveLearner` that the experiments' checked learners get on
+#: top of the defaults (empty: the defaults; the benches set it to compare settings).
+LEARNER_OPTIONS = {}
+
+
 def make_learner(pipeline, store, rule):
-    """Return a CoactiveLearner whose checked rule re-adapts through ``pipeline``."""
-    return CoactiveLearner(store, rule=rule, adapter=pipeline.learner_adapter)
+    """Return a CoactiveLearner whose checked rule re-adapts through ``pipeline``.
+
+    Its moved-end checks condition ``pipeline``'s imitation on the moved ends; a checked
+    learner also gets :data:`LEARNER_OPTIONS`.
+    """
+    options = dict(LEARNER_OPTIONS) if rule == 'checked' else {}
+    return CoactiveLearner(store, rule=rule, adapter=pipeline.learner_adapter,
+                           imitation_model=pipeline.imitation, **options)
 
 
 def correction(kind, pipeline, user, y, situation, rng):

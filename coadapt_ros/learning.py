@@ -164,6 +164,12 @@ COMPASS_SHARE = 0.25
 #: How far the checked rule moves each obstacle sideways, as a share of its d_k, to check that
 #: a trial's manner is the object's and not one placement's (:func:`moved_scenes`).
 JITTER = 0.25
+#: How far (m) the checked rule moves the start and goal tool points horizontally, across the
+#: straight transfer, to check that a trial's manner and adaptation hold where the ends stand
+#: elsewhere (:func:`moved_ends`); the held-out situations move them by up to 5 cm per axis.
+END_SHIFT = 0.04
+#: Closest (m) a moved start or goal tool point may come to an obstacle's safety sphere.
+END_CLEARANCE = 0.005
 #: When the checked rule may move the imitation weights w_D: 'always', 'held' (only once the
 #: robot passes the obstacles the way the feedback does) or 'never'.
 IMITATION_STEPS = ('always', 'held', 'never')
@@ -488,6 +494,95 @@ def moved_scenes(scene, tool_path, manners, share=JITTER):
     return tuple(out)
 
 
+@dataclasses.dataclass(frozen=True)
+class Variation:
+    """A situation built from the training one alone, to check a trial's weights on.
+
+    Attributes
+    ----------
+    scene : Scene
+        The scene with its obstacles moved.
+    y_D, var_D : numpy.ndarray, shape (T, 7)
+        The imitation (and its variance) of that situation's start and goal.
+    label : str
+        What was moved (for the reports).
+    """
+
+    scene: object
+    y_D: object
+    var_D: object
+    label: str
+
+
+def moved_ends(y_D, var_D, scene, kin, shift=END_SHIFT, imitation=None):
+    """Return the training situation with its start and goal moved, the obstacles with them.
+
+    The start's and the goal's tool points move horizontally by ``shift`` across the straight
+    transfer (inverse kinematics from the old ends, the tool pointing down, as
+    :func:`coadapt_ros.experiments.held_out_situations` moves them), in the four sign
+    combinations: both to one side, both to the other (the task elsewhere on the table) and
+    one to each side (the transfer turned). Each obstacle keeps its height and its horizontal
+    offset from the same sample of the new imitation's tool path as from the old one's
+    nearest sample (:func:`coadapt_ros.scenarios.place_offset`): the same task, elsewhere.
+    Nothing of a held-out set is used.
+
+    Parameters
+    ----------
+    y_D, var_D : array_like, shape (T, 7)
+        The training situation's imitation and variance.
+    scene : Scene
+    kin : ArmKinematics
+    shift : float
+        How far (m) each end's tool point moves (> 0).
+    imitation : callable, optional
+        ``imitation(start, goal) -> (y_D, var_D)`` of the robot (e.g. the ProMP conditioned
+        on the new ends), each (T, 7). Without it the new imitation is the old one plus the
+        ends' joint changes blended linearly over the phase (the start's at the start, the
+        goal's at the goal), with the old variance.
+
+    Returns
+    -------
+    list of Variation
+        Up to four; ends whose inverse kinematics fails or whose tool point comes within
+        :data:`END_CLEARANCE` of a safety sphere are left out.
+    """
+    from coadapt_ros import scenarios, simulated_user  # late: only the checked rule uses them
+    mean = _trajectory(y_D, 'y_D')
+    variance = _trajectory(var_D, 'var_D')
+    if not np.isfinite(shift) or shift <= 0:
+        raise ValueError(f'the ends\' shift must be a finite number > 0 (m), got {shift!r}')
+    tool = np.asarray(kin.fk(mean), dtype=float)
+    along = tool[-1, :2] - tool[0, :2]
+    if np.linalg.norm(along) < 1e-9:
+        return []
+    side = np.array([-along[1], along[0]]) / np.linalg.norm(along)
+    phase = np.linspace(0.0, 1.0, len(mean))[:, None]
+    out = []
+    for first, last in ((1.0, 1.0), (-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0)):
+        try:
+            start = scenarios.moved_configuration(kin, mean[0], first * shift * side)
+            goal = scenarios.moved_configuration(kin, mean[-1], last * shift * side)
+        except ValueError:
+            continue  # no configuration puts the tool there
+        if imitation is None:
+            new_mean = mean + (1.0 - phase) * (start - mean[0]) + phase * (goal - mean[-1])
+            new_variance = variance
+        else:
+            new_mean, new_variance = (np.array(a, dtype=float) for a in imitation(start, goal))
+            if new_mean.shape != mean.shape or new_variance.shape != mean.shape:
+                raise ValueError(f'the imitation gave shapes {new_mean.shape} and '
+                                 f'{new_variance.shape} for moved ends; y_D has {mean.shape}')
+        new_tool = np.asarray(kin.fk(new_mean), dtype=float)
+        obstacles = [scenarios.place_offset(new_tool, o, scenarios.path_anchor(tool, o))
+                     for o in scene.obstacles]
+        moved = scene.with_obstacles(obstacles)
+        if simulated_user.clearance(new_tool[[0, -1]], moved) < END_CLEARANCE:
+            continue  # an obstacle on the start or goal makes no task
+        out.append(Variation(moved, new_mean, new_variance,
+                             f'ends {"+" if first > 0 else "-"}{"+" if last > 0 else "-"}'))
+    return out
+
+
 def coactive_step(weights, phi_feedback, phi_adapted, base_alpha, obstacle_alpha,
                   rule='paper', eta=0.25):
     """Return the weights after one Algorithm 1 step, before the projection onto C.
@@ -762,6 +857,12 @@ class CoactiveLearner:
     imitation : {'never', 'held', 'always'}
         When the checked rule may move w_D: never (default), once the robot passes the
         obstacles the feedback's way, or always.
+    ends : float
+        How far (m) the checked rule moves the start and goal for its moved-end checks
+        (:func:`moved_ends`; 0: none).
+    imitation_model : callable, optional
+        ``imitation_model(start, goal) -> (y_D, var_D)``, the robot's imitation, for the
+        moved-end checks; without it they blend the ends' joint changes into ``y_D``.
     """
 
     #: Search directions of the checked rule, in the order criterion 'error' tries them.
@@ -775,7 +876,7 @@ class CoactiveLearner:
     def __init__(self, store, rule='checked', endpoint_tolerance=0.05, eta=0.25, adapter=None,
                  config=None, budget=10, criterion='both', compass=False, keep_manner=True,
                  jitter=JITTER, manner_sign=True, hold_manner=True, across=True,
-                 imitation='never'):
+                 imitation='never', ends=END_SHIFT, imitation_model=None):
         if rule not in LEARNING_RULES:
             raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
         if criterion not in CRITERIA:
@@ -806,6 +907,12 @@ class CoactiveLearner:
         if not np.isfinite(jitter) or not 0.0 <= jitter <= 1.0:
             raise ValueError(f'jitter must be in [0, 1] (a share of d_k), got {jitter!r}')
         self.jitter = float(jitter)
+        if not np.isfinite(ends) or ends < 0:
+            raise ValueError(f'ends must be a finite number >= 0 (m), got {ends!r}')
+        self.ends = float(ends)
+        if imitation_model is not None and not callable(imitation_model):
+            raise ValueError('imitation_model must be callable (start, goal) -> (y_D, var_D)')
+        self.imitation_model = imitation_model
 
     def weights_for(self, scene):
         """Return the current weights for ``scene`` (its manipulated and obstacle kinds)."""
@@ -913,13 +1020,21 @@ class _CheckedSearch:
         if self.manner is not None and not any(self.manner):
             self.manner = None  # the feedback passes no obstacle in a manner: nothing to keep
         self.variations = ()
-        if self.manner is not None and learner.jitter > 0:
+        if self.manner is not None:
             from coadapt_ros import adaptation  # late: only the checked rule adapts
+            variations = []
+            if learner.jitter > 0:
+                variations += [Variation(moved, y_D, var_D, f'obstacles {side}')
+                               for moved, side in zip(moved_scenes(
+                                   scene, feedback_path, self.manner, learner.jitter), '+-')]
+            if learner.ends > 0:
+                variations += moved_ends(y_D, var_D, scene, kin, learner.ends,
+                                         learner.imitation_model)
             self.variations = tuple(
-                moved for moved in moved_scenes(scene, feedback_path, self.manner,
-                                                learner.jitter)
-                if not adaptation.endpoint_problems(y_D, moved, kin, config))
+                v for v in variations
+                if not adaptation.endpoint_problems(v.y_D, v.scene, kin, config))
         self.checks = 0
+        self.failures_before = self.failures_after = None
         self.rank_before = self.rank_after = None
 
     def masks(self):
@@ -954,7 +1069,9 @@ class _CheckedSearch:
         if self.manner is None:
             return None
         return {'feedback': list(self.manner), 'before': self.rank_before,
-                'after': self.rank_after, 'checks': self.checks}
+                'after': self.rank_after, 'checks': self.checks,
+                'situations': [v.label for v in self.variations],
+                'failed_before': self.failures_before, 'failed_after': self.failures_after}
 
     def deviation_slices(self):
         """Return per obstacle kind the slice of its dev_x, dev_y, dev_z in the weight vector."""
@@ -1022,24 +1139,31 @@ class _CheckedSearch:
             step[dev] = max(0.0, float(step[dev] @ unit)) * unit
         return step
 
-    def manner_rank(self, trajectory, weights):
-        """Return 0 (the feedback's manner, also with the obstacles moved), 1 or 2 (not).
+    def manner_key(self, trajectory, weights, value, beat=None):
+        """Return the sort key ``(rank, failures, value)`` of a trial: lower is better.
 
-        Rank 1: the trajectory passes the obstacles the way the feedback does, but the
-        weights do not where the obstacles stand a little elsewhere (:func:`moved_scenes`):
-        the manner is the object's, not one placement's. The moved scenes' adaptations are
-        counted in :attr:`checks` (not in the budget); an adaptation that fails there counts
-        against the weights (moved scenes whose start or goal no weights could adapt are
-        left out).
+        Rank 0: the trajectory passes the obstacles the way the feedback does and so do the
+        weights' adaptations of every :attr:`variations` situation (the obstacles moved
+        sideways, :func:`moved_scenes`; the start and goal moved, :func:`moved_ends`): the
+        manner is the object's, not one placement's, and the weights still adapt elsewhere
+        (an adaptation that fails there, unverified or infeasible, counts against them).
+        Rank 1: only where the obstacles stand; ``failures`` counts the situations that
+        failed, so weights that fail fewer rank first. Rank 2: not even there. The
+        variations' adaptations are counted in :attr:`checks` (not in the budget); with
+        ``beat``, they stop once the key can no longer come below it (the key returned is
+        then a lower bound, not below ``beat``).
         """
         if not self.same_manner(trajectory):
-            return 2
-        for scene in self.variations:
+            return (2, 0, value)
+        failures = 0
+        for variation in self.variations:
+            if beat is not None and (min(failures, 1), failures, value) >= beat:
+                break  # it cannot come below beat any more
             self.checks += 1
-            _, moved = self.adapt(weights, scene)
-            if moved is None or not self.same_manner(moved, scene):
-                return 1
-        return 0
+            _, moved = self.adapt(weights, variation)
+            if moved is None or not self.same_manner(moved, variation.scene):
+                failures += 1
+        return (min(failures, 1), failures, value)
 
     def compass(self, step):
         """Return the compass directions (name -> vector), in the order this update tries them.
@@ -1079,10 +1203,11 @@ class _CheckedSearch:
         out['w_D shape'] = shape
         return out
 
-    def evaluate(self, lengths, directions, direction):
-        """Adapt under ``Proj_C(w + sum c_g s_g)``; return (score or None, vector, raw, e).
+    def evaluate(self, lengths, directions, direction, beat=None):
+        """Adapt under ``Proj_C(w + sum c_g s_g)``; return (key or None, vector, raw, e, tool).
 
-        The score is None when the adaptation failed or its e is above the robot's.
+        The key (:meth:`manner_key`, its checks cut short once it cannot come below ``beat``)
+        is None when the adaptation failed or its e is above the robot's.
         """
         raw = self.old.vector(self.kinds).copy()
         for name, length in lengths.items():
@@ -1092,26 +1217,31 @@ class _CheckedSearch:
         self.used += 1
         status, trajectory = self.adapt(weights)
         error = None if trajectory is None else learning_error(self.ybar, trajectory)
-        score = tool = rank = None
+        score = tool = rank = failures = None
         if error is not None and error <= self.error_limit:
             score, tool = self.score(trajectory, error)
-            rank = self.manner_rank(trajectory, weights)
-            score = (rank, score)
+            score = self.manner_key(trajectory, weights, score, beat)
+            rank, failures = score[:2]
         self.trials.append({'direction': direction, 'length': lengths[direction],
                             'error': error, 'tool_error': tool, 'status': status,
-                            'manner_rank': rank})
+                            'manner_rank': rank, 'moved_failures': failures})
         return score, vector, raw, error, tool
 
-    def adapt(self, weights, scene=None):
-        """Return (status, trajectory or None when the adaptation failed)."""
+    def adapt(self, weights, variation=None):
+        """Return (status, trajectory or None when the adaptation failed).
+
+        ``variation`` (a :class:`Variation`): adapt its situation instead of the training one.
+        """
         adapter = self.learner.adapter
-        scene = scene or self.scene
+        if variation is None:
+            scene, y_D, var_D = self.scene, self.y_D, self.var_D
+        else:
+            scene, y_D, var_D = variation.scene, variation.y_D, variation.var_D
         if adapter is None:
             from coadapt_ros import adaptation  # late: only the checked rule adapts
-            result = adaptation.adapt(self.y_D, self.var_D, scene, weights, self.kin,
-                                      self.config)
+            result = adaptation.adapt(y_D, var_D, scene, weights, self.kin, self.config)
         else:
-            result = adapter(self.y_D, self.var_D, scene, weights, self.kin, self.config)
+            result = adapter(y_D, var_D, scene, weights, self.kin, self.config)
         if hasattr(result, 'trajectory'):
             status = str(getattr(result, 'status', 'done'))
             if not getattr(result, 'success', True):
@@ -1162,8 +1292,9 @@ class _CheckedSearch:
         if self.learner.criterion != 'error':
             self.tool_scale = tool_path_error(self.ybar, robot, self.kin)
         score, self.tool_before = self.score(robot, error)
-        score = (self.manner_rank(robot, self.old), score)
+        score = self.manner_key(robot, self.old, score)
         self.rank_before = self.rank_after = score[0]
+        self.failures_before = self.failures_after = score[1]
         self.tool_after = self.tool_before
         best = (score, self.old.vector(self.kinds), None, error, self.tool_before)
         budget = self.learner.budget
@@ -1188,7 +1319,7 @@ class _CheckedSearch:
             improved = False
             while self.used < limit and length >= smallest:
                 trial = dict(lengths, **{direction: lengths[direction] + length})
-                result = self.evaluate(trial, directions, direction)
+                result = self.evaluate(trial, directions, direction, best[0])
                 if result[0] is not None and result[0] < best[0]:
                     best, lengths, improved = result, trial, True
                     length *= self.GROW  # it helped: go further the same way
@@ -1202,7 +1333,7 @@ class _CheckedSearch:
             return self.old, 0, {name: 0.0 for name in lengths}, None if not self.used \
                 else float(error)
         new = rewards.RewardWeights.from_vector(best[1], self.kinds)
-        self.rank_after = best[0][0]
+        self.rank_after, self.failures_after = best[0][:2]
         clipped = int(np.count_nonzero(best[2] != best[1]))
         if self.learner.criterion != 'error':
             self.tool_after = float(best[4])

@@ -465,7 +465,7 @@ def test_checked_update_keeps_the_feedback_s_manner_before_closeness(
             calls.append(weights)
             return closer if len(calls) % 2 else around
         learner = CoactiveLearner(WeightStore(tmp_path / f'w{keep}.yaml'), adapter=adapter,
-                                  keep_manner=keep, jitter=0.0)
+                                  keep_manner=keep, jitter=0.0, ends=0.0)
         new, report = learner.update(adapted, feedback, y_D, var_D, scene, kin)
         assert report.accepted and new.in_box()
         assert report.error_after <= report.error_before
@@ -473,7 +473,8 @@ def test_checked_update_keeps_the_feedback_s_manner_before_closeness(
         assert report.error_after == pytest.approx(kept)
         if keep:
             assert report.manner == {'feedback': ['around'], 'before': 2, 'after': 0,
-                                     'checks': 0}
+                                     'checks': 0, 'situations': [], 'failed_before': 0,
+                                     'failed_after': 0}
             ranks = [t['manner_rank'] for t in report.trials if t['manner_rank'] is not None]
             assert min(ranks) == report.manner['after']
         else:
