@@ -436,6 +436,74 @@ def test_moved_scenes_move_the_obstacles_with_a_manner_sideways(task):
     assert learning.moved_scenes(scene, path, (None,)) == ()
 
 
+def test_moved_ends_move_start_and_goal_across_the_transfer_and_the_obstacle_along(kin, task):
+    scene, y_D, var_D = task[:3]
+    tool = kin.fk(y_D)
+    along = tool[-1, :2] - tool[0, :2]
+    side = np.array([-along[1], along[0]]) / np.linalg.norm(along)
+    bowl = scene.obstacles[0]
+    sample = int(np.argmin(np.linalg.norm(tool[:, :2] - bowl.center[:2], axis=1)))
+    offset = bowl.center[:2] - tool[sample, :2]
+    found = learning.moved_ends(y_D, var_D, scene, kin, shift=0.03)
+    assert 1 <= len(found) <= 4
+    assert len({v.label for v in found}) == len(found)
+    for variation in found:
+        new_tool = kin.fk(variation.y_D)
+        moves = [new_tool[i, :2] - tool[i, :2] for i in (0, -1)]
+        for move in moves:  # 3 cm across the transfer, tool height kept
+            np.testing.assert_allclose(abs(move @ side), 0.03, atol=1e-3)
+            assert abs(move @ along) < 1e-3
+        np.testing.assert_allclose(new_tool[[0, -1], 2], tool[[0, -1], 2], atol=1e-3)
+        # the blended imitation keeps the old variance; the bowl keeps its offset from the path
+        assert variation.var_D is var_D or np.array_equal(variation.var_D, var_D)
+        moved = variation.scene.obstacles[0]
+        np.testing.assert_allclose(moved.center[:2] - new_tool[sample, :2], offset, atol=1e-9)
+        assert moved.center[2] == bowl.center[2] and moved.radius == bowl.radius
+    # the robot's imitation, where given, gives the new y_D and var_D
+    asked = []
+
+    def imitation(start, goal):
+        asked.append((start, goal))
+        return y_D + 0.0, var_D * 2.0
+    given = learning.moved_ends(y_D, var_D, scene, kin, shift=0.03, imitation=imitation)
+    assert len(asked) == len(given) and all(np.array_equal(v.var_D, 2 * var_D) for v in given)
+    with pytest.raises(ValueError, match='shape'):
+        learning.moved_ends(y_D, var_D, scene, kin, imitation=lambda s, g: (y_D[:5], var_D))
+    with pytest.raises(ValueError, match='shift'):
+        learning.moved_ends(y_D, var_D, scene, kin, shift=0.0)
+
+
+def test_imitation_steps_that_fail_where_the_ends_move_are_not_kept(
+        tmp_path, kin, task, monkeypatch):
+    scene, y_D, var_D, adapted, feedback = task
+    # the robot already goes around, as the feedback; weights with a changed w_D bring the
+    # next move closer on the training situation but fail (infeasible) where the ends move
+    near = adapted + 0.5 * (feedback - adapted)
+    monkeypatch.setattr(learning, 'path_manners', lambda tool, scene: ('around',))
+    failed = types.SimpleNamespace(trajectory=adapted, success=False, status='infeasible')
+
+    def adapter(y_D_used, var_D, moved, weights, kin, config):
+        if not np.allclose(weights.w_D, 30.0):  # a w_D step
+            return near if np.array_equal(y_D_used, y_D) else failed
+        return adapted
+    kept = {}
+    for ends in (0.0, learning.END_SHIFT):
+        learner = CoactiveLearner(WeightStore(tmp_path / f'w{ends}.yaml'), adapter=adapter,
+                                  imitation='always', jitter=0.0, ends=ends)
+        store_weights = _weights()
+        learner.store.record_update('leaking_bottle', store_weights, {})
+        new, report = learner.update(adapted, feedback, y_D, var_D, scene, kin)
+        assert report.error_after <= report.error_before
+        kept[ends] = (new, report)
+    new, report = kept[0.0]  # without moved ends the w_D step is kept
+    assert report.accepted and not np.allclose(new.w_D, 30.0)
+    new, report = kept[learning.END_SHIFT]
+    assert report.manner['situations'] and report.manner['failed_before'] == 0
+    assert np.allclose(new.w_D, 30.0)  # it failed elsewhere: not kept
+    assert report.manner['after'] == 0
+    assert report.adaptations == len(report.trials) + report.manner['checks']
+
+
 def _judged(kin, verdicts):
     """Return a path_manners stand-in: the verdict of the trajectory whose tool path it gets."""
     tools = [(np.asarray(kin.fk(trajectory)), verdict) for trajectory, verdict in verdicts]
