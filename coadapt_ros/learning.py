@@ -168,6 +168,10 @@ JITTER = 0.25
 #: straight transfer, to check that a trial's manner and adaptation hold where the ends stand
 #: elsewhere (:func:`moved_ends`); the held-out situations move them by up to 5 cm per axis.
 END_SHIFT = 0.04
+#: How much further (a share of the robot's e) a checked trial may take the next move from the
+#: feedback when it takes on the feedback's manner and the robot's trajectory does not (the
+#: issue's bar: no update raises e by more than 2% of e(0)).
+MANNER_SLACK = 0.02
 #: Closest (m) a moved start or goal tool point may come to an obstacle's safety sphere.
 END_CLEARANCE = 0.005
 #: When the checked rule may move the imitation weights w_D: 'always', 'held' (only once the
@@ -854,9 +858,14 @@ class CoactiveLearner:
         may only lengthen along their direction.
     across : bool
         Whether the deviation weights' step leaves out its part along the transfer.
-    imitation : {'never', 'held', 'always'}
-        When the checked rule may move w_D: never (default), once the robot passes the
-        obstacles the feedback's way, or always.
+    imitation : {'held', 'never', 'always'}
+        When the checked rule may move w_D: once the robot passes the obstacles the
+        feedback's way (default; its trials are checked on the moved situations like every
+        other), never, or always.
+    manner_slack : float
+        A trial that passes the obstacles the way the feedback does, where the robot's
+        trajectory does not, may be this share of the robot's e further from the feedback
+        (>= 0; 0: never further); every other trial is never further.
     ends : float
         How far (m) the checked rule moves the start and goal for its moved-end checks
         (:func:`moved_ends`; 0: none).
@@ -876,7 +885,8 @@ class CoactiveLearner:
     def __init__(self, store, rule='checked', endpoint_tolerance=0.05, eta=0.25, adapter=None,
                  config=None, budget=10, criterion='both', compass=False, keep_manner=True,
                  jitter=JITTER, manner_sign=True, hold_manner=True, across=True,
-                 imitation='never', ends=END_SHIFT, imitation_model=None):
+                 imitation='held', ends=END_SHIFT, imitation_model=None,
+                 manner_slack=MANNER_SLACK):
         if rule not in LEARNING_RULES:
             raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
         if criterion not in CRITERIA:
@@ -910,6 +920,9 @@ class CoactiveLearner:
         if not np.isfinite(ends) or ends < 0:
             raise ValueError(f'ends must be a finite number >= 0 (m), got {ends!r}')
         self.ends = float(ends)
+        if not np.isfinite(manner_slack) or not 0.0 <= manner_slack < 1.0:
+            raise ValueError(f'manner_slack must be in [0, 1), got {manner_slack!r}')
+        self.manner_slack = float(manner_slack)
         if imitation_model is not None and not callable(imitation_model):
             raise ValueError('imitation_model must be callable (start, goal) -> (y_D, var_D)')
         self.imitation_model = imitation_model
@@ -1218,7 +1231,9 @@ class _CheckedSearch:
         status, trajectory = self.adapt(weights)
         error = None if trajectory is None else learning_error(self.ybar, trajectory)
         score = tool = rank = failures = None
-        if error is not None and error <= self.error_limit:
+        if error is not None and (error <= self.error_limit or (
+                error <= self.error_limit * (1.0 + self.learner.manner_slack)
+                and self.rank_before == 2 and self.same_manner(trajectory))):
             score, tool = self.score(trajectory, error)
             score = self.manner_key(trajectory, weights, score, beat)
             rank, failures = score[:2]

@@ -247,22 +247,30 @@ def test_checked_update_never_moves_further_where_the_paper_rule_does(
     assert learning.learning_error(ybar, pipeline.adapt(situation, w_paper)) > 1.02 * before
     checked = CoactiveLearner(WeightStore(tmp_path / 'checked.yaml'))
     assert checked.rule == 'checked'  # the default
-    current = y
-    for _ in range(3):
-        w, report = checked.update(current, ybar, *args)
-        assert report.error_before == pytest.approx(learning.learning_error(ybar, current))
-        assert report.error_after <= report.error_before
-        nxt = pipeline.adapt(situation, w)  # the robot's next move: what the check measured
-        assert learning.learning_error(ybar, nxt) == pytest.approx(report.error_after)
-        assert w.in_box()
-        current = nxt
-    assert learning.learning_error(ybar, current) < before  # and it did come closer
+    assert checked.manner_slack == learning.MANNER_SLACK == 0.02
+    strict = CoactiveLearner(WeightStore(tmp_path / 'strict.yaml'), manner_slack=0.0)
+    for learner in (checked, strict):
+        current = y
+        for _ in range(3):
+            w, report = learner.update(current, ybar, *args)
+            assert report.error_before == pytest.approx(learning.learning_error(ybar, current))
+            if report.error_after > report.error_before:
+                # only to take on the person's manner, and by at most the slack
+                assert report.manner['before'] == 2 and report.manner['after'] < 2
+                assert report.error_after <= (1 + learner.manner_slack) * report.error_before
+            nxt = pipeline.adapt(situation, w)  # the robot's next move: what the check measured
+            assert learning.learning_error(ybar, nxt) == pytest.approx(report.error_after)
+            assert w.in_box()
+            current = nxt
+        assert learning.learning_error(ybar, current) <= (1 + learner.manner_slack) * before
+    with pytest.raises(ValueError, match='manner_slack'):
+        CoactiveLearner(WeightStore(tmp_path / 'bad.yaml'), manner_slack=-0.1)
 
 
 def test_checked_report_states_step_errors_and_cost(tmp_path, kin, knife_correction):
     pipeline, situation, y, ybar = knife_correction
     store = WeightStore(tmp_path / 'w.yaml')
-    learner = CoactiveLearner(store, budget=5)
+    learner = CoactiveLearner(store, budget=5, manner_slack=0.0)
     new, report = learner.update(y, ybar, situation.y_D, situation.var_D, situation.scene, kin)
     checks = report.manner['checks'] if report.manner else 0
     assert 1 <= len(report.trials) <= 5 and report.adaptations == len(report.trials) + checks
@@ -276,12 +284,13 @@ def test_checked_report_states_step_errors_and_cost(tmp_path, kin, knife_correct
                 if t['error'] is not None and t['error'] <= report.error_before]
     assert all(t['tool_error'] is not None for t in eligible)
 
-    def score(trial):
-        return trial['tool_error'] / report.tool_error + trial['error'] / report.error_before
+    def score(trial):  # manner first (rank, moved situations failed), then closeness
+        return (trial['manner_rank'], trial['moved_failures'],
+                trial['tool_error'] / report.tool_error + trial['error'] / report.error_before)
     if report.accepted:
         kept = min(eligible, key=score)
         assert report.tool_error_after == pytest.approx(kept['tool_error'])
-        assert score(kept) < 2.0
+        assert score(kept)[2] < 2.0 or score(kept)[0] < report.manner['before']
         assert report.error_after == pytest.approx(kept['error'])
     else:
         assert report.error_after == pytest.approx(report.error)
@@ -319,7 +328,10 @@ def test_checked_update_ranks_a_person_s_manner_first(tmp_path, kin, knife_corre
     assert report.manner['feedback'] == ['above'] and report.manner['before'] == 2
     ranked = [t['manner_rank'] for t in report.trials if t['manner_rank'] is not None]
     assert report.manner['after'] == min(ranked + [2])  # the best rank any trial reached
-    assert report.error_after <= report.error_before
+    # further in e only by the slack, and only for the person's manner
+    assert report.error_after <= (1 + learner.manner_slack) * report.error_before
+    if report.error_after > report.error_before:
+        assert report.manner['after'] < 2
     nxt = pipeline.adapt(situation, new)
     assert learning.learning_error(ybar, nxt) == pytest.approx(report.error_after)
     if report.manner['after'] < 2:  # kept for its manner: the next move goes above
@@ -600,7 +612,8 @@ def test_manner_signs_and_a_held_manner_shape_the_step(tmp_path, kin, task, monk
     assert directions['obstacles'][rewards.N_JOINTS + 1] == 2.0  # distance weight: free
     np.testing.assert_allclose(directions['w_D'][:rewards.N_JOINTS], -5.0)
     assert order[0] == 'obstacles'
-    never = learning._CheckedSearch(CoactiveLearner(WeightStore(tmp_path / 'n.yaml')), old,
+    never = learning._CheckedSearch(CoactiveLearner(WeightStore(tmp_path / 'n.yaml'),
+                                                    imitation='never'), old,
                                     kinds, feedback, y_D, var_D, scene, kin, None)
     assert not np.any(never.search_directions(step, adapted)[0]['all'][:rewards.N_JOINTS])
     for bad in ({'imitation': 'sometimes'}, {'jitter': 2.0}):
