@@ -68,10 +68,22 @@ how the tool passes the object, so the checked rule ranks trials first by that:
   (:func:`path_manners`: above, around or neither, the geometric tests of
   :mod:`coadapt_ros.simulated_user`; nothing hidden from the robot). A trial's rank is 0 if
   its trajectory passes every obstacle that way and the same weights still do (their
-  adaptation succeeds and keeps the manner) with the obstacles moved sideways by ``jitter``
-  (a quarter) of ``d_k`` to either side (:func:`moved_scenes`: a preference about an object is
-  not about one placement of it); 1 if only where they stand; 2 if not. Trials are compared by
-  rank first, then by the criterion; the e limit holds for all of them.
+  adaptation succeeds, verified collision-free, and keeps the manner) in situations built
+  from the training one alone: the obstacles moved sideways by ``jitter`` (a quarter) of
+  ``d_k`` to either side (:func:`moved_scenes`: a preference about an object is not about one
+  placement of it), and the start and goal moved by ``ends`` (4 cm) across the transfer in
+  the four sign combinations, the obstacles keeping their offset from the new imitation's
+  path (:func:`moved_ends`, the imitation conditioned on the new ends where the learner has
+  ``imitation_model``); 1 if only where they stand, with the number of those situations that
+  failed; 2 if not. Trials are compared by rank first, then by the failures, then by the
+  criterion. A trial that cannot beat the best so far even with no failures is not checked,
+  and its checks stop once it cannot (cost: the robot's own weights are checked once per
+  update, each trial that could win up to six times more).
+* The moved ends are what a w_D step must survive: the person's other arm posture dominates
+  e, and a w_D step that fits it on the training scene can make the adaptation fail where the
+  start or goal stand elsewhere (before these checks, with ``imitation='held'`` one bottle
+  correction's ``'w_D shape'`` step, w_D then 4-43, took held-out success from 70% to 0%:
+  every adaptation infeasible, which the sideways moves alone did not see).
 * The step's upward deviation weight may not move against the manner (``manner_sign``): not
   up for an object the feedback passes around (its lift on the way is no wish to go over the
   object), not down for one it passes above.
@@ -82,17 +94,17 @@ how the tool passes the object, so the checked rule ranks trials first by that:
 * Once the robot already passes the obstacles the feedback's way (``hold_manner``), the
   deviation weights may only lengthen along their current direction, not turn: a correction
   in the same manner carries no news about the manner, only posture and timing.
-* The imitation weights w_D are not moved (``imitation='never'``, the default; ``'held'``
-  moves them once the robot passes the obstacles the feedback's way, ``'always'`` as before).
-  The person's other arm posture dominates e, and fitting it is no reason to change how the
-  robot moves elsewhere: on held-out situations, kept w_D steps made the manner or the
-  adaptation fail where the object or the ends stand elsewhere (with ``'held'``, one bottle
-  correction's ``'w_D shape'`` step, w_D then 4-43, took held-out success from 70% to 0%:
-  every adaptation failed), which no check on the training scene saw. The price is e: what
-  these corrections have that the model can express is mostly in w_D (see the README).
+* The imitation weights w_D move only once the robot passes the obstacles the feedback's way
+  (``imitation='held'``, the default; ``'never'`` leaves them, ``'always'`` as the paper):
+  until then the correction's news is its manner, and a w_D step would fit the posture
+  instead. Their trials are checked on the moved situations like every other.
 
 What "better" means is the ``criterion``. None keeps a trial whose e is above the e of the
-robot's trajectory (the next move is never further from the feedback in joint space):
+robot's trajectory (the next move is never further from the feedback in joint space), with
+one exception: where the robot does not pass the obstacles the feedback's way, a trial that
+does may be up to ``manner_slack`` (2%, the issue's bar) of the robot's e further (on a
+human-like knife correction going above the duck as the person did cost 0.7% of e: "never
+further" kept the robot going around, and held-out success after one correction was 0%):
 
 * ``'both'`` (the default): the trial with the smallest ``d_tool / d_tool(y) + e / e(y)``,
   its tool-path distance to the feedback and its e, each relative to the robot's trajectory's
@@ -754,9 +766,14 @@ class UpdateReport:
         The checked rule's manner check: ``feedback`` (per obstacle, how the feedback passes
         it: ``'above'``, ``'around'`` or None, :func:`path_manners`), ``before`` and ``after``
         (the manner rank of the robot's trajectory and of the kept weights: 0 the feedback's
-        manner, also with the obstacles moved; 1 only where they stand; 2 not) and ``checks``
-        (adaptations spent on moved scenes, included in ``adaptations``); None for the plain
-        rules or when the feedback passes no obstacle in a manner.
+        manner, also in the moved situations; 1 only where they stand; 2 not), ``checks``
+        (adaptations spent on moved situations, included in ``adaptations``), ``situations``
+        (the moved situations' labels: obstacles moved sideways, ends moved) and
+        ``failed_before`` / ``failed_after`` (how many of them the robot's / the kept weights
+        failed: adaptation failed or other manner); None for the plain rules or when the
+        feedback passes no obstacle in a manner. Each trial has ``manner_rank`` and
+        ``moved_failures`` (None where its e ruled it out; a lower bound where its checks
+        stopped early).
     """
 
     manipulated: str
