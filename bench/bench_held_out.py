@@ -7,7 +7,8 @@ around the bowl; knife: above the duck). Prints one markdown row per context and
 after 1 / after 3 corrections, with the collision-free share after 3 in brackets.
 
 All corrections are synthetic (:mod:`coadapt_ros.human_corrections`,
-:mod:`coadapt_ros.simulated_user`). About 4 minutes per seed on an idle core.
+:mod:`coadapt_ros.simulated_user`). About 5-7 minutes per seed (the moved-situation checks of
+the checked rule; 4 before them), measured beside other work on a 2-core machine.
 
 Run: ``.venv/bin/python bench/bench_held_out.py [--seeds 0,1,2] [--situations 10]
 [--runs human:checked,simulated:checked] [--option key=value ...]`` (``--option`` sets a
