@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from coadapt_ros import experiments, rewards, simulated_user
+from coadapt_ros import experiments, learning, rewards, simulated_user
 from coadapt_ros.adaptation import AdaptationConfig
 from coadapt_ros.scene import load_scenario
 from coadapt_ros.jsonable import to_plain
@@ -128,11 +128,15 @@ def test_learning_curve_with_human_like_feedback_never_rises(tmp_path, kin):
     curve = experiments.learning_curve(pipeline, user, situation, 'checked', 2, tmp_path,
                                        'human', np.random.default_rng(0))
     assert len(curve['errors']) == len(curve['errors_3']) == 3 and curve['errors'][0] > 0.3
-    assert all(b <= a for a, b in zip(curve['errors'], curve['errors'][1:]))
-    budget = experiments.make_learner(pipeline, None, 'checked').budget
-    # each update: at most `budget` trials, and at most two moved-scene checks per trial
-    assert curve['largest_rise'] <= 0.0
-    assert all(1 <= n <= 3 * budget + 2 for n in curve['adaptations'])
+    learner = experiments.make_learner(pipeline, None, 'checked')
+    budget, slack = learner.budget, learner.manner_slack
+    assert learner.imitation_model is imitation  # the moved-end checks use the imitation
+    # never further, but for the slack a trial that takes on the person's manner may use
+    assert all(b <= (1 + slack) * a for a, b in zip(curve['errors'], curve['errors'][1:]))
+    assert curve['largest_rise'] <= slack
+    # each update: at most `budget` trials, and the robot's weights and every trial checked
+    # on at most six moved situations (two obstacle moves, four end moves)
+    assert all(1 <= n <= 7 * budget + 6 for n in curve['adaptations'])
     assert all(0 < e3 <= e for e3, e in zip(curve['errors_3'], curve['errors']))  # a subset
     weights = np.zeros((40, 7))
     weights[:, list(experiments.PAPER_JOINTS)] = 1.0
@@ -169,3 +173,12 @@ def test_summary_table_lists_every_context_and_rule():
     written = json.loads(json.dumps(to_plain(results)))
     assert written['contexts']['knife']['rules']['human, checked']['after_1'] == {'success': 0.5}
     assert written['learning_curve']['human']['adaptations'] == [8, 8, 8]
+
+
+def test_learner_options_reach_the_checked_learners_only(monkeypatch):
+    pipeline = experiments.Pipeline(None, lambda s, g: None)
+    monkeypatch.setattr(experiments, 'LEARNER_OPTIONS', {'imitation': 'never', 'ends': 0.0})
+    checked = experiments.make_learner(pipeline, None, 'checked')
+    assert checked.imitation == 'never' and checked.ends == 0.0
+    paper = experiments.make_learner(pipeline, None, 'paper')
+    assert paper.imitation == 'held' and paper.ends == learning.END_SHIFT
