@@ -7,10 +7,12 @@ around the bowl; knife: above the duck). Prints one markdown row per context and
 after 1 / after 3 corrections, with the collision-free share after 3 in brackets.
 
 All corrections are synthetic (:mod:`coadapt_ros.human_corrections`,
-:mod:`coadapt_ros.simulated_user`). About 4 minutes per seed on an idle core.
+:mod:`coadapt_ros.simulated_user`). About 5-7 minutes per seed (the moved-situation checks of
+the checked rule; 4 before them), measured beside other work on a 2-core machine.
 
 Run: ``.venv/bin/python bench/bench_held_out.py [--seeds 0,1,2] [--situations 10]
-[--runs human:checked,simulated:checked]``.
+[--runs human:checked,simulated:checked] [--option key=value ...]`` (``--option`` sets a
+:class:`coadapt_ros.learning.CoactiveLearner` keyword of the checked rule, value read as YAML).
 """
 
 import argparse
@@ -19,9 +21,21 @@ import tempfile
 import time
 
 import numpy as np
+import yaml
 
 from coadapt_ros import experiments, simulated_user
 from coadapt_ros.kinematics import ArmKinematics
+
+
+def parse_options(pairs):
+    """Return ``key=value`` pairs as a dict (values parsed as YAML scalars)."""
+    options = {}
+    for pair in pairs:
+        key, sep, value = pair.partition('=')
+        if not sep or not key:
+            raise SystemExit(f'--option needs key=value, got {pair!r}')
+        options[key] = yaml.safe_load(value)
+    return options
 
 
 def parse_args(argv):
@@ -31,7 +45,10 @@ def parse_args(argv):
     parser.add_argument('--situations', type=int, default=10, help='held-out situations')
     parser.add_argument('--runs', default='human:checked,simulated:checked',
                         help='comma-separated feedback-kind:rule pairs')
+    parser.add_argument('--option', action='append', default=[],
+                        help='CoactiveLearner keyword of the checked rule, key=value')
     args = parser.parse_args(argv)
+    args.option = parse_options(args.option)
     args.seeds = [int(seed) for seed in args.seeds.split(',')]
     args.runs = tuple(tuple(run.split(':')) for run in args.runs.split(','))
     return args
@@ -43,6 +60,7 @@ def main(argv=None):
     kin = ArmKinematics.baxter_left()
     pipeline = experiments.Pipeline(kin, experiments.promp_imitation())
     experiments.RUNS = args.runs
+    experiments.LEARNER_OPTIONS = args.option
     rows = {}
     for seed in args.seeds:
         options = argparse.Namespace(seed=seed, situations=args.situations, feedbacks=3)

@@ -247,22 +247,30 @@ def test_checked_update_never_moves_further_where_the_paper_rule_does(
     assert learning.learning_error(ybar, pipeline.adapt(situation, w_paper)) > 1.02 * before
     checked = CoactiveLearner(WeightStore(tmp_path / 'checked.yaml'))
     assert checked.rule == 'checked'  # the default
-    current = y
-    for _ in range(3):
-        w, report = checked.update(current, ybar, *args)
-        assert report.error_before == pytest.approx(learning.learning_error(ybar, current))
-        assert report.error_after <= report.error_before
-        nxt = pipeline.adapt(situation, w)  # the robot's next move: what the check measured
-        assert learning.learning_error(ybar, nxt) == pytest.approx(report.error_after)
-        assert w.in_box()
-        current = nxt
-    assert learning.learning_error(ybar, current) < before  # and it did come closer
+    assert checked.manner_slack == learning.MANNER_SLACK == 0.02
+    strict = CoactiveLearner(WeightStore(tmp_path / 'strict.yaml'), manner_slack=0.0)
+    for learner in (checked, strict):
+        current = y
+        for _ in range(3):
+            w, report = learner.update(current, ybar, *args)
+            assert report.error_before == pytest.approx(learning.learning_error(ybar, current))
+            if report.error_after > report.error_before:
+                # only to take on the person's manner, and by at most the slack
+                assert report.manner['before'] == 2 and report.manner['after'] < 2
+                assert report.error_after <= (1 + learner.manner_slack) * report.error_before
+            nxt = pipeline.adapt(situation, w)  # the robot's next move: what the check measured
+            assert learning.learning_error(ybar, nxt) == pytest.approx(report.error_after)
+            assert w.in_box()
+            current = nxt
+        assert learning.learning_error(ybar, current) <= (1 + learner.manner_slack) * before
+    with pytest.raises(ValueError, match='manner_slack'):
+        CoactiveLearner(WeightStore(tmp_path / 'bad.yaml'), manner_slack=-0.1)
 
 
 def test_checked_report_states_step_errors_and_cost(tmp_path, kin, knife_correction):
     pipeline, situation, y, ybar = knife_correction
     store = WeightStore(tmp_path / 'w.yaml')
-    learner = CoactiveLearner(store, budget=5)
+    learner = CoactiveLearner(store, budget=5, manner_slack=0.0)
     new, report = learner.update(y, ybar, situation.y_D, situation.var_D, situation.scene, kin)
     checks = report.manner['checks'] if report.manner else 0
     assert 1 <= len(report.trials) <= 5 and report.adaptations == len(report.trials) + checks
@@ -276,12 +284,13 @@ def test_checked_report_states_step_errors_and_cost(tmp_path, kin, knife_correct
                 if t['error'] is not None and t['error'] <= report.error_before]
     assert all(t['tool_error'] is not None for t in eligible)
 
-    def score(trial):
-        return trial['tool_error'] / report.tool_error + trial['error'] / report.error_before
+    def score(trial):  # manner first (rank, moved situations failed), then closeness
+        return (trial['manner_rank'], trial['moved_failures'],
+                trial['tool_error'] / report.tool_error + trial['error'] / report.error_before)
     if report.accepted:
         kept = min(eligible, key=score)
         assert report.tool_error_after == pytest.approx(kept['tool_error'])
-        assert score(kept) < 2.0
+        assert score(kept)[2] < 2.0 or score(kept)[0] < report.manner['before']
         assert report.error_after == pytest.approx(kept['error'])
     else:
         assert report.error_after == pytest.approx(report.error)
@@ -319,7 +328,10 @@ def test_checked_update_ranks_a_person_s_manner_first(tmp_path, kin, knife_corre
     assert report.manner['feedback'] == ['above'] and report.manner['before'] == 2
     ranked = [t['manner_rank'] for t in report.trials if t['manner_rank'] is not None]
     assert report.manner['after'] == min(ranked + [2])  # the best rank any trial reached
-    assert report.error_after <= report.error_before
+    # further in e only by the slack, and only for the person's manner
+    assert report.error_after <= (1 + learner.manner_slack) * report.error_before
+    if report.error_after > report.error_before:
+        assert report.manner['after'] < 2
     nxt = pipeline.adapt(situation, new)
     assert learning.learning_error(ybar, nxt) == pytest.approx(report.error_after)
     if report.manner['after'] < 2:  # kept for its manner: the next move goes above
@@ -436,6 +448,74 @@ def test_moved_scenes_move_the_obstacles_with_a_manner_sideways(task):
     assert learning.moved_scenes(scene, path, (None,)) == ()
 
 
+def test_moved_ends_move_start_and_goal_across_the_transfer_and_the_obstacle_along(kin, task):
+    scene, y_D, var_D = task[:3]
+    tool = kin.fk(y_D)
+    along = tool[-1, :2] - tool[0, :2]
+    side = np.array([-along[1], along[0]]) / np.linalg.norm(along)
+    bowl = scene.obstacles[0]
+    sample = int(np.argmin(np.linalg.norm(tool[:, :2] - bowl.center[:2], axis=1)))
+    offset = bowl.center[:2] - tool[sample, :2]
+    found = learning.moved_ends(y_D, var_D, scene, kin, shift=0.03)
+    assert 1 <= len(found) <= 4
+    assert len({v.label for v in found}) == len(found)
+    for variation in found:
+        new_tool = kin.fk(variation.y_D)
+        moves = [new_tool[i, :2] - tool[i, :2] for i in (0, -1)]
+        for move in moves:  # 3 cm across the transfer, tool height kept
+            np.testing.assert_allclose(abs(move @ side), 0.03, atol=1e-3)
+            assert abs(move @ along) < 1e-3
+        np.testing.assert_allclose(new_tool[[0, -1], 2], tool[[0, -1], 2], atol=1e-3)
+        # the blended imitation keeps the old variance; the bowl keeps its offset from the path
+        assert variation.var_D is var_D or np.array_equal(variation.var_D, var_D)
+        moved = variation.scene.obstacles[0]
+        np.testing.assert_allclose(moved.center[:2] - new_tool[sample, :2], offset, atol=1e-9)
+        assert moved.center[2] == bowl.center[2] and moved.radius == bowl.radius
+    # the robot's imitation, where given, gives the new y_D and var_D
+    asked = []
+
+    def imitation(start, goal):
+        asked.append((start, goal))
+        return y_D + 0.0, var_D * 2.0
+    given = learning.moved_ends(y_D, var_D, scene, kin, shift=0.03, imitation=imitation)
+    assert len(asked) == len(given) and all(np.array_equal(v.var_D, 2 * var_D) for v in given)
+    with pytest.raises(ValueError, match='shape'):
+        learning.moved_ends(y_D, var_D, scene, kin, imitation=lambda s, g: (y_D[:5], var_D))
+    with pytest.raises(ValueError, match='shift'):
+        learning.moved_ends(y_D, var_D, scene, kin, shift=0.0)
+
+
+def test_imitation_steps_that_fail_where_the_ends_move_are_not_kept(
+        tmp_path, kin, task, monkeypatch):
+    scene, y_D, var_D, adapted, feedback = task
+    # the robot already goes around, as the feedback; weights with a changed w_D bring the
+    # next move closer on the training situation but fail (infeasible) where the ends move
+    near = adapted + 0.5 * (feedback - adapted)
+    monkeypatch.setattr(learning, 'path_manners', lambda tool, scene: ('around',))
+    failed = types.SimpleNamespace(trajectory=adapted, success=False, status='infeasible')
+
+    def adapter(y_D_used, var_D, moved, weights, kin, config):
+        if not np.allclose(weights.w_D, 30.0):  # a w_D step
+            return near if np.array_equal(y_D_used, y_D) else failed
+        return adapted
+    kept = {}
+    for ends in (0.0, learning.END_SHIFT):
+        learner = CoactiveLearner(WeightStore(tmp_path / f'w{ends}.yaml'), adapter=adapter,
+                                  imitation='always', jitter=0.0, ends=ends)
+        store_weights = _weights()
+        learner.store.record_update('leaking_bottle', store_weights, {})
+        new, report = learner.update(adapted, feedback, y_D, var_D, scene, kin)
+        assert report.error_after <= report.error_before
+        kept[ends] = (new, report)
+    new, report = kept[0.0]  # without moved ends the w_D step is kept
+    assert report.accepted and not np.allclose(new.w_D, 30.0)
+    new, report = kept[learning.END_SHIFT]
+    assert report.manner['situations'] and report.manner['failed_before'] == 0
+    assert np.allclose(new.w_D, 30.0)  # it failed elsewhere: not kept
+    assert report.manner['after'] == 0
+    assert report.adaptations == len(report.trials) + report.manner['checks']
+
+
 def _judged(kin, verdicts):
     """Return a path_manners stand-in: the verdict of the trajectory whose tool path it gets."""
     tools = [(np.asarray(kin.fk(trajectory)), verdict) for trajectory, verdict in verdicts]
@@ -465,7 +545,7 @@ def test_checked_update_keeps_the_feedback_s_manner_before_closeness(
             calls.append(weights)
             return closer if len(calls) % 2 else around
         learner = CoactiveLearner(WeightStore(tmp_path / f'w{keep}.yaml'), adapter=adapter,
-                                  keep_manner=keep, jitter=0.0)
+                                  keep_manner=keep, jitter=0.0, ends=0.0)
         new, report = learner.update(adapted, feedback, y_D, var_D, scene, kin)
         assert report.accepted and new.in_box()
         assert report.error_after <= report.error_before
@@ -473,7 +553,8 @@ def test_checked_update_keeps_the_feedback_s_manner_before_closeness(
         assert report.error_after == pytest.approx(kept)
         if keep:
             assert report.manner == {'feedback': ['around'], 'before': 2, 'after': 0,
-                                     'checks': 0}
+                                     'checks': 0, 'situations': [], 'failed_before': 0,
+                                     'failed_after': 0}
             ranks = [t['manner_rank'] for t in report.trials if t['manner_rank'] is not None]
             assert min(ranks) == report.manner['after']
         else:
@@ -531,7 +612,8 @@ def test_manner_signs_and_a_held_manner_shape_the_step(tmp_path, kin, task, monk
     assert directions['obstacles'][rewards.N_JOINTS + 1] == 2.0  # distance weight: free
     np.testing.assert_allclose(directions['w_D'][:rewards.N_JOINTS], -5.0)
     assert order[0] == 'obstacles'
-    never = learning._CheckedSearch(CoactiveLearner(WeightStore(tmp_path / 'n.yaml')), old,
+    never = learning._CheckedSearch(CoactiveLearner(WeightStore(tmp_path / 'n.yaml'),
+                                                    imitation='never'), old,
                                     kinds, feedback, y_D, var_D, scene, kin, None)
     assert not np.any(never.search_directions(step, adapted)[0]['all'][:rewards.N_JOINTS])
     for bad in ({'imitation': 'sometimes'}, {'jitter': 2.0}):
