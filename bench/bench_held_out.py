@@ -21,21 +21,9 @@ import tempfile
 import time
 
 import numpy as np
-import yaml
 
 from coadapt_ros import experiments, simulated_user
 from coadapt_ros.kinematics import ArmKinematics
-
-
-def parse_options(pairs):
-    """Return ``key=value`` pairs as a dict (values parsed as YAML scalars)."""
-    options = {}
-    for pair in pairs:
-        key, sep, value = pair.partition('=')
-        if not sep or not key:
-            raise SystemExit(f'--option needs key=value, got {pair!r}')
-        options[key] = yaml.safe_load(value)
-    return options
 
 
 def parse_args(argv):
@@ -48,7 +36,10 @@ def parse_args(argv):
     parser.add_argument('--option', action='append', default=[],
                         help='CoactiveLearner keyword of the checked rule, key=value')
     args = parser.parse_args(argv)
-    args.option = parse_options(args.option)
+    try:
+        args.option = experiments.parse_learner_options(args.option)
+    except ValueError as exc:
+        parser.error(str(exc))
     args.seeds = [int(seed) for seed in args.seeds.split(',')]
     args.runs = tuple(tuple(run.split(':')) for run in args.runs.split(','))
     return args

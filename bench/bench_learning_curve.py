@@ -21,22 +21,10 @@ import tempfile
 import time
 
 import numpy as np
-import yaml
 
 from coadapt_ros import experiments, simulated_user
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.scene import load_scenario
-
-
-def parse_options(pairs):
-    """Return ``key=value`` pairs as a dict (values parsed as YAML scalars)."""
-    options = {}
-    for pair in pairs:
-        key, sep, value = pair.partition('=')
-        if not sep or not key:
-            raise SystemExit(f'--option needs key=value, got {pair!r}')
-        options[key] = yaml.safe_load(value)
-    return options
 
 
 def parse_args(argv):
@@ -53,7 +41,10 @@ def parse_args(argv):
     args = parser.parse_args(argv)
     args.seeds = [int(seed) for seed in args.seeds.split(',')]
     args.scenarios = args.scenarios.split(',')
-    args.option = parse_options(args.option)
+    try:
+        args.option = experiments.parse_learner_options(args.option)
+    except ValueError as exc:
+        parser.error(str(exc))
     return args
 
 

@@ -182,3 +182,12 @@ def test_learner_options_reach_the_checked_learners_only(monkeypatch):
     assert checked.imitation == 'never' and checked.ends == 0.0
     paper = experiments.make_learner(pipeline, None, 'paper')
     assert paper.imitation == 'held' and paper.ends == learning.END_SHIFT
+
+
+def test_learner_options_parse_yaml_values_and_name_a_bad_pair():
+    from coadapt_ros import experiments
+
+    assert experiments.parse_learner_options(['imitation=never', 'ends=0.0', 'compass=true']) \
+        == {'imitation': 'never', 'ends': 0.0, 'compass': True}
+    with pytest.raises(ValueError, match="key=value, got 'budget'"):
+        experiments.parse_learner_options(['budget'])
