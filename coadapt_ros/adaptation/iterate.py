@@ -216,20 +216,12 @@ class Iterate:
         ``samples`` (P,) and ``pair`` (P,) as in :class:`~coadapt_ros.adaptation.problem.
         BodySlots` (e.g. the pairs of the slots of a QP assembled at another iterate).
         """
-        p = self.problem
-        block = (p.K + 1) * p.kin.n_spheres
-        kind = np.minimum(pair // block, 2)
-        gaps = np.empty(pair.size)
-        sample = kind == 0
-        gaps[sample] = self.body_gap_all.reshape(self.body_gap_all.shape[0], -1)[
-            samples[sample], pair[sample]]
-        if not sample.all():
-            segment, tool = kind == 1, kind == 2
-            mid = self.mid_gap_all
-            gaps[segment] = mid.reshape(mid.shape[0], -1)[samples[segment],
-                                                          pair[segment] - block]
-            gaps[tool] = self.mid_tool_gap_all[samples[tool], pair[tool] - 2 * block]
-        return p.pair_rows(self.both_chain, samples, pair), gaps
+        n = self.body_gap_all.shape[0]
+        gaps = [self.body_gap_all.reshape(n, -1)]
+        if self.mid_gap_all is not None:
+            gaps += [self.mid_gap_all.reshape(n, -1), self.mid_tool_gap_all]
+        gaps = np.concatenate(gaps, axis=1)   # per sample, in the flat pair order
+        return self.problem.pair_rows(self.both_chain, samples, pair), gaps[samples, pair]
 
     # ------------------------------------------------------------------ new iterates
     def moved(self, step):
