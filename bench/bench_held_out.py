@@ -34,12 +34,10 @@ def parse_args(argv):
     parser.add_argument('--runs', default='human:checked,simulated:checked',
                         help='comma-separated feedback-kind:rule pairs')
     parser.add_argument('--option', action='append', default=[],
+                        type=experiments.learner_option,
                         help='CoactiveLearner keyword of the checked rule, key=value')
     args = parser.parse_args(argv)
-    try:
-        args.option = experiments.parse_learner_options(args.option)
-    except ValueError as exc:
-        parser.error(str(exc))
+    args.option = dict(args.option)
     args.seeds = [int(seed) for seed in args.seeds.split(',')]
     args.runs = tuple(tuple(run.split(':')) for run in args.runs.split(','))
     return args

@@ -37,14 +37,12 @@ def parse_args(argv):
     parser.add_argument('--rule', default='checked')
     parser.add_argument('--iterations', type=int, default=10)
     parser.add_argument('--option', action='append', default=[],
+                        type=experiments.learner_option,
                         help='CoactiveLearner keyword of the checked rule, key=value')
     args = parser.parse_args(argv)
     args.seeds = [int(seed) for seed in args.seeds.split(',')]
     args.scenarios = args.scenarios.split(',')
-    try:
-        args.option = experiments.parse_learner_options(args.option)
-    except ValueError as exc:
-        parser.error(str(exc))
+    args.option = dict(args.option)
     return args
 
 

@@ -294,19 +294,17 @@ def error_3(feedback, adapted):
 LEARNER_OPTIONS = {}
 
 
-def parse_learner_options(pairs):
-    """Return ``key=value`` strings as a dict for :data:`LEARNER_OPTIONS` (YAML values).
+def learner_option(pair):
+    """Return a ``key=value`` string as ``(key, value)`` for :data:`LEARNER_OPTIONS`.
 
+    The value is read as YAML; the benches' ``--option`` type (``dict`` of the pairs).
     Raises ValueError naming a pair without ``=`` or without a key.
     """
     import yaml   # late: only the benches' command lines need it
-    options = {}
-    for pair in pairs:
-        key, sep, value = pair.partition('=')
-        if not sep or not key:
-            raise ValueError(f'a learner option needs key=value, got {pair!r}')
-        options[key] = yaml.safe_load(value)
-    return options
+    key, sep, value = pair.partition('=')
+    if not sep or not key:
+        raise ValueError(f'a learner option needs key=value, got {pair!r}')
+    return key, yaml.safe_load(value)
 
 
 def make_learner(pipeline, store, rule):

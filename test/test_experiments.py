@@ -187,7 +187,7 @@ def test_learner_options_reach_the_checked_learners_only(monkeypatch):
 def test_learner_options_parse_yaml_values_and_name_a_bad_pair():
     from coadapt_ros import experiments
 
-    assert experiments.parse_learner_options(['imitation=never', 'ends=0.0', 'compass=true']) \
+    assert dict(map(experiments.learner_option, ['imitation=never', 'ends=0.0', 'compass=true'])) \
         == {'imitation': 'never', 'ends': 0.0, 'compass': True}
     with pytest.raises(ValueError, match="key=value, got 'budget'"):
-        experiments.parse_learner_options(['budget'])
+        experiments.learner_option('budget')
