@@ -92,15 +92,19 @@ class Pipeline:
         return np.array(getattr(result, 'trajectory', result), dtype=float)
 
     def learner_adapter(self, y_D, var_D, scene, weights, kin, config=None):
-        """Return the adaptation result; the checked learner's re-adaptation (counted)."""
-        return self.result(y_D, var_D, scene, weights, kin)
+        """Return the adaptation result; the checked learner's re-adaptation (counted).
 
-    def result(self, y_D, var_D, scene, weights, kin):
+        ``config`` (the learner's settings of this adaptation) reaches
+        :func:`~coadapt_ros.adaptation.adapt`; a custom adapter of the pipeline ignores it.
+        """
+        return self.result(y_D, var_D, scene, weights, kin, config)
+
+    def result(self, y_D, var_D, scene, weights, kin, config=None):
         """Return the adapter's result (an AdaptationResult, or a trajectory), counted."""
         began = time.perf_counter()
         if self.adapter is None:
             from coadapt_ros import adaptation
-            result = adaptation.adapt(y_D, var_D, scene, weights, kin)
+            result = adaptation.adapt(y_D, var_D, scene, weights, kin, config)
         else:
             result = self.adapter(y_D, var_D, scene, weights, kin)
         self.adapt_seconds += time.perf_counter() - began

@@ -889,6 +889,12 @@ class CoactiveLearner:
     imitation_model : callable, optional
         ``imitation_model(start, goal) -> (y_D, var_D)``, the robot's imitation, for the
         moved-end checks; without it they blend the ends' joint changes into ``y_D``.
+    check_fallback : bool
+        Whether the adaptations of the moved-situation checks may use the whole-trajectory
+        fallback (``AdaptationConfig.whole_fallback``). Off by default: weights pass a check
+        where the receding-horizon MPC itself adapts them (a check the MPC fails counts as
+        failed), so a failing check costs one MPC run, not an MPC run and a fallback (the
+        adaptation of the training situation, which the robot runs, keeps the fallback).
     """
 
     #: Search directions of the checked rule, in the order criterion 'error' tries them.
@@ -903,7 +909,7 @@ class CoactiveLearner:
                  config=None, budget=10, criterion='both', compass=False, keep_manner=True,
                  jitter=JITTER, manner_sign=True, hold_manner=True, across=True,
                  imitation='held', ends=END_SHIFT, imitation_model=None,
-                 manner_slack=MANNER_SLACK):
+                 manner_slack=MANNER_SLACK, check_fallback=False):
         if rule not in LEARNING_RULES:
             raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
         if criterion not in CRITERIA:
@@ -943,6 +949,7 @@ class CoactiveLearner:
         if imitation_model is not None and not callable(imitation_model):
             raise ValueError('imitation_model must be callable (start, goal) -> (y_D, var_D)')
         self.imitation_model = imitation_model
+        self.check_fallback = bool(check_fallback)
 
     def weights_for(self, scene):
         """Return the current weights for ``scene`` (its manipulated and obstacle kinds)."""
@@ -1063,6 +1070,11 @@ class _CheckedSearch:
             self.variations = tuple(
                 v for v in variations
                 if not adaptation.endpoint_problems(v.y_D, v.scene, kin, config))
+        self.check_config = config
+        if not learner.check_fallback:
+            from coadapt_ros import adaptation  # late: only the checked rule adapts
+            self.check_config = dataclasses.replace(config or adaptation.AdaptationConfig(),
+                                                    whole_fallback=False)
         self.checks = 0
         self.failures_before = self.failures_after = None
         self.rank_before = self.rank_after = None
@@ -1265,15 +1277,17 @@ class _CheckedSearch:
         ``variation`` (a :class:`Variation`): adapt its situation instead of the training one.
         """
         adapter = self.learner.adapter
+        config = self.config
         if variation is None:
             scene, y_D, var_D = self.scene, self.y_D, self.var_D
         else:
             scene, y_D, var_D = variation.scene, variation.y_D, variation.var_D
+            config = self.check_config
         if adapter is None:
             from coadapt_ros import adaptation  # late: only the checked rule adapts
-            result = adaptation.adapt(y_D, var_D, scene, weights, self.kin, self.config)
+            result = adaptation.adapt(y_D, var_D, scene, weights, self.kin, config)
         else:
-            result = adapter(y_D, var_D, scene, weights, self.kin, self.config)
+            result = adapter(y_D, var_D, scene, weights, self.kin, config)
         if hasattr(result, 'trajectory'):
             status = str(getattr(result, 'status', 'done'))
             if not getattr(result, 'success', True):

@@ -11,6 +11,7 @@ import pytest
 import yaml
 
 from coadapt_ros import learning, rewards
+from coadapt_ros.adaptation import AdaptationConfig
 from coadapt_ros.learning import CoactiveLearner, WeightStore
 from coadapt_ros.scene import load_scenario
 
@@ -514,6 +515,30 @@ def test_imitation_steps_that_fail_where_the_ends_move_are_not_kept(
     assert np.allclose(new.w_D, 30.0)  # it failed elsewhere: not kept
     assert report.manner['after'] == 0
     assert report.adaptations == len(report.trials) + report.manner['checks']
+
+
+def test_moved_situation_checks_adapt_without_the_fallback_unless_asked(
+        tmp_path, kin, task, monkeypatch):
+    scene, y_D, var_D, adapted, feedback = task
+    monkeypatch.setattr(learning, 'path_manners', lambda tool, scene: ('around',))
+    near = adapted + 0.5 * (feedback - adapted)
+    robot_config = AdaptationConfig(time_limit=7.0)
+    for check_fallback in (False, True):
+        seen = []  # (training situation?, config) of every adaptation
+
+        def adapter(y_D_used, var_D, moved, weights, kin, config):
+            seen.append((moved is scene and y_D_used is y_D, config))
+            return near
+        learner = CoactiveLearner(WeightStore(tmp_path / f'w{check_fallback}.yaml'),
+                                  adapter=adapter, config=robot_config, jitter=0.25,
+                                  check_fallback=check_fallback)
+        _, report = learner.update(adapted, feedback, y_D, var_D, scene, kin)
+        training = [config for home, config in seen if home]
+        checks = [config for home, config in seen if not home]
+        assert training and checks and len(checks) == report.manner['checks']
+        assert all(config is robot_config for config in training)  # the robot's own
+        assert all(config.time_limit == 7.0 for config in checks)
+        assert all(config.whole_fallback is check_fallback for config in checks)
 
 
 def _judged(kin, verdicts):
