@@ -71,7 +71,7 @@ def main(argv=None):
     print('|---|---|---|---|---|---|---|')
     for seed in (int(s) for s in args.seeds.split(',')):
         user = simulated_user.SimulatedUser(alpha=0.5, noise=0.0, seed=seed,
-                                            adapter=pipeline.solve)
+                                            adapter=pipeline.oracle)
         for name in args.scenarios.split(','):
             scene, start, goal = load_scenario(experiments.EXPERIMENTS[name].file)
             situation = pipeline.situation(scene, start, goal)

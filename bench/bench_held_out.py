@@ -7,8 +7,8 @@ around the bowl; knife: above the duck). Prints one markdown row per context and
 after 1 / after 3 corrections, with the collision-free share after 3 in brackets.
 
 All corrections are synthetic (:mod:`coadapt_ros.human_corrections`,
-:mod:`coadapt_ros.simulated_user`). About 5-7 minutes per seed (the moved-situation checks of
-the checked rule; 4 before them), measured beside other work on a 2-core machine.
+:mod:`coadapt_ros.simulated_user`). About 3.5-4.5 minutes per seed (most of it the bottle's
+moved-situation checks), measured beside other work on a 2-core machine.
 
 Run: ``.venv/bin/python bench/bench_held_out.py [--seeds 0,1,2] [--situations 10]
 [--runs human:checked,simulated:checked] [--option key=value ...]`` (``--option`` sets a
@@ -54,7 +54,7 @@ def main(argv=None):
     for seed in args.seeds:
         options = argparse.Namespace(seed=seed, situations=args.situations, feedbacks=3)
         user = simulated_user.SimulatedUser(alpha=0.5, noise=0.0, seed=seed,
-                                            adapter=pipeline.solve)
+                                            adapter=pipeline.oracle)
         rng = np.random.default_rng(seed)
         with tempfile.TemporaryDirectory() as folder:
             for name in experiments.EXPERIMENTS:

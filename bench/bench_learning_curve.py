@@ -7,7 +7,8 @@ curves) and gives it ten times, re-adapting after each update. Prints one markdo
 seed and scenario: e(0), e(10), e(10)/e(0), the largest rise of e by one update as a share of
 e(0), e3 (s0, s1, e0) at 0 and 10, the adaptations the updates cost and the seconds.
 
-All corrections are synthetic. About 1-3 minutes per curve on an idle core.
+All corrections are synthetic. About 1 minute per knife curve and 5-10 per bottle curve
+(the bottle's moved-situation checks) on one core.
 
 Run: ``.venv/bin/python bench/bench_learning_curve.py [--seeds 0,1] [--scenarios
 leaking_bottle,knife] [--kind human] [--rule checked] [--iterations 10] [--option key=value
@@ -57,7 +58,7 @@ def main(argv=None):
     print('|---|---|---|---|---|---|---|---|---|---|')
     for seed in args.seeds:
         user = simulated_user.SimulatedUser(alpha=0.5, noise=0.0, seed=seed,
-                                            adapter=pipeline.solve)
+                                            adapter=pipeline.oracle)
         for name in args.scenarios:
             scene, start, goal = load_scenario(experiments.EXPERIMENTS[name].file)
             situation = pipeline.situation(scene, start, goal)

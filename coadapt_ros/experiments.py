@@ -57,6 +57,10 @@ Situation = scenarios.Situation
 promp_imitation = scenarios.promp_imitation
 
 
+#: Time limit (s) of the simulated user's own adaptation ``y*`` (:meth:`Pipeline.oracle`).
+ORACLE_TIME_LIMIT = 120.0
+
+
 class Pipeline:
     """Imitation and adaptation shared by all experiments (counts calls, time and statuses).
 
@@ -89,6 +93,19 @@ class Pipeline:
     def solve(self, y_D, var_D, scene, weights, kin):
         """Return the adapted trajectory (T, 7); the simulated user's adapter too."""
         result = self.result(y_D, var_D, scene, weights, kin)
+        return np.array(getattr(result, 'trajectory', result), dtype=float)
+
+    def oracle(self, y_D, var_D, scene, weights, kin):
+        """Return the simulated user's ``y*`` (T, 7): the adaptation, with a longer time limit.
+
+        ``y*`` is what the user would show, not a plan the robot must produce in real time:
+        :data:`ORACLE_TIME_LIMIT` keeps it from depending on how busy the machine is (with the
+        robot's 10 s, a loaded machine turned some T = 600 ``y*`` into a failed MPC run that
+        misses the goal, and the user's feedback with it).
+        """
+        from coadapt_ros.adaptation import AdaptationConfig
+        config = AdaptationConfig(time_limit=ORACLE_TIME_LIMIT)
+        result = self.result(y_D, var_D, scene, weights, kin, config)
         return np.array(getattr(result, 'trajectory', result), dtype=float)
 
     def learner_adapter(self, y_D, var_D, scene, weights, kin, config=None):
@@ -625,7 +642,7 @@ def run(args, pipeline=None, progress=print, stress=None):
         if args.stress_steps:
             stress = Pipeline(pipeline.kin, promp_imitation(args.stress_steps))
     user = simulated_user.SimulatedUser(alpha=args.alpha, noise=args.noise, seed=args.seed,
-                                        adapter=pipeline.solve)
+                                        adapter=pipeline.oracle)
     rng = np.random.default_rng(args.seed)
     results = {'seed': args.seed, 'situations': args.situations, 'contexts': {},
                'learning_curve': {}}

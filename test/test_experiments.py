@@ -191,3 +191,25 @@ def test_learner_options_parse_yaml_values_and_name_a_bad_pair():
         == {'imitation': 'never', 'ends': 0.0, 'compass': True}
     with pytest.raises(ValueError, match="key=value, got 'budget'"):
         experiments.learner_option('budget')
+
+
+def test_the_simulated_user_s_optimum_has_a_longer_time_limit_than_the_learner_s(
+        monkeypatch, kin):
+    from coadapt_ros import adaptation
+    seen = []
+
+    def fake_adapt(y_D, var_D, scene, weights, kin, config=None):
+        seen.append(config)
+        return np.asarray(y_D)
+    monkeypatch.setattr(adaptation, 'adapt', fake_adapt)
+    pipeline = experiments.Pipeline(kin, None)
+    scene, start, goal = load_scenario('leaking_bottle_bowl')
+    y_D = np.linspace(start, goal, 20)
+    weights = rewards.RewardWeights.initial()
+    optimum = pipeline.oracle(y_D, np.zeros_like(y_D), scene, weights, kin)
+    assert np.array_equal(optimum, y_D) and pipeline.adapt_calls == 1
+    assert seen[-1].time_limit == experiments.ORACLE_TIME_LIMIT
+    assert experiments.ORACLE_TIME_LIMIT > AdaptationConfig().time_limit
+    robot = AdaptationConfig(time_limit=3.0)
+    pipeline.learner_adapter(y_D, np.zeros_like(y_D), scene, weights, kin, robot)
+    assert seen[-1] is robot  # the learner's own settings reach the adaptation
