@@ -78,7 +78,10 @@ how the tool passes the object, so the checked rule ranks trials first by that:
   failed; 2 if not. Trials are compared by rank first, then by the failures, then by the
   criterion. A trial that cannot beat the best so far even with no failures is not checked,
   and its checks stop once it cannot (cost: the robot's own weights are checked once per
-  update, each trial that could win up to six times more).
+  update, each trial that could win up to six times more). The checks adapt without the
+  whole-trajectory fallback (``check_fallback=False``): weights pass where the MPC itself
+  adapts them, and a failing check costs one MPC run instead of an MPC run and a fallback
+  that fails or takes seconds (bottle updates 2-2.5x faster, the same weights kept).
 * The moved ends are what a w_D step must survive: the person's other arm posture dominates
   e, and a w_D step that fits it on the training scene can make the adaptation fail where the
   start or goal stand elsewhere (before these checks, with ``imitation='held'`` one bottle
