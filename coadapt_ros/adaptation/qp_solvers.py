@@ -81,6 +81,10 @@ class ActiveSetRounds:
         lay = qp.layout
         self.rounds = qp.problem.config.active_set_rounds
         self._dense = np.zeros((lay.row_slack + (7 if qp.terminal else 0), lay.n_y))
+        # U^-T a_i of each row a_i met in one solve (P = U^T U fixed there), row by row:
+        # LAPACK solves right-hand sides one by one, so rows solved apart equal rows together
+        self._half = np.empty_like(self._dense)
+        self._known = np.zeros(self._dense.shape[0], dtype=bool)
         if qp.terminal:   # the equalities dY(L-1) = target
             self._dense[lay.row_slack:, lay.n_y - 7:] = np.eye(7)
 
@@ -106,6 +110,8 @@ class ActiveSetRounds:
             return None
         A = self._dense
         A.reshape(-1)[lay.dense_dst] = qp.a_values[lay.dense_src]
+        known, half_rows = self._known, self._half
+        known[:] = False
         lo, hi = qp.l_vec[:rows_end], qp.u_vec[:rows_end]
         fixed = np.empty(0, dtype=int)
         if qp.terminal:   # y(T-1) = y_D(T-1): 7 equality rows after the others, kept active
@@ -134,7 +140,12 @@ class ActiveSetRounds:
                 rows = A[active]
                 bound = np.where(upper, hi[active], lo[active])
                 # P = U^T U: the Schur complement A_S P^-1 A_S^T is W^T W, W = U^-T A_S^T
-                half = dtbtrs(chol, rows.T, trans='T')[0]
+                # (the columns of W of rows met in an earlier round are kept)
+                new = active[~known[active]]
+                if new.size:
+                    half_rows[new] = dtbtrs(chol, A[new].T, trans='T')[0].T
+                    known[new] = True
+                half = half_rows[active].T
                 schur = half.T @ half
                 factor, info = dpotrf(schur)
                 pivots = factor.diagonal()
