@@ -227,6 +227,8 @@ class ArmKinematics:
                       or not np.all(self.sphere_radii > 0)):
             raise ValueError('spheres: frame indices must name joints and radii be > 0')
         self.sphere_radii.setflags(write=False)
+        self._sphere_offset_columns = tuple(np.ascontiguousarray(self._sphere_offset[:, [b]])
+                                            for b in range(3))   # (S, 1) each
         # column j of a sphere's Jacobian is zero unless the sphere moves with joint j
         self._sphere_moves = (np.arange(self.n_joints)[None, :]
                               <= self._sphere_frame[:, None]).astype(float)   # (S, n)
@@ -326,6 +328,16 @@ class ArmKinematics:
         local[..., 2:] = origins[:, :, 2:]
         return local
 
+    def _frame_stack(self, q):
+        """Return the joint frames and the tool frame (..., n + 1, 4, 4) for ``q`` (..., n)."""
+        local = self._local_transforms(q)
+        frames = np.empty(q.shape[:-1] + (self.n_joints + 1, 4, 4))
+        current = self._base
+        for i in range(self.n_joints):  # a chain is sequential; each step is one batch matmul
+            current = frames[..., i, :, :] = current @ local[..., i, :, :]
+        frames[..., -1, :, :] = current @ self._tool
+        return frames
+
     def _frames(self, q):
         """Joint frames and the tool frame for configurations ``q`` (..., n).
 
@@ -336,12 +348,7 @@ class ArmKinematics:
         pos : ndarray, shape (..., n + 1, 3)
             Origin of each joint frame and, last, of the tool point, in the base frame.
         """
-        local = self._local_transforms(q)
-        frames = np.empty(q.shape[:-1] + (self.n_joints + 1, 4, 4))
-        current = self._base
-        for i in range(self.n_joints):  # a chain is sequential; each step is one batch matmul
-            current = frames[..., i, :, :] = current @ local[..., i, :, :]
-        frames[..., -1, :, :] = current @ self._tool
+        frames = self._frame_stack(q)
         return frames[..., :3, :3], frames[..., :3, 3]
 
     def pose(self, q):
@@ -390,11 +397,17 @@ class ArmKinematics:
         """Return the number S of collision spheres."""
         return self.sphere_radii.size
 
-    def _sphere_centres(self, rot, pos):
-        """Return the sphere centres (..., S, 3) from ``_frames``' rotations and origins."""
-        frame = self._sphere_frame
-        return pos[..., frame, :] + np.einsum('...sab,sb->...sa', rot[..., frame, :, :],
-                                              self._sphere_offset)
+    def _sphere_centres(self, frames):
+        """Return the sphere centres (..., S, 3) from ``_frame_stack``'s frames (..., n + 1, 4, 4).
+
+        ``origin + R offset``, the product summed as ``(R_0 o_0 + R_2 o_2) + R_1 o_1`` (the
+        order of numpy's einsum, which this replaces: one gather of the frames instead of
+        two, and no einsum).
+        """
+        placed = frames[..., self._sphere_frame, :3, :]                  # (..., S, 3, 4)
+        o0, o1, o2 = self._sphere_offset_columns
+        return placed[..., 3] + ((placed[..., 0] * o0 + placed[..., 2] * o2)
+                                 + placed[..., 1] * o1)
 
     def collision_spheres(self, q):
         """Return the arm's collision spheres at configurations ``q``.
@@ -411,8 +424,7 @@ class ArmKinematics:
             Sphere radii (m), the same for every configuration.
         """
         q = self._check(q)
-        rot, pos = self._frames(q)
-        return self._sphere_centres(rot, pos), self.sphere_radii.copy()
+        return self._sphere_centres(self._frame_stack(q)), self.sphere_radii.copy()
 
     def collision_spheres_and_jacobians(self, q):
         """Return the collision spheres and their positional Jacobians from one chain pass.
@@ -452,14 +464,15 @@ class ArmKinematics:
             ``tool`` (..., 3), ``jac`` (..., 3, n), ``centres`` (..., S, 3) and the joint axes
             and origins that :meth:`sphere_jacobians` needs.
         """
-        rot, pos = self._frames(q)
+        frames = self._frame_stack(q)
+        rot, pos = frames[..., :3, :3], frames[..., :3, 3]
         axes = self._world_axes(rot)
         lever = pos[..., -1:, :] - pos[..., :-1, :]
         jac = np.empty(q.shape[:-1] + (3, self.n_joints))
         jac[..., 0, :] = axes[..., 1] * lever[..., 2] - axes[..., 2] * lever[..., 1]
         jac[..., 1, :] = axes[..., 2] * lever[..., 0] - axes[..., 0] * lever[..., 2]
         jac[..., 2, :] = axes[..., 0] * lever[..., 1] - axes[..., 1] * lever[..., 0]
-        return ChainPass(pos[..., -1, :].copy(), jac, self._sphere_centres(rot, pos),
+        return ChainPass(pos[..., -1, :].copy(), jac, self._sphere_centres(frames),
                          axes, pos[..., :-1, :])
 
     def sphere_jacobians(self, chain, samples, spheres):
