@@ -202,13 +202,25 @@ class Iterate:
         return bool(gap.min() < limit)
 
     @cached_property
+    def pair_gaps_all(self):
+        """Return the gaps (n, P) of every flat body pair of all samples (m).
+
+        ``Problem.pair_gap_table``: per sample, in the flat pair order of
+        :class:`~coadapt_ros.adaptation.problem.BodySlots`.
+        """
+        return self.problem.pair_gap_table(self.body_gap_all, self.mid_gap_all,
+                                           self.mid_tool_gap_all)
+
+    @cached_property
     def body_slots(self):
         """Return the window's body rows (``BodySlots``, see ``Problem.body_slots``)."""
+        L = self.L
         if self.mid_chain is None:
-            return self.problem.body_slots(self.chain, self.body_gap_all[:self.L])
-        return self.problem.body_slots(self.both_chain, self.body_gap_all[:self.L],
-                                       self.mid_gap_all[:self.L],
-                                       self.mid_tool_gap_all[:self.L])
+            return self.problem.body_slots(self.chain, self.body_gap_all[:L],
+                                           flat=self.pair_gaps_all[:L])
+        return self.problem.body_slots(self.both_chain, self.body_gap_all[:L],
+                                       self.mid_gap_all[:L], self.mid_tool_gap_all[:L],
+                                       flat=self.pair_gaps_all[:L])
 
     def body_pairs(self, samples, pair):
         """Return the rows (P, 14) and gaps (P,) of body pairs at this iterate.
@@ -216,12 +228,8 @@ class Iterate:
         ``samples`` (P,) and ``pair`` (P,) as in :class:`~coadapt_ros.adaptation.problem.
         BodySlots` (e.g. the pairs of the slots of a QP assembled at another iterate).
         """
-        n = self.body_gap_all.shape[0]
-        gaps = [self.body_gap_all.reshape(n, -1)]
-        if self.mid_gap_all is not None:
-            gaps += [self.mid_gap_all.reshape(n, -1), self.mid_tool_gap_all]
-        gaps = np.concatenate(gaps, axis=1)   # per sample, in the flat pair order
-        return self.problem.pair_rows(self.both_chain, samples, pair), gaps[samples, pair]
+        return (self.problem.pair_rows(self.both_chain, samples, pair),
+                self.pair_gaps_all[samples, pair])
 
     # ------------------------------------------------------------------ new iterates
     def moved(self, step):
@@ -257,6 +265,8 @@ class Iterate:
                 shifted._seed('mid_gap_all', self.mid_gap_all[1:])
             if 'mid_tool_gap_all' in cached:
                 shifted._seed('mid_tool_gap_all', self.mid_tool_gap_all[1:])
+        if 'pair_gaps_all' in cached:
+            shifted._seed('pair_gaps_all', self.pair_gaps_all[1:])
         return shifted
 
 

@@ -152,6 +152,18 @@ class Problem:
         # spheres enter a QP (the rows of several would be linearly dependent)
         self.sphere_group = np.unique(kin._sphere_frame, return_inverse=True)[1].reshape(-1)
         self.n_groups = int(self.sphere_group.max(initial=-1)) + 1
+        # per flat pair (see BodySlots): kind (0 sample, 1 segment, 2 tool), object (K: the
+        # table), sphere, block (0 sample, 1 segment) and its rigid-body group within a sample
+        S, objects = kin.n_spheres, self.K + 1
+        flat = np.arange(2 * objects * S + self.K)
+        self._pair_kind = np.minimum(flat // (objects * S), 2)
+        self._pair_object = np.where(self._pair_kind < 2, (flat // max(S, 1)) % objects,
+                                     flat - 2 * objects * S)
+        self._pair_sphere = flat % max(S, 1)
+        self._pair_block = np.minimum(self._pair_kind, 1)
+        self._pair_inner = (self._pair_object * self.n_groups
+                            + self.sphere_group[self._pair_sphere] if S else flat * 0)
+        self._group_stride = objects * self.n_groups
         self.lower, self.upper = kin.lower, kin.upper
         longest = self.T * 7   # limits tiled over a window's flattened samples
         self.lower_flat = np.resize(kin.lower, longest)
@@ -284,7 +296,7 @@ class Problem:
         """
         return (self.distances(mid_chain.tool) - self.segment_tool_clear[:, None]).T
 
-    def body_slots(self, chain, gap, mid_gap=None, tool_gap=None):
+    def body_slots(self, chain, gap, mid_gap=None, tool_gap=None, flat=None):
         """Return the body rows (:class:`BodySlots`) of a window's L samples.
 
         ``chain`` is the :class:`~coadapt_ros.kinematics.ChainPass` of the window's n >= L
@@ -301,14 +313,17 @@ class Problem:
         nearly dependent. A pair's row is the linearised gap, ``n^T J_s
         dY + s >= -gap`` (n: the unit vector from the centre, or up for the table); a
         segment pair's row is ``n^T J_s(q_mid) (dY(t-1) + dY(t)) / 2``. The rows have 14
-        coefficients: on the previous sample, then on their own.
+        coefficients: on the previous sample, then on their own. ``flat``: the samples'
+        :meth:`pair_gap_table` of these gaps, if known.
         """
         config, L = self.config, gap.shape[0]
         m = config.body_rows
         rows = np.zeros((L, m, 14))
         lower = np.full((L, m), -np.inf)
         pairs = np.full((L, m), -1)
-        samples, pair, pair_gap = self._near_pairs(gap, mid_gap, tool_gap)
+        if flat is None:
+            flat = self.pair_gap_table(gap, mid_gap, tool_gap)
+        samples, pair, pair_gap = self._near_pairs(flat)
         if not samples.size:
             return BodySlots(rows=rows, lower=lower, pairs=pairs, any=False)
         samples, pair, pair_gap, slots = self._fill_slots(samples, pair, pair_gap, m)
@@ -317,55 +332,63 @@ class Problem:
         pairs[samples, slots] = pair
         return BodySlots(rows=rows, lower=lower, pairs=pairs, any=True)
 
+    def pair_gap_table(self, gap, mid_gap=None, tool_gap=None):
+        """Return the gaps (n, P) of every flat pair (see :class:`BodySlots`) per sample.
+
+        ``gap`` (n, K + 1, S), ``mid_gap`` (n, K + 1, S) and ``tool_gap`` (n, K) as in
+        :meth:`body_slots` (without midpoints: the sample pairs alone).
+        """
+        n = gap.shape[0]
+        if mid_gap is None:
+            return gap.reshape(n, -1)
+        return np.concatenate([gap.reshape(n, -1), mid_gap.reshape(n, -1), tool_gap], axis=1)
+
     def pair_rows(self, chain, samples, pair):
         """Return the body rows (P, 14) of the flat pairs ``pair`` (P,) at ``samples`` (P,).
 
         Pairs as in :class:`BodySlots`; ``chain`` the pass of the n samples, then of the n
         segment midpoints into them (see :meth:`body_slots`).
         """
-        S = self.kin.n_spheres
-        block = (self.K + 1) * S
         n = chain.tool.shape[0] // 2   # (without midpoints only sample pairs occur)
-        kind = np.minimum(pair // block, 2)   # sample, segment, tool
+        kind = self._pair_kind[pair]          # sample, segment, tool
         at = samples + n * (kind > 0)         # a segment's midpoint in the pass
         rows = np.zeros((pair.size, 14))
         spheres = kind < 2
-        row = np.empty((pair.size, 7))
-        if spheres.any():
-            row[spheres] = self._pair_rows(chain, at[spheres], pair[spheres] % block)
-        if not spheres.all():
-            row[~spheres] = self._tool_rows(chain, at[~spheres], pair[~spheres] - 2 * block)
+        if spheres.all():
+            row = self._pair_rows(chain, at, pair)
+        else:
+            row = np.empty((pair.size, 7))
+            if spheres.any():
+                row[spheres] = self._pair_rows(chain, at[spheres], pair[spheres])
+            row[~spheres] = self._tool_rows(chain, at[~spheres], self._pair_object[
+                pair[~spheres]])
         segment = kind > 0   # d q_mid / dY(t-1) = d q_mid / dY(t) = I / 2
-        rows[segment, :7] = rows[segment, 7:] = 0.5 * row[segment]
-        rows[~segment, 7:] = row[~segment]
+        if segment.any():
+            rows[segment, :7] = rows[segment, 7:] = 0.5 * row[segment]
+            rows[~segment, 7:] = row[~segment]
+        else:
+            rows[:, 7:] = row
         return rows
 
-    def _near_pairs(self, gap, mid_gap, tool_gap):
+    def _near_pairs(self, flat):
         """Return (samples, flat pairs, gaps) (P,) of the pairs below ``body_check_distance``.
 
+        ``flat`` (L, P): the gaps of every flat pair per sample (:meth:`pair_gap_table`).
         Only pairs that can fill a slot: per sample, rigid body and object (or the table),
         the ``BODY_PER_GROUP`` nearest spheres (of the samples and of the segments apart).
         """
-        limit = self.config.body_check_distance
-        S, objects = self.kin.n_spheres, self.K + 1
-        found = []   # (samples, flat pairs, gaps, rigid-body groups) of each kind of pair
-        for block, gaps in enumerate((gap, mid_gap)):   # samples, then segments
-            if gaps is None:
-                continue
-            t, k, sphere = np.nonzero(gaps < limit)
-            if t.size:
-                body = ((block * gaps.shape[0] + t) * objects + k) * self.n_groups
-                found.append((t, (block * objects + k) * S + sphere, gaps[t, k, sphere],
-                              body + self.sphere_group[sphere]))
-        if tool_gap is not None and self.K:   # the tool at the midpoints: one pair per object
-            t, k = np.nonzero(tool_gap < limit)
-            if t.size:
-                found.append((t, 2 * objects * S + k, tool_gap[t, k],
-                              -1 - np.arange(t.size)))   # a group each
-        if not found:
+        t, pair = np.nonzero(flat < self.config.body_check_distance)
+        if not t.size:
             empty = np.empty(0, dtype=int)
             return empty, empty, np.empty(0)
-        t, pair, pair_gap, group = (np.concatenate(part) for part in zip(*found))
+        pair_gap = flat[t, pair]
+        # rigid-body groups: ((block L + t) (K + 1) + k) n_groups + group of the sphere, and
+        # a group each (negative, in the order found) for the tool at a midpoint
+        group = (self._pair_block[pair] * flat.shape[0] + t) * self._group_stride
+        group += self._pair_inner[pair]
+        tool = self._pair_kind[pair] == 2
+        if tool.any():
+            group[tool] = -1 - np.arange(int(tool.sum()))
         order = np.lexsort((pair_gap, group))
         keep = order[_rank_in_runs(group[order]) < BODY_PER_GROUP]
         return t[keep], pair[keep], pair_gap[keep]
@@ -394,10 +417,12 @@ class Problem:
         return np.einsum('pa,pai->pi', normal, chain.jac[samples])
 
     def _pair_rows(self, chain, samples, pair):
-        """Return ``n^T J_s`` (P, 7) of the flat pairs ``pair`` (P,) at ``samples`` of chain."""
-        S = self.kin.n_spheres
-        spheres = pair % S
-        objects = pair // S
+        """Return ``n^T J_s`` (P, 7) of the flat sphere pairs ``pair`` (P,) at chain ``samples``.
+
+        (Sample or segment pairs: the object, or K for the table, and the sphere of each.)
+        """
+        spheres = self._pair_sphere[pair]
+        objects = self._pair_object[pair]
         jac = self.kin.sphere_jacobians(chain, samples, spheres)   # (P, 3, 7)
         normal = np.zeros((pair.size, 3))
         normal[:, 2] = 1.0
