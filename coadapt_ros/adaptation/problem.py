@@ -427,11 +427,19 @@ class Problem:
         normal = np.zeros((pair.size, 3))
         normal[:, 2] = 1.0
         on_object = objects < self.K
-        if on_object.any():
+        if on_object.all():   # (the common case: no table pair)
+            diff = chain.centres[samples, spheres] - self.centers[objects]
+            dist = np.sqrt(np.add.reduce(diff * diff, axis=1))   # np.linalg.norm's sum
+            inside = dist > 1e-9   # a centre on the object's centre keeps "up"
+            if inside.all():
+                normal = diff / dist[:, None]
+            else:
+                normal[inside] = diff[inside] / dist[inside, None]
+        elif on_object.any():
             diff = (chain.centres[samples[on_object], spheres[on_object]]
                     - self.centers[objects[on_object]])
-            dist = np.linalg.norm(diff, axis=1)
-            inside = dist > 1e-9   # a centre on the object's centre keeps "up"
+            dist = np.sqrt(np.add.reduce(diff * diff, axis=1))
+            inside = dist > 1e-9
             normal[np.flatnonzero(on_object)[inside]] = diff[inside] / dist[inside, None]
         return np.einsum('pa,pai->pi', normal, jac)
 
