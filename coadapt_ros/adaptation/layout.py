@@ -106,7 +106,17 @@ class QPLayout:
     row_sample: np.ndarray
 
     def time_blocks(self):
-        """Return {name: (first row, rows, rows per sample)} of the row blocks by sample."""
+        """Return {name: (first row, rows, rows per sample)} of the row blocks by sample.
+
+        (Built once per layout: the warm starts of every window read it.)
+        """
+        blocks = self.__dict__.get('_time_blocks')
+        if blocks is None:
+            blocks = self._build_time_blocks()
+            object.__setattr__(self, '_time_blocks', blocks)
+        return blocks
+
+    def _build_time_blocks(self):
         L, K, m = self.L, self.K, self.body_slots
         blocks = {'box': (0, 7 * L, 7)}
         if self.velocity:
