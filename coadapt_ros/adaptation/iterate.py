@@ -163,9 +163,16 @@ class Iterate:
         return None if mid is None else self.problem.tool_segment_gaps(mid)
 
     @cached_property
+    def samples_all(self):
+        """Return the n samples (n, 7): ``Y`` and, if evaluated, ``next_y`` (read-only)."""
+        if self.next_y is None:
+            return self.Y
+        return _frozen(np.concatenate([self.Y, self.next_y[None]]))
+
+    @cached_property
     def terms(self):
         """Return the per-sample objective terms (``SampleTerms``) of all n samples."""
-        Y = self.Y if self.next_y is None else np.vstack([self.Y, self.next_y[None]])
+        Y = self.samples_all
         body = None if self.chain is None else body_violation(self.body_gap_all)
         if body is not None and self.mid_gap_all is not None:
             body = (body + body_violation(self.mid_gap_all)
@@ -247,9 +254,8 @@ class Iterate:
         if self.next_y is None:
             return None
         chain = None if self.chain is None else self.chain.rows(slice(1, None))
-        shifted = Iterate(self.problem, self.first + 1, self.Y[0],
-                          _frozen(np.vstack([self.Y[1:], self.next_y[None]])), rollout_time,
-                          self.tool_all[1:], self.jac_all[1:], chain=chain)
+        shifted = Iterate(self.problem, self.first + 1, self.Y[0], self.samples_all[1:],
+                          rollout_time, self.tool_all[1:], self.jac_all[1:], chain=chain)
         cached = self.__dict__
         if 'obstacle_dist_all' in cached:
             shifted._seed('obstacle_dist_all', self.obstacle_dist_all[:, 1:])
@@ -284,26 +290,45 @@ def linearise(problem, first, y_fixed, Y, rollout_time):
     pass also places the collision spheres.
     """
     Y = _frozen(Y)
+    L = Y.shape[0]
     nxt = None if rollout_time is None else _frozen(problem.guess_next(Y[-1], rollout_time))
-    q = Y if nxt is None else np.vstack([Y, nxt[None]])
+    n = L if nxt is None else L + 1
     y_fixed = _frozen(np.array(y_fixed, dtype=float))
+    if problem.segments:
+        # the samples, then the segment midpoints into them (y(t-1) + y(t)) / 2, in one array
+        configs = np.empty((2 * n, Y.shape[1]))
+        configs[:L] = Y
+        if nxt is not None:
+            configs[L] = nxt
+        q, mid = configs[:n], configs[n:]
+        mid[0] = y_fixed
+        mid[1:] = q[:-1]
+        mid += q
+        mid *= 0.5
+    else:
+        q = Y if nxt is None else np.concatenate([Y, nxt[None]])
+    q = _frozen(q)
     if problem.whole_arm:
-        n = q.shape[0]
         if not problem.segments:
             chain = problem.kin.chain_pass(q)
-            return Iterate(problem, first, y_fixed, Y, rollout_time, chain.tool, chain.jac,
-                           nxt, chain)
+            lin = Iterate(problem, first, y_fixed, Y, rollout_time, chain.tool, chain.jac,
+                          nxt, chain)
+            lin._seed('samples_all', q)
+            return lin
         # the samples and the segment midpoints into them in one chain pass and one gap
         # evaluation (every iterate's merit needs both)
-        both = problem.kin.chain_pass(np.vstack([q, _midpoints(y_fixed, Y, nxt)]))
+        both = problem.kin.chain_pass(configs)
         gap = problem.body_gaps(both.centres, segments_from=n)
         chain = both.rows(slice(None, n))
         lin = Iterate(problem, first, y_fixed, Y, rollout_time, chain.tool, chain.jac, nxt,
                       chain)
+        lin._seed('samples_all', q)
         lin._seed('mid_chain', both.rows(slice(n, None)))
         lin._seed('both_chain', both)
         lin._seed('body_gap_all', gap[:n])
         lin._seed('mid_gap_all', gap[n:])
         return lin
     tool, jac = problem.kin.fk_and_jacobian(q)
-    return Iterate(problem, first, y_fixed, Y, rollout_time, tool, jac, nxt)
+    lin = Iterate(problem, first, y_fixed, Y, rollout_time, tool, jac, nxt)
+    lin._seed('samples_all', q)
+    return lin
