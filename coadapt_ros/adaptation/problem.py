@@ -133,6 +133,7 @@ class Problem:
         self.model = response_model(scene, weights)
         self.centers, self.radii = scene.obstacle_arrays()
         self.K = self.centers.shape[0]
+        self._centre_columns = tuple(self.centers[None, :, None, a] for a in range(3))
         self.clear_min = self.radii + config.obstacle_margin     # (K,)
         self.height_min = scene.table.surface_height + config.table_margin
         # whole arm: centre distances (K, S) and heights (S,) every collision sphere must keep
@@ -204,8 +205,15 @@ class Problem:
     # ------------------------------------------------------------------ tool rows
     def distances(self, tool):
         """Return the distances (K, n) of tool points (n, 3) to the obstacle centres."""
-        diff = tool[None, :, :] - self.centers[:, None, :]
-        return np.sqrt(np.einsum('kta,kta->kt', diff, diff))
+        x = tool[None, :, 0] - self._centre_columns[0][0]   # (K, n), summed as einsum does
+        y = tool[None, :, 1] - self._centre_columns[1][0]
+        z = tool[None, :, 2] - self._centre_columns[2][0]
+        x *= x
+        y *= y
+        z *= z
+        x += z
+        x += y
+        return np.sqrt(x, out=x)
 
     def obstacle_rows(self, tool, jac, dist):
         """Return the linearised obstacle rows ``n^T J`` (K, n, 7) of tool points (n, 3).
@@ -279,8 +287,19 @@ class Problem:
         """
         gap = np.empty((centres.shape[0], self.K + 1, centres.shape[1]))
         if self.K:
-            diff = centres[:, None, :, :] - self.centers[None, :, None, :]
-            gap[:, :-1] = np.sqrt(np.einsum('tksa,tksa->tks', diff, diff)) - self.body_clear
+            # per coordinate, summed as numpy's einsum sums a 3-vector's squares (which this
+            # replaces: half the time): (dx^2 + dz^2) + dy^2
+            ox, oy, oz = self._centre_columns
+            x = centres[:, None, :, 0] - ox
+            y = centres[:, None, :, 1] - oy
+            z = centres[:, None, :, 2] - oz
+            x *= x
+            y *= y
+            z *= z
+            x += z
+            x += y
+            np.sqrt(x, out=x)
+            np.subtract(x, self.body_clear, out=gap[:, :-1])
         gap[:, -1] = centres[:, :, 2] - self.body_height
         if segments_from is not None:
             mid = gap[segments_from:]
