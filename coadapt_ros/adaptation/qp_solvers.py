@@ -94,7 +94,9 @@ class ActiveSetRounds:
         The active set is guessed from the duals of ``warm`` (the previous QP's multipliers,
         shifted for a new window; none: the unconstrained minimiser). Each round solves the
         equality-constrained model (banded Cholesky of P, Schur complement on the active
-        rows), drops rows with a multiplier of the wrong sign and adds the violated ones. A
+        rows), drops rows with a multiplier of the wrong sign and adds violated ones (the
+        first round: the most violated physical row of each sample, else every violated
+        row; later rounds: the most violated one). A
         point that satisfies every row with multipliers of the right sign (and below the
         slack penalty, so zero slacks are optimal) satisfies the KKT conditions of the convex
         QP: it is the QP's solution, found without OSQP. A terminal window keeps its terminal
@@ -193,11 +195,20 @@ class ActiveSetRounds:
                     upper = np.append(upper, high[added])
                 continue
             keep = ~wrong
-            # add violated obstacle and table rows first: adding every violated row at once
-            # also adds limit rows that the physical constraints then make redundant
+            # add violated obstacle, table and body rows first: adding every violated row at
+            # once also adds limit rows that the physical constraints then make redundant.
+            # Of these, only the most violated row of each sample: the body rows of one
+            # sample are nearly dependent, and adding them all cost one failed factorisation
+            # per dependent row (and the rows with a wrong multiplier one more round each)
             physical = violated[lay.row_obstacle:]
             if physical.any():
                 added = lay.row_obstacle + np.flatnonzero(physical)
+                excess = np.maximum(low_ok[added] - values[added], values[added] - high_ok[added])
+                sample = lay.row_sample[added]
+                order = np.lexsort((-excess, sample))
+                first = np.ones(order.size, dtype=bool)
+                first[1:] = sample[order[1:]] != sample[order[:-1]]
+                added = np.sort(added[order[first]])
             else:
                 added = np.flatnonzero(violated)
             active = np.concatenate([active[keep], added])
