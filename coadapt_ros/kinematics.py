@@ -426,6 +426,24 @@ class ArmKinematics:
         q = self._check(q)
         return self._sphere_centres(self._frame_stack(q)), self.sphere_radii.copy()
 
+    def fk_and_spheres(self, q):
+        """Return the tool point and the collision sphere centres from one pass of the chain.
+
+        Parameters
+        ----------
+        q : array_like, shape (..., n)
+
+        Returns
+        -------
+        tool : ndarray, shape (..., 3)
+            As :meth:`fk`.
+        centres : ndarray, shape (..., S, 3)
+            As :meth:`collision_spheres` (the radii are ``sphere_radii``).
+        """
+        q = self._check(q)
+        frames = self._frame_stack(q)
+        return frames[..., -1, :3, 3].copy(), self._sphere_centres(frames)
+
     def collision_spheres_and_jacobians(self, q):
         """Return the collision spheres and their positional Jacobians from one chain pass.
 

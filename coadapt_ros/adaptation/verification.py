@@ -84,8 +84,12 @@ def chord_points(positions, max_step=0.005):
             positions.shape[0])
     steps = np.max(np.abs(np.diff(positions, axis=0)), axis=1)
     pieces = np.maximum(1, np.ceil(steps / max_step)).astype(int)
-    fractions = np.concatenate([np.arange(n) / n + i for i, n in enumerate(pieces)]
-                               + [[len(pieces)]])
+    # j / n + i for j = 0 .. n - 1 of each segment i (n = pieces[i]), then the last sample
+    owner = np.repeat(np.arange(pieces.size), pieces)
+    first = np.cumsum(pieces) - pieces
+    fractions = np.empty(owner.size + 1)
+    fractions[:-1] = (np.arange(owner.size) - first[owner]) / pieces[owner] + owner
+    fractions[-1] = len(pieces)
     index = np.minimum(fractions.astype(int), len(pieces) - 1)
     within = fractions - index
     dense = positions[index] + within[:, None] * (positions[index + 1] - positions[index])
@@ -152,7 +156,7 @@ def verify(trajectory, y_D, scene, kin, config=None, times=None):
     steps = _segment_times(times, y.shape[0]) if times is not None else None
     dense, segment, within = chord_points(y, config.check_step)
     at_sample = within == 0.0
-    tool_dense = kin.fk(dense)
+    tool_dense, centres = kin.fk_and_spheres(dense)   # one chain pass for both checks
     centers, radii = scene.obstacle_arrays()
     dense_clearance = (np.linalg.norm(tool_dense[:, None, :] - centers[None], axis=2)
                        - radii[None])                                  # (M, K)
@@ -199,7 +203,7 @@ def verify(trajectory, y_D, scene, kin, config=None, times=None):
     elif velocity > config.limit_tol:
         problems.append(f'velocity limits exceeded by {velocity:.2e} rad per sample (with '
                         f'end_ramp {config.end_ramp} s from and to rest)')
-    body = body_check(y, scene, kin, config)
+    body = _body_check(y.shape[0], dense, segment, within, centres, scene, kin, config)
     if config.whole_arm:
         problems += body.problems
     return Verification(not problems, '; '.join(problems), min_clearance, clearance, table,
@@ -228,14 +232,24 @@ def body_check(trajectory, scene, kin, config=None):
     if y.ndim != 2 or y.shape[1] != kin.n_joints:
         raise ValueError(f'trajectory must have shape (T, {kin.n_joints}), got {y.shape}')
     dense, segment, within = chord_points(y, config.check_step)
+    centres, _ = kin.collision_spheres(dense)                          # (M, S, 3)
+    return _body_check(y.shape[0], dense, segment, within, centres, scene, kin, config)
+
+
+def _body_check(T, dense, segment, within, centres, scene, kin, config):
+    """Return the :class:`BodyCheck` of a trajectory of T samples from its chord points.
+
+    ``dense``, ``segment``, ``within`` as :func:`chord_points` returns them, ``centres``
+    (M, S, 3) the collision spheres at the M points.
+    """
     at_sample = within == 0.0
-    centres, radii = kin.collision_spheres(dense)                      # (M, S, 3), (S,)
+    radii = kin.sphere_radii
     objects, _ = scene.obstacle_arrays()
     bodies = scene.body_radii()
     gaps = (np.linalg.norm(centres[:, None, :, :] - objects[None, :, None, :], axis=3)
             - radii - bodies[:, None])                                 # (T, K, S)
     problems = []
-    clearances = np.full((y.shape[0], len(bodies)), np.inf)
+    clearances = np.full((T, len(bodies)), np.inf)
     clearance = np.inf
     if radii.size and bodies.size:
         dense_clearances = gaps.min(axis=2)                            # (M, K)
@@ -250,7 +264,7 @@ def body_check(trajectory, scene, kin, config=None):
                             f'{_where(segment[i], within[i])}')
     heights = centres[..., 2] - radii - scene.table.surface_height       # (M, S)
     table_clearances = (heights[at_sample].min(axis=1) if radii.size
-                        else np.full(y.shape[0], np.inf))
+                        else np.full(T, np.inf))
     table = float(heights.min()) if heights.size else np.inf
     if table < -config.clearance_tol:
         i, sphere = np.unravel_index(np.argmin(heights), heights.shape)
