@@ -81,6 +81,10 @@ class ActiveSetRounds:
         lay = qp.layout
         self.rounds = qp.problem.config.active_set_rounds
         self._dense = np.zeros((lay.row_slack + (7 if qp.terminal else 0), lay.n_y))
+        # U^-T a_i of each row a_i met in one solve (P = U^T U fixed there), row by row:
+        # LAPACK solves right-hand sides one by one, so rows solved apart equal rows together
+        self._half = np.empty_like(self._dense)
+        self._known = np.zeros(self._dense.shape[0], dtype=bool)
         if qp.terminal:   # the equalities dY(L-1) = target
             self._dense[lay.row_slack:, lay.n_y - 7:] = np.eye(7)
 
@@ -90,7 +94,9 @@ class ActiveSetRounds:
         The active set is guessed from the duals of ``warm`` (the previous QP's multipliers,
         shifted for a new window; none: the unconstrained minimiser). Each round solves the
         equality-constrained model (banded Cholesky of P, Schur complement on the active
-        rows), drops rows with a multiplier of the wrong sign and adds the violated ones. A
+        rows), drops rows with a multiplier of the wrong sign and adds violated ones (the
+        first round: the most violated physical row of each sample, else every violated
+        row; later rounds: the most violated one). A
         point that satisfies every row with multipliers of the right sign (and below the
         slack penalty, so zero slacks are optimal) satisfies the KKT conditions of the convex
         QP: it is the QP's solution, found without OSQP. A terminal window keeps its terminal
@@ -106,6 +112,8 @@ class ActiveSetRounds:
             return None
         A = self._dense
         A.reshape(-1)[lay.dense_dst] = qp.a_values[lay.dense_src]
+        known, half_rows = self._known, self._half
+        known[:] = False
         lo, hi = qp.l_vec[:rows_end], qp.u_vec[:rows_end]
         fixed = np.empty(0, dtype=int)
         if qp.terminal:   # y(T-1) = y_D(T-1): 7 equality rows after the others, kept active
@@ -134,7 +142,12 @@ class ActiveSetRounds:
                 rows = A[active]
                 bound = np.where(upper, hi[active], lo[active])
                 # P = U^T U: the Schur complement A_S P^-1 A_S^T is W^T W, W = U^-T A_S^T
-                half = dtbtrs(chol, rows.T, trans='T')[0]
+                # (the columns of W of rows met in an earlier round are kept)
+                new = active[~known[active]]
+                if new.size:
+                    half_rows[new] = dtbtrs(chol, A[new].T, trans='T')[0].T
+                    known[new] = True
+                half = half_rows[active].T
                 schur = half.T @ half
                 factor, info = dpotrf(schur)
                 pivots = factor.diagonal()
@@ -182,11 +195,20 @@ class ActiveSetRounds:
                     upper = np.append(upper, high[added])
                 continue
             keep = ~wrong
-            # add violated obstacle and table rows first: adding every violated row at once
-            # also adds limit rows that the physical constraints then make redundant
+            # add violated obstacle, table and body rows first: adding every violated row at
+            # once also adds limit rows that the physical constraints then make redundant.
+            # Of these, only the most violated row of each sample: the body rows of one
+            # sample are nearly dependent, and adding them all cost one failed factorisation
+            # per dependent row (and the rows with a wrong multiplier one more round each)
             physical = violated[lay.row_obstacle:]
             if physical.any():
                 added = lay.row_obstacle + np.flatnonzero(physical)
+                excess = np.maximum(low_ok[added] - values[added], values[added] - high_ok[added])
+                sample = lay.row_sample[added]
+                order = np.lexsort((-excess, sample))
+                first = np.ones(order.size, dtype=bool)
+                first[1:] = sample[order[1:]] != sample[order[:-1]]
+                added = np.sort(added[order[first]])
             else:
                 added = np.flatnonzero(violated)
             active = np.concatenate([active[keep], added])
