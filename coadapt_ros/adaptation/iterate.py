@@ -142,7 +142,7 @@ class Iterate:
         """
         if self.chain is None or not self.problem.segments:
             return None
-        return self.problem.kin.chain_pass(_midpoints(self.y_fixed, self.Y, self.next_y))
+        return self.problem.kin.chain_pass(segment_midpoints(self.y_fixed, self.samples_all))
 
     @cached_property
     def both_chain(self):
@@ -276,10 +276,18 @@ class Iterate:
         return shifted
 
 
-def _midpoints(y_fixed, Y, next_y):
-    """Return the midpoints (n, 7) of the segments into Y's samples and ``next_y`` (if any)."""
-    q = Y if next_y is None else np.vstack([Y, next_y[None]])
-    return 0.5 * (np.vstack([y_fixed[None], q[:-1]]) + q)
+def segment_midpoints(y_fixed, q, out=None):
+    """Return the midpoints (n, 7) ``(q(t-1) + q(t)) / 2`` of the segments into samples q.
+
+    ``q`` (n, 7), the first segment from ``y_fixed`` (7,); written into ``out`` (n, 7) if
+    given (it must not overlap ``q``).
+    """
+    mid = np.empty_like(q) if out is None else out
+    mid[0] = y_fixed
+    mid[1:] = q[:-1]
+    mid += q
+    mid *= 0.5
+    return mid
 
 
 def linearise(problem, first, y_fixed, Y, rollout_time):
@@ -300,11 +308,8 @@ def linearise(problem, first, y_fixed, Y, rollout_time):
         configs[:L] = Y
         if nxt is not None:
             configs[L] = nxt
-        q, mid = configs[:n], configs[n:]
-        mid[0] = y_fixed
-        mid[1:] = q[:-1]
-        mid += q
-        mid *= 0.5
+        q = configs[:n]
+        segment_midpoints(y_fixed, q, out=configs[n:])
     else:
         q = Y if nxt is None else np.concatenate([Y, nxt[None]])
     q = _frozen(q)

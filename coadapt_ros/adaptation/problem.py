@@ -205,15 +205,9 @@ class Problem:
     # ------------------------------------------------------------------ tool rows
     def distances(self, tool):
         """Return the distances (K, n) of tool points (n, 3) to the obstacle centres."""
-        x = tool[None, :, 0] - self._centre_columns[0][0]   # (K, n), summed as einsum does
-        y = tool[None, :, 1] - self._centre_columns[1][0]
-        z = tool[None, :, 2] - self._centre_columns[2][0]
-        x *= x
-        y *= y
-        z *= z
-        x += z
-        x += y
-        return np.sqrt(x, out=x)
+        ox, oy, oz = (column[0] for column in self._centre_columns)
+        return _norm3(tool[None, :, 0] - ox, tool[None, :, 1] - oy,
+                      tool[None, :, 2] - oz)                                 # (K, n)
 
     def obstacle_rows(self, tool, jac, dist):
         """Return the linearised obstacle rows ``n^T J`` (K, n, 7) of tool points (n, 3).
@@ -287,19 +281,10 @@ class Problem:
         """
         gap = np.empty((centres.shape[0], self.K + 1, centres.shape[1]))
         if self.K:
-            # per coordinate, summed as numpy's einsum sums a 3-vector's squares (which this
-            # replaces: half the time): (dx^2 + dz^2) + dy^2
             ox, oy, oz = self._centre_columns
-            x = centres[:, None, :, 0] - ox
-            y = centres[:, None, :, 1] - oy
-            z = centres[:, None, :, 2] - oz
-            x *= x
-            y *= y
-            z *= z
-            x += z
-            x += y
-            np.sqrt(x, out=x)
-            np.subtract(x, self.body_clear, out=gap[:, :-1])
+            dist = _norm3(centres[:, None, :, 0] - ox, centres[:, None, :, 1] - oy,
+                          centres[:, None, :, 2] - oz)                       # (n, K, S)
+            np.subtract(dist, self.body_clear, out=gap[:, :-1])
         gap[:, -1] = centres[:, :, 2] - self.body_height
         if segments_from is not None:
             mid = gap[segments_from:]
@@ -461,6 +446,20 @@ class Problem:
             inside = dist > 1e-9
             normal[np.flatnonzero(on_object)[inside]] = diff[inside] / dist[inside, None]
         return np.einsum('pa,pai->pi', normal, jac)
+
+
+def _norm3(x, y, z):
+    """Return the lengths of vectors given per coordinate (arrays of one shape; overwritten).
+
+    Summed as numpy's einsum sums a 3-vector's squares, ``(x^2 + z^2) + y^2``, so the result
+    equals the einsum it replaces bit for bit, in half the time.
+    """
+    x *= x
+    y *= y
+    z *= z
+    x += z
+    x += y
+    return np.sqrt(x, out=x)
 
 
 def _rank_in_runs(keys):

@@ -11,6 +11,7 @@ import numpy as np
 from scipy.optimize import minimize
 import scipy.sparse as sp
 
+from coadapt_ros.adaptation.iterate import segment_midpoints
 from coadapt_ros.adaptation.problem import window_evaluation
 from coadapt_ros.adaptation.results import WindowOutcome
 
@@ -43,7 +44,7 @@ class WindowNLP:
 
     def _midpoints(self, Y):
         """Return the segment midpoints (L, 7) ``(Y(t-1) + Y(t)) / 2``, Y(-1) = y_fixed."""
-        return 0.5 * (np.vstack([self.y_fixed[None], Y[:-1]]) + Y)
+        return segment_midpoints(self.y_fixed, Y)
 
     def _mid(self, x):
         key = x.tobytes()
