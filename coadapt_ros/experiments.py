@@ -90,9 +90,9 @@ class Pipeline:
         return Situation(scene, np.array(start), np.array(goal), np.asarray(y_D),
                          np.asarray(var_D))
 
-    def solve(self, y_D, var_D, scene, weights, kin):
-        """Return the adapted trajectory (T, 7); the simulated user's adapter too."""
-        result = self.result(y_D, var_D, scene, weights, kin)
+    def solve(self, y_D, var_D, scene, weights, kin, config=None):
+        """Return the adapted trajectory (T, 7) (``config``: as :meth:`result`)."""
+        result = self.result(y_D, var_D, scene, weights, kin, config)
         return np.array(getattr(result, 'trajectory', result), dtype=float)
 
     def oracle(self, y_D, var_D, scene, weights, kin):
@@ -104,20 +104,22 @@ class Pipeline:
         misses the goal, and the user's feedback with it).
         """
         from coadapt_ros.adaptation import AdaptationConfig
-        config = AdaptationConfig(time_limit=ORACLE_TIME_LIMIT)
-        result = self.result(y_D, var_D, scene, weights, kin, config)
-        return np.array(getattr(result, 'trajectory', result), dtype=float)
+        return self.solve(y_D, var_D, scene, weights, kin,
+                          AdaptationConfig(time_limit=ORACLE_TIME_LIMIT))
 
     def learner_adapter(self, y_D, var_D, scene, weights, kin, config=None):
         """Return the adaptation result; the checked learner's re-adaptation (counted).
 
-        ``config`` (the learner's settings of this adaptation) reaches
-        :func:`~coadapt_ros.adaptation.adapt`; a custom adapter of the pipeline ignores it.
+        ``config``: the learner's settings of this adaptation (as :meth:`result`).
         """
         return self.result(y_D, var_D, scene, weights, kin, config)
 
     def result(self, y_D, var_D, scene, weights, kin, config=None):
-        """Return the adapter's result (an AdaptationResult, or a trajectory), counted."""
+        """Return the adapter's result (an AdaptationResult, or a trajectory), counted.
+
+        ``config`` reaches :func:`~coadapt_ros.adaptation.adapt`; a custom adapter of the
+        pipeline ignores it.
+        """
         began = time.perf_counter()
         if self.adapter is None:
             from coadapt_ros import adaptation
