@@ -384,13 +384,20 @@ class ArmKinematics:
         """Tool point (..., 3) and positional Jacobian (..., 3, n) from one pass of the chain."""
         q = self._check(q)
         rot, pos = self._frames(q)
+        return pos[..., -1, :].copy(), self._tool_jacobian(rot, pos)[1]
+
+    def _tool_jacobian(self, rot, pos):
+        """Return the world joint axes and the tool's positional Jacobian (..., 3, n).
+
+        From ``_frames``' rotations and origins: column j is ``axis_j x (tool - origin_j)``.
+        """
         axes = self._world_axes(rot)
         lever = pos[..., -1:, :] - pos[..., :-1, :]
-        jac = np.empty(q.shape[:-1] + (3, self.n_joints))  # column j = axis_j x lever_j
+        jac = np.empty(pos.shape[:-2] + (3, self.n_joints))
         jac[..., 0, :] = axes[..., 1] * lever[..., 2] - axes[..., 2] * lever[..., 1]
         jac[..., 1, :] = axes[..., 2] * lever[..., 0] - axes[..., 0] * lever[..., 2]
         jac[..., 2, :] = axes[..., 0] * lever[..., 1] - axes[..., 1] * lever[..., 0]
-        return pos[..., -1, :].copy(), jac
+        return axes, jac
 
     @property
     def n_spheres(self):
@@ -484,12 +491,7 @@ class ArmKinematics:
         """
         frames = self._frame_stack(q)
         rot, pos = frames[..., :3, :3], frames[..., :3, 3]
-        axes = self._world_axes(rot)
-        lever = pos[..., -1:, :] - pos[..., :-1, :]
-        jac = np.empty(q.shape[:-1] + (3, self.n_joints))
-        jac[..., 0, :] = axes[..., 1] * lever[..., 2] - axes[..., 2] * lever[..., 1]
-        jac[..., 1, :] = axes[..., 2] * lever[..., 0] - axes[..., 0] * lever[..., 2]
-        jac[..., 2, :] = axes[..., 0] * lever[..., 1] - axes[..., 1] * lever[..., 0]
+        axes, jac = self._tool_jacobian(rot, pos)
         return ChainPass(pos[..., -1, :].copy(), jac, self._sphere_centres(frames),
                          axes, pos[..., :-1, :])
 
