@@ -1060,8 +1060,12 @@ class _CheckedSearch:
         if self.manner is not None and not any(self.manner):
             self.manner = None  # the feedback passes no obstacle in a manner: nothing to keep
         self.variations = ()
+        self.check_config = config   # the moved situations' adaptation settings
         if self.manner is not None:
             from coadapt_ros import adaptation  # late: only the checked rule adapts
+            if not learner.check_fallback:
+                self.check_config = dataclasses.replace(
+                    config or adaptation.AdaptationConfig(), whole_fallback=False)
             variations = []
             if learner.jitter > 0:
                 variations += [Variation(moved, y_D, var_D, f'obstacles {side}')
@@ -1073,11 +1077,6 @@ class _CheckedSearch:
             self.variations = tuple(
                 v for v in variations
                 if not adaptation.endpoint_problems(v.y_D, v.scene, kin, config))
-        self.check_config = config
-        if not learner.check_fallback:
-            from coadapt_ros import adaptation  # late: only the checked rule adapts
-            self.check_config = dataclasses.replace(config or adaptation.AdaptationConfig(),
-                                                    whole_fallback=False)
         self.checks = 0
         self.failures_before = self.failures_after = None
         self.rank_before = self.rank_after = None
