@@ -963,7 +963,7 @@ class CoactiveLearner:
         return learning_error(feedback, adapted)
 
     def update(self, adapted, feedback, y_D, var_D, scene, kin, feedback_times=None,
-               adapt_config=None):
+               adapt_config=None, imitation_model=None):
         """Update the scene's weights from one feedback trajectory and persist them.
 
         Parameters
@@ -982,6 +982,9 @@ class CoactiveLearner:
             Sample times of ``feedback``.
         adapt_config : AdaptationConfig, optional
             Re-adaptation settings of this call (the checked rule); the learner's by default.
+        imitation_model : callable, optional
+            ``imitation_model(start, goal) -> (y_D, var_D)`` of this call's moved-end checks
+            (the checked rule), each shaped as ``y_D``; the learner's by default.
 
         Returns
         -------
@@ -1014,9 +1017,12 @@ class CoactiveLearner:
             report = UpdateReport(scene.manipulated, kinds, iteration, alpha, difference,
                                   error, old, new, clipped, self.rule)
         else:
+            if imitation_model is not None and not callable(imitation_model):
+                raise ValueError('imitation_model must be callable (start, goal) -> '
+                                 '(y_D, var_D)')
             search = _CheckedSearch(self, old, kinds, ybar, y_D, var_D, scene, kin,
                                     adapt_config if adapt_config is not None else self.config,
-                                    iteration['base'])
+                                    iteration['base'], imitation_model)
             step = coactive_step(old, phi_good, phi_bad, alpha['base'], alpha['obstacles'])
             new, clipped, lengths, after = search.run(step.vector(kinds) - old.vector(kinds),
                                                       error, y)
@@ -1044,7 +1050,8 @@ class _CheckedSearch:
     #: when no trial yet passes the obstacles the way the feedback does.
     MANNER_RESERVE = 2
 
-    def __init__(self, learner, old, kinds, ybar, y_D, var_D, scene, kin, config, iteration=1):
+    def __init__(self, learner, old, kinds, ybar, y_D, var_D, scene, kin, config, iteration=1,
+                 imitation_model=None):
         self.learner, self.old, self.kinds = learner, old, kinds
         self.iteration = int(iteration)
         self.ybar, self.y_D, self.var_D, self.scene, self.kin = ybar, y_D, var_D, scene, kin
@@ -1072,8 +1079,9 @@ class _CheckedSearch:
                                for moved, side in zip(moved_scenes(
                                    scene, feedback_path, self.manner, learner.jitter), '+-')]
             if learner.ends > 0:
-                variations += moved_ends(y_D, var_D, scene, kin, learner.ends,
-                                         learner.imitation_model)
+                variations += moved_ends(
+                    y_D, var_D, scene, kin, learner.ends,
+                    imitation_model if imitation_model is not None else learner.imitation_model)
             self.variations = tuple(
                 v for v in variations
                 if not adaptation.endpoint_problems(v.y_D, v.scene, kin, config))

@@ -12,3 +12,8 @@
     horizon: 11               # MPC prediction horizon T_p (samples)
     velocity_scale: 1.0       # share of the URDF velocity limits a plan may use (tracking headroom)
     mode: mpc                 # "mpc" (receding horizon) or "whole" (one SQP over all T)
+    # the moved-end checks' imitation: the same parameters as imitation_node
+    demonstrations: ["shipped"]  # rosbag2 folders, Baxter CSV files or folders; "shipped" = ours
+    n_basis: 10               # Gaussian basis functions per joint
+    n_steps: 200              # points T of the imitation
+    condition_noise: 1.0e-6   # observation noise variance of start and goal (rad^2)

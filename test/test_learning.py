@@ -486,6 +486,30 @@ def test_moved_ends_move_start_and_goal_across_the_transfer_and_the_obstacle_alo
         learning.moved_ends(y_D, var_D, scene, kin, shift=0.0)
 
 
+def test_a_call_s_imitation_model_serves_its_moved_end_checks(tmp_path, kin, task,
+                                                             monkeypatch):
+    scene, y_D, var_D, adapted, feedback = task
+    monkeypatch.setattr(learning, 'path_manners', lambda tool, scene: ('around',))
+    calls = {'learner': 0, 'call': 0}
+
+    def counting(name):
+        def imitation(start, goal):
+            calls[name] += 1
+            return y_D, var_D
+        return imitation
+
+    learner = CoactiveLearner(WeightStore(tmp_path / 'w.yaml'), jitter=0.0,
+                              imitation_model=counting('learner'))
+    old = _weights(('bowl',))
+    learning._CheckedSearch(learner, old, ('bowl',), feedback, y_D, var_D, scene, kin, None,
+                            imitation_model=counting('call'))
+    assert calls['call'] > 0 and calls['learner'] == 0   # the call's, not the learner's
+    learning._CheckedSearch(learner, old, ('bowl',), feedback, y_D, var_D, scene, kin, None)
+    assert calls['learner'] == calls['call']
+    with pytest.raises(ValueError, match='imitation_model must be callable'):
+        learner.update(adapted, feedback, y_D, var_D, scene, kin, imitation_model=3)
+
+
 def test_imitation_steps_that_fail_where_the_ends_move_are_not_kept(
         tmp_path, kin, task, monkeypatch):
     scene, y_D, var_D, adapted, feedback = task

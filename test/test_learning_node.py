@@ -13,9 +13,11 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 import yaml
 
+from coadapt_ros.demonstrations import default_demonstrations_dir, learn_imitation
 from coadapt_ros.learning import CoactiveLearner, learning_error, WeightStore
 from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.nodes.learning_node import default_weights_file, LearningNode
+from coadapt_ros.promp import resample
 from coadapt_ros.resources import share_path
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
                            obstacles_msg, publish_at_rate, scenario, statuses)
@@ -148,6 +150,28 @@ def test_the_checked_rule_re_adapts_with_the_adaptation_parameters(ros, tmp_path
     assert config.duration == pytest.approx(10.0) and config.velocity_limits
     entry = WeightStore(path).history()[-1]['report']
     assert entry['adaptations'] == reply['adaptations']
+    assert reply['moved_ends'] == 'imitation (ProMP)'   # learned at this first update
+
+
+def test_the_moved_end_checks_condition_imitation_nodes_promp(ros, tmp_path):
+    node = make_node(ros, tmp_path / 'w.yaml', rule='checked', n_steps=120)
+    _, start, goal = scenario()
+    imitation = node._imitation_model(200)           # learned here, from the same parameters
+    y_d, var_d = imitation(start, goal)
+    conditioned = learn_imitation([default_demonstrations_dir()], n_steps=120).condition(
+        start, goal, noise=1e-6)                     # what imitation_node would publish
+    assert y_d.shape == var_d.shape == (200, 7) and np.all(var_d >= 0.0)
+    assert np.allclose(y_d[[0, -1]], [start, goal], atol=1e-3)
+    assert np.allclose(y_d, resample(conditioned.mean(), 200))
+    assert np.allclose(node._imitation_model(120)(start, goal)[0], conditioned.mean())
+
+
+def test_moved_end_checks_without_demonstrations_blend_and_say_why(ros, tmp_path):
+    node = make_node(ros, tmp_path / 'w.yaml', rule='checked',
+                     demonstrations=[str(tmp_path / 'missing')])
+    assert node._imitation_model(200) is None       # the node keeps running and says why
+    note = node._moved_ends_note()
+    assert note['moved_ends'] == 'blend' and 'missing' in note['moved_ends_problem']
 
 
 def test_feedback_with_nothing_to_correct_is_rejected_and_changes_nothing(ros, tmp_path):

@@ -35,33 +35,12 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from coadapt_ros.adaptation import AdaptationConfig
-from coadapt_ros.demonstrations import default_demonstrations_dir, learn_imitation
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.contract_node import ContractNode
+from coadapt_ros.nodes.imitation_settings import declare_imitation_parameters
+from coadapt_ros.nodes.imitation_settings import learn_node_imitation
 from coadapt_ros.scene import endpoint_problems, Table
-
-SHIPPED = 'shipped'
-
-
-def expand_sources(entries):
-    """Return the demonstration paths named by a ``demonstrations`` parameter value.
-
-    Parameters
-    ----------
-    entries : sequence of str
-        Paths of rosbag2 folders, Baxter CSV files or folders of them; the word ``shipped``
-        stands for the demonstrations that ship with the package; empty strings are ignored.
-
-    Returns
-    -------
-    list of str
-        The paths, ``shipped`` expanded; the shipped set when nothing else is named.
-    """
-    paths = [str(e).strip() for e in entries if str(e).strip()]
-    if not paths:
-        paths = [SHIPPED]
-    return [str(default_demonstrations_dir()) if p == SHIPPED else p for p in paths]
 
 
 def check_endpoints(kin, table, obstacles, start, goal):
@@ -117,23 +96,14 @@ class ImitationNode(ContractNode):
     # ------------------------------------------------------------------ setup
     def _declare_parameters(self):
         declare = parameters.declare
-        self._sources = declare(
-            self, 'demonstrations', [SHIPPED],
-            'rosbag2 folders of joint_states, Baxter joint-recorder CSV files, or folders of '
-            f'them; "{SHIPPED}" stands for the demonstrations installed with the package',
-            read_only=True)
-        self._n_basis = declare(self, 'n_basis', 10, 'Gaussian basis functions per joint',
-                                value_range=(2, 100), read_only=True)
-        self._n_steps = declare(self, 'n_steps', 200, 'points T of the published trajectories',
-                                value_range=(2, 10000), read_only=True)
+        # demonstrations, n_basis, n_steps, condition_noise: shared with learning_node
+        declare_imitation_parameters(
+            self, on_noise_change=lambda v: setattr(self, '_noise', float(v)))
+        self._noise = self.get_parameter('condition_noise').value
         self._duration = declare(self, 'duration', 10.0,
                                  'time_from_start of the last published point (s)',
                                  value_range=(0.01, 3600.0),
                                  on_change=lambda v: setattr(self, '_duration', float(v)))
-        self._noise = declare(self, 'condition_noise', 1e-6,
-                              'observation noise variance of start and goal (rad^2)',
-                              value_range=(1e-12, 1.0),
-                              on_change=lambda v: setattr(self, '_noise', float(v)))
         self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
                                     'tool point in the left_gripper frame (m), 3 numbers',
                                     read_only=True, check=parameters.finite_vector(3))
@@ -141,9 +111,7 @@ class ImitationNode(ContractNode):
     def _learn(self):
         """Fit the ProMP; on failure keep running and refuse requests with the reason."""
         try:
-            paths = expand_sources(self._sources)
-            # trimming and covariance regularisation chosen by held-out conditioning error
-            model = learn_imitation(paths, n_basis=self._n_basis, n_steps=self._n_steps)
+            model, paths = learn_node_imitation(self)
         except (ValueError, OSError) as error:
             reason = f'cannot learn from the demonstrations: {error}'
             self._report('error', reason)
