@@ -486,8 +486,8 @@ def test_moved_ends_move_start_and_goal_across_the_transfer_and_the_obstacle_alo
         learning.moved_ends(y_D, var_D, scene, kin, shift=0.0)
 
 
-def test_a_call_s_imitation_model_serves_its_moved_end_checks(tmp_path, kin, task,
-                                                             monkeypatch):
+def test_a_call_s_imitation_model_serves_its_moved_end_checks(
+        tmp_path, kin, task, monkeypatch):
     scene, y_D, var_D, adapted, feedback = task
     monkeypatch.setattr(learning, 'path_manners', lambda tool, scene: ('around',))
     calls = {'learner': 0, 'call': 0}
