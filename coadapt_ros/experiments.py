@@ -362,7 +362,9 @@ def learning_curve(pipeline, user, situation, rule, iterations, folder, kind='si
     """Return e(0..iterations) under one fixed feedback (the paper's Fig. 5b protocol).
 
     ``errors`` are over the 7 joints, ``errors_3`` over s0, s1 and e0; ``rises`` the increase
-    of e (7 joints) of each update as a share of e(0) (negative: it fell).
+    of e (7 joints) of each update as a share of e(0) (negative: it fell). The curve ends at
+    the last verified adaptation: an update whose re-adaptation fails (the robot would not
+    move) or that the learner refuses stops it (``stopped``: the update, why, the status).
     """
     store = WeightStore(Path(folder) / f'curve_{kind}_{situation.scene.manipulated}_{rule}_'
                         f'T{len(situation.y_D)}.yaml')
@@ -391,7 +393,13 @@ def learning_curve(pipeline, user, situation, rule, iterations, folder, kind='si
         clipped.append(report.clipped)
         largest.append(float(np.max(np.abs(change) / width)))
         adaptations.append(report.adaptations)
-        y = pipeline.adapt(situation, learner.weights_for(situation.scene))
+        result = pipeline.result(situation.y_D, situation.var_D, situation.scene,
+                                 learner.weights_for(situation.scene), pipeline.kin)
+        if not getattr(result, 'success', True):   # a custom adapter gives a bare trajectory
+            stopped = {'iteration': i + 1, 'reason': f'the adaptation after update {i + 1} '
+                       f'failed: {result.reason}', 'adaptation_status': result.status}
+            break   # e of a trajectory the robot would not run is no point of the curve
+        y = np.array(getattr(result, 'trajectory', result), dtype=float)
     rises = (np.diff(errors) / errors[0]).tolist() if errors[0] > 0 else []
     return {'errors': errors, 'errors_3': errors_3,
             'ratio': errors[-1] / errors[0] if errors[0] > 0 else 0.0,
@@ -574,14 +582,18 @@ def summary_markdown(results, command):
               '| feedback | scenario | rule | T | e(0) | e(1) | e(3) | e(last) | e(last)/e(0) | '
               'largest rise | e3(0) | e3(last) | adaptations | largest step |',
               '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
+
+    def point(e, i):   # a curve that stopped before update i has no e(i)
+        return f'{e[i]:.4f}' if i < len(e) else '–'
+
     for data in curve.values():
         e = data['errors']
         steps = data['largest_step'] or [float('nan')]
         stopped = (f' (stopped at i = {data["stopped"]["iteration"]}: the adaptation '
                    f'{data["stopped"]["adaptation_status"]})' if data['stopped'] else '')
         lines.append(f'| {data.get("kind", "simulated")} | {data.get("scenario", "")} | '
-                     f'{data["rule"]} | {data["T"]} | {e[0]:.4f} | {e[min(1, len(e) - 1)]:.4f} '
-                     f'| {e[min(3, len(e) - 1)]:.4f} | {e[-1]:.4f}{stopped} | '
+                     f'{data["rule"]} | {data["T"]} | {e[0]:.4f} | {point(e, 1)} | '
+                     f'{point(e, 3)} | {e[-1]:.4f}{stopped} | '
                      f'{data["ratio"]:.3f} | {data.get("largest_rise", float("nan")):+.1%} | '
                      f'{data.get("errors_3", [float("nan")])[0]:.4f} | '
                      f'{data.get("errors_3", [float("nan")])[-1]:.4f} | '

@@ -144,6 +144,42 @@ def test_learning_curve_with_human_like_feedback_never_rises(tmp_path, kin):
     assert {kind for kind, _ in experiments.RUNS} == set(experiments.FEEDBACK_KINDS)
 
 
+def test_a_learning_curve_ends_at_the_last_verified_adaptation(tmp_path, kin, monkeypatch):
+    from coadapt_ros import adaptation
+    scene, start, goal = load_scenario('leaking_bottle_bowl')
+    phase = np.linspace(0.0, 1.0, 40)[:, None]
+
+    def imitation(s, g):
+        return s + phase * (g - s), np.full((40, 7), 0.01)
+
+    real = adaptation.adapt
+    calls = []
+
+    def adapt_failing_from_the_third(*args, **kwargs):   # the curve's own adaptations
+        result = real(*args, **kwargs)
+        calls.append(result)
+        return dataclasses.replace(result, success=False, status='infeasible',
+                                   reason='made up') if len(calls) >= 3 else result
+    pipeline = experiments.Pipeline(kin, imitation)
+    situation = pipeline.situation(scene, start, goal)
+    user = simulated_user.SimulatedUser(adapter=pipeline.solve)
+    monkeypatch.setattr(experiments, 'make_learner', lambda pipe, store, rule: learning.
+                        CoactiveLearner(store, 'paper'))
+    monkeypatch.setattr(adaptation, 'adapt', adapt_failing_from_the_third)
+    curve = experiments.learning_curve(pipeline, user, situation, 'paper', 5, tmp_path,
+                                       'human', np.random.default_rng(0))
+    # y(0) and y(1) verified, the adaptation after update 2 failed: no e(2) of it
+    assert len(curve['errors']) == len(curve['errors_3']) == 2
+    assert curve['stopped']['iteration'] == 2 and curve['stopped']['adaptation_status'] == \
+        'infeasible' and 'made up' in curve['stopped']['reason']
+    assert curve['ratio'] == pytest.approx(curve['errors'][1] / curve['errors'][0])
+    summary = experiments.summary_markdown(
+        {'learning_curve': {'c': dict(curve, rule='paper', T=40)}, 'contexts': {},
+         'situations': 1, 'seed': 0, 'adapt_calls': 3, 'adapt_statuses': {},
+         'adapt_seconds': 1.0, 'seconds': 1.0}, 'x')
+    assert '| – |' in summary and 'stopped at i = 2: the adaptation infeasible' in summary
+
+
 def test_summary_table_lists_every_context_and_rule():
     rule = {'after': {'success': 1.0, 'collision_free': 1.0, 'around': 1.0, 'above': 0.0},
             'feedbacks': 3, 'normalized_regret': 0.05,
