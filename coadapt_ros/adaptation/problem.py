@@ -464,10 +464,7 @@ def _norm3(x, y, z):
 
 def _rank_in_runs(keys):
     """Return each element's position (n,) within its run of equal ``keys`` (n,), sorted."""
-    start = np.ones(keys.size, dtype=bool)
-    np.not_equal(keys[1:], keys[:-1], out=start[1:])
-    index = np.arange(keys.size)
-    return index - np.maximum.accumulate(np.where(start, index, 0))
+    return np.arange(keys.size) - np.searchsorted(keys, keys)   # minus its run's start
 
 
 def step_envelope(times, velocity_limits, ramp):
