@@ -129,6 +129,7 @@ class Problem:
         self.weights = weights
         self.tool_D = kin.fk(y_D)
         self.w_diag = weights.w_D * imitation_scale(var_D)       # (T, 7)
+        self.two_w_diag = 2.0 * self.w_diag   # the imitation's curvature (the QP's diagonal)
         self.w_C = float(weights.w_C)
         self.model = response_model(scene, weights)
         self.centers, self.radii = scene.obstacle_arrays()

@@ -46,10 +46,9 @@ class WindowQP:
         self.p_values = np.zeros(49 * L + 1)
         self.a_values = np.empty(lay.n_a_values)
         self.a_values[ONE], self.a_values[MINUS_ONE] = 1.0, -1.0
-        # the smoothness term's diagonal, and a writable view of the blocks' diagonals
+        # the smoothness term's diagonal
         self._smooth_diag = np.full((L, 1), 4.0 * problem.w_C)
         self._smooth_diag[-1] = 2.0 * problem.w_C
-        self._diag_view = np.einsum('tii->ti', self.p_values[:49 * L].reshape(L, 7, 7))
         self._band = np.zeros((8, self.n_y))
         self.q = np.zeros(self.n)
         self.l_vec = np.full(self.m, -np.inf)
@@ -58,6 +57,7 @@ class WindowQP:
         if terminal:
             self.q[self.n_y + self.n_s:] = config.terminal_penalty
         self.l_vec[lay.row_slack:lay.row_slack + self.n_s] = 0.0
+        self._views()
         self.penalty_used = config.penalty
         self.grad = None
         self.slot_pairs = None   # the pairs (L, M) of the body slots last assembled
@@ -67,6 +67,26 @@ class WindowQP:
         if config.mode == 'mpc' and config.active_set_rounds:
             self.solvers.append(ActiveSetRounds(self))
         self.solvers.append(OSQPSolver(self))
+
+    def _views(self):
+        """Keep shaped views of the QP data that :meth:`assemble` writes in place.
+
+        Writing through them (``out=`` arguments, ``view[:] = ...``) spares the temporaries
+        and copies of ``vector[a:b] = array.ravel()``.
+        """
+        lay, L, K = self.layout, self.L, self.problem.K
+        self._blocks = self.p_values[:49 * L].reshape(L, 7, 7)
+        self._diag_view = np.einsum('tii->ti', self._blocks)   # the blocks' diagonals
+        self._obstacle_rows = self.a_values[lay.first_obs:lay.first_tab].reshape(K, L, 7)
+        self._table_rows = self.a_values[lay.first_tab:lay.first_body].reshape(L, 7)
+        self._q_grad = self.q[:self.n_y].reshape(L, 7)
+        self._box_lower = self.l_vec[:self.n_y].reshape(L, 7)
+        self._box_upper = self.u_vec[:self.n_y].reshape(L, 7)
+        self._obstacle_lower = self.l_vec[lay.row_obstacle:lay.row_table].reshape(K, L)
+        if lay.velocity:
+            velocity = slice(lay.row_velocity, lay.row_velocity + self.n_y)
+            self._velocity_lower = self.l_vec[velocity].reshape(L, 7)
+            self._velocity_upper = self.u_vec[velocity].reshape(L, 7)
 
     # ---------------------------------------------------------------- warm starts
     def cold_start(self):
@@ -119,27 +139,27 @@ class WindowQP:
         L, K, n_y = self.L, p.K, self.n_y
         Y = lin.Y
         self._chol = None   # the model changes: its factor is recomputed on demand
-        blocks = self.p_values[:49 * L].reshape(L, 7, 7)
+        blocks = self._blocks
         evaluation = lin.evaluation
         gauss_newton = lin.gauss_newton
         if gauss_newton is not None:  # Gauss-Newton: J^T [H_E]_+ J, convex task-space curvature
             blocks[:] = gauss_newton
         else:
             blocks[:] = 0.0
-        self._diag_view += 2.0 * p.w_diag[lin.first:lin.first + L] + self._smooth_diag
+        self._diag_view += p.two_w_diag[lin.first:lin.first + L] + self._smooth_diag
         self.p_values[-1] = -2.0 * p.w_C
         self.grad = evaluation.grad
-        self.q[:n_y] = evaluation.grad.ravel()
+        self._q_grad[:] = evaluation.grad
         self.q[n_y:n_y + self.n_s] = mu
         self.penalty_used = mu
-        self.l_vec[:n_y] = np.maximum(p.lower - Y, -radius).ravel()
-        self.u_vec[:n_y] = np.minimum(p.upper - Y, radius).ravel()
+        # (written through (L, 7) views of the bound vectors: no temporaries to copy)
+        np.maximum(p.lower - Y, -radius, out=self._box_lower)
+        np.minimum(p.upper - Y, radius, out=self._box_upper)
         if p.max_step is not None:
             steps = evaluation.steps
-            r = lay.row_velocity
             limit = p.max_steps[lin.first:lin.first + L]
-            self.l_vec[r:r + n_y] = (-limit - steps).ravel()
-            self.u_vec[r:r + n_y] = (limit - steps).ravel()
+            np.subtract(-limit, steps, out=self._velocity_lower)
+            np.subtract(limit, steps, out=self._velocity_upper)
         if K:
             dist, rows = lin.obstacle_dist, lin.obstacle_rows
             if dist.min() < 1e-9:   # a tool point on a centre: push it up
@@ -147,14 +167,14 @@ class WindowQP:
                 normal = diff / np.maximum(dist, 1e-9)[:, :, None]
                 normal[dist < 1e-9] = (0.0, 0.0, 1.0)
                 rows = np.einsum('kta,tai->kti', normal, lin.jac)
-            self.a_values[lay.first_obs:lay.first_tab] = rows.ravel()
+            self._obstacle_rows[:] = rows
             r = lay.row_obstacle
-            self.l_vec[r:r + K * L] = (p.clear_min[:, None] - dist).ravel()
+            np.subtract(p.clear_min[:, None], dist, out=self._obstacle_lower)
             if duals is not None:
                 blocks += self._obstacle_curvature(lin, rows, dist, duals[r:r + K * L])
-        self.a_values[lay.first_tab:lay.first_body] = lin.jac[:, 2, :].ravel()
+        self._table_rows[:] = lin.jac[:, 2, :]
         r = lay.row_table
-        self.l_vec[r:r + L] = p.height_min - lin.tool[:, 2]
+        np.subtract(p.height_min, lin.tool[:, 2], out=self.l_vec[r:r + L])
         if self.body_slots:
             slots = lin.body_slots
             self.slot_pairs = slots.pairs

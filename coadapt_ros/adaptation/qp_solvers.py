@@ -40,6 +40,8 @@ POLISH_ROUNDS = 30
 TIGHT_MAX_ITER = 2000
 #: ADMM multipliers below this share of the largest count as inactive rows.
 _ADMM_DUAL_FLOOR = 1e-6
+_NO_ROWS = np.empty(0, dtype=int)
+_NO_ROWS.setflags(write=False)
 
 
 @dataclass
@@ -66,6 +68,22 @@ class QPSolution:
     status: str
     x: np.ndarray = None
     duals: np.ndarray = None
+
+
+def _guessed_rows(duals, rows_end, fixed):
+    """Return the first active set (rows, upper-bound flags) of the active-set rounds.
+
+    The rows ``fixed`` (kept active), then the rows before ``rows_end`` with a non-zero
+    multiplier in ``duals`` (OSQP's signs: > 0 on an upper bound), or ``fixed`` alone.
+    """
+    if duals is None:
+        return fixed, np.zeros(fixed.size, dtype=bool)
+    found = np.flatnonzero(duals[:rows_end])
+    upper = duals[found] > 0.0
+    if not fixed.size:
+        return found, upper
+    return (np.concatenate([fixed, found]),
+            np.concatenate([np.zeros(fixed.size, dtype=bool), upper]))
 
 
 class ActiveSetRounds:
@@ -115,18 +133,14 @@ class ActiveSetRounds:
         known, half_rows = self._known, self._half
         known[:] = False
         lo, hi = qp.l_vec[:rows_end], qp.u_vec[:rows_end]
-        fixed = np.empty(0, dtype=int)
+        fixed = _NO_ROWS
         if qp.terminal:   # y(T-1) = y_D(T-1): 7 equality rows after the others, kept active
             target = qp.u_vec[lay.row_terminal:lay.row_terminal + 7]
             lo, hi = np.concatenate([lo, target]), np.concatenate([hi, target])
             fixed = np.arange(rows_end, rows_end + 7)
         grad = qp.grad.reshape(-1)
         dy_free = dpbtrs(chol, -grad)[0]
-        active = fixed if duals is None else np.concatenate([fixed,
-                                                             np.flatnonzero(duals[:rows_end])])
-        upper = np.zeros(active.size, dtype=bool)
-        if duals is not None:
-            upper[fixed.size:] = duals[active[fixed.size:]] > 0.0
+        active, upper = _guessed_rows(duals, rows_end, fixed)
         finite = np.isfinite(np.where(upper, hi[active], lo[active]))
         active, upper = active[finite], upper[finite]
         low_ok, high_ok = lo - _PRIMAL_TOL, hi + _PRIMAL_TOL
@@ -172,8 +186,9 @@ class ActiveSetRounds:
                     continue
                 mult = dpotrs(factor, rows @ dy_free - bound)[0]
                 dy = dy_free - dtbtrs(chol, half @ mult)[0]             # P^-1 A_S^T mult
-                wrong = np.where(upper, mult < -_DUAL_TOL, mult > _DUAL_TOL)
-                wrong[:fixed.size] = False   # equality rows: either sign
+                wrong = np.where(upper, -mult, mult) > _DUAL_TOL   # of the wrong sign
+                if fixed.size:
+                    wrong[:fixed.size] = False   # equality rows: either sign
             else:
                 dy, mult, bound, wrong = dy_free, np.empty(0), np.empty(0), np.empty(0, bool)
             values = A @ dy
