@@ -219,24 +219,38 @@ class Iterate:
                                            self.mid_tool_gap_all)
 
     @cached_property
-    def body_slots(self):
-        """Return the window's body rows (``BodySlots``, see ``Problem.body_slots``)."""
-        L = self.L
+    def body_slots_all(self):
+        """Return the body rows (``BodySlots``, see ``Problem.body_slots``) of all n samples.
+
+        (Per sample: the next window inherits those of its samples.)
+        """
         if self.mid_chain is None:
-            return self.problem.body_slots(self.chain, self.body_gap_all[:L],
-                                           flat=self.pair_gaps_all[:L])
-        return self.problem.body_slots(self.both_chain, self.body_gap_all[:L],
-                                       self.mid_gap_all[:L], self.mid_tool_gap_all[:L],
-                                       flat=self.pair_gaps_all[:L])
+            return self.problem.body_slots(self.chain, self.body_gap_all,
+                                           flat=self.pair_gaps_all)
+        return self.problem.body_slots(self.both_chain, self.body_gap_all, self.mid_gap_all,
+                                       self.mid_tool_gap_all, flat=self.pair_gaps_all)
+
+    @cached_property
+    def body_slots(self):
+        """Return the window's body rows (``BodySlots`` of its L samples)."""
+        return self.body_slots_all.samples(slice(None, self.L))
 
     def body_pairs(self, samples, pair):
         """Return the rows (P, 14) and gaps (P,) of body pairs at this iterate.
 
         ``samples`` (P,) and ``pair`` (P,) as in :class:`~coadapt_ros.adaptation.problem.
-        BodySlots` (e.g. the pairs of the slots of a QP assembled at another iterate).
+        BodySlots` (e.g. the pairs of the slots of a QP assembled at another iterate). The
+        rows come from this iterate's own slots where those hold every pair: a QP here, or
+        the next window's, needs the slots anyway (the rows of a pair are the same in any
+        batch).
         """
-        return (self.problem.pair_rows(self.both_chain, samples, pair),
-                self.pair_gaps_all[samples, pair])
+        slots = self.body_slots_all
+        match = slots.pairs[samples] == pair[:, None]                    # (P, M)
+        if match.any(axis=1).all():
+            rows = slots.rows[samples, match.argmax(axis=1)]
+        else:
+            rows = self.problem.pair_rows(self.both_chain, samples, pair)
+        return rows, self.pair_gaps_all[samples, pair]
 
     # ------------------------------------------------------------------ new iterates
     def moved(self, step):
@@ -273,6 +287,8 @@ class Iterate:
                 shifted._seed('mid_tool_gap_all', self.mid_tool_gap_all[1:])
         if 'pair_gaps_all' in cached:
             shifted._seed('pair_gaps_all', self.pair_gaps_all[1:])
+        if 'body_slots_all' in cached:
+            shifted._seed('body_slots_all', self.body_slots_all.samples(slice(1, None)))
         return shifted
 
 

@@ -104,6 +104,11 @@ class BodySlots:
     pairs: np.ndarray
     any: bool
 
+    def samples(self, index):
+        """Return the slots of the samples ``index`` (a slice: views)."""
+        pairs = self.pairs[index]
+        return BodySlots(self.rows[index], self.lower[index], pairs, bool((pairs >= 0).any()))
+
 
 class Problem:
     """Everything fixed during one adapt() call, shared by the window solvers.
