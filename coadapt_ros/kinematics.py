@@ -23,6 +23,21 @@ from coadapt_ros.resources import share_path
 
 BAXTER_LEFT_JOINTS = ('left_s0', 'left_s1', 'left_e0', 'left_e1',
                       'left_w0', 'left_w1', 'left_w2')
+#: Coordinates of ``a`` and ``b`` whose products give ``a x b``: ``[a1 b2, a2 b0, a0 b1]``
+#: minus ``[a2 b1, a0 b2, a1 b0]`` (see :func:`_cross`).
+_CROSS_A = np.array([1, 2, 0, 2, 0, 1])
+_CROSS_B = np.array([2, 0, 1, 1, 2, 0])
+
+
+def _cross(a, b):
+    """Return the cross products ``a x b`` (..., 3) of vectors (..., 3), ``b`` broadcast.
+
+    Each coordinate is ``a_i b_j - a_j b_i`` as written out coordinate by coordinate, from
+    one gather of each operand's coordinates (np.cross costs several times more on small
+    arrays).
+    """
+    terms = a[..., _CROSS_A] * b[..., _CROSS_B]
+    return terms[..., :3] - terms[..., 3:]
 
 
 #: Spheres on the rim of a flat cylinder (a disc), see :func:`cover_primitive`.
@@ -393,11 +408,8 @@ class ArmKinematics:
         """
         axes = self._world_axes(rot)
         lever = pos[..., -1:, :] - pos[..., :-1, :]
-        jac = np.empty(pos.shape[:-2] + (3, self.n_joints))
-        jac[..., 0, :] = axes[..., 1] * lever[..., 2] - axes[..., 2] * lever[..., 1]
-        jac[..., 1, :] = axes[..., 2] * lever[..., 0] - axes[..., 0] * lever[..., 2]
-        jac[..., 2, :] = axes[..., 0] * lever[..., 1] - axes[..., 1] * lever[..., 0]
-        return axes, jac
+        # (contiguous: einsum sums the coordinates of a transposed view in another order)
+        return axes, np.ascontiguousarray(np.swapaxes(_cross(axes, lever), -1, -2))
 
     @property
     def n_spheres(self):
@@ -508,12 +520,29 @@ class ArmKinematics:
         origins = chain.origins.reshape(-1, self.n_joints, 3)[samples]
         centres = chain.centres.reshape(-1, self.n_spheres, 3)[samples, spheres]
         lever = centres[:, None, :] - origins
-        moves = self._sphere_moves[spheres]                               # (P, n)
-        jac = np.empty((samples.size, 3, self.n_joints))
-        jac[:, 0] = (axes[..., 1] * lever[..., 2] - axes[..., 2] * lever[..., 1]) * moves
-        jac[:, 1] = (axes[..., 2] * lever[..., 0] - axes[..., 0] * lever[..., 2]) * moves
-        jac[:, 2] = (axes[..., 0] * lever[..., 1] - axes[..., 1] * lever[..., 0]) * moves
-        return jac
+        jac = _cross(axes, lever)                                          # (P, n, 3)
+        jac *= self._sphere_moves[spheres][..., None]
+        return np.ascontiguousarray(jac.transpose(0, 2, 1))
+
+    def sphere_normal_rows(self, chain, samples, spheres, normals, centres):
+        """Return the Jacobians of :meth:`sphere_jacobians` projected on ``normals``: (P, n).
+
+        Row p is ``normals[p] @ J_p``, its three terms summed in order (as
+        ``einsum('pa,pai->pi')`` sums them), without the (P, 3, n) Jacobians.
+
+        Parameters
+        ----------
+        chain : ChainPass
+            Of configurations (m, n).
+        samples, spheres : ndarray of int, shape (P,)
+        normals : ndarray, shape (P, 3)
+        centres : ndarray, shape (P, 3)
+            ``chain.centres[samples, spheres]``.
+        """
+        jac = _cross(chain.axes[samples], centres[:, None, :] - chain.origins[samples])
+        jac *= self._sphere_moves[spheres][..., None]                     # (P, n, 3): J^T
+        jac *= normals[:, None, :]
+        return (jac[..., 0] + jac[..., 1]) + jac[..., 2]
 
     def skeleton(self, q):
         """Return the joint origins and the tool point, (..., n + 1, 3): the link skeleton."""

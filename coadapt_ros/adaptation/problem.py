@@ -433,12 +433,12 @@ class Problem:
         """
         spheres = self._pair_sphere[pair]
         objects = self._pair_object[pair]
-        jac = self.kin.sphere_jacobians(chain, samples, spheres)   # (P, 3, 7)
+        centres = chain.centres[samples, spheres]
         normal = np.zeros((pair.size, 3))
         normal[:, 2] = 1.0
         on_object = objects < self.K
         if on_object.all():   # (the common case: no table pair)
-            diff = chain.centres[samples, spheres] - self.centers[objects]
+            diff = centres - self.centers[objects]
             dist = np.sqrt(np.add.reduce(diff * diff, axis=1))   # np.linalg.norm's sum
             inside = dist > 1e-9   # a centre on the object's centre keeps "up"
             if inside.all():
@@ -446,12 +446,11 @@ class Problem:
             else:
                 normal[inside] = diff[inside] / dist[inside, None]
         elif on_object.any():
-            diff = (chain.centres[samples[on_object], spheres[on_object]]
-                    - self.centers[objects[on_object]])
+            diff = centres[on_object] - self.centers[objects[on_object]]
             dist = np.sqrt(np.add.reduce(diff * diff, axis=1))
             inside = dist > 1e-9
             normal[np.flatnonzero(on_object)[inside]] = diff[inside] / dist[inside, None]
-        return np.einsum('pa,pai->pi', normal, jac)
+        return self.kin.sphere_normal_rows(chain, samples, spheres, normal, centres)
 
 
 def _norm3(x, y, z):
