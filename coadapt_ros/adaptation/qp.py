@@ -58,6 +58,7 @@ class WindowQP:
             self.q[self.n_y + self.n_s:] = config.terminal_penalty
         self.l_vec[lay.row_slack:lay.row_slack + self.n_s] = 0.0
         self._views()
+        self._shift_maps = {}
         self.penalty_used = config.penalty
         self.grad = None
         self.slot_pairs = None   # the pairs (L, M) of the body slots last assembled
@@ -113,20 +114,40 @@ class WindowQP:
         """
         if warm is None or source.L != self.L or source.terminal != self.terminal:
             return self.cold_start()
-        _, y = warm
         lay = self.layout
         y_new = np.zeros(self.m)
         y_new[lay.row_slack:lay.row_slack + self.n_s] = -self.penalty_used
-        blocks = source.layout.time_blocks()
+        dst, src = self._shift_map(source.layout, shift)
+        y_new[dst] = warm[1][src]
+        return np.zeros(self.n), y_new  # dY = 0: the shifted iterate is the previous solution
+
+    def _shift_map(self, source, shift):
+        """Return (rows here, rows of the layout ``source``) that a shift by ``shift`` maps.
+
+        Row blocks by sample move ``shift`` samples earlier (their last samples get none);
+        blocks ``source`` lacks get none; the terminal rows map to themselves. (Cached per
+        source layout and shift: every window of a run asks for the same few.)
+        """
+        key = (id(source), shift)
+        found = self._shift_maps.get(key)
+        if found is not None and found[0] is source:
+            return found[1]
+        lay = self.layout
+        dst, src = [], []
+        blocks = source.time_blocks()
         for name, (start, length, width) in lay.time_blocks().items():
             if name not in blocks:
                 continue
             first = blocks[name][0]
             cut = shift * width
-            y_new[start:start + length - cut] = y[first + cut:first + length]
+            dst.append(np.arange(start, start + length - cut))
+            src.append(np.arange(first + cut, first + length))
         if self.terminal:
-            y_new[lay.row_terminal:] = y[source.layout.row_terminal:]
-        return np.zeros(self.n), y_new  # dY = 0: the shifted iterate is the previous solution
+            dst.append(np.arange(lay.row_terminal, self.m))
+            src.append(np.arange(source.row_terminal, source.m))
+        rows = (np.concatenate(dst), np.concatenate(src))
+        self._shift_maps[key] = (source, rows)
+        return rows
 
     # ---------------------------------------------------------------- the model
     def assemble(self, lin, radius, mu, duals=None):
