@@ -173,12 +173,23 @@ class Iterate:
     def terms(self):
         """Return the per-sample objective terms (``SampleTerms``) of all n samples."""
         Y = self.samples_all
-        body = None if self.chain is None else body_violation(self.body_gap_all)
-        if body is not None and self.mid_gap_all is not None:
-            body = (body + body_violation(self.mid_gap_all)
-                    + np.maximum(-self.mid_tool_gap_all, 0.0).sum(axis=1))
+        body = None if self.chain is None else self._body_violation()
         return self.problem.sample_terms(self.first, Y, self.y_fixed, self.tool_all,
                                          self.jac_all, self.obstacle_dist_all, body)
+
+    def _body_violation(self):
+        """Return the whole-arm violation (n,) of the samples and the segments into them."""
+        both = self.__dict__.get('_both_gap')   # (2n, K + 1, S): samples, then midpoints
+        if both is None:
+            body = body_violation(self.body_gap_all)
+            if self.mid_gap_all is None:
+                return body
+            body = body + body_violation(self.mid_gap_all)
+        else:   # one reduction over both (row by row: the same sums)
+            parts = body_violation(both)
+            n = parts.size // 2
+            body = parts[:n] + parts[n:]
+        return body + np.maximum(-self.mid_tool_gap_all, 0.0).sum(axis=1)
 
     @cached_property
     def evaluation(self):
@@ -317,7 +328,9 @@ def linearise(problem, first, y_fixed, Y, rollout_time):
     L = Y.shape[0]
     nxt = None if rollout_time is None else _frozen(problem.guess_next(Y[-1], rollout_time))
     n = L if nxt is None else L + 1
-    y_fixed = _frozen(np.array(y_fixed, dtype=float))
+    if not (isinstance(y_fixed, np.ndarray) and y_fixed.dtype == float
+            and not y_fixed.flags.writeable):   # (a moved iterate's is frozen already)
+        y_fixed = _frozen(np.array(y_fixed, dtype=float))
     if problem.segments:
         # the samples, then the segment midpoints into them (y(t-1) + y(t)) / 2, in one array
         configs = np.empty((2 * n, Y.shape[1]))
@@ -348,6 +361,7 @@ def linearise(problem, first, y_fixed, Y, rollout_time):
         lin._seed('both_chain', both)
         lin._seed('body_gap_all', gap[:n])
         lin._seed('mid_gap_all', gap[n:])
+        lin._seed('_both_gap', gap)
         return lin
     tool, jac = problem.kin.fk_and_jacobian(q)
     lin = Iterate(problem, first, y_fixed, Y, rollout_time, tool, jac, nxt)
