@@ -423,10 +423,11 @@ class ArmKinematics:
         order of numpy's einsum, which this replaces: one gather of the frames instead of
         two, and no einsum).
         """
-        placed = frames[..., self._sphere_frame, :3, :]                  # (..., S, 3, 4)
+        # the frames' columns per sphere, (..., S, 4, 3): each column's coordinates contiguous
+        columns = frames[..., :3, :].swapaxes(-1, -2)[..., self._sphere_frame, :, :]
         o0, o1, o2 = self._sphere_offset_columns
-        return placed[..., 3] + ((placed[..., 0] * o0 + placed[..., 2] * o2)
-                                 + placed[..., 1] * o1)
+        return columns[..., 3, :] + ((columns[..., 0, :] * o0 + columns[..., 2, :] * o2)
+                                     + columns[..., 1, :] * o1)
 
     def collision_spheres(self, q):
         """Return the arm's collision spheres at configurations ``q``.
