@@ -173,12 +173,23 @@ class Iterate:
     def terms(self):
         """Return the per-sample objective terms (``SampleTerms``) of all n samples."""
         Y = self.samples_all
-        body = None if self.chain is None else body_violation(self.body_gap_all)
-        if body is not None and self.mid_gap_all is not None:
-            body = (body + body_violation(self.mid_gap_all)
-                    + np.maximum(-self.mid_tool_gap_all, 0.0).sum(axis=1))
+        body = None if self.chain is None else self._body_violation()
         return self.problem.sample_terms(self.first, Y, self.y_fixed, self.tool_all,
                                          self.jac_all, self.obstacle_dist_all, body)
+
+    def _body_violation(self):
+        """Return the whole-arm violation (n,) of the samples and the segments into them."""
+        both = self.__dict__.get('_both_gap')   # (2n, K + 1, S): samples, then midpoints
+        if both is None:
+            body = body_violation(self.body_gap_all)
+            if self.mid_gap_all is None:
+                return body
+            body = body + body_violation(self.mid_gap_all)
+        else:   # one reduction over both (row by row: the same sums)
+            parts = body_violation(both)
+            n = parts.size // 2
+            body = parts[:n] + parts[n:]
+        return body + np.maximum(-self.mid_tool_gap_all, 0.0).sum(axis=1)
 
     @cached_property
     def evaluation(self):
@@ -219,24 +230,38 @@ class Iterate:
                                            self.mid_tool_gap_all)
 
     @cached_property
-    def body_slots(self):
-        """Return the window's body rows (``BodySlots``, see ``Problem.body_slots``)."""
-        L = self.L
+    def body_slots_all(self):
+        """Return the body rows (``BodySlots``, see ``Problem.body_slots``) of all n samples.
+
+        (Per sample: the next window inherits those of its samples.)
+        """
         if self.mid_chain is None:
-            return self.problem.body_slots(self.chain, self.body_gap_all[:L],
-                                           flat=self.pair_gaps_all[:L])
-        return self.problem.body_slots(self.both_chain, self.body_gap_all[:L],
-                                       self.mid_gap_all[:L], self.mid_tool_gap_all[:L],
-                                       flat=self.pair_gaps_all[:L])
+            return self.problem.body_slots(self.chain, self.body_gap_all,
+                                           flat=self.pair_gaps_all)
+        return self.problem.body_slots(self.both_chain, self.body_gap_all, self.mid_gap_all,
+                                       self.mid_tool_gap_all, flat=self.pair_gaps_all)
+
+    @cached_property
+    def body_slots(self):
+        """Return the window's body rows (``BodySlots`` of its L samples)."""
+        return self.body_slots_all.samples(slice(None, self.L))
 
     def body_pairs(self, samples, pair):
         """Return the rows (P, 14) and gaps (P,) of body pairs at this iterate.
 
         ``samples`` (P,) and ``pair`` (P,) as in :class:`~coadapt_ros.adaptation.problem.
-        BodySlots` (e.g. the pairs of the slots of a QP assembled at another iterate).
+        BodySlots` (e.g. the pairs of the slots of a QP assembled at another iterate). The
+        rows come from this iterate's own slots where those hold every pair: a QP here, or
+        the next window's, needs the slots anyway (the rows of a pair are the same in any
+        batch).
         """
-        return (self.problem.pair_rows(self.both_chain, samples, pair),
-                self.pair_gaps_all[samples, pair])
+        slots = self.body_slots_all
+        match = slots.pairs[samples] == pair[:, None]                    # (P, M)
+        if match.any(axis=1).all():
+            rows = slots.rows[samples, match.argmax(axis=1)]
+        else:
+            rows = self.problem.pair_rows(self.both_chain, samples, pair)
+        return rows, self.pair_gaps_all[samples, pair]
 
     # ------------------------------------------------------------------ new iterates
     def moved(self, step):
@@ -273,6 +298,8 @@ class Iterate:
                 shifted._seed('mid_tool_gap_all', self.mid_tool_gap_all[1:])
         if 'pair_gaps_all' in cached:
             shifted._seed('pair_gaps_all', self.pair_gaps_all[1:])
+        if 'body_slots_all' in cached:
+            shifted._seed('body_slots_all', self.body_slots_all.samples(slice(1, None)))
         return shifted
 
 
@@ -301,7 +328,9 @@ def linearise(problem, first, y_fixed, Y, rollout_time):
     L = Y.shape[0]
     nxt = None if rollout_time is None else _frozen(problem.guess_next(Y[-1], rollout_time))
     n = L if nxt is None else L + 1
-    y_fixed = _frozen(np.array(y_fixed, dtype=float))
+    if not (isinstance(y_fixed, np.ndarray) and y_fixed.dtype == float
+            and not y_fixed.flags.writeable):   # (a moved iterate's is frozen already)
+        y_fixed = _frozen(np.array(y_fixed, dtype=float))
     if problem.segments:
         # the samples, then the segment midpoints into them (y(t-1) + y(t)) / 2, in one array
         configs = np.empty((2 * n, Y.shape[1]))
@@ -332,6 +361,7 @@ def linearise(problem, first, y_fixed, Y, rollout_time):
         lin._seed('both_chain', both)
         lin._seed('body_gap_all', gap[:n])
         lin._seed('mid_gap_all', gap[n:])
+        lin._seed('_both_gap', gap)
         return lin
     tool, jac = problem.kin.fk_and_jacobian(q)
     lin = Iterate(problem, first, y_fixed, Y, rollout_time, tool, jac, nxt)

@@ -104,6 +104,11 @@ class BodySlots:
     pairs: np.ndarray
     any: bool
 
+    def samples(self, index):
+        """Return the slots of the samples ``index`` (a slice: views)."""
+        pairs = self.pairs[index]
+        return BodySlots(self.rows[index], self.lower[index], pairs, bool((pairs >= 0).any()))
+
 
 class Problem:
     """Everything fixed during one adapt() call, shared by the window solvers.
@@ -129,6 +134,7 @@ class Problem:
         self.weights = weights
         self.tool_D = kin.fk(y_D)
         self.w_diag = weights.w_D * imitation_scale(var_D)       # (T, 7)
+        self.two_w_diag = 2.0 * self.w_diag   # the imitation's curvature (the QP's diagonal)
         self.w_C = float(weights.w_C)
         self.model = response_model(scene, weights)
         self.centers, self.radii = scene.obstacle_arrays()
@@ -427,12 +433,12 @@ class Problem:
         """
         spheres = self._pair_sphere[pair]
         objects = self._pair_object[pair]
-        jac = self.kin.sphere_jacobians(chain, samples, spheres)   # (P, 3, 7)
+        centres = chain.centres[samples, spheres]
         normal = np.zeros((pair.size, 3))
         normal[:, 2] = 1.0
         on_object = objects < self.K
         if on_object.all():   # (the common case: no table pair)
-            diff = chain.centres[samples, spheres] - self.centers[objects]
+            diff = centres - self.centers[objects]
             dist = np.sqrt(np.add.reduce(diff * diff, axis=1))   # np.linalg.norm's sum
             inside = dist > 1e-9   # a centre on the object's centre keeps "up"
             if inside.all():
@@ -440,12 +446,11 @@ class Problem:
             else:
                 normal[inside] = diff[inside] / dist[inside, None]
         elif on_object.any():
-            diff = (chain.centres[samples[on_object], spheres[on_object]]
-                    - self.centers[objects[on_object]])
+            diff = centres[on_object] - self.centers[objects[on_object]]
             dist = np.sqrt(np.add.reduce(diff * diff, axis=1))
             inside = dist > 1e-9
             normal[np.flatnonzero(on_object)[inside]] = diff[inside] / dist[inside, None]
-        return np.einsum('pa,pai->pi', normal, jac)
+        return self.kin.sphere_normal_rows(chain, samples, spheres, normal, centres)
 
 
 def _norm3(x, y, z):
@@ -464,10 +469,7 @@ def _norm3(x, y, z):
 
 def _rank_in_runs(keys):
     """Return each element's position (n,) within its run of equal ``keys`` (n,), sorted."""
-    start = np.ones(keys.size, dtype=bool)
-    np.not_equal(keys[1:], keys[:-1], out=start[1:])
-    index = np.arange(keys.size)
-    return index - np.maximum.accumulate(np.where(start, index, 0))
+    return np.arange(keys.size) - np.searchsorted(keys, keys)   # minus its run's start
 
 
 def step_envelope(times, velocity_limits, ramp):
