@@ -22,11 +22,13 @@ Whole arm. Every row but "tool only" keeps each collision sphere of the arm out 
 objects' bodies (``whole_arm``, the default; random objects get the default body, 0.75 d_k,
 and tasks whose start or goal already puts a link in a body are drawn again); the "tool
 only" row is the paper's constraints alone, in the same process, for the cost of the
-whole-arm rows. Then the paper's four scenes (the demo's: both scenarios, training and new
-situation, bodies 0.1 m and 0.07 m) and scenes where a tool-only plan makes a link collide
-(an object where the wrist passes, one beside the forearm, a tall object beside the path)
-are solved tool-only and whole-arm side by side: success, tool clearance, body clearance
-and the clearance of the link skeleton (joint origins joined by segments).
+whole-arm rows (without the whole-trajectory fallback: the verification checks the whole arm,
+so the tool-only plans it rejects would otherwise add fallback runs, also rejected, to the
+cost of the paper's planner). Then the paper's four scenes (the demo's: both scenarios,
+training and new situation, bodies 0.1 m and 0.07 m) and scenes where a tool-only plan makes
+a link collide (an object where the wrist passes, one beside the forearm, a tall object
+beside the path) are solved tool-only and whole-arm side by side: success, tool clearance,
+body clearance and the clearance of the link skeleton (joint origins joined by segments).
 
 ``bench/compare_adaptation_refactor.py`` runs these scenes and rows side by side against the
 single-module adaptation of a git revision (the same numbers, and the time of each).
@@ -46,7 +48,8 @@ from coadapt_ros.scene import load_scenario, Obstacle, Scene
 
 SOLVERS = {
     'OSQP-MPC (step 1)': AdaptationConfig(),
-    'OSQP-MPC (step 1, tool only: whole_arm=False)': AdaptationConfig(whole_arm=False),
+    'OSQP-MPC (step 1, tool only: whole_arm=False, whole_fallback=False)': AdaptationConfig(
+        whole_arm=False, whole_fallback=False),
     'OSQP-MPC (step 1, OSQP for every QP)': AdaptationConfig(active_set_rounds=0),
     'OSQP-MPC (step 1, samples only: segment_rows=False, end_ramp=0)': AdaptationConfig(
         segment_rows=False, end_ramp=0.0),
