@@ -520,10 +520,19 @@ class ArmKinematics:
         axes = chain.axes.reshape(-1, self.n_joints, 3)[samples]          # (P, n, 3)
         origins = chain.origins.reshape(-1, self.n_joints, 3)[samples]
         centres = chain.centres.reshape(-1, self.n_spheres, 3)[samples, spheres]
-        lever = centres[:, None, :] - origins
-        jac = _cross(axes, lever)                                          # (P, n, 3)
-        jac *= self._sphere_moves[spheres][..., None]
+        jac = self._sphere_jacobians_t(axes, origins, centres, spheres)   # (P, n, 3)
         return np.ascontiguousarray(jac.transpose(0, 2, 1))
+
+    def _sphere_jacobians_t(self, axes, origins, centres, spheres):
+        """Return the transposed Jacobians J_p^T (P, n, 3) of spheres ``spheres`` (P,).
+
+        ``axes`` and ``origins`` (P, n, 3): the world joint axes and origins of each sphere's
+        sample; ``centres`` (P, 3) the spheres' centres. Row j is ``axis_j x (c - origin_j)``
+        where the sphere moves with joint j, else zero.
+        """
+        jac = _cross(axes, centres[:, None, :] - origins)
+        jac *= self._sphere_moves[spheres][..., None]
+        return jac
 
     def sphere_normal_rows(self, chain, samples, spheres, normals, centres):
         """Return the Jacobians of :meth:`sphere_jacobians` projected on ``normals``: (P, n).
@@ -540,8 +549,8 @@ class ArmKinematics:
         centres : ndarray, shape (P, 3)
             ``chain.centres[samples, spheres]``.
         """
-        jac = _cross(chain.axes[samples], centres[:, None, :] - chain.origins[samples])
-        jac *= self._sphere_moves[spheres][..., None]                     # (P, n, 3): J^T
+        jac = self._sphere_jacobians_t(chain.axes[samples], chain.origins[samples], centres,
+                                       spheres)                           # (P, n, 3): J^T
         jac *= normals[:, None, :]
         return (jac[..., 0] + jac[..., 1]) + jac[..., 2]
 
