@@ -949,9 +949,7 @@ class CoactiveLearner:
         if not np.isfinite(manner_slack) or not 0.0 <= manner_slack < 1.0:
             raise ValueError(f'manner_slack must be in [0, 1), got {manner_slack!r}')
         self.manner_slack = float(manner_slack)
-        if imitation_model is not None and not callable(imitation_model):
-            raise ValueError('imitation_model must be callable (start, goal) -> (y_D, var_D)')
-        self.imitation_model = imitation_model
+        self.imitation_model = _check_imitation_model(imitation_model)
         self.check_fallback = bool(check_fallback)
 
     def weights_for(self, scene):
@@ -1017,9 +1015,7 @@ class CoactiveLearner:
             report = UpdateReport(scene.manipulated, kinds, iteration, alpha, difference,
                                   error, old, new, clipped, self.rule)
         else:
-            if imitation_model is not None and not callable(imitation_model):
-                raise ValueError('imitation_model must be callable (start, goal) -> '
-                                 '(y_D, var_D)')
+            _check_imitation_model(imitation_model)
             search = _CheckedSearch(self, old, kinds, ybar, y_D, var_D, scene, kin,
                                     adapt_config if adapt_config is not None else self.config,
                                     iteration['base'], imitation_model)
@@ -1036,6 +1032,13 @@ class CoactiveLearner:
                                   manner=search.manner_report())
         self.store.record_update(scene.manipulated, new, report.to_dict())
         return new, report
+
+
+def _check_imitation_model(model):
+    """Return ``model`` (None or a callable), or raise ValueError naming what it must be."""
+    if model is not None and not callable(model):
+        raise ValueError('imitation_model must be callable (start, goal) -> (y_D, var_D)')
+    return model
 
 
 class _CheckedSearch:
