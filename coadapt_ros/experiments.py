@@ -92,7 +92,11 @@ class Pipeline:
 
     def solve(self, y_D, var_D, scene, weights, kin, config=None):
         """Return the adapted trajectory (T, 7) (``config``: as :meth:`result`)."""
-        result = self.result(y_D, var_D, scene, weights, kin, config)
+        return self.trajectory(self.result(y_D, var_D, scene, weights, kin, config))
+
+    @staticmethod
+    def trajectory(result):
+        """Return the trajectory (T, 7) of an adapter's result (or of a bare trajectory)."""
         return np.array(getattr(result, 'trajectory', result), dtype=float)
 
     def oracle(self, y_D, var_D, scene, weights, kin):
@@ -399,7 +403,7 @@ def learning_curve(pipeline, user, situation, rule, iterations, folder, kind='si
             stopped = {'iteration': i + 1, 'reason': f'the adaptation after update {i + 1} '
                        f'failed: {result.reason}', 'adaptation_status': result.status}
             break   # e of a trajectory the robot would not run is no point of the curve
-        y = np.array(getattr(result, 'trajectory', result), dtype=float)
+        y = pipeline.trajectory(result)
     rises = (np.diff(errors) / errors[0]).tolist() if errors[0] > 0 else []
     return {'errors': errors, 'errors_3': errors_3,
             'ratio': errors[-1] / errors[0] if errors[0] > 0 else 0.0,
