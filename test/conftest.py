@@ -9,6 +9,11 @@ import pytest
 # Set before any rclpy context exists; nodes themselves never hard-code discovery settings.
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('MPLBACKEND', 'Agg')
+# The test process's own writers heartbeat every 20 ms, not every 3 s: see the profile. (A
+# profile of the user's own is kept; node processes run without ours, see ros_utils.node_env.)
+TEST_PROFILE = os.path.join(os.path.dirname(os.path.abspath(__file__)),
+                            'fastdds_test_writers.xml')
+os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', TEST_PROFILE)
 
 # Domains 1..200 keep Fast DDS ports below 65535. A random start per pytest run keeps two runs
 # on one machine apart (most of the time); within a run, consecutive tests never share one.

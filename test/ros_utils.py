@@ -307,6 +307,24 @@ def ros_fixture(ros_domain_id):
 # Subprocesses
 # --------------------------------------------------------------------------------------------
 
+#: The Fast DDS profile conftest gives the test process (its writers' heartbeats).
+TEST_PROFILE = Path(__file__).with_name('fastdds_test_writers.xml')
+
+
+def node_env():
+    """Return the environment for a node or demo process: the test's, less its DDS profile.
+
+    The profile only speeds up the acknowledgements the test process waits for; the nodes
+    under test run on Fast DDS's defaults, as on a user's machine (a profile the user set
+    themselves is passed on).
+    """
+    env = dict(os.environ)
+    profile = env.get('FASTRTPS_DEFAULT_PROFILES_FILE')
+    if profile and Path(profile).resolve() == TEST_PROFILE.resolve():
+        del env['FASTRTPS_DEFAULT_PROFILES_FILE']
+    return env
+
+
 def _param_text(value):
     """Return a ``-p name:=value`` value as the YAML rcl parses (strings quoted if needed)."""
     text = yaml.safe_dump(value, default_flow_style=True, width=10_000).strip()
@@ -358,7 +376,7 @@ class NodeProcess:
         self.name = Path(path).name
         self.argv = [path, *extra_args,
                      *ros_args(params_file, params, remaps, node_name, log_level)]
-        self.env = {**os.environ, 'PYTHONUNBUFFERED': '1', **(env or {})}
+        self.env = {**node_env(), 'PYTHONUNBUFFERED': '1', **(env or {})}
         self._log_file = tempfile.NamedTemporaryFile(prefix=f'{self.name}_', suffix='.log',
                                                      delete=False)
         self.process = None

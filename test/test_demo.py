@@ -15,6 +15,7 @@ from coadapt_ros.clients import launch
 from coadapt_ros.clients.demo_loop import Stage, StageRow
 from coadapt_ros.scene import load_scenario
 from coadapt_ros.simulated_user import clearance
+from ros_utils import node_env
 
 
 def demo_command(output, *extra):
@@ -78,7 +79,7 @@ def test_quick_demo_runs_the_whole_loop(tmp_path, ros_domain_id):
     output = tmp_path / 'demo'
     params = str(output / 'params')
     result = subprocess.run(demo_command(output), capture_output=True, text=True,
-                            timeout=240, stdin=subprocess.DEVNULL)
+                            timeout=240, stdin=subprocess.DEVNULL, env=node_env())
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     assert f'ROS_DOMAIN_ID {ros_domain_id}' in result.stdout
     table = summary_rows(output / 'summary.md')
@@ -131,6 +132,7 @@ def test_interrupted_demo_stops_every_node(tmp_path, ros_domain_id):
     # and Python then keeps ignoring it: give the demo the default a terminal would
     process = subprocess.Popen(demo_command(output), stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True, stdin=subprocess.DEVNULL,
+                               env=node_env(),
                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         lines = []
@@ -251,7 +253,7 @@ def test_a_node_that_cannot_start_fails_the_demo_clearly(tmp_path, ros_domain_id
     output = tmp_path / 'demo'
     result = subprocess.run(demo_command(output, '--set', 'sim_node.start_mode=bogus'),
                             capture_output=True, text=True, timeout=120,
-                            stdin=subprocess.DEVNULL)
+                            stdin=subprocess.DEVNULL, env=node_env())
     assert result.returncode == 1, result.stdout[-2000:] + result.stderr[-2000:]
     assert 'FAILED: sim_node exited with status 2' in result.stderr
     assert 'start_mode' in result.stderr  # the node's own reason, from its log
