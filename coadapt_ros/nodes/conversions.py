@@ -615,6 +615,8 @@ def json_from_msg(msg):
         data = json.loads(msg.data)
     except json.JSONDecodeError as exc:
         raise ValueError(f'not valid JSON: {exc}') from None
+    except RecursionError:  # e.g. '[' * 100000: the decoder recurses once per level
+        raise ValueError('JSON nested too deeply to decode') from None
     if not isinstance(data, dict):
         raise ValueError(f'expected a JSON object, got {type(data).__name__}')
     return data
