@@ -190,6 +190,7 @@ class AdaptationNode(ContractNode):
         self._refused = False    # the last try was refused: the scene or context was unknown
         self._lock = threading.Lock()
         self._state = None       # (positions (7,), velocities (7,) or None, monotonic time)
+        self._state_problem = None  # why the latest joint_states was unusable, if it was
         self._started_ns = time.time_ns()  # what was published before this is history
         self._moved = {}         # imitation stamps already sent to the arm (at most once)
         self._trajectory_pub = self.publisher(JointTrajectory, 'adaptation/trajectory')
@@ -305,15 +306,15 @@ class AdaptationNode(ContractNode):
             return  # e.g. gripper or head states on the same topic: not ours
         try:
             positions = conversions.joint_state_positions(msg, self._kin.joint_names)
-        except ValueError:
-            return  # unusable states never count as the arm's state
-        velocities = None
-        if len(msg.velocity) == len(msg.name):
-            by_name = dict(zip(msg.name, msg.velocity))
-            velocities = np.array([by_name[name] for name in self._kin.joint_names])
-            if not np.all(np.isfinite(velocities)):
-                velocities = None
-        self._state = (positions, velocities, time.monotonic())
+            velocities = conversions.joint_state_velocities(msg, self._kin.joint_names)
+        except ValueError as error:
+            # the arm's latest state is unusable: it is unknown (nothing moves) until a good
+            # one comes, and the status of a request says why
+            self._state, self._state_problem = None, f'joint_states: {error}'
+            self.get_logger().warning(self._state_problem, throttle_duration_sec=5.0)
+            self.health.note(self._state_problem)
+            return
+        self._state, self._state_problem = (positions, velocities, time.monotonic()), None
 
     def _on_weights(self, msg):
         try:
@@ -396,7 +397,7 @@ class AdaptationNode(ContractNode):
         weights = weights_from_table(self._weight_table, context, scene.obstacle_kinds())
         return dict(y_d=y_d, var_d=std ** 2, times=times, scene=scene, weights=weights,
                     header=trajectory_msg.header, context=context, state=self._state,
-                    submitted=time.monotonic())
+                    state_problem=self._state_problem, submitted=time.monotonic())
 
     # ------------------------------------------------------------------ service
     def _on_adapt(self, request, response):
@@ -564,6 +565,9 @@ class AdaptationNode(ContractNode):
         the start is away and no verified approach can be had.
         """
         state = inputs['state']
+        if state is None and inputs.get('state_problem'):
+            raise ValueError(f"the latest {inputs['state_problem']}; the arm's state is "
+                             'unknown')
         if state is None:
             raise ValueError("no joint_states received: the arm's state is unknown")
         current, velocities, received = state

@@ -323,6 +323,28 @@ def joint_state_positions(msg, joint_names):
     return positions[order]
 
 
+def joint_state_velocities(msg, joint_names):
+    """Return the velocities of ``joint_names`` from a JointState, or None if it has none.
+
+    An empty ``velocity`` (a driver that does not measure them) gives None; a ``velocity``
+    that does not match ``name`` or holds NaN or inf is an error, never "no velocities".
+
+    Parameters
+    ----------
+    msg : sensor_msgs.msg.JointState
+    joint_names : sequence of str, length J
+
+    Returns
+    -------
+    ndarray, shape (J,), or None
+    """
+    if not len(msg.velocity):
+        return None
+    order = _column_order(msg.name, joint_names, 'the joint state', allow_extra=True)
+    velocities = _finite_vector(msg.velocity, len(msg.name), 'the joint state velocities')
+    return velocities[order]
+
+
 def joint_state_msg(positions, joint_names, *, velocities=None, stamp=None, frame_id=''):
     """Build a JointState.
 
