@@ -14,6 +14,7 @@ from std_msgs.msg import String
 from coadapt_ros.nodes import conversions
 from node_fixtures import JOINTS, statuses
 import test_adaptation_node as adaptation
+import test_learning_node as learning
 
 pytestmark = pytest.mark.ros
 
@@ -93,3 +94,24 @@ def test_unusable_joint_states_move_nothing_and_say_why(ros):
     client.park(request[0][0])
     assert client.send(*request)['executed']
     assert ros.spin_until(lambda: len(client.arm) == 1)
+
+
+# ------------------------------------------------------------------ learning_node
+
+def test_a_bad_adapted_trajectory_is_named_when_feedback_comes(ros, tmp_path):
+    """The reason named a NaN 'point 20 positions' as if it were the feedback's."""
+    path = tmp_path / 'w.yaml'
+    client = learning.Client(ros)
+    client.target = learning.make_node(ros, path)
+    client.publish_situation()
+    y_d, _, adapted, correction = learning.trajectories()
+    broken = conversions.trajectory_msg(adapted, JOINTS, duration=10.0, stamp=learning.STAMP)
+    broken.points[20].positions[1] = float('nan')
+    client.deliver('adaptation/trajectory', broken)
+    reply = client.send_feedback(correction)
+    assert reply['status'] == 'rejected', reply
+    assert 'adaptation/trajectory' in reply['reason'] and 'NaN' in reply['reason'], reply
+    assert not path.exists()
+    client.deliver('adaptation/trajectory', conversions.trajectory_msg(
+        adapted, JOINTS, times=np.linspace(0.0, 10.0, 200), stamp=learning.STAMP))
+    assert client.send_feedback(correction)['status'] == 'updated'

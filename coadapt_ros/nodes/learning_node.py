@@ -65,6 +65,14 @@ def _stamp_key(header):
     return (header.stamp.sec, header.stamp.nanosec)
 
 
+def _parse(msg, names, what):
+    """Return times and positions of a JointTrajectory; a ValueError names the message."""
+    try:
+        return conversions.trajectory_from_msg(msg, names, min_points=2)
+    except ValueError as error:
+        raise ValueError(f'{what}: {error}') from None
+
+
 class LearningNode(ContractNode):
     """Pair feedback with what it corrects, update the weights, persist and publish them."""
 
@@ -247,10 +255,10 @@ class LearningNode(ContractNode):
         if len(imitation) < 2:
             raise ValueError('the imitation (trajectory and std) the adapted trajectory was '
                              'computed from has not been received')
-        _, feedback = conversions.trajectory_from_msg(msg, names, min_points=2)
-        times, adapted = conversions.trajectory_from_msg(adapted_msg, names, min_points=2)
-        _, y_d = conversions.trajectory_from_msg(imitation['trajectory'], names, min_points=2)
-        _, std = conversions.trajectory_from_msg(imitation['std'], names, min_points=2)
+        _, feedback = _parse(msg, names, 'the feedback')
+        times, adapted = _parse(adapted_msg, names, 'the adaptation/trajectory it corrects')
+        _, y_d = _parse(imitation['trajectory'], names, 'the imitation/trajectory')
+        _, std = _parse(imitation['std'], names, 'the imitation/std')
         inputs = dict(adapted=adapted, feedback=feedback, y_D=y_d, var_D=np.square(std),
                       scene=scene, adapt_config=self._adapt_config(times))
         if self._rule == 'checked':
