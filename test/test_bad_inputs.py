@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
+from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from coadapt_ros.learning import WeightStore
@@ -519,3 +521,20 @@ def test_a_vanishingly_small_obstacle_is_adapted_around(ros, scale):
     client.ros.deliver(client.pubs['scene/obstacles'], _tiny_markers(scale), node)
     reply = client.send(*adaptation.imitation())
     assert reply['success'] and reply['n_obstacles'] == 1, reply
+
+
+def test_start_positions_outside_the_joint_limits_are_refused(ros, tmp_path):
+    """They were accepted (only finiteness was checked) and sim/reset put the arm there."""
+    rig = sim.Rig(ros, tmp_path)
+    beyond = list(sim.DEFAULT_START)
+    beyond[3] = 5.0
+    result = rig.sim.set_parameters([Parameter('start_positions', value=beyond)])[0]
+    assert not result.successful and 'left_e1 = 5.0000 rad is outside' in result.reason, result
+    reset = rig.probe.create_client(Trigger, 'sim/reset')
+    assert ros.call(reset, Trigger.Request()).success
+    count = len(rig.states)
+    assert ros.spin_until(lambda: len(rig.states) > count)
+    np.testing.assert_allclose(rig.positions(), sim.DEFAULT_START, atol=1e-3)
+    with pytest.raises(ValueError, match='left_e1 = 5.0000 rad is outside'):
+        sim.SimNode(context=ros.context, parameter_overrides=[
+            Parameter('start_positions', value=beyond)])

@@ -199,6 +199,11 @@ class SimNode(Node):
                                 time_step=self.dt / self.substeps,
                                 position_gain=self.position_gain,
                                 force_scale=self.force_scale, tool_offset=self.tool_offset)
+        try:
+            self._checked_start(self.start_positions)  # now against the arm's joint limits
+        except ValueError:
+            self.sim.close()
+            raise
         self.sim.reset_joints(self.start_positions)
         self.tracker = cv.ObstacleTracker(self.obstacle_frames, self.max_obstacle_radius,
                                           self.max_obstacles)
@@ -343,11 +348,22 @@ class SimNode(Node):
         return lambda value: setattr(self, attribute, value)
 
     def _checked_start(self, start):
-        """Return ``start_positions`` as an array (7,), or raise ValueError."""
+        """Return ``start_positions`` as an array (7,), or raise ValueError.
+
+        Within the arm's joint limits too, once the arm is loaded (``__init__`` checks the
+        start-up value then).
+        """
         start = np.array(start, dtype=float)
         if start.shape != (len(JOINT_NAMES),) or not np.all(np.isfinite(start)):
             raise ValueError(f'start_positions needs {len(JOINT_NAMES)} finite values, got '
                              f'{start.tolist()}')
+        if getattr(self, 'sim', None) is not None:
+            outside = (start < self.sim.lower) | (start > self.sim.upper)
+            if np.any(outside):
+                joint = int(np.argmax(outside))
+                raise ValueError(f'start_positions: {JOINT_NAMES[joint]} = {start[joint]:.4f} '
+                                 f'rad is outside [{self.sim.lower[joint]:.4f}, '
+                                 f'{self.sim.upper[joint]:.4f}]')
         return start
 
     def _make_interfaces(self):
