@@ -538,3 +538,13 @@ def test_start_positions_outside_the_joint_limits_are_refused(ros, tmp_path):
     with pytest.raises(ValueError, match='left_e1 = 5.0000 rad is outside'):
         sim.SimNode(context=ros.context, parameter_overrides=[
             Parameter('start_positions', value=beyond)])
+
+
+@pytest.mark.parametrize('value, words', [('x' * 65, 'at most 64'),
+                                          ('a\tb', 'control characters')])
+def test_a_context_parameter_the_topic_would_refuse_is_refused(ros, tmp_path, value, words):
+    """task/context refused it, the parameter took it (learning then refused every feedback)."""
+    for node in (adaptation.make_node(ros), learning.make_node(ros, tmp_path / 'w.yaml')):
+        result = node.set_parameters([Parameter('context', value=value)])[0]
+        assert not result.successful and words in result.reason, (node.get_name(), result)
+        assert node.get_parameter('context').value == 'leaking_bottle'

@@ -241,7 +241,7 @@ class AdaptationNode(ContractNode):
                 value_range=(0.1, 3600.0), at_use=True)
         declare(self, 'context', 'leaking_bottle',
                 'manipulated object kind used until task/context says otherwise',
-                check=parameters.non_empty, at_use=True)
+                check=parameters.context_name, at_use=True)
         self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
                                     'tool point in the left_gripper frame (m), 3 numbers',
                                     read_only=True, check=parameters.finite_vector(3))
@@ -392,7 +392,7 @@ class AdaptationNode(ContractNode):
             raise ValueError('imitation/std has negative standard deviations')
         with self._lock:
             obstacles = self._tracker.obstacles
-        context = self._task_context or self.get_parameter('context').value
+        context = self._task_context or self.get_parameter('context').value.strip()
         scene = Scene(obstacles=obstacles, table=self._table, manipulated=context)
         weights = weights_from_table(self._weight_table, context, scene.obstacle_kinds())
         return dict(y_d=y_d, var_d=std ** 2, times=times, scene=scene, weights=weights,

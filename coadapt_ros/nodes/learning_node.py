@@ -109,7 +109,7 @@ class LearningNode(ContractNode):
             '(ROS_HOME defaults to ~/.ros)', read_only=True)
         declare(self, 'context', 'leaking_bottle',
                 'manipulated object kind used until task/context says otherwise',
-                check=parameters.non_empty, at_use=True)
+                check=parameters.context_name, at_use=True)
         self._rule = declare(self, 'rule', 'checked',
                              'learning rule: "checked" (the paper\'s directions, each step '
                              're-adapted and kept only if it brings the next move closer to '
@@ -196,7 +196,7 @@ class LearningNode(ContractNode):
             del self._imitations[old]
 
     def _on_adapted(self, msg):
-        context = self._task_context or self.get_parameter('context').value
+        context = self._task_context or self.get_parameter('context').value.strip()
         scene = Scene(obstacles=self._tracker.obstacles, table=self._table,
                       manipulated=context)
         # an unheard scene is unknown, not empty: never learn from it (say why on feedback)

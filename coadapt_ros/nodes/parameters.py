@@ -19,6 +19,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 SetParametersResult)
 from rclpy.parameter import Parameter
 
+from coadapt_ros.learning import check_context_name
+
 #: Parameters rclpy declares by itself (it applies use_sim_time; the other is read-only).
 BUILTIN = ('use_sim_time', 'start_type_description_service')
 
@@ -147,6 +149,15 @@ def non_empty(value):
     """Check that a string parameter is not blank."""
     if not str(value).strip():
         raise ValueError('must not be empty')
+
+
+def context_name(value):
+    """Check a manipulated-kind parameter as ``task/context`` is checked.
+
+    Not blank, printable, at most 64 characters (surrounding blanks are ignored, as on the
+    topic): a weight-store key, which the learning node could otherwise never store.
+    """
+    check_context_name(str(value).strip(), 'the context')
 
 
 def finite_vector(length, low=None, high=None):
