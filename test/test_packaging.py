@@ -93,6 +93,8 @@ PYTHON_KEYS = {
 }
 #: Modules of this repository (the package and the test and bench helpers).
 FIRST_PARTY = {'coadapt_ros', 'ros_utils', 'node_fixtures', 'conftest', '_timing'}
+# test modules reuse each other's helpers (test_bad_inputs imports the node tests' clients)
+FIRST_PARTY |= {path.stem for path in Path(__file__).parent.glob('test_*.py')}
 
 
 def _keys():
