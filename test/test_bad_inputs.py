@@ -21,6 +21,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from coadapt_ros.learning import WeightStore
 from coadapt_ros.nodes import conversions
+from coadapt_ros.nodes.adaptation_node import MAX_IMITATION_POINTS
 from node_fixtures import JOINTS, obstacles_msg, positions_of, scenario, statuses
 import test_adaptation_node as adaptation
 import test_feedback_node as feedback
@@ -86,6 +87,13 @@ def test_trajectory_of_another_arm_or_with_extra_values_names_the_problem():
     msg = conversions.trajectory_msg(np.zeros((3, 7)), JOINTS, duration=1.0)
     with pytest.raises(ValueError, match='point 0 positions has 8 values for 7 joints'):
         conversions.trajectory_from_msg(_extra_value(msg), JOINTS)
+
+
+def test_a_trajectory_over_max_points_is_refused_before_its_points_are_read():
+    msg = conversions.trajectory_msg(np.zeros((4, 7)), JOINTS, duration=1.0)
+    msg.points[3].positions[0] = float('nan')
+    with pytest.raises(ValueError, match='has 4 points; at most 3 are accepted'):
+        conversions.trajectory_from_msg(msg, JOINTS, max_points=3)
 
 
 def test_a_100000_point_trajectory_converts_in_order():
@@ -180,6 +188,8 @@ def _bad_imitations(client):
         msg.points[0].time_from_start = Duration(sec=-1)
         return msg
     yield 'negative time', pair(negative_time), 'negative'
+    big = adaptation.imitation(n=MAX_IMITATION_POINTS + 1)  # 100 000 took 870 MB and 8 s
+    yield 'too many points', client.imitation_msgs(*big), f'at most {MAX_IMITATION_POINTS}'
 
 
 def test_bad_imitations_are_rejected_a_reordered_one_is_adapted(ros):

@@ -82,6 +82,9 @@ IMITATION_DEPTH = 50
 APPROACH_SLOWDOWNS = (1, 2, 4)
 #: Executed imitation stamps remembered (each is sent to the arm at most once).
 MOVED_KEPT = 1000
+#: Most points of an imitation (imitation_node's largest n_steps): 100 000 points took
+#: 870 MB and over the time limit before they were refused as unverified.
+MAX_IMITATION_POINTS = 10000
 
 
 def approach_line(current, target, velocity_limits, speed_fraction, rate=100.0, minimum=1.0):
@@ -383,8 +386,10 @@ class AdaptationNode(ContractNode):
     def _inputs(self, trajectory_msg, std_msg):
         """Snapshot everything one adaptation needs (raises ValueError on bad input)."""
         names = self._kin.joint_names
-        times, y_d = conversions.trajectory_from_msg(trajectory_msg, names, min_points=2)
-        std_times, std = conversions.trajectory_from_msg(std_msg, names, min_points=2)
+        times, y_d = conversions.trajectory_from_msg(trajectory_msg, names, min_points=2,
+                                                     max_points=MAX_IMITATION_POINTS)
+        std_times, std = conversions.trajectory_from_msg(std_msg, names, min_points=2,
+                                                         max_points=MAX_IMITATION_POINTS)
         if std.shape != y_d.shape or not np.allclose(std_times, times):
             raise ValueError(f'imitation/std ({std.shape[0]} points) does not match '
                              f'imitation/trajectory ({y_d.shape[0]} points)')

@@ -100,7 +100,7 @@ def _finite_vector(values, length, what):
 # --------------------------------------------------------------------------------------------
 
 def trajectory_from_msg(msg, joint_names, *, allow_extra=False, min_points=1,
-                        n_points=None, increasing_time=True):
+                        n_points=None, increasing_time=True, max_points=None):
     """Return the times and joint positions of a JointTrajectory, columns ordered by name.
 
     Parameters
@@ -117,6 +117,8 @@ def trajectory_from_msg(msg, joint_names, *, allow_extra=False, min_points=1,
         Exact number of points required, if given.
     increasing_time : bool
         Require ``time_from_start`` >= 0 and strictly increasing.
+    max_points : int or None
+        Most points accepted, if given (checked before any point is read).
 
     Returns
     -------
@@ -140,6 +142,9 @@ def trajectory_from_msg(msg, joint_names, *, allow_extra=False, min_points=1,
         raise ValueError(f'the trajectory has {count} points, expected exactly {n_points}')
     if count < min_points:
         raise ValueError(f'the trajectory has {count} points, expected at least {min_points}')
+    if max_points is not None and count > max_points:
+        raise ValueError(f'the trajectory has {count} points; at most {max_points} are '
+                         'accepted')
     times = np.empty(count)
     positions = np.empty((count, len(order)))
     for index, point in enumerate(msg.points):
