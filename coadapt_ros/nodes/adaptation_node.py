@@ -82,6 +82,9 @@ IMITATION_DEPTH = 50
 APPROACH_SLOWDOWNS = (1, 2, 4)
 #: Executed imitation stamps remembered (each is sent to the arm at most once).
 MOVED_KEPT = 1000
+#: Most points of an imitation (imitation_node's largest n_steps): 100 000 points took
+#: 870 MB and over the time limit before they were refused as unverified.
+MAX_IMITATION_POINTS = 10000
 
 
 def approach_line(current, target, velocity_limits, speed_fraction, rate=100.0, minimum=1.0):
@@ -190,6 +193,7 @@ class AdaptationNode(ContractNode):
         self._refused = False    # the last try was refused: the scene or context was unknown
         self._lock = threading.Lock()
         self._state = None       # (positions (7,), velocities (7,) or None, monotonic time)
+        self._state_problem = None  # why the latest joint_states was unusable, if it was
         self._started_ns = time.time_ns()  # what was published before this is history
         self._moved = {}         # imitation stamps already sent to the arm (at most once)
         self._trajectory_pub = self.publisher(JointTrajectory, 'adaptation/trajectory')
@@ -240,7 +244,7 @@ class AdaptationNode(ContractNode):
                 value_range=(0.1, 3600.0), at_use=True)
         declare(self, 'context', 'leaking_bottle',
                 'manipulated object kind used until task/context says otherwise',
-                check=parameters.non_empty, at_use=True)
+                check=parameters.context_name, at_use=True)
         self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
                                     'tool point in the left_gripper frame (m), 3 numbers',
                                     read_only=True, check=parameters.finite_vector(3))
@@ -305,15 +309,15 @@ class AdaptationNode(ContractNode):
             return  # e.g. gripper or head states on the same topic: not ours
         try:
             positions = conversions.joint_state_positions(msg, self._kin.joint_names)
-        except ValueError:
-            return  # unusable states never count as the arm's state
-        velocities = None
-        if len(msg.velocity) == len(msg.name):
-            by_name = dict(zip(msg.name, msg.velocity))
-            velocities = np.array([by_name[name] for name in self._kin.joint_names])
-            if not np.all(np.isfinite(velocities)):
-                velocities = None
-        self._state = (positions, velocities, time.monotonic())
+            velocities = conversions.joint_state_velocities(msg, self._kin.joint_names)
+        except ValueError as error:
+            # the arm's latest state is unusable: it is unknown (nothing moves) until a good
+            # one comes, and the status of a request says why
+            self._state, self._state_problem = None, f'joint_states: {error}'
+            self.get_logger().warning(self._state_problem, throttle_duration_sec=5.0)
+            self.health.note(self._state_problem)
+            return
+        self._state, self._state_problem = (positions, velocities, time.monotonic()), None
 
     def _on_weights(self, msg):
         try:
@@ -382,8 +386,10 @@ class AdaptationNode(ContractNode):
     def _inputs(self, trajectory_msg, std_msg):
         """Snapshot everything one adaptation needs (raises ValueError on bad input)."""
         names = self._kin.joint_names
-        times, y_d = conversions.trajectory_from_msg(trajectory_msg, names, min_points=2)
-        std_times, std = conversions.trajectory_from_msg(std_msg, names, min_points=2)
+        times, y_d = conversions.trajectory_from_msg(trajectory_msg, names, min_points=2,
+                                                     max_points=MAX_IMITATION_POINTS)
+        std_times, std = conversions.trajectory_from_msg(std_msg, names, min_points=2,
+                                                         max_points=MAX_IMITATION_POINTS)
         if std.shape != y_d.shape or not np.allclose(std_times, times):
             raise ValueError(f'imitation/std ({std.shape[0]} points) does not match '
                              f'imitation/trajectory ({y_d.shape[0]} points)')
@@ -391,12 +397,12 @@ class AdaptationNode(ContractNode):
             raise ValueError('imitation/std has negative standard deviations')
         with self._lock:
             obstacles = self._tracker.obstacles
-        context = self._task_context or self.get_parameter('context').value
+        context = self._task_context or self.get_parameter('context').value.strip()
         scene = Scene(obstacles=obstacles, table=self._table, manipulated=context)
         weights = weights_from_table(self._weight_table, context, scene.obstacle_kinds())
         return dict(y_d=y_d, var_d=std ** 2, times=times, scene=scene, weights=weights,
                     header=trajectory_msg.header, context=context, state=self._state,
-                    submitted=time.monotonic())
+                    state_problem=self._state_problem, submitted=time.monotonic())
 
     # ------------------------------------------------------------------ service
     def _on_adapt(self, request, response):
@@ -564,6 +570,9 @@ class AdaptationNode(ContractNode):
         the start is away and no verified approach can be had.
         """
         state = inputs['state']
+        if state is None and inputs.get('state_problem'):
+            raise ValueError(f"the latest {inputs['state_problem']}; the arm's state is "
+                             'unknown')
         if state is None:
             raise ValueError("no joint_states received: the arm's state is unknown")
         current, velocities, received = state

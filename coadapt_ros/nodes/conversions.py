@@ -100,7 +100,7 @@ def _finite_vector(values, length, what):
 # --------------------------------------------------------------------------------------------
 
 def trajectory_from_msg(msg, joint_names, *, allow_extra=False, min_points=1,
-                        n_points=None, increasing_time=True):
+                        n_points=None, increasing_time=True, max_points=None):
     """Return the times and joint positions of a JointTrajectory, columns ordered by name.
 
     Parameters
@@ -117,6 +117,8 @@ def trajectory_from_msg(msg, joint_names, *, allow_extra=False, min_points=1,
         Exact number of points required, if given.
     increasing_time : bool
         Require ``time_from_start`` >= 0 and strictly increasing.
+    max_points : int or None
+        Most points accepted, if given (checked before any point is read).
 
     Returns
     -------
@@ -140,6 +142,9 @@ def trajectory_from_msg(msg, joint_names, *, allow_extra=False, min_points=1,
         raise ValueError(f'the trajectory has {count} points, expected exactly {n_points}')
     if count < min_points:
         raise ValueError(f'the trajectory has {count} points, expected at least {min_points}')
+    if max_points is not None and count > max_points:
+        raise ValueError(f'the trajectory has {count} points; at most {max_points} are '
+                         'accepted')
     times = np.empty(count)
     positions = np.empty((count, len(order)))
     for index, point in enumerate(msg.points):
@@ -321,6 +326,28 @@ def joint_state_positions(msg, joint_names):
     order = _column_order(msg.name, joint_names, 'the joint state', allow_extra=True)
     positions = _finite_vector(msg.position, len(msg.name), 'the joint state positions')
     return positions[order]
+
+
+def joint_state_velocities(msg, joint_names):
+    """Return the velocities of ``joint_names`` from a JointState, or None if it has none.
+
+    An empty ``velocity`` (a driver that does not measure them) gives None; a ``velocity``
+    that does not match ``name`` or holds NaN or inf is an error, never "no velocities".
+
+    Parameters
+    ----------
+    msg : sensor_msgs.msg.JointState
+    joint_names : sequence of str, length J
+
+    Returns
+    -------
+    ndarray, shape (J,), or None
+    """
+    if not len(msg.velocity):
+        return None
+    order = _column_order(msg.name, joint_names, 'the joint state', allow_extra=True)
+    velocities = _finite_vector(msg.velocity, len(msg.name), 'the joint state velocities')
+    return velocities[order]
 
 
 def joint_state_msg(positions, joint_names, *, velocities=None, stamp=None, frame_id=''):
@@ -615,6 +642,8 @@ def json_from_msg(msg):
         data = json.loads(msg.data)
     except json.JSONDecodeError as exc:
         raise ValueError(f'not valid JSON: {exc}') from None
+    except RecursionError:  # e.g. '[' * 100000: the decoder recurses once per level
+        raise ValueError('JSON nested too deeply to decode') from None
     if not isinstance(data, dict):
         raise ValueError(f'expected a JSON object, got {type(data).__name__}')
     return data
