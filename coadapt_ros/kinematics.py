@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from coadapt_ros.resources import share_path
+from coadapt_ros.validation import finite_float, finite_vector
 
 BAXTER_LEFT_JOINTS = ('left_s0', 'left_s1', 'left_e0', 'left_e1',
                       'left_w0', 'left_w1', 'left_w2')
@@ -321,7 +322,11 @@ class ArmKinematics:
 
     # ------------------------------------------------------------------ evaluation
     def _check(self, q):
-        q = np.asarray(q, dtype=float)
+        try:
+            q = np.asarray(q, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f'joint configuration must be numbers (rad), got {q!r:.80}'
+                             ) from None
         if q.ndim == 0 or q.shape[-1] != self.n_joints:
             raise ValueError(f'joint configuration must have last dimension {self.n_joints}, '
                              f'got shape {q.shape}')
@@ -593,14 +598,28 @@ class ArmKinematics:
             Whether the position error fell below ``tol``. If the position cannot be reached
             with the requested ``tool_axis``, the position wins and the axis is approximate.
         """
-        target = np.asarray(target, dtype=float)
+        try:
+            target = np.asarray(target, dtype=float)
+        except (TypeError, ValueError):
+            target = np.zeros(0)
         if target.shape != (3,) or not np.all(np.isfinite(target)):
             raise ValueError(f'IK target must be 3 finite numbers, got {target!r}')
-        q = self.clip(np.array(q_init, dtype=float).reshape(self.n_joints))
-        rest = q.copy() if q_rest is None else self.clip(np.asarray(q_rest, dtype=float))
-        axis = None if tool_axis is None else np.asarray(tool_axis, float)
+        q = self.clip(finite_vector(q_init, self.n_joints, 'IK q_init', flatten=True))
+        rest = q.copy() if q_rest is None else self.clip(
+            finite_vector(q_rest, self.n_joints, 'IK q_rest'))
+        axis = None if tool_axis is None else finite_vector(tool_axis, 3, 'IK tool_axis')
         if axis is not None:
+            if not np.linalg.norm(axis) > 0.0:
+                raise ValueError('IK tool_axis must be a non-zero direction, got (0, 0, 0)')
             axis = axis / np.linalg.norm(axis)
+        for name, value in (('axis_weight', axis_weight), ('rest_gain', rest_gain)):
+            if finite_float(value, f'IK {name}') < 0.0:
+                raise ValueError(f'IK {name} must be >= 0, got {value!r}')
+        if not finite_float(tol, 'IK tol') > 0.0:
+            raise ValueError(f'IK tol must be a positive distance (m), got {tol!r}')
+        if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) \
+                or max_iter < 1:
+            raise ValueError(f'IK max_iter must be an integer >= 1, got {max_iter!r}')
         damping = 1e-3
         for _ in range(max_iter):
             rot, pos = self._frames(q)
@@ -636,6 +655,8 @@ class ArmKinematics:
     def within_limits(self, q, tol=0.0):
         """Whether every configuration in ``q`` (..., n) lies inside the position limits."""
         q = self._check(q)
+        if finite_float(tol, 'within_limits tol') < 0.0:
+            raise ValueError(f'within_limits tol must be >= 0 (rad), got {tol!r}')
         return np.all((q >= self.lower - tol) & (q <= self.upper + tol), axis=-1)
 
     def clip(self, q):

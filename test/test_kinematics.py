@@ -326,3 +326,59 @@ def test_spheres_cover_every_moving_link_and_the_skeleton(kin):
                 assert gaps.max() <= 1e-6, name   # PyBullet poses are float32-accurate
     finally:
         pb.disconnect(client)
+
+
+@pytest.mark.parametrize('bad', [{'a': 1}, 'abc', [[0.0] * 7, [0.0] * 6]])
+def test_non_numeric_configurations_raise_value_error(kin, bad):
+    for method in (kin.fk, kin.pose, kin.jacobian, kin.collision_spheres, kin.clip):
+        with pytest.raises(ValueError, match='joint configuration'):
+            method(bad)
+
+
+def test_empty_batches_and_read_only_or_integer_input(kin):
+    assert kin.fk(np.zeros((0, 7))).shape == (0, 3)
+    assert kin.jacobian(np.zeros((0, 7))).shape == (0, 3, 7)
+    q = random_configs(kin, 4, seed=3)
+    q.setflags(write=False)
+    np.testing.assert_array_equal(kin.fk(q), kin.fk(q.copy()))
+    np.testing.assert_array_equal(kin.fk(np.zeros(7, dtype=int)), kin.fk(np.zeros(7)))
+    assert kin.fk(list(q[0])).shape == (3,)
+
+
+@pytest.mark.parametrize('kwargs, message', [
+    ({'q_init': np.zeros(6)}, 'q_init must have 7 entries'),
+    ({'q_init': None}, 'q_init'),
+    ({'q_init': np.full(7, np.nan)}, 'q_init contains NaN'),
+    ({'q_rest': np.zeros(6)}, 'q_rest must have shape'),
+    ({'tool_axis': (0.0, 0.0, 0.0)}, 'non-zero direction'),
+    ({'tool_axis': (0.0, np.nan, -1.0)}, 'tool_axis contains NaN'),
+    ({'tool_axis': (0.0, -1.0)}, 'tool_axis must have shape'),
+    ({'tol': -1e-5}, 'tol must be a positive'),
+    ({'tol': float('nan')}, 'tol must be finite'),
+    ({'max_iter': 0}, 'max_iter must be an integer >= 1'),
+    ({'max_iter': 2.5}, 'max_iter must be an integer >= 1'),
+    ({'tool_axis': (0, 0, -1), 'axis_weight': float('nan')}, 'axis_weight must be finite'),
+    ({'rest_gain': -0.1}, 'rest_gain must be >= 0'),
+])
+def test_inverse_rejects_bad_arguments(kin, kwargs, message):
+    arguments = {'q_init': np.zeros(7)}
+    arguments.update(kwargs)
+    with pytest.raises(ValueError, match=message):
+        kin.inverse([0.6, 0.2, 0.1], **arguments)
+
+
+def test_inverse_does_not_modify_read_only_input(kin):
+    q = random_configs(kin, 1, seed=8)[0]
+    target = kin.fk(q)
+    start = kin.clip(q + 0.05)
+    before = start.copy()
+    start.setflags(write=False)
+    solution, converged = kin.inverse(target, start)
+    assert converged and np.array_equal(start, before)
+    assert np.linalg.norm(kin.fk(solution) - target) < 1e-5
+
+
+def test_within_limits_rejects_a_bad_tolerance(kin):
+    for tol in (float('nan'), -0.1, 'a'):
+        with pytest.raises(ValueError, match='tol'):
+            kin.within_limits(np.zeros(7), tol=tol)
