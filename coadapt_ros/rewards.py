@@ -52,7 +52,14 @@ W_D_INITIAL, W_C_INITIAL = 30.0, 10.0
 
 
 def _check_kinds(kinds):
-    kinds = tuple(kinds)
+    if isinstance(kinds, str):
+        raise ValueError(f'obstacle kinds must be a sequence of kind names, got the single '
+                         f'string {kinds!r} (write ({kinds!r},))')
+    try:
+        kinds = tuple(kinds)
+    except TypeError:
+        raise ValueError(f'obstacle kinds must be a sequence of kind names, got '
+                         f'{type(kinds).__name__}') from None
     for kind in kinds:
         if not isinstance(kind, str) or not kind:
             raise ValueError(f'obstacle kinds must be non-empty strings, got {kind!r}')
@@ -99,8 +106,7 @@ class RewardWeights:
             raise ValueError(f'obstacle weights must be a mapping kind -> 4 numbers, '
                              f'got {type(self.obstacle).__name__}')
         blocks = {}
-        for kind in sorted(self.obstacle):
-            _check_kinds([kind])
+        for kind in sorted(_check_kinds(self.obstacle)):
             blocks[kind] = finite_vector(self.obstacle[kind], OBSTACLE_FEATURES,
                                          f'obstacle weights of {kind!r}', flatten=True)
         object.__setattr__(self, 'obstacle', MappingProxyType(blocks))
@@ -188,6 +194,9 @@ class RewardWeights:
     # ------------------------------------------------------------------ arithmetic
     def dot(self, other):
         """Return the inner product with ``other`` (weights . features); missing kinds are 0."""
+        if not isinstance(other, RewardWeights):
+            raise ValueError(f'dot needs RewardWeights (or features), got '
+                             f'{type(other).__name__}')
         total = float(self.w_D @ other.w_D) + self.w_C * other.w_C
         total += self.w_B * other.w_B + self.w_S * other.w_S
         for kind, block in self.obstacle.items():
@@ -239,7 +248,11 @@ class RewardWeights:
 # ---------------------------------------------------------------------- input checks
 def check_trajectory(value, what, length=None):
     """Return ``value`` as a new float array (T, 7), or raise ValueError naming ``what``."""
-    arr = np.array(value, dtype=float)
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f'{what} must be a (T, {N_JOINTS}) array of numbers, got '
+                         f'{type(value).__name__} that is not one') from None
     if arr.ndim != 2 or arr.shape[1] != N_JOINTS:
         raise ValueError(f'{what} must have shape (T, {N_JOINTS}), got {arr.shape}')
     if arr.shape[0] < 2:
@@ -249,6 +262,31 @@ def check_trajectory(value, what, length=None):
     if not np.all(np.isfinite(arr)):
         raise ValueError(f'{what} contains NaN or inf')
     return arr
+
+
+_UNCHECKED = object()
+
+
+def check_models(scene, kin=_UNCHECKED, weights=_UNCHECKED):
+    """Raise ValueError unless ``scene`` is a Scene, ``kin`` kinematics, ``weights`` weights.
+
+    Parameters
+    ----------
+    scene : Scene
+    kin : ArmKinematics, optional
+        Checked (if given) for what the features use: ``fk`` and 7 joints.
+    weights : RewardWeights, optional
+        Checked if given.
+    """
+    from coadapt_ros.scene import Scene
+    if not isinstance(scene, Scene):
+        raise ValueError(f'scene must be a Scene, got {type(scene).__name__}')
+    usable = callable(getattr(kin, 'fk', None)) and getattr(kin, 'n_joints', 0) == N_JOINTS
+    if kin is not _UNCHECKED and not usable:
+        raise ValueError(f'kin must be the arm\'s ArmKinematics ({N_JOINTS} joints), got '
+                         f'{type(kin).__name__}')
+    if weights is not _UNCHECKED and not isinstance(weights, RewardWeights):
+        raise ValueError(f'weights must be RewardWeights, got {type(weights).__name__}')
 
 
 def check_inputs(y, y_D, var_D):
@@ -324,6 +362,7 @@ def features(y, y_D, var_D, scene, kin):
         phi with an obstacle block for every kind of the scene (sum over its obstacles).
     """
     y, y_D, var_D = check_inputs(y, y_D, var_D)
+    check_models(scene, kin)
     tool = kin.fk(np.concatenate([y, y_D]))
     tool, tool_D = tool[:y.shape[0]], tool[y.shape[0]:]
     return _features_from_tool(y, y_D, var_D, tool, tool_D, scene)
@@ -343,6 +382,7 @@ def _features_from_tool(y, y_D, var_D, tool, tool_D, scene):
 
 def reward(y, y_D, var_D, scene, weights, kin):
     """Return ``f(y) = weights . features(y, ...)`` (float; larger is better)."""
+    check_models(scene, weights=weights)
     return weights.dot(features(y, y_D, var_D, scene, kin))
 
 
@@ -447,6 +487,7 @@ def response_model(scene, weights):
 
     Obstacles whose kind has an all-zero weight block are left out (they cost nothing).
     """
+    check_models(scene, weights=weights)
     keep = [o for o in scene.obstacles if np.any(weights.obstacle_block(o.kind) != 0.0)]
     blocks = np.array([weights.obstacle_block(o.kind) for o in keep]).reshape(-1, 4)
     return ResponseModel(
@@ -473,6 +514,7 @@ def reward_and_gradient(y, y_D, var_D, scene, weights, kin):
     grad : ndarray, shape (T, 7)
     """
     y, y_D, var_D = check_inputs(y, y_D, var_D)
+    check_models(scene, kin, weights)
     w_D = weights.w_D * imitation_scale(var_D)
     dev = y - y_D
     value = -float(np.sum(w_D * dev ** 2))

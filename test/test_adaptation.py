@@ -247,6 +247,53 @@ def test_bad_inputs_raise(bowl_task, kin):
     np.testing.assert_array_equal(y_D, original)  # inputs are not modified
 
 
+@pytest.mark.parametrize('kwargs, message', [
+    ({'time_limit': '5'}, 'time_limit must be a number'),
+    ({'duration': None}, 'duration must be a number'),
+    ({'accept_ratio': 'a'}, 'accept_ratio must be a number'),
+    ({'obstacle_margin': 'a'}, 'obstacle_margin must be a number'),
+    ({'trust_region': True}, 'trust_region must be a number'),
+    ({'velocity_limits': 'no'}, 'velocity_limits must be True or False'),
+    ({'whole_fallback': 1}, 'whole_fallback must be True or False'),
+    ({'osqp_scaling': -1}, 'osqp_scaling must be an integer >= 0'),
+    ({'horizon': 5.0}, 'horizon must be a positive integer'),
+])
+def test_config_rejects_settings_of_the_wrong_type(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        AdaptationConfig(**kwargs)
+
+
+def test_adapt_rejects_wrong_types_and_keeps_read_only_inputs(bowl_task, kin):
+    scene, y_D, var_D = bowl_task
+    weights = _weights()
+    for bad in (None, 'kin'):
+        with pytest.raises(ValueError, match='kin must be an ArmKinematics'):
+            adapt(y_D, var_D, scene, weights, bad)
+    with pytest.raises(ValueError, match='scene must be a Scene'):
+        adapt(y_D, var_D, scene.to_dict(), weights, kin)
+    with pytest.raises(ValueError, match='config must be an AdaptationConfig'):
+        adapt(y_D, var_D, scene, weights, kin, {'horizon': 5})
+    with pytest.raises(ValueError, match=r'y_D must be a \(T, 7\) array of numbers'):
+        adapt([[0.0] * 7, [0.0] * 6], var_D, scene, weights, kin)
+    frozen_y, frozen_var = y_D.copy(), var_D.copy()
+    frozen_y.setflags(write=False)
+    frozen_var.setflags(write=False)
+    config = AdaptationConfig(mode='whole')
+    result = adapt(frozen_y, frozen_var, scene, weights, kin, config)
+    np.testing.assert_array_equal(frozen_y, y_D)
+    assert result.success == adapt(y_D, var_D, scene, weights, kin, config).success
+
+
+def test_a_goal_outside_the_joint_limits_is_invalid_input(bowl_task, kin):
+    scene, y_D, var_D = bowl_task
+    outside = y_D.copy()
+    outside[-1, 3] = kin.upper[3] + 0.5
+    result = adapt(outside, var_D, scene, _weights(), kin)
+    assert not result.success and result.status == 'invalid_input'
+    assert 'goal' in result.reason and 'joint limits' in result.reason
+    assert np.all(np.isfinite(result.trajectory))
+
+
 def test_end_inside_the_table_margin_fails_clearly(bowl_task, kin):
     """An end above the table but closer than table_margin is named, not a vague miss."""
     scene, y_D, var_D = bowl_task

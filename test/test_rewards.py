@@ -209,3 +209,56 @@ def test_bad_inputs_raise(kin):
         features(bad, y_D, var, scene, kin)
     features(y, y_D, var, scene, kin)
     assert np.isfinite(y).all()  # inputs untouched
+
+
+def test_wrong_types_raise_value_errors_naming_the_argument(kin):
+    y, y_D, var = _trajectories(kin)
+    scene = _scene(kin, y_D)
+    weights = RewardWeights.initial(KINDS)
+    with pytest.raises(ValueError, match='weights must be RewardWeights, got dict'):
+        reward(y, y_D, var, scene, {'w_D': [1.0] * 7, 'w_C': 1.0}, kin)
+    with pytest.raises(ValueError, match='scene must be a Scene, got dict'):
+        features(y, y_D, var, {'obstacles': []}, kin)
+    with pytest.raises(ValueError, match='kin must be'):
+        features(y, y_D, var, scene, None)
+    with pytest.raises(ValueError, match='weights must be RewardWeights'):
+        reward_and_gradient(y, y_D, var, scene, weights.to_dict(), kin)
+    with pytest.raises(ValueError, match='weights must be RewardWeights'):
+        response_model(scene, weights.to_dict())
+    with pytest.raises(ValueError, match='dot needs RewardWeights'):
+        weights.dot({'w_D': 1.0})
+    with pytest.raises(ValueError, match=r'y must be a \(T, 7\) array of numbers'):
+        features([[0.0] * 7, [0.0] * 6], y_D, var, scene, kin)
+    with pytest.raises(ValueError, match='y_D must be'):
+        features(y, 'abc', var, scene, kin)
+
+
+def test_lists_integer_and_read_only_arrays_give_the_same_features(kin):
+    y, y_D, var = _trajectories(kin)
+    scene = _scene(kin, y_D)
+    expected = features(y, y_D, var, scene, kin)
+    frozen = [a.copy() for a in (y, y_D, var)]
+    for a in frozen:
+        a.setflags(write=False)
+    assert features(*frozen, scene, kin) == expected
+    assert features(y.tolist(), y_D.tolist(), var.tolist(), scene, kin) == expected
+    whole = np.round(y).astype(int)
+    assert features(whole, y_D, var, scene, kin) == features(whole.astype(float), y_D, var,
+                                                             scene, kin)
+    with pytest.raises(ValueError, match='at least 2 samples'):
+        features(y[:1], y_D[:1], var[:1], scene, kin)
+    with pytest.raises(ValueError, match=r'shape \(T, 7\)'):
+        features(y[0], y_D[0], var[0], scene, kin)
+
+
+def test_kinds_must_be_a_sequence_of_names_not_one_string():
+    # a bare string used to be split into one kind per letter ('b', 'o', 'w', 'l')
+    for call in (lambda: RewardWeights.initial('bowl'), lambda: RewardWeights.zeros('bowl'),
+                 lambda: RewardWeights.initial(KINDS).vector('bowl'),
+                 lambda: RewardWeights.initial().for_kinds('bowl')):
+        with pytest.raises(ValueError, match="single string 'bowl'"):
+            call()
+    with pytest.raises(ValueError, match='sequence of kind names, got NoneType'):
+        RewardWeights.initial().for_kinds(None)
+    with pytest.raises(ValueError, match='non-empty strings, got 1'):
+        RewardWeights(np.ones(7), 1.0, {1: [0.0] * 4, 'bowl': [0.0] * 4})

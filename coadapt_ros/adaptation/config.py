@@ -20,6 +20,17 @@ def _a_default():
 MODES = ('mpc', 'whole')
 
 
+REAL_TYPES = (int, float, np.number)
+#: The settings that are plain numbers (checked to be numbers before their ranges).
+_REAL_FIELDS = ('trust_region', 'trust_region_min', 'trust_region_max', 'accept_ratio',
+                'penalty', 'penalty_max', 'terminal_penalty', 'obstacle_margin',
+                'table_margin', 'end_ramp', 'duration', 'velocity_scale', 'time_limit',
+                'f_tol', 'kkt_tol', 'step_tol', 'constraint_tol', 'eps_abs', 'eps_rel',
+                'eps_fallback', 'check_step', 'clearance_tol', 'terminal_tol', 'limit_tol',
+                'body_margin', 'body_table_margin', 'segment_margin', 'body_check_distance',
+                'body_eps_fallback')
+
+
 @dataclass(frozen=True)
 class AdaptationConfig:
     """Settings of :func:`adapt` (defaults: the paper's MPC, tolerances for exact results).
@@ -221,15 +232,21 @@ class AdaptationConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f'{name} must be a positive integer, got {value!r}')
-        rounds = self.active_set_rounds
-        if isinstance(rounds, bool) or not isinstance(rounds, (int, np.integer)) or rounds < 0:
-            raise ValueError(f'active_set_rounds must be an integer >= 0, got {rounds!r}')
+        for name in ('active_set_rounds', 'osqp_scaling'):
+            rounds = getattr(self, name)
+            if isinstance(rounds, bool) or not isinstance(rounds, (int, np.integer)) \
+                    or rounds < 0:
+                raise ValueError(f'{name} must be an integer >= 0, got {rounds!r}')
         if self.step > self.horizon:
             raise ValueError(f'step ({self.step}) cannot exceed the horizon ({self.horizon})')
         if self.mode not in MODES:
             raise ValueError(f"mode must be 'mpc' or 'whole', got {self.mode!r}")
         if self.solver not in ('osqp', 'slsqp'):
             raise ValueError(f"solver must be 'osqp' or 'slsqp', got {self.solver!r}")
+        for name in _REAL_FIELDS:
+            value = getattr(self, name)
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, REAL_TYPES):
+                raise ValueError(f'{name} must be a number, got {value!r}')
         positive = ('trust_region', 'trust_region_min', 'trust_region_max', 'penalty',
                     'penalty_max', 'terminal_penalty', 'duration', 'time_limit', 'f_tol',
                     'step_tol', 'constraint_tol', 'kkt_tol', 'eps_abs', 'eps_rel', 'eps_fallback',
@@ -240,7 +257,8 @@ class AdaptationConfig:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f'{name} must be a positive finite number, got {value!r}')
-        for name in ('whole_arm', 'segment_rows'):
+        for name in ('whole_arm', 'segment_rows', 'velocity_limits', 'whole_fallback',
+                     'polish'):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f'{name} must be True or False, got {getattr(self, name)!r}')
         if not np.isfinite(self.body_check_distance) or self.body_check_distance <= 0:

@@ -165,8 +165,11 @@ def _check_adapt_inputs(y_D, var_D, scene, weights, kin, config):
         raise ValueError(f'scene must be a Scene, got {type(scene).__name__}')
     if not isinstance(weights, RewardWeights):
         raise ValueError(f'weights must be RewardWeights, got {type(weights).__name__}')
-    if kin.n_joints != 7:
-        raise ValueError(f'the kinematics must have 7 joints, got {kin.n_joints}')
+    n_joints = getattr(kin, 'n_joints', None)
+    if not callable(getattr(kin, 'fk', None)) or n_joints is None:
+        raise ValueError(f'kin must be an ArmKinematics, got {type(kin).__name__}')
+    if n_joints != 7:
+        raise ValueError(f'the kinematics must have 7 joints, got {n_joints}')
     config = config or AdaptationConfig()
     if not isinstance(config, AdaptationConfig):
         raise ValueError(f'config must be an AdaptationConfig, got {type(config).__name__}')
