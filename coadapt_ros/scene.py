@@ -21,6 +21,7 @@ configurations of the left arm::
 """
 
 from dataclasses import dataclass, field
+import os
 from pathlib import Path
 
 import numpy as np
@@ -210,7 +211,14 @@ class Scene:
     manipulated: str = 'leaking_bottle'
 
     def __post_init__(self):
-        obstacles = tuple(self.obstacles)
+        if isinstance(self.obstacles, (Obstacle, dict, str)) or self.obstacles is None:
+            raise ValueError(f'obstacles must be a sequence of Obstacle (empty for none), got '
+                             f'{type(self.obstacles).__name__}')
+        try:
+            obstacles = tuple(self.obstacles)
+        except TypeError:
+            raise ValueError(f'obstacles must be a sequence of Obstacle, got '
+                             f'{type(self.obstacles).__name__}') from None
         for i, obstacle in enumerate(obstacles):
             if not isinstance(obstacle, Obstacle):
                 raise ValueError(f'obstacle {i} must be an Obstacle, got '
@@ -315,7 +323,9 @@ def endpoint_problems(tools, obstacles, table, clearance_tol, table_margin):
 
 
 def _load_yaml(path):
-    path = Path(path)
+    path = _as_path(path)
+    if path.is_dir():
+        raise ValueError(f'scene file {path} is a folder, not a YAML file')
     if not path.is_file():
         raise ValueError(f'scene file not found: {path}')
     try:
@@ -323,11 +333,22 @@ def _load_yaml(path):
             return yaml.safe_load(handle)
     except yaml.YAMLError as exc:
         raise ValueError(f'{path}: not valid YAML ({exc})') from exc
+    except UnicodeDecodeError as exc:
+        raise ValueError(f'{path}: not a UTF-8 text file ({exc})') from None
+
+
+def _as_path(value):
+    """Return ``value`` as a Path, or raise ValueError if it is not a path or a name."""
+    if not isinstance(value, (str, os.PathLike)) or not str(value):
+        raise ValueError(f'a scenario name or a YAML file path is needed, got {value!r}')
+    return Path(value)
 
 
 def scenario_path(name_or_path):
     """Return the file of a shipped scenario name (e.g. ``'knife_duck'``) or a given path."""
-    candidate = Path(name_or_path)
+    candidate = _as_path(name_or_path)
+    if candidate.is_dir():
+        return candidate
     if candidate.suffix in ('.yaml', '.yml') or candidate.is_file():
         return candidate
     from coadapt_ros.resources import share_path

@@ -148,3 +148,50 @@ def test_endpoint_rule_names_each_problem_with_the_adaptation_thresholds():
     assert len(below) == 1 and '10.0 mm below the table' in below[0]
     # the tolerance: 0.5 mm inside the sphere still counts as outside
     assert endpoint_problems({'s': (0.7, 0.3, -0.05 + 0.0805)}, [bowl], table, 1e-3, 0.0) == []
+
+
+def test_scene_obstacles_must_be_a_sequence_of_obstacles():
+    bowl = Obstacle([0.7, 0.3, -0.05], 0.1, 'bowl')
+    for bad in (None, bowl, {'bowl': bowl}, 'bowl', 3):
+        with pytest.raises(ValueError, match='obstacles must be a sequence of Obstacle'):
+            Scene(obstacles=bad)
+    assert Scene(obstacles=[bowl]).obstacles == (bowl,)
+    assert Scene(obstacles=(o for o in [bowl])).obstacle_kinds() == ('bowl',)
+
+
+def test_obstacle_rejects_a_body_outside_the_safety_distance_and_bad_numbers():
+    center = np.array([0.7, 0.3, -0.05])
+    center.setflags(write=False)
+    for body in (0.2, -0.01, 0.0, float('nan')):
+        with pytest.raises(ValueError, match='body_radius'):
+            Obstacle(center, 0.1, 'bowl', body_radius=body)
+    for radius in (np.array([0.1]), None, 'far'):
+        with pytest.raises(ValueError, match='obstacle radius must be a number'):
+            Obstacle(center, radius, 'bowl')
+    with pytest.raises(ValueError, match='obstacle center must be 3 numbers'):
+        Obstacle('abc', 0.1, 'bowl')
+    assert Obstacle(center, 0.1, 'bowl').center.tolist() == center.tolist()
+
+
+def test_scenario_files_that_are_not_text_or_not_files_are_named(tmp_path):
+    binary = tmp_path / 'binary.yaml'
+    binary.write_bytes(b'\xff\xfe\x00garbage')
+    with pytest.raises(ValueError, match='binary.yaml: not a UTF-8 text file'):
+        load_scenario(binary)
+    with pytest.raises(ValueError, match='binary.yaml: not a UTF-8 text file'):
+        Scene.from_yaml(binary)
+    empty = tmp_path / 'empty.yaml'
+    empty.write_text('')
+    with pytest.raises(ValueError, match='empty.yaml: scenario must be a mapping, got NoneType'):
+        load_scenario(empty)
+    folder = tmp_path / 'folder.yaml'
+    folder.mkdir()
+    with pytest.raises(ValueError, match='is a folder'):
+        load_scenario(folder)
+    with pytest.raises(ValueError, match='is a folder'):
+        load_scenario(tmp_path)
+    for bad in (None, 3, ''):
+        with pytest.raises(ValueError, match='scenario name or a YAML file path'):
+            load_scenario(bad)
+    with pytest.raises(ValueError, match='not found'):
+        load_scenario('no_such_scenario')
