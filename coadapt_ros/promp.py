@@ -32,8 +32,11 @@ covariance, never an explicit inverse; covariances are symmetrised and variances
 """
 
 import io
+import os
 import json
 from pathlib import Path
+import zipfile
+import zlib
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, LinAlgError
@@ -340,6 +343,20 @@ def select_regularisation(weights, rss, observed, basis, noise=1e-6, jitter=1e-1
                 candidates=len(shrinkages) * len(ridges))
 
 
+def _is_integer(value):
+    """Return whether ``value`` is an integer number (an integral float counts, a bool not)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
+        return False
+    return bool(np.isfinite(value)) and int(value) == value
+
+
+def _as_path(value, what):
+    """Return ``value`` as a Path, or raise ValueError naming ``what``."""
+    if not isinstance(value, (str, os.PathLike)) or not str(value):
+        raise ValueError(f'{what} must be a path, got {value!r}')
+    return Path(value)
+
+
 def _psd_factor(cov):
     """Return ``L`` with ``L @ L.T == cov`` for a symmetric positive semi-definite ``cov``."""
     values, vectors = np.linalg.eigh(0.5 * (cov + cov.T))
@@ -400,10 +417,12 @@ class ProMP:
     def __init__(self, n_basis=10, n_steps=200, width=None, centres=None, ridge=1e-6,
                  shrinkage='cv', jitter=1e-10, n_joints=7, normalize=True,
                  covariance_ridge='cv', cv_folds=None, cv_noise=1e-6):
-        if int(n_steps) != n_steps or n_steps < 2:
+        if not _is_integer(n_steps) or n_steps < 2:
             raise ValueError(f'n_steps must be an integer >= 2, got {n_steps!r}')
-        if int(n_joints) != n_joints or n_joints < 1:
+        if not _is_integer(n_joints) or n_joints < 1:
             raise ValueError(f'n_joints must be a positive integer, got {n_joints!r}')
+        if not _is_integer(n_basis) or n_basis < 1:
+            raise ValueError(f'n_basis must be a positive integer, got {n_basis!r}')
         if centres is None:
             centres = default_centres(n_basis)
         centres = np.array(centres, dtype=float).ravel()
@@ -625,7 +644,13 @@ class ProMP:
             A new, conditioned primitive; ``self`` is unchanged.
         """
         self._require_fitted('condition_on')
-        steps = [int(k) for k in np.atleast_1d(steps)]
+        try:
+            given = np.atleast_1d(np.asarray(steps, dtype=float))
+        except (TypeError, ValueError):
+            raise ValueError(f'steps must be integer time step indices, got {steps!r}') from None
+        if given.ndim != 1 or not np.all(np.isfinite(given)) or np.any(given != np.round(given)):
+            raise ValueError(f'steps must be integer time step indices, got {steps!r}')
+        steps = [int(k) for k in given]
         if not steps or min(steps) < 0 or max(steps) >= self.n_steps:
             raise ValueError(f'steps must be indices in [0, {self.n_steps - 1}], got {steps}')
         values = np.asarray(values, dtype=float)
@@ -795,7 +820,9 @@ class ProMP:
             Destination file.
         """
         self._require_fitted('save')
-        path = Path(path)
+        path = _as_path(path, 'ProMP file')
+        if path.is_dir():
+            raise ValueError(f'cannot save the ProMP: {path} is a folder, not a file name')
         if not path.parent.is_dir():
             raise ValueError(f'cannot save the ProMP: folder {path.parent} does not exist')
         arrays = dict(
@@ -832,14 +859,26 @@ class ProMP:
         -------
         ProMP
         """
-        path = Path(path)
+        path = _as_path(path, 'ProMP file')
         if not path.is_file():
             raise ValueError(f'ProMP file not found: {path}')
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {key: data[key] for key in data.files}
-        except (OSError, ValueError) as err:
-            raise ValueError(f'{path} is not a ProMP .npz file: {err}') from None
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as err:
+            raise ValueError(f'{path} is not a ProMP .npz file (truncated or corrupt?): '
+                             f'{err or type(err).__name__}') from None
+        try:
+            return cls._from_arrays(arrays, path)
+        except (TypeError, ValueError) as err:
+            message = str(err)
+            if not message.startswith(str(path)):
+                message = f'{path}: {message}'
+            raise ValueError(message) from None
+
+    @classmethod
+    def _from_arrays(cls, arrays, path):
+        """Return the model of :meth:`load`'s ``arrays`` read from ``path`` (ValueError)."""
         required = ('format_version', 'n_basis', 'n_steps', 'n_joints', 'centres', 'width',
                     'ridge', 'shrinkage', 'jitter', 'normalize', 'mean_weights',
                     'weight_covariance', 'noise_variance')
@@ -869,6 +908,13 @@ class ProMP:
         if not (np.all(np.isfinite(mean_w)) and np.all(np.isfinite(cov_w)) and
                 np.all(np.isfinite(noise))):
             raise ValueError(f'{path} contains NaN or inf')
+        if np.any(noise <= 0.0):
+            raise ValueError(f'{path}: noise variances must be positive, got {noise}')
+        scale = max(1.0, float(np.abs(cov_w).max()))
+        if np.abs(cov_w - cov_w.T).max() > 1e-9 * scale:
+            raise ValueError(f'{path}: the weight covariance is not symmetric')
+        if np.linalg.eigvalsh(cov_w).min() < -1e-8 * scale:
+            raise ValueError(f'{path}: the weight covariance is not positive semi-definite')
         out.mean_weights, out.weight_covariance, out.noise_variance = mean_w, cov_w, noise
         used = float(arrays.get('shrinkage_used', np.nan))
         out.shrinkage_used = None if np.isnan(used) else used

@@ -406,3 +406,86 @@ def test_selection_survives_conditioning_save_and_load(tmp_path):
     fixed.save(tmp_path / 'f.npz')
     again = ProMP.load(tmp_path / 'f.npz')
     assert again.shrinkage == 0.3 and again.covariance_ridge == 1e-3 and again.selection is None
+
+
+def test_load_rejects_truncated_empty_and_inconsistent_files(fitted, tmp_path):
+    good = tmp_path / 'model.npz'
+    fitted.save(good)
+    data = good.read_bytes()
+    for name, content in (('half.npz', data[:len(data) // 2]), ('tail.npz', data[:-10]),
+                          ('empty.npz', b'')):
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(ValueError, match=f'{name} is not a ProMP .npz file'):
+            ProMP.load(tmp_path / name)
+    with np.load(good) as stored:
+        arrays = {key: stored[key] for key in stored.files}
+
+    def variant(name, **changes):
+        path = tmp_path / f'{name}.npz'
+        np.savez(path, **dict(arrays, **changes))
+        return path
+
+    cov = arrays['weight_covariance']
+    for path, message in (
+            (variant('other_n_basis', n_basis=np.array(12)), 'centres must be 12'),
+            (variant('text_n_basis', n_basis=np.array('x')), 'text_n_basis.npz: '),
+            (variant('array_n_basis', n_basis=np.arange(3)), 'array_n_basis.npz: '),
+            (variant('negative_noise', noise_variance=-arrays['noise_variance']),
+             'noise variances must be positive'),
+            (variant('asymmetric', weight_covariance=cov + np.triu(np.ones_like(cov), 1)),
+             'not symmetric'),
+            (variant('indefinite', weight_covariance=-np.eye(len(cov))),
+             'not positive semi-definite')):
+        with pytest.raises(ValueError, match=message) as error:
+            ProMP.load(path)
+        assert path.name in str(error.value)
+    cond = fitted.condition(np.zeros(D), np.ones(D), noise=1e-12)
+    cond.save(tmp_path / 'conditioned.npz')   # a tight posterior still loads
+    np.testing.assert_array_equal(ProMP.load(tmp_path / 'conditioned.npz').mean(), cond.mean())
+    with pytest.raises(ValueError, match='must be a path'):
+        ProMP.load(None)
+
+
+def test_save_refuses_a_folder_and_leaves_the_old_file(fitted, tmp_path):
+    with pytest.raises(ValueError, match='is a folder'):
+        fitted.save(tmp_path)
+    with pytest.raises(ValueError, match='must be a path'):
+        fitted.save(None)
+    path = tmp_path / 'model.npz'
+    fitted.save(path)
+    before = path.read_bytes()
+    with pytest.raises(ValueError, match='before fit'):
+        ProMP().save(path)
+    assert path.read_bytes() == before
+
+
+@pytest.mark.parametrize('steps', [[1.5], ['a'], [np.nan], [[0, 1]]])
+def test_condition_on_rejects_non_integer_steps(fitted, steps):
+    with pytest.raises(ValueError, match='integer time step indices'):
+        fitted.condition_on(steps, np.zeros((1, D)), 1e-6)
+
+
+@pytest.mark.parametrize('kwargs', [{'n_basis': 'a'}, {'n_basis': None}, {'n_steps': 'a'},
+                                    {'n_steps': True}, {'n_joints': 7.5},
+                                    {'n_basis': 0, 'centres': []}])
+def test_constructor_rejects_non_integer_sizes(kwargs):
+    with pytest.raises(ValueError, match='integer'):
+        ProMP(**kwargs)
+
+
+def test_read_only_and_integer_demos_fit_like_float_copies():
+    demos = smooth_demos(count=4)
+    frozen = [d.copy() for d in demos]
+    for d in frozen:
+        d.setflags(write=False)
+    expected = ProMP(shrinkage='estimate', covariance_ridge=0.0).fit(demos)
+    model = ProMP(shrinkage='estimate', covariance_ridge=0.0).fit(frozen)
+    np.testing.assert_array_equal(model.mean(), expected.mean())
+    whole = [np.round(10 * d).astype(int) for d in demos]
+    np.testing.assert_allclose(
+        ProMP(shrinkage='estimate', covariance_ridge=0.0).fit(whole).mean(),
+        ProMP(shrinkage='estimate', covariance_ridge=0.0).fit([w.astype(float) for w in whole])
+        .mean())
+    start = np.zeros(D)
+    start.setflags(write=False)
+    model.condition(start, np.ones(D))
