@@ -23,6 +23,7 @@ from coadapt_ros.fileio import atomic_write_text
 from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
 from coadapt_ros.resampling import interpolate
 from coadapt_ros.resources import share_path
+from coadapt_ros.validation import finite_float
 
 JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
 BAXTER_RIGHT_JOINTS = tuple(name.replace('left_', 'right_') for name in BAXTER_LEFT_JOINTS)
@@ -53,6 +54,9 @@ def _typestore():
 
 
 def _check_names(joint_names):
+    if isinstance(joint_names, str):
+        raise ValueError(f'joint_names must be a sequence of names, got the single string '
+                         f'{joint_names!r}')
     names = tuple(joint_names)
     if not names or len(set(names)) != len(names):
         raise ValueError(f'joint_names must be distinct names, got {joint_names!r}')
@@ -61,8 +65,11 @@ def _check_names(joint_names):
 
 # ---------------------------------------------------------------------- time series helpers
 def _check_series(times, positions):
-    times = np.array(times, dtype=float)
-    positions = np.array(positions, dtype=float)
+    try:
+        times = np.array(times, dtype=float)
+        positions = np.array(positions, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError('times (N,) and positions (N, d) must be arrays of numbers') from None
     if times.ndim != 1 or positions.ndim != 2 or positions.shape[0] != times.shape[0]:
         raise ValueError(f'times (N,) and positions (N, d) do not match: shapes '
                          f'{times.shape} and {positions.shape}')
@@ -103,6 +110,7 @@ def smoothed_speed(times, positions, smoothing=0.1):
         ``|dq/dt|`` (rad/s, Euclidean norm over the joints).
     """
     times, positions = _check_series(times, positions)
+    smoothing = finite_float(smoothing, 'smoothing')
     if not np.isfinite(smoothing) or smoothing < 0.0:
         raise ValueError(f'smoothing must be a non-negative number of seconds, '
                          f'got {smoothing!r}')
@@ -149,6 +157,10 @@ def trim_rest(times, positions, speed_threshold=None, smoothing=0.1,
         The moving part (copies), M >= 2.
     """
     times, positions = _check_series(times, positions)
+    if speed_threshold is not None:
+        speed_threshold = finite_float(speed_threshold, 'speed_threshold')
+    speed_fraction = finite_float(speed_fraction, 'speed_fraction')
+    min_speed = finite_float(min_speed, 'min_speed')
     if speed_threshold is not None and (not np.isfinite(speed_threshold) or
                                         speed_threshold < 0.0):
         raise ValueError(f'speed_threshold must be a non-negative number, '
@@ -209,8 +221,11 @@ def load_baxter_csv(path, joint_names=BAXTER_LEFT_JOINTS):
     names = _check_names(joint_names)
     if not path.is_file():
         raise ValueError(f'CSV file not found: {path}')
-    with open(path, newline='') as handle:
-        rows = list(csv.reader(handle))
+    try:   # utf-8-sig: a spreadsheet's byte-order mark is not part of the first column name
+        with open(path, newline='', encoding='utf-8-sig') as handle:
+            rows = list(csv.reader(handle))
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise ValueError(f'{path}: not a CSV text file ({err})') from None
     rows = [row for row in rows if row and any(cell.strip() for cell in row)]
     if not rows:
         raise ValueError(f'{path}: empty file, expected a header row')
@@ -218,6 +233,9 @@ def load_baxter_csv(path, joint_names=BAXTER_LEFT_JOINTS):
     missing = [name for name in ('time',) + names if name not in header]
     if missing:
         raise ValueError(f'{path}: missing columns {missing} (header: {header})')
+    doubled = [name for name in ('time',) + names if header.count(name) > 1]
+    if doubled:
+        raise ValueError(f'{path}: columns {doubled} appear more than once (which to read?)')
     columns = [header.index(name) for name in ('time',) + names]
     values = np.empty((len(rows) - 1, len(columns)))
     for line, row in enumerate(rows[1:], start=2):
@@ -264,7 +282,14 @@ def write_baxter_csv(path, times, positions, joint_names=BAXTER_LEFT_JOINTS, fil
     if unknown:
         raise ValueError(f'not Baxter recorder columns: {unknown}')
     constants = {'left_gripper': 100.0, 'right_gripper': 100.0}
-    constants.update(fill or {})
+    fill = {} if fill is None else fill
+    if not isinstance(fill, dict):
+        raise ValueError(f'fill must be a mapping column -> number, got {type(fill).__name__}')
+    unknown = sorted(str(column) for column in fill if column not in BAXTER_CSV_COLUMNS)
+    if unknown:
+        raise ValueError(f'fill names columns the recorder does not write: {unknown}')
+    constants.update({column: finite_float(value, f'fill value of {column!r}')
+                      for column, value in fill.items()})
     columns = BAXTER_CSV_COLUMNS
     if endpoint is not None:
         endpoint = np.array(endpoint, dtype=float)
@@ -493,6 +518,10 @@ def load_recordings(paths=None, joint_names=BAXTER_LEFT_JOINTS):
         paths = [default_demonstrations_dir()]
     elif isinstance(paths, (str, os.PathLike)):
         paths = [paths]
+    paths = list(paths)
+    for p in paths:
+        if not isinstance(p, (str, os.PathLike)) or not str(p):
+            raise ValueError(f'demonstration paths must be files or folders, got {p!r}')
     recordings = [r for p in paths for r in _recordings_under(Path(p))]
     if not recordings:
         raise ValueError(f'no demonstrations (.csv or rosbag2) found in {list(map(str, paths))}')

@@ -390,3 +390,92 @@ def test_learn_imitation_chooses_trimming_and_regularisation(tmp_path, kin):
     assert 'cv_error_median' not in two.selection
     with pytest.raises(ValueError, match='not found'):
         learn_imitation(tmp_path / 'missing')
+
+
+HEADER = 'time,' + ','.join(BAXTER_LEFT_JOINTS)
+
+
+@pytest.mark.parametrize('text, message', [
+    (HEADER + '\n', 'at least 2 data rows, got 0'),            # header only
+    (HEADER + '\n\n\n', 'at least 2 data rows, got 0'),
+    ('time,' + ','.join(BAXTER_LEFT_JOINTS[:-1]) + '\n0' + ',0' * 6 + '\n1' + ',0' * 6 + '\n',
+     r"missing columns \['left_w2'\]"),
+    (HEADER + '\n0' + ',0' * 7 + '\n2' + ',0' * 7 + '\n1' + ',0' * 7 + '\n', 'increasing'),
+    (HEADER + '\n0' + ',0' * 7 + '\n1' + ',inf' * 7 + '\n', 'NaN or inf'),
+    (HEADER + '\nnan' + ',0' * 7 + '\n1' + ',0' * 7 + '\n', 'NaN or inf'),
+    ('time,' + HEADER + '\n0,0' + ',0' * 7 + '\n1,1' + ',0' * 7 + '\n', 'more than once'),
+])
+def test_more_malformed_csv_is_rejected_naming_the_file(tmp_path, text, message):
+    path = tmp_path / 'recording.csv'
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message) as error:
+        load_baxter_csv(path)
+    assert 'recording.csv' in str(error.value)
+
+
+def test_csv_with_a_byte_order_mark_loads_and_binary_csv_is_named(tmp_path):
+    rows = HEADER + '\n0' + ',0.5' * 7 + '\n1' + ',0.25' * 7 + '\n'
+    plain, marked = tmp_path / 'plain.csv', tmp_path / 'marked.csv'
+    plain.write_text(rows)
+    marked.write_bytes(b'\xef\xbb\xbf' + rows.encode())   # as spreadsheets save UTF-8
+    for got, expected in zip(load_baxter_csv(marked), load_baxter_csv(plain)):
+        np.testing.assert_array_equal(got, expected)
+    binary = tmp_path / 'binary.csv'
+    binary.write_bytes(b'\xff\xfe\x00\x01garbage')
+    with pytest.raises(ValueError, match='binary.csv: not a CSV text file'):
+        load_baxter_csv(binary)
+    with pytest.raises(ValueError, match='single string'):
+        load_baxter_csv(plain, joint_names='left_s0')
+
+
+@pytest.mark.parametrize('kwargs, message', [
+    (dict(smoothing='a'), 'smoothing must be a number'),
+    (dict(smoothing=None), 'smoothing must be a number'),
+    (dict(speed_threshold='fast'), 'speed_threshold must be a number'),
+    (dict(speed_fraction=None), 'speed_fraction must be a number'),
+    (dict(min_speed=float('inf')), 'min_speed must be finite'),
+])
+def test_trim_rest_rejects_settings_that_are_not_numbers(kwargs, message):
+    times, positions, _, _ = recording()
+    with pytest.raises(ValueError, match=message):
+        trim_rest(times, positions, **kwargs)
+
+
+def test_trim_rest_rejects_non_numeric_series_and_keeps_read_only_input():
+    times, positions, _, _ = recording()
+    with pytest.raises(ValueError, match='arrays of numbers'):
+        trim_rest('abc', positions)
+    with pytest.raises(ValueError, match='do not match'):
+        trim_rest(times, positions[:, 0])
+    with pytest.raises(ValueError, match='at least 2 samples'):
+        trim_rest([], np.zeros((0, 7)))
+    frozen_t, frozen_q = times.copy(), positions.copy()
+    frozen_t.setflags(write=False)
+    frozen_q.setflags(write=False)
+    cut_t, cut_q = trim_rest(frozen_t, frozen_q)
+    np.testing.assert_array_equal(frozen_q, positions)
+    cut_q[0] += 1.0   # the result is a copy, not a view of the input
+    np.testing.assert_array_equal(frozen_q, positions)
+
+
+def test_csv_writer_refuses_fill_values_its_reader_would_reject(tmp_path):
+    path = tmp_path / 'out.csv'
+    times, positions = [0.0, 1.0], np.zeros((2, 7))
+    with pytest.raises(ValueError, match='fill value of .left_gripper. must be finite'):
+        write_baxter_csv(path, times, positions, fill={'left_gripper': np.nan})
+    with pytest.raises(ValueError, match='must be a number'):
+        write_baxter_csv(path, times, positions, fill={'left_gripper': 'open'})
+    with pytest.raises(ValueError, match=r"does not write: \['bogus'\]"):
+        write_baxter_csv(path, times, positions, fill={'bogus': 1.0})
+    assert not path.exists()
+    write_baxter_csv(path, times, positions, fill={'right_s0': 0.5})
+    assert load_baxter_csv(path)[1].shape == (2, 7)
+
+
+def test_load_demonstrations_rejects_paths_that_are_not_paths(tmp_path):
+    for bad in ([None], [3], ['']):
+        with pytest.raises(ValueError, match='must be files or folders'):
+            load_demonstrations(bad)
+    (tmp_path / 'empty').mkdir()
+    with pytest.raises(ValueError, match='no demonstrations'):
+        load_demonstrations(tmp_path / 'empty')
