@@ -170,6 +170,7 @@ from coadapt_ros import rewards
 from coadapt_ros.fileio import atomic_write_bytes, fsync_dir
 from coadapt_ros.jsonable import to_plain
 from coadapt_ros.resampling import interpolate
+from coadapt_ros.validation import finite_float
 
 LEARNING_RULES = ('checked', 'paper', 'normalized')
 #: How the checked rule ranks its trials (see the module docstring).
@@ -252,7 +253,7 @@ def learning_rate(iteration):
     float
         The learning rate.
     """
-    if isinstance(iteration, bool) or int(iteration) != iteration or iteration < 1:
+    if not _is_count(iteration) or iteration < 1:
         raise ValueError(f'feedback iterations are counted from 1, got {iteration!r}')
     return 1.0 / math.sqrt(int(iteration))
 
@@ -299,7 +300,7 @@ def resample_trajectory(trajectory, n_steps, times=None):
         Piecewise-linear interpolation at phases ``linspace(0, 1, n_steps)``.
     """
     samples = _trajectory(trajectory, 'feedback')
-    if isinstance(n_steps, bool) or int(n_steps) != n_steps or n_steps < 2:
+    if not _is_count(n_steps) or n_steps < 2:
         raise ValueError(f'n_steps must be an integer >= 2, got {n_steps!r}')
     phase = _phase(times, len(samples))
     target = np.linspace(0.0, 1.0, int(n_steps))
@@ -328,7 +329,7 @@ def check_endpoints(feedback, adapted, tolerance=0.05):
     if ybar.shape[1] != y.shape[1]:
         raise ValueError(f'feedback has {ybar.shape[1]} joints, the adapted trajectory '
                          f'{y.shape[1]}')
-    if not np.isfinite(tolerance) or tolerance < 0:
+    if finite_float(tolerance, 'endpoint tolerance') < 0:
         raise ValueError(f'endpoint tolerance must be a finite number >= 0, got {tolerance!r}')
     for name, index in (('start', 0), ('goal', -1)):
         gap = np.abs(ybar[index] - y[index])
@@ -917,11 +918,18 @@ class CoactiveLearner:
             raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
         if criterion not in CRITERIA:
             raise ValueError(f'unknown criterion {criterion!r}; choose one of {CRITERIA}')
+        if isinstance(store, (str, os.PathLike)):
+            raise ValueError(f'store must be a WeightStore, got the path {str(store)!r} '
+                             '(pass WeightStore(path))')
+        endpoint_tolerance = finite_float(endpoint_tolerance, 'endpoint_tolerance')
+        eta, jitter = finite_float(eta, 'eta'), finite_float(jitter, 'jitter')
+        ends = finite_float(ends, 'ends')
+        manner_slack = finite_float(manner_slack, 'manner_slack')
         if not np.isfinite(endpoint_tolerance) or endpoint_tolerance < 0:
             raise ValueError(f'endpoint_tolerance must be >= 0, got {endpoint_tolerance!r}')
         if not 0.0 < eta <= 1.0:
             raise ValueError(f'eta must be in (0, 1], got {eta!r}')
-        if isinstance(budget, bool) or int(budget) != budget or budget < 1:
+        if not _is_count(budget) or budget < 1:
             raise ValueError(f'budget must be an integer >= 1, got {budget!r}')
         self.store = store
         self.rule = rule
@@ -993,6 +1001,7 @@ class CoactiveLearner:
             accepted step, the adaptations it cost and the clipping count.
         """
         y = _trajectory(adapted, 'adapted trajectory')
+        rewards.check_models(scene, kin)
         ybar = prepare_feedback(feedback, y, feedback_times, self.endpoint_tolerance)
         kinds = tuple(sorted(scene.obstacle_kinds()))
         old = self.store.weights_for(scene.manipulated, kinds)
@@ -1433,6 +1442,8 @@ class WeightStore:
         self.history_path = (Path(history_path) if history_path is not None
                              else self.path.with_suffix('.history.jsonl'))
         self.backup_path = self.path.with_name(self.path.name + '.bak')
+        if initial is not None and not isinstance(initial, rewards.RewardWeights):
+            raise ValueError(f'initial must be RewardWeights, got {type(initial).__name__}')
         self.initial = initial if initial is not None else rewards.RewardWeights.initial()
         self._objects = {}
         if self.path.exists():
@@ -1509,8 +1520,13 @@ class WeightStore:
         """
         if not self.history_path.exists():
             return []
+        try:
+            text = self.history_path.read_text(encoding='utf-8')
+        except UnicodeDecodeError as error:
+            raise ValueError(f'{self.history_path}: not a UTF-8 JSON-lines history ({error})'
+                             ) from None
         entries = []
-        for number, line in enumerate(self.history_path.read_text().splitlines(), start=1):
+        for number, line in enumerate(text.splitlines(), start=1):
             if not line.strip():
                 continue
             try:
@@ -1583,6 +1599,9 @@ class WeightStore:
         dict
             The restored table (see :meth:`table`).
         """
+        if not _is_count(index):
+            raise ValueError(f'a history index must be an integer, got {index!r}')
+        index = int(index)
         entries = self.history()
         if not -len(entries) <= index < len(entries):
             raise ValueError(f'no history entry {index}: the history has {len(entries)}')
@@ -1693,6 +1712,8 @@ def _weights_of(objects, initial, manipulated, obstacle_kinds):
 
 def check_weights_path(path):
     """Return ``path`` as a Path after checking it can name a weights file (ValueError)."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise ValueError(f'weights file must be a path, got {path!r}')
     path = Path(path).expanduser()
     if not path.name or path.name in ('.', '..'):
         raise ValueError(f'weights file {str(path)!r} has no file name')
@@ -1755,6 +1776,10 @@ def _validate_objects(objects, where, initial):
         obstacles = entry['obstacles'] or {}
         if not isinstance(obstacles, dict):
             raise ValueError(f'{label}: "obstacles" must be a mapping')
+        for kind in obstacles:
+            if not isinstance(kind, str) or not kind:
+                raise ValueError(f'{label} obstacle {kind!r}: obstacle kinds must be '
+                                 'non-empty strings')
         clean = {'iterations': _count(entry['iterations'], label), 'obstacles': {}}
         template = initial.for_kinds(tuple(sorted(obstacles)))
         for field in _BASE_FIELDS:
@@ -1797,6 +1822,13 @@ def _numbers(values, shape, label):
     if not np.all(np.isfinite(array)):
         raise ValueError(f'{label} contains NaN or infinite values')
     return array.tolist()
+
+
+def _is_count(value):
+    """Return whether ``value`` is an integer (an integral float counts, a bool does not)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
+        return False
+    return bool(np.isfinite(value)) and int(value) == value
 
 
 def _count(value, label):

@@ -943,3 +943,133 @@ def test_a_crash_between_the_weights_write_and_the_history_append_is_reconciled(
     assert list(events[-1]['changes']) == ['bottle']
     assert learning._replay(events, len(events)) == again.table()['objects']
     assert [e['event'] for e in WeightStore(store.path).history()] == ['update', 'recovered']
+
+
+# --------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize('breakage, message', [
+    (lambda text: '', 'not a coadapt_ros weight store'),                         # empty file
+    (lambda text: re.sub(r'\n    w_C: .*', '', text), r"lacks \['w_C'\]"),      # missing key
+    (lambda text: re.sub(r'w_C: .*', 'w_C: .nan', text), 'w_C contains NaN'),
+    (lambda text: re.sub(r'w_S: .*', 'w_S: .inf', text), 'w_S contains NaN'),
+    (lambda text: text.replace('iterations: 1', "iterations: '1'", 1), 'iterations'),
+    (lambda text: text.replace('      bowl:', '      12:', 1), 'non-empty strings'),
+    (lambda text: '\x00\x01', 'not a readable YAML'),
+])
+def test_more_broken_files_raise_naming_the_file_and_stay_as_they_are(
+        tmp_path, kin, task, breakage, message):
+    store, scene, _ = _learned_store(tmp_path, kin, task)
+    broken = breakage(store.path.read_text())
+    store.path.write_text(broken)
+    with pytest.raises(ValueError, match=message) as error:
+        WeightStore(store.path)
+    assert 'weights.yaml' in str(error.value)
+    assert store.path.read_text() == broken
+
+
+def test_a_history_that_is_not_text_is_reported(tmp_path, kin, task):
+    store, scene, _ = _learned_store(tmp_path, kin, task)
+    store.history_path.write_bytes(b'\xff\xfe{not json}\n')
+    with pytest.raises(ValueError, match='not a UTF-8 JSON-lines history'):
+        store.history()
+    with pytest.raises(ValueError, match='not a UTF-8 JSON-lines history'):
+        store.rollback(0)
+    assert store.path.exists() and WeightStore(store.path).iterations('leaking_bottle') == 1
+
+
+def test_a_torn_history_line_loses_no_weights_and_later_lines(tmp_path, kin, task):
+    store, scene, (first, second) = _learned_store(tmp_path, kin, task, updates=2)
+    text = store.history_path.read_text()
+    store.history_path.write_text(text[:-30])   # a crash in the middle of the last append
+    again = WeightStore(store.path)              # the weights file itself is whole
+    assert again.weights_for('leaking_bottle', ('bowl',)) == second
+    assert again.iterations('leaking_bottle') == 2
+    _, y_D, var_D, adapted, feedback = task
+    CoactiveLearner(again, rule='paper').update(adapted, feedback, y_D, var_D, scene, kin)
+    lines = again.history_path.read_text().splitlines()
+    assert lines[0] == text.splitlines()[0] and lines[1] == text[:-30].splitlines()[1]
+    assert json.loads(lines[-1])['event'] == 'update'
+    assert again.iterations('leaking_bottle') == 3
+
+
+@pytest.mark.parametrize('index', ['0', None, 1.5, True, float('nan')])
+def test_rollback_needs_an_integer_index(tmp_path, kin, task, index):
+    store, scene, _ = _learned_store(tmp_path, kin, task, updates=2)
+    before = store.path.read_bytes()
+    with pytest.raises(ValueError, match='history index must be an integer'):
+        store.rollback(index)
+    assert store.path.read_bytes() == before
+    assert store.rollback(0.0)['objects']['leaking_bottle']['iterations'] == 1
+
+
+def test_an_unwritable_folder_keeps_the_old_file_and_the_store_s_state(
+        tmp_path, kin, task, monkeypatch):
+    store, scene, (first,) = _learned_store(tmp_path, kin, task)
+    before = store.path.read_bytes()
+    history = store.history_path.read_bytes()
+
+    def refused(*args, **kwargs):
+        raise PermissionError(13, 'Permission denied', str(tmp_path))
+
+    # a read-only folder refuses the temporary file (tests may run as root, so no chmod)
+    monkeypatch.setattr('coadapt_ros.fileio.tempfile.mkstemp', refused)
+    learner = CoactiveLearner(store, rule='paper')
+    with pytest.raises(PermissionError):
+        learner.update(task[3], task[4], task[1], task[2], scene, kin)
+    assert store.path.read_bytes() == before and store.history_path.read_bytes() == history
+    assert store.iterations('leaking_bottle') == 1
+    assert store.weights_for('leaking_bottle', ('bowl',)) == first
+
+
+def test_store_and_learner_settings_are_checked(tmp_path, kin, task):
+    with pytest.raises(ValueError, match='weights file must be a path'):
+        WeightStore(None)
+    with pytest.raises(ValueError, match='initial must be RewardWeights, got dict'):
+        WeightStore(tmp_path / 'w.yaml', initial=rewards.RewardWeights.initial().to_dict())
+    with pytest.raises(ValueError, match='store must be a WeightStore, got the path'):
+        CoactiveLearner(str(tmp_path / 'w.yaml'))
+    for kwargs, message in (({'eta': 'a'}, 'eta must be a number'),
+                            ({'endpoint_tolerance': None}, 'endpoint_tolerance must be'),
+                            ({'jitter': None}, 'jitter must be a number'),
+                            ({'ends': float('nan')}, 'ends must be finite'),
+                            ({'manner_slack': 'x'}, 'manner_slack must be a number'),
+                            ({'budget': 'a'}, 'budget must be an integer')):
+        with pytest.raises(ValueError, match=message):
+            CoactiveLearner(None, **kwargs)
+
+
+def test_update_with_wrong_types_raises_and_records_nothing(tmp_path, kin, task):
+    scene, y_D, var_D, adapted, feedback = task
+    store = WeightStore(tmp_path / 'weights.yaml')
+    learner = CoactiveLearner(store, rule='paper')
+    for bad_scene, bad_kin, message in ((scene.to_dict(), kin, 'scene must be a Scene'),
+                                        (scene, None, 'kin must be')):
+        with pytest.raises(ValueError, match=message):
+            learner.update(adapted, feedback, y_D, var_D, bad_scene, bad_kin)
+    with pytest.raises(ValueError, match='var_D contains NaN'):
+        learner.update(adapted, feedback, y_D, var_D * np.nan, scene, kin)
+    with pytest.raises(ValueError, match='y_D has 39 samples'):
+        learner.update(adapted, feedback, y_D[:-1], var_D[:-1], scene, kin)
+    assert not store.path.exists() and not store.history_path.exists()
+    frozen = [a.copy() for a in (adapted, feedback, y_D, var_D)]
+    for a in frozen:
+        a.setflags(write=False)
+    new, _ = learner.update(*frozen, scene, kin)
+    np.testing.assert_array_equal(frozen[0], adapted)
+    assert new == WeightStore(store.path).weights_for('leaking_bottle', ('bowl',))
+
+
+def test_arithmetic_helpers_reject_non_numbers():
+    for bad in (None, 'a', float('nan'), 1.5):
+        with pytest.raises(ValueError, match='counted from 1'):
+            learning.learning_rate(bad)
+        with pytest.raises(ValueError, match='n_steps must be an integer'):
+            learning.resample_trajectory(np.zeros((5, 7)), bad)
+    for bad in ('a', None):
+        with pytest.raises(ValueError, match='endpoint tolerance must be'):
+            learning.prepare_feedback(np.zeros((5, 7)), np.zeros((5, 7)), tolerance=bad)
+    with pytest.raises(ValueError, match='feedback is not a numeric array'):
+        learning.learning_error({'a': 1}, np.zeros((5, 7)))
+    with pytest.raises(ValueError, match=r'shape \(N >= 2, d\), got \(1, 7\)'):
+        learning.learning_error(np.zeros((1, 7)), np.zeros((1, 7)))
+    with pytest.raises(ValueError, match='times must be finite and strictly increasing'):
+        learning.resample_trajectory(np.zeros((5, 7)), 4, times=[0, 1, 3, 2, 4])
