@@ -39,6 +39,8 @@ from scipy.interpolate import PchipInterpolator
 from coadapt_ros import simulated_user
 from coadapt_ros.learning import resample_trajectory
 from coadapt_ros.resampling import interpolate
+from coadapt_ros.scene import Scene
+from coadapt_ros.validation import finite_float, finite_vector
 
 #: Recording rate of Baxter's joint recorder (Hz).
 RATE = 100.0
@@ -137,8 +139,8 @@ def prepare(joints, times, start, goal, n_steps):
     numpy.ndarray, shape (n_steps, 7)
     """
     out = resample_trajectory(joints, n_steps, times)
-    out[0] = np.asarray(start, dtype=float)
-    out[-1] = np.asarray(goal, dtype=float)
+    out[0] = finite_vector(start, out.shape[1], 'start')
+    out[-1] = finite_vector(goal, out.shape[1], 'goal')
     return out
 
 
@@ -251,6 +253,12 @@ def progress_profile(rng, duration_range=(20.0, 40.0), rest_range=(1.0, 3.0),
     rests : tuple of (float, float)
         Rests and hesitations (start, stop) in seconds.
     """
+    low, _ = _range(duration_range, 'duration_range')
+    if not low > 0.0:
+        raise ValueError(f'duration_range must be positive (s), got {duration_range!r}')
+    if not finite_float(rate, 'rate') > 0.0:
+        raise ValueError(f'rate must be a positive number of samples per second, got {rate!r}')
+    _range(rest_range, 'rest_range')
     duration = rng.uniform(*duration_range)
     times = np.arange(int(round(duration * rate)) + 1) / rate
     first, last = rng.uniform(*rest_range, size=2)
@@ -298,8 +306,8 @@ def other_posture(kin, configuration, offset, tool_axis=TOOL_AXIS, rounds=40):
     -------
     numpy.ndarray, shape (7,)
     """
-    configuration = np.asarray(configuration, dtype=float)
-    rest = kin.clip(configuration + np.asarray(offset, dtype=float))
+    configuration = np.array(finite_vector(configuration, 7, 'configuration'))
+    rest = kin.clip(configuration + finite_vector(offset, 7, 'posture offset'))
     return _toward(kin, kin.fk(configuration), configuration, rest, tool_axis, rounds)
 
 
@@ -367,10 +375,38 @@ def human_correction(reference, scene, kin, manner, rng=None, kinds=None, cleara
     ValueError
         If the scene has no obstacle of ``kinds`` or no collision-free path is found.
     """
-    rng = np.random.default_rng(rng)
-    y = np.array(reference, dtype=float)
+    try:
+        rng = np.random.default_rng(rng)
+    except (TypeError, ValueError):
+        raise ValueError(f'rng must be a numpy Generator, a seed or None, got {rng!r}') from None
+    try:
+        y = np.array(reference, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError('reference must be a (T, 7) array of numbers') from None
     if y.ndim != 2 or y.shape[1] != 7 or y.shape[0] < 2:
         raise ValueError(f'reference must have shape (T >= 2, 7), got {y.shape}')
+    if not np.all(np.isfinite(y)):
+        raise ValueError('reference contains NaN or inf')
+    if not isinstance(scene, Scene):
+        raise ValueError(f'scene must be a Scene, got {type(scene).__name__}')
+    if not callable(getattr(kin, 'fk', None)):
+        raise ValueError(f'kin must be an ArmKinematics, got {type(kin).__name__}')
+    if isinstance(kinds, str):
+        raise ValueError(f'kinds must be a sequence of obstacle kinds, got the single string '
+                         f'{kinds!r}')
+    if manner not in simulated_user.MANNERS:
+        raise ValueError(f'unknown manner {manner!r}; choose one of {simulated_user.MANNERS}')
+    if not finite_float(clearance, 'clearance') > 0.0:
+        raise ValueError(f'clearance must be a positive gap (m), got {clearance!r}')
+    if posture is not None:
+        posture = finite_vector(posture, 7, 'posture')
+    for name, pair in (('keep_range', keep_range), ('release_range', release_range),
+                       ('berth_range', berth_range), ('lift_range', lift_range)):
+        if _range(pair, name)[0] < 0.0:
+            raise ValueError(f'{name} must not be negative, got {pair!r}')
+    if isinstance(ik_samples, bool) or not isinstance(ik_samples, (int, np.integer)) \
+            or ik_samples < 2:
+        raise ValueError(f'ik_samples must be an integer >= 2, got {ik_samples!r}')
     chosen = [o for o in scene.obstacles if kinds is None or o.kind in set(kinds)]
     if not chosen:
         raise ValueError(f'the scene has no obstacle of kinds {kinds} to correct around')
@@ -413,6 +449,18 @@ def human_correction(reference, scene, kin, manner, rng=None, kinds=None, cleara
     prepared = prepare(recording, times, y[0], y[-1], len(y))
     return HumanCorrection(times, recording, prepared, tool, points, manner, rests,
                            float(margin))
+
+
+def _range(pair, name):
+    """Return a ``(low, high)`` pair of finite floats with low <= high, or raise ValueError."""
+    try:
+        low, high = pair
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be a pair (low, high), got {pair!r}') from None
+    low, high = finite_float(low, f'{name} low'), finite_float(high, f'{name} high')
+    if low > high:
+        raise ValueError(f'{name} must be (low, high) with low <= high, got {pair!r}')
+    return low, high
 
 
 def _track(kin, path, reference, posture, shares, first):

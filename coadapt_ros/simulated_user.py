@@ -34,6 +34,7 @@ import functools
 import numpy as np
 
 from coadapt_ros import rewards
+from coadapt_ros.validation import finite_float
 
 #: Manner names a context can prefer.
 MANNERS = ('around', 'above')
@@ -189,10 +190,15 @@ def _tool_point_check(tolerance):
 
 
 def _points(tool_path):
-    """Return a tool path as a float (T, 3) array or raise ValueError."""
-    path = np.asarray(tool_path, dtype=float)
-    if path.ndim != 2 or path.shape[1] != 3:
-        raise ValueError(f'tool path must have shape (T, 3), got {path.shape}')
+    """Return a tool path as a finite float (T >= 1, 3) array or raise ValueError."""
+    try:
+        path = np.asarray(tool_path, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError('tool path must be a (T, 3) array of numbers') from None
+    if path.ndim != 2 or path.shape[1] != 3 or path.shape[0] < 1:
+        raise ValueError(f'tool path must have shape (T, 3), T >= 1, got {path.shape}')
+    if not np.all(np.isfinite(path)):
+        raise ValueError('tool path contains NaN or inf')
     return path
 
 
@@ -225,6 +231,12 @@ class UserContext:
         """Check the manner and that the true weights cover the named obstacle kinds."""
         if self.manner not in MANNERS:
             raise ValueError(f'unknown manner {self.manner!r}; choose one of {MANNERS}')
+        if not isinstance(self.weights, rewards.RewardWeights):
+            raise ValueError(f'true weights must be RewardWeights, got '
+                             f'{type(self.weights).__name__}')
+        if isinstance(self.obstacle_kinds, str):
+            raise ValueError(f'obstacle_kinds must be a sequence of kinds, got the single '
+                             f'string {self.obstacle_kinds!r}')
         missing = [k for k in self.obstacle_kinds if k not in self.weights.obstacle]
         if missing:
             raise ValueError(f'true weights lack obstacle weights for {missing}')
@@ -264,6 +276,10 @@ def paper_contexts(scale=1.0):
     the paper's initial ones (w_D = 30, w_C = 10, w_B = w_S = 0), so the users differ from the
     robot's initial belief only in the response to the obstacle.
     """
+    scale = finite_float(scale, 'scale')
+    if scale < 0:
+        raise ValueError(f'scale must be >= 0 (a negative one turns the preferences round), '
+                         f'got {scale}')
     base = rewards.RewardWeights.initial()
     bottle = dataclasses.replace(base, obstacle={'bowl': scale * np.array(AROUND_BOWL)})
     knife = dataclasses.replace(base, obstacle={'duck': scale * np.array(ABOVE_DUCK)})
@@ -343,6 +359,8 @@ class SimulatedUser:
     def __init__(self, contexts=None, alpha=0.5, noise=0.0, adapter=None,
                  blends=(0.5, 0.6, 0.7, 0.8, 0.9), seed=None, satisfied_below=1e-6,
                  show_manner=True):
+        alpha, noise = finite_float(alpha, 'alpha'), finite_float(noise, 'noise')
+        satisfied_below = finite_float(satisfied_below, 'satisfied_below')
         if not 0.0 < alpha <= 1.0:
             raise ValueError(f'alpha must be in (0, 1], got {alpha!r}')
         if not np.isfinite(noise) or noise < 0:

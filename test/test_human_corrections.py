@@ -92,3 +92,51 @@ def test_the_generator_does_not_use_the_reward_model():
     source = inspect.getsource(human_corrections)
     assert 'rewards' not in source.replace('reward model', '')
     assert 'features(' not in source and 'adapt(' not in source
+
+
+@pytest.mark.parametrize('kwargs, message', [
+    ({'reference': 'abc'}, 'reference must be a'),
+    ({'reference': 'nan'}, 'reference contains NaN'),
+    ({'scene': 'dict'}, 'scene must be a Scene, got dict'),
+    ({'kin': None}, 'kin must be an ArmKinematics'),
+    ({'kinds': 'bowl'}, 'single string'),
+    ({'posture': np.zeros(6)}, 'posture must have shape'),
+    ({'posture': np.full(7, np.nan)}, 'posture contains NaN'),
+    ({'clearance': -0.1}, 'clearance must be a positive gap'),
+    ({'clearance': float('nan')}, 'clearance must be finite'),
+    ({'keep_range': 0.9}, 'keep_range must be a pair'),
+    ({'keep_range': (np.nan, 1.0)}, 'keep_range low must be finite'),
+    ({'lift_range': (0.06, 0.02)}, 'low <= high'),
+    ({'berth_range': (-0.1, 0.0)}, 'must not be negative'),
+    ({'duration_range': (40.0, 20.0)}, 'low <= high'),
+    ({'duration_range': (-5.0, -1.0)}, 'duration_range must be positive'),
+    ({'rate': 0}, 'rate must be a positive'),
+    ({'ik_samples': 0}, 'ik_samples must be an integer >= 2'),
+    ({'rng': 'seed'}, 'rng must be'),
+])
+def test_bad_correction_settings_raise_value_errors(kin, situations, kwargs, message):
+    scene, _, _, _, y = situations['leaking_bottle_bowl']
+    arguments = dict(reference=y, scene=scene, kin=kin, manner='around', rng=0)
+    arguments.update(kwargs)
+    if isinstance(arguments['reference'], str) and arguments['reference'] == 'nan':
+        arguments['reference'] = np.where(np.arange(len(y))[:, None] == 5, np.nan, y)
+    if arguments['scene'] == 'dict':
+        arguments['scene'] = scene.to_dict()
+    with pytest.raises(ValueError, match=message):
+        human_corrections.human_correction(**arguments)
+
+
+def test_prepare_and_other_posture_check_their_vectors(kin, situations):
+    _, start, goal, _, y = situations['leaking_bottle_bowl']
+    times = np.arange(len(y), dtype=float)
+    with pytest.raises(ValueError, match='start must have shape'):
+        human_corrections.prepare(y, times, start[:6], goal, 10)
+    with pytest.raises(ValueError, match='goal contains NaN'):
+        human_corrections.prepare(y, times, start, np.full(7, np.nan), 10)
+    with pytest.raises(ValueError, match='posture offset must have shape'):
+        human_corrections.other_posture(kin, start, np.zeros(6))
+    frozen = y.copy()
+    frozen.setflags(write=False)
+    out = human_corrections.prepare(frozen, times, start, goal, 10)
+    np.testing.assert_array_equal(out[0], start)
+    np.testing.assert_array_equal(frozen, y)

@@ -188,3 +188,35 @@ def test_a_few_feedbacks_teach_the_bottle_to_go_around_the_bowl(tmp_path, kin):
     assert user.follows_manner(y, scene, kin), 'still not around the bowl after 3 feedbacks'
     assert (user.true_reward(y, y_D, var_D, scene, kin)
             > user.true_reward(first, y_D, var_D, scene, kin))
+
+
+def test_tool_paths_must_be_finite_points(knife_task):
+    scene = knife_task[0]
+    obstacle = scene.obstacles[0]
+    for bad, message in ((np.full((5, 3), np.nan), 'NaN or inf'),
+                         (np.zeros((0, 3)), r'shape \(T, 3\), T >= 1'),
+                         (np.zeros((5, 2)), r'shape \(T, 3\), T >= 1'),
+                         ('abc', 'array of numbers')):
+        for call in (lambda: simulated_user.clearance(bad, scene),
+                     lambda: simulated_user.follows_manner(bad, scene, 'above'),
+                     lambda: simulated_user.goes_around(bad, obstacle),
+                     lambda: simulated_user.goes_above(bad, obstacle)):
+            with pytest.raises(ValueError, match=message):
+                call()
+
+
+def test_contexts_and_users_check_their_settings():
+    with pytest.raises(ValueError, match='scale must be >= 0'):
+        simulated_user.paper_contexts(-1.0)
+    with pytest.raises(ValueError, match='scale must be a number'):
+        simulated_user.paper_contexts('a')
+    weights = rewards.RewardWeights.initial(('bowl',))
+    with pytest.raises(ValueError, match='true weights must be RewardWeights, got dict'):
+        simulated_user.UserContext('bottle', weights.to_dict(), 'around', ('bowl',))
+    with pytest.raises(ValueError, match='single string'):
+        simulated_user.UserContext('bottle', weights, 'around', 'bowl')
+    for kwargs, message in (({'alpha': 'a'}, 'alpha must be a number'),
+                            ({'noise': None}, 'noise must be a number'),
+                            ({'satisfied_below': float('nan')}, 'satisfied_below must be')):
+        with pytest.raises(ValueError, match=message):
+            simulated_user.SimulatedUser(**kwargs)
