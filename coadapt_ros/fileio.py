@@ -25,7 +25,11 @@ def atomic_write_bytes(path, data):
     On any error (including KeyboardInterrupt) the temporary file is removed, the old file is
     left as it was and the error propagates.
     """
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise ValueError(f'atomic_write_bytes needs bytes, got {type(data).__name__}')
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f'cannot write {path}: it is a folder')
     handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f'.{path.name}.', suffix='.tmp')
     try:
         with os.fdopen(handle, 'wb') as stream:
@@ -52,6 +56,8 @@ def atomic_write_text(path, text, encoding='utf-8'):
     encoding : str, optional
         Text encoding, UTF-8 by default.
     """
+    if not isinstance(text, str):
+        raise ValueError(f'atomic_write_text needs a str, got {type(text).__name__}')
     atomic_write_bytes(path, text.encode(encoding))
 
 

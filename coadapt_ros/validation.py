@@ -19,7 +19,7 @@ def finite_float(value, what):
     -------
     float
     """
-    if isinstance(value, bool):
+    if isinstance(value, (bool, np.bool_)):
         raise ValueError(f'{what} must be a number, got {value!r}')
     try:
         number = float(value)
@@ -51,7 +51,7 @@ def finite_vector(value, length, what, flatten=False):
     """
     try:
         vec = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ValueError(f'{what} must be {length} numbers, got {value!r}') from exc
     if flatten:
         vec = vec.reshape(-1)
