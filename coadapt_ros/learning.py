@@ -384,6 +384,8 @@ def tool_progress(trajectory, kin, joint_share=PROGRESS_JOINT_SHARE):
         Non-decreasing; constant only where the trajectory stands still.
     """
     q = _trajectory(trajectory, 'trajectory')
+    if not callable(getattr(kin, 'fk', None)):
+        raise ValueError(f'kin must be an ArmKinematics, got {type(kin).__name__}')
     if not np.isfinite(joint_share) or joint_share < 0:
         raise ValueError(f'joint_share must be a finite number >= 0, got {joint_share!r}')
     lengths = []
@@ -1554,6 +1556,11 @@ class WeightStore:
             JSON-able details appended to the history (error, alpha, feature difference...).
         """
         name = check_context_name(_name(manipulated, 'manipulated kind'), 'manipulated kind')
+        if not isinstance(new_weights, rewards.RewardWeights):
+            raise ValueError(f'new_weights must be RewardWeights, got '
+                             f'{type(new_weights).__name__}')
+        if not isinstance(report, dict):
+            raise ValueError(f'report must be a dict, got {type(report).__name__}')
         kinds = _kinds_of(new_weights)
         for kind in kinds:
             check_context_name(kind, 'obstacle kind')
@@ -1616,15 +1623,19 @@ class WeightStore:
         """Write ``objects`` atomically, keep the old file, then append ``event`` to history."""
         text = _render(objects)
         _parse_store(text.encode(), 'the new state', self.initial)  # never write a bad file
+        before = {} if event['event'] == 'reset' else self._objects  # a reset replays from {}
+        event = dict(event, time=_now(), changes=_changes(before, objects))
+        try:   # the history line is made before anything is written: it cannot fail after
+            line = json.dumps(event, sort_keys=True)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f'the history entry is not JSON-able ({error}); nothing was '
+                             'written') from None
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path.exists():
             atomic_write_bytes(self.backup_path, self.path.read_bytes())
         atomic_write_bytes(self.path, text.encode())
-        before, self._objects = self._objects, objects
-        if event['event'] == 'reset':
-            before = {}  # replay starts from nothing at a reset
-        event = dict(event, time=_now(), changes=_changes(before, objects))
-        _append_line(self.history_path, json.dumps(event, sort_keys=True))
+        self._objects = objects
+        _append_line(self.history_path, line)
 
 
 def _changes(before, after):
@@ -1687,7 +1698,7 @@ def weights_from_table(table, manipulated, obstacle_kinds, where='reward/weights
         If the table is not a valid weight table (naming the problem).
     """
     if table is None:
-        return rewards.RewardWeights.initial(tuple(obstacle_kinds))
+        return rewards.RewardWeights.initial(obstacle_kinds)
     if not isinstance(table, dict) or table.get('format') != STORE_FORMAT:
         raise ValueError(f'{where}: not a weight table (expected "format": "{STORE_FORMAT}")')
     if table.get('version') != STORE_VERSION:
@@ -1700,6 +1711,8 @@ def weights_from_table(table, manipulated, obstacle_kinds, where='reward/weights
 
 def _weights_of(objects, initial, manipulated, obstacle_kinds):
     """Return the weights of one context from a validated objects mapping."""
+    if isinstance(obstacle_kinds, str) or not hasattr(obstacle_kinds, '__iter__'):
+        raise ValueError(f'obstacle_kinds must be a sequence of kinds, got {obstacle_kinds!r}')
     kinds = tuple(sorted({_name(k, 'obstacle kind') for k in obstacle_kinds}))
     base = initial.for_kinds(kinds)
     entry = objects.get(_name(manipulated, 'manipulated kind'), {})

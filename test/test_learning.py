@@ -1073,3 +1073,40 @@ def test_arithmetic_helpers_reject_non_numbers():
         learning.learning_error(np.zeros((1, 7)), np.zeros((1, 7)))
     with pytest.raises(ValueError, match='times must be finite and strictly increasing'):
         learning.resample_trajectory(np.zeros((5, 7)), 4, times=[0, 1, 3, 2, 4])
+
+
+def test_store_reads_need_a_sequence_of_kinds(tmp_path, kin, task):
+    store, scene, _ = _learned_store(tmp_path, kin, task)
+    for bad in ('bowl', None, 3):
+        # a bare string used to be read as the kinds 'b', 'l', 'o', 'w'
+        with pytest.raises(ValueError, match='sequence of kind'):
+            store.weights_for('leaking_bottle', bad)
+        with pytest.raises(ValueError, match='sequence of kind'):
+            learning.weights_from_table(store.table(), 'leaking_bottle', bad)
+        with pytest.raises(ValueError, match='sequence of kind'):
+            learning.weights_from_table(None, 'leaking_bottle', bad)
+    assert tuple(store.weights_for('leaking_bottle', ['bowl']).obstacle) == ('bowl',)
+
+
+def test_record_update_checks_its_arguments_before_writing(tmp_path, kin, task):
+    store, scene, (first,) = _learned_store(tmp_path, kin, task)
+    before, history = store.path.read_bytes(), store.history_path.read_bytes()
+    weights = rewards.RewardWeights.initial(('bowl',))
+    for new, report, message in ((weights.to_dict(), {}, 'new_weights must be RewardWeights'),
+                                 (weights, None, 'report must be a dict'),
+                                 (weights, [1], 'report must be a dict'),
+                                 (weights, {'note': object()}, 'not JSON-able')):
+        with pytest.raises(ValueError, match=message):
+            store.record_update('leaking_bottle', new, report)
+        # nothing written: the weights file and the history still agree
+        assert store.path.read_bytes() == before
+        assert store.history_path.read_bytes() == history
+        assert store.iterations('leaking_bottle') == 1
+    again = WeightStore(store.path)
+    assert len(again.history()) == 1   # no 'recovered' line was needed
+    assert again.weights_for('leaking_bottle', ('bowl',)) == first
+
+
+def test_tool_progress_needs_kinematics(kin, task):
+    with pytest.raises(ValueError, match='kin must be an ArmKinematics'):
+        learning.tool_progress(task[1], None)
