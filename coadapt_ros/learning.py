@@ -1534,8 +1534,12 @@ class WeightStore:
             try:
                 entry = json.loads(line)
             except json.JSONDecodeError as error:
+                torn = (' (cut short, as by a crash while it was appended: the weights file '
+                        'is whole; delete the line to read the history)'
+                        if line.lstrip().startswith('{') and not line.rstrip().endswith('}')
+                        else '')
                 raise ValueError(f'{self.history_path}:{number}: not a JSON line ({error})'
-                                 ) from None
+                                 f'{torn}') from None
             if not isinstance(entry, dict) or ('state' not in entry
                                                and 'changes' not in entry):
                 raise ValueError(f'{self.history_path}:{number}: not a history entry')

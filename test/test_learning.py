@@ -853,7 +853,7 @@ def test_a_torn_history_line_is_reported(tmp_path, kin, task):
     store, scene, _ = _learned_store(tmp_path, kin, task, updates=2)
     text = store.history_path.read_text()
     store.history_path.write_text(text[:-20])  # crash in the middle of the last append
-    with pytest.raises(ValueError, match=':2: not a JSON line'):
+    with pytest.raises(ValueError, match=':2: not a JSON line.*cut short.*delete the line'):
         store.history()
     store.reset()  # a new entry goes on a line of its own after the torn one
     lines = store.history_path.read_text().splitlines()
@@ -989,6 +989,14 @@ def test_a_torn_history_line_loses_no_weights_and_later_lines(tmp_path, kin, tas
     assert lines[0] == text.splitlines()[0] and lines[1] == text[:-30].splitlines()[1]
     assert json.loads(lines[-1])['event'] == 'update'
     assert again.iterations('leaking_bottle') == 3
+    with pytest.raises(ValueError, match=':2: not a JSON line.*cut short'):
+        again.history()   # reported, with what to do, until the torn line is removed
+    again.history_path.write_text('\n'.join(lines[:1] + lines[2:]) + '\n')
+    assert [e['event'] for e in again.history()] == ['update', 'update']
+    again.history_path.write_text('{"event": "update", "changes": {}}\nnot json at all\n')
+    with pytest.raises(ValueError, match=':2: not a JSON line') as error:
+        again.history()
+    assert 'cut short' not in str(error.value)
 
 
 @pytest.mark.parametrize('index', ['0', None, 1.5, True, float('nan')])
