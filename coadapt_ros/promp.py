@@ -766,7 +766,7 @@ class ProMP:
         ndarray, shape (k, n_steps, n_joints)
         """
         self._require_fitted('sample')
-        if int(k) != k or k < 0:
+        if not _is_integer(k) or k < 0:
             raise ValueError(f'k must be a non-negative integer, got {k!r}')
         rng = _as_rng(rng)
         factor = _psd_factor(self.weight_covariance)

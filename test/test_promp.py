@@ -459,6 +459,12 @@ def test_save_refuses_a_folder_and_leaves_the_old_file(fitted, tmp_path):
     assert path.read_bytes() == before
 
 
+@pytest.mark.parametrize('k', ['a', None, 1.5, -1, True])
+def test_sample_rejects_a_bad_count(fitted, k):
+    with pytest.raises(ValueError, match='k must be a non-negative integer'):
+        fitted.sample(k)
+
+
 @pytest.mark.parametrize('steps', [[1.5], ['a'], [np.nan], [[0, 1]]])
 def test_condition_on_rejects_non_integer_steps(fitted, steps):
     with pytest.raises(ValueError, match='integer time step indices'):
