@@ -1435,7 +1435,9 @@ class WeightStore:
     ``<path>.bak``. The file ends with ``complete: true`` so that a file truncated at a line
     boundary is detected. The weights file is written before the history line; if a crash
     comes between the two, the next start finds that the history does not replay to the file
-    and appends a ``recovered`` line with the difference, so the two agree again. Names are
+    and appends a ``recovered`` line with the difference, so the two agree again. A line cut
+    short by a crash mid-append is left out of :meth:`history` (:meth:`torn_lines` names it)
+    and named in that ``recovered`` line; the next line starts on a line of its own. Names are
     bounded (:data:`MAX_NAME_LENGTH`, :data:`MAX_OBJECTS`, :data:`MAX_OBSTACLE_KINDS`).
     """
 
@@ -1453,19 +1455,32 @@ class WeightStore:
             self._reconcile()
 
     def _reconcile(self):
-        """Append a ``recovered`` history line if the history does not replay to the file."""
+        """Append a ``recovered`` history line if the history does not replay to the file.
+
+        Also when a line was torn by a crash mid-append (:meth:`torn_lines`) and no
+        ``recovered`` line names it yet: the entry says which lines were left out.
+        """
         try:
-            entries = self.history()
+            entries, torn = self._read_history()
             replayed = _replay(entries, len(entries))
         except ValueError:
             return  # an unreadable history is reported by history() to whoever reads it
+        noted = {n for entry in entries if isinstance(entry.get('torn_lines'), list)
+                 for n in entry['torn_lines']}
+        torn = [number for number in torn if number not in noted]
         changes = _changes(replayed, self._objects)
-        if changes or (not entries and self._objects):
-            _append_line(self.history_path, json.dumps({
-                'event': 'recovered', 'time': _now(), 'changes': changes,
-                'reason': 'the weights file differs from the history (a crash between the '
-                          'weights write and the history append?): the file is kept and the '
-                          'difference recorded'}, sort_keys=True))
+        if not (changes or torn or (not entries and self._objects)):
+            return
+        event = {'event': 'recovered', 'time': _now(), 'changes': changes,
+                 'reason': 'the weights file differs from the history (a crash between the '
+                           'weights write and the history append?): the file is kept and the '
+                           'difference recorded'}
+        if torn:
+            event['torn_lines'] = torn
+            event['reason'] = (f'history line(s) {", ".join(map(str, torn))} cut short by a '
+                               'crash while appended (left out of the history); the weights '
+                               'file is kept and the difference recorded')
+        _append_line(self.history_path, json.dumps(event, sort_keys=True))
 
     # ---- reading
     def iterations(self, manipulated, obstacle_kind=None):
@@ -1515,36 +1530,50 @@ class WeightStore:
     def history(self):
         """Return the history entries (list of dicts), oldest first.
 
+        A line cut short by a crash while it was appended (:meth:`torn_lines`) is left out:
+        the weights file is whole, and the ``recovered`` entry of the next start records the
+        difference (see the class notes).
+
         Raises
         ------
         ValueError
             If a line of the history file is not a JSON object (naming the line).
         """
+        return self._read_history()[0]
+
+    def torn_lines(self):
+        """Return the numbers (1-based) of history lines cut short by a crash mid-append.
+
+        A torn line opens a JSON object that never closes; :meth:`history` leaves it out.
+        """
+        return self._read_history()[1]
+
+    def _read_history(self):
+        """Return (entries, numbers of torn lines) of the history file."""
         if not self.history_path.exists():
-            return []
+            return [], []
         try:
             text = self.history_path.read_text(encoding='utf-8')
         except UnicodeDecodeError as error:
             raise ValueError(f'{self.history_path}: not a UTF-8 JSON-lines history ({error})'
                              ) from None
-        entries = []
+        entries, torn = [], []
         for number, line in enumerate(text.splitlines(), start=1):
             if not line.strip():
                 continue
             try:
                 entry = json.loads(line)
             except json.JSONDecodeError as error:
-                torn = (' (cut short, as by a crash while it was appended: the weights file '
-                        'is whole; delete the line to read the history)'
-                        if line.lstrip().startswith('{') and not line.rstrip().endswith('}')
-                        else '')
+                if line.lstrip().startswith('{') and not line.rstrip().endswith('}'):
+                    torn.append(number)   # a crash mid-append: _append_line starts anew
+                    continue
                 raise ValueError(f'{self.history_path}:{number}: not a JSON line ({error})'
-                                 f'{torn}') from None
+                                 ) from None
             if not isinstance(entry, dict) or ('state' not in entry
                                                and 'changes' not in entry):
                 raise ValueError(f'{self.history_path}:{number}: not a history entry')
             entries.append(entry)
-        return entries
+        return entries, torn
 
     # ---- writing
     def record_update(self, manipulated, new_weights, report):

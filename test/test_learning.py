@@ -849,12 +849,19 @@ def test_a_failed_write_leaves_the_old_file_intact(tmp_path, kin, task, monkeypa
     assert WeightStore(store.path).weights_for('leaking_bottle', ('bowl',)) == first
 
 
-def test_a_torn_history_line_is_reported(tmp_path, kin, task):
-    store, scene, _ = _learned_store(tmp_path, kin, task, updates=2)
+def test_a_torn_history_line_is_left_out_and_recorded_once(tmp_path, kin, task):
+    store, scene, (first, second) = _learned_store(tmp_path, kin, task, updates=2)
     text = store.history_path.read_text()
     store.history_path.write_text(text[:-20])  # crash in the middle of the last append
-    with pytest.raises(ValueError, match=':2: not a JSON line.*cut short.*delete the line'):
-        store.history()
+    assert store.torn_lines() == [2]
+    assert [e['event'] for e in store.history()] == ['update']
+    again = WeightStore(store.path)   # the next start records what the torn line lost
+    (recovered,) = again.history()[1:]
+    assert recovered['event'] == 'recovered' and recovered['torn_lines'] == [2]
+    assert 'line(s) 2 cut short' in recovered['reason']
+    assert again.rollback(-1) and again.weights_for('leaking_bottle', ('bowl',)) == second
+    once_more = WeightStore(store.path)   # named once: later starts append nothing
+    assert [e['event'] for e in once_more.history()] == ['update', 'recovered', 'rollback']
     store.reset()  # a new entry goes on a line of its own after the torn one
     lines = store.history_path.read_text().splitlines()
     assert json.loads(lines[-1])['event'] == 'reset'
@@ -989,14 +996,15 @@ def test_a_torn_history_line_loses_no_weights_and_later_lines(tmp_path, kin, tas
     assert lines[0] == text.splitlines()[0] and lines[1] == text[:-30].splitlines()[1]
     assert json.loads(lines[-1])['event'] == 'update'
     assert again.iterations('leaking_bottle') == 3
-    with pytest.raises(ValueError, match=':2: not a JSON line.*cut short'):
-        again.history()   # reported, with what to do, until the torn line is removed
-    again.history_path.write_text('\n'.join(lines[:1] + lines[2:]) + '\n')
-    assert [e['event'] for e in again.history()] == ['update', 'update']
+    assert [e['event'] for e in again.history()] == ['update', 'recovered', 'update']
+    # the history replays to the file: every step of it can be rolled back to
+    assert again.rollback(1) and again.weights_for('leaking_bottle', ('bowl',)) == second
     again.history_path.write_text('{"event": "update", "changes": {}}\nnot json at all\n')
-    with pytest.raises(ValueError, match=':2: not a JSON line') as error:
-        again.history()
-    assert 'cut short' not in str(error.value)
+    with pytest.raises(ValueError, match=':2: not a JSON line'):
+        again.history()   # other damage is no crash's: reported, never skipped
+    again.history_path.write_text('{"event": "update", "changes": {}}\n{"event": "upd}\n')
+    with pytest.raises(ValueError, match=':2: not a JSON line'):
+        again.history()   # a closed line that is not JSON is not a torn one
 
 
 @pytest.mark.parametrize('index', ['0', None, 1.5, True, float('nan')])
