@@ -1814,6 +1814,7 @@ def _validate_objects(objects, where, initial):
     checked = {}
     for name, entry in objects.items():
         label = f'{where}: object {name!r}'
+        check_context_name(name, f'{where}: object name')   # as update() stores them
         if not isinstance(entry, dict):
             raise ValueError(f'{label} must be a mapping')
         missing = [k for k in ('iterations', 'obstacles') + _BASE_FIELDS if k not in entry]
@@ -1826,6 +1827,7 @@ def _validate_objects(objects, where, initial):
             if not isinstance(kind, str) or not kind:
                 raise ValueError(f'{label} obstacle {kind!r}: obstacle kinds must be '
                                  'non-empty strings')
+            check_context_name(kind, f'{label}: obstacle kind')
         clean = {'iterations': _count(entry['iterations'], label), 'obstacles': {}}
         template = initial.for_kinds(tuple(sorted(obstacles)))
         for field in _BASE_FIELDS:
@@ -1859,6 +1861,8 @@ def _check_in_box(weights, kinds, label):
 
 def _numbers(values, shape, label):
     """Return finite float numbers of the given shape as plain Python (float or list)."""
+    if any(isinstance(v, (bool, np.bool_)) for v in np.ravel(np.array(values, dtype=object))):
+        raise ValueError(f'{label} must be numbers, got a boolean in {values!r}')
     try:
         array = np.array(values, dtype=float)
     except (TypeError, ValueError):

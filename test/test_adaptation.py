@@ -223,6 +223,30 @@ def test_verify_names_each_violation(bowl_task, kin):
     assert check.clearance.shape == (SAMPLES, 1)
 
 
+def test_the_checks_name_bad_input(bowl_task, kin):
+    from coadapt_ros.adaptation import body_check, endpoint_problems
+    scene, y_D, _ = bowl_task
+    for check in (lambda s, k, c: verify(y_D, y_D, s, k, c),
+                  lambda s, k, c: body_check(y_D, s, k, c),
+                  lambda s, k, c: endpoint_problems(y_D, s, k, c)):
+        with pytest.raises(ValueError, match='scene must be a Scene, got dict'):
+            check({'obstacles': []}, kin, None)
+        with pytest.raises(ValueError, match='kin must be'):
+            check(scene, None, None)
+        with pytest.raises(ValueError, match='config must be an AdaptationConfig, got dict'):
+            check(scene, kin, {'check_step': 0.01})
+        assert check(scene, kin, None) is not None   # the same call with good input runs
+    nan = y_D.copy()
+    nan[5, 2] = np.nan
+    with pytest.raises(ValueError, match='trajectory contains NaN'):
+        body_check(nan, scene, kin)   # was numpy's 'repeats may not contain negative values'
+    with pytest.raises(ValueError, match='trajectory must have shape'):
+        body_check(y_D[:0], scene, kin)
+    with pytest.raises(ValueError, match='array of numbers'):
+        body_check([[0.0] * 7, 'x'], scene, kin)
+    assert body_check(y_D[[0]], scene, kin) is not None   # one sample (an end) is checked
+
+
 def test_bad_inputs_raise(bowl_task, kin):
     scene, y_D, var_D = bowl_task
     weights = _weights()

@@ -1091,6 +1091,27 @@ def test_arithmetic_helpers_reject_non_numbers():
         learning.resample_trajectory(np.zeros((5, 7)), 4, times=[0, 1, 3, 2, 4])
 
 
+def test_a_published_table_is_held_to_what_the_store_itself_writes(tmp_path, kin, task):
+    store, scene, _ = _learned_store(tmp_path, kin, task)
+    table = store.table()
+    long_name = json.loads(json.dumps(table))
+    long_name['objects']['k' * 65] = long_name['objects'].pop('leaking_bottle')
+    with pytest.raises(ValueError, match='object name is 65 characters long'):
+        learning.weights_from_table(long_name, 'leaking_bottle', ('bowl',))
+    long_kind = json.loads(json.dumps(table))
+    entry = long_kind['objects']['leaking_bottle']
+    entry['obstacles']['b' * 65] = entry['obstacles'].pop('bowl')
+    with pytest.raises(ValueError, match='obstacle kind is 65 characters long'):
+        learning.weights_from_table(long_kind, 'leaking_bottle', ('bowl',))
+    for field, value in (('w_C', True), ('w_D', [True] + [30.0] * 6)):
+        boolean = json.loads(json.dumps(table))
+        boolean['objects']['leaking_bottle'][field] = value
+        with pytest.raises(ValueError, match=f'{field} must be numbers, got a boolean'):
+            learning.weights_from_table(boolean, 'leaking_bottle', ('bowl',))
+    assert learning.weights_from_table(table, 'leaking_bottle', ('bowl',)) == \
+        store.weights_for('leaking_bottle', ('bowl',))
+
+
 def test_store_reads_need_a_sequence_of_kinds(tmp_path, kin, task):
     store, scene, _ = _learned_store(tmp_path, kin, task)
     for bad in ('bowl', None, 3):

@@ -11,7 +11,7 @@ import numpy as np
 
 from coadapt_ros.adaptation.config import AdaptationConfig
 from coadapt_ros.adaptation.problem import step_envelope
-from coadapt_ros.rewards import check_trajectory
+from coadapt_ros.rewards import check_models, check_trajectory
 from coadapt_ros.scene import endpoint_problems as tool_endpoint_problems
 
 
@@ -119,6 +119,15 @@ def interpolated(times, positions, max_step=0.005):
     return times[segment] + within * (times[after] - times[segment]), dense
 
 
+def _checked(scene, kin, config):
+    """Return ``config`` (the default if None) after checking the scene and kinematics."""
+    check_models(scene, kin)
+    config = AdaptationConfig() if config is None else config
+    if not isinstance(config, AdaptationConfig):
+        raise ValueError(f'config must be an AdaptationConfig, got {type(config).__name__}')
+    return config
+
+
 def _where(segment, within):
     """Return 'sample t' or 'between samples t and t + 1 (fraction f)' of a chord point."""
     if within == 0.0:
@@ -150,7 +159,7 @@ def verify(trajectory, y_D, scene, kin, config=None, times=None):
     -------
     Verification
     """
-    config = config or AdaptationConfig()
+    config = _checked(scene, kin, config)
     y = check_trajectory(trajectory, 'trajectory')
     y_D = check_trajectory(y_D, 'y_D', y.shape[0])
     steps = _segment_times(times, y.shape[0]) if times is not None else None
@@ -227,10 +236,15 @@ def body_check(trajectory, scene, kin, config=None):
     -------
     BodyCheck
     """
-    config = config or AdaptationConfig()
-    y = np.array(trajectory, dtype=float)
-    if y.ndim != 2 or y.shape[1] != kin.n_joints:
+    config = _checked(scene, kin, config)
+    try:
+        y = np.array(trajectory, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError('trajectory must be a (T, 7) array of numbers') from None
+    if y.ndim != 2 or y.shape[1] != kin.n_joints or not y.shape[0]:
         raise ValueError(f'trajectory must have shape (T, {kin.n_joints}), got {y.shape}')
+    if not np.all(np.isfinite(y)):
+        raise ValueError('trajectory contains NaN or infinite values')
     dense, segment, within = chord_points(y, config.check_step)
     centres, _ = kin.collision_spheres(dense)                          # (M, S, 3)
     return _body_check(y.shape[0], dense, segment, within, centres, scene, kin, config)
@@ -310,7 +324,7 @@ def endpoint_problems(y_D, scene, kin, config=None):
         the table or its margin, with ``whole_arm`` a link in a body or too low); empty when
         both ends are feasible.
     """
-    config = config or AdaptationConfig()
+    config = _checked(scene, kin, config)
     y_D = check_trajectory(y_D, 'y_D')
     problems = []
     points = {'start y_D(0)': y_D[0], 'goal y_D(T)': y_D[-1]}
