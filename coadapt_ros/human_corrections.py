@@ -40,7 +40,7 @@ from coadapt_ros import simulated_user
 from coadapt_ros.learning import resample_trajectory
 from coadapt_ros.resampling import interpolate
 from coadapt_ros.scene import Scene
-from coadapt_ros.validation import finite_float, finite_vector
+from coadapt_ros.validation import finite_float, finite_rows, finite_vector
 
 #: Recording rate of Baxter's joint recorder (Hz).
 RATE = 100.0
@@ -379,14 +379,7 @@ def human_correction(reference, scene, kin, manner, rng=None, kinds=None, cleara
         rng = np.random.default_rng(rng)
     except (TypeError, ValueError):
         raise ValueError(f'rng must be a numpy Generator, a seed or None, got {rng!r}') from None
-    try:
-        y = np.array(reference, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError('reference must be a (T, 7) array of numbers') from None
-    if y.ndim != 2 or y.shape[1] != 7 or y.shape[0] < 2:
-        raise ValueError(f'reference must have shape (T >= 2, 7), got {y.shape}')
-    if not np.all(np.isfinite(y)):
-        raise ValueError('reference contains NaN or inf')
+    y = finite_rows(reference, 7, 'reference', min_rows=2)
     if not isinstance(scene, Scene):
         raise ValueError(f'scene must be a Scene, got {type(scene).__name__}')
     if not callable(getattr(kin, 'fk', None)):

@@ -34,7 +34,7 @@ import functools
 import numpy as np
 
 from coadapt_ros import rewards
-from coadapt_ros.validation import finite_float
+from coadapt_ros.validation import finite_float, finite_rows
 
 #: Manner names a context can prefer.
 MANNERS = ('around', 'above')
@@ -191,15 +191,7 @@ def _tool_point_check(tolerance):
 
 def _points(tool_path):
     """Return a tool path as a finite float (T >= 1, 3) array or raise ValueError."""
-    try:
-        path = np.asarray(tool_path, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError('tool path must be a (T, 3) array of numbers') from None
-    if path.ndim != 2 or path.shape[1] != 3 or path.shape[0] < 1:
-        raise ValueError(f'tool path must have shape (T, 3), T >= 1, got {path.shape}')
-    if not np.all(np.isfinite(path)):
-        raise ValueError('tool path contains NaN or inf')
-    return path
+    return finite_rows(tool_path, 3, 'tool path')
 
 
 # --------------------------------------------------------------------------- contexts

@@ -63,3 +63,38 @@ def finite_vector(value, length, what, flatten=False):
         raise ValueError(f'{what} contains NaN or inf: {vec.tolist()}')
     vec.setflags(write=False)
     return vec
+
+
+def finite_rows(value, width, what, min_rows=1):
+    """Return ``value`` as a new float array of shape (N, width), N >= ``min_rows``.
+
+    Parameters
+    ----------
+    value : array_like
+        The rows; a copy is made.
+    width : int
+        Required number of columns.
+    what : str
+        Name used in the error messages.
+    min_rows : int, optional
+        Fewest rows accepted.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (N, width), finite.
+
+    Raises
+    ------
+    ValueError
+        If ``value`` is not numbers, has another shape, or holds NaN or inf.
+    """
+    try:
+        rows = np.array(value, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f'{what} must be a (N, {width}) array of numbers') from None
+    if rows.ndim != 2 or rows.shape[1] != width or rows.shape[0] < min_rows:
+        raise ValueError(f'{what} must have shape (N >= {min_rows}, {width}), got {rows.shape}')
+    if not np.all(np.isfinite(rows)):
+        raise ValueError(f'{what} contains NaN or inf')
+    return rows

@@ -74,7 +74,7 @@ def test_manners_are_decided_from_the_tool_path():
     assert not simulated_user.follows_manner(side_clip, scene, 'around', ('bowl',), 1.0)
     with pytest.raises(ValueError, match='unknown manner'):
         simulated_user.follows_manner(over, scene, 'through')
-    with pytest.raises(ValueError, match=r'\(T, 3\)'):
+    with pytest.raises(ValueError, match=r'\(N >= 1, 3\)'):
         simulated_user.goes_around(np.zeros((5, 2)), bowl)
     with pytest.raises(ValueError, match='footprint'):
         simulated_user.goes_around(beside, bowl, footprint=0.0)
@@ -194,8 +194,8 @@ def test_tool_paths_must_be_finite_points(knife_task):
     scene = knife_task[0]
     obstacle = scene.obstacles[0]
     for bad, message in ((np.full((5, 3), np.nan), 'NaN or inf'),
-                         (np.zeros((0, 3)), r'shape \(T, 3\), T >= 1'),
-                         (np.zeros((5, 2)), r'shape \(T, 3\), T >= 1'),
+                         (np.zeros((0, 3)), r'shape \(N >= 1, 3\)'),
+                         (np.zeros((5, 2)), r'shape \(N >= 1, 3\)'),
                          ('abc', 'array of numbers')):
         for call in (lambda: simulated_user.clearance(bad, scene),
                      lambda: simulated_user.follows_manner(bad, scene, 'above'),

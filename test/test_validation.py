@@ -7,7 +7,7 @@ import pytest
 
 from coadapt_ros import fileio
 from coadapt_ros.fileio import atomic_write_bytes, atomic_write_text
-from coadapt_ros.validation import finite_float, finite_vector
+from coadapt_ros.validation import finite_float, finite_rows, finite_vector
 
 
 @pytest.mark.parametrize('value, message', [
@@ -74,3 +74,23 @@ def test_failed_atomic_writes_leave_the_old_file_and_no_temporary(tmp_path, monk
     assert path.read_text() == 'old' and os.listdir(tmp_path) == ['data.txt']
     atomic_write_text(path, 'new\r\n')
     assert path.read_bytes() == b'new\r\n'
+
+
+@pytest.mark.parametrize('value, message', [
+    ('abc', r'must be a \(N, 3\) array of numbers'), ([[1, 2, 3], [4, 5]], r'must be a \(N, 3\)'),
+    (np.zeros((1, 3)), r'shape \(N >= 2, 3\), got \(1, 3\)'),
+    (np.zeros(3), r'shape \(N >= 2, 3\), got \(3,\)'),
+    (np.zeros((4, 2)), r'got \(4, 2\)'), (np.full((4, 3), np.inf), 'contains NaN or inf'),
+])
+def test_finite_rows_names_the_problem(value, message):
+    with pytest.raises(ValueError, match=f'path .*{message}'):
+        finite_rows(value, 3, 'path', min_rows=2)
+
+
+def test_finite_rows_returns_a_new_float_array():
+    given = np.arange(6).reshape(2, 3)
+    given.setflags(write=False)
+    rows = finite_rows(given, 3, 'path')
+    assert rows.dtype == float and rows.tolist() == given.tolist()
+    rows[0, 0] = 9.0   # a copy: the caller's array is untouched
+    assert given[0, 0] == 0
