@@ -1659,10 +1659,12 @@ class WeightStore:
         before = {} if event['event'] == 'reset' else self._objects  # a reset replays from {}
         event = dict(event, time=_now(), changes=_changes(before, objects))
         try:   # the history line is made before anything is written: it cannot fail after
-            line = json.dumps(event, sort_keys=True)
+            json.dumps(event)
         except (TypeError, ValueError) as error:
             raise ValueError(f'the history entry is not JSON-able ({error}); nothing was '
                              'written') from None
+        # strict JSON (a NaN or inf in a report is null), readable by any JSON-lines tool
+        line = json.dumps(to_plain(event, strict=True), sort_keys=True, allow_nan=False)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path.exists():
             atomic_write_bytes(self.backup_path, self.path.read_bytes())

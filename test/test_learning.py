@@ -1125,6 +1125,18 @@ def test_store_reads_need_a_sequence_of_kinds(tmp_path, kin, task):
     assert tuple(store.weights_for('leaking_bottle', ['bowl']).obstacle) == ('bowl',)
 
 
+def test_history_lines_are_strict_json(tmp_path, kin, task):
+    store, scene, (first,) = _learned_store(tmp_path, kin, task)
+    store.record_update('leaking_bottle', first, {'error': float('nan'),
+                                                  'ratio': [1.0, float('inf')]})
+
+    def refuse(constant):
+        raise AssertionError(f'{constant} is not JSON')
+    last = json.loads(store.history_path.read_text().splitlines()[-1], parse_constant=refuse)
+    assert last['error'] is None and last['report']['ratio'] == [1.0, None]
+    assert last['new_weights'] == first.to_dict()
+
+
 def test_record_update_checks_its_arguments_before_writing(tmp_path, kin, task):
     store, scene, (first,) = _learned_store(tmp_path, kin, task)
     before, history = store.path.read_bytes(), store.history_path.read_bytes()
