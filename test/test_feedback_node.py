@@ -64,6 +64,25 @@ def correction(n_points=57, duration=6.0, seed=0):
     return times, positions
 
 
+def test_feedback_no_learner_hears_is_accepted_with_a_warning(ros):
+    node = make_node(ros)
+    user = ros.node('user_without_learner')
+    status = ros.collect(user, String, 'feedback/status', qos.STATUS)
+    feedback = user.create_publisher(JointTrajectory, 'feedback/trajectory', qos.TRAJECTORY)
+    assert ros.wait_for_subscribers(feedback)
+    times, positions = correction()
+    feedback.publish(conversions.trajectory_msg(positions, JOINTS, times=times))
+    assert ros.spin_until(lambda: len(status))
+    (reply,) = statuses(status)
+    assert reply['status'] == 'accepted' and reply['learners'] == 0, reply
+    assert 'went to no one and is not learned' in reply['warning']
+    client = Client(ros)   # subscribes to feedback/accepted, as learning_node does
+    assert ros.spin_until(lambda: node._accepted_pub.get_subscription_count() > 0)
+    reply = client.send(conversions.trajectory_msg(positions, JOINTS, times=times))
+    assert reply['learners'] == 1 and 'warning' not in reply, reply
+    assert ros.spin_until(lambda: len(client.accepted))
+
+
 def test_feedback_of_any_length_and_timing_is_resampled_to_T(ros):
     make_node(ros)
     client = Client(ros)

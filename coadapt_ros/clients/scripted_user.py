@@ -461,8 +461,13 @@ class ScriptedUser:
             marks = self.marks()
             self.pub['feedback/trajectory'].publish(conversions.trajectory_msg(
                 trajectory, JOINTS, times=times, frame_id='base'))
-            self.wait(lambda: self._feedback_status(marks), timeout,
-                      'feedback/status from feedback_node', 'feedback_node')
+            accepted = self.wait(lambda: self._feedback_status(marks), timeout,
+                                 'feedback/status from feedback_node', 'feedback_node')
+            if accepted.get('learners') == 0:   # feedback_node has not matched learning_node
+                if time.monotonic() > deadline:
+                    raise DemoError(f'feedback_node: {accepted.get("warning")}')
+                self.spin_for(retry_after)
+                continue
             report = self.wait(lambda: self._learning_status(marks), timeout,
                                'learning/status from learning_node', 'learning_node')
             if report.get('status') == 'updated':

@@ -227,8 +227,15 @@ class FeedbackNode(ContractNode):
         self._accepted_pub.publish(conversions.trajectory_msg(
             positions, self._kin.joint_names, times=times - times[0], frame_id='base',
             stamp=self.get_clock().now().to_msg()))
+        # volatile: a learner not (yet) matched never gets it; say so, so the user can resend
+        learners = self._accepted_pub.get_subscription_count()
         report = dict(status='accepted', source=source, points=int(positions.shape[0]),
-                      duration=float(times[-1] - times[0]))
+                      duration=float(times[-1] - times[0]), learners=learners)
+        if not learners:
+            report['warning'] = ('no subscriber on feedback/accepted (is learning_node running '
+                                 'and discovered?): this feedback went to no one and is not '
+                                 'learned')
+            self.get_logger().warning(report['warning'])
         self._status_pub.publish(conversions.json_msg(report))
         self.get_logger().info(f'accepted feedback from {source}')
         self.get_logger().debug(f'feedback from {source}: resampled to {report["points"]} '
