@@ -20,15 +20,17 @@ def _a_default():
 MODES = ('mpc', 'whole')
 
 
-REAL_TYPES = (int, float, np.number)
+#: Settings that must be positive finite numbers, and those that must be finite and >= 0.
+_POSITIVE = ('trust_region', 'trust_region_min', 'trust_region_max', 'penalty', 'penalty_max',
+             'terminal_penalty', 'duration', 'time_limit', 'f_tol', 'step_tol',
+             'constraint_tol', 'kkt_tol', 'eps_abs', 'eps_rel', 'eps_fallback',
+             'body_eps_fallback', 'check_step', 'clearance_tol', 'terminal_tol',
+             'velocity_scale', 'body_check_distance')
+_NON_NEGATIVE = ('obstacle_margin', 'table_margin', 'limit_tol', 'body_margin', 'end_ramp',
+                 'segment_margin', 'body_table_margin')
 #: The settings that are plain numbers (checked to be numbers before their ranges).
-_REAL_FIELDS = ('trust_region', 'trust_region_min', 'trust_region_max', 'accept_ratio',
-                'penalty', 'penalty_max', 'terminal_penalty', 'obstacle_margin',
-                'table_margin', 'end_ramp', 'duration', 'velocity_scale', 'time_limit',
-                'f_tol', 'kkt_tol', 'step_tol', 'constraint_tol', 'eps_abs', 'eps_rel',
-                'eps_fallback', 'check_step', 'clearance_tol', 'terminal_tol', 'limit_tol',
-                'body_margin', 'body_table_margin', 'segment_margin', 'body_check_distance',
-                'body_eps_fallback')
+_REAL_FIELDS = _POSITIVE + _NON_NEGATIVE + ('accept_ratio',)
+_NUMBER_TYPES = (int, float, np.number)
 
 
 @dataclass(frozen=True)
@@ -245,15 +247,9 @@ class AdaptationConfig:
             raise ValueError(f"solver must be 'osqp' or 'slsqp', got {self.solver!r}")
         for name in _REAL_FIELDS:
             value = getattr(self, name)
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, REAL_TYPES):
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, _NUMBER_TYPES):
                 raise ValueError(f'{name} must be a number, got {value!r}')
-        positive = ('trust_region', 'trust_region_min', 'trust_region_max', 'penalty',
-                    'penalty_max', 'terminal_penalty', 'duration', 'time_limit', 'f_tol',
-                    'step_tol', 'constraint_tol', 'kkt_tol', 'eps_abs', 'eps_rel', 'eps_fallback',
-                    'body_eps_fallback', 'check_step',
-                    'clearance_tol',
-                    'terminal_tol', 'velocity_scale')
-        for name in positive:
+        for name in _POSITIVE:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f'{name} must be a positive finite number, got {value!r}')
@@ -261,12 +257,7 @@ class AdaptationConfig:
                      'polish'):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f'{name} must be True or False, got {getattr(self, name)!r}')
-        if not np.isfinite(self.body_check_distance) or self.body_check_distance <= 0:
-            raise ValueError('body_check_distance must be a positive finite number, got '
-                             f'{self.body_check_distance!r}')
-        for name in ('obstacle_margin', 'table_margin', 'limit_tol', 'body_margin', 'end_ramp',
-                     'segment_margin',
-                     'body_table_margin'):
+        for name in _NON_NEGATIVE:
             if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise ValueError(f'{name} must be >= 0, got {getattr(self, name)!r}')
         if not 0 < self.accept_ratio < 1:
