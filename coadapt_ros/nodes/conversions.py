@@ -323,9 +323,7 @@ def joint_state_positions(msg, joint_names):
     -------
     ndarray, shape (J,)
     """
-    order = _column_order(msg.name, joint_names, 'the joint state', allow_extra=True)
-    positions = _finite_vector(msg.position, len(msg.name), 'the joint state positions')
-    return positions[order]
+    return _joint_state_values(msg, msg.position, joint_names, 'positions')
 
 
 def joint_state_velocities(msg, joint_names):
@@ -345,9 +343,13 @@ def joint_state_velocities(msg, joint_names):
     """
     if not len(msg.velocity):
         return None
+    return _joint_state_values(msg, msg.velocity, joint_names, 'velocities')
+
+
+def _joint_state_values(msg, values, joint_names, field):
+    """Return ``values`` (one per ``msg.name``, finite) of ``joint_names``, in their order."""
     order = _column_order(msg.name, joint_names, 'the joint state', allow_extra=True)
-    velocities = _finite_vector(msg.velocity, len(msg.name), 'the joint state velocities')
-    return velocities[order]
+    return _finite_vector(values, len(msg.name), f'the joint state {field}')[order]
 
 
 def joint_state_msg(positions, joint_names, *, velocities=None, stamp=None, frame_id=''):
