@@ -927,7 +927,7 @@ class CoactiveLearner:
         eta, jitter = finite_float(eta, 'eta'), finite_float(jitter, 'jitter')
         ends = finite_float(ends, 'ends')
         manner_slack = finite_float(manner_slack, 'manner_slack')
-        if not np.isfinite(endpoint_tolerance) or endpoint_tolerance < 0:
+        if endpoint_tolerance < 0:
             raise ValueError(f'endpoint_tolerance must be >= 0, got {endpoint_tolerance!r}')
         if not 0.0 < eta <= 1.0:
             raise ValueError(f'eta must be in (0, 1], got {eta!r}')
@@ -935,8 +935,7 @@ class CoactiveLearner:
             raise ValueError(f'budget must be an integer >= 1, got {budget!r}')
         self.store = store
         self.rule = rule
-        self.endpoint_tolerance = float(endpoint_tolerance)
-        self.eta = float(eta)
+        self.endpoint_tolerance, self.eta = endpoint_tolerance, eta   # floats already
         self.adapter = adapter
         self.config = config
         self.budget = int(budget)
@@ -950,15 +949,15 @@ class CoactiveLearner:
             raise ValueError(f'unknown imitation {imitation!r}; choose one of '
                              f'{IMITATION_STEPS}')
         self.imitation = imitation
-        if not np.isfinite(jitter) or not 0.0 <= jitter <= 1.0:
+        if not 0.0 <= jitter <= 1.0:
             raise ValueError(f'jitter must be in [0, 1] (a share of d_k), got {jitter!r}')
-        self.jitter = float(jitter)
-        if not np.isfinite(ends) or ends < 0:
+        self.jitter = jitter
+        if ends < 0:
             raise ValueError(f'ends must be a finite number >= 0 (m), got {ends!r}')
-        self.ends = float(ends)
-        if not np.isfinite(manner_slack) or not 0.0 <= manner_slack < 1.0:
+        self.ends = ends
+        if not 0.0 <= manner_slack < 1.0:
             raise ValueError(f'manner_slack must be in [0, 1), got {manner_slack!r}')
-        self.manner_slack = float(manner_slack)
+        self.manner_slack = manner_slack
         self.imitation_model = _check_imitation_model(imitation_model)
         self.check_fallback = bool(check_fallback)
 
