@@ -162,6 +162,7 @@ import json
 import math
 import os
 from pathlib import Path
+import unicodedata
 
 import numpy as np
 import yaml
@@ -213,6 +214,12 @@ MAX_OBJECTS = 100
 MAX_OBSTACLE_KINDS = 100
 
 
+#: What :func:`check_context_name` calls a character that ``str.isprintable`` refuses, by its
+#: Unicode category (Z: any separator other than the plain space, e.g. a no-break space).
+_UNPRINTABLE = {'Cc': 'a control character', 'Cf': 'a format character',
+                'Z': 'a space or separator other than a plain space'}
+
+
 def check_context_name(name, what='context'):
     """Return ``name`` if it can be a weight-store key (a ``task/context`` or obstacle kind).
 
@@ -234,7 +241,14 @@ def check_context_name(name, what='context'):
         raise ValueError(f'{what} is {len(name)} characters long; at most {MAX_NAME_LENGTH} '
                          f'are accepted (it starts {name[:20]!r})')
     if not name.isprintable():
-        raise ValueError(f'{what} {name[:20]!r} contains control characters')
+        index, char = next((i, c) for i, c in enumerate(name) if not c.isprintable())
+        category = unicodedata.category(char)
+        sort = _UNPRINTABLE.get(category[0] if category[0] == 'Z' else category,
+                                'a non-printable character')
+        label = unicodedata.name(char, '')
+        raise ValueError(f'{what} {name[:20]!r} contains {sort}, U+{ord(char):04X}'
+                         f'{" " + label if label else ""}, at position {index}: only printable '
+                         'characters (and plain spaces) are accepted')
     return name
 
 

@@ -227,7 +227,7 @@ def _bad_markers():
     yield 'world frame', edited(lambda m: setattr(m.header, 'frame_id', 'world')), "'world'"
     yield 'action 1', edited(lambda m: setattr(m, 'action', 1)), 'unsupported action 1'
     yield 'body text', edited(lambda m: setattr(m, 'text', 'body_radius=big')), 'body_radius'
-    yield 'tab in ns', edited(lambda m: setattr(m, 'ns', 'bo\twl')), 'control characters'
+    yield 'tab in ns', edited(lambda m: setattr(m, 'ns', 'bo\twl')), 'control character'
 
 
 def test_bad_markers_leave_the_scene_and_the_arm_alone(ros, kin):
@@ -255,8 +255,8 @@ def test_bad_markers_leave_the_scene_and_the_arm_alone(ros, kin):
 
 
 @pytest.mark.parametrize('text, words', [
-    ('', 'non-empty'), ('   \n', 'non-empty'), ('\x1b[31mred', 'control characters'),
-    ('a\tb', 'control characters')])
+    ('', 'non-empty'), ('   \n', 'non-empty'), ('\x1b[31mred', 'control character'),
+    ('a\tb', 'control character')])
 def test_an_empty_or_control_character_context_is_rejected(ros, text, words):
     node = adaptation.make_node(ros)
     client = adaptation.Client(ros, node)
@@ -551,7 +551,7 @@ def test_start_positions_outside_the_joint_limits_are_refused(ros, tmp_path):
 
 
 @pytest.mark.parametrize('value, words', [('x' * 65, 'at most 64'),
-                                          ('a\tb', 'control characters')])
+                                          ('a\tb', 'control character')])
 def test_a_context_parameter_the_topic_would_refuse_is_refused(ros, tmp_path, value, words):
     """task/context refused it, the parameter took it (learning then refused every feedback)."""
     for node in (adaptation.make_node(ros), learning.make_node(ros, tmp_path / 'w.yaml')):

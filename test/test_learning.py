@@ -915,8 +915,12 @@ def test_names_and_counts_are_bounded(tmp_path, monkeypatch):
     from coadapt_ros import learning
     with pytest.raises(ValueError, match='at most 64'):
         learning.check_context_name('x' * (1 << 20))
-    with pytest.raises(ValueError, match='control characters'):
+    with pytest.raises(ValueError, match='control character, U[+]000A, at position 5'):
         learning.check_context_name('knife\n')
+    # a no-break space is no control character: the message names what it is
+    with pytest.raises(ValueError, match='separator other than a plain space, U[+]00A0 NO-BREAK'):
+        learning.check_context_name('knife\u00a0duck')
+    assert learning.check_context_name('knife duck') == 'knife duck'
     store = WeightStore(tmp_path / 'w.yaml')
     with pytest.raises(ValueError, match='at most 64'):
         store.record_update('y' * 65, _initial_weights(), {})
