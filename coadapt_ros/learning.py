@@ -1440,6 +1440,7 @@ class WeightStore:
         ``path`` with the suffix ``.history.jsonl``.
     initial : RewardWeights, optional
         Weights of keys never updated; ``RewardWeights.initial()`` (the paper's) by default.
+        They must lie inside the box C (ValueError otherwise), as every update does.
 
     Notes
     -----
@@ -1462,6 +1463,8 @@ class WeightStore:
         if initial is not None and not isinstance(initial, rewards.RewardWeights):
             raise ValueError(f'initial must be RewardWeights, got {type(initial).__name__}')
         self.initial = initial if initial is not None else rewards.RewardWeights.initial()
+        # every weight the store gives out lies in C: the initial ones too
+        _check_in_box(self.initial, tuple(sorted(self.initial.obstacle)), 'initial')
         self._objects = {}
         if self.path.exists():
             self._objects = _parse_store(self.path.read_bytes(), str(self.path), self.initial)

@@ -1045,6 +1045,9 @@ def test_store_and_learner_settings_are_checked(tmp_path, kin, task):
         WeightStore(None)
     with pytest.raises(ValueError, match='initial must be RewardWeights, got dict'):
         WeightStore(tmp_path / 'w.yaml', initial=rewards.RewardWeights.initial().to_dict())
+    outside = rewards.RewardWeights(np.full(7, 20.0), 0.5, {'cup': [1, 2, 3, 4]})  # w_C < 1
+    with pytest.raises(ValueError, match=r'initial: weights outside the box C \(component 7 '):
+        WeightStore(tmp_path / 'w.yaml', initial=outside)
     with pytest.raises(ValueError, match='store must be a WeightStore, got the path'):
         CoactiveLearner(str(tmp_path / 'w.yaml'))
     for kwargs, message in (({'eta': 'a'}, 'eta must be a number'),
