@@ -200,6 +200,9 @@ OBSTACLE_NAMES = ('distance', 'dev_x', 'dev_y', 'dev_z')
 #: Weight of the joint-space path length in :func:`tool_progress` (keeps the progress strictly
 #: increasing where the arm moves but the tool does not, e.g. a posture change at rest).
 PROGRESS_JOINT_SHARE = 1e-3
+#: Feedback within this many rad of the adapted trajectory at every sample is that trajectory
+#: sent back (a person's recording differs by its sensor noise, ~1e-3 rad): refused.
+SAME_AS_ADAPTED = 1e-6
 #: Rules whose step is a plain formula (no re-adaptation): what :func:`coactive_step` does.
 STEP_RULES = ('paper', 'normalized')
 STORE_FORMAT = 'coadapt_ros/reward_weights'
@@ -374,9 +377,22 @@ def prepare_feedback(feedback, adapted, times=None, tolerance=0.05):
     -------
     numpy.ndarray, shape (T, d)
         The feedback on the adapted trajectory's time grid.
+
+    Raises
+    ------
+    ValueError
+        If an end is off (:func:`check_endpoints`), or if the feedback is the adapted
+        trajectory itself (within :data:`SAME_AS_ADAPTED` rad at every sample): no better
+        trajectory, nothing to learn (the update would only use up a learning rate).
     """
     check_endpoints(feedback, adapted, tolerance)
-    return resample_trajectory(feedback, len(adapted), times)
+    ybar = resample_trajectory(feedback, len(adapted), times)
+    largest = float(np.abs(ybar - np.asarray(adapted, dtype=float)).max())
+    if largest <= SAME_AS_ADAPTED:
+        raise ValueError(f'feedback rejected: it is the adapted trajectory itself (largest '
+                         f'difference {largest:.2g} rad), so there is nothing to learn from it; '
+                         'send a corrected trajectory')
+    return ybar
 
 
 def tool_progress(trajectory, kin, joint_share=PROGRESS_JOINT_SHARE):

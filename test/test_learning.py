@@ -197,6 +197,19 @@ def test_rejected_feedback_changes_nothing(tmp_path, kin, task):
     with pytest.raises(ValueError, match='feedback rejected'):
         learner.update(adapted, shifted, y_D, var_D, scene, kin)
     assert not store.path.exists() and store.history() == []
+    # The adapted trajectory sent back, at another length: nothing to learn, nothing counted
+    # (it would use up the learning rate alpha_1 = 1 on a zero step).
+    longer = learning.resample_trajectory(adapted, 2 * T - 1)   # its samples and midpoints
+    for rule in ('paper', 'checked'):
+        with pytest.raises(ValueError, match='it is the adapted trajectory itself'):
+            CoactiveLearner(store, rule=rule).update(adapted, longer, y_D, var_D, scene, kin)
+    assert not store.path.exists() and store.history() == []
+    assert store.iterations(scene.manipulated) == 0
+    nudged = adapted.copy()
+    nudged[T // 2, 0] += 1e-3   # a correction, however small, is learned from
+    learner.update(adapted, nudged, y_D, var_D, scene, kin)
+    assert store.iterations(scene.manipulated) == 1
+    store.reset()
     # A longer, unevenly timed recording of the same movement is accepted and resampled.
     times = np.sort(np.r_[0.0, np.random.default_rng(1).uniform(0, 9, 300), 9.0])
     dense = np.stack([np.interp(times / 9.0, np.linspace(0, 1, T), feedback[:, j])

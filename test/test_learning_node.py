@@ -212,6 +212,9 @@ def test_mismatched_and_malformed_feedback_is_rejected(ros, tmp_path):
     client.pubs['feedback/accepted'].publish(msg)
     assert ros.spin_until(lambda: client.answers(count))
     assert client.answers(count)[0]['status'] == 'rejected'
+    _, _, adapted, _ = trajectories()
+    reply = client.send_feedback(adapted)   # the robot's own trajectory sent back
+    assert reply['status'] == 'rejected' and 'adapted trajectory itself' in reply['reason']
     assert not path.exists()
     assert client.send_feedback(feedback)['status'] == 'updated'  # still working
 
