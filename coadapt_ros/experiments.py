@@ -362,19 +362,25 @@ def correction(kind, pipeline, user, y, situation, rng):
 
 
 def learning_curve(pipeline, user, situation, rule, iterations, folder, kind='simulated',
-                   rng=None):
+                   rng=None, feedback=None):
     """Return e(0..iterations) under one fixed feedback (the paper's Fig. 5b protocol).
 
     ``errors`` are over the 7 joints, ``errors_3`` over s0, s1 and e0; ``rises`` the increase
     of e (7 joints) of each update as a share of e(0) (negative: it fell). The curve ends at
     the last verified adaptation: an update whose re-adaptation fails (the robot would not
     move) or that the learner refuses stops it (``stopped``: the update, why, the status).
+    The fixed feedback is ``kind``'s :func:`correction` of the first adaptation, or
+    ``feedback`` (T, 7) if given (e.g. a recorded one, prepared with the situation's ends:
+    :func:`coadapt_ros.human_corrections.prepare`; ``user`` and ``rng`` are then unused).
     """
     store = WeightStore(Path(folder) / f'curve_{kind}_{situation.scene.manipulated}_{rule}_'
                         f'T{len(situation.y_D)}.yaml')
     learner = make_learner(pipeline, store, rule)
     y = pipeline.adapt(situation, learner.weights_for(situation.scene))
-    fixed = correction(kind, pipeline, user, y, situation, rng)
+    if feedback is None:
+        fixed = correction(kind, pipeline, user, y, situation, rng)
+    else:
+        fixed = rewards.check_trajectory(feedback, 'feedback', len(y))
     if fixed is None:
         raise RuntimeError('the user is satisfied with the initial adaptation: no curve')
     errors, errors_3, clipped, largest, adaptations, stopped = [], [], [], [], [], None
@@ -410,6 +416,32 @@ def learning_curve(pipeline, user, situation, rule, iterations, folder, kind='si
             'feedback': fixed, 'clipped': clipped, 'largest_step': largest,
             'adaptations': adaptations, 'largest_rise': max(rises) if rises else 0.0,
             'stopped': stopped}
+
+
+def recorded_learning_curve(pipeline, situation, times, joints, rule, iterations, folder):
+    """Return the statistics and the learning curve of a recorded correction.
+
+    The recording (``times`` (N,), ``joints`` (N, 7): a person's correction in the
+    situation's scene, e.g. :func:`coadapt_ros.demonstrations.load_recording`) is prepared as
+    the paper's authors did (:func:`coadapt_ros.human_corrections.prepare`: resampled to T,
+    its ends replaced by the situation's start and goal) and given ``iterations`` times
+    (:func:`learning_curve`).
+
+    Returns
+    -------
+    statistics : dict
+        :func:`coadapt_ros.human_corrections.correction_statistics` of the recording.
+    curve : dict
+        As :func:`learning_curve`.
+    """
+    from coadapt_ros import human_corrections
+    statistics = human_corrections.correction_statistics(joints, times, situation.y_D,
+                                                         situation.scene, pipeline.kin)
+    feedback = human_corrections.prepare(joints, times, situation.start, situation.goal,
+                                         len(situation.y_D))
+    curve = learning_curve(pipeline, None, situation, rule, iterations, folder, 'recorded',
+                           feedback=feedback)
+    return statistics, curve
 
 
 def train(pipeline, user, situations, rule, folder, name, kind='simulated', rng=None,

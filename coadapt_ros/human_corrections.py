@@ -37,7 +37,7 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 
 from coadapt_ros import simulated_user
-from coadapt_ros.learning import resample_trajectory
+from coadapt_ros.learning import learning_error, resample_trajectory
 from coadapt_ros.resampling import interpolate
 from coadapt_ros.scene import Scene
 from coadapt_ros.validation import finite_float, finite_rows, finite_vector
@@ -142,6 +142,60 @@ def prepare(joints, times, start, goal, n_steps):
     out[0] = finite_vector(start, out.shape[1], 'start')
     out[-1] = finite_vector(goal, out.shape[1], 'goal')
     return out
+
+
+#: Joints of a posture change (the elbow swung about the shoulder-wrist line): the issue's
+#: real recording is 0.74 rad from the robot's start over these.
+POSTURE_JOINTS = (0, 2, 4)
+
+
+def correction_statistics(joints, times, y_D, scene, kin):
+    """Return how a recorded correction differs from the imitation, as issue 12 states it.
+
+    Parameters
+    ----------
+    joints : array_like, shape (N, 7)
+        The recording (rad), as recorded: its own start, goal and timing.
+    times : array_like, shape (N,)
+        Its strictly increasing sample times (s).
+    y_D : array_like, shape (T, 7)
+        The imitation of the scene's task; its ends are the robot's start and goal.
+    scene : Scene
+    kin : ArmKinematics
+
+    Returns
+    -------
+    dict
+        ``duration`` (s) and ``rate`` (Hz) of the recording; ``start_offset`` and
+        ``goal_offset``: its first and last samples from the robot's start and goal, norm over
+        s0, e0, w0 (rad, :data:`POSTURE_JOINTS`); then of the correction :func:`prepare` d to
+        T samples with the robot's ends: ``rms`` (7,) per joint and ``error`` e (rad^2)
+        against the imitation, ``tool_mean`` and ``tool_max`` (m), the distance of its tool
+        path from the imitation's at equal times; ``clearance`` (m): the recording's own tool
+        path's closest approach to a safety sphere (negative: inside).
+    """
+    y_D = finite_rows(y_D, 7, 'y_D')
+    recording = finite_rows(joints, 7, 'the recording')
+    times = np.asarray(times, dtype=float)
+    if times.shape != (len(recording),):
+        raise ValueError(f'times must have one entry per sample ({len(recording)}), got '
+                         f'shape {times.shape}')
+    prepared = prepare(recording, times, y_D[0], y_D[-1], len(y_D))
+    posture = list(POSTURE_JOINTS)
+    tool, tool_D = kin.fk(prepared), kin.fk(y_D)
+    gap = np.linalg.norm(tool - tool_D, axis=1)
+    duration = float(times[-1] - times[0])
+    return {
+        'duration': duration,
+        'rate': (len(times) - 1) / duration if duration > 0 else float('nan'),
+        'start_offset': float(np.linalg.norm((recording[0] - y_D[0])[posture])),
+        'goal_offset': float(np.linalg.norm((recording[-1] - y_D[-1])[posture])),
+        'rms': np.sqrt(np.mean((prepared - y_D) ** 2, axis=0)),
+        'error': learning_error(prepared, y_D),
+        'tool_mean': float(gap.mean()),
+        'tool_max': float(gap.max()),
+        'clearance': simulated_user.clearance(kin.fk(recording), scene),
+    }
 
 
 def waypoints(tool_start, tool_goal, obstacle, manner, clearance=0.03, lift=0.08, side=None):

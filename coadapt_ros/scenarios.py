@@ -77,17 +77,19 @@ class Situation:
     times: np.ndarray = None
 
 
-def promp_imitation(n_steps=200):
+def promp_imitation(n_steps=200, demonstrations_dir=None):
     """Return ``imitation(start, goal) -> (y_D, var_D)``, both (n_steps, 7).
 
-    The ProMP is fitted to the shipped demonstrations as imitation_node fits it (10 basis
-    functions; trimming and regularisation chosen from the demonstrations) and conditioned on
-    the start and goal with the same noise.
+    The ProMP is fitted to the demonstrations (the shipped ones unless ``demonstrations_dir``,
+    a folder or file of recordings, is given) as imitation_node fits it (10 basis functions;
+    trimming and regularisation chosen from the demonstrations) and conditioned on the start
+    and goal with the same noise.
     """
     from coadapt_ros import demonstrations
 
-    model = demonstrations.learn_imitation([demonstrations.default_demonstrations_dir()],
-                                           n_steps=n_steps)
+    folder = (demonstrations.default_demonstrations_dir() if demonstrations_dir is None
+              else demonstrations_dir)
+    model = demonstrations.learn_imitation([folder], n_steps=n_steps)
 
     def imitation(start, goal):
         conditioned = model.condition(start, goal)

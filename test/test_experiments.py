@@ -249,3 +249,48 @@ def test_the_simulated_user_s_optimum_has_a_longer_time_limit_than_the_learner_s
     robot = AdaptationConfig(time_limit=3.0)
     pipeline.learner_adapter(y_D, np.zeros_like(y_D), scene, weights, kin, robot)
     assert seen[-1] is robot  # the learner's own settings reach the adaptation
+
+
+def test_a_recorded_correction_is_prepared_as_the_paper_did_and_given_again(tmp_path, kin):
+    from coadapt_ros import human_corrections
+    scene, start, goal = load_scenario('leaking_bottle_bowl')
+    phase = np.linspace(0.0, 1.0, 40)[:, None]
+
+    def imitation(s, g):
+        return s + phase * (g - s), np.full((40, 7), 0.01)
+
+    pipeline = experiments.Pipeline(kin, imitation)
+    situation = pipeline.situation(scene, start, goal)
+    # a person's recording: 20 s at 100 Hz, slow then fast, in another posture (s0 0.3 rad
+    # off from start to end), with a bump around the bowl
+    times = np.arange(2001) / 100.0
+    progress = (times / times[-1])[:, None] ** 1.5
+    posture = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    joints = (start + progress * (goal - start) + posture
+              + np.sin(np.pi * progress) * np.array([0.0, -0.1, 0.0, 0.1, 0.0, 0.0, 0.0]))
+    statistics, curve = experiments.recorded_learning_curve(
+        pipeline, situation, times, joints, 'paper', 2, tmp_path)
+    assert statistics['duration'] == pytest.approx(20.0)
+    assert statistics['rate'] == pytest.approx(100.0)
+    assert statistics['start_offset'] == pytest.approx(0.3)   # norm over s0, e0, w0
+    assert statistics['goal_offset'] == pytest.approx(0.3)
+    feedback = curve['feedback']
+    assert np.array_equal(feedback, human_corrections.prepare(joints, times, start, goal, 40))
+    assert np.array_equal(feedback[0], start) and np.array_equal(feedback[-1], goal)
+    assert statistics['error'] == pytest.approx(learning.learning_error(feedback,
+                                                                        situation.y_D))
+    # per joint, of the prepared correction (ends replaced), not of the recording
+    assert np.allclose(statistics['rms'], np.sqrt(np.mean((feedback - situation.y_D) ** 2, 0)))
+    tool_gap = np.linalg.norm(kin.fk(feedback) - kin.fk(situation.y_D), axis=1)
+    assert statistics['tool_max'] == pytest.approx(tool_gap.max()) and tool_gap.max() > 0.05
+    assert statistics['clearance'] == pytest.approx(
+        simulated_user.clearance(kin.fk(joints), scene))
+    assert len(curve['errors']) == 3 and not curve['stopped']
+    first = pipeline.adapt(situation, rewards.RewardWeights.initial(scene.obstacle_kinds()))
+    assert curve['errors'][0] == pytest.approx(learning.learning_error(feedback, first))
+    assert list(tmp_path.glob('curve_recorded_leaking_bottle_paper_T40.yaml'))
+    with pytest.raises(ValueError, match='the recording must have shape'):
+        experiments.recorded_learning_curve(pipeline, situation, times, joints[:, :6],
+                                            'paper', 1, tmp_path)
+    with pytest.raises(ValueError, match='one entry per sample'):
+        human_corrections.correction_statistics(joints, times[1:], situation.y_D, scene, kin)
