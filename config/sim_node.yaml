@@ -18,6 +18,10 @@
     approach_speed: 0.3             # fraction of the velocity limits for start_mode=move
     goal_tolerance: 0.02            # largest final joint error of a success (rad)
     settle_time: 0.3                # simulated s held at the final point before the report
+    # header.stamp of arm/joint_trajectory (sim_node's clock): 0 starts on receipt, a later
+    # one is checked now and starts at its stamp (checked again then).
+    late_tolerance: 0.25            # a stamp more than this (s) in the past is rejected
+    max_start_delay: 30.0           # a stamp more than this (s) ahead is rejected (clock mix-up)
     # Obstacles: a body (body_radius, in the marker's text) no link may touch, inside the
     # safety distance d_k of the TOOL POINT from the centre (markers: scale.x = 2 d_k).
     # Collided = a link touching a body, the tool point closer than d_k - zone_tolerance to a

@@ -6,13 +6,16 @@ Topics (relative names, remappable):
   ``sim/contacts`` (std_msgs/String JSON: a contact begins or ends during an execution, with
   ``collision`` and ``zone_intrusion`` flags), ``sim/execution`` (std_msgs/String JSON: the
   report of each trajectory: ``status`` one of succeeded, collided, goal_not_reached,
-  preempted, rejected; ``success``, ``collided``, ``contacts`` (every contact pair),
+  preempted, rejected, and before those ``scheduled`` for one that waits for its
+  ``header.stamp``; ``success``, ``collided``, ``contacts`` (every contact pair),
   ``collisions`` (those that count), ``zone_intrusions`` (those inside a safety zone),
-  ``final_error``, ``max_tracking_error``, ``min_tool_clearance``, ...), ``sim/status``
+  ``final_error``, ``max_tracking_error``, ``min_tool_clearance``, ``start_stamp``,
+  ``started_at``, ...), ``sim/status``
   (std_msgs/String JSON: rejected obstacles or joint resets) and, with ``publish_clock``,
   ``/clock`` (simulated time; run the other nodes with ``use_sim_time`` to follow it);
 - subscribes ``arm/joint_trajectory`` (trajectory_msgs/JointTrajectory, joints by name,
-  ``time_from_start`` honoured, executed on receipt; a new one preempts the current),
+  ``time_from_start`` and ``header.stamp`` honoured, see below; a new one preempts the
+  current),
   ``scene/obstacles`` (visualization_msgs/MarkerArray, latched) and ``sim/set_joints``
   (sensor_msgs/JointState: teleport the arm there at rest, aborting any execution);
 - services ``sim/snapshot`` (std_srvs/Trigger: render a PNG with the TinyRenderer into
@@ -29,6 +32,34 @@ away from the current state, ``start_mode`` decides: ``reject`` (default) refuse
 ``move`` first moves there at a fraction of the velocity limits along a joint-space line that
 is checked first (refused if the tool point would enter a safety zone or go below the table
 surface), ``teleport`` puts the arm there (a simulator convenience, e.g. for the demo).
+
+``header.stamp`` says when to start, in sim_node's own ROS clock (``get_clock().now()``:
+system time, or /clock under ``use_sim_time``), as joint_trajectory_controller reads it, made
+strict for a stand-in of a real arm: it moves only along what was checked, from its start.
+
+- Zero: start on receipt (what adaptation_node and the scripted user send).
+- In the past by at most ``late_tolerance`` (0.25 s: transport and a loaded executor, while a
+  stale or replayed command is seconds late): start now, times as given. Later than that:
+  ``rejected`` with how late it is (joint_trajectory_controller only refuses one that ends in
+  the past and starts it mid-way; that would move along something other than what was
+  verified from its start). A stamp more than ``max_start_delay`` (30 s) ahead is
+  ``rejected`` as a clock mix-up. Either reason says when the stamp and the clock look like
+  different clocks (system time against simulated time near 0: ``use_sim_time`` set on one
+  side only) and that a zero stamp starts on receipt.
+- In the future: checked at once, every check above, against where the arm will be at the
+  stamp (where it is at rest; where the running execution's plan puts it then), and reported
+  ``scheduled`` (with ``start_stamp``, ``delay``); nothing moves meanwhile and the current
+  execution goes on. At the first control period at or after the stamp it is checked again
+  from the arm's measured state (and the scene and parameters then); it then preempts the
+  current execution (``preempted by a new trajectory (N, scheduled at ...)``) and starts, or
+  is ``rejected`` ("at its start time ...") and the current one goes on. Unlike
+  joint_trajectory_controller, which moves from the arm's state at receipt to the first point
+  over the wait, nothing moves before the stamp.
+- One command waits at a time: the newest valid one wins. A new command (any stamp),
+  ``sim/set_joints``, ``sim/reset`` or a shutdown replaces the pending one, which is reported
+  ``preempted`` ("preempted before its start by ..."); a rejected command changes nothing.
+  Each report's ``start_stamp`` (s, 0 for "now") and ``started_at`` (sim_node's clock when it
+  started, null if it never did) say when.
 
 What counts as a collision is what the planner promises. Each object is a body (its own
 sphere, ``body_radius``, carried in the marker's ``text`` as ``body_radius=<m>``) inside the
@@ -89,6 +120,9 @@ DEFAULT_START = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]
 START_MODES = ('reject', 'move', 'teleport')
 #: Default motor force limit (x the URDF effort limits): stiff enough to follow what is sent.
 FORCE_SCALE = 100.0
+#: Above this many seconds a clock reads like system (Unix) time, below like simulated time
+#: counted from 0 (1e8 s is 1973).
+SYSTEM_TIME_FLOOR = 1e8
 
 
 def default_snapshot_dir():
@@ -124,6 +158,74 @@ def collision_reason(collisions):
     return '; '.join(parts)
 
 
+def stamp_nanoseconds(stamp):
+    """Return a builtin_interfaces/Time as integer nanoseconds (negative seconds allowed)."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def _clock_hint(stamp, now):
+    """Return a sentence when ``stamp`` and ``now`` (s) look like two different clocks.
+
+    A time above :data:`SYSTEM_TIME_FLOOR` looks like system (Unix) time, one below it like
+    simulated time counted from 0; one of each means the clocks differ.
+    """
+    if now <= 0.0:
+        return (" sim_node's clock reads 0: it runs with use_sim_time and no /clock has come "
+                'yet')
+    if (stamp > SYSTEM_TIME_FLOOR) == (now > SYSTEM_TIME_FLOOR):
+        return ''
+    kinds = ('simulated time', 'system time')
+    return (f' The clocks differ: the stamp looks like {kinds[stamp > SYSTEM_TIME_FLOOR]} and '
+            f"sim_node's clock like {kinds[now > SYSTEM_TIME_FLOOR]} (use_sim_time set on one "
+            'side only?).')
+
+
+def start_delay(stamp, now, late_tolerance, max_start_delay):
+    """Return how long after ``now`` a trajectory stamped ``stamp`` starts (s), or raise.
+
+    Parameters
+    ----------
+    stamp : int
+        Its ``header.stamp`` in nanoseconds; 0 means "start on receipt".
+    now : int
+        sim_node's ROS clock in nanoseconds.
+    late_tolerance : float
+        A stamp at most this (s) in the past starts now, with its times as given.
+    max_start_delay : float
+        The furthest ahead (s) a stamp may be.
+
+    Returns
+    -------
+    float
+        0.0 to start now (a zero stamp, or one late by at most ``late_tolerance``), else the
+        delay (s) until the stamp.
+
+    Raises
+    ------
+    ValueError
+        If the stamp is more than ``late_tolerance`` in the past (starting mid-way would move
+        along something other than what was verified from its start) or more than
+        ``max_start_delay`` ahead (almost certainly a clock mix-up); the reason says by how
+        much, whether the clocks look different, and that a zero stamp starts on receipt.
+    """
+    if stamp == 0:
+        return 0.0
+    delay = (stamp - now) * 1e-9
+    hint = _clock_hint(stamp * 1e-9, now * 1e-9)
+    times = f"header.stamp {stamp * 1e-9:.3f} s, sim_node's clock {now * 1e-9:.3f} s"
+    if delay < -late_tolerance:
+        raise ValueError(
+            f'the trajectory is {-delay:.3f} s late ({times}; late_tolerance '
+            f'{late_tolerance:g} s): a late command moves nothing; stamp it 0 to start on '
+            f'receipt.{hint}')
+    if delay > max_start_delay:
+        raise ValueError(
+            f'the trajectory starts {delay:.3f} s ahead ({times}), more than max_start_delay '
+            f'{max_start_delay:g} s: almost certainly a clock mix-up; stamp it 0 to start on '
+            f'receipt.{hint}')
+    return max(delay, 0.0)
+
+
 class Execution:
     """Book-keeping of one trajectory being executed (times in simulated seconds)."""
 
@@ -133,6 +235,13 @@ class Execution:
         self.goal = goal
         self.started = started
         self.approach = approach
+        #: header.stamp (s; 0: start on receipt; ``start_ns`` in ns), the ROS-clock time it
+        #: started (s, None until then) and, while it waits for its stamp, the command
+        #: (times, positions, velocities) planned again from the arm's state at its start.
+        self.start_stamp = 0.0
+        self.start_ns = 0
+        self.started_at = None
+        self.command = None
         self.active_contacts = {}
         self.contacts = {}
         self.max_tracking_error = 0.0
@@ -210,6 +319,7 @@ class SimNode(Node):
         self.kin = ArmKinematics.baxter_left(tool_offset=tuple(self.tool_offset))
         self.sim_time = 0.0
         self.execution = None
+        self.pending = None  # the Execution waiting for its header.stamp
         self.executions = 0
         self.snapshots = 0
         self._make_interfaces()
@@ -283,6 +393,16 @@ class SimNode(Node):
         self.settle_time = declare(self, 'settle_time', 0.3, 'Simulated time (s) held at the '
                                    'final point before the report.', value_range=(0.0, 10.0),
                                    on_change=self._set('settle_time'))
+        self.late_tolerance = declare(self, 'late_tolerance', 0.25, 'A trajectory whose '
+                                      'header.stamp is more than this (s, sim_node\'s clock) '
+                                      'in the past is rejected; within it, it starts now.',
+                                      value_range=(0.0, 10.0),
+                                      on_change=self._set('late_tolerance'))
+        self.max_start_delay = declare(self, 'max_start_delay', 30.0, 'A trajectory whose '
+                                       'header.stamp is more than this (s) ahead of sim_node\'s '
+                                       'clock is rejected (a clock mix-up).',
+                                       value_range=(0.0, 3600.0),
+                                       on_change=self._set('max_start_delay'))
         self.tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0], 'Tool point in the '
                                    'left_gripper frame (m), 3 numbers (as config/robot.yaml).',
                                    read_only=True)
@@ -428,6 +548,7 @@ class SimNode(Node):
             self._reject(self.status_pub, 'sim/set_joints', str(exc))
             return
         self._abort('sim/set_joints')
+        self._drop_pending('sim/set_joints')
         self.sim.reset_joints(positions[0])
         self.status_pub.publish(cv.status_msg('joints_set', success=True,
                                               positions=positions[0]))
@@ -435,6 +556,7 @@ class SimNode(Node):
     def _on_reset(self, request, response):
         """Put the arm back at ``start_positions``."""
         self._abort('sim/reset')
+        self._drop_pending('sim/reset')
         self.sim.reset_joints(self.start_positions)
         self.sim.clear_trail()
         response.success, response.message = True, 'arm reset to start_positions'
@@ -453,27 +575,106 @@ class SimNode(Node):
         return positions
 
     def _on_trajectory(self, msg):
-        """Validate a JointTrajectory and start executing it (preempting any current one)."""
+        """Validate a JointTrajectory; start it now or schedule it at its ``header.stamp``.
+
+        A zero stamp (or one late by at most ``late_tolerance``) starts now and preempts the
+        current execution; a later stamp is checked now against where the arm will be then
+        and waits (:meth:`_schedule`). Either replaces a pending one. A rejected command
+        changes nothing: the current and the pending execution go on.
+        """
+        self.executions += 1
+        number = self.executions
+        stamp = stamp_nanoseconds(msg.header.stamp)
         try:
             times, positions = cv.trajectory_from_msg(msg, JOINT_NAMES)
             positions = self._within_limits(positions)
             velocities = self._velocities(msg)
-            plan, approach = self._plan(times, positions, velocities)
+            delay = start_delay(stamp, self.get_clock().now().nanoseconds,
+                                self.late_tolerance, self.max_start_delay)
+            current = None if delay == 0.0 else self._state_at(delay)
+            plan, approach, teleport = self._plan(times, positions, velocities, current)
         except ValueError as exc:
-            self._reject(self.execution_pub, 'arm/joint_trajectory', str(exc),
-                         execution=self.executions + 1)
-            self.status_pub.publish(cv.status_msg(
-                'rejected', input='arm/joint_trajectory', reason=str(exc), success=False,
-                execution=self.executions + 1))
-            self.executions += 1
+            self._reject_trajectory(number, str(exc))
             return
-        self._abort('a new trajectory')
-        self.executions += 1
-        self.execution = Execution(self.executions, plan, positions[-1], self.sim_time,
-                                   approach)
+        execution = Execution(number, plan, positions[-1], None, approach)
+        execution.start_stamp = stamp * 1e-9
+        self._drop_pending(f'trajectory {number}')
+        if delay > 0.0:
+            execution.command = (times, positions, velocities)
+            self._schedule(execution, stamp, delay)
+            return
+        self._start(execution, teleport, 'a new trajectory')
+
+    def _reject_trajectory(self, number, reason):
+        """Report trajectory ``number`` as rejected on sim/execution and sim/status."""
+        self._reject(self.execution_pub, 'arm/joint_trajectory', reason, execution=number)
+        self.status_pub.publish(cv.status_msg(
+            'rejected', input='arm/joint_trajectory', reason=reason, success=False,
+            execution=number))
+
+    def _state_at(self, delay):
+        """Return where the arm will be (7,) ``delay`` s (ROS clock) from now, at rest or planned.
+
+        At rest it stays where it is; during an execution, where its plan puts it then (the
+        simulated seconds per ROS-clock second: 1 under use_sim_time, else
+        ``real_time_factor``).
+        """
+        execution = self.execution
+        if execution is None:
+            return self.sim.positions()
+        rate = 1.0 if self.get_parameter('use_sim_time').value else self.real_time_factor
+        elapsed = self.sim_time - execution.started + delay * rate
+        return execution.plan.positions_at([elapsed])[0]
+
+    def _schedule(self, execution, stamp, delay):
+        """Keep a checked execution until its stamp (ns); report it as ``scheduled``."""
+        execution.start_ns = stamp
+        self.pending = execution
+        self.execution_pub.publish(cv.json_msg({
+            **self._report(execution, 'scheduled',
+                           f'starts at its header.stamp, {delay:.3f} s from now'),
+            'delay': delay}))
+        self.get_logger().info(
+            f'trajectory {execution.number} scheduled at {execution.start_stamp:.3f} s '
+            f'({delay:.3f} s from now): {len(execution.command[0])} points, '
+            f'{execution.plan.duration:.2f} s')
+
+    def _start_pending(self):
+        """Start the pending execution at its stamp, checked again from the arm's state now.
+
+        Refused then (the arm, the scene or a parameter changed since it was scheduled), it is
+        ``rejected`` and the current execution goes on.
+        """
+        execution, self.pending = self.pending, None
+        try:
+            plan, approach, teleport = self._plan(*execution.command)
+        except ValueError as exc:
+            self._reject_trajectory(execution.number, f'at its start time '
+                                    f'({execution.start_stamp:.3f} s): {exc}')
+            return
+        execution.plan, execution.approach, execution.command = plan, approach, None
+        self._start(execution, teleport, f'a new trajectory ({execution.number}, scheduled '
+                                         f'at {execution.start_stamp:.3f} s)')
+
+    def _start(self, execution, teleport, why):
+        """Preempt the current execution (reason ``why``) and start ``execution`` now."""
+        self._abort(why)
+        if teleport is not None:
+            self.sim.reset_joints(teleport)
+        execution.started = self.sim_time
+        execution.started_at = self.get_clock().now().nanoseconds * 1e-9
+        self.execution = execution
         self.sim.clear_trail()
-        self.get_logger().info(f'executing trajectory {self.executions}: {len(times)} points, '
-                               f'{plan.duration:.2f} s (approach {approach:.2f} s)')
+        self.get_logger().info(
+            f'executing trajectory {execution.number}: {len(execution.plan.times)} points, '
+            f'{execution.plan.duration:.2f} s (approach {execution.approach:.2f} s)')
+
+    def _drop_pending(self, why):
+        """Report the pending execution (if any) as preempted before its start by ``why``."""
+        execution, self.pending = self.pending, None
+        if execution is not None:
+            self.execution_pub.publish(cv.json_msg(self._report(
+                execution, 'preempted', f'preempted before its start by {why}')))
 
     def _velocities(self, msg):
         """Return the points' velocities (T, 7) ordered by name if every point has them."""
@@ -485,10 +686,34 @@ class SimNode(Node):
                                              time_from_start=point.time_from_start))
         return cv.trajectory_from_msg(shadow, JOINT_NAMES)[1]
 
-    def _plan(self, times, positions, velocities):
-        """Return the TrajectoryPlan from the current state and the approach duration."""
-        current = self.sim.positions()
+    def _plan(self, times, positions, velocities, current=None):
+        """Check a command from the arm's state; return its plan, approach and teleport.
+
+        Parameters
+        ----------
+        times : ndarray, shape (N,)
+        positions : ndarray, shape (N, 7)
+        velocities : ndarray, shape (N, 7) or None
+        current : ndarray, shape (7,), optional
+            The arm's state it starts from (default: where the arm is now).
+
+        Returns
+        -------
+        plan : TrajectoryPlan
+        approach : float
+            Duration (s) of the start_mode=move approach in front of it (0: none).
+        teleport : ndarray, shape (7,) or None
+            Where start_mode=teleport puts the arm when it starts (None: no teleport). Nothing
+            is moved here.
+
+        Raises
+        ------
+        ValueError
+            If the command is refused (the reason).
+        """
+        current = self.sim.positions() if current is None else np.asarray(current)
         approach = 0.0
+        teleport = None
         if times[0] == 0.0 and np.max(np.abs(positions[0] - current)) > self.start_tolerance:
             if self.start_mode == 'reject':
                 raise ValueError('the first point (at 0 s) is '
@@ -496,8 +721,7 @@ class SimNode(Node):
                                  'from the arm; publish sim/set_joints first or give it a '
                                  'time > 0')
             if self.start_mode == 'teleport':
-                self.sim.reset_joints(positions[0])
-                current = positions[0]
+                teleport = current = positions[0]
             else:
                 approach = approach_time(current, positions[0], self.sim.velocity_limits,
                                          self.approach_speed)
@@ -508,7 +732,7 @@ class SimNode(Node):
             if velocities is not None:
                 velocities = np.vstack([np.zeros(len(JOINT_NAMES)), velocities])
         self._check_speeds(times, positions, velocities)
-        return TrajectoryPlan(times, positions, velocities), approach
+        return TrajectoryPlan(times, positions, velocities), approach, teleport
 
     def _check_speeds(self, times, positions, velocities):
         """Raise ValueError if a segment or a point velocity exceeds the velocity limits."""
@@ -549,7 +773,9 @@ class SimNode(Node):
     # ---------------------------------------------------------------- control loop
 
     def _tick(self):
-        """Advance the simulation one control period and publish the joint states."""
+        """Start a pending trajectory at its stamp, advance one control period, publish."""
+        if self.pending is not None:
+            self._check_pending(self.get_clock().now().nanoseconds)
         execution = self.execution
         if execution is None:
             clearances = self.sim.step(self.substeps)
@@ -564,6 +790,22 @@ class SimNode(Node):
                                                   stamp=stamp))
         if execution is not None:
             self._monitor(execution, target, clearances, contacts)
+
+    def _check_pending(self, now):
+        """Start the pending execution once ``now`` (ns) reaches its stamp.
+
+        If the clock went back so far that the stamp is again more than ``max_start_delay``
+        ahead (e.g. a restarted /clock), it is rejected instead.
+        """
+        pending = self.pending
+        if now >= pending.start_ns:
+            self._start_pending()
+        elif (pending.start_ns - now) * 1e-9 > self.max_start_delay:
+            self.pending = None
+            self._reject_trajectory(pending.number, (
+                f"sim_node's clock went back to {now * 1e-9:.3f} s, "
+                f'{(pending.start_ns - now) * 1e-9:.3f} s before the stamp '
+                f'{pending.start_stamp:.3f} s (more than max_start_delay)'))
 
     def _follow(self, execution):
         """Step the physics one control period along the plan, checking every physics step.
@@ -679,6 +921,7 @@ class SimNode(Node):
             'max_effort_ratio': execution.max_effort_ratio,
             'max_effort_joint': _joint_name(execution.effort_joint),
             'duration': execution.plan.duration, 'approach_time': execution.approach,
+            'start_stamp': execution.start_stamp, 'started_at': execution.started_at,
             'sim_time': self.sim_time, 'tool_final': self.sim.tool_position(),
             'min_tool_clearance': [
                 {'ns': key[0], 'id': key[1], 'clearance': value}
@@ -754,6 +997,7 @@ class SimNode(Node):
         """Report an unfinished execution, disconnect PyBullet and destroy the node."""
         try:
             self._abort('shutdown')
+            self._drop_pending('shutdown')
         except Exception:  # noqa: B902 - the context may already be shut down
             pass
         self.sim.close()
