@@ -3,18 +3,23 @@
 import json
 import math
 from pathlib import Path
+import re
 import time
+
+from builtin_interfaces.msg import Time
 
 from coadapt_ros.nodes import conversions as cv
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.nodes.pybullet_sim import ArmSimulator, TOOL_POINT, TrajectoryPlan, write_png
 from coadapt_ros.nodes.qos import CLOCK, JOINT_STATES, LATCHED, STATUS, TRAJECTORY
 from coadapt_ros.nodes.sim_node import DEFAULT_START, FORCE_SCALE, JOINT_NAMES, SimNode
+from coadapt_ros.nodes.sim_node import stamp_nanoseconds, start_delay
 from coadapt_ros.resources import share_path
 from coadapt_ros.scene import Obstacle
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
+from rclpy.time import Time as RclpyTime
 from rosgraph_msgs.msg import Clock
 from ros_utils import NodeProcess, REPO, ros_fixture, RosHarness  # noqa: F401
 from sensor_msgs.msg import JointState
@@ -525,6 +530,202 @@ def test_new_trajectory_preempts_the_running_one(rig):
     first, second = (json.loads(m.data) for m in rig.reports.messages[count:count + 2])
     assert first['status'] == 'preempted' and 'new trajectory' in first['reason']
     assert second['status'] == 'succeeded'
+
+
+def _stamped(msg, node, ahead):
+    """Return ``msg`` with header.stamp ``ahead`` s from ``node``'s clock (negative: past)."""
+    now = node.get_clock().now().nanoseconds
+    msg.header.stamp = RclpyTime(nanoseconds=now + int(ahead * 1e9)).to_msg()
+    return msg
+
+
+def _reports(rig, since=0):
+    return [json.loads(m.data) for m in rig.reports.messages[since:]]
+
+
+def test_start_delay_reads_the_stamp_against_the_clock():
+    now = 1_700_000_000 * 10 ** 9
+    assert start_delay(0, now, 0.25, 30.0) == 0.0                      # zero: start now
+    assert start_delay(now - 10 ** 8, now, 0.25, 30.0) == 0.0          # 0.1 s late: now
+    assert start_delay(now + 2 * 10 ** 9, now, 0.25, 30.0) == pytest.approx(2.0)
+    with pytest.raises(ValueError, match=r'1\.000 s late .*stamp it 0') as late:
+        start_delay(now - 10 ** 9, now, 0.25, 30.0)
+    assert 'clocks differ' not in str(late.value)
+    with pytest.raises(ValueError, match='max_start_delay 30'):
+        start_delay(now + 31 * 10 ** 9, now, 0.25, 30.0)
+    with pytest.raises(ValueError, match='clocks differ: the stamp looks like simulated time'):
+        start_delay(12 * 10 ** 9, now, 0.25, 30.0)                     # sim stamp, system clock
+    with pytest.raises(ValueError, match='the stamp looks like system time'):
+        start_delay(now, 12 * 10 ** 9, 0.25, 30.0)                     # the other way round
+    with pytest.raises(ValueError, match="clock reads 0"):
+        start_delay(now, 0, 0.25, 30.0)
+
+
+def test_a_zero_stamp_starts_on_receipt(rig):
+    count = len(rig.reports)
+    report = rig.execute(_move(GOAL, duration=1.0))
+    assert report['status'] == 'succeeded' and report['start_stamp'] == 0.0
+    assert report['started_at'] is not None
+    rig.ros.settle(rig.sim, rig.probe)
+    assert [r['status'] for r in _reports(rig, count)] == ['succeeded']  # nothing scheduled
+
+
+def test_a_late_stamp_is_rejected_and_the_arm_does_not_move(rig):
+    here = rig.positions()
+    since = len(rig.states)
+    report = rig.execute(_stamped(_move(GOAL, duration=1.0), rig.sim, -2.0))
+    assert report['status'] == 'rejected' and not report['success'], report
+    assert 's late' in report['reason'] and 'stamp it 0' in report['reason']
+    late = float(re.search(r'([0-9.]+) s late', report['reason']).group(1))
+    assert 2.0 <= late < 100.0
+    assert 'clocks differ' not in report['reason']
+    # a second of simulated time later, every joint_states since shows the arm where it was
+    assert rig.ros.spin_until(lambda: len(rig.states) > since + 20, 10.0)
+    rig.ros.settle(rig.sim, rig.probe)
+    moved = [np.max(np.abs(cv.joint_state_positions(m, JOINT_NAMES) - here))
+             for m in rig.states.messages[since:]]
+    assert max(moved) < 5e-3
+
+
+def test_a_stamp_within_late_tolerance_starts_now(ros, tmp_path):
+    rig = Rig(ros, tmp_path, late_tolerance=5.0)
+    count = len(rig.reports)
+    msg = _stamped(_move(GOAL, duration=1.0), rig.sim, -1.0)
+    report = rig.execute(msg)
+    assert report['status'] == 'succeeded', report
+    assert report['start_stamp'] == pytest.approx(cv.duration_to_seconds(msg.header.stamp))
+    assert [r['status'] for r in _reports(rig, count)] == ['succeeded']
+
+
+def _stamp_ns(msg):
+    return stamp_nanoseconds(msg.header.stamp)
+
+
+def test_a_future_stamp_moves_nothing_before_its_time_then_runs(rig):
+    count, since = len(rig.reports), len(rig.states)
+    msg = _stamped(_move(GOAL, duration=1.0), rig.sim, 2.0)
+    rig.trajectory_pub.publish(msg)
+    assert rig.ros.spin_until(lambda: len(rig.reports) > count, 10.0)
+    scheduled = _reports(rig, count)[0]
+    assert scheduled['status'] == 'scheduled' and not scheduled['success'], scheduled
+    assert scheduled['start_stamp'] == pytest.approx(cv.duration_to_seconds(msg.header.stamp))
+    assert scheduled['started_at'] is None and 0.0 < scheduled['delay'] <= 2.0
+    assert rig.ros.spin_until(lambda: len(rig.reports) > count + 1, 30.0)
+    report = _reports(rig, count)[1]
+    assert report['status'] == 'succeeded' and report['execution'] == scheduled['execution']
+    assert report['started_at'] >= scheduled['start_stamp']
+    rig.ros.settle(rig.sim, rig.probe)
+    # joint_states are stamped with the same clock: before the stamp the arm was at rest
+    before = [m for m in rig.states.messages[since:] if _stamp_ns(m) < _stamp_ns(msg)]
+    assert before, 'no joint_states before the stamp'
+    moved = [np.max(np.abs(cv.joint_state_positions(m, JOINT_NAMES) - DEFAULT_START))
+             for m in before]
+    assert max(moved) < 5e-3
+    np.testing.assert_allclose(rig.positions(), GOAL, atol=0.02)
+
+
+def test_a_newer_command_replaces_a_pending_one(rig):
+    count = len(rig.reports)
+    elsewhere = np.array(DEFAULT_START) + np.array([0.3, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0])
+    first = _stamped(cv.trajectory_msg(elsewhere[None], JOINT_NAMES, times=[2.0]), rig.sim,
+                     3.0)
+    rig.trajectory_pub.publish(first)
+    assert rig.ros.spin_until(lambda: len(rig.reports) > count, 10.0)
+    assert _reports(rig, count)[0]['status'] == 'scheduled'
+    rig.trajectory_pub.publish(_stamped(_move(GOAL, duration=1.0), rig.sim, 0.5))
+    assert rig.ros.spin_until(lambda: len(rig.reports) >= count + 4, 30.0)
+    reports = _reports(rig, count)
+    assert [r['status'] for r in reports] == ['scheduled', 'preempted', 'scheduled',
+                                              'succeeded'], reports
+    replaced, newer = reports[1], reports[2]
+    assert replaced['execution'] == reports[0]['execution'] and replaced['started_at'] is None
+    assert f"before its start by trajectory {newer['execution']}" in replaced['reason']
+    assert reports[3]['execution'] == newer['execution']
+    # well past the first one's stamp: it never ran, the arm stays at the newer one's goal
+    deadline = _stamp_ns(first) + 2 * 10 ** 9
+    assert rig.ros.spin_until(lambda: rig.sim.get_clock().now().nanoseconds > deadline, 20.0)
+    rig.ros.settle(rig.sim, rig.probe)
+    assert len(rig.reports) == count + 4, _reports(rig, count + 4)
+    np.testing.assert_allclose(rig.positions(), GOAL, atol=0.02)
+
+
+def test_a_scheduled_trajectory_preempts_the_running_one_at_its_stamp(rig):
+    """Checked against where the running plan puts the arm at the stamp; that one goes on.
+
+    Until the newer one's stamp, then gives way to it.
+    """
+    count = len(rig.reports)
+    rig.trajectory_pub.publish(_move(GOAL, duration=20.0))  # 4 s of wall-clock time
+    assert rig.ros.spin_until(
+        lambda: not np.allclose(rig.positions(), DEFAULT_START, atol=1e-3), 10.0)
+    # starting at 0 s where the arm is now: in 1 s (5 simulated) the plan is 0.06 rad on
+    report = rig.execute(_stamped(_move(GOAL, start=rig.positions()), rig.sim, 1.0))
+    assert report['status'] == 'rejected' and 'away from the arm' in report['reason'], report
+    assert 'at its start time' not in report['reason']  # refused at once
+    back = cv.trajectory_msg(np.array(DEFAULT_START)[None], JOINT_NAMES, times=[3.0])
+    rig.trajectory_pub.publish(_stamped(back, rig.sim, 1.0))
+    assert rig.ros.spin_until(lambda: len(rig.reports) >= count + 4, 30.0)
+    scheduled, running, done = _reports(rig, count)[1:4]
+    assert scheduled['status'] == 'scheduled', scheduled       # the running one not stopped
+    assert running['status'] == 'preempted' and running['execution'] < scheduled['execution']
+    assert f"a new trajectory ({scheduled['execution']}, scheduled" in running['reason']
+    assert done['status'] == 'succeeded' and done['execution'] == scheduled['execution']
+    assert done['started_at'] >= scheduled['start_stamp']
+    np.testing.assert_allclose(rig.positions(), DEFAULT_START, atol=0.02)
+
+
+def test_the_start_is_checked_again_at_its_stamp(ros, tmp_path):
+    """Accepted when scheduled (teleport), refused at its stamp (start_mode changed)."""
+    rig = Rig(ros, tmp_path, start_mode='teleport')
+    count = len(rig.reports)
+    rig.trajectory_pub.publish(_stamped(_move(DEFAULT_START, start=GOAL), rig.sim, 3.0))
+    assert rig.ros.spin_until(lambda: len(rig.reports) > count, 10.0)
+    scheduled = _reports(rig, count)[0]
+    assert scheduled['status'] == 'scheduled', scheduled
+    assert rig.sim.set_parameters([Parameter('start_mode', value='reject')])[0].successful
+    assert rig.ros.spin_until(lambda: len(rig.reports) > count + 1, 30.0)
+    report = _reports(rig, count)[1]
+    assert report['status'] == 'rejected' and report['execution'] == scheduled['execution']
+    assert 'at its start time' in report['reason'] and 'away from the arm' in report['reason']
+    np.testing.assert_allclose(rig.positions(), DEFAULT_START, atol=0.01)  # never teleported
+
+
+def test_a_stamp_far_ahead_is_refused_and_max_start_delay_applies(rig):
+    report = rig.execute(_stamped(_move(GOAL), rig.sim, 1000.0))
+    assert report['status'] == 'rejected' and 'max_start_delay 30' in report['reason']
+    assert 'clock mix-up' in report['reason'] and 'clocks differ' not in report['reason']
+    sim_stamped = _move(GOAL)
+    sim_stamped.header.stamp = Time(sec=12)  # simulated time, against sim_node's system clock
+    report = rig.execute(sim_stamped)
+    assert report['status'] == 'rejected' and 'clocks differ' in report['reason'], report
+    assert 'use_sim_time' in report['reason']
+    # a longer max_start_delay accepts it; a zero-stamp command then replaces it
+    assert rig.sim.set_parameters([Parameter('max_start_delay', value=2000.0)])[0].successful
+    count = len(rig.reports)
+    assert rig.execute(_stamped(_move(GOAL), rig.sim, 1000.0))['status'] == 'scheduled'
+    rig.trajectory_pub.publish(_move(GOAL))
+    assert rig.ros.spin_until(lambda: len(rig.reports) >= count + 3, 30.0)
+    assert [r['status'] for r in _reports(rig, count)] == ['scheduled', 'preempted',
+                                                           'succeeded']
+    np.testing.assert_allclose(rig.positions(), GOAL, atol=0.02)
+
+
+def test_stamps_in_simulated_time_under_use_sim_time(ros, tmp_path):
+    rig = Rig(ros, tmp_path, publish_clock=True, use_sim_time=True)
+    assert ros.spin_until(lambda: rig.sim.get_clock().now().nanoseconds > 0, 10.0)
+    wall = _move(GOAL)
+    wall.header.stamp = RclpyTime(nanoseconds=time.time_ns()).to_msg()
+    report = rig.execute(wall)
+    assert report['status'] == 'rejected' and 'clocks differ' in report['reason'], report
+    assert "the stamp looks like system time and sim_node's clock like simulated" in (
+        report['reason'])
+    count = len(rig.reports)
+    msg = _stamped(_move(GOAL, duration=1.0), rig.sim, 1.0)  # one simulated second ahead
+    rig.trajectory_pub.publish(msg)
+    assert rig.ros.spin_until(lambda: len(rig.reports) >= count + 2, 30.0)
+    scheduled, report = _reports(rig, count)[:2]
+    assert scheduled['status'] == 'scheduled' and report['status'] == 'succeeded', report
+    assert report['started_at'] >= cv.duration_to_seconds(msg.header.stamp) - 1e-6
 
 
 def test_snapshot_writes_a_png(rig, tmp_path):
