@@ -131,6 +131,10 @@ def test_sim_node_parameters(ros, tmp_path):
     assert not set_one(sim, 'start_positions', [0.0] * 6).successful
     assert not set_one(sim, 'snapshot_dir', str(share_path('urdf', 'table.urdf'))).successful
     assert not set_one(sim, 'goal_tolerance', -1.0).successful              # the range
+    assert not set_one(sim, 'late_tolerance', -0.1).successful
+    assert not set_one(sim, 'max_start_delay', 1e6).successful
+    assert set_one(sim, 'late_tolerance', 1.0).successful and sim.late_tolerance == 1.0
+    assert set_one(sim, 'max_start_delay', 5.0).successful and sim.max_start_delay == 5.0
     # good values are applied: the next snapshot goes to the new folder at the new size
     assert set_one(sim, 'snapshot_dir', str(tmp_path / 'shots')).successful
     assert set_one(sim, 'snapshot_size', [64, 48]).successful

@@ -369,6 +369,8 @@ class ScriptedUser:
         def finished():
             for msg in self.inbox['sim/execution'].since(mark):
                 data = json_of(msg)
+                if data.get('status') == 'scheduled':  # waits for its stamp: not the end
+                    continue
                 if data.get('status') == 'rejected':
                     raise DemoError(f'sim_node rejected the trajectory: {data.get("reason")}')
                 if data.get('status') == 'preempted':
