@@ -50,12 +50,12 @@ Whole arm (``whole_arm``, beyond the paper). Every collision sphere s of the arm
 object and its bottom ``body_table_margin`` above the table. These are one more kind of row of
 the window QP, the body rows: M slots per sample (``body_rows``), filled at each iterate with
 the sphere-object and sphere-table pairs nearest to contact (gap below ``body_check_distance``;
-at most two spheres of one rigid body per object), each linearised like the tool rows and
-l1-slacked (:meth:`.problem.Problem.body_slots`). A window none of whose spheres is near uses
-the tool-only QP, unchanged; one whose iterate comes near switches to the QP with body rows
-(same solver class, its own fixed pattern, the duals carried over). The merit and the
-verification count every pair, so a step that pushes an unmodelled pair into contact is judged
-by its true violation and the next QP models the pair.
+at most ``BODY_PER_GROUP`` (3) spheres of one rigid body per object), each linearised like the
+tool rows and l1-slacked (:meth:`.problem.Problem.body_slots`). A window none of whose
+spheres is near uses the tool-only QP, unchanged; one whose iterate comes near switches to the
+QP with body rows (same solver class, its own fixed pattern, the duals carried over). The
+merit and the verification count every pair, so a step that pushes an unmodelled pair into
+contact is judged by its true violation and the next QP models the pair.
 
 Verification with exact FK (:mod:`.verification`: :func:`verify`, whole arm by
 :func:`body_check`) comes before success is reported; :func:`endpoint_problems` names the
