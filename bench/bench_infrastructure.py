@@ -4,6 +4,7 @@ Run: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=57 .venv/bin/python
 bench/bench_infrastructure.py``. Prints markdown tables.
 """
 
+import argparse
 import os
 from pathlib import Path
 import tempfile
@@ -108,6 +109,8 @@ def recorder_table(count=5000):
 
 
 def main():
+    # no options: --help says what the bench does instead of running it
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     conversions_table()
     simulator_table()

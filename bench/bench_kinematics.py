@@ -3,12 +3,16 @@
 Run: ``.venv/bin/python bench/bench_kinematics.py``. Prints a markdown table.
 """
 
+import argparse
+
 from _timing import best_of
 from coadapt_ros.kinematics import ArmKinematics
 import numpy as np
 
 
 def main():
+    # no options: --help says what the bench does instead of running it
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     kin = ArmKinematics.baxter_left()
     q = np.random.default_rng(0).uniform(kin.lower, kin.upper, (200, 7))
     rows = [('fk (200 x 7)', lambda: kin.fk(q)),
