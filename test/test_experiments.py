@@ -14,6 +14,12 @@ from coadapt_ros.jsonable import to_plain
 TABLE_MARGIN = AdaptationConfig().table_margin
 
 
+def line_imitation(start, goal):
+    """Return a 40-sample joint-space line from ``start`` to ``goal`` and a small variance."""
+    phase = np.linspace(0.0, 1.0, 40)[:, None]
+    return start + phase * (goal - start), np.full((40, 7), 0.01)
+
+
 @pytest.mark.parametrize('name', ['leaking_bottle_bowl', 'knife_duck'])
 def test_shipped_scenarios_start_and_end_above_the_table_margin(kin, name):
     scene, start, goal = load_scenario(name)
@@ -65,16 +71,11 @@ def test_held_out_situations_move_start_goal_and_obstacle(kin):
 
 def test_offset_placement_keeps_the_obstacle_beside_the_path(kin):
     shipped, start, goal = load_scenario('knife_duck')
-    phase = np.linspace(0.0, 1.0, 40)[:, None]
-
-    def imitation(s, g):
-        return s + phase * (g - s), np.full((40, 7), 0.01)
-
-    tool = kin.fk(imitation(start, goal)[0])
+    tool = kin.fk(line_imitation(start, goal)[0])
     duck = dataclasses.replace(shipped.obstacles[0], radius=0.1,
                                center=np.r_[tool[20, :2] + [0.085, 0.0], tool[20, 2]])
     scene = shipped.with_obstacles([duck])
-    pipeline = experiments.Pipeline(kin, imitation, adapter=lambda *a: a[0])
+    pipeline = experiments.Pipeline(kin, line_imitation, adapter=lambda *a: a[0])
     found = experiments.held_out_situations(pipeline, scene, start, goal, 4,
                                             np.random.default_rng(1), 'offset')
     spread = experiments.OFFSET_SPREAD
@@ -117,12 +118,7 @@ def test_knife_initial_weights_go_around_the_duck(kin):
 
 def test_learning_curve_with_human_like_feedback_never_rises(tmp_path, kin):
     scene, start, goal = load_scenario('leaking_bottle_bowl')
-    phase = np.linspace(0.0, 1.0, 40)[:, None]
-
-    def imitation(s, g):
-        return s + phase * (g - s), np.full((40, 7), 0.01)
-
-    pipeline = experiments.Pipeline(kin, imitation)
+    pipeline = experiments.Pipeline(kin, line_imitation)
     situation = pipeline.situation(scene, start, goal)
     user = simulated_user.SimulatedUser(adapter=pipeline.solve)
     curve = experiments.learning_curve(pipeline, user, situation, 'checked', 2, tmp_path,
@@ -130,7 +126,7 @@ def test_learning_curve_with_human_like_feedback_never_rises(tmp_path, kin):
     assert len(curve['errors']) == len(curve['errors_3']) == 3 and curve['errors'][0] > 0.3
     learner = experiments.make_learner(pipeline, None, 'checked')
     budget, slack = learner.budget, learner.manner_slack
-    assert learner.imitation_model is imitation  # the moved-end checks use the imitation
+    assert learner.imitation_model is line_imitation  # the moved-end checks use the imitation
     # never further, but for the slack a trial that takes on the person's manner may use
     assert all(b <= (1 + slack) * a for a, b in zip(curve['errors'], curve['errors'][1:]))
     assert curve['largest_rise'] <= slack
@@ -147,11 +143,6 @@ def test_learning_curve_with_human_like_feedback_never_rises(tmp_path, kin):
 def test_a_learning_curve_ends_at_the_last_verified_adaptation(tmp_path, kin, monkeypatch):
     from coadapt_ros import adaptation
     scene, start, goal = load_scenario('leaking_bottle_bowl')
-    phase = np.linspace(0.0, 1.0, 40)[:, None]
-
-    def imitation(s, g):
-        return s + phase * (g - s), np.full((40, 7), 0.01)
-
     real = adaptation.adapt
     calls = []
 
@@ -160,7 +151,7 @@ def test_a_learning_curve_ends_at_the_last_verified_adaptation(tmp_path, kin, mo
         calls.append(result)
         return dataclasses.replace(result, success=False, status='infeasible',
                                    reason='made up') if len(calls) >= 3 else result
-    pipeline = experiments.Pipeline(kin, imitation)
+    pipeline = experiments.Pipeline(kin, line_imitation)
     situation = pipeline.situation(scene, start, goal)
     user = simulated_user.SimulatedUser(adapter=pipeline.solve)
     monkeypatch.setattr(experiments, 'make_learner', lambda pipe, store, rule: learning.
@@ -254,12 +245,7 @@ def test_the_simulated_user_s_optimum_has_a_longer_time_limit_than_the_learner_s
 def test_a_recorded_correction_is_prepared_as_the_paper_did_and_given_again(tmp_path, kin):
     from coadapt_ros import human_corrections
     scene, start, goal = load_scenario('leaking_bottle_bowl')
-    phase = np.linspace(0.0, 1.0, 40)[:, None]
-
-    def imitation(s, g):
-        return s + phase * (g - s), np.full((40, 7), 0.01)
-
-    pipeline = experiments.Pipeline(kin, imitation)
+    pipeline = experiments.Pipeline(kin, line_imitation)
     situation = pipeline.situation(scene, start, goal)
     # a person's recording: 20 s at 100 Hz, slow then fast, in another posture (s0 0.3 rad
     # off from start to end), with a bump around the bowl
