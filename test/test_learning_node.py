@@ -2,6 +2,7 @@
 
 import json
 import signal
+import threading
 
 from builtin_interfaces.msg import Time
 import numpy as np
@@ -95,12 +96,19 @@ class Client:
         return self.answers(count)[0]
 
     def answers(self, count):
-        """Return the statuses after the first ``count`` that answer a feedback."""
-        return [s for s in statuses(self.status)[count:] if s['status'] != 'ready']
+        """Return the statuses after the first ``count`` that answer a feedback.
+
+        (Not 'ready', nor the 'learning' / 'queued' that say an update was taken.)
+        """
+        return [s for s in statuses(self.status)[count:] if s['status'] not in PROGRESS]
 
     def latest_weights(self):
         """Return the latest reward/weights table."""
         return json.loads(self.weights.last.data)
+
+
+#: learning/status reports that answer no feedback: start-up, and "taken, being learned".
+PROGRESS = ('ready', 'learning', 'queued')
 
 
 def make_node(ros, path, **params):
@@ -219,6 +227,48 @@ def test_mismatched_and_malformed_feedback_is_rejected(ros, tmp_path):
     assert client.send_feedback(feedback)['status'] == 'updated'  # still working
 
 
+def test_a_long_update_runs_aside_the_node_answers_and_queued_feedback_is_learned_in_order(
+        ros, tmp_path):
+    """A checked update of a person's correction takes up to a minute: the node stays live."""
+    path = tmp_path / 'w.yaml'
+    client = Client(ros)
+    node = client.target = make_node(ros, path)
+    client.publish_situation()
+    release, real = threading.Event(), node._learner.update
+
+    def slow_update(*args, **kwargs):
+        assert release.wait(30.0)
+        return real(*args, **kwargs)
+    node._learner.update = slow_update
+    _, _, _, feedback = trajectories()
+    count = len(client.status)
+    pub = client.pubs['feedback/accepted']
+    for _ in range(2):
+        pub.publish(conversions.trajectory_msg(feedback, JOINTS, duration=10.0))
+    assert ros.spin_until(lambda: len(statuses(client.status)[count:]) >= 2)
+    taken = statuses(client.status)[count:count + 2]
+    assert [t['status'] for t in taken] == ['learning', 'queued'] and taken[1]['ahead'] == 1
+    # the node is not stuck in the update: it answers the reset (refused: the queued feedback
+    # corrects trajectories of these weights) and takes other inputs
+    reply = ros.call(client.reset, Trigger.Request())
+    assert not reply.success and '2 update(s) running or waiting' in reply.message
+    client.deliver('task/context', String(data='knife'))
+    assert node._task_context == 'knife'
+    node._updates._limit = 1   # one waits already: the next is refused, not silently dropped
+    pub.publish(conversions.trajectory_msg(feedback, JOINTS, duration=10.0))
+    assert ros.spin_until(lambda: any(s['status'] == 'rejected'
+                                      for s in statuses(client.status)[count:]))
+    assert not path.exists()   # nothing learned yet
+    release.set()
+    assert ros.spin_until(lambda: len([s for s in statuses(client.status)[count:]
+                                       if s['status'] == 'updated']) == 2, timeout=20.0)
+    updated = [s for s in statuses(client.status)[count:] if s['status'] == 'updated']
+    assert [u['iteration']['base'] for u in updated] == [1, 2]   # in order, both learned
+    assert [u['waiting'] for u in updated] == [1, 0]
+    assert WeightStore(path).iterations('leaking_bottle') == 2
+    assert ros.call(client.reset, Trigger.Request()).success   # idle again
+
+
 def test_reset_returns_to_the_initial_weights(ros, tmp_path):
     path = tmp_path / 'w.yaml'
     client = Client(ros)
@@ -279,6 +329,7 @@ def test_a_1khz_flood_of_feedback_is_survived(ros, tmp_path):
     with BackgroundSpin(ros):
         publish_at_rate(pub, flood, rate=1000.0)
     ros.settle(client.node, client.target)  # the learner has taken what it kept of the flood
+    assert ros.spin_until(lambda: client.target._updates.pending() == 0, timeout=30.0)
     ros.settle(client.target, client.node)  # and the weights it published last are here
     assert WeightStore(path).table() == client.latest_weights()
     assert client.send_feedback(feedback)['status'] == 'updated'

@@ -10,7 +10,17 @@ Topics and services (relative names)
   the ones current when the adapted trajectory arrived.
 - out ``reward/weights`` (std_msgs/String JSON of the whole weight table, latched),
   ``learning/error`` (std_msgs/Float64), ``learning/status`` (std_msgs/String JSON).
-- service ``learning/reset`` (std_srvs/Trigger): back to the initial weights.
+- service ``learning/reset`` (std_srvs/Trigger): back to the initial weights (refused while
+  updates run or wait).
+
+Updates run on a thread of their own, one at a time in the order the feedback came (up to
+:data:`QUEUE_LIMIT` wait; one more is rejected with the reason): a checked update of a
+person's correction takes up to a minute, and the node keeps its inputs, /diagnostics and
+the reset service answering meanwhile. ``learning/status`` says ``learning`` (or ``queued``,
+with ``ahead``) when a feedback is taken, then ``updated`` (with ``waiting``), ``rejected``
+or ``error``. At shutdown the waiting updates are dropped and the running one gets a few
+seconds; an update cut short is lost whole, never half-written (the store writes atomically
+and reconciles its history on the next start).
 
 The update is the core's checked one by default (``rule: checked``): every candidate is
 re-adapted, with the same adaptation parameters as adaptation_node (``time_limit``, ``horizon``,
@@ -29,9 +39,11 @@ reloads and republishes them. A broken file is reported and left untouched: the 
 refuses feedback until the file is fixed or ``learning/reset`` replaces it.
 """
 
+import collections
 import functools
 import os
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +65,8 @@ from coadapt_ros.scene import Scene, Table
 
 #: How many imitation stamps are remembered for pairing with an adapted trajectory.
 IMITATIONS_KEPT = 8
+#: Feedbacks that may wait while an update runs (the feedback topic's depth); more are refused.
+QUEUE_LIMIT = 10
 
 
 def default_weights_file():
@@ -71,6 +85,70 @@ def _parse(msg, names, what):
         return conversions.trajectory_from_msg(msg, names, min_points=2)
     except ValueError as error:
         raise ValueError(f'{what}: {error}') from None
+
+
+class _UpdateQueue:
+    """One background thread that runs the submitted updates in order (every one counts).
+
+    A checked update re-adapts dozens of times (up to a minute for a person's correction):
+    run on the executor it would stall the node (no /diagnostics, no ``learning/reset``
+    answer, later feedback dropped by the topic's queue).
+    """
+
+    def __init__(self, run, limit=QUEUE_LIMIT, on_crash=None):
+        self._run = run
+        self._limit = limit
+        self._on_crash = on_crash
+        self._cv = threading.Condition()
+        self._jobs = collections.deque()
+        self._running = False
+        self._stopping = False
+        self._thread = threading.Thread(target=self._loop, name='learning', daemon=True)
+        self._thread.start()
+
+    def submit(self, job):
+        """Queue ``job``; return how many updates come before it, or raise ValueError if full."""
+        with self._cv:
+            ahead = len(self._jobs) + self._running
+            if len(self._jobs) >= self._limit:
+                raise ValueError(f'{ahead} feedbacks are already being learned or waiting '
+                                 f'(at most {self._limit} wait): send it again once '
+                                 'learning/status says updated')
+            self._jobs.append(job)
+            self._cv.notify()
+        return ahead
+
+    def pending(self):
+        """Return how many updates are running or waiting."""
+        with self._cv:
+            return len(self._jobs) + self._running
+
+    def stop(self, timeout=5.0):
+        """Drop the waiting updates and give the running one ``timeout`` s to finish."""
+        with self._cv:
+            self._stopping = True
+            self._jobs.clear()
+            self._cv.notify()
+        self._thread.join(timeout=timeout)
+
+    def _loop(self):
+        while True:
+            with self._cv:
+                while not self._jobs and not self._stopping:
+                    self._cv.wait()
+                if self._stopping:
+                    return
+                job = self._jobs.popleft()
+                self._running = True
+            try:
+                self._run(job)
+            except Exception as error:  # noqa: B902 - the thread must outlive a failed job
+                if not self._stopping and self._on_crash is not None:
+                    self._on_crash(error)
+            finally:
+                with self._cv:
+                    self._running = False
+                    self._cv.notify_all()
 
 
 class LearningNode(ContractNode):
@@ -92,6 +170,7 @@ class LearningNode(ContractNode):
         # a path that can never hold weights is a start-up error, not a broken file to reset
         self._path = check_weights_path(self._weights_file or default_weights_file())
         self._store, self._learner, self._broken = self._open_store()
+        self._updates = _UpdateQueue(self._learn, on_crash=self._on_crash)
         self.subscription(MarkerArray, 'scene/obstacles', self._on_obstacles)
         self.subscription(String, 'task/context', self._on_context)
         for part in ('trajectory', 'std'):
@@ -204,8 +283,21 @@ class LearningNode(ContractNode):
 
     # ------------------------------------------------------------------ feedback
     def _on_feedback(self, msg):
+        """Pair a feedback with what it corrects and queue its update (:meth:`_learn`)."""
         try:
             inputs = self._pair(msg)
+            ahead = self._updates.submit(inputs)
+        except ValueError as error:
+            self._report('rejected', f'feedback/accepted: {error}')
+            self.health.note(f'feedback/accepted: {error}')
+            return
+        # the update may take a while: say at once that the feedback was taken
+        self._report('learning' if ahead == 0 else 'queued', None, ahead=ahead,
+                     rule=self._rule)
+
+    def _learn(self, inputs):
+        """Run one queued update (worker thread); report it on learning/status."""
+        try:
             _, report = self._learner.update(**inputs, kin=self._kin)
         except ValueError as error:
             self._report('rejected', f'feedback/accepted: {error}')
@@ -214,6 +306,10 @@ class LearningNode(ContractNode):
         except OSError as error:  # the store keeps its old state when a write fails
             self._report('error', f'cannot save the weights to {self._path}: {error}')
             self.health.error(f'cannot save the weights to {self._path}: {error}')
+            return
+        except Exception as error:  # noqa: B902 - a bug must end in a status, not silence
+            self._report('error', f'the update failed: {type(error).__name__}: {error}')
+            self.health.error(f'the update failed: {type(error).__name__}: {error}')
             return
         learned = self._store.table().get('objects', {}).get(report.manipulated)
         self.get_logger().debug(
@@ -230,7 +326,7 @@ class LearningNode(ContractNode):
                      iteration=report.iteration, clipped=report.clipped, rule=report.rule,
                      error_after=report.error_after, step=report.step,
                      accepted=report.accepted, adaptations=report.adaptations,
-                     **self._moved_ends_note())
+                     waiting=self._updates.pending() - 1, **self._moved_ends_note())
 
     def _moved_ends_note(self):
         """Return the status fields saying how the moved-end checks got their imitation."""
@@ -266,6 +362,13 @@ class LearningNode(ContractNode):
         return inputs
 
     def _on_reset(self, request, response):
+        busy = self._updates.pending()
+        if busy:  # the queued feedback corrects trajectories of the weights it would reset
+            response.success = False
+            response.message = (f'reset refused: {busy} update(s) running or waiting; call it '
+                                'again once learning/status says updated')
+            self._report('rejected', f'learning/reset: {response.message}')
+            return response
         try:
             if self._store is None:  # broken file: an explicit reset moves it aside
                 kept = self._set_aside_broken_file()
@@ -293,6 +396,15 @@ class LearningNode(ContractNode):
                 os.replace(self._path, kept)
                 return kept
         raise OSError(f'too many broken copies of {self._path}')
+
+    def _on_crash(self, error):
+        """Report an update that failed outside the learner (e.g. while publishing)."""
+        self.get_logger().error(f'update failed: {type(error).__name__}: {error}')
+
+    def destroy_node(self):
+        """Stop the update thread (a running update gets a few seconds), then the node."""
+        self._updates.stop()
+        return super().destroy_node()
 
     def on_input_problem(self, reason):
         """Report a publisher of an input that cannot be matched on learning/status."""
