@@ -398,6 +398,24 @@ def test_kill_9_while_writing_then_restart_reloads_the_last_complete_weights(ros
         assert proc.stop() == 0
 
 
+def test_ctrl_c_during_a_checked_update_exits_cleanly_and_leaves_a_loadable_store(
+        ros, tmp_path):
+    """The update runs on its own thread: Ctrl-C must neither hang nor tear the store."""
+    path = tmp_path / 'w.yaml'
+    client = Client(ros)
+    _, _, _, feedback = trajectories()
+    with NodeProcess('learning_node', params_file=share_path('config', 'learning_node.yaml'),
+                     params={'weights_file': str(path)}) as proc:   # the checked rule
+        assert proc.wait_for_log('ready', timeout=30.0), proc.log()
+        pub = client.pubs['feedback/accepted']
+        assert ros.wait_for_subscribers(pub, timeout=30.0), proc.log()
+        client.publish_situation()
+        pub.publish(conversions.trajectory_msg(feedback, JOINTS, duration=10.0))
+        assert proc.wait_for_log('learning {', timeout=30.0), proc.log()
+        assert proc.stop(timeout=20.0) == 0, proc.log()   # mid-update: it re-adapts for s
+    WeightStore(path)   # absent, or complete with its history: it loads either way
+
+
 def test_an_overlong_context_is_rejected_and_never_becomes_a_key(ros, tmp_path):
     path = tmp_path / 'w.yaml'
     client = Client(ros)
