@@ -113,6 +113,10 @@ class RewardWeights:
         object.__setattr__(self, 'w_B', finite_float(self.w_B, 'w_B'))
         object.__setattr__(self, 'w_S', finite_float(self.w_S, 'w_S'))
 
+    def __reduce__(self):
+        """Pickle as the constructor's arguments (a mappingproxy does not pickle)."""
+        return (type(self), (self.w_D, self.w_C, dict(self.obstacle), self.w_B, self.w_S))
+
     # ------------------------------------------------------------------ construction
     @classmethod
     def initial(cls, kinds=()):

@@ -262,3 +262,15 @@ def test_kinds_must_be_a_sequence_of_names_not_one_string():
         RewardWeights.initial().for_kinds(None)
     with pytest.raises(ValueError, match='non-empty strings, got 1'):
         RewardWeights(np.ones(7), 1.0, {1: [0.0] * 4, 'bowl': [0.0] * 4})
+
+
+def test_weights_pickle_and_come_back_equal_and_immutable():
+    """A read-only mapping does not pickle; weights do (multiprocessing, joblib, caches)."""
+    import pickle
+    w = RewardWeights(np.arange(1.0, 8.0), 3.0, {'bowl': [1, 2, 3, 4], 'cup': [0, 0, 1, 0]},
+                      2.0, 5.0)
+    back = pickle.loads(pickle.dumps(w))
+    assert back == w and back.obstacle['cup'].tolist() == [0.0, 0.0, 1.0, 0.0]
+    assert not back.w_D.flags.writeable
+    with pytest.raises(TypeError):
+        back.obstacle['bowl'] = np.zeros(4)
