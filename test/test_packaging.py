@@ -95,6 +95,8 @@ PYTHON_KEYS = {
 FIRST_PARTY = {'coadapt_ros', 'ros_utils', 'node_fixtures', 'conftest', '_timing'}
 # test modules reuse each other's helpers (test_bad_inputs imports the node tests' clients)
 FIRST_PARTY |= {path.stem for path in Path(__file__).parent.glob('test_*.py')}
+# and benches each other's scenes (bench_adaptation_steps solves bench_adaptation's)
+FIRST_PARTY |= {path.stem for path in (Path(__file__).parents[1] / 'bench').glob('bench_*.py')}
 
 
 def _keys():
