@@ -87,9 +87,8 @@ def promp_imitation(n_steps=200, demonstrations_dir=None):
     """
     from coadapt_ros import demonstrations
 
-    folder = (demonstrations.default_demonstrations_dir() if demonstrations_dir is None
-              else demonstrations_dir)
-    model = demonstrations.learn_imitation([folder], n_steps=n_steps)
+    # learn_imitation's own default (paths=None) is the shipped demonstrations
+    model = demonstrations.learn_imitation(demonstrations_dir, n_steps=n_steps)
 
     def imitation(start, goal):
         conditioned = model.condition(start, goal)
