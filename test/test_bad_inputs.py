@@ -54,6 +54,13 @@ def _extra_value(msg):
     return msg
 
 
+def _assert_rejected(reply, label, words, prefix=''):
+    """Assert a node's status ``reply`` rejects input ``label``: ``prefix``, then ``words``."""
+    assert reply['status'] == 'rejected', (label, reply)
+    assert reply['reason'].startswith(prefix), (label, reply)
+    assert words in reply['reason'].lower(), (label, reply['reason'])
+
+
 # ------------------------------------------------------------------ conversions
 
 @pytest.mark.parametrize('text', ['[' * 100_000, '{"a": ' * 50_000 + '1' + '}' * 50_000])
@@ -199,8 +206,7 @@ def test_bad_imitations_are_rejected_a_reordered_one_is_adapted(ros):
     client.park(y_d[0])
     for label, (mean_msg, std_msg), words in _bad_imitations(client):
         reply = client.send_msgs(mean_msg, std_msg)
-        assert reply['status'] == 'rejected', (label, reply)
-        assert words in reply['reason'].lower(), (label, reply['reason'])
+        _assert_rejected(reply, label, words)
     client.settle()
     assert len(client.arm) == 0 and len(client.trajectory) == 0
     order = [3, 0, 6, 1, 5, 2, 4]  # the same imitation, its joints in another order
@@ -239,8 +245,7 @@ def test_bad_markers_leave_the_scene_and_the_arm_alone(ros, kin):
         count = len(client.status)
         client.ros.deliver(client.pubs['scene/obstacles'], array, node)
         reply = client.status_after(count)
-        assert reply['status'] == 'rejected', (label, reply)
-        assert words in reply['reason'].lower(), (label, reply['reason'])
+        _assert_rejected(reply, label, words)
     # a DELETE of an unknown marker and an empty array change nothing: no answer at all
     unknown = Marker(ns='nothing', id=7, action=Marker.DELETE)
     for array in (MarkerArray(markers=[unknown]), MarkerArray()):
@@ -362,9 +367,7 @@ def test_more_bad_feedback_is_rejected_with_the_reason(ros):
                               ('negative time', negative, 'negative'),
                               ('inf velocity', velocity, 'velocities holds nan or infinite')):
         reply = client.send(bad)
-        assert reply['status'] == 'rejected', (label, reply)
-        assert reply['reason'].startswith('feedback/trajectory: '), (label, reply)
-        assert words in reply['reason'].lower(), (label, reply['reason'])
+        _assert_rejected(reply, label, words, 'feedback/trajectory: ')
     ros.settle(node, client.node)
     assert len(client.accepted) == 0
     assert client.send(msg())['status'] == 'accepted'
@@ -403,9 +406,7 @@ def test_requests_with_both_arms_or_bad_velocities_are_rejected(ros, demos):
             ('an 8th value', _extra_value(imitation.request(start, goal)), '8 values'),
             ('nan velocity', velocities, 'velocities holds nan')):
         reply = client.send(msg)
-        assert reply['status'] == 'rejected', (label, reply)
-        assert reply['reason'].startswith('task/request: '), (label, reply)
-        assert words in reply['reason'].lower(), (label, reply['reason'])
+        _assert_rejected(reply, label, words, 'task/request: ')
     ros.settle(node, client.node)
     assert len(client.trajectory) == 0
     assert client.send(imitation.request(start, goal))['status'] == 'ok'
