@@ -40,7 +40,7 @@ from coadapt_ros import simulated_user
 from coadapt_ros.learning import learning_error, resample_trajectory
 from coadapt_ros.resampling import interpolate
 from coadapt_ros.scene import Scene
-from coadapt_ros.validation import finite_float, finite_rows, finite_vector
+from coadapt_ros.validation import finite_float, finite_rows, finite_vector, is_integer_at_least
 
 #: Recording rate of Baxter's joint recorder (Hz).
 RATE = 100.0
@@ -451,8 +451,7 @@ def human_correction(reference, scene, kin, manner, rng=None, kinds=None, cleara
                        ('berth_range', berth_range), ('lift_range', lift_range)):
         if _range(pair, name)[0] < 0.0:
             raise ValueError(f'{name} must not be negative, got {pair!r}')
-    if isinstance(ik_samples, bool) or not isinstance(ik_samples, (int, np.integer)) \
-            or ik_samples < 2:
+    if not is_integer_at_least(ik_samples, 2):
         raise ValueError(f'ik_samples must be an integer >= 2, got {ik_samples!r}')
     chosen = [o for o in scene.obstacles if kinds is None or o.kind in set(kinds)]
     if not chosen:

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from coadapt_ros.resources import share_path
-from coadapt_ros.validation import finite_float, finite_vector
+from coadapt_ros.validation import finite_float, finite_vector, is_integer_at_least
 
 BAXTER_LEFT_JOINTS = ('left_s0', 'left_s1', 'left_e0', 'left_e1',
                       'left_w0', 'left_w1', 'left_w2')
@@ -617,8 +617,7 @@ class ArmKinematics:
                 raise ValueError(f'IK {name} must be >= 0, got {value!r}')
         if not finite_float(tol, 'IK tol') > 0.0:
             raise ValueError(f'IK tol must be a positive distance (m), got {tol!r}')
-        if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) \
-                or max_iter < 1:
+        if not is_integer_at_least(max_iter, 1):
             raise ValueError(f'IK max_iter must be an integer >= 1, got {max_iter!r}')
         damping = 1e-3
         for _ in range(max_iter):

@@ -30,6 +30,12 @@ def finite_float(value, what):
     return number
 
 
+def is_integer_at_least(value, least):
+    """Return whether ``value`` is an integer (Python or numpy, not a bool) >= ``least``."""
+    return (not isinstance(value, bool) and isinstance(value, (int, np.integer))
+            and value >= least)
+
+
 def finite_vector(value, length, what, flatten=False):
     """Return ``value`` as a new read-only float array of shape (length,), or raise ValueError.
 

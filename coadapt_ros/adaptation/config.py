@@ -4,6 +4,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from coadapt_ros.validation import is_integer_at_least
+
 #: Statuses of an :class:`~coadapt_ros.adaptation.AdaptationResult`.
 STATUSES = ('converged', 'iteration_limit', 'infeasible', 'time_limit', 'invalid_input')
 
@@ -232,12 +234,11 @@ class AdaptationConfig:
                              'reachable (the optimiser works on y directly)')
         for name in ('horizon', 'step', 'max_sqp_iterations', 'osqp_max_iter', 'body_rows'):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            if not is_integer_at_least(value, 1):
                 raise ValueError(f'{name} must be a positive integer, got {value!r}')
         for name in ('active_set_rounds', 'osqp_scaling'):
             rounds = getattr(self, name)
-            if isinstance(rounds, bool) or not isinstance(rounds, (int, np.integer)) \
-                    or rounds < 0:
+            if not is_integer_at_least(rounds, 0):
                 raise ValueError(f'{name} must be an integer >= 0, got {rounds!r}')
         if self.step > self.horizon:
             raise ValueError(f'step ({self.step}) cannot exceed the horizon ({self.horizon})')
