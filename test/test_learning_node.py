@@ -16,7 +16,7 @@ import yaml
 
 from coadapt_ros.demonstrations import default_demonstrations_dir, learn_imitation
 from coadapt_ros.learning import CoactiveLearner, learning_error, WeightStore
-from coadapt_ros.nodes import conversions, qos
+from coadapt_ros.nodes import conversions, learning_node, qos
 from coadapt_ros.nodes.learning_node import default_weights_file, LearningNode
 from coadapt_ros.promp import resample
 from coadapt_ros.resources import share_path
@@ -267,6 +267,37 @@ def test_a_long_update_runs_aside_the_node_answers_and_queued_feedback_is_learne
     assert [u['waiting'] for u in updated] == [1, 0]
     assert WeightStore(path).iterations('leaking_bottle') == 2
     assert ros.call(client.reset, Trigger.Request()).success   # idle again
+
+
+def test_shutdown_abandons_a_running_update_before_its_next_adaptation(
+        ros, tmp_path, monkeypatch):
+    """Stopping must not wait out (or leave computing) a checked update: it is dropped whole."""
+    path = tmp_path / 'w.yaml'
+    client = Client(ros)
+    node = client.target = make_node(ros, path, rule='checked')
+    client.publish_situation()
+    entered, release, calls = threading.Event(), threading.Event(), []
+    real = learning_node.adaptation.adapt
+
+    def held_adapt(*args, **kwargs):
+        calls.append(1)
+        entered.set()
+        assert release.wait(30.0)
+        return real(*args, **kwargs)
+    monkeypatch.setattr(learning_node.adaptation, 'adapt', held_adapt)
+    _, _, _, feedback = trajectories()
+    client.pubs['feedback/accepted'].publish(
+        conversions.trajectory_msg(feedback, JOINTS, duration=10.0))
+    assert ros.spin_until(entered.is_set, timeout=30.0)
+    stopped = []
+    stopper = threading.Thread(target=lambda: stopped.append(node._updates.stop(timeout=30.0)))
+    stopper.start()
+    release.set()
+    stopper.join(40.0)
+    assert stopped == [True]
+    assert len(calls) == 1   # the checked rule re-adapts dozens of times; it stopped at one
+    assert not path.exists()   # nothing of the abandoned update was kept
+    assert not any(s['status'] in ('updated', 'error') for s in statuses(client.status))
 
 
 def test_reset_returns_to_the_initial_weights(ros, tmp_path):

@@ -18,9 +18,10 @@ Updates run on a thread of their own, one at a time in the order the feedback ca
 person's correction takes up to a minute, and the node keeps its inputs, /diagnostics and
 the reset service answering meanwhile. ``learning/status`` says ``learning`` (or ``queued``,
 with ``ahead``) when a feedback is taken, then ``updated`` (with ``waiting``), ``rejected``
-or ``error``. At shutdown the waiting updates are dropped and the running one gets a few
-seconds; an update cut short is lost whole, never half-written (the store writes atomically
-and reconciles its history on the next start).
+or ``error``. At shutdown the waiting updates are dropped and the running one is abandoned
+before its next re-adaptation: it is lost whole, never half-written (the store writes
+atomically and reconciles its history on the next start), and no thread is left computing
+while the process exits.
 
 The update is the core's checked one by default (``rule: checked``): every candidate is
 re-adapted, with the same adaptation parameters as adaptation_node (``time_limit``, ``horizon``,
@@ -52,6 +53,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
+from coadapt_ros import adaptation
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.learning import check_weights_path, CoactiveLearner, LEARNING_RULES
 from coadapt_ros.learning import check_context_name, WeightStore
@@ -67,6 +69,13 @@ from coadapt_ros.scene import Scene, Table
 IMITATIONS_KEPT = 8
 #: Feedbacks that may wait while an update runs (the feedback topic's depth); more are refused.
 QUEUE_LIMIT = 10
+#: Seconds shutdown waits for an abandoned update to end its current re-adaptation (each is
+#: bounded by ``time_limit``; a thread still computing when Python exits aborts the process).
+STOP_TIMEOUT = 30.0
+
+
+class UpdateAbandoned(Exception):
+    """Raised inside an update when the node shuts down: the update is dropped whole."""
 
 
 def default_weights_file():
@@ -103,6 +112,7 @@ class _UpdateQueue:
         self._jobs = collections.deque()
         self._running = False
         self._stopping = False
+        self._abandon = threading.Event()
         self._thread = threading.Thread(target=self._loop, name='learning', daemon=True)
         self._thread.start()
 
@@ -123,13 +133,23 @@ class _UpdateQueue:
         with self._cv:
             return len(self._jobs) + self._running
 
-    def stop(self, timeout=5.0):
-        """Drop the waiting updates and give the running one ``timeout`` s to finish."""
+    def check_not_abandoned(self):
+        """Raise UpdateAbandoned once :meth:`stop` was called (the running job's exit points)."""
+        if self._abandon.is_set():
+            raise UpdateAbandoned('the node is shutting down: this update is dropped whole')
+
+    def stop(self, timeout=STOP_TIMEOUT):
+        """Drop the waiting updates, abandon the running one and wait for the thread.
+
+        Return True if the thread ended within ``timeout`` s.
+        """
         with self._cv:
             self._stopping = True
             self._jobs.clear()
             self._cv.notify()
+        self._abandon.set()
         self._thread.join(timeout=timeout)
+        return not self._thread.is_alive()
 
     def _loop(self):
         while True:
@@ -254,7 +274,8 @@ class LearningNode(ContractNode):
         self._publish_weights(store)
         self._report('ready', None, weights_file=str(self._path))
         self.health.ready(f'weights in {self._path}')
-        return store, CoactiveLearner(store, self._rule, self._tolerance), None
+        return store, CoactiveLearner(store, self._rule, self._tolerance,
+                                      adapter=self._adapt), None
 
     # ------------------------------------------------------------------ inputs
     def _on_obstacles(self, msg):
@@ -299,6 +320,9 @@ class LearningNode(ContractNode):
         """Run one queued update (worker thread); report it on learning/status."""
         try:
             _, report = self._learner.update(**inputs, kin=self._kin)
+        except UpdateAbandoned as error:
+            self.get_logger().warning(f'{error}; the weights are unchanged')
+            return
         except ValueError as error:
             self._report('rejected', f'feedback/accepted: {error}')
             self.health.note(f'feedback/accepted: {error}')
@@ -373,7 +397,8 @@ class LearningNode(ContractNode):
             if self._store is None:  # broken file: an explicit reset moves it aside
                 kept = self._set_aside_broken_file()
                 self._store = WeightStore(self._path)
-                self._learner = CoactiveLearner(self._store, self._rule, self._tolerance)
+                self._learner = CoactiveLearner(self._store, self._rule, self._tolerance,
+                                                adapter=self._adapt)
                 self._broken = None
                 self.get_logger().warning(f'the broken weights file was kept as {kept}')
             self._store.reset()
@@ -401,9 +426,15 @@ class LearningNode(ContractNode):
         """Report an update that failed outside the learner (e.g. while publishing)."""
         self.get_logger().error(f'update failed: {type(error).__name__}: {error}')
 
+    def _adapt(self, *args):
+        """Re-adapt for the checked rule, unless the node is shutting down (update thread)."""
+        self._updates.check_not_abandoned()
+        return adaptation.adapt(*args)
+
     def destroy_node(self):
-        """Stop the update thread (a running update gets a few seconds), then the node."""
-        self._updates.stop()
+        """Abandon the running update and stop its thread, then the node."""
+        if not self._updates.stop():
+            self.get_logger().error(f'the update thread did not end within {STOP_TIMEOUT} s')
         return super().destroy_node()
 
     def on_input_problem(self, reason):
