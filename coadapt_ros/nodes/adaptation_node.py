@@ -155,11 +155,13 @@ class _Worker:
                 self._superseded(superseded)
             superseded.done.set()
 
-    def stop(self):
+    def stop(self, timeout):
+        """Stop after the running job; return True if the thread ended within ``timeout`` s."""
         with self._cv:
             self._stopping = True
             self._cv.notify()
-        self._thread.join(timeout=5.0)
+        self._thread.join(timeout=timeout)
+        return not self._thread.is_alive()
 
     def _loop(self):
         while True:
@@ -224,8 +226,12 @@ class AdaptationNode(ContractNode):
         self.health.ready('waiting for imitation/trajectory and imitation/std')
 
     def destroy_node(self):
-        """Stop the worker thread, then destroy the node."""
-        self._worker.stop()
+        """Stop the worker thread (after its running adaptation), then destroy the node."""
+        # wait the adaptation out (it ends within time_limit): a thread still in OSQP when
+        # Python exits aborts the process ('terminate called without an active exception')
+        limit = self.get_parameter('time_limit').value
+        if not self._worker.stop(timeout=max(30.0, 2.0 * limit)):
+            self.get_logger().error('the adaptation thread did not end in time')
         return super().destroy_node()
 
     # ------------------------------------------------------------------ setup
