@@ -3,6 +3,7 @@
 import json
 import signal
 import threading
+import time
 
 from builtin_interfaces.msg import Time
 import numpy as np
@@ -309,6 +310,23 @@ def test_reset_returns_to_the_initial_weights(ros, tmp_path):
     assert ros.call(client.reset, Trigger.Request()).success
     assert ros.spin_until(lambda: client.latest_weights()['objects'] == {})
     assert WeightStore(path).table()['objects'] == {}
+
+
+def test_reset_is_accepted_as_soon_as_learning_status_says_updated(ros, tmp_path):
+    """'updated' must mean idle: a slow announcement may not leave the update counted."""
+    path = tmp_path / 'w.yaml'
+    client = Client(ros)
+    node = client.target = make_node(ros, path)
+    client.publish_situation()
+    real = node._updates._announce
+
+    def slow_announce(*args):
+        real(*args)         # publishes 'updated' ...
+        time.sleep(0.5)     # ... and the reset below comes in before the thread moves on
+    node._updates._announce = slow_announce
+    assert client.send_feedback(trajectories()[3])['status'] == 'updated'
+    reply = ros.call(client.reset, Trigger.Request())
+    assert reply.success, reply.message
 
 
 def test_restart_reloads_and_republishes_the_weights(ros, tmp_path):

@@ -104,11 +104,15 @@ class _UpdateQueue:
     answer, later feedback dropped by the topic's queue).
     """
 
-    def __init__(self, run, limit=QUEUE_LIMIT, on_crash=None):
+    def __init__(self, run, announce, limit=QUEUE_LIMIT, on_crash=None):
         self._run = run
+        self._announce = announce
         self._limit = limit
         self._on_crash = on_crash
         self._cv = threading.Condition()
+        # held from the end of a job until it is announced: pending() sees it running or
+        # announced, never finished yet unannounced
+        self._announcing = threading.Lock()
         self._jobs = collections.deque()
         self._running = False
         self._stopping = False
@@ -129,8 +133,8 @@ class _UpdateQueue:
         return ahead
 
     def pending(self):
-        """Return how many updates are running or waiting."""
-        with self._cv:
+        """Return how many updates are running or waiting (not yet announced)."""
+        with self._announcing, self._cv:
             return len(self._jobs) + self._running
 
     def check_not_abandoned(self):
@@ -161,14 +165,19 @@ class _UpdateQueue:
                 job = self._jobs.popleft()
                 self._running = True
             try:
-                self._run(job)
-            except Exception as error:  # noqa: B902 - the thread must outlive a failed job
-                if not self._stopping and self._on_crash is not None:
-                    self._on_crash(error)
-            finally:
+                outcome = self._run(job)
+            except Exception as error:  # noqa: B902 - announced: the thread outlives it
+                outcome = error
+            with self._announcing:
                 with self._cv:
                     self._running = False
+                    waiting = len(self._jobs)
                     self._cv.notify_all()
+                try:
+                    self._announce(outcome, waiting)
+                except Exception as error:  # noqa: B902 - the thread must outlive a failure
+                    if not self._stopping and self._on_crash is not None:
+                        self._on_crash(error)
 
 
 class LearningNode(ContractNode):
@@ -190,7 +199,7 @@ class LearningNode(ContractNode):
         # a path that can never hold weights is a start-up error, not a broken file to reset
         self._path = check_weights_path(self._weights_file or default_weights_file())
         self._store, self._learner, self._broken = self._open_store()
-        self._updates = _UpdateQueue(self._learn, on_crash=self._on_crash)
+        self._updates = _UpdateQueue(self._learn, self._announce, on_crash=self._on_crash)
         self.subscription(MarkerArray, 'scene/obstacles', self._on_obstacles)
         self.subscription(String, 'task/context', self._on_context)
         for part in ('trajectory', 'std'):
@@ -317,24 +326,27 @@ class LearningNode(ContractNode):
                      rule=self._rule)
 
     def _learn(self, inputs):
-        """Run one queued update (worker thread); report it on learning/status."""
-        try:
-            _, report = self._learner.update(**inputs, kin=self._kin)
-        except UpdateAbandoned as error:
-            self.get_logger().warning(f'{error}; the weights are unchanged')
+        """Run one queued update (update thread); return its UpdateReport."""
+        return self._learner.update(**inputs, kin=self._kin)[1]
+
+    def _announce(self, outcome, waiting):
+        """Report an update's outcome (its report or error) on learning/status."""
+        if isinstance(outcome, UpdateAbandoned):
+            self.get_logger().warning(f'{outcome}; the weights are unchanged')
             return
-        except ValueError as error:
-            self._report('rejected', f'feedback/accepted: {error}')
-            self.health.note(f'feedback/accepted: {error}')
+        if isinstance(outcome, ValueError):
+            self._report('rejected', f'feedback/accepted: {outcome}')
+            self.health.note(f'feedback/accepted: {outcome}')
             return
-        except OSError as error:  # the store keeps its old state when a write fails
-            self._report('error', f'cannot save the weights to {self._path}: {error}')
-            self.health.error(f'cannot save the weights to {self._path}: {error}')
+        if isinstance(outcome, OSError):  # the store keeps its old state when a write fails
+            self._report('error', f'cannot save the weights to {self._path}: {outcome}')
+            self.health.error(f'cannot save the weights to {self._path}: {outcome}')
             return
-        except Exception as error:  # noqa: B902 - a bug must end in a status, not silence
-            self._report('error', f'the update failed: {type(error).__name__}: {error}')
-            self.health.error(f'the update failed: {type(error).__name__}: {error}')
+        if isinstance(outcome, Exception):  # a bug must end in a status, not silence
+            self._report('error', f'the update failed: {type(outcome).__name__}: {outcome}')
+            self.health.error(f'the update failed: {type(outcome).__name__}: {outcome}')
             return
+        report = outcome
         learned = self._store.table().get('objects', {}).get(report.manipulated)
         self.get_logger().debug(
             f'update of {report.manipulated!r} with {list(report.obstacle_kinds)}: error '
@@ -350,7 +362,7 @@ class LearningNode(ContractNode):
                      iteration=report.iteration, clipped=report.clipped, rule=report.rule,
                      error_after=report.error_after, step=report.step,
                      accepted=report.accepted, adaptations=report.adaptations,
-                     waiting=self._updates.pending() - 1, **self._moved_ends_note())
+                     waiting=waiting, **self._moved_ends_note())
 
     def _moved_ends_note(self):
         """Return the status fields saying how the moved-end checks got their imitation."""
