@@ -5,6 +5,7 @@ import json
 import time
 
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
@@ -18,9 +19,10 @@ from visualization_msgs.msg import Marker, MarkerArray
 from coadapt_ros.adaptation import verify
 from coadapt_ros.adaptation.verification import interpolated
 from coadapt_ros.learning import WeightStore
-from coadapt_ros.nodes import conversions, qos
+from coadapt_ros.nodes import adaptation_node, conversions, qos
 from coadapt_ros.nodes.adaptation_node import (AdaptationNode, check_weight_table,
                                                weights_from_table)
+from coadapt_ros.nodes.state_input import HISTORY_COMING
 from coadapt_ros.resources import share_path
 from coadapt_ros.rewards import RewardWeights
 from coadapt_ros.scene import Obstacle
@@ -259,6 +261,49 @@ def test_a_scene_change_re_adapts_the_latest_imitation_without_moving_the_arm(ro
     assert len(client.arm) == 1  # only the request's result was executed
 
 
+def _latched_scene_found_with_the_request(ros, monkeypatch, defer_limit):
+    """Send a request as the node finds a latched scene publisher; then its history.
+
+    Return the node's status of the request (``waiting``), its answer after the scene and the
+    client. (The discovery is made to fall on the request: it is a race otherwise.)
+    """
+    monkeypatch.setattr(adaptation_node, 'DEFER_LIMIT', defer_limit)
+    node = make_node(ros, execute=True)
+    client = Client(ros, node)
+    y_d, std, times = imitation()
+    client.park(y_d[0])
+    real, found = node.input_problem, []
+
+    def discovered_now(*topics):
+        if not found:
+            found.append(1)
+            return f'scene/obstacles: {HISTORY_COMING}'
+        return real(*topics)
+    monkeypatch.setattr(node, 'input_problem', discovered_now)
+    waiting = client.send(y_d, std, times)
+    count = len(client.status)
+    client.scene(scenario()[0].obstacles)   # the history
+    return waiting, client.status_after(count), client
+
+
+def test_a_request_waits_for_the_history_of_a_latched_scene_found_with_it(ros, monkeypatch):
+    waiting, answer, client = _latched_scene_found_with_the_request(ros, monkeypatch, 60.0)
+    assert waiting['status'] == 'waiting' and HISTORY_COMING in waiting['reason'], waiting
+    assert 'imitation_stamp' not in waiting   # not the request's answer: clients wait on
+    assert answer['trigger'] == 'imitation' and answer['n_obstacles'] == 1, answer
+    assert answer['success'] and answer['executed'], answer   # the request it was
+    assert ros.spin_until(lambda: len(client.arm) == 1)
+
+
+def test_history_later_than_the_defer_limit_re_adapts_but_moves_nothing(ros, monkeypatch):
+    waiting, answer, client = _latched_scene_found_with_the_request(ros, monkeypatch, 0.0)
+    assert waiting['status'] == 'waiting', waiting
+    assert answer['trigger'] == 'scene' and answer['success'], answer
+    assert not answer['executed'], answer
+    client.settle()
+    assert len(client.arm) == 0
+
+
 def test_a_failed_re_adaptation_after_a_scene_change_says_the_latched_one_is_stale(ros, kin):
     node = make_node(ros)
     client = Client(ros, node)
@@ -269,6 +314,9 @@ def test_a_failed_re_adaptation_after_a_scene_change_says_the_latched_one_is_sta
     reply = client.status_after(count)
     assert reply['trigger'] == 'scene' and not reply['published'], reply
     assert reply['stale'] and 'previous scene' in reply['stale_reason']
+    # a failure after a success is on /diagnostics too (the log line of one used to raise)
+    health = node.health.status()
+    assert health.level == DiagnosticStatus.WARN and reply['reason'] in health.message
 
 
 def test_start_inside_an_obstacle_fails_with_the_reason(ros, kin):

@@ -10,8 +10,9 @@ Topics and services (relative names)
   imitation's header stamp and times; ``adaptation/status`` (std_msgs/String JSON, latched,
   history 100): status, success, reason, timings, clearances, the weights used, executed /
   execute_reason / approach; one answer per request (``superseded`` when a newer one
-  replaced it before it started), and ``stale`` as soon as a scene change makes the latched
-  trajectory out of date;
+  replaced it before it started), ``stale`` as soon as a scene change makes the latched
+  trajectory out of date, and ``waiting`` (no answer yet) while a request waits for the
+  history of a latched input found with it;
   ``arm/joint_trajectory`` (JointTrajectory) when the ``execute`` parameter is true.
 - service ``adaptation/adapt`` (std_srvs/Trigger): re-run on the latest inputs and answer with
   the status JSON.
@@ -59,6 +60,7 @@ from coadapt_ros.learning import check_context_name, weights_from_table
 from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.adaptation_settings import adaptation_config, declare_adaptation_parameters
 from coadapt_ros.nodes.contract_node import ContractNode
+from coadapt_ros.nodes.state_input import HISTORY_COMING
 from coadapt_ros.scene import Scene, Table
 
 
@@ -82,6 +84,8 @@ IMITATION_DEPTH = 50
 APPROACH_SLOWDOWNS = (1, 2, 4)
 #: Executed imitation stamps remembered (each is sent to the arm at most once).
 MOVED_KEPT = 1000
+#: Seconds a request found with a new latched input waits for that input's history.
+DEFER_LIMIT = 5.0
 #: Most points of an imitation (imitation_node's largest n_steps): 100 000 points took
 #: 870 MB and over the time limit before they were refused as unverified.
 MAX_IMITATION_POINTS = 10000
@@ -155,6 +159,11 @@ class _Worker:
                 self._superseded(superseded)
             superseded.done.set()
 
+    @property
+    def stopping(self):
+        """Whether :meth:`stop` was called (the running job ends at its next check)."""
+        return self._stopping
+
     def stop(self, timeout):
         """Stop after the running job; return True if the thread ended within ``timeout`` s."""
         with self._cv:
@@ -193,6 +202,8 @@ class AdaptationNode(ContractNode):
         self._imitation = {}     # stamp -> {'trajectory': msg, 'std': msg}, newest kept
         self._latest = None      # the newest complete imitation pair
         self._refused = False    # the last try was refused: the scene or context was unknown
+        self._deferred = None    # (trigger, monotonic time) of a request waiting for history
+        self._refusal = None     # why the last try was refused
         self._lock = threading.Lock()
         self._state = None       # (positions (7,), velocities (7,) or None, monotonic time)
         self._state_problem = None  # why the latest joint_states was unusable, if it was
@@ -354,21 +365,32 @@ class AdaptationNode(ContractNode):
             self._reject(f'imitation: {error}')
             return
         self._latest = pair
-        if self._refuse_unknown_inputs():
-            return
         trigger = 'latched' if pair.get('history') or key in self._moved else 'imitation'
+        if self._refuse_unknown_inputs(trigger):
+            return
         self._worker.submit(_Job(inputs, trigger))
 
-    def _refuse_unknown_inputs(self):
+    def _refuse_unknown_inputs(self, trigger):
         """Refuse to plan while the scene or context cannot be trusted; return the reason.
 
         A publisher that cannot be matched, or a volatile one whose messages were lost, leaves
         the scene unknown, not empty (see ``StateSubscription.problem``). The refusal is
-        reported on adaptation/status; the next scene or context message re-adapts.
+        reported on adaptation/status; the next scene or context message re-adapts. A latched
+        publisher found just now defers the request instead (status ``waiting``): its history
+        re-adapts it as the request it was (``trigger``) if it comes within
+        :data:`DEFER_LIMIT` s.
         """
-        reason = self.input_problem()
+        reason = self._refusal = self.input_problem()
         self._refused = reason is not None
-        if reason is not None:
+        if reason is None:
+            return None
+        if HISTORY_COMING in reason and trigger != 'service':   # a caller waits for that one
+            self._deferred = (trigger, time.monotonic())
+            report = dict(status='waiting', success=False,
+                          reason=f'planning once it has arrived: {reason}')
+            self.get_logger().info(report['reason'])
+            self._status_pub.publish(conversions.json_msg(report))
+        else:
             self._reject(f'refusing to plan: {reason}')
         return reason
 
@@ -378,8 +400,15 @@ class AdaptationNode(ContractNode):
         self._status_pub.publish(conversions.json_msg(report))
 
     def _resubmit(self, trigger):
-        """Adapt the latest imitation again on the current inputs; return the job or None."""
-        if self._refuse_unknown_inputs():
+        """Adapt the latest imitation again on the current inputs; return the job or None.
+
+        A 'scene' re-run within :data:`DEFER_LIMIT` s of a deferred request is that request.
+        """
+        deferred, self._deferred = self._deferred, None
+        if (trigger == 'scene' and deferred is not None
+                and time.monotonic() - deferred[1] <= DEFER_LIMIT):
+            trigger = deferred[0]
+        if self._refuse_unknown_inputs(trigger):
             return None
         try:
             job = _Job(self._inputs(self._latest['trajectory'], self._latest['std']), trigger)
@@ -419,7 +448,7 @@ class AdaptationNode(ContractNode):
             return response
         job = self._resubmit('service')
         if job is None:
-            reason = (f'refusing to plan: {self.input_problem()}' if self._refused
+            reason = (f'refusing to plan: {self._refusal}' if self._refused
                       else 'the latest imitation is unusable')
             response.success = False
             response.message = conversions.to_json(dict(
@@ -463,9 +492,13 @@ class AdaptationNode(ContractNode):
             report['stale'] = True
             report['stale_reason'] = ('the latched adaptation/trajectory was verified against '
                                       'a previous scene and must not be used')
-        self._status_pub.publish(conversions.json_msg(report))
-        log = self.get_logger().info if report['success'] else self.get_logger().warning
-        log(f"adaptation {report['status']}: {report['reason'] or 'verified'}")
+        # (two call sites: rclpy refuses a severity change at one, 'Logger severity cannot
+        # be changed between calls')
+        if report['success']:
+            self.get_logger().info(f"adaptation {report['status']}: "
+                                   f"{report['reason'] or 'verified'}")
+        else:
+            self.get_logger().warning(f"adaptation {report['status']}: {report['reason']}")
         timings = report.get('timings') or {}
         self.get_logger().debug(  # timings in s: total, wall, mean/max window; QP solves
             f"adaptation ({trigger}): context {inputs['context']!r}, "
@@ -479,6 +512,8 @@ class AdaptationNode(ContractNode):
             self.health.ok(f"adaptation {report['status']}", **figures)
         else:
             self.health.warn(f"adaptation {report['status']}: {report['reason']}", **figures)
+        # last: a client acting on the status finds the diagnostics and the log already there
+        self._status_pub.publish(conversions.json_msg(report))
         return report
 
     def _config(self, inputs, duration=None):
@@ -549,6 +584,9 @@ class AdaptationNode(ContractNode):
 
         Fills ``report`` with ``executed``, ``execute_reason`` and ``approach``.
         """
+        if self._worker.stopping:   # shutting down: a request answered now moves nothing
+            report['execute_reason'] = 'not sent to the arm: the node is shutting down'
+            return
         if trigger not in MOVING_TRIGGERS:
             report['execute_reason'] = (
                 'not sent to the arm: only a new request or adaptation/adapt moves it ('
@@ -561,12 +599,12 @@ class AdaptationNode(ContractNode):
             report['execute_reason'] = f'not sent to the arm: {error}'
             self.get_logger().warning(report['execute_reason'])
             return
-        self._arm_pub.publish(conversions.trajectory_msg(  # zero stamp: start now
-            positions, self._kin.joint_names, times=times, frame_id=inputs['header'].frame_id))
-        stamp = inputs['header'].stamp
+        stamp = inputs['header'].stamp   # marked first: never sent twice, whatever comes
         self._moved[(stamp.sec, stamp.nanosec)] = True
         for old in list(self._moved)[:-MOVED_KEPT]:  # bounded: the newest stamps only
             del self._moved[old]
+        self._arm_pub.publish(conversions.trajectory_msg(  # zero stamp: start now
+            positions, self._kin.joint_names, times=times, frame_id=inputs['header'].frame_id))
         report.update(executed=True, approach=approach, execute_reason='')
 
     def _motion(self, trajectory, inputs):
@@ -631,6 +669,8 @@ class AdaptationNode(ContractNode):
         """
         speed = self.get_parameter('approach_speed').value
         for slower in APPROACH_SLOWDOWNS:
+            if self._worker.stopping:   # each try may take time_limit: not at shutdown
+                raise ValueError('the node is shutting down')
             line_times, line = approach_line(current, start, self._kin.velocity_limits,
                                              speed / slower)
             config = dataclasses.replace(
@@ -658,9 +698,9 @@ class AdaptationNode(ContractNode):
 
     def _reject(self, reason):
         report = dict(status='rejected', success=False, reason=reason)
-        self._status_pub.publish(conversions.json_msg(report))
         self.get_logger().warning(reason)
         self.health.warn(reason)
+        self._status_pub.publish(conversions.json_msg(report))
         return report
 
 

@@ -69,8 +69,8 @@ from coadapt_ros.scene import Scene, Table
 IMITATIONS_KEPT = 8
 #: Feedbacks that may wait while an update runs (the feedback topic's depth); more are refused.
 QUEUE_LIMIT = 10
-#: Seconds shutdown waits for an abandoned update to end its current re-adaptation (each is
-#: bounded by ``time_limit``; a thread still computing when Python exits aborts the process).
+#: Seconds shutdown waits, at least, for an abandoned update to end its current re-adaptation
+#: (twice ``time_limit`` if longer; a thread still computing when Python exits aborts it).
 STOP_TIMEOUT = 30.0
 
 
@@ -120,16 +120,23 @@ class _UpdateQueue:
         self._thread = threading.Thread(target=self._loop, name='learning', daemon=True)
         self._thread.start()
 
-    def submit(self, job):
-        """Queue ``job``; return how many updates come before it, or raise ValueError if full."""
-        with self._cv:
-            ahead = len(self._jobs) + self._running
-            if len(self._jobs) >= self._limit:
-                raise ValueError(f'{ahead} feedbacks are already being learned or waiting '
-                                 f'(at most {self._limit} wait): send it again once '
-                                 'learning/status says updated')
-            self._jobs.append(job)
-            self._cv.notify()
+    def submit(self, job, taken=None):
+        """Queue ``job``; return how many updates come before it, or raise ValueError if full.
+
+        ``taken(ahead)``, if given, runs before the job can be announced (its status comes
+        first).
+        """
+        with self._announcing:
+            with self._cv:
+                ahead = len(self._jobs) + self._running
+                if len(self._jobs) >= self._limit:
+                    raise ValueError(f'{ahead} feedbacks are already being learned or waiting '
+                                     f'(at most {self._limit} wait): send it again once '
+                                     'learning/status says updated')
+                self._jobs.append(job)
+                self._cv.notify()
+            if taken is not None:
+                taken(ahead)
         return ahead
 
     def pending(self):
@@ -316,12 +323,13 @@ class LearningNode(ContractNode):
         """Pair a feedback with what it corrects and queue its update (:meth:`_learn`)."""
         try:
             inputs = self._pair(msg)
-            ahead = self._updates.submit(inputs)
+            # the update may take a while: say at once that the feedback was taken
+            self._updates.submit(inputs, taken=self._report_taken)
         except ValueError as error:
-            self._report('rejected', f'feedback/accepted: {error}')
             self.health.note(f'feedback/accepted: {error}')
-            return
-        # the update may take a while: say at once that the feedback was taken
+            self._report('rejected', f'feedback/accepted: {error}')
+
+    def _report_taken(self, ahead):
         self._report('learning' if ahead == 0 else 'queued', None, ahead=ahead,
                      rule=self._rule)
 
@@ -334,17 +342,18 @@ class LearningNode(ContractNode):
         if isinstance(outcome, UpdateAbandoned):
             self.get_logger().warning(f'{outcome}; the weights are unchanged')
             return
+        # (health first, then the status: a client acting on the status sees both)
         if isinstance(outcome, ValueError):
-            self._report('rejected', f'feedback/accepted: {outcome}')
             self.health.note(f'feedback/accepted: {outcome}')
+            self._report('rejected', f'feedback/accepted: {outcome}')
             return
         if isinstance(outcome, OSError):  # the store keeps its old state when a write fails
-            self._report('error', f'cannot save the weights to {self._path}: {outcome}')
             self.health.error(f'cannot save the weights to {self._path}: {outcome}')
+            self._report('error', f'cannot save the weights to {self._path}: {outcome}')
             return
         if isinstance(outcome, Exception):  # a bug must end in a status, not silence
-            self._report('error', f'the update failed: {type(outcome).__name__}: {outcome}')
             self.health.error(f'the update failed: {type(outcome).__name__}: {outcome}')
+            self._report('error', f'the update failed: {type(outcome).__name__}: {outcome}')
             return
         report = outcome
         learned = self._store.table().get('objects', {}).get(report.manipulated)
@@ -445,8 +454,9 @@ class LearningNode(ContractNode):
 
     def destroy_node(self):
         """Abandon the running update and stop its thread, then the node."""
-        if not self._updates.stop():
-            self.get_logger().error(f'the update thread did not end within {STOP_TIMEOUT} s')
+        timeout = max(STOP_TIMEOUT, 2.0 * self.get_parameter('time_limit').value)
+        if not self._updates.stop(timeout):
+            self.get_logger().error(f'the update thread did not end within {timeout} s')
         return super().destroy_node()
 
     def on_input_problem(self, reason):

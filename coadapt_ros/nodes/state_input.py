@@ -48,6 +48,9 @@ VOLATILE_READER = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DEPTH,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)
 
+#: What :meth:`StateSubscription.problem` says the moment it finds a new latched publisher.
+HISTORY_COMING = 'a latched publisher appeared; its history is on its way'
+
 
 def policy_name(kind):
     """Return the name of an rclpy QoSPolicyKind value, e.g. ``'RELIABILITY'``."""
@@ -177,7 +180,7 @@ class StateSubscription:
         while nothing has been received on the topic (its earlier messages are lost).
         """
         if self._maybe_latch():  # only now: the matched event did not come (yet)
-            return (f'{self.topic}: a latched publisher appeared; its history is on its way')
+            return f'{self.topic}: {HISTORY_COMING}'
         bad = incompatible_publishers(self.node, self.topic)
         if bad:
             return (f'{self.topic}: {len(bad)} publisher(s) with a QoS this node cannot match: '
