@@ -368,6 +368,22 @@ def _bad_inputs(client):
     yield 'cube marker', MarkerArray(markers=[marker]), 'sphere'
 
 
+def test_a_bug_in_a_run_is_answered_and_the_node_keeps_working(ros, monkeypatch):
+    node = make_node(ros)
+    client = Client(ros, node)
+    real = node._publish
+
+    def broken(*args):
+        raise RuntimeError('a bug')
+    monkeypatch.setattr(node, '_publish', broken)
+    reply = client.send(*imitation())
+    assert reply['status'] == 'error' and 'RuntimeError: a bug' in reply['reason'], reply
+    assert reply['imitation_stamp'] == 101.0 and reply['trigger'] == 'imitation'
+    assert 'a bug' in node.health.status().message
+    monkeypatch.setattr(node, '_publish', real)
+    assert client.send(*imitation())['success']
+
+
 def test_bad_input_is_rejected_on_the_status_topic_and_the_node_keeps_working(ros):
     node = make_node(ros)
     client = Client(ros, node)

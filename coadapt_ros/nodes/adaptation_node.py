@@ -45,6 +45,7 @@ import dataclasses
 import sys
 import threading
 import time
+import traceback
 
 import numpy as np
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -138,9 +139,10 @@ class _Job:
 class _Worker:
     """A single background thread that runs the latest submitted job (latest wins)."""
 
-    def __init__(self, run, superseded=None):
+    def __init__(self, run, superseded=None, crashed=None):
         self._run = run
         self._superseded = superseded
+        self._crashed = crashed
         self._cv = threading.Condition()
         self._job = None
         self._stopping = False
@@ -185,6 +187,8 @@ class _Worker:
             except Exception as error:  # noqa: B902 - a bug must not kill the worker thread
                 job.report = dict(status='error', success=False,
                                   reason=f'{type(error).__name__}: {error}')
+                if self._crashed is not None:
+                    self._crashed(job, error)
             job.done.set()
 
 
@@ -232,7 +236,7 @@ class AdaptationNode(ContractNode):
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.create_service(Trigger, 'adaptation/adapt', self._on_adapt)
-        self._worker = _Worker(self._run, self._on_superseded)
+        self._worker = _Worker(self._run, self._on_superseded, self._on_crashed)
         self.get_logger().info('ready: waiting for imitation/trajectory and imitation/std')
         self.health.ready('waiting for imitation/trajectory and imitation/std')
 
@@ -695,6 +699,16 @@ class AdaptationNode(ContractNode):
                           job.inputs['header'].stamp), published=False, executed=False)
         job.report = report
         self._status_pub.publish(conversions.json_msg(report))
+
+    def _on_crashed(self, job, error):
+        """Answer a request whose run raised (a bug) on the log, /diagnostics and the status."""
+        self.get_logger().error(
+            f'the adaptation run failed: {type(error).__name__}: {error}\n'
+            + ''.join(traceback.format_exception(error)))
+        self.health.warn(f'the adaptation run failed: {job.report["reason"]}')
+        stamp = conversions.duration_to_seconds(job.inputs['header'].stamp)
+        self._status_pub.publish(conversions.json_msg(dict(
+            job.report, trigger=job.trigger, imitation_stamp=stamp)))
 
     def _reject(self, reason):
         report = dict(status='rejected', success=False, reason=reason)
