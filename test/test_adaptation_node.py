@@ -473,9 +473,7 @@ def test_entry_point_adapts_and_stops_on_sigint(ros):
         client.ready()
         assert client.send(*imitation())['success']
         assert ros.spin_until(lambda: len(client.trajectory), 5.0)
-        began = time.monotonic()
-        assert proc.stop() == 0
-        assert time.monotonic() - began < 10.0
+        assert proc.stop() == 0   # within stop()'s timeout, else it kills: -9
 
 
 # ------------------------------------------------------------------ motion safety (issue 16)

@@ -255,8 +255,8 @@ def test_config_file_holds_every_parameter_with_its_default(ros):
 def test_entry_point_accepts_feedback_and_stops_on_sigint(ros):
     with NodeProcess('feedback_node',
                      params_file=share_path('config', 'feedback_node.yaml')) as proc:
+        client = Client(ros)   # before the node is up: it matches the volatile readers first
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
-        client = Client(ros)
         times, positions = correction()
         assert ros.wait_for_subscribers(client.feedback, timeout=30.0), proc.log()
         reply = client.send(conversions.trajectory_msg(positions, JOINTS, times=times), 10.0)

@@ -437,11 +437,11 @@ def test_kill_9_while_writing_then_restart_reloads_the_last_complete_weights(ros
                 publish_at_rate(pub, [good] * 150, rate=300.0)
                 proc.process.send_signal(signal.SIGKILL)
                 proc.process.wait(timeout=5.0)
-    before = len(client.weights)
+    late = Client(ros)   # a reader of its own: none of the killed runs' samples wait in it
     with NodeProcess('learning_node', params_file=config,
                      params={'weights_file': str(path)}) as proc:
-        assert ros.spin_until(lambda: len(client.weights) > before, 30.0), proc.log()
-        table = client.latest_weights()
+        assert ros.spin_until(lambda: len(late.weights) > 0, 30.0), proc.log()
+        table = late.latest_weights()
         assert table == WeightStore(path).table()  # the file loads: it is complete
         assert table['objects']['leaking_bottle']['iterations'] >= 2
         assert proc.stop() == 0

@@ -627,12 +627,13 @@ def test_a_future_stamp_moves_nothing_before_its_time_then_runs(rig):
 def test_a_newer_command_replaces_a_pending_one(rig):
     count = len(rig.reports)
     elsewhere = np.array(DEFAULT_START) + np.array([0.3, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0])
+    # (stamps seconds ahead: a loaded machine may take a while to deliver them)
     first = _stamped(cv.trajectory_msg(elsewhere[None], JOINT_NAMES, times=[2.0]), rig.sim,
-                     3.0)
+                     5.0)
     rig.trajectory_pub.publish(first)
     assert rig.ros.spin_until(lambda: len(rig.reports) > count, 10.0)
     assert _reports(rig, count)[0]['status'] == 'scheduled'
-    rig.trajectory_pub.publish(_stamped(_move(GOAL, duration=1.0), rig.sim, 0.5))
+    rig.trajectory_pub.publish(_stamped(_move(GOAL, duration=1.0), rig.sim, 2.0))
     assert rig.ros.spin_until(lambda: len(rig.reports) >= count + 4, 30.0)
     reports = _reports(rig, count)
     assert [r['status'] for r in reports] == ['scheduled', 'preempted', 'scheduled',
@@ -658,12 +659,13 @@ def test_a_scheduled_trajectory_preempts_the_running_one_at_its_stamp(rig):
     rig.trajectory_pub.publish(_move(GOAL, duration=20.0))  # 4 s of wall-clock time
     assert rig.ros.spin_until(
         lambda: not np.allclose(rig.positions(), DEFAULT_START, atol=1e-3), 10.0)
-    # starting at 0 s where the arm is now: in 1 s (5 simulated) the plan is 0.06 rad on
-    report = rig.execute(_stamped(_move(GOAL, start=rig.positions()), rig.sim, 1.0))
+    # starting at 0 s where the arm is now: in 2 s (10 simulated) the plan is on by more
+    # than start_tolerance
+    report = rig.execute(_stamped(_move(GOAL, start=rig.positions()), rig.sim, 2.0))
     assert report['status'] == 'rejected' and 'away from the arm' in report['reason'], report
     assert 'at its start time' not in report['reason']  # refused at once
     back = cv.trajectory_msg(np.array(DEFAULT_START)[None], JOINT_NAMES, times=[3.0])
-    rig.trajectory_pub.publish(_stamped(back, rig.sim, 1.0))
+    rig.trajectory_pub.publish(_stamped(back, rig.sim, 2.0))
     assert rig.ros.spin_until(lambda: len(rig.reports) >= count + 4, 30.0)
     scheduled, running, done = _reports(rig, count)[1:4]
     assert scheduled['status'] == 'scheduled', scheduled       # the running one not stopped

@@ -281,13 +281,13 @@ class ScenarioRun:
         self._row(Stage.FEEDBACK, 'training', answer.trajectory, iteration=iteration,
                   error=learned['learning_error'],
                   weights=self.weights_of(learned['weights'], scene))
-        self.client.park(situation.start)
-        mark = self.client.inbox['sim/execution'].mark()
         expected = weights_from_table(learned['weights'] or None, scene.manipulated,
                                       scene.obstacle_kinds())
-        report, adapted = self.client.readapt(imitation['stamp'], expected)
+        # parked before every call: a call answered with the old weights may have moved it
+        report, adapted = self.client.readapt(imitation['stamp'], expected,
+                                              park_at=situation.start)
         _check_adapted(report, adapted, f're-adaptation after feedback {iteration}')
-        execution = self.client.run_of(report, mark, self.duration)
+        execution = self.client.run_of(report, self.client.execution_mark, self.duration)
         self.progress(f'adapted after feedback {iteration}: {report["status"]}, ran: '
                       f'{_sim_result(execution)}')
         self._row(Stage.READAPTED, 'training', adapted, report, execution, iteration=iteration,

@@ -336,14 +336,20 @@ class ScriptedUser:
         """Return the current message count of every listened topic."""
         return {topic: inbox.mark() for topic, inbox in self.inbox.items()}
 
-    def readapt(self, stamp, weights=None, timeout=90.0):
+    def readapt(self, stamp, weights=None, timeout=90.0, park_at=None):
         """Call adaptation/adapt (latest inputs, latest weights); return (status, trajectory).
 
         With ``weights`` (RewardWeights), the call is repeated until adaptation_node's report
-        says it adapted with them (it reads reward/weights, latched, on its own).
+        says it adapted with them (it reads reward/weights, latched, on its own). With
+        ``park_at`` (7,), the arm is parked there before every call (an executed call with
+        older weights is cut short) and :attr:`execution_mark` is the ``sim/execution`` mark
+        taken just before the call that answered.
         """
         deadline = time.monotonic() + timeout
         while True:
+            if park_at is not None:
+                self.park(park_at)
+                self.execution_mark = self.inbox['sim/execution'].mark()
             marks = self.marks()
             future = self.adapt_client.call_async(Trigger.Request())
             response = self.wait(lambda: future.done() and future.result(),
@@ -373,6 +379,9 @@ class ScriptedUser:
                     continue
                 if data.get('status') == 'rejected':
                     raise DemoError(f'sim_node rejected the trajectory: {data.get("reason")}')
+                if (data.get('status') == 'preempted'
+                        and data.get('reason') == 'preempted by sim/set_joints'):
+                    continue  # a park cut an earlier run short (its report may come late)
                 if data.get('status') == 'preempted':
                     raise DemoError('sim_node: the execution was preempted '
                                     f'({data.get("reason")})')
