@@ -19,7 +19,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from coadapt_ros.adaptation import verify
 from coadapt_ros.adaptation.verification import interpolated
 from coadapt_ros.learning import WeightStore
-from coadapt_ros.nodes import adaptation_node, conversions, qos
+from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.nodes.adaptation_node import (AdaptationNode, check_weight_table,
                                                weights_from_table)
 from coadapt_ros.nodes.state_input import HISTORY_COMING
@@ -261,13 +261,12 @@ def test_a_scene_change_re_adapts_the_latest_imitation_without_moving_the_arm(ro
     assert len(client.arm) == 1  # only the request's result was executed
 
 
-def _latched_scene_found_with_the_request(ros, monkeypatch, defer_limit):
-    """Send a request as the node finds a latched scene publisher; then its history.
+def test_a_request_met_by_a_new_latched_scene_is_refused_and_its_history_moves_nothing(
+        ros, monkeypatch):
+    """The history answers the request's stamp with a re-run that never moves the arm.
 
-    Return the node's status of the request (``waiting``), its answer after the scene and the
-    client. (The discovery is made to fall on the request: it is a race otherwise.)
+    (The discovery is made to fall on the request: it is a race otherwise.)
     """
-    monkeypatch.setattr(adaptation_node, 'DEFER_LIMIT', defer_limit)
     node = make_node(ros, execute=True)
     client = Client(ros, node)
     y_d, std, times = imitation()
@@ -280,25 +279,13 @@ def _latched_scene_found_with_the_request(ros, monkeypatch, defer_limit):
             return f'scene/obstacles: {HISTORY_COMING}'
         return real(*topics)
     monkeypatch.setattr(node, 'input_problem', discovered_now)
-    waiting = client.send(y_d, std, times)
+    refused = client.send(y_d, std, times)
+    assert refused['status'] == 'rejected' and HISTORY_COMING in refused['reason'], refused
     count = len(client.status)
     client.scene(scenario()[0].obstacles)   # the history
-    return waiting, client.status_after(count), client
-
-
-def test_a_request_waits_for_the_history_of_a_latched_scene_found_with_it(ros, monkeypatch):
-    waiting, answer, client = _latched_scene_found_with_the_request(ros, monkeypatch, 60.0)
-    assert waiting['status'] == 'waiting' and HISTORY_COMING in waiting['reason'], waiting
-    assert 'imitation_stamp' not in waiting   # not the request's answer: clients wait on
-    assert answer['trigger'] == 'imitation' and answer['n_obstacles'] == 1, answer
-    assert answer['success'] and answer['executed'], answer   # the request it was
-    assert ros.spin_until(lambda: len(client.arm) == 1)
-
-
-def test_history_later_than_the_defer_limit_re_adapts_but_moves_nothing(ros, monkeypatch):
-    waiting, answer, client = _latched_scene_found_with_the_request(ros, monkeypatch, 0.0)
-    assert waiting['status'] == 'waiting', waiting
+    answer = client.status_after(count)
     assert answer['trigger'] == 'scene' and answer['success'], answer
+    assert answer['imitation_stamp'] == 101.0 and answer['n_obstacles'] == 1, answer
     assert not answer['executed'], answer
     client.settle()
     assert len(client.arm) == 0
@@ -379,6 +366,7 @@ def test_a_bug_in_a_run_is_answered_and_the_node_keeps_working(ros, monkeypatch)
     reply = client.send(*imitation())
     assert reply['status'] == 'error' and 'RuntimeError: a bug' in reply['reason'], reply
     assert reply['imitation_stamp'] == 101.0 and reply['trigger'] == 'imitation'
+    assert reply['published'] is False and reply['executed'] is False   # as far as it got
     assert 'a bug' in node.health.status().message
     monkeypatch.setattr(node, '_publish', real)
     assert client.send(*imitation())['success']

@@ -293,11 +293,13 @@ def test_shutdown_abandons_a_running_update_before_its_next_adaptation(
     stopped = []
     stopper = threading.Thread(target=lambda: stopped.append(node._updates.stop(timeout=30.0)))
     stopper.start()
+    assert node._updates._abandon.wait(10.0)   # stop asked while the adaptation runs
     release.set()
     stopper.join(40.0)
     assert stopped == [True]
     assert len(calls) == 1   # the checked rule re-adapts dozens of times; it stopped at one
     assert not path.exists()   # nothing of the abandoned update was kept
+    ros.settle(node, client.node)   # every status it published is here
     assert not any(s['status'] in ('updated', 'error') for s in statuses(client.status))
 
 

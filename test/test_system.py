@@ -7,14 +7,17 @@ and used (adaptation_node adapts with them and the trajectory changes); then nod
 and restarted.
 """
 
+import json
 import signal
 import sys
 
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
+from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
+from coadapt_ros.clients.launch import DemoError
 from coadapt_ros.clients.scripted_user import json_of, ScriptedUser
 from coadapt_ros.learning import learning_error, weights_from_table, WeightStore
 from coadapt_ros.nodes import qos
@@ -22,6 +25,7 @@ from coadapt_ros.nodes.adaptation_node import AdaptationNode
 from coadapt_ros.nodes.feedback_node import FeedbackNode
 from coadapt_ros.nodes.imitation_node import ImitationNode
 from coadapt_ros.nodes.learning_node import LearningNode
+from coadapt_ros.nodes.state_input import HISTORY_COMING
 from coadapt_ros.resources import share_path
 from coadapt_ros.rewards import RewardWeights
 from node_fixtures import BackgroundSpin, positions_of, publish_at_rate, request, scenario
@@ -40,6 +44,26 @@ CORE = ('imitation_node', 'adaptation_node', 'feedback_node', 'learning_node')
 def scripted_user(ros):
     """Return the scripted user of ``make demo`` on the harness' executor, for the core nodes."""
     return ScriptedUser(ros.node('user'), ros.executor, nodes=CORE)
+
+
+def test_the_scripted_user_waits_through_a_refusal_for_a_latched_input_on_its_way(ros):
+    """Only that refusal: the history's re-run answers the request; any other one is fatal."""
+    user = scripted_user(ros)
+    inbox = user.inbox['adaptation/status']
+    marks = user.marks()
+    inbox(String(data=json.dumps(dict(status='rejected', success=False,
+                                      reason=f'refusing to plan: scene/obstacles: '
+                                             f'{HISTORY_COMING}'))))
+    inbox(String(data=json.dumps(dict(status='converged', success=True, published=False,
+                                      imitation_stamp=101.0, trigger='scene'))))
+    report, trajectory = user.wait_adaptation((101, 0), marks, timeout=1.0)
+    assert report['trigger'] == 'scene' and trajectory is None
+    marks = user.marks()
+    inbox(String(data=json.dumps(dict(status='rejected', success=False,
+                                      reason='refusing to plan: scene/obstacles: 1 volatile '
+                                             'publisher(s) but no message received yet'))))
+    with pytest.raises(DemoError, match='rejected an input'):
+        user.wait_adaptation((101, 0), marks, timeout=1.0)
 
 
 def corrected(y):

@@ -31,6 +31,7 @@ from coadapt_ros.clients.launch import DemoError, NODE_ORDER
 from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
 from coadapt_ros.nodes import conversions
 from coadapt_ros.nodes.qos import topic_qos
+from coadapt_ros.nodes.state_input import HISTORY_COMING
 from coadapt_ros.rewards import RewardWeights
 
 JOINTS = list(BAXTER_LEFT_JOINTS)
@@ -134,6 +135,7 @@ class ScriptedUser:
         self.node, self.executor, self.nodes = node, executor, tuple(nodes)
         self.watchdog = watchdog
         self.execution_timeout = execution_timeout
+        self.execution_mark = None   # set by readapt(park_at=...)
         self.inbox = {}
         for topic, msg_type in LISTENED.items():
             self.inbox[topic] = Inbox()
@@ -308,6 +310,8 @@ class ScriptedUser:
         def reported():
             for msg in self.inbox['adaptation/status'].since(marks['adaptation/status']):
                 data = json_of(msg)
+                if data.get('status') == 'rejected' and HISTORY_COMING in data.get('reason', ''):
+                    continue  # a latched input found with the request: its history re-adapts
                 if data.get('status') == 'rejected':
                     raise DemoError(f'adaptation_node rejected an input: {data.get("reason")}')
                 if data.get('status') == 'stale':

@@ -10,9 +10,8 @@ Topics and services (relative names)
   imitation's header stamp and times; ``adaptation/status`` (std_msgs/String JSON, latched,
   history 100): status, success, reason, timings, clearances, the weights used, executed /
   execute_reason / approach; one answer per request (``superseded`` when a newer one
-  replaced it before it started), ``stale`` as soon as a scene change makes the latched
-  trajectory out of date, and ``waiting`` (no answer yet) while a request waits for the
-  history of a latched input found with it;
+  replaced it before it started), and ``stale`` as soon as a scene change makes the latched
+  trajectory out of date;
   ``arm/joint_trajectory`` (JointTrajectory) when the ``execute`` parameter is true.
 - service ``adaptation/adapt`` (std_srvs/Trigger): re-run on the latest inputs and answer with
   the status JSON.
@@ -61,7 +60,6 @@ from coadapt_ros.learning import check_context_name, weights_from_table
 from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.adaptation_settings import adaptation_config, declare_adaptation_parameters
 from coadapt_ros.nodes.contract_node import ContractNode
-from coadapt_ros.nodes.state_input import HISTORY_COMING
 from coadapt_ros.scene import Scene, Table
 
 
@@ -85,8 +83,6 @@ IMITATION_DEPTH = 50
 APPROACH_SLOWDOWNS = (1, 2, 4)
 #: Executed imitation stamps remembered (each is sent to the arm at most once).
 MOVED_KEPT = 1000
-#: Seconds a request found with a new latched input waits for that input's history.
-DEFER_LIMIT = 5.0
 #: Most points of an imitation (imitation_node's largest n_steps): 100 000 points took
 #: 870 MB and over the time limit before they were refused as unverified.
 MAX_IMITATION_POINTS = 10000
@@ -183,13 +179,18 @@ class _Worker:
                     return
                 job, self._job = self._job, None
             try:
-                job.report = self._run(job.inputs, job.trigger)
+                job.report = self._run(job)
             except Exception as error:  # noqa: B902 - a bug must not kill the worker thread
-                job.report = dict(status='error', success=False,
+                # what the run had filled in (e.g. executed) stays: it may have moved the arm
+                job.report = dict(job.report or {}, status='error', success=False,
                                   reason=f'{type(error).__name__}: {error}')
-                if self._crashed is not None:
-                    self._crashed(job, error)
-            job.done.set()
+                if self._crashed is not None and not self._stopping:
+                    try:   # (not at shutdown: the context may be gone, the publisher with it)
+                        self._crashed(job, error)
+                    except Exception:  # noqa: B902 - the publisher is broken: stderr only
+                        traceback.print_exc()
+            finally:
+                job.done.set()
 
 
 class AdaptationNode(ContractNode):
@@ -206,7 +207,6 @@ class AdaptationNode(ContractNode):
         self._imitation = {}     # stamp -> {'trajectory': msg, 'std': msg}, newest kept
         self._latest = None      # the newest complete imitation pair
         self._refused = False    # the last try was refused: the scene or context was unknown
-        self._deferred = None    # (trigger, monotonic time) of a request waiting for history
         self._refusal = None     # why the last try was refused
         self._lock = threading.Lock()
         self._state = None       # (positions (7,), velocities (7,) or None, monotonic time)
@@ -369,32 +369,22 @@ class AdaptationNode(ContractNode):
             self._reject(f'imitation: {error}')
             return
         self._latest = pair
-        trigger = 'latched' if pair.get('history') or key in self._moved else 'imitation'
-        if self._refuse_unknown_inputs(trigger):
+        if self._refuse_unknown_inputs():
             return
+        trigger = 'latched' if pair.get('history') or key in self._moved else 'imitation'
         self._worker.submit(_Job(inputs, trigger))
 
-    def _refuse_unknown_inputs(self, trigger):
+    def _refuse_unknown_inputs(self):
         """Refuse to plan while the scene or context cannot be trusted; return the reason.
 
         A publisher that cannot be matched, or a volatile one whose messages were lost, leaves
         the scene unknown, not empty (see ``StateSubscription.problem``). The refusal is
-        reported on adaptation/status; the next scene or context message re-adapts. A latched
-        publisher found just now defers the request instead (status ``waiting``): its history
-        re-adapts it as the request it was (``trigger``) if it comes within
-        :data:`DEFER_LIMIT` s.
+        reported on adaptation/status; the next scene or context message re-adapts (a re-run
+        that moves nothing: a new request does that).
         """
         reason = self._refusal = self.input_problem()
         self._refused = reason is not None
-        if reason is None:
-            return None
-        if HISTORY_COMING in reason and trigger != 'service':   # a caller waits for that one
-            self._deferred = (trigger, time.monotonic())
-            report = dict(status='waiting', success=False,
-                          reason=f'planning once it has arrived: {reason}')
-            self.get_logger().info(report['reason'])
-            self._status_pub.publish(conversions.json_msg(report))
-        else:
+        if reason is not None:
             self._reject(f'refusing to plan: {reason}')
         return reason
 
@@ -404,15 +394,8 @@ class AdaptationNode(ContractNode):
         self._status_pub.publish(conversions.json_msg(report))
 
     def _resubmit(self, trigger):
-        """Adapt the latest imitation again on the current inputs; return the job or None.
-
-        A 'scene' re-run within :data:`DEFER_LIMIT` s of a deferred request is that request.
-        """
-        deferred, self._deferred = self._deferred, None
-        if (trigger == 'scene' and deferred is not None
-                and time.monotonic() - deferred[1] <= DEFER_LIMIT):
-            trigger = deferred[0]
-        if self._refuse_unknown_inputs(trigger):
+        """Adapt the latest imitation again on the current inputs; return the job or None."""
+        if self._refuse_unknown_inputs():
             return None
         try:
             job = _Job(self._inputs(self._latest['trajectory'], self._latest['std']), trigger)
@@ -466,8 +449,10 @@ class AdaptationNode(ContractNode):
         return response
 
     # ------------------------------------------------------------------ work (worker thread)
-    def _run(self, inputs, trigger):
+    def _run(self, job):
         """Adapt, verify, publish what verified and the status; return the status dict.
+
+        ``job.report`` is the status dict as it is filled in (what a crash leaves of it).
 
         Only a new request (imitation published while this node runs, once per stamp) or the
         service moves the robot: re-runs after a scene change and the latched history that
@@ -476,6 +461,7 @@ class AdaptationNode(ContractNode):
         request's start is within ``start_tolerance`` of it, or a verified approach is
         planned (``approach:=plan``), or nothing moves (the status says why).
         """
+        inputs, trigger = job.inputs, job.trigger
         try:
             report, trajectory = self._adapt(inputs)
         except Exception as error:  # noqa: B902 - any failure must end in a status, not silence
@@ -486,10 +472,12 @@ class AdaptationNode(ContractNode):
                       weights=inputs['weights'].to_dict(),
                       n_obstacles=len(inputs['scene'].obstacles),
                       imitation_stamp=conversions.duration_to_seconds(inputs['header'].stamp),
-                      published=trajectory is not None, fallback=report.get('fallback', False),
+                      published=False, fallback=report.get('fallback', False),
                       executed=False)
+        job.report = report
         if trajectory is not None:
             self._publish(trajectory, inputs)
+            report['published'] = True
             if self.get_parameter('execute').value:
                 self._execute(trajectory, inputs, trigger, report)
         elif trigger == 'scene':  # what stays latched was verified against the old scene

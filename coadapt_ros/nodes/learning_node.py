@@ -20,7 +20,8 @@ the reset service answering meanwhile. ``learning/status`` says ``learning`` (or
 with ``ahead``) when a feedback is taken, then ``updated`` (with ``waiting``), ``rejected``
 or ``error``. At shutdown the waiting updates are dropped and the running one is abandoned
 before its next re-adaptation: it is lost whole, never half-written (the store writes
-atomically and reconciles its history on the next start), and no thread is left computing
+atomically and reconciles its history on the next start), and its thread is joined (up to
+``max(30 s, 2 x time_limit)``; the log says if it did not end) so that nothing is computing
 while the process exits.
 
 The update is the core's checked one by default (``rule: checked``): every candidate is
