@@ -59,6 +59,7 @@ from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.learning import check_context_name, weights_from_table
 from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.adaptation_settings import adaptation_config, declare_adaptation_parameters
+from coadapt_ros.nodes.adaptation_settings import stop_timeout
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.scene import Scene, Table
 
@@ -206,8 +207,7 @@ class AdaptationNode(ContractNode):
         self._weight_table = None
         self._imitation = {}     # stamp -> {'trajectory': msg, 'std': msg}, newest kept
         self._latest = None      # the newest complete imitation pair
-        self._refused = False    # the last try was refused: the scene or context was unknown
-        self._refusal = None     # why the last try was refused
+        self._refusal = None     # why the last try was refused (the scene or context unknown)
         self._lock = threading.Lock()
         self._state = None       # (positions (7,), velocities (7,) or None, monotonic time)
         self._state_problem = None  # why the latest joint_states was unusable, if it was
@@ -242,11 +242,9 @@ class AdaptationNode(ContractNode):
 
     def destroy_node(self):
         """Stop the worker thread (after its running adaptation), then destroy the node."""
-        # wait the adaptation out (it ends within time_limit): a thread still in OSQP when
-        # Python exits aborts the process ('terminate called without an active exception')
-        limit = self.get_parameter('time_limit').value
-        if not self._worker.stop(timeout=max(30.0, 2.0 * limit)):
-            self.get_logger().error('the adaptation thread did not end in time')
+        timeout = stop_timeout(self)   # the running adaptation is waited out
+        if not self._worker.stop(timeout):
+            self.get_logger().error(f'the adaptation thread did not end within {timeout} s')
         return super().destroy_node()
 
     # ------------------------------------------------------------------ setup
@@ -310,7 +308,7 @@ class AdaptationNode(ContractNode):
                     self._latest['trajectory'].header.stamp),
                 reason='scene/obstacles changed: the latched adaptation/trajectory was '
                        'verified against the previous scene; re-adapting')))
-        if (after != before or self._refused) and self._latest is not None:
+        if (after != before or self._refusal) and self._latest is not None:
             # redo it (latched inputs arrive in any order, so the scene may come after the
             # imitation); after a refusal for an unknown scene, any scene message is worth a
             # new try
@@ -322,7 +320,7 @@ class AdaptationNode(ContractNode):
         except ValueError as error:
             self._reject(f'task/context: {error}')
             return
-        if self._refused and self._latest is not None:
+        if self._refusal and self._latest is not None:
             self._resubmit('scene')
 
     def _on_joint_state(self, msg):
@@ -383,7 +381,6 @@ class AdaptationNode(ContractNode):
         that moves nothing: a new request does that).
         """
         reason = self._refusal = self.input_problem()
-        self._refused = reason is not None
         if reason is not None:
             self._reject(f'refusing to plan: {reason}')
         return reason
@@ -435,7 +432,7 @@ class AdaptationNode(ContractNode):
             return response
         job = self._resubmit('service')
         if job is None:
-            reason = (f'refusing to plan: {self._refusal}' if self._refused
+            reason = (f'refusing to plan: {self._refusal}' if self._refusal
                       else 'the latest imitation is unusable')
             response.success = False
             response.message = conversions.to_json(dict(

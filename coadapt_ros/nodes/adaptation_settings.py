@@ -8,6 +8,9 @@ is read where it is used, so a change applies from the next adaptation.
 from coadapt_ros.adaptation import AdaptationConfig, MODES
 from coadapt_ros.nodes import parameters
 
+#: Least seconds shutdown waits for a worker thread's running adaptation (see stop_timeout).
+STOP_TIMEOUT = 30.0
+
 
 def declare_adaptation_parameters(node):
     """Declare ``time_limit``, ``horizon``, ``velocity_scale`` and ``mode`` on ``node``."""
@@ -43,3 +46,12 @@ def adaptation_config(node, duration):
                             velocity_scale=node.get_parameter('velocity_scale').value,
                             velocity_limits=duration > 0.0,
                             duration=duration if duration > 0.0 else 1.0)
+
+
+def stop_timeout(node):
+    """Return how long (s) shutdown waits for ``node``'s worker: ``max(30, 2 x time_limit)``.
+
+    An adaptation ends within its ``time_limit``; a thread still in OSQP when Python exits
+    aborts the process ('terminate called without an active exception', status -6).
+    """
+    return max(STOP_TIMEOUT, 2.0 * node.get_parameter('time_limit').value)

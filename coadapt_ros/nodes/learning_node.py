@@ -60,6 +60,7 @@ from coadapt_ros.learning import check_weights_path, CoactiveLearner, LEARNING_R
 from coadapt_ros.learning import check_context_name, WeightStore
 from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.adaptation_settings import adaptation_config, declare_adaptation_parameters
+from coadapt_ros.nodes.adaptation_settings import STOP_TIMEOUT, stop_timeout
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.nodes.imitation_settings import declare_imitation_parameters
 from coadapt_ros.nodes.imitation_settings import learn_node_imitation
@@ -70,9 +71,6 @@ from coadapt_ros.scene import Scene, Table
 IMITATIONS_KEPT = 8
 #: Feedbacks that may wait while an update runs (the feedback topic's depth); more are refused.
 QUEUE_LIMIT = 10
-#: Seconds shutdown waits, at least, for an abandoned update to end its current re-adaptation
-#: (twice ``time_limit`` if longer; a thread still computing when Python exits aborts it).
-STOP_TIMEOUT = 30.0
 
 
 class UpdateAbandoned(Exception):
@@ -116,8 +114,7 @@ class _UpdateQueue:
         self._announcing = threading.Lock()
         self._jobs = collections.deque()
         self._running = False
-        self._stopping = False
-        self._abandon = threading.Event()
+        self._abandon = threading.Event()   # set by stop(): nothing more runs
         self._thread = threading.Thread(target=self._loop, name='learning', daemon=True)
         self._thread.start()
 
@@ -156,19 +153,18 @@ class _UpdateQueue:
         Return True if the thread ended within ``timeout`` s.
         """
         with self._cv:
-            self._stopping = True
+            self._abandon.set()
             self._jobs.clear()
             self._cv.notify()
-        self._abandon.set()
         self._thread.join(timeout=timeout)
         return not self._thread.is_alive()
 
     def _loop(self):
         while True:
             with self._cv:
-                while not self._jobs and not self._stopping:
+                while not self._jobs and not self._abandon.is_set():
                     self._cv.wait()
-                if self._stopping:
+                if self._abandon.is_set():
                     return
                 job = self._jobs.popleft()
                 self._running = True
@@ -184,7 +180,7 @@ class _UpdateQueue:
                 try:
                     self._announce(outcome, waiting)
                 except Exception as error:  # noqa: B902 - the thread must outlive a failure
-                    if not self._stopping and self._on_crash is not None:
+                    if not self._abandon.is_set() and self._on_crash is not None:
                         self._on_crash(error)
 
 
@@ -327,8 +323,12 @@ class LearningNode(ContractNode):
             # the update may take a while: say at once that the feedback was taken
             self._updates.submit(inputs, taken=self._report_taken)
         except ValueError as error:
-            self.health.note(f'feedback/accepted: {error}')
-            self._report('rejected', f'feedback/accepted: {error}')
+            self._reject_feedback(error)
+
+    def _reject_feedback(self, error):
+        """Report a refused feedback on /diagnostics, then learning/status (health first)."""
+        self.health.note(f'feedback/accepted: {error}')
+        self._report('rejected', f'feedback/accepted: {error}')
 
     def _report_taken(self, ahead):
         self._report('learning' if ahead == 0 else 'queued', None, ahead=ahead,
@@ -345,16 +345,15 @@ class LearningNode(ContractNode):
             return
         # (health first, then the status: a client acting on the status sees both)
         if isinstance(outcome, ValueError):
-            self.health.note(f'feedback/accepted: {outcome}')
-            self._report('rejected', f'feedback/accepted: {outcome}')
+            self._reject_feedback(outcome)
             return
-        if isinstance(outcome, OSError):  # the store keeps its old state when a write fails
-            self.health.error(f'cannot save the weights to {self._path}: {outcome}')
-            self._report('error', f'cannot save the weights to {self._path}: {outcome}')
-            return
-        if isinstance(outcome, Exception):  # a bug must end in a status, not silence
-            self.health.error(f'the update failed: {type(outcome).__name__}: {outcome}')
-            self._report('error', f'the update failed: {type(outcome).__name__}: {outcome}')
+        if isinstance(outcome, Exception):
+            if isinstance(outcome, OSError):  # the store keeps its old state when it fails
+                reason = f'cannot save the weights to {self._path}: {outcome}'
+            else:  # a bug must end in a status, not silence
+                reason = f'the update failed: {type(outcome).__name__}: {outcome}'
+            self.health.error(reason)
+            self._report('error', reason)
             return
         report = outcome
         learned = self._store.table().get('objects', {}).get(report.manipulated)
@@ -455,7 +454,7 @@ class LearningNode(ContractNode):
 
     def destroy_node(self):
         """Abandon the running update and stop its thread, then the node."""
-        timeout = max(STOP_TIMEOUT, 2.0 * self.get_parameter('time_limit').value)
+        timeout = stop_timeout(self)
         if not self._updates.stop(timeout):
             self.get_logger().error(f'the update thread did not end within {timeout} s')
         return super().destroy_node()
