@@ -13,6 +13,7 @@ from coadapt_ros.adaptation.config import AdaptationConfig
 from coadapt_ros.adaptation.problem import step_envelope
 from coadapt_ros.rewards import check_models, check_trajectory
 from coadapt_ros.scene import endpoint_problems as tool_endpoint_problems
+from coadapt_ros.validation import finite_rows
 
 
 @dataclass(frozen=True)
@@ -237,14 +238,7 @@ def body_check(trajectory, scene, kin, config=None):
     BodyCheck
     """
     config = _checked(scene, kin, config)
-    try:
-        y = np.array(trajectory, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError('trajectory must be a (T, 7) array of numbers') from None
-    if y.ndim != 2 or y.shape[1] != kin.n_joints or not y.shape[0]:
-        raise ValueError(f'trajectory must have shape (T, {kin.n_joints}), got {y.shape}')
-    if not np.all(np.isfinite(y)):
-        raise ValueError('trajectory contains NaN or infinite values')
+    y = finite_rows(trajectory, kin.n_joints, 'trajectory')   # one sample (an end) is enough
     dense, segment, within = chord_points(y, config.check_step)
     centres, _ = kin.collision_spheres(dense)                          # (M, S, 3)
     return _body_check(y.shape[0], dense, segment, within, centres, scene, kin, config)
