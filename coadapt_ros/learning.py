@@ -156,12 +156,15 @@ whatever the feature's scale. Each weight still moves in the sign of its feature
 higher than the robot's trajectory by at least as much as before (the co-active direction).
 """
 
+from collections import OrderedDict
 import dataclasses
 import datetime
+import hashlib
 import json
 import math
 import os
 from pathlib import Path
+import pickle
 import unicodedata
 
 import numpy as np
@@ -189,6 +192,9 @@ END_SHIFT = 0.04
 #: feedback when it takes on the feedback's manner and the robot's trajectory does not (the
 #: issue's bar: no update raises e by more than 2% of e(0)).
 MANNER_SLACK = 0.02
+#: Re-adaptations a checked learner remembers (:class:`AdaptationMemo`): ~11 KB each at
+#: T = 200, so a few MB; an update spends up to ~70, the paper's protocol repeats them.
+MEMO_SIZE = 256
 #: Closest (m) a moved start or goal tool point may come to an obstacle's safety sphere.
 END_CLEARANCE = 0.005
 #: When the checked rule may move the imitation weights w_D: 'always', 'held' (only once the
@@ -787,7 +793,11 @@ class UpdateReport:
     accepted : bool
         Whether the weights changed (False: no trial came closer to the feedback).
     adaptations : int
-        Adaptations the update cost (0 for the plain rules).
+        Adaptations the update ran (0 for the plain rules).
+    reused : int
+        Trials and checks answered by the learner's memo of earlier adaptations of the same
+        inputs instead of adapting again (:class:`AdaptationMemo`); ``adaptations + reused``
+        is the number of trials and checks.
     trials : tuple of dict
         Every trial of the checked update: ``direction``, ``length``, ``error`` (None when its
         adaptation failed), ``tool_error`` (criterion ``'tool'``; None when not computed) and
@@ -826,6 +836,7 @@ class UpdateReport:
     step: dict = dataclasses.field(default_factory=lambda: {'all': 1.0})
     accepted: bool = True
     adaptations: int = 0
+    reused: int = 0
     trials: tuple = ()
     criterion: object = None
     tool_error: object = None
@@ -855,6 +866,7 @@ class UpdateReport:
             'step': to_plain(self.step),
             'accepted': self.accepted,
             'adaptations': self.adaptations,
+            'reused': self.reused,
             'trials': to_plain(list(self.trials)),
             'criterion': self.criterion,
             'tool_error': self.tool_error,
@@ -945,7 +957,7 @@ class CoactiveLearner:
                  config=None, budget=10, criterion='both', compass=False, keep_manner=True,
                  jitter=JITTER, manner_sign=True, hold_manner=True, across=True,
                  imitation='held', ends=END_SHIFT, imitation_model=None,
-                 manner_slack=MANNER_SLACK, check_fallback=False):
+                 manner_slack=MANNER_SLACK, check_fallback=False, memo=MEMO_SIZE):
         if rule not in LEARNING_RULES:
             raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
         if criterion not in CRITERIA:
@@ -963,6 +975,8 @@ class CoactiveLearner:
             raise ValueError(f'eta must be in (0, 1], got {eta!r}')
         if not _is_count(budget) or budget < 1:
             raise ValueError(f'budget must be an integer >= 1, got {budget!r}')
+        if not _is_count(memo) or memo < 0:
+            raise ValueError(f'memo must be an integer >= 0, got {memo!r}')
         self.store = store
         self.rule = rule
         self.endpoint_tolerance, self.eta = endpoint_tolerance, eta   # floats already
@@ -990,6 +1004,7 @@ class CoactiveLearner:
         self.manner_slack = manner_slack
         self.imitation_model = _check_imitation_model(imitation_model)
         self.check_fallback = bool(check_fallback)
+        self.memo = AdaptationMemo(int(memo))
 
     def weights_for(self, scene):
         """Return the current weights for ``scene`` (its manipulated and obstacle kinds)."""
@@ -1065,7 +1080,8 @@ class CoactiveLearner:
             report = UpdateReport(scene.manipulated, kinds, iteration, alpha, difference,
                                   error, old, new, clipped, self.rule, error_after=after,
                                   step=lengths, accepted=new != old,
-                                  adaptations=search.used + search.checks,
+                                  adaptations=search.used + search.checks - search.reused,
+                                  reused=search.reused,
                                   trials=tuple(search.trials),
                                   criterion=self.criterion, tool_error=search.tool_before,
                                   tool_error_after=search.tool_after,
@@ -1079,6 +1095,55 @@ def _check_imitation_model(model):
     if model is not None and not callable(model):
         raise ValueError('imitation_model must be callable (start, goal) -> (y_D, var_D)')
     return model
+
+
+class AdaptationMemo:
+    """The checked rule's memory of re-adaptations, keyed by everything that decides them.
+
+    :func:`coadapt_ros.adaptation.adapt` is deterministic for equal inputs, so a trial or
+    check whose imitation, scene, weights, settings and kinematics equal an earlier one's
+    takes its result. The key is a BLAKE2b digest of the pickled inputs (equal values that
+    pickle differently only miss), and each entry holds the kinematics object it was adapted
+    with, which must be the very one asked for. Results cut short by the time limit are not
+    kept: a second try may finish. The oldest entries go first beyond ``capacity``.
+
+    Parameters
+    ----------
+    capacity : int
+        Entries kept (0: nothing is remembered).
+    """
+
+    def __init__(self, capacity):
+        self.capacity = int(capacity)
+        self._entries = OrderedDict()   # digest -> (kin, status, trajectory)
+
+    def __len__(self):
+        return len(self._entries)
+
+    @staticmethod
+    def key(y_D, var_D, scene, weights, kinds, config):
+        """Return the digest (bytes) of one adaptation's inputs (the kinematics aside)."""
+        inputs = (np.asarray(y_D, dtype=float), np.asarray(var_D, dtype=float), scene,
+                  weights.vector(kinds), tuple(kinds), config)
+        return hashlib.blake2b(pickle.dumps(inputs, protocol=4), digest_size=32).digest()
+
+    def get(self, key, kin):
+        """Return ``(status, trajectory copy)`` remembered for ``key`` and ``kin``, or None."""
+        entry = self._entries.get(key)
+        if entry is None or entry[0] is not kin:
+            return None
+        self._entries.move_to_end(key)
+        return entry[1], None if entry[2] is None else entry[2].copy()
+
+    def put(self, key, kin, status, trajectory):
+        """Remember one adaptation's ``(status, trajectory or None)`` (not a timed-out one)."""
+        if self.capacity == 0 or status == 'time_limit':
+            return
+        kept = None if trajectory is None else np.array(trajectory, dtype=float)
+        self._entries[key] = (kin, status, kept)
+        self._entries.move_to_end(key)
+        while len(self._entries) > self.capacity:
+            self._entries.popitem(last=False)
 
 
 class _CheckedSearch:
@@ -1129,6 +1194,7 @@ class _CheckedSearch:
                 v for v in variations
                 if not adaptation.endpoint_problems(v.y_D, v.scene, kin, config))
         self.checks = 0
+        self.reused = 0   # trials and checks answered by the learner's memo
         self.failures_before = self.failures_after = None
         self.rank_before = self.rank_after = None
 
@@ -1328,14 +1394,29 @@ class _CheckedSearch:
         """Return (status, trajectory or None when the adaptation failed).
 
         ``variation`` (a :class:`Variation`): adapt its situation instead of the training one.
+        An adaptation of the same inputs as an earlier one is taken from the learner's
+        :class:`AdaptationMemo` (counted in :attr:`reused`).
         """
-        adapter = self.learner.adapter
-        config = self.config
         if variation is None:
-            scene, y_D, var_D = self.scene, self.y_D, self.var_D
+            scene, y_D, var_D, config = self.scene, self.y_D, self.var_D, self.config
         else:
             scene, y_D, var_D = variation.scene, variation.y_D, variation.var_D
             config = self.check_config
+        memo = self.learner.memo
+        key = memo.key(y_D, var_D, scene, weights, self.kinds, config) if memo.capacity \
+            else None
+        remembered = None if key is None else memo.get(key, self.kin)
+        if remembered is not None:
+            self.reused += 1
+            return remembered
+        status, trajectory = self._adapt(weights, scene, y_D, var_D, config)
+        if key is not None:
+            memo.put(key, self.kin, status, trajectory)
+        return status, trajectory
+
+    def _adapt(self, weights, scene, y_D, var_D, config):
+        """Run the learner's adapter; return (status, trajectory or None when it failed)."""
+        adapter = self.learner.adapter
         if adapter is None:
             from coadapt_ros import adaptation  # late: only the checked rule adapts
             result = adaptation.adapt(y_D, var_D, scene, weights, self.kin, config)

@@ -405,6 +405,79 @@ def test_checked_update_stays_in_the_box_on_wild_feedback(tmp_path, kin, task, c
     assert report.trials[0]['direction'] == first
 
 
+def _adapter_by_weights(adapted, feedback):
+    """Return a deterministic adapter whose answer depends on the weights, counting calls."""
+    calls = []
+
+    def adapter(y_D, var_D, scene, weights, kin, config):
+        calls.append(weights)
+        share = 0.5 * (1.0 + np.tanh(0.01 * (weights.vector(('bowl',)).sum() - 120.0)))
+        return adapted + share * (feedback - adapted)
+    adapter.calls = calls
+    return adapter
+
+
+def test_the_memo_answers_repeated_adaptations_without_changing_the_update(
+        tmp_path, kin, task):
+    scene, y_D, var_D, adapted, _ = task
+    rng = np.random.default_rng(5)
+    wild = adapted + np.sin(np.linspace(0, np.pi, T))[:, None] * rng.normal(0, 1.5, 7)
+    runs = {}
+    for memo in (0, learning.MEMO_SIZE):
+        adapter = _adapter_by_weights(adapted, wild)
+        learner = CoactiveLearner(WeightStore(tmp_path / f'w{memo}.yaml'), adapter=adapter,
+                                  budget=8, memo=memo)
+        y, reports = adapted, []
+        for _ in range(3):   # the paper's protocol: the same correction, re-adapting after each
+            new, report = learner.update(y, wild, y_D, var_D, scene, kin)
+            reports.append(report)
+            y = adapter(y_D, var_D, scene, new, kin, None)
+        for report in reports:   # every trial and check: an adaptation or the memo
+            checks = report.manner['checks'] if report.manner else 0
+            assert report.adaptations + report.reused == len(report.trials) + checks
+        # every call but the protocol's own three re-adaptations is one the reports count
+        assert sum(r.adaptations for r in reports) == len(adapter.calls) - 3
+        runs[memo] = reports
+    plain, remembered = runs[0], runs[learning.MEMO_SIZE]
+    assert all(r.reused == 0 for r in plain)
+    assert sum(r.reused for r in remembered) > 0   # e.g. the kept weights checked again
+    for a, b in zip(plain, remembered):            # the same search, the same outcome
+        assert a.new_weights == b.new_weights and a.error_after == b.error_after
+        assert a.trials == b.trials
+    assert remembered[0].to_dict()['reused'] == remembered[0].reused
+    with pytest.raises(ValueError, match='memo'):
+        CoactiveLearner(WeightStore(tmp_path / 'x.yaml'), memo=-1)
+
+
+def test_adaptation_memo_keeps_what_may_be_reused_only(kin, task):
+    scene, y_D, var_D, adapted, _ = task
+    weights = rewards.RewardWeights.initial(scene.obstacle_kinds())
+    kinds = tuple(sorted(scene.obstacle_kinds()))
+    memo = learning.AdaptationMemo(2)
+    key = memo.key(y_D, var_D, scene, weights, kinds, None)
+    assert key == memo.key(y_D.copy(), var_D.copy(), scene, weights, kinds, None)
+    memo.put(key, kin, 'done', adapted)
+    status, answer = memo.get(key, kin)
+    assert status == 'done' and np.array_equal(answer, adapted)
+    answer += 1.0   # a copy: the memo's entry is untouched
+    assert np.array_equal(memo.get(key, kin)[1], adapted)
+    assert memo.get(key, object()) is None   # adapted with other kinematics
+    others = [memo.key(y_D, var_D, scene, weights, kinds, AdaptationConfig(horizon=h))
+              for h in (9, 13)]
+    assert key not in others and others[0] != others[1]   # the settings are in the key
+    moved = memo.key(y_D + 1e-9, var_D, scene, weights, kinds, None)
+    assert moved != key
+    memo.put(moved, kin, 'time_limit', None)   # cut short: a second try may finish
+    assert memo.get(moved, kin) is None
+    memo.put(others[0], kin, 'infeasible', None)
+    memo.put(others[1], kin, 'done', adapted)
+    assert len(memo) == 2 and memo.get(key, kin) is None   # the oldest went first
+    assert memo.get(others[0], kin) == ('infeasible', None)
+    nothing = learning.AdaptationMemo(0)
+    nothing.put(key, kin, 'done', adapted)
+    assert len(nothing) == 0
+
+
 def test_compass_directions_find_a_weight_the_coactive_directions_miss(tmp_path, kin, task):
     scene, y_D, var_D, adapted, feedback = task
     # a model in which only raising w_D at e1 against the paper's sign brings y closer
