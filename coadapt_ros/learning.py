@@ -1122,10 +1122,18 @@ class AdaptationMemo:
 
     @staticmethod
     def key(y_D, var_D, scene, weights, kinds, config):
-        """Return the digest (bytes) of one adaptation's inputs (the kinematics aside)."""
+        """Return the digest (bytes) of one adaptation's inputs (the kinematics aside).
+
+        None if they cannot be pickled (e.g. a scene subclass holding a callable): such an
+        adaptation is not remembered.
+        """
         inputs = (np.asarray(y_D, dtype=float), np.asarray(var_D, dtype=float), scene,
                   weights.vector(kinds), tuple(kinds), config)
-        return hashlib.blake2b(pickle.dumps(inputs, protocol=4), digest_size=32).digest()
+        try:
+            data = pickle.dumps(inputs, protocol=4)
+        except (pickle.PicklingError, TypeError, AttributeError):
+            return None
+        return hashlib.blake2b(data, digest_size=32).digest()
 
     def get(self, key, kin):
         """Return ``(status, trajectory copy)`` remembered for ``key`` and ``kin``, or None."""

@@ -473,6 +473,7 @@ def test_adaptation_memo_keeps_what_may_be_reused_only(kin, task):
     memo.put(others[1], kin, 'done', adapted)
     assert len(memo) == 2 and memo.get(key, kin) is None   # the oldest went first
     assert memo.get(others[0], kin) == ('infeasible', None)
+    assert memo.key(y_D, var_D, scene, weights, kinds, lambda: None) is None  # not picklable
     nothing = learning.AdaptationMemo(0)
     nothing.put(key, kin, 'done', adapted)
     assert len(nothing) == 0
