@@ -158,7 +158,7 @@ def test_the_checked_rule_re_adapts_with_the_adaptation_parameters(ros, tmp_path
     assert config.horizon == 7 and config.time_limit == 20.0 and config.mode == 'mpc'
     assert config.duration == pytest.approx(10.0) and config.velocity_limits
     entry = WeightStore(path).history()[-1]['report']
-    assert entry['adaptations'] == reply['adaptations']
+    assert entry['adaptations'] == reply['adaptations'] and entry['reused'] == reply['reused']
     assert reply['moved_ends'] == 'imitation (ProMP)'   # learned at this first update
 
 

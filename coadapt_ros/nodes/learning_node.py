@@ -33,7 +33,8 @@ imitation_node would publish for the moved ends: the node learns the same ProMP 
 parameters (``demonstrations``, ``n_basis``, ``n_steps``, ``condition_noise``) at its first
 checked update; if it cannot, the checks blend the moved ends into the imitation and the
 status says so (``moved_ends``). The status message reports the error before and after, the
-accepted step and the adaptations it cost.
+accepted step, the adaptations it ran and the trials and checks answered from the learner's
+memo of earlier adaptations (``reused``).
 
 The weights live in ``weights_file`` (default ``$ROS_HOME/coadapt_ros/weights.yaml``, ROS_HOME
 defaulting to ``~/.ros``), written atomically by the core's WeightStore; on start the node
@@ -371,7 +372,7 @@ class LearningNode(ContractNode):
                      iteration=report.iteration, clipped=report.clipped, rule=report.rule,
                      error_after=report.error_after, step=report.step,
                      accepted=report.accepted, adaptations=report.adaptations,
-                     waiting=waiting, **self._moved_ends_note())
+                     reused=report.reused, waiting=waiting, **self._moved_ends_note())
 
     def _moved_ends_note(self):
         """Return the status fields saying how the moved-end checks got their imitation."""
