@@ -1202,6 +1202,7 @@ class _CheckedSearch:
                 v for v in variations
                 if not adaptation.endpoint_problems(v.y_D, v.scene, kin, config))
         self.checks = 0
+        self.failed = [0] * len(self.variations)   # failed checks per situation so far
         self.reused = 0   # trials and checks answered by the learner's memo
         self.failures_before = self.failures_after = None
         self.rank_before = self.rank_after = None
@@ -1325,13 +1326,17 @@ class _CheckedSearch:
         if not self.same_manner(trajectory):
             return (2, 0, value)
         failures = 0
-        for variation in self.variations:
+        # the situations that failed most often so far first (ties in their order): a trial
+        # that fails one is cut sooner; a full count, and so every decision, is the same
+        for index in sorted(range(len(self.variations)), key=lambda i: -self.failed[i]):
             if beat is not None and (min(failures, 1), failures, value) >= beat:
                 break  # it cannot come below beat any more
             self.checks += 1
+            variation = self.variations[index]
             _, moved = self.adapt(weights, variation)
             if moved is None or not self.same_manner(moved, variation.scene):
                 failures += 1
+                self.failed[index] += 1
         return (min(failures, 1), failures, value)
 
     def compass(self, step):

@@ -597,6 +597,38 @@ def test_a_call_s_imitation_model_serves_its_moved_end_checks(
         learner.update(adapted, feedback, y_D, var_D, scene, kin, imitation_model=3)
 
 
+def test_the_checks_try_first_the_situation_that_failed_before(
+        tmp_path, kin, task, monkeypatch):
+    scene, y_D, var_D, adapted, feedback = task
+    monkeypatch.setattr(learning, 'path_manners', lambda tool, scene: ('around',))
+    order = []
+
+    def adapter(y_D, var_D, scene, weights, kin, config):
+        index = next((i for i, v in enumerate(search.variations)
+                      if v.y_D is y_D and v.scene is scene), None)
+        order.append(index)
+        failing = index is not None and index == len(search.variations) - 1
+        return types.SimpleNamespace(trajectory=adapted, success=not failing,
+                                     status='infeasible' if failing else 'converged')
+    learner = CoactiveLearner(WeightStore(tmp_path / 'w.yaml'), adapter=adapter, memo=0)
+    old = _weights(('bowl',))
+    search = learning._CheckedSearch(learner, old, ('bowl',), feedback, y_D, var_D, scene, kin,
+                                     None)
+    n = len(search.variations)
+    assert n >= 2
+    assert search.manner_key(adapted, old, 0.5) == (1, 1, 0.5)   # the last situation fails
+    assert order == list(range(n))
+    del order[:]
+    trial = _weights(('bowl',), w_D=31.0)
+    # a best that failed once already: a trial failing once cannot beat it; it is cut at
+    # its first check, the one that failed before (in the given order it was the last)
+    assert search.manner_key(adapted, trial, 0.6, beat=(1, 1, 0.4)) == (1, 1, 0.6)
+    assert order == [n - 1]
+    del order[:]
+    assert search.manner_key(adapted, trial, 0.6) == (1, 1, 0.6)   # the full count: the same
+    assert order == [n - 1] + list(range(n - 1))
+
+
 def test_imitation_steps_that_fail_where_the_ends_move_are_not_kept(
         tmp_path, kin, task, monkeypatch):
     scene, y_D, var_D, adapted, feedback = task
