@@ -256,6 +256,56 @@ def test_a_command_over_the_velocity_limits_is_refused(rig):
     assert _speeds(rig, since) <= 1.05
 
 
+def test_plan_extremes_are_those_between_the_points():
+    """The cubic through point velocities: its exact peaks, not the points' values."""
+    rest = TrajectoryPlan([0.0, 1.0], [[0.0], [1.0]], [[0.0], [0.0]])
+    low, high, speed = rest.extremes()
+    assert speed[0, 0] == pytest.approx(1.5)              # 1.5 x the mean, mid-way
+    assert (low[0, 0], high[0, 0]) == pytest.approx((0.0, 1.0))
+    out_and_back = TrajectoryPlan([0.0, 1.0, 2.0], [[0.0], [0.0], [0.5]],
+                                  [[1.5], [-1.5], [0.0]])
+    low, high, speed = out_and_back.extremes()
+    t = np.linspace(0.0, 2.0, 20001)
+    dense = out_and_back.positions_at(t)[:, 0]
+    assert high.max() == pytest.approx(dense.max(), abs=1e-6) and high[0, 0] > 0.3
+    assert low.min() == pytest.approx(dense.min(), abs=1e-6)
+    assert speed.max() == pytest.approx(np.max(np.abs(np.gradient(dense, t))), rel=1e-3)
+    linear = TrajectoryPlan([0.0, 2.0], [[0.0], [1.0]])
+    assert linear.extremes()[2][0, 0] == pytest.approx(0.5)
+
+
+def test_a_cubic_between_the_points_over_the_limits_is_refused(rig):
+    """Point velocities within the limits, the cubic through them not: refused, no motion."""
+    here = rig.positions()
+    fast = here.copy()
+    fast[0] += 1.4 if here[0] < 0.0 else -1.4   # s0: 1.4 rad in 1 s, limit 1.5 rad/s
+    since = len(rig.states)
+    report = rig.execute(cv.trajectory_msg(np.vstack([here, fast]), JOINT_NAMES,
+                                           times=[0.0, 1.0], velocities=np.zeros((2, 7))))
+    assert report['status'] == 'rejected', report        # peaks at 2.1 rad/s mid-way
+    assert 'cubic' in report['reason'] and 'left_s0' in report['reason'], report
+    assert 'over its limit' in report['reason']
+    # e1 near its upper limit (2.618), out and back at its velocity limit: 0.4 rad beyond
+    near = here.copy()
+    near[3] = 2.5
+    rig.set_joints_pub.publish(cv.joint_state_msg(near, JOINT_NAMES))
+    assert rig.ros.spin_until(lambda: np.allclose(rig.positions(), near, atol=1e-3), 5.0)
+    velocities = np.zeros((3, 7))
+    velocities[0, 3], velocities[1, 3] = 1.4, -1.4
+    report = rig.execute(cv.trajectory_msg(np.vstack([near, near, near]), JOINT_NAMES,
+                                           times=[0.0, 1.0, 2.0], velocities=velocities))
+    assert report['status'] == 'rejected', report
+    assert 'left_e1' in report['reason'] and 'outside' in report['reason'], report
+    assert rig.ros.spin_until(lambda: len(rig.states) > since + 20, 5.0)
+    assert np.max(rig.positions()[3]) < 2.52
+    # the first one's 1.4 rad in 1 s without velocities (linear, 1.4 rad/s): runs
+    fast = near.copy()
+    fast[0] = fast[0] + 1.4 if near[0] < 0.0 else fast[0] - 1.4
+    report = rig.execute(cv.trajectory_msg(np.vstack([near, fast]), JOINT_NAMES,
+                                           times=[0.0, 1.0]))
+    assert report['status'] == 'succeeded', report
+
+
 def test_a_huge_scene_is_rejected_and_joint_states_keep_flowing(rig):
     markers = cv.obstacle_markers([Obstacle(center=[0.6 + 1e-4 * i, 0.3, 0.2], radius=0.01,
                                             kind='bowl') for i in range(10_000)],

@@ -110,6 +110,43 @@ class TrajectoryPlan:
         return self.positions[index] + within * (self.positions[index + 1]
                                                  - self.positions[index])
 
+    def extremes(self):
+        """Return each segment's lowest and highest positions and its fastest joint speeds.
+
+        Exact, between the points too: a cubic through given point velocities can overshoot
+        its points and move faster than any point velocity or than the segment's mean (up
+        to 1.5 times the mean between two points at rest), so checking the points alone
+        does not check what the arm follows.
+
+        Returns
+        -------
+        low, high : ndarray, shape (S, J)
+            The smallest and largest position of each joint over each of the S = T - 1
+            segments (T = 1: the one point, S = 1).
+        speed : ndarray, shape (S, J)
+            The largest absolute velocity (rad/s) of each joint over each segment.
+        """
+        if len(self.times) == 1:
+            return self.positions.copy(), self.positions.copy(), np.zeros_like(self.positions)
+        if self._spline is None:
+            first, second = self.positions[:-1], self.positions[1:]
+            speed = np.abs(second - first) / np.diff(self.times)[:, None]
+            return np.minimum(first, second), np.maximum(first, second), speed
+        c3, c2, c1, c0 = self._spline.c  # p(x) = c3 x^3 + c2 x^2 + c1 x + c0, x from t_i
+        length = np.broadcast_to(np.diff(self.times)[:, None], c0.shape)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            root = np.sqrt(c2 ** 2 - 3.0 * c3 * c1)  # NaN: no real root
+            candidates = np.stack([
+                np.zeros_like(c0), length,
+                -c2 / (3.0 * c3),                       # the velocity's extremum
+                (-c2 + root) / (3.0 * c3), (-c2 - root) / (3.0 * c3),  # zero velocity
+                -c1 / (2.0 * c2)])                      # zero velocity when c3 = 0
+        inside = np.isfinite(candidates) & (candidates >= 0.0) & (candidates <= length)
+        x = np.where(inside, candidates, 0.0)
+        positions = ((c3 * x + c2) * x + c1) * x + c0
+        velocities = (3.0 * c3 * x + 2.0 * c2) * x + c1
+        return positions.min(axis=0), positions.max(axis=0), np.abs(velocities).max(axis=0)
+
     def command(self, t, step):
         """Return the motor command (J,), (J,) of the physics step from ``t`` to ``t + step``.
 

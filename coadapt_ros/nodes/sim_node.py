@@ -26,8 +26,11 @@ Like a trajectory controller with limits, every command is checked before anythi
 refused (a ``rejected`` report on ``sim/execution`` with the reason, also on ``sim/status``)
 when a point is outside the position limits or a segment (including one from the current
 state, see below) or a given point velocity is faster than the URDF velocity limits (plus
-``velocity_tolerance``). A trajectory whose first point has ``time_from_start`` > 0 starts
-from the current state (as joint_trajectory_controller does). If its first point is at 0 s but
+``velocity_tolerance``), or when, with point velocities, the cubic the arm follows between
+the points leaves the position or velocity limits (it can overshoot its points and peak at
+1.5 times a segment's mean speed: its exact extremes are checked). A trajectory whose first
+point has ``time_from_start`` > 0 starts from the current state (as joint_trajectory_controller
+does). If its first point is at 0 s but
 away from the current state, ``start_mode`` decides: ``reject`` (default) refuses it,
 ``move`` first moves there at a fraction of the velocity limits along a joint-space line that
 is checked first (refused if the tool point would enter a safety zone or go below the table
@@ -732,7 +735,10 @@ class SimNode(Node):
             if velocities is not None:
                 velocities = np.vstack([np.zeros(len(JOINT_NAMES)), velocities])
         self._check_speeds(times, positions, velocities)
-        return TrajectoryPlan(times, positions, velocities), approach, teleport
+        plan = TrajectoryPlan(times, positions, velocities)
+        if velocities is not None:
+            self._check_between(plan)
+        return plan, approach, teleport
 
     def _check_speeds(self, times, positions, velocities):
         """Raise ValueError if a segment or a point velocity exceeds the velocity limits."""
@@ -753,6 +759,33 @@ class SimNode(Node):
                 raise ValueError(f'point {point} asks {JOINT_NAMES[joint]} for '
                                  f'{velocities[point, joint]:.3f} rad/s, over its limit '
                                  f'{self.sim.velocity_limits[joint]:.3f} rad/s')
+
+    def _check_between(self, plan):
+        """Raise ValueError if the cubic between the points leaves the limits.
+
+        With point velocities the arm follows a cubic through them, which can overshoot the
+        points (beyond the position limits) and move faster than the points' velocities and
+        the segments' means (beyond the velocity limits); its exact extremes are checked.
+        """
+        low, high, speed = plan.extremes()
+        below = low < self.sim.lower - self.limit_tolerance
+        above = high > self.sim.upper + self.limit_tolerance
+        if np.any(below | above):
+            segment, joint = np.argwhere(below | above)[0]
+            value = low[segment, joint] if below[segment, joint] else high[segment, joint]
+            raise ValueError(
+                f'between points {segment} and {segment + 1} (counting the start from the '
+                'current state), the cubic through the given velocities takes '
+                f'{JOINT_NAMES[joint]} to {value:.4f} rad, outside '
+                f'[{self.sim.lower[joint]:.4f}, {self.sim.upper[joint]:.4f}]')
+        ratio = speed / (self.sim.velocity_limits * (1.0 + self.velocity_tolerance))
+        segment, joint = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+        if ratio[segment, joint] > 1.0:
+            raise ValueError(
+                f'between points {segment} and {segment + 1} (counting the start from the '
+                'current state), the cubic through the given velocities moves '
+                f'{JOINT_NAMES[joint]} at up to {speed[segment, joint]:.3f} rad/s, over its '
+                f'limit {self.sim.velocity_limits[joint]:.3f} rad/s')
 
     def _check_line(self, current, target, samples=200):
         """Raise ValueError if the joint-space line to ``target`` takes the tool into a zone."""
