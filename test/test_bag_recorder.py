@@ -369,3 +369,59 @@ def test_reindex_refuses_what_is_not_a_bag(tmp_path):
     (tmp_path / 'bag').mkdir()
     (tmp_path / 'bag' / 'bag.mcap').write_bytes(b'not mcap at all')
     assert main([str(tmp_path / 'bag')]) == 1
+
+
+def _limited_recorder(tmp_path, output, file_size, **params):
+    """Return a bag_recorder whose files may not grow past ``file_size`` bytes (a full disk).
+
+    Writes past it fail with EFBIG ("File too large"), as they would with ENOSPC on a full
+    disk (Python ignores SIGXFSZ).
+    """
+    from coadapt_ros.clients.launch import executable
+    wrapper = tmp_path / 'bag_recorder_limited'
+    wrapper.write_text(
+        f'#!{sys.executable}\nimport os, resource, sys\n'
+        f'resource.setrlimit(resource.RLIMIT_FSIZE, ({file_size}, {file_size}))\n'
+        f'os.execv({executable("bag_recorder")!r}, '
+        f'[{executable("bag_recorder")!r}] + sys.argv[1:])\n')
+    wrapper.chmod(0o755)
+    return NodeProcess(str(wrapper), params_file=PARAMS_FILE,
+                       params={'output': str(output), **params})
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_disk_error_stops_the_recording_not_the_node_and_keeps_what_was_written(
+        ros, tmp_path, storage):
+    """Writes that fail (the disk full): one clear error, the node runs on, the bag is kept."""
+    output = tmp_path / 'full'
+    recorder = _limited_recorder(tmp_path, output, 200_000, storage=storage,
+                                 flush_interval=0.1, topics=['feedback/trajectory'])
+    node = ros.node('publisher')
+    durable = _recorded(ros, node, 'durable')
+    deep = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+    feedback = node.create_publisher(JointTrajectory, 'feedback/trajectory', deep)
+    sent = []
+    with recorder:
+        assert ros.wait_for_subscribers(feedback, timeout=20.0), recorder.log()
+        for index in range(5):  # about 15 kB: durable before the disk fills
+            rows = np.linspace(0.0, 0.01 * (index + 1), 50)[:, None] * np.ones((1, 7))
+            sent.append(cv.trajectory_msg(rows, NAMES, 4.0))
+            feedback.publish(sent[-1])
+            ros.wait_delivered(feedback)
+        assert ros.spin_until(lambda: durable() >= 5, 30.0), recorder.log()
+        for index in range(200):  # about 600 kB: far past the limit
+            rows = np.linspace(0.0, 0.02 * (index + 1), 50)[:, None] * np.ones((1, 7))
+            feedback.publish(cv.trajectory_msg(rows, NAMES, 4.0))
+            ros.wait_delivered(feedback)
+        assert recorder.wait_for_log('recording stopped', timeout=30.0), recorder.log()
+        assert recorder.alive, recorder.log()
+        log = recorder.log()
+        assert str(output) in log and 'Traceback' not in log, log
+        assert recorder.stop(signal.SIGTERM, timeout=15.0) == 0, recorder.log()
+        log = recorder.log()
+    assert 'Traceback' not in log and 'repaired' in log, log
+    got, _ = _read_rosbags(output)   # readable as it is: metadata.yaml written
+    recorded = got['/feedback/trajectory']
+    assert len(recorded) >= 5
+    assert _same(recorded[:5], sent)

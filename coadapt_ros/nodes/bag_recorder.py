@@ -19,14 +19,21 @@ info``/``ros2 bag play`` and the ``rosbags`` and ``mcap`` readers accept:
   repairs the torn MCAP file and writes the missing metadata.yaml, as ``ros2 bag reindex``.
   (The flush reaches into the rosbags writers, which have no public flush.)
 - its health on ``/diagnostics`` counts the messages: ``messages`` recorded in all, one value
-  per topic (its name), and ``durable``, the messages made durable by the latest flush.
+  per topic (its name), and ``durable``, the messages made durable by the latest flush;
+- a write that fails (a full disk, an I/O error) stops the recording, not the node: one error
+  naming the bag and the problem (log and ``/diagnostics``, which counts the ``dropped``
+  messages after it); at shutdown the bag is closed as it is and repaired as
+  ``coadapt-bag-reindex`` does, so every message flushed before the failure stays readable.
 """
 
+from contextlib import suppress
 from datetime import datetime, timezone
 import os
 from pathlib import Path
+import sqlite3
 import threading
 
+from coadapt_ros.bag_reindex import reindex
 from coadapt_ros.nodes.diagnostics import Health
 from coadapt_ros.nodes.parameters import declare
 from coadapt_ros.nodes.qos import message_class, TOPICS
@@ -42,6 +49,8 @@ STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 IF_EXISTS = ('error', 'suffix')
 #: Topics never recorded by ``all_topics`` (ROS infrastructure), as ``ros2 bag record -a``.
 INFRASTRUCTURE = ('/rosout', '/parameter_events')
+#: What a failing write raises: the file (MCAP) or the database (sqlite3).
+WRITE_ERRORS = (OSError, sqlite3.Error)
 #: rosbag2's encoding of an infinite duration in offered_qos_profiles.
 _INFINITE = QosTime(2147483647, 4294967295)
 _INFINITE_NS = 2**63 - 1
@@ -184,6 +193,8 @@ class BagRecorder(Node):
         self.subscriptions_by_topic = {}
         self._waiting = {}  # resolved topic -> contract QoS (or None) until its type is known
         self._failed = set()
+        self.failure = None  # why writing failed (the recording stopped), None while it works
+        self.dropped = 0     # messages received after that
         self.health.ready(f'recording to {self.path}', storage=self.storage)
         for topic in self.topics:
             self._request(topic)
@@ -330,8 +341,16 @@ class BagRecorder(Node):
         """Write one serialized message, stamped with the receive time."""
         if self.writer is None:
             return
+        if self.failure is not None:
+            self.dropped += 1
+            self.health.error(f'recording stopped: {self.failure}', dropped=self.dropped)
+            return
         stamp = self.get_clock().now().nanoseconds
-        self.writer.write(self._connection(topic, type_name, contract_qos), stamp, data)
+        try:
+            self.writer.write(self._connection(topic, type_name, contract_qos), stamp, data)
+        except WRITE_ERRORS as exc:
+            self._write_failed(exc)
+            return
         self.counts[topic] += 1
         # on /diagnostics: messages recorded in all and per topic
         self.health.ok(f'recording to {self.path}', messages=sum(self.counts.values()),
@@ -346,8 +365,16 @@ class BagRecorder(Node):
             True if something was flushed.
         """
         storage = getattr(self.writer, 'storage', None)
-        if storage is None:
+        if storage is None or self.failure is not None:
             return False
+        try:
+            return self._flush(storage)
+        except WRITE_ERRORS as exc:
+            self._write_failed(exc)
+            return False
+
+    def _flush(self, storage):
+        """Flush the rosbags storage writer ``storage`` (:meth:`flush`); return whether done."""
         chunk = getattr(storage, 'chunk', None)
         if chunk is not None:  # rosbags' McapWriter: close the pending chunk into the file
             if not chunk.bio.tell():
@@ -365,20 +392,48 @@ class BagRecorder(Node):
         self.health.ok(f'recording to {self.path}', durable=sum(self.counts.values()))
         return True
 
+    def _write_failed(self, exc):
+        """Stop the recording after a failed write: say so once, clearly; the node runs on."""
+        self.failure = f'writing {self.path} failed: {exc}'
+        self.get_logger().error(
+            f'recording stopped: {self.failure}. What was flushed before is kept: the bag is '
+            'closed as it is and repaired at shutdown (else run coadapt-bag-reindex '
+            f'{self.path})')
+        self.health.error(f'recording stopped: {self.failure}', dropped=self.dropped)
+
     def close(self):
-        """Close the bag (writes metadata.yaml); safe to call twice."""
+        """Close the bag (writes metadata.yaml); safe to call twice.
+
+        After a failed write (or a failed close) the storage file is closed as it is and
+        repaired like ``coadapt-bag-reindex`` does: what was flushed before stays readable.
+        """
         writer, self.writer = self.writer, None
         self._syncer.stop()
         if writer is None:
             return
+        if self.failure is None:
+            try:
+                writer.close()
+            except (WriterError, *WRITE_ERRORS) as exc:
+                self.failure = f'closing {self.path} failed: {exc}'
+                self.get_logger().error(self.failure)
+            else:
+                total = sum(self.counts.values())
+                self.get_logger().info(f'closed {self.path}: {total} message(s) on '
+                                       f'{len(self.counts)} topic(s)')
+                return
+        with suppress(Exception):  # the file may refuse its last buffered bytes too
+            writer.abort()
         try:
-            writer.close()
-        except WriterError as exc:
-            self.get_logger().error(f'closing {self.path} failed: {exc}')
+            summary = reindex(self.path)
+        except Exception as exc:  # noqa: B902 - whatever it is, the bag stays for a later try
+            self.get_logger().error(f'{self.path} is left as it is ({exc}): run '
+                                    f'coadapt-bag-reindex {self.path} once the disk is fixed')
             return
-        total = sum(self.counts.values())
-        self.get_logger().info(f'closed {self.path}: {total} message(s) on '
-                               f'{len(self.counts)} topic(s)')
+        self.get_logger().warning(
+            f'closed {self.path} after the failure and repaired it: '
+            f'{summary["message_count"]} message(s) kept, {self.dropped} dropped after the '
+            'failure')
 
     def destroy_node(self):
         """Close the bag, then destroy the node."""
