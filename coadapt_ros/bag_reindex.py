@@ -9,11 +9,18 @@ accepts (the ``rosbags`` reader scans such a file). sqlite3 databases need no re
 recorder commits every ``flush_interval``; an uncommitted transaction is rolled back by
 SQLite itself).
 
+A bag still being recorded is refused: ``bag_recorder`` holds a lock (``flock``) on its
+storage file while it writes (:func:`hold_recording_lock`), which the system drops when the
+process dies, however it dies; cutting the "torn" tail of a live file would destroy the record
+being written and everything the recorder appends after it.
+
 No rclpy here: usable from scripts and tests. Run:
 ``coadapt-bag-reindex <bag folder> [--force]``.
 """
 
 import argparse
+import fcntl
+import os
 from pathlib import Path
 import struct
 import sys
@@ -86,7 +93,27 @@ def repair_mcap(path):
     return size - end
 
 
-def _storage_file(bag):
+def hold_recording_lock(storage_file):
+    """Take the lock that marks ``storage_file`` as being recorded; return its descriptor.
+
+    Held until ``os.close`` of the returned descriptor or the end of the process.
+
+    Raises
+    ------
+    ValueError
+        If another process (or descriptor) holds it: the file is being recorded.
+    """
+    fd = os.open(storage_file, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise ValueError(f'{storage_file} is being recorded (a running recorder holds it); '
+                         'stop the recorder first: it closes the bag itself') from None
+    return fd
+
+
+def storage_file_of(bag):
     """Return the one .mcap or .db3 file of a bag folder, or raise ValueError."""
     files = sorted(p for p in bag.iterdir() if p.suffix in ('.mcap', '.db3'))
     if len(files) != 1:
@@ -140,7 +167,8 @@ def reindex(bag, force=False):
     Raises
     ------
     ValueError
-        If the folder holds no single storage file, or metadata.yaml exists and not ``force``.
+        If the folder holds no single storage file, metadata.yaml exists and not ``force``,
+        or the bag is being recorded.
     """
     bag = Path(bag)
     if not bag.is_dir():
@@ -149,12 +177,16 @@ def reindex(bag, force=False):
     if target.exists() and not force:
         raise ValueError(f'{target} exists: the bag was closed properly (use --force to '
                          'rebuild it anyway)')
-    storage_file = _storage_file(bag)
-    cut = repair_mcap(storage_file) if storage_file.suffix == '.mcap' else 0
-    metadata = metadata_for(storage_file)
-    if target.exists():
-        atomic_write_bytes(bag / 'metadata.yaml.bak', target.read_bytes())
-    atomic_write_bytes(target, yaml.safe_dump(metadata, sort_keys=False).encode())
+    storage_file = storage_file_of(bag)
+    lock = hold_recording_lock(storage_file)  # no recorder can be writing it meanwhile
+    try:
+        cut = repair_mcap(storage_file) if storage_file.suffix == '.mcap' else 0
+        metadata = metadata_for(storage_file)
+        if target.exists():
+            atomic_write_bytes(bag / 'metadata.yaml.bak', target.read_bytes())
+        atomic_write_bytes(target, yaml.safe_dump(metadata, sort_keys=False).encode())
+    finally:
+        os.close(lock)
     info = metadata['rosbag2_bagfile_information']
     return {'storage_file': str(storage_file), 'bytes_cut': int(cut),
             'message_count': info['message_count'],

@@ -425,3 +425,34 @@ def test_a_disk_error_stops_the_recording_not_the_node_and_keeps_what_was_writte
     recorded = got['/feedback/trajectory']
     assert len(recorded) >= 5
     assert _same(recorded[:5], sent)
+
+
+def test_reindex_refuses_a_bag_being_recorded(ros, tmp_path, capsys):
+    """A live recording is never cut or given a metadata.yaml; once stopped, it is whole."""
+    from coadapt_ros.bag_reindex import main
+    output = tmp_path / 'live'
+    node = ros.node('publisher')
+    durable = _recorded(ros, node, 'durable')
+    deep = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+    feedback = node.create_publisher(JointTrajectory, 'feedback/trajectory', deep)
+    sent = [cv.trajectory_msg(np.full((20, 7), 0.01 * i), NAMES, 4.0) for i in range(10)]
+    with _recorder(output, flush_interval=0.1, topics=['feedback/trajectory']) as recorder:
+        assert ros.wait_for_subscribers(feedback, timeout=20.0), recorder.log()
+        for msg in sent[:5]:
+            feedback.publish(msg)
+            ros.wait_delivered(feedback)
+        assert ros.spin_until(lambda: durable() >= 5, 30.0), recorder.log()
+        (storage_file,) = output.glob('*.mcap')
+        before = storage_file.read_bytes()
+        assert main([str(output)]) == 1
+        assert 'being recorded' in capsys.readouterr().err
+        assert not (output / 'metadata.yaml').exists()
+        assert storage_file.read_bytes()[:len(before)] == before   # nothing cut
+        for msg in sent[5:]:
+            feedback.publish(msg)
+            ros.wait_delivered(feedback)
+        assert ros.spin_until(lambda: durable() >= 10, 30.0), recorder.log()
+        assert recorder.stop(signal.SIGTERM, timeout=15.0) == 0, recorder.log()
+    got, _ = _read_rosbags(output)
+    assert _same(got['/feedback/trajectory'], sent)

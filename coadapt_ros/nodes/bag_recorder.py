@@ -33,7 +33,7 @@ from pathlib import Path
 import sqlite3
 import threading
 
-from coadapt_ros.bag_reindex import reindex
+from coadapt_ros.bag_reindex import hold_recording_lock, reindex, storage_file_of
 from coadapt_ros.nodes.diagnostics import Health
 from coadapt_ros.nodes.parameters import declare
 from coadapt_ros.nodes.qos import message_class, TOPICS
@@ -188,6 +188,8 @@ class BagRecorder(Node):
         self.typestore = get_typestore(Stores.ROS2_JAZZY)
         self.writer = Writer(self.path, version=9, storage_plugin=STORAGES[self.storage])
         self.writer.open()
+        # marks the bag as being recorded: coadapt-bag-reindex refuses it until we are done
+        self._lock = hold_recording_lock(storage_file_of(self.path))
         self.connections = {}
         self.counts = {}
         self.subscriptions_by_topic = {}
@@ -411,6 +413,19 @@ class BagRecorder(Node):
         self._syncer.stop()
         if writer is None:
             return
+        try:
+            self._close(writer)
+        finally:
+            self._release_lock()
+
+    def _release_lock(self):
+        """Drop the lock marking the bag as being recorded (safe to call twice)."""
+        lock, self._lock = self._lock, None
+        if lock is not None:
+            os.close(lock)
+
+    def _close(self, writer):
+        """Close ``writer`` (:meth:`close`), or, if it failed, abort it and repair the bag."""
         if self.failure is None:
             try:
                 writer.close()
@@ -424,6 +439,7 @@ class BagRecorder(Node):
                 return
         with suppress(Exception):  # the file may refuse its last buffered bytes too
             writer.abort()
+        self._release_lock()  # reindex takes it itself
         try:
             summary = reindex(self.path)
         except Exception as exc:  # noqa: B902 - whatever it is, the bag stays for a later try
