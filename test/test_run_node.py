@@ -1,8 +1,12 @@
 """runtime.run_node: the Jazzy main() pattern, including rclpy's shutdown race."""
 
+import os
+import signal
+
 import pytest
 import rclpy
 from rclpy.node import Node
+from std_msgs.msg import String
 
 from coadapt_ros.nodes.runtime import run_node
 
@@ -56,3 +60,31 @@ def test_a_node_runs_blas_on_one_thread(ros_domain_id):
         assert run_node(Recording, []) == 2
         assert blas_threads() == {2}
     assert seen == [{1}]
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_report_on_signal_keeps_the_context_up_until_destroy_node(ros_domain_id, sig):
+    """A signal ends the spin between callbacks; destroy_node can still publish."""
+    seen = []
+
+    class Reporting(Node):
+        def __init__(self):
+            super().__init__('reporting')
+            self.publisher = self.create_publisher(String, 'last_words', 10)
+            self.ticks = 0
+            self.create_timer(0.01, self.tick)
+
+        def tick(self):
+            self.ticks += 1
+            if self.ticks == 3:
+                os.kill(os.getpid(), sig)   # handled at once, in this callback: no raise
+
+        def destroy_node(self):
+            seen.append((self.ticks, self.context.ok()))
+            self.publisher.publish(String(data='bye'))   # raises if the context is down
+            return super().destroy_node()
+
+    before = signal.getsignal(sig)
+    assert run_node(Reporting, [], report_on_signal=True) == 0
+    assert seen and seen[0][1] and seen[0][0] >= 3
+    assert not rclpy.ok() and signal.getsignal(sig) is before

@@ -4,6 +4,7 @@ import json
 import math
 from pathlib import Path
 import re
+import signal
 import time
 
 from builtin_interfaces.msg import Time
@@ -821,6 +822,31 @@ def test_bad_parameter_stops_the_node_with_a_clear_message(ros_domain_id):
     with NodeProcess('sim_node', params={'start_mode': 'fly'}) as node:
         assert node.wait(timeout=20.0) == 2
         assert 'start_mode must be one of' in node.log()
+
+
+@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
+def test_a_stopped_sim_node_answers_its_running_and_pending_runs(ros_domain_id, sig):
+    """Stopped by a signal mid-run: the running and the scheduled runs are each answered."""
+    with NodeProcess('sim_node') as node, RosHarness() as harness:
+        probe = harness.node('probe')
+        reports = harness.collect(probe, String, 'sim/execution', STATUS)
+        publisher = probe.create_publisher(JointTrajectory, 'arm/joint_trajectory', TRAJECTORY)
+        assert harness.wait_for_subscribers(publisher, timeout=20.0), node.log()
+        publisher.publish(cv.trajectory_msg(GOAL[None], JOINT_NAMES, times=[30.0]))
+        harness.wait_delivered(publisher)
+        assert node.wait_for_log('executing trajectory 1', timeout=20.0), node.log()
+        later = cv.trajectory_msg(np.array(DEFAULT_START)[None], JOINT_NAMES, times=[2.0])
+        later.header.stamp = RclpyTime(nanoseconds=time.time_ns() + 20 * 10 ** 9).to_msg()
+        publisher.publish(later)    # sim_node's clock is system time, as this one
+        assert harness.spin_until(lambda: len(reports) > 0, 20.0), node.log()
+        assert json.loads(reports.messages[0].data)['status'] == 'scheduled'
+        assert node.stop(sig, timeout=20.0) == 0, node.log()
+        assert harness.spin_until(lambda: len(reports) >= 3, 10.0), node.log()
+        answers = [json.loads(m.data) for m in reports.messages]
+    assert [(a['execution'], a['status']) for a in answers] == [
+        (2, 'scheduled'), (1, 'preempted'), (2, 'preempted')], answers
+    assert answers[1]['reason'] == 'preempted by shutdown'
+    assert answers[2]['reason'] == 'preempted before its start by shutdown'
 
 
 def test_subprocess_survives_a_flood_of_bad_messages(ros_domain_id):

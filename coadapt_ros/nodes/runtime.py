@@ -1,15 +1,21 @@
 """The Jazzy ``main()`` of every node: init, spin, clean shutdown, one line for a bad start."""
 
+import signal
 import sys
 
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 
 from coadapt_ros.blas import one_blas_thread
 
+#: How often (s) a ``report_on_signal`` spin looks whether a signal asked it to stop.
+STOP_POLL = 0.1
 
-def run_node(node_cls, args=None, *, multithreaded=False):
+
+def run_node(node_cls, args=None, *, multithreaded=False, report_on_signal=False):
     """Run a node class the Jazzy way; return the process exit status.
 
     ``rclpy.init(args)``, build the node, spin until Ctrl-C or an external shutdown (rclpy's
@@ -27,6 +33,11 @@ def run_node(node_cls, args=None, *, multithreaded=False):
         Command-line arguments (``sys.argv`` when None).
     multithreaded : bool
         Spin a MultiThreadedExecutor (for nodes with blocking callbacks).
+    report_on_signal : bool
+        SIGINT and SIGTERM end the spin between two callbacks, the context still up, instead
+        of rclpy's handler shutting the context down at once: ``destroy_node`` can still
+        publish the node's last reports (sim_node answers the run it cuts short). A second
+        signal raises KeyboardInterrupt at once.
 
     Returns
     -------
@@ -34,17 +45,51 @@ def run_node(node_cls, args=None, *, multithreaded=False):
         0 on a normal shutdown, 2 if the node could not start.
     """
     with one_blas_thread():
-        return _run(node_cls, args, multithreaded)
+        if not report_on_signal:
+            return _run(node_cls, args, multithreaded)
+        stop = _SignalStop()
+        try:
+            return _run(node_cls, args, multithreaded, stop)
+        finally:
+            stop.restore()
 
 
-def _run(node_cls, args, multithreaded):
-    """Run the node (:func:`run_node`, BLAS already on one thread)."""
-    rclpy.init(args=args)
+class _SignalStop:
+    """SIGINT and SIGTERM handlers that ask a spin to stop (:func:`run_node`)."""
+
+    def __init__(self):
+        self.requested = False
+        self._previous = {number: signal.signal(number, self._handle)
+                          for number in (signal.SIGINT, signal.SIGTERM)}
+
+    def _handle(self, number, frame):
+        """Ask the spin to stop; a second signal raises KeyboardInterrupt."""
+        if self.requested:
+            raise KeyboardInterrupt(signal.Signals(number).name)
+        self.requested = True
+
+    def restore(self):
+        """Put the previous handlers back."""
+        for number, handler in self._previous.items():
+            signal.signal(number, handler)
+
+
+def _run(node_cls, args, multithreaded, stop=None):
+    """Run the node (:func:`run_node`, BLAS already on one thread; ``stop``: _SignalStop)."""
+    if stop is None:
+        rclpy.init(args=args)
+    else:  # signals are ours: the context stays up until destroy_node is done
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     status = 0
     try:
         node = node_cls()
-        if multithreaded:
+        if stop is not None:
+            executor = MultiThreadedExecutor() if multithreaded else SingleThreadedExecutor()
+            executor.add_node(node)
+            while not stop.requested and executor.context.ok():
+                executor.spin_once(timeout_sec=STOP_POLL)
+        elif multithreaded:
             executor = MultiThreadedExecutor()
             executor.add_node(node)
             executor.spin()

@@ -1038,5 +1038,9 @@ class SimNode(Node):
 
 
 def main(args=None):
-    """Run sim_node (``sim_node --ros-args --params-file config/sim_node.yaml``)."""
-    return run_node(SimNode, args)
+    """Run sim_node (``sim_node --ros-args --params-file config/sim_node.yaml``).
+
+    A signal leaves the context up until ``destroy_node`` has reported the execution it cuts
+    short (``preempted by shutdown``) and a pending one.
+    """
+    return run_node(SimNode, args, report_on_signal=True)
