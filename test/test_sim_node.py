@@ -544,6 +544,7 @@ def test_bad_inputs_are_rejected_and_the_node_keeps_running(rig):
     bad.points[3].positions[2] = math.nan
     report = rig.execute(bad)
     assert report['status'] == 'rejected' and 'NaN' in report['reason']
+    assert report['start_stamp'] == 0.0 and report['started_at'] is None  # as every report
     beyond = _move(np.array(GOAL) + np.array([0, 0, 0, 5.0, 0, 0, 0]))
     report = rig.execute(beyond)
     assert report['status'] == 'rejected' and 'outside' in report['reason']
@@ -624,8 +625,11 @@ def test_a_zero_stamp_starts_on_receipt(rig):
 def test_a_late_stamp_is_rejected_and_the_arm_does_not_move(rig):
     here = rig.positions()
     since = len(rig.states)
-    report = rig.execute(_stamped(_move(GOAL, duration=1.0), rig.sim, -2.0))
+    late_msg = _stamped(_move(GOAL, duration=1.0), rig.sim, -2.0)
+    report = rig.execute(late_msg)
     assert report['status'] == 'rejected' and not report['success'], report
+    assert report['start_stamp'] == pytest.approx(
+        cv.duration_to_seconds(late_msg.header.stamp)) and report['started_at'] is None
     assert 's late' in report['reason'] and 'stamp it 0' in report['reason']
     late = float(re.search(r'([0-9.]+) s late', report['reason']).group(1))
     assert 2.0 <= late < 100.0

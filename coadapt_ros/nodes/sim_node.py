@@ -597,7 +597,7 @@ class SimNode(Node):
             current = None if delay == 0.0 else self._state_at(delay)
             plan, approach, teleport = self._plan(times, positions, velocities, current)
         except ValueError as exc:
-            self._reject_trajectory(number, str(exc))
+            self._reject_trajectory(number, str(exc), stamp * 1e-9)
             return
         execution = Execution(number, plan, positions[-1], None, approach)
         execution.start_stamp = stamp * 1e-9
@@ -608,12 +608,16 @@ class SimNode(Node):
             return
         self._start(execution, teleport, 'a new trajectory')
 
-    def _reject_trajectory(self, number, reason):
-        """Report trajectory ``number`` as rejected on sim/execution and sim/status."""
-        self._reject(self.execution_pub, 'arm/joint_trajectory', reason, execution=number)
+    def _reject_trajectory(self, number, reason, start_stamp):
+        """Report trajectory ``number`` as rejected on sim/execution and sim/status.
+
+        ``start_stamp`` is its header.stamp (s), as every report of a run carries it.
+        """
+        self._reject(self.execution_pub, 'arm/joint_trajectory', reason, execution=number,
+                     start_stamp=start_stamp, started_at=None)
         self.status_pub.publish(cv.status_msg(
             'rejected', input='arm/joint_trajectory', reason=reason, success=False,
-            execution=number))
+            execution=number, start_stamp=start_stamp))
 
     def _state_at(self, delay):
         """Return where the arm will be (7,) ``delay`` s (ROS clock) from now, at rest or planned.
@@ -653,7 +657,8 @@ class SimNode(Node):
             plan, approach, teleport = self._plan(*execution.command)
         except ValueError as exc:
             self._reject_trajectory(execution.number, f'at its start time '
-                                    f'({execution.start_stamp:.3f} s): {exc}')
+                                    f'({execution.start_stamp:.3f} s): {exc}',
+                                    execution.start_stamp)
             return
         execution.plan, execution.approach, execution.command = plan, approach, None
         self._start(execution, teleport, f'a new trajectory ({execution.number}, scheduled '
@@ -838,7 +843,8 @@ class SimNode(Node):
             self._reject_trajectory(pending.number, (
                 f"sim_node's clock went back to {now * 1e-9:.3f} s, "
                 f'{(pending.start_ns - now) * 1e-9:.3f} s before the stamp '
-                f'{pending.start_stamp:.3f} s (more than max_start_delay)'))
+                f'{pending.start_stamp:.3f} s (more than max_start_delay)'),
+                pending.start_stamp)
 
     def _follow(self, execution):
         """Step the physics one control period along the plan, checking every physics step.
