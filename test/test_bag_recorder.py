@@ -1,6 +1,7 @@
 """Tests of bag_recorder: a subprocess records, is stopped by a signal, the bag is read back."""
 
 from datetime import datetime, timezone
+import os
 from pathlib import Path
 import signal
 import subprocess
@@ -12,7 +13,7 @@ from coadapt_ros.nodes.bag_recorder import BagRecorder, bag_path, rosbags_qos
 from coadapt_ros.nodes.bag_recorder import subscription_qos
 from coadapt_ros.nodes.qos import JOINT_STATES, LATCHED, STATUS, TOPICS, TRAJECTORY
 from coadapt_ros.scene import Obstacle
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from mcap.reader import make_reader
 import numpy as np
 import pytest
@@ -456,3 +457,60 @@ def test_reindex_refuses_a_bag_being_recorded(ros, tmp_path, capsys):
         assert recorder.stop(signal.SIGTERM, timeout=15.0) == 0, recorder.log()
     got, _ = _read_rosbags(output)
     assert _same(got['/feedback/trajectory'], sent)
+
+
+def _health(node, key):
+    """Return the value ``key`` of ``node``'s health, None if it has none."""
+    values = {v.key: v.value for v in node.health.status().values}
+    return values.get(key)
+
+
+def test_durable_is_said_only_once_the_fsync_is_done(ros, tmp_path, monkeypatch):
+    """The durable count announces data on disk: after the fsync, not when it is asked for."""
+    import threading
+    from coadapt_ros.nodes import bag_recorder
+    release, syncing = threading.Event(), threading.Event()
+    real_fsync = os.fsync
+
+    def slow_fsync(fd):
+        syncing.set()
+        assert release.wait(30.0)
+        real_fsync(fd)
+    monkeypatch.setattr(bag_recorder.os, 'fsync', slow_fsync)
+    node = ros.add(BagRecorder(context=ros.context, parameter_overrides=[
+        Parameter('output', value=str(tmp_path / 'bag')), Parameter('flush_interval', value=60.0),
+        Parameter('topics', value=['task/context'])]))
+    publisher = ros.node('publisher').create_publisher(String, 'task/context', LATCHED)
+    try:
+        assert ros.wait_for_subscribers(publisher, timeout=20.0)
+        publisher.publish(String(data='leaking_bottle'))
+        assert ros.spin_until(lambda: node.counts.get('/task/context') == 1, 10.0)
+        assert node.flush()
+        assert syncing.wait(10.0)
+        assert _health(node, 'durable') is None   # asked for, not done: not said
+    finally:
+        release.set()
+    assert ros.spin_until(lambda: _health(node, 'durable') == '1', 10.0)
+
+
+def test_a_failed_fsync_stops_the_recording(ros, tmp_path, monkeypatch):
+    """An fsync that fails (EIO: the data may be lost) is a failed write, not swallowed."""
+    import errno
+    from coadapt_ros.nodes import bag_recorder
+
+    def failing_fsync(fd):
+        raise OSError(errno.EIO, 'Input/output error')
+    monkeypatch.setattr(bag_recorder.os, 'fsync', failing_fsync)
+    output = tmp_path / 'bag'
+    node = ros.add(BagRecorder(context=ros.context, parameter_overrides=[
+        Parameter('output', value=str(output)), Parameter('flush_interval', value=60.0),
+        Parameter('topics', value=['task/context'])]))
+    publisher = ros.node('publisher').create_publisher(String, 'task/context', LATCHED)
+    assert ros.wait_for_subscribers(publisher, timeout=20.0)
+    publisher.publish(String(data='leaking_bottle'))
+    assert ros.spin_until(lambda: node.counts.get('/task/context') == 1, 10.0)
+    assert node.flush()
+    assert ros.spin_until(lambda: node.failure is not None, 10.0)
+    assert 'Input/output error' in node.failure and str(output) in node.failure
+    assert node.health.status().level == DiagnosticStatus.ERROR
+    assert _health(node, 'durable') is None

@@ -19,7 +19,8 @@ info``/``ros2 bag play`` and the ``rosbags`` and ``mcap`` readers accept:
   repairs the torn MCAP file and writes the missing metadata.yaml, as ``ros2 bag reindex``.
   (The flush reaches into the rosbags writers, which have no public flush.)
 - its health on ``/diagnostics`` counts the messages: ``messages`` recorded in all, one value
-  per topic (its name), and ``durable``, the messages made durable by the latest flush;
+  per topic (its name), and ``durable``, the messages made durable by the latest flush (said
+  once they are: after the fsync, or the sqlite3 commit);
 - a write that fails (a full disk, an I/O error) stops the recording, not the node: one error
   naming the bag and the problem (log and ``/diagnostics``, which counts the ``dropped``
   messages after it); at shutdown the bag is closed as it is and repaired as
@@ -28,6 +29,7 @@ info``/``ros2 bag play`` and the ``rosbags`` and ``mcap`` readers accept:
 
 from contextlib import suppress
 from datetime import datetime, timezone
+import errno
 import os
 from pathlib import Path
 import sqlite3
@@ -133,21 +135,26 @@ class _Syncer:
     """fsyncs a file descriptor on a thread of its own, so a slow disk never stalls receiving.
 
     The executor thread keeps writing (POSIX allows write and fsync at once); a request made
-    while a sync runs is served by the next one.
+    while a sync runs is served by the next one. Each sync that succeeds calls
+    ``on_synced(count)`` (on this thread) with the count its request came with; one that fails
+    calls ``on_failed(error)``: data said durable only once it is.
     """
 
-    def __init__(self):
+    def __init__(self, on_synced=None, on_failed=None):
         self._wake = threading.Condition()
         self._fd = None
+        self._count = None
         self._stopping = False
+        self._on_synced = on_synced or (lambda count: None)
+        self._on_failed = on_failed or (lambda error: None)
         self.syncs = 0
         self._thread = threading.Thread(target=self._loop, name='bag-fsync', daemon=True)
         self._thread.start()
 
-    def request(self, fd):
-        """Ask for an fsync of ``fd`` (an int) soon."""
+    def request(self, fd, count=None):
+        """Ask for an fsync of ``fd`` (an int) soon; ``count``: what it makes durable."""
         with self._wake:
-            self._fd = fd
+            self._fd, self._count = fd, count
             self._wake.notify()
 
     def stop(self):
@@ -163,13 +170,17 @@ class _Syncer:
                 while self._fd is None and not self._stopping:
                     self._wake.wait()
                 fd, self._fd = self._fd, None
+                count = self._count
                 if fd is None:
                     return
             try:
                 os.fsync(fd)
-                self.syncs += 1
-            except OSError:  # closed meanwhile: close() has written and closed the file
-                pass
+            except OSError as error:
+                if error.errno != errno.EBADF:  # EBADF: closed meanwhile, by close()
+                    self._on_failed(error)
+                continue
+            self.syncs += 1
+            self._on_synced(count)
 
 
 class BagRecorder(Node):
@@ -202,7 +213,7 @@ class BagRecorder(Node):
             self._request(topic)
         self.create_timer(self.discovery_period, self._discover)
         self.flushes = 0
-        self._syncer = _Syncer()
+        self._syncer = _Syncer(self._synced, self._sync_failed)
         self.create_timer(self.flush_interval, self.flush)
         self._discover()
         if self._waiting:
@@ -383,16 +394,27 @@ class BagRecorder(Node):
                 return False
             storage.close_chunk()
             storage.bio.flush()  # in the OS now: a killed process loses nothing before this
-            self._syncer.request(storage.bio.fileno())  # on disk soon: off this thread
+            # on disk soon, off this thread; said durable (_synced) once it is
+            self._syncer.request(storage.bio.fileno(), sum(self.counts.values()))
         elif getattr(storage, 'conn', None) is not None:  # Sqlite3Writer
             if not storage.conn.in_transaction:
                 return False
             storage.conn.commit()
+            self._synced(sum(self.counts.values()))
         else:
             return False
         self.flushes += 1
-        self.health.ok(f'recording to {self.path}', durable=sum(self.counts.values()))
         return True
+
+    def _synced(self, count):
+        """Say ``count`` messages are durable (from the fsync thread too)."""
+        if self.failure is None:
+            self.health.ok(f'recording to {self.path}', durable=count)
+
+    def _sync_failed(self, error):
+        """Stop the recording after a failed fsync (on the fsync thread)."""
+        if self.failure is None:
+            self._write_failed(error)
 
     def _write_failed(self, exc):
         """Stop the recording after a failed write: say so once, clearly; the node runs on."""
