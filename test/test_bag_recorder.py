@@ -514,3 +514,25 @@ def test_a_failed_fsync_stops_the_recording(ros, tmp_path, monkeypatch):
     assert 'Input/output error' in node.failure and str(output) in node.failure
     assert node.health.status().level == DiagnosticStatus.ERROR
     assert _health(node, 'durable') is None
+
+
+def test_a_bad_topic_name_is_one_line_and_leaves_no_bag(ros_domain_id, tmp_path):
+    output = tmp_path / 'never'
+    with _recorder(output, topics=['joint_states', 'bad topic!']) as recorder:
+        assert recorder.wait(timeout=20.0) == 2, recorder.log()
+        log = recorder.log()
+    assert "'bad topic!' is not a valid topic name" in log and 'Traceback' not in log, log
+    assert not output.exists()   # a later run with the same output is not refused
+
+
+def test_a_bag_folder_made_meanwhile_is_one_line(ros_domain_id, tmp_path, monkeypatch, capsys):
+    """Two recorders racing for one folder: the loser says so in one line (exit 2)."""
+    from coadapt_ros.nodes import bag_recorder
+    from coadapt_ros.nodes.runtime import run_node
+    taken = tmp_path / 'taken'
+    taken.mkdir()
+    monkeypatch.setattr(bag_recorder, 'bag_path', lambda output, if_exists: taken)
+    assert run_node(BagRecorder, ['--ros-args', '-p', f'output:={taken}']) == 2
+    err = capsys.readouterr().err
+    assert 'cannot create the bag' in err and str(taken) in err, err
+    assert list(taken.iterdir()) == []

@@ -197,8 +197,13 @@ class BagRecorder(Node):
         self.health = Health(self)
         self._declare_parameters()
         self.typestore = get_typestore(Stores.ROS2_JAZZY)
-        self.writer = Writer(self.path, version=9, storage_plugin=STORAGES[self.storage])
-        self.writer.open()
+        for topic in self.topics:  # before the bag exists: a bad name leaves no empty bag
+            self._resolved(topic)
+        try:
+            self.writer = Writer(self.path, version=9, storage_plugin=STORAGES[self.storage])
+            self.writer.open()
+        except WriterError as exc:  # e.g. another recorder made the folder meanwhile
+            raise FileExistsError(f'cannot create the bag {self.path}: {exc}') from None
         # marks the bag as being recorded: coadapt-bag-reindex refuses it until we are done
         self._lock = hold_recording_lock(storage_file_of(self.path))
         self.connections = {}
@@ -254,9 +259,16 @@ class BagRecorder(Node):
 
     # ---------------------------------------------------------------- subscriptions
 
+    def _resolved(self, topic):
+        """Return ``topic`` resolved in the node's namespace, or raise ValueError naming it."""
+        try:
+            return self.resolve_topic_name(topic)
+        except RuntimeError as exc:  # rclpy's RCLError
+            raise ValueError(f'topics: {topic!r} is not a valid topic name ({exc})') from None
+
     def _request(self, topic):
         """Subscribe to ``topic`` now if its type is known, or when a publisher shows it."""
-        resolved = self.resolve_topic_name(topic)
+        resolved = self._resolved(topic)
         if resolved in self.subscriptions_by_topic or resolved in self._waiting:
             return  # listed twice (e.g. 'x' and '/x')
         contract = TOPICS.get(topic.lstrip('/'))
