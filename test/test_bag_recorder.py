@@ -536,3 +536,23 @@ def test_a_bag_folder_made_meanwhile_is_one_line(ros_domain_id, tmp_path, monkey
     err = capsys.readouterr().err
     assert 'cannot create the bag' in err and str(taken) in err, err
     assert list(taken.iterdir()) == []
+
+
+def test_a_topic_that_changes_type_is_reported(ros, tmp_path):
+    """A publisher of another type on a recorded topic is not recorded: said, not silent."""
+    node = ros.add(BagRecorder(context=ros.context, parameter_overrides=[
+        Parameter('output', value=str(tmp_path / 'bag')),
+        Parameter('discovery_period', value=0.05), Parameter('topics', value=['extra/chatter'])]))
+    publisher = ros.node('publisher')
+    chatter = publisher.create_publisher(String, 'extra/chatter', STATUS)
+    assert ros.wait_for_subscribers(chatter, timeout=20.0)
+    publisher.destroy_publisher(chatter)
+
+    def reported():
+        return 'std_msgs/msg/Float64' in (_health(node, 'last_error') or '')
+    with RosHarness() as other:   # a participant of its own: one type per topic in each
+        numbers = other.node('numbers').create_publisher(Float64, 'extra/chatter', STATUS)
+        numbers.publish(Float64(data=1.0))
+        assert ros.spin_until(reported, 10.0), node.health.status()
+    error = _health(node, 'last_error')
+    assert '/extra/chatter' in error and 'std_msgs/msg/String' in error, error

@@ -21,6 +21,8 @@ info``/``ros2 bag play`` and the ``rosbags`` and ``mcap`` readers accept:
 - its health on ``/diagnostics`` counts the messages: ``messages`` recorded in all, one value
   per topic (its name), and ``durable``, the messages made durable by the latest flush (said
   once they are: after the fsync, or the sqlite3 commit);
+- a publisher of a recorded topic with another type than the one recorded is not recorded (a
+  topic has one type in a bag): said once per type, in the log and on ``/diagnostics``;
 - a write that fails (a full disk, an I/O error) stops the recording, not the node: one error
   naming the bag and the problem (log and ``/diagnostics``, which counts the ``dropped``
   messages after it); at shutdown the bag is closed as it is and repaired as
@@ -211,6 +213,7 @@ class BagRecorder(Node):
         self.subscriptions_by_topic = {}
         self._waiting = {}  # resolved topic -> contract QoS (or None) until its type is known
         self._failed = set()
+        self._other_types = set()  # (topic, type) of publishers a topic's type shuts out
         self.failure = None  # why writing failed (the recording stopped), None while it works
         self.dropped = 0     # messages received after that
         self.health.ready(f'recording to {self.path}', storage=self.storage)
@@ -287,6 +290,7 @@ class BagRecorder(Node):
                     self._waiting.setdefault(name, None)
         for name in list(self.subscriptions_by_topic):
             self._adapt(name)
+            self._check_type(name, graph.get(name, []))
         for name in list(self._waiting):
             types = graph.get(name)
             if not types:
@@ -296,6 +300,22 @@ class BagRecorder(Node):
                 self._fail(name, f'it has several types {types}')
                 continue
             self._subscribe(name, types[0], None)
+
+    def _check_type(self, topic, types):
+        """Say once per type that a publisher of ``topic`` with another type is not recorded.
+
+        A topic has one type in a bag (and a subscription one type); rosbag2 too records the
+        first it sees.
+        """
+        recorded = self.subscriptions_by_topic[topic][2]
+        for other in types:
+            if other == recorded or (topic, other) in self._other_types:
+                continue
+            self._other_types.add((topic, other))
+            reason = (f'not recording {topic} as {other}: a publisher offers that type, and '
+                      f'the bag records {topic} as {recorded}')
+            self.get_logger().error(reason)
+            self.health.warn(reason)
 
     def _fail(self, topic, reason):
         """Log once that ``topic`` cannot be recorded."""
