@@ -802,6 +802,25 @@ def test_snapshot_writes_a_png(rig, tmp_path):
     assert image.std() > 5.0  # something was rendered, not a blank frame
 
 
+def test_write_png_leaves_no_partial_file_when_the_disk_is_full(tmp_path):
+    """A write that fails part-way (EFBIG under a file-size limit, as ENOSPC): no file."""
+    import subprocess
+    import sys
+    path = tmp_path / 'snapshot.png'
+    script = ('import resource, sys, numpy as np\n'
+              'from coadapt_ros.nodes.pybullet_sim import write_png\n'
+              'resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))\n'
+              'noise = np.random.default_rng(0).integers(0, 255, (200, 200, 3), dtype=np.uint8)\n'
+              'try:\n'
+              '    write_png(sys.argv[1], noise)\n'
+              'except OSError as exc:\n'
+              '    print(exc.errno)\n')
+    done = subprocess.run([sys.executable, '-c', script, str(path)], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0 and done.stdout.strip() == '27', done.stderr  # EFBIG
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_write_png_rejects_bad_shapes(tmp_path):
     with pytest.raises(ValueError, match='shape'):
         write_png(tmp_path / 'x.png', np.zeros((4, 4)))

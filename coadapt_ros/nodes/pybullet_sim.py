@@ -20,6 +20,7 @@ import math
 import struct
 import zlib
 
+from coadapt_ros.fileio import atomic_write_bytes
 import numpy as np
 import pybullet
 from scipy.interpolate import CubicHermiteSpline
@@ -35,6 +36,9 @@ TRAIL_RGBA = (0.1, 0.3, 0.9, 1.0)
 
 def write_png(path, rgb):
     """Write an (H, W, 3) or (H, W, 4) uint8 image as a PNG file (no imaging library needed).
+
+    Atomically (:func:`coadapt_ros.fileio.atomic_write_bytes`): a failed write (a full disk)
+    leaves no partial PNG behind.
 
     Parameters
     ----------
@@ -55,8 +59,7 @@ def write_png(path, rgb):
     header = struct.pack('>IIBBBBB', width, height, 8, color_type, 0, 0, 0)
     png = (b'\x89PNG\r\n\x1a\n' + chunk(b'IHDR', header)
            + chunk(b'IDAT', zlib.compress(rows.tobytes(), 6)) + chunk(b'IEND', b''))
-    with open(path, 'wb') as stream:
-        stream.write(png)
+    atomic_write_bytes(path, png)
 
 
 class TrajectoryPlan:
