@@ -222,6 +222,26 @@ def test_start_mode_move_refuses_a_line_through_a_zone(ros, tmp_path, kin):
     np.testing.assert_allclose(rig.positions(), DEFAULT_START, atol=0.01)  # it never moved
 
 
+def test_start_mode_move_checks_the_approach_it_follows_not_the_line(ros, tmp_path, kin):
+    """With a first-point velocity the approach is a cubic, not the joint-space line."""
+    from coadapt_ros.nodes.pybullet_sim import approach_time
+    rig = Rig(ros, tmp_path, start_mode='move')
+    velocity = np.zeros(7)
+    velocity[0] = 1.0                                   # s0 arrives moving
+    duration = approach_time(np.array(DEFAULT_START), GOAL, rig.sim.sim.velocity_limits)
+    cubic = TrajectoryPlan([0.0, duration], [DEFAULT_START, GOAL], [np.zeros(7), velocity])
+    bulge = kin.fk(cubic.positions_at([0.5 * duration])[0])
+    line = kin.fk(np.array(DEFAULT_START) + np.linspace(0, 1, 400)[:, None]
+                  * (GOAL - np.array(DEFAULT_START)))
+    away = np.min(np.linalg.norm(line - bulge, axis=1))
+    assert away > 0.03                                  # the two paths are centimetres apart
+    _show(rig, [Obstacle(center=bulge, radius=0.5 * away, kind='bowl')])
+    msg = cv.trajectory_msg(GOAL[None], JOINT_NAMES, times=[0.0], velocities=velocity[None])
+    report = rig.execute(msg)
+    assert report['status'] == 'rejected' and "bowl/0's zone" in report['reason'], report
+    np.testing.assert_allclose(rig.positions(), DEFAULT_START, atol=0.01)  # it never moved
+
+
 def _speeds(rig, since):
     """Return the largest |velocity| / limit over the joint_states since index ``since``."""
     limits = rig.sim.sim.velocity_limits

@@ -30,11 +30,12 @@ state, see below) or a given point velocity is faster than the URDF velocity lim
 the points leaves the position or velocity limits (it can overshoot its points and peak at
 1.5 times a segment's mean speed: its exact extremes are checked). A trajectory whose first
 point has ``time_from_start`` > 0 starts from the current state (as joint_trajectory_controller
-does). If its first point is at 0 s but
-away from the current state, ``start_mode`` decides: ``reject`` (default) refuses it,
-``move`` first moves there at a fraction of the velocity limits along a joint-space line that
-is checked first (refused if the tool point would enter a safety zone or go below the table
-surface), ``teleport`` puts the arm there (a simulator convenience, e.g. for the demo).
+does). If its first point is at 0 s but away from the current state, ``start_mode`` decides:
+``reject`` (default) refuses it, ``move`` first moves there at a fraction of the velocity
+limits along a joint-space line (a cubic into the first point's velocity if it has one) that
+is checked first, as it is followed (refused if the tool point would enter a safety zone or go
+below the table surface), ``teleport`` puts the arm there (a simulator convenience, e.g. for
+the demo).
 
 ``header.stamp`` says when to start, in sim_node's own ROS clock (``get_clock().now()``:
 system time, or /clock under ``use_sim_time``), as joint_trajectory_controller reads it, made
@@ -733,7 +734,6 @@ class SimNode(Node):
             else:
                 approach = approach_time(current, positions[0], self.sim.velocity_limits,
                                          self.approach_speed)
-                self._check_line(current, positions[0])
         if times[0] > 0.0 or approach > 0.0:
             times = np.concatenate([[0.0], times + approach])
             positions = np.vstack([current, positions])
@@ -743,6 +743,8 @@ class SimNode(Node):
         plan = TrajectoryPlan(times, positions, velocities)
         if velocities is not None:
             self._check_between(plan)
+        if approach > 0.0:  # as followed: a line, or a cubic into a first-point velocity
+            self._check_approach(plan.positions_at(np.linspace(0.0, approach, 200)))
         return plan, approach, teleport
 
     def _check_speeds(self, times, positions, velocities):
@@ -792,20 +794,23 @@ class SimNode(Node):
                 f'{JOINT_NAMES[joint]} at up to {speed[segment, joint]:.3f} rad/s, over its '
                 f'limit {self.sim.velocity_limits[joint]:.3f} rad/s')
 
-    def _check_line(self, current, target, samples=200):
-        """Raise ValueError if the joint-space line to ``target`` takes the tool into a zone."""
-        blend = np.linspace(0.0, 1.0, samples)[:, None]
-        tool = self.kin.fk(current + blend * (target - current))
+    def _check_approach(self, rows):
+        """Raise ValueError if the approach ``rows`` (N, 7) takes the tool into a zone.
+
+        The rows are the plan from the arm to the first point as it is followed: the
+        joint-space line, or, with point velocities, the cubic into the first point's.
+        """
+        tool = self.kin.fk(rows)
         for key, obstacle in zip(self.tracker.keys, self.tracker.obstacles):
             gap = np.linalg.norm(tool - obstacle.center, axis=1) - obstacle.radius
             if np.min(gap) < -self.zone_tolerance:
                 raise ValueError(
-                    'start_mode=move: the line from the arm to the first point (at 0 s) would '
+                    'start_mode=move: the approach from the arm to the first point (at 0 s) would '
                     f'take the tool point {-np.min(gap):.3f} m into {key[0]}/{key[1]}\'s zone; '
                     'start the trajectory where the arm is')
         low = float(np.min(tool[:, 2]))
         if low < Table().surface_height:
-            raise ValueError('start_mode=move: the line from the arm to the first point would '
+            raise ValueError('start_mode=move: the approach from the arm to the first point would '
                              f'take the tool point below the table surface (z = {low:.3f} m)')
 
     # ---------------------------------------------------------------- control loop
