@@ -205,6 +205,19 @@ def test_start_far_away_is_approached_first_with_start_mode_move(ros, tmp_path):
     assert report['approach_time'] > 0.5
 
 
+def test_a_first_point_within_start_tolerance_is_not_jumped_to(ros, tmp_path):
+    """At 0 s, 0.4 rad from the arm, within start_tolerance: the plan starts at the arm."""
+    rig = Rig(ros, tmp_path, start_tolerance=0.5)
+    first = rig.positions()
+    first[1] += 0.4
+    report = rig.execute(cv.trajectory_msg(np.vstack([first, first]), JOINT_NAMES,
+                                           times=[0.0, 2.0]))
+    assert report['status'] == 'succeeded', report
+    # the jump drove the motors to their limit, 100 x the URDF effort limits, 0.38 rad off
+    assert report['max_effort_ratio'] < 5.0 and report['max_tracking_error'] < 0.05, report
+    np.testing.assert_allclose(rig.positions(), first, atol=0.02)
+
+
 def test_start_far_away_is_rejected_by_default(rig):
     report = rig.execute(_move(DEFAULT_START, start=GOAL, duration=1.0))
     assert report['status'] == 'rejected' and 'away from the arm' in report['reason']

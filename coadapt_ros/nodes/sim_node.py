@@ -30,7 +30,9 @@ state, see below) or a given point velocity is faster than the URDF velocity lim
 the points leaves the position or velocity limits (it can overshoot its points and peak at
 1.5 times a segment's mean speed: its exact extremes are checked). A trajectory whose first
 point has ``time_from_start`` > 0 starts from the current state (as joint_trajectory_controller
-does). If its first point is at 0 s but away from the current state, ``start_mode`` decides:
+does); so does one whose first point, at 0 s, is within ``start_tolerance`` of it (the arm's
+state replaces that point: no jump). If its first point is at 0 s but further away,
+``start_mode`` decides:
 ``reject`` (default) refuses it, ``move`` first moves there at a fraction of the velocity
 limits along a joint-space line (a cubic into the first point's velocity if it has one) that
 is checked first, as it is followed (refused if the tool point would enter a safety zone or go
@@ -734,6 +736,10 @@ class SimNode(Node):
             else:
                 approach = approach_time(current, positions[0], self.sim.velocity_limits,
                                          self.approach_speed)
+        if times[0] == 0.0 and approach == 0.0 and teleport is None:
+            # within start_tolerance of the arm: the plan starts where the arm is (a jump to
+            # the first point in one physics step would be an unchecked, unbounded speed)
+            positions = np.vstack([current, positions[1:]])
         if times[0] > 0.0 or approach > 0.0:
             times = np.concatenate([[0.0], times + approach])
             positions = np.vstack([current, positions])
