@@ -53,7 +53,11 @@ def scan_mcap(path):
     """
     size = path.stat().st_size
     with open(path, 'rb') as stream:
-        if stream.read(8) != MAGIC:
+        magic = stream.read(8)
+        if magic != MAGIC and MAGIC.startswith(magic):
+            raise ValueError(f'{path} holds {size} bytes, not even the MCAP header: its '
+                             'recorder died before it flushed anything (nothing was recorded)')
+        if magic != MAGIC:
             raise ValueError(f'{path} is not an MCAP file (no magic bytes)')
         offset, first = 8, True
         while True:

@@ -372,6 +372,14 @@ def test_reindex_refuses_what_is_not_a_bag(tmp_path):
     assert main([str(tmp_path / 'bag')]) == 1
 
 
+def test_reindex_says_why_a_bag_killed_before_its_first_flush_is_empty(tmp_path, capsys):
+    from coadapt_ros.bag_reindex import main
+    (tmp_path / 'bag').mkdir()
+    (tmp_path / 'bag' / 'bag.mcap').write_bytes(b'')   # what such a bag holds
+    assert main([str(tmp_path / 'bag')]) == 1
+    assert 'died before it flushed anything' in capsys.readouterr().err
+
+
 def _limited_recorder(tmp_path, output, file_size, **params):
     """Return a bag_recorder whose files may not grow past ``file_size`` bytes (a full disk).
 
