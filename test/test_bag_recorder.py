@@ -1,6 +1,7 @@
 """Tests of bag_recorder: a subprocess records, is stopped by a signal, the bag is read back."""
 
 from datetime import datetime, timezone
+import os
 from pathlib import Path
 import signal
 import subprocess
@@ -12,7 +13,7 @@ from coadapt_ros.nodes.bag_recorder import BagRecorder, bag_path, rosbags_qos
 from coadapt_ros.nodes.bag_recorder import subscription_qos
 from coadapt_ros.nodes.qos import JOINT_STATES, LATCHED, STATUS, TOPICS, TRAJECTORY
 from coadapt_ros.scene import Obstacle
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from mcap.reader import make_reader
 import numpy as np
 import pytest
@@ -369,3 +370,197 @@ def test_reindex_refuses_what_is_not_a_bag(tmp_path):
     (tmp_path / 'bag').mkdir()
     (tmp_path / 'bag' / 'bag.mcap').write_bytes(b'not mcap at all')
     assert main([str(tmp_path / 'bag')]) == 1
+
+
+def test_reindex_says_why_a_bag_killed_before_its_first_flush_is_empty(tmp_path, capsys):
+    from coadapt_ros.bag_reindex import main
+    (tmp_path / 'bag').mkdir()
+    (tmp_path / 'bag' / 'bag.mcap').write_bytes(b'')   # what such a bag holds
+    assert main([str(tmp_path / 'bag')]) == 1
+    assert 'died before it flushed anything' in capsys.readouterr().err
+
+
+def _limited_recorder(tmp_path, output, file_size, **params):
+    """Return a bag_recorder whose files may not grow past ``file_size`` bytes (a full disk).
+
+    Writes past it fail with EFBIG ("File too large"), as they would with ENOSPC on a full
+    disk (Python ignores SIGXFSZ).
+    """
+    from coadapt_ros.clients.launch import executable
+    wrapper = tmp_path / 'bag_recorder_limited'
+    wrapper.write_text(
+        f'#!{sys.executable}\nimport os, resource, sys\n'
+        f'resource.setrlimit(resource.RLIMIT_FSIZE, ({file_size}, {file_size}))\n'
+        f'os.execv({executable("bag_recorder")!r}, '
+        f'[{executable("bag_recorder")!r}] + sys.argv[1:])\n')
+    wrapper.chmod(0o755)
+    return NodeProcess(str(wrapper), params_file=PARAMS_FILE,
+                       params={'output': str(output), **params})
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_disk_error_stops_the_recording_not_the_node_and_keeps_what_was_written(
+        ros, tmp_path, storage):
+    """Writes that fail (the disk full): one clear error, the node runs on, the bag is kept."""
+    output = tmp_path / 'full'
+    recorder = _limited_recorder(tmp_path, output, 200_000, storage=storage,
+                                 flush_interval=0.1, topics=['feedback/trajectory'])
+    node = ros.node('publisher')
+    durable = _recorded(ros, node, 'durable')
+    deep = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+    feedback = node.create_publisher(JointTrajectory, 'feedback/trajectory', deep)
+    sent = []
+    with recorder:
+        assert ros.wait_for_subscribers(feedback, timeout=20.0), recorder.log()
+        for index in range(5):  # about 15 kB: durable before the disk fills
+            rows = np.linspace(0.0, 0.01 * (index + 1), 50)[:, None] * np.ones((1, 7))
+            sent.append(cv.trajectory_msg(rows, NAMES, 4.0))
+            feedback.publish(sent[-1])
+            ros.wait_delivered(feedback)
+        assert ros.spin_until(lambda: durable() >= 5, 30.0), recorder.log()
+        for index in range(200):  # about 600 kB: far past the limit
+            rows = np.linspace(0.0, 0.02 * (index + 1), 50)[:, None] * np.ones((1, 7))
+            feedback.publish(cv.trajectory_msg(rows, NAMES, 4.0))
+            ros.wait_delivered(feedback)
+        assert recorder.wait_for_log('recording stopped', timeout=30.0), recorder.log()
+        assert recorder.alive, recorder.log()
+        log = recorder.log()
+        assert str(output) in log and 'Traceback' not in log, log
+        assert recorder.stop(signal.SIGTERM, timeout=15.0) == 0, recorder.log()
+        log = recorder.log()
+    assert 'Traceback' not in log and 'repaired' in log, log
+    got, _ = _read_rosbags(output)   # readable as it is: metadata.yaml written
+    recorded = got['/feedback/trajectory']
+    assert len(recorded) >= 5
+    assert _same(recorded[:5], sent)
+
+
+def test_reindex_refuses_a_bag_being_recorded(ros, tmp_path, capsys):
+    """A live recording is never cut or given a metadata.yaml; once stopped, it is whole."""
+    from coadapt_ros.bag_reindex import main
+    output = tmp_path / 'live'
+    node = ros.node('publisher')
+    durable = _recorded(ros, node, 'durable')
+    deep = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+    feedback = node.create_publisher(JointTrajectory, 'feedback/trajectory', deep)
+    sent = [cv.trajectory_msg(np.full((20, 7), 0.01 * i), NAMES, 4.0) for i in range(10)]
+    with _recorder(output, flush_interval=0.1, topics=['feedback/trajectory']) as recorder:
+        assert ros.wait_for_subscribers(feedback, timeout=20.0), recorder.log()
+        for msg in sent[:5]:
+            feedback.publish(msg)
+            ros.wait_delivered(feedback)
+        assert ros.spin_until(lambda: durable() >= 5, 30.0), recorder.log()
+        (storage_file,) = output.glob('*.mcap')
+        before = storage_file.read_bytes()
+        assert main([str(output)]) == 1
+        assert 'being recorded' in capsys.readouterr().err
+        assert not (output / 'metadata.yaml').exists()
+        assert storage_file.read_bytes()[:len(before)] == before   # nothing cut
+        for msg in sent[5:]:
+            feedback.publish(msg)
+            ros.wait_delivered(feedback)
+        assert ros.spin_until(lambda: durable() >= 10, 30.0), recorder.log()
+        assert recorder.stop(signal.SIGTERM, timeout=15.0) == 0, recorder.log()
+    got, _ = _read_rosbags(output)
+    assert _same(got['/feedback/trajectory'], sent)
+
+
+def _health(node, key):
+    """Return the value ``key`` of ``node``'s health, None if it has none."""
+    values = {v.key: v.value for v in node.health.status().values}
+    return values.get(key)
+
+
+def test_durable_is_said_only_once_the_fsync_is_done(ros, tmp_path, monkeypatch):
+    """The durable count announces data on disk: after the fsync, not when it is asked for."""
+    import threading
+    from coadapt_ros.nodes import bag_recorder
+    release, syncing = threading.Event(), threading.Event()
+    real_fsync = os.fsync
+
+    def slow_fsync(fd):
+        syncing.set()
+        assert release.wait(30.0)
+        real_fsync(fd)
+    monkeypatch.setattr(bag_recorder.os, 'fsync', slow_fsync)
+    node = ros.add(BagRecorder(context=ros.context, parameter_overrides=[
+        Parameter('output', value=str(tmp_path / 'bag')), Parameter('flush_interval', value=60.0),
+        Parameter('topics', value=['task/context'])]))
+    publisher = ros.node('publisher').create_publisher(String, 'task/context', LATCHED)
+    try:
+        assert ros.wait_for_subscribers(publisher, timeout=20.0)
+        publisher.publish(String(data='leaking_bottle'))
+        assert ros.spin_until(lambda: node.counts.get('/task/context') == 1, 10.0)
+        assert node.flush()
+        assert syncing.wait(10.0)
+        assert _health(node, 'durable') is None   # asked for, not done: not said
+    finally:
+        release.set()
+    assert ros.spin_until(lambda: _health(node, 'durable') == '1', 10.0)
+
+
+def test_a_failed_fsync_stops_the_recording(ros, tmp_path, monkeypatch):
+    """An fsync that fails (EIO: the data may be lost) is a failed write, not swallowed."""
+    import errno
+    from coadapt_ros.nodes import bag_recorder
+
+    def failing_fsync(fd):
+        raise OSError(errno.EIO, 'Input/output error')
+    monkeypatch.setattr(bag_recorder.os, 'fsync', failing_fsync)
+    output = tmp_path / 'bag'
+    node = ros.add(BagRecorder(context=ros.context, parameter_overrides=[
+        Parameter('output', value=str(output)), Parameter('flush_interval', value=60.0),
+        Parameter('topics', value=['task/context'])]))
+    publisher = ros.node('publisher').create_publisher(String, 'task/context', LATCHED)
+    assert ros.wait_for_subscribers(publisher, timeout=20.0)
+    publisher.publish(String(data='leaking_bottle'))
+    assert ros.spin_until(lambda: node.counts.get('/task/context') == 1, 10.0)
+    assert node.flush()
+    assert ros.spin_until(lambda: node.failure is not None, 10.0)
+    assert 'Input/output error' in node.failure and str(output) in node.failure
+    assert node.health.status().level == DiagnosticStatus.ERROR
+    assert _health(node, 'durable') is None
+
+
+def test_a_bad_topic_name_is_one_line_and_leaves_no_bag(ros_domain_id, tmp_path):
+    output = tmp_path / 'never'
+    with _recorder(output, topics=['joint_states', 'bad topic!']) as recorder:
+        assert recorder.wait(timeout=20.0) == 2, recorder.log()
+        log = recorder.log()
+    assert "'bad topic!' is not a valid topic name" in log and 'Traceback' not in log, log
+    assert not output.exists()   # a later run with the same output is not refused
+
+
+def test_a_bag_folder_made_meanwhile_is_one_line(ros_domain_id, tmp_path, monkeypatch, capsys):
+    """Two recorders racing for one folder: the loser says so in one line (exit 2)."""
+    from coadapt_ros.nodes import bag_recorder
+    from coadapt_ros.nodes.runtime import run_node
+    taken = tmp_path / 'taken'
+    taken.mkdir()
+    monkeypatch.setattr(bag_recorder, 'bag_path', lambda output, if_exists: taken)
+    assert run_node(BagRecorder, ['--ros-args', '-p', f'output:={taken}']) == 2
+    err = capsys.readouterr().err
+    assert 'cannot create the bag' in err and str(taken) in err, err
+    assert list(taken.iterdir()) == []
+
+
+def test_a_topic_that_changes_type_is_reported(ros, tmp_path):
+    """A publisher of another type on a recorded topic is not recorded: said, not silent."""
+    node = ros.add(BagRecorder(context=ros.context, parameter_overrides=[
+        Parameter('output', value=str(tmp_path / 'bag')),
+        Parameter('discovery_period', value=0.05), Parameter('topics', value=['extra/chatter'])]))
+    publisher = ros.node('publisher')
+    chatter = publisher.create_publisher(String, 'extra/chatter', STATUS)
+    assert ros.wait_for_subscribers(chatter, timeout=20.0)
+    publisher.destroy_publisher(chatter)
+
+    def reported():
+        return 'std_msgs/msg/Float64' in (_health(node, 'last_error') or '')
+    with RosHarness() as other:   # a participant of its own: one type per topic in each
+        numbers = other.node('numbers').create_publisher(Float64, 'extra/chatter', STATUS)
+        numbers.publish(Float64(data=1.0))
+        assert ros.spin_until(reported, 10.0), node.health.status()
+    error = _health(node, 'last_error')
+    assert '/extra/chatter' in error and 'std_msgs/msg/String' in error, error

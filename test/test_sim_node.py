@@ -4,6 +4,7 @@ import json
 import math
 from pathlib import Path
 import re
+import signal
 import time
 
 from builtin_interfaces.msg import Time
@@ -204,6 +205,19 @@ def test_start_far_away_is_approached_first_with_start_mode_move(ros, tmp_path):
     assert report['approach_time'] > 0.5
 
 
+def test_a_first_point_within_start_tolerance_is_not_jumped_to(ros, tmp_path):
+    """At 0 s, 0.4 rad from the arm, within start_tolerance: the plan starts at the arm."""
+    rig = Rig(ros, tmp_path, start_tolerance=0.5)
+    first = rig.positions()
+    first[1] += 0.4
+    report = rig.execute(cv.trajectory_msg(np.vstack([first, first]), JOINT_NAMES,
+                                           times=[0.0, 2.0]))
+    assert report['status'] == 'succeeded', report
+    # the jump drove the motors to their limit, 100 x the URDF effort limits, 0.38 rad off
+    assert report['max_effort_ratio'] < 5.0 and report['max_tracking_error'] < 0.05, report
+    np.testing.assert_allclose(rig.positions(), first, atol=0.02)
+
+
 def test_start_far_away_is_rejected_by_default(rig):
     report = rig.execute(_move(DEFAULT_START, start=GOAL, duration=1.0))
     assert report['status'] == 'rejected' and 'away from the arm' in report['reason']
@@ -217,6 +231,26 @@ def test_start_mode_move_refuses_a_line_through_a_zone(ros, tmp_path, kin):
     centre = kin.fk(MIDWAY)  # the tool passes here half way along the joint-space line
     _show(rig, [Obstacle(center=centre, radius=0.05, kind='bowl')])
     report = rig.execute(_move(DEFAULT_START, start=GOAL, duration=1.0))
+    assert report['status'] == 'rejected' and "bowl/0's zone" in report['reason'], report
+    np.testing.assert_allclose(rig.positions(), DEFAULT_START, atol=0.01)  # it never moved
+
+
+def test_start_mode_move_checks_the_approach_it_follows_not_the_line(ros, tmp_path, kin):
+    """With a first-point velocity the approach is a cubic, not the joint-space line."""
+    from coadapt_ros.nodes.pybullet_sim import approach_time
+    rig = Rig(ros, tmp_path, start_mode='move')
+    velocity = np.zeros(7)
+    velocity[0] = 1.0                                   # s0 arrives moving
+    duration = approach_time(np.array(DEFAULT_START), GOAL, rig.sim.sim.velocity_limits)
+    cubic = TrajectoryPlan([0.0, duration], [DEFAULT_START, GOAL], [np.zeros(7), velocity])
+    bulge = kin.fk(cubic.positions_at([0.5 * duration])[0])
+    line = kin.fk(np.array(DEFAULT_START) + np.linspace(0, 1, 400)[:, None]
+                  * (GOAL - np.array(DEFAULT_START)))
+    away = np.min(np.linalg.norm(line - bulge, axis=1))
+    assert away > 0.03                                  # the two paths are centimetres apart
+    _show(rig, [Obstacle(center=bulge, radius=0.5 * away, kind='bowl')])
+    msg = cv.trajectory_msg(GOAL[None], JOINT_NAMES, times=[0.0], velocities=velocity[None])
+    report = rig.execute(msg)
     assert report['status'] == 'rejected' and "bowl/0's zone" in report['reason'], report
     np.testing.assert_allclose(rig.positions(), DEFAULT_START, atol=0.01)  # it never moved
 
@@ -254,6 +288,56 @@ def test_a_command_over_the_velocity_limits_is_refused(rig):
     report = rig.execute(_move(GOAL, duration=2.0))  # within the limits: runs
     assert report['status'] == 'succeeded'
     assert _speeds(rig, since) <= 1.05
+
+
+def test_plan_extremes_are_those_between_the_points():
+    """The cubic through point velocities: its exact peaks, not the points' values."""
+    rest = TrajectoryPlan([0.0, 1.0], [[0.0], [1.0]], [[0.0], [0.0]])
+    low, high, speed = rest.extremes()
+    assert speed[0, 0] == pytest.approx(1.5)              # 1.5 x the mean, mid-way
+    assert (low[0, 0], high[0, 0]) == pytest.approx((0.0, 1.0))
+    out_and_back = TrajectoryPlan([0.0, 1.0, 2.0], [[0.0], [0.0], [0.5]],
+                                  [[1.5], [-1.5], [0.0]])
+    low, high, speed = out_and_back.extremes()
+    t = np.linspace(0.0, 2.0, 20001)
+    dense = out_and_back.positions_at(t)[:, 0]
+    assert high.max() == pytest.approx(dense.max(), abs=1e-6) and high[0, 0] > 0.3
+    assert low.min() == pytest.approx(dense.min(), abs=1e-6)
+    assert speed.max() == pytest.approx(np.max(np.abs(np.gradient(dense, t))), rel=1e-3)
+    linear = TrajectoryPlan([0.0, 2.0], [[0.0], [1.0]])
+    assert linear.extremes()[2][0, 0] == pytest.approx(0.5)
+
+
+def test_a_cubic_between_the_points_over_the_limits_is_refused(rig):
+    """Point velocities within the limits, the cubic through them not: refused, no motion."""
+    here = rig.positions()
+    fast = here.copy()
+    fast[0] += 1.4 if here[0] < 0.0 else -1.4   # s0: 1.4 rad in 1 s, limit 1.5 rad/s
+    since = len(rig.states)
+    report = rig.execute(cv.trajectory_msg(np.vstack([here, fast]), JOINT_NAMES,
+                                           times=[0.0, 1.0], velocities=np.zeros((2, 7))))
+    assert report['status'] == 'rejected', report        # peaks at 2.1 rad/s mid-way
+    assert 'cubic' in report['reason'] and 'left_s0' in report['reason'], report
+    assert 'over its limit' in report['reason']
+    # e1 near its upper limit (2.618), out and back at its velocity limit: 0.4 rad beyond
+    near = here.copy()
+    near[3] = 2.5
+    rig.set_joints_pub.publish(cv.joint_state_msg(near, JOINT_NAMES))
+    assert rig.ros.spin_until(lambda: np.allclose(rig.positions(), near, atol=1e-3), 5.0)
+    velocities = np.zeros((3, 7))
+    velocities[0, 3], velocities[1, 3] = 1.4, -1.4
+    report = rig.execute(cv.trajectory_msg(np.vstack([near, near, near]), JOINT_NAMES,
+                                           times=[0.0, 1.0, 2.0], velocities=velocities))
+    assert report['status'] == 'rejected', report
+    assert 'left_e1' in report['reason'] and 'outside' in report['reason'], report
+    assert rig.ros.spin_until(lambda: len(rig.states) > since + 20, 5.0)
+    assert np.max(rig.positions()[3]) < 2.52
+    # the first one's 1.4 rad in 1 s without velocities (linear, 1.4 rad/s): runs
+    fast = near.copy()
+    fast[0] = fast[0] + 1.4 if near[0] < 0.0 else fast[0] - 1.4
+    report = rig.execute(cv.trajectory_msg(np.vstack([near, fast]), JOINT_NAMES,
+                                           times=[0.0, 1.0]))
+    assert report['status'] == 'succeeded', report
 
 
 def test_a_huge_scene_is_rejected_and_joint_states_keep_flowing(rig):
@@ -493,6 +577,7 @@ def test_bad_inputs_are_rejected_and_the_node_keeps_running(rig):
     bad.points[3].positions[2] = math.nan
     report = rig.execute(bad)
     assert report['status'] == 'rejected' and 'NaN' in report['reason']
+    assert report['start_stamp'] == 0.0 and report['started_at'] is None  # as every report
     beyond = _move(np.array(GOAL) + np.array([0, 0, 0, 5.0, 0, 0, 0]))
     report = rig.execute(beyond)
     assert report['status'] == 'rejected' and 'outside' in report['reason']
@@ -573,8 +658,11 @@ def test_a_zero_stamp_starts_on_receipt(rig):
 def test_a_late_stamp_is_rejected_and_the_arm_does_not_move(rig):
     here = rig.positions()
     since = len(rig.states)
-    report = rig.execute(_stamped(_move(GOAL, duration=1.0), rig.sim, -2.0))
+    late_msg = _stamped(_move(GOAL, duration=1.0), rig.sim, -2.0)
+    report = rig.execute(late_msg)
     assert report['status'] == 'rejected' and not report['success'], report
+    assert report['start_stamp'] == pytest.approx(
+        cv.duration_to_seconds(late_msg.header.stamp)) and report['started_at'] is None
     assert 's late' in report['reason'] and 'stamp it 0' in report['reason']
     late = float(re.search(r'([0-9.]+) s late', report['reason']).group(1))
     assert 2.0 <= late < 100.0
@@ -747,6 +835,25 @@ def test_snapshot_writes_a_png(rig, tmp_path):
     assert image.std() > 5.0  # something was rendered, not a blank frame
 
 
+def test_write_png_leaves_no_partial_file_when_the_disk_is_full(tmp_path):
+    """A write that fails part-way (EFBIG under a file-size limit, as ENOSPC): no file."""
+    import subprocess
+    import sys
+    path = tmp_path / 'snapshot.png'
+    script = ('import resource, sys, numpy as np\n'
+              'from coadapt_ros.nodes.pybullet_sim import write_png\n'
+              'resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))\n'
+              'noise = np.random.default_rng(0).integers(0, 255, (200, 200, 3), dtype=np.uint8)\n'
+              'try:\n'
+              '    write_png(sys.argv[1], noise)\n'
+              'except OSError as exc:\n'
+              '    print(exc.errno)\n')
+    done = subprocess.run([sys.executable, '-c', script, str(path)], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0 and done.stdout.strip() == '27', done.stderr  # EFBIG
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_write_png_rejects_bad_shapes(tmp_path):
     with pytest.raises(ValueError, match='shape'):
         write_png(tmp_path / 'x.png', np.zeros((4, 4)))
@@ -771,6 +878,31 @@ def test_bad_parameter_stops_the_node_with_a_clear_message(ros_domain_id):
     with NodeProcess('sim_node', params={'start_mode': 'fly'}) as node:
         assert node.wait(timeout=20.0) == 2
         assert 'start_mode must be one of' in node.log()
+
+
+@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
+def test_a_stopped_sim_node_answers_its_running_and_pending_runs(ros_domain_id, sig):
+    """Stopped by a signal mid-run: the running and the scheduled runs are each answered."""
+    with NodeProcess('sim_node') as node, RosHarness() as harness:
+        probe = harness.node('probe')
+        reports = harness.collect(probe, String, 'sim/execution', STATUS)
+        publisher = probe.create_publisher(JointTrajectory, 'arm/joint_trajectory', TRAJECTORY)
+        assert harness.wait_for_subscribers(publisher, timeout=20.0), node.log()
+        publisher.publish(cv.trajectory_msg(GOAL[None], JOINT_NAMES, times=[30.0]))
+        harness.wait_delivered(publisher)
+        assert node.wait_for_log('executing trajectory 1', timeout=20.0), node.log()
+        later = cv.trajectory_msg(np.array(DEFAULT_START)[None], JOINT_NAMES, times=[2.0])
+        later.header.stamp = RclpyTime(nanoseconds=time.time_ns() + 20 * 10 ** 9).to_msg()
+        publisher.publish(later)    # sim_node's clock is system time, as this one
+        assert harness.spin_until(lambda: len(reports) > 0, 20.0), node.log()
+        assert json.loads(reports.messages[0].data)['status'] == 'scheduled'
+        assert node.stop(sig, timeout=20.0) == 0, node.log()
+        assert harness.spin_until(lambda: len(reports) >= 3, 10.0), node.log()
+        answers = [json.loads(m.data) for m in reports.messages]
+    assert [(a['execution'], a['status']) for a in answers] == [
+        (2, 'scheduled'), (1, 'preempted'), (2, 'preempted')], answers
+    assert answers[1]['reason'] == 'preempted by shutdown'
+    assert answers[2]['reason'] == 'preempted before its start by shutdown'
 
 
 def test_subprocess_survives_a_flood_of_bad_messages(ros_domain_id):

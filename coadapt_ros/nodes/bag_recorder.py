@@ -19,14 +19,25 @@ info``/``ros2 bag play`` and the ``rosbags`` and ``mcap`` readers accept:
   repairs the torn MCAP file and writes the missing metadata.yaml, as ``ros2 bag reindex``.
   (The flush reaches into the rosbags writers, which have no public flush.)
 - its health on ``/diagnostics`` counts the messages: ``messages`` recorded in all, one value
-  per topic (its name), and ``durable``, the messages made durable by the latest flush.
+  per topic (its name), and ``durable``, the messages made durable by the latest flush (said
+  once they are: after the fsync, or the sqlite3 commit);
+- a publisher of a recorded topic with another type than the one recorded is not recorded (a
+  topic has one type in a bag): said once per type, in the log and on ``/diagnostics``;
+- a write that fails (a full disk, an I/O error) stops the recording, not the node: one error
+  naming the bag and the problem (log and ``/diagnostics``, which counts the ``dropped``
+  messages after it); at shutdown the bag is closed as it is and repaired as
+  ``coadapt-bag-reindex`` does, so every message flushed before the failure stays readable.
 """
 
+from contextlib import suppress
 from datetime import datetime, timezone
+import errno
 import os
 from pathlib import Path
+import sqlite3
 import threading
 
+from coadapt_ros.bag_reindex import hold_recording_lock, reindex, storage_file_of
 from coadapt_ros.nodes.diagnostics import Health
 from coadapt_ros.nodes.parameters import declare
 from coadapt_ros.nodes.qos import message_class, TOPICS
@@ -42,6 +53,8 @@ STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 IF_EXISTS = ('error', 'suffix')
 #: Topics never recorded by ``all_topics`` (ROS infrastructure), as ``ros2 bag record -a``.
 INFRASTRUCTURE = ('/rosout', '/parameter_events')
+#: What a failing write raises: the file (MCAP) or the database (sqlite3).
+WRITE_ERRORS = (OSError, sqlite3.Error)
 #: rosbag2's encoding of an infinite duration in offered_qos_profiles.
 _INFINITE = QosTime(2147483647, 4294967295)
 _INFINITE_NS = 2**63 - 1
@@ -124,21 +137,26 @@ class _Syncer:
     """fsyncs a file descriptor on a thread of its own, so a slow disk never stalls receiving.
 
     The executor thread keeps writing (POSIX allows write and fsync at once); a request made
-    while a sync runs is served by the next one.
+    while a sync runs is served by the next one. Each sync that succeeds calls
+    ``on_synced(count)`` (on this thread) with the count its request came with; one that fails
+    calls ``on_failed(error)``: data said durable only once it is.
     """
 
-    def __init__(self):
+    def __init__(self, on_synced=None, on_failed=None):
         self._wake = threading.Condition()
         self._fd = None
+        self._count = None
         self._stopping = False
+        self._on_synced = on_synced or (lambda count: None)
+        self._on_failed = on_failed or (lambda error: None)
         self.syncs = 0
         self._thread = threading.Thread(target=self._loop, name='bag-fsync', daemon=True)
         self._thread.start()
 
-    def request(self, fd):
-        """Ask for an fsync of ``fd`` (an int) soon."""
+    def request(self, fd, count=None):
+        """Ask for an fsync of ``fd`` (an int) soon; ``count``: what it makes durable."""
         with self._wake:
-            self._fd = fd
+            self._fd, self._count = fd, count
             self._wake.notify()
 
     def stop(self):
@@ -154,13 +172,17 @@ class _Syncer:
                 while self._fd is None and not self._stopping:
                     self._wake.wait()
                 fd, self._fd = self._fd, None
+                count = self._count
                 if fd is None:
                     return
             try:
                 os.fsync(fd)
-                self.syncs += 1
-            except OSError:  # closed meanwhile: close() has written and closed the file
-                pass
+            except OSError as error:
+                if error.errno != errno.EBADF:  # EBADF: closed meanwhile, by close()
+                    self._on_failed(error)
+                continue
+            self.syncs += 1
+            self._on_synced(count)
 
 
 class BagRecorder(Node):
@@ -177,19 +199,29 @@ class BagRecorder(Node):
         self.health = Health(self)
         self._declare_parameters()
         self.typestore = get_typestore(Stores.ROS2_JAZZY)
-        self.writer = Writer(self.path, version=9, storage_plugin=STORAGES[self.storage])
-        self.writer.open()
+        for topic in self.topics:  # before the bag exists: a bad name leaves no empty bag
+            self._resolved(topic)
+        try:
+            self.writer = Writer(self.path, version=9, storage_plugin=STORAGES[self.storage])
+            self.writer.open()
+        except WriterError as exc:  # e.g. another recorder made the folder meanwhile
+            raise FileExistsError(f'cannot create the bag {self.path}: {exc}') from None
+        # marks the bag as being recorded: coadapt-bag-reindex refuses it until we are done
+        self._lock = hold_recording_lock(storage_file_of(self.path))
         self.connections = {}
         self.counts = {}
         self.subscriptions_by_topic = {}
         self._waiting = {}  # resolved topic -> contract QoS (or None) until its type is known
         self._failed = set()
+        self._other_types = set()  # (topic, type) of publishers a topic's type shuts out
+        self.failure = None  # why writing failed (the recording stopped), None while it works
+        self.dropped = 0     # messages received after that
         self.health.ready(f'recording to {self.path}', storage=self.storage)
         for topic in self.topics:
             self._request(topic)
         self.create_timer(self.discovery_period, self._discover)
         self.flushes = 0
-        self._syncer = _Syncer()
+        self._syncer = _Syncer(self._synced, self._sync_failed)
         self.create_timer(self.flush_interval, self.flush)
         self._discover()
         if self._waiting:
@@ -230,9 +262,16 @@ class BagRecorder(Node):
 
     # ---------------------------------------------------------------- subscriptions
 
+    def _resolved(self, topic):
+        """Return ``topic`` resolved in the node's namespace, or raise ValueError naming it."""
+        try:
+            return self.resolve_topic_name(topic)
+        except RuntimeError as exc:  # rclpy's RCLError
+            raise ValueError(f'topics: {topic!r} is not a valid topic name ({exc})') from None
+
     def _request(self, topic):
         """Subscribe to ``topic`` now if its type is known, or when a publisher shows it."""
-        resolved = self.resolve_topic_name(topic)
+        resolved = self._resolved(topic)
         if resolved in self.subscriptions_by_topic or resolved in self._waiting:
             return  # listed twice (e.g. 'x' and '/x')
         contract = TOPICS.get(topic.lstrip('/'))
@@ -251,6 +290,7 @@ class BagRecorder(Node):
                     self._waiting.setdefault(name, None)
         for name in list(self.subscriptions_by_topic):
             self._adapt(name)
+            self._check_type(name, graph.get(name, []))
         for name in list(self._waiting):
             types = graph.get(name)
             if not types:
@@ -260,6 +300,22 @@ class BagRecorder(Node):
                 self._fail(name, f'it has several types {types}')
                 continue
             self._subscribe(name, types[0], None)
+
+    def _check_type(self, topic, types):
+        """Say once per type that a publisher of ``topic`` with another type is not recorded.
+
+        A topic has one type in a bag (and a subscription one type); rosbag2 too records the
+        first it sees.
+        """
+        recorded = self.subscriptions_by_topic[topic][2]
+        for other in types:
+            if other == recorded or (topic, other) in self._other_types:
+                continue
+            self._other_types.add((topic, other))
+            reason = (f'not recording {topic} as {other}: a publisher offers that type, and '
+                      f'the bag records {topic} as {recorded}')
+            self.get_logger().error(reason)
+            self.health.warn(reason)
 
     def _fail(self, topic, reason):
         """Log once that ``topic`` cannot be recorded."""
@@ -330,8 +386,16 @@ class BagRecorder(Node):
         """Write one serialized message, stamped with the receive time."""
         if self.writer is None:
             return
+        if self.failure is not None:
+            self.dropped += 1
+            self.health.error(f'recording stopped: {self.failure}', dropped=self.dropped)
+            return
         stamp = self.get_clock().now().nanoseconds
-        self.writer.write(self._connection(topic, type_name, contract_qos), stamp, data)
+        try:
+            self.writer.write(self._connection(topic, type_name, contract_qos), stamp, data)
+        except WRITE_ERRORS as exc:
+            self._write_failed(exc)
+            return
         self.counts[topic] += 1
         # on /diagnostics: messages recorded in all and per topic
         self.health.ok(f'recording to {self.path}', messages=sum(self.counts.values()),
@@ -346,39 +410,100 @@ class BagRecorder(Node):
             True if something was flushed.
         """
         storage = getattr(self.writer, 'storage', None)
-        if storage is None:
+        if storage is None or self.failure is not None:
             return False
+        try:
+            return self._flush(storage)
+        except WRITE_ERRORS as exc:
+            self._write_failed(exc)
+            return False
+
+    def _flush(self, storage):
+        """Flush the rosbags storage writer ``storage`` (:meth:`flush`); return whether done."""
         chunk = getattr(storage, 'chunk', None)
         if chunk is not None:  # rosbags' McapWriter: close the pending chunk into the file
             if not chunk.bio.tell():
                 return False
             storage.close_chunk()
             storage.bio.flush()  # in the OS now: a killed process loses nothing before this
-            self._syncer.request(storage.bio.fileno())  # on disk soon: off this thread
+            # on disk soon, off this thread; said durable (_synced) once it is
+            self._syncer.request(storage.bio.fileno(), sum(self.counts.values()))
         elif getattr(storage, 'conn', None) is not None:  # Sqlite3Writer
             if not storage.conn.in_transaction:
                 return False
             storage.conn.commit()
+            self._synced(sum(self.counts.values()))
         else:
             return False
         self.flushes += 1
-        self.health.ok(f'recording to {self.path}', durable=sum(self.counts.values()))
         return True
 
+    def _synced(self, count):
+        """Say ``count`` messages are durable (from the fsync thread too)."""
+        if self.failure is None:
+            self.health.ok(f'recording to {self.path}', durable=count)
+
+    def _sync_failed(self, error):
+        """Stop the recording after a failed fsync (on the fsync thread)."""
+        if self.failure is None:
+            self._write_failed(error)
+
+    def _write_failed(self, exc):
+        """Stop the recording after a failed write: say so once, clearly; the node runs on."""
+        self.failure = f'writing {self.path} failed: {exc}'
+        self.get_logger().error(
+            f'recording stopped: {self.failure}. What was flushed before is kept: the bag is '
+            'closed as it is and repaired at shutdown (else run coadapt-bag-reindex '
+            f'{self.path})')
+        self.health.error(f'recording stopped: {self.failure}', dropped=self.dropped)
+
     def close(self):
-        """Close the bag (writes metadata.yaml); safe to call twice."""
+        """Close the bag (writes metadata.yaml); safe to call twice.
+
+        After a failed write (or a failed close) the storage file is closed as it is and
+        repaired like ``coadapt-bag-reindex`` does: what was flushed before stays readable.
+        """
         writer, self.writer = self.writer, None
         self._syncer.stop()
         if writer is None:
             return
         try:
-            writer.close()
-        except WriterError as exc:
-            self.get_logger().error(f'closing {self.path} failed: {exc}')
+            self._close(writer)
+        finally:
+            self._release_lock()
+
+    def _release_lock(self):
+        """Drop the lock marking the bag as being recorded (safe to call twice)."""
+        lock, self._lock = self._lock, None
+        if lock is not None:
+            os.close(lock)
+
+    def _close(self, writer):
+        """Close ``writer`` (:meth:`close`), or, if it failed, abort it and repair the bag."""
+        if self.failure is None:
+            try:
+                writer.close()
+            except (WriterError, *WRITE_ERRORS) as exc:
+                self.failure = f'closing {self.path} failed: {exc}'
+                self.get_logger().error(self.failure)
+            else:
+                total = sum(self.counts.values())
+                self.get_logger().info(f'closed {self.path}: {total} message(s) on '
+                                       f'{len(self.counts)} topic(s)')
+                return
+        with suppress(Exception):  # the file may refuse its last buffered bytes too
+            writer.abort()
+        self._release_lock()  # reindex takes it itself
+        try:
+            summary = reindex(self.path)
+        except Exception as exc:  # noqa: B902 - whatever it is, the bag stays for a later try
+            self.get_logger().error(f'{self.path} is left as it is ({exc}): run '
+                                    f'coadapt-bag-reindex {self.path} once the disk is fixed')
             return
-        total = sum(self.counts.values())
-        self.get_logger().info(f'closed {self.path}: {total} message(s) on '
-                               f'{len(self.counts)} topic(s)')
+        self.get_logger().warning(
+            f'closed {self.path} after the failure and repaired it: '
+            f'{summary["message_count"]} message(s) kept, {self.dropped} dropped after the '
+            'failure')
 
     def destroy_node(self):
         """Close the bag, then destroy the node."""

@@ -20,6 +20,7 @@ import math
 import struct
 import zlib
 
+from coadapt_ros.fileio import atomic_write_bytes
 import numpy as np
 import pybullet
 from scipy.interpolate import CubicHermiteSpline
@@ -35,6 +36,9 @@ TRAIL_RGBA = (0.1, 0.3, 0.9, 1.0)
 
 def write_png(path, rgb):
     """Write an (H, W, 3) or (H, W, 4) uint8 image as a PNG file (no imaging library needed).
+
+    Atomically (:func:`coadapt_ros.fileio.atomic_write_bytes`): a failed write (a full disk)
+    leaves no partial PNG behind.
 
     Parameters
     ----------
@@ -55,8 +59,7 @@ def write_png(path, rgb):
     header = struct.pack('>IIBBBBB', width, height, 8, color_type, 0, 0, 0)
     png = (b'\x89PNG\r\n\x1a\n' + chunk(b'IHDR', header)
            + chunk(b'IDAT', zlib.compress(rows.tobytes(), 6)) + chunk(b'IEND', b''))
-    with open(path, 'wb') as stream:
-        stream.write(png)
+    atomic_write_bytes(path, png)
 
 
 class TrajectoryPlan:
@@ -109,6 +112,43 @@ class TrajectoryPlan:
         within = ((times - t0) / (t1 - t0))[:, None]
         return self.positions[index] + within * (self.positions[index + 1]
                                                  - self.positions[index])
+
+    def extremes(self):
+        """Return each segment's lowest and highest positions and its fastest joint speeds.
+
+        Exact, between the points too: a cubic through given point velocities can overshoot
+        its points and move faster than any point velocity or than the segment's mean (up
+        to 1.5 times the mean between two points at rest), so checking the points alone
+        does not check what the arm follows.
+
+        Returns
+        -------
+        low, high : ndarray, shape (S, J)
+            The smallest and largest position of each joint over each of the S = T - 1
+            segments (T = 1: the one point, S = 1).
+        speed : ndarray, shape (S, J)
+            The largest absolute velocity (rad/s) of each joint over each segment.
+        """
+        if len(self.times) == 1:
+            return self.positions.copy(), self.positions.copy(), np.zeros_like(self.positions)
+        if self._spline is None:
+            first, second = self.positions[:-1], self.positions[1:]
+            speed = np.abs(second - first) / np.diff(self.times)[:, None]
+            return np.minimum(first, second), np.maximum(first, second), speed
+        c3, c2, c1, c0 = self._spline.c  # p(x) = c3 x^3 + c2 x^2 + c1 x + c0, x from t_i
+        length = np.broadcast_to(np.diff(self.times)[:, None], c0.shape)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            root = np.sqrt(c2 ** 2 - 3.0 * c3 * c1)  # NaN: no real root
+            candidates = np.stack([
+                np.zeros_like(c0), length,
+                -c2 / (3.0 * c3),                       # the velocity's extremum
+                (-c2 + root) / (3.0 * c3), (-c2 - root) / (3.0 * c3),  # zero velocity
+                -c1 / (2.0 * c2)])                      # zero velocity when c3 = 0
+        inside = np.isfinite(candidates) & (candidates >= 0.0) & (candidates <= length)
+        x = np.where(inside, candidates, 0.0)
+        positions = ((c3 * x + c2) * x + c1) * x + c0
+        velocities = (3.0 * c3 * x + 2.0 * c2) * x + c1
+        return positions.min(axis=0), positions.max(axis=0), np.abs(velocities).max(axis=0)
 
     def command(self, t, step):
         """Return the motor command (J,), (J,) of the physics step from ``t`` to ``t + step``.

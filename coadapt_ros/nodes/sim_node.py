@@ -26,12 +26,18 @@ Like a trajectory controller with limits, every command is checked before anythi
 refused (a ``rejected`` report on ``sim/execution`` with the reason, also on ``sim/status``)
 when a point is outside the position limits or a segment (including one from the current
 state, see below) or a given point velocity is faster than the URDF velocity limits (plus
-``velocity_tolerance``). A trajectory whose first point has ``time_from_start`` > 0 starts
-from the current state (as joint_trajectory_controller does). If its first point is at 0 s but
-away from the current state, ``start_mode`` decides: ``reject`` (default) refuses it,
-``move`` first moves there at a fraction of the velocity limits along a joint-space line that
-is checked first (refused if the tool point would enter a safety zone or go below the table
-surface), ``teleport`` puts the arm there (a simulator convenience, e.g. for the demo).
+``velocity_tolerance``), or when, with point velocities, the cubic the arm follows between
+the points leaves the position or velocity limits (it can overshoot its points and peak at
+1.5 times a segment's mean speed: its exact extremes are checked). A trajectory whose first
+point has ``time_from_start`` > 0 starts from the current state (as joint_trajectory_controller
+does); so does one whose first point, at 0 s, is within ``start_tolerance`` of it (the arm's
+state replaces that point: no jump). If its first point is at 0 s but further away,
+``start_mode`` decides:
+``reject`` (default) refuses it, ``move`` first moves there at a fraction of the velocity
+limits along a joint-space line (a cubic into the first point's velocity if it has one) that
+is checked first, as it is followed (refused if the tool point would enter a safety zone or go
+below the table surface), ``teleport`` puts the arm there (a simulator convenience, e.g. for
+the demo).
 
 ``header.stamp`` says when to start, in sim_node's own ROS clock (``get_clock().now()``:
 system time, or /clock under ``use_sim_time``), as joint_trajectory_controller reads it, made
@@ -594,7 +600,7 @@ class SimNode(Node):
             current = None if delay == 0.0 else self._state_at(delay)
             plan, approach, teleport = self._plan(times, positions, velocities, current)
         except ValueError as exc:
-            self._reject_trajectory(number, str(exc))
+            self._reject_trajectory(number, str(exc), stamp * 1e-9)
             return
         execution = Execution(number, plan, positions[-1], None, approach)
         execution.start_stamp = stamp * 1e-9
@@ -605,12 +611,16 @@ class SimNode(Node):
             return
         self._start(execution, teleport, 'a new trajectory')
 
-    def _reject_trajectory(self, number, reason):
-        """Report trajectory ``number`` as rejected on sim/execution and sim/status."""
-        self._reject(self.execution_pub, 'arm/joint_trajectory', reason, execution=number)
+    def _reject_trajectory(self, number, reason, start_stamp):
+        """Report trajectory ``number`` as rejected on sim/execution and sim/status.
+
+        ``start_stamp`` is its header.stamp (s), as every report of a run carries it.
+        """
+        self._reject(self.execution_pub, 'arm/joint_trajectory', reason, execution=number,
+                     start_stamp=start_stamp, started_at=None)
         self.status_pub.publish(cv.status_msg(
             'rejected', input='arm/joint_trajectory', reason=reason, success=False,
-            execution=number))
+            execution=number, start_stamp=start_stamp))
 
     def _state_at(self, delay):
         """Return where the arm will be (7,) ``delay`` s (ROS clock) from now, at rest or planned.
@@ -650,7 +660,8 @@ class SimNode(Node):
             plan, approach, teleport = self._plan(*execution.command)
         except ValueError as exc:
             self._reject_trajectory(execution.number, f'at its start time '
-                                    f'({execution.start_stamp:.3f} s): {exc}')
+                                    f'({execution.start_stamp:.3f} s): {exc}',
+                                    execution.start_stamp)
             return
         execution.plan, execution.approach, execution.command = plan, approach, None
         self._start(execution, teleport, f'a new trajectory ({execution.number}, scheduled '
@@ -725,14 +736,22 @@ class SimNode(Node):
             else:
                 approach = approach_time(current, positions[0], self.sim.velocity_limits,
                                          self.approach_speed)
-                self._check_line(current, positions[0])
+        if times[0] == 0.0 and approach == 0.0 and teleport is None:
+            # within start_tolerance of the arm: the plan starts where the arm is (a jump to
+            # the first point in one physics step would be an unchecked, unbounded speed)
+            positions = np.vstack([current, positions[1:]])
         if times[0] > 0.0 or approach > 0.0:
             times = np.concatenate([[0.0], times + approach])
             positions = np.vstack([current, positions])
             if velocities is not None:
                 velocities = np.vstack([np.zeros(len(JOINT_NAMES)), velocities])
         self._check_speeds(times, positions, velocities)
-        return TrajectoryPlan(times, positions, velocities), approach, teleport
+        plan = TrajectoryPlan(times, positions, velocities)
+        if velocities is not None:
+            self._check_between(plan)
+        if approach > 0.0:  # as followed: a line, or a cubic into a first-point velocity
+            self._check_approach(plan.positions_at(np.linspace(0.0, approach, 200)))
+        return plan, approach, teleport
 
     def _check_speeds(self, times, positions, velocities):
         """Raise ValueError if a segment or a point velocity exceeds the velocity limits."""
@@ -754,20 +773,50 @@ class SimNode(Node):
                                  f'{velocities[point, joint]:.3f} rad/s, over its limit '
                                  f'{self.sim.velocity_limits[joint]:.3f} rad/s')
 
-    def _check_line(self, current, target, samples=200):
-        """Raise ValueError if the joint-space line to ``target`` takes the tool into a zone."""
-        blend = np.linspace(0.0, 1.0, samples)[:, None]
-        tool = self.kin.fk(current + blend * (target - current))
+    def _check_between(self, plan):
+        """Raise ValueError if the cubic between the points leaves the limits.
+
+        With point velocities the arm follows a cubic through them, which can overshoot the
+        points (beyond the position limits) and move faster than the points' velocities and
+        the segments' means (beyond the velocity limits); its exact extremes are checked.
+        """
+        low, high, speed = plan.extremes()
+        below = low < self.sim.lower - self.limit_tolerance
+        above = high > self.sim.upper + self.limit_tolerance
+        if np.any(below | above):
+            segment, joint = np.argwhere(below | above)[0]
+            value = low[segment, joint] if below[segment, joint] else high[segment, joint]
+            raise ValueError(
+                f'between points {segment} and {segment + 1} (counting the start from the '
+                'current state), the cubic through the given velocities takes '
+                f'{JOINT_NAMES[joint]} to {value:.4f} rad, outside '
+                f'[{self.sim.lower[joint]:.4f}, {self.sim.upper[joint]:.4f}]')
+        ratio = speed / (self.sim.velocity_limits * (1.0 + self.velocity_tolerance))
+        segment, joint = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+        if ratio[segment, joint] > 1.0:
+            raise ValueError(
+                f'between points {segment} and {segment + 1} (counting the start from the '
+                'current state), the cubic through the given velocities moves '
+                f'{JOINT_NAMES[joint]} at up to {speed[segment, joint]:.3f} rad/s, over its '
+                f'limit {self.sim.velocity_limits[joint]:.3f} rad/s')
+
+    def _check_approach(self, rows):
+        """Raise ValueError if the approach ``rows`` (N, 7) takes the tool into a zone.
+
+        The rows are the plan from the arm to the first point as it is followed: the
+        joint-space line, or, with point velocities, the cubic into the first point's.
+        """
+        tool = self.kin.fk(rows)
         for key, obstacle in zip(self.tracker.keys, self.tracker.obstacles):
             gap = np.linalg.norm(tool - obstacle.center, axis=1) - obstacle.radius
             if np.min(gap) < -self.zone_tolerance:
                 raise ValueError(
-                    'start_mode=move: the line from the arm to the first point (at 0 s) would '
+                    'start_mode=move: the approach from the arm to the first point (at 0 s) would '
                     f'take the tool point {-np.min(gap):.3f} m into {key[0]}/{key[1]}\'s zone; '
                     'start the trajectory where the arm is')
         low = float(np.min(tool[:, 2]))
         if low < Table().surface_height:
-            raise ValueError('start_mode=move: the line from the arm to the first point would '
+            raise ValueError('start_mode=move: the approach from the arm to the first point would '
                              f'take the tool point below the table surface (z = {low:.3f} m)')
 
     # ---------------------------------------------------------------- control loop
@@ -805,7 +854,8 @@ class SimNode(Node):
             self._reject_trajectory(pending.number, (
                 f"sim_node's clock went back to {now * 1e-9:.3f} s, "
                 f'{(pending.start_ns - now) * 1e-9:.3f} s before the stamp '
-                f'{pending.start_stamp:.3f} s (more than max_start_delay)'))
+                f'{pending.start_stamp:.3f} s (more than max_start_delay)'),
+                pending.start_stamp)
 
     def _follow(self, execution):
         """Step the physics one control period along the plan, checking every physics step.
@@ -1005,5 +1055,9 @@ class SimNode(Node):
 
 
 def main(args=None):
-    """Run sim_node (``sim_node --ros-args --params-file config/sim_node.yaml``)."""
-    return run_node(SimNode, args)
+    """Run sim_node (``sim_node --ros-args --params-file config/sim_node.yaml``).
+
+    A signal leaves the context up until ``destroy_node`` has reported the execution it cuts
+    short (``preempted by shutdown``) and a pending one.
+    """
+    return run_node(SimNode, args, report_on_signal=True)
