@@ -322,9 +322,14 @@ def test_execute_sends_verified_results_to_the_arm(ros):
     node = make_node(ros, execute=True)
     client = Client(ros, node)
     client.park(imitation()[0][0])
+    sent = node.get_clock().now().nanoseconds
     assert client.send(*imitation())['success']
     assert ros.spin_until(lambda: len(client.arm))
-    assert client.arm.last.header.stamp == Time()  # start now
+    # stamped command_lead ahead of the node's clock, not zero: a replay of it is late
+    header = client.arm.last.header.stamp
+    stamp = header.sec * 10 ** 9 + header.nanosec
+    lead = round(node.get_parameter('command_lead').value * 1e9)
+    assert lead == 10 ** 8 and sent + lead <= stamp <= node.get_clock().now().nanoseconds + lead
     np.testing.assert_allclose(positions_of(client.arm.last)[1],
                                positions_of(client.trajectory.last)[1])
 
@@ -658,8 +663,12 @@ def test_parked_at_the_goal_a_request_never_takes_the_tool_into_the_bowl(ros, ki
     since = len(states)
     reply = client.send(y_d, std, times)
     assert reply['executed'] and reply['approach']['planned'], reply
-    assert ros.spin_until(lambda: len(reports) > 0, 60.0)
-    report = json.loads(reports.last.data)
+
+    def ended():   # the command is stamped command_lead ahead: 'scheduled' comes first
+        return [r for r in map(json.loads, (m.data for m in reports.messages))
+                if r['status'] != 'scheduled']
+    assert ros.spin_until(ended, 60.0)
+    report = ended()[0]
     assert report['status'] == 'succeeded', json.dumps(report)
     tool = kin.fk(np.array([conversions.joint_state_positions(m, JOINTS)
                             for m in states.messages[since:]]))
@@ -668,6 +677,18 @@ def test_parked_at_the_goal_a_request_never_takes_the_tool_into_the_bowl(ros, ki
     moved = np.max(np.linalg.norm(tool - tool[0], axis=1))
     assert moved > 0.2  # it did go from the goal to the start and back
     assert clearance.min() >= -1e-3, f'the tool went {-clearance.min():.4f} m into the zone'
+    # the same command again, as a bag played back would send it: it starts where the arm
+    # now rests (the goal), but its stamp is seconds old, so it moves nothing
+    replay = probe.create_publisher(JointTrajectory, 'arm/joint_trajectory', qos.TRAJECTORY)
+    assert ros.wait_for_subscribers(replay)
+    command, count = client.arm.last, len(reports.messages)
+    resting = sim.sim.positions().copy()
+    replay.publish(command)
+    assert ros.spin_until(lambda: len(reports.messages) > count, 10.0)
+    again = json.loads(reports.last.data)
+    assert again['status'] == 'rejected' and 's late' in again['reason'], again
+    ros.spin_for(0.5)
+    np.testing.assert_allclose(sim.sim.positions(), resting, atol=1e-6)
 
 
 def test_a_coarse_trajectory_is_adapted_to_clear_between_its_points(ros, kin):

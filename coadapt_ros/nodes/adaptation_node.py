@@ -47,6 +47,7 @@ import time
 import traceback
 
 import numpy as np
+from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -289,6 +290,11 @@ class AdaptationNode(ContractNode):
         declare(self, 'rest_speed', 0.05,
                 'fastest joint speed (rad/s) at which the arm counts as at rest; a moving arm '
                 'is not sent a new trajectory', value_range=(0.0, 10.0), at_use=True)
+        declare(self, 'command_lead', 0.1,
+                "the arm command's header.stamp is the node's clock at sending plus this (s): "
+                'a controller starts it on time, and a late or replayed one (a bag played '
+                'again) is refused as late instead of moving the arm', value_range=(0.0, 5.0),
+                at_use=True)
 
     # ------------------------------------------------------------------ inputs
     def _on_obstacles(self, msg):
@@ -592,8 +598,11 @@ class AdaptationNode(ContractNode):
         self._moved[(stamp.sec, stamp.nanosec)] = True
         for old in list(self._moved)[:-MOVED_KEPT]:  # bounded: the newest stamps only
             del self._moved[old]
-        self._arm_pub.publish(conversions.trajectory_msg(  # zero stamp: start now
-            positions, self._kin.joint_names, times=times, frame_id=inputs['header'].frame_id))
+        # stamped, not zero ("start on receipt"): a replay or a late delivery must not move
+        lead = Duration(seconds=self.get_parameter('command_lead').value)
+        self._arm_pub.publish(conversions.trajectory_msg(
+            positions, self._kin.joint_names, times=times, frame_id=inputs['header'].frame_id,
+            stamp=(self.get_clock().now() + lead).to_msg()))
         report.update(executed=True, approach=approach, execute_reason='')
 
     def _motion(self, trajectory, inputs):
