@@ -75,12 +75,52 @@ def test_feedback_no_learner_hears_is_accepted_with_a_warning(ros):
     assert ros.spin_until(lambda: len(status))
     (reply,) = statuses(status)
     assert reply['status'] == 'accepted' and reply['learners'] == 0, reply
-    assert 'went to no one and is not learned' in reply['warning']
+    assert 'went to no one' in reply['warning'] and 'not learned' in reply['warning']
     client = Client(ros)   # subscribes to feedback/accepted, as learning_node does
     assert ros.spin_until(lambda: node._accepted_pub.get_subscription_count() > 0)
     reply = client.send(conversions.trajectory_msg(positions, JOINTS, times=times))
     assert reply['learners'] == 1 and 'warning' not in reply, reply
     assert ros.spin_until(lambda: len(client.accepted))
+
+
+def test_feedback_only_a_recorder_hears_is_not_counted_as_learned(ros):
+    # bag_recorder subscribes to feedback/accepted too: it used to count as a learner, so the
+    # warning never came while learning_node was down and the feedback was silently lost
+    node = make_node(ros)
+    recorder = ros.node('bag_recorder')
+    ros.collect(recorder, JointTrajectory, 'feedback/accepted', qos.TRAJECTORY)
+    client_node = ros.node('user_with_recorder')
+    status = ros.collect(client_node, String, 'feedback/status', qos.STATUS)
+    feedback = client_node.create_publisher(JointTrajectory, 'feedback/trajectory',
+                                            qos.TRAJECTORY)
+    assert ros.wait_for_subscribers(feedback)
+    assert ros.spin_until(lambda: node._accepted_pub.get_subscription_count() == 1)
+    times, positions = correction()
+    feedback.publish(conversions.trajectory_msg(positions, JOINTS, times=times))
+    assert ros.spin_until(lambda: len(status))
+    (reply,) = statuses(status)
+    assert reply['status'] == 'accepted' and reply['learners'] == 0, reply
+    assert reply['readers'] == ['/bag_recorder'], reply
+    assert 'only /bag_recorder (a recorder) heard it' in reply['warning'], reply
+    client = Client(ros)   # subscribes to feedback/accepted, as learning_node does
+    assert ros.spin_until(lambda: node._accepted_pub.get_subscription_count() == 2)
+    reply = client.send(conversions.trajectory_msg(positions, JOINTS, times=times))
+    assert reply['learners'] == 1 and 'warning' not in reply, reply
+    assert len(reply['readers']) == 2, reply
+
+
+def test_feedback_with_more_points_than_a_capture_keeps_is_rejected(ros):
+    node = make_node(ros, max_capture_samples=100)
+    client = Client(ros)
+    times, positions = correction(n_points=101)
+    reply = client.send(conversions.trajectory_msg(positions, JOINTS, times=times))
+    assert reply['status'] == 'rejected', reply
+    assert 'has 101 points; at most 100' in reply['reason'], reply
+    ros.settle(node, client.node)
+    assert len(client.accepted) == 0
+    times, positions = correction(n_points=100)   # the node keeps working
+    assert client.send(conversions.trajectory_msg(positions, JOINTS, times=times))[
+        'status'] == 'accepted'
 
 
 def test_feedback_of_any_length_and_timing_is_resampled_to_T(ros):
@@ -220,6 +260,12 @@ def test_capture_services_refuse_what_makes_no_sense(ros):
     assert not reply.success and 'rad/s' in reply.message
     ros.settle(node, client.node)
     assert len(client.accepted) == 0
+    # a second feedback/start says what it throws away
+    assert ros.call(client.start, Trigger.Request()).success
+    publish_in_batches(ros, client.joint_states,
+                       _joint_states(np.arange(20) / 100.0, np.repeat(start[None], 20, 0)), node)
+    reply = ros.call(client.start, Trigger.Request())
+    assert reply.success and 'the 20 samples recorded' in reply.message, reply.message
 
 
 def test_a_1khz_flood_of_feedback_is_survived(ros, kin):

@@ -11,6 +11,12 @@ Topics and services (relative names)
 - out ``feedback/accepted`` (JointTrajectory, reliable, volatile so a restarted learner never
   learns the same correction twice): ``n_steps`` points evenly spaced in time.
 - out ``feedback/status`` (std_msgs/String JSON): ``accepted``, ``rejected``, ``recording``.
+  ``accepted`` says who heard it: ``readers``, the nodes subscribed to ``feedback/accepted``,
+  and ``learners``, those of them that are not bag recorders (:data:`RECORDERS`), with a
+  ``warning`` when there is none: the feedback is then recorded at most, not learned.
+
+A feedback trajectory has at most ``max_capture_samples`` points, as a capture (checked before
+any point is read).
 
 A correction must be one a person could have given: within the joint limits, no segment faster
 than the velocity limits (times as given, ``velocity_margin``), no acceleration over
@@ -57,6 +63,9 @@ def resample_in_time(times, positions, n_steps):
     new_times = np.linspace(times[0], times[-1], n_steps)
     return new_times, interpolate(new_times, times, positions)
 
+
+#: Node names of recorders: subscribers of feedback/accepted that record it but learn nothing.
+RECORDERS = ('bag_recorder', 'rosbag2_recorder')
 
 #: Shortest time base (s) of an acceleration estimate: a 100 Hz recorder's period.
 MIN_ACCELERATION_BASE = 0.01
@@ -183,7 +192,8 @@ class FeedbackNode(ContractNode):
                 'joint speed (rad/s) under which the ends of a capture count as rest and are '
                 'trimmed', value_range=(0.0, 10.0), at_use=True)
         declare(self, 'max_capture_samples', 60000,
-                'most joint_states samples one capture keeps (10 min at 100 Hz)',
+                'most joint_states samples one capture keeps (10 min at 100 Hz), and most '
+                'points of a feedback/trajectory',
                 value_range=(10, 10_000_000), at_use=True)
         declare(self, 'velocity_margin', 1.01,
                 'segment speeds up to this multiple of the velocity limits are accepted',
@@ -205,8 +215,9 @@ class FeedbackNode(ContractNode):
 
     def _parse(self, msg):
         names = self._kin.joint_names
-        times, positions = conversions.trajectory_from_msg(msg, names, min_points=2,
-                                                           increasing_time=False)
+        times, positions = conversions.trajectory_from_msg(
+            msg, names, min_points=2, increasing_time=False,
+            max_points=self.get_parameter('max_capture_samples').value)
         if np.all(times == 0.0):  # untimed: evenly spaced over the nominal duration
             times = np.linspace(0.0, self.get_parameter('duration').value, len(times))
         else:
@@ -228,12 +239,15 @@ class FeedbackNode(ContractNode):
             positions, self._kin.joint_names, times=times - times[0], frame_id='base',
             stamp=self.get_clock().now().to_msg()))
         # volatile: a learner not (yet) matched never gets it; say so, so the user can resend
-        learners = self._accepted_pub.get_subscription_count()
+        readers, learners = self._readers()
         report = dict(status='accepted', source=source, points=int(positions.shape[0]),
-                      duration=float(times[-1] - times[0]), learners=learners)
+                      duration=float(times[-1] - times[0]), learners=learners,
+                      readers=readers)
         if not learners:
-            report['warning'] = ('no subscriber on feedback/accepted (is learning_node running '
-                                 'and discovered?): this feedback went to no one and is not '
+            heard = (f'only {", ".join(readers)} (a recorder) heard it' if readers else
+                     'it went to no one')
+            report['warning'] = ('no learner subscribed to feedback/accepted (is learning_node '
+                                 f'running and discovered?): {heard}; this feedback is not '
                                  'learned')
             self.get_logger().warning(report['warning'])
         self._status_pub.publish(conversions.json_msg(report))
@@ -242,6 +256,19 @@ class FeedbackNode(ContractNode):
                                 f'points over {report["duration"]:.3f} s')
         self.health.ok(f'accepted feedback from {source}')
         return report
+
+    def _readers(self):
+        """Return the subscribers of feedback/accepted (node names) and how many learn.
+
+        The matched count bounds the learners: a subscriber the graph shows but the
+        publisher has not matched yet does not get this message.
+        """
+        matched = self._accepted_pub.get_subscription_count()
+        infos = self.get_subscriptions_info_by_topic(self._accepted_pub.topic_name)
+        readers = sorted('/'.join((info.node_namespace.rstrip('/'), info.node_name))
+                         for info in infos)
+        learners = [info for info in infos if info.node_name not in RECORDERS]
+        return readers, min(matched, len(learners))
 
     # ------------------------------------------------------------------ kinesthetic capture
     def _on_joint_state(self, msg):
@@ -265,10 +292,13 @@ class FeedbackNode(ContractNode):
 
     def _on_start(self, request, response):
         with self._lock:
-            restarted = self._capture is not None
+            previous = self._capture
             self._capture = _Capture(self.get_parameter('max_capture_samples').value)
         response.success = True
-        response.message = 'recording joint_states' + (' (restarted)' if restarted else '')
+        response.message = 'recording joint_states'
+        if previous is not None:
+            response.message += (f' (restarted: the {len(previous.samples)} samples recorded '
+                                 'since the last feedback/start are discarded)')
         self._status_pub.publish(conversions.status_msg('recording'))
         return response
 
