@@ -1,6 +1,7 @@
 """feedback_node: validation and resampling of feedback trajectories, kinesthetic capture."""
 
 import json
+import re
 
 from builtin_interfaces.msg import Time
 import numpy as np
@@ -241,6 +242,41 @@ def test_kinesthetic_capture_trims_the_rest_and_publishes_the_movement(ros):
     assert 1.6 < out_times[-1] < 2.4
     np.testing.assert_allclose(out[0], start, atol=0.02)
     np.testing.assert_allclose(out[-1], goal, atol=0.02)
+
+
+def test_a_rejected_capture_is_kept_to_be_checked_again(ros):
+    # a person's kinesthetic correction used to be thrown away with its rejection
+    node = make_node(ros)
+    client = Client(ros)
+    _, start, goal = scenario()
+    times, positions = synthetic_demo(start, goal, np.random.default_rng(1), rate=100.0,
+                                      duration=2.0, rest=0.5)
+    positions[120, 3] += 0.01   # a jolt: 200 rad/s^2 over 10 ms, above acceleration_limit
+    assert ros.call(client.start, Trigger.Request()).success
+    publish_in_batches(ros, client.joint_states, _joint_states(times, positions), node)
+    reply = ros.call(client.stop, Trigger.Request())
+    assert not reply.success and 'acceleration_limit' in reply.message, reply.message
+    # where (the rest at the start is trimmed: the jolt at 1.2 s is 0.5-0.7 s after it)
+    assert re.search(r'\(0\.[5-7]\d\d s after the first\)', reply.message), reply.message
+    assert 'the capture is kept' in reply.message, reply.message
+    node.set_parameters([Parameter('acceleration_limit', value=500.0)])
+    reply = ros.call(client.stop, Trigger.Request())   # no new recording: the kept one
+    assert reply.success, reply.message
+    report = json.loads(reply.message)
+    assert report['source'] == 'kinesthetic capture (checked again)', report
+    assert report['samples'] == len(times), report
+    assert ros.spin_until(lambda: len(client.accepted))
+    reply = ros.call(client.stop, Trigger.Request())   # accepted: nothing is kept any more
+    assert not reply.success and 'not recording' in reply.message, reply.message
+    # a kept capture is discarded by the next feedback/start, which says so
+    node.set_parameters([Parameter('acceleration_limit', value=50.0)])
+    assert ros.call(client.start, Trigger.Request()).success
+    publish_in_batches(ros, client.joint_states, _joint_states(times, positions), node)
+    assert not ros.call(client.stop, Trigger.Request()).success
+    reply = ros.call(client.start, Trigger.Request())
+    assert reply.success and 'rejected capture' in reply.message, reply.message
+    reply = ros.call(client.stop, Trigger.Request())
+    assert not reply.success and 'only 0' in reply.message, reply.message
 
 
 def test_capture_services_refuse_what_makes_no_sense(ros):

@@ -7,7 +7,9 @@ Topics and services (relative names)
   (then the points count as evenly spaced over ``duration``).
 - in ``joint_states`` (sensor_msgs/JointState): recorded between ``feedback/start`` and
   ``feedback/stop`` (std_srvs/Trigger), the kinesthetic way of giving feedback; the rest at both
-  ends is trimmed.
+  ends is trimmed. A capture that is rejected is kept, not lost: ``feedback/stop`` called again
+  checks it again (with the parameters as they are then, e.g. after changing the one its
+  reason names); ``feedback/start`` discards it and records anew.
 - out ``feedback/accepted`` (JointTrajectory, reliable, volatile so a restarted learner never
   learns the same correction twice): ``n_steps`` points evenly spaced in time.
 - out ``feedback/status`` (std_msgs/String JSON): ``accepted``, ``rejected``, ``recording``.
@@ -104,14 +106,16 @@ def check_humanly_possible(kin, times, positions, *, velocity_margin=1.01,
         acceleration = np.abs(np.diff(velocity, axis=0)) / middle[:, None]
         point, joint = np.unravel_index(int(np.argmax(acceleration)), acceleration.shape)
         if acceleration[point, joint] > acceleration_limit:
-            raise ValueError(f'point {point + 1} accelerates {kin.joint_names[joint]} at '
+            raise ValueError(f'point {point + 1} ({times[point + 1] - times[0]:.3f} s after '
+                             f'the first) accelerates {kin.joint_names[joint]} at '
                              f'{acceleration[point, joint]:.1f} rad/s^2 (acceleration_limit '
                              f'{acceleration_limit}): not a correction a person could give')
     low = kin.fk(positions)[:, 2]
     if np.min(low) < table_height - table_tolerance:
         point = int(np.argmin(low))
-        raise ValueError(f'point {point} puts the tool {table_height - low[point]:.3f} m below '
-                         'the table surface: the arm cannot have been there')
+        raise ValueError(f'point {point} ({times[point] - times[0]:.3f} s after the first) '
+                         f'puts the tool {table_height - low[point]:.3f} m below the table '
+                         'surface: the arm cannot have been there')
 
 
 def check_limits(kin, positions, tolerance):
@@ -169,6 +173,7 @@ class FeedbackNode(ContractNode):
         self._table_height = Table().surface_height
         self._lock = threading.Lock()
         self._capture = None     # the _Capture between feedback/start and feedback/stop
+        self._rejected = None    # the last capture feedback/stop rejected, until the next start
         self._accepted_pub = self.publisher(JointTrajectory, 'feedback/accepted')
         self._status_pub = self.publisher(String, 'feedback/status')
         self.subscription(JointTrajectory, 'feedback/trajectory', self._on_trajectory)
@@ -292,28 +297,45 @@ class FeedbackNode(ContractNode):
 
     def _on_start(self, request, response):
         with self._lock:
-            previous = self._capture
+            previous, rejected = self._capture, self._rejected
             self._capture = _Capture(self.get_parameter('max_capture_samples').value)
+            self._rejected = None
         response.success = True
         response.message = 'recording joint_states'
         if previous is not None:
             response.message += (f' (restarted: the {len(previous.samples)} samples recorded '
                                  'since the last feedback/start are discarded)')
+        elif rejected is not None:
+            response.message += (f' (the rejected capture of {len(rejected.samples)} samples '
+                                 'is discarded)')
         self._status_pub.publish(conversions.status_msg('recording'))
         return response
 
     def _on_stop(self, request, response):
         with self._lock:
             capture, self._capture = self._capture, None
+            again = capture is None and self._rejected is not None
+            if again:   # no new capture: check the rejected one again
+                capture = self._rejected
+            self._rejected = None
+        source = 'kinesthetic capture' + (' (checked again)' if again else '')
         try:
             if capture is None:
                 raise ValueError('not recording: call feedback/start first')
-            report = self._accept(*self._captured(capture.samples), 'kinesthetic capture')
+            report = self._accept(*self._captured(capture.samples), source)
             report.update(capture.notes())
             response.success, response.message = True, conversions.to_json(report)
         except ValueError as error:
+            reason = f'capture: {error}'
+            if capture is not None and capture.samples:
+                with self._lock:
+                    if self._capture is None:   # no feedback/start meanwhile
+                        self._rejected = capture
+                reason += ('; the capture is kept: call feedback/stop again to check it again '
+                           '(e.g. after changing the parameter named), feedback/start to '
+                           'discard it')
             response.success = False
-            response.message = conversions.to_json(self._reject(f'capture: {error}'))
+            response.message = conversions.to_json(self._reject(reason))
         return response
 
     def _captured(self, samples):
