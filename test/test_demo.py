@@ -4,6 +4,7 @@ import os
 from pathlib import Path
 import signal
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -168,6 +169,33 @@ def test_ros_environment_is_loopback_with_a_domain():
         assert 'ROS_DOMAIN_ID' in str(error)
     else:
         raise AssertionError('a bad ROS_DOMAIN_ID was accepted')
+
+
+def test_worker_nodes_are_given_the_time_their_shutdown_waits(tmp_path):
+    # adaptation_node and learning_node join their worker for up to max(30 s, 2 x time_limit);
+    # the demo used to send SIGTERM 10 s after SIGINT (SIGKILL 3 s later), cutting that short
+    group = launch.NodeGroup(launch.node_params(tmp_path, time_limit=30.0), tmp_path,
+                             launch.ros_environment())
+    waits = {name: node.stop_timeout for name, node in group.nodes.items()}
+    assert waits['adaptation_node'] >= 60.0, waits   # 2 x its time_limit
+    assert waits['learning_node'] >= 30.0, waits     # its default time_limit: the 30 s floor
+    assert waits['sim_node'] == launch.STOP_WAIT, waits
+
+
+def test_a_slow_but_clean_stop_is_waited_for(tmp_path):
+    script = tmp_path / 'slow_node.py'
+    script.write_text('import signal, sys, time\n'
+                      'signal.signal(signal.SIGINT, lambda *a: (time.sleep(1.0), sys.exit(0)))\n'
+                      'print("up", flush=True)\n'
+                      'time.sleep(60)\n')
+    node = launch.NodeProcess('sim_node', tmp_path / 'params.yaml', tmp_path / 'slow.log',
+                              launch.ros_environment(), stop_timeout=30.0)
+    node.argv = [sys.executable, str(script)]
+    node.start()
+    deadline = time.monotonic() + 30.0
+    while 'up' not in node.tail() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert node.stop() == 0   # SIGINT, then waited out: not SIGTERM (-15) or SIGKILL (-9)
 
 
 def test_node_parameters_keep_the_demo_inside_its_folder(tmp_path):

@@ -4,7 +4,9 @@
 holds everything, then ``sim_node``, ``imitation_node``, ``adaptation_node``,
 ``feedback_node``, ``learning_node``) with ``--ros-args --params-file``, each with its own log
 file, in its own session and with a parent-death signal, so no node outlives the demo; they
-are stopped with SIGINT (then SIGTERM, then SIGKILL) in reverse order.
+are stopped with SIGINT (then SIGTERM, then SIGKILL) in reverse order, each given the time its
+own shutdown may take (:func:`stop_wait`: adaptation_node and learning_node join a worker that
+may be inside an adaptation, in OSQP's C code).
 
 The environment of the demo and its children (:func:`ros_environment`): DDS discovery on
 loopback only (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) and ``ROS_DOMAIN_ID`` from the
@@ -26,6 +28,34 @@ DEFAULT_DOMAIN_ID = 37
 #: Start order; stopped in reverse, so the recorder closes the bag last.
 NODE_ORDER = ('bag_recorder', 'sim_node', 'imitation_node', 'adaptation_node',
               'feedback_node', 'learning_node')
+#: Seconds a node is given after SIGINT to exit (more for :data:`WORKER_NODES`).
+STOP_WAIT = 10.0
+#: Nodes whose shutdown waits for a worker thread's adaptation, up to ``max(30 s, 2 x
+#: time_limit)`` (:func:`coadapt_ros.nodes.adaptation_settings.stop_timeout`).
+WORKER_NODES = ('adaptation_node', 'learning_node')
+#: ``time_limit`` (s) of a worker node whose parameters name none (its declared default).
+DEFAULT_TIME_LIMIT = 5.0
+
+
+def stop_wait(name, params):
+    """Return how long (s) to wait after SIGINT before SIGTERM for node ``name``.
+
+    A worker node's own shutdown waits up to ``max(30 s, 2 x time_limit)`` for its thread;
+    stopping it sooner (SIGTERM, then SIGKILL) would end the process with the thread still in
+    native code, the very thing that wait is for. Others get :data:`STOP_WAIT`.
+
+    Parameters
+    ----------
+    name : str
+        Node entry point.
+    params : dict
+        Its parameters (``time_limit`` read for :data:`WORKER_NODES`).
+    """
+    if name not in WORKER_NODES:
+        return STOP_WAIT
+    from coadapt_ros.nodes.adaptation_settings import STOP_TIMEOUT  # imports rclpy: only here
+    time_limit = float(params.get('time_limit', DEFAULT_TIME_LIMIT))
+    return max(STOP_TIMEOUT, 2.0 * time_limit) + STOP_WAIT
 
 
 class DemoError(RuntimeError):
@@ -125,13 +155,16 @@ class NodeProcess:
         stdout and stderr of the process.
     env : dict
         Its environment (see :func:`ros_environment`).
+    stop_timeout : float
+        Seconds :meth:`stop` waits after SIGINT (see :func:`stop_wait`).
     """
 
-    def __init__(self, name, params_file, log_path, env):
+    def __init__(self, name, params_file, log_path, env, stop_timeout=STOP_WAIT):
         self.name = name
         self.argv = [executable(name), '--ros-args', '--params-file', str(params_file)]
         self.log_path = Path(log_path)
         self.env = env
+        self.stop_timeout = float(stop_timeout)
         self.process = None
         self._log = None
 
@@ -157,10 +190,14 @@ class NodeProcess:
             return ''
         return '\n'.join(text.splitlines()[-lines:])
 
-    def stop(self, timeout=10.0):
-        """Stop with SIGINT (SIGTERM, then SIGKILL if it hangs); return the exit status."""
+    def stop(self, timeout=None):
+        """Stop with SIGINT (SIGTERM, then SIGKILL if it hangs); return the exit status.
+
+        ``timeout``: seconds to wait after SIGINT (:attr:`stop_timeout` when None).
+        """
         if self.process is None:
             return None
+        timeout = self.stop_timeout if timeout is None else timeout
         for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0),
                           (signal.SIGKILL, 3.0)):
             if self.process.poll() is not None:
@@ -195,10 +232,10 @@ class NodeGroup:
         folder = Path(folder)
         self.nodes = {}
         for name in NODE_ORDER:
-            params_file = write_params_file(folder / 'params' / f'{name}.yaml',
-                                            params.get(name, {}))
+            own = params.get(name, {})
+            params_file = write_params_file(folder / 'params' / f'{name}.yaml', own)
             self.nodes[name] = NodeProcess(name, params_file, folder / 'logs' / f'{name}.log',
-                                           env)
+                                           env, stop_timeout=stop_wait(name, own))
         self.statuses = {}
 
     def start(self):
