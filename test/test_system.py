@@ -66,6 +66,41 @@ def test_the_scripted_user_waits_through_a_refusal_for_a_latched_input_on_its_wa
         user.wait_adaptation((101, 0), marks, timeout=1.0)
 
 
+def test_the_scripted_user_waits_for_an_update_that_outlasts_its_answer_timeout(ros):
+    """A checked update takes dozens of adaptations: once learning_node says it is learning,
+    the user waits for it (``learn_timeout``), not only the 3 s it gives each answer."""
+    from std_msgs.msg import Float64
+
+    fake = ros.node('fake_learner')   # answers as feedback_node and learning_node would
+    pubs = {topic: fake.create_publisher(kind, topic, qos.topic_qos(topic)) for topic, kind in
+            (('feedback/status', String), ('learning/status', String),
+             ('learning/error', Float64), ('reward/weights', String))}
+    pending = []
+
+    def taken(msg):
+        pubs['feedback/status'].publish(String(data=json.dumps(
+            dict(status='accepted', learners=1, readers=['/learning_node']))))
+        pubs['learning/status'].publish(String(data=json.dumps(dict(status='learning'))))
+        pending.append(fake.create_timer(6.0, finish))
+
+    def finish():
+        pending.pop().cancel()
+        pubs['learning/status'].publish(String(data=json.dumps(
+            dict(status='updated', accepted=True))))
+        pubs['learning/error'].publish(Float64(data=0.5))
+        pubs['reward/weights'].publish(String(data=json.dumps(dict(objects={}))))
+    fake.create_subscription(JointTrajectory, 'feedback/trajectory', taken,
+                             qos.topic_qos('feedback/trajectory'))
+    user = ScriptedUser(ros.node('user'), ros.executor, nodes=('feedback_node',))
+    assert ros.wait_for_subscribers(user.pub['feedback/trajectory'])
+    for topic in pubs:
+        assert ros.spin_until(lambda t=topic: pubs[t].get_subscription_count() > 0)
+    _, start, goal = scenario()
+    y = start + np.linspace(0.0, 1.0, 20)[:, None] * (goal - start)
+    learned = user.give_feedback(y, np.linspace(0.0, 10.0, 20), timeout=3.0)
+    assert learned['status'] == 'updated' and learned['learning_error'] == 0.5, learned
+
+
 def corrected(y):
     """Return a correction of ``y`` (T, 7): same start and goal, passing further to the side."""
     s = np.linspace(0.0, 1.0, len(y))[:, None]

@@ -454,16 +454,25 @@ class ScriptedUser:
                 return data
         return None
 
-    def _learning_status(self, marks):
-        """Return learning_node's first 'updated', 'rejected' or 'error' status since marks."""
+    def _learning_status(self, marks, taken=False):
+        """Return learning_node's first 'updated', 'rejected' or 'error' status since marks.
+
+        With ``taken``, also its first 'learning' or 'queued' (the feedback is being learned).
+        """
+        wanted = ('updated', 'rejected', 'error') + (('learning', 'queued') if taken else ())
         for msg in self.inbox['learning/status'].since(marks['learning/status']):
             data = json_of(msg)
-            if data.get('status') in ('updated', 'rejected', 'error'):
+            if data.get('status') in wanted:
                 return data
         return None
 
-    def give_feedback(self, trajectory, times, timeout=30.0, retry_after=1.0):
+    def give_feedback(self, trajectory, times, timeout=30.0, retry_after=1.0,
+                      learn_timeout=600.0):
         """Publish feedback/trajectory; return the learning/status 'updated' dict with extras.
+
+        ``timeout`` bounds each wait for an answer (feedback_node's, learning_node's first);
+        once learning_node says it is learning, its update (the checked rule re-adapts dozens
+        of times: up to minutes on a busy machine) is waited for up to ``learn_timeout``.
 
         Returns
         -------
@@ -483,8 +492,10 @@ class ScriptedUser:
                     raise DemoError(f'feedback_node: {accepted.get("warning")}')
                 self.spin_for(retry_after)
                 continue
-            report = self.wait(lambda: self._learning_status(marks), timeout,
-                               'learning/status from learning_node', 'learning_node')
+            self.wait(lambda: self._learning_status(marks, taken=True), timeout,
+                      'learning/status from learning_node', 'learning_node')
+            report = self.wait(lambda: self._learning_status(marks), learn_timeout,
+                               'learning_node to finish its update', 'learning_node')
             if report.get('status') == 'updated':
                 break
             # Discovery is pairwise: learning_node may not have matched imitation_node's
