@@ -252,6 +252,77 @@ def test_the_knife_new_situation_keeps_the_duck_beside_the_path(kin):
                                 'bogus')
 
 
+class _FakeClient:
+    """ScenarioRun's client without nodes: every trajectory a line, every run a success."""
+
+    execution_mark = 0
+
+    def __init__(self):
+        self.y = None
+
+    def set_scene(self, scene):
+        pass
+
+    def park(self, positions):
+        pass
+
+    def marks(self):
+        return {'sim/execution': 0}
+
+    def request(self, start, goal):
+        self.y = start + np.linspace(0.0, 1.0, 50)[:, None] * (goal - start)
+        return {'y_D': self.y, 'std': np.full_like(self.y, 0.01), 'stamp': (1, 0),
+                'times': np.linspace(0.0, 10.0, 50), 'msg': None}
+
+    def wait_adaptation(self, stamp, marks):
+        return {'status': 'converged', 'success': True, 'timings': {'total': 0.1},
+                'clearances': {'obstacles': [{'clearance': 0.01}]}}, self.y
+
+    def run_of(self, report, mark, duration):
+        return {'status': 'succeeded'}
+
+    def execute(self, msg):
+        return 0
+
+    def wait_execution(self, mark, duration):
+        return {'status': 'succeeded'}
+
+    def snapshot(self, target):
+        return target
+
+
+class _SatisfiedUser:
+    """The simulated user's preferences, but no correction to give."""
+
+    def __init__(self):
+        from coadapt_ros.simulated_user import SimulatedUser
+        self.context = SimulatedUser().context
+
+    def feedback(self, *args, **kwargs):
+        from types import SimpleNamespace
+        return SimpleNamespace(trajectory=None, blend=None)
+
+
+def test_the_learned_row_shows_the_learned_weights_when_the_user_is_satisfied(tmp_path, kin):
+    # a user satisfied at a feedback round used to reset the loop's weight table to None:
+    # the new situation's row then showed the initial weights, not those it was adapted with
+    from coadapt_ros.clients.demo_loop import ScenarioRun
+    from coadapt_ros.learning import WeightStore
+
+    scene, start, goal = load_scenario('leaking_bottle_bowl')
+    table = WeightStore(tmp_path / 'weights.yaml').table()
+    table['objects'] = {'leaking_bottle': {
+        'iterations': 1, 'w_D': [30.0] * 7, 'w_C': 10.0, 'w_B': 0.0, 'w_S': 0.0,
+        'obstacles': {'bowl': {'iterations': 1, 'weights': [0.0, -20.0, 0.5, -9.0]}}}}
+    spec = {'name': 'leaking_bottle', 'title': 'bottle', 'training': (scene, start, goal),
+            'new': (scene, start, goal)}
+    run = ScenarioRun(_FakeClient(), _SatisfiedUser(), kin, spec, tmp_path, 10.0,
+                      progress=lambda line: None)
+    rows = run.run(feedbacks=3, weights_table=table)
+    (learned,) = [row for row in rows if row.stage == Stage.LEARNED]
+    np.testing.assert_allclose(learned.weights, [0.0, -20.0, 0.5, -9.0])
+
+
 def test_summary_has_one_row_per_stage_and_marks_the_manner(tmp_path):
     around = scenarios.MannerJudgement('around', around=True, above=False, clearance=0.02)
     through = scenarios.MannerJudgement('around', around=True, above=False, clearance=-0.03)

@@ -251,9 +251,10 @@ class ScenarioRun:
         self._row(Stage.INITIAL, 'training', adapted, report, execution,
                   weights=self.weights_of(weights_table, scene), snapshot=initial_snapshot)
         for iteration in range(1, feedbacks + 1):
-            adapted, weights_table = self._feedback_round(iteration, adapted, imitation, scene)
-            if adapted is None:
+            readapted, table = self._feedback_round(iteration, adapted, imitation, scene)
+            if readapted is None:   # satisfied: the weights stay those learned so far
                 break
+            adapted, weights_table = readapted, table
         new_scene, new_start, new_goal = self.spec['new']
         imitation, report, adapted, mark = self._imitate_and_adapt('new', new_scene,
                                                                    new_start, new_goal)
