@@ -101,6 +101,28 @@ def test_the_scripted_user_waits_for_an_update_that_outlasts_its_answer_timeout(
     assert learned['status'] == 'updated' and learned['learning_error'] == 0.5, learned
 
 
+def test_parking_ignores_joint_states_of_other_joints(ros):
+    """A gripper (or head) publishing its own joint_states used to end the wait with a
+    ValueError ('lacks joints'); the user waits for the arm's."""
+    from sensor_msgs.msg import JointState
+    from coadapt_ros.nodes import conversions
+
+    fake = ros.node('fake_sim')
+    states = fake.create_publisher(JointState, 'joint_states', qos.topic_qos('joint_states'))
+
+    def teleport(msg):
+        states.publish(conversions.joint_state_msg([0.02], ['left_gripper']))
+        states.publish(conversions.joint_state_msg(list(msg.position), list(msg.name)))
+    fake.create_subscription(JointState, 'sim/set_joints', teleport,
+                             qos.topic_qos('sim/set_joints'))
+    user = ScriptedUser(ros.node('user'), ros.executor, nodes=('sim_node',))
+    assert ros.wait_for_subscribers(user.pub['sim/set_joints'])
+    assert ros.spin_until(lambda: states.get_subscription_count() > 0)
+    _, start, _ = scenario()
+    user.park(start)   # returns once the arm's joint_states show it there
+    assert len(user.inbox['joint_states'].messages) == 2
+
+
 def corrected(y):
     """Return a correction of ``y`` (T, 7): same start and goal, passing further to the side."""
     s = np.linspace(0.0, 1.0, len(y))[:, None]

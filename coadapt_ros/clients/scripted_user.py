@@ -403,10 +403,15 @@ class ScriptedUser:
         mark = self.inbox['joint_states'].mark()
         self.pub['sim/set_joints'].publish(conversions.joint_state_msg(positions, JOINTS))
 
-        def there():
-            return any(np.allclose(conversions.joint_state_positions(msg, JOINTS), positions,
+        def at_pose(msg):
+            try:
+                return np.allclose(conversions.joint_state_positions(msg, JOINTS), positions,
                                    atol=1e-4)
-                       for msg in self.inbox['joint_states'].since(mark))
+            except ValueError:  # e.g. a gripper's own joint_states, or a NaN: not the arm's
+                return False
+
+        def there():
+            return any(at_pose(msg) for msg in self.inbox['joint_states'].since(mark))
         self.wait(there, timeout, 'joint_states at the parked pose', 'sim_node')
 
     def run_of(self, report, mark, duration):
