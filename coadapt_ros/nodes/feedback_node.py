@@ -3,8 +3,9 @@
 Topics and services (relative names)
 ------------------------------------
 - in ``feedback/trajectory`` (trajectory_msgs/JointTrajectory, reliable): a correction of any
-  length and timing; the 7 joints in any order. Times must increase strictly, or all be zero
-  (then the points count as evenly spaced over ``duration``).
+  length and timing; the 7 joints in any order (no others). Times must increase strictly, or
+  all be zero (then the points count as evenly spaced over ``duration``). The header is not
+  read: joint positions need no frame, and the times are ``time_from_start``.
 - in ``joint_states`` (sensor_msgs/JointState): recorded between ``feedback/start`` and
   ``feedback/stop`` (std_srvs/Trigger), the kinesthetic way of giving feedback; the rest at both
   ends is trimmed. A capture that is rejected is kept, not lost: ``feedback/stop`` called again
