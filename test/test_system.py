@@ -67,8 +67,8 @@ def test_the_scripted_user_waits_through_a_refusal_for_a_latched_input_on_its_wa
 
 
 def test_the_scripted_user_waits_for_an_update_that_outlasts_its_answer_timeout(ros):
-    """A checked update takes dozens of adaptations: once learning_node says it is learning,
-    the user waits for it (``learn_timeout``), not only the 3 s it gives each answer."""
+    # a checked update takes dozens of adaptations: once learning_node says it is learning,
+    # the user waits for it (learn_timeout), not only the 3 s it gives each answer
     from std_msgs.msg import Float64
 
     fake = ros.node('fake_learner')   # answers as feedback_node and learning_node would
@@ -102,8 +102,8 @@ def test_the_scripted_user_waits_for_an_update_that_outlasts_its_answer_timeout(
 
 
 def test_parking_ignores_joint_states_of_other_joints(ros):
-    """A gripper (or head) publishing its own joint_states used to end the wait with a
-    ValueError ('lacks joints'); the user waits for the arm's."""
+    # a gripper (or head) publishing its own joint_states used to end the wait with a
+    # ValueError ('lacks joints'); the user waits for the arm's
     from sensor_msgs.msg import JointState
     from coadapt_ros.nodes import conversions
 
