@@ -110,8 +110,8 @@ def test_feedback_only_a_recorder_hears_is_not_counted_as_learned(ros):
     assert len(reply['readers']) == 2, reply
 
 
-def test_feedback_with_more_points_than_a_capture_keeps_is_rejected(ros):
-    node = make_node(ros, max_capture_samples=100)
+def test_feedback_with_more_than_max_points_is_rejected(ros):
+    node = make_node(ros, max_points=100)
     client = Client(ros)
     times, positions = correction(n_points=101)
     reply = client.send(conversions.trajectory_msg(positions, JOINTS, times=times))

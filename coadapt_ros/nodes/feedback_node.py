@@ -18,8 +18,8 @@ Topics and services (relative names)
   and ``learners``, those of them that are not bag recorders (:data:`RECORDERS`), with a
   ``warning`` when there is none: the feedback is then recorded at most, not learned.
 
-A feedback trajectory has at most ``max_capture_samples`` points, as a capture (checked before
-any point is read).
+A feedback trajectory has at most ``max_points`` points (one hour at 100 Hz by default; checked
+before any point is read).
 
 A correction must be one a person could have given: within the joint limits, no segment faster
 than the velocity limits (times as given, ``velocity_margin``), no acceleration over
@@ -198,9 +198,11 @@ class FeedbackNode(ContractNode):
                 'joint speed (rad/s) under which the ends of a capture count as rest and are '
                 'trimmed', value_range=(0.0, 10.0), at_use=True)
         declare(self, 'max_capture_samples', 60000,
-                'most joint_states samples one capture keeps (10 min at 100 Hz), and most '
-                'points of a feedback/trajectory',
+                'most joint_states samples one capture keeps (10 min at 100 Hz)',
                 value_range=(10, 10_000_000), at_use=True)
+        declare(self, 'max_points', 360000,
+                'most points of a feedback/trajectory (1 h at 100 Hz); more are rejected',
+                value_range=(2, 10_000_000), at_use=True)
         declare(self, 'velocity_margin', 1.01,
                 'segment speeds up to this multiple of the velocity limits are accepted',
                 value_range=(0.1, 2.0), at_use=True)
@@ -223,7 +225,7 @@ class FeedbackNode(ContractNode):
         names = self._kin.joint_names
         times, positions = conversions.trajectory_from_msg(
             msg, names, min_points=2, increasing_time=False,
-            max_points=self.get_parameter('max_capture_samples').value)
+            max_points=self.get_parameter('max_points').value)
         if np.all(times == 0.0):  # untimed: evenly spaced over the nominal duration
             times = np.linspace(0.0, self.get_parameter('duration').value, len(times))
         else:
