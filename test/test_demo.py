@@ -323,6 +323,21 @@ def test_the_learned_row_shows_the_learned_weights_when_the_user_is_satisfied(tm
     np.testing.assert_allclose(learned.weights, [0.0, -20.0, 0.5, -9.0])
 
 
+def test_the_nodes_are_stopped_even_if_the_client_fails_to_close(tmp_path):
+    from coadapt_ros.clients.demo_loop import Loop
+
+    class Broken:
+        def close(self):
+            raise RuntimeError('context already shut down')
+    loop = Loop(tmp_path, launch.node_params(tmp_path), launch.ros_environment())
+    stopped = []
+    loop.group.stop = lambda: stopped.append(True) or {'sim_node': 0}
+    loop.client = Broken()
+    with pytest.raises(RuntimeError, match='already shut down'):
+        loop.close()
+    assert stopped == [True] and loop.client is None   # the nodes were stopped all the same
+
+
 def test_summary_has_one_row_per_stage_and_marks_the_manner(tmp_path):
     around = scenarios.MannerJudgement('around', around=True, above=False, clearance=0.02)
     through = scenarios.MannerJudgement('around', around=True, above=False, clearance=-0.03)

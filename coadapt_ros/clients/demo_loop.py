@@ -333,13 +333,15 @@ class Loop:
 
     def close(self):
         """Close the client and stop the nodes (SIGINT); return name -> exit status."""
-        if self.client is not None:
-            try:
-                self.client.close()
-            finally:
-                self.client = None
-        if not self.statuses:
-            self.statuses = self.group.stop()
+        try:
+            if self.client is not None:
+                try:
+                    self.client.close()
+                finally:
+                    self.client = None
+        finally:   # the nodes are stopped even if the client's shutdown fails
+            if not self.statuses:
+                self.statuses = self.group.stop()
         return self.statuses
 
     def __exit__(self, *exc):
