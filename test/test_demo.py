@@ -198,6 +198,19 @@ def test_a_slow_but_clean_stop_is_waited_for(tmp_path):
     assert node.stop() == 0   # SIGINT, then waited out: not SIGTERM (-15) or SIGKILL (-9)
 
 
+def test_nodes_started_before_one_that_cannot_start_are_stopped(tmp_path):
+    group = launch.NodeGroup({}, tmp_path, launch.ros_environment())
+    script = tmp_path / 'idle.py'
+    script.write_text('import time\ntime.sleep(60)\n')
+    for node in group.nodes.values():
+        node.argv = [sys.executable, str(script)]
+    group.nodes['imitation_node'].argv = [str(tmp_path / 'missing')]   # Popen: OSError
+    with pytest.raises(OSError):
+        group.start()
+    started = [group.nodes[name] for name in ('bag_recorder', 'sim_node')]
+    assert all(node.process is not None and not node.alive for node in started)
+
+
 def test_node_parameters_keep_the_demo_inside_its_folder(tmp_path):
     params = launch.node_params(tmp_path)
     assert params['adaptation_node']['execute'] is True

@@ -239,9 +239,13 @@ class NodeGroup:
         self.statuses = {}
 
     def start(self):
-        """Start every node; return self."""
-        for node in self.nodes.values():
-            node.start()
+        """Start every node; return self. If one cannot start, those started are stopped."""
+        try:
+            for node in self.nodes.values():
+                node.start()
+        except BaseException:
+            self.stop()
+            raise
         return self
 
     def check_alive(self):
