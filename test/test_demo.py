@@ -4,6 +4,7 @@ import os
 from pathlib import Path
 import signal
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -170,6 +171,46 @@ def test_ros_environment_is_loopback_with_a_domain():
         raise AssertionError('a bad ROS_DOMAIN_ID was accepted')
 
 
+def test_worker_nodes_are_given_the_time_their_shutdown_waits(tmp_path):
+    # adaptation_node and learning_node join their worker for up to max(30 s, 2 x time_limit);
+    # the demo used to send SIGTERM 10 s after SIGINT (SIGKILL 3 s later), cutting that short
+    group = launch.NodeGroup(launch.node_params(tmp_path, time_limit=30.0), tmp_path,
+                             launch.ros_environment())
+    waits = {name: node.stop_timeout for name, node in group.nodes.items()}
+    assert waits['adaptation_node'] >= 60.0, waits   # 2 x its time_limit
+    assert waits['learning_node'] >= 30.0, waits     # its default time_limit: the 30 s floor
+    assert waits['sim_node'] == launch.STOP_WAIT, waits
+
+
+def test_a_slow_but_clean_stop_is_waited_for(tmp_path):
+    script = tmp_path / 'slow_node.py'
+    script.write_text('import signal, sys, time\n'
+                      'signal.signal(signal.SIGINT, lambda *a: (time.sleep(1.0), sys.exit(0)))\n'
+                      'print("up", flush=True)\n'
+                      'time.sleep(60)\n')
+    node = launch.NodeProcess('sim_node', tmp_path / 'params.yaml', tmp_path / 'slow.log',
+                              launch.ros_environment(), stop_timeout=30.0)
+    node.argv = [sys.executable, str(script)]
+    node.start()
+    deadline = time.monotonic() + 30.0
+    while 'up' not in node.tail() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert node.stop() == 0   # SIGINT, then waited out: not SIGTERM (-15) or SIGKILL (-9)
+
+
+def test_nodes_started_before_one_that_cannot_start_are_stopped(tmp_path):
+    group = launch.NodeGroup({}, tmp_path, launch.ros_environment())
+    script = tmp_path / 'idle.py'
+    script.write_text('import time\ntime.sleep(60)\n')
+    for node in group.nodes.values():
+        node.argv = [sys.executable, str(script)]
+    group.nodes['imitation_node'].argv = [str(tmp_path / 'missing')]   # Popen: OSError
+    with pytest.raises(OSError):
+        group.start()
+    started = [group.nodes[name] for name in ('bag_recorder', 'sim_node')]
+    assert all(node.process is not None and not node.alive for node in started)
+
+
 def test_node_parameters_keep_the_demo_inside_its_folder(tmp_path):
     params = launch.node_params(tmp_path)
     assert params['adaptation_node']['execute'] is True
@@ -222,6 +263,92 @@ def test_the_knife_new_situation_keeps_the_duck_beside_the_path(kin):
     with pytest.raises(ValueError, match='placement'):
         scenarios.new_situation(kin, imitation, scene, start, goal, (0, 0), (0, 0), (0, 0),
                                 'bogus')
+
+
+class _FakeClient:
+    """ScenarioRun's client without nodes: every trajectory a line, every run a success."""
+
+    execution_mark = 0
+
+    def __init__(self):
+        self.y = None
+
+    def set_scene(self, scene):
+        pass
+
+    def park(self, positions):
+        pass
+
+    def marks(self):
+        return {'sim/execution': 0}
+
+    def request(self, start, goal):
+        self.y = start + np.linspace(0.0, 1.0, 50)[:, None] * (goal - start)
+        return {'y_D': self.y, 'std': np.full_like(self.y, 0.01), 'stamp': (1, 0),
+                'times': np.linspace(0.0, 10.0, 50), 'msg': None}
+
+    def wait_adaptation(self, stamp, marks):
+        return {'status': 'converged', 'success': True, 'timings': {'total': 0.1},
+                'clearances': {'obstacles': [{'clearance': 0.01}]}}, self.y
+
+    def run_of(self, report, mark, duration):
+        return {'status': 'succeeded'}
+
+    def execute(self, msg):
+        return 0
+
+    def wait_execution(self, mark, duration):
+        return {'status': 'succeeded'}
+
+    def snapshot(self, target):
+        return target
+
+
+class _SatisfiedUser:
+    """The simulated user's preferences, but no correction to give."""
+
+    def __init__(self):
+        from coadapt_ros.simulated_user import SimulatedUser
+        self.context = SimulatedUser().context
+
+    def feedback(self, *args, **kwargs):
+        from types import SimpleNamespace
+        return SimpleNamespace(trajectory=None, blend=None)
+
+
+def test_the_learned_row_shows_the_learned_weights_when_the_user_is_satisfied(tmp_path, kin):
+    # a user satisfied at a feedback round used to reset the loop's weight table to None:
+    # the new situation's row then showed the initial weights, not those it was adapted with
+    from coadapt_ros.clients.demo_loop import ScenarioRun
+    from coadapt_ros.learning import WeightStore
+
+    scene, start, goal = load_scenario('leaking_bottle_bowl')
+    table = WeightStore(tmp_path / 'weights.yaml').table()
+    table['objects'] = {'leaking_bottle': {
+        'iterations': 1, 'w_D': [30.0] * 7, 'w_C': 10.0, 'w_B': 0.0, 'w_S': 0.0,
+        'obstacles': {'bowl': {'iterations': 1, 'weights': [0.0, -20.0, 0.5, -9.0]}}}}
+    spec = {'name': 'leaking_bottle', 'title': 'bottle', 'training': (scene, start, goal),
+            'new': (scene, start, goal)}
+    run = ScenarioRun(_FakeClient(), _SatisfiedUser(), kin, spec, tmp_path, 10.0,
+                      progress=lambda line: None)
+    rows = run.run(feedbacks=3, weights_table=table)
+    (learned,) = [row for row in rows if row.stage == Stage.LEARNED]
+    np.testing.assert_allclose(learned.weights, [0.0, -20.0, 0.5, -9.0])
+
+
+def test_the_nodes_are_stopped_even_if_the_client_fails_to_close(tmp_path):
+    from coadapt_ros.clients.demo_loop import Loop
+
+    class Broken:
+        def close(self):
+            raise RuntimeError('context already shut down')
+    loop = Loop(tmp_path, launch.node_params(tmp_path), launch.ros_environment())
+    stopped = []
+    loop.group.stop = lambda: stopped.append(True) or {'sim_node': 0}
+    loop.client = Broken()
+    with pytest.raises(RuntimeError, match='already shut down'):
+        loop.close()
+    assert stopped == [True] and loop.client is None   # the nodes were stopped all the same
 
 
 def test_summary_has_one_row_per_stage_and_marks_the_manner(tmp_path):

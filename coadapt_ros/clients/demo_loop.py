@@ -251,9 +251,10 @@ class ScenarioRun:
         self._row(Stage.INITIAL, 'training', adapted, report, execution,
                   weights=self.weights_of(weights_table, scene), snapshot=initial_snapshot)
         for iteration in range(1, feedbacks + 1):
-            adapted, weights_table = self._feedback_round(iteration, adapted, imitation, scene)
-            if adapted is None:
+            readapted, table = self._feedback_round(iteration, adapted, imitation, scene)
+            if readapted is None:   # satisfied: the weights stay those learned so far
                 break
+            adapted, weights_table = readapted, table
         new_scene, new_start, new_goal = self.spec['new']
         imitation, report, adapted, mark = self._imitate_and_adapt('new', new_scene,
                                                                    new_start, new_goal)
@@ -332,13 +333,15 @@ class Loop:
 
     def close(self):
         """Close the client and stop the nodes (SIGINT); return name -> exit status."""
-        if self.client is not None:
-            try:
-                self.client.close()
-            finally:
-                self.client = None
-        if not self.statuses:
-            self.statuses = self.group.stop()
+        try:
+            if self.client is not None:
+                try:
+                    self.client.close()
+                finally:
+                    self.client = None
+        finally:   # the nodes are stopped even if the client's shutdown fails
+            if not self.statuses:
+                self.statuses = self.group.stop()
         return self.statuses
 
     def __exit__(self, *exc):

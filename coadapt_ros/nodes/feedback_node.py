@@ -3,14 +3,23 @@
 Topics and services (relative names)
 ------------------------------------
 - in ``feedback/trajectory`` (trajectory_msgs/JointTrajectory, reliable): a correction of any
-  length and timing; the 7 joints in any order. Times must increase strictly, or all be zero
-  (then the points count as evenly spaced over ``duration``).
+  length and timing; the 7 joints in any order (no others). Times must increase strictly, or
+  all be zero (then the points count as evenly spaced over ``duration``). The header is not
+  read: joint positions need no frame, and the times are ``time_from_start``.
 - in ``joint_states`` (sensor_msgs/JointState): recorded between ``feedback/start`` and
   ``feedback/stop`` (std_srvs/Trigger), the kinesthetic way of giving feedback; the rest at both
-  ends is trimmed.
+  ends is trimmed. A capture that is rejected is kept, not lost: ``feedback/stop`` called again
+  checks it again (with the parameters as they are then, e.g. after changing the one its
+  reason names); ``feedback/start`` discards it and records anew.
 - out ``feedback/accepted`` (JointTrajectory, reliable, volatile so a restarted learner never
   learns the same correction twice): ``n_steps`` points evenly spaced in time.
 - out ``feedback/status`` (std_msgs/String JSON): ``accepted``, ``rejected``, ``recording``.
+  ``accepted`` says who heard it: ``readers``, the nodes subscribed to ``feedback/accepted``,
+  and ``learners``, those of them that are not bag recorders (:data:`RECORDERS`), with a
+  ``warning`` when there is none: the feedback is then recorded at most, not learned.
+
+A feedback trajectory has at most ``max_points`` points (one hour at 100 Hz by default; checked
+before any point is read).
 
 A correction must be one a person could have given: within the joint limits, no segment faster
 than the velocity limits (times as given, ``velocity_margin``), no acceleration over
@@ -58,6 +67,9 @@ def resample_in_time(times, positions, n_steps):
     return new_times, interpolate(new_times, times, positions)
 
 
+#: Node names of recorders: subscribers of feedback/accepted that record it but learn nothing.
+RECORDERS = ('bag_recorder', 'rosbag2_recorder')
+
 #: Shortest time base (s) of an acceleration estimate: a 100 Hz recorder's period.
 MIN_ACCELERATION_BASE = 0.01
 
@@ -95,14 +107,16 @@ def check_humanly_possible(kin, times, positions, *, velocity_margin=1.01,
         acceleration = np.abs(np.diff(velocity, axis=0)) / middle[:, None]
         point, joint = np.unravel_index(int(np.argmax(acceleration)), acceleration.shape)
         if acceleration[point, joint] > acceleration_limit:
-            raise ValueError(f'point {point + 1} accelerates {kin.joint_names[joint]} at '
+            raise ValueError(f'point {point + 1} ({times[point + 1] - times[0]:.3f} s after '
+                             f'the first) accelerates {kin.joint_names[joint]} at '
                              f'{acceleration[point, joint]:.1f} rad/s^2 (acceleration_limit '
                              f'{acceleration_limit}): not a correction a person could give')
     low = kin.fk(positions)[:, 2]
     if np.min(low) < table_height - table_tolerance:
         point = int(np.argmin(low))
-        raise ValueError(f'point {point} puts the tool {table_height - low[point]:.3f} m below '
-                         'the table surface: the arm cannot have been there')
+        raise ValueError(f'point {point} ({times[point] - times[0]:.3f} s after the first) '
+                         f'puts the tool {table_height - low[point]:.3f} m below the table '
+                         'surface: the arm cannot have been there')
 
 
 def check_limits(kin, positions, tolerance):
@@ -160,6 +174,7 @@ class FeedbackNode(ContractNode):
         self._table_height = Table().surface_height
         self._lock = threading.Lock()
         self._capture = None     # the _Capture between feedback/start and feedback/stop
+        self._rejected = None    # the last capture feedback/stop rejected, until the next start
         self._accepted_pub = self.publisher(JointTrajectory, 'feedback/accepted')
         self._status_pub = self.publisher(String, 'feedback/status')
         self.subscription(JointTrajectory, 'feedback/trajectory', self._on_trajectory)
@@ -185,6 +200,9 @@ class FeedbackNode(ContractNode):
         declare(self, 'max_capture_samples', 60000,
                 'most joint_states samples one capture keeps (10 min at 100 Hz)',
                 value_range=(10, 10_000_000), at_use=True)
+        declare(self, 'max_points', 360000,
+                'most points of a feedback/trajectory (1 h at 100 Hz); more are rejected',
+                value_range=(2, 10_000_000), at_use=True)
         declare(self, 'velocity_margin', 1.01,
                 'segment speeds up to this multiple of the velocity limits are accepted',
                 value_range=(0.1, 2.0), at_use=True)
@@ -205,8 +223,9 @@ class FeedbackNode(ContractNode):
 
     def _parse(self, msg):
         names = self._kin.joint_names
-        times, positions = conversions.trajectory_from_msg(msg, names, min_points=2,
-                                                           increasing_time=False)
+        times, positions = conversions.trajectory_from_msg(
+            msg, names, min_points=2, increasing_time=False,
+            max_points=self.get_parameter('max_points').value)
         if np.all(times == 0.0):  # untimed: evenly spaced over the nominal duration
             times = np.linspace(0.0, self.get_parameter('duration').value, len(times))
         else:
@@ -228,12 +247,15 @@ class FeedbackNode(ContractNode):
             positions, self._kin.joint_names, times=times - times[0], frame_id='base',
             stamp=self.get_clock().now().to_msg()))
         # volatile: a learner not (yet) matched never gets it; say so, so the user can resend
-        learners = self._accepted_pub.get_subscription_count()
+        readers, learners = self._readers()
         report = dict(status='accepted', source=source, points=int(positions.shape[0]),
-                      duration=float(times[-1] - times[0]), learners=learners)
+                      duration=float(times[-1] - times[0]), learners=learners,
+                      readers=readers)
         if not learners:
-            report['warning'] = ('no subscriber on feedback/accepted (is learning_node running '
-                                 'and discovered?): this feedback went to no one and is not '
+            heard = (f'only {", ".join(readers)} (a recorder) heard it' if readers else
+                     'it went to no one')
+            report['warning'] = ('no learner subscribed to feedback/accepted (is learning_node '
+                                 f'running and discovered?): {heard}; this feedback is not '
                                  'learned')
             self.get_logger().warning(report['warning'])
         self._status_pub.publish(conversions.json_msg(report))
@@ -242,6 +264,19 @@ class FeedbackNode(ContractNode):
                                 f'points over {report["duration"]:.3f} s')
         self.health.ok(f'accepted feedback from {source}')
         return report
+
+    def _readers(self):
+        """Return the subscribers of feedback/accepted (node names) and how many learn.
+
+        The matched count bounds the learners: a subscriber the graph shows but the
+        publisher has not matched yet does not get this message.
+        """
+        matched = self._accepted_pub.get_subscription_count()
+        infos = self.get_subscriptions_info_by_topic(self._accepted_pub.topic_name)
+        readers = sorted('/'.join((info.node_namespace.rstrip('/'), info.node_name))
+                         for info in infos)
+        learners = [info for info in infos if info.node_name not in RECORDERS]
+        return readers, min(matched, len(learners))
 
     # ------------------------------------------------------------------ kinesthetic capture
     def _on_joint_state(self, msg):
@@ -265,25 +300,45 @@ class FeedbackNode(ContractNode):
 
     def _on_start(self, request, response):
         with self._lock:
-            restarted = self._capture is not None
+            previous, rejected = self._capture, self._rejected
             self._capture = _Capture(self.get_parameter('max_capture_samples').value)
+            self._rejected = None
         response.success = True
-        response.message = 'recording joint_states' + (' (restarted)' if restarted else '')
+        response.message = 'recording joint_states'
+        if previous is not None:
+            response.message += (f' (restarted: the {len(previous.samples)} samples recorded '
+                                 'since the last feedback/start are discarded)')
+        elif rejected is not None:
+            response.message += (f' (the rejected capture of {len(rejected.samples)} samples '
+                                 'is discarded)')
         self._status_pub.publish(conversions.status_msg('recording'))
         return response
 
     def _on_stop(self, request, response):
         with self._lock:
             capture, self._capture = self._capture, None
+            again = capture is None and self._rejected is not None
+            if again:   # no new capture: check the rejected one again
+                capture = self._rejected
+            self._rejected = None
+        source = 'kinesthetic capture' + (' (checked again)' if again else '')
         try:
             if capture is None:
                 raise ValueError('not recording: call feedback/start first')
-            report = self._accept(*self._captured(capture.samples), 'kinesthetic capture')
+            report = self._accept(*self._captured(capture.samples), source)
             report.update(capture.notes())
             response.success, response.message = True, conversions.to_json(report)
         except ValueError as error:
+            reason = f'capture: {error}'
+            if capture is not None and capture.samples:
+                with self._lock:
+                    if self._capture is None:   # no feedback/start meanwhile
+                        self._rejected = capture
+                reason += ('; the capture is kept: call feedback/stop again to check it again '
+                           '(e.g. after changing the parameter named), feedback/start to '
+                           'discard it')
             response.success = False
-            response.message = conversions.to_json(self._reject(f'capture: {error}'))
+            response.message = conversions.to_json(self._reject(reason))
         return response
 
     def _captured(self, samples):
