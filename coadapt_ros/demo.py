@@ -408,6 +408,14 @@ def check_weights_file(path, table):
     return stored
 
 
+def learning_rules(path):
+    """Return the learning rules (sorted) of the updates in the weight store at ``path``."""
+    from coadapt_ros.learning import WeightStore
+
+    return sorted({entry['report']['rule'] for entry in WeightStore(path).history()
+                   if isinstance(entry.get('report'), dict) and 'rule' in entry['report']})
+
+
 # ---------------------------------------------------------------------- the loop
 def parse_args(argv=None):
     """Parse the command line of ``coadapt-demo``."""
@@ -563,7 +571,8 @@ def finish(args, output, runs, statuses, table, progress):
     learned = [row for row in rows if row.stage == Stage.LEARNED]
     feedbacks = sum(1 for row in rows if row.error is not None)
     notes = [f'Command: `coadapt-demo --output {args.output}'
-             f'{" --quick" if args.quick else ""}`; {feedbacks} feedback(s); wall time '
+             f'{" --quick" if args.quick else ""}`; {feedbacks} feedback(s), learning rule '
+             f'{", ".join(learning_rules(output / "weights.yaml")) or "none"}; wall time '
              f'{progress.elapsed:.0f} s.',
              f'Weights persisted in `{output / "weights.yaml"}` (objects: '
              f'{", ".join(sorted(stored["objects"])) or "none"}); bag `{output / "bag"}` with '

@@ -102,6 +102,8 @@ def test_quick_demo_runs_the_whole_loop(tmp_path, ros_domain_id):
     assert imitation['sim execution'].startswith('collided'), imitation
     feedback = rows[('leaking_bottle', 'training', 'feedback 1')]
     assert float(feedback['learning error']) > 0.0
+    # the product's default rule, said in the summary
+    assert 'learning rule checked;' in (output / 'summary.md').read_text()
     # learning changed the weights of the bowl, and the re-adaptation used the new ones
     readapted = rows[('leaking_bottle', 'training', 'adapted after feedback 1')]
     weights = 'obstacle weights [d, dx, dy, dz]'

@@ -277,8 +277,8 @@ class ScenarioRun:
             return None, None
         learned = self.client.give_feedback(answer.trajectory, situation.times)
         self.progress(f'feedback {iteration} (blend {answer.blend:.1f}): learning_node '
-                      f'updated, error {learned["learning_error"]:.5f}, alpha '
-                      f'{learned.get("alpha")}')
+                      f'updated ({learned.get("rule")} rule), error '
+                      f'{learned["learning_error"]:.5f}, alpha {learned.get("alpha")}')
         self._row(Stage.FEEDBACK, 'training', answer.trajectory, iteration=iteration,
                   error=learned['learning_error'],
                   weights=self.weights_of(learned['weights'], scene))
