@@ -62,6 +62,19 @@ def test_a_node_runs_blas_on_one_thread(ros_domain_id):
     assert seen == [{1}]
 
 
+def test_an_integer_for_a_float_parameter_gets_a_hint(ros_domain_id, capsys):
+    """-p duration:=5 is an integer to ROS 2: the one line says to write 5.0."""
+    class Declaring(Node):
+        def __init__(self):
+            super().__init__('declaring')
+            self.declare_parameter('duration', 10.0)
+
+    assert run_node(Declaring, ['prog', '--ros-args', '-p', 'duration:=5']) == 2
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert line.startswith('Declaring cannot start:') and "'duration'" in line
+    assert 'e.g. 5.0' in line
+
+
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_report_on_signal_keeps_the_context_up_until_destroy_node(ros_domain_id, sig):
     """A signal ends the spin between callbacks; destroy_node can still publish."""

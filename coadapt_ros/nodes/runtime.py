@@ -107,10 +107,19 @@ def _run(node_cls, args, multithreaded, stop=None):
         if node is not None:  # a failure while running is a bug: keep the traceback
             raise
         name = getattr(node_cls, '__name__', str(node_cls))
-        print(f'{name} cannot start: {exc}', file=sys.stderr, flush=True)
+        print(f'{name} cannot start: {exc}{_hint(exc)}', file=sys.stderr, flush=True)
         status = 2
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def _hint(error):
+    """Return a hint for a start-up error a user often makes, or ''."""
+    text = str(error)
+    if "of type 'INTEGER', expecting type 'DOUBLE'" in text:
+        # ROS 2 parameters are typed: -p duration:=5 is an integer, 5.0 a double
+        return ' (a floating-point parameter: write the value with a decimal point, e.g. 5.0)'
+    return ''
