@@ -18,6 +18,7 @@
     approach_speed: 0.3             # fraction of the velocity limits for start_mode=move
     goal_tolerance: 0.02            # largest final joint error of a success (rad)
     settle_time: 0.3                # simulated s held at the final point before the report
+    max_points: 100000              # a trajectory with more points is rejected before it is read
     # header.stamp of arm/joint_trajectory (sim_node's clock): 0 starts on receipt, a later
     # one is checked now and starts at its stamp (checked again then).
     late_tolerance: 0.25            # a stamp more than this (s) in the past is rejected

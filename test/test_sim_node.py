@@ -595,6 +595,14 @@ def test_bad_inputs_are_rejected_and_the_node_keeps_running(rig):
     assert rig.execute(_move(GOAL))['status'] == 'succeeded'
 
 
+def test_a_trajectory_over_max_points_is_rejected_unread(ros, tmp_path):
+    rig = Rig(ros, tmp_path, max_points=50)
+    report = rig.execute(_move(GOAL, points=51))
+    assert report['status'] == 'rejected' and 'max_points 50' in report['reason'], report
+    assert '51 points' in report['reason']
+    assert rig.execute(_move(GOAL, points=50))['status'] == 'succeeded'   # the bound itself
+
+
 def test_set_joints_teleports_and_reset_returns(rig):
     rig.set_joints_pub.publish(cv.joint_state_msg(GOAL, JOINT_NAMES))
     assert rig.ros.spin_until(lambda: np.allclose(rig.positions(), GOAL, atol=1e-3), 5.0)

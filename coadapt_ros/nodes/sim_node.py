@@ -399,6 +399,11 @@ class SimNode(Node):
         self.settle_time = declare(self, 'settle_time', 0.3, 'Simulated time (s) held at the '
                                    'final point before the report.', value_range=(0.0, 10.0),
                                    on_change=self._set('settle_time'))
+        self.max_points = declare(self, 'max_points', 100000, 'Most points a trajectory may '
+                                  'have (1000 s at 100 Hz); a longer one is rejected before its '
+                                  'points are read (parsing 100 000 takes ~0.5 s of the '
+                                  'control loop).', value_range=(2, 10_000_000),
+                                  on_change=self._set('max_points'))
         self.late_tolerance = declare(self, 'late_tolerance', 0.25, 'A trajectory whose '
                                       'header.stamp is more than this (s, sim_node\'s clock) '
                                       'in the past is rejected; within it, it starts now.',
@@ -592,6 +597,9 @@ class SimNode(Node):
         number = self.executions
         stamp = stamp_nanoseconds(msg.header.stamp)
         try:
+            if len(msg.points) > self.max_points:   # before reading them: the loop stalls
+                raise ValueError(f'the trajectory has {len(msg.points)} points, more than '
+                                 f'max_points {self.max_points}')
             times, positions = cv.trajectory_from_msg(msg, JOINT_NAMES)
             positions = self._within_limits(positions)
             velocities = self._velocities(msg)
