@@ -894,8 +894,9 @@ class CoactiveLearner:
         Largest step of the normalised rule as a fraction of the box width (in (0, 1]).
     adapter : callable, optional
         ``adapter(y_D, var_D, scene, weights, kin, config)`` returning an AdaptationResult (its
-        ``success`` and ``trajectory`` are used) or a (T, 7) trajectory; the checked rule's
-        re-adaptation. :func:`coadapt_ros.adaptation.adapt` by default.
+        ``success``, ``status``, ``trajectory`` and ``total_time`` are used) or a (T, 7)
+        trajectory; the checked rule's re-adaptation. :func:`coadapt_ros.adaptation.adapt` by
+        default. Its answers are remembered (``memo``).
     config : AdaptationConfig, optional
         Settings of the re-adaptation (the robot's adaptation settings: use the same ones);
         ``update(..., adapt_config=)`` overrides it for one call.
@@ -943,6 +944,14 @@ class CoactiveLearner:
         where the receding-horizon MPC itself adapts them (a check the MPC fails counts as
         failed), so a failing check costs one MPC run, not an MPC run and a fallback (the
         adaptation of the training situation, which the robot runs, keeps the fallback).
+    memo : int
+        How many re-adaptations the checked rule remembers (:class:`AdaptationMemo`; 0: none).
+        The adaptation is deterministic, so a trial or check whose inputs (imitation, scene,
+        weights, settings, kinematics) equal an earlier one's takes that result instead of
+        adapting again: the kept weights checked again at the next update, a projection onto
+        C that gives weights already tried, the same feedback given again. The search and its
+        outcome do not change, only what they cost; an ``adapter`` must therefore answer by
+        its inputs alone (set 0 for one that does not).
     """
 
     #: Search directions of the checked rule, in the order criterion 'error' tries them.
@@ -1097,6 +1106,25 @@ def _check_imitation_model(model):
     return model
 
 
+def _ran_out_of_time(result, config):
+    """Return whether a failed adaptation ``result`` used up its ``config``'s time limit.
+
+    :func:`~coadapt_ros.adaptation.adapt` reports a receding-horizon failure whose
+    whole-trajectory fallback ran out of time with the MPC's own status: the time it took
+    tells (a second try on a less busy machine may succeed).
+    """
+    if getattr(result, 'status', None) == 'time_limit':
+        return True
+    total = getattr(result, 'total_time', None)
+    if total is None:
+        return False
+    limit = getattr(config, 'time_limit', None)
+    if limit is None:
+        from coadapt_ros.adaptation import AdaptationConfig   # late: only the checked rule
+        limit = AdaptationConfig().time_limit
+    return float(total) >= float(limit)
+
+
 class AdaptationMemo:
     """The checked rule's memory of re-adaptations, keyed by everything that decides them.
 
@@ -1105,7 +1133,8 @@ class AdaptationMemo:
     takes its result. The key is a BLAKE2b digest of the pickled inputs (equal values that
     pickle differently only miss), and each entry holds the kinematics object it was adapted
     with, which must be the very one asked for. Results cut short by the time limit are not
-    kept: a second try may finish. The oldest entries go first beyond ``capacity``.
+    kept (status ``'time_limit'``, which the learner also gives a failure that took the whole
+    limit, e.g. an MPC failure whose fallback ran out): a second try may finish. The oldest entries go first beyond ``capacity``.
 
     Parameters
     ----------
@@ -1438,6 +1467,8 @@ class _CheckedSearch:
         if hasattr(result, 'trajectory'):
             status = str(getattr(result, 'status', 'done'))
             if not getattr(result, 'success', True):
+                if _ran_out_of_time(result, config):
+                    status = 'time_limit'   # e.g. the MPC failed, then its fallback ran out
                 return status, None
             result = result.trajectory
         trajectory = np.asarray(result, dtype=float)

@@ -597,6 +597,30 @@ def test_a_call_s_imitation_model_serves_its_moved_end_checks(
         learner.update(adapted, feedback, y_D, var_D, scene, kin, imitation_model=3)
 
 
+def test_a_failure_that_used_up_its_time_is_not_remembered(tmp_path, kin, task):
+    # adapt() reports an MPC failure whose fallback ran out of time with the MPC's status:
+    # only its total time tells; a second try (a less busy machine) must run again
+    scene, y_D, var_D, adapted, feedback = task
+    config = AdaptationConfig(time_limit=2.0)
+    answers = []
+
+    def adapter(y_D, var_D, scene, weights, kin, config):
+        answers.append(weights)
+        return types.SimpleNamespace(trajectory=adapted, success=False, status='infeasible',
+                                     total_time=elapsed)
+    learner = CoactiveLearner(WeightStore(tmp_path / 'w.yaml'), adapter=adapter)
+    old = _weights(('bowl',))
+    search = learning._CheckedSearch(learner, old, ('bowl',), feedback, y_D, var_D, scene, kin,
+                                     config)
+    elapsed = 2.0   # the whole budget
+    assert search.adapt(old) == ('time_limit', None) and len(learner.memo) == 0
+    assert search.adapt(old) == ('time_limit', None) and len(answers) == 2  # tried again
+    elapsed = 0.3   # failed within its time: final, remembered
+    assert search.adapt(old) == ('infeasible', None) and len(learner.memo) == 1
+    assert search.adapt(old) == ('infeasible', None) and len(answers) == 3
+    assert search.reused == 1
+
+
 def test_the_checks_try_first_the_situation_that_failed_before(
         tmp_path, kin, task, monkeypatch):
     scene, y_D, var_D, adapted, feedback = task
