@@ -1134,7 +1134,8 @@ class AdaptationMemo:
     pickle differently only miss), and each entry holds the kinematics object it was adapted
     with, which must be the very one asked for. Results cut short by the time limit are not
     kept (status ``'time_limit'``, which the learner also gives a failure that took the whole
-    limit, e.g. an MPC failure whose fallback ran out): a second try may finish. The oldest entries go first beyond ``capacity``.
+    limit, e.g. an MPC failure whose fallback ran out): a second try may finish. The oldest
+    entries go first beyond ``capacity``.
 
     Parameters
     ----------

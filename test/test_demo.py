@@ -14,6 +14,7 @@ import yaml
 from coadapt_ros import demo, scenarios
 from coadapt_ros.clients import launch
 from coadapt_ros.clients.demo_loop import Stage, StageRow
+from coadapt_ros.resources import share_path
 from coadapt_ros.scene import load_scenario
 from coadapt_ros.simulated_user import clearance
 from ros_utils import node_env
@@ -180,8 +181,21 @@ def test_worker_nodes_are_given_the_time_their_shutdown_waits(tmp_path):
                              launch.ros_environment())
     waits = {name: node.stop_timeout for name, node in group.nodes.items()}
     assert waits['adaptation_node'] >= 60.0, waits   # 2 x its time_limit
-    assert waits['learning_node'] >= 30.0, waits     # its default time_limit: the 30 s floor
+    assert waits['learning_node'] >= 60.0, waits     # the same time_limit as adaptation_node
     assert waits['sim_node'] == launch.STOP_WAIT, waits
+
+
+def test_learning_node_re_adapts_with_adaptation_node_s_settings(tmp_path):
+    params = launch.node_params(tmp_path, time_limit=12.0)
+    shared = ('time_limit', 'horizon', 'velocity_scale', 'mode')
+    defaults = yaml.safe_load(share_path('config', 'adaptation_node.yaml').read_text())
+    defaults = defaults['/**']['ros__parameters']
+    for name in shared:   # what the demo sets, else the shipped default, is the same for both
+        adapting = params['adaptation_node'].get(name, defaults[name])
+        assert params['learning_node'].get(name, defaults[name]) == adapting, name
+    assert params['learning_node']['time_limit'] == 12.0
+    # the default time_limit a worker node is given its shutdown wait by is the shipped one
+    assert launch.DEFAULT_TIME_LIMIT == defaults['time_limit']
 
 
 def test_a_slow_but_clean_stop_is_waited_for(tmp_path):

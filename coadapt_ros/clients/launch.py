@@ -299,5 +299,7 @@ def node_params(output, real_time_factor=5.0, time_limit=30.0):
         'adaptation_node': {'execute': True, 'time_limit': float(time_limit),
                             'service_timeout': 4.0 * float(time_limit)},
         'feedback_node': {'n_steps': 200},
-        'learning_node': {'weights_file': str(output / 'weights.yaml')},
+        # the checked rule re-adapts as adaptation_node adapts: the same time budget
+        'learning_node': {'weights_file': str(output / 'weights.yaml'),
+                          'time_limit': float(time_limit)},
     }
