@@ -18,4 +18,4 @@
     approach_speed: 0.3       # mean speed of a planned approach, fraction of the velocity limits
     state_timeout: 0.5        # joint_states older than this (s) do not count: nothing moves
     rest_speed: 0.05          # fastest joint speed (rad/s) of an arm at rest; a moving arm waits
-    command_lead: 0.1         # arm command stamped now + this (s): a replayed or late one moves nothing
+    command_lead: 0.5         # arm command stamped now + this (s): a replayed or late one moves nothing

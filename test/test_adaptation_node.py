@@ -329,7 +329,8 @@ def test_execute_sends_verified_results_to_the_arm(ros):
     header = client.arm.last.header.stamp
     stamp = header.sec * 10 ** 9 + header.nanosec
     lead = round(node.get_parameter('command_lead').value * 1e9)
-    assert lead == 10 ** 8 and sent + lead <= stamp <= node.get_clock().now().nanoseconds + lead
+    assert lead == 5 * 10 ** 8
+    assert sent + lead <= stamp <= node.get_clock().now().nanoseconds + lead
     np.testing.assert_allclose(positions_of(client.arm.last)[1],
                                positions_of(client.trajectory.last)[1])
 

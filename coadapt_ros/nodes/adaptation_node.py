@@ -290,11 +290,12 @@ class AdaptationNode(ContractNode):
         declare(self, 'rest_speed', 0.05,
                 'fastest joint speed (rad/s) at which the arm counts as at rest; a moving arm '
                 'is not sent a new trajectory', value_range=(0.0, 10.0), at_use=True)
-        declare(self, 'command_lead', 0.1,
+        declare(self, 'command_lead', 0.5,
                 "the arm command's header.stamp is the node's clock at sending plus this (s): "
-                'a controller starts it on time, and a late or replayed one (a bag played '
-                'again) is refused as late instead of moving the arm', value_range=(0.0, 5.0),
-                at_use=True)
+                'a controller starts it on time unless delivery takes longer (a '
+                'joint_trajectory_controller would then start it part-way), and a late or '
+                'replayed one (a bag played again) is refused as late instead of moving the '
+                'arm', value_range=(0.0, 5.0), at_use=True)
 
     # ------------------------------------------------------------------ inputs
     def _on_obstacles(self, msg):

@@ -43,7 +43,8 @@ the demo).
 system time, or /clock under ``use_sim_time``), as joint_trajectory_controller reads it, made
 strict for a stand-in of a real arm: it moves only along what was checked, from its start.
 
-- Zero: start on receipt (what adaptation_node and the scripted user send).
+- Zero: start on receipt (what the scripted user sends; adaptation_node stamps its commands
+  ``command_lead`` ahead, so that a replayed one is late).
 - In the past by at most ``late_tolerance`` (0.25 s: transport and a loaded executor, while a
   stale or replayed command is seconds late): start now, times as given. Later than that:
   ``rejected`` with how late it is (joint_trajectory_controller only refuses one that ends in
