@@ -564,3 +564,10 @@ def test_a_topic_that_changes_type_is_reported(ros, tmp_path):
         assert ros.spin_until(reported, 10.0), node.health.status()
     error = _health(node, 'last_error')
     assert '/extra/chatter' in error and 'std_msgs/msg/String' in error, error
+    # the String messages that are recorded keep the warning up, not back to OK
+    chatter = publisher.create_publisher(String, 'extra/chatter', STATUS)
+    assert ros.wait_for_subscribers(chatter, timeout=20.0)
+    chatter.publish(String(data='recorded'))
+    assert ros.spin_until(lambda: node.counts.get('/extra/chatter', 0) >= 1, 10.0)
+    status = node.health.status()
+    assert status.level == DiagnosticStatus.WARN and 'Float64' in status.message, status

@@ -215,6 +215,9 @@ class BagRecorder(Node):
         self._failed = set()
         self._other_types = set()  # (topic, type) of publishers a topic's type shuts out
         self.failure = None  # why writing failed (the recording stopped), None while it works
+        # failure and the health level change together (the fsync thread reports too)
+        self._state_lock = threading.Lock()
+        self._warnings = []  # topics or types not recorded: the level stays WARN while recording
         self.dropped = 0     # messages received after that
         self.health.ready(f'recording to {self.path}', storage=self.storage)
         for topic in self.topics:
@@ -315,13 +318,28 @@ class BagRecorder(Node):
             reason = (f'not recording {topic} as {other}: a publisher offers that type, and '
                       f'the bag records {topic} as {recorded}')
             self.get_logger().error(reason)
-            self.health.warn(reason)
+            self._warn(reason)
 
     def _fail(self, topic, reason):
         """Log once that ``topic`` cannot be recorded."""
         self._failed.add(topic)
         self.get_logger().error(f'not recording {topic}: {reason}')
-        self.health.warn(f'not recording {topic}: {reason}')
+        self._warn(f'not recording {topic}: {reason}')
+
+    def _warn(self, reason):
+        """Keep ``reason`` on /diagnostics (WARN) for as long as the recording runs."""
+        with self._state_lock:
+            self._warnings.append(reason)
+            if self.failure is None:
+                self.health.warn(reason)
+
+    def _recording(self, **values):
+        """Say the recording works (OK, or WARN with what is not recorded); caller locks."""
+        if self._warnings:
+            self.health.warn(f'recording to {self.path}; ' + '; '.join(self._warnings),
+                             **values)
+        else:
+            self.health.ok(f'recording to {self.path}', **values)
 
     def _subscribe(self, topic, type_name, contract_qos):
         """Create the raw subscription of ``topic`` with a QoS matching its publishers."""
@@ -398,8 +416,10 @@ class BagRecorder(Node):
             return
         self.counts[topic] += 1
         # on /diagnostics: messages recorded in all and per topic
-        self.health.ok(f'recording to {self.path}', messages=sum(self.counts.values()),
-                       **{topic: self.counts[topic]})
+        with self._state_lock:
+            if self.failure is None:
+                self._recording(messages=sum(self.counts.values()),
+                                **{topic: self.counts[topic]})
 
     def flush(self):
         """Make every message written so far durable (a crash then loses nothing before it).
@@ -440,22 +460,25 @@ class BagRecorder(Node):
 
     def _synced(self, count):
         """Say ``count`` messages are durable (from the fsync thread too)."""
-        if self.failure is None:
-            self.health.ok(f'recording to {self.path}', durable=count)
+        with self._state_lock:   # not over a failure the executor thread just reported
+            if self.failure is None:
+                self._recording(durable=count)
 
     def _sync_failed(self, error):
         """Stop the recording after a failed fsync (on the fsync thread)."""
-        if self.failure is None:
-            self._write_failed(error)
+        self._write_failed(error)
 
     def _write_failed(self, exc):
         """Stop the recording after a failed write: say so once, clearly; the node runs on."""
-        self.failure = f'writing {self.path} failed: {exc}'
+        with self._state_lock:
+            if self.failure is not None:
+                return   # stopped already (a write and an fsync may both fail)
+            self.failure = f'writing {self.path} failed: {exc}'
+            self.health.error(f'recording stopped: {self.failure}', dropped=self.dropped)
         self.get_logger().error(
             f'recording stopped: {self.failure}. What was flushed before is kept: the bag is '
             'closed as it is and repaired at shutdown (else run coadapt-bag-reindex '
             f'{self.path})')
-        self.health.error(f'recording stopped: {self.failure}', dropped=self.dropped)
 
     def close(self):
         """Close the bag (writes metadata.yaml); safe to call twice.
