@@ -31,7 +31,7 @@ NODE_ORDER = ('bag_recorder', 'sim_node', 'imitation_node', 'adaptation_node',
 #: Seconds a node is given after SIGINT to exit (more for :data:`WORKER_NODES`).
 STOP_WAIT = 10.0
 #: Nodes whose shutdown waits for a worker thread's adaptation, up to ``max(30 s, 2 x
-#: time_limit)`` (:func:`coadapt_ros.nodes.adaptation_settings.stop_timeout`).
+#: time_limit)`` (:func:`coadapt_ros.nodes.adaptation_settings.join_timeout`).
 WORKER_NODES = ('adaptation_node', 'learning_node')
 #: ``time_limit`` (s) of a worker node whose parameters name none (its declared default).
 DEFAULT_TIME_LIMIT = 5.0
@@ -53,9 +53,8 @@ def stop_wait(name, params):
     """
     if name not in WORKER_NODES:
         return STOP_WAIT
-    from coadapt_ros.nodes.adaptation_settings import STOP_TIMEOUT  # imports rclpy: only here
-    time_limit = float(params.get('time_limit', DEFAULT_TIME_LIMIT))
-    return max(STOP_TIMEOUT, 2.0 * time_limit) + STOP_WAIT
+    from coadapt_ros.nodes.adaptation_settings import join_timeout  # imports rclpy: only here
+    return join_timeout(params.get('time_limit', DEFAULT_TIME_LIMIT)) + STOP_WAIT
 
 
 class DemoError(RuntimeError):

@@ -48,10 +48,16 @@ def adaptation_config(node, duration):
                             duration=duration if duration > 0.0 else 1.0)
 
 
-def stop_timeout(node):
-    """Return how long (s) shutdown waits for ``node``'s worker: ``max(30, 2 x time_limit)``.
+def join_timeout(time_limit):
+    """Return how long (s) shutdown waits for a worker adapting within ``time_limit`` s.
 
-    An adaptation ends within its ``time_limit``; a thread still in OSQP when Python exits
-    aborts the process ('terminate called without an active exception', status -6).
+    ``max(STOP_TIMEOUT, 2 x time_limit)``: an adaptation ends within its ``time_limit``; a
+    thread still in OSQP when Python exits aborts the process ('terminate called without an
+    active exception', status -6).
     """
-    return max(STOP_TIMEOUT, 2.0 * node.get_parameter('time_limit').value)
+    return max(STOP_TIMEOUT, 2.0 * float(time_limit))
+
+
+def stop_timeout(node):
+    """Return how long (s) shutdown waits for ``node``'s worker (:func:`join_timeout`)."""
+    return join_timeout(node.get_parameter('time_limit').value)
