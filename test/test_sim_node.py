@@ -598,8 +598,8 @@ def test_bad_inputs_are_rejected_and_the_node_keeps_running(rig):
 def test_a_trajectory_over_max_points_is_rejected_unread(ros, tmp_path):
     rig = Rig(ros, tmp_path, max_points=50)
     report = rig.execute(_move(GOAL, points=51))
-    assert report['status'] == 'rejected' and 'max_points 50' in report['reason'], report
-    assert '51 points' in report['reason']
+    assert report['status'] == 'rejected', report
+    assert 'has 51 points; at most 50' in report['reason'], report
     assert rig.execute(_move(GOAL, points=50))['status'] == 'succeeded'   # the bound itself
 
 

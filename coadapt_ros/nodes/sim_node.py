@@ -598,10 +598,9 @@ class SimNode(Node):
         number = self.executions
         stamp = stamp_nanoseconds(msg.header.stamp)
         try:
-            if len(msg.points) > self.max_points:   # before reading them: the loop stalls
-                raise ValueError(f'the trajectory has {len(msg.points)} points, more than '
-                                 f'max_points {self.max_points}')
-            times, positions = cv.trajectory_from_msg(msg, JOINT_NAMES)
+            # max_points before any point is read: parsing a huge one stalls the control loop
+            times, positions = cv.trajectory_from_msg(msg, JOINT_NAMES,
+                                                      max_points=self.max_points)
             positions = self._within_limits(positions)
             velocities = self._velocities(msg)
             delay = start_delay(stamp, self.get_clock().now().nanoseconds,
@@ -762,25 +761,33 @@ class SimNode(Node):
             self._check_approach(plan.positions_at(np.linspace(0.0, approach, 200)))
         return plan, approach, teleport
 
+    def _over_speed(self, speed):
+        """Return (row, joint) of the largest ``speed`` (rad/s, (R, J)) over its limit, or None.
+
+        The limit is the URDF velocity limit plus ``velocity_tolerance``.
+        """
+        ratio = np.abs(speed) / (self.sim.velocity_limits * (1.0 + self.velocity_tolerance))
+        row, joint = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+        return (row, joint) if ratio[row, joint] > 1.0 else None
+
     def _check_speeds(self, times, positions, velocities):
         """Raise ValueError if a segment or a point velocity exceeds the velocity limits."""
-        limits = self.sim.velocity_limits * (1.0 + self.velocity_tolerance)
         if len(times) > 1:
-            speed = np.abs(np.diff(positions, axis=0)) / np.diff(times)[:, None] / limits
-            segment, joint = np.unravel_index(int(np.argmax(speed)), speed.shape)
-            if speed[segment, joint] > 1.0:
+            speed = np.abs(np.diff(positions, axis=0)) / np.diff(times)[:, None]
+            worst = self._over_speed(speed)
+            if worst is not None:
+                segment, joint = worst
                 raise ValueError(
                     f'segment {segment} ({times[segment]:.3f}-{times[segment + 1]:.3f} s, '
                     'counting the start from the current state) moves '
-                    f'{JOINT_NAMES[joint]} at {speed[segment, joint] * limits[joint]:.3f} '
+                    f'{JOINT_NAMES[joint]} at {speed[segment, joint]:.3f} '
                     f'rad/s, over its limit {self.sim.velocity_limits[joint]:.3f} rad/s')
-        if velocities is not None:
-            ratio = np.abs(velocities) / limits
-            point, joint = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
-            if ratio[point, joint] > 1.0:
-                raise ValueError(f'point {point} asks {JOINT_NAMES[joint]} for '
-                                 f'{velocities[point, joint]:.3f} rad/s, over its limit '
-                                 f'{self.sim.velocity_limits[joint]:.3f} rad/s')
+        worst = None if velocities is None else self._over_speed(velocities)
+        if worst is not None:
+            point, joint = worst
+            raise ValueError(f'point {point} asks {JOINT_NAMES[joint]} for '
+                             f'{velocities[point, joint]:.3f} rad/s, over its limit '
+                             f'{self.sim.velocity_limits[joint]:.3f} rad/s')
 
     def _check_between(self, plan):
         """Raise ValueError if the cubic between the points leaves the limits.
@@ -800,9 +807,9 @@ class SimNode(Node):
                 'current state), the cubic through the given velocities takes '
                 f'{JOINT_NAMES[joint]} to {value:.4f} rad, outside '
                 f'[{self.sim.lower[joint]:.4f}, {self.sim.upper[joint]:.4f}]')
-        ratio = speed / (self.sim.velocity_limits * (1.0 + self.velocity_tolerance))
-        segment, joint = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
-        if ratio[segment, joint] > 1.0:
+        worst = self._over_speed(speed)
+        if worst is not None:
+            segment, joint = worst
             raise ValueError(
                 f'between points {segment} and {segment + 1} (counting the start from the '
                 'current state), the cubic through the given velocities moves '
