@@ -224,7 +224,7 @@ class BagRecorder(Node):
             self._request(topic)
         self.create_timer(self.discovery_period, self._discover)
         self.flushes = 0
-        self._syncer = _Syncer(self._synced, self._sync_failed)
+        self._syncer = _Syncer(self._synced, self._write_failed)
         self.create_timer(self.flush_interval, self.flush)
         self._discover()
         if self._waiting:
@@ -464,12 +464,8 @@ class BagRecorder(Node):
             if self.failure is None:
                 self._recording(durable=count)
 
-    def _sync_failed(self, error):
-        """Stop the recording after a failed fsync (on the fsync thread)."""
-        self._write_failed(error)
-
     def _write_failed(self, exc):
-        """Stop the recording after a failed write: say so once, clearly; the node runs on."""
+        """Stop the recording after a failed write or fsync (that thread too): say so once."""
         with self._state_lock:
             if self.failure is not None:
                 return   # stopped already (a write and an fsync may both fail)
