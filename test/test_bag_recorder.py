@@ -234,6 +234,10 @@ def test_qos_conversion_and_adaptive_subscription():
     assert subscription_qos([], TRAJECTORY).reliability == ReliabilityPolicy.RELIABLE
 
 
+#: Messages of each topic in the 1 kHz flood (one second's worth).
+FLOOD_MESSAGES = 1000
+
+
 def test_best_effort_publisher_and_a_1khz_flood(ros_domain_id, tmp_path):
     """The recorder adapts to a best-effort publisher and keeps up with 1 kHz."""
     output = tmp_path / 'flood'
@@ -251,12 +255,13 @@ def test_best_effort_publisher_and_a_1khz_flood(ros_domain_id, tmp_path):
             assert harness.wait_for_subscribers(states, timeout=20.0), recorder.log()
             assert harness.wait_for_subscribers(requests, timeout=5.0), recorder.log()
             request = cv.task_request_msg(np.zeros(7), np.full(7, 0.1), NAMES)
-            sent, deadline = 0, time.monotonic() + 1.0
-            while time.monotonic() < deadline:
+            # A fixed count, paced at about 1 kHz: a count that depends on how fast a loaded
+            # machine publishes in a fixed time would test the machine, not the recorder.
+            sent = FLOOD_MESSAGES
+            for index in range(sent):
                 requests.publish(request)
-                states.publish(cv.joint_state_msg(np.full(7, sent * 1e-3), NAMES))
-                sent += 1
-                time.sleep(0.001)  # pacing: about 1 kHz
+                states.publish(cv.joint_state_msg(np.full(7, index * 1e-3), NAMES))
+                time.sleep(0.001)
             # the recorder has written (nearly) all of the reliable ones before the stop signal
             assert harness.spin_until(lambda: recorded() >= 0.95 * sent, 30.0), recorder.log()
             assert recorder.alive, recorder.log()
@@ -264,7 +269,6 @@ def test_best_effort_publisher_and_a_1khz_flood(ros_domain_id, tmp_path):
         finally:
             recorder.close()
     got, connections = _read_rosbags(output)
-    assert sent > 300
     assert len(got['/task/request']) >= 0.95 * sent  # reliable; the reader queue holds 100
     assert len(got['/joint_states']) > 0
     offered = connections['/joint_states'].ext.offered_qos_profiles[0]
