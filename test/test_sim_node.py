@@ -929,14 +929,12 @@ def test_subprocess_survives_a_flood_of_bad_messages(ros_domain_id):
         bad_marker = MarkerArray(markers=[Marker(type=Marker.ARROW, ns='x')])
         bad_trajectory = _move(GOAL)
         bad_trajectory.points[1].time_from_start = bad_trajectory.points[0].time_from_start
-        deadline = time.monotonic() + 1.0
-        sent = 0
-        while time.monotonic() < deadline:
+        # A fixed count, paced at about 1 kHz: how many a loaded machine sends in a fixed
+        # time would make the test depend on the machine.
+        for _ in range(1000):
             obstacles.publish(bad_marker)
             trajectories.publish(bad_trajectory)
-            sent += 1
             harness.executor.spin_once(timeout_sec=0.001)
-        assert sent > 100
         assert node.alive, node.log()
         count_before = len(states)
         assert harness.spin_until(lambda: len(states) > count_before + 20, 10.0)
