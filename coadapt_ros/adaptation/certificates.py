@@ -115,7 +115,9 @@ def _dual_bound_terms(qp, candidate, duals, body=None):
     n_y, L = qp.n_y, qp.L
     Y = candidate.Y.reshape(-1)
     box = duals[:n_y]
-    total = float(box @ np.where(box > 0, p.upper_flat[:n_y] - Y, p.lower_flat[:n_y] - Y))
+    span = slice(7 * candidate.first, 7 * candidate.first + n_y)
+    total = float(box @ np.where(box > 0, p.sample_upper_flat[span] - Y,
+                                 p.sample_lower_flat[span] - Y))
     if p.max_step is not None:
         r = lay.row_velocity
         vel = duals[r:r + n_y]

@@ -27,7 +27,7 @@ _POSITIVE = ('trust_region', 'trust_region_min', 'trust_region_max', 'penalty', 
              'terminal_penalty', 'duration', 'time_limit', 'f_tol', 'step_tol',
              'constraint_tol', 'kkt_tol', 'eps_abs', 'eps_rel', 'eps_fallback',
              'body_eps_fallback', 'check_step', 'clearance_tol', 'terminal_tol',
-             'velocity_scale', 'body_check_distance')
+             'velocity_scale', 'body_check_distance', 'guide_weight')
 _NON_NEGATIVE = ('obstacle_margin', 'table_margin', 'limit_tol', 'body_margin', 'end_ramp',
                  'segment_margin', 'body_table_margin')
 #: The settings that are plain numbers (checked to be numbers before their ranges).
@@ -161,6 +161,20 @@ class AdaptationConfig:
     body_check_distance : float
         Pairs with a gap below this (m) at the iterate may enter the QP; every pair is in the
         merit and in the verification.
+    guide_samples : int
+        ``mode='mpc'``: samples of the coarse whole-trajectory plan that guides the
+        receding horizon (0: none). The imitation is resampled onto this many samples, the
+        whole-trajectory SQP places the arm on one side of every body there, and the
+        windows refine it: new samples are seeded about the guide and each window's last
+        sample carries a cost-to-go model about it (:meth:`.problem.Problem.tail_cost`).
+        Without it a window meets a body only when the body enters its 11 samples, and
+        presses against it from the side it happens to be on (a link dragged along an
+        object for 50 samples, rewards 14 times the whole-trajectory optimum) or leaves the
+        later windows no way to the goal. 34: every sixth sample of a 200-sample plan.
+    guide_weight : float
+        Curvature (reward units per rad^2, per joint) of the cost-to-go model that holds a
+        window's last sample near the guide: several times the imitation weight, so the
+        window ends on the guide's side of a body.
     body_eps_fallback : float
         ``eps_fallback`` of QPs with body rows: their active rows are often degenerate (a
         link pressed against an object while the trust region binds), where ADMM takes
@@ -214,6 +228,8 @@ class AdaptationConfig:
     body_rows: int = 6
     body_check_distance: float = 0.02
     body_eps_fallback: float = 1e-5
+    guide_samples: int = 34
+    guide_weight: float = 100.0
 
     def __post_init__(self):
         for name in ('A', 'B', 'C'):
@@ -236,10 +252,12 @@ class AdaptationConfig:
             value = getattr(self, name)
             if not is_integer_at_least(value, 1):
                 raise ValueError(f'{name} must be a positive integer, got {value!r}')
-        for name in ('active_set_rounds', 'osqp_scaling'):
+        for name in ('active_set_rounds', 'osqp_scaling', 'guide_samples'):
             rounds = getattr(self, name)
             if not is_integer_at_least(rounds, 0):
                 raise ValueError(f'{name} must be an integer >= 0, got {rounds!r}')
+        if self.guide_samples == 1:
+            raise ValueError('guide_samples must be 0 (no guide) or at least 2, got 1')
         if self.step > self.horizon:
             raise ValueError(f'step ({self.step}) cannot exceed the horizon ({self.horizon})')
         if self.mode not in MODES:

@@ -22,6 +22,7 @@ from coadapt_ros.adaptation.slsqp import SLSQPWindowSolver
 from coadapt_ros.adaptation.sqp import SQPWindowSolver
 from coadapt_ros.adaptation.verification import endpoint_problems, verify
 from coadapt_ros.blas import one_blas_thread
+from coadapt_ros.resampling import resample
 from coadapt_ros.rewards import check_trajectory, reward, RewardWeights
 from coadapt_ros.scene import Scene
 
@@ -176,11 +177,36 @@ def _check_adapt_inputs(y_D, var_D, scene, weights, kin, config):
     return _Inputs(y_D, var_D, scene, weights, kin), config
 
 
-def _run(inputs, config, deadline):
+def _run(inputs, config, deadline, guide=None):
     """Drive ``config``'s schedule with its window solver; return the ``RunResult``."""
     problem = Problem(inputs.y_D, inputs.var_D, inputs.scene, inputs.weights, inputs.kin,
-                      config)
+                      config, guide)
     return drive(problem, WINDOW_SOLVERS[config.solver](problem), deadline)
+
+
+def coarse_guide(inputs, config, deadline):
+    """Return the guide (T, 7) of the receding horizon: the coarse whole-trajectory plan.
+
+    The imitation is resampled onto ``config.guide_samples`` samples over the same duration,
+    the smoothness weight scaled so that the coarse objective approximates the fine one
+    (each coarse step spans k fine ones: ``w_C / k^2``), and the whole-trajectory SQP solved
+    on it; its plan, resampled back onto the T samples, is the guide. None where the coarse
+    SQP ends without a plan (the receding horizon then runs unguided).
+    """
+    n, T = config.guide_samples, inputs.y_D.shape[0]
+    if not n or n >= T:
+        return None
+    k = (T - 1) / (n - 1)
+    weights = replace(inputs.weights, w_C=inputs.weights.w_C / (k * k))
+    coarse = replace(config, mode='whole', whole_fallback=False)
+    y_coarse = resample(inputs.y_D, n)
+    problem = Problem(y_coarse, resample(inputs.var_D, n), inputs.scene, weights, inputs.kin,
+                      coarse)
+    run = drive(problem, SQPWindowSolver(problem), deadline)
+    if run.status not in ('converged', 'iteration_limit'):
+        return None
+    # the deviation from the imitation is interpolated (the imitation's own curvature kept)
+    return inputs.y_D + resample(run.trajectory - y_coarse, T)
 
 
 def adapt(y_D, var_D, scene, weights, kin, config=None):
@@ -218,7 +244,10 @@ def _adapt(y_D, var_D, scene, weights, kin, config):
                         np.zeros(0), np.zeros(0, dtype=int), 0, 0)
         return _result(inputs, config, run, started)
     deadline = started + config.time_limit
-    result = _result(inputs, config, _run(inputs, config, deadline), started)
+    guide = None
+    if config.mode == 'mpc' and config.solver == 'osqp':
+        guide = coarse_guide(inputs, config, deadline)
+    result = _result(inputs, config, _run(inputs, config, deadline, guide), started)
     fallback = (config.whole_fallback and config.mode == 'mpc' and config.solver == 'osqp'
                 and not result.success and result.status != 'time_limit')
     if not fallback:

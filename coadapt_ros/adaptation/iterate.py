@@ -194,7 +194,12 @@ class Iterate:
     @cached_property
     def evaluation(self):
         """Return the window objective (``Evaluation``): cost, gradient, violation, steps."""
-        return window_evaluation(self.problem, self.terms, self.L)
+        evaluation = window_evaluation(self.problem, self.terms, self.L)
+        if self.rollout_time is not None and self.problem.guide is not None:
+            cost, grad = self.problem.tail_cost(self.first + self.L - 1, self.Y[-1])
+            evaluation.cost += cost
+            evaluation.grad[-1] += grad
+        return evaluation
 
     @cached_property
     def gauss_newton(self):

@@ -22,6 +22,8 @@ from coadapt_ros.rewards import imitation_scale, response_model
 #: left its third sphere out of the QP, and steps that pushed it in were rejected over and
 #: over (knife training: 282 QPs with two, 239 with three).
 BODY_PER_GROUP = 3
+#: Slack (rad) of the goal-reach bounds of the samples over the exact reach (rounding).
+REACH_TOL = 1e-9
 
 
 @dataclass
@@ -123,7 +125,7 @@ class Problem:
     config : AdaptationConfig
     """
 
-    def __init__(self, y_D, var_D, scene, weights, kin, config):
+    def __init__(self, y_D, var_D, scene, weights, kin, config, guide=None):
         self.y_D = y_D
         # the terminal target inside the limits (a ProMP end may overshoot them by ~1e-7)
         self.goal = kin.clip(y_D[-1])
@@ -173,8 +175,6 @@ class Problem:
         self._group_stride = objects * self.n_groups
         self.lower, self.upper = kin.lower, kin.upper
         longest = self.T * 7   # limits tiled over a window's flattened samples
-        self.lower_flat = np.resize(kin.lower, longest)
-        self.upper_flat = np.resize(kin.upper, longest)
         dt = config.duration / (self.T - 1)
         self.max_step = (config.velocity_scale * kin.velocity_limits * dt
                          if config.velocity_limits else None)
@@ -186,26 +186,82 @@ class Problem:
                 np.arange(self.T) * dt, config.velocity_scale * kin.velocity_limits,
                 config.end_ramp)])
             self.max_steps_flat = self.max_steps.reshape(-1)
+        self.sample_lower, self.sample_upper = self._sample_limits()
+        self.sample_lower_flat = self.sample_lower.reshape(-1)
+        self.sample_upper_flat = self.sample_upper.reshape(-1)
         # zero-action rollout of the deviation state: y' - y_D' = C A C^-1 (y - y_D)
         self.rollout = config.C @ config.A @ np.linalg.inv(config.C)
+        self.guide = None if guide is None else self._guide_arrays(guide)
+
+    def _guide_arrays(self, guide):
+        """Return the guide (T, 7) checked and read-only."""
+        guide = np.array(guide, dtype=float)
+        if guide.shape != self.y_D.shape or not np.all(np.isfinite(guide)):
+            raise ValueError(f'guide must be a finite array of shape {self.y_D.shape}, got '
+                             f'shape {guide.shape}')
+        guide.setflags(write=False)
+        return guide
+
+    def tail_cost(self, t, y):
+        """Return the cost-to-go model (float) after sample t at y (7,), and its gradient.
+
+        With a guide (the coarse whole-trajectory plan) the rest of the trajectory after a
+        window's last sample t is modelled about the guide: its slope is the smoothness pull
+        of the guide's next sample, ``-2 w_C (g(t+1) - g(t))`` (the one term of the tail
+        that depends on y(t)), and its curvature ``guide_weight`` per joint holds the
+        window's end near the guide. The tail behind a body costs far more than the
+        imitation alone says; this model lets a window meet a body on the side the whole
+        plan passes it. The committed samples are the window's own optimum: the imitation's
+        pull decays within a few samples, so the end's pull reaches the first samples only
+        through the constraints between.
+        """
+        guide = self.guide
+        slope = -2.0 * self.w_C * (guide[t + 1] - guide[t])
+        dev = y - guide[t]
+        weight = self.config.guide_weight
+        return float(slope @ dev + weight * (dev @ dev)), slope + 2.0 * weight * dev
+
+    def _sample_limits(self):
+        """Return the joint bounds (T, 7) of each sample: the limits and the goal's reach.
+
+        With velocity limits, a sample farther from the goal than the later steps' bounds
+        add up to (:attr:`max_steps`, the ramp to rest included) leaves no feasible way to
+        the goal: every feasible trajectory keeps ``|y(t) - goal| <= sum_{s > t} max_steps[s]``.
+        The bound holds at the whole-trajectory optimum anyway; it tells a receding-horizon
+        window, whose terminal goal lies beyond it, how far it may wander. (The last sample
+        keeps the joint limits: the terminal rows hold it at the goal.)
+        """
+        lower = np.tile(self.lower, (self.T, 1))
+        upper = np.tile(self.upper, (self.T, 1))
+        if self.max_step is not None and self.T > 1:
+            reach = np.cumsum(self.max_steps[:0:-1], axis=0)[::-1] + REACH_TOL   # (T-1, 7)
+            np.maximum(lower[:-1], self.goal - reach, out=lower[:-1])
+            np.minimum(upper[:-1], self.goal + reach, out=upper[:-1])
+        lower.setflags(write=False)
+        upper.setflags(write=False)
+        return lower, upper
 
     def guess_next(self, y_prev, t):
         """Return the zero-action rollout sample at time t from y_prev = y(t-1), kept feasible."""
-        guess = self.y_D[t] + self.rollout @ (y_prev - self.y_D[t - 1])
+        reference = self.y_D if self.guide is None else self.guide
+        guess = reference[t] + self.rollout @ (y_prev - reference[t - 1])
+        return self._feasible_after(guess, y_prev, t)
+
+    def _feasible_after(self, guess, y_prev, t):
+        """Return ``guess`` (7,) moved into sample t's bounds and velocity reach of y_prev."""
+        lower, upper = self.sample_lower[t], self.sample_upper[t]
         if self.max_step is not None:
             step = self.max_steps[t]
-            guess = np.minimum(np.maximum(guess, y_prev - step),
-                               y_prev + step)   # np.clip, without its overhead
-        return np.minimum(np.maximum(guess, self.lower), self.upper)
+            lower = np.maximum(lower, y_prev - step)
+            upper = np.minimum(upper, y_prev + step)
+        return np.minimum(np.maximum(guess, lower), upper)   # np.clip, without its overhead
 
     def initial_guess(self):
-        """Return the starting trajectory (T, 7): y_D inside the limits, velocity-feasible."""
-        y = self.kin.clip(self.y_D)
+        """Return the starting trajectory (T, 7): y_D inside the bounds, velocity-feasible."""
+        y = self.kin.clip(self.y_D if self.guide is None else self.guide)
         y[0] = self.y_D[0]  # fixed, even if a rounding puts it a hair outside the limits
-        if self.max_step is not None:
-            for t in range(1, self.T):
-                y[t] = np.minimum(np.maximum(y[t], y[t - 1] - self.max_steps[t]),
-                                  y[t - 1] + self.max_steps[t])
+        for t in range(1, self.T):
+            y[t] = self._feasible_after(y[t], y[t - 1], t)
         return y
 
     # ------------------------------------------------------------------ tool rows

@@ -168,14 +168,17 @@ class WindowQP:
         else:
             blocks[:] = 0.0
         self._diag_view += p.two_w_diag[lin.first:lin.first + L] + self._smooth_diag
+        if p.guide is not None and not self.terminal:   # the modelled cost-to-go
+            self._diag_view[-1] += 2.0 * p.config.guide_weight
         self.p_values[-1] = -2.0 * p.w_C
         self.grad = evaluation.grad
         self._q_grad[:] = evaluation.grad
         self.q[n_y:n_y + self.n_s] = mu
         self.penalty_used = mu
         # (written through (L, 7) views of the bound vectors: no temporaries to copy)
-        np.maximum(p.lower - Y, -radius, out=self._box_lower)
-        np.minimum(p.upper - Y, radius, out=self._box_upper)
+        span = slice(lin.first, lin.first + L)
+        np.maximum(p.sample_lower[span] - Y, -radius, out=self._box_lower)
+        np.minimum(p.sample_upper[span] - Y, radius, out=self._box_upper)
         if p.max_step is not None:
             steps = evaluation.steps
             limit = p.max_steps[lin.first:lin.first + L]
