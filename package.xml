@@ -34,6 +34,8 @@
   <exec_depend>python3-yourdfpy-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
   <!-- osqp (the QP solver, 1.x) has no rosdep key: pip install "osqp>=1,<2" (README). -->
+  <!-- clarabel (the whole-trajectory QPs) and daqp (the MPC window QPs before OSQP) have no
+       rosdep key: pip install "clarabel>=0.11,<0.12" "daqp>=0.11,<0.12" (README). -->
   <!-- threadpoolctl (optional: adapt() runs BLAS on one thread) has no rosdep key:
        pip install threadpoolctl (README). -->
 

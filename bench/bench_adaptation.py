@@ -180,13 +180,26 @@ def skeleton_clearance(kin, trajectory, scene):
     return float(dist.min())
 
 
+def path_and_stages(result):
+    """Return the path that solved a result ('mpc', 'whole fallback') and its stage times."""
+    path = 'whole fallback' if result.mode == 'whole' else result.mode
+    stages = ' + '.join(f'{name} {seconds * 1e3:.0f}'
+                        for name, seconds in result.stage_times.items())
+    return path, stages
+
+
 def side_by_side(kin, tasks_list, repeat):
-    """Print tool-only against whole-arm for each scene; return the whole-arm times (s)."""
+    """Print tool-only against whole-arm for each scene; return the whole-arm times (s).
+
+    The whole-arm columns add the path that solved the scene, the time of each stage, the
+    reward and its gap to the whole-trajectory optimum (``mode='whole'``, where verified).
+    """
     print('| scene | tool only: success | tool clearance (m) | body clearance (m) '
           '| whole arm: success | tool clearance (m) | body clearance (m) '
-          '| skeleton clearance (m) | lowest link above table (m) | whole-arm time (ms) |')
-    print('|---|---|---|---|---|---|---|---|---|---|')
-    times, successes = [], []
+          '| skeleton clearance (m) | lowest link above table (m) | whole-arm time (ms) '
+          '| path | stages (ms) | reward | whole-trajectory optimum | gap (%) |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|')
+    times, successes, gaps, fallbacks = [], [], [], 0
     for label, scene, y_D, var_D, weights in tasks_list:
         row = [label]
         for whole in (False, True):
@@ -197,17 +210,118 @@ def side_by_side(kin, tasks_list, repeat):
             row += ['yes' if result.success else f'no ({result.status})', f'{tool:+.4f}',
                     f'{result.body_clearance:+.4f}']
             if whole:
+                optimum = adapt(y_D, var_D, scene, weights, kin,
+                                AdaptationConfig(mode='whole', time_limit=60.0))
+                path, stages = path_and_stages(result)
+                gap = (100 * (result.reward - optimum.reward) / abs(optimum.reward)
+                       if optimum.success else float('nan'))
                 row += [f'{skeleton_clearance(kin, result.trajectory, scene):+.4f}',
                         f'{result.body_table_clearance:+.4f}',
-                        f'{result.total_time * 1e3:.0f}']
+                        f'{result.total_time * 1e3:.0f}', path, stages,
+                        f'{result.reward:.3f}',
+                        f'{optimum.reward:.3f}' if optimum.success else 'unverified',
+                        f'{gap:+.2f}']
                 times.append(result.total_time)
                 successes.append(result.success)
+                gaps.append(gap)
+                fallbacks += path != 'mpc'
         print('| ' + ' | '.join(row) + ' |')
     print()
     print(f'Whole arm: {sum(successes)}/{len(successes)} verified; median adapt '
-          f'{np.median(times) * 1e3:.0f} ms (fastest of {repeat} runs each).')
+          f'{np.median(times) * 1e3:.0f} ms, max {np.max(times) * 1e3:.0f} ms (fastest of '
+          f'{repeat} runs each); {fallbacks} solved by the whole-trajectory fallback; largest '
+          f'reward gap to the whole-trajectory optimum {np.nanmin(gaps):+.2f}%.')
     print()
     return times
+
+
+class _QPTimer:
+    """Add up the wall time of a QP solver class's ``solve`` calls (patched in place)."""
+
+    def __init__(self, cls):
+        self.cls, self.seconds, self.calls = cls, 0.0, 0
+        self._solve = cls.solve
+        timer = self
+
+        def timed(solver, *args, **kwargs):
+            tic = time.perf_counter()
+            try:
+                return timer._solve(solver, *args, **kwargs)
+            finally:
+                timer.seconds += time.perf_counter() - tic
+                timer.calls += 1
+
+        cls.solve = timed
+
+    def take(self):
+        """Return (seconds, calls) since the last take, and reset them."""
+        found = (self.seconds, self.calls)
+        self.seconds, self.calls = 0.0, 0
+        return found
+
+
+def qp_solver_tables(kin, tasks_list, repeat):
+    """Print the QP solvers side by side on the same scenes (times: fastest of ``repeat``).
+
+    The MPC windows' first solver, DAQP against the hand-written active-set rounds
+    (``window_qp_solver``), on the receding horizon; and the whole trajectory's QP solver,
+    OSQP's ADMM against Clarabel's interior point (``whole_qp_solver``), on ``mode='whole'``
+    and on the coarse guide (``guide_samples`` samples). Each pair runs interleaved, scene by
+    scene, in one process.
+    """
+    from coadapt_ros.adaptation import qp_solvers
+
+    timers = {cls: _QPTimer(cls) for cls in (qp_solvers.ActiveSetRounds, qp_solvers.DAQPSolver,
+                                             qp_solvers.OSQPSolver, qp_solvers.ClarabelSolver)}
+    pairs = {
+        'window QP (MPC)': [('ours: active-set rounds', AdaptationConfig(
+            window_qp_solver='active_set')), ('DAQP', AdaptationConfig(window_qp_solver='daqp'))],
+        'whole-trajectory QP (mode=whole)': [
+            ('OSQP (ADMM)', AdaptationConfig(mode='whole', whole_qp_solver='osqp',
+                                             time_limit=60.0)),
+            ('Clarabel', AdaptationConfig(mode='whole', whole_qp_solver='clarabel',
+                                          time_limit=60.0))],
+    }
+    for title, rows in pairs.items():
+        print(f'QP solvers side by side, {title}: adapt time (ms), time inside the named '
+              'solver (ms) and its QPs, OSQP after it (ms) where it left a QP to OSQP; '
+              f'fastest of {repeat} runs.')
+        print()
+        header = ' | '.join(f'{name}: adapt | solver (QPs) | OSQP after | verified'
+                            for name, _ in rows)
+        print(f'| scene | {header} |')
+        print('|---|' + '---|---|---|---|' * len(rows))
+        totals = {name: [] for name, _ in rows}
+        for label, scene, y_D, var_D, weights in tasks_list:
+            cells = [label]
+            for name, config in rows:
+                best = None
+                for _ in range(repeat):
+                    for timer in timers.values():
+                        timer.take()
+                    result = adapt(y_D, var_D, scene, weights, kin, config)
+                    taken = {cls: timer.take() for cls, timer in timers.items()}
+                    if best is None or result.total_time < best[0].total_time:
+                        best = (result, taken)
+                result, taken = best
+                solver = next(cls for cls in (qp_solvers.DAQPSolver, qp_solvers.ActiveSetRounds,
+                                              qp_solvers.ClarabelSolver, qp_solvers.OSQPSolver)
+                              if taken[cls][1])
+                seconds, calls = taken[solver]
+                after = taken[qp_solvers.OSQPSolver][0] if solver is not qp_solvers.OSQPSolver \
+                    else 0.0
+                cells += [f'{result.total_time * 1e3:.0f}', f'{seconds * 1e3:.0f} ({calls})',
+                          f'{after * 1e3:.0f}', 'yes' if result.success else 'no']
+                totals[name].append((result.total_time, seconds + after))
+            print('| ' + ' | '.join(cells) + ' |')
+        print()
+        for name, values in totals.items():
+            adapt_ms = np.median([v[0] for v in values]) * 1e3
+            qp_ms = np.median([v[1] for v in values]) * 1e3
+            print(f'- {name}: median adapt {adapt_ms:.0f} ms, median QP time {qp_ms:.0f} ms')
+        print()
+    for timer in timers.values():
+        timer.cls.solve = timer._solve
 
 
 def percentile(values, q):
@@ -227,6 +341,9 @@ def main():
     parser.add_argument('--arm-only', action='store_true',
                         help='only the whole-arm tables (paper scenes and link-collision '
                         'scenes), not the solver comparison')
+    parser.add_argument('--qp-solvers', action='store_true',
+                        help='also the QP solvers side by side on the paper and link scenes: '
+                        'DAQP against the active-set rounds, ADMM against Clarabel')
     args = parser.parse_args()
     kin = ArmKinematics.baxter_left()
     promp = ProMP().fit(load_demonstrations())
@@ -240,7 +357,10 @@ def main():
     print('Scenes where a tool-only plan makes a link collide (on the paper\'s scenes and the '
           'first random ones):')
     print()
-    side_by_side(kin, list(arm_scenes(kin, paper + all_tasks[2:5])), args.repeat)
+    link_scenes = list(arm_scenes(kin, paper + all_tasks[2:5]))
+    side_by_side(kin, link_scenes, args.repeat)
+    if args.qp_solvers:
+        qp_solver_tables(kin, paper + link_scenes, args.repeat)
     if args.arm_only:
         return
     solvers = {name: config for name, config in SOLVERS.items() if args.solvers in name}
@@ -248,6 +368,7 @@ def main():
         if name != REFERENCE:
             adapt(*all_tasks[0][2:4], all_tasks[0][1], all_tasks[0][4], kin, config)
     records = {name: [] for name in solvers}
+    first_row, per_scene = next(iter(solvers), None), []
     for index, (label, scene, y_D, var_D, weights) in enumerate(all_tasks):
         for name, config in solvers.items():
             if name == REFERENCE and index >= args.slsqp_scenes:
@@ -258,6 +379,10 @@ def main():
                 runs.append(adapt(y_D, var_D, scene, weights, kin, config))
                 cpus.append(time.process_time() - cpu)
             result = min(runs, key=lambda run: run.total_time)  # the same result: deterministic
+            if name == first_row:
+                path, stages = path_and_stages(result)
+                per_scene.append(f'| {label} | {"yes" if result.success else result.status} '
+                                 f'| {path} | {result.total_time * 1e3:.0f} | {stages} |')
             records[name].append(dict(task=index, label=label, time=result.total_time,
                                       all_times=[run.total_time for run in runs], cpu=min(cpus),
                                       step=result.mean_step_time, reward=result.reward,
@@ -292,6 +417,14 @@ def main():
               f'| {np.median([r["reward"] for r in rows]):.4g} '
               f'| {100 * rate:.0f}% ({sum(r["success"] for r in ok)}/{len(ok)}) |')
     print()
+    if per_scene:
+        print(f'{first_row}, per scene: the path that solved it, its time and the time of '
+              'each stage (ms).')
+        print()
+        print('| scene | verified | path | time (ms) | stages (ms) |')
+        print('|---|---|---|---|---|')
+        print('\n'.join(per_scene))
+        print()
     reference = {r['task']: r for r in records.get(REFERENCE, [])}
     if not reference:
         return

@@ -89,7 +89,7 @@ PYTHON_KEYS = {
     'pytest': 'python3-pytest', 'setuptools': 'python3-setuptools',
     'colcon_core': 'python3-colcon-common-extensions',
     'colcon_python_setup_py': 'python3-colcon-common-extensions',
-    'osqp': None, 'threadpoolctl': None, 'mcap': None,
+    'osqp': None, 'threadpoolctl': None, 'mcap': None, 'clarabel': None, 'daqp': None,
 }
 #: Modules of this repository (the package and the test and bench helpers).
 FIRST_PARTY = {'coadapt_ros', 'ros_utils', 'node_fixtures', 'conftest', '_timing'}

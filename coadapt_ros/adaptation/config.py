@@ -18,6 +18,12 @@ def _a_default():
     return 0.9 * np.eye(7)
 
 
+#: QP solvers of the whole-trajectory SQP (``AdaptationConfig.whole_qp_solver``).
+WHOLE_QP_SOLVERS = ('clarabel', 'osqp')
+
+#: Solvers tried on an MPC window's QP before OSQP (``AdaptationConfig.window_qp_solver``).
+WINDOW_QP_SOLVERS = ('active_set', 'daqp')
+
 #: Adaptation modes: receding-horizon MPC windows, or one SQP over the whole trajectory.
 MODES = ('mpc', 'whole')
 
@@ -230,6 +236,8 @@ class AdaptationConfig:
     body_eps_fallback: float = 1e-5
     guide_samples: int = 34
     guide_weight: float = 100.0
+    whole_qp_solver: str = 'clarabel'
+    window_qp_solver: str = 'active_set'
 
     def __post_init__(self):
         for name in ('A', 'B', 'C'):
@@ -262,6 +270,12 @@ class AdaptationConfig:
             raise ValueError(f'step ({self.step}) cannot exceed the horizon ({self.horizon})')
         if self.mode not in MODES:
             raise ValueError(f"mode must be 'mpc' or 'whole', got {self.mode!r}")
+        if self.whole_qp_solver not in WHOLE_QP_SOLVERS:
+            raise ValueError(f'whole_qp_solver must be one of {WHOLE_QP_SOLVERS}, got '
+                             f'{self.whole_qp_solver!r}')
+        if self.window_qp_solver not in WINDOW_QP_SOLVERS:
+            raise ValueError(f'window_qp_solver must be one of {WINDOW_QP_SOLVERS}, got '
+                             f'{self.window_qp_solver!r}')
         if self.solver not in ('osqp', 'slsqp'):
             raise ValueError(f"solver must be 'osqp' or 'slsqp', got {self.solver!r}")
         for name in _REAL_FIELDS:

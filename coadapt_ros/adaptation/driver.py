@@ -244,21 +244,30 @@ def _adapt(y_D, var_D, scene, weights, kin, config):
                         np.zeros(0), np.zeros(0, dtype=int), 0, 0)
         return _result(inputs, config, run, started)
     deadline = started + config.time_limit
+    stages = {}
     guide = None
     if config.mode == 'mpc' and config.solver == 'osqp':
         guide = coarse_guide(inputs, config, deadline)
+        stages['guide'] = time.perf_counter() - started
+    tic = time.perf_counter()
     result = _result(inputs, config, _run(inputs, config, deadline, guide), started)
+    stages[config.mode] = time.perf_counter() - tic
+    result = replace(result, stage_times=dict(stages))
     fallback = (config.whole_fallback and config.mode == 'mpc' and config.solver == 'osqp'
                 and not result.success and result.status != 'time_limit')
     if not fallback:
         return result
     whole = replace(config, mode='whole')
-    rescued = _result(inputs, whole, _run(inputs, whole, deadline), started)
+    tic = time.perf_counter()
+    # warm: from the receding horizon's last trajectory (the guide's side of every body)
+    rescued = _result(inputs, whole, _run(inputs, whole, deadline, result.trajectory), started)
+    stages['whole'] = time.perf_counter() - tic
     if not rescued.success:
         # the MPC's own failure names the first problem met; the time is the whole call's
-        return replace(result, total_time=time.perf_counter() - started)
-    return replace(rescued, reason=f'receding-horizon MPC failed ({result.reason}); '
-                                   'solved by the whole-trajectory SQP fallback')
+        return replace(result, total_time=time.perf_counter() - started, stage_times=stages)
+    return replace(rescued, stage_times=stages,
+                   reason=f'receding-horizon MPC failed ({result.reason}); '
+                          'solved by the whole-trajectory SQP fallback')
 
 
 def _result(inputs, config, run, started):

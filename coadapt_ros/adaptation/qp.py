@@ -15,7 +15,8 @@ import numpy as np
 from scipy.linalg.lapack import dpbtrf
 
 from coadapt_ros.adaptation.layout import MINUS_ONE, ONE, qp_layout
-from coadapt_ros.adaptation.qp_solvers import ActiveSetRounds, OSQPSolver
+from coadapt_ros.adaptation.qp_solvers import (ActiveSetRounds, ClarabelSolver, DAQPSolver,
+                                               OSQPSolver)
 
 
 class WindowQP:
@@ -66,8 +67,12 @@ class WindowQP:
         self.solvers = []
         # the active-set rounds work on dense rows: for MPC windows, not the whole trajectory
         if config.mode == 'mpc' and config.active_set_rounds:
-            self.solvers.append(ActiveSetRounds(self))
-        self.solvers.append(OSQPSolver(self))
+            rounds = DAQPSolver if config.window_qp_solver == 'daqp' else ActiveSetRounds
+            self.solvers.append(rounds(self))
+        if config.mode == 'whole' and config.whole_qp_solver == 'clarabel':
+            self.solvers.append(ClarabelSolver(self))
+        else:
+            self.solvers.append(OSQPSolver(self))
 
     def _views(self):
         """Keep shaped views of the QP data that :meth:`assemble` writes in place.

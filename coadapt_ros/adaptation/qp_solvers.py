@@ -21,6 +21,8 @@ or None where the solver cannot decide the QP (the window QP then asks the next 
 
 from dataclasses import dataclass
 
+import clarabel
+import daqp
 import numpy as np
 import osqp
 from scipy.linalg.lapack import dpbtrs, dpotrf, dpotrs, dtbtrs
@@ -40,6 +42,10 @@ POLISH_ROUNDS = 30
 TIGHT_MAX_ITER = 2000
 #: ADMM multipliers below this share of the largest count as inactive rows.
 _ADMM_DUAL_FLOOR = 1e-6
+#: DAQP's infinity (bounds beyond it are absent) and its exit flag of a solved QP.
+_DAQP_INF = 1e30
+_DAQP_SOLVED = 1
+_DAQP_EQUALITY = 5
 _NO_ROWS = np.empty(0, dtype=int)
 _NO_ROWS.setflags(write=False)
 
@@ -315,7 +321,7 @@ class OSQPSolver:
     def _active_set_rounds(self):
         """Return the window QP's :class:`ActiveSetRounds` (MPC windows), or None."""
         return next((solver for solver in self.qp.solvers
-                     if isinstance(solver, ActiveSetRounds)), None)
+                     if isinstance(solver, (ActiveSetRounds, DAQPSolver))), None)
 
     @staticmethod
     def _polish_by_active_set(rounds, result):
@@ -337,3 +343,129 @@ class OSQPSolver:
         finally:
             self.solver.update_settings(eps_abs=config.eps_abs, eps_rel=config.eps_rel,
                                         max_iter=config.osqp_max_iter)
+
+
+class ClarabelSolver:
+    """Clarabel's interior-point method on the whole trajectory's QP (``whole_qp_solver``).
+
+    The rows ``l <= A x <= u`` become the cone constraints ``[A; -A] x + s = [u; -l]``,
+    ``s >= 0``, of their finite bounds. An interior-point method does not mind the
+    degenerate active body rows on which ADMM needs thousands of iterations, and its time
+    hardly depends on the active set. The multipliers are returned in OSQP's layout and
+    signs (``y = z_upper - z_lower``: > 0 on an active upper bound), so that the warm starts,
+    the obstacle curvature and the certificates read them unchanged. It always answers.
+
+    Parameters
+    ----------
+    qp : WindowQP
+    """
+
+    def __init__(self, qp):
+        self.qp = qp
+        self.settings = clarabel.DefaultSettings()
+        self.settings.verbose = False
+        lay = qp.layout
+        self._P = sp.csc_matrix((np.array(lay.p_dummy), lay.p_indices.copy(),
+                                 lay.p_indptr.copy()), shape=(qp.n, qp.n))
+        self._A = sp.csc_matrix((np.ones(lay.a_perm.size), lay.a_indices.copy(),
+                                 lay.a_indptr.copy()), shape=(qp.m, qp.n))
+
+    def solve(self, warm):
+        """Solve the assembled QP; return its :class:`QPSolution` (``warm`` is not used)."""
+        qp, lay = self.qp, self.qp.layout
+        self._P.data[:] = qp.p_values[lay.p_perm]
+        self._A.data[:] = qp.a_values[lay.a_perm]
+        upper = np.flatnonzero(np.isfinite(qp.u_vec))
+        lower = np.flatnonzero(np.isfinite(qp.l_vec))
+        A = sp.vstack([self._A[upper], -self._A[lower]], format='csc')
+        b = np.concatenate([qp.u_vec[upper], -qp.l_vec[lower]])
+        solver = clarabel.DefaultSolver(self._P, qp.q, A, b,
+                                        [clarabel.NonnegativeConeT(b.size)], self.settings)
+        result = solver.solve()
+        status = str(result.status)
+        if result.status not in (clarabel.SolverStatus.Solved,
+                                 clarabel.SolverStatus.AlmostSolved):
+            return QPSolution(None, None, int(result.iterations), status)
+        x = np.array(result.x)
+        z = np.array(result.z)
+        duals = np.zeros(qp.m)
+        duals[upper] += z[:upper.size]
+        duals[lower] -= z[upper.size:]
+        return QPSolution(x[:qp.n_y].reshape(qp.L, 7), float(result.obj_val),
+                          int(result.iterations), status, x, duals)
+
+
+class DAQPSolver:
+    """DAQP's dual active-set method on an MPC window's QP, in place of the active-set rounds.
+
+    The QP without slacks and terminal error (the rows hard, the goal an equality) is given
+    to DAQP dense, the box rows as simple bounds, warm-started from the previous QP's active
+    set (the shifted multipliers). Its solution is the window QP's where every multiplier is
+    below the slack penalty (zero slacks optimal) and the goal's below the terminal penalty;
+    otherwise, or where DAQP does not solve it, the window QP asks OSQP (None).
+
+    Parameters
+    ----------
+    qp : WindowQP
+    """
+
+    def __init__(self, qp):
+        self.qp = qp
+        lay = qp.layout
+        n_y = lay.n_y
+        self._rows = np.zeros((lay.row_slack - n_y + (7 if qp.terminal else 0), n_y))
+        self._dense = np.zeros((lay.row_slack, n_y))
+        if qp.terminal:   # the equalities dY(L-1) = target
+            self._rows[lay.row_slack - n_y:, n_y - 7:] = np.eye(7)
+        band_row, col = np.divmod(lay.band_dst, n_y)
+        self._h_rows, self._h_cols = col - 7 + band_row, col
+        self._hessian = np.zeros((n_y, n_y))
+
+    def solve(self, warm, rounds=None):
+        """Solve the QP with DAQP, or return None to leave it to OSQP (``rounds`` unused)."""
+        qp, lay = self.qp, self.qp.layout
+        n_y, rows_end = lay.n_y, lay.row_slack
+        H = self._hessian
+        values = qp.p_values[lay.band_src]
+        H[self._h_rows, self._h_cols] = values
+        H[self._h_cols, self._h_rows] = values
+        self._dense.reshape(-1)[lay.dense_dst] = qp.a_values[lay.dense_src]
+        self._rows[:rows_end - n_y] = self._dense[n_y:]
+        lower = np.maximum(qp.l_vec[:rows_end], -_DAQP_INF)
+        upper = np.minimum(qp.u_vec[:rows_end], _DAQP_INF)
+        sense = np.zeros(rows_end + (7 if qp.terminal else 0), dtype=np.intc)
+        if qp.terminal:
+            # rows on the last sample alone are implied by the goal (checked feasible)
+            lower[lay.last_sample_rows] = -_DAQP_INF
+            upper[lay.last_sample_rows] = _DAQP_INF
+            target = qp.u_vec[lay.row_terminal:lay.row_terminal + 7]
+            lower, upper = np.concatenate([lower, target]), np.concatenate([upper, target])
+            sense[rows_end:] = _DAQP_EQUALITY
+        grad = qp.grad.reshape(-1)
+        start = None
+        if warm is not None:
+            start = np.zeros(sense.size)
+            start[:rows_end] = warm[1][:rows_end]
+        x, fval, flag, info = daqp.solve(H, grad, self._rows, upper, lower, sense,
+                                         dual_start=start)
+        if flag != _DAQP_SOLVED:
+            return None
+        lam = np.asarray(info['lam'])
+        mu = qp.penalty_used
+        duals = np.zeros(qp.m)
+        duals[:rows_end] = lam[:rows_end]
+        slackable = duals[lay.row_obstacle:rows_end]
+        if (slackable < -mu).any():
+            return None   # a slack would be cheaper than the constraint: OSQP decides
+        duals[rows_end:rows_end + qp.n_s] = -mu - slackable
+        if qp.terminal:
+            nu, penalty = lam[rows_end:], qp.problem.config.terminal_penalty
+            if (abs(nu) > penalty).any():
+                return None   # missing the goal would pay: OSQP decides
+            r = lay.row_terminal
+            duals[r:r + 7] = 0.5 * (nu + penalty)
+            duals[r + 7:r + 14] = 0.5 * (nu - penalty)
+        dy = np.asarray(x)
+        full = np.zeros(qp.n)
+        full[:n_y] = dy
+        return QPSolution(dy.reshape(qp.L, 7), float(fval), 0, 'solved by DAQP', full, duals)

@@ -1,6 +1,6 @@
 """Results: of one window solve, of a receding-horizon run, and of :func:`adapt`."""
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -110,6 +110,10 @@ class AdaptationResult:
         Reported whether or not ``whole_arm`` constrained it.
     body_table_clearance : float
         Lowest collision sphere's height above the table surface (m, its bottom).
+    stage_times : dict of str to float
+        Wall-clock seconds of each stage run: 'guide' (the coarse whole-trajectory plan),
+        'mpc' (the receding horizon and its verification), 'whole' (the whole-trajectory
+        SQP: ``mode='whole'``, or the fallback after the MPC).
     """
 
     trajectory: np.ndarray
@@ -132,6 +136,7 @@ class AdaptationResult:
     solver: str = 'osqp'
     body_clearance: float = np.inf
     body_table_clearance: float = np.inf
+    stage_times: dict = field(default_factory=dict)
 
     @property
     def mean_step_time(self):
