@@ -341,6 +341,8 @@ def main():
     parser.add_argument('--arm-only', action='store_true',
                         help='only the whole-arm tables (paper scenes and link-collision '
                         'scenes), not the solver comparison')
+    parser.add_argument('--skip-arm', action='store_true',
+                        help='only the solver comparison on the random scenes')
     parser.add_argument('--qp-solvers', action='store_true',
                         help='also the QP solvers side by side on the paper and link scenes: '
                         'DAQP against the active-set rounds, ADMM against Clarabel')
@@ -350,17 +352,18 @@ def main():
     all_tasks = list(tasks(kin, promp, args.scenes))
     paper = list(paper_scenes(kin))
     adapt(*paper[0][2:4], paper[0][1], paper[0][4], kin)   # warm-up
-    print(f'The paper\'s four scenes (bodies: bowl 0.1 m, duck 0.07 m), tool only against '
-          f'whole arm. {time.strftime("%Y-%m-%d %H:%M UTC")}, shared 2-core machine.')
-    print()
-    side_by_side(kin, paper, args.repeat)
-    print('Scenes where a tool-only plan makes a link collide (on the paper\'s scenes and the '
-          'first random ones):')
-    print()
-    link_scenes = list(arm_scenes(kin, paper + all_tasks[2:5]))
-    side_by_side(kin, link_scenes, args.repeat)
-    if args.qp_solvers:
-        qp_solver_tables(kin, paper + link_scenes, args.repeat)
+    if not args.skip_arm:
+        print(f'The paper\'s four scenes (bodies: bowl 0.1 m, duck 0.07 m), tool only against '
+              f'whole arm. {time.strftime("%Y-%m-%d %H:%M UTC")}, shared 2-core machine.')
+        print()
+        side_by_side(kin, paper, args.repeat)
+        print('Scenes where a tool-only plan makes a link collide (on the paper\'s scenes and '
+              'the first random ones):')
+        print()
+        link_scenes = list(arm_scenes(kin, paper + all_tasks[2:5]))
+        side_by_side(kin, link_scenes, args.repeat)
+        if args.qp_solvers:
+            qp_solver_tables(kin, paper + link_scenes, args.repeat)
     if args.arm_only:
         return
     solvers = {name: config for name, config in SOLVERS.items() if args.solvers in name}

@@ -235,7 +235,15 @@ def test_the_checks_name_bad_input(bowl_task, kin):
             check(scene, None, None)
         with pytest.raises(ValueError, match='config must be an AdaptationConfig, got dict'):
             check(scene, kin, {'check_step': 0.01})
-        assert check(scene, kin, None) is not None   # the same call with good input runs
+    # the same calls with good input give their values (y_D against itself)
+    checked = verify(y_D, y_D, scene, kin, None)
+    assert checked.terminal_error == 0.0 and checked.limit_violation == 0.0
+    assert checked.clearance.shape == (SAMPLES, 1) and not checked.ok   # it crosses the bowl
+    assert checked.min_clearance[0] < 0.0
+    bodies = body_check(y_D, scene, kin, None)
+    assert bodies.clearances.shape == (SAMPLES, 1)
+    assert bodies.clearance <= bodies.clearances.min() + 1e-12   # chords included
+    assert endpoint_problems(y_D, scene, kin, None) == []
     nan = y_D.copy()
     nan[5, 2] = np.nan
     with pytest.raises(ValueError, match='trajectory contains NaN'):
@@ -244,7 +252,9 @@ def test_the_checks_name_bad_input(bowl_task, kin):
         body_check(y_D[:0], scene, kin)
     with pytest.raises(ValueError, match='array of numbers'):
         body_check([[0.0] * 7, 'x'], scene, kin)
-    assert body_check(y_D[[0]], scene, kin) is not None   # one sample (an end) is checked
+    start = body_check(y_D[[0]], scene, kin)   # one sample (an end) is checked
+    assert start.clearances.shape == (1, 1) and start.problems == []
+    assert start.clearance == pytest.approx(bodies.clearances[0, 0])
 
 
 def test_bad_inputs_raise(bowl_task, kin):
@@ -730,8 +740,17 @@ def test_qp_layout_rows_are_the_window_constraints(bowl_task, kin, terminal):
         e = x[qp.n_y + qp.n_s:]
         np.testing.assert_allclose(Ax[lay.row_terminal:], np.r_[dY[-1] - e, dY[-1] + e])
     assert qp.m == lay.row_terminal + (14 if terminal else 0)
-    # P's dY block: the model's Hessian is symmetric positive definite in band storage
-    assert qp.factor() is not None
+    # P's dY block: the banded Cholesky factor U (U^T U = P) of the model's Hessian
+    upper = sp.csc_matrix((qp.p_values[lay.p_perm], lay.p_indices, lay.p_indptr),
+                          shape=(qp.n, qp.n)).toarray()[:qp.n_y, :qp.n_y]
+    hessian = upper + np.triu(upper, 1).T
+    band = qp.factor()
+    U = np.zeros_like(hessian)
+    for j in range(qp.n_y):
+        for i in range(max(0, j - 7), j + 1):
+            U[i, j] = band[7 + i - j, j]
+    np.testing.assert_allclose(U.T @ U, hessian, rtol=1e-10, atol=1e-8)
+    assert np.linalg.eigvalsh(hessian).min() > 0.0
 
 
 def _segment_cut(kin):
@@ -799,3 +818,152 @@ def test_adapted_plans_start_and_end_at_rest(bowl_task, kin):
     check = verify(jump, y_D, scene, kin, config)
     assert not check.ok and 'end_ramp' in check.reason
     assert check.velocity_violation > 0.5 * kin.velocity_limits.min() * dt
+
+
+# ---------------------------------------------------------------------- guide, QP solvers
+def test_sample_bounds_keep_the_goal_within_velocity_reach(bowl_task, kin):
+    """Each sample's bounds are the joint limits cut to the goal's reach at full speed."""
+    from coadapt_ros.adaptation.problem import Problem
+
+    scene, y_D, var_D = bowl_task
+    problem = Problem(y_D, var_D, scene, _weights(), kin, AdaptationConfig())
+    reach = np.cumsum(problem.max_steps[:0:-1], axis=0)[::-1]        # (T-1, 7)
+    expected_lower = np.maximum(kin.lower, problem.goal - reach)
+    np.testing.assert_allclose(problem.sample_lower[:-1], expected_lower, atol=2e-9)
+    np.testing.assert_allclose(problem.sample_upper[:-1],
+                               np.minimum(kin.upper, problem.goal + reach), atol=2e-9)
+    np.testing.assert_array_equal(problem.sample_lower[-1], kin.lower)
+    # the last segments may move a joint only what the ramp to rest allows
+    dt = 10.0 / (SAMPLES - 1)
+    np.testing.assert_allclose(reach[-1], kin.velocity_limits * dt ** 2 / (2 * 0.5))
+    # a sample far from the goal late in the plan is moved back within reach
+    far = problem.goal + 1.0
+    t = SAMPLES - 3
+    guess = problem.guess_next(far, t)
+    assert np.all(guess <= problem.sample_upper[t] + 1e-12)
+    no_limits = Problem(y_D, var_D, scene, _weights(), kin,
+                        AdaptationConfig(velocity_limits=False))
+    np.testing.assert_array_equal(no_limits.sample_upper, np.tile(kin.upper, (SAMPLES, 1)))
+
+
+def test_tail_cost_is_the_guide_model_and_its_gradient(bowl_task, kin):
+    """The cost-to-go model is zero on the guide, with the guide's smoothness slope."""
+    from coadapt_ros.adaptation.problem import Problem
+
+    scene, y_D, var_D = bowl_task
+    guide = y_D + 0.01 * np.sin(np.linspace(0.0, np.pi, SAMPLES))[:, None]
+    config = AdaptationConfig(guide_weight=50.0)
+    problem = Problem(y_D, var_D, scene, _weights(), kin, config, guide)
+    t = 40
+    value, grad = problem.tail_cost(t, guide[t])
+    assert value == 0.0
+    np.testing.assert_allclose(grad, -2.0 * problem.w_C * (guide[t + 1] - guide[t]))
+    y = guide[t] + np.linspace(-0.02, 0.03, 7)
+    value, grad = problem.tail_cost(t, y)
+    numeric = np.array([(problem.tail_cost(t, y + h)[0] - problem.tail_cost(t, y - h)[0]) / 2e-6
+                        for h in 1e-6 * np.eye(7)])
+    np.testing.assert_allclose(grad, numeric, rtol=1e-6, atol=1e-8)
+    dev = y - guide[t]
+    assert value == pytest.approx(grad @ dev - 50.0 * dev @ dev)   # quadratic, curvature 50
+    np.testing.assert_allclose(problem.initial_guess()[1:3], guide[1:3], atol=1e-12)
+    with pytest.raises(ValueError, match='guide must be a finite array of shape'):
+        Problem(y_D, var_D, scene, _weights(), kin, config, guide[:-1])
+
+
+def test_guided_mpc_passes_the_wrist_object_as_the_whole_optimum_does(bowl_task, kin):
+    """With the coarse guide the windows pass the object on the whole plan's side.
+
+    Unguided, a window meets the object only when it enters its 11 samples and drags the
+    forearm along it: a verified plan several times costlier than the whole-trajectory
+    optimum. Guided, the receding horizon itself (no fallback) ends within 2% of it.
+    """
+    scene, y_D, var_D = _wrist_case(kin, bowl_task)
+    weights = RewardWeights.initial(('cup',))
+    optimum = adapt(y_D, var_D, scene, weights, kin, AdaptationConfig(mode='whole'))
+    guided = adapt(y_D, var_D, scene, weights, kin)
+    unguided = adapt(y_D, var_D, scene, weights, kin,
+                     AdaptationConfig(guide_samples=0, whole_fallback=False))
+    assert optimum.success and guided.success
+    assert guided.mode == 'mpc'
+    assert set(guided.stage_times) == {'guide', 'mpc'}
+    assert set(unguided.stage_times) == {'mpc'}
+    assert guided.reward >= optimum.reward - 0.02 * abs(optimum.reward)
+    assert not unguided.success or unguided.reward < optimum.reward - 0.1 * abs(optimum.reward)
+    assert guided.body_clearance >= -1e-3
+
+
+def _window_qp(kin, bowl_task, mode, L=11, first=50):
+    """Return (problem, qp) of a whole-arm window QP assembled where the wrist meets a cup."""
+    from coadapt_ros.adaptation.iterate import linearise
+    from coadapt_ros.adaptation.problem import Problem
+    from coadapt_ros.adaptation.qp import WindowQP
+
+    scene, y_D, var_D = _wrist_case(kin, bowl_task)
+    config = AdaptationConfig(mode=mode, window_qp_solver='daqp')
+    problem = Problem(y_D, var_D, scene, RewardWeights.initial(('cup',)), kin, config)
+    terminal = first + L == SAMPLES
+    lin = linearise(problem, first, y_D[first - 1], y_D[first:first + L],
+                    None if terminal else first + L)
+    qp = WindowQP(problem, L, terminal, body=True)
+    qp.assemble(lin, 0.2, 100.0)
+    return problem, qp
+
+
+def test_daqp_and_the_active_set_rounds_give_osqps_window_solution(bowl_task, kin):
+    """DAQP, in place of the active-set rounds, solves a window QP to OSQP's solution.
+
+    Where it declines (a slack pays: the hard QP has no solution in the trust region),
+    OSQP's solution does use a slack.
+    """
+    from coadapt_ros.adaptation.qp_solvers import ActiveSetRounds, DAQPSolver, OSQPSolver
+
+    solved = 0
+    for first in (35, 40, 45, 50, 55, 60, SAMPLES - 11):
+        _, qp = _window_qp(kin, bowl_task, 'mpc', first=first)
+        assert isinstance(qp.solvers[0], DAQPSolver)
+        dual = qp.solvers[0].solve(None)
+        rounds = ActiveSetRounds(qp).solve(None, 60)
+        reference = OSQPSolver(qp).solve(None)
+        assert reference.step is not None
+        if dual is None:
+            assert reference.x[qp.n_y:qp.n_y + qp.n_s].max() > 1e-6
+            continue
+        solved += 1
+        assert dual.value == pytest.approx(reference.value, rel=1e-4, abs=1e-8)
+        np.testing.assert_allclose(dual.step, reference.step, atol=1e-4)
+        if rounds is not None:
+            np.testing.assert_allclose(dual.step, rounds.step, atol=1e-7)
+            np.testing.assert_allclose(dual.duals, rounds.duals, atol=1e-5)
+    assert solved >= 3
+
+
+def test_clarabel_gives_osqps_whole_trajectory_solution_and_duals(bowl_task, kin):
+    """Clarabel on the whole trajectory's QP: OSQP's step, and multipliers in its signs."""
+    from coadapt_ros.adaptation.qp_solvers import ClarabelSolver, OSQPSolver
+
+    _, qp = _window_qp(kin, bowl_task, 'whole', L=SAMPLES - 1, first=1)
+    assert isinstance(qp.solvers[0], ClarabelSolver) and len(qp.solvers) == 1
+    interior = qp.solvers[0].solve(None)
+    reference = OSQPSolver(qp)
+    reference._setup()
+    reference.solver.update_settings(eps_abs=1e-9, eps_rel=1e-9, max_iter=200000)
+    admm = reference.solve(None)
+    assert interior.step is not None and admm.step is not None
+    assert interior.value == pytest.approx(admm.value, rel=1e-5, abs=1e-7)
+    np.testing.assert_allclose(interior.step, admm.step, atol=1e-4)
+    active = abs(admm.duals) > 1e-3 * abs(admm.duals).max()
+    assert active.any()
+    np.testing.assert_array_equal(np.sign(interior.duals[active]), np.sign(admm.duals[active]))
+    np.testing.assert_allclose(interior.duals, admm.duals, atol=1e-3 * abs(admm.duals).max())
+
+
+@pytest.mark.parametrize('kwargs, message', [
+    ({'guide_samples': 1}, 'guide_samples must be 0'),
+    ({'guide_samples': -2}, 'guide_samples must be an integer'),
+    ({'guide_weight': 0.0}, 'guide_weight must be a positive'),
+    ({'whole_qp_solver': 'ipopt'}, 'whole_qp_solver must be one of'),
+    ({'window_qp_solver': 'qpoases'}, 'window_qp_solver must be one of'),
+])
+def test_config_rejects_bad_guide_and_qp_solver_settings(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        AdaptationConfig(**kwargs)

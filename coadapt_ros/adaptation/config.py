@@ -176,7 +176,7 @@ class AdaptationConfig:
         Without it a window meets a body only when the body enters its 11 samples, and
         presses against it from the side it happens to be on (a link dragged along an
         object for 50 samples, rewards 14 times the whole-trajectory optimum) or leaves the
-        later windows no way to the goal. 34: every sixth sample of a 200-sample plan.
+        later windows no way to the goal. 41: every fifth sample of a 200-sample plan.
     guide_weight : float
         Curvature (reward units per rad^2, per joint) of the cost-to-go model that holds a
         window's last sample near the guide: several times the imitation weight, so the
@@ -234,7 +234,7 @@ class AdaptationConfig:
     body_rows: int = 6
     body_check_distance: float = 0.02
     body_eps_fallback: float = 1e-5
-    guide_samples: int = 34
+    guide_samples: int = 41
     guide_weight: float = 100.0
     whole_qp_solver: str = 'clarabel'
     window_qp_solver: str = 'active_set'

@@ -26,6 +26,11 @@ from coadapt_ros.resampling import resample
 from coadapt_ros.rewards import check_trajectory, reward, RewardWeights
 from coadapt_ros.scene import Scene
 
+#: The coarse guide's SQP: a few iterations to a loose tolerance place the arm on the side of
+#: each body (the windows refine the plan); more halved no link scene's reward gap to the
+#: whole-trajectory optimum and doubled the guide's time on the scenes that needed them.
+GUIDE_SQP_ITERATIONS = 6
+GUIDE_F_TOL = 1e-3
 #: Window solvers by ``AdaptationConfig.solver``.
 WINDOW_SOLVERS = {'osqp': SQPWindowSolver, 'slsqp': SLSQPWindowSolver}
 
@@ -190,7 +195,8 @@ def coarse_guide(inputs, config, deadline):
     The imitation is resampled onto ``config.guide_samples`` samples over the same duration,
     the smoothness weight scaled so that the coarse objective approximates the fine one
     (each coarse step spans k fine ones: ``w_C / k^2``), and the whole-trajectory SQP solved
-    on it; its plan, resampled back onto the T samples, is the guide. None where the coarse
+    on it (``GUIDE_SQP_ITERATIONS``, ``GUIDE_F_TOL``); its deviation from the imitation,
+    resampled back onto the T samples and added to it, is the guide. None where the coarse
     SQP ends without a plan (the receding horizon then runs unguided).
     """
     n, T = config.guide_samples, inputs.y_D.shape[0]
@@ -198,7 +204,9 @@ def coarse_guide(inputs, config, deadline):
         return None
     k = (T - 1) / (n - 1)
     weights = replace(inputs.weights, w_C=inputs.weights.w_C / (k * k))
-    coarse = replace(config, mode='whole', whole_fallback=False)
+    coarse = replace(config, mode='whole', whole_fallback=False,
+                     f_tol=max(config.f_tol, GUIDE_F_TOL),
+                     max_sqp_iterations=min(config.max_sqp_iterations, GUIDE_SQP_ITERATIONS))
     y_coarse = resample(inputs.y_D, n)
     problem = Problem(y_coarse, resample(inputs.var_D, n), inputs.scene, weights, inputs.kin,
                       coarse)
@@ -246,7 +254,7 @@ def _adapt(y_D, var_D, scene, weights, kin, config):
     deadline = started + config.time_limit
     stages = {}
     guide = None
-    if config.mode == 'mpc' and config.solver == 'osqp':
+    if config.mode == 'mpc' and config.solver == 'osqp' and config.guide_samples:
         guide = coarse_guide(inputs, config, deadline)
         stages['guide'] = time.perf_counter() - started
     tic = time.perf_counter()
