@@ -28,6 +28,18 @@ samples. So the terminal constraint is always seen at least T_p samples ahead an
 never shrinks below T_p. ``mode='whole'`` solves the single window 1 .. T-1 (one SQP over the
 whole trajectory, same constraints and model).
 
+The guide (``guide_samples``, beyond the paper). A window sees a body only once the body is
+among its T_p samples; by then the arm may be on the side that costs a detour, and a window
+presses against the body for many samples (or leaves the later windows no way to the goal).
+So the MPC first solves the whole trajectory coarsely (the imitation resampled onto
+``guide_samples`` samples, :func:`.driver.coarse_guide`); the windows then refine that plan:
+their new samples are seeded by the zero-action rollout about the guide instead of the
+imitation, and each window's last sample carries a cost-to-go model about the guide
+(:meth:`.problem.Problem.tail_cost`), which makes the window meet a body on the side the
+whole plan passes it. Every sample also keeps the goal within its velocity reach (the later
+steps' bounds summed; :meth:`.problem.Problem._sample_limits`), a bound every feasible
+trajectory keeps and which tells a window how far it may wander from the goal.
+
 SQP per window (TrajOpt-style, :mod:`.sqp`). The iterate Y is linearised (:mod:`.iterate`):
 obstacle constraints as ``n^T J dY + s >= d_k + margin - ||E - O_k||`` (n the unit vector from
 the centre; the same feasible set as the paper's ``||E - O_k||^2 >= d_k^2``, better scaled,
@@ -40,8 +52,10 @@ exact gradient; the active obstacle constraints add their (sphere) curvature wei
 previous multipliers, kept convex (:mod:`.qp`). A box trust region bounds dY; a step is
 accepted if the exact l1 merit improves by at least ``accept_ratio`` of the predicted
 improvement. Joint limits and velocity limits are linear and hard. Each window length has one
-QP whose sparsity pattern is fixed (:mod:`.layout`); it is solved by a few active-set rounds
-from the previous QP's active set, else by OSQP (:mod:`.qp_solvers`). After an accepted step
+QP whose sparsity pattern is fixed (:mod:`.layout`); an MPC window's QP is solved by a few
+active-set rounds from the previous QP's active set (or DAQP, ``window_qp_solver``), else by
+OSQP, and the whole trajectory's QP (the guide, ``mode='whole'``, the fallback) by Clarabel's
+interior-point method (or OSQP, ``whole_qp_solver``; :mod:`.qp_solvers`). After an accepted step
 inside the trust region the confirming QP is skipped where the multipliers certify the
 iterate (:mod:`.certificates`).
 

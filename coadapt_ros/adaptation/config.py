@@ -90,7 +90,9 @@ class AdaptationConfig:
     time_limit : float
         Wall-clock budget (s) of one :func:`adapt` call; past it the status is 'time_limit'.
     whole_fallback : bool
-        If the receding-horizon MPC ends without a verified trajectory (a greedy window can
+        If the guided receding-horizon MPC ends without a verified trajectory, run it again
+        unguided (the guide's coarse chords may cut a body the fine windows cannot pass);
+        if that ends without a verified trajectory too (a greedy window can
         leave the next one no feasible move), solve one whole-trajectory SQP from the
         imitation within the rest of the time budget; the result says so (``mode='whole'``,
         ``reason``). Only applies to ``mode='mpc'`` with OSQP.
@@ -167,6 +169,11 @@ class AdaptationConfig:
     body_check_distance : float
         Pairs with a gap below this (m) at the iterate may enter the QP; every pair is in the
         merit and in the verification.
+    body_eps_fallback : float
+        ``eps_fallback`` of QPs with body rows: their active rows are often degenerate (a
+        link pressed against an object while the trust region binds), where ADMM takes
+        tens of thousands of iterations to 1e-7; the merit test and the exact verification
+        still judge every step.
     guide_samples : int
         ``mode='mpc'``: samples of the coarse whole-trajectory plan that guides the
         receding horizon (0: none). The imitation is resampled onto this many samples, the
@@ -181,11 +188,14 @@ class AdaptationConfig:
         Curvature (reward units per rad^2, per joint) of the cost-to-go model that holds a
         window's last sample near the guide: several times the imitation weight, so the
         window ends on the guide's side of a body.
-    body_eps_fallback : float
-        ``eps_fallback`` of QPs with body rows: their active rows are often degenerate (a
-        link pressed against an object while the trust region binds), where ADMM takes
-        tens of thousands of iterations to 1e-7; the merit test and the exact verification
-        still judge every step.
+    whole_qp_solver : {'clarabel', 'osqp'}
+        Solver of the whole trajectory's QPs (the guide, ``mode='whole'`` and the fallback):
+        Clarabel's interior point (an interior-point method does not mind the degenerate
+        active body rows, and its time hardly depends on the active set), or OSQP (ADMM, as
+        the windows' fallback is).
+    window_qp_solver : {'active_set', 'daqp'}
+        The MPC windows' first solver (see ``active_set_rounds``; OSQP decides what it
+        leaves): the active-set rounds, or DAQP's dual active-set method.
     """
 
     A: np.ndarray = field(default_factory=_a_default)

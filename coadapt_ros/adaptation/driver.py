@@ -6,8 +6,9 @@ window it asks a window solver (the trust-region SQP, :class:`~coadapt_ros.adapt
 SQPWindowSolver`, or the SLSQP reference, :class:`~coadapt_ros.adaptation.slsqp.
 SLSQPWindowSolver`) for the window's samples, keeps them, and seeds the samples entering the
 next window with the zero-action rollout. :func:`adapt` checks the inputs and the endpoints,
-drives the configured schedule and, if the MPC ends without a verified trajectory, the
-whole-trajectory fallback, and verifies the result.
+drives the configured schedule (the MPC guided by :func:`coarse_guide`) and, if the MPC
+ends without a verified trajectory, the unguided MPC and then the whole-trajectory
+fallback, and verifies the result.
 """
 
 from dataclasses import dataclass, field, replace
@@ -265,10 +266,22 @@ def _adapt(y_D, var_D, scene, weights, kin, config):
                 and not result.success and result.status != 'time_limit')
     if not fallback:
         return result
+    if guide is not None:
+        # a guide whose coarse chords cut a body can pull the windows into it: the paper's
+        # receding horizon, unguided, before the whole trajectory
+        tic = time.perf_counter()
+        unguided = _result(inputs, config, _run(inputs, config, deadline), started)
+        stages['mpc unguided'] = time.perf_counter() - tic
+        if unguided.success or unguided.status == 'time_limit':
+            return replace(unguided, stage_times=stages,
+                           reason=f'guided receding-horizon MPC failed ({result.reason}); '
+                                  'solved unguided' + (f': {unguided.reason}'
+                                                       if unguided.reason else ''))
     whole = replace(config, mode='whole')
     tic = time.perf_counter()
-    # warm: from the receding horizon's last trajectory (the guide's side of every body)
-    rescued = _result(inputs, whole, _run(inputs, whole, deadline, result.trajectory), started)
+    # from the imitation: started from the failed receding horizon's trajectory, it lost a
+    # random bench scene that it solves from the imitation
+    rescued = _result(inputs, whole, _run(inputs, whole, deadline), started)
     stages['whole'] = time.perf_counter() - tic
     if not rescued.success:
         # the MPC's own failure names the first problem met; the time is the whole call's

@@ -222,7 +222,7 @@ class Problem:
         return float(slope @ dev + weight * (dev @ dev)), slope + 2.0 * weight * dev
 
     def _sample_limits(self):
-        """Return the joint bounds (T, 7) of each sample: the limits and the goal's reach.
+        """Return ``sample_lower``, ``sample_upper`` (T, 7): the limits and the goal's reach.
 
         With velocity limits, a sample farther from the goal than the later steps' bounds
         add up to (:attr:`max_steps`, the ramp to rest included) leaves no feasible way to

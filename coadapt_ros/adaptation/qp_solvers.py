@@ -17,6 +17,12 @@ or None where the solver cannot decide the QP (the window QP then asks the next 
   ``TIGHT_MAX_ITER`` iterations, else ADMM's own solution (to ``eps_abs``) is the step: the
   SQP's exact merit test judges every step, the verification the result. It always answers
   (``step`` None when the QP was not solved).
+- :class:`DAQPSolver` (``window_qp_solver='daqp'``): DAQP's dual active-set method in place
+  of the active-set rounds, on the same hard QP (same solutions; the rounds are kept as the
+  default because they took about half DAQP's time per window QP on the bench scenes).
+- :class:`ClarabelSolver` (``whole_qp_solver='clarabel'``, the default): the whole
+  trajectory's QP by Clarabel's interior-point method, where OSQP's ADMM needs thousands of
+  iterations on degenerate body rows.
 """
 
 from dataclasses import dataclass
@@ -239,30 +245,47 @@ class ActiveSetRounds:
     def _solution(self, dy, grad, active, mult, bound, n_fixed):
         """Return the :class:`QPSolution` of a KKT point, or None if a slack pays.
 
-        The first ``n_fixed`` active rows are the terminal equalities: their multiplier nu
-        splits into the pair ``|dY - target| <= e`` as ``((nu + p) / 2, (nu - p) / 2)``, p
-        the terminal penalty; ``e = 0`` is optimal only while ``|nu| <= p``.
+        The first ``n_fixed`` active rows are the terminal equalities (see
+        :func:`_window_duals`).
         """
-        qp, lay = self.qp, self.qp.layout
-        mu = qp.penalty_used
-        duals = np.zeros(qp.m)
-        duals[active[n_fixed:]] = mult[n_fixed:]
-        first, slack = lay.row_obstacle, lay.row_slack
-        slackable = duals[first:slack]
-        if (slackable < -mu).any():
-            return None   # a slack would be cheaper than the constraint: OSQP decides
-        duals[slack:slack + qp.n_s] = -mu - slackable
-        if n_fixed:
-            nu, penalty = mult[:n_fixed], qp.problem.config.terminal_penalty
-            if (abs(nu) > penalty).any():
-                return None   # missing the goal would pay: OSQP decides
-            r = lay.row_terminal
-            duals[r:r + 7] = 0.5 * (nu + penalty)
-            duals[r + 7:r + 14] = 0.5 * (nu - penalty)
+        qp = self.qp
+        rows = np.zeros(qp.layout.row_slack)
+        rows[active[n_fixed:]] = mult[n_fixed:]
+        duals = _window_duals(qp, rows, mult[:n_fixed] if n_fixed else None)
+        if duals is None:
+            return None
         value = 0.5 * (float(grad @ dy) - float(mult @ bound))   # using P dY = -g - A_S^T y
         x = np.zeros(qp.n)
         x[:qp.n_y] = dy
         return QPSolution(dy.reshape(qp.L, 7), value, 0, ACTIVE_SET_STATUS, x, duals)
+
+
+def _window_duals(qp, rows, goal=None):
+    """Return the window QP's multipliers (m,) of a solution of its hard QP, or None.
+
+    ``rows`` (row_slack,): the multipliers of the rows before the slacks (OSQP's signs),
+    ``goal`` (7,): those of the terminal equalities ``dY(L-1) = target``. A zero slack is
+    optimal only while a row's multiplier stays below the slack penalty mu (its slack row
+    then takes ``-mu - y``), and a zero terminal error only while ``|nu| <= p`` (the pair
+    ``|dY - target| <= e`` takes ``((nu + p) / 2, (nu - p) / 2)``, p the terminal penalty);
+    otherwise None (a slack or missing the goal pays: OSQP decides).
+    """
+    lay = qp.layout
+    mu = qp.penalty_used
+    duals = np.zeros(qp.m)
+    duals[:lay.row_slack] = rows
+    slackable = duals[lay.row_obstacle:lay.row_slack]
+    if (slackable < -mu).any():
+        return None
+    duals[lay.row_slack:lay.row_slack + qp.n_s] = -mu - slackable
+    if goal is not None:
+        penalty = qp.problem.config.terminal_penalty
+        if (abs(goal) > penalty).any():
+            return None
+        r = lay.row_terminal
+        duals[r:r + 7] = 0.5 * (goal + penalty)
+        duals[r + 7:r + 14] = 0.5 * (goal - penalty)
+    return duals
 
 
 class OSQPSolver:
@@ -451,20 +474,9 @@ class DAQPSolver:
         if flag != _DAQP_SOLVED:
             return None
         lam = np.asarray(info['lam'])
-        mu = qp.penalty_used
-        duals = np.zeros(qp.m)
-        duals[:rows_end] = lam[:rows_end]
-        slackable = duals[lay.row_obstacle:rows_end]
-        if (slackable < -mu).any():
-            return None   # a slack would be cheaper than the constraint: OSQP decides
-        duals[rows_end:rows_end + qp.n_s] = -mu - slackable
-        if qp.terminal:
-            nu, penalty = lam[rows_end:], qp.problem.config.terminal_penalty
-            if (abs(nu) > penalty).any():
-                return None   # missing the goal would pay: OSQP decides
-            r = lay.row_terminal
-            duals[r:r + 7] = 0.5 * (nu + penalty)
-            duals[r + 7:r + 14] = 0.5 * (nu - penalty)
+        duals = _window_duals(qp, lam[:rows_end], lam[rows_end:] if qp.terminal else None)
+        if duals is None:
+            return None
         dy = np.asarray(x)
         full = np.zeros(qp.n)
         full[:n_y] = dy

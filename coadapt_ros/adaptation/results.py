@@ -112,8 +112,9 @@ class AdaptationResult:
         Lowest collision sphere's height above the table surface (m, its bottom).
     stage_times : dict of str to float
         Wall-clock seconds of each stage run: 'guide' (the coarse whole-trajectory plan),
-        'mpc' (the receding horizon and its verification), 'whole' (the whole-trajectory
-        SQP: ``mode='whole'``, or the fallback after the MPC).
+        'mpc' (the receding horizon and its verification), 'mpc unguided' (the receding
+        horizon again without the guide, after a guided run that did not verify), 'whole'
+        (the whole-trajectory SQP: ``mode='whole'``, or the fallback after the MPC).
     """
 
     trajectory: np.ndarray
