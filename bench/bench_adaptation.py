@@ -1,7 +1,7 @@
 """Benchmark: movement adaptation with OSQP (MPC, whole trajectory) against the SLSQP reference.
 
 Run: ``.venv/bin/python bench/bench_adaptation.py [--scenes 50] [--slsqp-scenes 6]
-[--repeat 3]``.
+[--repeat 3] [--arm-only | --skip-arm] [--qp-solvers]``.
 
 Scenes: the two shipped scenarios plus ``--scenes`` seeded random ones. Every imitation is the
 ProMP learned from ``data/demonstrations`` conditioned on the scene's start and goal (200
@@ -29,6 +29,13 @@ training and new situation, bodies 0.1 m and 0.07 m) and scenes where a tool-onl
 a link collide (an object where the wrist passes, one beside the forearm, a tall object
 beside the path) are solved tool-only and whole-arm side by side: success, tool clearance,
 body clearance and the clearance of the link skeleton (joint origins joined by segments).
+
+The whole-arm tables give, per scene, the path that solved it (the guided MPC, or the
+whole-trajectory fallback), the time of each stage (the coarse guide, the MPC, an unguided
+MPC, the whole trajectory) and the reward's gap to the whole-trajectory optimum
+(``mode='whole'``); ``--qp-solvers`` adds the QP solvers side by side on the paper and link
+scenes (the MPC windows' DAQP against the hand-written active-set rounds; the whole
+trajectory's ADMM against Clarabel), and the random scenes' first row is listed per scene.
 
 ``bench/compare_adaptation_refactor.py`` runs these scenes and rows side by side against the
 single-module adaptation of a git revision (the same numbers, and the time of each).
@@ -181,8 +188,18 @@ def skeleton_clearance(kin, trajectory, scene):
 
 
 def path_and_stages(result):
-    """Return the path that solved a result ('mpc', 'whole fallback') and its stage times."""
-    path = 'whole fallback' if result.mode == 'whole' else result.mode
+    """Return the path that solved a result and its stage times (ms, as text).
+
+    The path: 'mpc' (guided), 'mpc unguided' (after a guided run that did not verify),
+    'whole fallback', 'whole' (``mode='whole'``) or 'none' (unverified).
+    """
+    stages_run = result.stage_times
+    if not result.success:
+        path = 'none'
+    elif result.mode == 'whole':
+        path = 'whole fallback' if 'mpc' in stages_run else 'whole'
+    else:
+        path = 'mpc unguided' if 'mpc unguided' in stages_run else 'mpc'
     stages = ' + '.join(f'{name} {seconds * 1e3:.0f}'
                         for name, seconds in result.stage_times.items())
     return path, stages
@@ -224,7 +241,7 @@ def side_by_side(kin, tasks_list, repeat):
                 times.append(result.total_time)
                 successes.append(result.success)
                 gaps.append(gap)
-                fallbacks += path != 'mpc'
+                fallbacks += path == 'whole fallback'
         print('| ' + ' | '.join(row) + ' |')
     print()
     print(f'Whole arm: {sum(successes)}/{len(successes)} verified; median adapt '
