@@ -18,6 +18,12 @@ def _a_default():
     return 0.9 * np.eye(7)
 
 
+#: QP solvers of the whole-trajectory SQP (``AdaptationConfig.whole_qp_solver``).
+WHOLE_QP_SOLVERS = ('clarabel', 'osqp')
+
+#: Solvers tried on an MPC window's QP before OSQP (``AdaptationConfig.window_qp_solver``).
+WINDOW_QP_SOLVERS = ('active_set', 'daqp')
+
 #: Adaptation modes: receding-horizon MPC windows, or one SQP over the whole trajectory.
 MODES = ('mpc', 'whole')
 
@@ -27,7 +33,7 @@ _POSITIVE = ('trust_region', 'trust_region_min', 'trust_region_max', 'penalty', 
              'terminal_penalty', 'duration', 'time_limit', 'f_tol', 'step_tol',
              'constraint_tol', 'kkt_tol', 'eps_abs', 'eps_rel', 'eps_fallback',
              'body_eps_fallback', 'check_step', 'clearance_tol', 'terminal_tol',
-             'velocity_scale', 'body_check_distance')
+             'velocity_scale', 'body_check_distance', 'guide_weight')
 _NON_NEGATIVE = ('obstacle_margin', 'table_margin', 'limit_tol', 'body_margin', 'end_ramp',
                  'segment_margin', 'body_table_margin')
 #: The settings that are plain numbers (checked to be numbers before their ranges).
@@ -84,7 +90,9 @@ class AdaptationConfig:
     time_limit : float
         Wall-clock budget (s) of one :func:`adapt` call; past it the status is 'time_limit'.
     whole_fallback : bool
-        If the receding-horizon MPC ends without a verified trajectory (a greedy window can
+        If the guided receding-horizon MPC ends without a verified trajectory, run it again
+        unguided (the guide's coarse chords may cut a body the fine windows cannot pass);
+        if that ends without a verified trajectory too (a greedy window can
         leave the next one no feasible move), solve one whole-trajectory SQP from the
         imitation within the rest of the time budget; the result says so (``mode='whole'``,
         ``reason``). Only applies to ``mode='mpc'`` with OSQP.
@@ -166,6 +174,28 @@ class AdaptationConfig:
         link pressed against an object while the trust region binds), where ADMM takes
         tens of thousands of iterations to 1e-7; the merit test and the exact verification
         still judge every step.
+    guide_samples : int
+        ``mode='mpc'``: samples of the coarse whole-trajectory plan that guides the
+        receding horizon (0: none). The imitation is resampled onto this many samples, the
+        whole-trajectory SQP places the arm on one side of every body there, and the
+        windows refine it: new samples are seeded about the guide and each window's last
+        sample carries a cost-to-go model about it (:meth:`.problem.Problem.tail_cost`).
+        Without it a window meets a body only when the body enters its 11 samples, and
+        presses against it from the side it happens to be on (a link dragged along an
+        object for 50 samples, rewards 14 times the whole-trajectory optimum) or leaves the
+        later windows no way to the goal. 41: every fifth sample of a 200-sample plan.
+    guide_weight : float
+        Curvature (reward units per rad^2, per joint) of the cost-to-go model that holds a
+        window's last sample near the guide: several times the imitation weight, so the
+        window ends on the guide's side of a body.
+    whole_qp_solver : {'clarabel', 'osqp'}
+        Solver of the whole trajectory's QPs (the guide, ``mode='whole'`` and the fallback):
+        Clarabel's interior point (an interior-point method does not mind the degenerate
+        active body rows, and its time hardly depends on the active set), or OSQP (ADMM, as
+        the windows' fallback is).
+    window_qp_solver : {'active_set', 'daqp'}
+        The MPC windows' first solver (see ``active_set_rounds``; OSQP decides what it
+        leaves): the active-set rounds, or DAQP's dual active-set method.
     """
 
     A: np.ndarray = field(default_factory=_a_default)
@@ -214,6 +244,10 @@ class AdaptationConfig:
     body_rows: int = 6
     body_check_distance: float = 0.02
     body_eps_fallback: float = 1e-5
+    guide_samples: int = 41
+    guide_weight: float = 100.0
+    whole_qp_solver: str = 'clarabel'
+    window_qp_solver: str = 'active_set'
 
     def __post_init__(self):
         for name in ('A', 'B', 'C'):
@@ -236,14 +270,22 @@ class AdaptationConfig:
             value = getattr(self, name)
             if not is_integer_at_least(value, 1):
                 raise ValueError(f'{name} must be a positive integer, got {value!r}')
-        for name in ('active_set_rounds', 'osqp_scaling'):
+        for name in ('active_set_rounds', 'osqp_scaling', 'guide_samples'):
             rounds = getattr(self, name)
             if not is_integer_at_least(rounds, 0):
                 raise ValueError(f'{name} must be an integer >= 0, got {rounds!r}')
+        if self.guide_samples == 1:
+            raise ValueError('guide_samples must be 0 (no guide) or at least 2, got 1')
         if self.step > self.horizon:
             raise ValueError(f'step ({self.step}) cannot exceed the horizon ({self.horizon})')
         if self.mode not in MODES:
             raise ValueError(f"mode must be 'mpc' or 'whole', got {self.mode!r}")
+        if self.whole_qp_solver not in WHOLE_QP_SOLVERS:
+            raise ValueError(f'whole_qp_solver must be one of {WHOLE_QP_SOLVERS}, got '
+                             f'{self.whole_qp_solver!r}')
+        if self.window_qp_solver not in WINDOW_QP_SOLVERS:
+            raise ValueError(f'window_qp_solver must be one of {WINDOW_QP_SOLVERS}, got '
+                             f'{self.window_qp_solver!r}')
         if self.solver not in ('osqp', 'slsqp'):
             raise ValueError(f"solver must be 'osqp' or 'slsqp', got {self.solver!r}")
         for name in _REAL_FIELDS:

@@ -6,8 +6,9 @@ window it asks a window solver (the trust-region SQP, :class:`~coadapt_ros.adapt
 SQPWindowSolver`, or the SLSQP reference, :class:`~coadapt_ros.adaptation.slsqp.
 SLSQPWindowSolver`) for the window's samples, keeps them, and seeds the samples entering the
 next window with the zero-action rollout. :func:`adapt` checks the inputs and the endpoints,
-drives the configured schedule and, if the MPC ends without a verified trajectory, the
-whole-trajectory fallback, and verifies the result.
+drives the configured schedule (the MPC guided by :func:`coarse_guide`) and, if the MPC
+ends without a verified trajectory, the unguided MPC and then the whole-trajectory
+fallback, and verifies the result.
 """
 
 from dataclasses import dataclass, field, replace
@@ -22,9 +23,15 @@ from coadapt_ros.adaptation.slsqp import SLSQPWindowSolver
 from coadapt_ros.adaptation.sqp import SQPWindowSolver
 from coadapt_ros.adaptation.verification import endpoint_problems, verify
 from coadapt_ros.blas import one_blas_thread
+from coadapt_ros.resampling import resample
 from coadapt_ros.rewards import check_trajectory, reward, RewardWeights
 from coadapt_ros.scene import Scene
 
+#: The coarse guide's SQP: a few iterations to a loose tolerance place the arm on the side of
+#: each body (the windows refine the plan); more halved no link scene's reward gap to the
+#: whole-trajectory optimum and doubled the guide's time on the scenes that needed them.
+GUIDE_SQP_ITERATIONS = 6
+GUIDE_F_TOL = 1e-3
 #: Window solvers by ``AdaptationConfig.solver``.
 WINDOW_SOLVERS = {'osqp': SQPWindowSolver, 'slsqp': SLSQPWindowSolver}
 
@@ -176,11 +183,39 @@ def _check_adapt_inputs(y_D, var_D, scene, weights, kin, config):
     return _Inputs(y_D, var_D, scene, weights, kin), config
 
 
-def _run(inputs, config, deadline):
+def _run(inputs, config, deadline, guide=None):
     """Drive ``config``'s schedule with its window solver; return the ``RunResult``."""
     problem = Problem(inputs.y_D, inputs.var_D, inputs.scene, inputs.weights, inputs.kin,
-                      config)
+                      config, guide)
     return drive(problem, WINDOW_SOLVERS[config.solver](problem), deadline)
+
+
+def coarse_guide(inputs, config, deadline):
+    """Return the guide (T, 7) of the receding horizon: the coarse whole-trajectory plan.
+
+    The imitation is resampled onto ``config.guide_samples`` samples over the same duration,
+    the smoothness weight scaled so that the coarse objective approximates the fine one
+    (each coarse step spans k fine ones: ``w_C / k^2``), and the whole-trajectory SQP solved
+    on it (``GUIDE_SQP_ITERATIONS``, ``GUIDE_F_TOL``); its deviation from the imitation,
+    resampled back onto the T samples and added to it, is the guide. None where the coarse
+    SQP ends without a plan (the receding horizon then runs unguided).
+    """
+    n, T = config.guide_samples, inputs.y_D.shape[0]
+    if not n or n >= T:
+        return None
+    k = (T - 1) / (n - 1)
+    weights = replace(inputs.weights, w_C=inputs.weights.w_C / (k * k))
+    coarse = replace(config, mode='whole', whole_fallback=False,
+                     f_tol=max(config.f_tol, GUIDE_F_TOL),
+                     max_sqp_iterations=min(config.max_sqp_iterations, GUIDE_SQP_ITERATIONS))
+    y_coarse = resample(inputs.y_D, n)
+    problem = Problem(y_coarse, resample(inputs.var_D, n), inputs.scene, weights, inputs.kin,
+                      coarse)
+    run = drive(problem, SQPWindowSolver(problem), deadline)
+    if run.status not in ('converged', 'iteration_limit'):
+        return None
+    # the deviation from the imitation is interpolated (the imitation's own curvature kept)
+    return inputs.y_D + resample(run.trajectory - y_coarse, T)
 
 
 def adapt(y_D, var_D, scene, weights, kin, config=None):
@@ -218,18 +253,42 @@ def _adapt(y_D, var_D, scene, weights, kin, config):
                         np.zeros(0), np.zeros(0, dtype=int), 0, 0)
         return _result(inputs, config, run, started)
     deadline = started + config.time_limit
-    result = _result(inputs, config, _run(inputs, config, deadline), started)
+    stages = {}
+    guide = None
+    if config.mode == 'mpc' and config.solver == 'osqp' and config.guide_samples:
+        guide = coarse_guide(inputs, config, deadline)
+        stages['guide'] = time.perf_counter() - started
+    tic = time.perf_counter()
+    result = _result(inputs, config, _run(inputs, config, deadline, guide), started)
+    stages[config.mode] = time.perf_counter() - tic
+    result = replace(result, stage_times=dict(stages))
     fallback = (config.whole_fallback and config.mode == 'mpc' and config.solver == 'osqp'
                 and not result.success and result.status != 'time_limit')
     if not fallback:
         return result
+    if guide is not None:
+        # a guide whose coarse chords cut a body can pull the windows into it: the paper's
+        # receding horizon, unguided, before the whole trajectory
+        tic = time.perf_counter()
+        unguided = _result(inputs, config, _run(inputs, config, deadline), started)
+        stages['mpc unguided'] = time.perf_counter() - tic
+        if unguided.success or unguided.status == 'time_limit':
+            return replace(unguided, stage_times=stages,
+                           reason=f'guided receding-horizon MPC failed ({result.reason}); '
+                                  'solved unguided' + (f': {unguided.reason}'
+                                                       if unguided.reason else ''))
     whole = replace(config, mode='whole')
+    tic = time.perf_counter()
+    # from the imitation: started from the failed receding horizon's trajectory, it lost a
+    # random bench scene that it solves from the imitation
     rescued = _result(inputs, whole, _run(inputs, whole, deadline), started)
+    stages['whole'] = time.perf_counter() - tic
     if not rescued.success:
         # the MPC's own failure names the first problem met; the time is the whole call's
-        return replace(result, total_time=time.perf_counter() - started)
-    return replace(rescued, reason=f'receding-horizon MPC failed ({result.reason}); '
-                                   'solved by the whole-trajectory SQP fallback')
+        return replace(result, total_time=time.perf_counter() - started, stage_times=stages)
+    return replace(rescued, stage_times=stages,
+                   reason=f'receding-horizon MPC failed ({result.reason}); '
+                          'solved by the whole-trajectory SQP fallback')
 
 
 def _result(inputs, config, run, started):

@@ -15,7 +15,8 @@ import numpy as np
 from scipy.linalg.lapack import dpbtrf
 
 from coadapt_ros.adaptation.layout import MINUS_ONE, ONE, qp_layout
-from coadapt_ros.adaptation.qp_solvers import ActiveSetRounds, OSQPSolver
+from coadapt_ros.adaptation.qp_solvers import (ActiveSetRounds, ClarabelSolver, DAQPSolver,
+                                               OSQPSolver)
 
 
 class WindowQP:
@@ -66,8 +67,12 @@ class WindowQP:
         self.solvers = []
         # the active-set rounds work on dense rows: for MPC windows, not the whole trajectory
         if config.mode == 'mpc' and config.active_set_rounds:
-            self.solvers.append(ActiveSetRounds(self))
-        self.solvers.append(OSQPSolver(self))
+            rounds = DAQPSolver if config.window_qp_solver == 'daqp' else ActiveSetRounds
+            self.solvers.append(rounds(self))
+        if config.mode == 'whole' and config.whole_qp_solver == 'clarabel':
+            self.solvers.append(ClarabelSolver(self))
+        else:
+            self.solvers.append(OSQPSolver(self))
 
     def _views(self):
         """Keep shaped views of the QP data that :meth:`assemble` writes in place.
@@ -168,14 +173,17 @@ class WindowQP:
         else:
             blocks[:] = 0.0
         self._diag_view += p.two_w_diag[lin.first:lin.first + L] + self._smooth_diag
+        if p.guide is not None and not self.terminal:   # the modelled cost-to-go
+            self._diag_view[-1] += 2.0 * p.config.guide_weight
         self.p_values[-1] = -2.0 * p.w_C
         self.grad = evaluation.grad
         self._q_grad[:] = evaluation.grad
         self.q[n_y:n_y + self.n_s] = mu
         self.penalty_used = mu
         # (written through (L, 7) views of the bound vectors: no temporaries to copy)
-        np.maximum(p.lower - Y, -radius, out=self._box_lower)
-        np.minimum(p.upper - Y, radius, out=self._box_upper)
+        span = slice(lin.first, lin.first + L)
+        np.maximum(p.sample_lower[span] - Y, -radius, out=self._box_lower)
+        np.minimum(p.sample_upper[span] - Y, radius, out=self._box_upper)
         if p.max_step is not None:
             steps = evaluation.steps
             limit = p.max_steps[lin.first:lin.first + L]
