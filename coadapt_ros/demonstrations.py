@@ -21,7 +21,7 @@ import numpy as np
 
 from coadapt_ros.fileio import atomic_write_text
 from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
-from coadapt_ros.resampling import interpolate
+from coadapt_ros.resampling import resample
 from coadapt_ros.resources import share_path
 from coadapt_ros.validation import finite_float
 
@@ -181,22 +181,6 @@ def trim_rest(times, positions, speed_threshold=None, smoothing=0.1,
                          '(nothing left after trimming the rest)')
     keep = slice(moving[0], moving[-1] + 1)
     return times[keep].copy(), positions[keep].copy()
-
-
-def resample_evenly(times, positions):
-    """Interpolate a recording onto evenly spaced times with the same number of samples.
-
-    Parameters
-    ----------
-    times : array_like, shape (N,)
-    positions : array_like, shape (N, d)
-
-    Returns
-    -------
-    ndarray, shape (N, d)
-    """
-    times, positions = _check_series(times, positions)
-    return interpolate(np.linspace(times[0], times[-1], times.shape[0]), times, positions)
 
 
 # ---------------------------------------------------------------------- Baxter CSV
@@ -551,7 +535,7 @@ def trim_all(recordings, speed_threshold=None, smoothing=0.1,
                                          speed_fraction)
         except ValueError as err:
             raise ValueError(f'{recording}: {err}') from None
-        demos.append(resample_evenly(times, positions))
+        demos.append(resample(positions, times.shape[0], times))
     return demos
 
 

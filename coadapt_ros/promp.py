@@ -42,7 +42,7 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve, LinAlgError
 
 from coadapt_ros.fileio import atomic_write_bytes
-from coadapt_ros.resampling import resample_phase
+from coadapt_ros.resampling import resample
 
 FORMAT_VERSION = 1
 #: Shrinkage intensities tried by the held-out selection (the Schaefer-Strimmer estimate is
@@ -103,23 +103,6 @@ def gaussian_basis(phase, centres, width, normalize=True):
     if normalize:
         psi = psi / psi.sum(axis=1, keepdims=True)
     return psi
-
-
-def resample(trajectory, n_steps):
-    """Linearly interpolate a trajectory over normalised time onto ``n_steps`` samples.
-
-    Parameters
-    ----------
-    trajectory : ndarray, shape (T, d)
-        Samples equally spaced in time, T >= 2.
-    n_steps : int
-        Number of output samples.
-
-    Returns
-    -------
-    ndarray, shape (n_steps, d)
-    """
-    return resample_phase(trajectory, n_steps)
 
 
 def shrinkage_estimate(weights):

@@ -66,14 +66,6 @@ def resample(values, n_steps, times=None):
     return interpolate(np.linspace(where[0], where[-1], int(n_steps)), where, values)
 
 
-def resample_phase(values, n_steps):
-    """Return ``values`` (T, d), evenly spaced in time, resampled onto ``n_steps`` samples.
-
-    Both are mapped onto the phase [0, 1]: the first and last samples are kept.
-    """
-    return resample(values, n_steps)
-
-
 def minimum_jerk(u):
     """Return the minimum-jerk blend ``10 u^3 - 15 u^4 + 6 u^5`` of u (clipped to [0, 1]).
 

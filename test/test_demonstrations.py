@@ -9,10 +9,9 @@ from rosbags.typesys import get_typestore, Stores
 
 from coadapt_ros.demonstrations import BAXTER_CSV_COLUMNS, BAXTER_LEFT_JOINTS, \
     default_demonstrations_dir, learn_imitation, load_baxter_csv, load_demonstrations, \
-    load_joint_state_bag, load_recordings, resample_evenly, TRIM_FRACTIONS, trim_all, \
-    trim_rest, write_baxter_csv, write_joint_state_bag
-
-from coadapt_ros.promp import resample  # noqa: E402
+    load_joint_state_bag, load_recordings, TRIM_FRACTIONS, trim_all, trim_rest, \
+    write_baxter_csv, write_joint_state_bag
+from coadapt_ros.resampling import resample
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 RATE = 100.0
@@ -242,13 +241,6 @@ def test_trim_rest_rejects_a_recording_that_never_moves():
         trim_rest(times, np.zeros((100, 7)))
     with pytest.raises(ValueError, match='do not match'):
         trim_rest(times, np.zeros((99, 7)))
-
-
-def test_resample_evenly():
-    times = np.array([0.0, 0.1, 0.3, 0.4])
-    positions = np.column_stack([times, 2 * times])
-    np.testing.assert_allclose(resample_evenly(times, positions)[:, 1],
-                               2 * np.linspace(0, 0.4, 4))
 
 
 # ---------------------------------------------------------------------- whole data sets

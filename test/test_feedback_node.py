@@ -13,7 +13,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from coadapt_ros.nodes import conversions, qos
-from coadapt_ros.nodes.feedback_node import FeedbackNode, resample_in_time
+from coadapt_ros.nodes.feedback_node import FeedbackNode
 from coadapt_ros.resources import share_path
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
                            positions_of, publish_at_rate, publish_in_batches, scenario, statuses,
@@ -319,14 +319,6 @@ def test_a_1khz_flood_of_feedback_is_survived(ros, kin):
     ros.settle(node, client.node)  # and its answers are here
     assert len(client.accepted) >= 1
     assert client.send(good)['status'] == 'accepted'
-
-
-def test_resample_in_time_keeps_the_ends():
-    times = np.array([0.0, 0.1, 1.0])
-    positions = np.arange(6.0).reshape(3, 2)
-    new_times, new = resample_in_time(times, positions, 5)
-    np.testing.assert_allclose(new_times, np.linspace(0.0, 1.0, 5))
-    np.testing.assert_allclose(new[[0, -1]], positions[[0, -1]])
 
 
 def test_config_file_holds_every_parameter_with_its_default(ros):

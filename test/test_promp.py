@@ -5,7 +5,8 @@ import pytest
 from scipy.stats import multivariate_normal
 
 from coadapt_ros.promp import default_centres, ENDPOINT_TOLERANCE, fold_indices, \
-    gaussian_basis, held_out_errors, ProMP, resample, shrink_covariance, shrinkage_estimate
+    gaussian_basis, held_out_errors, ProMP, shrink_covariance, shrinkage_estimate
+from coadapt_ros.resampling import resample
 
 D = 7
 

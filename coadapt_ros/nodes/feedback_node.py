@@ -41,30 +41,8 @@ from coadapt_ros.demonstrations import trim_rest
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.contract_node import ContractNode
-from coadapt_ros.resampling import interpolate
+from coadapt_ros.resampling import resample
 from coadapt_ros.scene import Table
-
-
-def resample_in_time(times, positions, n_steps):
-    """Interpolate a trajectory linearly at ``n_steps`` evenly spaced times.
-
-    Parameters
-    ----------
-    times : ndarray, shape (N,)
-        Strictly increasing sample times (s), N >= 2.
-    positions : ndarray, shape (N, J)
-        Joint positions at those times.
-    n_steps : int
-        Number of output points, >= 2.
-
-    Returns
-    -------
-    new_times : ndarray, shape (n_steps,)
-        From ``times[0]`` to ``times[-1]``.
-    new_positions : ndarray, shape (n_steps, J)
-    """
-    new_times = np.linspace(times[0], times[-1], n_steps)
-    return new_times, interpolate(new_times, times, positions)
 
 
 #: Node names of recorders: subscribers of feedback/accepted that record it but learn nothing.
@@ -240,8 +218,9 @@ class FeedbackNode(ContractNode):
                                acceleration_limit=param('acceleration_limit').value,
                                table_height=self._table_height,
                                table_tolerance=param('table_tolerance').value)
-        times, positions = resample_in_time(times, positions,
-                                            self.get_parameter('n_steps').value)
+        n_steps = self.get_parameter('n_steps').value
+        times, positions = np.linspace(times[0], times[-1], n_steps), resample(
+            positions, n_steps, times)
         positions = self._kin.clip(positions)  # within tolerance: snap onto the limits
         self._accepted_pub.publish(conversions.trajectory_msg(
             positions, self._kin.joint_names, times=times - times[0], frame_id='base',

@@ -65,7 +65,7 @@ from coadapt_ros.nodes.adaptation_settings import STOP_TIMEOUT, stop_timeout
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.nodes.imitation_settings import declare_imitation_parameters
 from coadapt_ros.nodes.imitation_settings import learn_node_imitation
-from coadapt_ros.promp import resample
+from coadapt_ros.resampling import resample
 from coadapt_ros.scene import Scene, Table
 
 #: How many imitation stamps are remembered for pairing with an adapted trajectory.

@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402  (the backend is chosen first)
 import numpy as np  # noqa: E402
 
 from coadapt_ros.plots._figures import save_png  # noqa: E402
-from coadapt_ros.promp import resample  # noqa: E402
+from coadapt_ros.resampling import resample  # noqa: E402
 
 TABLE_Z = -0.1
 #: Line styles of the tool paths, so the figures read the same way.
