@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 from coadapt_ros import scenarios
+from coadapt_ros.resampling import minimum_jerk
 
 #: The scenarios of the loop (of :data:`coadapt_ros.scenarios.SCENARIOS`) and how their new
 #: situation moves start, goal and obstacle: horizontal shifts in m, after placing the obstacle
@@ -44,7 +45,7 @@ def sample_transfer(kin, n_steps=200):
     """Return a table-top transfer (n_steps, 7) built by IK along a lifted tool path."""
     start, goal = np.array([0.75, 0.5, -0.06]), np.array([0.72, 0.02, -0.06])
     phase = np.linspace(0.0, 1.0, n_steps)
-    smooth = phase ** 3 * (10 - 15 * phase + 6 * phase ** 2)  # minimum-jerk timing
+    smooth = minimum_jerk(phase)
     path = start + np.outer(smooth, goal - start)
     path[:, 2] += 0.18 * np.sin(np.pi * smooth)
     q = np.array([0.0, -0.6, -0.3, 1.6, 0.2, 0.6, 0.0])

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from coadapt_ros.demonstrations import write_baxter_csv, write_joint_state_bag
+from coadapt_ros.resampling import minimum_jerk
 
 TABLE_Z = -0.1                   # table surface in the base frame (urdf/table.urdf)
 START_X, START_Y = (0.6, 0.9), (0.4, 0.65)
@@ -59,12 +60,6 @@ SMOOTHING_SAMPLES = 3.0          # standard deviation of the low-pass (samples)
 DOWN = np.array([0.0, 0.0, -1.0])
 #: Posture a person typically starts from: elbow up and out, gripper pointing down.
 SEED_POSTURE = np.array([-0.4, -0.5, -0.1, 1.3, 0.1, 0.8, 0.0])
-
-
-def _smoothstep(u):
-    """Minimum-jerk blend 0 -> 1 over u in [0, 1] (clipped outside)."""
-    u = np.clip(u, 0.0, 1.0)
-    return u ** 3 * (10.0 - 15.0 * u + 6.0 * u ** 2)
 
 
 def _draw_parameters(rng):
@@ -125,7 +120,7 @@ def pace_profile(params, n_samples):
     onset = 0.02                                      # share of the movement to reach a creep
 
     def end(t, creep, share, ramp):
-        return creep * _smoothstep(t / onset) + (1.0 - creep) * _smoothstep((t - share) / ramp)
+        return creep * minimum_jerk(t / onset) + (1.0 - creep) * minimum_jerk((t - share) / ramp)
 
     pace = (end(tau, params['creep_in'], params['creep_in_share'], params['ramp_in']) *
             end(1.0 - tau, params['creep_out'], params['creep_out_share'], params['ramp_out']))
@@ -258,8 +253,8 @@ def generate_demonstration(kin, rng, rate=RATE, max_attempts=50):
         n_start = int(round(params['rest_start'] * rate))
         n_end = int(round(params['rest_end'] * rate))
         # the hand settles while at rest: a slow drift that ends (starts) at the movement
-        settle_in = 1.0 - _smoothstep(np.arange(n_start) / n_start)
-        settle_out = _smoothstep(np.arange(1, n_end + 1) / n_end)
+        settle_in = 1.0 - minimum_jerk(np.arange(n_start) / n_start)
+        settle_out = minimum_jerk(np.arange(1, n_end + 1) / n_end)
         positions = np.vstack([joints[0] + np.outer(settle_in, params['settle'][0]), joints,
                                joints[-1] + np.outer(settle_out, params['settle'][1])])
         positions = positions + rng.normal(0.0, ENCODER_NOISE, positions.shape)

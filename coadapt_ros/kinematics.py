@@ -661,3 +661,26 @@ class ArmKinematics:
     def clip(self, q):
         """Clip configurations into the joint limits (returns a new array)."""
         return np.clip(self._check(q), self.lower, self.upper)
+
+
+def approach_time(current, target, velocity_limits, speed_fraction, minimum):
+    """Return the duration (s) of a joint-space move at ``speed_fraction`` of the limits.
+
+    The slowest joint sets it: ``max_j |target_j - current_j| / (speed_fraction * limit_j)``,
+    and never under ``minimum`` (nor when that is not finite).
+
+    Parameters
+    ----------
+    current, target, velocity_limits : array_like, shape (J,)
+    speed_fraction : float
+        Mean speed as a fraction of the velocity limits.
+    minimum : float
+        Shortest duration returned (s).
+
+    Returns
+    -------
+    float
+    """
+    needed = np.max(np.abs(np.asarray(target, dtype=float) - np.asarray(current, dtype=float))
+                    / (np.asarray(velocity_limits) * speed_fraction))
+    return max(float(needed), minimum) if np.isfinite(needed) else minimum

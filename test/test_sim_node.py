@@ -237,11 +237,13 @@ def test_start_mode_move_refuses_a_line_through_a_zone(ros, tmp_path, kin):
 
 def test_start_mode_move_checks_the_approach_it_follows_not_the_line(ros, tmp_path, kin):
     """With a first-point velocity the approach is a cubic, not the joint-space line."""
-    from coadapt_ros.nodes.pybullet_sim import approach_time
+    from coadapt_ros.kinematics import approach_time
+    from coadapt_ros.nodes.sim_node import APPROACH_MIN_DURATION
     rig = Rig(ros, tmp_path, start_mode='move')
     velocity = np.zeros(7)
     velocity[0] = 1.0                                   # s0 arrives moving
-    duration = approach_time(np.array(DEFAULT_START), GOAL, rig.sim.sim.velocity_limits)
+    duration = approach_time(np.array(DEFAULT_START), GOAL, rig.sim.sim.velocity_limits, 0.3,
+                             APPROACH_MIN_DURATION)
     cubic = TrajectoryPlan([0.0, duration], [DEFAULT_START, GOAL], [np.zeros(7), velocity])
     bulge = kin.fk(cubic.positions_at([0.5 * duration])[0])
     line = kin.fk(np.array(DEFAULT_START) + np.linspace(0, 1, 400)[:, None]

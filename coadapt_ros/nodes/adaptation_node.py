@@ -56,12 +56,13 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from coadapt_ros.adaptation import adapt, Verification, verify
-from coadapt_ros.kinematics import ArmKinematics
+from coadapt_ros.kinematics import approach_time, ArmKinematics
 from coadapt_ros.learning import check_context_name, weights_from_table
 from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.adaptation_settings import adaptation_config, declare_adaptation_parameters
 from coadapt_ros.nodes.adaptation_settings import stop_timeout
 from coadapt_ros.nodes.contract_node import ContractNode
+from coadapt_ros.resampling import minimum_jerk
 from coadapt_ros.scene import Scene, Table
 
 
@@ -83,6 +84,9 @@ STATUS_DEPTH = 100
 IMITATION_DEPTH = 50
 #: Approach lines tried, as divisors of ``approach_speed``, until one can be adapted.
 APPROACH_SLOWDOWNS = (1, 2, 4)
+#: Shortest planned approach (s): at 100 samples/s a rest-to-rest line of at least 100 samples,
+#: which the planner then moves out of the zones.
+APPROACH_MIN_DURATION = 1.0
 #: Executed imitation stamps remembered (each is sent to the arm at most once).
 MOVED_KEPT = 1000
 #: Most points of an imitation (imitation_node's largest n_steps): 100 000 points took
@@ -90,7 +94,8 @@ MOVED_KEPT = 1000
 MAX_IMITATION_POINTS = 10000
 
 
-def approach_line(current, target, velocity_limits, speed_fraction, rate=100.0, minimum=1.0):
+def approach_line(current, target, velocity_limits, speed_fraction, rate=100.0,
+                  minimum=APPROACH_MIN_DURATION):
     """Return a rest-to-rest joint-space line (minimum-jerk timing) from the arm to a start.
 
     It is only the imitation the approach is adapted from: the planner moves it out of the
@@ -115,12 +120,10 @@ def approach_line(current, target, velocity_limits, speed_fraction, rate=100.0, 
     positions : ndarray, shape (N, 7)
     """
     current, target = np.asarray(current, float), np.asarray(target, float)
-    duration = max(float(np.max(np.abs(target - current)
-                                / (np.asarray(velocity_limits) * speed_fraction))), minimum)
+    duration = approach_time(current, target, velocity_limits, speed_fraction, minimum)
     n_points = int(np.clip(np.ceil(duration * rate) + 1, 20, 1000))
     times = np.linspace(0.0, duration, n_points)
-    tau = times / duration
-    blend = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
+    blend = minimum_jerk(times / duration)
     return times, current + blend[:, None] * (target - current)
 
 

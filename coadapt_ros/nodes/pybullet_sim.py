@@ -16,7 +16,6 @@ the arm); the zone is drawn translucent around it. :meth:`ArmSimulator.contacts`
 - any link touching the table, which is solid (the arm is stopped by it): a collision.
 """
 
-import math
 import struct
 import zlib
 
@@ -538,19 +537,3 @@ def _tool_offset(offset):
     if array.shape != (3,) or not np.all(np.isfinite(array)):
         raise ValueError(f'tool_offset must be 3 finite numbers, got {offset!r}')
     return array
-
-
-def approach_time(current, target, velocity_limits, speed_fraction=0.3, minimum=0.5):
-    """Return a duration (s) to move from ``current`` to ``target`` at a fraction of the limits.
-
-    Parameters
-    ----------
-    current, target, velocity_limits : ndarray, shape (J,)
-    speed_fraction : float
-        Fraction of the velocity limits used (linear interpolation peaks at that speed).
-    minimum : float
-        Shortest duration returned (s).
-    """
-    needed = np.max(np.abs(np.asarray(target) - np.asarray(current))
-                    / (np.asarray(velocity_limits) * speed_fraction))
-    return max(float(needed), minimum) if math.isfinite(needed) else minimum

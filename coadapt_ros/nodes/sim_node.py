@@ -99,11 +99,11 @@ import os
 from pathlib import Path
 
 from builtin_interfaces.msg import Time
-from coadapt_ros.kinematics import ArmKinematics, BAXTER_LEFT_JOINTS
+from coadapt_ros.kinematics import approach_time, ArmKinematics, BAXTER_LEFT_JOINTS
 from coadapt_ros.nodes import conversions as cv
 from coadapt_ros.nodes import parameters
 from coadapt_ros.nodes.diagnostics import Health
-from coadapt_ros.nodes.pybullet_sim import approach_time, ArmSimulator, TrajectoryPlan
+from coadapt_ros.nodes.pybullet_sim import ArmSimulator, TrajectoryPlan
 from coadapt_ros.nodes.pybullet_sim import merge_contacts, TOOL_POINT, write_png
 from coadapt_ros.nodes.parameters import declare
 from coadapt_ros.nodes.qos import CLOCK, JOINT_STATES, STATUS, TRAJECTORY
@@ -125,6 +125,8 @@ JOINT_NAMES = list(BAXTER_LEFT_JOINTS)
 #: A neutral pose above the table, inside every joint range.
 DEFAULT_START = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]
 START_MODES = ('reject', 'move', 'teleport')
+#: Shortest start_mode=move approach (s): a joint-space line (or cubic) at constant speed.
+APPROACH_MIN_DURATION = 0.5
 #: Default motor force limit (x the URDF effort limits): stiff enough to follow what is sent.
 FORCE_SCALE = 100.0
 #: Above this many seconds a clock reads like system (Unix) time, below like simulated time
@@ -743,7 +745,7 @@ class SimNode(Node):
                 teleport = current = positions[0]
             else:
                 approach = approach_time(current, positions[0], self.sim.velocity_limits,
-                                         self.approach_speed)
+                                         self.approach_speed, APPROACH_MIN_DURATION)
         if times[0] == 0.0 and approach == 0.0 and teleport is None:
             # within start_tolerance of the arm: the plan starts where the arm is (a jump to
             # the first point in one physics step would be an unchecked, unbounded speed)
