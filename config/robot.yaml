@@ -1,7 +1,7 @@
 # Robot model shared by the nodes: give it to any of them after its own file, e.g.
 #   sim_node --ros-args --params-file config/sim_node.yaml --params-file config/robot.yaml
-# Every key is declared by the nodes named (test/test_packaging.py checks that each key of
-# each shipped YAML is declared by some node). Positions are in Baxter's `base` frame.
+# Every key is declared by the nodes named (test/test_node_parameters.py checks that each key
+# of each shipped YAML is declared by some node). Positions are in Baxter's `base` frame.
 /**:
   ros__parameters:
     arm_urdf: baxter_left_arm.urdf  # sim_node: a name under share/coadapt_ros/urdf, or a path

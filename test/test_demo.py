@@ -194,8 +194,9 @@ def test_learning_node_re_adapts_with_adaptation_node_s_settings(tmp_path):
         adapting = params['adaptation_node'].get(name, defaults[name])
         assert params['learning_node'].get(name, defaults[name]) == adapting, name
     assert params['learning_node']['time_limit'] == 12.0
-    # the default time_limit a worker node is given its shutdown wait by is the shipped one
-    assert launch.DEFAULT_TIME_LIMIT == defaults['time_limit']
+    # a worker node whose parameters name no time_limit is given the shipped one's wait
+    assert launch.stop_wait('adaptation_node', {}) == launch.stop_wait(
+        'adaptation_node', {'time_limit': defaults['time_limit']})
 
 
 def test_a_slow_but_clean_stop_is_waited_for(tmp_path):

@@ -17,6 +17,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 import yaml
 
+from coadapt_ros.adaptation import AdaptationConfig
 from coadapt_ros.nodes import conversions, parameters, qos
 from coadapt_ros.nodes.adaptation_node import AdaptationNode
 from coadapt_ros.nodes.bag_recorder import BagRecorder
@@ -25,7 +26,7 @@ from coadapt_ros.nodes.imitation_node import ImitationNode
 from coadapt_ros.nodes.learning_node import LearningNode
 from coadapt_ros.nodes.sim_node import SimNode
 from coadapt_ros.resources import share_dir, share_path
-from node_fixtures import JOINTS, scenario, statuses
+from node_fixtures import config_parameters, declared_parameters, JOINTS, scenario, statuses
 from ros_utils import NodeProcess, RosHarness
 
 pytestmark = pytest.mark.ros
@@ -52,6 +53,10 @@ def set_one(node, name, value):
 
 
 NODES = (SimNode, ImitationNode, AdaptationNode, FeedbackNode, LearningNode, BagRecorder)
+#: Each node's own parameter file.
+OWN_FILES = {'sim_node.yaml': 'SimNode', 'imitation_node.yaml': 'ImitationNode',
+             'adaptation_node.yaml': 'AdaptationNode', 'feedback_node.yaml': 'FeedbackNode',
+             'learning_node.yaml': 'LearningNode', 'bag_recorder.yaml': 'BagRecorder'}
 
 
 # ------------------------------------------------------------------ every node, every YAML
@@ -69,21 +74,42 @@ def test_every_parameter_of_every_node_is_read_only_or_applied(ros, tmp_path, de
                 assert not refused.successful, f'{kind.__name__}.{name} is read-only'
 
 
-def test_every_key_of_every_shipped_yaml_is_declared_by_some_node(ros, tmp_path, demos):
-    declared = {}
+def test_every_shipped_yaml_key_is_declared_and_a_node_s_own_file_holds_its_defaults(
+        ros, tmp_path, demos):
+    declared = {}   # parameter name -> {node class name: declared default}
     for kind in NODES:
         node = build(ros, kind, tmp_path, demos)
-        for name in node._parameters:
-            declared.setdefault(name, []).append(kind.__name__)
+        for name, value in declared_parameters(node).items():
+            declared.setdefault(name, {})[kind.__name__] = value
+    # build() gives these nodes a path of the test's own; the shipped defaults are ''
+    declared['weights_file']['LearningNode'] = config_parameters('learning_node.yaml')[
+        'weights_file']
+    declared['output']['BagRecorder'] = config_parameters('bag_recorder.yaml')['output']
+    declared['demonstrations']['ImitationNode'] = config_parameters('imitation_node.yaml')[
+        'demonstrations']
     files = sorted((share_dir() / 'config').glob('*.yaml'))
     assert len(files) >= 7
     for path in files:
         keys = yaml.safe_load(path.read_text())['/**']['ros__parameters']
         missing = sorted(set(keys) - set(declared))
         assert not missing, f'{path.name}: keys no node declares: {missing}'
-    robot = yaml.safe_load(share_path('config', 'robot.yaml').read_text())
-    for key in robot['/**']['ros__parameters']:
+        if path.name in OWN_FILES:   # a node's own file holds its declared defaults
+            own = OWN_FILES[path.name]
+            for key, value in keys.items():
+                assert value == declared[key][own], \
+                    f'{path.name} {key}: {value!r}, declared {declared[key][own]!r}'
+    robot = config_parameters('robot.yaml')
+    for key in robot:
         assert 'SimNode' in declared[key], f'robot.yaml {key} is not a sim_node parameter'
+
+
+def test_the_adaptation_time_limit_is_the_core_default_in_both_nodes_and_yamls(
+        ros, tmp_path, demos):
+    for kind, filename in ((AdaptationNode, 'adaptation_node.yaml'),
+                           (LearningNode, 'learning_node.yaml')):
+        node = build(ros, kind, tmp_path, demos)
+        assert node.get_parameter('time_limit').value == AdaptationConfig.time_limit
+        assert config_parameters(filename)['time_limit'] == AdaptationConfig.time_limit
 
 
 def test_sim_node_starts_with_robot_yaml_and_finds_its_urdfs_in_the_share(ros_domain_id):

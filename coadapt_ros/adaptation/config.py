@@ -189,7 +189,7 @@ class AdaptationConfig:
     end_ramp: float = 0.5
     duration: float = 10.0
     velocity_scale: float = 1.0
-    time_limit: float = 10.0
+    time_limit: float = 5.0
     whole_fallback: bool = True
     f_tol: float = 1e-4
     kkt_tol: float = 1e-2

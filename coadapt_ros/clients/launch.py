@@ -33,8 +33,6 @@ STOP_WAIT = 10.0
 #: Nodes whose shutdown waits for a worker thread's adaptation, up to ``max(30 s, 2 x
 #: time_limit)`` (:func:`coadapt_ros.nodes.adaptation_settings.join_timeout`).
 WORKER_NODES = ('adaptation_node', 'learning_node')
-#: ``time_limit`` (s) of a worker node whose parameters name none (its declared default).
-DEFAULT_TIME_LIMIT = 5.0
 
 
 def stop_wait(name, params):
@@ -53,8 +51,9 @@ def stop_wait(name, params):
     """
     if name not in WORKER_NODES:
         return STOP_WAIT
+    from coadapt_ros.adaptation import AdaptationConfig
     from coadapt_ros.nodes.adaptation_settings import join_timeout  # imports rclpy: only here
-    return join_timeout(params.get('time_limit', DEFAULT_TIME_LIMIT)) + STOP_WAIT
+    return join_timeout(params.get('time_limit', AdaptationConfig.time_limit)) + STOP_WAIT
 
 
 class DemoError(RuntimeError):

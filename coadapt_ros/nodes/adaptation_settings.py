@@ -15,7 +15,7 @@ STOP_TIMEOUT = 30.0
 def declare_adaptation_parameters(node):
     """Declare ``time_limit``, ``horizon``, ``velocity_scale`` and ``mode`` on ``node``."""
     declare = parameters.declare
-    declare(node, 'time_limit', 5.0,
+    declare(node, 'time_limit', AdaptationConfig.time_limit,
             'wall-clock budget of one adaptation (s); over it the result is a failure and '
             'nothing is published', value_range=(1e-4, 600.0), at_use=True)
     declare(node, 'horizon', 11, 'MPC prediction horizon T_p (samples)',
