@@ -225,39 +225,28 @@ def tool_path_figure(paths, scene, path, title):
     Path
     """
     from matplotlib.patches import Circle
-    from matplotlib.ticker import MaxNLocator
 
-    from coadapt_ros.plots._figures import draw_sphere, plt, save_png
+    from coadapt_ros.plots._figures import plt, save_png
     from coadapt_ros.plots.learning import STYLES
+    from coadapt_ros.plots.tool_paths import draw_tool_paths
 
     fig = plt.figure(figsize=(15.0, 4.8))
     ax3 = fig.add_subplot(1, 3, 1, projection='3d')
     top = fig.add_subplot(1, 3, 2)
     side = fig.add_subplot(1, 3, 3)
+    draw_tool_paths(ax3, paths, scene, styles=STYLES, pad=0.08, view=(28, -120))
+    ax3.set_title('3D')
     for label, tool in paths.items():
         style = STYLES.get(label, {})
-        ax3.plot(*np.asarray(tool).T, label=label, **style)
         top.plot(tool[:, 1], tool[:, 0], label=label, **style)
         side.plot(tool[:, 1], tool[:, 2], label=label, **style)
     for obstacle in scene.obstacles:
         c, r = obstacle.center, obstacle.radius
-        draw_sphere(ax3, c, r, 'tab:orange')
         top.add_patch(Circle((c[1], c[0]), r, color='tab:orange', alpha=0.3))
         side.add_patch(Circle((c[1], c[2]), r, color='tab:orange', alpha=0.3))
         for ax, xy in ((top, (c[1], c[0])), (side, (c[1], c[2]))):
             ax.annotate(obstacle.kind, xy, ha='center', va='center', fontsize=9)
-    every = np.vstack(list(paths.values()) + [o.center for o in scene.obstacles])
-    low, high = every.min(axis=0) - 0.08, every.max(axis=0) + 0.08
-    xx, yy = np.meshgrid([low[0], high[0]], [low[1], high[1]])
     table = scene.table.surface_height
-    ax3.plot_surface(xx, yy, np.full_like(xx, table), color='tan', alpha=0.3)
-    low[2] = min(low[2], table - 0.02)
-    ax3.set_box_aspect(high - low)
-    ax3.set(xlim=(low[0], high[0]), ylim=(low[1], high[1]), zlim=(low[2], high[2]),
-            xlabel='x (m)', ylabel='y (m)', zlabel='z (m)', title='3D')
-    ax3.view_init(elev=28, azim=-120)
-    for axis in (ax3.xaxis, ax3.yaxis, ax3.zaxis):
-        axis.set_major_locator(MaxNLocator(4))
     side.axhline(table, color='saddlebrown', linewidth=2, label='table')
     top.set(xlabel='y (m)', ylabel='x (m)', title='from above: "around" stays off the discs')
     side.set(xlabel='y (m)', ylabel='z (m)', title='from the side: "above" passes over')

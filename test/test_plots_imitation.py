@@ -1,9 +1,10 @@
-"""Tests of the imitation figures: PNGs are written and bad tool paths are refused."""
+"""Tests of the imitation and tool-path figures: PNGs are written, bad tool paths refused."""
 
 import numpy as np
 import pytest
 
-from coadapt_ros.plots.imitation import imitation_figures, plot_promp, plot_tool_paths
+from coadapt_ros.plots.imitation import imitation_figures, plot_promp
+from coadapt_ros.plots.tool_paths import plot_tool_paths
 from coadapt_ros.promp import ProMP
 
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
@@ -25,12 +26,15 @@ def test_plot_promp_and_tool_paths_write_pngs(kin, tmp_path):
     png = plot_promp(prior, demos, tmp_path / 'sub' / 'promp.png', conditioned=cond,
                      joint_names=kin.joint_names, held_out=demos[0])
     assert png.read_bytes()[:8] == PNG_MAGIC
-    png = plot_tool_paths(kin, {'prior mean': prior.mean(), 'conditioned mean': cond.mean(),
-                                'points': kin.fk(demos[1])}, tmp_path / 'tools.png',
-                          start=demos[0][0], goal=kin.fk(demos[0][-1]), background=demos)
+    png = plot_tool_paths({'prior mean': kin.fk(prior.mean()),
+                           'conditioned mean': kin.fk(cond.mean())}, None, tmp_path / 'tools.png',
+                          table_z=-0.1, start=kin.fk(demos[0][[0]])[0],
+                          goal=kin.fk(demos[0][[-1]])[0], background=[kin.fk(d) for d in demos])
     assert png.read_bytes()[:8] == PNG_MAGIC
-    with pytest.raises(ValueError, match='tool path'):
-        plot_tool_paths(kin, {'bad': np.zeros((5, 4))}, tmp_path / 'bad.png')
+    with pytest.raises(ValueError, match="tool path 'bad' must have shape"):
+        plot_tool_paths({'bad': np.zeros((5, 4))}, None, tmp_path / 'bad.png')
+    with pytest.raises(ValueError, match='no tool paths'):
+        plot_tool_paths({}, None, tmp_path / 'none.png')
 
 
 def test_imitation_figures_hold_one_demo_out(kin, tmp_path):

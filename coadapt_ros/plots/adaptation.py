@@ -9,7 +9,8 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402  (the backend is chosen first)
 import numpy as np  # noqa: E402
 
-from coadapt_ros.plots._figures import draw_sphere, save_png  # noqa: E402
+from coadapt_ros.plots._figures import save_png  # noqa: E402
+from coadapt_ros.plots.tool_paths import draw_tool_paths  # noqa: E402
 
 #: Line styles of the usual trajectories, so every figure reads the same way.
 STYLES = {
@@ -35,47 +36,6 @@ def _tool_paths(kin, trajectories):
     if not paths:
         raise ValueError('no trajectories to plot')
     return paths
-
-
-def _draw_table(ax, scene, points):
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    pad = 0.1
-    xs = np.array([lo[0] - pad, hi[0] + pad])
-    ys = np.array([lo[1] - pad, hi[1] + pad])
-    grid_x, grid_y = np.meshgrid(xs, ys)
-    ax.plot_surface(grid_x, grid_y, np.full_like(grid_x, scene.table.surface_height),
-                    color='tan', alpha=0.3, linewidth=0)
-
-
-def _set_equal(ax, points):
-    center = 0.5 * (points.min(axis=0) + points.max(axis=0))
-    half = 0.5 * np.max(points.max(axis=0) - points.min(axis=0)) + 0.02
-    ax.set_xlim(center[0] - half, center[0] + half)
-    ax.set_ylim(center[1] - half, center[1] + half)
-    ax.set_zlim(center[2] - half, center[2] + half)
-
-
-def draw_tool_paths(ax, kin, scene, trajectories):
-    """Draw tool paths, obstacle spheres and the table into a 3D axes ``ax``."""
-    paths = _tool_paths(kin, trajectories)
-    points = [np.vstack(list(paths.values()))]
-    for k, obstacle in enumerate(scene.obstacles):
-        draw_sphere(ax, obstacle.center, obstacle.radius, _CYCLE[k % len(_CYCLE)])
-        ax.text(*(obstacle.center + [0, 0, obstacle.radius + 0.01]),
-                f'{obstacle.kind} {k}', fontsize=8)
-        points.append(obstacle.center + np.array([[-1, -1, -1], [1, 1, 1]]) * obstacle.radius)
-    points = np.vstack(points)
-    _draw_table(ax, scene, points)
-    for index, (label, path) in enumerate(paths.items()):
-        ax.plot(path[:, 0], path[:, 1], path[:, 2], label=label, **_style(label, index))
-    first = next(iter(paths.values()))
-    ax.scatter(*first[0], color='black', marker='o', s=25, label='start')
-    ax.scatter(*first[-1], color='black', marker='x', s=35, label='goal')
-    ax.set_xlabel('x (m)')
-    ax.set_ylabel('y (m)')
-    ax.set_zlabel('z (m)')
-    _set_equal(ax, points)
-    ax.legend(loc='upper left', fontsize=8)
 
 
 def draw_clearance(ax, kin, scene, trajectories, duration=None):
@@ -120,7 +80,12 @@ def plot_adaptation(kin, scene, trajectories, path, duration=None,
     """
     fig = plt.figure(figsize=(12.0, 5.0))
     ax3d = fig.add_subplot(1, 2, 1, projection='3d')
-    draw_tool_paths(ax3d, kin, scene, trajectories)
+    paths = _tool_paths(kin, trajectories)
+    first = next(iter(paths.values()))
+    draw_tool_paths(ax3d, paths, scene, styles={label: _style(label, index) for index, label
+                                                in enumerate(paths)},
+                    start=first[0], goal=first[-1])
+    ax3d.legend(loc='upper left', fontsize=8)
     ax3d.set_title('tool paths')
     ax = fig.add_subplot(1, 2, 2)
     draw_clearance(ax, kin, scene, trajectories, duration)

@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402  (the backend is chosen first)
 import numpy as np  # noqa: E402
 
 from coadapt_ros.plots._figures import save_png  # noqa: E402
+from coadapt_ros.plots.tool_paths import plot_tool_paths  # noqa: E402
 from coadapt_ros.resampling import resample  # noqa: E402
 
 TABLE_Z = -0.1
@@ -97,77 +98,6 @@ def plot_promp(promp, demos, path, conditioned=None, joint_names=None, held_out=
     return save_png(fig, path)
 
 
-def _tool_points(kin, trajectory):
-    arr = np.asarray(trajectory, dtype=float)
-    if arr.ndim == 1:
-        arr = arr[None, :]
-    if arr.shape[-1] == 3:
-        return arr
-    if arr.shape[-1] != kin.n_joints:
-        raise ValueError(f'a tool path must be (T, 3) points or (T, {kin.n_joints}) joints, '
-                         f'got shape {arr.shape}')
-    return kin.fk(arr)
-
-
-def plot_tool_paths(kin, paths_dict, path, start=None, goal=None, table_z=TABLE_Z,
-                    background=None, title='Movement imitation: tool paths'):
-    """Plot tool paths in 3D over the table, like the paper's Fig. 3(a).
-
-    Parameters
-    ----------
-    kin : ArmKinematics
-        Used to turn joint trajectories into tool points.
-    paths_dict : dict
-        Label -> trajectory, either joints (T, n_joints) or tool points (T, 3). Labels in
-        :data:`PATH_STYLES` ('prior mean', 'conditioned mean', 'held-out demonstration')
-        get their fixed style.
-    path : str or Path
-        PNG to write.
-    start, goal : array_like, shape (n_joints,) or (3,), optional
-        Drawn as crosses.
-    table_z : float
-        Height of the table surface drawn under the paths (m); None for no table.
-    background : sequence of trajectories, optional
-        E.g. the training demonstrations, drawn thin and grey.
-    title : str
-
-    Returns
-    -------
-    Path
-    """
-    fig = plt.figure(figsize=(7.5, 6.0))
-    ax = fig.add_subplot(1, 1, 1, projection='3d')
-    everything = []
-    for i, traj in enumerate(background or []):
-        pts = _tool_points(kin, traj)
-        everything.append(pts)
-        ax.plot(*pts.T, color='0.65', linewidth=0.6, alpha=0.6,
-                label='demonstrations' if i == 0 else None)
-    for k, (label, traj) in enumerate(paths_dict.items()):
-        pts = _tool_points(kin, traj)
-        everything.append(pts)
-        style = PATH_STYLES.get(label, {'color': f'C{k + 3}'})
-        ax.plot(*pts.T, label=label, **style)
-    for name, point, marker in (('start', start, 'x'), ('goal', goal, 'X')):
-        if point is not None:
-            pts = _tool_points(kin, point)
-            everything.append(pts)
-            ax.scatter(*pts.T, color='k', marker=marker, s=80, label=name, depthshade=False)
-    if table_z is not None and everything:
-        allpts = np.vstack(everything)
-        lo, hi = allpts[:, :2].min(axis=0) - 0.05, allpts[:, :2].max(axis=0) + 0.05
-        gx, gy = np.meshgrid([lo[0], hi[0]], [lo[1], hi[1]])
-        ax.plot_surface(gx, gy, np.full_like(gx, table_z), color='tan', alpha=0.25)
-    ax.set_xlabel('x (m)')
-    ax.set_ylabel('y (m)')
-    ax.set_zlabel('z (m)')
-    ax.set_title(title)
-    ax.legend(fontsize=8, loc='upper left')
-    ax.view_init(elev=25, azim=-135)
-    fig.tight_layout()
-    return save_png(fig, path)
-
-
 def imitation_figures(output, demos=None, kin=None, held_out=0, noise=1e-6):
     """Fit a ProMP without one demonstration, condition it on that one's ends, plot both.
 
@@ -214,9 +144,12 @@ def imitation_figures(output, demos=None, kin=None, held_out=0, noise=1e-6):
                   f'{prior.selection["cv_error_median"]:.3f} rad)')
     promp_png = plot_promp(prior, train, output / 'promp.png', conditioned=conditioned,
                            joint_names=kin.joint_names, held_out=truth, title=title)
+    tool = kin.fk(truth)
     tools_png = plot_tool_paths(
-        kin, {'prior mean': prior.mean(), 'conditioned mean': conditioned.mean(),
-              'held-out demonstration': truth},
-        output / 'tool_paths.png', start=truth[0], goal=truth[-1], background=train)
+        {'prior mean': kin.fk(prior.mean()), 'conditioned mean': kin.fk(conditioned.mean()),
+         'held-out demonstration': tool}, None, output / 'tool_paths.png',
+        'Movement imitation: tool paths', styles=PATH_STYLES, table_z=TABLE_Z,
+        background=[kin.fk(np.asarray(demo, float)) for demo in train], start=tool[0],
+        goal=tool[-1], pad=0.05, view=(25, -135))
     rmse = float(np.sqrt(np.mean((conditioned.mean() - truth) ** 2)))
     return {'promp': promp_png, 'tool_paths': tools_png, 'rmse': rmse}

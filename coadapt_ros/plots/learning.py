@@ -10,7 +10,8 @@ import matplotlib.pyplot as plt  # noqa: E402  (the backend is chosen first)
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 import numpy as np  # noqa: E402
 
-from coadapt_ros.plots._figures import draw_sphere, save_png  # noqa: E402
+from coadapt_ros.plots._figures import save_png  # noqa: E402
+from coadapt_ros.plots.tool_paths import plot_tool_paths  # noqa: E402,F401  (figures' one)
 
 #: Line styles of the usual trajectories, so every figure reads the same way.
 STYLES = {
@@ -48,54 +49,6 @@ def plot_learning_curve(curves, path, title='Learning curve under a fixed feedba
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    return save_png(fig, path)
-
-
-def plot_tool_paths(paths, scene, path, title='Tool paths'):
-    """Plot 3D tool paths with the obstacle spheres and the table plane.
-
-    Parameters
-    ----------
-    paths : dict
-        Label -> tool points, shape (T, 3) (m); labels of :data:`STYLES` get its styles.
-    scene : Scene
-        Obstacles (spheres of radius ``d_k``) and table (its surface plane).
-    path : str or Path
-        PNG file to write.
-    title : str
-        Figure title.
-
-    Returns
-    -------
-    Path
-        The written file.
-    """
-    fig = plt.figure(figsize=(7.0, 5.5))
-    ax = fig.add_subplot(projection='3d')
-    points = [np.asarray(p, dtype=float) for p in paths.values()]
-    for label, tool in zip(paths, points):
-        ax.plot(tool[:, 0], tool[:, 1], tool[:, 2], label=label, **STYLES.get(label, {}))
-    for obstacle in scene.obstacles:
-        draw_sphere(ax, obstacle.center, obstacle.radius, 'tab:orange')
-        ax.text(*obstacle.center, obstacle.kind)
-    every = np.vstack(points + [o.center for o in scene.obstacles])
-    low, high = every.min(axis=0) - 0.1, every.max(axis=0) + 0.1
-    xx, yy = np.meshgrid([low[0], high[0]], [low[1], high[1]])
-    ax.plot_surface(xx, yy, np.full_like(xx, scene.table.surface_height), color='tan',
-                    alpha=0.3)
-    low[2] = min(low[2], scene.table.surface_height - 0.02)
-    ax.set_xlim(low[0], high[0])
-    ax.set_ylim(low[1], high[1])
-    ax.set_zlim(low[2], high[2])
-    ax.set_box_aspect(high - low)  # metres look like metres on every axis
-    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
-        axis.set_major_locator(MaxNLocator(4))
-    ax.set_xlabel('x (m)')
-    ax.set_ylabel('y (m)')
-    ax.set_zlabel('z (m)')
-    ax.set_title(title)
-    ax.legend(loc='upper left', fontsize=8)
     fig.tight_layout()
     return save_png(fig, path)
 
