@@ -229,10 +229,11 @@ def test_mismatched_and_malformed_feedback_is_rejected(ros, tmp_path):
 
 
 def test_a_long_update_runs_aside_the_node_answers_and_queued_feedback_is_learned_in_order(
-        ros, tmp_path):
+        ros, tmp_path, monkeypatch):
     """A checked update of a person's correction takes up to a minute: the node stays live."""
     path = tmp_path / 'w.yaml'
     client = Client(ros)
+    monkeypatch.setattr(learning_node, 'QUEUE_LIMIT', 1)   # one may wait; a second is refused
     node = client.target = make_node(ros, path)
     client.publish_situation()
     release, real = threading.Event(), node._learner.update
@@ -255,7 +256,7 @@ def test_a_long_update_runs_aside_the_node_answers_and_queued_feedback_is_learne
     assert not reply.success and '2 update(s) running or waiting' in reply.message
     client.deliver('task/context', String(data='knife'))
     assert node._task_context == 'knife'
-    node._updates._limit = 1   # one waits already: the next is refused, not silently dropped
+    # one waits already: the next is refused, not silently dropped
     pub.publish(conversions.trajectory_msg(feedback, JOINTS, duration=10.0))
     assert ros.spin_until(lambda: any(s['status'] == 'rejected'
                                       for s in statuses(client.status)[count:]))
@@ -293,7 +294,10 @@ def test_shutdown_abandons_a_running_update_before_its_next_adaptation(
     stopped = []
     stopper = threading.Thread(target=lambda: stopped.append(node._updates.stop(timeout=30.0)))
     stopper.start()
-    assert node._updates._abandon.wait(10.0)   # stop asked while the adaptation runs
+    deadline = time.monotonic() + 10.0
+    while not node._updates.stopping and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert node._updates.stopping   # stop asked while the adaptation runs
     release.set()
     stopper.join(40.0)
     assert stopped == [True]
@@ -320,12 +324,12 @@ def test_reset_is_accepted_as_soon_as_learning_status_says_updated(ros, tmp_path
     client = Client(ros)
     node = client.target = make_node(ros, path)
     client.publish_situation()
-    real = node._updates._announce
+    real = node._announce
 
     def slow_announce(*args):
         real(*args)         # publishes 'updated' ...
         time.sleep(0.5)     # ... and the reset below comes in before the thread moves on
-    node._updates._announce = slow_announce
+    node._announce = slow_announce
     assert client.send_feedback(trajectories()[3])['status'] == 'updated'
     reply = ros.call(client.reset, Trigger.Request())
     assert reply.success, reply.message

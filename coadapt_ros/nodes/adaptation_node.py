@@ -62,6 +62,7 @@ from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.adaptation_settings import adaptation_config, declare_adaptation_parameters
 from coadapt_ros.nodes.adaptation_settings import stop_timeout
 from coadapt_ros.nodes.contract_node import ContractNode
+from coadapt_ros.nodes.worker import Worker
 from coadapt_ros.resampling import minimum_jerk
 from coadapt_ros.scene import Scene, Table
 
@@ -137,67 +138,6 @@ class _Job:
         self.report = None
 
 
-class _Worker:
-    """A single background thread that runs the latest submitted job (latest wins)."""
-
-    def __init__(self, run, superseded=None, crashed=None):
-        self._run = run
-        self._superseded = superseded
-        self._crashed = crashed
-        self._cv = threading.Condition()
-        self._job = None
-        self._stopping = False
-        self._thread = threading.Thread(target=self._loop, name='adaptation', daemon=True)
-        self._thread.start()
-
-    def submit(self, job):
-        with self._cv:
-            superseded, self._job = self._job, job
-            self._cv.notify()
-        if superseded is not None:  # never started: tell the caller what happened
-            superseded.report = dict(status='superseded', success=False,
-                                     reason='a newer request replaced this one before it '
-                                     'started')
-            if self._superseded is not None:
-                self._superseded(superseded)
-            superseded.done.set()
-
-    @property
-    def stopping(self):
-        """Whether :meth:`stop` was called (the running job ends at its next check)."""
-        return self._stopping
-
-    def stop(self, timeout):
-        """Stop after the running job; return True if the thread ended within ``timeout`` s."""
-        with self._cv:
-            self._stopping = True
-            self._cv.notify()
-        self._thread.join(timeout=timeout)
-        return not self._thread.is_alive()
-
-    def _loop(self):
-        while True:
-            with self._cv:
-                while self._job is None and not self._stopping:
-                    self._cv.wait()
-                if self._stopping:
-                    return
-                job, self._job = self._job, None
-            try:
-                job.report = self._run(job)
-            except Exception as error:  # noqa: B902 - a bug must not kill the worker thread
-                # what the run had filled in (e.g. executed) stays: it may have moved the arm
-                job.report = dict(job.report or {}, status='error', success=False,
-                                  reason=f'{type(error).__name__}: {error}')
-                if self._crashed is not None and not self._stopping:
-                    try:   # (not at shutdown: the context may be gone, the publisher with it)
-                        self._crashed(job, error)
-                    except Exception:  # noqa: B902 - the publisher is broken: stderr only
-                        traceback.print_exc()
-            finally:
-                job.done.set()
-
-
 class AdaptationNode(ContractNode):
     """Adapt imitation trajectories and publish only verified results."""
 
@@ -240,7 +180,8 @@ class AdaptationNode(ContractNode):
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.create_service(Trigger, 'adaptation/adapt', self._on_adapt)
-        self._worker = _Worker(self._run, self._on_superseded, self._on_crashed)
+        self._worker = Worker('adaptation', self._run, self._finish, latest_only=True,
+                              superseded=self._on_superseded)
         self.get_logger().info('ready: waiting for imitation/trajectory and imitation/std')
         self.health.ready('waiting for imitation/trajectory and imitation/std')
 
@@ -690,13 +631,32 @@ class AdaptationNode(ContractNode):
         """Return the weights the approach is adapted with: the request's own."""
         return inputs['weights']
 
+    def _finish(self, job, outcome, waiting):
+        """Keep a run's status dict (worker thread); a run that raised is answered as an error."""
+        try:
+            if not isinstance(outcome, Exception):
+                job.report = outcome
+                return
+            # what the run had filled in (e.g. executed) stays: it may have moved the arm
+            job.report = dict(job.report or {}, status='error', success=False,
+                              reason=f'{type(outcome).__name__}: {outcome}')
+            if not self._worker.stopping:  # at shutdown the publisher may be gone
+                self._on_crashed(job, outcome)
+        finally:
+            job.done.set()
+
     def _on_superseded(self, job):
         """Answer on adaptation/status a request that a newer one replaced before it started."""
-        report = dict(job.report, trigger=job.trigger, context=job.inputs['context'],
-                      imitation_stamp=conversions.duration_to_seconds(
-                          job.inputs['header'].stamp), published=False, executed=False)
-        job.report = report
-        self._status_pub.publish(conversions.json_msg(report))
+        try:
+            report = dict(status='superseded', success=False,
+                          reason='a newer request replaced this one before it started',
+                          trigger=job.trigger, context=job.inputs['context'],
+                          imitation_stamp=conversions.duration_to_seconds(
+                              job.inputs['header'].stamp), published=False, executed=False)
+            job.report = report
+            self._status_pub.publish(conversions.json_msg(report))
+        finally:
+            job.done.set()
 
     def _on_crashed(self, job, error):
         """Answer a request whose run raised (a bug) on the log, /diagnostics and the status."""

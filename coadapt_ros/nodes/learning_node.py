@@ -42,11 +42,9 @@ reloads and republishes them. A broken file is reported and left untouched: the 
 refuses feedback until the file is fixed or ``learning/reset`` replaces it.
 """
 
-import collections
 import functools
 import os
 import sys
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -61,8 +59,9 @@ from coadapt_ros.learning import check_weights_path, CoactiveLearner, LEARNING_R
 from coadapt_ros.learning import check_context_name, WeightStore
 from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.adaptation_settings import adaptation_config, declare_adaptation_parameters
-from coadapt_ros.nodes.adaptation_settings import STOP_TIMEOUT, stop_timeout
+from coadapt_ros.nodes.adaptation_settings import stop_timeout
 from coadapt_ros.nodes.contract_node import ContractNode
+from coadapt_ros.nodes.worker import Abandoned, Worker
 from coadapt_ros.nodes.imitation_settings import declare_imitation_parameters
 from coadapt_ros.nodes.imitation_settings import learn_node_imitation
 from coadapt_ros.resampling import resample
@@ -72,10 +71,6 @@ from coadapt_ros.scene import Scene, Table
 IMITATIONS_KEPT = 8
 #: Feedbacks that may wait while an update runs (the feedback topic's depth); more are refused.
 QUEUE_LIMIT = 10
-
-
-class UpdateAbandoned(Exception):
-    """Raised inside an update when the node shuts down: the update is dropped whole."""
 
 
 def default_weights_file():
@@ -94,95 +89,6 @@ def _parse(msg, names, what):
         return conversions.trajectory_from_msg(msg, names, min_points=2)
     except ValueError as error:
         raise ValueError(f'{what}: {error}') from None
-
-
-class _UpdateQueue:
-    """One background thread that runs the submitted updates in order (every one counts).
-
-    A checked update re-adapts dozens of times (up to a minute for a person's correction):
-    run on the executor it would stall the node (no /diagnostics, no ``learning/reset``
-    answer, later feedback dropped by the topic's queue).
-    """
-
-    def __init__(self, run, announce, limit=QUEUE_LIMIT, on_crash=None):
-        self._run = run
-        self._announce = announce
-        self._limit = limit
-        self._on_crash = on_crash
-        self._cv = threading.Condition()
-        # held from the end of a job until it is announced: pending() sees it running or
-        # announced, never finished yet unannounced
-        self._announcing = threading.Lock()
-        self._jobs = collections.deque()
-        self._running = False
-        self._abandon = threading.Event()   # set by stop(): nothing more runs
-        self._thread = threading.Thread(target=self._loop, name='learning', daemon=True)
-        self._thread.start()
-
-    def submit(self, job, taken=None):
-        """Queue ``job``; return how many updates come before it, or raise ValueError if full.
-
-        ``taken(ahead)``, if given, runs before the job can be announced (its status comes
-        first).
-        """
-        with self._announcing:
-            with self._cv:
-                ahead = len(self._jobs) + self._running
-                if len(self._jobs) >= self._limit:
-                    raise ValueError(f'{ahead} feedbacks are already being learned or waiting '
-                                     f'(at most {self._limit} wait): send it again once '
-                                     'learning/status says updated')
-                self._jobs.append(job)
-                self._cv.notify()
-            if taken is not None:
-                taken(ahead)
-        return ahead
-
-    def pending(self):
-        """Return how many updates are running or waiting (not yet announced)."""
-        with self._announcing, self._cv:
-            return len(self._jobs) + self._running
-
-    def check_not_abandoned(self):
-        """Raise UpdateAbandoned once :meth:`stop` was called (the running job's exit points)."""
-        if self._abandon.is_set():
-            raise UpdateAbandoned('the node is shutting down: this update is dropped whole')
-
-    def stop(self, timeout=STOP_TIMEOUT):
-        """Drop the waiting updates, abandon the running one and wait for the thread.
-
-        Return True if the thread ended within ``timeout`` s.
-        """
-        with self._cv:
-            self._abandon.set()
-            self._jobs.clear()
-            self._cv.notify()
-        self._thread.join(timeout=timeout)
-        return not self._thread.is_alive()
-
-    def _loop(self):
-        while True:
-            with self._cv:
-                while not self._jobs and not self._abandon.is_set():
-                    self._cv.wait()
-                if self._abandon.is_set():
-                    return
-                job = self._jobs.popleft()
-                self._running = True
-            try:
-                outcome = self._run(job)
-            except Exception as error:  # noqa: B902 - announced: the thread outlives it
-                outcome = error
-            with self._announcing:
-                with self._cv:
-                    self._running = False
-                    waiting = len(self._jobs)
-                    self._cv.notify_all()
-                try:
-                    self._announce(outcome, waiting)
-                except Exception as error:  # noqa: B902 - the thread must outlive a failure
-                    if not self._abandon.is_set() and self._on_crash is not None:
-                        self._on_crash(error)
 
 
 class LearningNode(ContractNode):
@@ -204,7 +110,11 @@ class LearningNode(ContractNode):
         # a path that can never hold weights is a start-up error, not a broken file to reset
         self._path = check_weights_path(self._weights_file or default_weights_file())
         self._store, self._learner, self._broken = self._open_store()
-        self._updates = _UpdateQueue(self._learn, self._announce, on_crash=self._on_crash)
+        self._updates = Worker(
+            'learning', self._learn, lambda _, outcome, waiting: self._announce(outcome, waiting),
+            limit=QUEUE_LIMIT, on_error=self._on_crash,
+            full_reason='feedbacks are already being learned or waiting (at most {limit} wait): '
+                        'send it again once learning/status says updated')
         self.subscription(MarkerArray, 'scene/obstacles', self._on_obstacles)
         self.subscription(String, 'task/context', self._on_context)
         for part in ('trajectory', 'std'):
@@ -341,7 +251,7 @@ class LearningNode(ContractNode):
 
     def _announce(self, outcome, waiting):
         """Report an update's outcome (its report or error) on learning/status."""
-        if isinstance(outcome, UpdateAbandoned):
+        if isinstance(outcome, Abandoned):
             self.get_logger().warning(f'{outcome}; the weights are unchanged')
             return
         # (health first, then the status: a client acting on the status sees both)
