@@ -1,14 +1,19 @@
-"""runtime.run_node: the Jazzy main() pattern, including rclpy's shutdown race."""
+"""runtime.run_node: the Jazzy main() pattern, its signal handling and rclpy's shutdown race."""
 
 import os
 import signal
+import sys
+import threading
+import time
 
 import pytest
 import rclpy
 from rclpy.node import Node
 from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from coadapt_ros.nodes.runtime import run_node
+from ros_utils import NodeProcess, RosHarness
 
 
 def _node_raising(shutdown_first):
@@ -76,7 +81,7 @@ def test_an_integer_for_a_float_parameter_gets_a_hint(ros_domain_id, capsys):
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
-def test_report_on_signal_keeps_the_context_up_until_destroy_node(ros_domain_id, sig):
+def test_a_signal_keeps_the_context_up_until_destroy_node(ros_domain_id, sig):
     """A signal ends the spin between callbacks; destroy_node can still publish."""
     seen = []
 
@@ -98,6 +103,52 @@ def test_report_on_signal_keeps_the_context_up_until_destroy_node(ros_domain_id,
             return super().destroy_node()
 
     before = signal.getsignal(sig)
-    assert run_node(Reporting, [], report_on_signal=True) == 0
+    assert run_node(Reporting, []) == 0
     assert seen and seen[0][1] and seen[0][0] >= 3
     assert not rclpy.ok() and signal.getsignal(sig) is before
+
+
+FLOODED_NODE = '''import sys
+from rclpy.node import Node
+from trajectory_msgs.msg import JointTrajectory
+from coadapt_ros.nodes.runtime import run_node
+
+
+class Flooded(Node):
+    def __init__(self):
+        super().__init__('flooded')
+        self.create_subscription(JointTrajectory, 'flood', lambda msg: None, 100)
+        print('ready', flush=True)
+
+
+sys.exit(run_node(Flooded, None))
+'''
+
+
+def test_ctrl_c_while_messages_are_taken_exits_0(ros_domain_id, tmp_path):
+    """A SIGINT amid large messages ends the node cleanly (never inside their conversion)."""
+    script = tmp_path / 'flooded_node.py'
+    script.write_text(f'#!{sys.executable}\n' + FLOODED_NODE)
+    script.chmod(0o755)
+    points = [JointTrajectoryPoint(positions=[0.0] * 7) for _ in range(200)]
+    message = JointTrajectory(joint_names=['j'] * 7, points=points)
+    with RosHarness() as harness:
+        publisher = harness.node('flooder').create_publisher(JointTrajectory, 'flood', 100)
+        flooding = threading.Event()
+
+        def flood():
+            while flooding.is_set():
+                publisher.publish(message)
+        for round_ in range(6):
+            with NodeProcess(str(script)) as node:
+                assert node.wait_for_log('ready', timeout=30.0), node.log()
+                assert harness.wait_for_subscribers(publisher, timeout=20.0), node.log()
+                flooding.set()
+                flooder = threading.Thread(target=flood)
+                flooder.start()
+                time.sleep(0.05 * round_)   # the signal lands at a different moment each time
+                try:
+                    assert node.stop() == 0, node.log()
+                finally:
+                    flooding.clear()
+                    flooder.join()

@@ -11,19 +11,26 @@ from rclpy.signals import SignalHandlerOptions
 
 from coadapt_ros.blas import one_blas_thread
 
-#: How often (s) a ``report_on_signal`` spin looks whether a signal asked it to stop.
+#: How often (s) the spin looks whether a signal asked it to stop.
 STOP_POLL = 0.1
 
 
-def run_node(node_cls, args=None, *, multithreaded=False, report_on_signal=False):
+def run_node(node_cls, args=None, *, multithreaded=False):
     """Run a node class the Jazzy way; return the process exit status.
 
-    ``rclpy.init(args)``, build the node, spin until Ctrl-C or an external shutdown (rclpy's
-    SIGINT/SIGTERM handler), then ``destroy_node`` (nodes release files there) and
+    ``rclpy.init(args)``, build the node, spin until SIGINT, SIGTERM or an external shutdown,
+    then ``destroy_node`` (nodes release files and publish their last reports there) and
     ``try_shutdown``. A node that cannot start because of a bad parameter or file prints one
     clear line on stderr and the process exits with status 2. BLAS runs on one thread
     meanwhile (:mod:`coadapt_ros.blas`: the nodes share the robot's computer, and BLAS
     threads only stall on small matrices).
+
+    Signals are handled here, not by rclpy: the first ends the spin between two callbacks,
+    with the context still up for ``destroy_node``; a second raises KeyboardInterrupt at once.
+    rclpy's own handler raises KeyboardInterrupt wherever the main thread is, and inside a
+    message's conversion (``take_message``) that surfaces as a RuntimeError ("Unable to
+    convert call argument") while the context is still up: an exit status of 1 on a plain
+    Ctrl-C.
 
     Parameters
     ----------
@@ -33,11 +40,6 @@ def run_node(node_cls, args=None, *, multithreaded=False, report_on_signal=False
         Command-line arguments (``sys.argv`` when None).
     multithreaded : bool
         Spin a MultiThreadedExecutor (for nodes with blocking callbacks).
-    report_on_signal : bool
-        SIGINT and SIGTERM end the spin between two callbacks, the context still up, instead
-        of rclpy's handler shutting the context down at once: ``destroy_node`` can still
-        publish the node's last reports (sim_node answers the run it cuts short). A second
-        signal raises KeyboardInterrupt at once.
 
     Returns
     -------
@@ -45,8 +47,6 @@ def run_node(node_cls, args=None, *, multithreaded=False, report_on_signal=False
         0 on a normal shutdown, 2 if the node could not start.
     """
     with one_blas_thread():
-        if not report_on_signal:
-            return _run(node_cls, args, multithreaded)
         stop = _SignalStop()
         try:
             return _run(node_cls, args, multithreaded, stop)
@@ -74,33 +74,23 @@ class _SignalStop:
             signal.signal(number, handler)
 
 
-def _run(node_cls, args, multithreaded, stop=None):
-    """Run the node (:func:`run_node`, BLAS already on one thread; ``stop``: _SignalStop)."""
-    if stop is None:
-        rclpy.init(args=args)
-    else:  # signals are ours: the context stays up until destroy_node is done
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+def _run(node_cls, args, multithreaded, stop):
+    """Run the node (:func:`run_node`, BLAS already on one thread, ``stop`` a _SignalStop)."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     status = 0
     try:
         node = node_cls()
-        if stop is not None:
-            executor = MultiThreadedExecutor() if multithreaded else SingleThreadedExecutor()
-            executor.add_node(node)
-            while not stop.requested and executor.context.ok():
-                executor.spin_once(timeout_sec=STOP_POLL)
-        elif multithreaded:
-            executor = MultiThreadedExecutor()
-            executor.add_node(node)
-            executor.spin()
-        else:
-            rclpy.spin(node)
+        executor = MultiThreadedExecutor() if multithreaded else SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.requested and executor.context.ok():
+            executor.spin_once(timeout_sec=STOP_POLL)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:
-        # rclpy's known shutdown race (ros2/rclpy#398, ros2cli#854): a signal shuts the
-        # context down while the executor builds its wait set, raising RCLError instead of
-        # ExternalShutdownException. Only that case is a normal exit.
+        # rclpy's known shutdown race (ros2/rclpy#398, ros2cli#854): an external shutdown
+        # takes the context down while the executor builds its wait set, raising RCLError
+        # instead of ExternalShutdownException. Only that case is a normal exit.
         if rclpy.ok():
             raise
     except (ParameterException, ValueError, OSError) as exc:

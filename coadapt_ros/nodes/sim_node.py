@@ -1078,4 +1078,4 @@ def main(args=None):
     A signal leaves the context up until ``destroy_node`` has reported the execution it cuts
     short (``preempted by shutdown``) and a pending one.
     """
-    return run_node(SimNode, args, report_on_signal=True)
+    return run_node(SimNode, args)
