@@ -75,7 +75,7 @@ def status(msg):
 
 
 def statuses(collected):
-    """Return every JSON status a Collected holds."""
+    """Return every JSON status a Inbox holds."""
     return [status(m) for m in collected.messages]
 
 
@@ -87,7 +87,7 @@ def positions_of(msg):
 def health_value(diagnostics, node_name, key):
     """Return a value of a node's latest health on ``/diagnostics`` (str; None if not yet).
 
-    ``diagnostics`` is a Collected of DiagnosticArray messages.
+    ``diagnostics`` is a Inbox of DiagnosticArray messages.
     """
     for array in reversed(diagnostics.messages):
         for status in array.status:

@@ -23,7 +23,7 @@ messages between nodes:
 
 Subprocesses (the console-script entry points of the venv)::
 
-    with NodeProcess('sim_node', params={'gui': False}) as sim:
+    with node_process('sim_node', params={'gui': False}) as sim:
         ...                               # stopped with SIGINT on exit, log in sim.log()
 
 Every wait takes a timeout; nothing here blocks forever. The tests importing this module must
@@ -32,14 +32,10 @@ request the ``ros_domain_id`` fixture (conftest) so DDS stays on loopback and on
 
 import os
 from pathlib import Path
-import signal
-import subprocess
-import sys
-import tempfile
-import threading
 import time
 
-from coadapt_ros.clients.launch import executable  # one lookup of entry points
+from coadapt_ros.clients.launch import NodeProcess, ros_environment
+from coadapt_ros.clients.scripted_user import Inbox
 import pytest
 import rclpy
 from rclpy.context import Context
@@ -48,7 +44,6 @@ from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from rclpy.subscription import Subscription
-import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -56,30 +51,6 @@ REPO = Path(__file__).resolve().parents[1]
 # --------------------------------------------------------------------------------------------
 # In-process
 # --------------------------------------------------------------------------------------------
-
-class Collected:
-    """Messages received by a subscription, appended from the executor thread."""
-
-    def __init__(self):
-        self.messages = []
-        self.stamps = []
-        self._lock = threading.Lock()
-
-    def __call__(self, msg):
-        """Store one message with its arrival time (time.monotonic)."""
-        with self._lock:
-            self.messages.append(msg)
-            self.stamps.append(time.monotonic())
-
-    def __len__(self):
-        """Return the number of messages received so far."""
-        return len(self.messages)
-
-    @property
-    def last(self):
-        """Return the latest message (None before the first)."""
-        return self.messages[-1] if self.messages else None
-
 
 class RosHarness:
     """A private rclpy context with one executor that spins nodes under the test's control.
@@ -112,8 +83,8 @@ class RosHarness:
         return self.add(Node(name, context=self.context, **kwargs))
 
     def collect(self, node, msg_type, topic, qos, raw=False):
-        """Subscribe ``node`` to ``topic``; return the :class:`Collected` it fills."""
-        collected = Collected()
+        """Subscribe ``node`` to ``topic``; return the :class:`Inbox` it fills."""
+        collected = Inbox()
         collected.node = node
         collected.subscription = node.create_subscription(msg_type, topic, collected, qos,
                                                           raw=raw)
@@ -325,121 +296,10 @@ def node_env():
     return env
 
 
-def _param_text(value):
-    """Return a ``-p name:=value`` value as the YAML rcl parses (strings quoted if needed)."""
-    text = yaml.safe_dump(value, default_flow_style=True, width=10_000).strip()
-    return text[:-4].strip() if text.endswith('\n...') or text.endswith(' ...') else text
+def node_process(name, env=None, **options):
+    """Return a :class:`~coadapt_ros.clients.launch.NodeProcess` for a node under test.
 
-
-def ros_args(params_file=None, params=None, remaps=None, node_name=None, log_level=None):
-    """Return the ``--ros-args`` argument list for a node process."""
-    args = ['--ros-args']
-    if params_file is not None:
-        args += ['--params-file', str(params_file)]
-    for name, value in (params or {}).items():
-        args += ['-p', f'{name}:={_param_text(value)}']
-    for old, new in (remaps or {}).items():
-        args += ['-r', f'{old}:={new}']
-    if node_name is not None:
-        args += ['-r', f'__node:={node_name}']
-    if log_level is not None:
-        args += ['--log-level', log_level]
-    return args
-
-
-class NodeProcess:
-    """A node entry point run as a subprocess, stopped with SIGINT, its output captured.
-
-    Parameters
-    ----------
-    name : str
-        Entry point (e.g. ``'sim_node'``) or a path to an executable.
-    params_file : path, optional
-        Passed as ``--params-file``.
-    params : dict, optional
-        ``-p name:=value`` overrides.
-    remaps : dict, optional
-        ``-r old:=new`` remappings.
-    extra_args : list of str, optional
-        Arguments placed before ``--ros-args``.
-    env : dict, optional
-        Extra environment variables (ROS_DOMAIN_ID etc. are inherited from the test).
-    node_name : str, optional
-        ``-r __node:=`` remapping.
-    log_level : str, optional
-        ``--log-level`` (e.g. ``'debug'``).
+    Its environment is the test's less the test process's DDS profile (:func:`node_env`),
+    plus ``env``; ``options`` are NodeProcess's.
     """
-
-    def __init__(self, name, params_file=None, params=None, remaps=None, extra_args=(),
-                 env=None, node_name=None, log_level=None):
-        path = name if os.sep in str(name) else executable(name)
-        self.name = Path(path).name
-        self.argv = [path, *extra_args,
-                     *ros_args(params_file, params, remaps, node_name, log_level)]
-        self.env = {**node_env(), 'PYTHONUNBUFFERED': '1', **(env or {})}
-        self._log_file = tempfile.NamedTemporaryFile(prefix=f'{self.name}_', suffix='.log',
-                                                     delete=False)
-        self.process = None
-
-    def start(self):
-        """Start the process; return self."""
-        self.process = subprocess.Popen(self.argv, stdout=self._log_file,
-                                        stderr=subprocess.STDOUT, env=self.env,
-                                        stdin=subprocess.DEVNULL)
-        return self
-
-    @property
-    def alive(self):
-        """Return whether the process is running."""
-        return self.process is not None and self.process.poll() is None
-
-    def wait_for_log(self, text, timeout=10.0):
-        """Wait until ``text`` appears in the output; return whether it did."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if text in self.log():
-                return True
-            if not self.alive:
-                return text in self.log()
-            time.sleep(0.05)
-        return False
-
-    def wait(self, timeout=10.0):
-        """Wait for the process to exit; return its status (None on timeout)."""
-        try:
-            return self.process.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            return None
-
-    def stop(self, sig=signal.SIGINT, timeout=10.0):
-        """Send ``sig``, wait up to ``timeout`` s, then kill; return the exit status."""
-        if self.process is None:
-            return None
-        if self.process.poll() is None:
-            self.process.send_signal(sig)
-            if self.wait(timeout) is None:
-                self.process.kill()
-                self.process.wait(timeout=5.0)
-        return self.process.returncode
-
-    def log(self):
-        """Return everything the process has written to stdout and stderr so far."""
-        self._log_file.flush()
-        return Path(self._log_file.name).read_text(errors='replace')
-
-    def close(self):
-        """Stop the process if needed and delete its log file."""
-        self.stop()
-        self._log_file.close()
-        Path(self._log_file.name).unlink(missing_ok=True)
-
-    def __enter__(self):
-        """Start the process and return self."""
-        return self.start()
-
-    def __exit__(self, exc_type, *exc):
-        """Stop the process; print its log when the test failed, to explain why."""
-        self.stop()
-        if exc_type is not None:
-            sys.stderr.write(f'--- log of {self.name} ---\n{self.log()}\n')
-        self.close()
+    return NodeProcess(name, env={**ros_environment(node_env()), **(env or {})}, **options)

@@ -29,7 +29,7 @@ from coadapt_ros.scene import Obstacle
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, Gate,
                            JOINTS, obstacle_at, obstacles_msg, positions_of, publish_at_rate,
                            scenario, statuses)
-from ros_utils import NodeProcess, RosHarness
+from ros_utils import node_process, RosHarness
 
 pytestmark = pytest.mark.ros
 
@@ -460,8 +460,8 @@ def test_config_file_holds_every_parameter_with_its_default(ros_domain_id):
 
 
 def test_entry_point_adapts_and_stops_on_sigint(ros):
-    with NodeProcess('adaptation_node', params_file=share_path('config', 'adaptation_node.yaml'),
-                     params={'time_limit': 60.0}) as proc:
+    with node_process('adaptation_node', params_file=share_path('config', 'adaptation_node.yaml'),
+                      params={'time_limit': 60.0}) as proc:
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         client = Client(ros)
         client.ready()
@@ -613,7 +613,7 @@ def test_entry_point_restarted_with_execute_sends_nothing_on_latched_inputs(ros)
     y_d, std, times = imitation()
     client.arm_state = y_d[0]
     params = {'time_limit': 60.0, 'execute': True, 'state_timeout': 5.0}
-    with NodeProcess('adaptation_node', params=params) as proc:
+    with node_process('adaptation_node', params=params) as proc:
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         client.ready()
         client.park(y_d[0])
@@ -621,7 +621,7 @@ def test_entry_point_restarted_with_execute_sends_nothing_on_latched_inputs(ros)
         assert ros.spin_until(lambda: len(client.arm) == 1, 5.0)
         assert proc.stop() == 0
     count = len(client.status)
-    with NodeProcess('adaptation_node', params=params) as proc:
+    with node_process('adaptation_node', params=params) as proc:
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         reply = client.status_after(count)  # the latched pair, re-adapted
         assert reply['trigger'] == 'latched' and not reply['executed'], reply

@@ -21,7 +21,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from node_fixtures import health_count
-from ros_utils import NodeProcess, REPO, ros_fixture, RosHarness  # noqa: F401
+from ros_utils import node_process, REPO, ros_fixture, RosHarness  # noqa: F401
 from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_typestore, Stores
@@ -39,8 +39,8 @@ BUILT_IN = ('use_sim_time', 'start_type_description_service')  # declared by eve
 
 
 def _recorder(output, **params):
-    return NodeProcess('bag_recorder', params_file=PARAMS_FILE,
-                       params={'output': str(output), **params})
+    return node_process('bag_recorder', params_file=PARAMS_FILE,
+                        params={'output': str(output), **params})
 
 
 def _recorded(harness, node, key='messages'):
@@ -290,7 +290,7 @@ def test_recorded_sim_run_loads_as_a_demonstration(ros_domain_id, tmp_path):
     from coadapt_ros.demonstrations import load_joint_state_bag
     output = tmp_path / 'demo_bag'
     goal = np.array([0.4, -0.35, 0.1, 1.0, 0.2, 1.0, 0.3])
-    with RosHarness() as harness, NodeProcess('sim_node', params={
+    with RosHarness() as harness, node_process('sim_node', params={
             'real_time_factor': 2.0}) as sim, _recorder(output, topics=['joint_states']) as rec:
         probe = harness.node('user')
         recorded = _recorded(harness, probe, '/joint_states')
@@ -394,8 +394,8 @@ def _limited_recorder(tmp_path, output, file_size, **params):
         f'os.execv({executable("bag_recorder")!r}, '
         f'[{executable("bag_recorder")!r}] + sys.argv[1:])\n')
     wrapper.chmod(0o755)
-    return NodeProcess(str(wrapper), params_file=PARAMS_FILE,
-                       params={'output': str(output), **params})
+    return node_process(str(wrapper), params_file=PARAMS_FILE,
+                        params={'output': str(output), **params})
 
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])

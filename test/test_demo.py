@@ -205,8 +205,8 @@ def test_a_slow_but_clean_stop_is_waited_for(tmp_path):
                       'signal.signal(signal.SIGINT, lambda *a: (time.sleep(1.0), sys.exit(0)))\n'
                       'print("up", flush=True)\n'
                       'time.sleep(60)\n')
-    node = launch.NodeProcess('sim_node', tmp_path / 'params.yaml', tmp_path / 'slow.log',
-                              launch.ros_environment(), stop_timeout=30.0)
+    node = launch.NodeProcess('sim_node', tmp_path / 'params.yaml', env=launch.ros_environment(),
+                              log_path=tmp_path / 'slow.log', stop_timeout=30.0)
     node.argv = [sys.executable, str(script)]
     node.start()
     deadline = time.monotonic() + 30.0

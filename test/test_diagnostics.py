@@ -19,7 +19,7 @@ from coadapt_ros.nodes.imitation_node import ImitationNode
 from coadapt_ros.nodes.learning_node import LearningNode
 from coadapt_ros.nodes.sim_node import SimNode
 from node_fixtures import JOINTS, obstacles_msg, request, scenario, statuses
-from ros_utils import NodeProcess
+from ros_utils import node_process
 
 pytestmark = pytest.mark.ros
 
@@ -99,8 +99,8 @@ def test_unusable_demonstrations_are_an_error_and_failures_a_warning(ros, tmp_pa
 
 
 def test_debug_log_level_shows_timings_qp_counts_and_weights_per_request(ros):
-    with NodeProcess('adaptation_node', params={'time_limit': 60.0},
-                     log_level='debug') as node:
+    with node_process('adaptation_node', params={'time_limit': 60.0},
+                      log_level='debug') as node:
         probe = ros.node('client')
         status = ros.collect(probe, String, 'adaptation/status', qos.LATCHED)
         scene = probe.create_publisher(MarkerArray, 'scene/obstacles', qos.LATCHED)
@@ -123,7 +123,7 @@ def test_imitation_answers_an_early_request_and_its_readiness_is_latched(ros, de
     probe = ros.node('client')
     requests = probe.create_publisher(JointTrajectory, 'task/request', qos.TRAJECTORY)
     replies = ros.collect(probe, String, 'imitation/status', qos.STATUS)
-    with NodeProcess('imitation_node', params={'demonstrations': [str(demos)]}) as node:
+    with node_process('imitation_node', params={'demonstrations': [str(demos)]}) as node:
         # sent as soon as the node subscribes, which it does before it learns the ProMP
         assert ros.wait_for_subscribers(requests, timeout=30.0), node.log()
         _, start, goal = scenario()

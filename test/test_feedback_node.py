@@ -18,7 +18,7 @@ from coadapt_ros.resources import share_path
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
                            positions_of, publish_at_rate, publish_in_batches, scenario, statuses,
                            synthetic_demo)
-from ros_utils import NodeProcess
+from ros_utils import node_process
 
 pytestmark = pytest.mark.ros
 
@@ -327,8 +327,8 @@ def test_config_file_holds_every_parameter_with_its_default(ros):
 
 
 def test_entry_point_accepts_feedback_and_stops_on_sigint(ros):
-    with NodeProcess('feedback_node',
-                     params_file=share_path('config', 'feedback_node.yaml')) as proc:
+    with node_process('feedback_node',
+                      params_file=share_path('config', 'feedback_node.yaml')) as proc:
         client = Client(ros)   # before the node is up: it matches the volatile readers first
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         times, positions = correction()

@@ -14,7 +14,7 @@ from coadapt_ros.resources import share_path
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
                            obstacle_at, obstacles_msg, positions_of, publish_at_rate, request,
                            scenario, statuses)
-from ros_utils import NodeProcess, RosHarness
+from ros_utils import node_process, RosHarness
 
 pytestmark = pytest.mark.ros
 
@@ -224,8 +224,8 @@ def test_config_file_holds_every_parameter_with_its_default(ros_domain_id):
 
 
 def test_entry_point_answers_a_request_and_stops_on_sigint(ros, demos):
-    with NodeProcess('imitation_node', params_file=share_path('config', 'imitation_node.yaml'),
-                     params={'demonstrations': [str(demos)]}) as proc:
+    with node_process('imitation_node', params_file=share_path('config', 'imitation_node.yaml'),
+                      params={'demonstrations': [str(demos)]}) as proc:
         client = Client(ros)
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         # the ready status reports the settings chosen from the demonstrations

@@ -23,7 +23,7 @@ from coadapt_ros.resampling import resample
 from coadapt_ros.resources import share_path
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
                            obstacles_msg, publish_at_rate, scenario, statuses)
-from ros_utils import NodeProcess
+from ros_utils import node_process
 
 pytestmark = pytest.mark.ros
 
@@ -410,8 +410,8 @@ def _first_update(proc, pub, msg, timeout=30.0):
 
 
 def test_a_bad_rule_stops_the_entry_point_with_a_clear_error(ros_domain_id, tmp_path):
-    with NodeProcess('learning_node', params={'weights_file': str(tmp_path / 'w.yaml'),
-                                              'rule': 'bogus'}) as proc:
+    with node_process('learning_node', params={'weights_file': str(tmp_path / 'w.yaml'),
+                                               'rule': 'bogus'}) as proc:
         assert proc.wait(timeout=30.0) == 2
         assert 'cannot start' in proc.log() and 'bogus' in proc.log()
 
@@ -419,7 +419,7 @@ def test_a_bad_rule_stops_the_entry_point_with_a_clear_error(ros_domain_id, tmp_
 def test_a_weights_file_that_is_a_folder_stops_the_entry_point(ros_domain_id, tmp_path):
     folder = tmp_path / 'weights.yaml'
     folder.mkdir()
-    with NodeProcess('learning_node', params={'weights_file': str(folder)}) as proc:
+    with node_process('learning_node', params={'weights_file': str(folder)}) as proc:
         assert proc.wait(timeout=30.0) == 2
         assert 'cannot start' in proc.log() and 'is a directory' in proc.log()
     assert folder.is_dir()  # never moved aside or replaced
@@ -432,8 +432,8 @@ def test_kill_9_while_writing_then_restart_reloads_the_last_complete_weights(ros
     _, _, _, feedback = trajectories()
     good = conversions.trajectory_msg(feedback, JOINTS, duration=10.0)
     for _ in range(2):
-        with NodeProcess('learning_node', params_file=config,
-                         params={'weights_file': str(path), 'rule': 'paper'}) as proc:
+        with node_process('learning_node', params_file=config,
+                          params={'weights_file': str(path), 'rule': 'paper'}) as proc:
             assert proc.wait_for_log('ready', timeout=30.0), proc.log()
             pub = client.pubs['feedback/accepted']
             assert ros.wait_for_subscribers(pub, timeout=30.0), proc.log()
@@ -444,8 +444,8 @@ def test_kill_9_while_writing_then_restart_reloads_the_last_complete_weights(ros
                 proc.process.send_signal(signal.SIGKILL)
                 proc.process.wait(timeout=5.0)
     late = Client(ros)   # a reader of its own: none of the killed runs' samples wait in it
-    with NodeProcess('learning_node', params_file=config,
-                     params={'weights_file': str(path)}) as proc:
+    with node_process('learning_node', params_file=config,
+                      params={'weights_file': str(path)}) as proc:
         assert ros.spin_until(lambda: len(late.weights) > 0, 30.0), proc.log()
         table = late.latest_weights()
         assert table == WeightStore(path).table()  # the file loads: it is complete
@@ -459,8 +459,8 @@ def test_ctrl_c_during_a_checked_update_exits_cleanly_and_leaves_a_loadable_stor
     path = tmp_path / 'w.yaml'
     client = Client(ros)
     _, _, _, feedback = trajectories()
-    with NodeProcess('learning_node', params_file=share_path('config', 'learning_node.yaml'),
-                     params={'weights_file': str(path)}) as proc:   # the checked rule
+    with node_process('learning_node', params_file=share_path('config', 'learning_node.yaml'),
+                      params={'weights_file': str(path)}) as proc:   # the checked rule
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         pub = client.pubs['feedback/accepted']
         assert ros.wait_for_subscribers(pub, timeout=30.0), proc.log()

@@ -27,7 +27,7 @@ from coadapt_ros.nodes.learning_node import LearningNode
 from coadapt_ros.nodes.sim_node import SimNode
 from coadapt_ros.resources import share_dir, share_path
 from node_fixtures import config_parameters, declared_parameters, JOINTS, scenario, statuses
-from ros_utils import NodeProcess, RosHarness
+from ros_utils import node_process, RosHarness
 
 pytestmark = pytest.mark.ros
 
@@ -132,7 +132,7 @@ def test_a_missing_or_broken_urdf_stops_sim_node_with_one_clear_line(
         broken = tmp_path / 'broken.urdf'
         broken.write_text('<robot name="x"><link name=')
         params = {'arm_urdf': str(broken)}
-    with NodeProcess('sim_node', params=params) as node:
+    with node_process('sim_node', params=params) as node:
         assert node.wait(timeout=30.0) == 2
         log = node.log()
     assert 'Traceback' not in log, log

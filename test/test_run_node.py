@@ -13,7 +13,7 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from coadapt_ros.nodes.runtime import run_node
-from ros_utils import NodeProcess, RosHarness
+from ros_utils import node_process, RosHarness
 
 
 def _node_raising(shutdown_first):
@@ -140,7 +140,7 @@ def test_ctrl_c_while_messages_are_taken_exits_0(ros_domain_id, tmp_path):
             while flooding.is_set():
                 publisher.publish(message)
         for round_ in range(6):
-            with NodeProcess(str(script)) as node:
+            with node_process(str(script)) as node:
                 assert node.wait_for_log('ready', timeout=30.0), node.log()
                 assert harness.wait_for_subscribers(publisher, timeout=20.0), node.log()
                 flooding.set()

@@ -22,7 +22,7 @@ import pytest
 from rclpy.parameter import Parameter
 from rclpy.time import Time as RclpyTime
 from rosgraph_msgs.msg import Clock
-from ros_utils import NodeProcess, REPO, ros_fixture, RosHarness  # noqa: F401
+from ros_utils import node_process, REPO, ros_fixture, RosHarness  # noqa: F401
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -885,7 +885,7 @@ def test_plan_interpolation():
 
 
 def test_bad_parameter_stops_the_node_with_a_clear_message(ros_domain_id):
-    with NodeProcess('sim_node', params={'start_mode': 'fly'}) as node:
+    with node_process('sim_node', params={'start_mode': 'fly'}) as node:
         assert node.wait(timeout=20.0) == 2
         assert 'start_mode must be one of' in node.log()
 
@@ -893,7 +893,7 @@ def test_bad_parameter_stops_the_node_with_a_clear_message(ros_domain_id):
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
 def test_a_stopped_sim_node_answers_its_running_and_pending_runs(ros_domain_id, sig):
     """Stopped by a signal mid-run: the running and the scheduled runs are each answered."""
-    with NodeProcess('sim_node') as node, RosHarness() as harness:
+    with node_process('sim_node') as node, RosHarness() as harness:
         probe = harness.node('probe')
         reports = harness.collect(probe, String, 'sim/execution', STATUS)
         publisher = probe.create_publisher(JointTrajectory, 'arm/joint_trajectory', TRAJECTORY)
@@ -918,8 +918,8 @@ def test_a_stopped_sim_node_answers_its_running_and_pending_runs(ros_domain_id, 
 def test_subprocess_survives_a_flood_of_bad_messages(ros_domain_id):
     """1 kHz of bad markers and trajectories, then a valid trajectory still runs."""
     params_file = REPO / 'config' / 'sim_node.yaml'
-    with NodeProcess('sim_node', params_file=params_file,
-                     params={'real_time_factor': 5.0}) as node, RosHarness() as harness:
+    with node_process('sim_node', params_file=params_file,
+                      params={'real_time_factor': 5.0}) as node, RosHarness() as harness:
         probe = harness.node('flooder')
         reports = harness.collect(probe, String, 'sim/execution', STATUS)
         states = harness.collect(probe, JointState, 'joint_states', JOINT_STATES)

@@ -29,7 +29,7 @@ from coadapt_ros.nodes.state_input import HISTORY_COMING
 from coadapt_ros.resources import share_path
 from coadapt_ros.rewards import RewardWeights
 from node_fixtures import BackgroundSpin, positions_of, publish_at_rate, request, scenario
-from ros_utils import NodeProcess, RosHarness
+from ros_utils import node_process, RosHarness
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -179,8 +179,8 @@ def test_in_one_process_on_one_executor(ros_domain_id, tmp_path):
 def _processes(weights_file):
     """Return the NodeProcess of each core node, configured from config/ plus overrides."""
     def proc(name, **params):
-        return NodeProcess(name, params_file=share_path('config', f'{name}.yaml'),
-                           params=params)
+        return node_process(name, params_file=share_path('config', f'{name}.yaml'),
+                            params=params)
     return {'imitation_node': proc('imitation_node', n_steps=N_STEPS),
             'adaptation_node': proc('adaptation_node', time_limit=60.0),
             'feedback_node': proc('feedback_node'),

@@ -20,6 +20,8 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
+import time
 
 import yaml
 
@@ -140,39 +142,95 @@ def _die_with_parent():
         pass
 
 
+def _param_text(value):
+    """Return a ``-p name:=value`` value as the YAML rcl parses (strings quoted if needed)."""
+    text = yaml.safe_dump(value, default_flow_style=True, width=10_000).strip()
+    return text[:-4].strip() if text.endswith('\n...') or text.endswith(' ...') else text
+
+
+def ros_args(params_file=None, params=None, remaps=None, node_name=None, log_level=None):
+    """Return the ``--ros-args`` argument list of a node process.
+
+    Parameters
+    ----------
+    params_file : path, optional
+        ``--params-file``.
+    params : dict, optional
+        ``-p name:=value`` overrides.
+    remaps : dict, optional
+        ``-r old:=new`` remappings.
+    node_name : str, optional
+        ``-r __node:=`` remapping.
+    log_level : str, optional
+        ``--log-level`` (e.g. ``'debug'``).
+
+    Returns
+    -------
+    list of str
+    """
+    args = ['--ros-args']
+    if params_file is not None:
+        args += ['--params-file', str(params_file)]
+    for name, value in (params or {}).items():
+        args += ['-p', f'{name}:={_param_text(value)}']
+    for old, new in (remaps or {}).items():
+        args += ['-r', f'{old}:={new}']
+    if node_name is not None:
+        args += ['-r', f'__node:={node_name}']
+    if log_level is not None:
+        args += ['--log-level', log_level]
+    return args
+
+
 class NodeProcess:
-    """One node entry point run as a child process with its log in a file.
+    """One node entry point run as a child process, its output in a log file.
+
+    The child runs in its own session and gets SIGTERM when this process dies (no orphans);
+    it is stopped with SIGINT, then SIGTERM, then SIGKILL if it hangs.
 
     Parameters
     ----------
     name : str
-        Entry point, e.g. ``'sim_node'``.
-    params_file : path
-        Passed as ``--ros-args --params-file``.
-    log_path : path
-        stdout and stderr of the process.
-    env : dict
-        Its environment (see :func:`ros_environment`).
+        Entry point (e.g. ``'sim_node'``) or a path to an executable.
+    params_file : path, optional
+        Passed as ``--params-file``.
+    params, remaps, node_name, log_level : optional
+        The rest of its ``--ros-args`` (:func:`ros_args`).
+    extra_args : sequence of str
+        Arguments placed before ``--ros-args``.
+    env : dict, optional
+        Its environment (:func:`ros_environment` when None).
+    log_path : path, optional
+        stdout and stderr of the process; a temporary file (removed by :meth:`close`) when
+        None.
     stop_timeout : float
-        Seconds :meth:`stop` waits after SIGINT (see :func:`stop_wait`).
+        Seconds :meth:`stop` waits after the first signal (see :func:`stop_wait`).
     """
 
-    def __init__(self, name, params_file, log_path, env, stop_timeout=STOP_WAIT):
-        self.name = name
-        self.argv = [executable(name), '--ros-args', '--params-file', str(params_file)]
+    def __init__(self, name, params_file=None, params=None, remaps=None, extra_args=(),
+                 env=None, node_name=None, log_level=None, log_path=None,
+                 stop_timeout=STOP_WAIT):
+        path = str(name) if os.sep in str(name) else executable(name)
+        self.name = Path(path).name
+        self.argv = [path, *extra_args,
+                     *ros_args(params_file, params, remaps, node_name, log_level)]
+        self.env = ros_environment() if env is None else env
+        self._temporary = log_path is None
+        if self._temporary:
+            handle, log_path = tempfile.mkstemp(prefix=f'{self.name}_', suffix='.log')
+            os.close(handle)
         self.log_path = Path(log_path)
-        self.env = env
         self.stop_timeout = float(stop_timeout)
         self.process = None
-        self._log = None
 
     def start(self):
-        """Start the process (own session, dies with the demo); return self."""
+        """Start the process; return self."""
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        self._log = open(self.log_path, 'wb')
-        self.process = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT,
-                                        stdin=subprocess.DEVNULL, env=self.env,
-                                        start_new_session=True, preexec_fn=_die_with_parent)
+        with open(self.log_path, 'wb') as log:   # the child writes to its own copy
+            self.process = subprocess.Popen(self.argv, stdout=log, stderr=subprocess.STDOUT,
+                                            stdin=subprocess.DEVNULL, env=self.env,
+                                            start_new_session=True,
+                                            preexec_fn=_die_with_parent)
         return self
 
     @property
@@ -180,37 +238,71 @@ class NodeProcess:
         """Return whether the process is running."""
         return self.process is not None and self.process.poll() is None
 
-    def tail(self, lines=12):
-        """Return the last ``lines`` lines of the log."""
+    def log(self):
+        """Return everything the process has written to stdout and stderr so far."""
         try:
-            text = self.log_path.read_text(errors='replace')
+            return self.log_path.read_text(errors='replace')
         except OSError:
             return ''
-        return '\n'.join(text.splitlines()[-lines:])
 
-    def stop(self, timeout=None):
-        """Stop with SIGINT (SIGTERM, then SIGKILL if it hangs); return the exit status.
+    def tail(self, lines=12):
+        """Return the last ``lines`` lines of the log."""
+        return '\n'.join(self.log().splitlines()[-lines:])
 
-        ``timeout``: seconds to wait after SIGINT (:attr:`stop_timeout` when None).
+    def wait_for_log(self, text, timeout=10.0):
+        """Wait until ``text`` appears in the output; return whether it did."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if text in self.log():
+                return True
+            if not self.alive:
+                return text in self.log()
+            time.sleep(0.05)
+        return False
+
+    def wait(self, timeout=10.0):
+        """Wait for the process to exit; return its status (None on timeout)."""
+        try:
+            return self.process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def stop(self, sig=signal.SIGINT, timeout=None):
+        """Stop with ``sig`` (then SIGTERM, then SIGKILL if it hangs); return the exit status.
+
+        ``timeout``: seconds to wait after ``sig`` (:attr:`stop_timeout` when None).
         """
         if self.process is None:
             return None
         timeout = self.stop_timeout if timeout is None else timeout
-        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0),
-                          (signal.SIGKILL, 3.0)):
+        for number, wait in ((sig, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
             if self.process.poll() is not None:
                 break
             try:
-                self.process.send_signal(sig)
+                self.process.send_signal(number)
                 self.process.wait(timeout=wait)
             except subprocess.TimeoutExpired:
                 continue
             except ProcessLookupError:
                 break
-        if self._log is not None:
-            self._log.close()
-            self._log = None
         return self.process.poll()
+
+    def close(self):
+        """Stop the process if needed and remove a temporary log."""
+        self.stop()
+        if self._temporary:
+            self.log_path.unlink(missing_ok=True)
+
+    def __enter__(self):
+        """Start the process and return self."""
+        return self.start()
+
+    def __exit__(self, exc_type, *exc):
+        """Stop the process; print its log when the block failed, to explain why."""
+        self.stop()
+        if exc_type is not None:
+            sys.stderr.write(f'--- log of {self.name} ---\n{self.log()}\n')
+        self.close()
 
 
 class NodeGroup:
@@ -232,8 +324,9 @@ class NodeGroup:
         for name in NODE_ORDER:
             own = params.get(name, {})
             params_file = write_params_file(folder / 'params' / f'{name}.yaml', own)
-            self.nodes[name] = NodeProcess(name, params_file, folder / 'logs' / f'{name}.log',
-                                           env, stop_timeout=stop_wait(name, own))
+            self.nodes[name] = NodeProcess(name, params_file, env=env,
+                                           log_path=folder / 'logs' / f'{name}.log',
+                                           stop_timeout=stop_wait(name, own))
         self.statuses = {}
 
     def start(self):

@@ -12,6 +12,7 @@ the node, what it said and the end of its log.
 import json
 import os
 from pathlib import Path
+import threading
 import time
 
 import numpy as np
@@ -65,14 +66,25 @@ READY_ENDPOINTS = {
 
 
 class Inbox:
-    """Messages received on one topic, in order."""
+    """Messages received on one topic, in order, with their arrival times.
+
+    A subscription callback: the executor's thread appends, any thread reads.
+    """
 
     def __init__(self):
         self.messages = []
+        self.stamps = []
+        self._lock = threading.Lock()
 
     def __call__(self, msg):
-        """Store a message."""
-        self.messages.append(msg)
+        """Store a message with its arrival time (time.monotonic)."""
+        with self._lock:
+            self.messages.append(msg)
+            self.stamps.append(time.monotonic())
+
+    def __len__(self):
+        """Return the number of messages received so far."""
+        return len(self.messages)
 
     def mark(self):
         """Return how many messages have arrived (to wait for later ones)."""
