@@ -14,7 +14,7 @@ from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.nodes.pybullet_sim import ArmSimulator, TOOL_POINT, TrajectoryPlan, write_png
 from coadapt_ros.nodes.qos import CLOCK, JOINT_STATES, LATCHED, STATUS, TRAJECTORY
 from coadapt_ros.nodes.sim_node import DEFAULT_START, FORCE_SCALE, JOINT_NAMES, SimNode
-from coadapt_ros.nodes.sim_node import stamp_nanoseconds, start_delay
+from coadapt_ros.nodes.sim_commands import stamp_nanoseconds, start_delay
 from coadapt_ros.resources import share_path
 from coadapt_ros.scene import Obstacle
 import numpy as np
@@ -238,7 +238,7 @@ def test_start_mode_move_refuses_a_line_through_a_zone(ros, tmp_path, kin):
 def test_start_mode_move_checks_the_approach_it_follows_not_the_line(ros, tmp_path, kin):
     """With a first-point velocity the approach is a cubic, not the joint-space line."""
     from coadapt_ros.kinematics import approach_time
-    from coadapt_ros.nodes.sim_node import APPROACH_MIN_DURATION
+    from coadapt_ros.nodes.sim_commands import APPROACH_MIN_DURATION
     rig = Rig(ros, tmp_path, start_mode='move')
     velocity = np.zeros(7)
     velocity[0] = 1.0                                   # s0 arrives moving
@@ -984,7 +984,7 @@ def test_config_file_lists_every_parameter_with_its_default(ros, tmp_path):
 
 def test_execution_measures_the_tool_and_link_deviations_from_the_plan():
     """A lagging wrist shows as tool and link deviations, the largest kept over batches."""
-    from coadapt_ros.nodes.sim_node import Execution
+    from coadapt_ros.nodes.sim_reports import Execution
 
     kin = ArmKinematics.baxter_left()
     execution = Execution(1, None, None, 0.0, False)

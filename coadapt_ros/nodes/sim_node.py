@@ -99,18 +99,19 @@ import os
 from pathlib import Path
 
 from builtin_interfaces.msg import Time
-from coadapt_ros.kinematics import approach_time, ArmKinematics, BAXTER_LEFT_JOINTS
+from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.nodes import conversions as cv
 from coadapt_ros.nodes import parameters
 from coadapt_ros.nodes.diagnostics import Health
-from coadapt_ros.nodes.pybullet_sim import ArmSimulator, TrajectoryPlan
-from coadapt_ros.nodes.pybullet_sim import merge_contacts, TOOL_POINT, write_png
+from coadapt_ros.nodes.pybullet_sim import ArmSimulator, merge_contacts, write_png
 from coadapt_ros.nodes.parameters import declare
 from coadapt_ros.nodes.qos import CLOCK, JOINT_STATES, STATUS, TRAJECTORY
 from coadapt_ros.nodes.runtime import run_node
+from coadapt_ros.nodes.sim_commands import CommandChecks, JOINT_NAMES, stamp_nanoseconds, \
+    start_delay
+from coadapt_ros.nodes.sim_reports import Execution, ExecutionReports
 from coadapt_ros.nodes.state_input import StateSubscription
 from coadapt_ros.resources import urdf_path
-from coadapt_ros.scene import Table
 import numpy as np
 from rclpy.clock import Clock as SteadyClock, ClockType
 from rclpy.node import Node
@@ -121,17 +122,11 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-JOINT_NAMES = list(BAXTER_LEFT_JOINTS)
 #: A neutral pose above the table, inside every joint range.
 DEFAULT_START = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]
 START_MODES = ('reject', 'move', 'teleport')
-#: Shortest start_mode=move approach (s): a joint-space line (or cubic) at constant speed.
-APPROACH_MIN_DURATION = 0.5
 #: Default motor force limit (x the URDF effort limits): stiff enough to follow what is sent.
 FORCE_SCALE = 100.0
-#: Above this many seconds a clock reads like system (Unix) time, below like simulated time
-#: counted from 0 (1e8 s is 1973).
-SYSTEM_TIME_FLOOR = 1e8
 
 
 def default_snapshot_dir():
@@ -146,162 +141,7 @@ def _check_snapshot_dir(value):
         raise ValueError(f'must be a folder; {value} is a file')
 
 
-def _joint_name(index):
-    """Return the name of joint ``index`` (None for None)."""
-    return None if index is None else JOINT_NAMES[index]
-
-
-def collision_reason(collisions):
-    """Return a short text naming what collided, e.g. ``'tool point in bowl/0 zone'``."""
-    parts = []
-    for contact in collisions:
-        what = 'tool point' if contact['link'] == TOOL_POINT else contact['link']
-        if contact['object'] != 'obstacle':
-            parts.append(f'{what} on table')
-        elif contact.get('body_contact'):
-            parts.append(f'{what} touches the {contact["ns"]}/{contact["id"]} body '
-                         f'({contact["min_body_distance"]:+.4f} m)')
-        else:
-            parts.append(f'{what} in {contact["ns"]}/{contact["id"]} zone '
-                         f'({contact["min_distance"]:+.4f} m)')
-    return '; '.join(parts)
-
-
-def stamp_nanoseconds(stamp):
-    """Return a builtin_interfaces/Time as integer nanoseconds (negative seconds allowed)."""
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
-
-def _clock_hint(stamp, now):
-    """Return a sentence when ``stamp`` and ``now`` (s) look like two different clocks.
-
-    A time above :data:`SYSTEM_TIME_FLOOR` looks like system (Unix) time, one below it like
-    simulated time counted from 0; one of each means the clocks differ.
-    """
-    if now <= 0.0:
-        return (" sim_node's clock reads 0: it runs with use_sim_time and no /clock has come "
-                'yet')
-    if (stamp > SYSTEM_TIME_FLOOR) == (now > SYSTEM_TIME_FLOOR):
-        return ''
-    kinds = ('simulated time', 'system time')
-    return (f' The clocks differ: the stamp looks like {kinds[stamp > SYSTEM_TIME_FLOOR]} and '
-            f"sim_node's clock like {kinds[now > SYSTEM_TIME_FLOOR]} (use_sim_time set on one "
-            'side only?).')
-
-
-def start_delay(stamp, now, late_tolerance, max_start_delay):
-    """Return how long after ``now`` a trajectory stamped ``stamp`` starts (s), or raise.
-
-    Parameters
-    ----------
-    stamp : int
-        Its ``header.stamp`` in nanoseconds; 0 means "start on receipt".
-    now : int
-        sim_node's ROS clock in nanoseconds.
-    late_tolerance : float
-        A stamp at most this (s) in the past starts now, with its times as given.
-    max_start_delay : float
-        The furthest ahead (s) a stamp may be.
-
-    Returns
-    -------
-    float
-        0.0 to start now (a zero stamp, or one late by at most ``late_tolerance``), else the
-        delay (s) until the stamp.
-
-    Raises
-    ------
-    ValueError
-        If the stamp is more than ``late_tolerance`` in the past (starting mid-way would move
-        along something other than what was verified from its start) or more than
-        ``max_start_delay`` ahead (almost certainly a clock mix-up); the reason says by how
-        much, whether the clocks look different, and that a zero stamp starts on receipt.
-    """
-    if stamp == 0:
-        return 0.0
-    delay = (stamp - now) * 1e-9
-    hint = _clock_hint(stamp * 1e-9, now * 1e-9)
-    times = f"header.stamp {stamp * 1e-9:.3f} s, sim_node's clock {now * 1e-9:.3f} s"
-    if delay < -late_tolerance:
-        raise ValueError(
-            f'the trajectory is {-delay:.3f} s late ({times}; late_tolerance '
-            f'{late_tolerance:g} s): a late command moves nothing; stamp it 0 to start on '
-            f'receipt.{hint}')
-    if delay > max_start_delay:
-        raise ValueError(
-            f'the trajectory starts {delay:.3f} s ahead ({times}), more than max_start_delay '
-            f'{max_start_delay:g} s: almost certainly a clock mix-up; stamp it 0 to start on '
-            f'receipt.{hint}')
-    return max(delay, 0.0)
-
-
-class Execution:
-    """Book-keeping of one trajectory being executed (times in simulated seconds)."""
-
-    def __init__(self, number, plan, goal, started, approach):
-        self.number = number
-        self.plan = plan
-        self.goal = goal
-        self.started = started
-        self.approach = approach
-        #: header.stamp (s; 0: start on receipt; ``start_ns`` in ns), the ROS-clock time it
-        #: started (s, None until then) and, while it waits for its stamp, the command
-        #: (times, positions, velocities) planned again from the arm's state at its start.
-        self.start_stamp = 0.0
-        self.start_ns = 0
-        self.started_at = None
-        self.command = None
-        self.active_contacts = {}
-        self.contacts = {}
-        self.max_tracking_error = 0.0
-        self.tracking_joint = None
-        self.max_tool_deviation = 0.0
-        self.max_link_deviation = 0.0
-        self.max_effort_ratio = 0.0
-        self.effort_joint = None
-        self.tool_path = []
-        self.min_clearance = {}
-        self._executed, self._planned = [], []
-
-    def sorted_contacts(self):
-        """Return the contact-pair summaries in the order they began."""
-        return sorted(self.contacts.values(), key=lambda c: c['first_time'])
-
-    def record_clearances(self, clearances):
-        """Keep the smallest tool clearance seen per obstacle key."""
-        for key, value in clearances.items():
-            self.min_clearance[key] = min(value, self.min_clearance.get(key, np.inf))
-
-    def record_step(self, executed, planned, effort_ratios):
-        """Keep one physics step: joint positions (7,) reached and planned, torque / limit (7,)."""
-        error = np.abs(executed - planned)
-        joint = int(np.argmax(error))
-        if error[joint] > self.max_tracking_error:
-            self.max_tracking_error, self.tracking_joint = float(error[joint]), joint
-        joint = int(np.argmax(np.abs(effort_ratios)))
-        if abs(effort_ratios[joint]) > self.max_effort_ratio:
-            self.max_effort_ratio, self.effort_joint = float(abs(effort_ratios[joint])), joint
-        self._executed.append(executed)
-        self._planned.append(planned)
-
-    def record_deviations(self, kin):
-        """Measure the kept steps' tool and link deviations from the plan, then drop them.
-
-        The deviation of a link is that of its collision spheres (``kin.collision_spheres``):
-        where the executed arm is, in metres, away from where the plan puts it.
-        """
-        if not self._executed:
-            return
-        count = len(self._executed)
-        chain = kin.chain_pass(np.array(self._executed + self._planned))   # one pass for both
-        self._executed, self._planned = [], []
-        tool = np.linalg.norm(chain.tool[:count] - chain.tool[count:], axis=-1)
-        links = np.linalg.norm(chain.centres[:count] - chain.centres[count:], axis=-1)
-        self.max_tool_deviation = max(self.max_tool_deviation, float(np.max(tool)))
-        self.max_link_deviation = max(self.max_link_deviation, float(np.max(links)))
-
-
-class SimNode(Node):
+class SimNode(CommandChecks, ExecutionReports, Node):
     """Simulate the left arm: publish joint states, execute trajectories, report contacts.
 
     Parameters
@@ -697,146 +537,6 @@ class SimNode(Node):
             self.execution_pub.publish(cv.json_msg(self._report(
                 execution, 'preempted', f'preempted before its start by {why}')))
 
-    def _velocities(self, msg):
-        """Return the points' velocities (T, 7) ordered by name if every point has them."""
-        if not msg.points or any(len(p.velocities) == 0 for p in msg.points):
-            return None
-        shadow = JointTrajectory(joint_names=msg.joint_names)
-        for point in msg.points:
-            shadow.points.append(type(point)(positions=point.velocities,
-                                             time_from_start=point.time_from_start))
-        return cv.trajectory_from_msg(shadow, JOINT_NAMES)[1]
-
-    def _plan(self, times, positions, velocities, current=None):
-        """Check a command from the arm's state; return its plan, approach and teleport.
-
-        Parameters
-        ----------
-        times : ndarray, shape (N,)
-        positions : ndarray, shape (N, 7)
-        velocities : ndarray, shape (N, 7) or None
-        current : ndarray, shape (7,), optional
-            The arm's state it starts from (default: where the arm is now).
-
-        Returns
-        -------
-        plan : TrajectoryPlan
-        approach : float
-            Duration (s) of the start_mode=move approach in front of it (0: none).
-        teleport : ndarray, shape (7,) or None
-            Where start_mode=teleport puts the arm when it starts (None: no teleport). Nothing
-            is moved here.
-
-        Raises
-        ------
-        ValueError
-            If the command is refused (the reason).
-        """
-        current = self.sim.positions() if current is None else np.asarray(current)
-        approach = 0.0
-        teleport = None
-        if times[0] == 0.0 and np.max(np.abs(positions[0] - current)) > self.start_tolerance:
-            if self.start_mode == 'reject':
-                raise ValueError('the first point (at 0 s) is '
-                                 f'{np.max(np.abs(positions[0] - current)):.3f} rad away '
-                                 'from the arm; publish sim/set_joints first or give it a '
-                                 'time > 0')
-            if self.start_mode == 'teleport':
-                teleport = current = positions[0]
-            else:
-                approach = approach_time(current, positions[0], self.sim.velocity_limits,
-                                         self.approach_speed, APPROACH_MIN_DURATION)
-        if times[0] == 0.0 and approach == 0.0 and teleport is None:
-            # within start_tolerance of the arm: the plan starts where the arm is (a jump to
-            # the first point in one physics step would be an unchecked, unbounded speed)
-            positions = np.vstack([current, positions[1:]])
-        if times[0] > 0.0 or approach > 0.0:
-            times = np.concatenate([[0.0], times + approach])
-            positions = np.vstack([current, positions])
-            if velocities is not None:
-                velocities = np.vstack([np.zeros(len(JOINT_NAMES)), velocities])
-        self._check_speeds(times, positions, velocities)
-        plan = TrajectoryPlan(times, positions, velocities)
-        if velocities is not None:
-            self._check_between(plan)
-        if approach > 0.0:  # as followed: a line, or a cubic into a first-point velocity
-            self._check_approach(plan.positions_at(np.linspace(0.0, approach, 200)))
-        return plan, approach, teleport
-
-    def _over_speed(self, speed):
-        """Return (row, joint) of the largest ``speed`` (rad/s, (R, J)) over its limit, or None.
-
-        The limit is the URDF velocity limit plus ``velocity_tolerance``.
-        """
-        ratio = np.abs(speed) / (self.sim.velocity_limits * (1.0 + self.velocity_tolerance))
-        row, joint = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
-        return (row, joint) if ratio[row, joint] > 1.0 else None
-
-    def _check_speeds(self, times, positions, velocities):
-        """Raise ValueError if a segment or a point velocity exceeds the velocity limits."""
-        if len(times) > 1:
-            speed = np.abs(np.diff(positions, axis=0)) / np.diff(times)[:, None]
-            worst = self._over_speed(speed)
-            if worst is not None:
-                segment, joint = worst
-                raise ValueError(
-                    f'segment {segment} ({times[segment]:.3f}-{times[segment + 1]:.3f} s, '
-                    'counting the start from the current state) moves '
-                    f'{JOINT_NAMES[joint]} at {speed[segment, joint]:.3f} '
-                    f'rad/s, over its limit {self.sim.velocity_limits[joint]:.3f} rad/s')
-        worst = None if velocities is None else self._over_speed(velocities)
-        if worst is not None:
-            point, joint = worst
-            raise ValueError(f'point {point} asks {JOINT_NAMES[joint]} for '
-                             f'{velocities[point, joint]:.3f} rad/s, over its limit '
-                             f'{self.sim.velocity_limits[joint]:.3f} rad/s')
-
-    def _check_between(self, plan):
-        """Raise ValueError if the cubic between the points leaves the limits.
-
-        With point velocities the arm follows a cubic through them, which can overshoot the
-        points (beyond the position limits) and move faster than the points' velocities and
-        the segments' means (beyond the velocity limits); its exact extremes are checked.
-        """
-        low, high, speed = plan.extremes()
-        below = low < self.sim.lower - self.limit_tolerance
-        above = high > self.sim.upper + self.limit_tolerance
-        if np.any(below | above):
-            segment, joint = np.argwhere(below | above)[0]
-            value = low[segment, joint] if below[segment, joint] else high[segment, joint]
-            raise ValueError(
-                f'between points {segment} and {segment + 1} (counting the start from the '
-                'current state), the cubic through the given velocities takes '
-                f'{JOINT_NAMES[joint]} to {value:.4f} rad, outside '
-                f'[{self.sim.lower[joint]:.4f}, {self.sim.upper[joint]:.4f}]')
-        worst = self._over_speed(speed)
-        if worst is not None:
-            segment, joint = worst
-            raise ValueError(
-                f'between points {segment} and {segment + 1} (counting the start from the '
-                'current state), the cubic through the given velocities moves '
-                f'{JOINT_NAMES[joint]} at up to {speed[segment, joint]:.3f} rad/s, over its '
-                f'limit {self.sim.velocity_limits[joint]:.3f} rad/s')
-
-    def _check_approach(self, rows):
-        """Raise ValueError if the approach ``rows`` (N, 7) takes the tool into a zone.
-
-        The rows are the plan from the arm to the first point as it is followed: the
-        joint-space line, or, with point velocities, the cubic into the first point's.
-        """
-        tool = self.kin.fk(rows)
-        for key, obstacle in zip(self.tracker.keys, self.tracker.obstacles):
-            gap = np.linalg.norm(tool - obstacle.center, axis=1) - obstacle.radius
-            if np.min(gap) < -self.zone_tolerance:
-                raise ValueError(
-                    'start_mode=move: the approach from the arm to the first point (at 0 s) would '
-                    f'take the tool point {-np.min(gap):.3f} m into {key[0]}/{key[1]}\'s zone; '
-                    'start the trajectory where the arm is')
-        low = float(np.min(tool[:, 2]))
-        if low < Table().surface_height:
-            raise ValueError('start_mode=move: the approach from the arm to the first point would '
-                             f'take the tool point below the table surface (z = {low:.3f} m)')
-
     # ---------------------------------------------------------------- control loop
 
     def _tick(self):
@@ -916,120 +616,6 @@ class SimNode(Node):
         """Return the simulated time as a builtin_interfaces/Time."""
         duration = cv.seconds_to_duration(self.sim_time)
         return Time(sec=duration.sec, nanosec=duration.nanosec)
-
-    def _monitor(self, execution, target, clearances, contacts):
-        """Track the contacts of the running execution; finish it when it is done.
-
-        ``clearances`` are the tool clearances' minima and ``contacts`` the worst contacts
-        over the physics steps of this period.
-        """
-        elapsed = self.sim_time - execution.started
-        execution.tool_path.append(self.sim.tool_position())
-        execution.record_clearances(clearances)
-        self._update_contacts(execution, elapsed, contacts)
-        if elapsed >= execution.plan.duration + self.settle_time:
-            self._finish(execution)
-
-    def _update_contacts(self, execution, elapsed, contacts):
-        """Publish contact begin/end events and keep the per-pair summary."""
-        now = {}
-        for contact in contacts:
-            pair = (contact['object'], contact['key'], contact['link'])
-            now[pair] = contact
-            summary = execution.contacts.get(pair)
-            if summary is None:
-                summary = execution.contacts[pair] = {
-                    **self._contact_fields(contact), 'first_time': elapsed,
-                    'min_distance': contact['distance']}
-            summary['last_time'] = elapsed
-            summary['min_distance'] = min(summary['min_distance'], contact['distance'])
-            if contact.get('body_distance') is not None:
-                summary['min_body_distance'] = min(summary.get('min_body_distance', np.inf),
-                                                   contact['body_distance'])
-            # a pair counts as it was at its worst: touching the body once is a contact
-            for flag in ('collision', 'zone_intrusion', 'body_contact'):
-                summary[flag] = bool(summary[flag] or contact.get(flag))
-            if pair not in execution.active_contacts:
-                self.contacts_pub.publish(cv.status_msg(
-                    'contact', event='begin', execution=execution.number, time=elapsed,
-                    **self._contact_fields(contact), distance=contact['distance']))
-        for pair, contact in execution.active_contacts.items():
-            if pair not in now:
-                self.contacts_pub.publish(cv.status_msg(
-                    'contact', event='end', execution=execution.number, time=elapsed,
-                    **self._contact_fields(contact)))
-        execution.active_contacts = now
-
-    @staticmethod
-    def _contact_fields(contact):
-        """Return the JSON fields naming a contact's object and link."""
-        key = contact['key']
-        return {'object': contact['object'], 'kind': contact['kind'], 'link': contact['link'],
-                'ns': key[0] if key else None, 'id': key[1] if key else None,
-                'collision': contact['collision'], 'zone_intrusion': contact['zone_intrusion'],
-                'body_contact': bool(contact.get('body_contact'))}
-
-    def _report(self, execution, status, reason=''):
-        """Return the execution report as a dict."""
-        final_error = float(np.max(np.abs(self.sim.positions() - execution.goal)))
-        contacts = execution.sorted_contacts()
-        collisions = [c for c in contacts if c['collision']]
-        return {
-            'status': status, 'execution': execution.number, 'reason': reason,
-            'success': status == 'succeeded', 'collided': bool(collisions),
-            'contacts': contacts, 'collisions': collisions,
-            'zone_intrusions': [c for c in contacts if c['zone_intrusion']],
-            'body_contacts': [c for c in contacts if c['body_contact']],
-            'zone_links_collide': self.zone_links_collide,
-            'body_links_collide': self.body_links_collide, 'final_error': final_error,
-            'max_tracking_error': execution.max_tracking_error,
-            'max_tracking_error_joint': _joint_name(execution.tracking_joint),
-            'max_tool_deviation': execution.max_tool_deviation,
-            'max_link_deviation': execution.max_link_deviation,
-            'max_effort_ratio': execution.max_effort_ratio,
-            'max_effort_joint': _joint_name(execution.effort_joint),
-            'duration': execution.plan.duration, 'approach_time': execution.approach,
-            'start_stamp': execution.start_stamp, 'started_at': execution.started_at,
-            'sim_time': self.sim_time, 'tool_final': self.sim.tool_position(),
-            'min_tool_clearance': [
-                {'ns': key[0], 'id': key[1], 'clearance': value}
-                for key, value in sorted(execution.min_clearance.items())],
-        }
-
-    def _finish(self, execution):
-        """Publish the report of a completed execution and show its tool trail."""
-        final_error = float(np.max(np.abs(self.sim.positions() - execution.goal)))
-        collisions = [c for c in execution.sorted_contacts() if c['collision']]
-        if collisions:
-            status, reason = 'collided', collision_reason(collisions)
-        elif final_error > self.goal_tolerance:
-            status, reason = 'goal_not_reached', (f'final error {final_error:.4f} rad > '
-                                                  f'{self.goal_tolerance} rad')
-        else:
-            status, reason = 'succeeded', ''
-        report = self._report(execution, status, reason)
-        self.execution_pub.publish(cv.json_msg(report))
-        self.get_logger().info(f'trajectory {execution.number}: {status} {reason}')
-        self.get_logger().debug(
-            f'trajectory {execution.number}: final error {final_error:.5f} rad, max tracking '
-            f'error {execution.max_tracking_error:.5f} rad, deviation from the plan: tool '
-            f'{execution.max_tool_deviation:.5f} m, links {execution.max_link_deviation:.5f} '
-            f'm, torque {execution.max_effort_ratio:.2f} x the effort limit, '
-            f'{len(execution.contacts)} contact pair(s), tool clearances '
-            f'{cv.to_json(report["min_tool_clearance"])}')
-        figures = dict(last_execution=execution.number, last_status=status,
-                       last_final_error=final_error,
-                       last_max_tracking_error=execution.max_tracking_error,
-                       last_max_link_deviation=execution.max_link_deviation)
-        if status == 'succeeded':
-            self.health.ok(f'trajectory {execution.number} succeeded', **figures)
-        else:
-            self.health.warn(f'trajectory {execution.number}: {status} {reason}', **figures)
-        if self.trail_points > 0 and execution.tool_path:
-            path = np.array(execution.tool_path)
-            pick = np.linspace(0, len(path) - 1, min(self.trail_points, len(path)))
-            self.sim.show_trail(path[np.round(pick).astype(int)])
-        self.execution = None
 
     def _abort(self, why):
         """Report the running execution (if any) as preempted and hold the arm where it is."""
