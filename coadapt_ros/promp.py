@@ -31,30 +31,21 @@ Conditioning on a start and a goal uses Cholesky solves of the small (2 d x 2 d)
 covariance, never an explicit inverse; covariances are symmetrised and variances clipped at 0.
 """
 
-import io
-import os
-import json
-from pathlib import Path
-import zipfile
-import zlib
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, LinAlgError
 
-from coadapt_ros.fileio import atomic_write_bytes
+from coadapt_ros import promp_io
+from coadapt_ros.promp_selection import ENDPOINT_TOLERANCE, fold_indices, held_out_errors, \
+    MAX_FOLDS, RIDGE_GRID, select_regularisation, shrink_covariance, SHRINKAGE_GRID, \
+    shrinkage_estimate
 from coadapt_ros.resampling import resample
 
-FORMAT_VERSION = 1
-#: Shrinkage intensities tried by the held-out selection (the Schaefer-Strimmer estimate is
-#: tried as well).
-SHRINKAGE_GRID = (0.0, 1e-3, 3e-3, 0.01, 0.03, 0.1, 0.3, 1.0)
-#: Ridges tried, relative to the mean weight variance (added to the diagonal of ``Sigma_w``).
-RIDGE_GRID = (0.0, 1e-4, 1e-3, 1e-2)
-#: Largest distance (rad) a selected model's conditioned mean may keep from a held-out start or
-#: goal (with the selection's conditioning noise).
-ENDPOINT_TOLERANCE = 1e-3
-#: Largest number of folds: leave-one-out up to this many demonstrations, k-fold beyond.
-MAX_FOLDS = 60
+#: Names this module gives its users, from where they live.
+__all__ = ['default_centres', 'ENDPOINT_TOLERANCE', 'fold_indices', 'gaussian_basis',
+           'held_out_errors', 'MAX_FOLDS', 'ProMP', 'RIDGE_GRID', 'select_regularisation',
+           'shrink_covariance', 'SHRINKAGE_GRID', 'shrinkage_estimate']
+
 _MODES = ('cv', 'estimate')
 
 
@@ -105,239 +96,11 @@ def gaussian_basis(phase, centres, width, normalize=True):
     return psi
 
 
-def shrinkage_estimate(weights):
-    """Schaefer-Strimmer (2005) intensity for shrinking towards the diagonal ("target D").
-
-    Parameters
-    ----------
-    weights : ndarray, shape (N, D)
-        One weight vector per row, N >= 2.
-
-    Returns
-    -------
-    float
-        Intensity in [0, 1]; 1 when the sample correlations are all zero.
-    """
-    n = weights.shape[0]
-    centred = weights - weights.mean(axis=0)
-    sample = centred.T @ centred / n
-    # sum_k (x_ki x_kj - s_ij)^2 without forming the (N, D, D) products
-    squares = centred ** 2
-    scatter_of_entries = squares.T @ squares - n * sample ** 2
-    var_of_entries = np.clip(scatter_of_entries, 0.0, None) / (n * (n - 1))
-    off = ~np.eye(sample.shape[0], dtype=bool)
-    denominator = np.sum(sample[off] ** 2)
-    intensity = 1.0 if denominator <= 0.0 else np.sum(var_of_entries[off]) / denominator
-    return float(np.clip(intensity, 0.0, 1.0))
-
-
-def shrink_covariance(weights, shrinkage=None, jitter=1e-10, ridge=0.0):
-    """Maximum-likelihood covariance with its off-diagonal part shrunk towards the diagonal.
-
-    Parameters
-    ----------
-    weights : ndarray, shape (N, D)
-        One weight vector per row, N >= 2.
-    shrinkage : float in [0, 1], optional
-        Shrinkage intensity; ``None`` estimates it (:func:`shrinkage_estimate`).
-    jitter : float
-        Added to the diagonal so the result is positive definite even with zero spread.
-    ridge : float
-        Further added to the diagonal, relative to the mean of the sample variances.
-
-    Returns
-    -------
-    cov : ndarray, shape (D, D)
-        Symmetric positive definite covariance.
-    intensity : float
-        The shrinkage intensity used.
-    """
-    n = weights.shape[0]
-    centred = weights - weights.mean(axis=0)
-    sample = centred.T @ centred / n
-    intensity = shrinkage_estimate(weights) if shrinkage is None else float(shrinkage)
-    cov = (1.0 - intensity) * sample
-    diagonal = np.diag(sample)
-    cov[np.diag_indices_from(cov)] = diagonal + jitter + ridge * float(np.mean(diagonal))
-    return 0.5 * (cov + cov.T), intensity
-
-
-def fold_indices(n_demos, folds=None):
-    """Assign demonstrations to cross-validation folds (deterministic, interleaved).
-
-    Parameters
-    ----------
-    n_demos : int
-        Number of demonstrations, >= 3.
-    folds : int, optional
-        Number of folds; default leave-one-out up to :data:`MAX_FOLDS` demonstrations, else
-        :data:`MAX_FOLDS` folds.
-
-    Returns
-    -------
-    ndarray of int, shape (n_demos,)
-        Fold of each demonstration, in ``0 ... k - 1``; every fold leaves >= 2 for training.
-    """
-    if folds is None:
-        folds = min(n_demos, MAX_FOLDS)
-    if int(folds) != folds or not 2 <= folds <= n_demos:
-        raise ValueError(f'folds must be an integer in [2, {n_demos}], got {folds!r}')
-    assignment = np.arange(n_demos) % int(folds)
-    if np.max(np.bincount(assignment, minlength=int(folds))) > n_demos - 2:
-        raise ValueError(f'{folds} folds of {n_demos} demonstrations leave fewer than 2 to '
-                         'train on')
-    return assignment
-
-
-def held_out_errors(weights, rss, observed, basis, shrinkages, ridges, noise=1e-6,
-                    jitter=1e-10, folds=None):
-    """Held-out conditioning error of every (shrinkage, ridge) pair, on the same folds.
-
-    For each fold the weight distribution of the other demonstrations is regularised with each
-    pair, conditioned on every held-out demonstration's own first and last joint state, and
-    its mean compared with that demonstration: the RMSE over all steps and joints, computed
-    exactly from the weights (``|Phi dw|^2`` plus the demonstration's own fit residual).
-
-    Parameters
-    ----------
-    weights : ndarray, shape (N, n_joints * n_basis)
-        Joint-major weights of each demonstration.
-    rss : ndarray, shape (N,)
-        Sum of squared fit residuals of each demonstration (rad^2).
-    observed : ndarray, shape (N, 2, n_joints)
-        First and last joint state of each (resampled) demonstration.
-    basis : ndarray, shape (T, n_basis)
-    shrinkages, ridges : sequence of float
-        Candidate intensities in [0, 1] and relative ridges >= 0.
-    noise : float
-        Conditioning noise variance (rad^2).
-    jitter : float
-        Diagonal jitter of ``Sigma_w``.
-    folds : int, optional
-        See :func:`fold_indices`.
-
-    Returns
-    -------
-    errors : ndarray, shape (len(shrinkages), len(ridges), N)
-        Joint RMSE (rad) of each held-out demonstration.
-    misses : ndarray, shape (len(shrinkages), len(ridges), N)
-        Largest distance (rad, over the joints) of the conditioned mean from the held-out
-        start and goal it was conditioned on.
-    """
-    n_demos, size = weights.shape
-    n_steps, n_basis = basis.shape
-    n_joints = size // n_basis
-    fold = fold_indices(n_demos, folds)
-    k = int(fold.max()) + 1
-    member = np.zeros((k, n_demos))
-    member[fold, np.arange(n_demos)] = 1.0
-    train = 1.0 - member                                         # (k, N)
-    counts = train.sum(axis=1)                                   # (k,)
-    means = train @ weights / counts[:, None]                    # (k, D)
-    # ML covariance of each fold's training set, from one (k, D, D) batch
-    outer = (weights[:, :, None] * weights[:, None, :]).reshape(n_demos, size * size)
-    second = (train @ outer).reshape(k, size, size) / counts[:, None, None]
-    covs = second - means[:, :, None] * means[:, None, :]
-    diagonals = np.einsum('kii->ki', covs)                       # (k, D)
-    # observation rows: every joint at the first and the last step
-    obs = np.zeros((2, n_joints, n_joints, n_basis))
-    joints = np.arange(n_joints)
-    obs[0, joints, joints, :] = basis[0]
-    obs[1, joints, joints, :] = basis[-1]
-    obs = obs.reshape(2 * n_joints, size)                        # (m, D)
-    cov_obs = covs @ obs.T                                       # (k, D, m)
-    obs_cov_obs = obs @ cov_obs                                  # (k, m, m)
-    gram = basis.T @ basis
-    m = obs.shape[0]
-    residual = observed.reshape(n_demos, m) - means[fold] @ obs.T     # (N, m)
-    offset = weights - means[fold]                               # w_i - mu: (N, D)
-    out = np.empty((len(shrinkages), len(ridges), n_demos))
-    misses = np.empty_like(out)
-    for a, shrinkage in enumerate(shrinkages):
-        for b, ridge in enumerate(ridges):
-            added = (shrinkage * diagonals + jitter +
-                     ridge * diagonals.mean(axis=1, keepdims=True))        # (k, D)
-            cross = (1.0 - shrinkage) * cov_obs + added[:, :, None] * obs.T[None]
-            innovation = ((1.0 - shrinkage) * obs_cov_obs +
-                          (obs[None] * added[:, None, :]) @ obs.T + noise * np.eye(m))
-            gain_input = np.linalg.solve(innovation[fold], residual[:, :, None])[:, :, 0]
-            delta = np.einsum('ndm,nm->nd', cross[fold], gain_input) - offset    # (N, D)
-            per_joint = delta.reshape(n_demos, n_joints, n_basis)
-            sq = np.einsum('njb,bc,njc->n', per_joint, gram, per_joint) + rss
-            out[a, b] = np.sqrt(np.clip(sq, 0.0, None) / (n_steps * n_joints))
-            # the mean misses the observation by noise * innovation^-1 * residual
-            misses[a, b] = noise * np.abs(gain_input).max(axis=1)
-    return out, misses
-
-
-def select_regularisation(weights, rss, observed, basis, noise=1e-6, jitter=1e-10,
-                          folds=None, shrinkages=None, ridges=None):
-    """Choose the covariance shrinkage and ridge by held-out conditioning error.
-
-    The candidates are :data:`SHRINKAGE_GRID` with the Schaefer-Strimmer estimate of all the
-    weights added, times :data:`RIDGE_GRID` (or the given sequences). Of the pairs whose
-    conditioned means pass within :data:`ENDPOINT_TOLERANCE` of every held-out start and
-    goal (a covariance too close to the demonstrations' span cannot reach a start outside
-    it), the one with the lowest median held-out joint RMSE (:func:`held_out_errors`) wins,
-    ties going to the stronger regularisation; when none does, the one that misses least.
-
-    Parameters
-    ----------
-    weights, rss, observed, basis, noise, jitter, folds
-        As for :func:`held_out_errors`.
-    shrinkages, ridges : sequence of float, optional
-        Candidates to try instead of the grids (a single value fixes that setting).
-
-    Returns
-    -------
-    dict
-        ``shrinkage``, ``covariance_ridge`` (the chosen values), ``cv_error_median`` and
-        ``cv_error_mean`` (rad, of the chosen pair), ``cv_endpoint_miss`` (rad, its worst
-        distance from a held-out start or goal), ``estimated_shrinkage`` and
-        ``cv_error_estimated`` (median with the estimate and the chosen ridge), ``folds``
-        and ``candidates`` (how many pairs were tried).
-    """
-    estimate = shrinkage_estimate(weights)
-    if shrinkages is None:
-        shrinkages = sorted(set(SHRINKAGE_GRID) | {estimate})
-    shrinkages = [float(v) for v in shrinkages]
-    ridges = [float(v) for v in (RIDGE_GRID if ridges is None else ridges)]
-    estimate_row = shrinkages + [estimate] if estimate not in shrinkages else shrinkages
-    errors, misses = held_out_errors(weights, rss, observed, basis, estimate_row, ridges,
-                                     noise, jitter, folds)
-    medians = np.median(errors, axis=2)
-    worst_miss = misses.max(axis=2)
-    best, best_key = None, None
-    for a, shrinkage in enumerate(shrinkages):
-        for b, ridge in enumerate(ridges):
-            reaches = worst_miss[a, b] <= ENDPOINT_TOLERANCE
-            key = (not reaches, 0.0 if reaches else float(worst_miss[a, b]),
-                   round(float(medians[a, b]), 12), -shrinkage, -ridge)
-            if best_key is None or key < best_key:
-                best, best_key = (a, b), key
-    a, b = best
-    return dict(shrinkage=shrinkages[a], covariance_ridge=ridges[b],
-                cv_error_median=float(medians[a, b]),
-                cv_error_mean=float(errors[a, b].mean()),
-                cv_endpoint_miss=float(worst_miss[a, b]),
-                estimated_shrinkage=estimate,
-                cv_error_estimated=float(medians[estimate_row.index(estimate), b]),
-                folds=int(fold_indices(weights.shape[0], folds).max()) + 1,
-                candidates=len(shrinkages) * len(ridges))
-
-
 def _is_integer(value):
     """Return whether ``value`` is an integer number (an integral float counts, a bool not)."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
         return False
     return bool(np.isfinite(value)) and int(value) == value
-
-
-def _as_path(value, what):
-    """Return ``value`` as a Path, or raise ValueError naming ``what``."""
-    if not isinstance(value, (str, os.PathLike)) or not str(value):
-        raise ValueError(f'{what} must be a path, got {value!r}')
-    return Path(value)
 
 
 def _psd_factor(cov):
@@ -795,7 +558,7 @@ class ProMP:
 
     # ------------------------------------------------------------------ persistence
     def save(self, path):
-        """Write the model to an ``.npz`` file atomically (no pickle).
+        """Write the model to an ``.npz`` file atomically (no pickle; :mod:`promp_io`).
 
         Parameters
         ----------
@@ -803,36 +566,11 @@ class ProMP:
             Destination file.
         """
         self._require_fitted('save')
-        path = _as_path(path, 'ProMP file')
-        if path.is_dir():
-            raise ValueError(f'cannot save the ProMP: {path} is a folder, not a file name')
-        if not path.parent.is_dir():
-            raise ValueError(f'cannot save the ProMP: folder {path.parent} does not exist')
-        arrays = dict(
-            format_version=np.array(FORMAT_VERSION), n_basis=np.array(self.n_basis),
-            n_steps=np.array(self.n_steps), n_joints=np.array(self.n_joints),
-            centres=self.centres, width=np.array(self.width), ridge=np.array(self.ridge),
-            shrinkage=np.array(np.nan if isinstance(self.shrinkage, str) else self.shrinkage),
-            shrinkage_mode=np.array(self.shrinkage if isinstance(self.shrinkage, str)
-                                    else 'fixed'),
-            covariance_ridge=np.array(np.nan if isinstance(self.covariance_ridge, str)
-                                      else self.covariance_ridge),
-            covariance_ridge_used=np.array(np.nan if self.covariance_ridge_used is None
-                                           else self.covariance_ridge_used),
-            selection=np.array(json.dumps(self.selection)),
-            jitter=np.array(self.jitter), normalize=np.array(self.normalize),
-            mean_weights=self.mean_weights, weight_covariance=self.weight_covariance,
-            noise_variance=self.noise_variance,
-            shrinkage_used=np.array(np.nan if self.shrinkage_used is None
-                                    else self.shrinkage_used),
-            n_demonstrations=np.array(self.n_demonstrations))
-        buffer = io.BytesIO()
-        np.savez(buffer, **arrays)
-        atomic_write_bytes(path, buffer.getvalue())
+        promp_io.save(self, path)
 
     @classmethod
     def load(cls, path):
-        """Read a model written by :meth:`save`.
+        """Read a model written by :meth:`save` (ValueError naming what is wrong).
 
         Parameters
         ----------
@@ -842,73 +580,4 @@ class ProMP:
         -------
         ProMP
         """
-        path = _as_path(path, 'ProMP file')
-        if not path.is_file():
-            raise ValueError(f'ProMP file not found: {path}')
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {key: data[key] for key in data.files}
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as err:
-            raise ValueError(f'{path} is not a ProMP .npz file (truncated or corrupt?): '
-                             f'{err or type(err).__name__}') from None
-        try:
-            return cls._from_arrays(arrays, path)
-        except (TypeError, ValueError) as err:
-            message = str(err)
-            if not message.startswith(str(path)):
-                message = f'{path}: {message}'
-            raise ValueError(message) from None
-
-    @classmethod
-    def _from_arrays(cls, arrays, path):
-        """Return the model of :meth:`load`'s ``arrays`` read from ``path`` (ValueError)."""
-        required = ('format_version', 'n_basis', 'n_steps', 'n_joints', 'centres', 'width',
-                    'ridge', 'shrinkage', 'jitter', 'normalize', 'mean_weights',
-                    'weight_covariance', 'noise_variance')
-        missing = [key for key in required if key not in arrays]
-        if missing:
-            raise ValueError(f'{path} lacks the fields {missing}')
-        if int(arrays['format_version']) != FORMAT_VERSION:
-            raise ValueError(f'{path}: unsupported format version '
-                             f'{int(arrays["format_version"])}')
-        shrinkage = float(arrays['shrinkage'])
-        mode = str(arrays.get('shrinkage_mode', 'estimate'))    # files before 'cv': estimate
-        ridge = float(arrays.get('covariance_ridge', 0.0))
-        out = cls(n_basis=int(arrays['n_basis']), n_steps=int(arrays['n_steps']),
-                  width=float(arrays['width']), centres=arrays['centres'],
-                  ridge=float(arrays['ridge']),
-                  shrinkage=mode if np.isnan(shrinkage) else shrinkage,
-                  covariance_ridge='cv' if np.isnan(ridge) else ridge,
-                  jitter=float(arrays['jitter']), n_joints=int(arrays['n_joints']),
-                  normalize=bool(arrays['normalize']))
-        size = out.n_basis * out.n_joints
-        mean_w = np.asarray(arrays['mean_weights'], float)
-        cov_w = np.asarray(arrays['weight_covariance'], float)
-        noise = np.asarray(arrays['noise_variance'], float)
-        if (mean_w.shape != (size,) or cov_w.shape != (size, size) or
-                noise.shape != (out.n_joints,)):
-            raise ValueError(f'{path}: array shapes do not match n_basis and n_joints')
-        if not (np.all(np.isfinite(mean_w)) and np.all(np.isfinite(cov_w)) and
-                np.all(np.isfinite(noise))):
-            raise ValueError(f'{path} contains NaN or inf')
-        if np.any(noise <= 0.0):
-            raise ValueError(f'{path}: noise variances must be positive, got {noise}')
-        scale = max(1.0, float(np.abs(cov_w).max()))
-        if np.abs(cov_w - cov_w.T).max() > 1e-9 * scale:
-            raise ValueError(f'{path}: the weight covariance is not symmetric')
-        if np.linalg.eigvalsh(cov_w).min() < -1e-8 * scale:
-            raise ValueError(f'{path}: the weight covariance is not positive semi-definite')
-        out.mean_weights, out.weight_covariance, out.noise_variance = mean_w, cov_w, noise
-        used = float(arrays.get('shrinkage_used', np.nan))
-        out.shrinkage_used = None if np.isnan(used) else used
-        used = float(arrays.get('covariance_ridge_used', np.nan))
-        out.covariance_ridge_used = None if np.isnan(used) else used
-        try:
-            selection = json.loads(str(arrays.get('selection', 'null')))
-        except ValueError:
-            raise ValueError(f'{path}: the selection field is not JSON') from None
-        if selection is not None and not isinstance(selection, dict):
-            raise ValueError(f'{path}: the selection field is not a JSON object')
-        out.selection = selection
-        out.n_demonstrations = int(arrays.get('n_demonstrations', 0))
-        return out
+        return promp_io.load(cls, path)
