@@ -1,16 +1,16 @@
 """Benchmark: how closely the PyBullet stand-in follows the arm commands of a demo run.
 
 Run: ``.venv/bin/python bench/bench_sim_tracking.py [out/demo/bag]`` after ``make demo``.
-Replays every ``arm/joint_trajectory`` of the bag in :class:`ArmSimulator`, in the scene of
-its time, as sim_node executes it at the demo's 5x real time (20 physics steps of 1/400 s per
-control period), with the command sim_node sends now (the plan at each physics step's start
-with the step's mean velocity, motors ``FORCE_SCALE`` x the URDF effort limits) and with the
-one it sent before issue 15's tracking fix (the plan at the step's end with its slope, the
-URDF effort limits). Prints a markdown table per command: the largest joint error over the
-physics steps, the tool point's and the collision spheres' largest deviation from where the
-plan puts them, the smallest distance of the arm's URDF geometry to an object's body as
-executed and as planned (the same plan, set kinematically), the final joint error and the
-largest motor torque over the effort limits. No node is started and nothing is published.
+Replays every ``arm/joint_trajectory`` of the bag in :class:`ArmSimulator`, in the scene of its
+time, as sim_node executes it at the demo's 5x real time (20 physics steps of 1/400 s per
+control period), with sim_node's command (the plan at each physics step's start with the step's
+mean velocity, motors ``FORCE_SCALE`` x the URDF effort limits) and, for comparison, with a
+naive one (the plan at the step's end with its slope, the URDF effort limits). Prints a
+markdown table per command: the largest joint error over the physics steps, the tool point's
+and the collision spheres' largest deviation from where the plan puts them, the smallest
+distance of the arm's URDF geometry to an object's body as executed and as planned (the same
+plan, set kinematically), the final joint error and the largest motor torque over the effort
+limits. No node is started and nothing is published.
 """
 
 import argparse
@@ -92,7 +92,7 @@ def _body_distance(sim):
 def replay(times, positions, obstacles, kin, scheme):
     """Execute one command in a fresh simulator; return its figures (dict).
 
-    ``scheme`` is ``'now'`` (sim_node's command) or ``'before'`` (the old one).
+    ``scheme`` is ``'now'`` (sim_node's command) or ``'before'`` (the naive one).
     """
     sim = _simulator(FORCE_SCALE if scheme == 'now' else 1.0)
     planned_sim = _simulator()

@@ -11,11 +11,10 @@ shipped scenarios, the first ``--scenes`` random ones, the paper's four scenes a
 link-collision scenes) with the bench's solver rows (``--solvers``), interleaved (old, new,
 new, old, ... ``--repeat`` times per scene and row; the fastest run counts). Prints the largest
 trajectory and reward differences over the scenes where neither run reached its time limit,
-and, per row, the median times and their ratio. The differences were 0 for the package as
-issue 14 left it; since then the solver itself changed (issue 15: the certificate covers body
-rows, degenerate QPs are polished by active-set rounds, a rejected step shrinks the trust
-region below itself, six body slots and three spheres per rigid body), so they are not 0
-any more even on the old problem: what this compares now is time.
+and, per row, the median times and their ratio. The solver differs from the single module's
+(the certificate covers body rows, degenerate QPs are polished by active-set rounds, a
+rejected step shrinks the trust region below itself, six body slots and three spheres per
+rigid body), so the differences are not 0 even on its problem: what this compares is time.
 """
 
 import argparse
@@ -112,7 +111,7 @@ def main():
             old.adapt(task[2], task[3], task[1], task[4], kin, old_config)
             new.adapt(task[2], task[3], task[1], task[4], kin, new_config)
     print(f'{len(scenes)} bench scenes; old: git {args.rev if args.old is None else args.old}; '
-          f'{time.strftime("%Y-%m-%d %H:%M UTC")}; fastest of {args.repeat} interleaved runs')
+          f'fastest of {args.repeat} interleaved runs')
     print()
     print('| solver | scenes | max abs trajectory diff (rad) | max abs reward diff '
           '| same status | timed out | old median (ms) | new median (ms) | new / old '

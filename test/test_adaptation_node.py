@@ -301,7 +301,7 @@ def test_a_failed_re_adaptation_after_a_scene_change_says_the_latched_one_is_sta
     reply = client.status_after(count)
     assert reply['trigger'] == 'scene' and not reply['published'], reply
     assert reply['stale'] and 'previous scene' in reply['stale_reason']
-    # a failure after a success is on /diagnostics too (the log line of one used to raise)
+    # a failure after a success is on /diagnostics too (its log line must not raise)
     health = node.health.status()
     assert health.level == DiagnosticStatus.WARN and reply['reason'] in health.message
 
@@ -470,7 +470,7 @@ def test_entry_point_adapts_and_stops_on_sigint(ros):
         assert proc.stop() == 0   # within stop()'s timeout, else it kills: -9
 
 
-# ------------------------------------------------------------------ motion safety (issue 16)
+# ------------------------------------------------------------------ motion safety
 def test_uneven_times_are_verified_as_sent_and_never_reach_the_arm(ros, kin):
     """199 segments squeezed into 0.3 s, the last point at 10 s: too fast on the real times."""
     node = make_node(ros, execute=True)
@@ -693,8 +693,8 @@ def test_parked_at_the_goal_a_request_never_takes_the_tool_into_the_bowl(ros, ki
 
 
 def test_a_coarse_trajectory_is_adapted_to_clear_between_its_points(ros, kin):
-    # coarse: the planner used to verify it at its points only, and the node refused the
-    # plan that dipped into the zone between them; the planner now checks the chords too
+    # coarse: a plan checked at its points only could dip into the zone between them; the
+    # planner checks the chords too, so the node publishes a plan that clears them
     node = make_node(ros, execute=True)
     client = Client(ros, node)
     scene, _, _ = scenario()

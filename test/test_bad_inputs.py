@@ -286,7 +286,7 @@ def test_a_context_with_unicode_and_yaml_characters_is_a_name_like_any_other(ros
 # ------------------------------------------------------------------ learning_node
 
 def test_a_bad_adapted_trajectory_is_named_when_feedback_comes(ros, tmp_path):
-    """The reason named a NaN 'point 20 positions' as if it were the feedback's."""
+    """A NaN in the adapted trajectory is named as the adapted trajectory's, not the feedback's."""
     path = tmp_path / 'w.yaml'
     client = learning.Client(ros)
     client.target = learning.make_node(ros, path)
@@ -535,7 +535,7 @@ def test_a_vanishingly_small_obstacle_is_adapted_around(ros, scale):
 
 
 def test_start_positions_outside_the_joint_limits_are_refused(ros, tmp_path):
-    """They were accepted (only finiteness was checked) and sim/reset put the arm there."""
+    """Finite start positions beyond the limits are refused; sim/reset never puts the arm there."""
     rig = sim.Rig(ros, tmp_path)
     beyond = list(sim.DEFAULT_START)
     beyond[3] = 5.0

@@ -175,8 +175,8 @@ def test_ros_environment_is_loopback_with_a_domain():
 
 
 def test_worker_nodes_are_given_the_time_their_shutdown_waits(tmp_path):
-    # adaptation_node and learning_node join their worker for up to max(30 s, 2 x time_limit);
-    # the demo used to send SIGTERM 10 s after SIGINT (SIGKILL 3 s later), cutting that short
+    # adaptation_node and learning_node join their worker for up to max(30 s, 2 x time_limit):
+    # a SIGTERM 10 s after SIGINT (SIGKILL 3 s later) would cut that short
     group = launch.NodeGroup(launch.node_params(tmp_path, time_limit=30.0), tmp_path,
                              launch.ros_environment())
     waits = {name: node.stop_timeout for name, node in group.nodes.items()}
@@ -334,8 +334,8 @@ class _SatisfiedUser:
 
 
 def test_the_learned_row_shows_the_learned_weights_when_the_user_is_satisfied(tmp_path, kin):
-    # a user satisfied at a feedback round used to reset the loop's weight table to None:
-    # the new situation's row then showed the initial weights, not those it was adapted with
+    # a user satisfied at a feedback round keeps the loop's weight table: the new situation's
+    # row shows the weights it was adapted with, not the initial ones
     from coadapt_ros.clients.demo_loop import ScenarioRun
     from coadapt_ros.learning import WeightStore
 

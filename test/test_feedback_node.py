@@ -85,8 +85,8 @@ def test_feedback_no_learner_hears_is_accepted_with_a_warning(ros):
 
 
 def test_feedback_only_a_recorder_hears_is_not_counted_as_learned(ros):
-    # bag_recorder subscribes to feedback/accepted too: it used to count as a learner, so the
-    # warning never came while learning_node was down and the feedback was silently lost
+    # bag_recorder subscribes to feedback/accepted too: counted as a learner, the warning would
+    # never come while learning_node is down and the feedback would be silently lost
     node = make_node(ros)
     recorder = ros.node('bag_recorder')
     ros.collect(recorder, JointTrajectory, 'feedback/accepted', qos.TRAJECTORY)
@@ -245,7 +245,7 @@ def test_kinesthetic_capture_trims_the_rest_and_publishes_the_movement(ros):
 
 
 def test_a_rejected_capture_is_kept_to_be_checked_again(ros):
-    # a person's kinesthetic correction used to be thrown away with its rejection
+    # a person's kinesthetic correction is not thrown away with its rejection
     node = make_node(ros)
     client = Client(ros)
     _, start, goal = scenario()

@@ -252,7 +252,7 @@ def test_lists_integer_and_read_only_arrays_give_the_same_features(kin):
 
 
 def test_kinds_must_be_a_sequence_of_names_not_one_string():
-    # a bare string used to be split into one kind per letter ('b', 'o', 'w', 'l')
+    # a bare string is refused, not split into one kind per letter ('b', 'o', 'w', 'l')
     for call in (lambda: RewardWeights.initial('bowl'), lambda: RewardWeights.zeros('bowl'),
                  lambda: RewardWeights.initial(KINDS).vector('bowl'),
                  lambda: RewardWeights.initial().for_kinds('bowl')):

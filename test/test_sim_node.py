@@ -427,7 +427,7 @@ def _closest_link(centre, rows):
 
 
 def test_a_verified_trajectory_past_an_object_runs_on_the_plan_without_contact(rig, kin):
-    """Issue 15: a plan whose collision spheres clear a body by 3 mm is executed as planned."""
+    """A plan whose collision spheres clear a body by 3 mm is executed as planned, untouched."""
     rows = _rows(GOAL, points=21)
     centre = _above_the_forearm()
     centres, radii = kin.collision_spheres(_between(rows))  # the plan, between its points too

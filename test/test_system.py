@@ -102,7 +102,7 @@ def test_the_scripted_user_waits_for_an_update_that_outlasts_its_answer_timeout(
 
 
 def test_parking_ignores_joint_states_of_other_joints(ros):
-    # a gripper (or head) publishing its own joint_states used to end the wait with a
+    # a gripper (or head) publishing its own joint_states must not end the wait with a
     # ValueError ('lacks joints'); the user waits for the arm's
     from sensor_msgs.msg import JointState
     from coadapt_ros.nodes import conversions

@@ -90,8 +90,8 @@ APPROACH_SLOWDOWNS = (1, 2, 4)
 APPROACH_MIN_DURATION = 1.0
 #: Executed imitation stamps remembered (each is sent to the arm at most once).
 MOVED_KEPT = 1000
-#: Most points of an imitation (imitation_node's largest n_steps): 100 000 points took
-#: 870 MB and over the time limit before they were refused as unverified.
+#: Most points of an imitation (imitation_node's largest n_steps): 100 000 points would take
+#: 870 MB and outlast the time limit, only to be refused as unverified.
 MAX_IMITATION_POINTS = 10000
 
 
