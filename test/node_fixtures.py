@@ -191,7 +191,7 @@ _BUILTIN_PARAMETERS = ('use_sim_time', 'start_type_description_service')
 def declared_parameters(node):
     """Return a node's own parameters as plain Python values (arrays as lists)."""
     values = {}
-    for name in node._parameters:
+    for name in node.list_parameters([], 0).names:
         if name in _BUILTIN_PARAMETERS:
             continue
         value = node.get_parameter(name).value

@@ -275,7 +275,8 @@ def test_config_file_lists_every_parameter_with_its_default(ros, tmp_path):
     values = yaml.safe_load(PARAMS_FILE.read_text())['/**']['ros__parameters']
     node = ros.add(BagRecorder(context=ros.context, parameter_overrides=[
         Parameter('output', value=str(tmp_path / 'bag'))]))
-    declared = {n: node.get_parameter(n).value for n in node._parameters if n not in BUILT_IN}
+    declared = {n: node.get_parameter(n).value for n in node.list_parameters([], 0).names
+                if n not in BUILT_IN}
     assert set(values) == set(declared)
     for name, value in values.items():
         got = declared[name]

@@ -66,7 +66,7 @@ def test_every_parameter_of_every_node_is_read_only_or_applied(ros, tmp_path, de
         node = build(ros, kind, tmp_path, demos)
         assert node.context is ros.context, kind.__name__  # no attribute shadows rclpy's
         assert parameters.unapplied(node) == [], kind.__name__
-        for name in node._parameters:
+        for name in node.list_parameters([], 0).names:
             if name in parameters.BUILTIN:
                 continue
             if node.describe_parameter(name).read_only:

@@ -966,7 +966,7 @@ def test_clock_is_published_and_drives_sim_time(ros, tmp_path):
 
 
 def _declared(node):
-    names = [n for n in node._parameters if n not in BUILT_IN]
+    names = [n for n in node.list_parameters([], 0).names if n not in BUILT_IN]
     return {name: node.get_parameter(name).value for name in names}
 
 
