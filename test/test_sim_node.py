@@ -916,7 +916,7 @@ def test_a_stopped_sim_node_answers_its_running_and_pending_runs(ros_domain_id, 
 
 
 def test_subprocess_survives_a_flood_of_bad_messages(ros_domain_id):
-    """1 kHz of bad markers and trajectories, then a valid trajectory still runs."""
+    """500 bad markers and trajectories back to back, then a valid trajectory still runs."""
     params_file = REPO / 'config' / 'sim_node.yaml'
     with node_process('sim_node', params_file=params_file,
                       params={'real_time_factor': 5.0}) as node, RosHarness() as harness:
@@ -931,14 +931,10 @@ def test_subprocess_survives_a_flood_of_bad_messages(ros_domain_id):
         bad_marker = MarkerArray(markers=[Marker(type=Marker.ARROW, ns='x')])
         bad_trajectory = _move(GOAL)
         bad_trajectory.points[1].time_from_start = bad_trajectory.points[0].time_from_start
-        deadline = time.monotonic() + 1.0
-        sent = 0
-        while time.monotonic() < deadline:
+        for _ in range(500):   # a count, not a time: on a busy core a second sends few
             obstacles.publish(bad_marker)
             trajectories.publish(bad_trajectory)
-            sent += 1
             harness.executor.spin_once(timeout_sec=0.001)
-        assert sent > 100
         assert node.alive, node.log()
         count_before = len(states)
         assert harness.spin_until(lambda: len(states) > count_before + 20, 10.0)
