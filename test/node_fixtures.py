@@ -75,7 +75,7 @@ def status(msg):
 
 
 def statuses(collected):
-    """Return every JSON status a Collected holds."""
+    """Return every JSON status a Inbox holds."""
     return [status(m) for m in collected.messages]
 
 
@@ -87,7 +87,7 @@ def positions_of(msg):
 def health_value(diagnostics, node_name, key):
     """Return a value of a node's latest health on ``/diagnostics`` (str; None if not yet).
 
-    ``diagnostics`` is a Collected of DiagnosticArray messages.
+    ``diagnostics`` is a Inbox of DiagnosticArray messages.
     """
     for array in reversed(diagnostics.messages):
         for status in array.status:
@@ -191,7 +191,7 @@ _BUILTIN_PARAMETERS = ('use_sim_time', 'start_type_description_service')
 def declared_parameters(node):
     """Return a node's own parameters as plain Python values (arrays as lists)."""
     values = {}
-    for name in node._parameters:
+    for name in node.list_parameters([], 0).names:
         if name in _BUILTIN_PARAMETERS:
             continue
         value = node.get_parameter(name).value

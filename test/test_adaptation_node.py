@@ -29,7 +29,7 @@ from coadapt_ros.scene import Obstacle
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, Gate,
                            JOINTS, obstacle_at, obstacles_msg, positions_of, publish_at_rate,
                            scenario, statuses)
-from ros_utils import NodeProcess, RosHarness
+from ros_utils import node_process, RosHarness
 
 pytestmark = pytest.mark.ros
 
@@ -301,7 +301,7 @@ def test_a_failed_re_adaptation_after_a_scene_change_says_the_latched_one_is_sta
     reply = client.status_after(count)
     assert reply['trigger'] == 'scene' and not reply['published'], reply
     assert reply['stale'] and 'previous scene' in reply['stale_reason']
-    # a failure after a success is on /diagnostics too (the log line of one used to raise)
+    # a failure after a success is on /diagnostics too (its log line must not raise)
     health = node.health.status()
     assert health.level == DiagnosticStatus.WARN and reply['reason'] in health.message
 
@@ -460,8 +460,8 @@ def test_config_file_holds_every_parameter_with_its_default(ros_domain_id):
 
 
 def test_entry_point_adapts_and_stops_on_sigint(ros):
-    with NodeProcess('adaptation_node', params_file=share_path('config', 'adaptation_node.yaml'),
-                     params={'time_limit': 60.0}) as proc:
+    with node_process('adaptation_node', params_file=share_path('config', 'adaptation_node.yaml'),
+                      params={'time_limit': 60.0}) as proc:
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         client = Client(ros)
         client.ready()
@@ -470,7 +470,7 @@ def test_entry_point_adapts_and_stops_on_sigint(ros):
         assert proc.stop() == 0   # within stop()'s timeout, else it kills: -9
 
 
-# ------------------------------------------------------------------ motion safety (issue 16)
+# ------------------------------------------------------------------ motion safety
 def test_uneven_times_are_verified_as_sent_and_never_reach_the_arm(ros, kin):
     """199 segments squeezed into 0.3 s, the last point at 10 s: too fast on the real times."""
     node = make_node(ros, execute=True)
@@ -613,7 +613,7 @@ def test_entry_point_restarted_with_execute_sends_nothing_on_latched_inputs(ros)
     y_d, std, times = imitation()
     client.arm_state = y_d[0]
     params = {'time_limit': 60.0, 'execute': True, 'state_timeout': 5.0}
-    with NodeProcess('adaptation_node', params=params) as proc:
+    with node_process('adaptation_node', params=params) as proc:
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         client.ready()
         client.park(y_d[0])
@@ -621,7 +621,7 @@ def test_entry_point_restarted_with_execute_sends_nothing_on_latched_inputs(ros)
         assert ros.spin_until(lambda: len(client.arm) == 1, 5.0)
         assert proc.stop() == 0
     count = len(client.status)
-    with NodeProcess('adaptation_node', params=params) as proc:
+    with node_process('adaptation_node', params=params) as proc:
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         reply = client.status_after(count)  # the latched pair, re-adapted
         assert reply['trigger'] == 'latched' and not reply['executed'], reply
@@ -693,8 +693,8 @@ def test_parked_at_the_goal_a_request_never_takes_the_tool_into_the_bowl(ros, ki
 
 
 def test_a_coarse_trajectory_is_adapted_to_clear_between_its_points(ros, kin):
-    # coarse: the planner used to verify it at its points only, and the node refused the
-    # plan that dipped into the zone between them; the planner now checks the chords too
+    # coarse: a plan checked at its points only could dip into the zone between them; the
+    # planner checks the chords too, so the node publishes a plan that clears them
     node = make_node(ros, execute=True)
     client = Client(ros, node)
     scene, _, _ = scenario()

@@ -175,8 +175,8 @@ def test_ros_environment_is_loopback_with_a_domain():
 
 
 def test_worker_nodes_are_given_the_time_their_shutdown_waits(tmp_path):
-    # adaptation_node and learning_node join their worker for up to max(30 s, 2 x time_limit);
-    # the demo used to send SIGTERM 10 s after SIGINT (SIGKILL 3 s later), cutting that short
+    # adaptation_node and learning_node join their worker for up to max(30 s, 2 x time_limit):
+    # a SIGTERM 10 s after SIGINT (SIGKILL 3 s later) would cut that short
     group = launch.NodeGroup(launch.node_params(tmp_path, time_limit=30.0), tmp_path,
                              launch.ros_environment())
     waits = {name: node.stop_timeout for name, node in group.nodes.items()}
@@ -194,8 +194,9 @@ def test_learning_node_re_adapts_with_adaptation_node_s_settings(tmp_path):
         adapting = params['adaptation_node'].get(name, defaults[name])
         assert params['learning_node'].get(name, defaults[name]) == adapting, name
     assert params['learning_node']['time_limit'] == 12.0
-    # the default time_limit a worker node is given its shutdown wait by is the shipped one
-    assert launch.DEFAULT_TIME_LIMIT == defaults['time_limit']
+    # a worker node whose parameters name no time_limit is given the shipped one's wait
+    assert launch.stop_wait('adaptation_node', {}) == launch.stop_wait(
+        'adaptation_node', {'time_limit': defaults['time_limit']})
 
 
 def test_a_slow_but_clean_stop_is_waited_for(tmp_path):
@@ -204,8 +205,8 @@ def test_a_slow_but_clean_stop_is_waited_for(tmp_path):
                       'signal.signal(signal.SIGINT, lambda *a: (time.sleep(1.0), sys.exit(0)))\n'
                       'print("up", flush=True)\n'
                       'time.sleep(60)\n')
-    node = launch.NodeProcess('sim_node', tmp_path / 'params.yaml', tmp_path / 'slow.log',
-                              launch.ros_environment(), stop_timeout=30.0)
+    node = launch.NodeProcess('sim_node', tmp_path / 'params.yaml', env=launch.ros_environment(),
+                              log_path=tmp_path / 'slow.log', stop_timeout=30.0)
     node.argv = [sys.executable, str(script)]
     node.start()
     deadline = time.monotonic() + 30.0
@@ -333,8 +334,8 @@ class _SatisfiedUser:
 
 
 def test_the_learned_row_shows_the_learned_weights_when_the_user_is_satisfied(tmp_path, kin):
-    # a user satisfied at a feedback round used to reset the loop's weight table to None:
-    # the new situation's row then showed the initial weights, not those it was adapted with
+    # a user satisfied at a feedback round keeps the loop's weight table: the new situation's
+    # row shows the weights it was adapted with, not the initial ones
     from coadapt_ros.clients.demo_loop import ScenarioRun
     from coadapt_ros.learning import WeightStore
 

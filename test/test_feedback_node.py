@@ -13,12 +13,12 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from coadapt_ros.nodes import conversions, qos
-from coadapt_ros.nodes.feedback_node import FeedbackNode, resample_in_time
+from coadapt_ros.nodes.feedback_node import FeedbackNode
 from coadapt_ros.resources import share_path
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
                            positions_of, publish_at_rate, publish_in_batches, scenario, statuses,
                            synthetic_demo)
-from ros_utils import NodeProcess
+from ros_utils import node_process
 
 pytestmark = pytest.mark.ros
 
@@ -85,8 +85,8 @@ def test_feedback_no_learner_hears_is_accepted_with_a_warning(ros):
 
 
 def test_feedback_only_a_recorder_hears_is_not_counted_as_learned(ros):
-    # bag_recorder subscribes to feedback/accepted too: it used to count as a learner, so the
-    # warning never came while learning_node was down and the feedback was silently lost
+    # bag_recorder subscribes to feedback/accepted too: counted as a learner, the warning would
+    # never come while learning_node is down and the feedback would be silently lost
     node = make_node(ros)
     recorder = ros.node('bag_recorder')
     ros.collect(recorder, JointTrajectory, 'feedback/accepted', qos.TRAJECTORY)
@@ -245,7 +245,7 @@ def test_kinesthetic_capture_trims_the_rest_and_publishes_the_movement(ros):
 
 
 def test_a_rejected_capture_is_kept_to_be_checked_again(ros):
-    # a person's kinesthetic correction used to be thrown away with its rejection
+    # a person's kinesthetic correction is not thrown away with its rejection
     node = make_node(ros)
     client = Client(ros)
     _, start, goal = scenario()
@@ -321,22 +321,14 @@ def test_a_1khz_flood_of_feedback_is_survived(ros, kin):
     assert client.send(good)['status'] == 'accepted'
 
 
-def test_resample_in_time_keeps_the_ends():
-    times = np.array([0.0, 0.1, 1.0])
-    positions = np.arange(6.0).reshape(3, 2)
-    new_times, new = resample_in_time(times, positions, 5)
-    np.testing.assert_allclose(new_times, np.linspace(0.0, 1.0, 5))
-    np.testing.assert_allclose(new[[0, -1]], positions[[0, -1]])
-
-
 def test_config_file_holds_every_parameter_with_its_default(ros):
     node = make_node(ros)
     assert config_parameters('feedback_node.yaml') == declared_parameters(node)
 
 
 def test_entry_point_accepts_feedback_and_stops_on_sigint(ros):
-    with NodeProcess('feedback_node',
-                     params_file=share_path('config', 'feedback_node.yaml')) as proc:
+    with node_process('feedback_node',
+                      params_file=share_path('config', 'feedback_node.yaml')) as proc:
         client = Client(ros)   # before the node is up: it matches the volatile readers first
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         times, positions = correction()

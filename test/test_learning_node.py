@@ -19,11 +19,11 @@ from coadapt_ros.demonstrations import default_demonstrations_dir, learn_imitati
 from coadapt_ros.learning import CoactiveLearner, learning_error, WeightStore
 from coadapt_ros.nodes import conversions, learning_node, qos
 from coadapt_ros.nodes.learning_node import default_weights_file, LearningNode
-from coadapt_ros.promp import resample
+from coadapt_ros.resampling import resample
 from coadapt_ros.resources import share_path
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
                            obstacles_msg, publish_at_rate, scenario, statuses)
-from ros_utils import NodeProcess
+from ros_utils import node_process
 
 pytestmark = pytest.mark.ros
 
@@ -229,10 +229,11 @@ def test_mismatched_and_malformed_feedback_is_rejected(ros, tmp_path):
 
 
 def test_a_long_update_runs_aside_the_node_answers_and_queued_feedback_is_learned_in_order(
-        ros, tmp_path):
+        ros, tmp_path, monkeypatch):
     """A checked update of a person's correction takes up to a minute: the node stays live."""
     path = tmp_path / 'w.yaml'
     client = Client(ros)
+    monkeypatch.setattr(learning_node, 'QUEUE_LIMIT', 1)   # one may wait; a second is refused
     node = client.target = make_node(ros, path)
     client.publish_situation()
     release, real = threading.Event(), node._learner.update
@@ -255,7 +256,7 @@ def test_a_long_update_runs_aside_the_node_answers_and_queued_feedback_is_learne
     assert not reply.success and '2 update(s) running or waiting' in reply.message
     client.deliver('task/context', String(data='knife'))
     assert node._task_context == 'knife'
-    node._updates._limit = 1   # one waits already: the next is refused, not silently dropped
+    # one waits already: the next is refused, not silently dropped
     pub.publish(conversions.trajectory_msg(feedback, JOINTS, duration=10.0))
     assert ros.spin_until(lambda: any(s['status'] == 'rejected'
                                       for s in statuses(client.status)[count:]))
@@ -293,7 +294,10 @@ def test_shutdown_abandons_a_running_update_before_its_next_adaptation(
     stopped = []
     stopper = threading.Thread(target=lambda: stopped.append(node._updates.stop(timeout=30.0)))
     stopper.start()
-    assert node._updates._abandon.wait(10.0)   # stop asked while the adaptation runs
+    deadline = time.monotonic() + 10.0
+    while not node._updates.stopping and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert node._updates.stopping   # stop asked while the adaptation runs
     release.set()
     stopper.join(40.0)
     assert stopped == [True]
@@ -320,12 +324,12 @@ def test_reset_is_accepted_as_soon_as_learning_status_says_updated(ros, tmp_path
     client = Client(ros)
     node = client.target = make_node(ros, path)
     client.publish_situation()
-    real = node._updates._announce
+    real = node._announce
 
     def slow_announce(*args):
         real(*args)         # publishes 'updated' ...
         time.sleep(0.5)     # ... and the reset below comes in before the thread moves on
-    node._updates._announce = slow_announce
+    node._announce = slow_announce
     assert client.send_feedback(trajectories()[3])['status'] == 'updated'
     reply = ros.call(client.reset, Trigger.Request())
     assert reply.success, reply.message
@@ -406,8 +410,8 @@ def _first_update(proc, pub, msg, timeout=30.0):
 
 
 def test_a_bad_rule_stops_the_entry_point_with_a_clear_error(ros_domain_id, tmp_path):
-    with NodeProcess('learning_node', params={'weights_file': str(tmp_path / 'w.yaml'),
-                                              'rule': 'bogus'}) as proc:
+    with node_process('learning_node', params={'weights_file': str(tmp_path / 'w.yaml'),
+                                               'rule': 'bogus'}) as proc:
         assert proc.wait(timeout=30.0) == 2
         assert 'cannot start' in proc.log() and 'bogus' in proc.log()
 
@@ -415,7 +419,7 @@ def test_a_bad_rule_stops_the_entry_point_with_a_clear_error(ros_domain_id, tmp_
 def test_a_weights_file_that_is_a_folder_stops_the_entry_point(ros_domain_id, tmp_path):
     folder = tmp_path / 'weights.yaml'
     folder.mkdir()
-    with NodeProcess('learning_node', params={'weights_file': str(folder)}) as proc:
+    with node_process('learning_node', params={'weights_file': str(folder)}) as proc:
         assert proc.wait(timeout=30.0) == 2
         assert 'cannot start' in proc.log() and 'is a directory' in proc.log()
     assert folder.is_dir()  # never moved aside or replaced
@@ -428,8 +432,8 @@ def test_kill_9_while_writing_then_restart_reloads_the_last_complete_weights(ros
     _, _, _, feedback = trajectories()
     good = conversions.trajectory_msg(feedback, JOINTS, duration=10.0)
     for _ in range(2):
-        with NodeProcess('learning_node', params_file=config,
-                         params={'weights_file': str(path), 'rule': 'paper'}) as proc:
+        with node_process('learning_node', params_file=config,
+                          params={'weights_file': str(path), 'rule': 'paper'}) as proc:
             assert proc.wait_for_log('ready', timeout=30.0), proc.log()
             pub = client.pubs['feedback/accepted']
             assert ros.wait_for_subscribers(pub, timeout=30.0), proc.log()
@@ -440,8 +444,8 @@ def test_kill_9_while_writing_then_restart_reloads_the_last_complete_weights(ros
                 proc.process.send_signal(signal.SIGKILL)
                 proc.process.wait(timeout=5.0)
     late = Client(ros)   # a reader of its own: none of the killed runs' samples wait in it
-    with NodeProcess('learning_node', params_file=config,
-                     params={'weights_file': str(path)}) as proc:
+    with node_process('learning_node', params_file=config,
+                      params={'weights_file': str(path)}) as proc:
         assert ros.spin_until(lambda: len(late.weights) > 0, 30.0), proc.log()
         table = late.latest_weights()
         assert table == WeightStore(path).table()  # the file loads: it is complete
@@ -455,8 +459,8 @@ def test_ctrl_c_during_a_checked_update_exits_cleanly_and_leaves_a_loadable_stor
     path = tmp_path / 'w.yaml'
     client = Client(ros)
     _, _, _, feedback = trajectories()
-    with NodeProcess('learning_node', params_file=share_path('config', 'learning_node.yaml'),
-                     params={'weights_file': str(path)}) as proc:   # the checked rule
+    with node_process('learning_node', params_file=share_path('config', 'learning_node.yaml'),
+                      params={'weights_file': str(path)}) as proc:   # the checked rule
         assert proc.wait_for_log('ready', timeout=30.0), proc.log()
         pub = client.pubs['feedback/accepted']
         assert ros.wait_for_subscribers(pub, timeout=30.0), proc.log()

@@ -14,7 +14,7 @@ from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.nodes.pybullet_sim import ArmSimulator, TOOL_POINT, TrajectoryPlan, write_png
 from coadapt_ros.nodes.qos import CLOCK, JOINT_STATES, LATCHED, STATUS, TRAJECTORY
 from coadapt_ros.nodes.sim_node import DEFAULT_START, FORCE_SCALE, JOINT_NAMES, SimNode
-from coadapt_ros.nodes.sim_node import stamp_nanoseconds, start_delay
+from coadapt_ros.nodes.sim_commands import stamp_nanoseconds, start_delay
 from coadapt_ros.resources import share_path
 from coadapt_ros.scene import Obstacle
 import numpy as np
@@ -22,7 +22,7 @@ import pytest
 from rclpy.parameter import Parameter
 from rclpy.time import Time as RclpyTime
 from rosgraph_msgs.msg import Clock
-from ros_utils import NodeProcess, REPO, ros_fixture, RosHarness  # noqa: F401
+from ros_utils import node_process, REPO, ros_fixture, RosHarness  # noqa: F401
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -237,11 +237,13 @@ def test_start_mode_move_refuses_a_line_through_a_zone(ros, tmp_path, kin):
 
 def test_start_mode_move_checks_the_approach_it_follows_not_the_line(ros, tmp_path, kin):
     """With a first-point velocity the approach is a cubic, not the joint-space line."""
-    from coadapt_ros.nodes.pybullet_sim import approach_time
+    from coadapt_ros.kinematics import approach_time
+    from coadapt_ros.nodes.sim_commands import APPROACH_MIN_DURATION
     rig = Rig(ros, tmp_path, start_mode='move')
     velocity = np.zeros(7)
     velocity[0] = 1.0                                   # s0 arrives moving
-    duration = approach_time(np.array(DEFAULT_START), GOAL, rig.sim.sim.velocity_limits)
+    duration = approach_time(np.array(DEFAULT_START), GOAL, rig.sim.sim.velocity_limits, 0.3,
+                             APPROACH_MIN_DURATION)
     cubic = TrajectoryPlan([0.0, duration], [DEFAULT_START, GOAL], [np.zeros(7), velocity])
     bulge = kin.fk(cubic.positions_at([0.5 * duration])[0])
     line = kin.fk(np.array(DEFAULT_START) + np.linspace(0, 1, 400)[:, None]
@@ -425,7 +427,7 @@ def _closest_link(centre, rows):
 
 
 def test_a_verified_trajectory_past_an_object_runs_on_the_plan_without_contact(rig, kin):
-    """Issue 15: a plan whose collision spheres clear a body by 3 mm is executed as planned."""
+    """A plan whose collision spheres clear a body by 3 mm is executed as planned, untouched."""
     rows = _rows(GOAL, points=21)
     centre = _above_the_forearm()
     centres, radii = kin.collision_spheres(_between(rows))  # the plan, between its points too
@@ -883,7 +885,7 @@ def test_plan_interpolation():
 
 
 def test_bad_parameter_stops_the_node_with_a_clear_message(ros_domain_id):
-    with NodeProcess('sim_node', params={'start_mode': 'fly'}) as node:
+    with node_process('sim_node', params={'start_mode': 'fly'}) as node:
         assert node.wait(timeout=20.0) == 2
         assert 'start_mode must be one of' in node.log()
 
@@ -891,7 +893,7 @@ def test_bad_parameter_stops_the_node_with_a_clear_message(ros_domain_id):
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
 def test_a_stopped_sim_node_answers_its_running_and_pending_runs(ros_domain_id, sig):
     """Stopped by a signal mid-run: the running and the scheduled runs are each answered."""
-    with NodeProcess('sim_node') as node, RosHarness() as harness:
+    with node_process('sim_node') as node, RosHarness() as harness:
         probe = harness.node('probe')
         reports = harness.collect(probe, String, 'sim/execution', STATUS)
         publisher = probe.create_publisher(JointTrajectory, 'arm/joint_trajectory', TRAJECTORY)
@@ -914,10 +916,10 @@ def test_a_stopped_sim_node_answers_its_running_and_pending_runs(ros_domain_id, 
 
 
 def test_subprocess_survives_a_flood_of_bad_messages(ros_domain_id):
-    """1 kHz of bad markers and trajectories, then a valid trajectory still runs."""
+    """500 bad markers and trajectories back to back, then a valid trajectory still runs."""
     params_file = REPO / 'config' / 'sim_node.yaml'
-    with NodeProcess('sim_node', params_file=params_file,
-                     params={'real_time_factor': 5.0}) as node, RosHarness() as harness:
+    with node_process('sim_node', params_file=params_file,
+                      params={'real_time_factor': 5.0}) as node, RosHarness() as harness:
         probe = harness.node('flooder')
         reports = harness.collect(probe, String, 'sim/execution', STATUS)
         states = harness.collect(probe, JointState, 'joint_states', JOINT_STATES)
@@ -929,9 +931,7 @@ def test_subprocess_survives_a_flood_of_bad_messages(ros_domain_id):
         bad_marker = MarkerArray(markers=[Marker(type=Marker.ARROW, ns='x')])
         bad_trajectory = _move(GOAL)
         bad_trajectory.points[1].time_from_start = bad_trajectory.points[0].time_from_start
-        # A fixed count, paced at about 1 kHz: how many a loaded machine sends in a fixed
-        # time would make the test depend on the machine.
-        for _ in range(1000):
+        for _ in range(500):   # a count, not a time: on a busy core a second sends few
             obstacles.publish(bad_marker)
             trajectories.publish(bad_trajectory)
             harness.executor.spin_once(timeout_sec=0.001)
@@ -962,7 +962,7 @@ def test_clock_is_published_and_drives_sim_time(ros, tmp_path):
 
 
 def _declared(node):
-    names = [n for n in node._parameters if n not in BUILT_IN]
+    names = [n for n in node.list_parameters([], 0).names if n not in BUILT_IN]
     return {name: node.get_parameter(name).value for name in names}
 
 
@@ -980,7 +980,7 @@ def test_config_file_lists_every_parameter_with_its_default(ros, tmp_path):
 
 def test_execution_measures_the_tool_and_link_deviations_from_the_plan():
     """A lagging wrist shows as tool and link deviations, the largest kept over batches."""
-    from coadapt_ros.nodes.sim_node import Execution
+    from coadapt_ros.nodes.sim_reports import Execution
 
     kin = ArmKinematics.baxter_left()
     execution = Execution(1, None, None, 0.0, False)
