@@ -27,6 +27,19 @@ sample t = 0 .. T-1 (the paper's t = 0 .. T), the smoothness sum over t = 1 .. T
   which would also pull the tool towards the base's axis; its stated intent, "keep a fragile
   object closer to the table top", is the height, which is what is implemented.
 
+* Posture (beyond the paper), per joint j and bump m:
+  ``phi_P,jm = sum_t b_m(t) (y_j(t) - y_D,j(t))`` with smooth bumps ``b_m`` over the phase that
+  are zero at both ends (:func:`posture_basis`: one ``sin^2`` bump per joint by default,
+  :data:`POSTURE_BUMPS`). A person who corrects the robot holds the arm in a posture of their
+  own: a smooth, signed per-joint offset from the imitation that is largest mid-movement and
+  zero at the ends (up to ~0.9 rad on a real Baxter correction, opposite signs on different
+  joints). None of the paper's features sees a signed joint offset (``phi_D`` is even in it, the
+  task-space terms barely see an elbow swing that keeps the tool in place), so no weight of the
+  paper can learn it. ``phi_P`` is linear in y, so the adaptation gets it as a linear term of
+  each QP; with its weight ``w_P`` the optimum shifts joint j by about
+  ``w_P,j b(t) / (2 w_D,j exp(-sigma_j^2))`` from the imitation. ``w_P`` starts at 0, so the
+  paper's initial weights behave exactly as without it.
+
 ``features`` returns phi as a :class:`RewardWeights` (same fields as the weights), so
 ``reward = weights.dot(features(...))`` and a co-active update is ``w + alpha (phi(y_bar) -
 phi(y))`` field by field, or on ``vector(kinds)`` arrays.
@@ -47,6 +60,11 @@ OBSTACLE_FEATURES = 4
 W_MIN, W_MAX = 1.0, 100.0
 W_E_MIN, W_E_MAX = 0.0, 100.0
 W_DEV_MIN = -100.0
+#: Box C of the posture weights (beyond the paper; signed).
+W_P_MIN, W_P_MAX = -100.0, 100.0
+#: Posture bumps per joint (:func:`posture_basis`).
+POSTURE_BUMPS = 1
+POSTURE_FEATURES = N_JOINTS * POSTURE_BUMPS
 #: The paper's initial weights.
 W_D_INITIAL, W_C_INITIAL = 30.0, 10.0
 
@@ -85,6 +103,9 @@ class RewardWeights:
         Table border weight.
     w_S : float
         Table surface (tool height) weight.
+    w_P : array_like, shape (7 * POSTURE_BUMPS,), optional
+        Posture weights, joint-major (joint j's bumps at ``j * POSTURE_BUMPS ...``); zeros by
+        default (beyond the paper, see the module docstring).
 
     Notes
     -----
@@ -98,6 +119,7 @@ class RewardWeights:
     obstacle: MappingProxyType = field(default_factory=dict)
     w_B: float = 0.0
     w_S: float = 0.0
+    w_P: np.ndarray = None
 
     def __post_init__(self):
         object.__setattr__(self, 'w_D', finite_vector(self.w_D, N_JOINTS, 'w_D', flatten=True))
@@ -112,10 +134,14 @@ class RewardWeights:
         object.__setattr__(self, 'obstacle', MappingProxyType(blocks))
         object.__setattr__(self, 'w_B', finite_float(self.w_B, 'w_B'))
         object.__setattr__(self, 'w_S', finite_float(self.w_S, 'w_S'))
+        w_P = np.zeros(POSTURE_FEATURES) if self.w_P is None else self.w_P
+        object.__setattr__(self, 'w_P', finite_vector(w_P, POSTURE_FEATURES, 'w_P',
+                                                      flatten=True))
 
     def __reduce__(self):
         """Pickle as the constructor's arguments (a mappingproxy does not pickle)."""
-        return (type(self), (self.w_D, self.w_C, dict(self.obstacle), self.w_B, self.w_S))
+        return (type(self), (self.w_D, self.w_C, dict(self.obstacle), self.w_B, self.w_S,
+                             self.w_P))
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -138,7 +164,7 @@ class RewardWeights:
         blocks = dict(self.obstacle)
         for kind in _check_kinds(kinds):
             blocks.setdefault(kind, np.zeros(OBSTACLE_FEATURES))
-        return RewardWeights(self.w_D, self.w_C, blocks, self.w_B, self.w_S)
+        return RewardWeights(self.w_D, self.w_C, blocks, self.w_B, self.w_S, self.w_P)
 
     def obstacle_block(self, kind):
         """Return the (4,) block of ``kind`` (zeros if absent) as a new array."""
@@ -148,15 +174,15 @@ class RewardWeights:
     # ------------------------------------------------------------------ flat vector
     @staticmethod
     def size(kinds):
-        """Return the length of ``vector(kinds)``: 7 + 1 + 4 len(kinds) + 2."""
-        return N_JOINTS + 1 + OBSTACLE_FEATURES * len(tuple(kinds)) + 2
+        """Return the length of ``vector(kinds)``: 7 + 1 + 4 len(kinds) + 2 + 7 bumps."""
+        return N_JOINTS + 1 + OBSTACLE_FEATURES * len(tuple(kinds)) + 2 + POSTURE_FEATURES
 
     def vector(self, kinds):
-        """Return the flat array [w_D (7), w_C, 4 per kind in the given order, w_B, w_S]."""
+        """Return the flat array [w_D (7), w_C, 4 per kind in the given order, w_B, w_S, w_P]."""
         kinds = _check_kinds(kinds)
         parts = [self.w_D, [self.w_C]]
         parts += [self.obstacle_block(kind) for kind in kinds]
-        parts.append([self.w_B, self.w_S])
+        parts += [[self.w_B, self.w_S], self.w_P]
         return np.concatenate(parts).astype(float)
 
     @classmethod
@@ -167,20 +193,21 @@ class RewardWeights:
         start = N_JOINTS + 1
         blocks = {kind: vec[start + OBSTACLE_FEATURES * i:start + OBSTACLE_FEATURES * (i + 1)]
                   for i, kind in enumerate(kinds)}
+        rest = start + OBSTACLE_FEATURES * len(kinds)
         return cls(w_D=vec[:N_JOINTS], w_C=vec[N_JOINTS], obstacle=blocks,
-                   w_B=vec[-2], w_S=vec[-1])
+                   w_B=vec[rest], w_S=vec[rest + 1], w_P=vec[rest + 2:])
 
     @staticmethod
     def lower_bounds(kinds):
         """Return the lower corner of box C in the layout of ``vector(kinds)``."""
         block = [W_E_MIN, W_DEV_MIN, W_DEV_MIN, W_DEV_MIN]
         return np.concatenate([np.full(N_JOINTS + 1, W_MIN), np.tile(block, len(tuple(kinds))),
-                               [W_E_MIN, W_E_MIN]])
+                               [W_E_MIN, W_E_MIN], np.full(POSTURE_FEATURES, W_P_MIN)])
 
     @staticmethod
     def upper_bounds(kinds):
         """Return the upper corner of box C in the layout of ``vector(kinds)``."""
-        return np.full(RewardWeights.size(kinds), W_MAX)
+        return np.full(RewardWeights.size(kinds), W_MAX)   # W_P_MAX == W_MAX
 
     def project(self):
         """Return these weights clipped into box C (for every kind they hold)."""
@@ -203,6 +230,7 @@ class RewardWeights:
                              f'{type(other).__name__}')
         total = float(self.w_D @ other.w_D) + self.w_C * other.w_C
         total += self.w_B * other.w_B + self.w_S * other.w_S
+        total += float(self.w_P @ other.w_P)
         for kind, block in self.obstacle.items():
             if kind in other.obstacle:
                 total += float(block @ other.obstacle[kind])
@@ -229,7 +257,8 @@ class RewardWeights:
         return {'w_D': [float(v) for v in self.w_D], 'w_C': float(self.w_C),
                 'obstacle': {kind: [float(v) for v in block]
                              for kind, block in self.obstacle.items()},
-                'w_B': float(self.w_B), 'w_S': float(self.w_S)}
+                'w_B': float(self.w_B), 'w_S': float(self.w_S),
+                'w_P': [float(v) for v in self.w_P]}
 
     @classmethod
     def from_dict(cls, data):
@@ -239,14 +268,14 @@ class RewardWeights:
         missing = [key for key in ('w_D', 'w_C') if key not in data]
         if missing:
             raise ValueError(f'reward weights are missing key(s) {missing}')
-        unknown = sorted(set(data) - {'w_D', 'w_C', 'obstacle', 'w_B', 'w_S'})
+        unknown = sorted(set(data) - {'w_D', 'w_C', 'obstacle', 'w_B', 'w_S', 'w_P'})
         if unknown:
             raise ValueError(f'reward weights have unknown key(s) {unknown}')
         obstacle = data.get('obstacle') or {}
         if not isinstance(obstacle, dict):
             raise ValueError('reward weights: obstacle must be a mapping kind -> 4 numbers')
         return cls(w_D=data['w_D'], w_C=data['w_C'], obstacle=obstacle,
-                   w_B=data.get('w_B', 0.0), w_S=data.get('w_S', 0.0))
+                   w_B=data.get('w_B', 0.0), w_S=data.get('w_S', 0.0), w_P=data.get('w_P'))
 
 
 # ---------------------------------------------------------------------- input checks
@@ -307,6 +336,27 @@ def check_inputs(y, y_D, var_D):
 def imitation_scale(var_D):
     """Return ``exp(-sigma^2)`` (T, 7) for variances ``var_D`` (T, 7)."""
     return np.exp(-np.asarray(var_D, dtype=float))
+
+
+def posture_basis(n_steps, n_bumps=POSTURE_BUMPS):
+    """Return the posture bumps ``b_m(t)`` (T, M): smooth, zero at both ends, over the phase.
+
+    Bump m is ``sin^2`` over the phase interval ``[m, m + 2] / (M + 1)`` (zero outside it), so
+    neighbouring bumps overlap by half and they sum to 1 inside ``[1, M] / (M + 1)``; one bump
+    is ``sin^2(pi u)``, u the phase in [0, 1].
+    """
+    phase = np.linspace(0.0, 1.0, int(n_steps))[:, None] * (n_bumps + 1)
+    local = np.clip(phase - np.arange(n_bumps)[None, :], 0.0, 2.0)   # (T, M) in [0, 2]
+    return np.sin(0.5 * np.pi * local) ** 2
+
+
+def posture_coefficients(w_P, n_steps):
+    """Return the linear coefficients (T, 7) of the posture reward: ``sum_m w_P,jm b_m(t)``.
+
+    ``w_P . phi_P = sum_t sum_j lin(t, j) (y_j(t) - y_D,j(t))`` with ``lin`` returned here.
+    """
+    basis = posture_basis(n_steps)
+    return basis @ np.asarray(w_P, dtype=float).reshape(N_JOINTS, POSTURE_BUMPS).T
 
 
 def obstacle_step_features(tool, tool_D, center, radius):
@@ -381,7 +431,9 @@ def _features_from_tool(y, y_D, var_D, tool, tool_D, scene):
             tool, tool_D, obstacle.center, obstacle.radius).sum(axis=0)
     phi_B = float(border_step_features(tool, scene.table).sum())
     phi_S = float(surface_step_features(tool, scene.table).sum())
-    return RewardWeights(w_D=phi_D, w_C=phi_C, obstacle=blocks, w_B=phi_B, w_S=phi_S)
+    phi_P = (posture_basis(y.shape[0]).T @ (y - y_D)).T.reshape(-1)   # joint-major (7 M,)
+    return RewardWeights(w_D=phi_D, w_C=phi_C, obstacle=blocks, w_B=phi_B, w_S=phi_S,
+                         w_P=phi_P)
 
 
 def reward(y, y_D, var_D, scene, weights, kin):
@@ -527,6 +579,10 @@ def reward_and_gradient(y, y_D, var_D, scene, weights, kin):
     value -= weights.w_C * float(np.sum(step ** 2))
     grad[1:] -= 2.0 * weights.w_C * step
     grad[:-1] += 2.0 * weights.w_C * step
+    if np.any(weights.w_P != 0.0):
+        lin = posture_coefficients(weights.w_P, y.shape[0])
+        value += float(np.sum(lin * dev))
+        grad += lin
     model = response_model(scene, weights)
     if model.active:
         tool, jac = kin.fk_and_jacobian(y)

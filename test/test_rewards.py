@@ -5,8 +5,8 @@ import copy
 import numpy as np
 import pytest
 
-from coadapt_ros.rewards import (features, response_model, reward, reward_and_gradient,
-                                 RewardWeights)
+from coadapt_ros.rewards import (features, POSTURE_BUMPS, posture_basis, response_model,
+                                 reward, reward_and_gradient, RewardWeights)
 from coadapt_ros.scene import Obstacle, Scene
 
 KINDS = ('bowl', 'duck')
@@ -35,21 +35,45 @@ def _scene(kin, y_D):
 def _weights():
     return RewardWeights(w_D=np.arange(1.0, 8.0), w_C=3.0,
                          obstacle={'bowl': [2.0, 0.0, 5.0, 40.0], 'duck': [1.0, -30.0, 0, 2.0]},
-                         w_B=7.0, w_S=11.0)
+                         w_B=7.0, w_S=11.0, w_P=np.linspace(-20.0, 30.0, 7 * POSTURE_BUMPS))
 
 
 def test_initial_weights_and_box():
     weights = RewardWeights.initial(KINDS)
     vec = weights.vector(KINDS)
-    assert vec.shape == (7 + 1 + 8 + 2,) == (RewardWeights.size(KINDS),)
+    assert vec.shape == (7 + 1 + 8 + 2 + 7 * POSTURE_BUMPS,) == (RewardWeights.size(KINDS),)
     np.testing.assert_array_equal(vec[:7], 30.0)
     assert vec[7] == 10.0 and np.all(vec[8:] == 0.0)
     lower, upper = RewardWeights.lower_bounds(KINDS), RewardWeights.upper_bounds(KINDS)
     np.testing.assert_array_equal(lower[:8], 1.0)
     np.testing.assert_array_equal(lower[8:16], [0, -100, -100, -100] * 2)
-    np.testing.assert_array_equal(lower[16:], 0.0)
+    np.testing.assert_array_equal(lower[16:18], 0.0)
+    np.testing.assert_array_equal(lower[18:], -100.0)   # posture weights are signed
     np.testing.assert_array_equal(upper, 100.0)
     assert weights.in_box()
+
+
+def test_posture_bumps_are_smooth_zero_at_the_ends_and_cover_the_middle():
+    for bumps in (1, 3):
+        basis = posture_basis(101, bumps)
+        assert basis.shape == (101, bumps)
+        np.testing.assert_allclose(basis[[0, -1]], 0.0, atol=1e-15)
+        assert np.all(basis >= 0.0) and np.all(basis <= 1.0)
+        assert np.max(np.abs(np.diff(basis, 2, axis=0))) < 0.01   # no kinks
+    np.testing.assert_allclose(posture_basis(101, 1)[:, 0],
+                               np.sin(np.pi * np.linspace(0, 1, 101)) ** 2, atol=1e-12)
+    np.testing.assert_allclose(posture_basis(101, 3)[25:76].sum(axis=1), 1.0, atol=1e-12)
+
+
+def test_weight_files_without_posture_weights_load_with_zeros():
+    data = RewardWeights.initial(KINDS).to_dict()
+    del data['w_P']
+    loaded = RewardWeights.from_dict(data)
+    np.testing.assert_array_equal(loaded.w_P, 0.0)
+    assert loaded == RewardWeights.initial(KINDS)
+    assert RewardWeights(np.ones(7), 1.0, {}, 0.0, 0.0).w_P.shape == (7 * POSTURE_BUMPS,)
+    with pytest.raises(ValueError, match='w_P'):
+        RewardWeights(np.ones(7), 1.0, w_P=np.ones(3))
 
 
 def test_vector_round_trip_order_and_projection():
@@ -122,6 +146,11 @@ def test_features_match_the_written_formulas(kin):
     phi_b = -sum(np.exp(-np.sum((tool - b) ** 2, axis=1) / 0.1).sum() for b in borders)
     assert phi.w_B == pytest.approx(phi_b)
     assert phi.w_S == pytest.approx(-np.sum((tool[:, 2] + 0.1) ** 2))
+    basis = posture_basis(len(y))
+    for joint in range(7):   # phi_P,jm = sum_t b_m(t) (y_j(t) - y_D,j(t)), joint-major
+        for bump in range(POSTURE_BUMPS):
+            assert phi.w_P[joint * POSTURE_BUMPS + bump] == pytest.approx(
+                np.sum(basis[:, bump] * (y[:, joint] - y_D[:, joint])), rel=1e-12)
     weights = _weights()
     assert reward(y, y_D, var, scene, weights, kin) == pytest.approx(
         weights.vector(KINDS) @ phi.vector(KINDS))

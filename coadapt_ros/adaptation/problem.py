@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coadapt_ros.rewards import imitation_scale, response_model
+from coadapt_ros.rewards import imitation_scale, posture_coefficients, response_model
 
 #: Candidates per rigid body (the spheres of one joint frame) and object for a window's body
 #: rows: the rows of one body's spheres against one object are nearly dependent beyond a few
@@ -136,6 +136,9 @@ class Problem:
         self.w_diag = weights.w_D * imitation_scale(var_D)       # (T, 7)
         self.two_w_diag = 2.0 * self.w_diag   # the imitation's curvature (the QP's diagonal)
         self.w_C = float(weights.w_C)
+        # the posture reward w_P . phi_P is linear in Y: cost -= sum lin * (Y - y_D)
+        self.posture = (posture_coefficients(weights.w_P, self.T)
+                        if np.any(weights.w_P != 0.0) else None)              # (T, 7)
         self.model = response_model(scene, weights)
         self.centers, self.radii = scene.obstacle_arrays()
         self.K = self.centers.shape[0]
@@ -256,6 +259,10 @@ class Problem:
         steps[0] = Y[0] - y_fixed
         np.subtract(Y[1:], Y[:-1], out=steps[1:])
         cost += self.w_C * np.einsum('ti,ti->t', steps, steps)
+        if self.posture is not None:
+            lin = self.posture[span]
+            cost -= np.einsum('ti,ti->t', lin, dev)
+            grad -= lin
         hess = None
         if self.model.active:
             c_e, g_e, hess = self.model.evaluate(tool, self.tool_D[span])

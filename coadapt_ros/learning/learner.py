@@ -1,0 +1,394 @@
+"""The co-active update (paper Section IV-C, Algorithm 1): the paper's rule and the checked one.
+
+After the robot ran an adapted trajectory ``y`` the user may give a better, possibly still
+sub-optimal, trajectory ``ybar``. Algorithm 1 moves the reward weights towards the features of
+the feedback::
+
+    w <- Proj_C( w + alpha_i (phi(ybar) - phi(y)) ),      alpha_i = 1 / sqrt(i)
+
+``phi`` is exactly :func:`coadapt_ros.rewards.features`, the function the adaptation maximises
+(``f = w . phi``), so learner and optimiser never disagree on what a weight means; the
+projection onto the box C is a clip (``RewardWeights.project``). The paper writes ``for i = 0
+to T_l`` and ``alpha = 1/sqrt(i)``, which divides by zero at the first feedback: iterations are
+counted from 1 here, per key of the store (:mod:`coadapt_ros.learning.store`).
+"""
+
+import dataclasses
+import math
+import os
+
+import numpy as np
+
+from coadapt_ros import rewards
+from coadapt_ros.jsonable import to_plain
+from coadapt_ros.learning.feedback import (align_feedback, as_trajectory, learning_error,
+                                               prepare_feedback)
+from coadapt_ros.learning.store import is_count, kinds_of
+from coadapt_ros.validation import finite_float
+
+LEARNING_RULES = ('checked', 'paper')
+#: The checked rule's step lengths, tried in this order (units of its scaled step).
+STEP_LENGTHS = (1.0, 0.5, 0.25)
+#: The checked rule's largest step of one weight, a share of its box width (at alpha = 1).
+ETA = 0.25
+#: Names of the components of ``RewardWeights.vector`` for the reports.
+JOINT_NAMES = ('s0', 's1', 'e0', 'e1', 'w0', 'w1', 'w2')
+OBSTACLE_NAMES = ('distance', 'dev_x', 'dev_y', 'dev_z')
+
+
+def learning_rate(iteration):
+    """Return the paper's learning rate ``alpha_i = 1 / sqrt(i)``, iterations counted from 1.
+
+    Parameters
+    ----------
+    iteration : int
+        Feedback iteration of one key, 1 for its first feedback.
+
+    Returns
+    -------
+    float
+    """
+    if not is_count(iteration) or iteration < 1:
+        raise ValueError(f'feedback iterations are counted from 1, got {iteration!r}')
+    return 1.0 / math.sqrt(int(iteration))
+
+
+def coactive_step(weights, phi_feedback, phi_adapted, base_alpha, obstacle_alpha):
+    """Return the weights after the paper's Algorithm 1 step, before the projection onto C.
+
+    Parameters
+    ----------
+    weights : RewardWeights
+        Current weights ``w``.
+    phi_feedback, phi_adapted : RewardWeights
+        Features ``phi(ybar)`` and ``phi(y)`` (same obstacle kinds as ``weights``).
+    base_alpha : float
+        Learning rate of every weight but the obstacle blocks (the manipulated object's key).
+    obstacle_alpha : dict
+        Obstacle kind -> learning rate of that kind's ``w_O``.
+
+    Returns
+    -------
+    RewardWeights
+        ``w + alpha (phi(ybar) - phi(y))`` per part (not projected; may lie outside C).
+    """
+    kinds = kinds_of(weights)
+    if kinds_of(phi_feedback) != kinds or kinds_of(phi_adapted) != kinds:
+        raise ValueError(f'features and weights name different obstacle kinds: weights '
+                         f'{kinds}, features {kinds_of(phi_feedback)} and '
+                         f'{kinds_of(phi_adapted)}')
+    if set(obstacle_alpha) != set(kinds):
+        raise ValueError(f'need one learning rate per obstacle kind {kinds}, got '
+                         f'{sorted(obstacle_alpha)}')
+    alpha = alpha_vector(kinds, base_alpha, obstacle_alpha)
+    step = phi_feedback.vector(kinds) - phi_adapted.vector(kinds)
+    return type(weights).from_vector(weights.vector(kinds) + alpha * step, kinds)
+
+
+def scaled_step(phi_feedback, phi_adapted, kinds, eta=ETA):
+    """Return the checked rule's step direction: the paper's, each feature in its own units.
+
+    ``s_j = eta (u_j - l_j) (phi_j(ybar) - phi_j(y)) / (|phi_j(ybar)| + |phi_j(y)|)``: the
+    feature difference relative to the features' size (in [-1, 1], 0 where both are 0), times
+    ``eta`` of weight j's box width. Each weight moves in the sign of its feature difference,
+    as in the paper, but by an amount that does not depend on the feature's unit (rad^2, m,
+    m^2) or on the number of samples T.
+
+    Returns
+    -------
+    numpy.ndarray, shape (RewardWeights.size(kinds),)
+    """
+    good, bad = phi_feedback.vector(kinds), phi_adapted.vector(kinds)
+    size = np.abs(good) + np.abs(bad)
+    relative = np.divide(good - bad, size, out=np.zeros_like(size), where=size > 0.0)
+    width = rewards.RewardWeights.upper_bounds(kinds) - rewards.RewardWeights.lower_bounds(kinds)
+    return eta * width * relative
+
+
+def alpha_vector(kinds, base_alpha, obstacle_alpha):
+    """Return the per-component learning rate laid out like ``RewardWeights.vector(kinds)``."""
+    alpha = np.full(rewards.RewardWeights.size(kinds), float(base_alpha))
+    start = rewards.N_JOINTS + 1
+    for index, kind in enumerate(kinds):
+        block = slice(start + rewards.OBSTACLE_FEATURES * index,
+                      start + rewards.OBSTACLE_FEATURES * (index + 1))
+        alpha[block] = float(obstacle_alpha[kind])
+    return alpha
+
+
+def component_names(kinds):
+    """Return the names of the components of ``RewardWeights.vector(kinds)``.
+
+    ``w_D[s0]`` ... ``w_D[w2]``, ``w_C``, ``w_O[kind].distance`` ... ``.dev_z`` per kind,
+    ``w_B``, ``w_S``, then ``w_P[s0]`` ... (``w_P[s0.m]`` with several bumps per joint).
+    """
+    names = [f'w_D[{joint}]' for joint in JOINT_NAMES] + ['w_C']
+    names += [f'w_O[{kind}].{part}' for kind in kinds for part in OBSTACLE_NAMES]
+    bumps = rewards.POSTURE_BUMPS
+    names += ['w_B', 'w_S']
+    return names + [f'w_P[{joint}]' if bumps == 1 else f'w_P[{joint}.{m}]'
+                    for joint in JOINT_NAMES for m in range(bumps)]
+
+
+@dataclasses.dataclass(frozen=True)
+class UpdateReport:
+    """What one co-active update did (JSON-able through :meth:`to_dict`).
+
+    Attributes
+    ----------
+    manipulated : str
+        Kind of the manipulated object (key of the base weights).
+    obstacle_kinds : tuple of str
+        Obstacle kinds of the scene (keys of the obstacle weights that were updated).
+    iteration : dict
+        Feedback iteration used per key, counted from 1: ``{'base': i, 'obstacles': {kind:
+        i}}`` (``'base'``: every weight but the obstacle blocks).
+    alpha : dict
+        Learning rate ``1/sqrt(iteration)`` per key, laid out like ``iteration``.
+    feature_difference : RewardWeights
+        ``phi(ybar) - phi(y)`` in the weights' layout.
+    error : float
+        Learning error ``(1/T) sum ||ybar - y||^2`` of this feedback (rad^2).
+    old_weights, new_weights : RewardWeights
+        Weights before and after (projected onto C).
+    clipped : int
+        Number of weight components the projection onto C changed.
+    rule : str
+        Learning rule used.
+    error_after : float or None
+        e of the feedback against the trajectory adapted under ``new_weights`` (the robot's
+        next move); None for the paper's rule, which does not re-adapt.
+    step : dict
+        ``{'length': c}``: the kept step length of the checked rule (0: the weights stayed);
+        ``{'all': 1.0}`` for the paper's rule.
+    accepted : bool
+        Whether the weights changed.
+    adaptations : int
+        Adaptations the update ran (0 for the paper's rule).
+    trials : tuple of dict
+        Every trial of the checked rule: ``length``, ``error`` (None when its adaptation
+        failed) and the adaptation ``status``.
+    """
+
+    manipulated: str
+    obstacle_kinds: tuple
+    iteration: dict
+    alpha: dict
+    feature_difference: object
+    error: float
+    old_weights: object
+    new_weights: object
+    clipped: int
+    rule: str
+    error_after: object = None
+    step: dict = dataclasses.field(default_factory=lambda: {'all': 1.0})
+    accepted: bool = True
+    adaptations: int = 0
+    trials: tuple = ()
+
+    @property
+    def error_before(self):
+        """Return e of the feedback against the trajectory the robot ran (= ``error``)."""
+        return self.error
+
+    def to_dict(self):
+        """Return the report as plain JSON-able types."""
+        return {
+            'manipulated': self.manipulated, 'obstacle_kinds': list(self.obstacle_kinds),
+            'iteration': to_plain(self.iteration), 'alpha': to_plain(self.alpha),
+            'feature_difference': self.feature_difference.to_dict(), 'error': self.error,
+            'old_weights': self.old_weights.to_dict(),
+            'new_weights': self.new_weights.to_dict(), 'clipped': self.clipped,
+            'rule': self.rule, 'error_before': self.error, 'error_after': self.error_after,
+            'step': to_plain(self.step), 'accepted': self.accepted,
+            'adaptations': self.adaptations, 'trials': to_plain(list(self.trials))}
+
+
+class CoactiveLearner:
+    """Algorithm 1 of the paper on top of a :class:`~coadapt_ros.learning.WeightStore`.
+
+    The checked rule (``rule='checked'``, the default) takes the paper's direction with each
+    feature in its own units, and measures how far to go on the robot's own next move::
+
+        s = alpha_i * eta * width_j * (phi_j(ybar) - phi_j(y)) / (|phi_j(ybar)| + |phi_j(y)|)
+        for c in (1, 1/2, 1/4):  w' = Proj_C(w + c s); re-adapt under w' -> y'
+                                 keep w' at the first c with e(ybar, y') <= e(ybar, y)
+        (none: w stays)
+
+    ``phi(ybar)`` is taken on the feedback time-aligned to ``y`` by the progress along the
+    tool path (:func:`~coadapt_ros.learning.align_feedback`): a person's pace carries no
+    preference. ``'paper'`` is the paper's update as printed (no re-adaptation).
+
+    Parameters
+    ----------
+    store : WeightStore
+        Where the weights, their iteration counts and the history live.
+    rule : {'checked', 'paper'}
+    endpoint_tolerance : float
+        Feedback whose first or last configuration is further than this (rad, max over joints)
+        from the adapted trajectory's is rejected.
+    adapter : callable, optional
+        ``adapter(y_D, var_D, scene, weights, kin, config)`` returning an AdaptationResult (its
+        ``success``, ``status`` and ``trajectory`` are used) or a (T, 7) trajectory; the checked
+        rule's re-adaptation. :func:`coadapt_ros.adaptation.adapt` by default.
+    config : AdaptationConfig, optional
+        Settings of the re-adaptation (use the robot's); ``update(..., adapt_config=)``
+        overrides it for one call.
+    eta : float
+        Largest step of one weight at alpha = 1, a share of its box width, in (0, 1].
+    lengths : sequence of float
+        Step lengths the checked rule tries, in order (each > 0).
+    align : bool
+        Whether the features of the feedback are taken on it time-aligned to ``y``.
+    frozen : sequence of str
+        Fields of :class:`~coadapt_ros.rewards.RewardWeights` the checked rule leaves
+        unchanged (e.g. ``('w_P',)``; for ablations).
+    """
+
+    def __init__(self, store, rule='checked', endpoint_tolerance=0.05, adapter=None,
+                 config=None, eta=ETA, lengths=STEP_LENGTHS, align=True, frozen=()):
+        if rule not in LEARNING_RULES:
+            raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
+        if isinstance(store, (str, os.PathLike)):
+            raise ValueError(f'store must be a WeightStore, got the path {str(store)!r} '
+                             '(pass WeightStore(path))')
+        endpoint_tolerance = finite_float(endpoint_tolerance, 'endpoint_tolerance')
+        if endpoint_tolerance < 0:
+            raise ValueError(f'endpoint_tolerance must be >= 0, got {endpoint_tolerance!r}')
+        eta = finite_float(eta, 'eta')
+        if not 0.0 < eta <= 1.0:
+            raise ValueError(f'eta must be in (0, 1], got {eta!r}')
+        lengths = tuple(finite_float(c, 'step length') for c in lengths)
+        if not lengths or min(lengths) <= 0.0:
+            raise ValueError(f'lengths must be step lengths > 0, got {lengths!r}')
+        fields = {f.name for f in dataclasses.fields(rewards.RewardWeights)}
+        unknown = sorted(set(frozen) - fields)
+        if unknown:
+            raise ValueError(f'frozen names unknown weight fields {unknown}')
+        self.store = store
+        self.rule = rule
+        self.endpoint_tolerance = endpoint_tolerance
+        self.adapter = adapter
+        self.config = config
+        self.eta, self.lengths, self.align = eta, lengths, bool(align)
+        self.frozen = tuple(frozen)
+
+    @property
+    def budget(self):
+        """Return the most adaptations one checked update runs."""
+        return len(self.lengths)
+
+    def weights_for(self, scene):
+        """Return the current weights for ``scene`` (its manipulated and obstacle kinds)."""
+        return self.store.weights_for(scene.manipulated, scene.obstacle_kinds())
+
+    def learning_error(self, feedback, adapted):
+        """Return :func:`~coadapt_ros.learning.learning_error` of ``feedback``."""
+        return learning_error(feedback, adapted)
+
+    def update(self, adapted, feedback, y_D, var_D, scene, kin, feedback_times=None,
+               adapt_config=None):
+        """Update the scene's weights from one feedback trajectory and persist them.
+
+        Parameters
+        ----------
+        adapted : array_like, shape (T, 7)
+            Trajectory ``y`` the robot ran (adapted under the current weights).
+        feedback : array_like, shape (N, 7)
+            The user's better trajectory ``ybar``, any length; resampled to T by time.
+        y_D, var_D : array_like, shape (T, 7)
+            Imitation mean and variance the adaptation used.
+        scene : Scene
+            Obstacles, table and manipulated object of this context.
+        kin : ArmKinematics
+        feedback_times : array_like, shape (N,), optional
+            Sample times of ``feedback``.
+        adapt_config : AdaptationConfig, optional
+            Re-adaptation settings of this call (the checked rule); the learner's by default.
+
+        Returns
+        -------
+        new_weights : RewardWeights
+            The projected weights, also saved in the store.
+        report : UpdateReport
+        """
+        y = as_trajectory(adapted, 'adapted trajectory')
+        rewards.check_models(scene, kin)
+        ybar = prepare_feedback(feedback, y, feedback_times, self.endpoint_tolerance)
+        kinds = tuple(sorted(scene.obstacle_kinds()))
+        old = self.store.weights_for(scene.manipulated, kinds)
+        iteration = {'base': self.store.iterations(scene.manipulated) + 1,
+                     'obstacles': {kind: self.store.iterations(scene.manipulated, kind) + 1
+                                   for kind in kinds}}
+        alpha = {'base': learning_rate(iteration['base']),
+                 'obstacles': {kind: learning_rate(i)
+                               for kind, i in iteration['obstacles'].items()}}
+        shown = align_feedback(ybar, y, kin) if self.align and self.rule == 'checked' else ybar
+        phi_good = rewards.features(shown, y_D, var_D, scene, kin)
+        phi_bad = rewards.features(y, y_D, var_D, scene, kin)
+        difference = type(old).from_vector(phi_good.vector(kinds) - phi_bad.vector(kinds),
+                                           kinds)
+        error = learning_error(ybar, y)
+        common = (scene.manipulated, kinds, iteration, alpha, difference, error, old)
+        if self.rule == 'paper':
+            raw = coactive_step(old, phi_good, phi_bad, alpha['base'], alpha['obstacles'])
+            new = raw.project()
+            report = UpdateReport(*common, new, _clipped(raw, new, kinds), self.rule)
+        else:
+            step = (alpha_vector(kinds, alpha['base'], alpha['obstacles'])
+                    * scaled_step(phi_good, phi_bad, kinds, self.eta) * self._free(kinds))
+            config = adapt_config if adapt_config is not None else self.config
+            new, raw, length, after, trials = self._search(
+                old, step, kinds, ybar, error, (y_D, var_D, scene, kin, config))
+            report = UpdateReport(*common, new, _clipped(raw, new, kinds), self.rule,
+                                  error_after=after, step={'length': length},
+                                  accepted=new != old, adaptations=len(trials),
+                                  trials=tuple(trials))
+        self.store.record_update(scene.manipulated, new, report.to_dict())
+        return new, report
+
+    def _free(self, kinds):
+        """Return 1 for each component of ``vector(kinds)`` the rule may move, else 0."""
+        prefixes = tuple('w_O[' if name == 'obstacle' else name + '[' for name in self.frozen)
+        return np.array([0.0 if name in self.frozen or name.startswith(prefixes) else 1.0
+                         for name in component_names(kinds)])
+
+    def _search(self, old, step, kinds, ybar, error, problem):
+        """Try the step lengths in order; return (weights, raw, length, e after, trials)."""
+        base = old.vector(kinds)
+        trials = []
+        for length in self.lengths:
+            raw = type(old).from_vector(base + length * step, kinds)
+            weights = raw.project()
+            if weights == old:
+                break   # nothing would change
+            status, trajectory = self._adapt(weights, problem)
+            after = None if trajectory is None else learning_error(ybar, trajectory)
+            trials.append({'length': length, 'error': after, 'status': status})
+            if after is not None and after <= error:
+                return weights, raw, length, after, trials
+        return old, old, 0.0, (float(error) if trials else None), trials
+
+    def _adapt(self, weights, problem):
+        """Run the adapter; return (status, trajectory or None when it failed)."""
+        y_D, var_D, scene, kin, config = problem
+        if self.adapter is None:
+            from coadapt_ros import adaptation  # late: only the checked rule adapts
+            result = adaptation.adapt(y_D, var_D, scene, weights, kin, config)
+        else:
+            result = self.adapter(y_D, var_D, scene, weights, kin, config)
+        status = 'done'
+        if hasattr(result, 'trajectory'):
+            status = str(getattr(result, 'status', 'done'))
+            if not getattr(result, 'success', True):
+                return status, None
+            result = result.trajectory
+        trajectory = np.asarray(result, dtype=float)
+        if trajectory.shape != np.shape(y_D) or not np.all(np.isfinite(trajectory)):
+            return 'bad trajectory', None
+        return status, trajectory
+
+
+def _clipped(raw, new, kinds):
+    """Return how many components the projection onto C changed."""
+    return int(np.count_nonzero(raw.vector(kinds) != new.vector(kinds)))
