@@ -337,12 +337,10 @@ def learner_option(pair):
 def make_learner(pipeline, store, rule):
     """Return a CoactiveLearner whose checked rule re-adapts through ``pipeline``.
 
-    Its moved-end checks condition ``pipeline``'s imitation on the moved ends; a checked
-    learner also gets :data:`LEARNER_OPTIONS`.
+    A checked learner also gets :data:`LEARNER_OPTIONS`.
     """
     options = dict(LEARNER_OPTIONS) if rule == 'checked' else {}
-    return CoactiveLearner(store, rule=rule, adapter=pipeline.learner_adapter,
-                           imitation_model=pipeline.imitation, **options)
+    return CoactiveLearner(store, rule=rule, adapter=pipeline.learner_adapter, **options)
 
 
 def correction(kind, pipeline, user, y, situation, rng):

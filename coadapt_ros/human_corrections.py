@@ -37,8 +37,8 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 
 from coadapt_ros import simulated_user
-from coadapt_ros.learning import learning_error, resample_trajectory
-from coadapt_ros.resampling import interpolate
+from coadapt_ros.learning import ease_ends, learning_error
+from coadapt_ros.resampling import interpolate, resample
 from coadapt_ros.scene import Scene
 from coadapt_ros.validation import finite_float, finite_rows, finite_vector, is_integer_at_least
 
@@ -121,7 +121,7 @@ class HumanCorrection:
 
 
 def prepare(joints, times, start, goal, n_steps):
-    """Resample a recording to ``n_steps`` samples by time and replace its ends.
+    """Resample a recording to ``n_steps`` samples by time and ease its ends onto the robot's.
 
     Parameters
     ----------
@@ -130,7 +130,8 @@ def prepare(joints, times, start, goal, n_steps):
     times : array_like, shape (N,)
         Its strictly increasing sample times.
     start, goal : array_like, shape (7,)
-        The robot's start and goal; they replace the first and last samples.
+        The robot's start and goal: the recording's ends are moved onto them smoothly
+        (:func:`coadapt_ros.learning.ease_ends`), not by a jump at the first and last sample.
     n_steps : int
         Samples T of the robot's trajectory.
 
@@ -138,10 +139,9 @@ def prepare(joints, times, start, goal, n_steps):
     -------
     numpy.ndarray, shape (n_steps, 7)
     """
-    out = resample_trajectory(joints, n_steps, times)
-    out[0] = finite_vector(start, out.shape[1], 'start')
-    out[-1] = finite_vector(goal, out.shape[1], 'goal')
-    return out
+    out = resample(finite_rows(joints, 7, 'recording', min_rows=2), n_steps, times)
+    return ease_ends(out, finite_vector(start, out.shape[1], 'start'),
+                     finite_vector(goal, out.shape[1], 'goal'))
 
 
 #: Joints of a posture change (the elbow swung about the shoulder-wrist line): the issue's

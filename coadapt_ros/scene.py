@@ -23,6 +23,7 @@ configurations of the left arm::
 from dataclasses import dataclass, field
 import os
 from pathlib import Path
+import unicodedata
 
 import numpy as np
 import yaml
@@ -382,3 +383,43 @@ def load_scenario(name_or_path):
     except ValueError as exc:
         raise ValueError(f'{path}: {exc}') from exc
     return scene, start, goal
+
+
+#: Longest manipulated-object or obstacle kind name (characters) accepted as a context key.
+MAX_NAME_LENGTH = 64
+#: What :func:`check_context_name` calls a character that ``str.isprintable`` refuses, by its
+#: Unicode category (Z: any separator other than the plain space, e.g. a no-break space).
+_UNPRINTABLE = {'Cc': 'a control character', 'Cf': 'a format character',
+                'Z': 'a space or separator other than a plain space'}
+
+
+def check_context_name(name, what='context'):
+    """Return ``name`` if it can be a weight-store key (a ``task/context`` or obstacle kind).
+
+    Parameters
+    ----------
+    name : str
+    what : str
+        What the name is, for the error message.
+
+    Raises
+    ------
+    ValueError
+        If it is not a non-empty printable string of at most :data:`MAX_NAME_LENGTH`
+        characters.
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f'{what} must be a non-empty string')
+    if len(name) > MAX_NAME_LENGTH:
+        raise ValueError(f'{what} is {len(name)} characters long; at most {MAX_NAME_LENGTH} '
+                         f'are accepted (it starts {name[:20]!r})')
+    if not name.isprintable():
+        index, char = next((i, c) for i, c in enumerate(name) if not c.isprintable())
+        category = unicodedata.category(char)
+        sort = _UNPRINTABLE.get(category[0] if category[0] == 'Z' else category,
+                                'a non-printable character')
+        label = unicodedata.name(char, '')
+        raise ValueError(f'{what} {name[:20]!r} contains {sort}, U+{ord(char):04X}'
+                         f'{" " + label if label else ""}, at position {index}: only printable '
+                         'characters (and plain spaces) are accepted')
+    return name

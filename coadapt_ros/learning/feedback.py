@@ -50,8 +50,6 @@ def learning_error(feedback, adapted):
     return float(np.mean(np.sum((ybar - y) ** 2, axis=1)))
 
 
-
-
 def check_endpoints(feedback, adapted, tolerance=0.05):
     """Reject feedback that does not start at the adapted start or end at its goal.
 
@@ -122,7 +120,6 @@ def prepare_feedback(feedback, adapted, times=None, tolerance=0.05):
                          f'difference {largest:.2g} rad), so there is nothing to learn from it; '
                          'send a corrected trajectory')
     return ybar
-
 
 
 def tool_progress(trajectory, kin, joint_share=PROGRESS_JOINT_SHARE):

@@ -22,7 +22,7 @@ import numpy as np
 from coadapt_ros import rewards
 from coadapt_ros.jsonable import to_plain
 from coadapt_ros.learning.feedback import (align_feedback, as_trajectory, learning_error,
-                                               prepare_feedback)
+                                           prepare_feedback)
 from coadapt_ros.learning.store import is_count, kinds_of
 from coadapt_ros.validation import finite_float
 

@@ -24,17 +24,12 @@ atomically and reconciles its history on the next start), and its thread is join
 ``max(30 s, 2 x time_limit)``; the log says if it did not end) so that nothing is computing
 while the process exits.
 
-The update is the core's checked one by default (``rule: checked``): every candidate is
+The update is the core's checked one by default (``rule: checked``): each step length is
 re-adapted, with the same adaptation parameters as adaptation_node (``time_limit``, ``horizon``,
 ``mode``, and the duration of the adapted trajectory for its velocity limits), and weights are
-kept only if the robot's next move comes closer to the correction. Trials are also checked
-with the start and goal moved (:func:`coadapt_ros.learning.moved_ends`), on the imitation that
-imitation_node would publish for the moved ends: the node learns the same ProMP from the same
-parameters (``demonstrations``, ``n_basis``, ``n_steps``, ``condition_noise``) at its first
-checked update; if it cannot, the checks blend the moved ends into the imitation and the
-status says so (``moved_ends``). The status message reports the error before and after, the
-accepted step, the adaptations it ran and the trials and checks answered from the learner's
-memo of earlier adaptations (``reused``).
+kept only if the robot's next move comes no further from the correction
+(:class:`coadapt_ros.learning.CoactiveLearner`). The status message reports the error before
+and after, the kept step length and the adaptations it ran.
 
 The weights live in ``weights_file`` (default ``$ROS_HOME/coadapt_ros/weights.yaml``, ROS_HOME
 defaulting to ``~/.ros``), written atomically by the core's WeightStore; on start the node
@@ -63,9 +58,6 @@ from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.adaptation_settings import adaptation_config, declare_adaptation_parameters
 from coadapt_ros.nodes.adaptation_settings import STOP_TIMEOUT, stop_timeout
 from coadapt_ros.nodes.contract_node import ContractNode
-from coadapt_ros.nodes.imitation_settings import declare_imitation_parameters
-from coadapt_ros.nodes.imitation_settings import learn_node_imitation
-from coadapt_ros.promp import resample
 from coadapt_ros.scene import Scene, Table
 
 #: How many imitation stamps are remembered for pairing with an adapted trajectory.
@@ -197,7 +189,6 @@ class LearningNode(ContractNode):
         self._task_context = ''  # not _context: rclpy's Node keeps its Context there
         self._imitations = {}    # stamp -> {'trajectory': msg, 'std': msg}
         self._adapted = None     # dict(msg=..., scene=...) of the latest adapted trajectory
-        self._promp, self._promp_problem = None, None   # for the moved-end checks, learned late
         self._weights_pub = self.publisher(String, 'reward/weights')
         self._error_pub = self.publisher(Float64, 'learning/error')
         self._status_pub = self.publisher(String, 'learning/status')
@@ -224,10 +215,10 @@ class LearningNode(ContractNode):
                 'manipulated object kind used until task/context says otherwise',
                 check=parameters.context_name, at_use=True)
         self._rule = declare(self, 'rule', 'checked',
-                             'learning rule: "checked" (the paper\'s directions, each step '
-                             're-adapted and kept only if it brings the next move closer to '
-                             'the feedback), "paper" (Algorithm 1) or "normalized" '
-                             '(per-feature normalised step)', read_only=True,
+                             'learning rule: "checked" (the paper\'s direction in each '
+                             'feature\'s units, its length re-adapted and kept only if the '
+                             'next move comes no further from the feedback) or "paper" '
+                             '(Algorithm 1)', read_only=True,
                              constraints='one of: ' + ', '.join(LEARNING_RULES),
                              check=parameters.one_of(LEARNING_RULES))
         self._tolerance = declare(self, 'endpoint_tolerance', 0.05,
@@ -237,43 +228,12 @@ class LearningNode(ContractNode):
         self._tool_offset = declare(self, 'tool_offset', [0.0, 0.0, 0.0],
                                     'tool point in the left_gripper frame (m), 3 numbers',
                                     read_only=True, check=parameters.finite_vector(3))
-        # the checked rule re-adapts: with adaptation_node's parameters, and it checks trials
-        # with the ends moved: with the imitation imitation_node would publish for them
+        # the checked rule re-adapts: with adaptation_node's parameters
         declare_adaptation_parameters(self)
-        declare_imitation_parameters(self)
 
     def _adapt_config(self, times):
         """Return the adaptation settings of adaptation_node for a trajectory's sample times."""
         return adaptation_config(self, float(times[-1] - times[0]))
-
-    def _imitation_model(self, n_steps):
-        """Return ``(start, goal) -> (y_D, var_D)``, each (n_steps, 7), or None (blend).
-
-        The ProMP of imitation_node's parameters, learned at the first checked update (a
-        few seconds; nodes that never learn pay nothing). If it cannot be learned the
-        moved-end checks blend the moved ends into the imitation instead, and say so.
-        """
-        if self._promp is None and self._promp_problem is None:
-            try:
-                self._promp, _ = learn_node_imitation(self)
-            except (ValueError, OSError) as error:
-                self._promp_problem = (f'cannot learn the imitation for the moved-end checks '
-                                       f'({error}); they blend the moved ends into the '
-                                       'imitation instead')
-                self.get_logger().warning(self._promp_problem)
-                self.health.note(self._promp_problem)
-        if self._promp is None:
-            return None
-        return functools.partial(self._moved_end_imitation, n_steps)
-
-    def _moved_end_imitation(self, n_steps, start, goal):
-        """Return the ProMP conditioned on ``start`` and ``goal``, resampled to n_steps."""
-        conditioned = self._promp.condition(
-            start, goal, noise=self.get_parameter('condition_noise').value)
-        mean, variance = conditioned.mean(), conditioned.variance()
-        if mean.shape[0] != n_steps:   # imitation_node's n_steps differs from this node's
-            mean, variance = resample(mean, n_steps), resample(variance, n_steps)
-        return mean, np.clip(variance, 0.0, None)
 
     def _open_store(self):
         """Load the weight store; a broken file is reported and never overwritten."""
@@ -372,15 +332,7 @@ class LearningNode(ContractNode):
                      iteration=report.iteration, clipped=report.clipped, rule=report.rule,
                      error_after=report.error_after, step=report.step,
                      accepted=report.accepted, adaptations=report.adaptations,
-                     reused=report.reused, waiting=waiting, **self._moved_ends_note())
-
-    def _moved_ends_note(self):
-        """Return the status fields saying how the moved-end checks got their imitation."""
-        if self._rule != 'checked':
-            return {}
-        if self._promp is not None:
-            return dict(moved_ends='imitation (ProMP)')
-        return dict(moved_ends='blend', moved_ends_problem=self._promp_problem)
+                     waiting=waiting)
 
     def _pair(self, msg):
         """Return the learner's inputs for a feedback message, or raise ValueError why not."""
@@ -403,8 +355,6 @@ class LearningNode(ContractNode):
         _, std = _parse(imitation['std'], names, 'the imitation/std')
         inputs = dict(adapted=adapted, feedback=feedback, y_D=y_d, var_D=np.square(std),
                       scene=scene, adapt_config=self._adapt_config(times))
-        if self._rule == 'checked':
-            inputs['imitation_model'] = self._imitation_model(y_d.shape[0])
         return inputs
 
     def _on_reset(self, request, response):
