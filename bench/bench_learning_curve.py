@@ -7,8 +7,8 @@ curves) and gives it ten times, re-adapting after each update. Prints one markdo
 seed and scenario: e(0), e(10), e(10)/e(0), the largest rise of e by one update as a share of
 e(0), e3 (s0, s1, e0) at 0 and 10, the adaptations the updates cost and the seconds.
 
-All corrections are synthetic. About 1 minute per knife curve and 5-10 per bottle curve
-(the bottle's moved-situation checks) on one core.
+All corrections are synthetic. About 15-30 s per knife curve and 1-2 minutes per bottle curve
+on one core.
 
 Run: ``.venv/bin/python bench/bench_learning_curve.py [--seeds 0,1] [--scenarios
 leaking_bottle,knife] [--kind human] [--rule checked] [--iterations 10] [--option key=value
@@ -169,7 +169,7 @@ def main(argv=None):
             with tempfile.TemporaryDirectory() as folder:
                 curve = experiments.learning_curve(pipeline, user, situation, args.rule,
                                                    args.iterations, folder, args.kind,
-                                                   np.random.default_rng(seed))
+                                                   np.random.default_rng(seed), person=seed)
             print_row(seed, name, curve, began)
             print(f'[curve] seed {seed} {name}: e = '
                   + ' '.join(f'{x:.3f}' for x in curve['errors']), file=sys.stderr,

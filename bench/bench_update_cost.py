@@ -1,20 +1,18 @@
-"""Where one checked update's time goes: its re-adaptations by kind, count and CPU time.
+"""What one checked update costs, against one adaptation of the same run.
 
 The scenario's situation is adapted under the initial weights, a human-like correction is
 drawn (:mod:`coadapt_ros.human_corrections`, seeded as ``bench_learning_curve.py`` seeds
 its curves) and given ``--updates`` times, re-adapting after each update (the paper's
-protocol). Every re-adaptation of the learner is timed (CPU) and sorted by kind: a trial
-(the training situation) or a check (a moved situation), and whether it succeeded. Prints
-one markdown table per update. All corrections are synthetic.
+protocol). Prints one row per update: its CPU time, its re-adaptations (trials, and which
+failed) and its cost in units of the plain adaptation that follows it (the robot's next
+move), then the median of that ratio. All corrections are synthetic.
 
 Run: ``.venv/bin/python bench/bench_update_cost.py [--scenario leaking_bottle] [--seed 0]
-[--updates 2] [--option key=value ...]`` (``--option`` sets a
-:class:`coadapt_ros.learning.CoactiveLearner` keyword, e.g. ``--option memo=0``).
-About 30 s per bottle update, a few seconds per knife update.
+[--updates 10] [--option key=value ...]`` (``--option`` sets a
+:class:`coadapt_ros.learning.CoactiveLearner` keyword, e.g. ``--option lengths=[1.0]``).
 """
 
 import argparse
-import collections
 import sys
 import tempfile
 import time
@@ -58,18 +56,13 @@ class TimedAdapter:
         return result
 
 
-def print_update(number, report, calls, seconds):
-    """Print one update's table: per kind and outcome, the runs and their CPU time."""
-    totals = collections.defaultdict(lambda: [0, 0.0])
-    for kind, outcome, cpu in calls:
-        totals[(kind, outcome)][0] += 1
-        totals[(kind, outcome)][1] += cpu
-    print(f'\nUpdate {number}: {seconds:.1f} s of CPU, {report.adaptations} adaptations, '
-          f'{report.reused} answered by the memo, e {report.error_before:.3f} -> '
-          f'{report.error_after if report.error_after is None else round(report.error_after, 3)}'
-          '\n\n| re-adaptation | outcome | runs | CPU (s) | per run (s) |\n|---|---|---|---|---|')
-    for (kind, outcome), (runs, cpu) in sorted(totals.items()):
-        print(f'| {kind} | {outcome} | {runs} | {cpu:.1f} | {cpu / runs:.2f} |')
+def print_update(number, report, calls, seconds, adaptation_seconds):
+    """Print one update's row: CPU time, re-adaptations and cost in adaptations."""
+    failed = sum(outcome != 'succeeded' for _, outcome, _ in calls)
+    after = 'none' if report.error_after is None else f'{report.error_after:.3f}'
+    print(f'| {number} | {seconds:.2f} | {len(calls)} ({failed} failed) | '
+          f'{adaptation_seconds:.2f} | {seconds / adaptation_seconds:.1f} | '
+          f'{report.error_before:.3f} -> {after} |')
 
 
 def main(argv=None):
@@ -84,20 +77,27 @@ def main(argv=None):
     adapter = TimedAdapter(situation)
     with tempfile.TemporaryDirectory() as folder:
         learner = learning.CoactiveLearner(
-            learning.WeightStore(f'{folder}/weights.yaml'), adapter=adapter,
-            imitation_model=pipeline.imitation, **args.option)
+            learning.WeightStore(f'{folder}/weights.yaml'), adapter=adapter, **args.option)
         y = pipeline.adapt(situation, learner.weights_for(scene))
         feedback = experiments.correction('human', pipeline, user, y, situation,
-                                          np.random.default_rng(args.seed))
+                                          np.random.default_rng(args.seed), args.seed)
         print(f'{args.scenario}, seed {args.seed}: the human-like correction given '
-              f'{args.updates} times (e over 7 joints)')
+              f'{args.updates} times (e over 7 joints)\n\n| update | CPU (s) | '
+              're-adaptations | next adaptation (s) | update / adaptation | e |\n'
+              '|---|---|---|---|---|---|')
+        ratios = []
         for number in range(1, args.updates + 1):
             adapter.calls.clear()
             began = time.process_time()
             new, report = learner.update(y, feedback, situation.y_D, situation.var_D, scene,
                                          kin)
-            print_update(number, report, adapter.calls, time.process_time() - began)
+            seconds = time.process_time() - began
+            began = time.process_time()
             y = pipeline.adapt(situation, new)
+            plain = time.process_time() - began
+            print_update(number, report, list(adapter.calls), seconds, plain)
+            ratios.append(seconds / plain)
+        print(f'\nmedian update / adaptation: {np.median(ratios):.1f}')
 
 
 if __name__ == '__main__':

@@ -13,19 +13,22 @@ mode, without the reward model:
   shape-preserving (PCHIP) curve in arc length, which does not overshoot them; the curve is
   pushed outwards until the recorded tool path clears every obstacle's zone by ``clearance``.
 * **Posture.** The person holds the arm in a posture of their own: the joints come from IK
-  (the tool held as the robot holds it) seeded from, and pulled towards, another arm posture,
-  offset from the robot's by ``posture`` (an elbow swing of 0.35-0.55 rad at s0, e0 and w0 and
-  a 0.15-0.4 rad wrist roll at w2 by default) where they take the arm, 0.8-1.2 times that on
-  the way and 0.5-0.8 times it where they release it, so the recording starts and ends away
-  from the robot's start and goal in joint space although the tool is where the robot's is.
-  These follow the real recording of issue 12 (0.74 rad from the start at s0, e0, w0, 0.47
-  from the goal, RMS [0.56 0.11 0.54 0.18 0.68 0.13 0.28] rad against the imitation).
+  (the tool held as the robot holds it) seeded from, and pulled towards, the robot's
+  configuration plus a smooth posture offset that is largest mid-movement: ``posture`` (an
+  elbow swing of 0.4-0.9 rad at s0, e0 and w0, s0 and w0 one way and e0 the other, and a
+  0.15-0.4 rad wrist roll at w2 by default, :func:`person_posture`) times
+  ``b(s) + (1 - b(s)) ((1 - s) start + s release)``, ``b = sin^2(pi s)`` over the path's
+  progress s. Where they take the arm (``start``, 0.3-0.6 of it) and release it
+  (``release``, 0.3-0.6) the offset is smaller, so the recording starts and ends a few tenths
+  of a radian from the robot's start and goal in joint space although the tool is where the
+  robot's is. The same person holds the same posture for the same task in every situation
+  (pass the same ``posture``). These follow real kinesthetic recordings on Baxter (offsets up
+  to ~0.9 rad mid-movement, 0.74 rad from the start over s0, e0, w0, 0.47 from the goal).
 * **Timing.** A rest at the start and at the end, one or two hesitations on the way, an
   uneven speed (a smooth random speed profile) and a lead or lag against an even pace give a
-  recording of a person's length, tens of seconds at 100 Hz.
-* **Preparation**, as the paper's authors did: the recording is resampled (by time) to the
-  robot's T samples and its first and last samples are replaced by the robot's start and goal
-  (:func:`prepare`).
+  recording of a person's length, 20-30 s at 100 Hz.
+* **Preparation**: the recording is resampled (by time) to the robot's T samples and its ends
+  are eased onto the robot's start and goal (:func:`prepare`).
 
 Against the robot's trajectory such a correction gives an error ``e`` of order 1 rad^2, like a
 real one recorded on Baxter (e(0) ~ 1.2 rad^2), not the ~0.07 rad^2 of the simulated user.
@@ -46,10 +49,9 @@ from coadapt_ros.validation import finite_float, finite_rows, finite_vector, is_
 RATE = 100.0
 #: The person's posture difference, per unit: the elbow swung about the shoulder-wrist line
 #: (s0 and w0 one way, e0 the other keeps the tool where it is), scaled by a random amount in
-#: :data:`POSTURE_RANGE` (rad) of random sign. The real recording of the issue starts 0.74 rad
-#: (norm over s0, e0, w0) from the robot's start: the amount 0.35-0.55 gives 0.6-0.95.
+#: :data:`POSTURE_RANGE` (rad, mid-movement) of random sign.
 POSTURE_PATTERN = (1.0, 0.0, -1.0, 0.0, 1.0, 0.0, 0.0)
-POSTURE_RANGE = (0.35, 0.55)
+POSTURE_RANGE = (0.4, 0.9)
 #: Range (rad, random sign) of the person's wrist roll (w2 about the tool axis; the real
 #: recording differs from the imitation by 0.28 rad RMS at w2).
 ROLL_RANGE = (0.15, 0.4)
@@ -57,9 +59,6 @@ ROLL_RANGE = (0.15, 0.4)
 #: recording's tool path lies 0.14 m from the imitation's on average and 0.43 m at most
 #: (clearing the bowl by 1 cm, so most of that is timing); an even pace gives 0.09 and 0.17 m.
 SKEW_RANGE = (1.5, 3.0)
-#: Share of the path over which the person's posture changes after taking the arm (and before
-#: releasing it) to the one they hold on the way.
-SETTLE = 0.05
 #: Largest joint change (rad) between consecutive IK samples of the path before the posture
 #: pull is dropped for plain tracking from the previous sample.
 MAX_JUMP = 0.2
@@ -91,7 +90,7 @@ class HumanCorrection:
     joints : numpy.ndarray, shape (N, 7)
         The recording: joint angles (rad) at ``times``.
     prepared : numpy.ndarray, shape (T, 7)
-        The recording resampled to the robot's T samples with its ends replaced by the robot's
+        The recording resampled to the robot's T samples with its ends eased onto the robot's
         start and goal (what the learner is given).
     tool_path : numpy.ndarray, shape (N, 3)
         Tool points of the recording (m).
@@ -372,10 +371,23 @@ def _toward(kin, target, q, rest, tool_axis, rounds, gain=0.5):
     return q
 
 
+def person_posture(rng=None):
+    """Return a person's posture offset (7,) (rad): an elbow swing and a wrist roll.
+
+    :data:`POSTURE_PATTERN` times an amount in :data:`POSTURE_RANGE` of random sign, plus a
+    wrist roll (w2) in :data:`ROLL_RANGE` of random sign. Draw it once per person and task and
+    pass it to every :func:`human_correction` of theirs: a person repeats their posture.
+    """
+    rng = np.random.default_rng(rng)
+    drawn = rng.choice((-1.0, 1.0)) * rng.uniform(*POSTURE_RANGE) * np.array(POSTURE_PATTERN)
+    drawn[6] += rng.choice((-1.0, 1.0)) * rng.uniform(*ROLL_RANGE)
+    return drawn
+
+
 def human_correction(reference, scene, kin, manner, rng=None, kinds=None, clearance=0.02,
-                     posture=None, keep_range=(0.8, 1.2), release_range=(0.5, 0.8),
+                     posture=None, start_range=(0.3, 0.6), release_range=(0.3, 0.6),
                      berth_range=(0.0, 0.02), lift_range=(0.02, 0.06),
-                     duration_range=(20.0, 40.0),
+                     duration_range=(20.0, 30.0),
                      ik_samples=120, rate=RATE):
     """Return a correction recorded the way a person would, for the robot's ``reference``.
 
@@ -398,16 +410,12 @@ def human_correction(reference, scene, kin, manner, rng=None, kinds=None, cleara
         path keeps a third of it from every sphere (or half the start's or goal's own gap,
         if smaller), and stays 2 cm above the table.
     posture : array_like, shape (7,), optional
-        Posture offset (rad) of the person's arm where they take it; by default
-        :data:`POSTURE_PATTERN` times a random amount in :data:`POSTURE_RANGE` of random sign,
-        plus a wrist roll (w2) in :data:`ROLL_RANGE` of random sign.
-    keep_range : (float, float)
-        Range of the share of the posture offset the person holds on the way (the real
-        recording differs from the imitation more on the way than at its start: 0.56, 0.54,
-        0.68 rad RMS at s0, e0, w0).
+        Posture offset (rad) of the person's arm mid-movement; drawn from ``rng`` by
+        :func:`person_posture` by default.
+    start_range : (float, float)
+        Range of the share of the posture offset where the person takes the arm.
     release_range : (float, float)
-        Range of the share of the offset left where they release the arm at the goal (the
-        real recording ends 0.47 rad from the goal, starts 0.74 from the start).
+        Range of the share of the offset left where they release the arm at the goal.
     berth_range : (float, float)
         Range (m) of the extra gap the person leaves beyond ``clearance`` at the pass (the
         real recording's tool path clears the bowl's zone by 1 cm).
@@ -447,7 +455,7 @@ def human_correction(reference, scene, kin, manner, rng=None, kinds=None, cleara
         raise ValueError(f'clearance must be a positive gap (m), got {clearance!r}')
     if posture is not None:
         posture = finite_vector(posture, 7, 'posture')
-    for name, pair in (('keep_range', keep_range), ('release_range', release_range),
+    for name, pair in (('start_range', start_range), ('release_range', release_range),
                        ('berth_range', berth_range), ('lift_range', lift_range)):
         if _range(pair, name)[0] < 0.0:
             raise ValueError(f'{name} must not be negative, got {pair!r}')
@@ -459,12 +467,11 @@ def human_correction(reference, scene, kin, manner, rng=None, kinds=None, cleara
     ends = kin.fk(y[[0, -1]])
     mid = 0.5 * (ends[0] + ends[1])
     target = min(chosen, key=lambda o: np.linalg.norm(o.center[:2] - mid[:2]))
-    drawn = rng.choice((-1.0, 1.0)) * rng.uniform(*POSTURE_RANGE) * np.array(POSTURE_PATTERN)
-    drawn[6] += rng.choice((-1.0, 1.0)) * rng.uniform(*ROLL_RANGE)
+    drawn = person_posture(rng)
     posture = drawn if posture is None else posture  # drawn anyway: the same rest follows
     posture = np.asarray(posture, dtype=float)
-    first_posture = other_posture(kin, y[0], posture, kin.pose(y[0])[:3, 2])
-    shares = (rng.uniform(*keep_range), rng.uniform(*release_range))
+    shares = (rng.uniform(*start_range), rng.uniform(*release_range))
+    first_posture = other_posture(kin, y[0], shares[0] * posture, kin.pose(y[0])[:3, 2])
     last_posture = other_posture(kin, y[-1], shares[1] * posture, kin.pose(y[-1])[:3, 2])
     times, progress, rests = progress_profile(rng, duration_range, rate=rate)
     # the start or goal itself may stand close to a sphere: ask for what it allows
@@ -513,10 +520,10 @@ def _track(kin, path, reference, posture, shares, first):
     """Return IK solutions (M, 7) along a tool path, each seeded from the one before.
 
     Each is pulled towards the reference's configuration at the same phase plus the person's
-    posture offset: whole where the person takes the arm, ``shares = (keep, release)`` of it
-    on the way and where they release it, changing within about :data:`SETTLE` of the path.
+    posture offset times ``b + (1 - b) ((1 - s) start + s release)``, ``b = sin^2(pi s)`` at
+    the path's progress s, ``shares = (start, release)``: whole mid-movement.
     """
-    keep, release = shares
+    start, release = shares
     solutions = np.empty((len(path), 7))
     phases = np.linspace(0.0, 1.0, len(reference))
     axes = kin.pose(reference)[:, :3, 2]  # the person keeps the tool as the robot holds it
@@ -525,8 +532,8 @@ def _track(kin, path, reference, posture, shares, first):
     q = first
     for index, point in enumerate(path):
         share, robot = along[index], robots[index]
-        offset = posture * (keep + (1.0 - keep) * np.exp(-(share / SETTLE) ** 2)
-                            + (release - keep) * np.exp(-((1.0 - share) / SETTLE) ** 2))
+        bump = np.sin(np.pi * share) ** 2
+        offset = posture * (bump + (1.0 - bump) * ((1.0 - share) * start + share * release))
         axis = tool_axes[index] / np.linalg.norm(tool_axes[index])
         rest = kin.clip(robot + offset)
 

@@ -124,15 +124,11 @@ def test_learning_curve_with_human_like_feedback_never_rises(tmp_path, kin):
     curve = experiments.learning_curve(pipeline, user, situation, 'checked', 2, tmp_path,
                                        'human', np.random.default_rng(0))
     assert len(curve['errors']) == len(curve['errors_3']) == 3 and curve['errors'][0] > 0.3
-    learner = experiments.make_learner(pipeline, None, 'checked')
-    budget, slack = learner.budget, learner.manner_slack
-    assert learner.imitation_model is line_imitation  # the moved-end checks use the imitation
-    # never further, but for the slack a trial that takes on the person's manner may use
-    assert all(b <= (1 + slack) * a for a, b in zip(curve['errors'], curve['errors'][1:]))
-    assert curve['largest_rise'] <= slack
-    # each update: at most `budget` trials, and the robot's weights and every trial checked
-    # on at most six moved situations (two obstacle moves, four end moves)
-    assert all(1 <= n <= 7 * budget + 6 for n in curve['adaptations'])
+    budget = experiments.make_learner(pipeline, None, 'checked').budget
+    # never further: each kept step was re-adapted and came no further from the correction
+    assert all(b <= a for a, b in zip(curve['errors'], curve['errors'][1:]))
+    assert curve['largest_rise'] <= 0.0
+    assert all(1 <= n <= budget for n in curve['adaptations'])
     assert all(0 < e3 <= e for e3, e in zip(curve['errors_3'], curve['errors']))  # a subset
     weights = np.zeros((40, 7))
     weights[:, list(experiments.PAPER_JOINTS)] = 1.0
@@ -175,7 +171,7 @@ def test_summary_table_lists_every_context_and_rule():
     rule = {'after': {'success': 1.0, 'collision_free': 1.0, 'around': 1.0, 'above': 0.0},
             'feedbacks': 3, 'normalized_regret': 0.05,
             'cos_after': {'all': 0.9, 'obstacle': 0.95}}
-    context = {'imitation_collides': 1.0, 'rules': {'paper': rule, 'normalized': rule},
+    context = {'imitation_collides': 1.0, 'rules': {'paper': rule, 'simulated, checked': rule},
                'before': {'success': 0.0, 'around': 0.0, 'above': 1.0},
                'cos_before': {'all': 0.8, 'obstacle': 0.0}}
     curve = {'rule': 'paper', 'T': 200, 'errors': [1.0, 0.5, 0.2, 0.1], 'ratio': 0.1,
@@ -204,18 +200,18 @@ def test_summary_table_lists_every_context_and_rule():
 
 def test_learner_options_reach_the_checked_learners_only(monkeypatch):
     pipeline = experiments.Pipeline(None, lambda s, g: None)
-    monkeypatch.setattr(experiments, 'LEARNER_OPTIONS', {'imitation': 'never', 'ends': 0.0})
+    monkeypatch.setattr(experiments, 'LEARNER_OPTIONS', {'eta': 0.5, 'frozen': ['w_D']})
     checked = experiments.make_learner(pipeline, None, 'checked')
-    assert checked.imitation == 'never' and checked.ends == 0.0
+    assert checked.eta == 0.5 and checked.frozen == ('w_D',)
     paper = experiments.make_learner(pipeline, None, 'paper')
-    assert paper.imitation == 'held' and paper.ends == learning.END_SHIFT
+    assert paper.eta == learning.learner.ETA and paper.frozen == ()
 
 
 def test_learner_options_parse_yaml_values_and_name_a_bad_pair():
     from coadapt_ros import experiments
 
-    assert dict(map(experiments.learner_option, ['imitation=never', 'ends=0.0', 'compass=true'])) \
-        == {'imitation': 'never', 'ends': 0.0, 'compass': True}
+    assert dict(map(experiments.learner_option, ['frozen=[w_P]', 'eta=0.5', 'align=false'])) \
+        == {'frozen': ['w_P'], 'eta': 0.5, 'align': False}
     with pytest.raises(ValueError, match="key=value, got 'budget'"):
         experiments.learner_option('budget')
 

@@ -28,7 +28,7 @@ def test_a_correction_looks_like_a_person_s(kin, situations, name, manner, seed)
     scene, start, goal, y_D, y = situations[name]
     made = human_corrections.human_correction(y, scene, kin, manner, rng=seed)
     # a person's length at Baxter's 100 Hz
-    assert 20.0 <= made.duration <= 40.0 and len(made.times) >= 2000
+    assert 20.0 <= made.duration <= 30.0 and len(made.times) >= 2000
     np.testing.assert_allclose(np.diff(made.times), 0.01, atol=1e-9)
     # rests at both ends and at least one hesitation on the way (no motion for >= 0.5 s)
     speed = np.linalg.norm(np.diff(made.joints, axis=0), axis=1)
@@ -42,22 +42,26 @@ def test_a_correction_looks_like_a_person_s(kin, situations, name, manner, seed)
     # uneven timing: the speed while moving varies by more than a factor 2 beyond the ramps
     moving = speed[speed > 0.05 * speed.max()]
     assert np.percentile(moving, 90) > 2 * np.percentile(moving, 10)
-    # another arm posture, as in the real recording (0.74 rad from the start at s0, e0, w0,
-    # 0.47 from the goal): the recording starts and ends away from the robot's start and goal
+    # another arm posture: the recording starts and ends a few tenths of a radian away from
+    # the robot's start and goal (over s0, e0, w0)
     swing = [0, 2, 4]
-    assert 0.5 <= np.linalg.norm((made.joints[0] - start)[swing]) <= 1.0
-    assert 0.25 <= np.linalg.norm((made.joints[-1] - goal)[swing]) <= 0.8
+    assert 0.15 <= np.linalg.norm((made.joints[0] - start)[swing]) <= 1.0
+    assert 0.15 <= np.linalg.norm((made.joints[-1] - goal)[swing]) <= 1.0
     assert np.max(np.abs(made.joints[-1] - goal)) <= 0.8  # no other IK branch at the goal
-    # held on the way, in the joints the real recording differs in (RMS [0.56 0.11 0.54
-    # 0.18 0.68 0.13 0.28] rad against the imitation): w0 most, s1 and w1 little
+    # a posture held mid-movement (by the progress along the path): larger there than at the
+    # start, a few tenths of a radian at s0, e0, w0, s0 and w0 one way and e0 the other
+    middle = (learning.align_feedback(made.prepared, y, kin) - y)[len(y) // 2]
+    assert np.all(np.abs(middle[swing]) >= 0.15) and np.max(np.abs(middle[swing])) <= 1.5
+    assert np.sign(middle[0]) == -np.sign(middle[2]) == np.sign(middle[4])
+    assert np.linalg.norm(middle[swing]) > np.linalg.norm((made.joints[0] - start)[swing])
     rms = np.sqrt(np.mean((made.prepared - y_D) ** 2, axis=0))
-    assert rms[4] >= max(rms[1], rms[3], rms[5]) and max(rms[1], rms[5]) < 0.35
-    assert 0.1 <= rms[6] <= 0.45  # the wrist roll
+    assert max(rms[1], rms[5]) < 0.35
     np.testing.assert_allclose(kin.fk(made.joints[0]), kin.fk(start), atol=1e-4)
-    # prepared as the paper's authors did: T samples, ends replaced by the start and goal
+    # prepared: T samples, ends eased onto the robot's start and goal without a jump
     assert made.prepared.shape == y.shape
-    np.testing.assert_array_equal(made.prepared[0], y[0])
-    np.testing.assert_array_equal(made.prepared[-1], y[-1])
+    np.testing.assert_allclose(made.prepared[[0, -1]], y[[0, -1]], atol=1e-12)
+    steps = np.abs(np.diff(made.prepared, axis=0))
+    assert steps[[0, 1, -2, -1]].max() < 0.01   # no jump onto the robot's ends
     learning.check_endpoints(made.prepared, y)
     # e(0) of order 1 rad^2 against the robot's trajectory and the imitation
     for reference in (y, y_D):
@@ -104,8 +108,8 @@ def test_the_generator_does_not_use_the_reward_model():
     ({'posture': np.full(7, np.nan)}, 'posture contains NaN'),
     ({'clearance': -0.1}, 'clearance must be a positive gap'),
     ({'clearance': float('nan')}, 'clearance must be finite'),
-    ({'keep_range': 0.9}, 'keep_range must be a pair'),
-    ({'keep_range': (np.nan, 1.0)}, 'keep_range low must be finite'),
+    ({'start_range': 0.9}, 'start_range must be a pair'),
+    ({'start_range': (np.nan, 1.0)}, 'start_range low must be finite'),
     ({'lift_range': (0.06, 0.02)}, 'low <= high'),
     ({'berth_range': (-0.1, 0.0)}, 'must not be negative'),
     ({'duration_range': (40.0, 20.0)}, 'low <= high'),
@@ -138,5 +142,19 @@ def test_prepare_and_other_posture_check_their_vectors(kin, situations):
     frozen = y.copy()
     frozen.setflags(write=False)
     out = human_corrections.prepare(frozen, times, start, goal, 10)
-    np.testing.assert_array_equal(out[0], start)
+    np.testing.assert_allclose(out[0], start, atol=1e-12)
     np.testing.assert_array_equal(frozen, y)
+
+
+def test_a_person_repeats_their_posture_and_pace_varies(kin, situations):
+    """The same posture for the same person, another one for another person."""
+    first = human_corrections.person_posture(5)
+    np.testing.assert_array_equal(first, human_corrections.person_posture(5))
+    assert not np.allclose(first, human_corrections.person_posture(6))
+    assert 0.4 <= abs(first[0]) <= 0.9 and first[0] == -first[2] == first[4]
+    scene, _, _, _, y = situations['knife_duck']
+    made = [human_corrections.human_correction(y, scene, kin, 'above', rng=seed, posture=first)
+            for seed in (0, 1)]
+    middles = [(learning.align_feedback(m.prepared, y, kin) - y)[len(y) // 2] for m in made]
+    assert np.all(np.sign(middles[0][[0, 2, 4]]) == np.sign(middles[1][[0, 2, 4]]))
+    assert made[0].duration != made[1].duration

@@ -95,8 +95,11 @@ def test_update_uses_the_rewards_features_and_per_key_alphas(tmp_path, kin, task
     new, report = learner.update(adapted, feedback, y_D, var_D, scene, kin)
     diff = (rewards.features(feedback, y_D, var_D, scene, kin).vector(('bowl',))
             - rewards.features(adapted, y_D, var_D, scene, kin).vector(('bowl',)))
-    expected = rewards.RewardWeights.from_vector(w0.vector(('bowl',)) + diff, ('bowl',))
-    assert new == expected.project()
+    paper_features = np.arange(diff.size) < diff.size - 7 * rewards.POSTURE_BUMPS
+    expected = rewards.RewardWeights.from_vector(w0.vector(('bowl',)) + diff * paper_features,
+                                                 ('bowl',))
+    assert new == expected.project()   # the paper's features only: w_P stays at 0
+    np.testing.assert_array_equal(new.w_P, 0.0)
     np.testing.assert_allclose(report.feature_difference.vector(('bowl',)), diff)
     assert report.alpha == {'base': 1.0, 'obstacles': {'bowl': 1.0}}
     assert report.error == pytest.approx(learning.learning_error(feedback, adapted))

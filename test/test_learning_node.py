@@ -15,11 +15,9 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 import yaml
 
-from coadapt_ros.demonstrations import default_demonstrations_dir, learn_imitation
 from coadapt_ros.learning import CoactiveLearner, learning_error, WeightStore
 from coadapt_ros.nodes import conversions, learning_node, qos
 from coadapt_ros.nodes.learning_node import default_weights_file, LearningNode
-from coadapt_ros.promp import resample
 from coadapt_ros.resources import share_path
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
                            obstacles_msg, publish_at_rate, scenario, statuses)
@@ -150,37 +148,15 @@ def test_the_checked_rule_re_adapts_with_the_adaptation_parameters(ros, tmp_path
     _, _, adapted, feedback = trajectories()
     reply = client.send_feedback(feedback, timeout=120.0)
     assert reply['status'] == 'updated' and reply['rule'] == 'checked', reply
-    assert 1 <= reply['adaptations'] <= 3 * CoactiveLearner(None).budget + 2  # with checks
+    assert 1 <= reply['adaptations'] <= CoactiveLearner(None).budget
     assert reply['error'] == pytest.approx(learning_error(feedback, adapted))
     assert reply['error_after'] <= reply['error']  # never further from the correction
-    assert set(reply['step']) >= {'all', 'w_D'} and isinstance(reply['accepted'], bool)
+    assert set(reply['step']) == {'length'} and isinstance(reply['accepted'], bool)
     config = configs[-1]
     assert config.horizon == 7 and config.time_limit == 20.0 and config.mode == 'mpc'
     assert config.duration == pytest.approx(10.0) and config.velocity_limits
     entry = WeightStore(path).history()[-1]['report']
-    assert entry['adaptations'] == reply['adaptations'] and entry['reused'] == reply['reused']
-    assert reply['moved_ends'] == 'imitation (ProMP)'   # learned at this first update
-
-
-def test_the_moved_end_checks_condition_imitation_nodes_promp(ros, tmp_path):
-    node = make_node(ros, tmp_path / 'w.yaml', rule='checked', n_steps=120)
-    _, start, goal = scenario()
-    imitation = node._imitation_model(200)           # learned here, from the same parameters
-    y_d, var_d = imitation(start, goal)
-    conditioned = learn_imitation([default_demonstrations_dir()], n_steps=120).condition(
-        start, goal, noise=1e-6)                     # what imitation_node would publish
-    assert y_d.shape == var_d.shape == (200, 7) and np.all(var_d >= 0.0)
-    assert np.allclose(y_d[[0, -1]], [start, goal], atol=1e-3)
-    assert np.allclose(y_d, resample(conditioned.mean(), 200))
-    assert np.allclose(node._imitation_model(120)(start, goal)[0], conditioned.mean())
-
-
-def test_moved_end_checks_without_demonstrations_blend_and_say_why(ros, tmp_path):
-    node = make_node(ros, tmp_path / 'w.yaml', rule='checked',
-                     demonstrations=[str(tmp_path / 'missing')])
-    assert node._imitation_model(200) is None       # the node keeps running and says why
-    note = node._moved_ends_note()
-    assert note['moved_ends'] == 'blend' and 'missing' in note['moved_ends_problem']
+    assert entry['adaptations'] == reply['adaptations']
 
 
 def test_feedback_with_nothing_to_correct_is_rejected_and_changes_nothing(ros, tmp_path):

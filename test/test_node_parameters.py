@@ -202,7 +202,7 @@ def test_imitation_node_parameters(ros, tmp_path, demos):
 
 def test_learning_node_parameters(ros, tmp_path):
     node = build(ros, LearningNode, tmp_path)
-    for name, value in (('rule', 'normalized'), ('weights_file', 'x.yaml'),
+    for name, value in (('rule', 'paper'), ('weights_file', 'x.yaml'),
                         ('endpoint_tolerance', 0.1)):
         assert not set_one(node, name, value).successful, name               # read-only
     refused = set_one(node, 'context', '')

@@ -70,7 +70,8 @@ def coactive_step(weights, phi_feedback, phi_adapted, base_alpha, obstacle_alpha
     Returns
     -------
     RewardWeights
-        ``w + alpha (phi(ybar) - phi(y))`` per part (not projected; may lie outside C).
+        ``w + alpha (phi(ybar) - phi(y))`` per part of the paper's features (not projected;
+        may lie outside C); the posture weights ``w_P``, beyond the paper, are kept.
     """
     kinds = kinds_of(weights)
     if kinds_of(phi_feedback) != kinds or kinds_of(phi_adapted) != kinds:
@@ -82,17 +83,20 @@ def coactive_step(weights, phi_feedback, phi_adapted, base_alpha, obstacle_alpha
                          f'{sorted(obstacle_alpha)}')
     alpha = alpha_vector(kinds, base_alpha, obstacle_alpha)
     step = phi_feedback.vector(kinds) - phi_adapted.vector(kinds)
+    step[feature_groups(kinds)[-1]] = 0.0   # the paper has no posture features
     return type(weights).from_vector(weights.vector(kinds) + alpha * step, kinds)
 
 
 def scaled_step(phi_feedback, phi_adapted, kinds, eta=ETA):
-    """Return the checked rule's step direction: the paper's, each feature in its own units.
+    """Return the checked rule's step direction: the paper's, each feature group in its units.
 
-    ``s_j = eta (u_j - l_j) (phi_j(ybar) - phi_j(y)) / (|phi_j(ybar)| + |phi_j(y)|)``: the
-    feature difference relative to the features' size (in [-1, 1], 0 where both are 0), times
-    ``eta`` of weight j's box width. Each weight moves in the sign of its feature difference,
-    as in the paper, but by an amount that does not depend on the feature's unit (rad^2, m,
-    m^2) or on the number of samples T.
+    Per group g of features of one kind (:func:`feature_groups`: w_D, w_C, each obstacle
+    block, w_B, w_S, w_P), ``s_j = eta (u_j - l_j) (phi_j(ybar) - phi_j(y)) / n_g`` with
+    ``n_g = max_{k in g} (|phi_k(ybar)| + |phi_k(y)|)``: the feature differences relative to
+    the group's size (so within [-1, 1], the group's direction kept), times ``eta`` of the box
+    width. Each weight moves in the sign of its feature difference, as in the paper, by an
+    amount independent of the feature's unit (rad^2, m, m^2) and of the number of samples T,
+    and smaller as the robot's trajectory comes closer to the feedback.
 
     Returns
     -------
@@ -100,9 +104,27 @@ def scaled_step(phi_feedback, phi_adapted, kinds, eta=ETA):
     """
     good, bad = phi_feedback.vector(kinds), phi_adapted.vector(kinds)
     size = np.abs(good) + np.abs(bad)
-    relative = np.divide(good - bad, size, out=np.zeros_like(size), where=size > 0.0)
+    norm = np.zeros_like(size)
+    for group in feature_groups(kinds):
+        norm[group] = size[group].max()
+    relative = np.divide(good - bad, norm, out=np.zeros_like(size), where=norm > 0.0)
     width = rewards.RewardWeights.upper_bounds(kinds) - rewards.RewardWeights.lower_bounds(kinds)
     return eta * width * relative
+
+
+def feature_groups(kinds):
+    """Return the slices of ``RewardWeights.vector(kinds)`` that hold features of one kind.
+
+    w_D (7), w_C, one obstacle block (4) per kind, w_B, w_S and w_P (7 per bump).
+    """
+    start = rewards.N_JOINTS + 1
+    groups = [slice(0, rewards.N_JOINTS), slice(rewards.N_JOINTS, start)]
+    for _ in kinds:
+        groups.append(slice(start, start + rewards.OBSTACLE_FEATURES))
+        start += rewards.OBSTACLE_FEATURES
+    groups += [slice(start, start + 1), slice(start + 1, start + 2),
+               slice(start + 2, start + 2 + rewards.POSTURE_FEATURES)]
+    return groups
 
 
 def alpha_vector(kinds, base_alpha, obstacle_alpha):
@@ -210,7 +232,8 @@ class CoactiveLearner:
     The checked rule (``rule='checked'``, the default) takes the paper's direction with each
     feature in its own units, and measures how far to go on the robot's own next move::
 
-        s = alpha_i * eta * width_j * (phi_j(ybar) - phi_j(y)) / (|phi_j(ybar)| + |phi_j(y)|)
+        s_j = alpha_i * eta * width_j * (phi_j(ybar) - phi_j(y)) / n_g,
+              n_g = max over j's feature group of |phi_k(ybar)| + |phi_k(y)|
         for c in (1, 1/2, 1/4):  w' = Proj_C(w + c s); re-adapt under w' -> y'
                                  keep w' at the first c with e(ybar, y') <= e(ybar, y)
         (none: w stays)
