@@ -28,17 +28,18 @@ sample t = 0 .. T-1 (the paper's t = 0 .. T), the smoothness sum over t = 1 .. T
   object closer to the table top", is the height, which is what is implemented.
 
 * Posture (beyond the paper), per joint j and bump m:
-  ``phi_P,jm = sum_t b_m(t) (y_j(t) - y_D,j(t))`` with smooth bumps ``b_m`` over the phase that
-  are zero at both ends (:func:`posture_basis`: one ``sin^2`` bump per joint by default,
-  :data:`POSTURE_BUMPS`). A person who corrects the robot holds the arm in a posture of their
-  own: a smooth, signed per-joint offset from the imitation that is largest mid-movement and
-  zero at the ends (up to ~0.9 rad on a real Baxter correction, opposite signs on different
+  ``phi_P,jm = sum_t b_m(t) (y_j(t) - y_D,j(t)) exp(-sigma_j^2(t))`` with smooth bumps ``b_m``
+  over the phase that are zero at both ends (:func:`posture_basis`: one ``sin^2`` bump per joint
+  by default, :data:`POSTURE_BUMPS`). A person who corrects the robot holds the arm in a posture
+  of their own: a smooth, signed per-joint offset from the imitation that is largest mid-movement
+  and zero at the ends (up to ~0.9 rad on a real Baxter correction, opposite signs on different
   joints). None of the paper's features sees a signed joint offset (``phi_D`` is even in it, the
   task-space terms barely see an elbow swing that keeps the tool in place), so no weight of the
   paper can learn it. ``phi_P`` is linear in y, so the adaptation gets it as a linear term of
-  each QP; with its weight ``w_P`` the optimum shifts joint j by about
-  ``w_P,j b(t) / (2 w_D,j exp(-sigma_j^2))`` from the imitation. ``w_P`` starts at 0, so the
-  paper's initial weights behave exactly as without it.
+  each QP. Weighted like ``phi_D`` (by ``exp(-sigma^2)``), the optimum of the two alone shifts
+  joint j by ``w_P,j b(t) / (2 w_D,j)`` from the imitation, whatever the imitation's variance
+  there: a posture weight means the same offset everywhere. ``w_P`` starts at 0, so the paper's
+  initial weights behave exactly as without it.
 
 ``features`` returns phi as a :class:`RewardWeights` (same fields as the weights), so
 ``reward = weights.dot(features(...))`` and a co-active update is ``w + alpha (phi(y_bar) -
@@ -350,13 +351,15 @@ def posture_basis(n_steps, n_bumps=POSTURE_BUMPS):
     return np.sin(0.5 * np.pi * local) ** 2
 
 
-def posture_coefficients(w_P, n_steps):
-    """Return the linear coefficients (T, 7) of the posture reward: ``sum_m w_P,jm b_m(t)``.
+def posture_coefficients(w_P, var_D):
+    """Return the linear coefficients (T, 7) of the posture reward.
 
-    ``w_P . phi_P = sum_t sum_j lin(t, j) (y_j(t) - y_D,j(t))`` with ``lin`` returned here.
+    ``lin(t, j) = sum_m w_P,jm b_m(t) exp(-sigma_j^2(t))``, so that ``w_P . phi_P = sum_t
+    sum_j lin(t, j) (y_j(t) - y_D,j(t))``; ``var_D`` (T, 7) the imitation's variance.
     """
-    basis = posture_basis(n_steps)
-    return basis @ np.asarray(w_P, dtype=float).reshape(N_JOINTS, POSTURE_BUMPS).T
+    basis = posture_basis(np.shape(var_D)[0])
+    return (basis @ np.asarray(w_P, dtype=float).reshape(N_JOINTS, POSTURE_BUMPS).T
+            * imitation_scale(var_D))
 
 
 def obstacle_step_features(tool, tool_D, center, radius):
@@ -431,7 +434,8 @@ def _features_from_tool(y, y_D, var_D, tool, tool_D, scene):
             tool, tool_D, obstacle.center, obstacle.radius).sum(axis=0)
     phi_B = float(border_step_features(tool, scene.table).sum())
     phi_S = float(surface_step_features(tool, scene.table).sum())
-    phi_P = (posture_basis(y.shape[0]).T @ (y - y_D)).T.reshape(-1)   # joint-major (7 M,)
+    scaled = (y - y_D) * imitation_scale(var_D)
+    phi_P = (posture_basis(y.shape[0]).T @ scaled).T.reshape(-1)   # joint-major (7 M,)
     return RewardWeights(w_D=phi_D, w_C=phi_C, obstacle=blocks, w_B=phi_B, w_S=phi_S,
                          w_P=phi_P)
 
@@ -580,7 +584,7 @@ def reward_and_gradient(y, y_D, var_D, scene, weights, kin):
     grad[1:] -= 2.0 * weights.w_C * step
     grad[:-1] += 2.0 * weights.w_C * step
     if np.any(weights.w_P != 0.0):
-        lin = posture_coefficients(weights.w_P, y.shape[0])
+        lin = posture_coefficients(weights.w_P, var_D)
         value += float(np.sum(lin * dev))
         grad += lin
     model = response_model(scene, weights)

@@ -204,7 +204,7 @@ def test_learner_options_reach_the_checked_learners_only(monkeypatch):
     checked = experiments.make_learner(pipeline, None, 'checked')
     assert checked.eta == 0.5 and checked.frozen == ('w_D',)
     paper = experiments.make_learner(pipeline, None, 'paper')
-    assert paper.eta == learning.learner.ETA and paper.frozen == ()
+    assert paper.eta == learning.learner.ETA and paper.frozen == learning.learner.FROZEN
 
 
 def test_learner_options_parse_yaml_values_and_name_a_bad_pair():

@@ -178,17 +178,19 @@ def test_scaled_step_follows_the_paper_s_signs_in_each_feature_s_own_units():
         scale = 10.0 ** rng.uniform(-4, 4, size=size)
         good = rewards.RewardWeights.from_vector(rng.normal(size=size) * scale, kinds)
         bad = rewards.RewardWeights.from_vector(rng.normal(size=size) * scale, kinds)
-        step = learning.scaled_step(good, bad, kinds, eta=0.2)
+        step = learning.scaled_step(good, bad, kinds, T, eta=0.2)
         difference = good.vector(kinds) - bad.vector(kinds)
         assert np.all(np.abs(step) <= 0.2 * width + 1e-12)
         assert np.all(np.sign(step) == np.sign(difference))
         # five times the samples (every feature a sum over them, five times larger): the
-        # same step, where the paper's grows five-fold
+        # same step, where the paper's grows five-fold (the posture floor, sum_t b(t), grows
+        # with (T - 1) / 2)
         five = [rewards.RewardWeights.from_vector(5.0 * phi.vector(kinds), kinds)
                 for phi in (good, bad)]
-        np.testing.assert_allclose(learning.scaled_step(*five, kinds, eta=0.2), step)
+        np.testing.assert_allclose(learning.scaled_step(*five, kinds, 5 * T, eta=0.2), step,
+                                   rtol=0.03)
     zero = rewards.RewardWeights.zeros(kinds)
-    np.testing.assert_array_equal(learning.scaled_step(zero, zero, kinds), 0.0)
+    np.testing.assert_array_equal(learning.scaled_step(zero, zero, kinds, T), 0.0)
 
 
 def _adapter_by_length(errors_by_length, feedback, calls):
@@ -261,6 +263,29 @@ def test_a_posture_correction_is_learned_into_the_posture_weights(tmp_path, kin,
     kept, without = frozen.update(robot.trajectory, ybar, y_D, var_D, scene, kin)
     np.testing.assert_array_equal(kept.w_P, 0.0)
     assert without.error_after > report.error_after
+
+
+def test_the_upward_deviation_step_keeps_the_sign_of_the_feedback_s_manner(tmp_path, kin, task):
+    scene, y_D, var_D, adapted, _ = task
+    bowl = scene.obstacles[0]
+    tool = kin.fk(adapted)
+    phase = np.linspace(0.0, 1.0, len(tool))[:, None]
+    straight = tool[0] + phase * (tool[-1] - tool[0])
+    over = straight.copy()
+    over[:, :2] = bowl.center[:2]               # right over the bowl's centre
+    over[:, 2] = bowl.center[2] + 2 * bowl.radius
+    beside = straight + np.array([0.0, 0.0, 0.0])
+    beside[:, :2] = bowl.center[:2] + [0.0, 3 * bowl.radius]
+    assert learning.path_manners(over, scene) == ('above',)
+    assert learning.path_manners(beside, scene) == ('around',)
+    step = np.zeros(rewards.RewardWeights.size(('bowl',)))
+    up = 7 + 1 + 3
+    step[up] = 5.0
+    around = learning.learner._manner_signed(step, ('bowl',), ('around',), scene)
+    assert around[up] == 0.0 and np.all(np.delete(around, up) == 0.0)
+    assert learning.learner._manner_signed(step, ('bowl',), ('above',), scene)[up] == 5.0
+    assert learning.learner._manner_signed(-step, ('bowl',), ('above',), scene)[up] == 0.0
+    assert learning.learner._manner_signed(-step, ('bowl',), (None,), scene)[up] == -5.0
 
 
 def test_zero_posture_weights_leave_the_adaptation_bit_identical(kin, task):

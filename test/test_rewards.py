@@ -147,10 +147,11 @@ def test_features_match_the_written_formulas(kin):
     assert phi.w_B == pytest.approx(phi_b)
     assert phi.w_S == pytest.approx(-np.sum((tool[:, 2] + 0.1) ** 2))
     basis = posture_basis(len(y))
-    for joint in range(7):   # phi_P,jm = sum_t b_m(t) (y_j(t) - y_D,j(t)), joint-major
+    for joint in range(7):   # phi_P,jm = sum_t b_m(t) (y_j - y_D,j) exp(-var_j), joint-major
         for bump in range(POSTURE_BUMPS):
-            assert phi.w_P[joint * POSTURE_BUMPS + bump] == pytest.approx(
-                np.sum(basis[:, bump] * (y[:, joint] - y_D[:, joint])), rel=1e-12)
+            assert phi.w_P[joint * POSTURE_BUMPS + bump] == pytest.approx(np.sum(
+                basis[:, bump] * (y[:, joint] - y_D[:, joint]) * np.exp(-var[:, joint])),
+                rel=1e-12)
     weights = _weights()
     assert reward(y, y_D, var, scene, weights, kin) == pytest.approx(
         weights.vector(KINDS) @ phi.vector(KINDS))

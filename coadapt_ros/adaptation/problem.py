@@ -137,7 +137,7 @@ class Problem:
         self.two_w_diag = 2.0 * self.w_diag   # the imitation's curvature (the QP's diagonal)
         self.w_C = float(weights.w_C)
         # the posture reward w_P . phi_P is linear in Y: cost -= sum lin * (Y - y_D)
-        self.posture = (posture_coefficients(weights.w_P, self.T)
+        self.posture = (posture_coefficients(weights.w_P, var_D)
                         if np.any(weights.w_P != 0.0) else None)              # (T, 7)
         self.model = response_model(scene, weights)
         self.centers, self.radii = scene.obstacle_arrays()

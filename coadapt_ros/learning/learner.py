@@ -30,7 +30,14 @@ LEARNING_RULES = ('checked', 'paper')
 #: The checked rule's step lengths, tried in this order (units of its scaled step).
 STEP_LENGTHS = (1.0, 0.5, 0.25)
 #: The checked rule's largest step of one weight, a share of its box width (at alpha = 1).
-ETA = 0.25
+ETA = 0.5
+#: Weights the checked rule leaves as they are: w_D. Lowering the imitation weights (the
+#: paper's sign for a correction further from the imitation) amplifies every other term in
+#: every situation, the posture and obstacle terms above all; w_P says where the person holds
+#: the arm without it (held-out figures: docs/learning.md).
+FROZEN = ('w_D',)
+#: A large posture offset (rad): the checked rule moves w_P fully for an offset this large.
+POSTURE_UNIT = 1.0
 #: Names of the components of ``RewardWeights.vector`` for the reports.
 JOINT_NAMES = ('s0', 's1', 'e0', 'e1', 'w0', 'w1', 'w2')
 OBSTACLE_NAMES = ('distance', 'dev_x', 'dev_y', 'dev_z')
@@ -87,7 +94,7 @@ def coactive_step(weights, phi_feedback, phi_adapted, base_alpha, obstacle_alpha
     return type(weights).from_vector(weights.vector(kinds) + alpha * step, kinds)
 
 
-def scaled_step(phi_feedback, phi_adapted, kinds, eta=ETA):
+def scaled_step(phi_feedback, phi_adapted, kinds, n_steps, eta=ETA):
     """Return the checked rule's step direction: the paper's, each feature group in its units.
 
     Per group g of features of one kind (:func:`feature_groups`: w_D, w_C, each obstacle
@@ -96,7 +103,20 @@ def scaled_step(phi_feedback, phi_adapted, kinds, eta=ETA):
     the group's size (so within [-1, 1], the group's direction kept), times ``eta`` of the box
     width. Each weight moves in the sign of its feature difference, as in the paper, by an
     amount independent of the feature's unit (rad^2, m, m^2) and of the number of samples T,
-    and smaller as the robot's trajectory comes closer to the feedback.
+    and smaller as the robot's trajectory comes closer to the feedback. The posture group's
+    ``n_g`` is at least that of a posture offset of :data:`POSTURE_UNIT` rad (``sum_t b(t)``
+    times it), so a small offset (one that a path around an obstacle brings) moves ``w_P``
+    little, a person's held posture fully; the other features have no such floor (they are
+    not zero on the imitation's posture as ``phi_P`` is).
+
+    Parameters
+    ----------
+    phi_feedback, phi_adapted : RewardWeights
+        Features of ``ybar`` and ``y``.
+    kinds : sequence of str
+    n_steps : int
+        Samples T of the trajectories (the posture bumps' sum).
+    eta : float
 
     Returns
     -------
@@ -107,6 +127,9 @@ def scaled_step(phi_feedback, phi_adapted, kinds, eta=ETA):
     norm = np.zeros_like(size)
     for group in feature_groups(kinds):
         norm[group] = size[group].max()
+    posture = feature_groups(kinds)[-1]
+    unit = POSTURE_UNIT * rewards.posture_basis(n_steps).sum(axis=0)        # (bumps,)
+    norm[posture] = np.maximum(norm[posture], np.tile(unit, rewards.N_JOINTS))
     relative = np.divide(good - bad, norm, out=np.zeros_like(size), where=norm > 0.0)
     width = rewards.RewardWeights.upper_bounds(kinds) - rewards.RewardWeights.lower_bounds(kinds)
     return eta * width * relative
@@ -240,7 +263,9 @@ class CoactiveLearner:
 
     ``phi(ybar)`` is taken on the feedback time-aligned to ``y`` by the progress along the
     tool path (:func:`~coadapt_ros.learning.align_feedback`): a person's pace carries no
-    preference. ``'paper'`` is the paper's update as printed (no re-adaptation).
+    preference. ``w_D`` stays (:data:`FROZEN`), and an obstacle kind's upward deviation weight
+    moves only in the sign of the feedback's manner (``manner_sign``). ``'paper'`` is the
+    paper's update as printed (no re-adaptation).
 
     Parameters
     ----------
@@ -263,13 +288,19 @@ class CoactiveLearner:
         Step lengths the checked rule tries, in order (each > 0).
     align : bool
         Whether the features of the feedback are taken on it time-aligned to ``y``.
+    manner_sign : bool
+        Whether the step of an obstacle kind's upward deviation weight keeps the sign of the
+        feedback's manner: never up for a kind the feedback passes around (a person lifts the
+        tool on the way; that is no wish to go over the object), never down for one it passes
+        above (:func:`path_manners`).
     frozen : sequence of str
         Fields of :class:`~coadapt_ros.rewards.RewardWeights` the checked rule leaves
-        unchanged (e.g. ``('w_P',)``; for ablations).
+        unchanged (:data:`FROZEN` by default; ``()`` moves every weight).
     """
 
     def __init__(self, store, rule='checked', endpoint_tolerance=0.05, adapter=None,
-                 config=None, eta=ETA, lengths=STEP_LENGTHS, align=True, frozen=()):
+                 config=None, eta=ETA, lengths=STEP_LENGTHS, align=True, frozen=FROZEN,
+                 manner_sign=True):
         if rule not in LEARNING_RULES:
             raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
         if isinstance(store, (str, os.PathLike)):
@@ -294,6 +325,7 @@ class CoactiveLearner:
         self.adapter = adapter
         self.config = config
         self.eta, self.lengths, self.align = eta, lengths, bool(align)
+        self.manner_sign = bool(manner_sign)
         self.frozen = tuple(frozen)
 
     @property
@@ -359,7 +391,10 @@ class CoactiveLearner:
             report = UpdateReport(*common, new, _clipped(raw, new, kinds), self.rule)
         else:
             step = (alpha_vector(kinds, alpha['base'], alpha['obstacles'])
-                    * scaled_step(phi_good, phi_bad, kinds, self.eta) * self._free(kinds))
+                    * scaled_step(phi_good, phi_bad, kinds, len(y), self.eta)
+                    * self._free(kinds))
+            if self.manner_sign:
+                step = _manner_signed(step, kinds, path_manners(kin.fk(shown), scene), scene)
             config = adapt_config if adapt_config is not None else self.config
             new, raw, length, after, trials = self._search(
                 old, step, kinds, ybar, error, (y_D, var_D, scene, kin, config))
@@ -410,6 +445,32 @@ class CoactiveLearner:
         if trajectory.shape != np.shape(y_D) or not np.all(np.isfinite(trajectory)):
             return 'bad trajectory', None
         return status, trajectory
+
+
+def path_manners(tool_path, scene):
+    """Return how a tool path passes each obstacle: ``'above'``, ``'around'`` or None.
+
+    Per obstacle of ``scene.obstacles``, by the geometric tests of
+    :mod:`coadapt_ros.simulated_user` (over the object's top; never over its footprint).
+    """
+    from coadapt_ros import simulated_user   # late: only the checked rule judges paths
+    return tuple('above' if simulated_user.goes_above(tool_path, o)
+                 else 'around' if simulated_user.goes_around(tool_path, o) else None
+                 for o in scene.obstacles)
+
+
+def _manner_signed(step, kinds, manners, scene):
+    """Return ``step`` with each kind's dev_z step signed by the feedback's manner."""
+    out = np.array(step, dtype=float)
+    start = rewards.N_JOINTS + 1
+    for index, kind in enumerate(kinds):
+        seen = {m for m, o in zip(manners, scene.obstacles) if o.kind == kind}
+        up = start + rewards.OBSTACLE_FEATURES * index + 3
+        if seen == {'around'}:
+            out[up] = min(out[up], 0.0)
+        elif seen == {'above'}:
+            out[up] = max(out[up], 0.0)
+    return out
 
 
 def _clipped(raw, new, kinds):
