@@ -257,6 +257,7 @@ class CoactiveLearner:
 
         s_j = alpha_i * eta * width_j * (phi_j(ybar) - phi_j(y)) / n_g,
               n_g = max over j's feature group of |phi_k(ybar)| + |phi_k(y)|
+              (for w_P at least that of a POSTURE_UNIT offset; w_D: s_j = 0)
         for c in (1, 1/2, 1/4):  w' = Proj_C(w + c s); re-adapt under w' -> y'
                                  keep w' at the first c with e(ybar, y') <= e(ybar, y)
         (none: w stays)
