@@ -1,9 +1,7 @@
-"""Imitation parameters shared by imitation_node and learning_node.
+"""imitation_node's parameters: where the demonstrations are and how the ProMP is learned.
 
-learning_node's checked update judges each trial weight vector also with the start and goal
-moved (:func:`coadapt_ros.learning.moved_ends`); the imitation of those moved ends must be the
-one imitation_node would publish for them, so both nodes learn the ProMP from the same
-parameters: the same names, defaults and ranges, declared here once.
+Declared here, apart from the node, so that tests and tools can expand a ``demonstrations``
+value (:func:`expand_sources`) and learn the same ProMP the node learns.
 """
 
 from coadapt_ros.demonstrations import default_demonstrations_dir, learn_imitation
