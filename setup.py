@@ -39,10 +39,10 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'coadapt-demo = coadapt_ros.demo:main',
-            'coadapt-generate-demos = coadapt_ros.demo_generator:main',
-            'coadapt-experiments = coadapt_ros.experiments:main',
-            'coadapt-bag-reindex = coadapt_ros.bag_reindex:main',
+            'coadapt-demo = coadapt_ros.apps.demo:main',
+            'coadapt-generate-demos = coadapt_ros.synthetic.demo_generator:main',
+            'coadapt-experiments = coadapt_ros.apps.experiments:main',
+            'coadapt-bag-reindex = coadapt_ros.apps.bag_reindex:main',
             'sim_node = coadapt_ros.nodes.sim_node:main',
             'imitation_node = coadapt_ros.nodes.imitation_node:main',
             'adaptation_node = coadapt_ros.nodes.adaptation_node:main',

@@ -132,7 +132,7 @@ def tasks(kin, promp, count, seed=7):
 
 def paper_scenes(kin):
     """Yield (name, scene, y_D, var_D, weights): the demo's four scenes (training and new)."""
-    from coadapt_ros import demo
+    from coadapt_ros.apps import demo
 
     imitation = demo.local_imitation()
     for spec in demo.scenario_specs(list(demo.SCENARIOS), kin, imitation):

@@ -16,8 +16,8 @@ Columns: e(0) of the correction against the robot's adaptation under the initial
 the learning curves start), the posture-only e of the exactly reproduced tool path, their
 ratio (the learning curves' e(10)/e(0) cannot be expected below it), and e with only the
 pace aligned (``learning.align_feedback``: the person's correction re-timed by the robot's
-tool progress). **All corrections are synthetic** (``coadapt_ros.human_corrections``, seeded
-as ``coadapt-experiments --seed S`` seeds its curves).
+tool progress). **All corrections are synthetic** (``coadapt_ros.synthetic.human_corrections``,
+seeded as ``coadapt-experiments --seed S`` seeds its curves).
 
 Run: ``.venv/bin/python bench/bench_correction_floor.py [--seeds 0,1,2]
 [--scenarios leaking_bottle,knife]`` (about 10 s per correction).
@@ -28,7 +28,9 @@ import sys
 
 import numpy as np
 
-from coadapt_ros import experiments, learning, simulated_user
+from coadapt_ros.apps import experiments
+from coadapt_ros import learning
+from coadapt_ros.synthetic import simulated_user
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.rewards import RewardWeights
 from coadapt_ros.scene import load_scenario

@@ -1,14 +1,14 @@
 """Held-out manner success after 1 and 3 corrections, per seed, feedback kind and context.
 
-For each seed, :func:`coadapt_ros.experiments.run_context` trains on 3 corrections of the
+For each seed, :func:`coadapt_ros.apps.experiments.run_context` trains on 3 corrections of the
 chosen kinds (human-like and simulated-user corrections, checked rule by default) and judges
 the learned weights on ``--situations`` held-out situations of each context (leaking bottle:
 around the bowl; knife: above the duck). Prints one markdown row per context and kind: success
 after 1 / after 3 corrections, with the collision-free share after 3 in brackets.
 
-All corrections are synthetic (:mod:`coadapt_ros.human_corrections`,
-:mod:`coadapt_ros.simulated_user`). About 3.5-4.5 minutes per seed (most of it the bottle's
-moved-situation checks), measured beside other work on a 2-core machine.
+All corrections are synthetic (:mod:`coadapt_ros.synthetic.human_corrections`,
+:mod:`coadapt_ros.synthetic.simulated_user`). About 3.5-4.5 minutes per seed (most of it the
+bottle's moved-situation checks), measured beside other work on a 2-core machine.
 
 Run: ``.venv/bin/python bench/bench_held_out.py [--seeds 0,1,2] [--situations 10]
 [--runs human:checked,simulated:checked] [--option key=value ...]`` (``--option`` sets a
@@ -22,7 +22,8 @@ import time
 
 import numpy as np
 
-from coadapt_ros import experiments, simulated_user
+from coadapt_ros.apps import experiments
+from coadapt_ros.synthetic import simulated_user
 from coadapt_ros.kinematics import ArmKinematics
 
 

@@ -15,7 +15,7 @@ from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
 from coadapt_ros.nodes import conversions as cv
 from coadapt_ros.nodes.bag_recorder import BagRecorder
 from coadapt_ros.nodes.pybullet_sim import ArmSimulator
-from coadapt_ros.resources import share_path
+from coadapt_ros.util.resources import share_path
 from coadapt_ros.scene import Obstacle
 import numpy as np
 import rclpy

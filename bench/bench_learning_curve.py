@@ -1,9 +1,9 @@
 """Fixed-feedback learning curves (the paper's Fig. 5b protocol) on human-like corrections.
 
-For each seed and scenario, :func:`coadapt_ros.experiments.learning_curve` adapts the
+For each seed and scenario, :func:`coadapt_ros.apps.experiments.learning_curve` adapts the
 scenario's situation under the initial weights, draws one human-like correction
-(:mod:`coadapt_ros.human_corrections`, seeded as ``coadapt-experiments --seed S`` seeds its
-curves) and gives it ten times, re-adapting after each update. Prints one markdown row per
+(:mod:`coadapt_ros.synthetic.human_corrections`, seeded as ``coadapt-experiments --seed S`` seeds
+its curves) and gives it ten times, re-adapting after each update. Prints one markdown row per
 seed and scenario: e(0), e(10), e(10)/e(0), the largest rise of e by one update as a share of
 e(0), e3 (s0, s1, e0) at 0 and 10, the adaptations the updates cost and the seconds.
 
@@ -35,7 +35,9 @@ import time
 
 import numpy as np
 
-from coadapt_ros import demonstrations, experiments, simulated_user
+from coadapt_ros import demonstrations
+from coadapt_ros.apps import experiments
+from coadapt_ros.synthetic import simulated_user
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.scene import load_scenario
 

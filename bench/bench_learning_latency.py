@@ -4,8 +4,8 @@ feedback_node and learning_node (the checked rule, its default parameters) run i
 process on one executor; this script plays the other nodes. Per scenario and seed it publishes
 the context, the scene, the imitation (the ProMP of the shipped demonstrations) and the robot's
 adaptation under the current weights, then a human-like correction as a person records it (20-30
-s at 100 Hz, :mod:`coadapt_ros.human_corrections`, its ends eased onto the robot's start and
-goal) on ``feedback/trajectory``, and times until the learned weights appear on
+s at 100 Hz, :mod:`coadapt_ros.synthetic.human_corrections`, its ends eased onto the robot's start
+and goal) on ``feedback/trajectory``, and times until the learned weights appear on
 ``reward/weights``. The correction is given ``--repeats`` times (the robot re-adapted under
 the new weights each time). Prints a markdown table. All corrections are synthetic.
 
@@ -29,7 +29,9 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from coadapt_ros import experiments, human_corrections, learning, simulated_user
+from coadapt_ros.apps import experiments
+from coadapt_ros.synthetic import human_corrections, simulated_user
+from coadapt_ros import learning
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.nodes.feedback_node import FeedbackNode

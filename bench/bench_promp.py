@@ -28,7 +28,7 @@ from coadapt_ros.demonstrations import learn_imitation, load_recordings, REST_SP
     trim_all
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.promp import ProMP
-from coadapt_ros.resampling import resample
+from coadapt_ros.util.resampling import resample
 
 NAIVE_THRESHOLD = 0.02          # rad/s: the fixed rest threshold used before
 

@@ -21,7 +21,7 @@ import time
 from coadapt_ros.kinematics import ArmKinematics, BAXTER_LEFT_JOINTS
 from coadapt_ros.nodes.pybullet_sim import ArmSimulator, TrajectoryPlan
 from coadapt_ros.nodes.sim_node import FORCE_SCALE
-from coadapt_ros.resources import share_path
+from coadapt_ros.util.resources import share_path
 from coadapt_ros.scene import Obstacle
 import numpy as np
 from rosbags.rosbag2 import Reader

@@ -1,7 +1,7 @@
 """What one checked update costs, against one adaptation of the same run.
 
 The scenario's situation is adapted under the initial weights, a human-like correction is
-drawn (:mod:`coadapt_ros.human_corrections`, seeded as ``bench_learning_curve.py`` seeds
+drawn (:mod:`coadapt_ros.synthetic.human_corrections`, seeded as ``bench_learning_curve.py`` seeds
 its curves) and given ``--updates`` times, re-adapting after each update (the paper's
 protocol). Prints one row per update: its CPU time, its re-adaptations (trials, and which
 failed) and its cost in units of the plain adaptation that follows it (the robot's next
@@ -19,7 +19,9 @@ import time
 
 import numpy as np
 
-from coadapt_ros import adaptation, experiments, learning, simulated_user
+from coadapt_ros import adaptation, learning
+from coadapt_ros.apps import experiments
+from coadapt_ros.synthetic import simulated_user
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.scene import load_scenario
 

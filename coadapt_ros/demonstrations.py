@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from coadapt_ros.fileio import atomic_write_text
+from coadapt_ros.util.fileio import atomic_write_text
 from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
-from coadapt_ros.resampling import resample
-from coadapt_ros.resources import share_path
-from coadapt_ros.validation import finite_float
+from coadapt_ros.util.resampling import resample
+from coadapt_ros.util.resources import share_path
+from coadapt_ros.util.validation import finite_float
 
 JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
 BAXTER_RIGHT_JOINTS = tuple(name.replace('left_', 'right_') for name in BAXTER_LEFT_JOINTS)

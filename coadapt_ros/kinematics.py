@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from coadapt_ros.resources import share_path
-from coadapt_ros.validation import finite_float, finite_vector, is_integer_at_least
+from coadapt_ros.util.resources import share_path
+from coadapt_ros.util.validation import finite_float, finite_vector, is_integer_at_least
 
 BAXTER_LEFT_JOINTS = ('left_s0', 'left_s1', 'left_e0', 'left_e1',
                       'left_w0', 'left_w1', 'left_w2')

@@ -39,7 +39,7 @@ from coadapt_ros import promp_io
 from coadapt_ros.promp_selection import ENDPOINT_TOLERANCE, fold_indices, held_out_errors, \
     MAX_FOLDS, RIDGE_GRID, select_regularisation, shrink_covariance, SHRINKAGE_GRID, \
     shrinkage_estimate
-from coadapt_ros.resampling import resample
+from coadapt_ros.util.resampling import resample
 
 #: Names this module gives its users, from where they live.
 __all__ = ['default_centres', 'ENDPOINT_TOLERANCE', 'fold_indices', 'gaussian_basis',

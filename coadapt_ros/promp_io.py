@@ -9,7 +9,7 @@ import zlib
 
 import numpy as np
 
-from coadapt_ros.fileio import atomic_write_bytes
+from coadapt_ros.util.fileio import atomic_write_bytes
 
 FORMAT_VERSION = 1
 

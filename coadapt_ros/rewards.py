@@ -52,7 +52,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from coadapt_ros.validation import finite_float, finite_vector
+from coadapt_ros.util.validation import finite_float, finite_vector
 
 N_JOINTS = 7
 #: Per obstacle kind: [distance, deviation x, deviation y, deviation z].

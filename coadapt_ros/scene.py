@@ -28,14 +28,14 @@ import unicodedata
 import numpy as np
 import yaml
 
-from coadapt_ros.validation import finite_float, finite_vector
+from coadapt_ros.util.validation import finite_float, finite_vector
 
 #: A sphere bigger than this (m) is taken for a unit mistake (mm or cm given as m).
 MAX_RADIUS = 1.0
 #: Obstacle centres and table points farther than this from the base (m) are rejected.
 MAX_COORDINATE = 10.0
 #: An obstacle's body radius when none is given, as a share of its safety distance d_k: the
-#: footprint share of :mod:`coadapt_ros.simulated_user` (d_k is larger than the object).
+#: footprint share of :mod:`coadapt_ros.synthetic.simulated_user` (d_k is larger than the object).
 DEFAULT_BODY_SHARE = 0.75
 
 
@@ -352,7 +352,7 @@ def scenario_path(name_or_path):
         return candidate
     if candidate.suffix in ('.yaml', '.yml') or candidate.is_file():
         return candidate
-    from coadapt_ros.resources import share_path
+    from coadapt_ros.util.resources import share_path
     return share_path('config', 'scenarios', f'{name_or_path}.yaml')
 
 

@@ -14,7 +14,7 @@ import yaml
 from coadapt_ros.demonstrations import write_baxter_csv
 from coadapt_ros.kinematics import BAXTER_LEFT_JOINTS
 from coadapt_ros.nodes import conversions
-from coadapt_ros.resources import share_path
+from coadapt_ros.util.resources import share_path
 from coadapt_ros.scene import load_scenario, Obstacle
 
 JOINTS = BAXTER_LEFT_JOINTS

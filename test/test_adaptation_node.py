@@ -23,7 +23,7 @@ from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.nodes.adaptation_node import (AdaptationNode, check_weight_table,
                                                weights_from_table)
 from coadapt_ros.nodes.state_input import HISTORY_COMING
-from coadapt_ros.resources import share_path
+from coadapt_ros.util.resources import share_path
 from coadapt_ros.rewards import RewardWeights
 from coadapt_ros.scene import Obstacle
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, Gate,

@@ -370,7 +370,7 @@ def test_a_sigkilled_recorder_leaves_a_bag_the_reindex_command_recovers(ros, tmp
 
 
 def test_reindex_refuses_what_is_not_a_bag(tmp_path):
-    from coadapt_ros.bag_reindex import main
+    from coadapt_ros.apps.bag_reindex import main
     assert main([str(tmp_path / 'nothing')]) == 1
     (tmp_path / 'bag').mkdir()
     (tmp_path / 'bag' / 'bag.mcap').write_bytes(b'not mcap at all')
@@ -378,7 +378,7 @@ def test_reindex_refuses_what_is_not_a_bag(tmp_path):
 
 
 def test_reindex_says_why_a_bag_killed_before_its_first_flush_is_empty(tmp_path, capsys):
-    from coadapt_ros.bag_reindex import main
+    from coadapt_ros.apps.bag_reindex import main
     (tmp_path / 'bag').mkdir()
     (tmp_path / 'bag' / 'bag.mcap').write_bytes(b'')   # what such a bag holds
     assert main([str(tmp_path / 'bag')]) == 1
@@ -443,7 +443,7 @@ def test_a_disk_error_stops_the_recording_not_the_node_and_keeps_what_was_writte
 
 def test_reindex_refuses_a_bag_being_recorded(ros, tmp_path, capsys):
     """A live recording is never cut or given a metadata.yaml; once stopped, it is whole."""
-    from coadapt_ros.bag_reindex import main
+    from coadapt_ros.apps.bag_reindex import main
     output = tmp_path / 'live'
     node = ros.node('publisher')
     durable = _recorded(ros, node, 'durable')

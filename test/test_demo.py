@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 import yaml
 
-from coadapt_ros import demo, scenarios
+from coadapt_ros.apps import demo
+from coadapt_ros.synthetic import scenarios
 from coadapt_ros.clients import launch
 from coadapt_ros.clients.demo_loop import Stage, StageRow
-from coadapt_ros.resources import share_path
+from coadapt_ros.util.resources import share_path
 from coadapt_ros.scene import load_scenario
-from coadapt_ros.simulated_user import clearance
+from coadapt_ros.synthetic.simulated_user import clearance
 from ros_utils import node_env
 
 
@@ -325,7 +326,7 @@ class _SatisfiedUser:
     """The simulated user's preferences, but no correction to give."""
 
     def __init__(self):
-        from coadapt_ros.simulated_user import SimulatedUser
+        from coadapt_ros.synthetic.simulated_user import SimulatedUser
         self.context = SimulatedUser().context
 
     def feedback(self, *args, **kwargs):

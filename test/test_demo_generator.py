@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from coadapt_ros.demo_generator import generate_demonstrations, main, TABLE_Z
+from coadapt_ros.synthetic.demo_generator import generate_demonstrations, main, TABLE_Z
 from coadapt_ros.demonstrations import BAXTER_ENDPOINT_COLUMNS, load_baxter_csv, \
     load_demonstrations, load_joint_state_bag, smoothed_speed
 

@@ -11,7 +11,7 @@ from coadapt_ros.demonstrations import BAXTER_CSV_COLUMNS, BAXTER_LEFT_JOINTS, \
     default_demonstrations_dir, learn_imitation, load_baxter_csv, load_demonstrations, \
     load_joint_state_bag, load_recordings, TRIM_FRACTIONS, trim_all, trim_rest, \
     write_baxter_csv, write_joint_state_bag
-from coadapt_ros.resampling import resample
+from coadapt_ros.util.resampling import resample
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 RATE = 100.0
@@ -352,7 +352,7 @@ def test_trim_rest_rejects_bad_fractions(kwargs, message):
 
 
 def test_learn_imitation_chooses_trimming_and_regularisation(tmp_path, kin):
-    from coadapt_ros.demo_generator import generate_demonstrations, write_demonstrations
+    from coadapt_ros.synthetic.demo_generator import generate_demonstrations, write_demonstrations
     write_demonstrations(generate_demonstrations(8, seed=21, kin=kin), tmp_path / 'set',
                          csv=True)
     recordings = [r for r in load_recordings(tmp_path / 'set') if r[0].suffix == '.csv']

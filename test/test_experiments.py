@@ -6,10 +6,12 @@ import json
 import numpy as np
 import pytest
 
-from coadapt_ros import experiments, learning, rewards, simulated_user
+from coadapt_ros.apps import experiments
+from coadapt_ros import learning, rewards
+from coadapt_ros.synthetic import simulated_user
 from coadapt_ros.adaptation import AdaptationConfig
 from coadapt_ros.scene import load_scenario
-from coadapt_ros.jsonable import to_plain
+from coadapt_ros.util.jsonable import to_plain
 
 TABLE_MARGIN = AdaptationConfig().table_margin
 
@@ -208,7 +210,7 @@ def test_learner_options_reach_the_checked_learners_only(monkeypatch):
 
 
 def test_learner_options_parse_yaml_values_and_name_a_bad_pair():
-    from coadapt_ros import experiments
+    from coadapt_ros.apps import experiments
 
     assert dict(map(experiments.learner_option, ['frozen=[w_P]', 'eta=0.5', 'align=false'])) \
         == {'frozen': ['w_P'], 'eta': 0.5, 'align': False}
@@ -239,7 +241,7 @@ def test_the_simulated_user_s_optimum_has_a_longer_time_limit_than_the_learner_s
 
 
 def test_a_recorded_correction_is_prepared_as_the_paper_did_and_given_again(tmp_path, kin):
-    from coadapt_ros import human_corrections
+    from coadapt_ros.synthetic import human_corrections
     scene, start, goal = load_scenario('leaking_bottle_bowl')
     pipeline = experiments.Pipeline(kin, line_imitation)
     situation = pipeline.situation(scene, start, goal)

@@ -14,7 +14,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from coadapt_ros.nodes import conversions, qos
 from coadapt_ros.nodes.feedback_node import FeedbackNode
-from coadapt_ros.resources import share_path
+from coadapt_ros.util.resources import share_path
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
                            positions_of, publish_at_rate, publish_in_batches, scenario, statuses,
                            synthetic_demo)

@@ -1,10 +1,11 @@
-"""Tests of coadapt_ros.human_corrections: corrections recorded the way a person would."""
+"""Tests of synthetic.human_corrections: corrections recorded as a person would."""
 
 import numpy as np
 import pytest
 
-from coadapt_ros import human_corrections, learning, rewards, simulated_user
-from coadapt_ros.experiments import Pipeline, promp_imitation
+from coadapt_ros.synthetic import human_corrections, simulated_user
+from coadapt_ros import learning, rewards
+from coadapt_ros.apps.experiments import Pipeline, promp_imitation
 from coadapt_ros.scene import load_scenario
 
 

@@ -10,7 +10,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from coadapt_ros.nodes import qos
 from coadapt_ros.nodes.imitation_node import ImitationNode
 from coadapt_ros.nodes.imitation_settings import expand_sources
-from coadapt_ros.resources import share_path
+from coadapt_ros.util.resources import share_path
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
                            obstacle_at, obstacles_msg, positions_of, publish_at_rate, request,
                            scenario, statuses)

@@ -5,7 +5,7 @@ import subprocess
 import sys
 
 from coadapt_ros.kinematics import ArmKinematics, BAXTER_LEFT_JOINTS
-from coadapt_ros.resources import share_path
+from coadapt_ros.util.resources import share_path
 import numpy as np
 import pytest
 

@@ -13,7 +13,7 @@ import yaml
 from coadapt_ros import learning, rewards
 from coadapt_ros.adaptation import AdaptationConfig
 from coadapt_ros.learning import CoactiveLearner, store as weight_store, WeightStore
-from coadapt_ros.resampling import resample
+from coadapt_ros.util.resampling import resample
 from coadapt_ros.scene import load_scenario
 
 T = 40
@@ -339,7 +339,7 @@ def test_alignment_by_tool_progress_ignores_timing(kin, task):
     assert progress[0] == 0.0 and progress[-1] == 1.0 and np.all(np.diff(progress) >= 0)
     assert np.all(np.diff(progress)[T // 2:T // 2 + 15] == 0.0)  # at rest: no progress
     # the arm's posture moving while the tool stands still still counts a little
-    from coadapt_ros.human_corrections import POSTURE_PATTERN, other_posture
+    from coadapt_ros.synthetic.human_corrections import POSTURE_PATTERN, other_posture
     elbow = other_posture(kin, y_D[0], 0.3 * np.array(POSTURE_PATTERN))  # the same tool point
     assert 0.0 < learning.tool_progress(np.array([y_D[0], elbow, y_D[-1]]), kin)[1] < 0.01
     with pytest.raises(ValueError, match='never moves'):
@@ -638,7 +638,7 @@ def test_an_unwritable_folder_keeps_the_old_file_and_the_store_s_state(
         raise PermissionError(13, 'Permission denied', str(tmp_path))
 
     # a read-only folder refuses the temporary file (tests may run as root, so no chmod)
-    monkeypatch.setattr('coadapt_ros.fileio.tempfile.mkstemp', refused)
+    monkeypatch.setattr('coadapt_ros.util.fileio.tempfile.mkstemp', refused)
     learner = CoactiveLearner(store, rule='paper')
     with pytest.raises(PermissionError):
         learner.update(task[3], task[4], task[1], task[2], scene, kin)

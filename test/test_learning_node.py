@@ -18,7 +18,7 @@ import yaml
 from coadapt_ros.learning import CoactiveLearner, learning_error, WeightStore
 from coadapt_ros.nodes import conversions, learning_node, qos
 from coadapt_ros.nodes.learning_node import default_weights_file, LearningNode
-from coadapt_ros.resources import share_path
+from coadapt_ros.util.resources import share_path
 from node_fixtures import (BackgroundSpin, config_parameters, declared_parameters, JOINTS,
                            obstacles_msg, publish_at_rate, scenario, statuses)
 from ros_utils import node_process

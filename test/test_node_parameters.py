@@ -25,7 +25,7 @@ from coadapt_ros.nodes.feedback_node import FeedbackNode
 from coadapt_ros.nodes.imitation_node import ImitationNode
 from coadapt_ros.nodes.learning_node import LearningNode
 from coadapt_ros.nodes.sim_node import SimNode
-from coadapt_ros.resources import share_dir, share_path
+from coadapt_ros.util.resources import share_dir, share_path
 from node_fixtures import config_parameters, declared_parameters, JOINTS, scenario, statuses
 from ros_utils import node_process, RosHarness
 

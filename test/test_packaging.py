@@ -5,7 +5,7 @@ import subprocess
 import sys
 import xml.etree.ElementTree as ElementTree
 
-from coadapt_ros.resources import share_dir, share_path
+from coadapt_ros.util.resources import share_dir, share_path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -6,7 +6,7 @@ from scipy.stats import multivariate_normal
 
 from coadapt_ros.promp import default_centres, ENDPOINT_TOLERANCE, fold_indices, \
     gaussian_basis, held_out_errors, ProMP, shrink_covariance, shrinkage_estimate
-from coadapt_ros.resampling import resample
+from coadapt_ros.util.resampling import resample
 
 D = 7
 

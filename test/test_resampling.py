@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from coadapt_ros.resampling import minimum_jerk, resample
+from coadapt_ros.util.resampling import minimum_jerk, resample
 
 
 def test_resample_by_index_keeps_the_ends_and_interpolates_linearly():

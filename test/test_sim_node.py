@@ -15,7 +15,7 @@ from coadapt_ros.nodes.pybullet_sim import ArmSimulator, TOOL_POINT, TrajectoryP
 from coadapt_ros.nodes.qos import CLOCK, JOINT_STATES, LATCHED, STATUS, TRAJECTORY
 from coadapt_ros.nodes.sim_node import DEFAULT_START, FORCE_SCALE, JOINT_NAMES, SimNode
 from coadapt_ros.nodes.sim_commands import stamp_nanoseconds, start_delay
-from coadapt_ros.resources import share_path
+from coadapt_ros.util.resources import share_path
 from coadapt_ros.scene import Obstacle
 import numpy as np
 import pytest

@@ -1,13 +1,14 @@
-"""Tests of coadapt_ros.simulated_user: manners, collisions and alpha-informative feedback."""
+"""Tests of synthetic.simulated_user: manners, collisions, alpha-informative feedback."""
 
 import dataclasses
 
 import numpy as np
 import pytest
 
-from coadapt_ros import rewards, simulated_user
+from coadapt_ros import rewards
+from coadapt_ros.synthetic import simulated_user
 from coadapt_ros.scene import load_scenario, Obstacle, Scene
-from coadapt_ros.simulated_user import SimulatedUser
+from coadapt_ros.synthetic.simulated_user import SimulatedUser
 
 T = 40
 
@@ -161,7 +162,7 @@ def test_true_reward_is_the_rewards_dot_product(kin, knife_task):
 # --------------------------------------------------------------------------- integration
 def test_a_few_feedbacks_teach_the_bottle_to_go_around_the_bowl(tmp_path, kin):
     """Imitation (ProMP), adaptation (MPC), simulated user and learner in one short loop."""
-    from coadapt_ros.experiments import Pipeline, promp_imitation
+    from coadapt_ros.apps.experiments import Pipeline, promp_imitation
     from coadapt_ros.learning import CoactiveLearner, WeightStore
 
     scene, start, goal = load_scenario('leaking_bottle_bowl')

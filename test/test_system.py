@@ -26,7 +26,7 @@ from coadapt_ros.nodes.feedback_node import FeedbackNode
 from coadapt_ros.nodes.imitation_node import ImitationNode
 from coadapt_ros.nodes.learning_node import LearningNode
 from coadapt_ros.nodes.state_input import HISTORY_COMING
-from coadapt_ros.resources import share_path
+from coadapt_ros.util.resources import share_path
 from coadapt_ros.rewards import RewardWeights
 from node_fixtures import BackgroundSpin, positions_of, publish_at_rate, request, scenario
 from ros_utils import node_process, RosHarness

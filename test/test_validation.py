@@ -5,9 +5,9 @@ import os
 import numpy as np
 import pytest
 
-from coadapt_ros import fileio
-from coadapt_ros.fileio import atomic_write_bytes, atomic_write_text
-from coadapt_ros.validation import finite_float, finite_rows, finite_vector
+from coadapt_ros.util import fileio
+from coadapt_ros.util.fileio import atomic_write_bytes, atomic_write_text
+from coadapt_ros.util.validation import finite_float, finite_rows, finite_vector
 
 
 @pytest.mark.parametrize('value, message', [

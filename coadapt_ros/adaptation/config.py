@@ -4,7 +4,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from coadapt_ros.validation import is_integer_at_least
+from coadapt_ros.util.validation import is_integer_at_least
 
 #: Statuses of an :class:`~coadapt_ros.adaptation.AdaptationResult`.
 STATUSES = ('converged', 'iteration_limit', 'infeasible', 'time_limit', 'invalid_input')

@@ -22,8 +22,8 @@ from coadapt_ros.adaptation.results import AdaptationResult, RunResult
 from coadapt_ros.adaptation.slsqp import SLSQPWindowSolver
 from coadapt_ros.adaptation.sqp import SQPWindowSolver
 from coadapt_ros.adaptation.verification import endpoint_problems, verify
-from coadapt_ros.blas import one_blas_thread
-from coadapt_ros.resampling import resample
+from coadapt_ros.util.blas import one_blas_thread
+from coadapt_ros.util.resampling import resample
 from coadapt_ros.rewards import check_trajectory, reward, RewardWeights
 from coadapt_ros.scene import Scene
 
@@ -238,7 +238,7 @@ def adapt(y_D, var_D, scene, weights, kin, config=None):
     AdaptationResult
         Deterministic for equal inputs (unless the time limit interrupts).
     """
-    with one_blas_thread():   # small matrices: see coadapt_ros.blas
+    with one_blas_thread():   # small matrices: see coadapt_ros.util.blas
         return _adapt(y_D, var_D, scene, weights, kin, config)
 
 

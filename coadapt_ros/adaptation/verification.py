@@ -13,7 +13,7 @@ from coadapt_ros.adaptation.config import AdaptationConfig
 from coadapt_ros.adaptation.problem import step_envelope
 from coadapt_ros.rewards import check_models, check_trajectory
 from coadapt_ros.scene import endpoint_problems as tool_endpoint_problems
-from coadapt_ros.validation import finite_rows
+from coadapt_ros.util.validation import finite_rows
 
 
 @dataclass(frozen=True)

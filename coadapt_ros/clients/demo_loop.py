@@ -5,7 +5,7 @@ connects the scripted user (:class:`~coadapt_ros.clients.scripted_user.ScriptedU
 :class:`ScenarioRun` runs one scenario: the training situation (adapted with the initial
 weights, the imitation, feedback rounds, each re-adapted), then a new situation adapted with
 the learned weights. Each step is a typed :class:`StageRow` (its :class:`Stage`, situation,
-trajectory, manner judgement and what the nodes reported), which ``coadapt_ros.demo`` turns
+trajectory, manner judgement and what the nodes reported), which ``coadapt_ros.apps.demo`` turns
 into the summary table and the figures.
 """
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from coadapt_ros import scenarios
+from coadapt_ros.synthetic import scenarios
 from coadapt_ros.clients.launch import DemoError, NodeGroup
 from coadapt_ros.clients.scripted_user import ScriptedUser
 from coadapt_ros.learning import weights_from_table
@@ -39,11 +39,11 @@ class StageRow:
     Attributes
     ----------
     scenario : str
-        Scenario name (a key of :data:`coadapt_ros.scenarios.SCENARIOS`).
+        Scenario name (a key of :data:`coadapt_ros.synthetic.scenarios.SCENARIOS`).
     situation : {'training', 'new'}
     stage : Stage
     trajectory : numpy.ndarray, shape (T, 7)
-    judgement : coadapt_ros.scenarios.MannerJudgement
+    judgement : coadapt_ros.synthetic.scenarios.MannerJudgement
         Its manner (the tool path) against the user's wish.
     body_clearance : float
         The whole arm's clearance (m) from the objects' bodies and the table.
@@ -147,7 +147,7 @@ class ScenarioRun:
     Parameters
     ----------
     client : ScriptedUser
-    user : coadapt_ros.simulated_user.SimulatedUser
+    user : coadapt_ros.synthetic.simulated_user.SimulatedUser
         The scripted user's preferences and feedback.
     kin : ArmKinematics
     spec : dict
@@ -164,8 +164,8 @@ class ScenarioRun:
     rows : list of StageRow
         The steps, in the summary's order.
     situations : dict
-        ``'training'`` and ``'new'`` -> :class:`coadapt_ros.scenarios.Situation` (the nodes'
-        imitation).
+        ``'training'`` and ``'new'`` -> :class:`coadapt_ros.synthetic.scenarios.Situation` (the
+        nodes' imitation).
     """
 
     def __init__(self, client, user, kin, spec, snapshots, duration, progress):

@@ -4,7 +4,7 @@ A correction arrives with its own length and timing (a person takes 20-30 s wher
 takes 6-13 s, with rests and hesitations) and, recorded kinesthetically, its own start and
 goal a few tenths of a radian from the robot's. The learner needs it on the robot's T samples:
 
-* :func:`prepare_feedback` resamples it by time (:func:`coadapt_ros.resampling.resample`) and
+* :func:`prepare_feedback` resamples it by time (:func:`coadapt_ros.util.resampling.resample`) and
   checks its ends against the robot's (:func:`check_endpoints`);
 * :func:`ease_ends` moves its ends onto the robot's start and goal smoothly (minimum jerk over
   a share of the phase) instead of a jump at the first and last sample;
@@ -14,8 +14,8 @@ goal a few tenths of a radian from the robot's. The learner needs it on the robo
 
 import numpy as np
 
-from coadapt_ros.resampling import interpolate, minimum_jerk, resample
-from coadapt_ros.validation import finite_float
+from coadapt_ros.util.resampling import interpolate, minimum_jerk, resample
+from coadapt_ros.util.validation import finite_float
 
 #: Weight of the joint-space path length in :func:`tool_progress` (keeps the progress strictly
 #: increasing where the arm moves but the tool does not, e.g. a posture change at rest).

@@ -20,11 +20,11 @@ import os
 import numpy as np
 
 from coadapt_ros import rewards
-from coadapt_ros.jsonable import to_plain
+from coadapt_ros.util.jsonable import to_plain
 from coadapt_ros.learning.feedback import (align_feedback, as_trajectory, learning_error,
                                            prepare_feedback)
 from coadapt_ros.learning.store import is_count, kinds_of
-from coadapt_ros.validation import finite_float
+from coadapt_ros.util.validation import finite_float
 
 LEARNING_RULES = ('checked', 'paper')
 #: The checked rule's step lengths, tried in this order (units of its scaled step).
@@ -452,9 +452,9 @@ def path_manners(tool_path, scene):
     """Return how a tool path passes each obstacle: ``'above'``, ``'around'`` or None.
 
     Per obstacle of ``scene.obstacles``, by the geometric tests of
-    :mod:`coadapt_ros.simulated_user` (over the object's top; never over its footprint).
+    :mod:`coadapt_ros.synthetic.simulated_user` (over the object's top; never over its footprint).
     """
-    from coadapt_ros import simulated_user   # late: only the checked rule judges paths
+    from coadapt_ros.synthetic import simulated_user   # late: only the checked rule judges paths
     return tuple('above' if simulated_user.goes_above(tool_path, o)
                  else 'around' if simulated_user.goes_around(tool_path, o) else None
                  for o in scene.obstacles)

@@ -18,8 +18,8 @@ import numpy as np
 import yaml
 
 from coadapt_ros import rewards
-from coadapt_ros.fileio import atomic_write_bytes, fsync_dir
-from coadapt_ros.jsonable import to_plain
+from coadapt_ros.util.fileio import atomic_write_bytes, fsync_dir
+from coadapt_ros.util.jsonable import to_plain
 from coadapt_ros.scene import check_context_name
 
 STORE_FORMAT = 'coadapt_ros/reward_weights'

@@ -63,7 +63,7 @@ from coadapt_ros.nodes.adaptation_settings import adaptation_config, declare_ada
 from coadapt_ros.nodes.adaptation_settings import stop_timeout
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.nodes.worker import Worker
-from coadapt_ros.resampling import minimum_jerk
+from coadapt_ros.util.resampling import minimum_jerk
 from coadapt_ros.scene import Scene, Table
 
 

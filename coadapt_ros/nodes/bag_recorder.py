@@ -15,7 +15,7 @@ info``/``ros2 bag play`` and the ``rosbags`` and ``mcap`` readers accept:
 - every ``flush_interval`` seconds what was received is made durable: MCAP closes the pending
   chunk and writes it to the file (fsynced on a thread of its own, so a slow disk never
   stalls receiving), sqlite3 commits. A SIGKILL or a power cut loses
-  at most that window; ``coadapt-bag-reindex <bag>`` (:mod:`coadapt_ros.bag_reindex`) then
+  at most that window; ``coadapt-bag-reindex <bag>`` (:mod:`coadapt_ros.apps.bag_reindex`) then
   repairs the torn MCAP file and writes the missing metadata.yaml, as ``ros2 bag reindex``.
   (The flush reaches into the rosbags writers, which have no public flush.)
 - its health on ``/diagnostics`` counts the messages: ``messages`` recorded in all, one value
@@ -37,7 +37,7 @@ from pathlib import Path
 import sqlite3
 import threading
 
-from coadapt_ros.bag_reindex import hold_recording_lock, reindex, storage_file_of
+from coadapt_ros.apps.bag_reindex import hold_recording_lock, reindex, storage_file_of
 from coadapt_ros.nodes.diagnostics import Health
 from coadapt_ros.nodes.parameters import declare
 from coadapt_ros.nodes.qos import message_class, TOPICS

@@ -13,7 +13,7 @@ import json
 import math
 
 from builtin_interfaces.msg import Duration
-from coadapt_ros.jsonable import to_plain
+from coadapt_ros.util.jsonable import to_plain
 from coadapt_ros.learning import check_context_name
 from coadapt_ros.scene import MAX_RADIUS, Obstacle
 import numpy as np

@@ -41,7 +41,7 @@ from coadapt_ros.demonstrations import trim_rest
 from coadapt_ros.kinematics import ArmKinematics
 from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.contract_node import ContractNode
-from coadapt_ros.resampling import resample
+from coadapt_ros.util.resampling import resample
 from coadapt_ros.scene import Table
 
 

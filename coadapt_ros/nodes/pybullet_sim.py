@@ -19,7 +19,7 @@ the arm); the zone is drawn translucent around it. :meth:`ArmSimulator.contacts`
 import struct
 import zlib
 
-from coadapt_ros.fileio import atomic_write_bytes
+from coadapt_ros.util.fileio import atomic_write_bytes
 import numpy as np
 import pybullet
 from scipy.interpolate import CubicHermiteSpline
@@ -36,7 +36,7 @@ TRAIL_RGBA = (0.1, 0.3, 0.9, 1.0)
 def write_png(path, rgb):
     """Write an (H, W, 3) or (H, W, 4) uint8 image as a PNG file (no imaging library needed).
 
-    Atomically (:func:`coadapt_ros.fileio.atomic_write_bytes`): a failed write (a full disk)
+    Atomically (:func:`coadapt_ros.util.fileio.atomic_write_bytes`): a failed write (a full disk)
     leaves no partial PNG behind.
 
     Parameters

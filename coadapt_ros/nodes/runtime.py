@@ -9,7 +9,7 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
-from coadapt_ros.blas import one_blas_thread
+from coadapt_ros.util.blas import one_blas_thread
 
 #: How often (s) the spin looks whether a signal asked it to stop.
 STOP_POLL = 0.1
@@ -22,7 +22,7 @@ def run_node(node_cls, args=None, *, multithreaded=False):
     then ``destroy_node`` (nodes release files and publish their last reports there) and
     ``try_shutdown``. A node that cannot start because of a bad parameter or file prints one
     clear line on stderr and the process exits with status 2. BLAS runs on one thread
-    meanwhile (:mod:`coadapt_ros.blas`: the nodes share the robot's computer, and BLAS
+    meanwhile (:mod:`coadapt_ros.util.blas`: the nodes share the robot's computer, and BLAS
     threads only stall on small matrices).
 
     Signals are handled here, not by rclpy: the first ends the spin between two callbacks,

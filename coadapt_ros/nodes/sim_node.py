@@ -111,7 +111,7 @@ from coadapt_ros.nodes.sim_commands import CommandChecks, JOINT_NAMES, stamp_nan
     start_delay
 from coadapt_ros.nodes.sim_reports import Execution, ExecutionReports
 from coadapt_ros.nodes.state_input import StateSubscription
-from coadapt_ros.resources import urdf_path
+from coadapt_ros.util.resources import urdf_path
 import numpy as np
 from rclpy.clock import Clock as SteadyClock, ClockType
 from rclpy.node import Node

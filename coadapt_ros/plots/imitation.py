@@ -13,7 +13,7 @@ import numpy as np  # noqa: E402
 
 from coadapt_ros.plots._figures import save_png  # noqa: E402
 from coadapt_ros.plots.tool_paths import plot_tool_paths  # noqa: E402
-from coadapt_ros.resampling import resample  # noqa: E402
+from coadapt_ros.util.resampling import resample  # noqa: E402
 
 TABLE_Z = -0.1
 #: Line styles of the tool paths, so the figures read the same way.

@@ -34,7 +34,7 @@ import functools
 import numpy as np
 
 from coadapt_ros import rewards
-from coadapt_ros.validation import finite_float, finite_rows
+from coadapt_ros.util.validation import finite_float, finite_rows
 
 #: Manner names a context can prefer.
 MANNERS = ('around', 'above')

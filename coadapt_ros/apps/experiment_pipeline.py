@@ -1,7 +1,7 @@
 """The experiments' pipeline: imitation and adaptation counted, held-out situations, scores.
 
 :class:`Pipeline` runs the imitation and the adaptation for every experiment of
-:mod:`coadapt_ros.experiments` (counting calls, time and statuses);
+:mod:`coadapt_ros.apps.experiments` (counting calls, time and statuses);
 :func:`held_out_situations` moves start, goal and obstacle of a scenario (seeded);
 :func:`evaluate` scores weights on situations (verified collision-free, in the user's manner,
 regret under the user's true weights).
@@ -11,9 +11,11 @@ import time
 
 import numpy as np
 
-from coadapt_ros import adaptation, rewards, scenarios, simulated_user
+from coadapt_ros import adaptation, rewards
+from coadapt_ros.synthetic import scenarios, simulated_user
 
-#: Scenario of each experiment (:data:`coadapt_ros.scenarios.SCENARIOS`): file, title and how
+#: Scenario of each experiment (:data:`coadapt_ros.synthetic.scenarios.SCENARIOS`): file, title
+#: and how
 #: its held-out situations place the obstacle (see :func:`held_out_situations`): the bowl on the
 #: new imitation's path, the duck beside it, as far off the path as in the scenario (a side clip
 #: for the initial weights).

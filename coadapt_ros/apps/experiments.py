@@ -4,9 +4,9 @@ Run ``coadapt-experiments --output out/experiments`` (``--quick`` for a short sm
 writes PNG plots, ``summary.md`` (the table below) and ``results.json``.
 
 Two kinds of feedback (:data:`FEEDBACK_KINDS`): the simulated user (alpha-informative, drawn
-from the reward model under hidden weights, :mod:`coadapt_ros.simulated_user`) and human-like
-corrections (waypoints around or above the object, another arm posture, rests and uneven
-timing; no reward model, :mod:`coadapt_ros.human_corrections`) in the same user's manner.
+from the reward model under hidden weights, :mod:`coadapt_ros.synthetic.simulated_user`) and
+human-like corrections (waypoints around or above the object, another arm posture, rests and uneven
+timing; no reward model, :mod:`coadapt_ros.synthetic.human_corrections`) in the same user's manner.
 
 1. Learning curves under a fixed feedback (the paper's Fig. 5b): the user gives one feedback
    ``ybar`` for the adaptation under the initial weights; the robot then adapts and updates
@@ -21,8 +21,8 @@ timing; no reward model, :mod:`coadapt_ros.human_corrections`) in the same user'
 Held-out situations (``--situations``, seeded) move the start, the goal and the obstacle. For
 each, before and after learning: the share of adaptations that are verified collision-free
 (exact forward kinematics) *and* follow the user's manner (decided geometrically, see
-:func:`coadapt_ros.simulated_user.follows_manner`); the regret ``f*(y*) - f*(y)`` under the true
-weights, summed over situations and normalised by the initial regret; and ``cos(w, w*)``.
+:func:`coadapt_ros.synthetic.simulated_user.follows_manner`); the regret ``f*(y*) - f*(y)`` under
+the true weights, summed over situations and normalised by the initial regret; and ``cos(w, w*)``.
 Success is reported after the first correction and after all of them. Every (feedback kind,
 rule) pair of :data:`RUNS` runs on the same situations: ``checked`` (the default: the paper's
 direction in each feature's units, its length re-adapted) and ``paper`` (Algorithm 1), see
@@ -39,11 +39,12 @@ import zlib
 
 import numpy as np
 
-from coadapt_ros import learning, rewards, simulated_user
-from coadapt_ros.jsonable import to_plain
+from coadapt_ros import learning, rewards
+from coadapt_ros.synthetic import simulated_user
+from coadapt_ros.util.jsonable import to_plain
 from coadapt_ros.learning import CoactiveLearner, WeightStore
 
-from coadapt_ros.experiment_pipeline import (  # noqa: F401 (the experiments' public names)
+from coadapt_ros.apps.experiment_pipeline import (  # noqa: F401 (the experiments' public names)
     evaluate, EXPERIMENTS, held_out_situations, OFFSET_SPREAD, ORACLE_TIME_LIMIT, Pipeline,
     promp_imitation, weight_cosines)
 
@@ -52,7 +53,7 @@ from coadapt_ros.experiment_pipeline import (  # noqa: F401 (the experiments' pu
 #: Joints of the paper's Fig. 5b after its first point (s0, s1, e0; see the README).
 PAPER_JOINTS = (0, 1, 2)
 #: Feedback kinds: the simulated user (alpha-informative, from the reward model) and the
-#: human-like corrections of :mod:`coadapt_ros.human_corrections` (no reward model).
+#: human-like corrections of :mod:`coadapt_ros.synthetic.human_corrections` (no reward model).
 FEEDBACK_KINDS = ('simulated', 'human')
 
 
@@ -95,12 +96,12 @@ def correction(kind, pipeline, user, y, situation, rng, person=0):
     ``'simulated'``: the simulated user's (None when it is satisfied); ``'human'``: a
     human-like correction in the user's manner, resampled with its ends eased onto the
     robot's; ``person`` (a seed) and the task draw the posture they hold, the same in every
-    situation of the task (:func:`coadapt_ros.human_corrections.person_posture`).
+    situation of the task (:func:`coadapt_ros.synthetic.human_corrections.person_posture`).
     """
     if kind == 'simulated':
         return user.feedback(y, situation.y_D, situation.var_D, situation.scene,
                              pipeline.kin).trajectory
-    from coadapt_ros import human_corrections
+    from coadapt_ros.synthetic import human_corrections
     context = user.context(situation.scene)
     task = zlib.crc32(situation.scene.manipulated.encode())
     posture = human_corrections.person_posture(np.random.default_rng([person, task]))
@@ -119,7 +120,7 @@ def learning_curve(pipeline, user, situation, rule, iterations, folder, kind='si
     move) or that the learner refuses stops it (``stopped``: the update, why, the status).
     The fixed feedback is ``kind``'s :func:`correction` of the first adaptation, or
     ``feedback`` (T, 7) if given (e.g. a recorded one, prepared with the situation's ends:
-    :func:`coadapt_ros.human_corrections.prepare`; ``user`` and ``rng`` are then unused);
+    :func:`coadapt_ros.synthetic.human_corrections.prepare`; ``user`` and ``rng`` are then unused);
     ``person`` as in :func:`correction`.
     """
     store = WeightStore(Path(folder) / f'curve_{kind}_{situation.scene.manipulated}_{rule}_'
@@ -172,18 +173,18 @@ def recorded_learning_curve(pipeline, situation, times, joints, rule, iterations
 
     The recording (``times`` (N,), ``joints`` (N, 7): a person's correction in the
     situation's scene, e.g. :func:`coadapt_ros.demonstrations.load_recording`) is prepared as
-    the paper's authors did (:func:`coadapt_ros.human_corrections.prepare`: resampled to T,
-    its ends replaced by the situation's start and goal) and given ``iterations`` times
+    the paper's authors did (:func:`coadapt_ros.synthetic.human_corrections.prepare`: resampled to
+    T, its ends replaced by the situation's start and goal) and given ``iterations`` times
     (:func:`learning_curve`).
 
     Returns
     -------
     statistics : dict
-        :func:`coadapt_ros.human_corrections.correction_statistics` of the recording.
+        :func:`coadapt_ros.synthetic.human_corrections.correction_statistics` of the recording.
     curve : dict
         As :func:`learning_curve`.
     """
-    from coadapt_ros import human_corrections
+    from coadapt_ros.synthetic import human_corrections
     statistics = human_corrections.correction_statistics(joints, times, situation.y_D,
                                                          situation.scene, pipeline.kin)
     feedback = human_corrections.prepare(joints, times, situation.start, situation.goal,

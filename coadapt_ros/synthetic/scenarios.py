@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 
-from coadapt_ros import simulated_user
+from coadapt_ros.synthetic import simulated_user
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,7 +225,7 @@ class MannerJudgement:
         The user's manner (``'around'`` or ``'above'``).
     around, above : bool
         Whether the path goes around / above every obstacle the user cares about
-        (:func:`coadapt_ros.simulated_user.follows_manner`).
+        (:func:`coadapt_ros.synthetic.simulated_user.follows_manner`).
     clearance : float
         Smallest tool-point distance (m) to an obstacle's safety sphere (negative: inside).
     """

@@ -13,7 +13,7 @@ def _candidates():
         yield Path(get_package_share_directory(PACKAGE))
     except Exception:  # noqa: B902 - not indexed (pip or a source checkout): fall back below
         pass
-    here = Path(__file__).resolve().parent
+    here = Path(__file__).resolve().parents[1]  # the coadapt_ros package
     yield here.parent  # source checkout or editable install: config/ sits next to the package
     for prefix in {os.environ.get('VIRTUAL_ENV', ''), sys.prefix}:
         if prefix:

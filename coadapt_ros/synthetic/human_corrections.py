@@ -1,6 +1,7 @@
 """Corrections like a person's: kinesthetic recordings drawn through waypoints, not from a model.
 
-The simulated user (:mod:`coadapt_ros.simulated_user`) answers with a blend of the robot's own
+The simulated user (:mod:`coadapt_ros.synthetic.simulated_user`) answers with a blend of the
+robot's own
 trajectory and the adaptation under hidden weights: its corrections come from the reward model
 the robot optimises and lie a short step from the robot's trajectory. A person's correction
 does neither. This module makes corrections the way a person records one on Baxter in zero-G
@@ -39,11 +40,12 @@ import dataclasses
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
-from coadapt_ros import simulated_user
+from coadapt_ros.synthetic import simulated_user
 from coadapt_ros.learning import ease_ends, learning_error
-from coadapt_ros.resampling import interpolate, resample
+from coadapt_ros.util.resampling import interpolate, resample
 from coadapt_ros.scene import Scene
-from coadapt_ros.validation import finite_float, finite_rows, finite_vector, is_integer_at_least
+from coadapt_ros.util.validation import (finite_float, finite_rows, finite_vector,
+                                         is_integer_at_least)
 
 #: Recording rate of Baxter's joint recorder (Hz).
 RATE = 100.0

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from coadapt_ros.demonstrations import write_baxter_csv, write_joint_state_bag
-from coadapt_ros.resampling import minimum_jerk
+from coadapt_ros.util.resampling import minimum_jerk
 
 TABLE_Z = -0.1                   # table surface in the base frame (urdf/table.urdf)
 START_X, START_Y = (0.6, 0.9), (0.4, 0.65)

@@ -3,7 +3,8 @@
 Stage 0: load the arm and show the forward kinematics of a sample trajectory; stage 1: the
 imitation figures (ProMP, tool paths). Then every node runs as its own process
 (:mod:`coadapt_ros.clients.demo_loop`) and a scripted user, the simulated user of
-:mod:`coadapt_ros.simulated_user`, goes through the paper's scenarios: it publishes the scene,
+:mod:`coadapt_ros.synthetic.simulated_user`, goes through the paper's scenarios: it publishes the
+scene,
 the context and a request; the adapted trajectory (initial weights) runs in sim_node and so does
 the imitation; the user gives feedback (feedback_node -> learning_node), the weights update and
 persist (``weights.yaml`` in the output folder, fresh each run); the re-adapted trajectory runs;
@@ -22,13 +23,13 @@ import time
 
 import numpy as np
 
-from coadapt_ros import scenarios
-from coadapt_ros.resampling import minimum_jerk
+from coadapt_ros.synthetic import scenarios
+from coadapt_ros.util.resampling import minimum_jerk
 
-#: The scenarios of the loop (of :data:`coadapt_ros.scenarios.SCENARIOS`) and how their new
-#: situation moves start, goal and obstacle: horizontal shifts in m, after placing the obstacle
+#: The scenarios of the loop (of :data:`coadapt_ros.synthetic.scenarios.SCENARIOS`) and how their
+#: new situation moves start, goal and obstacle: horizontal shifts in m, after placing the obstacle
 #: with the new imitation's path by the scenario's placement
-#: (:func:`coadapt_ros.scenarios.new_situation`).
+#: (:func:`coadapt_ros.synthetic.scenarios.new_situation`).
 SCENARIOS = {
     'leaking_bottle': {'start_shift': (0.03, 0.04), 'goal_shift': (-0.03, 0.03),
                        'obstacle_shift': (0.02, -0.02)},
@@ -117,7 +118,8 @@ def prepare_output(output):
 
 # ---------------------------------------------------------------------- situations
 #: The imitation the demo places its new situations with: imitation_node's
-#: (:func:`coadapt_ros.scenarios.promp_imitation`; the nodes' imitation is what the loop uses).
+#: (:func:`coadapt_ros.synthetic.scenarios.promp_imitation`; the nodes' imitation is what the loop
+#: uses).
 local_imitation = scenarios.promp_imitation
 
 
@@ -469,7 +471,7 @@ def run_loop(args, output, progress):
     """Run stages 0-1 and the loop; return (runs, node exit statuses, last weight table)."""
     from coadapt_ros.clients import demo_loop, launch
     from coadapt_ros.kinematics import ArmKinematics
-    from coadapt_ros.simulated_user import SimulatedUser
+    from coadapt_ros.synthetic.simulated_user import SimulatedUser
 
     env = launch.ros_environment()
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
@@ -534,7 +536,7 @@ def finish(args, output, runs, statuses, table, progress):
     """Check the bag and the weights file, write the figures and the summary; return status."""
     from coadapt_ros.clients.demo_loop import Stage
     from coadapt_ros.kinematics import ArmKinematics
-    from coadapt_ros.simulated_user import FOOTPRINT, TOP
+    from coadapt_ros.synthetic.simulated_user import FOOTPRINT, TOP
 
     kin = ArmKinematics.baxter_left()
     failures = [f'{name} exited with status {status}' for name, status in statuses.items()

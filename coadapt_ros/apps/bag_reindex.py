@@ -29,7 +29,7 @@ from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.metadata import dump_qos_v9
 import yaml
 
-from coadapt_ros.fileio import atomic_write_bytes
+from coadapt_ros.util.fileio import atomic_write_bytes
 
 MAGIC = b'\x89MCAP0\r\n'
 _HEADER, _FOOTER, _DATA_END = 0x01, 0x02, 0x0F

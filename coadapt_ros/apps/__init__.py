@@ -1,0 +1,1 @@
+"""Applications: the demo, the paper's experiments, the bag repair tool."""

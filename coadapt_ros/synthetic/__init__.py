@@ -1,0 +1,1 @@
+"""Our synthetic world: demonstrations, corrections, the simulated user, situations."""

@@ -1,0 +1,1 @@
+"""Helpers of every stage: files, JSON, validation, resampling, share files, BLAS."""
