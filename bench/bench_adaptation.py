@@ -11,9 +11,9 @@ imitation path (so it collides) and, for half of them, random response weights i
 (the other half keep the paper's initial weights). SLSQP, far slower, runs on the first
 ``--slsqp-scenes`` scenes only; speed and objective ratios are paired on that subset. The
 row "OSQP for every QP" turns the active-set rounds off (``active_set_rounds=0``), to show
-what they save; the row "samples only" is the planner before issue 15's chords and end ramp
-(no segment rows, full speed allowed at the ends), judged by today's verification (which
-checks the chords between the samples).
+what they save; the row "samples only" plans without the chord rows and the end ramp (no
+segment rows, full speed allowed at the ends), judged by the same verification (which checks
+the chords between the samples).
 Every solver runs each scene ``--repeat`` times back to back, and its time for the scene is
 the fastest run (the usual way to time code on a shared machine: slower runs measure waiting
 for a core); the median over all runs is printed too. Prints markdown tables.
@@ -42,6 +42,7 @@ single-module adaptation of a git revision (the same numbers, and the time of ea
 """
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -371,7 +372,7 @@ def main():
     adapt(*paper[0][2:4], paper[0][1], paper[0][4], kin)   # warm-up
     if not args.skip_arm:
         print(f'The paper\'s four scenes (bodies: bowl 0.1 m, duck 0.07 m), tool only against '
-              f'whole arm. {time.strftime("%Y-%m-%d %H:%M UTC")}, shared 2-core machine.')
+              f'whole arm. {os.cpu_count()} CPUs.')
         print()
         side_by_side(kin, paper, args.repeat)
         print('Scenes where a tool-only plan makes a link collide (on the paper\'s scenes and '
@@ -413,9 +414,8 @@ def main():
     feasible = {r['task'] for rows in records.values() for r in rows if r['success']}
     print(f'{len(all_tasks)} scenes (2 shipped + {args.scenes} random, seed 7), T = 200; '
           f'{len(feasible)} with a verified solution from some solver; SLSQP on the first '
-          f'{min(args.slsqp_scenes, len(all_tasks))}. {time.strftime("%Y-%m-%d %H:%M UTC")}, '
-          f'shared 2-core machine; times: fastest of {args.repeat} runs per scene (CPU time: '
-          'this process only).')
+          f'{min(args.slsqp_scenes, len(all_tasks))}. {os.cpu_count()} CPUs; times: fastest of '
+          f'{args.repeat} runs per scene (CPU time: this process only).')
     print()
     print('| solver | scenes | median total (ms) | p95 total (ms) | median of all runs (ms) '
           '| median CPU (ms) | median per window (ms) | windows | median objective f '

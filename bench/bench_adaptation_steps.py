@@ -9,6 +9,7 @@ within 0.01% of step 1's, and the largest joint difference on the others).
 """
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -42,7 +43,7 @@ def main():
     steps = [int(step) for step in args.steps.split(',')]
     kin = ArmKinematics.baxter_left()
     scenes = list(tasks(kin, ProMP().fit(load_demonstrations()), args.scenes))
-    print(f'{time.strftime("%Y-%m-%d %H:%M UTC")}; {len(scenes)} scenes, whole arm, CPU time')
+    print(f'{len(scenes)} scenes, whole arm, CPU time, {os.cpu_count()} CPUs')
     print()
     print('| step | median CPU | verified | reward within 0.01% of step 1 | '
           'largest joint difference elsewhere (rad) |')

@@ -523,7 +523,7 @@ def _copy(objects):
 
 
 def _now():
-    """Return the current UTC time as an ISO 8601 string."""
+    """Return the current time as an ISO 8601 string with its zero offset (+00:00)."""
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='milliseconds')
 
 

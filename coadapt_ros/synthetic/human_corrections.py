@@ -151,7 +151,7 @@ POSTURE_JOINTS = (0, 2, 4)
 
 
 def correction_statistics(joints, times, y_D, scene, kin):
-    """Return how a recorded correction differs from the imitation, as issue 12 states it.
+    """Return how a recorded correction differs from the imitation (duration, offsets, RMS, error).
 
     Parameters
     ----------
