@@ -6,6 +6,7 @@ import pytest
 from coadapt_ros.synthetic import human_corrections, simulated_user
 from coadapt_ros import learning, rewards
 from coadapt_ros.apps.experiments import Pipeline, promp_imitation
+from coadapt_ros.nodes.feedback_node import check_humanly_possible
 from coadapt_ros.scene import load_scenario
 
 
@@ -159,3 +160,43 @@ def test_a_person_repeats_their_posture_and_pace_varies(kin, situations):
     middles = [(learning.align_feedback(m.prepared, y, kin) - y)[len(y) // 2] for m in made]
     assert np.all(np.sign(middles[0][[0, 2, 4]]) == np.sign(middles[1][[0, 2, 4]]))
     assert made[0].duration != made[1].duration
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_corrections_stay_within_the_arm_s_limits(kin, situations, seed):
+    """Every correction of the shipped scenarios passes feedback_node's check of a person's."""
+    for name, manner in (('leaking_bottle_bowl', 'around'), ('knife_duck', 'above')):
+        scene, _, _, _, y = situations[name]
+        made = human_corrections.human_correction(
+            y, scene, kin, manner, rng=seed, posture=human_corrections.person_posture(seed))
+        check_humanly_possible(kin, made.times, made.joints)
+        check_humanly_possible(kin, made.times, learning.ease_ends(made.joints, y[0], y[-1]))
+
+
+def test_a_too_fast_recording_is_slowed_down_on_the_same_path(kin):
+    """Re-timing keeps the spacing, path and rests; only the pace at the fast part changes."""
+    times = np.arange(1001) / human_corrections.RATE
+    progress = np.clip((times - 1.0) / 8.0, 0.0, 1.0)
+    path = np.outer(progress, np.full(7, 0.3))
+    path[500:, 3] += 0.03   # e1 jumps at twice its velocity limit for 10 ms
+    rests = ((0.0, 1.0), (9.0, 10.0))
+    anywhere = {'table_height': -np.inf}   # the joint path is made up: speeds only
+    with pytest.raises(ValueError, match='velocity limit'):
+        check_humanly_possible(kin, times, path, **anywhere)
+    out_times, slowed, moved = human_corrections.within_limits(kin, times, path, rests)
+    np.testing.assert_allclose(np.diff(out_times), 0.01)
+    assert len(out_times) >= len(times)
+    check_humanly_possible(kin, out_times, slowed, **anywhere)
+    speed = np.abs(np.diff(slowed, axis=0)) / 0.01 / kin.velocity_limits
+    assert speed.max() <= human_corrections.LIMIT_SHARE
+    np.testing.assert_array_equal(slowed[[0, -1]], path[[0, -1]])
+    assert moved[0] == (0.0, pytest.approx(1.0)) and moved[1][1] == pytest.approx(out_times[-1])
+    assert np.all(slowed[out_times <= moved[0][1]] == 0.0)
+    # the same path: each sample is the recording at some time (read off s0's progress)
+    at = 1.0 + 8.0 * slowed[:, 0] / 0.3
+    np.testing.assert_allclose(slowed[:, 3], np.interp(at, times, path[:, 3]), atol=1e-12)
+    slow = np.outer(progress, [0.01] * 7)
+    same_times, untouched, same = human_corrections.within_limits(kin, times, slow, rests)
+    np.testing.assert_array_equal(same_times, times)
+    np.testing.assert_array_equal(untouched, slow)
+    assert same == rests

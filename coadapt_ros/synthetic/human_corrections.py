@@ -27,7 +27,10 @@ mode, without the reward model:
   to ~0.9 rad mid-movement, 0.74 rad from the start over s0, e0, w0, 0.47 from the goal).
 * **Timing.** A rest at the start and at the end, one or two hesitations on the way, an
   uneven speed (a smooth random speed profile) and a lead or lag against an even pace give a
-  recording of a person's length, 20-30 s at 100 Hz.
+  recording of a person's length, 20-30 s at 100 Hz. Where the IK tracking would move a joint
+  faster than the arm's velocity limits or accelerate it beyond what a person does, the
+  person slows down there (:func:`within_limits`): the recording passes ``feedback_node``'s
+  check of a person's correction.
 * **Preparation**: the recording is resampled (by time) to the robot's T samples and its ends
   are eased onto the robot's start and goal (:func:`prepare`).
 
@@ -79,6 +82,17 @@ PULL_ROUNDS = 3
 MIN_UPRIGHT = float(np.cos(np.radians(10.0)))
 #: Tool axis the person keeps (the carried object upright): the gripper pointing down.
 TOOL_AXIS = (0.0, 0.0, -1.0)
+#: Largest joint acceleration (rad/s^2) of a person's correction, from second differences at
+#: the recording rate (what ``feedback_node`` accepts by default).
+ACCELERATION_LIMIT = 50.0
+#: Share of the arm's velocity limits and of :data:`ACCELERATION_LIMIT` a recording keeps
+#: below: where the IK tracking would move a joint faster, the person slows down.
+LIMIT_SHARE = 0.9
+#: Samples (at the recording rate) over which a person eases into and out of a slow-down.
+SLOW_DOWN_SAMPLES = 41
+#: Largest factor by which the rest of the movement speeds up to make up for a slow-down
+#: (beyond it the recording grows longer).
+MOST_SPEED_UP = 1.25
 
 
 @dataclasses.dataclass(frozen=True)
@@ -501,9 +515,68 @@ def human_correction(reference, scene, kin, manner, rng=None, kinds=None, cleara
         if drawn_clear is None:
             raise ValueError(f'no collision-free correction {manner} the {target.kind} found')
         recording, tool, points, margin = drawn_clear  # the first clear one, drifted or not
+    times, recording, rests = within_limits(kin, times, recording, rests)
+    tool = kin.fk(recording)
     prepared = prepare(recording, times, y[0], y[-1], len(y))
     return HumanCorrection(times, recording, prepared, tool, points, manner, rests,
                            float(margin))
+
+
+def within_limits(kin, times, joints, rests=(), rounds=12):
+    """Return a recording re-timed so no joint moves faster than a person's arm can.
+
+    Where a segment's speed exceeds :data:`LIMIT_SHARE` of the arm's velocity limit, or a
+    sample's acceleration that share of :data:`ACCELERATION_LIMIT`, the pace there slows by
+    the excess, eased over :data:`SLOW_DOWN_SAMPLES`; the rest of the movement (not the rests)
+    speeds up evenly, by at most :data:`MOST_SPEED_UP`, so the recording keeps its length
+    where it can. The path is the same; a recording within the limits is returned as it is.
+
+    Parameters
+    ----------
+    kin : ArmKinematics
+        Provides ``velocity_limits`` (7,) (rad/s).
+    times : numpy.ndarray, shape (N,)
+        Evenly spaced sample times (s).
+    joints : numpy.ndarray, shape (N, 7)
+    rests : sequence of (float, float)
+        Rest intervals (s), moved with the re-timing.
+    rounds : int
+        Most re-timings (each removes most of the excess left).
+
+    Returns
+    -------
+    times : numpy.ndarray, shape (M,)
+        Sample times at the same spacing (M >= N).
+    joints : numpy.ndarray, shape (M, 7)
+    rests : tuple of (float, float)
+    """
+    from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+    times = np.asarray(times, dtype=float)
+    step = float(times[1] - times[0])
+    out_times, warped = times, times   # the recording's time at each output sample
+    out = np.asarray(joints, dtype=float)
+    for _ in range(rounds):
+        velocity = np.diff(out, axis=0) / step
+        speed = np.max(np.abs(velocity) / kin.velocity_limits, axis=1)
+        change = np.max(np.abs(np.diff(velocity, axis=0)), axis=1) / step / ACCELERATION_LIMIT
+        excess = np.maximum(speed, np.maximum(np.r_[change, 0.0], np.r_[0.0, change]))
+        if np.max(excess) <= LIMIT_SHARE:
+            break
+        slow = maximum_filter1d(np.maximum(excess / LIMIT_SHARE, 1.0), SLOW_DOWN_SAMPLES)
+        slow = np.maximum(gaussian_filter1d(slow, SLOW_DOWN_SAMPLES / 7), 1.0)
+        # time per output segment; the moving ones give back what the slow-down takes
+        spent = step * slow
+        moving = speed > 0.0
+        left = out_times[-1] - out_times[0] - spent[~moving].sum()
+        spent[moving] *= max(left / spent[moving].sum(), 1.0 / MOST_SPEED_UP)
+        spent = out_times[0] + np.r_[0.0, np.cumsum(spent)]
+        samples = int(np.ceil((spent[-1] - out_times[0]) / step - 1e-9)) + 1
+        out_times = out_times[0] + step * np.arange(samples)
+        warped = np.interp(out_times, spent, warped)
+        out = interpolate(warped, times, joints)
+    moved = tuple((float(np.interp(begin, warped, out_times)),
+                   float(np.interp(end, warped, out_times))) for begin, end in rests)
+    return out_times, out, moved
 
 
 def _range(pair, name):
