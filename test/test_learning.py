@@ -647,6 +647,30 @@ def test_an_unwritable_folder_keeps_the_old_file_and_the_store_s_state(
     assert store.weights_for('leaking_bottle', ('bowl',)) == first
 
 
+@pytest.mark.parametrize('align', ['all', 'task', 'none', True, False])
+def test_posture_and_task_space_features_are_taken_on_the_chosen_timing(tmp_path, kin, task,
+                                                                        align):
+    """'task' takes phi_P on the correction as given and the task-space terms pace-aligned."""
+    scene, y_D, var_D, adapted, feedback = task
+    late = _warped(feedback, 2.0)   # the same path at another pace
+    learner = CoactiveLearner(WeightStore(tmp_path / 'w.yaml'), align=align,
+                              adapter=lambda *args: adapted)
+    _, report = learner.update(adapted, late, y_D, var_D, scene, kin)
+    aligned = learning.align_feedback(late, adapted, kin)
+    robot = rewards.features(adapted, y_D, var_D, scene, kin)
+    expected = {'all': (aligned, aligned), True: (aligned, aligned), 'task': (late, aligned),
+                'none': (late, late), False: (late, late)}[align]
+    posture, task_space = (rewards.features(y, y_D, var_D, scene, kin) for y in expected)
+    np.testing.assert_allclose(report.feature_difference.w_P, posture.w_P - robot.w_P)
+    np.testing.assert_allclose(report.feature_difference.w_C, task_space.w_C - robot.w_C)
+    np.testing.assert_allclose(report.feature_difference.obstacle['bowl'],
+                               task_space.obstacle['bowl'] - robot.obstacle['bowl'])
+    assert not np.allclose(rewards.features(late, y_D, var_D, scene, kin).w_P,
+                           rewards.features(aligned, y_D, var_D, scene, kin).w_P)
+    with pytest.raises(ValueError, match='align must be one of'):
+        CoactiveLearner(None, align='posture')
+
+
 def test_store_and_learner_settings_are_checked(tmp_path, kin, task):
     with pytest.raises(ValueError, match='weights file must be a path'):
         WeightStore(None)

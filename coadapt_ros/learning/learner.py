@@ -264,9 +264,11 @@ class CoactiveLearner:
 
     ``phi(ybar)`` is taken on the feedback time-aligned to ``y`` by the progress along the
     tool path (:func:`~coadapt_ros.learning.align_feedback`): a person's pace carries no
-    preference. ``w_D`` stays (:data:`FROZEN`), and an obstacle kind's upward deviation weight
-    moves only in the sign of the feedback's manner (``manner_sign``). ``'paper'`` is the
-    paper's update as printed (no re-adaptation).
+    preference. (``align='task'`` aligns only the task-space terms and takes ``phi_P`` on the
+    feedback as given: it comes closer to the correction in e but keeps the person's manner
+    on fewer held-out situations.) ``w_D`` stays (:data:`FROZEN`), and an obstacle kind's
+    upward deviation weight moves only in the sign of the feedback's manner
+    (``manner_sign``). ``'paper'`` is the paper's update as printed (no re-adaptation).
 
     Parameters
     ----------
@@ -287,8 +289,10 @@ class CoactiveLearner:
         Largest step of one weight at alpha = 1, a share of its box width, in (0, 1].
     lengths : sequence of float
         Step lengths the checked rule tries, in order (each > 0).
-    align : bool
-        Whether the features of the feedback are taken on it time-aligned to ``y``.
+    align : {'all', 'task', 'none'} or bool
+        Which features of the feedback are taken on it time-aligned to ``y``: all of them
+        (``'all'``, ``True``), the task-space ones with ``phi_P`` on the feedback as given
+        (``'task'``), or none (``'none'``, ``False``).
     manner_sign : bool
         Whether the step of an obstacle kind's upward deviation weight keeps the sign of the
         feedback's manner: never up for a kind the feedback passes around (a person lifts the
@@ -325,7 +329,7 @@ class CoactiveLearner:
         self.endpoint_tolerance = endpoint_tolerance
         self.adapter = adapter
         self.config = config
-        self.eta, self.lengths, self.align = eta, lengths, bool(align)
+        self.eta, self.lengths, self.align = eta, lengths, _alignment(align)
         self.manner_sign = bool(manner_sign)
         self.frozen = tuple(frozen)
 
@@ -379,8 +383,12 @@ class CoactiveLearner:
         alpha = {'base': learning_rate(iteration['base']),
                  'obstacles': {kind: learning_rate(i)
                                for kind, i in iteration['obstacles'].items()}}
-        shown = align_feedback(ybar, y, kin) if self.align and self.rule == 'checked' else ybar
+        shown = ybar if self.align == 'none' or self.rule != 'checked' else align_feedback(
+            ybar, y, kin)
         phi_good = rewards.features(shown, y_D, var_D, scene, kin)
+        if self.align == 'task' and self.rule == 'checked':
+            phi_good = dataclasses.replace(
+                phi_good, w_P=rewards.features(ybar, y_D, var_D, scene, kin).w_P)
         phi_bad = rewards.features(y, y_D, var_D, scene, kin)
         difference = type(old).from_vector(phi_good.vector(kinds) - phi_bad.vector(kinds),
                                            kinds)
@@ -446,6 +454,18 @@ class CoactiveLearner:
         if trajectory.shape != np.shape(y_D) or not np.all(np.isfinite(trajectory)):
             return 'bad trajectory', None
         return status, trajectory
+
+
+ALIGNMENTS = ('all', 'task', 'none')
+
+
+def _alignment(align):
+    """Return ``align`` as one of :data:`ALIGNMENTS` (``True``: 'all', ``False``: 'none')."""
+    if align is True or align is False:
+        return 'all' if align else 'none'
+    if align not in ALIGNMENTS:
+        raise ValueError(f'align must be one of {ALIGNMENTS} or a bool, got {align!r}')
+    return align
 
 
 def path_manners(tool_path, scene):
