@@ -25,6 +25,9 @@ PROGRESS_JOINT_SHARE = 1e-3
 SAME_AS_ADAPTED = 1e-6
 #: Share of the phase over which :func:`ease_ends` moves each end onto the robot's.
 EASE_SHARE = 0.15
+#: Largest joint acceleration (rad/s^2) of a person's correction, from second differences at
+#: the recording rate: what feedback_node accepts by default and the generator's person keeps.
+HUMAN_ACCELERATION_LIMIT = 50.0
 
 
 def learning_error(feedback, adapted):

@@ -39,6 +39,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from coadapt_ros.demonstrations import trim_rest
 from coadapt_ros.kinematics import ArmKinematics
+from coadapt_ros.learning.feedback import HUMAN_ACCELERATION_LIMIT
 from coadapt_ros.nodes import conversions, parameters, runtime
 from coadapt_ros.nodes.contract_node import ContractNode
 from coadapt_ros.util.resampling import resample
@@ -53,7 +54,8 @@ MIN_ACCELERATION_BASE = 0.01
 
 
 def check_humanly_possible(kin, times, positions, *, velocity_margin=1.01,
-                           acceleration_limit=50.0, table_height=-0.1, table_tolerance=0.005):
+                           acceleration_limit=HUMAN_ACCELERATION_LIMIT, table_height=-0.1,
+                           table_tolerance=0.005):
     """Raise ValueError naming why a correction cannot have come from a person.
 
     Parameters
@@ -184,7 +186,7 @@ class FeedbackNode(ContractNode):
         declare(self, 'velocity_margin', 1.01,
                 'segment speeds up to this multiple of the velocity limits are accepted',
                 value_range=(0.1, 2.0), at_use=True)
-        declare(self, 'acceleration_limit', 50.0,
+        declare(self, 'acceleration_limit', HUMAN_ACCELERATION_LIMIT,
                 'largest joint acceleration (rad/s^2) of a correction',
                 value_range=(0.1, 1000.0), at_use=True)
         declare(self, 'table_tolerance', 0.005,

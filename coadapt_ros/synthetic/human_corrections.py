@@ -44,7 +44,7 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 
 from coadapt_ros.synthetic import simulated_user
-from coadapt_ros.learning import ease_ends, learning_error
+from coadapt_ros.learning.feedback import ease_ends, HUMAN_ACCELERATION_LIMIT, learning_error
 from coadapt_ros.util.resampling import interpolate, resample
 from coadapt_ros.scene import Scene
 from coadapt_ros.util.validation import (finite_float, finite_rows, finite_vector,
@@ -82,10 +82,7 @@ PULL_ROUNDS = 3
 MIN_UPRIGHT = float(np.cos(np.radians(10.0)))
 #: Tool axis the person keeps (the carried object upright): the gripper pointing down.
 TOOL_AXIS = (0.0, 0.0, -1.0)
-#: Largest joint acceleration (rad/s^2) of a person's correction, from second differences at
-#: the recording rate (what ``feedback_node`` accepts by default).
-ACCELERATION_LIMIT = 50.0
-#: Share of the arm's velocity limits and of :data:`ACCELERATION_LIMIT` a recording keeps
+#: Share of the arm's velocity limits and of ``HUMAN_ACCELERATION_LIMIT`` a recording keeps
 #: below: where the IK tracking would move a joint faster, the person slows down.
 LIMIT_SHARE = 0.9
 #: Samples (at the recording rate) over which a person eases into and out of a slow-down.
@@ -526,7 +523,7 @@ def within_limits(kin, times, joints, rests=(), rounds=12):
     """Return a recording re-timed so no joint moves faster than a person's arm can.
 
     Where a segment's speed exceeds :data:`LIMIT_SHARE` of the arm's velocity limit, or a
-    sample's acceleration that share of :data:`ACCELERATION_LIMIT`, the pace there slows by
+    sample's acceleration that share of ``HUMAN_ACCELERATION_LIMIT``, the pace there slows by
     the excess, eased over :data:`SLOW_DOWN_SAMPLES`; the rest of the movement (not the rests)
     speeds up evenly, by at most :data:`MOST_SPEED_UP`, so the recording keeps its length
     where it can. The path is the same; a recording within the limits is returned as it is.
@@ -558,7 +555,8 @@ def within_limits(kin, times, joints, rests=(), rounds=12):
     for _ in range(rounds):
         velocity = np.diff(out, axis=0) / step
         speed = np.max(np.abs(velocity) / kin.velocity_limits, axis=1)
-        change = np.max(np.abs(np.diff(velocity, axis=0)), axis=1) / step / ACCELERATION_LIMIT
+        acceleration = np.abs(np.diff(velocity, axis=0)) / step
+        change = np.max(acceleration, axis=1) / HUMAN_ACCELERATION_LIMIT
         excess = np.maximum(speed, np.maximum(np.r_[change, 0.0], np.r_[0.0, change]))
         if np.max(excess) <= LIMIT_SHARE:
             break
