@@ -327,6 +327,7 @@ def _public(evaluation):
 def write_figures(pipeline, name, trajectories, folder, rule):
     """Write the 3D tool paths and joint trajectories of one context."""
     from coadapt_ros.plots import learning as plots
+    from coadapt_ros.plots.tool_paths import plot_tool_paths
 
     kin = pipeline.kin
     base = trajectories['base']
@@ -336,12 +337,12 @@ def write_figures(pipeline, name, trajectories, folder, rule):
     if first.get('feedback') is not None:
         paths['feedback'] = kin.fk(first['feedback'])
     paths['adapted (learned weights)'] = kin.fk(trajectories[rule]['learned_base'])
-    written = [plots.plot_tool_paths(paths, base.scene, Path(folder) / f'{name}_paths.png',
-                                     f'{EXPERIMENTS[name].short_title}: training situation '
-                                     f'({rule} rule)')]
+    written = [plot_tool_paths(paths, base.scene, Path(folder) / f'{name}_paths.png',
+                               f'{EXPERIMENTS[name].short_title}: training situation '
+                               f'({rule} rule)')]
     held = trajectories['held_out']
     if held is not None:
-        written.append(plots.plot_tool_paths(
+        written.append(plot_tool_paths(
             {'imitation': kin.fk(held.y_D),
              'adapted (initial weights)': kin.fk(trajectories['before_held_out']),
              'adapted (learned weights)': kin.fk(trajectories[rule]['after_held_out']),

@@ -11,7 +11,6 @@ from matplotlib.ticker import MaxNLocator  # noqa: E402
 import numpy as np  # noqa: E402
 
 from coadapt_ros.plots._figures import save_png  # noqa: E402
-from coadapt_ros.plots.tool_paths import plot_tool_paths  # noqa: E402,F401  (figures' one)
 
 #: Line styles of the usual trajectories, so every figure reads the same way.
 STYLES = {
