@@ -193,6 +193,34 @@ def test_scaled_step_follows_the_paper_s_signs_in_each_feature_s_own_units():
     np.testing.assert_array_equal(learning.scaled_step(zero, zero, kinds, T), 0.0)
 
 
+def test_posture_step_carries_the_imitation_optimum_onto_the_feedback_s_posture(task):
+    _, y_D, var_D, _, _ = task
+    rng = np.random.default_rng(4)
+    var = var_D + rng.uniform(0.0, 0.5, size=var_D.shape)     # uneven freedom to deviate
+    w_D = rng.uniform(5.0, 50.0, size=7)
+    basis = rewards.posture_basis(T)
+
+    def phi_P(y):
+        scaled = (y - y_D) * rewards.imitation_scale(var)
+        return (basis.T @ scaled).T.reshape(-1)
+
+    held = rng.uniform(-0.9, 0.9, size=(7, basis.shape[1]))
+    ybar = y_D + basis @ held.T                               # a held posture
+    robot = y_D + basis @ rng.uniform(-0.3, 0.3, size=(7, basis.shape[1])).T
+    w_P = rng.uniform(-20.0, 20.0, size=7 * basis.shape[1])   # the robot's, before the step
+    good = rewards.RewardWeights.zeros(('bowl',))
+    good = dataclasses.replace(good, w_P=phi_P(ybar))
+    bad = dataclasses.replace(good, w_P=phi_P(robot))
+    step = learning.posture_step(good, bad, w_D, var)
+    # The per-sample optimum of the imitation and posture terms, y_D + B w_P / (2 w_D), moves by
+    # B dw_P / (2 w_D): its posture features move by exactly the feature difference.
+    before = y_D + basis @ (w_P.reshape(7, -1) / (2.0 * w_D[:, None])).T
+    after = y_D + basis @ ((w_P + step).reshape(7, -1) / (2.0 * w_D[:, None])).T
+    np.testing.assert_allclose(phi_P(after) - phi_P(before), phi_P(ybar) - phi_P(robot),
+                               rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(learning.posture_step(good, good, w_D, var), 0.0)
+
+
 def _adapter_by_length(errors_by_length, feedback, calls):
     """Return an adapter whose trajectory lies ``errors_by_length[c]`` (e) from the feedback.
 
@@ -252,9 +280,12 @@ def test_a_posture_correction_is_learned_into_the_posture_weights(tmp_path, kin,
     ybar = robot.trajectory + bump * held
     learner = CoactiveLearner(WeightStore(tmp_path / 'w.yaml'), config=config)
     new, report = learner.update(robot.trajectory, ybar, y_D, var_D, scene, kin)
-    assert report.accepted and report.error_after < 0.7 * report.error
+    assert report.accepted and report.error_after < 0.2 * report.error
     w_P = new.w_P.reshape(7, -1).sum(axis=1)
-    assert np.all(np.sign(w_P[[0, 2, 4]]) == np.sign(held[[0, 2, 4]]))
+    # One update carries the imitation optimum's offset, w_P / (2 w_D), most of the way to the
+    # held posture and not far past it.
+    reach = w_P[[0, 2, 4]] / (2.0 * initial.w_D[[0, 2, 4]]) / held[[0, 2, 4]]
+    assert np.all((reach > 0.6) & (reach < 1.1)), reach
     after = adapt(y_D, var_D, scene, new, kin, config)
     assert after.success
     assert learning.learning_error(ybar, after.trajectory) == pytest.approx(report.error_after)
@@ -687,6 +718,7 @@ def test_store_and_learner_settings_are_checked(tmp_path, kin, task):
                             ({'lengths': ()}, 'lengths must be step lengths'),
                             ({'lengths': (1.0, -0.5)}, 'lengths must be step lengths'),
                             ({'frozen': ('w_X',)}, 'unknown weight fields'),
+                            ({'posture_units': 'rad'}, 'posture_units must be one of'),
                             ({'rule': 'normalized'}, 'unknown learning rule')):
         with pytest.raises(ValueError, match=message):
             CoactiveLearner(None, **kwargs)

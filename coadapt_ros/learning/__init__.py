@@ -13,7 +13,8 @@ from coadapt_ros.learning.feedback import (align_feedback, check_endpoints, ease
                                            learning_error, prepare_feedback, tool_progress)
 from coadapt_ros.learning.learner import (CoactiveLearner, coactive_step, component_names,
                                           LEARNING_RULES, learning_rate, path_manners,
-                                          scaled_step, UpdateReport)
+                                          POSTURE_UNITS, posture_step, scaled_step,
+                                          UpdateReport)
 from coadapt_ros.learning.store import (check_weights_path, STORE_FORMAT, STORE_VERSION,
                                         weights_from_table, WeightStore)
 from coadapt_ros.scene import check_context_name
@@ -21,6 +22,5 @@ from coadapt_ros.scene import check_context_name
 __all__ = ['align_feedback', 'check_context_name', 'check_endpoints', 'check_weights_path',
            'CoactiveLearner', 'coactive_step', 'component_names', 'ease_ends',
            'LEARNING_RULES', 'learning_error', 'learning_rate', 'path_manners',
-           'prepare_feedback',
-           'scaled_step', 'STORE_FORMAT', 'STORE_VERSION', 'tool_progress', 'UpdateReport',
+           'POSTURE_UNITS', 'posture_step', 'prepare_feedback', 'scaled_step', 'STORE_FORMAT', 'STORE_VERSION', 'tool_progress', 'UpdateReport',
            'weights_from_table', 'WeightStore']

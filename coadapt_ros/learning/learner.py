@@ -27,6 +27,9 @@ from coadapt_ros.learning.store import is_count, kinds_of
 from coadapt_ros.util.validation import finite_float
 
 LEARNING_RULES = ('checked', 'paper')
+#: Units of the checked rule's posture step: the reward's curvature (:func:`posture_step`) or
+#: the posture group's size like every other group (:func:`scaled_step`).
+POSTURE_UNITS = ('curvature', 'group')
 #: The checked rule's step lengths, tried in this order (units of its scaled step).
 STEP_LENGTHS = (1.0, 0.5, 0.25)
 #: The checked rule's largest step of one weight, a share of its box width (at alpha = 1).
@@ -107,7 +110,8 @@ def scaled_step(phi_feedback, phi_adapted, kinds, n_steps, eta=ETA):
     ``n_g`` is at least that of a posture offset of :data:`POSTURE_UNIT` rad (``sum_t b(t)``
     times it), so a small offset (one that a path around an obstacle brings) moves ``w_P``
     little, a person's held posture fully; the other features have no such floor (they are
-    not zero on the imitation's posture as ``phi_P`` is).
+    not zero on the imitation's posture as ``phi_P`` is). The default checked rule takes the
+    posture part from :func:`posture_step` instead (``posture_units='curvature'``).
 
     Parameters
     ----------
@@ -133,6 +137,43 @@ def scaled_step(phi_feedback, phi_adapted, kinds, n_steps, eta=ETA):
     relative = np.divide(good - bad, norm, out=np.zeros_like(size), where=norm > 0.0)
     width = rewards.RewardWeights.upper_bounds(kinds) - rewards.RewardWeights.lower_bounds(kinds)
     return eta * width * relative
+
+
+def posture_step(phi_feedback, phi_adapted, w_D, var_D):
+    """Return the change of ``w_P`` that carries the robot's posture features to the feedback's.
+
+    Per sample, the imitation term ``-w_D,j s_j(t) (y_j - y_D,j)^2`` (``s_j = exp(-sigma_j^2)``)
+    and the posture term are together largest at ``y_j = y_D,j + B w_P,j / (2 w_D,j)``
+    (``B`` the bumps, :func:`~coadapt_ros.rewards.posture_basis`), where ``phi_P,j = G_j
+    w_P,j / (2 w_D,j)`` with ``G_j = B' S_j B``. So ``dw_P,j = 2 w_D,j G_j^-1 (phi_P,j(ybar) -
+    phi_P,j(y))`` moves the robot's posture features onto the feedback's: the paper's
+    direction divided by the reward's curvature in it. The smoothness and scene terms only
+    make the response smaller, so this step does not overshoot on its own.
+
+    Parameters
+    ----------
+    phi_feedback, phi_adapted : RewardWeights
+        Features of ``ybar`` and ``y``.
+    w_D : array_like, shape (7,)
+        Imitation weights of the adaptation.
+    var_D : array_like, shape (T, 7)
+        Imitation variance.
+
+    Returns
+    -------
+    numpy.ndarray, shape (7 M,)
+        Joint-major, like ``RewardWeights.w_P``.
+    """
+    scale = rewards.imitation_scale(var_D)                                  # (T, 7)
+    basis = rewards.posture_basis(np.shape(var_D)[0])                       # (T, M)
+    bumps = basis.shape[1]
+    diff = (np.asarray(phi_feedback.w_P) - np.asarray(phi_adapted.w_P)).reshape(
+        rewards.N_JOINTS, bumps)
+    out = np.empty_like(diff)
+    for joint in range(rewards.N_JOINTS):
+        gram = basis.T @ (basis * scale[:, joint:joint + 1])                # (M, M)
+        out[joint] = 2.0 * float(w_D[joint]) * np.linalg.solve(gram, diff[joint])
+    return out.reshape(-1)
 
 
 def feature_groups(kinds):
@@ -256,8 +297,9 @@ class CoactiveLearner:
     feature in its own units, and measures how far to go on the robot's own next move::
 
         s_j = alpha_i * eta * width_j * (phi_j(ybar) - phi_j(y)) / n_g,
-              n_g = max over j's feature group of |phi_k(ybar)| + |phi_k(y)|
-              (for w_P at least that of a POSTURE_UNIT offset; w_D: s_j = 0)
+              n_g = max over j's feature group of |phi_k(ybar)| + |phi_k(y)|   (w_D: s_j = 0)
+        s_P = alpha_i * 2 w_D,j G_j^-1 (phi_P,j(ybar) - phi_P,j(y)),   G_j = B' S_j B
+              (the posture weights in the reward's curvature: posture_step)
         for c in (1, 1/2, 1/4):  w' = Proj_C(w + c s); re-adapt under w' -> y'
                                  keep w' at the first c with e(ybar, y') <= e(ybar, y)
         (none: w stays)
@@ -301,11 +343,15 @@ class CoactiveLearner:
     frozen : sequence of str
         Fields of :class:`~coadapt_ros.rewards.RewardWeights` the checked rule leaves
         unchanged (:data:`FROZEN` by default; ``()`` moves every weight).
+    posture_units : {'curvature', 'group'}
+        The posture step in the reward's curvature (:func:`posture_step`, the default: one
+        update carries the robot to the person's held posture) or scaled by the posture
+        group's size like the other groups (:func:`scaled_step`; ablation).
     """
 
     def __init__(self, store, rule='checked', endpoint_tolerance=0.05, adapter=None,
                  config=None, eta=ETA, lengths=STEP_LENGTHS, align=True, frozen=FROZEN,
-                 manner_sign=True):
+                 manner_sign=True, posture_units='curvature'):
         if rule not in LEARNING_RULES:
             raise ValueError(f'unknown learning rule {rule!r}; choose one of {LEARNING_RULES}')
         if isinstance(store, (str, os.PathLike)):
@@ -332,6 +378,10 @@ class CoactiveLearner:
         self.eta, self.lengths, self.align = eta, lengths, _alignment(align)
         self.manner_sign = bool(manner_sign)
         self.frozen = tuple(frozen)
+        if posture_units not in POSTURE_UNITS:
+            raise ValueError(f'posture_units must be one of {POSTURE_UNITS}, got '
+                             f'{posture_units!r}')
+        self.posture_units = posture_units
 
     @property
     def budget(self):
@@ -399,9 +449,12 @@ class CoactiveLearner:
             new = raw.project()
             report = UpdateReport(*common, new, _clipped(raw, new, kinds), self.rule)
         else:
+            direction = scaled_step(phi_good, phi_bad, kinds, len(y), self.eta)
+            posture = feature_groups(kinds)[-1]
+            if self.posture_units == 'curvature':
+                direction[posture] = posture_step(phi_good, phi_bad, old.w_D, var_D)
             step = (alpha_vector(kinds, alpha['base'], alpha['obstacles'])
-                    * scaled_step(phi_good, phi_bad, kinds, len(y), self.eta)
-                    * self._free(kinds))
+                    * direction * self._free(kinds))
             if self.manner_sign:
                 step = _manner_signed(step, kinds, path_manners(kin.fk(shown), scene), scene)
             config = adapt_config if adapt_config is not None else self.config
