@@ -362,6 +362,15 @@ def posture_coefficients(w_P, var_D):
             * imitation_scale(var_D))
 
 
+def posture_features(y, y_D, var_D):
+    """Return ``phi_P`` (7 M,), joint-major: ``sum_t b_m(t) exp(-sigma_j^2) (y_j - y_D,j)``.
+
+    ``y``, ``y_D`` and ``var_D`` are (T, 7); the bumps are :func:`posture_basis`.
+    """
+    scaled = (np.asarray(y, dtype=float) - y_D) * imitation_scale(var_D)
+    return (posture_basis(scaled.shape[0]).T @ scaled).T.reshape(-1)
+
+
 def obstacle_step_features(tool, tool_D, center, radius):
     """Per-step features of one obstacle, before the sum over t.
 
@@ -434,10 +443,8 @@ def _features_from_tool(y, y_D, var_D, tool, tool_D, scene):
             tool, tool_D, obstacle.center, obstacle.radius).sum(axis=0)
     phi_B = float(border_step_features(tool, scene.table).sum())
     phi_S = float(surface_step_features(tool, scene.table).sum())
-    scaled = (y - y_D) * imitation_scale(var_D)
-    phi_P = (posture_basis(y.shape[0]).T @ scaled).T.reshape(-1)   # joint-major (7 M,)
     return RewardWeights(w_D=phi_D, w_C=phi_C, obstacle=blocks, w_B=phi_B, w_S=phi_S,
-                         w_P=phi_P)
+                         w_P=posture_features(y, y_D, var_D))
 
 
 def reward(y, y_D, var_D, scene, weights, kin):

@@ -433,12 +433,7 @@ class CoactiveLearner:
         alpha = {'base': learning_rate(iteration['base']),
                  'obstacles': {kind: learning_rate(i)
                                for kind, i in iteration['obstacles'].items()}}
-        shown = ybar if self.align == 'none' or self.rule != 'checked' else align_feedback(
-            ybar, y, kin)
-        phi_good = rewards.features(shown, y_D, var_D, scene, kin)
-        if self.align == 'task' and self.rule == 'checked':
-            phi_good = dataclasses.replace(
-                phi_good, w_P=rewards.features(ybar, y_D, var_D, scene, kin).w_P)
+        shown, phi_good = self._feedback_features(ybar, y, y_D, var_D, scene, kin)
         phi_bad = rewards.features(y, y_D, var_D, scene, kin)
         difference = type(old).from_vector(phi_good.vector(kinds) - phi_bad.vector(kinds),
                                            kinds)
@@ -466,6 +461,16 @@ class CoactiveLearner:
                                   trials=tuple(trials))
         self.store.record_update(scene.manipulated, new, report.to_dict())
         return new, report
+
+    def _feedback_features(self, ybar, y, y_D, var_D, scene, kin):
+        """Return the feedback as the rule reads it and its features ``phi(ybar)``."""
+        if self.rule != 'checked' or self.align == 'none':
+            return ybar, rewards.features(ybar, y_D, var_D, scene, kin)
+        shown = align_feedback(ybar, y, kin)
+        phi = rewards.features(shown, y_D, var_D, scene, kin)
+        if self.align == 'task':   # the posture features on the feedback as given
+            phi = dataclasses.replace(phi, w_P=rewards.posture_features(ybar, y_D, var_D))
+        return shown, phi
 
     def _free(self, kinds):
         """Return 1 for each component of ``vector(kinds)`` the rule may move, else 0."""
