@@ -22,5 +22,6 @@ from coadapt_ros.scene import check_context_name
 __all__ = ['align_feedback', 'check_context_name', 'check_endpoints', 'check_weights_path',
            'CoactiveLearner', 'coactive_step', 'component_names', 'ease_ends',
            'LEARNING_RULES', 'learning_error', 'learning_rate', 'path_manners',
-           'POSTURE_UNITS', 'posture_step', 'prepare_feedback', 'scaled_step', 'STORE_FORMAT', 'STORE_VERSION', 'tool_progress', 'UpdateReport',
+           'POSTURE_UNITS', 'posture_step', 'prepare_feedback', 'scaled_step', 'STORE_FORMAT',
+           'STORE_VERSION', 'tool_progress', 'UpdateReport',
            'weights_from_table', 'WeightStore']
