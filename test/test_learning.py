@@ -219,6 +219,8 @@ def test_posture_step_carries_the_imitation_optimum_onto_the_feedback_s_posture(
     np.testing.assert_allclose(phi_P(after) - phi_P(before), phi_P(ybar) - phi_P(robot),
                                rtol=1e-9, atol=1e-9)
     np.testing.assert_array_equal(learning.posture_step(good, good, w_D, var), 0.0)
+    # two samples: no sample between the ends, so no posture to learn (and no 1e-64 division)
+    np.testing.assert_array_equal(learning.posture_step(good, bad, w_D, var[:2]), 0.0)
 
 
 def _adapter_by_length(errors_by_length, feedback, calls):

@@ -169,7 +169,9 @@ def posture_step(phi_feedback, phi_adapted, w_D, var_D):
     bumps = basis.shape[1]
     diff = (np.asarray(phi_feedback.w_P) - np.asarray(phi_adapted.w_P)).reshape(
         rewards.N_JOINTS, bumps)
-    out = np.empty_like(diff)
+    out = np.zeros_like(diff)
+    if basis.shape[0] < 3:
+        return out.reshape(-1)   # no sample between the ends to hold a posture at
     for joint in range(rewards.N_JOINTS):
         gram = basis.T @ (basis * scale[:, joint:joint + 1])                # (M, M)
         out[joint] = 2.0 * float(w_D[joint]) * np.linalg.solve(gram, diff[joint])
