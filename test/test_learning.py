@@ -201,8 +201,7 @@ def test_posture_step_carries_the_imitation_optimum_onto_the_feedback_s_posture(
     basis = rewards.posture_basis(T)
 
     def phi_P(y):
-        scaled = (y - y_D) * rewards.imitation_scale(var)
-        return (basis.T @ scaled).T.reshape(-1)
+        return rewards.posture_features(y, y_D, var)
 
     held = rng.uniform(-0.9, 0.9, size=(7, basis.shape[1]))
     ybar = y_D + basis @ held.T                               # a held posture
