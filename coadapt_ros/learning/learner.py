@@ -147,8 +147,8 @@ def posture_step(phi_feedback, phi_adapted, w_D, var_D):
     (``B`` the bumps, :func:`~coadapt_ros.rewards.posture_basis`), where ``phi_P,j = G_j
     w_P,j / (2 w_D,j)`` with ``G_j = B' S_j B``. So ``dw_P,j = 2 w_D,j G_j^-1 (phi_P,j(ybar) -
     phi_P,j(y))`` moves the robot's posture features onto the feedback's: the paper's
-    direction divided by the reward's curvature in it. The smoothness and scene terms only
-    make the response smaller, so this step does not overshoot on its own.
+    direction divided by the reward's curvature in it. The smoothness and scene terms mostly
+    make the response smaller; the checked step length guards against what overshoots.
 
     Parameters
     ----------
